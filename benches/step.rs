@@ -1,0 +1,2 @@
+//! Step-cost benchmarks (filled in with the control laws).
+fn main() {}

@@ -1,0 +1,5 @@
+//! `virtual-rotor`: not built yet (see the CANopen issue).
+fn main() {
+    eprintln!("virtual-rotor: not implemented yet");
+    std::process::exit(2);
+}

@@ -1,0 +1,629 @@
+//! The TOML configuration: its schema, its parsing and its validation.
+//!
+//! A configuration file is read in two stages: `toml` + `serde` with `deny_unknown_fields` turn the
+//! text into the raw tables below (syntax errors and unknown keys are reported with file, line and
+//! key by the parser itself), then [`Config::from_raw`] checks units and ranges and builds the typed
+//! [`Config`]; those errors name file, line and key too, found by [`locate`]. Nothing is silently
+//! ignored: a key that the chosen law does not use is an error.
+//!
+//! This module does no I/O beyond reading the one file it is given; the gains of a
+//! `[controller.tune]` table are derived by [`crate::control::tuning`].
+
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+use thiserror::Error;
+
+use crate::control::{Criterion, Gains, PiLambdaDMuGains, PidGains, PiiddGains, TuneSpec};
+use crate::plant::Plant;
+
+/// A configuration that could not be used, with where and why.
+#[derive(Debug, Error)]
+#[error("{path}{}: {message}", line.map(|l| format!(":{l}")).unwrap_or_default())]
+pub struct ConfigError {
+    /// The file.
+    pub path: PathBuf,
+    /// 1-based line of the offending key, where known.
+    pub line: Option<usize>,
+    /// What is wrong, naming the key.
+    pub message: String,
+}
+
+/// `[plant]`, the axis model.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawPlant {
+    /// J, kg·m².
+    pub inertia: f64,
+    /// B, N·m·s/rad.
+    pub damping: f64,
+}
+
+/// `[controller]` as written.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawController {
+    /// "pid" | "pilambdadmu" | "piidd"
+    pub law: String,
+    /// Ts, s.
+    pub period: f64,
+    /// Taps of each fractional term.
+    #[serde(default = "default_memory")]
+    pub memory: usize,
+    /// Optional symmetric torque limit, N·m.
+    pub torque_limit: Option<f64>,
+    #[allow(missing_docs)]
+    pub kp: Option<f64>,
+    #[allow(missing_docs)]
+    pub ki: Option<f64>,
+    #[allow(missing_docs)]
+    pub kd: Option<f64>,
+    #[allow(missing_docs)]
+    pub khi: Option<f64>,
+    #[allow(missing_docs)]
+    pub khd: Option<f64>,
+    #[allow(missing_docs)]
+    pub kfi: Option<f64>,
+    #[allow(missing_docs)]
+    pub kfd: Option<f64>,
+    #[allow(missing_docs)]
+    pub lambda: Option<f64>,
+    #[allow(missing_docs)]
+    pub mu: Option<f64>,
+    /// `[controller.tune]`
+    pub tune: Option<RawTune>,
+}
+
+fn default_memory() -> usize {
+    6
+}
+
+/// `[controller.tune]` as written.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawTune {
+    #[allow(missing_docs)]
+    pub kp: f64,
+    #[allow(missing_docs)]
+    pub ki: f64,
+    #[allow(missing_docs)]
+    pub kd: f64,
+    #[allow(missing_docs)]
+    pub rho: f64,
+    /// "H" (default) or "L".
+    #[serde(default = "default_criterion")]
+    pub criterion: Criterion,
+}
+
+fn default_criterion() -> Criterion {
+    Criterion::High
+}
+
+/// `[trajectory]` as written.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawTrajectory {
+    /// Only "trapezoid" for now.
+    #[serde(default = "default_kind")]
+    pub kind: String,
+    /// rad/s²
+    pub accel: f64,
+    /// rad/s
+    pub speed: f64,
+    /// rad
+    pub distance: f64,
+}
+
+fn default_kind() -> String {
+    "trapezoid".into()
+}
+
+/// `[sim]` as written.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawSim {
+    /// s
+    #[serde(default = "default_horizon")]
+    pub horizon: f64,
+}
+
+fn default_horizon() -> f64 {
+    2.0
+}
+
+impl Default for RawSim {
+    fn default() -> Self {
+        Self {
+            horizon: default_horizon(),
+        }
+    }
+}
+
+/// When the drive applies a received target torque.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TorqueApply {
+    /// As soon as the RPDO arrives (the paper's DTS: M_k acts from instant k).
+    OnReceipt,
+    /// At the next SYNC (M_k acts from instant k+1: one period of delay).
+    NextSync,
+}
+
+/// `[drive]` as written.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawDrive {
+    /// N·m (0x6076 holds mN·m).
+    #[serde(default = "default_rated_torque")]
+    pub rated_torque: f64,
+    /// Encoder counts per revolution (0x608F).
+    #[serde(default = "default_counts_per_rev")]
+    pub counts_per_rev: u32,
+    /// When the drive applies a target torque; the simulation models the same.
+    #[serde(default = "default_torque_apply")]
+    pub torque_apply: TorqueApply,
+}
+
+fn default_rated_torque() -> f64 {
+    3.4
+}
+fn default_counts_per_rev() -> u32 {
+    1 << 20
+}
+fn default_torque_apply() -> TorqueApply {
+    TorqueApply::OnReceipt
+}
+
+impl Default for RawDrive {
+    fn default() -> Self {
+        Self {
+            rated_torque: default_rated_torque(),
+            counts_per_rev: default_counts_per_rev(),
+            torque_apply: default_torque_apply(),
+        }
+    }
+}
+
+/// The whole file as written.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawConfig {
+    #[allow(missing_docs)]
+    pub plant: RawPlant,
+    #[allow(missing_docs)]
+    pub controller: RawController,
+    #[allow(missing_docs)]
+    pub trajectory: Option<RawTrajectory>,
+    #[allow(missing_docs)]
+    #[serde(default)]
+    pub sim: RawSim,
+    #[allow(missing_docs)]
+    #[serde(default)]
+    pub drive: RawDrive,
+}
+
+/// The validated controller settings.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ControllerConfig {
+    /// The law and its gains (derived by the ρ rule where `[controller.tune]` says so).
+    pub gains: Gains,
+    /// Ts, s.
+    pub period: f64,
+    /// Taps of each fractional term.
+    pub memory: usize,
+    /// Symmetric torque limit, N·m, if any.
+    pub torque_limit: Option<f64>,
+    /// The ρ-rule request the gains came from, if they did.
+    pub tune: Option<TuneSpec>,
+}
+
+/// The validated `[trajectory]`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrajectoryConfig {
+    /// rad/s²
+    pub accel: f64,
+    /// rad/s
+    pub speed: f64,
+    /// rad
+    pub distance: f64,
+}
+
+/// The validated `[drive]`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DriveConfig {
+    /// N·m
+    pub rated_torque: f64,
+    /// counts per revolution
+    pub counts_per_rev: u32,
+    /// when a target torque takes effect
+    pub torque_apply: TorqueApply,
+}
+
+/// A validated configuration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Config {
+    /// Where it was read from.
+    pub path: PathBuf,
+    /// `[plant]`
+    pub plant: Plant,
+    /// `[controller]`
+    pub controller: ControllerConfig,
+    /// `[trajectory]`, if given.
+    pub trajectory: Option<TrajectoryConfig>,
+    /// `[sim].horizon`, s.
+    pub horizon: f64,
+    /// `[drive]`
+    pub drive: DriveConfig,
+}
+
+/// Largest fractional memory accepted, taps.
+pub const MAX_MEMORY: usize = 1 << 16;
+
+/// The 1-based line where `key` is set inside table `[section]` of `source`, if it is.
+pub fn locate(source: &str, section: &str, key: &str) -> Option<usize> {
+    let mut current = String::new();
+    for (i, line) in source.lines().enumerate() {
+        let t = line.trim();
+        if let Some(rest) = t.strip_prefix('[') {
+            current = rest
+                .trim_start_matches('[')
+                .split(']')
+                .next()
+                .unwrap_or("")
+                .trim()
+                .to_string();
+            continue;
+        }
+        if current == section {
+            if let Some((k, _)) = t.split_once('=') {
+                if k.trim().trim_matches('"') == key {
+                    return Some(i + 1);
+                }
+            }
+        }
+    }
+    // The table header itself, for a missing key.
+    source
+        .lines()
+        .position(|l| l.trim() == format!("[{section}]"))
+        .map(|i| i + 1)
+}
+
+impl Config {
+    /// Read, parse and validate a configuration file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let source = std::fs::read_to_string(path).map_err(|e| ConfigError {
+            path: path.to_owned(),
+            line: None,
+            message: format!("cannot read: {e}"),
+        })?;
+        Self::parse(&source, path)
+    }
+
+    /// Parse and validate configuration text; `path` names it in errors.
+    pub fn parse(source: &str, path: &Path) -> Result<Self, ConfigError> {
+        let raw: RawConfig = toml::from_str(source).map_err(|e| ConfigError {
+            path: path.to_owned(),
+            line: e
+                .span()
+                .map(|s| source[..s.start.min(source.len())].matches('\n').count() + 1),
+            message: e.message().to_string(),
+        })?;
+        Self::from_raw(raw, source, path)
+    }
+
+    /// Validate raw tables; `source` is used to point at the offending line.
+    pub fn from_raw(raw: RawConfig, source: &str, path: &Path) -> Result<Self, ConfigError> {
+        let err = |section: &str, key: &str, message: String| ConfigError {
+            path: path.to_owned(),
+            line: locate(source, section, key),
+            message,
+        };
+        let positive = |section: &str, key: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(v)
+            } else {
+                Err(err(
+                    section,
+                    key,
+                    format!("[{section}].{key} must be positive and finite, got {v}"),
+                ))
+            }
+        };
+        let non_negative = |section: &str, key: &str, v: f64| {
+            if v.is_finite() && v >= 0.0 {
+                Ok(v)
+            } else {
+                Err(err(
+                    section,
+                    key,
+                    format!("[{section}].{key} must be zero or positive, got {v}"),
+                ))
+            }
+        };
+
+        let plant = Plant {
+            inertia: positive("plant", "inertia", raw.plant.inertia)?,
+            damping: non_negative("plant", "damping", raw.plant.damping)?,
+        };
+
+        let c = &raw.controller;
+        let period = positive("controller", "period", c.period)?;
+        if period > 1.0 {
+            return Err(err("controller", "period", format!("[controller].period is in seconds; {period} s is not a control period (at most 1 s)")));
+        }
+        if c.memory == 0 || c.memory > MAX_MEMORY {
+            return Err(err(
+                "controller",
+                "memory",
+                format!(
+                    "[controller].memory must be 1 … {MAX_MEMORY} taps, got {}",
+                    c.memory
+                ),
+            ));
+        }
+        let torque_limit = match c.torque_limit {
+            Some(v) => Some(positive("controller", "torque_limit", v)?),
+            None => None,
+        };
+
+        let all: [(&str, Option<f64>); 9] = [
+            ("kp", c.kp),
+            ("ki", c.ki),
+            ("kd", c.kd),
+            ("khi", c.khi),
+            ("khd", c.khd),
+            ("kfi", c.kfi),
+            ("kfd", c.kfd),
+            ("lambda", c.lambda),
+            ("mu", c.mu),
+        ];
+        let (used, tunable): (&[&str], bool) = match c.law.as_str() {
+            "pid" => (&["kp", "ki", "kd"], false),
+            "piidd" => (&["kp", "ki", "khi", "kd", "khd"], true),
+            "pilambdadmu" => (&["kp", "kfi", "kfd", "lambda", "mu"], false),
+            other => {
+                return Err(err("controller", "law", format!("[controller].law must be \"pid\", \"pilambdadmu\" or \"piidd\", got \"{other}\"")))
+            }
+        };
+        for (name, value) in all {
+            if value.is_some() && !used.contains(&name) {
+                return Err(err(
+                    "controller",
+                    name,
+                    format!(
+                        "[controller].{name} is not a gain of law \"{}\" (it takes {})",
+                        c.law,
+                        used.join(", ")
+                    ),
+                ));
+            }
+            if let Some(v) = value {
+                non_negative("controller", name, v)?;
+            }
+        }
+        let get = |name: &str| -> Result<f64, ConfigError> {
+            all.iter()
+                .find(|(n, _)| *n == name)
+                .and_then(|(_, v)| *v)
+                .ok_or_else(|| {
+                    err(
+                        "controller",
+                        name,
+                        format!("[controller].{name} is required by law \"{}\"", c.law),
+                    )
+                })
+        };
+
+        let tune = match (&c.tune, tunable) {
+            (Some(_), false) => {
+                return Err(err(
+                    "controller.tune",
+                    "rho",
+                    format!(
+                        "[controller.tune] derives piidd gains; law \"{}\" cannot use it",
+                        c.law
+                    ),
+                ))
+            }
+            (Some(t), true) => {
+                if let Some((name, _)) = all[..5].iter().find(|(_, v)| v.is_some()) {
+                    return Err(err("controller", name, format!("[controller].{name} is given while [controller.tune] derives the gains: keep one of the two")));
+                }
+                Some(TuneSpec {
+                    pid: PidGains {
+                        kp: positive("controller.tune", "kp", t.kp)?,
+                        ki: positive("controller.tune", "ki", t.ki)?,
+                        kd: positive("controller.tune", "kd", t.kd)?,
+                    },
+                    rho: t.rho,
+                    criterion: t.criterion,
+                })
+            }
+            (None, _) => None,
+        };
+
+        let gains = match (c.law.as_str(), tune) {
+            ("piidd", Some(spec)) => {
+                Gains::Piidd(crate::control::tuning::tune(&spec).map_err(|e| {
+                    err("controller.tune", "rho", format!("[controller.tune]: {e}"))
+                })?)
+            }
+            ("pid", _) => Gains::Pid(PidGains {
+                kp: get("kp")?,
+                ki: get("ki")?,
+                kd: get("kd")?,
+            }),
+            ("piidd", None) => Gains::Piidd(PiiddGains {
+                kp: get("kp")?,
+                ki: get("ki")?,
+                khi: get("khi")?,
+                kd: get("kd")?,
+                khd: get("khd")?,
+            }),
+            _ => {
+                let g = PiLambdaDMuGains {
+                    kp: get("kp")?,
+                    kfi: get("kfi")?,
+                    kfd: get("kfd")?,
+                    lambda: get("lambda")?,
+                    mu: get("mu")?,
+                };
+                for (name, v) in [("lambda", g.lambda), ("mu", g.mu)] {
+                    if !(v > 0.0 && v <= 2.0) {
+                        return Err(err(
+                            "controller",
+                            name,
+                            format!("[controller].{name} is a fractional order in (0, 2], got {v}"),
+                        ));
+                    }
+                }
+                Gains::PiLambdaDMu(g)
+            }
+        };
+
+        let trajectory = match &raw.trajectory {
+            None => None,
+            Some(t) => {
+                if t.kind != "trapezoid" {
+                    return Err(err(
+                        "trajectory",
+                        "kind",
+                        format!(
+                            "[trajectory].kind must be \"trapezoid\", got \"{}\"",
+                            t.kind
+                        ),
+                    ));
+                }
+                Some(TrajectoryConfig {
+                    accel: positive("trajectory", "accel", t.accel)?,
+                    speed: positive("trajectory", "speed", t.speed)?,
+                    distance: {
+                        if !t.distance.is_finite() {
+                            return Err(err(
+                                "trajectory",
+                                "distance",
+                                format!("[trajectory].distance must be finite, got {}", t.distance),
+                            ));
+                        }
+                        t.distance
+                    },
+                })
+            }
+        };
+
+        let horizon = positive("sim", "horizon", raw.sim.horizon)?;
+        if horizon / period > 1e9 {
+            return Err(err(
+                "sim",
+                "horizon",
+                format!("[sim].horizon {horizon} s is more than 10⁹ periods"),
+            ));
+        }
+
+        let d = &raw.drive;
+        let drive = DriveConfig {
+            rated_torque: positive("drive", "rated_torque", d.rated_torque)?,
+            counts_per_rev: if d.counts_per_rev == 0 {
+                return Err(err(
+                    "drive",
+                    "counts_per_rev",
+                    "[drive].counts_per_rev must be positive".into(),
+                ));
+            } else {
+                d.counts_per_rev
+            },
+            torque_apply: d.torque_apply,
+        };
+
+        Ok(Config {
+            path: path.to_owned(),
+            plant,
+            controller: ControllerConfig {
+                gains,
+                period,
+                memory: c.memory,
+                torque_limit,
+                tune,
+            },
+            trajectory,
+            horizon,
+            drive,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const PID: &str = r#"
+[plant]
+inertia = 1.04e-3
+damping = 1.45e-3
+
+[controller]
+law = "pid"
+period = 0.006
+kp = 0.25
+ki = 0.005
+kd = 0.035
+
+[trajectory]
+accel = 500.0
+speed = 100.0
+distance = 80.0
+"#;
+
+    fn parse(s: &str) -> Result<Config, ConfigError> {
+        Config::parse(s, Path::new("test.toml"))
+    }
+
+    #[test]
+    fn pid_preset_parses_with_defaults() {
+        let c = parse(PID).unwrap();
+        assert_eq!(
+            c.controller.gains,
+            Gains::Pid(PidGains {
+                kp: 0.25,
+                ki: 0.005,
+                kd: 0.035
+            })
+        );
+        assert_eq!(c.controller.memory, 6);
+        assert_eq!(c.horizon, 2.0);
+        assert_eq!(c.drive.counts_per_rev, 1 << 20);
+    }
+
+    #[test]
+    fn unknown_key_names_file_line_and_key() {
+        let text = PID.replace("kd = 0.035", "kd = 0.035\nkdd = 1.0");
+        let e = parse(&text).unwrap_err();
+        let shown = e.to_string();
+        assert!(shown.starts_with("test.toml:12:"), "{shown}");
+        assert!(shown.contains("kdd"), "{shown}");
+    }
+
+    #[test]
+    fn gain_of_another_law_is_refused_not_ignored() {
+        let text = PID.replace("kd = 0.035", "kd = 0.035\nkhd = 0.2");
+        let e = parse(&text).unwrap_err();
+        assert_eq!(e.line, Some(12));
+        assert!(e.message.contains("khd"), "{}", e.message);
+    }
+
+    #[test]
+    fn negative_inertia_and_millisecond_period_are_refused_with_their_line() {
+        let e = parse(&PID.replace("inertia = 1.04e-3", "inertia = -1.0")).unwrap_err();
+        assert_eq!(e.line, Some(3));
+        let e = parse(&PID.replace("period = 0.006", "period = 6.0")).unwrap_err();
+        assert_eq!(e.line, Some(8));
+        assert!(e.message.contains("seconds"));
+    }
+
+    #[test]
+    fn missing_gain_is_named() {
+        let e = parse(&PID.replace("ki = 0.005\n", "")).unwrap_err();
+        assert!(e.message.contains("ki is required"), "{}", e.message);
+    }
+}

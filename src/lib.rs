@@ -1,0 +1,13 @@
+//! fracaxis: fractional-order (PII^½DD^½, PI^λD^μ) and PID position control of a servo axis over
+//! CANopen, with the tools of Bruzzone, Baggetta & Fanghella (Appl. Sci. 2021) to choose and trust
+//! the gains.
+//!
+//! Layers, from pure to I/O: [`control`] (the mathematics), [`plant`], [`trajectory`],
+//! [`metrics`], [`sim`] (offline closed loop), [`config`] (the TOML schema).
+#![deny(missing_docs)]
+
+pub mod config;
+pub mod control;
+pub mod metrics;
+pub mod plant;
+pub mod trajectory;
