@@ -10,4 +10,6 @@ pub mod config;
 pub mod control;
 pub mod metrics;
 pub mod plant;
+pub mod plot;
 pub mod trajectory;
+pub mod units;
