@@ -1,0 +1,59 @@
+//! `fracaxis`: the command line. Each subcommand lives in a file of its own; this file only parses
+//! the arguments, dispatches, and turns errors into a message on stderr and a non-zero exit code.
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+mod bode;
+mod output;
+mod sim;
+mod stability;
+mod tune;
+
+/// Fractional-order position control of a servo axis over CANopen.
+///
+/// fracaxis closes the position loop of a CiA 402 servo drive from a Linux PC with one of three
+/// control laws — PID, Podlubny's PI^λD^μ, or the PII^½DD^½ of Bruzzone, Baggetta & Fanghella
+/// (Appl. Sci. 2021) — and gives you the paper's tools to choose and trust the gains first.
+///
+/// A typical session: derive fractional gains from a PID you trust (`tune`), check the loop
+/// (`bode`, `stability`), predict a move (`sim`), then run the daemon on the axis (`run`).
+/// The paper's three controllers are ready in config/: pid.toml, piidd-h.toml, piidd-l.toml.
+#[derive(Parser, Debug)]
+#[command(name = "fracaxis", version, about, long_about, after_help = EXAMPLES)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+const EXAMPLES: &str = "Examples:
+  fracaxis tune --kp 0.25 --ki 0.005 --kd 0.035 --rho 4          # Table 1, criterion C_H
+  fracaxis sim --config config/pid.toml --config config/piidd-h.toml --out target/sim
+  fracaxis bode --config config/piidd-h.toml --json
+  fracaxis stability --config config/piidd-l.toml";
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    Sim(sim::Args),
+    Tune(tune::Args),
+    Bode(bode::Args),
+    Stability(stability::Args),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Sim(a) => sim::run(a),
+        Command::Tune(a) => tune::run(a),
+        Command::Bode(a) => bode::run(a),
+        Command::Stability(a) => stability::run(a),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("fracaxis: error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}

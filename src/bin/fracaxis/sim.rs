@@ -1,0 +1,117 @@
+//! `fracaxis sim`: the discrete-time simulation of a move (the paper's DTS, Table 2, Fig. 10).
+
+use std::path::PathBuf;
+
+use fracaxis::plot::{Figure, Panel, Series};
+use fracaxis::sim::{simulate, SimSpec};
+
+use crate::output::{ensure_dir, gains_json, gains_line, load_all, name_of, write_csv, CliResult};
+
+/// Simulate the `[trajectory]` move in discrete time and print the paper's Table 2 figures.
+///
+/// At each period k the law sees the error e_k = θ_ref(k·Ts) − θ(k·Ts) and its torque M_k is held
+/// over the next period on the exact model J θ'' + B θ' = M of `[plant]`, for `[sim].horizon`
+/// seconds. Figures: e_max = max|e_k| (rad), e_mean = mean|e_k| (rad), M_max = max|M_k| (N·m),
+/// E_c = Σ M_k² Ts (N²·m²·s). Give several --config files to compare controllers in one figure.
+#[derive(clap::Args, Debug)]
+#[command(after_help = "Example (the paper's Table 2, DTS rows, and Fig. 10):\n  fracaxis sim --config config/pid.toml --config config/piidd-h.toml --config config/piidd-l.toml --out target/sim")]
+pub struct Args {
+    /// Configuration file; repeat to compare controllers.
+    #[arg(long = "config", value_name = "FILE", required = true)]
+    configs: Vec<PathBuf>,
+    /// Model the drive as the daemon drives it: `[drive].torque_apply` timing and the quantisation
+    /// of position (counts) and torque (per mille of rated torque). Without it, the paper's ideal DTS.
+    #[arg(long)]
+    as_driven: bool,
+    /// Print JSON: one object for one config, {"runs":[…]} for several.
+    #[arg(long)]
+    json: bool,
+    /// Write a CSV trace per config and `sim.svg` (θ, e, M) into DIR.
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+}
+
+pub fn run(a: Args) -> CliResult {
+    let configs = load_all(&a.configs)?;
+    let mut runs = Vec::new();
+    for c in &configs {
+        let spec = if a.as_driven { SimSpec::as_driven(c)? } else { SimSpec::ideal(c)? };
+        let run = simulate(&spec, a.out.is_some()).map_err(|e| format!("{}: {e}", c.path.display()))?;
+        runs.push((c, run));
+    }
+
+    if let Some(dir) = &a.out {
+        ensure_dir(dir)?;
+        for (c, run) in &runs {
+            let path = dir.join(format!("{}.csv", name_of(c)));
+            write_csv(
+                &path,
+                &["t_s", "theta_ref_rad", "theta_rad", "error_rad", "torque_nm"],
+                run.trace.iter().map(|s| vec![s.t, s.theta_ref, s.theta, s.error, s.torque]),
+            )?;
+        }
+        let series = |f: fn(&fracaxis::sim::Sample) -> f64| -> Vec<Series> {
+            runs.iter()
+                .enumerate()
+                .map(|(i, (c, run))| Series {
+                    label: name_of(c),
+                    points: run.trace.iter().map(|s| (s.t, f(s))).collect(),
+                    color: i,
+                    dashed: false,
+                })
+                .collect()
+        };
+        let mut theta = series(|s| s.theta);
+        if let Some((_, first)) = runs.first() {
+            theta.push(Series {
+                label: "set-point".into(),
+                points: first.trace.iter().map(|s| (s.t, s.theta_ref)).collect(),
+                color: 3,
+                dashed: true,
+            });
+        }
+        let fig = Figure {
+            title: "Trapezoidal move, discrete-time simulation".into(),
+            x_label: "t (s)".into(),
+            log_x: false,
+            panels: vec![
+                Panel { y_label: "θ (rad)".into(), series: theta },
+                Panel { y_label: "e (rad)".into(), series: series(|s| s.error) },
+                Panel { y_label: "M (N·m)".into(), series: series(|s| s.torque) },
+            ],
+        };
+        fig.write_svg(&dir.join("sim.svg"))?;
+    }
+
+    if a.json {
+        let objs: Vec<serde_json::Value> = runs
+            .iter()
+            .map(|(c, run)| {
+                let m = run.metrics;
+                serde_json::json!({
+                    "config": c.path.display().to_string(),
+                    "e_max": m.e_max, "e_mean": m.e_mean, "m_max": m.m_max, "e_c": m.e_c,
+                    "gains": gains_json(&c.controller.gains),
+                })
+            })
+            .collect();
+        if objs.len() == 1 {
+            println!("{}", objs[0]);
+        } else {
+            println!("{}", serde_json::json!({ "runs": objs }));
+        }
+    } else {
+        println!("{:<16} {:>10} {:>10} {:>10} {:>12}", "controller", "e_max rad", "e_mean rad", "M_max N·m", "E_c N²m²s");
+        for (c, run) in &runs {
+            let m = run.metrics;
+            println!("{:<16} {:>10.4} {:>10.4} {:>10.4} {:>12.5}", name_of(c), m.e_max, m.e_mean, m.m_max, m.e_c);
+        }
+        for (c, _) in &runs {
+            println!("  {}: {}", name_of(c), gains_line(&c.controller.gains));
+        }
+        if let Some(dir) = &a.out {
+            println!("wrote {}/sim.svg and one CSV per controller", dir.display());
+        }
+    }
+    Ok(())
+}
