@@ -4,7 +4,18 @@
 //! Pure computation. Nothing here does I/O, reads a clock or logs; a law allocates only when it is
 //! built, never in its step, so the real-time loop can call it.
 
+pub mod freq;
 pub mod gains;
-
-pub use gains::{Criterion, Gains, PiLambdaDMuGains, PidGains, PiiddGains, TuneSpec};
+pub mod gl;
+pub mod law;
+pub mod stability;
 pub mod tuning;
+
+pub use freq::{
+    closed_loop, controller_response, log_space, loop_figures, open_loop, plant_response,
+    FreqError, LoopFigures,
+};
+pub use gains::{Criterion, Gains, PiLambdaDMuGains, PidGains, PiiddGains, TuneSpec};
+pub use gl::{gl_weights, Differintegrator, GlError};
+pub use law::{Law, LawError};
+pub use stability::{matignon, Region, Root, StabilityError, StabilityReport};

@@ -1,0 +1,241 @@
+//! Grünwald–Letnikov differintegration with a fixed memory: the weights of eq. (5) and a
+//! differintegrator that keeps the last `memory` samples in a ring buffer.
+//!
+//! `D^α x(kT_s) ≈ T_s^{−α} Σ_{j<memory} w_j x_{k−j}` with `w_0 = 1`, `w_j = (1 − (α+1)/j) w_{j−1}`;
+//! samples before the first one are 0. α > 0 differentiates, α < 0 integrates.
+//!
+//! The history is a *doubled* ring buffer: every sample is written at slot `i` and `i + memory`,
+//! so the last `memory` samples are always one contiguous slice, and the weights are stored
+//! reversed (and pre-multiplied by `T_s^{−α}`) to match it. A step is therefore two stores and one
+//! linear dot product with independent accumulators that the compiler vectorises; it never
+//! allocates and never branches on how much history there is. Everything that allocates happens
+//! in [`Differintegrator::new`].
+
+use thiserror::Error;
+
+/// Largest memory a [`Differintegrator`] accepts, taps.
+pub const MAX_MEMORY: usize = 1 << 16;
+
+/// Why a differintegrator cannot be built.
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum GlError {
+    /// `memory` outside `1 ..= MAX_MEMORY`.
+    #[error("memory must be 1 … {MAX_MEMORY} taps, got {0}")]
+    Memory(usize),
+    /// The order is not finite.
+    #[error("the order α must be finite, got {0}")]
+    Order(f64),
+    /// The sampling period is not positive and finite.
+    #[error("the sampling period must be positive and finite, got {0} s")]
+    Period(f64),
+    /// Weights can only be exchanged between operators of equal memory and period.
+    #[error("differintegrators differ in memory or period")]
+    Mismatch,
+}
+
+/// The first `n` Grünwald–Letnikov weights of order `alpha`, eq. (5):
+/// `w_0 = 1`, `w_j = (1 − (α+1)/j)·w_{j−1}`, i.e. `w_j = (−1)^j·C(α, j)`.
+pub fn gl_weights(alpha: f64, n: usize) -> Vec<f64> {
+    let mut w = Vec::with_capacity(n);
+    let mut prev = 1.0;
+    for j in 0..n {
+        if j > 0 {
+            prev *= 1.0 - (alpha + 1.0) / j as f64;
+        }
+        w.push(prev);
+    }
+    w
+}
+
+/// A fixed-memory Grünwald–Letnikov operator `D^α` sampled every `period` seconds.
+///
+/// Clone allocates (it copies the buffers); nothing else after [`Differintegrator::new`] does.
+#[derive(Debug, Clone)]
+pub struct Differintegrator {
+    alpha: f64,
+    period: f64,
+    memory: usize,
+    /// `T_s^{−α}·w_{memory−1−i}`: reversed, scaled weights.
+    rev: Box<[f64]>,
+    /// `2·memory` samples; the window `buf[pos+1 .. pos+1+memory]` is the history oldest → newest
+    /// after a sample has been written at `pos`.
+    buf: Box<[f64]>,
+    /// The ring slot the next sample goes to.
+    pos: usize,
+}
+
+/// `Σ a_i b_i` over equal-length slices, with eight independent accumulators so the loop
+/// vectorises (floating-point addition is not associative, so a single accumulator would not).
+#[inline]
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut acc = [0.0f64; 8];
+    let ca = a.chunks_exact(8);
+    let cb = b.chunks_exact(8);
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for l in 0..8 {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    let mut tail = 0.0;
+    for (x, y) in ra.iter().zip(rb) {
+        tail += x * y;
+    }
+    ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7])) + tail
+}
+
+impl Differintegrator {
+    /// `D^alpha` with `memory` taps (1 ..= [`MAX_MEMORY`]) at sampling period `period` seconds,
+    /// with an all-zero history.
+    pub fn new(alpha: f64, period: f64, memory: usize) -> Result<Self, GlError> {
+        if memory == 0 || memory > MAX_MEMORY {
+            return Err(GlError::Memory(memory));
+        }
+        if !alpha.is_finite() {
+            return Err(GlError::Order(alpha));
+        }
+        if !(period.is_finite() && period > 0.0) {
+            return Err(GlError::Period(period));
+        }
+        Ok(Self {
+            alpha,
+            period,
+            memory,
+            rev: Self::reversed_weights(alpha, period, memory),
+            buf: vec![0.0; 2 * memory].into_boxed_slice(),
+            pos: 0,
+        })
+    }
+
+    fn reversed_weights(alpha: f64, period: f64, memory: usize) -> Box<[f64]> {
+        let scale = period.powf(-alpha);
+        let mut w = gl_weights(alpha, memory);
+        w.reverse();
+        for v in &mut w {
+            *v *= scale;
+        }
+        w.into_boxed_slice()
+    }
+
+    /// Exchange weights (and hence orders) with `other`, keeping each one's history, so a change
+    /// of order applies the new weights to the same past samples. Never allocates; both must
+    /// have the same memory and period.
+    pub fn exchange_weights(&mut self, other: &mut Self) -> Result<(), GlError> {
+        if self.memory != other.memory || self.period != other.period {
+            return Err(GlError::Mismatch);
+        }
+        std::mem::swap(&mut self.rev, &mut other.rev);
+        std::mem::swap(&mut self.alpha, &mut other.alpha);
+        Ok(())
+    }
+
+    /// The order α.
+    pub fn alpha(&self) -> f64 {
+        self.alpha
+    }
+
+    /// The sampling period, s.
+    pub fn period(&self) -> f64 {
+        self.period
+    }
+
+    /// The number of taps.
+    pub fn memory(&self) -> usize {
+        self.memory
+    }
+
+    /// Take sample `x` and return `T_s^{−α} Σ_{j<memory} w_j x_{k−j}`.
+    #[inline]
+    pub fn step(&mut self, x: f64) -> f64 {
+        self.push(x);
+        self.output()
+    }
+
+    /// The value [`step`](Self::step)`(x)` would return, without taking the sample.
+    #[inline]
+    pub fn output_with(&self, x: f64) -> f64 {
+        let m = self.memory;
+        // After the push the window is buf[pos+1 ..= pos+m] with x last; the first m−1 samples of
+        // it are already in place.
+        let older = dot(&self.rev[..m - 1], &self.buf[self.pos + 1..self.pos + m]);
+        older + self.rev[m - 1] * x
+    }
+
+    /// Take sample `x` without computing the output.
+    #[inline]
+    pub fn push(&mut self, x: f64) {
+        let m = self.memory;
+        self.buf[self.pos] = x;
+        self.buf[self.pos + m] = x;
+        self.pos = if self.pos + 1 == m { 0 } else { self.pos + 1 };
+    }
+
+    /// The output for the samples taken so far (what the last [`step`](Self::step) returned; 0
+    /// before any).
+    #[inline]
+    pub fn output(&self) -> f64 {
+        // The last sample went to slot pos−1, so the window is buf[pos .. pos+m].
+        dot(&self.rev, &self.buf[self.pos..self.pos + self.memory])
+    }
+
+    /// Forget the history (all past samples 0).
+    pub fn reset(&mut self) {
+        self.fill(0.0);
+    }
+
+    /// Make every remembered sample equal to `x`, as if `x` had been applied for `memory` steps.
+    pub fn fill(&mut self, x: f64) {
+        self.buf.iter_mut().for_each(|v| *v = x);
+        self.pos = 0;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn weights_of_integer_orders() {
+        assert_eq!(gl_weights(1.0, 4), vec![1.0, -1.0, 0.0, 0.0]);
+        assert_eq!(gl_weights(-1.0, 4), vec![1.0, 1.0, 1.0, 1.0]);
+        assert_eq!(gl_weights(2.0, 4), vec![1.0, -2.0, 1.0, 0.0]);
+        assert!(gl_weights(0.5, 0).is_empty());
+    }
+
+    #[test]
+    fn ring_buffer_matches_direct_sum_across_wraps() {
+        let (alpha, ts, m) = (0.5, 0.01, 7);
+        let w = gl_weights(alpha, m);
+        let mut d = Differintegrator::new(alpha, ts, m).unwrap();
+        let xs: Vec<f64> = (0..40).map(|k| ((k * 7919) % 13) as f64 - 6.0).collect();
+        for k in 0..xs.len() {
+            let peek = d.output_with(xs[k]);
+            let y = d.step(xs[k]);
+            let direct: f64 =
+                (0..m.min(k + 1)).map(|j| w[j] * xs[k - j]).sum::<f64>() * ts.powf(-alpha);
+            assert!((y - direct).abs() < 1e-12 * direct.abs().max(1.0), "k={k}");
+            assert_eq!(peek.to_bits(), y.to_bits());
+            assert_eq!(d.output().to_bits(), y.to_bits());
+        }
+    }
+
+    #[test]
+    fn one_tap_is_a_gain() {
+        let mut d = Differintegrator::new(-0.5, 0.04, 1).unwrap();
+        assert!((d.step(3.0) - 3.0 * 0.2).abs() < 1e-15);
+        assert!((d.step(-1.0) + 0.2).abs() < 1e-15);
+    }
+
+    #[test]
+    fn bad_arguments_are_refused() {
+        assert_eq!(
+            Differintegrator::new(0.5, 0.01, 0).unwrap_err(),
+            GlError::Memory(0)
+        );
+        assert!(Differintegrator::new(0.5, 0.01, MAX_MEMORY + 1).is_err());
+        assert!(Differintegrator::new(0.5, 0.0, 6).is_err());
+        assert!(Differintegrator::new(f64::NAN, 0.01, 6).is_err());
+    }
+}

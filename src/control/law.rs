@@ -1,0 +1,358 @@
+//! The three control laws as discrete-time steps: error (rad) in, torque (N·m) out, with a torque
+//! limit, anti-windup and bumpless gain changes.
+//!
+//! # Discretisation (DESIGN.md)
+//!
+//! At instant k the law has seen `e_0 … e_k` (with `e_{−1} = 0` and earlier samples 0):
+//! - integral `T_s·Σ_{j≤k} e_j` (full memory, a running sum);
+//! - derivative `(e_k − e_{k−1})/T_s`;
+//! - each fractional term `T_s^{−α}·Σ_{j<memory} w_j e_{k−j}` ([`Differintegrator`]); PI^λD^μ uses
+//!   it for both `D^{−λ}` and `D^{μ}`, PII^½DD^½ for `D^{−½}` and `D^{½}`.
+//!
+//! The integer integral is kept in torque units, `Q = Σ K_i T_s e_j` (integration after the gain),
+//! which is what makes gain changes bumpless (below).
+//!
+//! # Anti-windup: conditional integration
+//!
+//! The *integrating* terms are the running integral `Q` and the fractional integral (`D^{−½}` or
+//! `D^{−λ}`). Each step first computes the torque `u` with them updated by `e_k`; call `Δ` the
+//! change that update makes to the torque, `Δ = K_i T_s e_k + K_fi (y⁺ − y)` where `y` is the
+//! fractional integral's last committed output and `y⁺` its output with `e_k` taken. If a torque
+//! limit `L` is set, `|u| > L` and `Δ·u > 0` (integrating would push the torque further beyond
+//! the limit), the integrators **hold**: `Q` is not incremented, and the fractional integral does
+//! not take the sample at all — its history is frozen, so its output stays exactly `y`, and when
+//! it resumes the frozen history simply continues. The torque is then `u − Δ`, clipped to `±L`.
+//! Feeding the half-integral zeros instead would make it leak to 0 within `memory` steps, and
+//! feeding it the sample that keeps its output constant is an IIR recursion whose poles lie on or
+//! inside the unit circle (Eneström–Kakeya), so it can ring; freezing has neither problem.
+//! Derivative terms always advance.
+//!
+//! # Bumpless gain changes
+//!
+//! [`Law::set_gains`] takes effect at the next [`Law::step`]. That step's torque is computed with
+//! the old gains (it equals exactly what the old law would have given for that error, limit and
+//! anti-windup included); then the new gains are installed and `Q` is re-seeded so that the new
+//! law, applied to the same state, gives that same pre-limit torque:
+//! `Q_new = u_old − (new gains × the current non-integral and fractional terms)`. From the step
+//! after, the new law runs from that state, so the torque moves on continuously. A changed λ or μ
+//! swaps in weights computed by `set_gains`; the error history is kept. For PI^λD^μ, which has
+//! no integer integrator, `Q` is a constant transfer offset (0 until the first gain change); a
+//! law whose new `K_i` is 0 keeps the re-seeded `Q` likewise. [`Law::reset`] clears it.
+//! Changing the kind of law (say PID → PII^½DD^½) is refused with [`LawError::KindChange`]:
+//! the fractional histories a new kind would need do not exist; build a new [`Law`] instead.
+//!
+//! # What a step must never do
+//!
+//! Allocate, lock, log, block or panic. [`Law::new`] and [`Law::set_gains`] allocate; `step` only
+//! reads and writes buffers made by them (`tests/alloc_free.rs` counts allocations).
+
+use thiserror::Error;
+
+use super::gains::Gains;
+use super::gl::{Differintegrator, GlError};
+
+/// Why a law cannot be built or its gains changed.
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum LawError {
+    /// The period, memory or an order was refused by the differintegrator.
+    #[error(transparent)]
+    Gl(#[from] GlError),
+    /// The sampling period is not positive and finite.
+    #[error("the sampling period must be positive and finite, got {0} s")]
+    Period(f64),
+    /// A gain or order is not finite, or an order is not positive.
+    #[error("gain {name} = {value} is not allowed: {why}")]
+    Gain {
+        /// kp, ki, …, lambda, mu
+        name: &'static str,
+        /// the value given
+        value: f64,
+        /// what it must be
+        why: &'static str,
+    },
+    /// The torque limit is not positive and finite.
+    #[error("the torque limit must be positive and finite, got {0} N·m")]
+    TorqueLimit(f64),
+    /// `set_gains` was asked to change the kind of law.
+    #[error("cannot change the law from {from} to {to} while running: build a new law instead")]
+    KindChange {
+        /// the running law
+        from: &'static str,
+        /// the law asked for
+        to: &'static str,
+    },
+}
+
+/// The gains of any law in one shape: `M = kp e + ki I + kd D¹e + kfi D^{−a}e + kfd D^{b}e`.
+#[derive(Debug, Clone, Copy)]
+struct Coefs {
+    kp: f64,
+    ki: f64,
+    kd: f64,
+    kfi: f64,
+    kfd: f64,
+}
+
+impl Coefs {
+    fn of(g: &Gains) -> Self {
+        match *g {
+            Gains::Pid(g) => Self {
+                kp: g.kp,
+                ki: g.ki,
+                kd: g.kd,
+                kfi: 0.0,
+                kfd: 0.0,
+            },
+            Gains::PiLambdaDMu(g) => Self {
+                kp: g.kp,
+                ki: 0.0,
+                kd: 0.0,
+                kfi: g.kfi,
+                kfd: g.kfd,
+            },
+            Gains::Piidd(g) => Self {
+                kp: g.kp,
+                ki: g.ki,
+                kd: g.kd,
+                kfi: g.khi,
+                kfd: g.khd,
+            },
+        }
+    }
+}
+
+/// The orders (integral, derivative) of the fractional terms, if the law has them.
+fn orders(g: &Gains) -> Option<(f64, f64)> {
+    match *g {
+        Gains::Pid(_) => None,
+        Gains::PiLambdaDMu(g) => Some((g.lambda, g.mu)),
+        Gains::Piidd(_) => Some((0.5, 0.5)),
+    }
+}
+
+fn validate(g: &Gains) -> Result<(), LawError> {
+    for (name, value) in g.named() {
+        if !value.is_finite() {
+            return Err(LawError::Gain {
+                name,
+                value,
+                why: "it must be finite",
+            });
+        }
+    }
+    if let Gains::PiLambdaDMu(p) = g {
+        for (name, value) in [("lambda", p.lambda), ("mu", p.mu)] {
+            if value <= 0.0 {
+                return Err(LawError::Gain {
+                    name,
+                    value,
+                    why: "a fractional order must be positive",
+                });
+            }
+        }
+    }
+    Ok(())
+}
+
+/// A running control law. See the module documentation for the exact rules.
+#[derive(Debug, Clone)]
+pub struct Law {
+    gains: Gains,
+    period: f64,
+    memory: usize,
+    limit: Option<f64>,
+    e_prev: f64,
+    /// Q, the integer integral in torque units, N·m.
+    integral: f64,
+    /// D^{−½} or D^{−λ}.
+    frac_int: Option<Differintegrator>,
+    /// Its output at the last step it took a sample.
+    frac_int_out: f64,
+    /// D^{½} or D^{μ}.
+    frac_der: Option<Differintegrator>,
+    saturated: bool,
+    /// Gains to install at the next step.
+    pending: Option<Gains>,
+    /// New weights for the fractional terms when a change alters their orders (swapped in at the
+    /// switch; they then hold the old weights until the next `set_gains`).
+    spare_int: Option<Differintegrator>,
+    spare_der: Option<Differintegrator>,
+}
+
+impl Law {
+    /// A law with `gains`, sampling period `period` (s), `memory` taps per fractional term
+    /// (1 ..= 65536, checked for every law) and an optional symmetric torque limit (N·m).
+    pub fn new(
+        gains: Gains,
+        period: f64,
+        memory: usize,
+        torque_limit: Option<f64>,
+    ) -> Result<Law, LawError> {
+        if !(period.is_finite() && period > 0.0) {
+            return Err(LawError::Period(period));
+        }
+        if let Some(l) = torque_limit {
+            if !(l.is_finite() && l > 0.0) {
+                return Err(LawError::TorqueLimit(l));
+            }
+        }
+        validate(&gains)?;
+        // Checks memory for every law, PID included, so a configuration error shows either way.
+        Differintegrator::new(0.0, period, memory)?;
+        let (frac_int, frac_der) = match orders(&gains) {
+            None => (None, None),
+            Some((a, b)) => (
+                Some(Differintegrator::new(-a, period, memory)?),
+                Some(Differintegrator::new(b, period, memory)?),
+            ),
+        };
+        Ok(Law {
+            gains,
+            period,
+            memory,
+            limit: torque_limit,
+            e_prev: 0.0,
+            integral: 0.0,
+            frac_int,
+            frac_int_out: 0.0,
+            frac_der,
+            saturated: false,
+            pending: None,
+            spare_int: None,
+            spare_der: None,
+        })
+    }
+
+    /// Take the error `e_k` (rad) and return the torque `M_k` (N·m), after the limit.
+    #[inline]
+    pub fn step(&mut self, error: f64) -> f64 {
+        let e = error;
+        let ts = self.period;
+        let d1 = (e - self.e_prev) / ts;
+        let fd = match &mut self.frac_der {
+            Some(d) => d.step(e),
+            None => 0.0,
+        };
+        let fi_next = match &self.frac_int {
+            Some(d) => d.output_with(e),
+            None => 0.0,
+        };
+        let c = Coefs::of(&self.gains);
+        let held = c.kp * e + c.kd * d1 + c.kfd * fd + self.integral + c.kfi * self.frac_int_out;
+        let delta = c.ki * ts * e + c.kfi * (fi_next - self.frac_int_out);
+        let tentative = held + delta;
+        let hold = match self.limit {
+            Some(l) => tentative.abs() > l && delta * tentative > 0.0,
+            None => false,
+        };
+        let u = if hold { held } else { tentative };
+        if !hold {
+            self.integral += c.ki * ts * e;
+            if let Some(d) = &mut self.frac_int {
+                d.push(e);
+            }
+            self.frac_int_out = fi_next;
+        }
+        if let Some(new) = self.pending.take() {
+            self.install(new);
+            let fd_new = match (&self.frac_der, &self.spare_der) {
+                (Some(d), Some(_)) => d.output(),
+                _ => fd,
+            };
+            let c = Coefs::of(&self.gains);
+            self.integral = u - (c.kp * e + c.kd * d1 + c.kfd * fd_new + c.kfi * self.frac_int_out);
+        }
+        self.e_prev = e;
+        let m = match self.limit {
+            Some(l) => u.clamp(-l, l),
+            None => u,
+        };
+        self.saturated = m != u;
+        m
+    }
+
+    /// Make `new` the running gains, swapping in prepared weights; refreshes the fractional
+    /// integral's committed output under them. Never allocates.
+    fn install(&mut self, new: Gains) {
+        self.gains = new;
+        if let (Some(d), Some(s)) = (&mut self.frac_int, &mut self.spare_int) {
+            // Same memory and period by construction; nothing to do if that ever failed.
+            if d.exchange_weights(s).is_ok() {
+                self.frac_int_out = d.output();
+            }
+        }
+        if let (Some(d), Some(s)) = (&mut self.frac_der, &mut self.spare_der) {
+            let _ = d.exchange_weights(s);
+        }
+    }
+
+    /// Change the gains bumplessly (module documentation): the change takes effect at the next
+    /// step, whose torque is what the old gains give. The kind of law cannot change.
+    pub fn set_gains(&mut self, gains: Gains) -> Result<(), LawError> {
+        if std::mem::discriminant(&gains) != std::mem::discriminant(&self.gains) {
+            return Err(LawError::KindChange {
+                from: self.gains.law_name(),
+                to: gains.law_name(),
+            });
+        }
+        validate(&gains)?;
+        self.spare_int = None;
+        self.spare_der = None;
+        if let (Some((a0, b0)), Some((a1, b1))) = (orders(&self.gains), orders(&gains)) {
+            if a0 != a1 {
+                self.spare_int = Some(Differintegrator::new(-a1, self.period, self.memory)?);
+            }
+            if b0 != b1 {
+                self.spare_der = Some(Differintegrator::new(b1, self.period, self.memory)?);
+            }
+        }
+        self.pending = Some(gains);
+        Ok(())
+    }
+
+    /// Forget all history (errors, integrals, transfer offset) as if newly built with the latest
+    /// gains given.
+    pub fn reset(&mut self) {
+        if let Some(new) = self.pending.take() {
+            self.install(new);
+        }
+        self.spare_int = None;
+        self.spare_der = None;
+        self.e_prev = 0.0;
+        self.integral = 0.0;
+        self.frac_int_out = 0.0;
+        self.saturated = false;
+        for d in [&mut self.frac_int, &mut self.frac_der]
+            .into_iter()
+            .flatten()
+        {
+            d.reset();
+        }
+    }
+
+    /// The latest gains given (a change made by `set_gains` shows here at once, although it takes
+    /// effect at the next step).
+    pub fn gains(&self) -> Gains {
+        self.pending.unwrap_or(self.gains)
+    }
+
+    /// Whether the last step's torque was clipped by the limit.
+    pub fn saturated(&self) -> bool {
+        self.saturated
+    }
+
+    /// The sampling period, s.
+    pub fn period(&self) -> f64 {
+        self.period
+    }
+
+    /// Taps per fractional term.
+    pub fn memory(&self) -> usize {
+        self.memory
+    }
+
+    /// The torque limit, N·m, if any.
+    pub fn torque_limit(&self) -> Option<f64> {
+        self.limit
+    }
+}
