@@ -48,7 +48,9 @@ fn weights_are_signed_binomials() {
     for alpha in [0.5, -0.5] {
         let w = gl_weights(alpha, 6);
         for (j, wj) in w.iter().enumerate() {
-            let c: f64 = (0..j).map(|i| (alpha - i as f64) / (i as f64 + 1.0)).product();
+            let c: f64 = (0..j)
+                .map(|i| (alpha - i as f64) / (i as f64 + 1.0))
+                .product();
             let sign = if j % 2 == 0 { 1.0 } else { -1.0 };
             assert!((wj - sign * c).abs() < 1e-15);
         }
@@ -118,7 +120,10 @@ fn two_half_derivatives_make_the_first_derivative() {
         let y = d2.step(d1.step(x));
         let backward = (x - prev) / ts;
         prev = x;
-        assert!((y - backward).abs() < 1e-9 * backward.abs().max(1.0), "k={k}");
+        assert!(
+            (y - backward).abs() < 1e-9 * backward.abs().max(1.0),
+            "k={k}"
+        );
         // and the backward difference of t² is 2t − Ts.
         assert!((y - 2.0 * t).abs() <= 1.0001 * ts + 1e-9, "k={k}");
     }

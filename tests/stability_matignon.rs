@@ -19,7 +19,9 @@ fn sigma_poly(g: &PiiddGains) -> Vec<f64> {
 }
 
 fn eval(c: &[f64], z: Complex64) -> Complex64 {
-    c.iter().rev().fold(Complex64::new(0.0, 0.0), |acc, &a| acc * z + a)
+    c.iter()
+        .rev()
+        .fold(Complex64::new(0.0, 0.0), |acc, &a| acc * z + a)
 }
 
 /// Number of zeros of the polynomial in `{0 < |σ| < R, a < arg σ < b}` by the argument principle.
@@ -29,13 +31,22 @@ fn zeros_in_sector(c: &[f64], a: f64, b: f64) -> i64 {
     let steps = 40_000;
     let mut path = Vec::with_capacity(3 * steps + 3);
     for k in 0..=steps {
-        path.push(Complex64::from_polar(r * (k as f64 / steps as f64).powi(3), a));
+        path.push(Complex64::from_polar(
+            r * (k as f64 / steps as f64).powi(3),
+            a,
+        ));
     }
     for k in 0..=steps {
-        path.push(Complex64::from_polar(r, a + (b - a) * k as f64 / steps as f64));
+        path.push(Complex64::from_polar(
+            r,
+            a + (b - a) * k as f64 / steps as f64,
+        ));
     }
     for k in (0..=steps).rev() {
-        path.push(Complex64::from_polar(r * (k as f64 / steps as f64).powi(3), b));
+        path.push(Complex64::from_polar(
+            r * (k as f64 / steps as f64).powi(3),
+            b,
+        ));
     }
     let mut total = 0.0;
     let mut prev = eval(c, path[0]);
@@ -141,7 +152,12 @@ fn piidd_verdicts_agree_with_the_argument_principle() {
     for &khd in &[-0.5, -0.2, 0.0, 0.25, 1.0] {
         for &khi in &[-0.5, 0.093, 2.0, 20.0] {
             for &ki in &[0.005, 1.0, 20.0] {
-                let g = PiiddGains { khd, khi, ki, ..base };
+                let g = PiiddGains {
+                    khd,
+                    khi,
+                    ki,
+                    ..base
+                };
                 let rep = matignon(&Gains::Piidd(g), &PLANT).unwrap();
                 let count = unstable_count(&sigma_poly(&g));
                 let reported = rep
@@ -169,7 +185,11 @@ fn zero_integral_gain_is_marginal() {
     };
     let rep = matignon(&Gains::Piidd(g), &PLANT).unwrap();
     assert!(!rep.stable && rep.marginal, "{rep:?}");
-    let zero: Vec<_> = rep.roots.iter().filter(|r| r.re == 0.0 && r.im == 0.0).collect();
+    let zero: Vec<_> = rep
+        .roots
+        .iter()
+        .filter(|r| r.re == 0.0 && r.im == 0.0)
+        .collect();
     assert_eq!(zero.len(), 1);
     assert_eq!(zero[0].region, Region::Marginal);
     let pd = matignon(
@@ -242,6 +262,13 @@ fn region_names_serialise_as_the_contract_says() {
     .collect();
     assert_eq!(
         names,
-        ["unstable", "marginal", "under-damped", "over-damped", "hyper-damped", "ultra-damped"]
+        [
+            "unstable",
+            "marginal",
+            "under-damped",
+            "over-damped",
+            "hyper-damped",
+            "ultra-damped"
+        ]
     );
 }

@@ -311,13 +311,13 @@ impl Law {
     }
 
     /// Forget all history (errors, integrals, transfer offset) as if newly built with the latest
-    /// gains given.
+    /// gains given. Never allocates or frees.
     pub fn reset(&mut self) {
         if let Some(new) = self.pending.take() {
             self.install(new);
         }
-        self.spare_int = None;
-        self.spare_der = None;
+        // The spares (retired weights) are kept: dropping them here would free memory, and
+        // `reset` may be called from the real-time loop. The next `set_gains` replaces them.
         self.e_prev = 0.0;
         self.integral = 0.0;
         self.frac_int_out = 0.0;
