@@ -227,8 +227,8 @@ fn gain_change_is_bumpless_and_then_runs_the_new_law() {
     let mut fresh = Law::new(new, ts, mem, None).unwrap();
     let f = drive(&mut fresh, &e[..=k_switch]);
     let offset = after - f[k_switch];
-    for k in k_switch + 1..e.len() {
-        let d = law.step(e[k]) - fresh.step(e[k]);
+    for (k, &x) in e.iter().enumerate().skip(k_switch + 1) {
+        let d = law.step(x) - fresh.step(x);
         assert!((d - offset).abs() < 1e-12, "k={k}: {d} vs {offset}");
     }
 }
