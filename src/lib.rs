@@ -11,5 +11,7 @@ pub mod control;
 pub mod metrics;
 pub mod plant;
 pub mod plot;
+pub mod servo;
+pub mod sim;
 pub mod trajectory;
 pub mod units;

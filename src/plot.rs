@@ -68,24 +68,40 @@ pub struct Figure {
 fn bounds(values: impl Iterator<Item = f64>) -> Option<(f64, f64)> {
     let (lo, hi) = values
         .filter(|v| v.is_finite())
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)));
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+            (lo.min(v), hi.max(v))
+        });
     if lo > hi {
         return None;
     }
-    let pad = if hi > lo { 0.05 * (hi - lo) } else { lo.abs().max(1.0) * 0.05 };
+    let pad = if hi > lo {
+        0.05 * (hi - lo)
+    } else {
+        lo.abs().max(1.0) * 0.05
+    };
     Some((lo - pad, hi + pad))
 }
 
 impl Figure {
     /// Write the figure as an SVG file.
     pub fn write_svg(&self, path: &Path) -> Result<(), PlotError> {
-        let fail = |m: String| PlotError { path: path.display().to_string(), message: m };
-        let points = || self.panels.iter().flat_map(|p| p.series.iter()).flat_map(|s| s.points.iter());
+        let fail = |m: String| PlotError {
+            path: path.display().to_string(),
+            message: m,
+        };
+        let points = || {
+            self.panels
+                .iter()
+                .flat_map(|p| p.series.iter())
+                .flat_map(|s| s.points.iter())
+        };
         let (xlo, xhi) = if self.log_x {
             let (lo, hi) = points()
                 .map(|p| p.0)
                 .filter(|x| *x > 0.0)
-                .fold((f64::INFINITY, 0.0f64), |(lo, hi), x| (lo.min(x), hi.max(x)));
+                .fold((f64::INFINITY, 0.0f64), |(lo, hi), x| {
+                    (lo.min(x), hi.max(x))
+                });
             if lo >= hi {
                 return Err(fail("a log axis needs positive x values".into()));
             }
@@ -93,7 +109,9 @@ impl Figure {
         } else {
             let (lo, hi) = points()
                 .map(|p| p.0)
-                .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), x| (lo.min(x), hi.max(x)));
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), x| {
+                    (lo.min(x), hi.max(x))
+                });
             if lo.partial_cmp(&hi) != Some(std::cmp::Ordering::Less) {
                 return Err(fail("nothing to plot".into()));
             }
@@ -102,12 +120,23 @@ impl Figure {
         let height = 60 + 300 * self.panels.len() as u32;
         let root = SVGBackend::new(path, (1000, height)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| fail(e.to_string()))?;
-        let root = root.titled(&self.title, ("sans-serif", 22)).map_err(|e| fail(e.to_string()))?;
+        let root = root
+            .titled(&self.title, ("sans-serif", 22))
+            .map_err(|e| fail(e.to_string()))?;
         let areas = root.split_evenly((self.panels.len(), 1));
         for (panel, area) in self.panels.iter().zip(areas.iter()) {
-            let (ylo, yhi) = bounds(panel.series.iter().flat_map(|s| s.points.iter().map(|p| p.1))).unwrap_or((-1.0, 1.0));
+            let (ylo, yhi) = bounds(
+                panel
+                    .series
+                    .iter()
+                    .flat_map(|s| s.points.iter().map(|p| p.1)),
+            )
+            .unwrap_or((-1.0, 1.0));
             let mut builder = ChartBuilder::on(area);
-            builder.margin(12).x_label_area_size(40).y_label_area_size(70);
+            builder
+                .margin(12)
+                .x_label_area_size(40)
+                .y_label_area_size(70);
             macro_rules! draw {
                 ($chart:expr) => {{
                     let mut chart = $chart;
@@ -120,14 +149,22 @@ impl Figure {
                         .map_err(|e| fail(e.to_string()))?;
                     for s in &panel.series {
                         let color = PALETTE[s.color % PALETTE.len()];
-                        let pts = s.points.iter().copied().filter(|p| p.0.is_finite() && p.1.is_finite() && (!self.log_x || p.0 > 0.0));
+                        let pts = s.points.iter().copied().filter(|p| {
+                            p.0.is_finite() && p.1.is_finite() && (!self.log_x || p.0 > 0.0)
+                        });
                         let style = color.stroke_width(2);
                         let anno = if s.dashed {
-                            chart.draw_series(DashedLineSeries::new(pts, 8, 5, style)).map_err(|e| fail(e.to_string()))?
+                            chart
+                                .draw_series(DashedLineSeries::new(pts, 8, 5, style))
+                                .map_err(|e| fail(e.to_string()))?
                         } else {
-                            chart.draw_series(LineSeries::new(pts, style)).map_err(|e| fail(e.to_string()))?
+                            chart
+                                .draw_series(LineSeries::new(pts, style))
+                                .map_err(|e| fail(e.to_string()))?
                         };
-                        anno.label(s.label.clone()).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+                        anno.label(s.label.clone()).legend(move |(x, y)| {
+                            PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+                        });
                     }
                     chart
                         .configure_series_labels()
@@ -139,9 +176,13 @@ impl Figure {
                 }};
             }
             if self.log_x {
-                draw!(builder.build_cartesian_2d((xlo..xhi).log_scale(), ylo..yhi).map_err(|e| fail(e.to_string()))?);
+                draw!(builder
+                    .build_cartesian_2d((xlo..xhi).log_scale(), ylo..yhi)
+                    .map_err(|e| fail(e.to_string()))?);
             } else {
-                draw!(builder.build_cartesian_2d(xlo..xhi, ylo..yhi).map_err(|e| fail(e.to_string()))?);
+                draw!(builder
+                    .build_cartesian_2d(xlo..xhi, ylo..yhi)
+                    .map_err(|e| fail(e.to_string()))?);
             }
         }
         root.present().map_err(|e| fail(e.to_string()))?;
@@ -169,8 +210,14 @@ mod tests {
             x_label: "ω (rad/s)".into(),
             log_x: true,
             panels: vec![
-                Panel { y_label: "a".into(), series: vec![line("one", 0, false), line("two", 1, true)] },
-                Panel { y_label: "b".into(), series: vec![line("three", 2, false)] },
+                Panel {
+                    y_label: "a".into(),
+                    series: vec![line("one", 0, false), line("two", 1, true)],
+                },
+                Panel {
+                    y_label: "b".into(),
+                    series: vec![line("three", 2, false)],
+                },
             ],
         };
         fig.write_svg(&path).unwrap();
@@ -190,9 +237,16 @@ mod tests {
             log_x: true,
             panels: vec![Panel {
                 y_label: "y".into(),
-                series: vec![Series { label: "s".into(), points: vec![(-1.0, 0.0), (0.0, 1.0)], color: 0, dashed: false }],
+                series: vec![Series {
+                    label: "s".into(),
+                    points: vec![(-1.0, 0.0), (0.0, 1.0)],
+                    color: 0,
+                    dashed: false,
+                }],
             }],
         };
-        assert!(fig.write_svg(&std::env::temp_dir().join("never.svg")).is_err());
+        assert!(fig
+            .write_svg(&std::env::temp_dir().join("never.svg"))
+            .is_err());
     }
 }

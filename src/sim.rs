@@ -15,7 +15,7 @@ use crate::config::{Config, ControllerConfig, TorqueApply, TrajectoryConfig};
 use crate::control::law::{Law, LawError};
 use crate::metrics::{Metrics, MetricsAccumulator};
 use crate::plant::{Plant, PlantState};
-use crate::trajectory::{Trapezoid, TrajectoryError};
+use crate::trajectory::{TrajectoryError, Trapezoid};
 use crate::units;
 
 /// Why a simulation cannot run.
@@ -119,7 +119,12 @@ pub fn simulate(spec: &SimSpec, record: bool) -> Result<SimRun, SimError> {
     let ts = spec.controller.period;
     let c = &spec.controller;
     let mut law = Law::new(c.gains, ts, c.memory, c.torque_limit)?;
-    let profile = Trapezoid::new(0.0, spec.trajectory.distance, spec.trajectory.accel, spec.trajectory.speed)?;
+    let profile = Trapezoid::new(
+        0.0,
+        spec.trajectory.distance,
+        spec.trajectory.accel,
+        spec.trajectory.speed,
+    )?;
     let zoh = spec.plant.zoh(ts);
     let n = spec.samples();
     let mut trace = Vec::with_capacity(if record { n } else { 0 });
@@ -131,8 +136,8 @@ pub fn simulate(spec: &SimSpec, record: bool) -> Result<SimRun, SimError> {
         let theta = match spec.quantisation {
             None => state.position,
             Some(q) => {
-                let counts = units::rad_to_wrapped_counts(state.position, q.counts_per_rev) as i64;
-                units::counts_to_rad(counts, q.counts_per_rev)
+                let counts = (state.position / units::rad_per_count(q.counts_per_rev)).round();
+                units::counts_to_rad(counts as i64, q.counts_per_rev)
             }
         };
         let theta_ref = profile.sample(t).position;
@@ -146,7 +151,13 @@ pub fn simulate(spec: &SimSpec, record: bool) -> Result<SimRun, SimError> {
         }
         acc.add(error, torque);
         if record {
-            trace.push(Sample { t, theta_ref, theta, error, torque });
+            trace.push(Sample {
+                t,
+                theta_ref,
+                theta,
+                error,
+                torque,
+            });
         }
         let applied = match spec.torque_apply {
             TorqueApply::OnReceipt => torque,
@@ -154,5 +165,8 @@ pub fn simulate(spec: &SimSpec, record: bool) -> Result<SimRun, SimError> {
         };
         state = zoh.apply(state, applied);
     }
-    Ok(SimRun { trace, metrics: acc.metrics() })
+    Ok(SimRun {
+        trace,
+        metrics: acc.metrics(),
+    })
 }

@@ -4,7 +4,9 @@
 use std::path::PathBuf;
 
 use fracaxis::config::Config;
-use fracaxis::control::freq::{closed_loop, controller_response, log_space, loop_figures, open_loop};
+use fracaxis::control::freq::{
+    closed_loop, controller_response, log_space, loop_figures, open_loop,
+};
 use fracaxis::plot::{Figure, Panel, Series};
 use num_complex::Complex64;
 
@@ -16,7 +18,9 @@ use crate::output::{ensure_dir, load_all, name_of, write_csv, CliResult};
 /// closed loop's −3 dB bandwidth (rad/s). The fractional terms are the exact s^±½ (the
 /// discretised filters of the real loop differ from them near the Nyquist frequency π/Ts).
 #[derive(clap::Args, Debug)]
-#[command(after_help = "Example (the paper's Figs. 5 and 6):\n  fracaxis bode --config config/pid.toml --config config/piidd-h.toml --config config/piidd-l.toml --out target/bode")]
+#[command(
+    after_help = "Example (the paper's Figs. 5 and 6):\n  fracaxis bode --config config/pid.toml --config config/piidd-h.toml --config config/piidd-l.toml --out target/bode"
+)]
 pub struct Args {
     /// Configuration file; repeat to compare controllers in one figure.
     #[arg(long = "config", value_name = "FILE", required = true)]
@@ -59,12 +63,17 @@ fn unwrapped_phase(values: &[Complex64]) -> Vec<f64> {
 
 pub fn run(a: Args) -> CliResult {
     if !(a.w_min > 0.0 && a.w_max > a.w_min) {
-        return Err(format!("need 0 < --w-min < --w-max, got {} and {}", a.w_min, a.w_max).into());
+        return Err(format!(
+            "need 0 < --w-min < --w-max, got {} and {}",
+            a.w_min, a.w_max
+        )
+        .into());
     }
     let configs: Vec<Config> = load_all(&a.configs)?;
     let mut figures = Vec::new();
     for c in &configs {
-        let f = loop_figures(&c.controller.gains, &c.plant).map_err(|e| format!("{}: {e}", c.path.display()))?;
+        let f = loop_figures(&c.controller.gains, &c.plant)
+            .map_err(|e| format!("{}: {e}", c.path.display()))?;
         figures.push(f);
     }
 
@@ -80,11 +89,33 @@ pub fn run(a: Args) -> CliResult {
             let ctrl: Vec<Complex64> = w.iter().map(|&w| controller_response(g, w)).collect();
             let ol: Vec<Complex64> = w.iter().map(|&w| open_loop(g, &c.plant, w)).collect();
             let cl: Vec<Complex64> = w.iter().map(|&w| closed_loop(g, &c.plant, w)).collect();
-            let (p_ctrl, p_ol, p_cl) = (unwrapped_phase(&ctrl), unwrapped_phase(&ol), unwrapped_phase(&cl));
+            let (p_ctrl, p_ol, p_cl) = (
+                unwrapped_phase(&ctrl),
+                unwrapped_phase(&ol),
+                unwrapped_phase(&cl),
+            );
             write_csv(
                 &dir.join(format!("{}-bode.csv", name_of(c))),
-                &["w_rad_s", "controller_db", "controller_deg", "open_loop_db", "open_loop_deg", "closed_loop_db", "closed_loop_deg"],
-                (0..w.len()).map(|k| vec![w[k], db(ctrl[k]), p_ctrl[k], db(ol[k]), p_ol[k], db(cl[k]), p_cl[k]]),
+                &[
+                    "w_rad_s",
+                    "controller_db",
+                    "controller_deg",
+                    "open_loop_db",
+                    "open_loop_deg",
+                    "closed_loop_db",
+                    "closed_loop_deg",
+                ],
+                (0..w.len()).map(|k| {
+                    vec![
+                        w[k],
+                        db(ctrl[k]),
+                        p_ctrl[k],
+                        db(ol[k]),
+                        p_ol[k],
+                        db(cl[k]),
+                        p_cl[k],
+                    ]
+                }),
             )?;
             let series = |ys: Vec<f64>| Series {
                 label: name_of(c),
@@ -102,12 +133,19 @@ pub fn run(a: Args) -> CliResult {
             x_label: "ω (rad/s)".into(),
             log_x: true,
             panels: vec![
-                Panel { y_label: "magnitude (dB)".into(), series: mag },
-                Panel { y_label: "phase (deg)".into(), series: ph },
+                Panel {
+                    y_label: "magnitude (dB)".into(),
+                    series: mag,
+                },
+                Panel {
+                    y_label: "phase (deg)".into(),
+                    series: ph,
+                },
             ],
         };
         figure("Controllers", ctrl_mag, ctrl_ph).write_svg(&dir.join("controller.svg"))?;
-        figure("Closed loop with the plant", cl_mag, cl_ph).write_svg(&dir.join("closed-loop.svg"))?;
+        figure("Closed loop with the plant", cl_mag, cl_ph)
+            .write_svg(&dir.join("closed-loop.svg"))?;
     }
 
     if a.json {
@@ -126,12 +164,24 @@ pub fn run(a: Args) -> CliResult {
             println!("{}", serde_json::json!({ "runs": runs }));
         }
     } else {
-        println!("{:<16} {:>16} {:>18} {:>16}", "controller", "crossover rad/s", "phase margin deg", "bandwidth rad/s");
+        println!(
+            "{:<16} {:>16} {:>18} {:>16}",
+            "controller", "crossover rad/s", "phase margin deg", "bandwidth rad/s"
+        );
         for (c, f) in configs.iter().zip(&figures) {
-            println!("{:<16} {:>16.3} {:>18.2} {:>16.3}", name_of(c), f.crossover, f.phase_margin, f.bandwidth);
+            println!(
+                "{:<16} {:>16.3} {:>18.2} {:>16.3}",
+                name_of(c),
+                f.crossover,
+                f.phase_margin,
+                f.bandwidth
+            );
         }
         if let Some(dir) = &a.out {
-            println!("wrote {}/controller.svg, closed-loop.svg and one CSV per controller", dir.display());
+            println!(
+                "wrote {}/controller.svg, closed-loop.svg and one CSV per controller",
+                dir.display()
+            );
         }
     }
     Ok(())

@@ -5,7 +5,10 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod bode;
 mod output;
+mod sim;
+mod stability;
 mod tune;
 
 /// Fractional-order position control of a servo axis over CANopen.
@@ -32,13 +35,19 @@ const EXAMPLES: &str = "Examples:
 
 #[derive(Subcommand, Debug)]
 enum Command {
+    Sim(sim::Args),
     Tune(tune::Args),
+    Bode(bode::Args),
+    Stability(stability::Args),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
+        Command::Sim(a) => sim::run(a),
         Command::Tune(a) => tune::run(a),
+        Command::Bode(a) => bode::run(a),
+        Command::Stability(a) => stability::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -15,21 +15,33 @@ pub fn load_all(paths: &[PathBuf]) -> Result<Vec<Config>, Box<dyn std::error::Er
     if paths.is_empty() {
         return Err("give at least one --config FILE (see config/ for the paper's presets)".into());
     }
-    Ok(paths.iter().map(|p| Config::load(p)).collect::<Result<_, _>>()?)
+    Ok(paths
+        .iter()
+        .map(|p| Config::load(p))
+        .collect::<Result<_, _>>()?)
 }
 
 /// A short name for a configuration: its file stem.
 pub fn name_of(config: &Config) -> String {
-    config.path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "config".into())
+    config
+        .path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "config".into())
 }
 
 /// Create `dir` (and parents) for output files.
 pub fn ensure_dir(dir: &Path) -> Result<(), Box<dyn std::error::Error>> {
-    std::fs::create_dir_all(dir).map_err(|e| format!("cannot create output directory {}: {e}", dir.display()).into())
+    std::fs::create_dir_all(dir)
+        .map_err(|e| format!("cannot create output directory {}: {e}", dir.display()).into())
 }
 
 /// Write rows as CSV with a header line.
-pub fn write_csv(path: &Path, header: &[&str], rows: impl Iterator<Item = Vec<f64>>) -> Result<(), Box<dyn std::error::Error>> {
+pub fn write_csv(
+    path: &Path,
+    header: &[&str],
+    rows: impl Iterator<Item = Vec<f64>>,
+) -> Result<(), Box<dyn std::error::Error>> {
     let mut text = header.join(",");
     text.push('\n');
     for row in rows {

@@ -14,7 +14,9 @@ use crate::output::{ensure_dir, gains_json, gains_line, load_all, name_of, write
 /// seconds. Figures: e_max = max|e_k| (rad), e_mean = mean|e_k| (rad), M_max = max|M_k| (N·m),
 /// E_c = Σ M_k² Ts (N²·m²·s). Give several --config files to compare controllers in one figure.
 #[derive(clap::Args, Debug)]
-#[command(after_help = "Example (the paper's Table 2, DTS rows, and Fig. 10):\n  fracaxis sim --config config/pid.toml --config config/piidd-h.toml --config config/piidd-l.toml --out target/sim")]
+#[command(
+    after_help = "Example (the paper's Table 2, DTS rows, and Fig. 10):\n  fracaxis sim --config config/pid.toml --config config/piidd-h.toml --config config/piidd-l.toml --out target/sim"
+)]
 pub struct Args {
     /// Configuration file; repeat to compare controllers.
     #[arg(long = "config", value_name = "FILE", required = true)]
@@ -35,8 +37,13 @@ pub fn run(a: Args) -> CliResult {
     let configs = load_all(&a.configs)?;
     let mut runs = Vec::new();
     for c in &configs {
-        let spec = if a.as_driven { SimSpec::as_driven(c)? } else { SimSpec::ideal(c)? };
-        let run = simulate(&spec, a.out.is_some()).map_err(|e| format!("{}: {e}", c.path.display()))?;
+        let spec = if a.as_driven {
+            SimSpec::as_driven(c)?
+        } else {
+            SimSpec::ideal(c)?
+        };
+        let run =
+            simulate(&spec, a.out.is_some()).map_err(|e| format!("{}: {e}", c.path.display()))?;
         runs.push((c, run));
     }
 
@@ -46,8 +53,16 @@ pub fn run(a: Args) -> CliResult {
             let path = dir.join(format!("{}.csv", name_of(c)));
             write_csv(
                 &path,
-                &["t_s", "theta_ref_rad", "theta_rad", "error_rad", "torque_nm"],
-                run.trace.iter().map(|s| vec![s.t, s.theta_ref, s.theta, s.error, s.torque]),
+                &[
+                    "t_s",
+                    "theta_ref_rad",
+                    "theta_rad",
+                    "error_rad",
+                    "torque_nm",
+                ],
+                run.trace
+                    .iter()
+                    .map(|s| vec![s.t, s.theta_ref, s.theta, s.error, s.torque]),
             )?;
         }
         let series = |f: fn(&fracaxis::sim::Sample) -> f64| -> Vec<Series> {
@@ -75,9 +90,18 @@ pub fn run(a: Args) -> CliResult {
             x_label: "t (s)".into(),
             log_x: false,
             panels: vec![
-                Panel { y_label: "θ (rad)".into(), series: theta },
-                Panel { y_label: "e (rad)".into(), series: series(|s| s.error) },
-                Panel { y_label: "M (N·m)".into(), series: series(|s| s.torque) },
+                Panel {
+                    y_label: "θ (rad)".into(),
+                    series: theta,
+                },
+                Panel {
+                    y_label: "e (rad)".into(),
+                    series: series(|s| s.error),
+                },
+                Panel {
+                    y_label: "M (N·m)".into(),
+                    series: series(|s| s.torque),
+                },
             ],
         };
         fig.write_svg(&dir.join("sim.svg"))?;
@@ -101,10 +125,20 @@ pub fn run(a: Args) -> CliResult {
             println!("{}", serde_json::json!({ "runs": objs }));
         }
     } else {
-        println!("{:<16} {:>10} {:>10} {:>10} {:>12}", "controller", "e_max rad", "e_mean rad", "M_max N·m", "E_c N²m²s");
+        println!(
+            "{:<16} {:>10} {:>10} {:>10} {:>12}",
+            "controller", "e_max rad", "e_mean rad", "M_max N·m", "E_c N²m²s"
+        );
         for (c, run) in &runs {
             let m = run.metrics;
-            println!("{:<16} {:>10.4} {:>10.4} {:>10.4} {:>12.5}", name_of(c), m.e_max, m.e_mean, m.m_max, m.e_c);
+            println!(
+                "{:<16} {:>10.4} {:>10.4} {:>10.4} {:>12.5}",
+                name_of(c),
+                m.e_max,
+                m.e_mean,
+                m.m_max,
+                m.e_c
+            );
         }
         for (c, _) in &runs {
             println!("  {}: {}", name_of(c), gains_line(&c.controller.gains));

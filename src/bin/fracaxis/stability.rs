@@ -37,10 +37,20 @@ pub fn run(a: Args) -> CliResult {
         } else {
             "UNSTABLE"
         };
-        println!("closed loop: {verdict}  (commensurate order q = {}; stable iff |arg| > {:.1}°)", report.q, report.q * 90.0);
+        println!(
+            "closed loop: {verdict}  (commensurate order q = {}; stable iff |arg| > {:.1}°)",
+            report.q,
+            report.q * 90.0
+        );
         println!("{:>14} {:>14} {:>10}  region", "re", "im", "|arg| deg");
         for r in &report.roots {
-            println!("{:>14.6e} {:>14.6e} {:>10.2}  {}", r.re, r.im, r.arg_deg.abs(), r.region);
+            println!(
+                "{:>14.6e} {:>14.6e} {:>10.2}  {}",
+                r.re,
+                r.im,
+                r.arg_deg.abs(),
+                r.region
+            );
         }
     }
     Ok(())

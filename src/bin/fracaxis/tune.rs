@@ -13,7 +13,9 @@ use crate::output::CliResult;
 /// controller's minimum magnitude equals the PID's. ρ must lie in (1, ρ_max), ρ_max = (ω_c2/ω_c1)^½;
 /// the paper uses ρ = 4.
 #[derive(clap::Args, Debug)]
-#[command(after_help = "Example (the paper's Table 1):\n  fracaxis tune --kp 0.25 --ki 0.005 --kd 0.035 --rho 4 --criterion L")]
+#[command(
+    after_help = "Example (the paper's Table 1):\n  fracaxis tune --kp 0.25 --ki 0.005 --kd 0.035 --rho 4 --criterion L"
+)]
 pub struct Args {
     /// PID proportional gain K_p, N·m/rad.
     #[arg(long, allow_negative_numbers = true)]
@@ -36,8 +38,20 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> CliResult {
-    let criterion = if a.criterion == "L" { Criterion::Low } else { Criterion::High };
-    let spec = TuneSpec { pid: PidGains { kp: a.kp, ki: a.ki, kd: a.kd }, rho: a.rho, criterion };
+    let criterion = if a.criterion == "L" {
+        Criterion::Low
+    } else {
+        Criterion::High
+    };
+    let spec = TuneSpec {
+        pid: PidGains {
+            kp: a.kp,
+            ki: a.ki,
+            kd: a.kd,
+        },
+        rho: a.rho,
+        criterion,
+    };
     let t = tune_detailed(&spec)?;
     let g = t.gains;
     if a.json {
@@ -47,8 +61,14 @@ pub fn run(a: Args) -> CliResult {
         });
         println!("{v}");
     } else {
-        println!("ρ rule, criterion C_{}, ρ = {} (ρ_max = {:.4})", a.criterion, a.rho, t.rho_max);
-        println!("corners ω'_c1…4 (rad/s): {:.4e} {:.4e} {:.4e} {:.4e}", t.corners[0], t.corners[1], t.corners[2], t.corners[3]);
+        println!(
+            "ρ rule, criterion C_{}, ρ = {} (ρ_max = {:.4})",
+            a.criterion, a.rho, t.rho_max
+        );
+        println!(
+            "corners ω'_c1…4 (rad/s): {:.4e} {:.4e} {:.4e} {:.4e}",
+            t.corners[0], t.corners[1], t.corners[2], t.corners[3]
+        );
         println!("  kp  = {:.4e} N·m/rad", g.kp);
         println!("  ki  = {:.4e} N·m/(rad·s)", g.ki);
         println!("  khi = {:.4e} N·m/(rad·s^½)", g.khi);

@@ -1,0 +1,343 @@
+//! The servo cycle: one period's computation from a position reading to a torque command, and the
+//! supervision that belongs to it (following error, encoder jumps).
+//!
+//! Data flows one way, as the physics does: encoder counts (i32, wrapping) → unwrapped counts →
+//! radians → error against the reference of the current move → control law → torque limit → per
+//! mille of rated torque. The state machine is Holding (a constant reference) → Moving (a planned
+//! trapezoid) → Holding, with Stopping (braking the reference at the acceleration limit) in
+//! between when asked, and Fault, where the torque is 0 until a fault reset.
+//!
+//! This module decides nothing about CAN and reads no clock: the real-time thread feeds it the
+//! reading of each cycle and sends what it returns. Its step allocates nothing, locks nothing and
+//! logs nothing; moves are planned in it without allocation too.
+
+use serde::{Deserialize, Serialize};
+
+use crate::control::law::{Law, LawError};
+use crate::control::Gains;
+use crate::trajectory::Trapezoid;
+use crate::units::{self, Unwrapper};
+
+/// Why the axis is in Fault. Copy, so it can cross lock-free queues.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", tag = "kind")]
+pub enum FaultKind {
+    /// |e| exceeded the configured following-error limit.
+    FollowingError,
+    /// The position changed more in one period than the axis can physically move.
+    EncoderJump,
+    /// The drive's heartbeat stopped.
+    HeartbeatLost,
+    /// No TPDO for too many consecutive cycles.
+    TpdoMissing,
+    /// The drive sent an emergency message.
+    Emcy {
+        /// The EMCY error code.
+        code: u16,
+    },
+    /// The statusword reports Fault or Fault reaction active.
+    DriveFault,
+    /// The CAN controller reported bus-off, error passive or another problem.
+    BusError,
+    /// Too many overruns in a row: the loop cannot keep its period.
+    Overruns,
+    /// The drive left Operation enabled on its own.
+    DriveDisabled,
+}
+
+impl std::fmt::Display for FaultKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            FaultKind::FollowingError => write!(f, "following error over the limit"),
+            FaultKind::EncoderJump => write!(f, "encoder jump no physical motion could make"),
+            FaultKind::HeartbeatLost => write!(f, "drive heartbeat lost"),
+            FaultKind::TpdoMissing => write!(f, "TPDO missing"),
+            FaultKind::Emcy { code } => write!(f, "EMCY 0x{code:04X} from the drive"),
+            FaultKind::DriveFault => write!(f, "drive reports Fault"),
+            FaultKind::BusError => write!(f, "CAN bus error"),
+            FaultKind::Overruns => write!(f, "burst of overruns"),
+            FaultKind::DriveDisabled => write!(f, "drive left Operation enabled"),
+        }
+    }
+}
+
+/// What the axis is doing.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", tag = "state")]
+pub enum ServoState {
+    /// Holding a constant reference.
+    Holding,
+    /// Following a planned move.
+    Moving,
+    /// Braking the reference to a stop.
+    Stopping,
+    /// Torque off until a fault reset.
+    Fault {
+        /// The first fault seen.
+        fault: FaultKind,
+    },
+}
+
+/// Limits and scales of the servo cycle, SI units.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ServoConfig {
+    /// Ts, s.
+    pub period: f64,
+    /// Encoder counts per revolution.
+    pub counts_per_rev: u32,
+    /// Rated torque, N·m (the unit of the per-mille command).
+    pub rated_torque: f64,
+    /// Largest torque command, per mille of rated (the drive's 0x6072 caps it too).
+    pub max_torque_per_mille: u16,
+    /// Following-error limit, rad (|e| above it faults); infinite to disable.
+    pub following_error_limit: f64,
+    /// Fastest physically possible speed, rad/s: a reading that implies more is an encoder jump.
+    pub max_speed: f64,
+    /// Acceleration limit of planned moves and of stops, rad/s².
+    pub accel: f64,
+    /// Speed limit of planned moves, rad/s.
+    pub speed: f64,
+}
+
+/// What one cycle produced.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ServoOutput {
+    /// The torque to command, per mille of rated torque (0 in Fault).
+    pub torque_per_mille: i16,
+    /// The same in N·m, after the limit and the rounding (what the drive will apply).
+    pub torque: f64,
+    /// θ, rad (unwrapped).
+    pub position: f64,
+    /// θ_ref, rad.
+    pub reference: f64,
+    /// e = θ_ref − θ, rad.
+    pub error: f64,
+    /// A fault raised by this cycle, if any (the state is already Fault).
+    pub fault: Option<FaultKind>,
+}
+
+/// A command refused by the servo.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum ServoRefusal {
+    /// Moves are refused in Fault.
+    #[error("the axis is in fault ({0}): send fault-reset first")]
+    InFault(FaultKind),
+    /// The target is not a finite number.
+    #[error("move target must be a finite number of radians")]
+    BadTarget,
+    /// Fault reset outside Fault.
+    #[error("no fault to reset")]
+    NoFault,
+}
+
+/// The servo cycle of one axis.
+#[derive(Debug)]
+pub struct Servo {
+    config: ServoConfig,
+    law: Law,
+    unwrapper: Unwrapper,
+    state: ServoState,
+    /// The last position read, rad (None before the first reading).
+    position: Option<f64>,
+    /// The reference while Holding; the start of the move or stop otherwise.
+    hold: f64,
+    profile: Option<Trapezoid>,
+    /// Speed of the reference when a stop began, rad/s.
+    stop_speed: f64,
+    /// Cycles since the current move or stop began.
+    elapsed_cycles: u64,
+    /// Take the next reading as the hold reference (at start and after a fault reset).
+    hold_next_reading: bool,
+}
+
+impl Servo {
+    /// A servo with this law, in Holding, taking the first reading as its reference.
+    pub fn new(config: ServoConfig, law: Law) -> Self {
+        Self {
+            config,
+            law,
+            unwrapper: Unwrapper::new(),
+            state: ServoState::Holding,
+            position: None,
+            hold: 0.0,
+            profile: None,
+            stop_speed: 0.0,
+            elapsed_cycles: 0,
+            hold_next_reading: true,
+        }
+    }
+
+    /// The current state.
+    pub fn state(&self) -> ServoState {
+        self.state
+    }
+
+    /// The law's gains.
+    pub fn gains(&self) -> Gains {
+        self.law.gains()
+    }
+
+    /// Where the current move ends (the hold position when not moving), rad.
+    pub fn target(&self) -> f64 {
+        match (self.state, self.profile) {
+            (ServoState::Moving, Some(p)) => p.target(),
+            _ => self.hold,
+        }
+    }
+
+    /// The last position read, rad.
+    pub fn position(&self) -> Option<f64> {
+        self.position
+    }
+
+    /// Change the gains bumplessly at this cycle boundary.
+    pub fn set_gains(&mut self, gains: Gains) -> Result<(), LawError> {
+        self.law.set_gains(gains)
+    }
+
+    /// The reference at this cycle, rad, advancing the move's clock.
+    fn reference(&mut self) -> f64 {
+        let t = self.elapsed_cycles as f64 * self.config.period;
+        match self.state {
+            ServoState::Moving => match self.profile {
+                Some(p) if t < p.duration() => {
+                    self.elapsed_cycles += 1;
+                    p.sample(t).position
+                }
+                Some(p) => {
+                    self.hold = p.target();
+                    self.state = ServoState::Holding;
+                    self.hold
+                }
+                None => self.hold,
+            },
+            ServoState::Stopping => {
+                let v0 = self.stop_speed;
+                let t_stop = v0.abs() / self.config.accel;
+                if t < t_stop {
+                    self.elapsed_cycles += 1;
+                    self.hold + v0 * t - 0.5 * v0.signum() * self.config.accel * t * t
+                } else {
+                    self.hold += 0.5 * v0 * t_stop;
+                    self.state = ServoState::Holding;
+                    self.hold
+                }
+            }
+            _ => self.hold,
+        }
+    }
+
+    /// Start a trapezoidal move from the current reference to `target` rad.
+    pub fn start_move(&mut self, target: f64) -> Result<(), ServoRefusal> {
+        if let ServoState::Fault { fault } = self.state {
+            return Err(ServoRefusal::InFault(fault));
+        }
+        if !target.is_finite() {
+            return Err(ServoRefusal::BadTarget);
+        }
+        let from = self.current_reference();
+        // Limits were validated with the configuration, so planning cannot fail here; if it
+        // did, holding is the safe answer.
+        match Trapezoid::new(from, target, self.config.accel, self.config.speed) {
+            Ok(p) => {
+                self.hold = from;
+                self.profile = Some(p);
+                self.elapsed_cycles = 0;
+                self.state = ServoState::Moving;
+                Ok(())
+            }
+            Err(_) => Err(ServoRefusal::BadTarget),
+        }
+    }
+
+    /// Brake the reference to a stop at the acceleration limit (nothing to do when holding).
+    pub fn stop(&mut self) {
+        if let (ServoState::Moving, Some(p)) = (self.state, self.profile) {
+            let t = self.elapsed_cycles as f64 * self.config.period;
+            let sp = p.sample(t);
+            self.hold = sp.position;
+            self.stop_speed = sp.speed;
+            self.elapsed_cycles = 0;
+            self.state = ServoState::Stopping;
+        }
+    }
+
+    /// Enter Fault from outside the cycle (bus, drive, timing supervision).
+    pub fn fault(&mut self, fault: FaultKind) {
+        if !matches!(self.state, ServoState::Fault { .. }) {
+            self.state = ServoState::Fault { fault };
+            self.law.reset();
+        }
+    }
+
+    /// Leave Fault: hold wherever the next reading finds the axis, with the law's memory cleared.
+    pub fn fault_reset(&mut self) -> Result<(), ServoRefusal> {
+        if !matches!(self.state, ServoState::Fault { .. }) {
+            return Err(ServoRefusal::NoFault);
+        }
+        self.law.reset();
+        self.hold = self.position.unwrap_or(0.0);
+        self.hold_next_reading = true;
+        self.profile = None;
+        self.state = ServoState::Holding;
+        Ok(())
+    }
+
+    fn current_reference(&self) -> f64 {
+        let t = self.elapsed_cycles as f64 * self.config.period;
+        match (self.state, self.profile) {
+            (ServoState::Moving, Some(p)) => p.sample(t).position,
+            _ => self.hold,
+        }
+    }
+
+    /// One cycle: the drive's position register in, the torque command out.
+    pub fn step(&mut self, raw_position: i32) -> ServoOutput {
+        let counts = self.unwrapper.update(raw_position);
+        let position = units::counts_to_rad(counts, self.config.counts_per_rev);
+        let previous = self.position.replace(position);
+        if std::mem::take(&mut self.hold_next_reading) && matches!(self.state, ServoState::Holding)
+        {
+            self.hold = position;
+        }
+        let mut fault = None;
+        if let Some(prev) = previous {
+            let jump_limit = self.config.max_speed * self.config.period;
+            if (position - prev).abs() > jump_limit
+                && !matches!(self.state, ServoState::Fault { .. })
+            {
+                fault = Some(FaultKind::EncoderJump);
+            }
+        }
+        let reference = self.reference();
+        let error = reference - position;
+        if fault.is_none()
+            && error.abs() > self.config.following_error_limit
+            && !matches!(self.state, ServoState::Fault { .. })
+        {
+            fault = Some(FaultKind::FollowingError);
+        }
+        if let Some(f) = fault {
+            self.fault(f);
+        }
+        let (torque_per_mille, torque) = if matches!(self.state, ServoState::Fault { .. }) {
+            (0, 0.0)
+        } else {
+            let m = self.law.step(error);
+            let pm = units::torque_to_per_mille(
+                m,
+                self.config.rated_torque,
+                self.config.max_torque_per_mille,
+            );
+            (pm, units::per_mille_to_torque(pm, self.config.rated_torque))
+        };
+        ServoOutput {
+            torque_per_mille,
+            torque,
+            position,
+            reference,
+            error,
+            fault,
+        }
+    }
+}

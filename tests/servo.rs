@@ -1,0 +1,186 @@
+//! The servo cycle closed around the exact plant, as the virtual rotor closes it over CAN, against
+//! the offline simulation and the paper; and its supervision (following error, encoder jumps,
+//! stops, fault reset).
+
+use std::path::Path;
+
+use fracaxis::config::Config;
+use fracaxis::control::Law;
+use fracaxis::metrics::MetricsAccumulator;
+use fracaxis::plant::PlantState;
+use fracaxis::servo::{FaultKind, Servo, ServoConfig, ServoState};
+use fracaxis::sim::{simulate, SimSpec};
+use fracaxis::units;
+
+fn preset(name: &str) -> Config {
+    Config::load(
+        &Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("config")
+            .join(name),
+    )
+    .unwrap()
+}
+
+fn servo_for(c: &Config, following_error_limit: f64) -> Servo {
+    let t = c.trajectory.unwrap();
+    let cc = &c.controller;
+    let law = Law::new(cc.gains, cc.period, cc.memory, cc.torque_limit).unwrap();
+    Servo::new(
+        ServoConfig {
+            period: cc.period,
+            counts_per_rev: c.drive.counts_per_rev,
+            rated_torque: c.drive.rated_torque,
+            max_torque_per_mille: i16::MAX as u16,
+            following_error_limit,
+            max_speed: 1000.0,
+            accel: t.accel,
+            speed: t.speed,
+        },
+        law,
+    )
+}
+
+/// Run the servo against the exact plant for `n` periods, the drive applying each torque at once
+/// and reporting its position in wrapping counts, as the virtual rotor does.
+fn close_loop(
+    servo: &mut Servo,
+    c: &Config,
+    n: usize,
+    mut at: impl FnMut(usize, &mut Servo),
+) -> (MetricsAccumulator, PlantState) {
+    let zoh = c.plant.zoh(c.controller.period);
+    let mut state = PlantState::default();
+    let mut acc = MetricsAccumulator::new(c.controller.period);
+    for k in 0..n {
+        at(k, servo);
+        let raw = units::rad_to_wrapped_counts(state.position, c.drive.counts_per_rev);
+        let out = servo.step(raw);
+        acc.add(out.error, out.torque);
+        state = zoh.apply(state, out.torque);
+    }
+    (acc, state)
+}
+
+#[test]
+fn servo_loop_reproduces_the_simulation_and_table_2() {
+    for (name, paper_e_max, paper_e_mean) in [
+        ("pid.toml", 1.903, 0.532),
+        ("piidd-h.toml", 0.556, 0.126),
+        ("piidd-l.toml", 1.266, 0.284),
+    ] {
+        let c = preset(name);
+        let spec = SimSpec::as_driven(&c).unwrap();
+        let predicted = simulate(&spec, false).unwrap().metrics;
+        let mut servo = servo_for(&c, f64::INFINITY);
+        let distance = c.trajectory.unwrap().distance;
+        let (acc, _) = close_loop(&mut servo, &c, spec.samples(), |k, s| {
+            if k == 0 {
+                s.start_move(distance).unwrap()
+            }
+        });
+        let m = acc.metrics();
+        // Same arithmetic path in different code: agreement to rounding.
+        assert!(
+            (m.e_max - predicted.e_max).abs() < 1e-9,
+            "{name}: {} vs {}",
+            m.e_max,
+            predicted.e_max
+        );
+        assert!((m.e_c - predicted.e_c).abs() < 1e-9 * predicted.e_c);
+        // And the paper's figures, independently.
+        assert!(
+            ((m.e_max - paper_e_max) / paper_e_max).abs() < 0.02,
+            "{name} e_max {}",
+            m.e_max
+        );
+        assert!(
+            ((m.e_mean - paper_e_mean) / paper_e_mean).abs() < 0.02,
+            "{name} e_mean {}",
+            m.e_mean
+        );
+        assert_eq!(servo.state(), ServoState::Holding);
+    }
+}
+
+#[test]
+fn moves_start_from_where_the_axis_holds_and_end_there() {
+    let c = preset("piidd-h.toml");
+    let mut servo = servo_for(&c, f64::INFINITY);
+    let (_, end) = close_loop(&mut servo, &c, 2000, |k, s| match k {
+        0 => s.start_move(-5.0).unwrap(),
+        600 => s.start_move(12.5).unwrap(),
+        _ => {}
+    });
+    assert_eq!(servo.state(), ServoState::Holding);
+    assert!((end.position - 12.5).abs() < 0.01, "{}", end.position);
+}
+
+#[test]
+fn following_error_over_the_limit_faults_and_cuts_torque() {
+    let c = preset("pid.toml");
+    let mut servo = servo_for(&c, 0.5); // the PID lags 1.9 rad on this move
+    let mut faulted_at = None;
+    let zoh = c.plant.zoh(c.controller.period);
+    let mut state = PlantState::default();
+    servo.start_move(80.0).unwrap();
+    for k in 0..300 {
+        let out = servo.step(units::rad_to_wrapped_counts(state.position, 1 << 20));
+        if out.fault.is_some() && faulted_at.is_none() {
+            faulted_at = Some(k);
+            assert_eq!(out.fault, Some(FaultKind::FollowingError));
+            assert!(out.error.abs() > 0.5);
+        }
+        if faulted_at.is_some() {
+            assert_eq!(out.torque_per_mille, 0);
+        }
+        state = zoh.apply(state, out.torque);
+    }
+    assert!(faulted_at.is_some());
+    assert!(servo.start_move(0.0).is_err(), "moves refused in fault");
+    servo.fault_reset().unwrap();
+    assert_eq!(servo.state(), ServoState::Holding);
+    // After the reset the axis holds where it is: no torque step from a stale reference.
+    let here = units::rad_to_wrapped_counts(state.position, 1 << 20);
+    let out = servo.step(here);
+    assert!(out.error.abs() < 1e-5, "{}", out.error);
+}
+
+#[test]
+fn an_impossible_encoder_step_is_a_fault() {
+    let c = preset("pid.toml");
+    let mut servo = servo_for(&c, f64::INFINITY);
+    assert!(servo.step(1000).fault.is_none());
+    // 1000 rad/s for 6 ms is 6 rad ≈ 10⁶ counts; jump by 2·10⁶.
+    let out = servo.step(2_001_000);
+    assert_eq!(out.fault, Some(FaultKind::EncoderJump));
+    assert_eq!(out.torque_per_mille, 0);
+    // Across the i32 wrap, a small real step is no jump.
+    let mut servo = servo_for(&c, f64::INFINITY);
+    servo.step(i32::MAX - 10);
+    assert!(servo.step(i32::MIN + 10).fault.is_none());
+}
+
+#[test]
+fn stop_brakes_the_reference_at_the_acceleration_limit() {
+    let c = preset("piidd-h.toml");
+    let mut servo = servo_for(&c, f64::INFINITY);
+    // Stop at 0.5 s, mid-cruise at 100 rad/s and 30 rad: braking at 500 rad/s² adds v²/2a = 10 rad.
+    let stop_k = (0.5f64 / 0.006).round() as usize;
+    let (_, end) = close_loop(&mut servo, &c, 600, |k, s| {
+        if k == 0 {
+            s.start_move(80.0).unwrap()
+        }
+        if k == stop_k {
+            s.stop()
+        }
+    });
+    let t_stop = stop_k as f64 * 0.006;
+    let expected = 10.0 + 100.0 * (t_stop - 0.2) + 10.0;
+    assert_eq!(servo.state(), ServoState::Holding);
+    assert!(
+        (servo.target() - expected).abs() < 0.6,
+        "{} vs {expected}",
+        servo.target()
+    );
+    assert!((end.position - servo.target()).abs() < 0.01);
+}
