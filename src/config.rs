@@ -200,6 +200,63 @@ pub struct RawConfig {
     #[allow(missing_docs)]
     #[serde(default)]
     pub drive: RawDrive,
+    #[allow(missing_docs)]
+    #[serde(default)]
+    pub daemon: RawDaemon,
+}
+
+/// Where the daemon listens when `[daemon].socket` is not given.
+pub const DEFAULT_SOCKET: &str = "/run/fracaxis/fracaxis.sock";
+/// Where the daemon writes move records when `[daemon].records` is not given.
+pub const DEFAULT_RECORDS: &str = "/var/lib/fracaxis/records";
+/// The log levels `[daemon].log_level` accepts.
+pub const LOG_LEVELS: [&str; 6] = ["off", "error", "warn", "info", "debug", "trace"];
+
+/// `[daemon]` as written: the services around the loop.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawDaemon {
+    /// The control socket's path.
+    #[serde(default = "default_socket")]
+    pub socket: PathBuf,
+    /// The directory of move records.
+    #[serde(default = "default_records")]
+    pub records: PathBuf,
+    /// One of [`LOG_LEVELS`]; `RUST_LOG` overrides it.
+    #[serde(default = "default_log_level")]
+    pub log_level: String,
+}
+
+fn default_socket() -> PathBuf {
+    DEFAULT_SOCKET.into()
+}
+fn default_records() -> PathBuf {
+    DEFAULT_RECORDS.into()
+}
+fn default_log_level() -> String {
+    "info".into()
+}
+
+impl Default for RawDaemon {
+    fn default() -> Self {
+        Self {
+            socket: default_socket(),
+            records: default_records(),
+            log_level: default_log_level(),
+        }
+    }
+}
+
+/// The validated `[daemon]`. Relative paths are taken relative to the configuration file's
+/// directory, so the daemon and `fracaxis ctl --config` agree wherever they are started.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct DaemonConfig {
+    /// The control socket's path.
+    pub socket: PathBuf,
+    /// The directory of move records.
+    pub records: PathBuf,
+    /// One of [`LOG_LEVELS`].
+    pub log_level: String,
 }
 
 /// The validated controller settings.
@@ -254,6 +311,8 @@ pub struct Config {
     pub horizon: f64,
     /// `[drive]`
     pub drive: DriveConfig,
+    /// `[daemon]`
+    pub daemon: DaemonConfig,
 }
 
 /// Largest fractional memory accepted, taps.
@@ -536,6 +595,33 @@ impl Config {
             torque_apply: d.torque_apply,
         };
 
+        let dm = &raw.daemon;
+        let base = path.parent().unwrap_or(Path::new(""));
+        let resolve = |key: &str, p: &Path| {
+            if p.as_os_str().is_empty() {
+                Err(err("daemon", key, format!("[daemon].{key} must not be empty")))
+            } else {
+                Ok(base.join(p))
+            }
+        };
+        let daemon = DaemonConfig {
+            socket: resolve("socket", &dm.socket)?,
+            records: resolve("records", &dm.records)?,
+            log_level: if LOG_LEVELS.contains(&dm.log_level.as_str()) {
+                dm.log_level.clone()
+            } else {
+                return Err(err(
+                    "daemon",
+                    "log_level",
+                    format!(
+                        "[daemon].log_level must be one of {}, got \"{}\"",
+                        LOG_LEVELS.join(", "),
+                        dm.log_level
+                    ),
+                ));
+            },
+        };
+
         Ok(Config {
             path: path.to_owned(),
             plant,
@@ -549,6 +635,7 @@ impl Config {
             trajectory,
             horizon,
             drive,
+            daemon,
         })
     }
 }
@@ -619,6 +706,30 @@ distance = 80.0
         let e = parse(&PID.replace("period = 0.006", "period = 6.0")).unwrap_err();
         assert_eq!(e.line, Some(8));
         assert!(e.message.contains("seconds"));
+    }
+
+    #[test]
+    fn daemon_section_defaults_and_relative_paths() {
+        let c = Config::parse(PID, Path::new("etc/axis.toml")).unwrap();
+        assert_eq!(c.daemon.socket, PathBuf::from(DEFAULT_SOCKET));
+        assert_eq!(c.daemon.records, PathBuf::from(DEFAULT_RECORDS));
+        assert_eq!(c.daemon.log_level, "info");
+        let text = format!("{PID}\n[daemon]\nsocket = \"run/a.sock\"\nlog_level = \"debug\"\n");
+        let c = Config::parse(&text, Path::new("etc/axis.toml")).unwrap();
+        assert_eq!(c.daemon.socket, PathBuf::from("etc/run/a.sock"));
+        assert_eq!(c.daemon.log_level, "debug");
+    }
+
+    #[test]
+    fn bad_log_level_and_unknown_daemon_key_are_named() {
+        let text = format!("{PID}\n[daemon]\nlog_level = \"loud\"\n");
+        let e = parse(&text).unwrap_err();
+        // PID's lines, the blank line, `[daemon]`, then the key.
+        assert_eq!(e.line, Some(PID.lines().count() + 3), "{e}");
+        assert!(e.message.contains("log_level"), "{e}");
+        let text = format!("{PID}\n[daemon]\nsockett = \"x\"\n");
+        let e = parse(&text).unwrap_err();
+        assert!(e.to_string().contains("sockett"), "{e}");
     }
 
     #[test]
