@@ -8,6 +8,7 @@
 
 pub mod config;
 pub mod control;
+pub mod daemon;
 pub mod metrics;
 pub mod plant;
 pub mod plot;

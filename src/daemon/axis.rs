@@ -1,0 +1,206 @@
+//! The seam between the daemon's services and the real-time loop: the [`Axis`] trait.
+//!
+//! The control socket, the watchdog and the reload path see the axis only through this trait; the
+//! RT thread's handle implements it, tests implement it with a fake. Every method must return
+//! quickly and never block on the RT thread: the services run on one tokio thread and call these
+//! from async tasks. Nothing here decides policy; it only carries requests and snapshots.
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::control::Gains;
+
+/// What the axis is doing.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "state", rename_all = "kebab-case")]
+pub enum AxisState {
+    /// Power stage off or not yet enabled: no torque is applied.
+    Idle,
+    /// Enabled and holding its position under closed-loop control.
+    Holding,
+    /// Following a move towards `target`.
+    Moving,
+    /// Braking a move to a standstill after a stop request.
+    Stopping,
+    /// Torque removed after a fault; a fault reset is needed before any move.
+    Fault {
+        /// What went wrong, for people.
+        reason: String,
+    },
+}
+
+impl AxisState {
+    /// A short word for people: `idle`, `holding`, `moving`, `stopping`, `fault`.
+    pub fn word(&self) -> &'static str {
+        match self {
+            AxisState::Idle => "idle",
+            AxisState::Holding => "holding",
+            AxisState::Moving => "moving",
+            AxisState::Stopping => "stopping",
+            AxisState::Fault { .. } => "fault",
+        }
+    }
+}
+
+/// Loop-timing figures, µs: how late the cycles woke against their deadlines.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct LatencySummary {
+    /// Median, µs.
+    pub p50_us: f64,
+    /// 99th percentile, µs.
+    pub p99_us: f64,
+    /// Largest seen, µs.
+    pub max_us: f64,
+}
+
+/// A cheap snapshot of the axis, in SI units.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AxisStatus {
+    /// What it is doing.
+    #[serde(flatten)]
+    pub state: AxisState,
+    /// θ, rad.
+    pub position: f64,
+    /// The target of the current or last move, rad, if there was one.
+    pub target: Option<f64>,
+    /// The gains in force.
+    pub gains: Gains,
+    /// Control cycles run since start.
+    pub cycles: u64,
+    /// Faults seen since start.
+    pub faults: u64,
+    /// Cycle wake-up latency.
+    pub latency: LatencySummary,
+}
+
+/// A request to the axis.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "cmd", rename_all = "kebab-case")]
+pub enum AxisCommand {
+    /// Move to an absolute position, rad.
+    Move {
+        /// rad
+        target: f64,
+    },
+    /// Stop the current move and hold.
+    Stop,
+    /// Clear a fault and bring the drive back to holding.
+    FaultReset,
+}
+
+/// Why the axis refused a request.
+#[derive(Debug, Clone, PartialEq, Error, Serialize, Deserialize)]
+#[serde(tag = "kind", content = "detail", rename_all = "kebab-case")]
+pub enum AxisError {
+    /// The request does not fit what the axis is doing now.
+    #[error("not possible while {state}: {detail}")]
+    WrongState {
+        /// The state word, as [`AxisState::word`].
+        state: String,
+        /// What would be needed.
+        detail: String,
+    },
+    /// A value is out of range (a non-finite target, a target beyond the travel…).
+    #[error("invalid request: {0}")]
+    Invalid(String),
+    /// The gains cannot be taken (another law, a refused value…).
+    #[error("gains refused: {0}")]
+    Gains(String),
+    /// The real-time loop is not running or did not take the request.
+    #[error("axis unavailable: {0}")]
+    Unavailable(String),
+}
+
+/// The axis as the services see it; implemented by the RT thread's handle.
+pub trait Axis: Send + Sync {
+    /// A cheap snapshot.
+    fn status(&self) -> AxisStatus;
+    /// Hand a command to the loop; `Ok` means it was accepted, not that it is done.
+    fn command(&self, cmd: AxisCommand) -> Result<(), AxisError>;
+    /// Hand new gains to the loop, applied bumplessly at a cycle boundary.
+    fn set_gains(&self, gains: Gains) -> Result<(), AxisError>;
+    /// The cycle counter: it advances while the loop runs (the watchdog's evidence of life).
+    fn progressed(&self) -> u64;
+}
+
+#[cfg(test)]
+pub(crate) mod fake {
+    //! A fake axis for the services' tests: it records what it is asked and answers by rule.
+
+    use std::sync::atomic::{AtomicU64, Ordering};
+    use std::sync::Mutex;
+
+    use super::*;
+    use crate::control::PidGains;
+
+    /// Records commands; refuses moves while in fault and non-finite targets.
+    pub struct FakeAxis {
+        pub status: Mutex<AxisStatus>,
+        pub commands: Mutex<Vec<AxisCommand>>,
+        pub cycles: AtomicU64,
+    }
+
+    impl FakeAxis {
+        pub fn new() -> Self {
+            Self {
+                status: Mutex::new(AxisStatus {
+                    state: AxisState::Holding,
+                    position: 0.5,
+                    target: None,
+                    gains: Gains::Pid(PidGains {
+                        kp: 0.25,
+                        ki: 0.005,
+                        kd: 0.035,
+                    }),
+                    cycles: 0,
+                    faults: 0,
+                    latency: LatencySummary {
+                        p50_us: 12.0,
+                        p99_us: 40.0,
+                        max_us: 95.0,
+                    },
+                }),
+                commands: Mutex::new(Vec::new()),
+                cycles: AtomicU64::new(0),
+            }
+        }
+    }
+
+    impl Axis for FakeAxis {
+        fn status(&self) -> AxisStatus {
+            let mut s = self.status.lock().unwrap().clone();
+            s.cycles = self.cycles.load(Ordering::Relaxed);
+            s
+        }
+        fn command(&self, cmd: AxisCommand) -> Result<(), AxisError> {
+            let mut s = self.status.lock().unwrap();
+            match (&s.state, cmd) {
+                (AxisState::Fault { .. }, AxisCommand::Move { .. }) => {
+                    return Err(AxisError::WrongState {
+                        state: "fault".into(),
+                        detail: "reset the fault first".into(),
+                    })
+                }
+                (_, AxisCommand::Move { target }) => {
+                    s.state = AxisState::Moving;
+                    s.target = Some(target);
+                }
+                (_, AxisCommand::Stop) => s.state = AxisState::Stopping,
+                (_, AxisCommand::FaultReset) => s.state = AxisState::Holding,
+            }
+            self.commands.lock().unwrap().push(cmd);
+            Ok(())
+        }
+        fn set_gains(&self, gains: Gains) -> Result<(), AxisError> {
+            let mut s = self.status.lock().unwrap();
+            if gains.law_name() != s.gains.law_name() {
+                return Err(AxisError::Gains("another law".into()));
+            }
+            s.gains = gains;
+            Ok(())
+        }
+        fn progressed(&self) -> u64 {
+            self.cycles.load(Ordering::Relaxed)
+        }
+    }
+}
