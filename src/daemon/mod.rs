@@ -9,3 +9,4 @@
 pub mod axis;
 pub mod protocol;
 pub mod control_socket;
+pub mod reload;
