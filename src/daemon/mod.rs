@@ -10,3 +10,4 @@ pub mod axis;
 pub mod protocol;
 pub mod control_socket;
 pub mod reload;
+pub mod notify;
