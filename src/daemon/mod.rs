@@ -11,3 +11,4 @@ pub mod protocol;
 pub mod control_socket;
 pub mod reload;
 pub mod notify;
+pub mod records;

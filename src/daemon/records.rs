@@ -1,0 +1,451 @@
+//! Move records: for each move a CSV trace and one JSON line of its metrics in `moves.jsonl`.
+//!
+//! The RT thread offers [`TraceSample`]s (plain `Copy` values) to a lock-free
+//! [`TraceQueue`]; it never waits and never allocates: a full queue drops the sample, and the
+//! record counts the cycles it misses by their index `k`. A tokio task ([`run_recorder`]) drains
+//! the queue and writes the files. A move's CSV is flushed and closed when the move ends —
+//! completed, stopped or faulted — and at shutdown, when a move still open is closed as
+//! interrupted. A failing disk loses records and is logged; it never reaches the loop.
+//!
+//! CSV columns: `t,theta_ref,theta,e,M,latency_us` (s, rad, rad, rad, N·m, µs), numbers in their
+//! shortest exact form. JSON line: `{"move","csv","start","end","started_unix","outcome",
+//! "samples","missing","e_max","e_mean","m_max","e_c"}`, figures as [`MetricsAccumulator`] makes
+//! them over the samples received.
+
+use std::fs::{File, OpenOptions};
+use std::io::{self, BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+use crossbeam_queue::ArrayQueue;
+use serde_json::json;
+
+use crate::metrics::MetricsAccumulator;
+
+/// How a move ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MoveOutcome {
+    /// It reached its target.
+    Completed,
+    /// A stop request ended it.
+    Stopped,
+    /// A fault ended it; the reason is one of the RT side's fixed texts.
+    Fault(&'static str),
+}
+
+impl MoveOutcome {
+    /// `completed`, `stopped` or `fault: <reason>`.
+    pub fn text(&self) -> String {
+        match self {
+            MoveOutcome::Completed => "completed".into(),
+            MoveOutcome::Stopped => "stopped".into(),
+            MoveOutcome::Fault(reason) => format!("fault: {reason}"),
+        }
+    }
+}
+
+/// What a [`TraceSample`] is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mark {
+    /// A move begins at `t`; the measured fields are not used.
+    Start,
+    /// One control cycle of the move.
+    Sample,
+    /// The move ends at `t` with this outcome; the measured fields are not used.
+    End(MoveOutcome),
+}
+
+/// One cycle of a move as the RT thread hands it over. `Copy`, no heap.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TraceSample {
+    /// The move it belongs to.
+    pub move_id: u64,
+    /// The cycle index; consecutive samples of a move have consecutive `k`.
+    pub k: u64,
+    /// What this is.
+    pub mark: Mark,
+    /// Time, s.
+    pub t: f64,
+    /// θ_ref, rad.
+    pub theta_ref: f64,
+    /// θ, rad.
+    pub theta: f64,
+    /// e = θ_ref − θ, rad.
+    pub error: f64,
+    /// M, N·m.
+    pub torque: f64,
+    /// How late the cycle woke, µs.
+    pub latency_us: u32,
+}
+
+impl TraceSample {
+    /// The start marker of move `move_id` at cycle `k`, time `t`.
+    pub fn start(move_id: u64, k: u64, t: f64) -> Self {
+        Self::marker(move_id, k, t, Mark::Start)
+    }
+
+    /// The end marker of move `move_id` at cycle `k`, time `t`.
+    pub fn end(move_id: u64, k: u64, t: f64, outcome: MoveOutcome) -> Self {
+        Self::marker(move_id, k, t, Mark::End(outcome))
+    }
+
+    fn marker(move_id: u64, k: u64, t: f64, mark: Mark) -> Self {
+        Self {
+            move_id,
+            k,
+            mark,
+            t,
+            theta_ref: 0.0,
+            theta: 0.0,
+            error: 0.0,
+            torque: 0.0,
+            latency_us: 0,
+        }
+    }
+}
+
+/// The queue from the RT thread to the recorder.
+pub type TraceQueue = ArrayQueue<TraceSample>;
+
+/// Offer a sample from the RT thread: never blocks or allocates; false if the queue was full and
+/// the sample dropped.
+#[inline]
+pub fn offer(queue: &TraceQueue, sample: TraceSample) -> bool {
+    queue.push(sample).is_ok()
+}
+
+/// The file of the metrics lines, inside the records directory.
+pub const MOVES_FILE: &str = "moves.jsonl";
+
+struct OpenMove {
+    id: u64,
+    csv_name: String,
+    csv: BufWriter<File>,
+    metrics: MetricsAccumulator,
+    start: f64,
+    last_t: f64,
+    started_unix: f64,
+    next_k: Option<u64>,
+    missing: u64,
+}
+
+/// Writes move records into a directory.
+pub struct Recorder {
+    dir: PathBuf,
+    period: f64,
+    open: Option<OpenMove>,
+    /// A move whose record failed: its remaining samples are skipped.
+    failed: Option<u64>,
+}
+
+impl Recorder {
+    /// Records into `dir` (created if missing), metrics over samples `period` s apart.
+    pub fn new(dir: &Path, period: f64) -> io::Result<Self> {
+        std::fs::create_dir_all(dir)
+            .map_err(|e| io::Error::new(e.kind(), format!("cannot create {}: {e}", dir.display())))?;
+        Ok(Self {
+            dir: dir.to_owned(),
+            period,
+            open: None,
+            failed: None,
+        })
+    }
+
+    /// Whether a move's record is open.
+    pub fn in_move(&self) -> bool {
+        self.open.is_some()
+    }
+
+    /// Take one sample. Errors are the disk's; the move in question is abandoned.
+    pub fn record(&mut self, s: TraceSample) -> io::Result<()> {
+        let result = self.record_inner(s);
+        if result.is_err() {
+            self.failed = self.open.take().map(|m| m.id).or(Some(s.move_id));
+        }
+        result
+    }
+
+    fn record_inner(&mut self, s: TraceSample) -> io::Result<()> {
+        match s.mark {
+            Mark::Start => {
+                if let Some(open) = &self.open {
+                    let text = format!("interrupted: move {} started", s.move_id);
+                    let id = open.id;
+                    tracing::warn!(move_id = id, "move had no end marker");
+                    self.close(s.t, &text)?;
+                }
+                self.failed = None;
+                self.open = Some(self.begin(s)?);
+            }
+            Mark::Sample => {
+                let Some(m) = self.open.as_mut().filter(|m| m.id == s.move_id) else {
+                    return Ok(()); // outside a move, or of a move whose record failed
+                };
+                if let Some(next) = m.next_k {
+                    m.missing += s.k.saturating_sub(next);
+                }
+                m.next_k = Some(s.k + 1);
+                m.last_t = s.t;
+                m.metrics.add(s.error, s.torque);
+                writeln!(
+                    m.csv,
+                    "{},{},{},{},{},{}",
+                    s.t, s.theta_ref, s.theta, s.error, s.torque, s.latency_us
+                )?;
+            }
+            Mark::End(outcome) => {
+                if self.open.as_ref().is_some_and(|m| m.id == s.move_id) {
+                    self.close(s.t, &outcome.text())?;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn begin(&self, s: TraceSample) -> io::Result<OpenMove> {
+        let now = SystemTime::now().duration_since(UNIX_EPOCH).unwrap_or(Duration::ZERO);
+        let csv_name = format!("move-{}-{}.csv", now.as_millis(), s.move_id);
+        let path = self.dir.join(&csv_name);
+        let file = File::create(&path)
+            .map_err(|e| io::Error::new(e.kind(), format!("cannot create {}: {e}", path.display())))?;
+        let mut csv = BufWriter::new(file);
+        writeln!(csv, "t,theta_ref,theta,e,M,latency_us")?;
+        Ok(OpenMove {
+            id: s.move_id,
+            csv_name,
+            csv,
+            metrics: MetricsAccumulator::new(self.period),
+            start: s.t,
+            last_t: s.t,
+            started_unix: now.as_secs_f64(),
+            next_k: None,
+            missing: 0,
+        })
+    }
+
+    /// Flush and close the open move's CSV and append its metrics line.
+    fn close(&mut self, end: f64, outcome: &str) -> io::Result<()> {
+        let Some(m) = self.open.take() else {
+            return Ok(());
+        };
+        let mut file = m.csv.into_inner().map_err(|e| e.into_error())?;
+        file.flush()?;
+        drop(file);
+        let f = m.metrics.metrics();
+        let line = json!({
+            "move": m.id,
+            "csv": m.csv_name,
+            "start": m.start,
+            "end": end,
+            "started_unix": m.started_unix,
+            "outcome": outcome,
+            "samples": m.metrics.samples(),
+            "missing": m.missing,
+            "e_max": f.e_max,
+            "e_mean": f.e_mean,
+            "m_max": f.m_max,
+            "e_c": f.e_c,
+        });
+        let path = self.dir.join(MOVES_FILE);
+        let mut log = OpenOptions::new().create(true).append(true).open(&path)
+            .map_err(|e| io::Error::new(e.kind(), format!("cannot open {}: {e}", path.display())))?;
+        writeln!(log, "{line}")?;
+        log.flush()?;
+        tracing::info!(move_id = m.id, outcome, e_max = f.e_max, "move recorded");
+        Ok(())
+    }
+
+    /// Take everything queued; returns how many samples were taken.
+    pub fn drain(&mut self, queue: &TraceQueue) -> usize {
+        let mut n = 0;
+        while let Some(s) = queue.pop() {
+            n += 1;
+            if self.failed == Some(s.move_id) && s.mark != Mark::Start {
+                continue;
+            }
+            if let Err(e) = self.record(s) {
+                tracing::warn!(move_id = s.move_id, dir = %self.dir.display(), "move record lost: {e}");
+            }
+        }
+        n
+    }
+
+    /// At shutdown: close a move still open as `interrupted: <why>`, its last sample's time as
+    /// its end.
+    pub fn finish(&mut self, why: &str) -> io::Result<()> {
+        let end = match &self.open {
+            Some(m) => m.last_t,
+            None => return Ok(()),
+        };
+        self.close(end, &format!("interrupted: {why}"))
+    }
+}
+
+/// Drain `queue` into `recorder` every `poll` until `shutdown`, then drain what is left and close
+/// an open move.
+pub async fn run_recorder(
+    mut recorder: Recorder,
+    queue: Arc<TraceQueue>,
+    poll: Duration,
+    shutdown: impl std::future::Future<Output = ()>,
+) {
+    tokio::pin!(shutdown);
+    let mut ticks = tokio::time::interval(poll);
+    ticks.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    loop {
+        tokio::select! {
+            _ = &mut shutdown => break,
+            _ = ticks.tick() => { recorder.drain(&queue); }
+        }
+    }
+    recorder.drain(&queue);
+    if let Err(e) = recorder.finish("daemon shutdown") {
+        tracing::warn!("last move record lost: {e}");
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::Value;
+
+    struct Dir(PathBuf);
+    impl Drop for Dir {
+        fn drop(&mut self) {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+
+    fn dir(name: &str) -> Dir {
+        let d = std::env::temp_dir().join(format!("fracaxis-records-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        Dir(d)
+    }
+
+    fn sample(move_id: u64, k: u64, t: f64, r: f64, th: f64, m: f64, lat: u32) -> TraceSample {
+        TraceSample {
+            move_id,
+            k,
+            mark: Mark::Sample,
+            t,
+            theta_ref: r,
+            theta: th,
+            error: r - th,
+            torque: m,
+            latency_us: lat,
+        }
+    }
+
+    fn lines(dir: &Path) -> Vec<Value> {
+        std::fs::read_to_string(dir.join(MOVES_FILE))
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect()
+    }
+
+    fn close(a: f64, b: f64) -> bool {
+        (a - b).abs() <= 1e-15 * b.abs().max(1.0)
+    }
+
+    #[test]
+    fn moves_are_written_with_metrics_computed_by_hand() {
+        let d = dir("hand");
+        let q = TraceQueue::new(64);
+        let mut rec = Recorder::new(&d.0, 0.006).unwrap();
+        // Move 1: three samples, e = 0.5, −0.25, 0.125 and M = 0.5, −1.5, 1.0.
+        assert!(offer(&q, TraceSample::start(1, 100, 0.6)));
+        offer(&q, sample(1, 101, 0.606, 1.0, 0.5, 0.5, 12));
+        offer(&q, sample(1, 102, 0.612, 2.0, 2.25, -1.5, 30));
+        offer(&q, sample(1, 103, 0.618, 3.0, 2.875, 1.0, 7));
+        offer(&q, TraceSample::end(1, 104, 0.624, MoveOutcome::Completed));
+        // Move 2: cycle 202 lost, then a fault.
+        offer(&q, TraceSample::start(2, 200, 1.2));
+        offer(&q, sample(2, 201, 1.206, 0.0, 0.25, 2.0, 5));
+        offer(&q, sample(2, 203, 1.218, 0.0, -0.5, -3.0, 6));
+        offer(&q, TraceSample::end(2, 204, 1.224, MoveOutcome::Fault("following error")));
+        // A stray sample outside any move is ignored.
+        offer(&q, sample(3, 300, 2.0, 1.0, 1.0, 1.0, 1));
+        assert_eq!(rec.drain(&q), 10);
+        assert!(!rec.in_move());
+
+        let l = lines(&d.0);
+        assert_eq!(l.len(), 2);
+        let a = &l[0];
+        assert_eq!((a["move"].as_u64(), a["outcome"].as_str()), (Some(1), Some("completed")));
+        assert_eq!((a["start"].as_f64(), a["end"].as_f64()), (Some(0.6), Some(0.624)));
+        assert_eq!((a["samples"].as_u64(), a["missing"].as_u64()), (Some(3), Some(0)));
+        assert_eq!(a["e_max"].as_f64(), Some(0.5));
+        assert!(close(a["e_mean"].as_f64().unwrap(), 0.875 / 3.0));
+        assert_eq!(a["m_max"].as_f64(), Some(1.5));
+        // (0.25 + 2.25 + 1.0) N²m² × 0.006 s
+        assert!(close(a["e_c"].as_f64().unwrap(), 0.021));
+        let csv = std::fs::read_to_string(d.0.join(a["csv"].as_str().unwrap())).unwrap();
+        assert_eq!(
+            csv,
+            "t,theta_ref,theta,e,M,latency_us\n\
+             0.606,1,0.5,0.5,0.5,12\n\
+             0.612,2,2.25,-0.25,-1.5,30\n\
+             0.618,3,2.875,0.125,1,7\n"
+        );
+
+        let b = &l[1];
+        assert_eq!(b["outcome"], "fault: following error");
+        assert_eq!((b["samples"].as_u64(), b["missing"].as_u64()), (Some(2), Some(1)));
+        assert_eq!(b["e_max"].as_f64(), Some(0.5));
+        assert_eq!(b["e_mean"].as_f64(), Some(0.375));
+        assert_eq!(b["m_max"].as_f64(), Some(3.0));
+        assert!(close(b["e_c"].as_f64().unwrap(), 13.0 * 0.006));
+        let csv = std::fs::read_to_string(d.0.join(b["csv"].as_str().unwrap())).unwrap();
+        assert_eq!(csv.lines().count(), 3, "{csv}");
+        assert_ne!(a["csv"], b["csv"]);
+    }
+
+    #[test]
+    fn full_queue_drops_instead_of_waiting() {
+        let q = TraceQueue::new(2);
+        assert!(offer(&q, TraceSample::start(1, 0, 0.0)));
+        assert!(offer(&q, sample(1, 1, 0.1, 0.0, 0.0, 0.0, 0)));
+        assert!(!offer(&q, sample(1, 2, 0.2, 0.0, 0.0, 0.0, 0)));
+    }
+
+    #[test]
+    fn a_start_without_end_closes_the_previous_move_as_interrupted() {
+        let d = dir("restart");
+        let mut rec = Recorder::new(&d.0, 0.5).unwrap();
+        rec.record(TraceSample::start(1, 0, 0.0)).unwrap();
+        rec.record(sample(1, 1, 0.5, 1.0, 0.0, 2.0, 0)).unwrap();
+        rec.record(TraceSample::start(2, 5, 2.5)).unwrap();
+        rec.record(TraceSample::end(2, 6, 3.0, MoveOutcome::Stopped)).unwrap();
+        let l = lines(&d.0);
+        assert_eq!(l[0]["outcome"], "interrupted: move 2 started");
+        assert_eq!(l[0]["e_c"].as_f64(), Some(2.0));
+        assert_eq!(l[1]["outcome"], "stopped");
+        assert_eq!(l[1]["samples"].as_u64(), Some(0));
+    }
+
+    #[tokio::test]
+    async fn the_task_drains_and_closes_an_open_move_at_shutdown() {
+        let d = dir("task");
+        let q = Arc::new(TraceQueue::new(16));
+        let rec = Recorder::new(&d.0, 0.25).unwrap();
+        offer(&q, TraceSample::start(7, 0, 10.0));
+        offer(&q, sample(7, 1, 10.25, 1.0, 0.0, 0.5, 3));
+        offer(&q, sample(7, 2, 10.5, 1.0, 0.5, 1.0, 4));
+        let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+        tx.send(()).unwrap();
+        run_recorder(rec, q.clone(), Duration::from_millis(10), async move {
+            let _ = rx.await;
+        })
+        .await;
+        assert!(q.is_empty());
+        let l = lines(&d.0);
+        assert_eq!(l.len(), 1);
+        assert_eq!(l[0]["outcome"], "interrupted: daemon shutdown");
+        assert_eq!(l[0]["end"].as_f64(), Some(10.5));
+        assert!(close(l[0]["e_c"].as_f64().unwrap(), 1.25 * 0.25));
+        let csv = std::fs::read_to_string(d.0.join(l[0]["csv"].as_str().unwrap())).unwrap();
+        assert_eq!(csv.lines().count(), 3);
+    }
+}
