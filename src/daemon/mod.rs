@@ -12,3 +12,4 @@ pub mod control_socket;
 pub mod reload;
 pub mod notify;
 pub mod records;
+pub mod logging;
