@@ -5,6 +5,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod ctl;
 mod output;
 mod tune;
 
@@ -33,12 +34,14 @@ const EXAMPLES: &str = "Examples:
 #[derive(Subcommand, Debug)]
 enum Command {
     Tune(tune::Args),
+    Ctl(ctl::Args),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Tune(a) => tune::run(a),
+        Command::Ctl(a) => ctl::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
