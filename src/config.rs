@@ -599,7 +599,11 @@ impl Config {
         let base = path.parent().unwrap_or(Path::new(""));
         let resolve = |key: &str, p: &Path| {
             if p.as_os_str().is_empty() {
-                Err(err("daemon", key, format!("[daemon].{key} must not be empty")))
+                Err(err(
+                    "daemon",
+                    key,
+                    format!("[daemon].{key} must not be empty"),
+                ))
             } else {
                 Ok(base.join(p))
             }

@@ -14,18 +14,33 @@ struct Fake {
 impl Axis for Fake {
     fn status(&self) -> AxisStatus {
         AxisStatus {
-            state: AxisState::Fault { reason: "drive error 0x7500".into() },
+            state: AxisState::Fault {
+                reason: "drive error 0x7500".into(),
+            },
             position: -1.25,
             target: Some(80.0),
-            gains: Gains::Piidd(PiiddGains { kp: 0.5, ki: 0.005, khi: 0.1, kd: 0.035, khd: 0.2 }),
+            gains: Gains::Piidd(PiiddGains {
+                kp: 0.5,
+                ki: 0.005,
+                khi: 0.1,
+                kd: 0.035,
+                khd: 0.2,
+            }),
             cycles: 1234,
             faults: 1,
-            latency: LatencySummary { p50_us: 8.0, p99_us: 21.5, max_us: 60.0 },
+            latency: LatencySummary {
+                p50_us: 8.0,
+                p99_us: 21.5,
+                max_us: 60.0,
+            },
         }
     }
     fn command(&self, cmd: AxisCommand) -> Result<(), AxisError> {
         if let AxisCommand::Move { .. } = cmd {
-            return Err(AxisError::WrongState { state: "fault".into(), detail: "reset the fault first".into() });
+            return Err(AxisError::WrongState {
+                state: "fault".into(),
+                detail: "reset the fault first".into(),
+            });
         }
         self.commands.lock().unwrap().push(cmd);
         Ok(())
@@ -57,25 +72,40 @@ fn ctl(socket: &std::path::Path, args: &[&str]) -> (bool, String, String) {
 fn ctl_talks_to_the_daemon_and_reports_refusals() {
     let dir = std::env::temp_dir().join(format!("fracaxis-ctl-{}", std::process::id()));
     let path = dir.join("ctl.sock");
-    let axis = Arc::new(Fake { commands: Mutex::new(Vec::new()) });
+    let axis = Arc::new(Fake {
+        commands: Mutex::new(Vec::new()),
+    });
 
     // Not running yet: a clear error.
     let (ok, _, err) = ctl(&path, &["status"]);
     assert!(!ok && err.contains("not running"), "{err}");
 
-    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
     let (tx, rx) = tokio::sync::oneshot::channel::<()>();
     let socket = rt.block_on(async { ControlSocket::bind(&path) }).unwrap();
     let server = std::thread::spawn({
         let axis = axis.clone();
-        move || rt.block_on(socket.serve(axis, async move { let _ = rx.await; }))
+        move || {
+            rt.block_on(socket.serve(axis, async move {
+                let _ = rx.await;
+            }))
+        }
     });
 
     let (ok, out, err) = ctl(&path, &["status"]);
     assert!(ok, "{err}");
     assert!(out.contains("fault: drive error 0x7500"), "{out}");
-    assert!(out.contains("-1.250000 rad") && out.contains("p99 21.5 µs"), "{out}");
-    assert!(out.contains("piidd:") && out.contains("khd=2.0000e-1"), "{out}");
+    assert!(
+        out.contains("-1.250000 rad") && out.contains("p99 21.5 µs"),
+        "{out}"
+    );
+    assert!(
+        out.contains("piidd:") && out.contains("khd=2.0000e-1"),
+        "{out}"
+    );
 
     let (ok, out, _) = ctl(&path, &["gains", "--json"]);
     assert!(ok);
@@ -88,7 +118,10 @@ fn ctl_talks_to_the_daemon_and_reports_refusals() {
     assert!(ok && out.contains("fault reset"), "{out}");
     let (ok, _, _) = ctl(&path, &["stop"]);
     assert!(ok);
-    assert_eq!(axis.commands.lock().unwrap()[..], [AxisCommand::FaultReset, AxisCommand::Stop]);
+    assert_eq!(
+        axis.commands.lock().unwrap()[..],
+        [AxisCommand::FaultReset, AxisCommand::Stop]
+    );
 
     tx.send(()).unwrap();
     server.join().unwrap();

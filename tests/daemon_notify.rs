@@ -24,7 +24,11 @@ impl Axis for Loop {
             state: AxisState::Holding,
             position: 0.0,
             target: None,
-            gains: Gains::Pid(PidGains { kp: 0.25, ki: 0.005, kd: 0.035 }),
+            gains: Gains::Pid(PidGains {
+                kp: 0.25,
+                ki: 0.005,
+                kd: 0.035,
+            }),
             cycles: self.cycles.load(Ordering::SeqCst),
             faults: 0,
             latency: LatencySummary::default(),
@@ -92,7 +96,10 @@ fn notifications_and_watchdog_reach_the_socket() {
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("notify.sock");
     let _ = std::fs::remove_file(&path);
-    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
     rt.block_on(async {
         let sock = UnixDatagram::bind(&path).unwrap();
         std::env::set_var("NOTIFY_SOCKET", &path);
@@ -109,14 +116,24 @@ fn notifications_and_watchdog_reach_the_socket() {
         let msg = recv(&sock).await;
         let lines: Vec<&str> = msg.lines().collect();
         assert_eq!(lines[0], "RELOADING=1");
-        let usec: i128 = lines[1].strip_prefix("MONOTONIC_USEC=").unwrap().parse().unwrap();
-        assert!(before <= usec && usec <= after, "{before} ≤ {usec} ≤ {after}");
+        let usec: i128 = lines[1]
+            .strip_prefix("MONOTONIC_USEC=")
+            .unwrap()
+            .parse()
+            .unwrap();
+        assert!(
+            before <= usec && usec <= after,
+            "{before} ≤ {usec} ≤ {after}"
+        );
         n.status("moving\nto 3 rad").unwrap();
         assert_eq!(recv(&sock).await, "STATUS=moving to 3 rad\n");
         n.stopping().unwrap();
         assert_eq!(recv(&sock).await, "STOPPING=1\n");
 
-        assert_eq!(notify::watchdog_interval(), Some(Duration::from_micros(40_000)));
+        assert_eq!(
+            notify::watchdog_interval(),
+            Some(Duration::from_micros(40_000))
+        );
         let axis = Arc::new(Loop {
             running: AtomicBool::new(false),
             cycles: AtomicU64::new(7),

@@ -42,7 +42,10 @@ fn clear_stale(path: &Path) -> io::Result<()> {
         Err(e) => Err(e),
         Ok(meta) if !meta.file_type().is_socket() => Err(io::Error::new(
             io::ErrorKind::AlreadyExists,
-            format!("{} exists and is not a socket; not touching it", path.display()),
+            format!(
+                "{} exists and is not a socket; not touching it",
+                path.display()
+            ),
         )),
         Ok(_) => match std::os::unix::net::UnixStream::connect(path) {
             Ok(_) => Err(io::Error::new(
@@ -65,8 +68,9 @@ impl ControlSocket {
     /// Bind the control socket at `path`, mode 0660. Must be called inside a tokio runtime.
     pub fn bind(path: &Path) -> io::Result<Self> {
         clear_stale(path)?;
-        let listener = UnixListener::bind(path)
-            .map_err(|e| io::Error::new(e.kind(), format!("cannot bind {}: {e}", path.display())))?;
+        let listener = UnixListener::bind(path).map_err(|e| {
+            io::Error::new(e.kind(), format!("cannot bind {}: {e}", path.display()))
+        })?;
         let socket = Self {
             listener,
             path: path.to_owned(),
@@ -210,12 +214,21 @@ mod tests {
 
         let mut a = BufReader::new(UnixStream::connect(&path).await.unwrap());
         let mut b = BufReader::new(UnixStream::connect(&path).await.unwrap());
-        assert_eq!(ask(&mut a, b"{\"cmd\":\"status\"}\n").await["status"]["state"], "holding");
+        assert_eq!(
+            ask(&mut a, b"{\"cmd\":\"status\"}\n").await["status"]["state"],
+            "holding"
+        );
         let bad = ask(&mut b, b"{oops\n").await;
         assert_eq!(bad["ok"], false);
         // The same connection still works after a malformed line.
-        assert_eq!(ask(&mut b, b"{\"cmd\":\"move\",\"target\":3.0}\n").await["ok"], true);
-        assert_eq!(ask(&mut a, b"{\"cmd\":\"status\"}\n").await["status"]["target"], 3.0);
+        assert_eq!(
+            ask(&mut b, b"{\"cmd\":\"move\",\"target\":3.0}\n").await["ok"],
+            true
+        );
+        assert_eq!(
+            ask(&mut a, b"{\"cmd\":\"status\"}\n").await["status"]["target"],
+            3.0
+        );
         // An overlong line is answered, and the connection goes on.
         let mut long = vec![b' '; MAX_LINE + 10];
         long.push(b'\n');
@@ -248,11 +261,18 @@ mod tests {
     async fn a_last_line_without_newline_is_answered() {
         let axis = FakeAxis::new();
         let mut out = Vec::new();
-        serve_client(&axis, &b"{\"cmd\":\"gains\"}\n{\"cmd\":\"stop\"}"[..], &mut out)
-            .await
-            .unwrap();
+        serve_client(
+            &axis,
+            &b"{\"cmd\":\"gains\"}\n{\"cmd\":\"stop\"}"[..],
+            &mut out,
+        )
+        .await
+        .unwrap();
         let text = String::from_utf8(out).unwrap();
-        let lines: Vec<Value> = text.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+        let lines: Vec<Value> = text
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
         assert_eq!(lines.len(), 2);
         assert_eq!(lines[0]["gains"]["kp"], 0.25);
         assert_eq!(lines[1]["ok"], true);

@@ -12,10 +12,11 @@ use tracing_subscriber::EnvFilter;
 /// The filter: `RUST_LOG`'s directives if given (and not blank), else `level`.
 pub fn filter(level: &str, rust_log: Option<&str>) -> Result<EnvFilter, String> {
     match rust_log.map(str::trim).filter(|s| !s.is_empty()) {
-        Some(directives) => {
-            EnvFilter::try_new(directives).map_err(|e| format!("RUST_LOG={directives:?} is not a valid filter: {e}"))
+        Some(directives) => EnvFilter::try_new(directives)
+            .map_err(|e| format!("RUST_LOG={directives:?} is not a valid filter: {e}")),
+        None => {
+            EnvFilter::try_new(level).map_err(|e| format!("log level {level:?} is not valid: {e}"))
         }
-        None => EnvFilter::try_new(level).map_err(|e| format!("log level {level:?} is not valid: {e}")),
     }
 }
 

@@ -7,9 +7,9 @@
 //! services time, never the loop.
 
 pub mod axis;
-pub mod protocol;
 pub mod control_socket;
-pub mod reload;
-pub mod notify;
-pub mod records;
 pub mod logging;
+pub mod notify;
+pub mod protocol;
+pub mod records;
+pub mod reload;

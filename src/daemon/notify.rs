@@ -26,7 +26,9 @@ impl Notifier {
     pub fn from_env() -> Self {
         let enabled = std::env::var_os("NOTIFY_SOCKET").is_some();
         if !enabled {
-            tracing::debug!("NOTIFY_SOCKET is not set: not under systemd, notifications are no-ops");
+            tracing::debug!(
+                "NOTIFY_SOCKET is not set: not under systemd, notifications are no-ops"
+            );
         }
         Self { enabled }
     }
@@ -109,14 +111,20 @@ pub async fn run_watchdog(notifier: Notifier, axis: Arc<dyn Axis>, interval: Dur
         let progressed = axis.progressed();
         if gate.observe(progressed) {
             if stalled {
-                tracing::info!(cycles = progressed, "control loop runs again: watchdog pings resume");
+                tracing::info!(
+                    cycles = progressed,
+                    "control loop runs again: watchdog pings resume"
+                );
                 stalled = false;
             }
             if let Err(e) = notifier.watchdog() {
                 tracing::warn!("cannot ping the systemd watchdog: {e}");
             }
         } else if !stalled && progressed > 0 {
-            tracing::error!(cycles = progressed, "control loop made no progress: withholding watchdog pings");
+            tracing::error!(
+                cycles = progressed,
+                "control loop made no progress: withholding watchdog pings"
+            );
             stalled = true;
         }
     }
@@ -125,7 +133,10 @@ pub async fn run_watchdog(notifier: Notifier, axis: Arc<dyn Axis>, interval: Dur
 /// Start [`run_watchdog`] if systemd asked for a watchdog; abort the handle at shutdown.
 pub fn spawn_watchdog(notifier: Notifier, axis: Arc<dyn Axis>) -> Option<JoinHandle<()>> {
     let interval = watchdog_interval()?;
-    tracing::info!(interval_ms = interval.as_millis() as u64, "systemd watchdog enabled");
+    tracing::info!(
+        interval_ms = interval.as_millis() as u64,
+        "systemd watchdog enabled"
+    );
     Some(tokio::spawn(run_watchdog(notifier, axis, interval)))
 }
 
@@ -136,7 +147,10 @@ mod tests {
     #[test]
     fn gate_pings_only_when_the_counter_moved() {
         let mut gate = WatchdogGate::default();
-        let seen: Vec<bool> = [5, 5, 6, 9, 9, 9, 10, 0].iter().map(|&c| gate.observe(c)).collect();
+        let seen: Vec<bool> = [5, 5, 6, 9, 9, 9, 10, 0]
+            .iter()
+            .map(|&c| gate.observe(c))
+            .collect();
         assert_eq!(seen, [false, false, true, true, false, false, true, true]);
     }
 }

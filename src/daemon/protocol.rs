@@ -54,7 +54,9 @@ pub fn parse_request(line: &[u8]) -> Result<Request, String> {
     let text = std::str::from_utf8(line).map_err(|_| "request is not UTF-8".to_string())?;
     let text = text.trim();
     if text.is_empty() {
-        return Err("empty request: send one JSON object per line, e.g. {\"cmd\":\"status\"}".into());
+        return Err(
+            "empty request: send one JSON object per line, e.g. {\"cmd\":\"status\"}".into(),
+        );
     }
     let value: Value =
         serde_json::from_str(text).map_err(|e| format!("request is not valid JSON: {e}"))?;
@@ -64,7 +66,11 @@ pub fn parse_request(line: &[u8]) -> Result<Request, String> {
     let cmd = cmd.as_str().ok_or("\"cmd\" must be a string")?.to_string();
     // serde ignores extra keys of unit variants even with deny_unknown_fields: check them here.
     if let Some(object) = value.as_object() {
-        let allowed: &[&str] = if cmd == "move" { &["cmd", "target"] } else { &["cmd"] };
+        let allowed: &[&str] = if cmd == "move" {
+            &["cmd", "target"]
+        } else {
+            &["cmd"]
+        };
         if let Some(extra) = object.keys().find(|k| !allowed.contains(&k.as_str())) {
             return Err(format!("unknown key \"{extra}\" in a \"{cmd}\" request"));
         }
@@ -137,7 +143,10 @@ mod tests {
     #[test]
     fn move_reaches_the_axis_with_its_target() {
         let axis = FakeAxis::new();
-        assert_eq!(reply(&axis, r#" {"cmd":"move","target":-80.0} "#), json!({"ok":true}));
+        assert_eq!(
+            reply(&axis, r#" {"cmd":"move","target":-80.0} "#),
+            json!({"ok":true})
+        );
         assert_eq!(
             axis.commands.lock().unwrap()[..],
             [AxisCommand::Move { target: -80.0 }]
@@ -155,7 +164,10 @@ mod tests {
             [AxisCommand::Stop, AxisCommand::FaultReset]
         );
         let g = reply(&axis, r#"{"cmd":"gains"}"#);
-        assert_eq!(g, json!({"ok":true,"gains":{"law":"pid","kp":0.25,"ki":0.005,"kd":0.035}}));
+        assert_eq!(
+            g,
+            json!({"ok":true,"gains":{"law":"pid","kp":0.25,"ki":0.005,"kd":0.035}})
+        );
     }
 
     #[test]
@@ -166,7 +178,10 @@ mod tests {
         };
         let r = reply(&axis, r#"{"cmd":"move","target":1.0}"#);
         assert_eq!(r["ok"], false);
-        assert!(r["error"].as_str().unwrap().contains("reset the fault"), "{r}");
+        assert!(
+            r["error"].as_str().unwrap().contains("reset the fault"),
+            "{r}"
+        );
         assert!(axis.commands.lock().unwrap().is_empty());
     }
 

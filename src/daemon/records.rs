@@ -142,8 +142,9 @@ pub struct Recorder {
 impl Recorder {
     /// Records into `dir` (created if missing), metrics over samples `period` s apart.
     pub fn new(dir: &Path, period: f64) -> io::Result<Self> {
-        std::fs::create_dir_all(dir)
-            .map_err(|e| io::Error::new(e.kind(), format!("cannot create {}: {e}", dir.display())))?;
+        std::fs::create_dir_all(dir).map_err(|e| {
+            io::Error::new(e.kind(), format!("cannot create {}: {e}", dir.display()))
+        })?;
         Ok(Self {
             dir: dir.to_owned(),
             period,
@@ -204,11 +205,14 @@ impl Recorder {
     }
 
     fn begin(&self, s: TraceSample) -> io::Result<OpenMove> {
-        let now = SystemTime::now().duration_since(UNIX_EPOCH).unwrap_or(Duration::ZERO);
+        let now = SystemTime::now()
+            .duration_since(UNIX_EPOCH)
+            .unwrap_or(Duration::ZERO);
         let csv_name = format!("move-{}-{}.csv", now.as_millis(), s.move_id);
         let path = self.dir.join(&csv_name);
-        let file = File::create(&path)
-            .map_err(|e| io::Error::new(e.kind(), format!("cannot create {}: {e}", path.display())))?;
+        let file = File::create(&path).map_err(|e| {
+            io::Error::new(e.kind(), format!("cannot create {}: {e}", path.display()))
+        })?;
         let mut csv = BufWriter::new(file);
         writeln!(csv, "t,theta_ref,theta,e,M,latency_us")?;
         Ok(OpenMove {
@@ -248,8 +252,13 @@ impl Recorder {
             "e_c": f.e_c,
         });
         let path = self.dir.join(MOVES_FILE);
-        let mut log = OpenOptions::new().create(true).append(true).open(&path)
-            .map_err(|e| io::Error::new(e.kind(), format!("cannot open {}: {e}", path.display())))?;
+        let mut log = OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&path)
+            .map_err(|e| {
+                io::Error::new(e.kind(), format!("cannot open {}: {e}", path.display()))
+            })?;
         writeln!(log, "{line}")?;
         log.flush()?;
         tracing::info!(move_id = m.id, outcome, e_max = f.e_max, "move recorded");
@@ -318,7 +327,8 @@ mod tests {
     }
 
     fn dir(name: &str) -> Dir {
-        let d = std::env::temp_dir().join(format!("fracaxis-records-{}-{name}", std::process::id()));
+        let d =
+            std::env::temp_dir().join(format!("fracaxis-records-{}-{name}", std::process::id()));
         let _ = std::fs::remove_dir_all(&d);
         Dir(d)
     }
@@ -364,7 +374,10 @@ mod tests {
         offer(&q, TraceSample::start(2, 200, 1.2));
         offer(&q, sample(2, 201, 1.206, 0.0, 0.25, 2.0, 5));
         offer(&q, sample(2, 203, 1.218, 0.0, -0.5, -3.0, 6));
-        offer(&q, TraceSample::end(2, 204, 1.224, MoveOutcome::Fault("following error")));
+        offer(
+            &q,
+            TraceSample::end(2, 204, 1.224, MoveOutcome::Fault("following error")),
+        );
         // A stray sample outside any move is ignored.
         offer(&q, sample(3, 300, 2.0, 1.0, 1.0, 1.0, 1));
         assert_eq!(rec.drain(&q), 10);
@@ -373,9 +386,18 @@ mod tests {
         let l = lines(&d.0);
         assert_eq!(l.len(), 2);
         let a = &l[0];
-        assert_eq!((a["move"].as_u64(), a["outcome"].as_str()), (Some(1), Some("completed")));
-        assert_eq!((a["start"].as_f64(), a["end"].as_f64()), (Some(0.6), Some(0.624)));
-        assert_eq!((a["samples"].as_u64(), a["missing"].as_u64()), (Some(3), Some(0)));
+        assert_eq!(
+            (a["move"].as_u64(), a["outcome"].as_str()),
+            (Some(1), Some("completed"))
+        );
+        assert_eq!(
+            (a["start"].as_f64(), a["end"].as_f64()),
+            (Some(0.6), Some(0.624))
+        );
+        assert_eq!(
+            (a["samples"].as_u64(), a["missing"].as_u64()),
+            (Some(3), Some(0))
+        );
         assert_eq!(a["e_max"].as_f64(), Some(0.5));
         assert!(close(a["e_mean"].as_f64().unwrap(), 0.875 / 3.0));
         assert_eq!(a["m_max"].as_f64(), Some(1.5));
@@ -392,7 +414,10 @@ mod tests {
 
         let b = &l[1];
         assert_eq!(b["outcome"], "fault: following error");
-        assert_eq!((b["samples"].as_u64(), b["missing"].as_u64()), (Some(2), Some(1)));
+        assert_eq!(
+            (b["samples"].as_u64(), b["missing"].as_u64()),
+            (Some(2), Some(1))
+        );
         assert_eq!(b["e_max"].as_f64(), Some(0.5));
         assert_eq!(b["e_mean"].as_f64(), Some(0.375));
         assert_eq!(b["m_max"].as_f64(), Some(3.0));
@@ -417,7 +442,8 @@ mod tests {
         rec.record(TraceSample::start(1, 0, 0.0)).unwrap();
         rec.record(sample(1, 1, 0.5, 1.0, 0.0, 2.0, 0)).unwrap();
         rec.record(TraceSample::start(2, 5, 2.5)).unwrap();
-        rec.record(TraceSample::end(2, 6, 3.0, MoveOutcome::Stopped)).unwrap();
+        rec.record(TraceSample::end(2, 6, 3.0, MoveOutcome::Stopped))
+            .unwrap();
         let l = lines(&d.0);
         assert_eq!(l[0]["outcome"], "interrupted: move 2 started");
         assert_eq!(l[0]["e_c"].as_f64(), Some(2.0));

@@ -49,23 +49,48 @@ type Fixed = (&'static str, &'static str, String, String);
 fn fixed_settings(was: &Config, now: &Config) -> Vec<Fixed> {
     let (a, b) = (was, now);
     let mut keys: Vec<Fixed> = vec![
-        ("plant", "inertia", a.plant.inertia.to_string(), b.plant.inertia.to_string()),
-        ("plant", "damping", a.plant.damping.to_string(), b.plant.damping.to_string()),
+        (
+            "plant",
+            "inertia",
+            a.plant.inertia.to_string(),
+            b.plant.inertia.to_string(),
+        ),
+        (
+            "plant",
+            "damping",
+            a.plant.damping.to_string(),
+            b.plant.damping.to_string(),
+        ),
         (
             "controller",
             "law",
             a.controller.gains.law_name().to_string(),
             b.controller.gains.law_name().to_string(),
         ),
-        ("controller", "period", a.controller.period.to_string(), b.controller.period.to_string()),
-        ("controller", "memory", a.controller.memory.to_string(), b.controller.memory.to_string()),
+        (
+            "controller",
+            "period",
+            a.controller.period.to_string(),
+            b.controller.period.to_string(),
+        ),
+        (
+            "controller",
+            "memory",
+            a.controller.memory.to_string(),
+            b.controller.memory.to_string(),
+        ),
         (
             "controller",
             "torque_limit",
             format!("{:?}", a.controller.torque_limit),
             format!("{:?}", b.controller.torque_limit),
         ),
-        ("drive", "rated_torque", a.drive.rated_torque.to_string(), b.drive.rated_torque.to_string()),
+        (
+            "drive",
+            "rated_torque",
+            a.drive.rated_torque.to_string(),
+            b.drive.rated_torque.to_string(),
+        ),
         (
             "drive",
             "counts_per_rev",
@@ -78,14 +103,24 @@ fn fixed_settings(was: &Config, now: &Config) -> Vec<Fixed> {
             format!("{:?}", a.drive.torque_apply),
             format!("{:?}", b.drive.torque_apply),
         ),
-        ("daemon", "socket", a.daemon.socket.display().to_string(), b.daemon.socket.display().to_string()),
+        (
+            "daemon",
+            "socket",
+            a.daemon.socket.display().to_string(),
+            b.daemon.socket.display().to_string(),
+        ),
         (
             "daemon",
             "records",
             a.daemon.records.display().to_string(),
             b.daemon.records.display().to_string(),
         ),
-        ("daemon", "log_level", a.daemon.log_level.clone(), b.daemon.log_level.clone()),
+        (
+            "daemon",
+            "log_level",
+            a.daemon.log_level.clone(),
+            b.daemon.log_level.clone(),
+        ),
     ];
     // The move profile; `distance` and `[sim]` only serve the offline simulation.
     let profile = |c: &Config| c.trajectory.map(|t| (t.accel, t.speed));
@@ -186,7 +221,8 @@ rho = 4.0
 
     /// The running config from `running`, and the path of a file holding `on_disk`.
     fn setup(name: &str, running: &str, on_disk: &str) -> (Dir, Config, PathBuf) {
-        let dir = std::env::temp_dir().join(format!("fracaxis-reload-{}-{name}", std::process::id()));
+        let dir =
+            std::env::temp_dir().join(format!("fracaxis-reload-{}-{name}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("axis.toml");
         let current = Config::parse(running, &path).unwrap();
@@ -207,7 +243,11 @@ rho = 4.0
             Ok(())
         })
         .unwrap();
-        let expected = Gains::Pid(PidGains { kp: 0.3, ki: 0.005, kd: 0.035 });
+        let expected = Gains::Pid(PidGains {
+            kp: 0.3,
+            ki: 0.005,
+            kd: 0.035,
+        });
         assert_eq!(gains, expected);
         let (g, p) = seen.into_inner().unwrap();
         assert_eq!(g, expected);
@@ -225,20 +265,27 @@ rho = 4.0
     fn broken_file_is_refused_with_its_line() {
         let (_d, current, path) = setup("syntax", PID, &PID.replace("ki = 0.005", "ki = "));
         let e = review_reload(&current, &path, stable).unwrap_err();
-        assert!(matches!(&e, ReloadRefusal::Invalid(c) if c.line == Some(9)), "{e}");
+        assert!(
+            matches!(&e, ReloadRefusal::Invalid(c) if c.line == Some(9)),
+            "{e}"
+        );
     }
 
     #[test]
     fn period_in_the_wrong_unit_is_refused() {
         let (_d, current, path) = setup("unit", PID, &PID.replace("period = 0.006", "period = 6"));
-        let e = review_reload(&current, &path, stable).unwrap_err().to_string();
+        let e = review_reload(&current, &path, stable)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("period") && e.contains("seconds"), "{e}");
     }
 
     #[test]
     fn negative_gain_is_refused() {
         let (_d, current, path) = setup("neg", PID, &PID.replace("kd = 0.035", "kd = -0.035"));
-        let e = review_reload(&current, &path, stable).unwrap_err().to_string();
+        let e = review_reload(&current, &path, stable)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("kd") && e.contains("-0.035"), "{e}");
     }
 
@@ -247,19 +294,34 @@ rho = 4.0
         // The PID's corners are ω_c1,c2 = (kp ∓ √(kp² − 4 ki kd)) / (2 kd): 0.0201 and 7.122 rad/s,
         // so ρ_max = (ω_c2/ω_c1)^½ ≈ 18.8 and ρ = 25 is out of range.
         let (_d, current, path) = setup("rho", PIIDD, &PIIDD.replace("rho = 4.0", "rho = 25.0"));
-        let e = review_reload(&current, &path, stable).unwrap_err().to_string();
+        let e = review_reload(&current, &path, stable)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("rho = 25") && e.contains("18.8"), "{e}");
         // And a ρ inside the range is taken.
         let (_d, current, path) = setup("rho2", PIIDD, &PIIDD.replace("rho = 4.0", "rho = 3.0"));
-        assert!(matches!(review_reload(&current, &path, stable), Ok(Gains::Piidd(_))));
+        assert!(matches!(
+            review_reload(&current, &path, stable),
+            Ok(Gains::Piidd(_))
+        ));
     }
 
     #[test]
     fn changed_period_is_named_as_not_live() {
-        let (_d, current, path) = setup("period", PID, &PID.replace("period = 0.006", "period = 0.004"));
+        let (_d, current, path) = setup(
+            "period",
+            PID,
+            &PID.replace("period = 0.006", "period = 0.004"),
+        );
         let e = review_reload(&current, &path, stable).unwrap_err();
         match &e {
-            ReloadRefusal::NotLive { key, was, now, line, .. } => {
+            ReloadRefusal::NotLive {
+                key,
+                was,
+                now,
+                line,
+                ..
+            } => {
                 assert_eq!(key, "[controller].period");
                 assert_eq!((was.as_str(), now.as_str()), ("0.006", "0.004"));
                 assert_eq!(*line, Some(7));
@@ -289,15 +351,24 @@ rho = 4.0
         }
         let text = format!("{PID}\n[drive]\ncounts_per_rev = 4096\n");
         let (_d, current, path) = setup("drive", PID, &text);
-        let e = review_reload(&current, &path, stable).unwrap_err().to_string();
-        assert!(e.contains("[drive].counts_per_rev") && e.contains("4096"), "{e}");
+        let e = review_reload(&current, &path, stable)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("[drive].counts_per_rev") && e.contains("4096"),
+            "{e}"
+        );
     }
 
     #[test]
     fn unstable_verdict_is_refused_with_its_reason() {
         let (_d, current, path) = setup("unstable", PID, &PID.replace("kp = 0.25", "kp = 90.0"));
-        let e = review_reload(&current, &path, |_, _| Err("root at arg 12° < 45°".into())).unwrap_err();
-        assert!(matches!(&e, ReloadRefusal::Unstable(r) if r.contains("12°")), "{e}");
+        let e =
+            review_reload(&current, &path, |_, _| Err("root at arg 12° < 45°".into())).unwrap_err();
+        assert!(
+            matches!(&e, ReloadRefusal::Unstable(r) if r.contains("12°")),
+            "{e}"
+        );
         assert!(e.to_string().contains("not stable"), "{e}");
     }
 
@@ -305,7 +376,9 @@ rho = 4.0
     fn missing_file_is_refused() {
         let (_d, current, path) = setup("missing", PID, PID);
         std::fs::remove_file(&path).unwrap();
-        let e = review_reload(&current, &path, stable).unwrap_err().to_string();
+        let e = review_reload(&current, &path, stable)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("cannot read"), "{e}");
     }
 }

@@ -18,7 +18,9 @@ use crate::output::{gains_line, CliResult};
 /// The socket is `--socket PATH`, else `[daemon].socket` of `--config FILE`, else
 /// /run/fracaxis/fracaxis.sock. It is mode 0660: run as root or as a member of its group.
 #[derive(clap::Args, Debug)]
-#[command(after_help = "Examples:\n  fracaxis ctl status\n  fracaxis ctl --config /etc/fracaxis/fracaxis.toml move 80\n  fracaxis ctl stop --json")]
+#[command(
+    after_help = "Examples:\n  fracaxis ctl status\n  fracaxis ctl --config /etc/fracaxis/fracaxis.toml move 80\n  fracaxis ctl stop --json"
+)]
 pub struct Args {
     /// The control socket.
     #[arg(long, conflicts_with = "config", global = true)]
@@ -84,11 +86,16 @@ fn exchange(path: &Path, request: Request) -> Result<String, String> {
     let io = |e: std::io::Error| format!("talking to the daemon on {}: {e}", path.display());
     stream.set_read_timeout(timeout).map_err(io)?;
     stream.set_write_timeout(timeout).map_err(io)?;
-    (&stream).write_all(request.to_line().as_bytes()).map_err(io)?;
+    (&stream)
+        .write_all(request.to_line().as_bytes())
+        .map_err(io)?;
     let mut reply = String::new();
     BufReader::new(&stream).read_line(&mut reply).map_err(io)?;
     if reply.is_empty() {
-        return Err(format!("the daemon on {} closed the connection without a reply", path.display()));
+        return Err(format!(
+            "the daemon on {} closed the connection without a reply",
+            path.display()
+        ));
     }
     Ok(reply.trim_end().to_string())
 }
@@ -126,8 +133,8 @@ pub fn run(a: Args) -> CliResult {
         Action::Gains => Request::Gains,
     };
     let line = exchange(&path, request)?;
-    let reply: Value =
-        serde_json::from_str(&line).map_err(|e| format!("the daemon's reply is not JSON ({e}): {line}"))?;
+    let reply: Value = serde_json::from_str(&line)
+        .map_err(|e| format!("the daemon's reply is not JSON ({e}): {line}"))?;
     if reply["ok"] != Value::Bool(true) {
         let why = reply["error"].as_str().unwrap_or("no reason given");
         return Err(format!("the daemon refused: {why}").into());
