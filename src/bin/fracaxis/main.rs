@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod bode;
+mod ctl;
 mod output;
 mod sim;
 mod stability;
@@ -39,6 +40,7 @@ enum Command {
     Tune(tune::Args),
     Bode(bode::Args),
     Stability(stability::Args),
+    Ctl(ctl::Args),
 }
 
 fn main() -> ExitCode {
@@ -48,6 +50,7 @@ fn main() -> ExitCode {
         Command::Tune(a) => tune::run(a),
         Command::Bode(a) => bode::run(a),
         Command::Stability(a) => stability::run(a),
+        Command::Ctl(a) => ctl::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
