@@ -6,6 +6,8 @@
 //! [`metrics`], [`sim`] (offline closed loop), [`config`] (the TOML schema).
 #![deny(missing_docs)]
 
+pub mod bus;
+pub mod canopen;
 pub mod config;
 pub mod control;
 pub mod metrics;
