@@ -346,12 +346,12 @@ impl Cia402Device {
             (S::ReadyToSwitchOn, C::EnableOperation) => S::OperationEnabled, // 3 + 4
             (S::ReadyToSwitchOn, C::DisableVoltage | C::QuickStop) => S::SwitchOnDisabled, // 7
             (S::SwitchedOn, C::EnableOperation) => S::OperationEnabled, // 4
-            (S::SwitchedOn, C::Shutdown) => S::ReadyToSwitchOn,         // 6
+            (S::SwitchedOn, C::Shutdown) => S::ReadyToSwitchOn,       // 6
             (S::SwitchedOn, C::DisableVoltage | C::QuickStop) => S::SwitchOnDisabled, // 10
-            (S::OperationEnabled, C::SwitchOn) => S::SwitchedOn,        // 5
-            (S::OperationEnabled, C::Shutdown) => S::ReadyToSwitchOn,   // 8
+            (S::OperationEnabled, C::SwitchOn) => S::SwitchedOn,      // 5
+            (S::OperationEnabled, C::Shutdown) => S::ReadyToSwitchOn, // 8
             (S::OperationEnabled, C::DisableVoltage) => S::SwitchOnDisabled, // 9
-            (S::OperationEnabled, C::QuickStop) => S::QuickStopActive,  // 11
+            (S::OperationEnabled, C::QuickStop) => S::QuickStopActive, // 11
             (S::QuickStopActive, C::DisableVoltage) => S::SwitchOnDisabled, // 12
             (s, _) => s,
         };

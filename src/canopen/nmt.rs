@@ -244,13 +244,28 @@ mod tests {
             NmtCommand::ResetNode,
             NmtCommand::ResetCommunication,
         ] {
-            assert_eq!(NmtCommand::decode(&c.encode(Some(n(9)))), Some((c, Some(n(9)))));
+            assert_eq!(
+                NmtCommand::decode(&c.encode(Some(n(9)))),
+                Some((c, Some(n(9))))
+            );
             assert_eq!(NmtCommand::decode(&c.encode(None)), Some((c, None)));
         }
-        assert_eq!(NmtCommand::decode(&CanFrame::new(0, &[0x03, 0]).unwrap()), None);
-        assert_eq!(NmtCommand::decode(&CanFrame::new(0, &[0x01]).unwrap()), None);
-        assert_eq!(NmtCommand::decode(&CanFrame::new(0, &[0x01, 200]).unwrap()), None);
-        assert_eq!(NmtCommand::decode(&CanFrame::new(1, &[0x01, 0]).unwrap()), None);
+        assert_eq!(
+            NmtCommand::decode(&CanFrame::new(0, &[0x03, 0]).unwrap()),
+            None
+        );
+        assert_eq!(
+            NmtCommand::decode(&CanFrame::new(0, &[0x01]).unwrap()),
+            None
+        );
+        assert_eq!(
+            NmtCommand::decode(&CanFrame::new(0, &[0x01, 200]).unwrap()),
+            None
+        );
+        assert_eq!(
+            NmtCommand::decode(&CanFrame::new(1, &[0x01, 0]).unwrap()),
+            None
+        );
     }
 
     #[test]

@@ -99,7 +99,7 @@ pub enum Kind {
 
 impl Kind {
     /// Fixed length in bytes, `None` for [`Kind::Bytes`].
-    pub fn len(self) -> Option<usize> {
+    pub fn fixed_len(self) -> Option<usize> {
         match self {
             Self::U8 | Self::I8 => Some(1),
             Self::U16 | Self::I16 => Some(2),
@@ -162,7 +162,7 @@ impl Dictionary {
 
     /// Insert a numeric entry of `kind` holding `value` (truncated to the kind's length).
     pub fn insert_value(&mut self, index: u16, sub: u8, access: Access, kind: Kind, value: i64) {
-        let n = kind.len().unwrap_or(8);
+        let n = kind.fixed_len().unwrap_or(8);
         self.insert(Entry {
             index,
             sub,
@@ -206,7 +206,7 @@ impl Dictionary {
     pub fn set_local(&mut self, index: u16, sub: u8, data: &[u8]) -> Result<(), SdoAbort> {
         let i = self.locate(index, sub)?;
         let e = &mut self.entries[i];
-        if e.kind.len().is_some_and(|n| n != data.len()) {
+        if e.kind.fixed_len().is_some_and(|n| n != data.len()) {
             return Err(SdoAbort::LengthMismatch);
         }
         if e.data.len() == data.len() {
@@ -257,7 +257,7 @@ impl ObjectDictionary for Dictionary {
         if e.access == Access::Ro {
             return Err(SdoAbort::ReadOnly);
         }
-        match e.kind.len() {
+        match e.kind.fixed_len() {
             Some(n) if n != data.len() => return Err(SdoAbort::LengthMismatch),
             Some(_) => {
                 if let (Some((lo, hi)), Some(v)) = (e.range, e.kind.value(data)) {
@@ -304,8 +304,14 @@ mod tests {
         assert_eq!(d.read_u8(0x2000, 3), Err(SdoAbort::WriteOnly));
         assert_eq!(d.write(0x1000, 0, &[0; 4]), Err(SdoAbort::ReadOnly));
         assert_eq!(d.write(0x2000, 1, &[1]), Err(SdoAbort::LengthMismatch));
-        assert_eq!(d.write(0x2000, 1, &101i16.to_le_bytes()), Err(SdoAbort::ValueTooHigh));
-        assert_eq!(d.write(0x2000, 1, &(-101i16).to_le_bytes()), Err(SdoAbort::ValueTooLow));
+        assert_eq!(
+            d.write(0x2000, 1, &101i16.to_le_bytes()),
+            Err(SdoAbort::ValueTooHigh)
+        );
+        assert_eq!(
+            d.write(0x2000, 1, &(-101i16).to_le_bytes()),
+            Err(SdoAbort::ValueTooLow)
+        );
         assert_eq!(d.write(0x2000, 1, &(-100i16).to_le_bytes()), Ok(()));
         assert_eq!(d.read_u16(0x2000, 1), Ok((-100i16) as u16));
         let mut small = [0u8; 2];

@@ -151,7 +151,8 @@ impl PdoMapping {
             pos += u32::from(e.bits);
         }
         let n = self.byte_len();
-        let mut f = CanFrame::new(cob_id, &acc.to_le_bytes()[..n]).map_err(|_| PdoError::CobId(u32::from(cob_id)))?;
+        let mut f = CanFrame::new(cob_id, &acc.to_le_bytes()[..n])
+            .map_err(|_| PdoError::CobId(u32::from(cob_id)))?;
         f.len = n as u8;
         Ok(f)
     }

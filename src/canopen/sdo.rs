@@ -79,29 +79,109 @@ pub enum SdoAbort {
 }
 
 const TABLE: [(SdoAbort, u32, &str); 23] = [
-    (SdoAbort::ToggleBit, 0x0503_0000, "toggle bit not alternated"),
+    (
+        SdoAbort::ToggleBit,
+        0x0503_0000,
+        "toggle bit not alternated",
+    ),
     (SdoAbort::Timeout, 0x0504_0000, "SDO protocol timed out"),
-    (SdoAbort::CommandSpecifier, 0x0504_0001, "command specifier not valid or unknown"),
+    (
+        SdoAbort::CommandSpecifier,
+        0x0504_0001,
+        "command specifier not valid or unknown",
+    ),
     (SdoAbort::OutOfMemory, 0x0504_0005, "out of memory"),
-    (SdoAbort::UnsupportedAccess, 0x0601_0000, "unsupported access to an object"),
-    (SdoAbort::WriteOnly, 0x0601_0001, "attempt to read a write-only object"),
-    (SdoAbort::ReadOnly, 0x0601_0002, "attempt to write a read-only object"),
-    (SdoAbort::ObjectDoesNotExist, 0x0602_0000, "object does not exist"),
-    (SdoAbort::NotMappable, 0x0604_0041, "object cannot be mapped to the PDO"),
-    (SdoAbort::PdoLengthExceeded, 0x0604_0042, "mapped objects would exceed the PDO length"),
-    (SdoAbort::ParameterIncompatible, 0x0604_0043, "general parameter incompatibility"),
-    (SdoAbort::HardwareError, 0x0606_0000, "access failed due to a hardware error"),
-    (SdoAbort::LengthMismatch, 0x0607_0010, "data type or length does not match"),
-    (SdoAbort::LengthTooHigh, 0x0607_0012, "length of service parameter too high"),
-    (SdoAbort::LengthTooLow, 0x0607_0013, "length of service parameter too low"),
-    (SdoAbort::SubindexDoesNotExist, 0x0609_0011, "sub-index does not exist"),
-    (SdoAbort::ValueRange, 0x0609_0030, "value range of parameter exceeded"),
-    (SdoAbort::ValueTooHigh, 0x0609_0031, "value of parameter written too high"),
-    (SdoAbort::ValueTooLow, 0x0609_0032, "value of parameter written too low"),
+    (
+        SdoAbort::UnsupportedAccess,
+        0x0601_0000,
+        "unsupported access to an object",
+    ),
+    (
+        SdoAbort::WriteOnly,
+        0x0601_0001,
+        "attempt to read a write-only object",
+    ),
+    (
+        SdoAbort::ReadOnly,
+        0x0601_0002,
+        "attempt to write a read-only object",
+    ),
+    (
+        SdoAbort::ObjectDoesNotExist,
+        0x0602_0000,
+        "object does not exist",
+    ),
+    (
+        SdoAbort::NotMappable,
+        0x0604_0041,
+        "object cannot be mapped to the PDO",
+    ),
+    (
+        SdoAbort::PdoLengthExceeded,
+        0x0604_0042,
+        "mapped objects would exceed the PDO length",
+    ),
+    (
+        SdoAbort::ParameterIncompatible,
+        0x0604_0043,
+        "general parameter incompatibility",
+    ),
+    (
+        SdoAbort::HardwareError,
+        0x0606_0000,
+        "access failed due to a hardware error",
+    ),
+    (
+        SdoAbort::LengthMismatch,
+        0x0607_0010,
+        "data type or length does not match",
+    ),
+    (
+        SdoAbort::LengthTooHigh,
+        0x0607_0012,
+        "length of service parameter too high",
+    ),
+    (
+        SdoAbort::LengthTooLow,
+        0x0607_0013,
+        "length of service parameter too low",
+    ),
+    (
+        SdoAbort::SubindexDoesNotExist,
+        0x0609_0011,
+        "sub-index does not exist",
+    ),
+    (
+        SdoAbort::ValueRange,
+        0x0609_0030,
+        "value range of parameter exceeded",
+    ),
+    (
+        SdoAbort::ValueTooHigh,
+        0x0609_0031,
+        "value of parameter written too high",
+    ),
+    (
+        SdoAbort::ValueTooLow,
+        0x0609_0032,
+        "value of parameter written too low",
+    ),
     (SdoAbort::General, 0x0800_0000, "general error"),
-    (SdoAbort::CannotStore, 0x0800_0020, "data cannot be transferred or stored"),
-    (SdoAbort::LocalControl, 0x0800_0021, "data cannot be stored because of local control"),
-    (SdoAbort::DeviceState, 0x0800_0022, "data cannot be stored in the present device state"),
+    (
+        SdoAbort::CannotStore,
+        0x0800_0020,
+        "data cannot be transferred or stored",
+    ),
+    (
+        SdoAbort::LocalControl,
+        0x0800_0021,
+        "data cannot be stored because of local control",
+    ),
+    (
+        SdoAbort::DeviceState,
+        0x0800_0022,
+        "data cannot be stored in the present device state",
+    ),
 ];
 
 impl SdoAbort {
@@ -304,10 +384,15 @@ mod tests {
         assert_eq!(b.to_u32(), Ok(0x0002_0192));
         assert_eq!(b.to_u16(), Err(SdoAbort::LengthMismatch));
         assert_eq!(SdoBytes::from_slice(&[0xFF]).unwrap().to_i8(), Ok(-1));
-        assert_eq!(SdoBytes::from_slice(&[0xFE, 0xFF]).unwrap().to_i16(), Ok(-2));
+        assert_eq!(
+            SdoBytes::from_slice(&[0xFE, 0xFF]).unwrap().to_i16(),
+            Ok(-2)
+        );
         assert!(SdoBytes::from_slice(&[0; SDO_MAX_LEN + 1]).is_none());
         assert_eq!(
-            SdoBytes::from_slice(b"drive\0\0").unwrap().to_string_lossy(),
+            SdoBytes::from_slice(b"drive\0\0")
+                .unwrap()
+                .to_string_lossy(),
             "drive"
         );
     }

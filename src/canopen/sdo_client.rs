@@ -24,6 +24,8 @@ pub enum AbortOrigin {
 }
 
 /// How a transfer ended.
+// The upload variant carries its value inline (SDO_MAX_LEN bytes) so nothing allocates.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum SdoOutcome {
     /// Upload finished with the value read.
@@ -79,9 +81,18 @@ pub enum SdoClientError {
 enum State {
     Idle,
     UploadInit,
-    UploadSegment { toggle: bool, expected: Option<usize> },
-    DownloadInit { segmented: bool },
-    DownloadSegment { toggle: bool, offset: usize, last: bool },
+    UploadSegment {
+        toggle: bool,
+        expected: Option<usize>,
+    },
+    DownloadInit {
+        segmented: bool,
+    },
+    DownloadSegment {
+        toggle: bool,
+        offset: usize,
+        last: bool,
+    },
 }
 
 /// SDO client for one server node (sends on 0x600 + node, listens on 0x580 + node).
@@ -130,7 +141,13 @@ impl SdoClient {
         self.begin(index, sub, now)?;
         self.data.clear();
         self.state = State::UploadInit;
-        Ok(sdo_frame(self.node.sdo_rx(), CCS_INITIATE_UPLOAD << 5, index, sub, [0; 4]))
+        Ok(sdo_frame(
+            self.node.sdo_rx(),
+            CCS_INITIATE_UPLOAD << 5,
+            index,
+            sub,
+            [0; 4],
+        ))
     }
 
     /// Begin writing `data` to (index, sub); returns the request to send.
@@ -191,7 +208,8 @@ impl SdoClient {
         let cmd = frame.data[0];
         let scs = cmd >> 5;
         if scs == CS_ABORT {
-            let code = u32::from_le_bytes([frame.data[4], frame.data[5], frame.data[6], frame.data[7]]);
+            let code =
+                u32::from_le_bytes([frame.data[4], frame.data[5], frame.data[6], frame.data[7]]);
             self.state = State::Idle;
             return self.done(SdoOutcome::Aborted {
                 index: self.index,
@@ -212,7 +230,11 @@ impl SdoClient {
                 }
                 let sized = cmd & 0x01 != 0;
                 if cmd & 0x02 != 0 {
-                    let n = if sized { 4 - usize::from((cmd >> 2) & 0x03) } else { 4 };
+                    let n = if sized {
+                        4 - usize::from((cmd >> 2) & 0x03)
+                    } else {
+                        4
+                    };
                     self.data.clear();
                     self.data.extend(&frame.data[4..4 + n]);
                     self.state = State::Idle;
@@ -369,6 +391,15 @@ fn upload_segment_request(node: NodeId, toggle: bool) -> CanFrame {
     CanFrame {
         id: node.sdo_rx(),
         len: 8,
-        data: [(CCS_UPLOAD_SEGMENT << 5) | (u8::from(toggle) << 4), 0, 0, 0, 0, 0, 0, 0],
+        data: [
+            (CCS_UPLOAD_SEGMENT << 5) | (u8::from(toggle) << 4),
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+        ],
     }
 }

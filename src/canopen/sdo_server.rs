@@ -96,13 +96,23 @@ impl SdoServer {
                     };
                     self.state = State::Idle;
                     match od.write(index, sub, &frame.data[4..4 + n]) {
-                        Ok(()) => Some(sdo_frame(tx, SCS_INITIATE_DOWNLOAD << 5, index, sub, [0; 4])),
+                        Ok(()) => Some(sdo_frame(
+                            tx,
+                            SCS_INITIATE_DOWNLOAD << 5,
+                            index,
+                            sub,
+                            [0; 4],
+                        )),
                         Err(a) => abort(self, index, sub, a),
                     }
                 } else {
                     let expected = sized.then(|| {
-                        u32::from_le_bytes([frame.data[4], frame.data[5], frame.data[6], frame.data[7]])
-                            as usize
+                        u32::from_le_bytes([
+                            frame.data[4],
+                            frame.data[5],
+                            frame.data[6],
+                            frame.data[7],
+                        ]) as usize
                     });
                     if expected.is_some_and(|n| n > SDO_MAX_LEN) {
                         return abort(self, index, sub, SdoAbort::OutOfMemory);
@@ -114,7 +124,13 @@ impl SdoServer {
                         toggle: false,
                         expected,
                     };
-                    Some(sdo_frame(tx, SCS_INITIATE_DOWNLOAD << 5, index, sub, [0; 4]))
+                    Some(sdo_frame(
+                        tx,
+                        SCS_INITIATE_DOWNLOAD << 5,
+                        index,
+                        sub,
+                        [0; 4],
+                    ))
                 }
             }
             CCS_DOWNLOAD_SEGMENT => {
@@ -140,7 +156,16 @@ impl SdoServer {
                 let ack = CanFrame {
                     id: tx,
                     len: 8,
-                    data: [(SCS_DOWNLOAD_SEGMENT << 5) | (u8::from(t) << 4), 0, 0, 0, 0, 0, 0, 0],
+                    data: [
+                        (SCS_DOWNLOAD_SEGMENT << 5) | (u8::from(t) << 4),
+                        0,
+                        0,
+                        0,
+                        0,
+                        0,
+                        0,
+                        0,
+                    ],
                 };
                 if cmd & 0x01 == 0 {
                     if expected.is_some_and(|e| self.len > e) {
@@ -218,7 +243,11 @@ impl SdoServer {
                         toggle: !toggle,
                     }
                 };
-                Some(CanFrame { id: tx, len: 8, data })
+                Some(CanFrame {
+                    id: tx,
+                    len: 8,
+                    data,
+                })
             }
             CS_ABORT => {
                 self.state = State::Idle;

@@ -26,7 +26,11 @@ impl SyncProducer {
     pub fn new(period: Duration, overflow: u8) -> Self {
         Self {
             period,
-            overflow: if (2..=240).contains(&overflow) { overflow } else { 0 },
+            overflow: if (2..=240).contains(&overflow) {
+                overflow
+            } else {
+                0
+            },
             counter: 0,
             next: None,
         }
@@ -46,7 +50,11 @@ impl SyncProducer {
                 data: [0; 8],
             };
         }
-        self.counter = if self.counter >= self.overflow { 1 } else { self.counter + 1 };
+        self.counter = if self.counter >= self.overflow {
+            1
+        } else {
+            self.counter + 1
+        };
         CanFrame {
             id: cobid::SYNC,
             len: 1,
