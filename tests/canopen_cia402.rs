@@ -99,7 +99,11 @@ fn every_transition() {
     for (from, cw, to, n) in table {
         let mut d = device_in(from);
         let sw = d.on_controlword(cw);
-        assert_eq!(d.state(), to, "transition {n}: {from:?} --{cw:#04x}--> {to:?}");
+        assert_eq!(
+            d.state(),
+            to,
+            "transition {n}: {from:?} --{cw:#04x}--> {to:?}"
+        );
         assert_eq!(S::from_statusword(sw), Some(to));
         assert_eq!(sw & SW_REMOTE, SW_REMOTE);
         assert_eq!(sw & SW_VOLTAGE_ENABLED != 0, to.voltage_enabled());
@@ -197,7 +201,10 @@ fn modes_of_operation() {
     assert_eq!(d.set_mode_of_operation(4), Ok(()));
     assert_eq!(d.mode_of_operation_display(), 4);
     for bad in [0i8, 1, 8, 5, -1, 11] {
-        assert_eq!(d.set_mode_of_operation(bad).map_err(|e| e.code()), Err(0x0609_0030));
+        assert_eq!(
+            d.set_mode_of_operation(bad).map_err(|e| e.code()),
+            Err(0x0609_0030)
+        );
     }
     assert_eq!(d.mode_of_operation(), 4);
     for c in [1i8, 2, 3, 4, 6, 7, 8, 9, 10] {
