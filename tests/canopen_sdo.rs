@@ -479,7 +479,7 @@ fn sdo_over_the_in_memory_bus_across_threads() {
         Some((node(), NmtState::Initialising))
     );
     let mut c = SdoClient::new(node(), ms(1000));
-    let mut transfer =
+    let transfer =
         |c: &mut SdoClient, first: CanFrame, host: &mut fracaxis::bus::memory::MemoryEndpoint| {
             host.send(&first).unwrap();
             loop {
