@@ -10,4 +10,5 @@ pub mod config;
 pub mod control;
 pub mod metrics;
 pub mod plant;
+pub mod rt;
 pub mod trajectory;
