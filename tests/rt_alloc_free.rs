@@ -180,5 +180,8 @@ fn the_counter_sees_allocations_on_its_own_thread_only() {
     })
     .join()
     .unwrap();
-    assert_eq!(child_seen, 0, "a thread that did not start counting counts nothing");
+    assert_eq!(
+        child_seen, 0,
+        "a thread that did not start counting counts nothing"
+    );
 }

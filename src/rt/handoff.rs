@@ -294,7 +294,7 @@ mod tests {
         }
         writer.join().unwrap();
         assert_eq!(last, N, "the final value is always delivered");
-        assert!(fresh >= 1 && fresh <= N);
+        assert!((1..=N).contains(&fresh));
     }
 
     #[test]
