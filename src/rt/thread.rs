@@ -3,7 +3,9 @@
 //! [`spawn`] prepares the process and starts one dedicated thread that calls a [`Cycle`] once per
 //! period:
 //!
-//! 1. on the caller's thread: `mlockall(MCL_CURRENT | MCL_FUTURE)` (process-wide, never undone);
+//! 1. on the caller's thread: `mlockall(MCL_CURRENT | MCL_FUTURE)` (process-wide, never undone)
+//!    and, if asked for ([`RtConfig::cpu_dma_latency_us`]), a PM QoS request on
+//!    `/dev/cpu_dma_latency` held until [`RtHandle::join`];
 //! 2. on the new thread, before its first cycle: CPU affinity (`sched_setaffinity`, if
 //!    [`RtConfig::cpu`] is set), `SCHED_FIFO` at [`RtConfig::priority`] through
 //!    `pthread_setschedparam` on itself, timer slack 1 ns (`PR_SET_TIMERSLACK`; the kernel ignores
@@ -70,6 +72,10 @@ pub struct RtConfig {
     pub lock_memory: bool,
     /// Capacity of the overrun event queue (default 256).
     pub event_capacity: usize,
+    /// Hold a PM QoS request on `/dev/cpu_dma_latency` with this many µs while the thread runs
+    /// (`Some(0)`: keep the CPUs out of deep idle states, as `cyclictest` does by default). Costs
+    /// power; default `None` (leave the system's setting alone). A failure is a warning only.
+    pub cpu_dma_latency_us: Option<u32>,
 }
 
 impl Default for RtConfig {
@@ -82,6 +88,7 @@ impl Default for RtConfig {
             stack_prefault_bytes: 256 * 1024,
             lock_memory: true,
             event_capacity: 256,
+            cpu_dma_latency_us: None,
         }
     }
 }
@@ -109,6 +116,14 @@ impl RtConfig {
                 "stack_prefault_bytes {} exceeds {} (64 MiB)",
                 self.stack_prefault_bytes, MAX_STACK_PREFAULT
             )));
+        }
+        if let Some(us) = self.cpu_dma_latency_us {
+            if us > i32::MAX as u32 {
+                return Err(RtError::InvalidConfig(format!(
+                    "cpu_dma_latency_us {us} exceeds {}",
+                    i32::MAX
+                )));
+            }
         }
         if let Some(cpu) = self.cpu {
             if cpu >= libc::CPU_SETSIZE as usize {
@@ -207,6 +222,12 @@ pub enum RtWarning {
         /// The OS error text.
         reason: String,
     },
+    /// The `/dev/cpu_dma_latency` request could not be made: deep idle states may add wake-up
+    /// latency.
+    CpuDmaLatency {
+        /// The OS error text.
+        reason: String,
+    },
 }
 
 impl std::fmt::Display for RtWarning {
@@ -224,6 +245,11 @@ impl std::fmt::Display for RtWarning {
                  an rtprio limit, or set require_realtime = true to refuse to run)"
             ),
             Self::TimerSlack { reason } => write!(f, "PR_SET_TIMERSLACK failed ({reason})"),
+            Self::CpuDmaLatency { reason } => write!(
+                f,
+                "cannot hold a /dev/cpu_dma_latency request ({reason}): CPU idle states may add \
+                 wake-up latency"
+            ),
         }
     }
 }
@@ -277,6 +303,8 @@ pub struct RtStartup {
     pub memory_locked: bool,
     /// The CPU the thread is pinned to.
     pub cpu: Option<usize>,
+    /// The `/dev/cpu_dma_latency` request held while the thread runs, µs.
+    pub cpu_dma_latency_us: Option<u32>,
     /// Degradations to report loudly.
     pub warnings: Vec<RtWarning>,
 }
@@ -390,6 +418,8 @@ pub struct RtHandle<C> {
     stats: Arc<RtStats>,
     startup: RtStartup,
     events: EventReceiver<RtEvent>,
+    /// The PM QoS request: the kernel drops it when this file is closed (after the thread ends).
+    _pm_qos: Option<std::fs::File>,
 }
 
 impl<C> std::fmt::Debug for RtHandle<C> {
@@ -430,7 +460,9 @@ impl<C> RtHandle<C> {
     /// Waits for the loop to end (it does not stop it: call [`stop`](Self::stop) first, or let the
     /// cycle return [`CycleControl::Stop`]) and returns the report and the cycle.
     pub fn join(self) -> Result<(RtReport, C), RtError> {
-        let (cycle, r) = self.thread.join().map_err(|_| RtError::Panicked)?;
+        let joined = self.thread.join();
+        drop(self._pm_qos);
+        let (cycle, r) = joined.map_err(|_| RtError::Panicked)?;
         // `None` only when set-up failed, which `spawn` already returned as an error.
         let r = r.ok_or(RtError::Panicked)?;
         Ok((
@@ -528,6 +560,19 @@ fn set_timer_slack() -> Result<(), std::io::Error> {
     }
 }
 
+/// Opens `/dev/cpu_dma_latency` and writes the request (a native-endian `i32`, µs); the request
+/// holds while the file stays open.
+fn hold_cpu_dma_latency(us: u32) -> Result<std::fs::File, std::io::Error> {
+    use std::io::Write;
+    let mut f = std::fs::OpenOptions::new()
+        .write(true)
+        .open("/dev/cpu_dma_latency")?;
+    let value =
+        i32::try_from(us).map_err(|_| std::io::Error::from(std::io::ErrorKind::InvalidInput))?;
+    f.write_all(&value.to_ne_bytes())?;
+    Ok(f)
+}
+
 /// Size of one pre-faulting frame.
 const PREFAULT_CHUNK: usize = 16 * 1024;
 
@@ -572,6 +617,17 @@ pub fn spawn<C: Cycle + Send + 'static>(
         }
     }
 
+    let mut pm_qos = None;
+    if let Some(us) = config.cpu_dma_latency_us {
+        match hold_cpu_dma_latency(us) {
+            Ok(f) => pm_qos = Some(f),
+            Err(e) => warnings.push(RtWarning::CpuDmaLatency {
+                reason: e.to_string(),
+            }),
+        }
+    }
+    let cpu_dma_latency_us = pm_qos.as_ref().and(config.cpu_dma_latency_us);
+
     let stats = Arc::new(RtStats::default());
     let (events_tx, events_rx) = event_queue::<RtEvent>(config.event_capacity);
     let (ready_tx, ready_rx) = mpsc::sync_channel::<Result<RtStartup, RtError>>(1);
@@ -583,7 +639,7 @@ pub fn spawn<C: Cycle + Send + 'static>(
         .stack_size(stack_size)
         .spawn(move || {
             let mut cycle = cycle;
-            let setup = set_up_thread(&config, memory_locked, warnings);
+            let setup = set_up_thread(&config, memory_locked, cpu_dma_latency_us, warnings);
             let startup = match setup {
                 Ok(s) => s,
                 Err(e) => {
@@ -626,6 +682,7 @@ pub fn spawn<C: Cycle + Send + 'static>(
         stats,
         startup,
         events: events_rx,
+        _pm_qos: pm_qos,
     })
 }
 
@@ -633,6 +690,7 @@ pub fn spawn<C: Cycle + Send + 'static>(
 fn set_up_thread(
     config: &RtConfig,
     memory_locked: bool,
+    cpu_dma_latency_us: Option<u32>,
     mut warnings: Vec<RtWarning>,
 ) -> Result<RtStartup, RtError> {
     if let Some(cpu) = config.cpu {
@@ -671,6 +729,7 @@ fn set_up_thread(
         priority,
         memory_locked,
         cpu: config.cpu,
+        cpu_dma_latency_us,
         warnings,
     })
 }
@@ -812,11 +871,14 @@ impl Cycle for IdleCycle {
 
 /// Runs `cycles` empty cycles (at least one) every `period` at `SCHED_FIFO` `priority` (falling back
 /// with a warning in the report when not permitted) and returns the report: the loop's own
-/// wake-up latency, for `fracaxis bench loop` and comparison with `cyclictest`.
+/// wake-up latency, for `fracaxis bench loop` and comparison with `cyclictest`. Set up as
+/// `cyclictest -m` is: memory locked and a `/dev/cpu_dma_latency` request of 0 µs held while it
+/// runs (each a warning in the report if refused).
 pub fn run_idle_loop(period: Duration, cycles: u64, priority: i32) -> Result<RtReport, RtError> {
     let config = RtConfig {
         priority,
         period,
+        cpu_dma_latency_us: Some(0),
         ..RtConfig::default()
     };
     let handle = spawn(
@@ -1003,6 +1065,36 @@ mod tests {
         assert_eq!(report.latency.count(), 50);
         assert_eq!(report.compute.count(), 50);
         assert!(report.overruns <= report.cycles);
+    }
+
+    #[test]
+    fn a_cpu_dma_latency_request_is_held_while_running() {
+        use std::io::Read;
+        let config = RtConfig {
+            period: Duration::from_micros(500),
+            lock_memory: false,
+            cpu_dma_latency_us: Some(7),
+            ..RtConfig::default()
+        };
+        let handle = spawn(config, IdleCycle { cycles: u64::MAX }).unwrap();
+        match handle.startup().cpu_dma_latency_us {
+            Some(us) => {
+                assert_eq!(us, 7);
+                // The kernel's aggregate target (the smallest request held) is at most ours.
+                let mut buf = [0u8; 4];
+                std::fs::File::open("/dev/cpu_dma_latency")
+                    .and_then(|mut f| f.read_exact(&mut buf))
+                    .unwrap();
+                assert!(i32::from_ne_bytes(buf) <= 7);
+            }
+            None => assert!(handle
+                .startup()
+                .warnings
+                .iter()
+                .any(|w| matches!(w, RtWarning::CpuDmaLatency { .. }))),
+        }
+        handle.stop();
+        handle.join().unwrap();
     }
 
     #[test]
