@@ -686,7 +686,7 @@ pub fn spawn<C: Cycle + Send + 'static>(
     })
 }
 
-/// Steps 2 of the set-up, on the RT thread itself.
+/// Step 2 of the set-up, on the RT thread itself.
 fn set_up_thread(
     config: &RtConfig,
     memory_locked: bool,
@@ -1095,6 +1095,52 @@ mod tests {
         }
         handle.stop();
         handle.join().unwrap();
+    }
+
+    /// Records the CPU each cycle ran on (a test-only system call in the cycle).
+    struct WhereAmI {
+        cpus: Vec<i32>,
+    }
+
+    impl Cycle for WhereAmI {
+        fn run_cycle(&mut self, info: &CycleInfo) -> CycleControl {
+            // SAFETY: sched_getcpu has no preconditions.
+            self.cpus.push(unsafe { libc::sched_getcpu() });
+            if info.index + 1 == 20 {
+                CycleControl::Stop
+            } else {
+                CycleControl::Continue
+            }
+        }
+    }
+
+    #[test]
+    fn pinning_keeps_every_cycle_on_the_chosen_cpu_and_a_missing_cpu_is_an_error() {
+        let config = RtConfig {
+            period: Duration::from_micros(300),
+            lock_memory: false,
+            cpu: Some(0),
+            ..RtConfig::default()
+        };
+        let handle = spawn(
+            config.clone(),
+            WhereAmI {
+                cpus: Vec::with_capacity(20),
+            },
+        )
+        .unwrap();
+        assert_eq!(handle.startup().cpu, Some(0));
+        let (_, cycle) = handle.join().unwrap();
+        assert_eq!(cycle.cpus, vec![0; 20]);
+
+        let missing = RtConfig {
+            cpu: Some(1000), // valid for CPU_SETSIZE, but no such CPU here
+            ..config
+        };
+        match spawn(missing, IdleCycle { cycles: 1 }) {
+            Err(RtError::Affinity { cpu: 1000, .. }) => {}
+            other => panic!("expected an affinity error, got {other:?}"),
+        }
     }
 
     #[test]
