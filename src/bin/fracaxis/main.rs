@@ -5,6 +5,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod bench;
 mod bode;
 mod ctl;
 mod output;
@@ -37,6 +38,7 @@ const EXAMPLES: &str = "Examples:
 #[derive(Subcommand, Debug)]
 enum Command {
     Sim(sim::Args),
+    Bench(bench::Args),
     Tune(tune::Args),
     Bode(bode::Args),
     Stability(stability::Args),
@@ -47,6 +49,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Sim(a) => sim::run(a),
+        Command::Bench(a) => bench::run(a),
         Command::Tune(a) => tune::run(a),
         Command::Bode(a) => bode::run(a),
         Command::Stability(a) => stability::run(a),
