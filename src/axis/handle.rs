@@ -1,0 +1,192 @@
+//! The services' side of the axis: [`AxisHandle`] implements [`crate::daemon::axis::Axis`] on top
+//! of the rings to and from the RT cycle.
+//!
+//! It keeps a view of the axis (state, position, target, gains, fault count, a latency histogram)
+//! built from the RT side's telemetry by [`AxisHandle::absorb`], and turns the socket's commands
+//! into [`AxisRequest`]s. Its locks are taken only by service threads; the RT side never sees them:
+//! it only reads the request ring and the gains mailbox, which are wait-free.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+
+use crate::control::Gains;
+use crate::daemon::axis::{Axis, AxisCommand, AxisError, AxisState, AxisStatus, LatencySummary};
+use crate::rt::handoff::{EventSender, MailboxWriter};
+use crate::rt::histogram::LatencyHistogram;
+use crate::rt::RtStats;
+use crate::servo::{FaultKind, ServoState};
+
+use super::telemetry::{AxisEvent, AxisRequest, MoveEnd, Telemetry};
+
+struct View {
+    state: ServoState,
+    enabled: bool,
+    position: f64,
+    target: Option<f64>,
+    gains: Gains,
+    faults: u64,
+    latency: LatencyHistogram,
+}
+
+/// The services' handle on the running axis.
+pub struct AxisHandle {
+    requests: Mutex<EventSender<AxisRequest>>,
+    gains: Mutex<MailboxWriter<Gains>>,
+    view: Mutex<View>,
+    stats: Arc<RtStats>,
+    next_move: AtomicU64,
+}
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    // A panic while holding one of these leaves plain data behind; keep serving.
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+impl AxisHandle {
+    /// A handle over the request ring and gains mailbox the RT cycle reads, and the RT thread's
+    /// live statistics; `gains` are those the cycle starts with.
+    pub fn new(
+        requests: EventSender<AxisRequest>,
+        gains_writer: MailboxWriter<Gains>,
+        stats: Arc<RtStats>,
+        gains: Gains,
+    ) -> Self {
+        Self {
+            requests: Mutex::new(requests),
+            gains: Mutex::new(gains_writer),
+            view: Mutex::new(View {
+                state: ServoState::Holding,
+                enabled: false,
+                position: 0.0,
+                target: None,
+                gains,
+                faults: 0,
+                latency: LatencyHistogram::new(),
+            }),
+            stats,
+            next_move: AtomicU64::new(1),
+        }
+    }
+
+    /// Ask the RT cycle to shut down gracefully (torque 0, drive disabled).
+    pub fn request_shutdown(&self) -> bool {
+        lock(&self.requests).push(AxisRequest::Shutdown)
+    }
+
+    fn send(&self, r: AxisRequest) -> Result<(), AxisError> {
+        if lock(&self.requests).push(r) {
+            Ok(())
+        } else {
+            Err(AxisError::Unavailable("the request queue to the control loop is full".into()))
+        }
+    }
+
+    /// Fold one piece of telemetry into the view.
+    pub fn absorb(&self, t: &Telemetry) {
+        let mut v = lock(&self.view);
+        match *t {
+            Telemetry::Sample(s) => {
+                v.state = s.state;
+                v.position = s.position;
+                v.latency.record(s.latency_ns);
+            }
+            Telemetry::Event { event, .. } => match event {
+                AxisEvent::Enabled => v.enabled = true,
+                AxisEvent::Fault(f) => {
+                    v.faults += 1;
+                    v.state = ServoState::Fault { fault: f };
+                    v.target = None;
+                }
+                AxisEvent::MoveStarted { target, .. } => v.target = Some(target),
+                AxisEvent::MoveEnded { end: MoveEnd::Completed, .. } => {}
+                AxisEvent::MoveEnded { .. } => v.target = None,
+                AxisEvent::ShutDown => v.enabled = false,
+                _ => {}
+            },
+        }
+    }
+
+    /// The fault the axis is in, if it is.
+    pub fn fault(&self) -> Option<FaultKind> {
+        match lock(&self.view).state {
+            ServoState::Fault { fault } => Some(fault),
+            _ => None,
+        }
+    }
+}
+
+fn state_of(v: &View) -> AxisState {
+    if !v.enabled && !matches!(v.state, ServoState::Fault { .. }) {
+        return AxisState::Idle;
+    }
+    match v.state {
+        ServoState::Holding => AxisState::Holding,
+        ServoState::Moving => AxisState::Moving,
+        ServoState::Stopping => AxisState::Stopping,
+        ServoState::Fault { fault } => AxisState::Fault { reason: fault.to_string() },
+    }
+}
+
+impl Axis for AxisHandle {
+    fn status(&self) -> AxisStatus {
+        let v = lock(&self.view);
+        let us = |ns: Option<u64>| ns.map(|n| n as f64 / 1e3).unwrap_or(0.0);
+        let latency = LatencySummary {
+            p50_us: us(v.latency.percentile(50.0)),
+            p99_us: us(v.latency.percentile(99.0)),
+            max_us: us(v.latency.max()),
+        };
+        AxisStatus {
+            state: state_of(&v),
+            position: v.position,
+            target: v.target,
+            gains: v.gains,
+            cycles: self.stats.snapshot().cycles,
+            faults: v.faults,
+            latency,
+        }
+    }
+
+    fn command(&self, cmd: AxisCommand) -> Result<(), AxisError> {
+        let state = state_of(&lock(&self.view));
+        let wrong = |detail: &str| AxisError::WrongState { state: state.word().into(), detail: detail.into() };
+        match cmd {
+            AxisCommand::Move { target } => {
+                if !target.is_finite() {
+                    return Err(AxisError::Invalid("move target must be a finite number of radians".into()));
+                }
+                match state {
+                    AxisState::Fault { .. } => Err(wrong("send fault-reset first")),
+                    AxisState::Idle => Err(wrong("the drive is not enabled yet")),
+                    _ => {
+                        let id = self.next_move.fetch_add(1, Ordering::Relaxed);
+                        self.send(AxisRequest::Move { target, id })
+                    }
+                }
+            }
+            AxisCommand::Stop => self.send(AxisRequest::Stop),
+            AxisCommand::FaultReset => match state {
+                AxisState::Fault { .. } => self.send(AxisRequest::FaultReset),
+                _ => Err(wrong("there is no fault to reset")),
+            },
+        }
+    }
+
+    fn set_gains(&self, gains: Gains) -> Result<(), AxisError> {
+        let mut v = lock(&self.view);
+        if std::mem::discriminant(&gains) != std::mem::discriminant(&v.gains) {
+            return Err(AxisError::Gains(format!(
+                "the running law is {}; a {} gain set needs a restart",
+                v.gains.law_name(),
+                gains.law_name()
+            )));
+        }
+        lock(&self.gains).publish(gains);
+        v.gains = gains;
+        Ok(())
+    }
+
+    fn progressed(&self) -> u64 {
+        self.stats.snapshot().cycles
+    }
+}

@@ -1,0 +1,110 @@
+//! What crosses between the real-time cycle and the services: requests in, telemetry out.
+//!
+//! Every type here is `Copy` and heap-free, so it travels through the wait-free rings of
+//! [`crate::rt::handoff`] without the RT side ever allocating or locking.
+
+use crate::servo::{FaultKind, ServoRefusal, ServoState};
+
+/// A request from the services to the RT cycle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum AxisRequest {
+    /// Move to `target` rad; `id` names the move in the records.
+    Move {
+        /// rad
+        target: f64,
+        /// The move's record id.
+        id: u64,
+    },
+    /// Brake to a stop.
+    Stop,
+    /// Leave Fault and re-enable the drive.
+    FaultReset,
+    /// Torque 0, disable the drive, end the loop (graceful shutdown).
+    Shutdown,
+}
+
+/// How a move ended, as the RT side reports it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MoveEnd {
+    /// Reached its target.
+    Completed,
+    /// Ended by a stop request (or superseded by a new move).
+    Stopped,
+    /// Ended by a fault.
+    Fault(FaultKind),
+    /// Ended by shutdown.
+    Shutdown,
+}
+
+/// A rare event of the RT cycle, for the log and the status.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum AxisEvent {
+    /// The drive reached Operation enabled; the loop holds position.
+    Enabled,
+    /// A fault: torque 0, drive disabled.
+    Fault(FaultKind),
+    /// A request was refused.
+    Refused(ServoRefusal),
+    /// New gains took effect at this cycle.
+    GainsApplied,
+    /// New gains could not be installed (the law refused them).
+    GainsRefused,
+    /// One TPDO did not arrive in time (the cycle sent zero torque); `consecutive` so far.
+    TpdoMissed {
+        /// Misses in a row.
+        consecutive: u32,
+    },
+    /// A move began.
+    MoveStarted {
+        /// The move's id.
+        id: u64,
+        /// Its target, rad.
+        target: f64,
+    },
+    /// A move ended.
+    MoveEnded {
+        /// The move's id.
+        id: u64,
+        /// How.
+        end: MoveEnd,
+    },
+    /// The drive is disabled and the loop is ending.
+    ShutDown,
+}
+
+/// One cycle as the RT side measured it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CycleSample {
+    /// Cycle index.
+    pub k: u64,
+    /// k·Ts, s.
+    pub t: f64,
+    /// θ_ref, rad.
+    pub reference: f64,
+    /// θ, rad.
+    pub position: f64,
+    /// e, rad.
+    pub error: f64,
+    /// M, N·m, as commanded.
+    pub torque: f64,
+    /// Wake-up latency, ns.
+    pub latency_ns: u64,
+    /// The servo's state after the cycle.
+    pub state: ServoState,
+    /// The move this cycle belongs to (0: none).
+    pub move_id: u64,
+}
+
+/// Everything the RT side reports, in order.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Telemetry {
+    /// One cycle with feedback.
+    Sample(CycleSample),
+    /// An event.
+    Event {
+        /// The cycle it happened in.
+        k: u64,
+        /// What happened.
+        event: AxisEvent,
+    },
+}
