@@ -162,6 +162,66 @@ pub struct RawDrive {
     /// When the drive applies a target torque; the simulation models the same.
     #[serde(default = "default_torque_apply")]
     pub torque_apply: TorqueApply,
+    /// The drive's CANopen node ID, 1…127.
+    #[serde(default = "default_node_id")]
+    pub node_id: u8,
+    /// The CAN interface (SocketCAN name).
+    #[serde(default = "default_interface")]
+    pub interface: String,
+    /// The host's node ID (its heartbeat), 1…127, not the drive's.
+    #[serde(default = "default_host_node_id")]
+    pub host_node_id: u8,
+    /// SDO timeout, ms.
+    #[serde(default = "default_sdo_timeout_ms")]
+    pub sdo_timeout_ms: u64,
+    /// Wait for boot-up / heartbeat / Operational, ms.
+    #[serde(default = "default_boot_timeout_ms")]
+    pub boot_timeout_ms: u64,
+    /// The drive's heartbeat period (its 0x1017), ms.
+    #[serde(default = "default_heartbeat_ms")]
+    pub heartbeat_ms: u16,
+    /// The host's heartbeat period, ms.
+    #[serde(default = "default_heartbeat_ms")]
+    pub host_heartbeat_ms: u16,
+    /// A heartbeat is lost after this many periods without one (both directions).
+    #[serde(default = "default_heartbeat_timeout_factor")]
+    pub heartbeat_timeout_factor: u16,
+    /// How long after SYNC the TPDO is awaited, µs (default: a third of the period).
+    pub tpdo_timeout_us: Option<u64>,
+    /// Consecutive cycles without TPDO before a fault.
+    #[serde(default = "default_tpdo_missing_limit")]
+    pub tpdo_missing_limit: u32,
+    /// Longest wait for Operation enabled and for the mode display, ms.
+    #[serde(default = "default_enable_timeout_ms")]
+    pub enable_timeout_ms: u64,
+}
+
+fn default_node_id() -> u8 {
+    1
+}
+fn default_interface() -> String {
+    "vcan0".into()
+}
+fn default_host_node_id() -> u8 {
+    127
+}
+fn default_sdo_timeout_ms() -> u64 {
+    200
+}
+fn default_boot_timeout_ms() -> u64 {
+    5000
+}
+fn default_heartbeat_ms() -> u16 {
+    100
+}
+fn default_heartbeat_timeout_factor() -> u16 {
+    3
+}
+fn default_tpdo_missing_limit() -> u32 {
+    3
+}
+fn default_enable_timeout_ms() -> u64 {
+    1000
 }
 
 fn default_rated_torque() -> f64 {
@@ -180,6 +240,17 @@ impl Default for RawDrive {
             rated_torque: default_rated_torque(),
             counts_per_rev: default_counts_per_rev(),
             torque_apply: default_torque_apply(),
+            node_id: default_node_id(),
+            interface: default_interface(),
+            host_node_id: default_host_node_id(),
+            sdo_timeout_ms: default_sdo_timeout_ms(),
+            boot_timeout_ms: default_boot_timeout_ms(),
+            heartbeat_ms: default_heartbeat_ms(),
+            host_heartbeat_ms: default_heartbeat_ms(),
+            heartbeat_timeout_factor: default_heartbeat_timeout_factor(),
+            tpdo_timeout_us: None,
+            tpdo_missing_limit: default_tpdo_missing_limit(),
+            enable_timeout_ms: default_enable_timeout_ms(),
         }
     }
 }
@@ -294,6 +365,73 @@ pub struct DriveConfig {
     pub counts_per_rev: u32,
     /// when a target torque takes effect
     pub torque_apply: TorqueApply,
+    /// the drive's node ID, 1…127
+    pub node_id: u8,
+    /// the CAN interface
+    pub interface: IfName,
+    /// the host's node ID, 1…127
+    pub host_node_id: u8,
+    /// SDO timeout
+    pub sdo_timeout: std::time::Duration,
+    /// boot-up / heartbeat / Operational wait
+    pub boot_timeout: std::time::Duration,
+    /// the drive's heartbeat period, ms
+    pub heartbeat_ms: u16,
+    /// the host's heartbeat period, ms
+    pub host_heartbeat_ms: u16,
+    /// heartbeat timeout in periods
+    pub heartbeat_timeout_factor: u16,
+    /// TPDO wait after SYNC
+    pub tpdo_timeout: std::time::Duration,
+    /// consecutive missing TPDOs before a fault
+    pub tpdo_missing_limit: u32,
+    /// wait for Operation enabled and the mode display
+    pub enable_timeout: std::time::Duration,
+}
+
+/// A network interface name as Linux takes it (at most 15 bytes, IFNAMSIZ − 1), stored inline
+/// so [`DriveConfig`] stays `Copy`.
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub struct IfName {
+    buf: [u8; 15],
+    len: u8,
+}
+
+impl IfName {
+    /// `None` unless `name` is 1…15 bytes of ASCII letters, digits, `_`, `-`, `.`.
+    pub fn new(name: &str) -> Option<Self> {
+        let b = name.as_bytes();
+        let ok = (1..=15).contains(&b.len())
+            && b.iter()
+                .all(|c| c.is_ascii_alphanumeric() || matches!(c, b'_' | b'-' | b'.'));
+        if !ok {
+            return None;
+        }
+        let mut buf = [0u8; 15];
+        buf[..b.len()].copy_from_slice(b);
+        Some(Self {
+            buf,
+            len: b.len() as u8,
+        })
+    }
+
+    /// The name.
+    pub fn as_str(&self) -> &str {
+        // Only ASCII is ever stored.
+        std::str::from_utf8(&self.buf[..usize::from(self.len)]).unwrap_or("")
+    }
+}
+
+impl std::fmt::Debug for IfName {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{:?}", self.as_str())
+    }
+}
+
+impl std::fmt::Display for IfName {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
 }
 
 /// A validated configuration.
@@ -593,7 +731,94 @@ impl Config {
                 d.counts_per_rev
             },
             torque_apply: d.torque_apply,
+            node_id: d.node_id,
+            interface: IfName::new(&d.interface).ok_or_else(|| {
+                err(
+                    "drive",
+                    "interface",
+                    format!(
+                        "[drive].interface must be a network interface name (1…15 letters, digits, _ - .), got {:?}",
+                        d.interface
+                    ),
+                )
+            })?,
+            host_node_id: d.host_node_id,
+            sdo_timeout: std::time::Duration::from_millis(d.sdo_timeout_ms),
+            boot_timeout: std::time::Duration::from_millis(d.boot_timeout_ms),
+            heartbeat_ms: d.heartbeat_ms,
+            host_heartbeat_ms: d.host_heartbeat_ms,
+            heartbeat_timeout_factor: d.heartbeat_timeout_factor,
+            tpdo_timeout: match d.tpdo_timeout_us {
+                Some(us) => std::time::Duration::from_micros(us),
+                None => std::time::Duration::from_secs_f64(period / 3.0),
+            },
+            tpdo_missing_limit: d.tpdo_missing_limit,
+            enable_timeout: std::time::Duration::from_millis(d.enable_timeout_ms),
         };
+        for (key, id) in [
+            ("node_id", drive.node_id),
+            ("host_node_id", drive.host_node_id),
+        ] {
+            if !(1..=127).contains(&id) {
+                return Err(err(
+                    "drive",
+                    key,
+                    format!("[drive].{key} must be a CANopen node ID 1…127, got {id}"),
+                ));
+            }
+        }
+        if drive.node_id == drive.host_node_id {
+            return Err(err(
+                "drive",
+                "host_node_id",
+                format!(
+                    "[drive].host_node_id must differ from [drive].node_id ({})",
+                    drive.node_id
+                ),
+            ));
+        }
+        for (key, v) in [
+            ("sdo_timeout_ms", d.sdo_timeout_ms),
+            ("boot_timeout_ms", d.boot_timeout_ms),
+            ("enable_timeout_ms", d.enable_timeout_ms),
+            ("heartbeat_ms", u64::from(d.heartbeat_ms)),
+            ("host_heartbeat_ms", u64::from(d.host_heartbeat_ms)),
+            (
+                "heartbeat_timeout_factor",
+                u64::from(d.heartbeat_timeout_factor),
+            ),
+            ("tpdo_missing_limit", u64::from(d.tpdo_missing_limit)),
+        ] {
+            if v == 0 {
+                return Err(err("drive", key, format!("[drive].{key} must be positive")));
+            }
+        }
+        for (key, ms) in [
+            ("heartbeat_ms", d.heartbeat_ms),
+            ("host_heartbeat_ms", d.host_heartbeat_ms),
+        ] {
+            if u32::from(ms) * u32::from(d.heartbeat_timeout_factor) > 0xFFFF {
+                return Err(err(
+                    "drive",
+                    key,
+                    format!(
+                        "[drive].{key} × heartbeat_timeout_factor = {} ms exceeds the 65535 ms a heartbeat consumer (0x1016) holds",
+                        u32::from(ms) * u32::from(d.heartbeat_timeout_factor)
+                    ),
+                ));
+            }
+        }
+        if drive.tpdo_timeout.is_zero() || drive.tpdo_timeout.as_secs_f64() >= period {
+            return Err(err(
+                "drive",
+                "tpdo_timeout_us",
+                format!(
+                    "[drive].tpdo_timeout_us must be positive and shorter than the period ({} µs), got {} µs",
+                    (period * 1e6).round(),
+                    drive.tpdo_timeout.as_micros()
+                ),
+            ));
+        }
 
         let dm = &raw.daemon;
         let base = path.parent().unwrap_or(Path::new(""));
@@ -734,6 +959,36 @@ distance = 80.0
         let text = format!("{PID}\n[daemon]\nsockett = \"x\"\n");
         let e = parse(&text).unwrap_err();
         assert!(e.to_string().contains("sockett"), "{e}");
+    }
+
+    #[test]
+    fn drive_link_defaults_and_checks() {
+        let c = parse(PID).unwrap();
+        assert_eq!(c.drive.node_id, 1);
+        assert_eq!(c.drive.host_node_id, 127);
+        assert_eq!(c.drive.interface.as_str(), "vcan0");
+        assert_eq!(c.drive.heartbeat_ms, 100);
+        // A third of the 6 ms period.
+        assert_eq!(c.drive.tpdo_timeout, std::time::Duration::from_millis(2));
+        let text =
+            format!("{PID}\n[drive]\nnode_id = 3\ninterface = \"can1\"\ntpdo_timeout_us = 1500\n");
+        let c = parse(&text).unwrap();
+        assert_eq!((c.drive.node_id, c.drive.interface.as_str()), (3, "can1"));
+        assert_eq!(c.drive.tpdo_timeout, std::time::Duration::from_micros(1500));
+        let header = PID.lines().count() + 2;
+        let e = parse(&format!("{PID}\n[drive]\nnode_id = 128\n")).unwrap_err();
+        assert_eq!(e.line, Some(header + 1), "{e}");
+        assert!(e.message.contains("node_id"), "{e}");
+        let e = parse(&format!("{PID}\n[drive]\nhost_node_id = 1\n")).unwrap_err();
+        assert!(e.message.contains("differ"), "{e}");
+        let e = parse(&format!("{PID}\n[drive]\ntpdo_timeout_us = 6000\n")).unwrap_err();
+        assert_eq!(e.line, Some(header + 1), "{e}");
+        let e = parse(&format!("{PID}\n[drive]\ninterface = \"a/b\"\n")).unwrap_err();
+        assert!(e.message.contains("interface"), "{e}");
+        let e = parse(&format!("{PID}\n[drive]\nheartbeat_ms = 30000\n")).unwrap_err();
+        assert!(e.message.contains("65535"), "{e}");
+        let e = parse(&format!("{PID}\n[drive]\nsdo_timeout = 3\n")).unwrap_err();
+        assert!(e.to_string().contains("sdo_timeout"), "{e}");
     }
 
     #[test]

@@ -11,6 +11,7 @@ pub mod canopen;
 pub mod config;
 pub mod control;
 pub mod daemon;
+pub mod drive;
 pub mod metrics;
 pub mod plant;
 pub mod plot;

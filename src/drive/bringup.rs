@@ -1,0 +1,496 @@
+//! Bring-up and the other blocking, non-real-time procedures of [`Drive`]: the SDO
+//! configuration, [`Drive::run_until_enabled`] and [`Drive::safe_stop`].
+
+use std::time::Duration;
+
+use super::fault::{BringUpCause as Cause, BringUpError, BringUpStep as Step};
+use super::*;
+use crate::bus::{BusEvent, IdFilter};
+use crate::canopen::cia402::{
+    MODES_OF_OPERATION, MODES_OF_OPERATION_DISPLAY, STATUSWORD, SUPPORTED_DRIVE_MODES,
+};
+use crate::canopen::heartbeat;
+use crate::canopen::{CanFrame, NmtCommand, NmtState, SdoBytes, SdoOutcome, SdoStep};
+
+fn err(step: Step, object: Option<(u16, u8)>, cause: Cause) -> BringUpError {
+    BringUpError {
+        step,
+        object,
+        cause,
+    }
+}
+
+impl<B: CanBus> Drive<B> {
+    /// Bring the drive on `bus` up as the module docs describe, ending in NMT Operational with
+    /// the power stage still off ([`HostMode::Disabled`]). `clock` gives the time (any fixed
+    /// origin; [`monotonic_clock`] will do). Blocks for at most the sum of the step timeouts.
+    pub fn bring_up<C: FnMut() -> Duration>(
+        bus: B,
+        settings: DriveSettings,
+        mut clock: C,
+    ) -> Result<Self, BringUpError> {
+        let node = settings.node_id;
+        let mut d = Drive {
+            bus,
+            settings,
+            info: DriveInfo {
+                rated_torque: 0.0,
+                counts_per_rev: 0,
+                supported_modes: 0,
+                mode: ModeOfOperation::CyclicSyncTorque,
+                statusword: 0,
+            },
+            sdo: SdoClient::new(node, settings.sdo_timeout),
+            drive_hb: HeartbeatConsumer::new(node, settings.drive_heartbeat_timeout_ms()),
+            host_hb: HeartbeatProducer::new(settings.host_node_id, settings.host_heartbeat_ms),
+            sync: SyncProducer::new(Duration::ZERO, 0),
+            tpdo_id: node.tpdo(1).expect("PDO 1 exists"),
+            rpdo_id: node.rpdo(1).expect("PDO 1 exists"),
+            mode: HostMode::Disabled,
+            fault: None,
+            suppressed: 0,
+            bus_warnings: 0,
+            missed: 0,
+            cycle_start: Duration::ZERO,
+            statusword: 0,
+            state: None,
+            last_cw: 0,
+            cycles: 0,
+        };
+        let filters = [
+            IdFilter::exact(d.tpdo_id),
+            IdFilter::exact(node.emcy()),
+            IdFilter::exact(node.heartbeat()),
+            IdFilter::exact(node.sdo_tx()),
+        ];
+        d.bus
+            .set_filters(&filters)
+            .map_err(|e| err(Step::Filters, None, Cause::Io(e)))?;
+
+        // 1. The drive is there: a boot-up or any heartbeat.
+        d.wait_heartbeat(Step::WaitBoot, &mut clock, |_| true, "boot-up or heartbeat")?;
+        // 2. Reset communication: PDO and heartbeat parameters back to their defaults.
+        d.send(
+            Step::ResetCommunication,
+            None,
+            &NmtCommand::ResetCommunication.encode(Some(node)),
+        )?;
+        d.wait_heartbeat(
+            Step::ResetCommunication,
+            &mut clock,
+            |s| s == NmtState::Initialising,
+            "boot-up message",
+        )?;
+        // 3. Heartbeats, both directions.
+        d.download(
+            Step::ProducerHeartbeat,
+            PRODUCER_HEARTBEAT,
+            0,
+            &settings.drive_heartbeat_ms.to_le_bytes(),
+            &mut clock,
+        )?;
+        d.download(
+            Step::ConsumerHeartbeat,
+            CONSUMER_HEARTBEAT,
+            1,
+            &settings.consumer_entry().to_le_bytes(),
+            &mut clock,
+        )?;
+        // 4. PDOs.
+        let rpdo = pdo::remap_sequence(
+            pdo::PdoDirection::Rpdo,
+            1,
+            u32::from(d.rpdo_id),
+            settings.rpdo_transmission(),
+            &rpdo1_mapping(),
+        )
+        .map_err(|e| err(Step::RemapRpdo1, None, Cause::BadValue(e.to_string())))?;
+        for w in rpdo.as_slice() {
+            d.download(Step::RemapRpdo1, w.index, w.sub, w.data(), &mut clock)?;
+        }
+        let tpdo = pdo::remap_sequence(
+            pdo::PdoDirection::Tpdo,
+            1,
+            u32::from(d.tpdo_id) | pdo::COB_ID_NO_RTR,
+            TransmissionType::SyncEvery(1),
+            &tpdo1_mapping(),
+        )
+        .map_err(|e| err(Step::RemapTpdo1, None, Cause::BadValue(e.to_string())))?;
+        for w in tpdo.as_slice() {
+            d.download(Step::RemapTpdo1, w.index, w.sub, w.data(), &mut clock)?;
+        }
+        // 5. Scales.
+        let obj = (RATED_TORQUE, 0);
+        let mnm = d.upload_u32(Step::RatedTorque, obj, &mut clock)?;
+        if mnm == 0 {
+            return Err(err(
+                Step::RatedTorque,
+                Some(obj),
+                Cause::BadValue("rated torque 0 mN·m".into()),
+            ));
+        }
+        d.info.rated_torque = f64::from(mnm) / 1000.0;
+        let inc_obj = (POSITION_ENCODER_RESOLUTION, 1);
+        let rev_obj = (POSITION_ENCODER_RESOLUTION, 2);
+        let increments = d.upload_u32(Step::Resolution, inc_obj, &mut clock)?;
+        let revolutions = d.upload_u32(Step::Resolution, rev_obj, &mut clock)?;
+        if increments == 0 || revolutions == 0 || increments % revolutions != 0 {
+            return Err(err(
+                Step::Resolution,
+                Some(inc_obj),
+                Cause::BadValue(format!(
+                    "resolution {increments} increments / {revolutions} revolutions is not a whole number of counts per revolution"
+                )),
+            ));
+        }
+        d.info.counts_per_rev = increments / revolutions;
+        // 6. Mode of operation.
+        let obj = (SUPPORTED_DRIVE_MODES, 0);
+        let modes = d.upload_u32(Step::SupportedModes, obj, &mut clock)?;
+        d.info.supported_modes = modes;
+        let mode = [ModeOfOperation::CyclicSyncTorque, ModeOfOperation::ProfileTorque]
+            .into_iter()
+            .find(|m| modes & m.supported_bit() != 0)
+            .ok_or_else(|| {
+                err(
+                    Step::SupportedModes,
+                    Some(obj),
+                    Cause::BadValue(format!(
+                        "the drive supports neither cyclic synchronous torque nor profile torque (0x6502 = 0x{modes:08X})"
+                    )),
+                )
+            })?;
+        d.info.mode = mode;
+        d.download(
+            Step::SetMode,
+            MODES_OF_OPERATION,
+            0,
+            &[mode.code() as u8],
+            &mut clock,
+        )?;
+        let obj = (MODES_OF_OPERATION_DISPLAY, 0);
+        let give_up = clock() + settings.enable_timeout;
+        loop {
+            let shown = d.upload(Step::CheckMode, obj, &mut clock)?;
+            let shown = shown.to_i8().map_err(|a| {
+                err(
+                    Step::CheckMode,
+                    Some(obj),
+                    Cause::BadValue(format!("0x6061 is not one byte: {a}")),
+                )
+            })?;
+            if shown == mode.code() {
+                break;
+            }
+            if clock() >= give_up {
+                return Err(err(
+                    Step::CheckMode,
+                    Some(obj),
+                    Cause::BadValue(format!(
+                        "0x6061 shows mode {shown}, not the {} written to 0x6060",
+                        mode.code()
+                    )),
+                ));
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        // 7. Where the drive's state machine is.
+        let obj = (STATUSWORD, 0);
+        let sw = d
+            .upload(Step::Statusword, obj, &mut clock)?
+            .to_u16()
+            .map_err(|a| {
+                err(
+                    Step::Statusword,
+                    Some(obj),
+                    Cause::BadValue(format!("0x6041 is not two bytes: {a}")),
+                )
+            })?;
+        d.statusword = sw;
+        d.state = Cia402State::from_statusword(sw);
+        d.info.statusword = sw;
+        // 8. Operational.
+        d.send(Step::Start, None, &NmtCommand::Start.encode(Some(node)))?;
+        d.wait_heartbeat(
+            Step::Start,
+            &mut clock,
+            |s| s == NmtState::Operational,
+            "heartbeat reporting Operational",
+        )?;
+        tracing::info!(
+            node = node.get(),
+            rated_torque = d.info.rated_torque,
+            counts_per_rev = d.info.counts_per_rev,
+            mode = ?d.info.mode,
+            statusword = format_args!("0x{sw:04X}"),
+            "drive brought up"
+        );
+        Ok(d)
+    }
+
+    /// Warn (log) where the drive's reported scales differ from the configured ones; the drive's
+    /// values are the ones used.
+    pub fn warn_if_config_differs(&self, rated_torque: f64, counts_per_rev: u32) {
+        if (rated_torque - self.info.rated_torque).abs() > 1e-9 * rated_torque.abs().max(1.0) {
+            tracing::warn!(
+                configured = rated_torque,
+                drive = self.info.rated_torque,
+                "[drive].rated_torque differs from the drive's 0x6076; using the drive's"
+            );
+        }
+        if counts_per_rev != self.info.counts_per_rev {
+            tracing::warn!(
+                configured = counts_per_rev,
+                drive = self.info.counts_per_rev,
+                "[drive].counts_per_rev differs from the drive's 0x608F; using the drive's"
+            );
+        }
+    }
+
+    /// Run cycles of `period` (sleeping between them) with [`Drive::enable`] until the drive
+    /// reports Operation enabled, within `enable_timeout`. Not for the RT thread: use it
+    /// before handing the drive over, or in tests.
+    pub fn run_until_enabled<C: FnMut() -> Duration>(
+        &mut self,
+        mut clock: C,
+        period: Duration,
+    ) -> Result<(), BringUpError> {
+        let fail = |cause| {
+            err(
+                Step::Enable,
+                Some((crate::canopen::cia402::CONTROLWORD, 0)),
+                cause,
+            )
+        };
+        self.enable().map_err(|f| fail(Cause::Fault(f)))?;
+        let give_up = clock() + self.settings.enable_timeout;
+        loop {
+            let start = clock();
+            self.begin_cycle(start).map_err(|f| fail(Cause::Fault(f)))?;
+            self.await_feedback(&mut clock)
+                .map_err(|f| fail(Cause::Fault(f)))?;
+            self.send_command(0).map_err(|f| fail(Cause::Fault(f)))?;
+            if self.mode == HostMode::Running {
+                return Ok(());
+            }
+            if clock() >= give_up {
+                return Err(fail(Cause::Timeout {
+                    awaited: "Operation enabled",
+                    waited: self.settings.enable_timeout,
+                }));
+            }
+            sleep_until(&mut clock, start + period);
+        }
+    }
+
+    /// Stop the drive safely: torque 0 with Quick stop (cycles of `period` until the drive
+    /// leaves Operation enabled and Quick stop active, within `enable_timeout`), then Disable
+    /// voltage, then NMT Enter pre-operational (PDOs stop). Not for the RT thread. Faults seen on
+    /// the way do not interrupt it (they make it send Disable voltage at once, which is the
+    /// aim); only interface failures and the timeout are errors.
+    pub fn safe_stop<C: FnMut() -> Duration>(
+        &mut self,
+        mut clock: C,
+        period: Duration,
+    ) -> Result<(), BringUpError> {
+        self.quick_stop();
+        let give_up = clock() + self.settings.enable_timeout;
+        loop {
+            let start = clock();
+            let _ = self.begin_cycle(start);
+            let _ = self.await_feedback(&mut clock);
+            self.send_command(0)
+                .map_err(|f| err(Step::SafeStop, None, Cause::Fault(f)))?;
+            let stopped = !matches!(
+                self.state,
+                Some(Cia402State::OperationEnabled | Cia402State::QuickStopActive)
+            );
+            if stopped || self.fault.is_some() {
+                break;
+            }
+            if clock() >= give_up {
+                return Err(err(
+                    Step::SafeStop,
+                    None,
+                    Cause::Timeout {
+                        awaited: "end of the quick stop",
+                        waited: self.settings.enable_timeout,
+                    },
+                ));
+            }
+            sleep_until(&mut clock, start + period);
+        }
+        self.mode = HostMode::Disabled;
+        self.send_rpdo(0x0000, 0)
+            .map_err(|f| err(Step::SafeStop, None, Cause::Fault(f)))?;
+        let node = self.settings.node_id;
+        self.send(
+            Step::SafeStop,
+            None,
+            &NmtCommand::EnterPreOperational.encode(Some(node)),
+        )
+    }
+
+    fn send(
+        &mut self,
+        step: Step,
+        object: Option<(u16, u8)>,
+        f: &CanFrame,
+    ) -> Result<(), BringUpError> {
+        self.bus
+            .send(f)
+            .map_err(|e| err(step, object, Cause::Io(e)))
+    }
+
+    /// Receive one event (up to `timeout`), feeding the heartbeat consumer; bus-off is an error.
+    fn recv_bringup(
+        &mut self,
+        step: Step,
+        object: Option<(u16, u8)>,
+        timeout: Duration,
+        now: Duration,
+    ) -> Result<Option<CanFrame>, BringUpError> {
+        match self.bus.recv(timeout) {
+            Err(e) => Err(err(step, object, Cause::Io(e))),
+            Ok(None) => Ok(None),
+            Ok(Some(BusEvent::Error(e))) if e.is_fatal() => Err(err(step, object, Cause::Bus(e))),
+            Ok(Some(BusEvent::Error(_))) => {
+                self.bus_warnings += 1;
+                Ok(None)
+            }
+            Ok(Some(BusEvent::Frame(f))) => {
+                self.drive_hb.on_frame(&f, now);
+                Ok(Some(f))
+            }
+        }
+    }
+
+    /// Wait up to `boot_timeout` for a heartbeat (or boot-up) of the drive whose state passes `ok`.
+    fn wait_heartbeat<C: FnMut() -> Duration>(
+        &mut self,
+        step: Step,
+        clock: &mut C,
+        ok: impl Fn(NmtState) -> bool,
+        awaited: &'static str,
+    ) -> Result<(), BringUpError> {
+        let node = self.settings.node_id;
+        let deadline = clock() + self.settings.boot_timeout;
+        loop {
+            let now = clock();
+            if now >= deadline {
+                return Err(err(
+                    step,
+                    None,
+                    Cause::Timeout {
+                        awaited,
+                        waited: self.settings.boot_timeout,
+                    },
+                ));
+            }
+            if let Some(f) = self.recv_bringup(step, None, deadline - now, now)? {
+                if let Some((n, s)) = heartbeat::decode(&f) {
+                    if n == node && ok(s) {
+                        return Ok(());
+                    }
+                }
+            }
+        }
+    }
+
+    fn transfer<C: FnMut() -> Duration>(
+        &mut self,
+        step: Step,
+        obj: (u16, u8),
+        first: CanFrame,
+        clock: &mut C,
+    ) -> Result<SdoBytes, BringUpError> {
+        self.send(step, Some(obj), &first)?;
+        loop {
+            let now = clock();
+            let st = self.sdo.poll(now);
+            if let Some(v) = self.sdo_step(step, obj, st)? {
+                return Ok(v);
+            }
+            let wait = self.settings.sdo_timeout.min(Duration::from_millis(20));
+            if let Some(f) = self.recv_bringup(step, Some(obj), wait, now)? {
+                let st = self.sdo.on_frame(&f, clock());
+                if let Some(v) = self.sdo_step(step, obj, st)? {
+                    return Ok(v);
+                }
+            }
+        }
+    }
+
+    fn sdo_step(
+        &mut self,
+        step: Step,
+        obj: (u16, u8),
+        st: SdoStep,
+    ) -> Result<Option<SdoBytes>, BringUpError> {
+        if let Some(f) = st.send {
+            self.send(step, Some(obj), &f)?;
+        }
+        match st.outcome {
+            None => Ok(None),
+            Some(SdoOutcome::Uploaded { data, .. }) => Ok(Some(data)),
+            Some(SdoOutcome::Downloaded { .. }) => Ok(Some(SdoBytes::default())),
+            Some(SdoOutcome::Aborted { abort, origin, .. }) => {
+                Err(err(step, Some(obj), Cause::Sdo { abort, origin }))
+            }
+        }
+    }
+
+    fn download<C: FnMut() -> Duration>(
+        &mut self,
+        step: Step,
+        index: u16,
+        sub: u8,
+        data: &[u8],
+        clock: &mut C,
+    ) -> Result<(), BringUpError> {
+        let obj = (index, sub);
+        let first = self
+            .sdo
+            .start_download(index, sub, data, clock())
+            .map_err(|e| err(step, Some(obj), Cause::BadValue(e.to_string())))?;
+        self.transfer(step, obj, first, clock).map(|_| ())
+    }
+
+    fn upload<C: FnMut() -> Duration>(
+        &mut self,
+        step: Step,
+        obj: (u16, u8),
+        clock: &mut C,
+    ) -> Result<SdoBytes, BringUpError> {
+        let first = self
+            .sdo
+            .start_upload(obj.0, obj.1, clock())
+            .map_err(|e| err(step, Some(obj), Cause::BadValue(e.to_string())))?;
+        self.transfer(step, obj, first, clock)
+    }
+
+    fn upload_u32<C: FnMut() -> Duration>(
+        &mut self,
+        step: Step,
+        obj: (u16, u8),
+        clock: &mut C,
+    ) -> Result<u32, BringUpError> {
+        self.upload(step, obj, clock)?.to_u32().map_err(|a| {
+            err(
+                step,
+                Some(obj),
+                Cause::BadValue(format!(
+                    "{:04X}:{:02X} is not a 4-byte UNSIGNED32: {a}",
+                    obj.0, obj.1
+                )),
+            )
+        })
+    }
+}
+
+fn sleep_until<C: FnMut() -> Duration>(clock: &mut C, at: Duration) {
+    let now = clock();
+    if at > now {
+        std::thread::sleep(at - now);
+    }
+}

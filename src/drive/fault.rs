@@ -1,0 +1,254 @@
+//! What can go wrong with a drive: faults of the cyclic exchange ([`DriveFault`], small and
+//! `Copy` so the real-time thread can hand them on without allocating) and failures of bring-up
+//! ([`BringUpError`], which names the step, the object and the SDO abort code).
+
+use std::fmt;
+use std::time::Duration;
+
+use crate::bus::{BusError, BusIoError};
+use crate::canopen::{AbortOrigin, Cia402State, Emcy, NmtState, SdoAbort};
+use crate::servo::FaultKind;
+
+/// A failure of the CAN interface itself, reduced to `Copy` data (no allocation on the RT path).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct IoFailure {
+    /// The OS error number, when the interface reported one.
+    pub errno: Option<i32>,
+    /// What failed, in words.
+    pub what: &'static str,
+}
+
+impl IoFailure {
+    /// Reduce a [`BusIoError`] (drops the heap part of the rare non-OS errors).
+    pub fn from_bus(e: &BusIoError) -> Self {
+        match e {
+            BusIoError::Io(io) => Self {
+                errno: io.raw_os_error(),
+                what: "CAN I/O error",
+            },
+            BusIoError::Open { source, .. } => Self {
+                errno: source.raw_os_error(),
+                what: "CAN interface cannot be opened",
+            },
+            BusIoError::NoKernelSupport => Self {
+                errno: None,
+                what: "no SocketCAN in this kernel",
+            },
+            BusIoError::Rejected(why) => Self {
+                errno: None,
+                what: why,
+            },
+            BusIoError::TooManyFilters { .. } => Self {
+                errno: None,
+                what: "too many CAN filters",
+            },
+        }
+    }
+}
+
+impl fmt::Display for IoFailure {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self.errno {
+            Some(n) => write!(f, "{} (errno {n})", self.what),
+            None => f.write_str(self.what),
+        }
+    }
+}
+
+/// A fault detected during the cyclic exchange. Each maps onto a [`FaultKind`] of the servo
+/// cycle with [`DriveFault::kind`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DriveFault {
+    /// No drive heartbeat within `drive_heartbeat_ms × heartbeat_timeout_factor`.
+    HeartbeatLost,
+    /// The drive sent a boot-up message or a heartbeat with an NMT state other than
+    /// Operational: it was reset or stopped and no longer exchanges PDOs.
+    NmtLeftOperational {
+        /// The state it reported (Initialising for a boot-up).
+        state: NmtState,
+    },
+    /// TPDO1 was missing for `tpdo_missing_limit` consecutive cycles.
+    TpdoMissing {
+        /// Consecutive cycles without TPDO1.
+        cycles: u32,
+    },
+    /// The drive sent an emergency message (other than "error reset").
+    Emcy(Emcy),
+    /// The statusword reports Fault or Fault reaction active, or is no CiA 402 state at all.
+    StatusFault {
+        /// The statusword received.
+        statusword: u16,
+    },
+    /// The drive left Operation enabled while the host was running it.
+    Disabled {
+        /// The state it went to.
+        state: Cia402State,
+    },
+    /// The CAN controller reported a fatal condition (bus-off).
+    Bus(BusError),
+    /// The CAN interface failed (send or receive returned an error).
+    Io(IoFailure),
+}
+
+impl DriveFault {
+    /// The servo cycle's fault kind for this fault.
+    pub fn kind(&self) -> FaultKind {
+        match self {
+            Self::HeartbeatLost => FaultKind::HeartbeatLost,
+            Self::NmtLeftOperational { .. } | Self::Disabled { .. } => FaultKind::DriveDisabled,
+            Self::TpdoMissing { .. } => FaultKind::TpdoMissing,
+            Self::Emcy(e) => FaultKind::Emcy { code: e.code },
+            Self::StatusFault { .. } => FaultKind::DriveFault,
+            Self::Bus(_) | Self::Io(_) => FaultKind::BusError,
+        }
+    }
+}
+
+impl fmt::Display for DriveFault {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::HeartbeatLost => f.write_str("drive heartbeat lost"),
+            Self::NmtLeftOperational { state } => {
+                write!(f, "drive left NMT Operational (now {state:?})")
+            }
+            Self::TpdoMissing { cycles } => write!(f, "TPDO1 missing for {cycles} cycles"),
+            Self::Emcy(e) => write!(
+                f,
+                "EMCY 0x{:04X} (error register 0x{:02X}) from the drive",
+                e.code, e.register
+            ),
+            Self::StatusFault { statusword } => {
+                write!(f, "drive statusword 0x{statusword:04X} reports a fault")
+            }
+            Self::Disabled { state } => write!(f, "drive left Operation enabled (now {state:?})"),
+            Self::Bus(e) => write!(f, "CAN bus error: {e}"),
+            Self::Io(e) => write!(f, "{e}"),
+        }
+    }
+}
+
+impl std::error::Error for DriveFault {}
+
+/// A step of bring-up (and of the other non-real-time procedures), as named in errors.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BringUpStep {
+    /// Set the bus' acceptance filters.
+    Filters,
+    /// Wait for the drive's boot-up message or heartbeat.
+    WaitBoot,
+    /// NMT reset communication, then wait for the boot-up message.
+    ResetCommunication,
+    /// Write the drive's heartbeat producer time 0x1017.
+    ProducerHeartbeat,
+    /// Write the drive's heartbeat consumer entry 0x1016:1.
+    ConsumerHeartbeat,
+    /// Remap RPDO1 (controlword + target torque).
+    RemapRpdo1,
+    /// Remap TPDO1 (statusword + position actual value).
+    RemapTpdo1,
+    /// Read the rated torque 0x6076.
+    RatedTorque,
+    /// Read the position encoder resolution 0x608F.
+    Resolution,
+    /// Read the supported drive modes 0x6502.
+    SupportedModes,
+    /// Write the mode of operation 0x6060.
+    SetMode,
+    /// Read back the mode of operation display 0x6061.
+    CheckMode,
+    /// Read the statusword 0x6041.
+    Statusword,
+    /// NMT start, then wait for a heartbeat reporting Operational.
+    Start,
+    /// Step the drive to Operation enabled through RPDO1.
+    Enable,
+    /// Quick stop and disable voltage, then NMT pre-operational.
+    SafeStop,
+}
+
+impl fmt::Display for BringUpStep {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Self::Filters => "set CAN filters",
+            Self::WaitBoot => "wait for boot-up or heartbeat",
+            Self::ResetCommunication => "NMT reset communication",
+            Self::ProducerHeartbeat => "set the drive's heartbeat producer time",
+            Self::ConsumerHeartbeat => "set the drive's heartbeat consumer",
+            Self::RemapRpdo1 => "map RPDO1 (controlword, target torque)",
+            Self::RemapTpdo1 => "map TPDO1 (statusword, position actual value)",
+            Self::RatedTorque => "read the rated torque",
+            Self::Resolution => "read the position encoder resolution",
+            Self::SupportedModes => "read the supported drive modes",
+            Self::SetMode => "select the mode of operation",
+            Self::CheckMode => "check the mode of operation display",
+            Self::Statusword => "read the statusword",
+            Self::Start => "NMT start",
+            Self::Enable => "enable operation",
+            Self::SafeStop => "safe stop",
+        })
+    }
+}
+
+/// Why a bring-up step failed.
+#[derive(Debug, thiserror::Error)]
+pub enum BringUpCause {
+    /// An SDO transfer was aborted (by the drive, or by the host on a timeout or protocol error).
+    #[error("{abort} ({})", match origin { AbortOrigin::Server => "aborted by the drive", AbortOrigin::Client => "aborted by the host" })]
+    Sdo {
+        /// The abort code.
+        abort: SdoAbort,
+        /// Who aborted.
+        origin: AbortOrigin,
+    },
+    /// Nothing (or not the awaited answer) within the step's timeout.
+    #[error("no {awaited} within {} ms", waited.as_millis())]
+    Timeout {
+        /// What was awaited.
+        awaited: &'static str,
+        /// The timeout.
+        waited: Duration,
+    },
+    /// The drive answered with a value the host cannot use.
+    #[error("{0}")]
+    BadValue(String),
+    /// The bus reported a fatal error.
+    #[error("CAN bus error: {0}")]
+    Bus(BusError),
+    /// The CAN interface failed.
+    #[error(transparent)]
+    Io(#[from] BusIoError),
+    /// A fault of the cyclic exchange while enabling or stopping.
+    #[error(transparent)]
+    Fault(DriveFault),
+}
+
+/// A failed bring-up (or enable / safe stop): which step, which object, and why.
+#[derive(Debug, thiserror::Error)]
+pub struct BringUpError {
+    /// The step.
+    pub step: BringUpStep,
+    /// The object (index, sub-index) the step was accessing, if any.
+    pub object: Option<(u16, u8)>,
+    /// Why.
+    pub cause: BringUpCause,
+}
+
+impl BringUpError {
+    /// The SDO abort code, when an SDO transfer was aborted.
+    pub fn abort_code(&self) -> Option<u32> {
+        match &self.cause {
+            BringUpCause::Sdo { abort, .. } => Some(abort.code()),
+            _ => None,
+        }
+    }
+}
+
+impl fmt::Display for BringUpError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "drive bring-up failed at step \"{}\"", self.step)?;
+        if let Some((i, s)) = self.object {
+            write!(f, ", object {i:04X}:{s:02X}")?;
+        }
+        write!(f, ": {}", self.cause)
+    }
+}

@@ -1,0 +1,334 @@
+//! The host side of one CiA 402 servo drive over CANopen: bring-up, the cyclic exchange of the
+//! real-time loop, and the fault reaction.
+//!
+//! **Bring-up** ([`Drive::bring_up`], not real-time: it blocks, allocates, may log): wait for the
+//! drive's boot-up or heartbeat; NMT reset communication and wait for the boot-up again; write
+//! the drive's heartbeat producer time (0x1017) and its consumer entry for the host (0x1016:1 =
+//! host node-id << 16 | host heartbeat × factor ms); remap RPDO1 = controlword 0x6040 + target
+//! torque 0x6071 and TPDO1 = statusword 0x6041 + position actual value 0x6064 (transmission type
+//! 1, every SYNC) in the standard order of [`pdo::remap_sequence`]; read the rated torque 0x6076
+//! (mN·m) and the resolution 0x608F (encoder increments / motor revolutions); read 0x6502 and
+//! select cyclic synchronous torque (0x6060 = 10), or profile torque (4) when CST is missing;
+//! check 0x6061; read 0x6041; NMT start. Every wait has its own timeout ([`DriveSettings`]), and
+//! every failure names the step, the object (index:sub) and the SDO abort code
+//! ([`BringUpError`]).
+//!
+//! **Enabling** goes through RPDO1 in the cycle, never through SDO writes of 0x6040: a real
+//! drive (Kollmorgen AKD) follows the controlword of the RPDO once PDOs run, and an SDO write
+//! would be overwritten by the next RPDO anyway. The host keeps a small state machine
+//! ([`HostMode`]): the RT code says [`Drive::enable`], [`Drive::disable`],
+//! [`Drive::quick_stop`] or [`Drive::fault_reset`], and [`Drive::send_command`] puts the
+//! controlword the drive needs *now* into the RPDO (Shutdown → Switch on → Enable operation,
+//! preceded by a rising edge of the fault-reset bit when the drive is in Fault).
+//! [`Drive::run_until_enabled`] drives those cycles from a non-RT thread when wanted.
+//!
+//! **The cycle** (real-time: no allocation, no lock, no log, no clock read of its own — time is
+//! passed in; the only system calls are the bus' send and receive):
+//! 1. [`Drive::begin_cycle`]`(now)` sends SYNC (the host is the SYNC producer) and the host
+//!    heartbeat when due;
+//! 2. [`Drive::await_feedback`]`(clock)` receives until TPDO1 arrives or `tpdo_timeout` after
+//!    `now` passes, handling on the way the drive heartbeat, EMCY and bus error events. A single
+//!    missing TPDO gives [`Feedback::Missed`]: the caller decides whether to hold the last
+//!    torque or send zero (fracaxis' servo holds: it cannot step its law without a position);
+//!    `tpdo_missing_limit` consecutive misses raise [`DriveFault::TpdoMissing`];
+//! 3. [`Drive::send_command`]`(torque_per_mille)` sends RPDO1.
+//!
+//! **Faults** ([`DriveFault`], mapped onto [`crate::servo::FaultKind`] by [`DriveFault::kind`]):
+//! heartbeat lost, TPDO missing, EMCY, statusword fault, bus-off and interface errors, the drive
+//! leaving Operation enabled or NMT Operational. The first fault is *latched*: it is returned once,
+//! as the `Err` of the call that found it, and from then on [`Drive::send_command`] sends torque 0
+//! with controlword Disable voltage whatever it is given, until [`Drive::fault_reset`]. So a
+//! fault found in `await_feedback` of cycle k is acted on by the `send_command` of the same cycle,
+//! which meets the upstream rule "torque 0 and drive disabled within two cycles of the fault".
+//!
+//! This module never reads the configuration file and never spawns; it talks to the bus only
+//! through [`CanBus`].
+
+mod bringup;
+mod cyclic;
+mod fault;
+
+use std::time::{Duration, Instant};
+
+use crate::bus::CanBus;
+use crate::canopen::{
+    pdo, Cia402State, HeartbeatConsumer, HeartbeatProducer, ModeOfOperation, NodeId, SdoClient,
+    SyncProducer, TransmissionType,
+};
+use crate::config::{DriveConfig, TorqueApply};
+
+pub use fault::{BringUpCause, BringUpError, BringUpStep, DriveFault, IoFailure};
+
+/// Rated torque (0x6076) index.
+pub const RATED_TORQUE: u16 = 0x6076;
+/// Target torque (0x6071) index.
+pub const TARGET_TORQUE: u16 = 0x6071;
+/// Position actual value (0x6064) index.
+pub const POSITION_ACTUAL: u16 = 0x6064;
+/// Position encoder resolution (0x608F) index: sub 1 encoder increments, sub 2 motor revolutions.
+pub const POSITION_ENCODER_RESOLUTION: u16 = 0x608F;
+/// Producer heartbeat time (0x1017) index.
+pub const PRODUCER_HEARTBEAT: u16 = 0x1017;
+/// Consumer heartbeat time (0x1016) index.
+pub const CONSUMER_HEARTBEAT: u16 = 0x1016;
+
+/// How the host talks to one drive. Defaults are those of [`DriveSettings::default`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DriveSettings {
+    /// The drive's node ID. Default 1.
+    pub node_id: NodeId,
+    /// The host's node ID (heartbeat producer, monitored by the drive). Default 127.
+    pub host_node_id: NodeId,
+    /// Silence after which an SDO transfer is aborted. Default 200 ms.
+    pub sdo_timeout: Duration,
+    /// Wait for a boot-up (or first heartbeat, or Operational after NMT start). Default 5 s.
+    pub boot_timeout: Duration,
+    /// The drive's heartbeat period, written to its 0x1017. Default 100 ms.
+    pub drive_heartbeat_ms: u16,
+    /// The host's heartbeat period. Default 100 ms.
+    pub host_heartbeat_ms: u16,
+    /// A heartbeat is lost after `factor × period` without one, in both directions (the host's
+    /// consumer of the drive, and the drive's 0x1016 entry for the host). Default 3.
+    pub heartbeat_timeout_factor: u16,
+    /// How long after [`Drive::begin_cycle`]'s `now` TPDO1 is awaited; keep it well inside the
+    /// period. Default 2 ms (a third of the paper's 6 ms period).
+    pub tpdo_timeout: Duration,
+    /// Consecutive cycles without TPDO1 before [`DriveFault::TpdoMissing`]. Default 3.
+    pub tpdo_missing_limit: u32,
+    /// Longest wait for Operation enabled in [`Drive::run_until_enabled`] and for the mode of
+    /// operation display to follow 0x6060. Default 1 s.
+    pub enable_timeout: Duration,
+    /// When the drive applies the target torque: RPDO1 transmission type 255 (on receipt) or 1
+    /// (at the next SYNC). Default on receipt, as the paper's discretisation assumes.
+    pub torque_apply: TorqueApply,
+}
+
+impl Default for DriveSettings {
+    fn default() -> Self {
+        Self {
+            node_id: NodeId::new(1).expect("1 is a node ID"),
+            host_node_id: NodeId::new(127).expect("127 is a node ID"),
+            sdo_timeout: Duration::from_millis(200),
+            boot_timeout: Duration::from_secs(5),
+            drive_heartbeat_ms: 100,
+            host_heartbeat_ms: 100,
+            heartbeat_timeout_factor: 3,
+            tpdo_timeout: Duration::from_millis(2),
+            tpdo_missing_limit: 3,
+            enable_timeout: Duration::from_secs(1),
+            torque_apply: TorqueApply::OnReceipt,
+        }
+    }
+}
+
+impl DriveSettings {
+    /// The settings of a validated `[drive]` table.
+    pub fn from_config(c: &DriveConfig) -> Self {
+        let d = Self::default();
+        Self {
+            node_id: NodeId::new(c.node_id).unwrap_or(d.node_id),
+            host_node_id: NodeId::new(c.host_node_id).unwrap_or(d.host_node_id),
+            sdo_timeout: c.sdo_timeout,
+            boot_timeout: c.boot_timeout,
+            drive_heartbeat_ms: c.heartbeat_ms,
+            host_heartbeat_ms: c.host_heartbeat_ms,
+            heartbeat_timeout_factor: c.heartbeat_timeout_factor,
+            tpdo_timeout: c.tpdo_timeout,
+            tpdo_missing_limit: c.tpdo_missing_limit,
+            enable_timeout: c.enable_timeout,
+            torque_apply: c.torque_apply,
+        }
+    }
+
+    /// The host's consumer timeout of the drive heartbeat, ms (saturating at 65535).
+    pub fn drive_heartbeat_timeout_ms(&self) -> u16 {
+        self.drive_heartbeat_ms
+            .saturating_mul(self.heartbeat_timeout_factor.max(1))
+    }
+
+    /// The drive's consumer timeout of the host heartbeat, ms (saturating at 65535).
+    pub fn host_heartbeat_timeout_ms(&self) -> u16 {
+        self.host_heartbeat_ms
+            .saturating_mul(self.heartbeat_timeout_factor.max(1))
+    }
+
+    /// The 0x1016:1 entry written to the drive: host node-id << 16 | timeout ms.
+    pub fn consumer_entry(&self) -> u32 {
+        (u32::from(self.host_node_id.get()) << 16) | u32::from(self.host_heartbeat_timeout_ms())
+    }
+
+    fn rpdo_transmission(&self) -> TransmissionType {
+        match self.torque_apply {
+            TorqueApply::OnReceipt => TransmissionType::EventProfile,
+            TorqueApply::NextSync => TransmissionType::SyncEvery(1),
+        }
+    }
+}
+
+/// What the drive reported during bring-up.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DriveInfo {
+    /// Rated torque, N·m (0x6076 / 1000): the unit of the per-mille torque command.
+    pub rated_torque: f64,
+    /// Encoder counts per motor revolution (0x608F:1 / 0x608F:2).
+    pub counts_per_rev: u32,
+    /// Supported drive modes (0x6502).
+    pub supported_modes: u32,
+    /// The torque mode selected (cyclic synchronous torque, or profile torque).
+    pub mode: ModeOfOperation,
+    /// The statusword read at the end of bring-up.
+    pub statusword: u16,
+}
+
+/// One TPDO1 as received.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Reading {
+    /// 0x6041.
+    pub statusword: u16,
+    /// 0x6064, encoder counts (wrapping).
+    pub position: i32,
+    /// The CiA 402 state the statusword encodes.
+    pub state: Cia402State,
+}
+
+/// The outcome of [`Drive::await_feedback`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Feedback {
+    /// TPDO1 of this cycle (the newest one, if more were queued).
+    Fresh(Reading),
+    /// No TPDO1 in time (or a malformed one); fewer than `tpdo_missing_limit` in a row, or the
+    /// fault was raised already. `send_command` must still be called.
+    Missed {
+        /// Consecutive cycles without TPDO1.
+        consecutive: u32,
+    },
+}
+
+/// What the host wants from the drive; decides the controlword [`Drive::send_command`] sends.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum HostMode {
+    /// Power stage off: controlword Disable voltage (0x0000), torque 0.
+    Disabled,
+    /// Stepping toward Operation enabled, torque 0 (fault reset edge first if in Fault).
+    Enabling {
+        /// A non-fault state was seen since enabling began (a Fault after that is a fault).
+        seen_healthy: bool,
+    },
+    /// Operation enabled: controlword Enable operation (0x000F), torque as commanded.
+    Running,
+    /// Controlword Quick stop (0x0002), torque 0, until the drive is Switch on disabled.
+    QuickStopping,
+    /// Fault reset edges (0x0080 / 0x0000) until the drive leaves Fault, then Disabled.
+    FaultReset,
+}
+
+/// A monotonic clock for the non-RT procedures: time since the first call of this function's
+/// returned closure's creation.
+pub fn monotonic_clock() -> impl FnMut() -> Duration + Clone {
+    let origin = Instant::now();
+    move || origin.elapsed()
+}
+
+/// The host side of one CiA 402 drive on bus `B`.
+#[derive(Debug)]
+pub struct Drive<B: CanBus> {
+    bus: B,
+    settings: DriveSettings,
+    info: DriveInfo,
+    sdo: SdoClient,
+    drive_hb: HeartbeatConsumer,
+    host_hb: HeartbeatProducer,
+    sync: SyncProducer,
+    tpdo_id: u16,
+    rpdo_id: u16,
+    mode: HostMode,
+    fault: Option<DriveFault>,
+    suppressed: u32,
+    bus_warnings: u32,
+    missed: u32,
+    cycle_start: Duration,
+    statusword: u16,
+    state: Option<Cia402State>,
+    last_cw: u16,
+    cycles: u64,
+}
+
+impl<B: CanBus> Drive<B> {
+    /// What the drive reported during bring-up.
+    pub fn info(&self) -> &DriveInfo {
+        &self.info
+    }
+
+    /// The settings in use.
+    pub fn settings(&self) -> &DriveSettings {
+        &self.settings
+    }
+
+    /// The host-side mode.
+    pub fn mode(&self) -> HostMode {
+        self.mode
+    }
+
+    /// The latched fault, if any.
+    pub fn fault(&self) -> Option<DriveFault> {
+        self.fault
+    }
+
+    /// Faults found while one was already latched (not reported separately).
+    pub fn suppressed_faults(&self) -> u32 {
+        self.suppressed
+    }
+
+    /// Non-fatal bus error events seen (error warning, error passive, overflows …).
+    pub fn bus_warnings(&self) -> u32 {
+        self.bus_warnings
+    }
+
+    /// The last statusword received (bring-up's SDO read until the first TPDO1).
+    pub fn statusword(&self) -> u16 {
+        self.statusword
+    }
+
+    /// The CiA 402 state of the last statusword.
+    pub fn state(&self) -> Option<Cia402State> {
+        self.state
+    }
+
+    /// The controlword sent in the last RPDO1.
+    pub fn last_controlword(&self) -> u16 {
+        self.last_cw
+    }
+
+    /// Cycles begun since bring-up.
+    pub fn cycles(&self) -> u64 {
+        self.cycles
+    }
+
+    /// The bus, e.g. to inject errors in tests.
+    pub fn bus_mut(&mut self) -> &mut B {
+        &mut self.bus
+    }
+
+    /// Give the bus back.
+    pub fn into_bus(self) -> B {
+        self.bus
+    }
+}
+
+/// RPDO1's mapping: controlword, target torque.
+pub fn rpdo1_mapping() -> pdo::PdoMapping {
+    pdo::PdoMapping::new(&[
+        pdo::MapEntry::new(crate::canopen::cia402::CONTROLWORD, 0, 16),
+        pdo::MapEntry::new(TARGET_TORQUE, 0, 16),
+    ])
+    .expect("32 bits in two entries is a valid mapping")
+}
+
+/// TPDO1's mapping: statusword, position actual value.
+pub fn tpdo1_mapping() -> pdo::PdoMapping {
+    pdo::PdoMapping::new(&[
+        pdo::MapEntry::new(crate::canopen::cia402::STATUSWORD, 0, 16),
+        pdo::MapEntry::new(POSITION_ACTUAL, 0, 32),
+    ])
+    .expect("48 bits in two entries is a valid mapping")
+}
