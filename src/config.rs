@@ -274,6 +274,98 @@ pub struct RawConfig {
     #[allow(missing_docs)]
     #[serde(default)]
     pub daemon: RawDaemon,
+    #[allow(missing_docs)]
+    #[serde(default)]
+    pub rt: RawRt,
+    #[allow(missing_docs)]
+    #[serde(default)]
+    pub safety: RawSafety,
+}
+
+/// `[rt]` as written: the real-time thread.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawRt {
+    /// SCHED_FIFO priority, 1…99.
+    #[serde(default = "default_priority")]
+    pub priority: i32,
+    /// Pin the loop to this CPU.
+    pub cpu: Option<usize>,
+    /// Refuse to start without SCHED_FIFO and locked memory.
+    #[serde(default)]
+    pub require_realtime: bool,
+}
+
+fn default_priority() -> i32 {
+    80
+}
+
+impl Default for RawRt {
+    fn default() -> Self {
+        Self {
+            priority: default_priority(),
+            cpu: None,
+            require_realtime: false,
+        }
+    }
+}
+
+/// The validated `[rt]`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RtSection {
+    /// SCHED_FIFO priority, 1…99 (default 80).
+    pub priority: i32,
+    /// CPU to pin the loop to (default: none).
+    pub cpu: Option<usize>,
+    /// Refuse to start without SCHED_FIFO and locked memory (default: warn and run on).
+    pub require_realtime: bool,
+}
+
+/// `[safety]` as written: the supervision of the loop.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawSafety {
+    /// rad
+    #[serde(default = "default_following_error_limit")]
+    pub following_error_limit: f64,
+    /// rad/s
+    #[serde(default = "default_max_speed")]
+    pub max_speed: f64,
+    /// consecutive cycles
+    #[serde(default = "default_overrun_limit")]
+    pub overrun_limit: u32,
+}
+
+fn default_following_error_limit() -> f64 {
+    std::f64::consts::TAU
+}
+fn default_max_speed() -> f64 {
+    1000.0
+}
+fn default_overrun_limit() -> u32 {
+    5
+}
+
+impl Default for RawSafety {
+    fn default() -> Self {
+        Self {
+            following_error_limit: default_following_error_limit(),
+            max_speed: default_max_speed(),
+            overrun_limit: default_overrun_limit(),
+        }
+    }
+}
+
+/// The validated `[safety]`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SafetySection {
+    /// |e| above this faults the axis, rad (default 2π: one revolution).
+    pub following_error_limit: f64,
+    /// The fastest the axis can physically turn, rad/s: a position step implying more is an
+    /// encoder jump and faults the axis (default 1000 rad/s).
+    pub max_speed: f64,
+    /// This many overruns in a row fault the axis (default 5).
+    pub overrun_limit: u32,
 }
 
 /// Where the daemon listens when `[daemon].socket` is not given.
@@ -451,6 +543,10 @@ pub struct Config {
     pub drive: DriveConfig,
     /// `[daemon]`
     pub daemon: DaemonConfig,
+    /// `[rt]`
+    pub rt: RtSection,
+    /// `[safety]`
+    pub safety: SafetySection,
 }
 
 /// Largest fractional memory accepted, taps.
@@ -851,6 +947,41 @@ impl Config {
             },
         };
 
+        let rt = RtSection {
+            priority: if (1..=99).contains(&raw.rt.priority) {
+                raw.rt.priority
+            } else {
+                return Err(err(
+                    "rt",
+                    "priority",
+                    format!(
+                        "[rt].priority is a SCHED_FIFO priority, 1 … 99, got {}",
+                        raw.rt.priority
+                    ),
+                ));
+            },
+            cpu: raw.rt.cpu,
+            require_realtime: raw.rt.require_realtime,
+        };
+        let sf = &raw.safety;
+        let safety = SafetySection {
+            following_error_limit: positive(
+                "safety",
+                "following_error_limit",
+                sf.following_error_limit,
+            )?,
+            max_speed: positive("safety", "max_speed", sf.max_speed)?,
+            overrun_limit: if sf.overrun_limit == 0 {
+                return Err(err(
+                    "safety",
+                    "overrun_limit",
+                    "[safety].overrun_limit must be at least 1".into(),
+                ));
+            } else {
+                sf.overrun_limit
+            },
+        };
+
         Ok(Config {
             path: path.to_owned(),
             plant,
@@ -865,6 +996,8 @@ impl Config {
             horizon,
             drive,
             daemon,
+            rt,
+            safety,
         })
     }
 }
@@ -893,6 +1026,24 @@ distance = 80.0
 
     fn parse(s: &str) -> Result<Config, ConfigError> {
         Config::parse(s, Path::new("test.toml"))
+    }
+
+    #[test]
+    fn rt_and_safety_defaults_and_ranges() {
+        let c = parse(PID).unwrap();
+        assert_eq!(
+            c.rt,
+            RtSection {
+                priority: 80,
+                cpu: None,
+                require_realtime: false
+            }
+        );
+        assert_eq!(c.safety.overrun_limit, 5);
+        let e = parse(&format!("{PID}\n[rt]\npriority = 100\n")).unwrap_err();
+        assert!(e.message.contains("1 … 99"), "{}", e.message);
+        let e = parse(&format!("{PID}\n[safety]\nmax_speed = -1.0\n")).unwrap_err();
+        assert!(e.message.contains("max_speed"), "{}", e.message);
     }
 
     #[test]

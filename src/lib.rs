@@ -6,6 +6,7 @@
 //! [`metrics`], [`sim`] (offline closed loop), [`config`] (the TOML schema).
 #![deny(missing_docs)]
 
+pub mod axis;
 pub mod bus;
 pub mod canopen;
 pub mod config;

@@ -296,12 +296,14 @@ impl Servo {
         let counts = self.unwrapper.update(raw_position);
         let position = units::counts_to_rad(counts, self.config.counts_per_rev);
         let previous = self.position.replace(position);
-        if std::mem::take(&mut self.hold_next_reading) && matches!(self.state, ServoState::Holding)
-        {
+        // At start and after a fault reset the previous reading may be long stale: take this
+        // one as the reference and as the base of the jump check.
+        let rehome = std::mem::take(&mut self.hold_next_reading);
+        if rehome && matches!(self.state, ServoState::Holding) {
             self.hold = position;
         }
         let mut fault = None;
-        if let Some(prev) = previous {
+        if let (Some(prev), false) = (previous, rehome) {
             let jump_limit = self.config.max_speed * self.config.period;
             if (position - prev).abs() > jump_limit
                 && !matches!(self.state, ServoState::Fault { .. })

@@ -77,7 +77,9 @@ impl AxisHandle {
         if lock(&self.requests).push(r) {
             Ok(())
         } else {
-            Err(AxisError::Unavailable("the request queue to the control loop is full".into()))
+            Err(AxisError::Unavailable(
+                "the request queue to the control loop is full".into(),
+            ))
         }
     }
 
@@ -98,7 +100,10 @@ impl AxisHandle {
                     v.target = None;
                 }
                 AxisEvent::MoveStarted { target, .. } => v.target = Some(target),
-                AxisEvent::MoveEnded { end: MoveEnd::Completed, .. } => {}
+                AxisEvent::MoveEnded {
+                    end: MoveEnd::Completed,
+                    ..
+                } => {}
                 AxisEvent::MoveEnded { .. } => v.target = None,
                 AxisEvent::ShutDown => v.enabled = false,
                 _ => {}
@@ -123,7 +128,9 @@ fn state_of(v: &View) -> AxisState {
         ServoState::Holding => AxisState::Holding,
         ServoState::Moving => AxisState::Moving,
         ServoState::Stopping => AxisState::Stopping,
-        ServoState::Fault { fault } => AxisState::Fault { reason: fault.to_string() },
+        ServoState::Fault { fault } => AxisState::Fault {
+            reason: fault.to_string(),
+        },
     }
 }
 
@@ -149,11 +156,16 @@ impl Axis for AxisHandle {
 
     fn command(&self, cmd: AxisCommand) -> Result<(), AxisError> {
         let state = state_of(&lock(&self.view));
-        let wrong = |detail: &str| AxisError::WrongState { state: state.word().into(), detail: detail.into() };
+        let wrong = |detail: &str| AxisError::WrongState {
+            state: state.word().into(),
+            detail: detail.into(),
+        };
         match cmd {
             AxisCommand::Move { target } => {
                 if !target.is_finite() {
-                    return Err(AxisError::Invalid("move target must be a finite number of radians".into()));
+                    return Err(AxisError::Invalid(
+                        "move target must be a finite number of radians".into(),
+                    ));
                 }
                 match state {
                     AxisState::Fault { .. } => Err(wrong("send fault-reset first")),

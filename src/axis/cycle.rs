@@ -1,0 +1,299 @@
+//! The real-time cycle of one axis: SYNC → TPDO1 → servo (reference, law, supervision) → RPDO1,
+//! plus the policy the services hand in (moves, stops, fault resets, gains, shutdown).
+//!
+//! [`AxisCycle`] implements [`crate::rt::Cycle`]; the RT thread calls it once per period. It owns
+//! the [`Drive`] and the [`Servo`]; requests arrive through a wait-free ring, gains through a
+//! wait-free mailbox, and every cycle's measurements and every event leave through another ring.
+//! A cycle allocates nothing, takes no lock, logs nothing, and makes no system call but the bus'
+//! send and receive (and reading `CLOCK_MONOTONIC`, a vDSO call).
+//!
+//! Fault reaction: any fault — found by the drive driver (heartbeat, TPDO, EMCY, statusword, bus),
+//! by the servo (following error, encoder jump) or by timing (overruns) — puts the servo in Fault
+//! (torque 0) and the drive in Disable voltage in the *same* cycle's RPDO1. The axis stays there
+//! until a fault reset, which clears both and re-enables the drive through the CiA 402 sequence.
+
+use std::time::Duration;
+
+use crate::bus::CanBus;
+use crate::control::Gains;
+use crate::drive::{Drive, DriveFault, Feedback, HostMode};
+use crate::rt::handoff::{EventReceiver, EventSender, MailboxReader};
+use crate::rt::timing::monotonic_now_ns;
+use crate::rt::{Cycle, CycleControl, CycleInfo};
+use crate::servo::{FaultKind, Servo, ServoOutput, ServoState};
+
+use super::telemetry::{AxisEvent, AxisRequest, CycleSample, MoveEnd, Telemetry};
+
+/// The loop's clock: `CLOCK_MONOTONIC` as a `Duration`. Bring-up must use the same clock, since the
+/// drive driver keeps heartbeat times across both.
+pub fn monotonic() -> Duration {
+    Duration::from_nanos(monotonic_now_ns())
+}
+
+/// Where the axis is in its life.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Phase {
+    /// Stepping the drive to Operation enabled.
+    Enabling,
+    /// Closing the loop.
+    Running,
+    /// In Fault: torque 0, drive disabled, until a fault reset.
+    Faulted,
+    /// Fault reset edges until the drive leaves Fault.
+    Resetting,
+}
+
+/// The RT cycle of one axis on bus `B`.
+pub struct AxisCycle<B: CanBus> {
+    drive: Drive<B>,
+    servo: Servo,
+    requests: EventReceiver<AxisRequest>,
+    gains: MailboxReader<Gains>,
+    telemetry: EventSender<Telemetry>,
+    period: f64,
+    overrun_limit: u32,
+    phase: Phase,
+    overrun_streak: u32,
+    last_torque: i16,
+    move_id: u64,
+    k: u64,
+    shutdown: bool,
+}
+
+impl<B: CanBus> AxisCycle<B> {
+    /// A cycle over a drive that finished bring-up (NMT Operational, not yet enabled) and a
+    /// servo with its law; `period` is Ts in seconds; `overrun_limit` overruns in a row fault.
+    pub fn new(
+        drive: Drive<B>,
+        servo: Servo,
+        requests: EventReceiver<AxisRequest>,
+        gains: MailboxReader<Gains>,
+        telemetry: EventSender<Telemetry>,
+        period: f64,
+        overrun_limit: u32,
+    ) -> Self {
+        Self {
+            drive,
+            servo,
+            requests,
+            gains,
+            telemetry,
+            period,
+            overrun_limit: overrun_limit.max(1),
+            phase: Phase::Enabling,
+            overrun_streak: 0,
+            last_torque: 0,
+            move_id: 0,
+            k: 0,
+            shutdown: false,
+        }
+    }
+
+    /// Give the drive back (for the non-RT safe stop after the loop ends).
+    pub fn into_drive(self) -> Drive<B> {
+        self.drive
+    }
+
+    /// The servo (its state, gains, position).
+    pub fn servo(&self) -> &Servo {
+        &self.servo
+    }
+
+    fn emit(&mut self, event: AxisEvent) {
+        // A full ring drops the event and counts it (EventSender::dropped): never block here.
+        self.telemetry.push(Telemetry::Event { k: self.k, event });
+    }
+
+    fn push_sample(&mut self, info: &CycleInfo, out: &ServoOutput) {
+        let torque = if self.phase == Phase::Running {
+            out.torque
+        } else {
+            0.0
+        };
+        self.telemetry.push(Telemetry::Sample(CycleSample {
+            k: self.k,
+            t: self.k as f64 * self.period,
+            reference: out.reference,
+            position: out.position,
+            error: out.error,
+            torque,
+            latency_ns: info.latency_ns,
+            state: self.servo.state(),
+            move_id: self.move_id,
+        }));
+    }
+
+    fn end_move(&mut self, end: MoveEnd) {
+        if self.move_id != 0 {
+            let id = std::mem::take(&mut self.move_id);
+            self.emit(AxisEvent::MoveEnded { id, end });
+        }
+    }
+
+    /// Enter Fault from any source: the servo's torque goes to 0 and the drive to Disable voltage
+    /// in this cycle's RPDO1.
+    fn enter_fault(&mut self, fault: FaultKind) {
+        if self.phase == Phase::Faulted {
+            return;
+        }
+        self.servo.fault(fault);
+        if self.drive.fault().is_none() {
+            self.drive.disable();
+        }
+        self.phase = Phase::Faulted;
+        self.last_torque = 0;
+        self.end_move(MoveEnd::Fault(fault));
+        self.emit(AxisEvent::Fault(fault));
+    }
+
+    fn on_drive(&mut self, r: Result<(), DriveFault>) {
+        if let Err(f) = r {
+            self.enter_fault(f.kind());
+        }
+    }
+
+    fn take_requests(&mut self) {
+        while let Some(r) = self.requests.pop() {
+            match r {
+                AxisRequest::Move { target, id } => {
+                    if self.phase != Phase::Running {
+                        if let ServoState::Fault { fault } = self.servo.state() {
+                            self.emit(AxisEvent::Refused(crate::servo::ServoRefusal::InFault(
+                                fault,
+                            )));
+                        }
+                        continue;
+                    }
+                    match self.servo.start_move(target) {
+                        Ok(()) => {
+                            self.end_move(MoveEnd::Stopped);
+                            self.move_id = id;
+                            self.emit(AxisEvent::MoveStarted { id, target });
+                        }
+                        Err(e) => self.emit(AxisEvent::Refused(e)),
+                    }
+                }
+                AxisRequest::Stop => self.servo.stop(),
+                AxisRequest::FaultReset => {
+                    if self.phase == Phase::Faulted {
+                        self.drive.fault_reset();
+                        let _ = self.servo.fault_reset();
+                        self.phase = Phase::Resetting;
+                    }
+                }
+                AxisRequest::Shutdown => self.shutdown = true,
+            }
+        }
+        if let Some(g) = self.gains.poll() {
+            match self.servo.set_gains(g) {
+                Ok(()) => self.emit(AxisEvent::GainsApplied),
+                Err(_) => self.emit(AxisEvent::GainsRefused),
+            }
+        }
+    }
+
+    /// One period. Public for hardware-free tests that step the cycle without the RT thread.
+    pub fn step(&mut self, info: &CycleInfo) -> CycleControl {
+        self.k = info.index;
+        if info.missed_phases > 0 {
+            self.overrun_streak += 1;
+            if self.overrun_streak >= self.overrun_limit {
+                self.enter_fault(FaultKind::Overruns);
+            }
+        } else {
+            self.overrun_streak = 0;
+        }
+        self.take_requests();
+        if self.shutdown {
+            // Graceful: torque 0 and Disable voltage now; the services then take the drive back,
+            // put it in NMT pre-operational and flush the records.
+            self.end_move(MoveEnd::Shutdown);
+            self.drive.disable();
+            let r = self.drive.begin_cycle(monotonic());
+            self.on_drive(r);
+            let _ = self.drive.send_command(0);
+            self.emit(AxisEvent::ShutDown);
+            return CycleControl::Stop;
+        }
+
+        let r = self.drive.begin_cycle(monotonic());
+        self.on_drive(r);
+        let feedback = match self.drive.await_feedback(monotonic) {
+            Ok(f) => Some(f),
+            Err(f) => {
+                self.enter_fault(f.kind());
+                None
+            }
+        };
+
+        match self.phase {
+            Phase::Enabling => {
+                if self.drive.mode() == HostMode::Running {
+                    self.phase = Phase::Running;
+                    self.emit(AxisEvent::Enabled);
+                } else if let Err(f) = self.drive.enable() {
+                    self.enter_fault(f.kind());
+                }
+            }
+            Phase::Resetting => {
+                if self.drive.mode() == HostMode::Disabled && self.drive.fault().is_none() {
+                    match self.drive.enable() {
+                        Ok(()) => self.phase = Phase::Enabling,
+                        Err(f) => self.enter_fault(f.kind()),
+                    }
+                }
+            }
+            Phase::Running | Phase::Faulted => {}
+        }
+
+        let mut torque = 0;
+        if let (Phase::Faulted, Some(Feedback::Fresh(reading))) = (self.phase, feedback) {
+            // Torque stays 0; stepping the servo keeps its position (and the status) current.
+            let out = self.servo.step(reading.position);
+            self.push_sample(info, &out);
+        }
+        if self.phase == Phase::Running {
+            match feedback {
+                Some(Feedback::Fresh(reading)) => {
+                    let before = self.servo.state();
+                    let out = self.servo.step(reading.position);
+                    if let Some(f) = out.fault {
+                        self.enter_fault(f);
+                    } else {
+                        torque = out.torque_per_mille;
+                        match (before, self.servo.state()) {
+                            (ServoState::Moving, ServoState::Holding) => {
+                                self.end_move(MoveEnd::Completed)
+                            }
+                            (ServoState::Stopping, ServoState::Holding) => {
+                                self.end_move(MoveEnd::Stopped)
+                            }
+                            _ => {}
+                        }
+                    }
+                    self.push_sample(info, &out);
+                }
+                Some(Feedback::Missed { consecutive }) => {
+                    // The law cannot step without a position: hold the last torque for this one
+                    // period (the drive driver faults after tpdo_missing_limit misses).
+                    torque = self.last_torque;
+                    self.emit(AxisEvent::TpdoMissed { consecutive });
+                }
+                None => {}
+            }
+        }
+        if self.phase != Phase::Running {
+            torque = 0;
+        }
+        self.last_torque = torque;
+        let r = self.drive.send_command(torque);
+        self.on_drive(r);
+        CycleControl::Continue
+    }
+}
+
+impl<B: CanBus> Cycle for AxisCycle<B> {
+    fn run_cycle(&mut self, info: &CycleInfo) -> CycleControl {
+        self.step(info)
+    }
+}
