@@ -45,6 +45,24 @@ pub enum FaultKind {
     DriveDisabled,
 }
 
+impl FaultKind {
+    /// A fixed text for the fault kind, for records and logs (no allocation: usable in the RT
+    /// thread's Copy messages).
+    pub fn label(&self) -> &'static str {
+        match self {
+            FaultKind::FollowingError => "following error over the limit",
+            FaultKind::EncoderJump => "encoder jump",
+            FaultKind::HeartbeatLost => "drive heartbeat lost",
+            FaultKind::TpdoMissing => "TPDO missing",
+            FaultKind::Emcy { .. } => "EMCY from the drive",
+            FaultKind::DriveFault => "drive reports Fault",
+            FaultKind::BusError => "CAN bus error",
+            FaultKind::Overruns => "burst of overruns",
+            FaultKind::DriveDisabled => "drive left Operation enabled",
+        }
+    }
+}
+
 impl std::fmt::Display for FaultKind {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {

@@ -136,6 +136,30 @@ fn fixed_settings(was: &Config, now: &Config) -> Vec<Fixed> {
             if y.is_some() { "present" } else { "absent" }.into(),
         )),
     }
+    // PI^λD^μ orders: new orders mean new weight tables, built (allocated) outside the loop only.
+    if let (Gains::PiLambdaDMu(x), Gains::PiLambdaDMu(y)) = (a.controller.gains, b.controller.gains)
+    {
+        keys.push((
+            "controller",
+            "lambda",
+            x.lambda.to_string(),
+            y.lambda.to_string(),
+        ));
+        keys.push(("controller", "mu", x.mu.to_string(), y.mu.to_string()));
+    }
+    // Every other table the loop was started with.
+    let sections: [(&'static str, String, String); 3] = [
+        ("drive", format!("{:?}", a.drive), format!("{:?}", b.drive)),
+        ("rt", format!("{:?}", a.rt), format!("{:?}", b.rt)),
+        (
+            "safety",
+            format!("{:?}", a.safety),
+            format!("{:?}", b.safety),
+        ),
+    ];
+    for (section, was, now) in sections {
+        keys.push((section, "", was, now));
+    }
     keys.retain(|(_, _, was, now)| was != now);
     keys
 }

@@ -9,6 +9,7 @@ mod bench;
 mod bode;
 mod ctl;
 mod output;
+mod run;
 mod sim;
 mod stability;
 mod tune;
@@ -37,6 +38,7 @@ const EXAMPLES: &str = "Examples:
 
 #[derive(Subcommand, Debug)]
 enum Command {
+    Run(run::Args),
     Sim(sim::Args),
     Bench(bench::Args),
     Tune(tune::Args),
@@ -48,6 +50,7 @@ enum Command {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
+        Command::Run(a) => run::run(a),
         Command::Sim(a) => sim::run(a),
         Command::Bench(a) => bench::run(a),
         Command::Tune(a) => tune::run(a),
