@@ -14,6 +14,7 @@ pub mod daemon;
 pub mod metrics;
 pub mod plant;
 pub mod plot;
+pub mod rotor;
 pub mod servo;
 pub mod sim;
 pub mod trajectory;

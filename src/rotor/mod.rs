@@ -1,0 +1,842 @@
+//! The virtual rotor: a CiA 402 servo drive in cyclic synchronous torque mode whose motor is the
+//! exact physics of [`crate::plant`] — the stand-in for the paper's Kollmorgen AKD.
+//!
+//! [`RotorNode`] is sans-I/O, like [`crate::canopen`]: received frames and the current time go
+//! in ([`RotorNode::on_frame`], [`RotorNode::poll`]), frames to send come out in a fixed
+//! [`Outbox`]. `now` is a [`Duration`] since the runner's origin (its start); the
+//! fault-injection times of [`FaultInjection`] are on that clock. The node never reads a clock,
+//! does I/O, sleeps, logs or allocates after construction. [`run`] holds the event loop over a
+//! [`crate::bus::CanBus`] ([`run::run_loop`]) and a thread helper ([`run::spawn_on_bus`]) for
+//! tests and benchmarks; the `virtual-rotor` binary (`sim/`) runs the same loop on SocketCAN.
+//!
+//! Behaviour:
+//! - Boot: the first [`poll`](RotorNode::poll) sends the boot-up message; NMT follows CiA 301
+//!   (reset communication restores 0x1000–0x1FFF, reset node also the application; both boot
+//!   again). Leaving Operational while the drive is switched on disables it (Disable voltage),
+//!   so the rotor never runs on without PDOs.
+//! - Heartbeat produced per 0x1017; the host's heartbeat consumed per 0x1016 sub 1 (armed by
+//!   the first heartbeat received). A timeout sends EMCY 0x8130 (manufacturer byte 0 = 1) and
+//!   faults the drive.
+//! - SYNC: the rotor is sampled and each enabled synchronous TPDO is sent in Operational
+//!   (type 1..=240 on every n-th SYNC, type 0 when its data changed). Event-driven TPDOs (254,
+//!   255) go out on their event timer (sub 5) if it is set.
+//! - Torque: 0x6071 (per mille of 0x6076) limited to ±0x6072 acts only in Operation enabled;
+//!   it takes effect on receipt or at the next SYNC ([`TorqueApply`]).
+//! - Physics, [`Timing::RealTime`]: the state is integrated exactly (ZOH) from event to event
+//!   with the torque in force, so a torque change at any instant is honoured. Physics,
+//!   [`Timing::Lockstep`]: only SYNCs move time, each by exactly one nominal period: at SYNC k
+//!   the rotor first advances `period` under the torque in force, then is sampled; the first
+//!   SYNC after entering Operation enabled restarts the rotor at rest at θ = 0 without
+//!   advancing. Runs are then deterministic whatever the bus timing.
+//! - Loss of SYNC: once a SYNC has been seen in Operation enabled, no SYNC for longer than
+//!   [`RotorSettings::sync_timeout`] (wall time, both timings) sends EMCY 0x8130 (manufacturer
+//!   byte 0 = 2) and faults the drive. The default ([`default_sync_timeout`]) is 3 nominal
+//!   periods in real time and max(3 periods, 500 ms) in lockstep, where a host may step slower
+//!   than real time (a loaded machine, a VM).
+//! - Faults set 0x1001 and 0x603F, put the drive through Fault reaction active to Fault at once
+//!   (torque off); a fault reset sends the EMCY "error reset" (0x0000).
+//! - Short RPDOs are dropped with EMCY 0x8210 (PDO not processed due to length error).
+
+pub mod od;
+pub mod run;
+
+use std::time::Duration;
+
+use crate::canopen::cia402::Cia402State;
+use crate::canopen::emcy::{self, Emcy};
+use crate::canopen::heartbeat::{self, HeartbeatConsumer, HeartbeatEvent, HeartbeatProducer};
+use crate::canopen::pdo::TransmissionType;
+use crate::canopen::sync;
+use crate::canopen::SyncConsumer;
+use crate::canopen::{CanFrame, NmtSlave, NmtState, NmtTransition, NodeId, SdoServer};
+use crate::config::{Config, TorqueApply};
+use crate::plant::{Plant, PlantState, ZohStep};
+use crate::units::{per_mille_to_torque, rad_per_count, rad_to_wrapped_counts};
+
+pub use od::RotorOd;
+pub use run::{run_loop, spawn_on_bus, RotorHandle, RunError};
+
+/// EMCY error code for a short RPDO (CiA 301: PDO not processed due to length error).
+pub const CODE_PDO_LENGTH: u16 = 0x8210;
+/// Manufacturer byte 0 of EMCY 0x8130 when the host's heartbeat timed out.
+pub const HEARTBEAT_LOSS: u8 = 1;
+/// Manufacturer byte 0 of EMCY 0x8130 when SYNC was lost.
+pub const SYNC_LOSS: u8 = 2;
+/// Capacity of an [`Outbox`].
+pub const OUTBOX_CAP: usize = 16;
+/// Most TPDO frames held back by [`FaultInjection::tpdo_delay`] at once (more are dropped and
+/// counted in [`RotorStats::delay_overflow`]).
+pub const DELAY_CAP: usize = 64;
+
+/// How time moves the physics.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Timing {
+    /// By the `now` passed in: exact integration between events.
+    RealTime,
+    /// By SYNCs only, one nominal period each: deterministic runs.
+    Lockstep,
+}
+
+/// Faults to inject (all off by default).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct FaultInjection {
+    /// Share of received frames dropped, 0..=1 (seeded by `seed`).
+    pub drop_rate: f64,
+    /// Seed of the random generator (drops and encoder noise).
+    pub seed: u64,
+    /// Delay of every TPDO after its SYNC.
+    pub tpdo_delay: Duration,
+    /// Stop producing heartbeats from this time on.
+    pub stop_heartbeat_at: Option<Duration>,
+    /// Raise a drive fault (EMCY 0x2310, over-current) at this time.
+    pub fault_at: Option<Duration>,
+    /// Uniform noise of ±this many counts on the reported position.
+    pub encoder_noise: u32,
+}
+
+/// Everything a [`RotorNode`] needs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RotorSettings {
+    /// Node ID of the drive.
+    pub node: NodeId,
+    /// J and B.
+    pub plant: Plant,
+    /// Rated torque, N·m (0x6076 = this in mN·m; 0x6071 is per mille of it).
+    pub rated_torque: f64,
+    /// Encoder counts per revolution (0x608F sub 1).
+    pub counts_per_rev: u32,
+    /// When a received target torque takes effect.
+    pub torque_apply: TorqueApply,
+    /// Real time or lockstep.
+    pub timing: Timing,
+    /// Nominal SYNC period (the lockstep step; the base of the SYNC watchdog).
+    pub period: Duration,
+    /// SYNC-loss timeout (`None`: no SYNC watchdog).
+    pub sync_timeout: Option<Duration>,
+    /// Initial 0x1017, ms (0 = no heartbeat).
+    pub heartbeat_ms: u16,
+    /// Initial heartbeat consumer 0x1016 sub 1: (host node, timeout ms); `None` = disabled.
+    pub consumer: Option<(NodeId, u16)>,
+    /// Fault injection.
+    pub faults: FaultInjection,
+}
+
+/// The default SYNC-loss timeout for `timing` and `period` (see the module docs).
+pub fn default_sync_timeout(timing: Timing, period: Duration) -> Duration {
+    let three = period.saturating_mul(3);
+    match timing {
+        Timing::RealTime => three,
+        Timing::Lockstep => three.max(Duration::from_millis(500)),
+    }
+}
+
+/// Settings that cannot work.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SettingsError {
+    /// J ≤ 0, B < 0 or not finite.
+    #[error("plant: inertia must be > 0 and damping ≥ 0 (finite), got J = {0}, B = {1}")]
+    Plant(f64, f64),
+    /// Rated torque ≤ 0 or not finite.
+    #[error("rated torque must be a finite value > 0 N·m, got {0}")]
+    RatedTorque(f64),
+    /// counts_per_rev = 0.
+    #[error("counts per revolution must be > 0")]
+    CountsPerRev,
+    /// Zero period.
+    #[error("the nominal SYNC period must be > 0")]
+    Period,
+    /// Drop rate outside 0..=1.
+    #[error("drop rate must be within 0..=1, got {0}")]
+    DropRate(f64),
+}
+
+impl RotorSettings {
+    /// The paper's rotor (J = 1.04e-3 kg·m², B = 1.45e-3 N·m·s/rad), rated torque 3.4 N·m,
+    /// 2²⁰ counts/rev, on-receipt torque, period 6 ms, heartbeat 100 ms, no consumer, no
+    /// faults.
+    pub fn paper(node: NodeId, timing: Timing) -> Self {
+        let period = Duration::from_millis(6);
+        Self {
+            node,
+            plant: Plant {
+                inertia: 1.04e-3,
+                damping: 1.45e-3,
+            },
+            rated_torque: 3.4,
+            counts_per_rev: 1 << 20,
+            torque_apply: TorqueApply::OnReceipt,
+            timing,
+            period,
+            sync_timeout: Some(default_sync_timeout(timing, period)),
+            heartbeat_ms: 100,
+            consumer: None,
+            faults: FaultInjection::default(),
+        }
+    }
+
+    /// From a validated configuration: `[plant]`, `[drive]`, and `[controller].period` as the
+    /// nominal period; heartbeat 100 ms, no consumer, no faults.
+    pub fn from_config(cfg: &Config, node: NodeId, timing: Timing) -> Self {
+        let period = Duration::from_secs_f64(cfg.controller.period.max(1e-6));
+        Self {
+            node,
+            plant: cfg.plant,
+            rated_torque: cfg.drive.rated_torque,
+            counts_per_rev: cfg.drive.counts_per_rev,
+            torque_apply: cfg.drive.torque_apply,
+            timing,
+            period,
+            sync_timeout: Some(default_sync_timeout(timing, period)),
+            heartbeat_ms: 100,
+            consumer: None,
+            faults: FaultInjection::default(),
+        }
+    }
+
+    /// Check the settings.
+    pub fn validate(&self) -> Result<(), SettingsError> {
+        let (j, b) = (self.plant.inertia, self.plant.damping);
+        if !(j.is_finite() && b.is_finite() && j > 0.0 && b >= 0.0) {
+            return Err(SettingsError::Plant(j, b));
+        }
+        if !(self.rated_torque.is_finite() && self.rated_torque > 0.0) {
+            return Err(SettingsError::RatedTorque(self.rated_torque));
+        }
+        if self.counts_per_rev == 0 {
+            return Err(SettingsError::CountsPerRev);
+        }
+        if self.period.is_zero() {
+            return Err(SettingsError::Period);
+        }
+        let p = self.faults.drop_rate;
+        if !(0.0..=1.0).contains(&p) {
+            return Err(SettingsError::DropRate(p));
+        }
+        Ok(())
+    }
+
+    /// The 0x1016 sub 1 value of [`consumer`](Self::consumer).
+    pub fn consumer_1016(&self) -> u32 {
+        self.consumer
+            .map_or(0, |(n, ms)| (u32::from(n.get()) << 16) | u32::from(ms))
+    }
+}
+
+/// Frames to send, in order; a fixed buffer (no allocation).
+#[derive(Debug, Clone, Copy)]
+pub struct Outbox {
+    frames: [CanFrame; OUTBOX_CAP],
+    len: usize,
+}
+
+impl Default for Outbox {
+    fn default() -> Self {
+        Self {
+            frames: [CanFrame::default(); OUTBOX_CAP],
+            len: 0,
+        }
+    }
+}
+
+impl Outbox {
+    /// The frames.
+    pub fn as_slice(&self) -> &[CanFrame] {
+        &self.frames[..self.len]
+    }
+
+    /// Number of frames.
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    /// No frames?
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// Iterate over the frames.
+    pub fn iter(&self) -> std::slice::Iter<'_, CanFrame> {
+        self.as_slice().iter()
+    }
+
+    fn room(&self) -> bool {
+        self.len < OUTBOX_CAP
+    }
+
+    fn push(&mut self, f: CanFrame) -> bool {
+        if self.room() {
+            self.frames[self.len] = f;
+            self.len += 1;
+            true
+        } else {
+            false
+        }
+    }
+}
+
+impl<'a> IntoIterator for &'a Outbox {
+    type Item = &'a CanFrame;
+    type IntoIter = std::slice::Iter<'a, CanFrame>;
+    fn into_iter(self) -> Self::IntoIter {
+        self.iter()
+    }
+}
+
+/// Counters of what the node did.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RotorStats {
+    /// Frames received (before drops).
+    pub received: u64,
+    /// Frames dropped by [`FaultInjection::drop_rate`].
+    pub dropped: u64,
+    /// SYNCs processed.
+    pub syncs: u64,
+    /// TPDOs produced.
+    pub tpdos: u64,
+    /// EMCYs produced.
+    pub emcys: u64,
+    /// TPDOs lost because the delay queue was full.
+    pub delay_overflow: u64,
+    /// Frames lost because an [`Outbox`] was full.
+    pub outbox_overflow: u64,
+}
+
+/// SplitMix64: a small, good, seedable generator (drops and noise must be reproducible).
+#[derive(Debug, Clone)]
+struct Rng(u64);
+
+impl Rng {
+    fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+
+    /// Uniform in [0, 1).
+    fn unit(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    /// Uniform integer in −n..=n.
+    fn symmetric(&mut self, n: u32) -> i64 {
+        if n == 0 {
+            return 0;
+        }
+        let span = 2 * u64::from(n) + 1;
+        (self.next_u64() % span) as i64 - i64::from(n)
+    }
+}
+
+/// A FIFO of frames due at given times (delays are constant, so due times are in order).
+#[derive(Debug, Clone)]
+struct DelayQueue {
+    items: [(Duration, CanFrame); DELAY_CAP],
+    head: usize,
+    len: usize,
+}
+
+impl DelayQueue {
+    fn new() -> Self {
+        Self {
+            items: [(Duration::ZERO, CanFrame::default()); DELAY_CAP],
+            head: 0,
+            len: 0,
+        }
+    }
+
+    fn push(&mut self, due: Duration, f: CanFrame) -> bool {
+        if self.len == DELAY_CAP {
+            return false;
+        }
+        self.items[(self.head + self.len) % DELAY_CAP] = (due, f);
+        self.len += 1;
+        true
+    }
+
+    fn front_due(&self) -> Option<Duration> {
+        (self.len > 0).then(|| self.items[self.head].0)
+    }
+
+    fn pop(&mut self) -> Option<CanFrame> {
+        if self.len == 0 {
+            return None;
+        }
+        let f = self.items[self.head].1;
+        self.head = (self.head + 1) % DELAY_CAP;
+        self.len -= 1;
+        Some(f)
+    }
+
+    fn clear(&mut self) {
+        self.len = 0;
+    }
+}
+
+/// The virtual rotor node (see the module docs).
+#[derive(Debug, Clone)]
+pub struct RotorNode {
+    s: RotorSettings,
+    od: RotorOd,
+    nmt: NmtSlave,
+    sdo: SdoServer,
+    sync: SyncConsumer,
+    hb: HeartbeatProducer,
+    hb_due: Option<Duration>,
+    consumer: HeartbeatConsumer,
+    host_seen: Option<Duration>,
+    zoh_period: ZohStep,
+    state: PlantState,
+    t_phys: Option<Duration>,
+    latched: i16,
+    fresh: bool,
+    last_sync: Option<Duration>,
+    fault_done: bool,
+    rng: Rng,
+    delayed: DelayQueue,
+    event_due: [Option<Duration>; 2],
+    last_tpdo: [Option<CanFrame>; 2],
+    prev_drive: Cia402State,
+    stats: RotorStats,
+}
+
+impl RotorNode {
+    /// A node in Initialisation; the first [`poll`](Self::poll) boots it.
+    pub fn new(settings: RotorSettings) -> Result<Self, SettingsError> {
+        settings.validate()?;
+        let s = settings;
+        let od = RotorOd::new(&s);
+        let prev_drive = od.device().state();
+        Ok(Self {
+            nmt: NmtSlave::new(s.node),
+            sdo: SdoServer::new(s.node),
+            sync: SyncConsumer::new(),
+            hb: HeartbeatProducer::new(s.node, s.heartbeat_ms),
+            hb_due: None,
+            consumer: HeartbeatConsumer::from_1016(s.consumer_1016()),
+            host_seen: None,
+            zoh_period: s.plant.zoh(s.period.as_secs_f64()),
+            state: PlantState::default(),
+            t_phys: None,
+            latched: 0,
+            fresh: false,
+            last_sync: None,
+            fault_done: false,
+            rng: Rng(s.faults.seed),
+            delayed: DelayQueue::new(),
+            event_due: [None; 2],
+            last_tpdo: [None; 2],
+            prev_drive,
+            stats: RotorStats::default(),
+            od,
+            s,
+        })
+    }
+
+    /// The settings.
+    pub fn settings(&self) -> &RotorSettings {
+        &self.s
+    }
+
+    /// The NMT state.
+    pub fn nmt_state(&self) -> NmtState {
+        self.nmt.state()
+    }
+
+    /// The CiA 402 state.
+    pub fn drive_state(&self) -> Cia402State {
+        self.od.device().state()
+    }
+
+    /// The statusword (0x6041).
+    pub fn statusword(&self) -> u16 {
+        self.od.device().statusword()
+    }
+
+    /// The rotor's state (θ rad, θ' rad/s) as last integrated.
+    pub fn plant_state(&self) -> PlantState {
+        self.state
+    }
+
+    /// The torque acting now, N·m (0 unless Operation enabled).
+    pub fn torque(&self) -> f64 {
+        if self.od.device().torque_enabled() {
+            let lim = self.od.max_torque().min(i16::MAX as u16) as i16;
+            per_mille_to_torque(self.latched.clamp(-lim, lim), self.s.rated_torque)
+        } else {
+            0.0
+        }
+    }
+
+    /// The object dictionary (read access for tests and tools).
+    pub fn od(&self) -> &RotorOd {
+        &self.od
+    }
+
+    /// Counters.
+    pub fn stats(&self) -> RotorStats {
+        self.stats
+    }
+
+    /// The earliest time at which [`poll`](Self::poll) has something to do (a heartbeat, a
+    /// timeout, a delayed TPDO, an injected fault), if any. `Some(Duration::ZERO)` before boot.
+    pub fn next_deadline(&self) -> Option<Duration> {
+        if self.nmt.state() == NmtState::Initialising {
+            return Some(Duration::ZERO);
+        }
+        let tiny = Duration::from_micros(1);
+        let mut d: Option<Duration> = None;
+        let mut take = |t: Option<Duration>| {
+            if let Some(t) = t {
+                d = Some(d.map_or(t, |x| x.min(t)));
+            }
+        };
+        let hb_on = self
+            .s
+            .faults
+            .stop_heartbeat_at
+            .is_none_or(|t| self.hb_due.is_none_or(|due| due < t));
+        if hb_on && self.hb.period_ms() > 0 {
+            take(Some(self.hb_due.unwrap_or(Duration::ZERO)));
+        }
+        if self.consumer.is_armed() {
+            let timeout = Duration::from_millis(u64::from(self.consumer.to_1016() & 0xFFFF));
+            take(self.host_seen.map(|t| t + timeout + tiny));
+        }
+        if let (Some(t), Some(to)) = (self.last_sync, self.s.sync_timeout) {
+            take(Some(t + to + tiny));
+        }
+        if !self.fault_done {
+            take(self.s.faults.fault_at);
+        }
+        take(self.delayed.front_due());
+        for d in self.event_due {
+            take(d);
+        }
+        d
+    }
+
+    /// Handle one received frame at `now`.
+    pub fn on_frame(&mut self, frame: &CanFrame, now: Duration) -> Outbox {
+        let mut out = Outbox::default();
+        self.stats.received += 1;
+        if self.s.faults.drop_rate > 0.0 && self.rng.unit() < self.s.faults.drop_rate {
+            self.stats.dropped += 1;
+            return out;
+        }
+        self.advance_to(now);
+        if let Some(t) = self.nmt.on_frame(frame) {
+            self.on_nmt(t, now, &mut out);
+            self.bookkeeping(now, &mut out);
+            return out;
+        }
+        let st = self.nmt.state();
+        if st == NmtState::Initialising {
+            return out;
+        }
+        // The host's heartbeat.
+        if let Some((n, _)) = heartbeat::decode(frame) {
+            if Some(n) == self.consumer.node() {
+                self.host_seen = Some(now);
+                if let Some(HeartbeatEvent::Timeout(_)) = self.consumer.on_frame(frame, now) {
+                    // on_frame never reports a timeout; kept exhaustive for clarity.
+                }
+            }
+            return out;
+        }
+        if st != NmtState::Stopped && sync::decode(frame).is_some() {
+            self.sync.on_frame(frame);
+            self.on_sync(now, &mut out);
+            self.bookkeeping(now, &mut out);
+            return out;
+        }
+        if st.sdo_allowed() && frame.id == self.s.node.sdo_rx() {
+            self.measure();
+            if let Some(r) = self.sdo.on_frame(frame, &mut self.od) {
+                self.push(&mut out, r);
+            }
+            self.bookkeeping(now, &mut out);
+            return out;
+        }
+        if st.pdo_allowed() {
+            for i in 0..2 {
+                let p = self.od.rpdo(i);
+                if p.enabled() && p.can_id() == frame.id {
+                    let mapping = *p.mapping();
+                    if mapping.unpack_into_od(frame, &mut self.od).is_err() {
+                        self.emcy(&mut out, CODE_PDO_LENGTH, emcy::REG_COMMUNICATION, 0);
+                    }
+                }
+            }
+            self.bookkeeping(now, &mut out);
+        }
+        out
+    }
+
+    /// Timers at `now`: boot (first call), heartbeat, consumer and SYNC timeouts, injected
+    /// faults, delayed and event-timer TPDOs.
+    pub fn poll(&mut self, now: Duration) -> Outbox {
+        let mut out = Outbox::default();
+        if self.nmt.state() == NmtState::Initialising {
+            self.t_phys.get_or_insert(now);
+            let f = self.nmt.boot();
+            self.push(&mut out, f);
+        }
+        self.advance_to(now);
+        if !self.fault_done && self.s.faults.fault_at.is_some_and(|t| now >= t) {
+            self.fault_done = true;
+            self.fault(&mut out, emcy::CODE_OVERCURRENT, emcy::REG_CURRENT, 0);
+        }
+        if let Some(HeartbeatEvent::Timeout(_)) = self.consumer.poll(now) {
+            self.host_seen = None;
+            self.fault(
+                &mut out,
+                emcy::CODE_HEARTBEAT,
+                emcy::REG_COMMUNICATION,
+                HEARTBEAT_LOSS,
+            );
+        }
+        if let (Some(t), Some(to)) = (self.last_sync, self.s.sync_timeout) {
+            if now > t + to {
+                self.last_sync = None;
+                self.fault(
+                    &mut out,
+                    emcy::CODE_HEARTBEAT,
+                    emcy::REG_COMMUNICATION,
+                    SYNC_LOSS,
+                );
+            }
+        }
+        let hb_stopped = self.s.faults.stop_heartbeat_at.is_some_and(|t| now >= t);
+        if !hb_stopped && self.hb.period_ms() > 0 && self.hb_due.is_none_or(|d| now >= d) {
+            if let Some(f) = self.hb.poll(now, self.nmt.state()) {
+                self.push(&mut out, f);
+            }
+            // Mirror the producer's cadence: next = now + period (it keeps a fixed grid; a
+            // deadline at or before its own is enough for the runner).
+            let p = Duration::from_millis(u64::from(self.hb.period_ms()));
+            self.hb_due = Some(self.hb_due.map_or(now + p, |d| {
+                let n = d + p;
+                if n <= now {
+                    now + p
+                } else {
+                    n
+                }
+            }));
+        }
+        if self.nmt.state() == NmtState::Operational {
+            for i in 0..2 {
+                if let Some(due) = self.event_due[i] {
+                    if now >= due {
+                        let ms = u64::from(self.od.tpdo(i).event_timer_ms());
+                        self.event_due[i] = (ms > 0).then(|| now + Duration::from_millis(ms));
+                        self.measure();
+                        self.send_tpdo(i, now, &mut out);
+                    }
+                }
+            }
+        }
+        while self.delayed.front_due().is_some_and(|d| now >= d) && out.room() {
+            if let Some(f) = self.delayed.pop() {
+                out.push(f);
+            }
+        }
+        self.bookkeeping(now, &mut out);
+        out
+    }
+
+    fn push(&mut self, out: &mut Outbox, f: CanFrame) {
+        if !out.push(f) {
+            self.stats.outbox_overflow += 1;
+        }
+    }
+
+    /// Real time: integrate from the last event to `now` under the torque in force.
+    fn advance_to(&mut self, now: Duration) {
+        if self.s.timing != Timing::RealTime {
+            return;
+        }
+        match self.t_phys {
+            Some(t) if now > t => {
+                let h = (now - t).as_secs_f64();
+                self.state = self.s.plant.zoh(h).apply(self.state, self.torque());
+                self.t_phys = Some(now);
+            }
+            Some(_) => {}
+            None => self.t_phys = Some(now),
+        }
+    }
+
+    /// Update 0x6064, 0x606C and 0x6077 from the rotor's state.
+    fn measure(&mut self) {
+        let cpr = self.s.counts_per_rev;
+        let noise = self.rng.symmetric(self.s.faults.encoder_noise);
+        let pos = rad_to_wrapped_counts(self.state.position, cpr).wrapping_add(noise as i32);
+        let vel = (self.state.speed / rad_per_count(cpr)).round();
+        let vel = if vel.is_nan() {
+            0
+        } else {
+            vel.clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32
+        };
+        let tq = (self.torque() / self.s.rated_torque * 1000.0)
+            .round()
+            .clamp(f64::from(i16::MIN), f64::from(i16::MAX)) as i16;
+        self.od.set_measurements(pos, vel, tq);
+    }
+
+    fn on_sync(&mut self, now: Duration, out: &mut Outbox) {
+        self.stats.syncs += 1;
+        if self.s.timing == Timing::Lockstep {
+            if self.fresh {
+                self.fresh = false;
+                self.state = PlantState::default();
+            } else {
+                self.state = self.zoh_period.apply(self.state, self.torque());
+            }
+        }
+        self.measure();
+        if self.od.device().torque_enabled() {
+            self.last_sync = Some(now);
+        }
+        if self.nmt.state() == NmtState::Operational {
+            let count = self.sync.count();
+            for i in 0..2 {
+                let p = self.od.tpdo(i);
+                if !p.enabled() {
+                    continue;
+                }
+                match TransmissionType::from_code(p.transmission()) {
+                    Some(t @ TransmissionType::SyncEvery(_)) if t.fires_on_sync(count) => {
+                        self.send_tpdo(i, now, out);
+                    }
+                    Some(TransmissionType::SyncAcyclic) => {
+                        let f = p.mapping().pack_from_od(p.can_id(), &self.od).ok();
+                        if f.is_some() && f != self.last_tpdo[i] {
+                            self.send_tpdo(i, now, out);
+                        }
+                    }
+                    _ => {}
+                }
+            }
+        }
+        if self.s.torque_apply == TorqueApply::NextSync {
+            self.latched = self.od.target_torque();
+        }
+    }
+
+    fn send_tpdo(&mut self, i: usize, now: Duration, out: &mut Outbox) {
+        let p = self.od.tpdo(i);
+        let Ok(f) = p.mapping().pack_from_od(p.can_id(), &self.od) else {
+            return;
+        };
+        self.last_tpdo[i] = Some(f);
+        self.stats.tpdos += 1;
+        let delay = self.s.faults.tpdo_delay;
+        if delay.is_zero() {
+            self.push(out, f);
+        } else if !self.delayed.push(now + delay, f) {
+            self.stats.delay_overflow += 1;
+        }
+    }
+
+    fn emcy(&mut self, out: &mut Outbox, code: u16, register: u8, detail: u8) {
+        if self.nmt.state() == NmtState::Stopped || self.nmt.state() == NmtState::Initialising {
+            return;
+        }
+        let mut e = Emcy::new(code, register);
+        e.manufacturer[0] = detail;
+        self.stats.emcys += 1;
+        let f = e.encode(self.s.node);
+        self.push(out, f);
+    }
+
+    /// A drive fault: error objects, EMCY, Fault reaction active → Fault (torque off at once).
+    fn fault(&mut self, out: &mut Outbox, code: u16, register: u8, detail: u8) {
+        let register = register | emcy::REG_GENERIC;
+        self.od.set_error(code, register);
+        self.emcy(out, code, register, detail);
+        let dev = self.od.device_mut();
+        dev.inject_fault();
+        dev.complete_fault_reaction();
+    }
+
+    fn on_nmt(&mut self, t: NmtTransition, now: Duration, out: &mut Outbox) {
+        match t {
+            NmtTransition::Changed(NmtState::Operational, _) => {
+                let dev = self.od.device_mut();
+                if dev.state().voltage_enabled() && dev.state() != Cia402State::Fault {
+                    dev.on_controlword(0); // Disable voltage
+                }
+            }
+            NmtTransition::Changed(..) => {}
+            NmtTransition::ResetNode | NmtTransition::ResetCommunication => {
+                if t == NmtTransition::ResetNode {
+                    self.od = RotorOd::new(&self.s);
+                    self.latched = 0;
+                    self.fresh = false;
+                } else {
+                    self.od.reset_communication(&self.s);
+                }
+                self.sdo.reset();
+                self.sync = SyncConsumer::new();
+                self.hb = HeartbeatProducer::new(self.s.node, self.od.heartbeat_ms());
+                self.hb_due = None;
+                self.consumer = HeartbeatConsumer::from_1016(self.od.consumer_1016());
+                self.host_seen = None;
+                self.last_sync = None;
+                self.delayed.clear();
+                self.event_due = [None; 2];
+                self.last_tpdo = [None; 2];
+                let f = self.nmt.boot();
+                self.push(out, f);
+                let _ = now;
+            }
+        }
+    }
+
+    /// After anything that may have changed objects: follow the drive state, the heartbeat
+    /// objects, event timers and the on-receipt torque.
+    fn bookkeeping(&mut self, now: Duration, out: &mut Outbox) {
+        let st = self.od.device().state();
+        if st != self.prev_drive {
+            if st == Cia402State::OperationEnabled {
+                self.fresh = self.s.timing == Timing::Lockstep;
+                self.last_sync = None;
+            } else {
+                self.last_sync = None;
+            }
+            if self.prev_drive == Cia402State::Fault {
+                self.od.set_error(0, 0);
+                self.emcy(out, emcy::CODE_NO_ERROR, 0, 0);
+            }
+            self.prev_drive = st;
+        }
+        if self.od.take_comm_changed() {
+            if self.hb.period_ms() != self.od.heartbeat_ms() {
+                self.hb.set_period_ms(self.od.heartbeat_ms());
+                self.hb_due = None;
+            }
+            if self.consumer.to_1016() != self.od.consumer_1016() & 0x00FF_FFFF {
+                self.consumer = HeartbeatConsumer::from_1016(self.od.consumer_1016());
+                self.host_seen = None;
+            }
+        }
+        for i in 0..2 {
+            let p = self.od.tpdo(i);
+            let event = matches!(p.transmission(), 254 | 255) && p.enabled();
+            let ms = u64::from(p.event_timer_ms());
+            if event && ms > 0 {
+                self.event_due[i].get_or_insert(now + Duration::from_millis(ms));
+            } else {
+                self.event_due[i] = None;
+            }
+        }
+        if self.s.torque_apply == TorqueApply::OnReceipt {
+            self.latched = self.od.target_torque();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests;
