@@ -43,12 +43,13 @@ pub mod run;
 use std::time::Duration;
 
 use crate::canopen::cia402::Cia402State;
+use crate::canopen::cia402::SW_INTERNAL_LIMIT;
 use crate::canopen::emcy::{self, Emcy};
 use crate::canopen::heartbeat::{self, HeartbeatConsumer, HeartbeatEvent, HeartbeatProducer};
 use crate::canopen::pdo::TransmissionType;
-use crate::canopen::sync;
-use crate::canopen::SyncConsumer;
-use crate::canopen::{CanFrame, NmtSlave, NmtState, NmtTransition, NodeId, SdoServer};
+use crate::canopen::pdo::MAX_ENTRIES;
+use crate::canopen::{CanFrame, NmtCommand, NmtSlave, NmtState, NmtTransition, NodeId};
+use crate::canopen::{ObjectDictionary, SdoServer};
 use crate::config::{Config, TorqueApply};
 use crate::plant::{Plant, PlantState, ZohStep};
 use crate::units::{per_mille_to_torque, rad_per_count, rad_to_wrapped_counts};
@@ -58,6 +59,8 @@ pub use run::{run_loop, spawn_on_bus, RotorHandle, RunError};
 
 /// EMCY error code for a short RPDO (CiA 301: PDO not processed due to length error).
 pub const CODE_PDO_LENGTH: u16 = 0x8210;
+/// EMCY error code for a missed RPDO deadline (CiA 301: RPDO timeout).
+pub const CODE_RPDO_TIMEOUT: u16 = 0x8250;
 /// Manufacturer byte 0 of EMCY 0x8130 when the host's heartbeat timed out.
 pub const HEARTBEAT_LOSS: u8 = 1;
 /// Manufacturer byte 0 of EMCY 0x8130 when SYNC was lost.
@@ -381,7 +384,9 @@ pub struct RotorNode {
     od: RotorOd,
     nmt: NmtSlave,
     sdo: SdoServer,
-    sync: SyncConsumer,
+    sync_count: u32,
+    held_rpdo: [Option<CanFrame>; 2],
+    rpdo_deadline: [Option<Duration>; 2],
     hb: HeartbeatProducer,
     hb_due: Option<Duration>,
     consumer: HeartbeatConsumer,
@@ -411,7 +416,9 @@ impl RotorNode {
         Ok(Self {
             nmt: NmtSlave::new(s.node),
             sdo: SdoServer::new(s.node),
-            sync: SyncConsumer::new(),
+            sync_count: 0,
+            held_rpdo: [None; 2],
+            rpdo_deadline: [None; 2],
             hb: HeartbeatProducer::new(s.node, s.heartbeat_ms),
             hb_due: None,
             consumer: HeartbeatConsumer::from_1016(s.consumer_1016()),
@@ -514,6 +521,9 @@ impl RotorNode {
         for d in self.event_due {
             take(d);
         }
+        for d in self.rpdo_deadline {
+            take(d.map(|t| t + tiny));
+        }
         d
     }
 
@@ -545,8 +555,8 @@ impl RotorNode {
             }
             return out;
         }
-        if st != NmtState::Stopped && sync::decode(frame).is_some() {
-            self.sync.on_frame(frame);
+        if st != NmtState::Stopped && frame.id == self.od.sync_id() && frame.len <= 1 {
+            self.sync_count = self.sync_count.wrapping_add(1);
             self.on_sync(now, &mut out);
             self.bookkeeping(now, &mut out);
             return out;
@@ -562,16 +572,40 @@ impl RotorNode {
         if st.pdo_allowed() {
             for i in 0..2 {
                 let p = self.od.rpdo(i);
-                if p.enabled() && p.can_id() == frame.id {
-                    let mapping = *p.mapping();
-                    if mapping.unpack_into_od(frame, &mut self.od).is_err() {
-                        self.emcy(&mut out, CODE_PDO_LENGTH, emcy::REG_COMMUNICATION, 0);
-                    }
+                if !(p.enabled() && p.can_id() == frame.id) {
+                    continue;
+                }
+                if usize::from(frame.len) < p.mapping().byte_len() {
+                    self.emcy(&mut out, CODE_PDO_LENGTH, emcy::REG_COMMUNICATION, 0);
+                    continue;
+                }
+                let ms = u64::from(p.event_timer_ms());
+                self.rpdo_deadline[i] = (ms > 0).then(|| now + Duration::from_millis(ms));
+                if matches!(p.transmission(), 254 | 255) {
+                    self.write_rpdo(i, frame);
+                } else {
+                    self.held_rpdo[i] = Some(*frame);
                 }
             }
             self.bookkeeping(now, &mut out);
         }
         out
+    }
+
+    /// Write the mapped values of an RPDO frame (dummy entries skip their bits). A value the
+    /// object refuses (e.g. an unsupported mode) is dropped; the others are still written.
+    fn write_rpdo(&mut self, i: usize, frame: &CanFrame) {
+        let mapping = *self.od.rpdo(i).mapping();
+        let Ok(vals) = mapping.unpack(frame) else {
+            return;
+        };
+        for (e, v) in mapping.entries().iter().zip(vals.iter()).take(MAX_ENTRIES) {
+            if od::is_dummy(e.index) || e.bits % 8 != 0 {
+                continue;
+            }
+            let n = usize::from(e.bits / 8);
+            let _ = self.od.write(e.index, e.sub, &v.to_le_bytes()[..n]);
+        }
     }
 
     /// Timers at `now`: boot (first call), heartbeat, consumer and SYNC timeouts, injected
@@ -590,22 +624,18 @@ impl RotorNode {
         }
         if let Some(HeartbeatEvent::Timeout(_)) = self.consumer.poll(now) {
             self.host_seen = None;
-            self.fault(
-                &mut out,
-                emcy::CODE_HEARTBEAT,
-                emcy::REG_COMMUNICATION,
-                HEARTBEAT_LOSS,
-            );
+            self.comm_fault(now, &mut out, emcy::CODE_HEARTBEAT, HEARTBEAT_LOSS);
         }
         if let (Some(t), Some(to)) = (self.last_sync, self.s.sync_timeout) {
             if now > t + to {
                 self.last_sync = None;
-                self.fault(
-                    &mut out,
-                    emcy::CODE_HEARTBEAT,
-                    emcy::REG_COMMUNICATION,
-                    SYNC_LOSS,
-                );
+                self.comm_fault(now, &mut out, emcy::CODE_HEARTBEAT, SYNC_LOSS);
+            }
+        }
+        for i in 0..2 {
+            if self.rpdo_deadline[i].is_some_and(|t| now > t) {
+                self.rpdo_deadline[i] = None;
+                self.comm_fault(now, &mut out, CODE_RPDO_TIMEOUT, i as u8 + 1);
             }
         }
         let hb_stopped = self.s.faults.stop_heartbeat_at.is_some_and(|t| now >= t);
@@ -630,7 +660,10 @@ impl RotorNode {
                 if let Some(due) = self.event_due[i] {
                     if now >= due {
                         let ms = u64::from(self.od.tpdo(i).event_timer_ms());
-                        self.event_due[i] = (ms > 0).then(|| now + Duration::from_millis(ms));
+                        let inhibit = u64::from(self.od.tpdo_inhibit(i)) * 100;
+                        let next = (now + Duration::from_millis(ms))
+                            .max(now + Duration::from_micros(inhibit));
+                        self.event_due[i] = (ms > 0).then_some(next);
                         self.measure();
                         self.send_tpdo(i, now, &mut out);
                     }
@@ -700,7 +733,7 @@ impl RotorNode {
             self.last_sync = Some(now);
         }
         if self.nmt.state() == NmtState::Operational {
-            let count = self.sync.count();
+            let count = self.sync_count;
             for i in 0..2 {
                 let p = self.od.tpdo(i);
                 if !p.enabled() {
@@ -718,6 +751,12 @@ impl RotorNode {
                     }
                     _ => {}
                 }
+            }
+        }
+        // Synchronous RPDOs received since the last SYNC take effect now.
+        for i in 0..2 {
+            if let Some(f) = self.held_rpdo[i].take() {
+                self.write_rpdo(i, &f);
             }
         }
         if self.s.torque_apply == TorqueApply::NextSync {
@@ -761,6 +800,15 @@ impl RotorNode {
         dev.complete_fault_reaction();
     }
 
+    /// A communication error (heartbeat, SYNC or RPDO deadline lost): drive fault, and NMT to
+    /// Pre-operational (CiA 301's default error behaviour).
+    fn comm_fault(&mut self, now: Duration, out: &mut Outbox, code: u16, detail: u8) {
+        self.fault(out, code, emcy::REG_COMMUNICATION, detail);
+        if let Some(t) = self.nmt.apply(NmtCommand::EnterPreOperational) {
+            self.on_nmt(t, now, out);
+        }
+    }
+
     fn on_nmt(&mut self, t: NmtTransition, now: Duration, out: &mut Outbox) {
         match t {
             NmtTransition::Changed(NmtState::Operational, _) => {
@@ -768,6 +816,8 @@ impl RotorNode {
                 if dev.state().voltage_enabled() && dev.state() != Cia402State::Fault {
                     dev.on_controlword(0); // Disable voltage
                 }
+                self.held_rpdo = [None; 2];
+                self.rpdo_deadline = [None; 2];
             }
             NmtTransition::Changed(..) => {}
             NmtTransition::ResetNode | NmtTransition::ResetCommunication => {
@@ -779,7 +829,9 @@ impl RotorNode {
                     self.od.reset_communication(&self.s);
                 }
                 self.sdo.reset();
-                self.sync = SyncConsumer::new();
+                self.sync_count = 0;
+                self.held_rpdo = [None; 2];
+                self.rpdo_deadline = [None; 2];
                 self.hb = HeartbeatProducer::new(self.s.node, self.od.heartbeat_ms());
                 self.hb_due = None;
                 self.consumer = HeartbeatConsumer::from_1016(self.od.consumer_1016());
@@ -835,6 +887,9 @@ impl RotorNode {
         if self.s.torque_apply == TorqueApply::OnReceipt {
             self.latched = self.od.target_torque();
         }
+        let limited = self.od.device().torque_enabled()
+            && i32::from(self.od.target_torque()).abs() > i32::from(self.od.max_torque());
+        self.od.device_mut().set_flag(SW_INTERNAL_LIMIT, limited);
     }
 }
 

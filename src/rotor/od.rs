@@ -1,5 +1,6 @@
-//! The virtual rotor's object dictionary: plain data objects in a [`Dictionary`], and the
-//! objects with behaviour behind them (heartbeat 0x1016/0x1017, the PDO parameters
+//! The virtual rotor's object dictionary, as specified by `sim/virtual-rotor.eds` and its table
+//! `sim/virtual-rotor-od.md`: plain data objects in a [`Dictionary`], and the objects with
+//! behaviour behind them (COB-ID SYNC 0x1005, heartbeat 0x1016/0x1017, the PDO parameters
 //! 0x1400/0x1401, 0x1600/0x1601, 0x1800/0x1801, 0x1A00/0x1A01, controlword 0x6040, statusword
 //! 0x6041 and modes of operation 0x6060/0x6061) handled here.
 //!
@@ -9,7 +10,6 @@
 
 use crate::canopen::cia402::Cia402Device;
 use crate::canopen::od::{Access, Dictionary, Kind, ObjectDictionary};
-use crate::canopen::pdo::COB_ID_INVALID;
 use crate::canopen::pdo::{MapEntry, PdoConfig, PdoMapping, TransmissionType};
 use crate::canopen::{ModeOfOperation, NodeId, SdoAbort};
 
@@ -22,7 +22,7 @@ pub const DEVICE_NAME: &str = "fracaxis virtual rotor";
 /// 0x1018 sub 1 vendor ID (0: none assigned; this is no product of a CiA member).
 pub const VENDOR_ID: u32 = 0;
 /// 0x1018 sub 2 product code.
-pub const PRODUCT_CODE: u32 = 0x0000_0402;
+pub const PRODUCT_CODE: u32 = 0x0000_0001;
 /// 0x1018 sub 3 revision number (major.minor in the high and low 16 bits).
 pub const REVISION: u32 = 0x0001_0000;
 /// 0x1018 sub 4 serial number.
@@ -61,21 +61,44 @@ pub const IDX_ERROR_REGISTER: u16 = 0x1001;
 /// CiA 402 error code (last error, 0 = none).
 pub const IDX_ERROR_CODE: u16 = 0x603F;
 
-/// Objects an RPDO may map: (index, sub, bits).
-pub const RPDO_MAPPABLE: [(u16, u8, u8); 3] = [
+/// COB-ID SYNC.
+pub const IDX_COB_ID_SYNC: u16 = 0x1005;
+/// COB-ID EMCY.
+pub const IDX_COB_ID_EMCY: u16 = 0x1014;
+
+/// Objects an RPDO may map: (index, sub, bits); 0x0002..=0x0007 are the dummy entries, which
+/// only skip bits of a received frame.
+pub const RPDO_MAPPABLE: [(u16, u8, u8); 10] = [
     (IDX_CONTROLWORD, 0, 16),
-    (IDX_TARGET_TORQUE, 0, 16),
     (IDX_MODES, 0, 8),
+    (IDX_TARGET_TORQUE, 0, 16),
+    (IDX_MAX_TORQUE, 0, 16),
+    (0x0002, 0, 8),
+    (0x0003, 0, 16),
+    (0x0004, 0, 32),
+    (0x0005, 0, 8),
+    (0x0006, 0, 16),
+    (0x0007, 0, 32),
 ];
 /// Objects a TPDO may map: (index, sub, bits).
-pub const TPDO_MAPPABLE: [(u16, u8, u8); 6] = [
+pub const TPDO_MAPPABLE: [(u16, u8, u8); 11] = [
+    (IDX_ERROR_REGISTER, 0, 8),
+    (IDX_ERROR_CODE, 0, 16),
+    (IDX_CONTROLWORD, 0, 16),
     (IDX_STATUSWORD, 0, 16),
+    (IDX_MODES, 0, 8),
+    (IDX_MODES_DISPLAY, 0, 8),
     (IDX_POSITION, 0, 32),
     (IDX_VELOCITY, 0, 32),
+    (IDX_TARGET_TORQUE, 0, 16),
+    (IDX_MAX_TORQUE, 0, 16),
     (IDX_TORQUE_ACTUAL, 0, 16),
-    (IDX_MODES_DISPLAY, 0, 8),
-    (IDX_ERROR_CODE, 0, 16),
 ];
+
+/// Is `index` one of the dummy entries 0x0002..=0x0007 (mappable into an RPDO only)?
+pub fn is_dummy(index: u16) -> bool {
+    (0x0002..=0x0007).contains(&index)
+}
 
 /// The supported drive modes (0x6502): profile torque (bit 3) and cyclic synchronous torque
 /// (bit 9).
@@ -86,9 +109,9 @@ pub fn supported_modes() -> u32 {
     ])
 }
 
-/// The default PDO parameters of `node`: RPDO1 = 0x6040 + 0x6071 on 0x200+n (event-driven,
-/// 255), RPDO2 disabled and empty; TPDO1 = 0x6041 + 0x6064 on 0x180+n every SYNC (type 1),
-/// TPDO2 = 0x606C + 0x6077 on 0x280+n, type 1, disabled (COB-ID bit 31).
+/// The default PDO parameters of `node`, all valid: RPDO1 = 0x6040 + 0x6071 on 0x200+n, RPDO2 =
+/// 0x6040 + 0x6060 on 0x300+n (both type 255); TPDO1 = 0x6041 + 0x6064 on 0x180+n, TPDO2 =
+/// 0x606C + 0x6077 + 0x6061 on 0x280+n (both type 1, every SYNC).
 pub fn default_pdos(node: NodeId) -> ([PdoConfig; 2], [PdoConfig; 2]) {
     let m = |e: &[MapEntry]| PdoMapping::new(e).unwrap_or_default();
     let n = u32::from(node.get());
@@ -102,9 +125,12 @@ pub fn default_pdos(node: NodeId) -> ([PdoConfig; 2], [PdoConfig; 2]) {
             ]),
         ),
         PdoConfig::new(
-            (0x300 + n) | COB_ID_INVALID,
+            0x300 + n,
             TransmissionType::EventProfile,
-            PdoMapping::default(),
+            m(&[
+                MapEntry::new(IDX_CONTROLWORD, 0, 16),
+                MapEntry::new(IDX_MODES, 0, 8),
+            ]),
         ),
     ];
     let tpdo = [
@@ -117,11 +143,12 @@ pub fn default_pdos(node: NodeId) -> ([PdoConfig; 2], [PdoConfig; 2]) {
             ]),
         ),
         PdoConfig::new(
-            (0x280 + n) | COB_ID_INVALID,
+            0x280 + n,
             TransmissionType::SyncEvery(1),
             m(&[
                 MapEntry::new(IDX_VELOCITY, 0, 32),
                 MapEntry::new(IDX_TORQUE_ACTUAL, 0, 16),
+                MapEntry::new(IDX_MODES_DISPLAY, 0, 8),
             ]),
         ),
     ];
@@ -135,6 +162,8 @@ pub struct RotorOd {
     dev: Cia402Device,
     rpdo: [PdoConfig; 2],
     tpdo: [PdoConfig; 2],
+    tpdo_inhibit: [u16; 2],
+    sync_cob: u32,
     heartbeat_ms: u16,
     consumer_1016: u32,
     controlword: u16,
@@ -166,6 +195,13 @@ impl RotorOd {
         t.insert_value(0x1000, 0, Access::Ro, Kind::U32, i64::from(DEVICE_TYPE));
         t.insert_value(IDX_ERROR_REGISTER, 0, Access::Ro, Kind::U8, 0);
         t.insert_str(0x1008, 0, DEVICE_NAME);
+        t.insert_value(
+            IDX_COB_ID_EMCY,
+            0,
+            Access::Ro,
+            Kind::U32,
+            i64::from(s.node.emcy()),
+        );
         t.insert_value(0x1018, 0, Access::Ro, Kind::U8, 4);
         t.insert_value(0x1018, 1, Access::Ro, Kind::U32, i64::from(VENDOR_ID));
         t.insert_value(0x1018, 2, Access::Ro, Kind::U32, i64::from(PRODUCT_CODE));
@@ -214,6 +250,8 @@ impl RotorOd {
             dev,
             rpdo,
             tpdo,
+            tpdo_inhibit: [0; 2],
+            sync_cob: 0x80,
             heartbeat_ms: s.heartbeat_ms,
             consumer_1016: s.consumer_1016(),
             controlword: 0,
@@ -227,6 +265,8 @@ impl RotorOd {
         let (rpdo, tpdo) = default_pdos(s.node);
         self.rpdo = rpdo;
         self.tpdo = tpdo;
+        self.tpdo_inhibit = [0; 2];
+        self.sync_cob = 0x80;
         self.heartbeat_ms = s.heartbeat_ms;
         self.consumer_1016 = s.consumer_1016();
         self.comm_changed = true;
@@ -251,6 +291,16 @@ impl RotorOd {
     /// TPDO `i` (0-based) parameters.
     pub fn tpdo(&self, i: usize) -> &PdoConfig {
         &self.tpdo[i]
+    }
+
+    /// TPDO `i` (0-based) inhibit time (sub 3), in units of 100 µs.
+    pub fn tpdo_inhibit(&self, i: usize) -> u16 {
+        self.tpdo_inhibit[i]
+    }
+
+    /// The SYNC identifier (0x1005 bits 10..0).
+    pub fn sync_id(&self) -> u16 {
+        (self.sync_cob & 0x7FF) as u16
     }
 
     /// 0x1017, ms.
@@ -305,30 +355,12 @@ impl RotorOd {
         self.table.read_u8(IDX_ERROR_REGISTER, 0).unwrap_or(0)
     }
 
-    fn mappable(table: &Dictionary, list: &[(u16, u8, u8)], e: MapEntry) -> Result<(), SdoAbort> {
-        match list.iter().find(|(i, s, _)| *i == e.index && *s == e.sub) {
-            Some(&(_, _, bits)) if bits == e.bits => Ok(()),
-            Some(_) => Err(SdoAbort::PdoLengthExceeded),
-            None => {
-                let special = matches!(
-                    e.index,
-                    0x1016
-                        | 0x1017
-                        | 0x1400
-                        | 0x1401
-                        | 0x1600
-                        | 0x1601
-                        | 0x1800
-                        | 0x1801
-                        | 0x1A00
-                        | 0x1A01
-                );
-                if special || table.entry(e.index, e.sub).is_some() {
-                    Err(SdoAbort::NotMappable)
-                } else {
-                    Err(SdoAbort::ObjectDoesNotExist)
-                }
-            }
+    /// A listed object of `list` with its type's size, else [`SdoAbort::NotMappable`].
+    fn mappable(list: &[(u16, u8, u8)], e: MapEntry) -> Result<(), SdoAbort> {
+        if list.contains(&(e.index, e.sub, e.bits)) {
+            Ok(())
+        } else {
+            Err(SdoAbort::NotMappable)
         }
     }
 }
@@ -349,7 +381,12 @@ impl ObjectDictionary for RotorOd {
                 _ => Err(SdoAbort::SubindexDoesNotExist),
             },
             0x1017 => only0(&self.heartbeat_ms.to_le_bytes(), buf),
+            IDX_COB_ID_SYNC => only0(&self.sync_cob.to_le_bytes(), buf),
             0x1400 | 0x1401 => self.rpdo[usize::from(index - 0x1400)].read_comm(sub, buf),
+            0x1800 | 0x1801 if sub == 3 => put(
+                buf,
+                &self.tpdo_inhibit[usize::from(index - 0x1800)].to_le_bytes(),
+            ),
             0x1600 | 0x1601 => self.rpdo[usize::from(index - 0x1600)].read_mapping(sub, buf),
             0x1800 | 0x1801 => self.tpdo[usize::from(index - 0x1800)].read_comm(sub, buf),
             0x1A00 | 0x1A01 => self.tpdo[usize::from(index - 0x1A00)].read_mapping(sub, buf),
@@ -373,7 +410,11 @@ impl ObjectDictionary for RotorOd {
             0x1016 => match sub {
                 0 => Err(SdoAbort::ReadOnly),
                 1 => {
-                    self.consumer_1016 = u32_of(data)?;
+                    let v = u32_of(data)?;
+                    if v & 0xFF00_0000 != 0 {
+                        return Err(SdoAbort::ValueRange);
+                    }
+                    self.consumer_1016 = v;
                     self.comm_changed = true;
                     Ok(())
                 }
@@ -385,17 +426,49 @@ impl ObjectDictionary for RotorOd {
                 self.comm_changed = true;
                 Ok(())
             }
-            0x1400 | 0x1401 => self.rpdo[usize::from(index - 0x1400)].write_comm(sub, data),
-            0x1800 | 0x1801 => self.tpdo[usize::from(index - 0x1800)].write_comm(sub, data),
+            IDX_COB_ID_SYNC => {
+                sub0()?;
+                let v = u32_of(data)?;
+                if v & 0x7FFF_F800 != 0 {
+                    return Err(SdoAbort::ValueRange);
+                }
+                self.sync_cob = v;
+                Ok(())
+            }
+            0x1400 | 0x1401 => {
+                if sub == 2 {
+                    let [t] = <[u8; 1]>::try_from(data).map_err(|_| SdoAbort::LengthMismatch)?;
+                    if !matches!(t, 0..=240 | 254 | 255) {
+                        return Err(SdoAbort::ValueRange);
+                    }
+                }
+                self.rpdo[usize::from(index - 0x1400)].write_comm(sub, data)
+            }
+            0x1800 | 0x1801 => {
+                let i = usize::from(index - 0x1800);
+                match sub {
+                    2 => {
+                        let [t] =
+                            <[u8; 1]>::try_from(data).map_err(|_| SdoAbort::LengthMismatch)?;
+                        if !matches!(t, 1..=240 | 254 | 255) {
+                            return Err(SdoAbort::ValueRange);
+                        }
+                        self.tpdo[i].write_comm(sub, data)
+                    }
+                    3 => {
+                        self.tpdo_inhibit[i] = u16_of(data)?;
+                        Ok(())
+                    }
+                    _ => self.tpdo[i].write_comm(sub, data),
+                }
+            }
             0x1600 | 0x1601 => {
-                let table = &self.table;
                 self.rpdo[usize::from(index - 0x1600)]
-                    .write_mapping(sub, data, |e| Self::mappable(table, &RPDO_MAPPABLE, e))
+                    .write_mapping(sub, data, |e| Self::mappable(&RPDO_MAPPABLE, e))
             }
             0x1A00 | 0x1A01 => {
-                let table = &self.table;
                 self.tpdo[usize::from(index - 0x1A00)]
-                    .write_mapping(sub, data, |e| Self::mappable(table, &TPDO_MAPPABLE, e))
+                    .write_mapping(sub, data, |e| Self::mappable(&TPDO_MAPPABLE, e))
             }
             IDX_CONTROLWORD => {
                 sub0()?;
@@ -413,7 +486,12 @@ impl ObjectDictionary for RotorOd {
                 sub0()?;
                 Err(SdoAbort::ReadOnly)
             }
-            _ => self.table.write(index, sub, data),
+            // The table answers a range violation as too high / too low; the EDS asks for
+            // the plain "value range exceeded".
+            _ => self.table.write(index, sub, data).map_err(|e| match e {
+                SdoAbort::ValueTooHigh | SdoAbort::ValueTooLow => SdoAbort::ValueRange,
+                e => e,
+            }),
         }
     }
 }
