@@ -16,6 +16,7 @@ pub mod drive;
 pub mod metrics;
 pub mod plant;
 pub mod plot;
+pub mod rotor;
 pub mod rt;
 pub mod servo;
 pub mod sim;
