@@ -99,6 +99,16 @@ impl<B: CanBus> AxisCycle<B> {
         &self.servo
     }
 
+    /// The drive driver (its state, last controlword, latched fault).
+    pub fn drive(&self) -> &Drive<B> {
+        &self.drive
+    }
+
+    /// The torque the last RPDO1 carried, per mille of rated torque.
+    pub fn last_torque_per_mille(&self) -> i16 {
+        self.last_torque
+    }
+
     fn emit(&mut self, event: AxisEvent) {
         // A full ring drops the event and counts it (EventSender::dropped): never block here.
         self.telemetry.push(Telemetry::Event { k: self.k, event });

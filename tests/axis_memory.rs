@@ -1,0 +1,183 @@
+//! The whole cycle — drive driver, servo, law, fault reaction — over the in-memory bus against
+//! the virtual rotor in lockstep: the paper's move matches the offline simulation with the same
+//! delay and quantisation model, and each fault class ends in torque 0 with the drive disabled
+//! within two cycles.
+
+mod rig;
+
+use fracaxis::axis::{AxisEvent, AxisRequest, MoveEnd, Telemetry};
+use fracaxis::canopen::Cia402State;
+use fracaxis::metrics::MetricsAccumulator;
+use fracaxis::rotor::FaultInjection;
+use fracaxis::servo::FaultKind;
+use fracaxis::sim::{simulate, SimSpec};
+use rig::{preset, rig};
+
+fn enabled(t: &Telemetry) -> bool {
+    matches!(
+        t,
+        Telemetry::Event {
+            event: AxisEvent::Enabled,
+            ..
+        }
+    )
+}
+
+#[test]
+fn the_papers_move_over_the_bus_matches_the_simulation() {
+    for name in ["pid.toml", "piidd-h.toml"] {
+        let c = preset(name);
+        let mut r = rig(&c, FaultInjection::default(), f64::INFINITY);
+        assert!(r.run_until(200, enabled).0, "{name}: drive enabled");
+        let spec = SimSpec::as_driven(&c).unwrap();
+        let predicted = simulate(&spec, false).unwrap().metrics;
+        assert!(r.requests.push(AxisRequest::Move {
+            target: c.trajectory.unwrap().distance,
+            id: 1
+        }));
+        let mut acc = MetricsAccumulator::new(c.controller.period);
+        let mut samples = 0;
+        while samples < spec.samples() {
+            r.step();
+            for t in r.telemetry.drain() {
+                match t {
+                    Telemetry::Sample(s) if samples < spec.samples() => {
+                        acc.add(s.error, s.torque);
+                        samples += 1;
+                    }
+                    Telemetry::Event {
+                        event: AxisEvent::TpdoMissed { .. },
+                        ..
+                    } => panic!("{name}: a TPDO was missed"),
+                    Telemetry::Event {
+                        event: AxisEvent::Fault(f),
+                        ..
+                    } => panic!("{name}: fault {f}"),
+                    _ => {}
+                }
+            }
+        }
+        let m = acc.metrics();
+        // The rotor in lockstep integrates the same exact ZOH as the simulation: agreement to
+        // floating-point noise, far inside the 1 % the issue asks of the measured run.
+        for (got, want, what) in [
+            (m.e_max, predicted.e_max, "e_max"),
+            (m.e_mean, predicted.e_mean, "e_mean"),
+            (m.m_max, predicted.m_max, "m_max"),
+            (m.e_c, predicted.e_c, "e_c"),
+        ] {
+            assert!(
+                ((got - want) / want).abs() < 1e-6,
+                "{name}: {what} {got} vs predicted {want}"
+            );
+        }
+    }
+}
+
+/// Steps until the fault event, then checks that within two cycles the rotor is no longer in
+/// Operation enabled and applies no torque.
+fn assert_fault_reaction(r: &mut rig::Rig, want: impl Fn(FaultKind) -> bool, limit: usize) {
+    let (hit, seen) = r.run_until(limit, |t| {
+        matches!(
+            t,
+            Telemetry::Event {
+                event: AxisEvent::Fault(_),
+                ..
+            }
+        )
+    });
+    assert!(hit, "no fault within {limit} cycles");
+    let fault = seen.iter().find_map(|t| match t {
+        Telemetry::Event {
+            event: AxisEvent::Fault(f),
+            ..
+        } => Some(*f),
+        _ => None,
+    });
+    let fault = fault.unwrap();
+    assert!(want(fault), "unexpected fault {fault}");
+    // The RPDO of the fault's cycle already carried torque 0 and Disable voltage; one more cycle
+    // lets the rotor's thread take it in.
+    r.step();
+    r.step();
+    let (state, cw, torque) = r.host_view();
+    assert_eq!(
+        (cw, torque),
+        (0x0000, 0),
+        "RPDO1 must carry Disable voltage and torque 0"
+    );
+    assert!(
+        !matches!(state, Some(Cia402State::OperationEnabled)),
+        "drive still enabled: {state:?}"
+    );
+}
+
+#[test]
+fn following_error_faults_disable_the_drive() {
+    let c = preset("pid.toml");
+    let mut r = rig(&c, FaultInjection::default(), 0.5);
+    assert!(r.run_until(200, enabled).0);
+    r.requests.push(AxisRequest::Move {
+        target: 80.0,
+        id: 7,
+    });
+    let (hit, seen) = r.run_until(400, |t| {
+        matches!(
+            t,
+            Telemetry::Event {
+                event: AxisEvent::MoveEnded { .. },
+                ..
+            }
+        )
+    });
+    assert!(hit);
+    assert!(seen.iter().any(|t| matches!(
+        t,
+        Telemetry::Event {
+            event: AxisEvent::MoveEnded {
+                id: 7,
+                end: MoveEnd::Fault(FaultKind::FollowingError)
+            },
+            ..
+        }
+    )));
+    r.step();
+    r.step();
+    let (state, cw, torque) = r.host_view();
+    assert_eq!((cw, torque), (0x0000, 0));
+    assert!(
+        !matches!(state, Some(Cia402State::OperationEnabled)),
+        "{state:?}"
+    );
+}
+
+#[test]
+fn a_drive_fault_with_emcy_is_answered_within_two_cycles_and_reset_recovers() {
+    let c = preset("piidd-h.toml");
+    let faults = FaultInjection {
+        fault_at: Some(std::time::Duration::from_millis(600)),
+        ..Default::default()
+    };
+    let mut r = rig(&c, faults, f64::INFINITY);
+    assert!(r.run_until(200, enabled).0);
+    assert_fault_reaction(
+        &mut r,
+        |f| matches!(f, FaultKind::Emcy { .. } | FaultKind::DriveFault),
+        100_000,
+    );
+    // fault-reset: the drive comes back to Operation enabled and the loop holds again.
+    r.requests.push(AxisRequest::FaultReset);
+    assert!(r.run_until(500, enabled).0, "re-enabled after fault-reset");
+}
+
+#[test]
+fn a_dead_drive_heartbeat_is_a_fault() {
+    let c = preset("pid.toml");
+    let faults = FaultInjection {
+        stop_heartbeat_at: Some(std::time::Duration::from_millis(300)),
+        ..Default::default()
+    };
+    let mut r = rig(&c, faults, f64::INFINITY);
+    assert!(r.run_until(200, enabled).0);
+    assert_fault_reaction(&mut r, |f| f == FaultKind::HeartbeatLost, 1_000_000);
+}

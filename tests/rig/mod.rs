@@ -1,0 +1,141 @@
+//! A hardware-free axis: the real drive driver and AxisCycle on the in-memory bus, against the
+//! virtual rotor's node in its own thread, in lockstep (one nominal period per SYNC), stepped by
+//! the test instead of the RT thread.
+#![allow(dead_code)]
+
+use std::path::Path;
+use std::time::Duration;
+
+use fracaxis::axis::{monotonic, AxisCycle, AxisRequest, Telemetry};
+use fracaxis::bus::memory::{MemoryEndpoint, MemoryHub};
+use fracaxis::canopen::{Cia402State, NodeId};
+use fracaxis::config::Config;
+use fracaxis::control::{Gains, Law};
+use fracaxis::drive::{Drive, DriveSettings};
+use fracaxis::rotor::{spawn_on_bus, FaultInjection, RotorHandle, RotorSettings, Timing};
+use fracaxis::rt::{
+    event_queue, mailbox, CycleControl, CycleInfo, EventReceiver, EventSender, MailboxWriter,
+};
+use fracaxis::servo::{Servo, ServoConfig};
+
+pub fn preset(name: &str) -> Config {
+    Config::load(
+        &Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("config")
+            .join(name),
+    )
+    .unwrap()
+}
+
+pub struct Rig {
+    pub cycle: AxisCycle<MemoryEndpoint>,
+    pub requests: EventSender<AxisRequest>,
+    pub gains: MailboxWriter<Gains>,
+    pub telemetry: EventReceiver<Telemetry>,
+    pub rotor: RotorHandle,
+    pub k: u64,
+    pub period_ns: u64,
+}
+
+/// Bring up the preset's axis with `faults` injected into the rotor and `following_error_limit`.
+pub fn rig(config: &Config, faults: FaultInjection, following_error_limit: f64) -> Rig {
+    let node = NodeId::new(1).unwrap();
+    let (host, drive_side) = MemoryHub::pair(256);
+    let mut rs = RotorSettings::from_config(config, node, Timing::Lockstep);
+    rs.faults = faults;
+    let rotor = spawn_on_bus(drive_side, rs).unwrap();
+    let settings = DriveSettings {
+        // Generous: the rotor thread shares two loaded cores with the whole test suite.
+        tpdo_timeout: Duration::from_millis(200),
+        ..DriveSettings::from_config(&config.drive)
+    };
+    let drive =
+        Drive::bring_up(host, settings, monotonic).expect("bring-up against the virtual rotor");
+    let info = *drive.info();
+    let c = &config.controller;
+    let t = config.trajectory.unwrap();
+    let law = Law::new(c.gains, c.period, c.memory, c.torque_limit).unwrap();
+    let servo = Servo::new(
+        ServoConfig {
+            period: c.period,
+            counts_per_rev: info.counts_per_rev,
+            rated_torque: info.rated_torque,
+            max_torque_per_mille: i16::MAX as u16,
+            following_error_limit,
+            max_speed: config.safety.max_speed,
+            accel: t.accel,
+            speed: t.speed,
+        },
+        law,
+    );
+    let (req_tx, req_rx) = event_queue(64);
+    let (g_tx, g_rx) = mailbox(c.gains);
+    let (tel_tx, tel_rx) = event_queue(1 << 14);
+    let cycle = AxisCycle::new(
+        drive,
+        servo,
+        req_rx,
+        g_rx,
+        tel_tx,
+        c.period,
+        config.safety.overrun_limit,
+    );
+    Rig {
+        cycle,
+        requests: req_tx,
+        gains: g_tx,
+        telemetry: tel_rx,
+        rotor,
+        k: 0,
+        period_ns: (c.period * 1e9) as u64,
+    }
+}
+
+impl Rig {
+    /// Run one cycle as the RT thread would (on time, no missed phases).
+    pub fn step(&mut self) -> CycleControl {
+        let now = monotonic().as_nanos() as u64;
+        let info = CycleInfo {
+            index: self.k,
+            deadline_ns: now,
+            wake_ns: now,
+            latency_ns: 0,
+            missed_phases: 0,
+            period_ns: self.period_ns,
+        };
+        self.k += 1;
+        self.cycle.step(&info)
+    }
+
+    /// What the host knows of the drive after the last cycle: the CiA 402 state of the last
+    /// statusword, the controlword and the torque (per mille) of the last RPDO1.
+    pub fn host_view(&self) -> (Option<Cia402State>, u16, i16) {
+        let d = self.cycle.drive();
+        (
+            d.state(),
+            d.last_controlword(),
+            self.cycle.last_torque_per_mille(),
+        )
+    }
+
+    /// Step until `pred` holds for a telemetry item, at most `limit` cycles; the items seen.
+    pub fn run_until(
+        &mut self,
+        limit: usize,
+        mut pred: impl FnMut(&Telemetry) -> bool,
+    ) -> (bool, Vec<Telemetry>) {
+        let mut seen = Vec::new();
+        for _ in 0..limit {
+            self.step();
+            let mut hit = false;
+            for t in self.telemetry.drain() {
+                hit |= pred(&t);
+                seen.push(t);
+            }
+            if hit {
+                return (true, seen);
+            }
+        }
+        (false, seen)
+    }
+}
