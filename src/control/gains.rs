@@ -69,24 +69,41 @@ impl Gains {
     }
 
     /// Every gain with its name, in the order the configuration lists them.
-    pub fn named(&self) -> Vec<(&'static str, f64)> {
-        match *self {
-            Gains::Pid(g) => vec![("kp", g.kp), ("ki", g.ki), ("kd", g.kd)],
-            Gains::PiLambdaDMu(g) => vec![
-                ("kp", g.kp),
-                ("kfi", g.kfi),
-                ("kfd", g.kfd),
-                ("lambda", g.lambda),
-                ("mu", g.mu),
-            ],
-            Gains::Piidd(g) => vec![
-                ("kp", g.kp),
-                ("ki", g.ki),
-                ("khi", g.khi),
-                ("kd", g.kd),
-                ("khd", g.khd),
-            ],
-        }
+    pub fn named(&self) -> impl Iterator<Item = (&'static str, f64)> + Clone {
+        // A fixed array, not a Vec: the law validates gains with this inside the RT cycle.
+        let (list, n) = match *self {
+            Gains::Pid(g) => (
+                [
+                    ("kp", g.kp),
+                    ("ki", g.ki),
+                    ("kd", g.kd),
+                    ("", 0.0),
+                    ("", 0.0),
+                ],
+                3,
+            ),
+            Gains::PiLambdaDMu(g) => (
+                [
+                    ("kp", g.kp),
+                    ("kfi", g.kfi),
+                    ("kfd", g.kfd),
+                    ("lambda", g.lambda),
+                    ("mu", g.mu),
+                ],
+                5,
+            ),
+            Gains::Piidd(g) => (
+                [
+                    ("kp", g.kp),
+                    ("ki", g.ki),
+                    ("khi", g.khi),
+                    ("kd", g.kd),
+                    ("khd", g.khd),
+                ],
+                5,
+            ),
+        };
+        list.into_iter().take(n)
     }
 }
 

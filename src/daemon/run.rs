@@ -265,7 +265,7 @@ async fn services(
     let server = tokio::spawn(socket.serve(axis.clone(), async move {
         let _ = stop_rx.await;
     }));
-    let watchdog = spawn_watchdog(notifier.clone(), axis.clone());
+    let watchdog = spawn_watchdog(notifier, axis.clone());
     let sig =
         |k| signal(k).map_err(|e| RunError::Io(format!("cannot install a signal handler: {e}")));
     let (mut hup, mut term, mut int) = (
