@@ -55,6 +55,7 @@ impl<B: CanBus> Drive<B> {
             statusword: 0,
             state: None,
             last_cw: 0,
+            last_torque: 0,
             cycles: 0,
         };
         let filters = [
@@ -295,6 +296,7 @@ impl<B: CanBus> Drive<B> {
     ) -> Result<(), BringUpError> {
         self.quick_stop();
         let give_up = clock() + self.settings.enable_timeout;
+        let mut timed_out = false;
         loop {
             let start = clock();
             let _ = self.begin_cycle(start);
@@ -309,17 +311,12 @@ impl<B: CanBus> Drive<B> {
                 break;
             }
             if clock() >= give_up {
-                return Err(err(
-                    Step::SafeStop,
-                    None,
-                    Cause::Timeout {
-                        awaited: "end of the quick stop",
-                        waited: self.settings.enable_timeout,
-                    },
-                ));
+                timed_out = true;
+                break;
             }
             sleep_until(&mut clock, start + period);
         }
+        // Disable voltage and pre-operational in any case, even after a timeout.
         self.mode = HostMode::Disabled;
         self.send_rpdo(0x0000, 0)
             .map_err(|f| err(Step::SafeStop, None, Cause::Fault(f)))?;
@@ -328,7 +325,18 @@ impl<B: CanBus> Drive<B> {
             Step::SafeStop,
             None,
             &NmtCommand::EnterPreOperational.encode(Some(node)),
-        )
+        )?;
+        if timed_out {
+            return Err(err(
+                Step::SafeStop,
+                None,
+                Cause::Timeout {
+                    awaited: "end of the quick stop",
+                    waited: self.settings.enable_timeout,
+                },
+            ));
+        }
+        Ok(())
     }
 
     fn send(

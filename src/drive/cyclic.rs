@@ -53,9 +53,6 @@ impl<B: CanBus> Drive<B> {
         let mut tpdo: Option<CanFrame> = None;
         loop {
             let now = clock();
-            if let Some(HeartbeatEvent::Timeout(_)) = self.drive_hb.poll(now) {
-                self.latch(DriveFault::HeartbeatLost)?;
-            }
             let timeout = match tpdo {
                 Some(_) => Duration::ZERO,
                 None if now >= deadline => break,
@@ -72,6 +69,11 @@ impl<B: CanBus> Drive<B> {
                 Ok(Some(BusEvent::Frame(f))) if f.id == self.tpdo_id => tpdo = Some(f),
                 Ok(Some(BusEvent::Frame(f))) => self.on_other_frame(&f, now)?,
             }
+        }
+        // Checked once the queue is drained, so heartbeats that waited in it while this
+        // thread was late count as received (a host stall is the drive's to detect).
+        if let Some(HeartbeatEvent::Timeout(_)) = self.drive_hb.poll(clock()) {
+            self.latch(DriveFault::HeartbeatLost)?;
         }
         let reading = tpdo.and_then(|f| {
             let p = f.payload();
@@ -256,6 +258,7 @@ impl<B: CanBus> Drive<B> {
             data: [c[0], c[1], t[0], t[1], 0, 0, 0, 0],
         };
         self.last_cw = cw;
+        self.last_torque = torque;
         self.send_frame(&f)
     }
 

@@ -250,6 +250,7 @@ pub struct Drive<B: CanBus> {
     statusword: u16,
     state: Option<Cia402State>,
     last_cw: u16,
+    last_torque: i16,
     cycles: u64,
 }
 
@@ -297,6 +298,11 @@ impl<B: CanBus> Drive<B> {
     /// The controlword sent in the last RPDO1.
     pub fn last_controlword(&self) -> u16 {
         self.last_cw
+    }
+
+    /// The target torque sent in the last RPDO1, per mille.
+    pub fn last_torque(&self) -> i16 {
+        self.last_torque
     }
 
     /// Cycles begun since bring-up.

@@ -1,0 +1,358 @@
+//! The drive driver against a scripted fake CiA 402 slave on the in-memory bus (a thread):
+//! bring-up and its failures, 1000 cycles, and every fault path with its `FaultKind`.
+
+#[path = "drive_support/fake.rs"]
+mod fake;
+
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use std::time::Duration;
+
+use fracaxis::bus::memory::{MemoryEndpoint, MemoryHub};
+use fracaxis::bus::{BusError, CanBus};
+use fracaxis::canopen::{AbortOrigin, Cia402State, ModeOfOperation, NodeId};
+use fracaxis::drive::{
+    monotonic_clock, BringUpCause, BringUpStep, Drive, DriveFault, DriveSettings, Feedback,
+    HostMode,
+};
+use fracaxis::servo::FaultKind;
+
+const NODE: u8 = 5;
+
+fn settings() -> DriveSettings {
+    DriveSettings {
+        node_id: NodeId::new(NODE).unwrap(),
+        host_node_id: NodeId::new(100).unwrap(),
+        sdo_timeout: Duration::from_millis(500),
+        boot_timeout: Duration::from_secs(2),
+        drive_heartbeat_ms: 20,
+        host_heartbeat_ms: 20,
+        heartbeat_timeout_factor: 10,
+        tpdo_timeout: Duration::from_millis(50),
+        tpdo_missing_limit: 3,
+        enable_timeout: Duration::from_secs(2),
+        ..DriveSettings::default()
+    }
+}
+
+struct Rig {
+    drive: Drive<MemoryEndpoint>,
+    knobs: Arc<fake::Knobs>,
+    injector: MemoryEndpoint,
+    slave: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Drop for Rig {
+    fn drop(&mut self) {
+        self.knobs.stop.store(true, Ordering::SeqCst);
+        if let Some(t) = self.slave.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+fn start(knobs: fake::Knobs) -> Result<Rig, (fracaxis::drive::BringUpError, Arc<fake::Knobs>)> {
+    let knobs = Arc::new(knobs);
+    let mut eps = MemoryHub::hub(3, 256);
+    let injector = eps.pop().unwrap();
+    let slave_ep = eps.pop().unwrap();
+    let host = eps.pop().unwrap();
+    let slave = fake::spawn(slave_ep, NodeId::new(NODE).unwrap(), knobs.clone());
+    match Drive::bring_up(host, settings(), monotonic_clock()) {
+        Ok(drive) => Ok(Rig {
+            drive,
+            knobs,
+            injector,
+            slave: Some(slave),
+        }),
+        Err(e) => {
+            knobs.stop.store(true, Ordering::SeqCst);
+            let _ = slave.join();
+            Err((e, knobs))
+        }
+    }
+}
+
+/// One cycle as the RT loop runs it: SYNC, feedback, command (always sent, fault or not).
+fn cycle(
+    d: &mut Drive<MemoryEndpoint>,
+    clock: &mut impl FnMut() -> Duration,
+    torque: i16,
+) -> Result<Feedback, DriveFault> {
+    let now = clock();
+    let begun = d.begin_cycle(now);
+    let fb = d.await_feedback(&mut *clock);
+    d.send_command(torque).unwrap();
+    begun?;
+    fb
+}
+
+fn running() -> (Rig, impl FnMut() -> Duration) {
+    let mut rig = start(fake::Knobs::default()).unwrap();
+    let mut clock = monotonic_clock();
+    rig.drive
+        .run_until_enabled(&mut clock, Duration::from_millis(2))
+        .unwrap();
+    (rig, clock)
+}
+
+/// Cycle until `pred` holds for a fault (at most `n` cycles); return it.
+fn cycle_until_fault(rig: &mut Rig, clock: &mut impl FnMut() -> Duration, n: usize) -> DriveFault {
+    for _ in 0..n {
+        if let Err(f) = cycle(&mut rig.drive, clock, 50) {
+            return f;
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    panic!("no fault in {n} cycles");
+}
+
+/// After a fault: the very next command had torque 0 and Disable voltage, and within two more
+/// cycles the drive reports a state without torque.
+fn assert_safe_within_two_cycles(rig: &mut Rig, clock: &mut impl FnMut() -> Duration) {
+    assert_eq!(rig.drive.last_controlword(), 0x0000);
+    assert_eq!(rig.drive.last_torque(), 0);
+    assert_eq!(rig.drive.mode(), HostMode::Disabled);
+    let mut states = Vec::new();
+    for _ in 0..2 {
+        if let Ok(Feedback::Fresh(r)) = cycle(&mut rig.drive, clock, 300) {
+            states.push(r.state);
+        }
+        assert_eq!(rig.drive.last_controlword(), 0x0000);
+        assert_eq!(rig.drive.last_torque(), 0);
+    }
+    // The drive answered a SYNC after the RPDOs, so it has processed them.
+    assert_eq!(rig.knobs.torque.load(Ordering::SeqCst), 0);
+    assert!(
+        states.iter().any(|s| *s != Cia402State::OperationEnabled),
+        "drive still enabled: {states:?}"
+    );
+}
+
+#[test]
+fn bring_up_reports_the_drives_scales_and_selects_cst() {
+    let rig = start(fake::Knobs::default()).unwrap();
+    let info = *rig.drive.info();
+    // The fake's 0x6076 = 2500 mN·m and 0x608F = 4·2^20 increments / 4 revolutions.
+    assert_eq!(info.rated_torque, 2.5);
+    assert_eq!(info.counts_per_rev, 1 << 20);
+    assert_eq!(info.mode, ModeOfOperation::CyclicSyncTorque);
+    assert_eq!(info.mode.code(), 10);
+    assert_eq!(
+        Cia402State::from_statusword(info.statusword),
+        Some(Cia402State::SwitchOnDisabled)
+    );
+    assert_eq!(rig.drive.mode(), HostMode::Disabled);
+}
+
+#[test]
+fn bring_up_falls_back_to_profile_torque() {
+    let knobs = fake::Knobs::default();
+    knobs.no_cst.store(true, Ordering::SeqCst);
+    let rig = start(knobs).unwrap();
+    assert_eq!(rig.drive.info().mode, ModeOfOperation::ProfileTorque);
+    assert_eq!(rig.drive.info().mode.code(), 4);
+}
+
+#[test]
+fn aborted_6502_read_names_step_object_and_code() {
+    let knobs = fake::Knobs::default();
+    knobs.abort_6502.store(true, Ordering::SeqCst);
+    let (e, _) = start(knobs).err().expect("bring-up must fail");
+    assert_eq!(e.step, BringUpStep::SupportedModes);
+    assert_eq!(e.object, Some((0x6502, 0)));
+    assert_eq!(e.abort_code(), Some(0x0602_0000));
+    assert!(matches!(
+        e.cause,
+        BringUpCause::Sdo {
+            origin: AbortOrigin::Server,
+            ..
+        }
+    ));
+    let shown = e.to_string();
+    assert!(shown.contains("6502:00"), "{shown}");
+    assert!(shown.contains("0x06020000"), "{shown}");
+    assert!(shown.contains("supported drive modes"), "{shown}");
+}
+
+#[test]
+fn silent_drive_times_out_naming_the_step() {
+    let knobs = fake::Knobs::default();
+    knobs.silent.store(true, Ordering::SeqCst);
+    let (e, _) = start(knobs).err().expect("bring-up must fail");
+    assert_eq!(e.step, BringUpStep::WaitBoot);
+    assert!(
+        matches!(e.cause, BringUpCause::Timeout { waited, .. } if waited == Duration::from_secs(2))
+    );
+    assert!(e.to_string().contains("wait for boot-up"), "{e}");
+}
+
+#[test]
+fn thousand_cycles_none_lost() {
+    let (mut rig, mut clock) = running();
+    assert_eq!(rig.drive.mode(), HostMode::Running);
+    let mut last: Option<i32> = None;
+    for k in 0..1000 {
+        let torque = (k % 200) as i16 - 100;
+        match cycle(&mut rig.drive, &mut clock, torque).unwrap() {
+            Feedback::Fresh(r) => {
+                assert_eq!(r.state, Cia402State::OperationEnabled);
+                // The fake's position counts the SYNCs it answered: consecutive, none lost.
+                if let Some(p) = last {
+                    assert_eq!(r.position, p.wrapping_add(1), "cycle {k}");
+                }
+                last = Some(r.position);
+            }
+            Feedback::Missed { consecutive } => panic!("cycle {k}: TPDO missed ({consecutive})"),
+        }
+        assert_eq!(rig.drive.last_controlword(), 0x000F);
+    }
+    assert_eq!(rig.drive.fault(), None);
+}
+
+#[test]
+fn drive_heartbeat_loss_is_heartbeat_lost() {
+    let (mut rig, mut clock) = running();
+    rig.knobs.mute_heartbeat.store(true, Ordering::SeqCst);
+    let f = cycle_until_fault(&mut rig, &mut clock, 500);
+    assert_eq!(f, DriveFault::HeartbeatLost);
+    assert_eq!(f.kind(), FaultKind::HeartbeatLost);
+    assert_safe_within_two_cycles(&mut rig, &mut clock);
+}
+
+#[test]
+fn host_heartbeat_loss_makes_the_drive_send_emcy_8130() {
+    let (mut rig, mut clock) = running();
+    for _ in 0..10 {
+        cycle(&mut rig.drive, &mut clock, 10).unwrap();
+    }
+    // The host stalls: no SYNC, no heartbeat for 2.5 × the drive's 200 ms consumer time.
+    std::thread::sleep(Duration::from_millis(500));
+    let f = cycle_until_fault(&mut rig, &mut clock, 50);
+    assert_eq!(f.kind(), FaultKind::Emcy { code: 0x8130 });
+    assert_safe_within_two_cycles(&mut rig, &mut clock);
+}
+
+#[test]
+fn emcy_is_a_fault_with_its_code() {
+    let (mut rig, mut clock) = running();
+    rig.knobs.emcy_on_fault.store(true, Ordering::SeqCst);
+    rig.knobs.fault.store(true, Ordering::SeqCst);
+    let f = cycle_until_fault(&mut rig, &mut clock, 100);
+    assert_eq!(f.kind(), FaultKind::Emcy { code: 0x2310 });
+    assert_safe_within_two_cycles(&mut rig, &mut clock);
+}
+
+#[test]
+fn statusword_fault_then_fault_reset_and_enable_again() {
+    let (mut rig, mut clock) = running();
+    rig.knobs.fault.store(true, Ordering::SeqCst);
+    let f = cycle_until_fault(&mut rig, &mut clock, 100);
+    assert!(matches!(f, DriveFault::StatusFault { statusword } if statusword & 0x4F == 0x08));
+    assert_eq!(f.kind(), FaultKind::DriveFault);
+    assert!(rig.drive.enable().is_err(), "enable refused while latched");
+    rig.drive.fault_reset();
+    let mut saw_reset_edge = false;
+    for _ in 0..20 {
+        cycle(&mut rig.drive, &mut clock, 0).unwrap();
+        saw_reset_edge |= rig.drive.last_controlword() == 0x0080;
+        if rig.drive.mode() == HostMode::Disabled {
+            break;
+        }
+    }
+    assert!(saw_reset_edge);
+    assert_eq!(rig.drive.mode(), HostMode::Disabled);
+    assert_eq!(rig.drive.state(), Some(Cia402State::SwitchOnDisabled));
+    rig.drive
+        .run_until_enabled(&mut clock, Duration::from_millis(2))
+        .unwrap();
+    assert_eq!(rig.drive.state(), Some(Cia402State::OperationEnabled));
+}
+
+#[test]
+fn bus_off_is_a_bus_error_fault_and_warnings_are_counted() {
+    let (mut rig, mut clock) = running();
+    rig.injector.inject_error(BusError {
+        error_passive: true,
+        ..BusError::default()
+    });
+    cycle(&mut rig.drive, &mut clock, 10).unwrap();
+    assert_eq!(rig.drive.bus_warnings(), 1);
+    assert_eq!(rig.drive.fault(), None);
+    rig.injector.inject_error(BusError {
+        bus_off: true,
+        ..BusError::default()
+    });
+    let f = cycle_until_fault(&mut rig, &mut clock, 10);
+    assert!(matches!(f, DriveFault::Bus(e) if e.bus_off));
+    assert_eq!(f.kind(), FaultKind::BusError);
+    assert_safe_within_two_cycles(&mut rig, &mut clock);
+}
+
+#[test]
+fn tpdo_misses_count_to_the_limit() {
+    let (mut rig, mut clock) = running();
+    rig.knobs.drop_tpdos.store(1, Ordering::SeqCst);
+    assert_eq!(
+        cycle(&mut rig.drive, &mut clock, 10).unwrap(),
+        Feedback::Missed { consecutive: 1 }
+    );
+    assert!(matches!(
+        cycle(&mut rig.drive, &mut clock, 10).unwrap(),
+        Feedback::Fresh(_)
+    ));
+    rig.knobs.drop_tpdos.store(3, Ordering::SeqCst);
+    assert_eq!(
+        cycle(&mut rig.drive, &mut clock, 10).unwrap(),
+        Feedback::Missed { consecutive: 1 }
+    );
+    assert_eq!(
+        cycle(&mut rig.drive, &mut clock, 10).unwrap(),
+        Feedback::Missed { consecutive: 2 }
+    );
+    let f = cycle(&mut rig.drive, &mut clock, 10).unwrap_err();
+    assert_eq!(f, DriveFault::TpdoMissing { cycles: 3 });
+    assert_eq!(f.kind(), FaultKind::TpdoMissing);
+    assert_safe_within_two_cycles(&mut rig, &mut clock);
+}
+
+#[test]
+fn drive_leaving_operation_enabled_is_drive_disabled() {
+    let (mut rig, mut clock) = running();
+    // Another node on the bus disables the drive behind the host's back.
+    let rpdo = NodeId::new(NODE).unwrap().rpdo(1).unwrap();
+    rig.injector
+        .send(&fake::frame(rpdo, &[0, 0, 0, 0]))
+        .unwrap();
+    let f = cycle_until_fault(&mut rig, &mut clock, 100);
+    assert_eq!(
+        f,
+        DriveFault::Disabled {
+            state: Cia402State::SwitchOnDisabled
+        }
+    );
+    assert_eq!(f.kind(), FaultKind::DriveDisabled);
+}
+
+#[test]
+fn safe_stop_disables_and_stops_pdos() {
+    let (mut rig, mut clock) = running();
+    for _ in 0..5 {
+        cycle(&mut rig.drive, &mut clock, 200).unwrap();
+    }
+    rig.drive
+        .safe_stop(&mut clock, Duration::from_millis(2))
+        .unwrap();
+    assert_eq!(rig.drive.last_controlword(), 0x0000);
+    assert_eq!(rig.knobs.torque.load(Ordering::SeqCst), 0);
+    assert_eq!(rig.drive.state(), Some(Cia402State::SwitchOnDisabled));
+    // Pre-operational: SYNCs are no longer answered.
+    let answered = rig.knobs.answered.load(Ordering::SeqCst);
+    let now = clock();
+    rig.drive.begin_cycle(now).unwrap();
+    assert!(matches!(
+        rig.drive.await_feedback(&mut clock),
+        Ok(Feedback::Missed { .. }) | Err(DriveFault::NmtLeftOperational { .. })
+    ));
+    assert_eq!(rig.knobs.answered.load(Ordering::SeqCst), answered);
+}
