@@ -15,6 +15,7 @@ pub mod drive;
 pub mod metrics;
 pub mod plant;
 pub mod plot;
+pub mod rotor;
 pub mod servo;
 pub mod sim;
 pub mod trajectory;
