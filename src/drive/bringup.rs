@@ -284,11 +284,13 @@ impl<B: CanBus> Drive<B> {
         }
     }
 
-    /// Stop the drive safely: torque 0 with Quick stop (cycles of `period` until the drive
-    /// leaves Operation enabled and Quick stop active, within `enable_timeout`), then Disable
-    /// voltage, then NMT Enter pre-operational (PDOs stop). Not for the RT thread. Faults seen on
-    /// the way do not interrupt it (they make it send Disable voltage at once, which is the
-    /// aim); only interface failures and the timeout are errors.
+    /// Stop the drive safely: torque 0 with Quick stop, in cycles of `period`, until the drive
+    /// is out of Operation enabled and either out of Quick stop active too or has been in it for
+    /// `quick_stop_time` (drives with quick-stop option codes 5–8 stay there); then Disable
+    /// voltage, then NMT Enter pre-operational (PDOs stop). Not for the RT thread. Faults on
+    /// the way do not interrupt it (they make it send Disable voltage at once, the aim anyway).
+    /// Errors: an interface failure, or the drive still in Operation enabled after
+    /// `enable_timeout` (Disable voltage and pre-operational are sent all the same).
     pub fn safe_stop<C: FnMut() -> Duration>(
         &mut self,
         mut clock: C,
@@ -296,6 +298,7 @@ impl<B: CanBus> Drive<B> {
     ) -> Result<(), BringUpError> {
         self.quick_stop();
         let give_up = clock() + self.settings.enable_timeout;
+        let mut ramp_end: Option<Duration> = None;
         let mut timed_out = false;
         loop {
             let start = clock();
@@ -303,20 +306,26 @@ impl<B: CanBus> Drive<B> {
             let _ = self.await_feedback(&mut clock);
             self.send_command(0)
                 .map_err(|f| err(Step::SafeStop, None, Cause::Fault(f)))?;
-            let stopped = !matches!(
-                self.state,
-                Some(Cia402State::OperationEnabled | Cia402State::QuickStopActive)
-            );
-            if stopped || self.fault.is_some() {
+            match self.state {
+                Some(Cia402State::OperationEnabled) => {}
+                Some(Cia402State::QuickStopActive) => {
+                    let end = *ramp_end.get_or_insert(start + self.settings.quick_stop_time);
+                    if start >= end {
+                        break;
+                    }
+                }
+                _ => break,
+            }
+            if self.fault.is_some() {
                 break;
             }
-            if clock() >= give_up {
-                timed_out = true;
+            if start >= give_up {
+                timed_out = self.state == Some(Cia402State::OperationEnabled);
                 break;
             }
             sleep_until(&mut clock, start + period);
         }
-        // Disable voltage and pre-operational in any case, even after a timeout.
+        // Disable voltage and pre-operational in any case.
         self.mode = HostMode::Disabled;
         self.send_rpdo(0x0000, 0)
             .map_err(|f| err(Step::SafeStop, None, Cause::Fault(f)))?;
@@ -331,7 +340,7 @@ impl<B: CanBus> Drive<B> {
                 Step::SafeStop,
                 None,
                 Cause::Timeout {
-                    awaited: "end of the quick stop",
+                    awaited: "the drive to leave Operation enabled on Quick stop",
                     waited: self.settings.enable_timeout,
                 },
             ));

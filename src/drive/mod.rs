@@ -98,6 +98,9 @@ pub struct DriveSettings {
     /// Longest wait for Operation enabled in [`Drive::run_until_enabled`] and for the mode of
     /// operation display to follow 0x6060. Default 1 s.
     pub enable_timeout: Duration,
+    /// How long [`Drive::safe_stop`] lets the drive's own quick-stop ramp run (while it reports
+    /// Quick stop active) before Disable voltage. Default 500 ms.
+    pub quick_stop_time: Duration,
     /// When the drive applies the target torque: RPDO1 transmission type 255 (on receipt) or 1
     /// (at the next SYNC). Default on receipt, as the paper's discretisation assumes.
     pub torque_apply: TorqueApply,
@@ -116,6 +119,7 @@ impl Default for DriveSettings {
             tpdo_timeout: Duration::from_millis(2),
             tpdo_missing_limit: 3,
             enable_timeout: Duration::from_secs(1),
+            quick_stop_time: Duration::from_millis(500),
             torque_apply: TorqueApply::OnReceipt,
         }
     }
@@ -136,6 +140,7 @@ impl DriveSettings {
             tpdo_timeout: c.tpdo_timeout,
             tpdo_missing_limit: c.tpdo_missing_limit,
             enable_timeout: c.enable_timeout,
+            quick_stop_time: Duration::from_millis(500),
             torque_apply: c.torque_apply,
         }
     }
