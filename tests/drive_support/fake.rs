@@ -13,7 +13,7 @@ use fracaxis::bus::{BusEvent, CanBus};
 use fracaxis::canopen::emcy;
 use fracaxis::canopen::pdo::{PdoConfig, COB_ID_INVALID};
 use fracaxis::canopen::{
-    nmt, CanFrame, Cia402Device, Emcy, HeartbeatConsumer, HeartbeatEvent, HeartbeatProducer,
+    CanFrame, Cia402Device, Emcy, HeartbeatConsumer, HeartbeatEvent, HeartbeatProducer,
     ModeOfOperation, NmtSlave, NmtState, NmtTransition, NodeId, ObjectDictionary, PdoMapping,
     SdoAbort, SdoServer, TransmissionType,
 };
@@ -193,19 +193,18 @@ pub fn spawn(mut bus: MemoryEndpoint, node: NodeId, knobs: Arc<Knobs>) -> JoinHa
                 continue;
             }
             if f.id == 0 {
-                match nmt.on_frame(&f) {
-                    Some(NmtTransition::ResetCommunication | NmtTransition::ResetNode) => {
-                        let (r, t) = pdos(node);
-                        od.rpdo = r;
-                        od.tpdo = t;
-                        od.hb_ms = 0;
-                        od.consumer = 0;
-                        hb.set_period_ms(0);
-                        host = HeartbeatConsumer::from_1016(0);
-                        let b = nmt.boot();
-                        bus.send(&b).unwrap();
-                    }
-                    _ => {}
+                if let Some(NmtTransition::ResetCommunication | NmtTransition::ResetNode) =
+                    nmt.on_frame(&f)
+                {
+                    let (r, t) = pdos(node);
+                    od.rpdo = r;
+                    od.tpdo = t;
+                    od.hb_ms = 0;
+                    od.consumer = 0;
+                    hb.set_period_ms(0);
+                    host = HeartbeatConsumer::from_1016(0);
+                    let b = nmt.boot();
+                    bus.send(&b).unwrap();
                 }
                 continue;
             }
@@ -250,7 +249,6 @@ pub fn spawn(mut bus: MemoryEndpoint, node: NodeId, knobs: Arc<Knobs>) -> JoinHa
                 host.on_frame(&f, now);
             }
         }
-        let _ = nmt::boot_up_frame;
     })
 }
 
