@@ -1,0 +1,328 @@
+//! The `virtual-rotor` binary on a real SocketCAN interface (vcan0; name from
+//! `FRACAXIS_CAN_IF`). Every test needs the interface: run them with `scripts/can-tests`, which
+//! boots a VM with vcan where the kernel has no CAN. Each test starts its own rotor on its own
+//! node ID, so the tests may run in parallel on one interface.
+//!
+//! Expected values come from `sim/virtual-rotor-od.md` and the closed form of the rotor's
+//! response to a constant torque, never from the rotor's earlier output.
+
+use std::os::unix::process::ExitStatusExt;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use fracaxis::bus::socketcan::SocketCanBus;
+use fracaxis::bus::{BusEvent, CanBus};
+use fracaxis::canopen::{CanFrame, Emcy, NmtCommand, NodeId, SdoAbort, SdoClient, SdoOutcome};
+
+fn iface() -> String {
+    std::env::var("FRACAXIS_CAN_IF").unwrap_or_else(|_| "vcan0".into())
+}
+
+fn config() -> String {
+    concat!(env!("CARGO_MANIFEST_DIR"), "/../config/pid.toml").to_string()
+}
+
+/// The rotor process; SIGTERM and reap on drop.
+struct Rotor(Child);
+
+impl Rotor {
+    fn start(node: u8, extra: &[&str]) -> Self {
+        let child = Command::new(env!("CARGO_BIN_EXE_virtual-rotor"))
+            .args(["--interface", &iface(), "--node-id", &node.to_string()])
+            .args(["--config", &config()])
+            .args(extra)
+            .stdout(Stdio::null())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("start virtual-rotor");
+        Self(child)
+    }
+
+    /// SIGTERM, then the exit status (waits up to 10 s).
+    fn terminate(&mut self) -> std::process::ExitStatus {
+        // SAFETY: kill(2) on our own child's pid.
+        unsafe { libc::kill(self.0.id() as libc::pid_t, libc::SIGTERM) };
+        let t0 = Instant::now();
+        loop {
+            if let Some(st) = self.0.try_wait().expect("wait") {
+                return st;
+            }
+            if t0.elapsed() > Duration::from_secs(10) {
+                let _ = self.0.kill();
+                panic!("virtual-rotor did not exit on SIGTERM");
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+}
+
+impl Drop for Rotor {
+    fn drop(&mut self) {
+        if self.0.try_wait().ok().flatten().is_none() {
+            self.terminate();
+        }
+    }
+}
+
+fn open() -> SocketCanBus {
+    SocketCanBus::open(&iface()).unwrap_or_else(|e| panic!("open {}: {e}", iface()))
+}
+
+fn frame(id: u16, data: &[u8]) -> CanFrame {
+    CanFrame::new(id, data).unwrap()
+}
+
+/// The next frame with identifier `id`, within `timeout` (the VM is slow: be generous).
+fn wait_for(bus: &mut SocketCanBus, id: u16, timeout: Duration) -> Option<CanFrame> {
+    let t0 = Instant::now();
+    while t0.elapsed() < timeout {
+        if let Some(BusEvent::Frame(f)) = bus.recv(Duration::from_millis(50)).unwrap() {
+            if f.id == id {
+                return Some(f);
+            }
+        }
+    }
+    None
+}
+
+fn sdo(bus: &mut SocketCanBus, client: &mut SdoClient, first: CanFrame) -> SdoOutcome {
+    let tx = client.node().sdo_tx();
+    bus.send(&first).unwrap();
+    let t0 = Instant::now();
+    loop {
+        let now = t0.elapsed();
+        let step = match bus.recv(Duration::from_millis(50)).unwrap() {
+            Some(BusEvent::Frame(f)) if f.id == tx => client.on_frame(&f, now),
+            _ => client.poll(now),
+        };
+        if let Some(s) = step.send {
+            bus.send(&s).unwrap();
+        }
+        if let Some(o) = step.outcome {
+            return o;
+        }
+    }
+}
+
+fn read(bus: &mut SocketCanBus, node: NodeId, index: u16, sub: u8) -> Result<Vec<u8>, SdoAbort> {
+    let mut c = SdoClient::new(node, Duration::from_secs(5));
+    let f = c.start_upload(index, sub, Duration::ZERO).unwrap();
+    match sdo(bus, &mut c, f) {
+        SdoOutcome::Uploaded { data, .. } => Ok(data.as_slice().to_vec()),
+        SdoOutcome::Aborted { abort, .. } => Err(abort),
+        o => panic!("unexpected {o:?}"),
+    }
+}
+
+fn write(
+    bus: &mut SocketCanBus,
+    node: NodeId,
+    index: u16,
+    sub: u8,
+    d: &[u8],
+) -> Result<(), SdoAbort> {
+    let mut c = SdoClient::new(node, Duration::from_secs(5));
+    let f = c.start_download(index, sub, d, Duration::ZERO).unwrap();
+    match sdo(bus, &mut c, f) {
+        SdoOutcome::Downloaded { .. } => Ok(()),
+        SdoOutcome::Aborted { abort, .. } => Err(abort),
+        o => panic!("unexpected {o:?}"),
+    }
+}
+
+#[test]
+#[ignore = "needs vcan0: run through scripts/with-vcan"]
+fn boots_and_serves_sdo_then_exits_on_sigterm() {
+    let node = NodeId::new(11).unwrap();
+    let mut bus = open();
+    let mut rotor = Rotor::start(11, &[]);
+    let boot = wait_for(&mut bus, node.heartbeat(), Duration::from_secs(20)).expect("boot-up");
+    assert_eq!(boot, frame(0x70B, &[0x00]));
+    assert_eq!(
+        read(&mut bus, node, 0x1000, 0),
+        Ok(0x0002_0192u32.to_le_bytes().to_vec())
+    );
+    assert_eq!(
+        read(&mut bus, node, 0x1008, 0),
+        Ok(b"fracaxis virtual rotor".to_vec())
+    );
+    write(&mut bus, node, 0x6072, 0, &500u16.to_le_bytes()).unwrap();
+    assert_eq!(
+        read(&mut bus, node, 0x6072, 0),
+        Ok(500u16.to_le_bytes().to_vec())
+    );
+    assert_eq!(
+        read(&mut bus, node, 0x2000, 0),
+        Err(SdoAbort::ObjectDoesNotExist)
+    );
+    assert_eq!(
+        write(&mut bus, node, 0x1000, 0, &[0; 4]),
+        Err(SdoAbort::ReadOnly)
+    );
+    let st = rotor.terminate();
+    assert!(st.success(), "exit {st:?} (signal {:?})", st.signal());
+}
+
+#[test]
+#[ignore = "needs vcan0: run through scripts/with-vcan"]
+fn emcy_on_host_heartbeat_loss() {
+    let node = NodeId::new(12).unwrap();
+    let mut bus = open();
+    let _rotor = Rotor::start(12, &["--host-node-id", "1", "--host-heartbeat-ms", "300"]);
+    wait_for(&mut bus, node.heartbeat(), Duration::from_secs(20)).expect("boot-up");
+    for _ in 0..3 {
+        bus.send(&frame(0x701, &[0x05])).unwrap();
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    // The host falls silent: EMCY 0x8130 within the timeout (plus the VM's slowness).
+    let f = wait_for(&mut bus, node.emcy(), Duration::from_secs(10)).expect("EMCY");
+    let (from, e) = Emcy::decode(&f).unwrap();
+    assert_eq!(from, node);
+    assert_eq!(e.code, 0x8130);
+    assert_eq!(e.register, 0x11);
+    // The drive is in Fault: statusword 0x6041 = Fault pattern (x0xx 1000) with remote.
+    let sw = read(&mut bus, node, 0x6041, 0).unwrap();
+    assert_eq!(u16::from_le_bytes([sw[0], sw[1]]) & 0x004F, 0x0008);
+}
+
+/// A raw CAN_RAW socket that sees everything on the interface, to check frames as they are.
+struct RawListener(libc::c_int);
+
+impl RawListener {
+    fn open(ifname: &str) -> Self {
+        // SAFETY: plain socket/bind calls with valid, initialised arguments.
+        unsafe {
+            let fd = libc::socket(libc::AF_CAN, libc::SOCK_RAW, libc::CAN_RAW);
+            assert!(
+                fd >= 0,
+                "socket(AF_CAN): {}",
+                std::io::Error::last_os_error()
+            );
+            let name = std::ffi::CString::new(ifname).unwrap();
+            let idx = libc::if_nametoindex(name.as_ptr());
+            assert!(idx > 0, "no interface {ifname}");
+            let mut addr: libc::sockaddr_can = std::mem::zeroed();
+            addr.can_family = libc::AF_CAN as libc::sa_family_t;
+            addr.can_ifindex = idx as libc::c_int;
+            let r = libc::bind(
+                fd,
+                &addr as *const libc::sockaddr_can as *const libc::sockaddr,
+                std::mem::size_of::<libc::sockaddr_can>() as libc::socklen_t,
+            );
+            assert_eq!(r, 0, "bind: {}", std::io::Error::last_os_error());
+            let tv = libc::timeval {
+                tv_sec: 0,
+                tv_usec: 50_000,
+            };
+            libc::setsockopt(
+                fd,
+                libc::SOL_SOCKET,
+                libc::SO_RCVTIMEO,
+                &tv as *const libc::timeval as *const libc::c_void,
+                std::mem::size_of::<libc::timeval>() as libc::socklen_t,
+            );
+            Self(fd)
+        }
+    }
+
+    /// The raw (can_id, dlc) of the next frame, if one arrives within 50 ms.
+    fn next(&self) -> Option<(u32, u8)> {
+        let mut f: libc::can_frame = unsafe { std::mem::zeroed() };
+        // SAFETY: reading at most one can_frame into a buffer of that size.
+        let n = unsafe {
+            libc::read(
+                self.0,
+                &mut f as *mut libc::can_frame as *mut libc::c_void,
+                std::mem::size_of::<libc::can_frame>(),
+            )
+        };
+        (n == std::mem::size_of::<libc::can_frame>() as isize).then_some((f.can_id, f.can_dlc))
+    }
+}
+
+impl Drop for RawListener {
+    fn drop(&mut self) {
+        // SAFETY: closing our own descriptor.
+        unsafe { libc::close(self.0) };
+    }
+}
+
+/// θ(t) from rest under constant M: θ = (M/B)(t − (J/B)(1 − e^{−Bt/J})).
+fn closed_form(j: f64, b: f64, m: f64, t: f64) -> f64 {
+    let tau = j / b;
+    (m / b) * (t - tau * (1.0 - (-t / tau).exp()))
+}
+
+#[test]
+#[ignore = "needs vcan0: run through scripts/with-vcan"]
+fn lockstep_constant_torque_matches_the_closed_form_and_frames_are_well_formed() {
+    let node = NodeId::new(13).unwrap();
+    let raw = RawListener::open(&iface());
+    let listener = std::thread::spawn(move || {
+        // Every frame on the wire while the test runs: (can_id, dlc).
+        let mut seen = Vec::new();
+        let t0 = Instant::now();
+        while t0.elapsed() < Duration::from_secs(120) {
+            match raw.next() {
+                Some(x) => seen.push(x),
+                None if STOP.load(std::sync::atomic::Ordering::Relaxed) => break,
+                None => {}
+            }
+        }
+        seen
+    });
+    let mut bus = open();
+    let rotor = Rotor::start(13, &["--lockstep"]);
+    wait_for(&mut bus, node.heartbeat(), Duration::from_secs(20)).expect("boot-up");
+    bus.send(&NmtCommand::Start.encode(Some(node))).unwrap();
+    let tpdo = node.tpdo(1).unwrap();
+    let rpdo = node.rpdo(1).unwrap();
+    let pm: i16 = 100; // 0.34 N·m of 3.4
+    let rpdo_frame = |cw: u16| {
+        let mut d = [0u8; 4];
+        d[..2].copy_from_slice(&cw.to_le_bytes());
+        d[2..].copy_from_slice(&pm.to_le_bytes());
+        frame(rpdo, &d)
+    };
+    // Enable: Shutdown, Switch on, Enable operation, each acknowledged through TPDO1.
+    for (cw, want) in [(0x0006u16, 0x0021u16), (0x0007, 0x0023), (0x000F, 0x0027)] {
+        bus.send(&rpdo_frame(cw)).unwrap();
+        bus.send(&frame(0x080, &[])).unwrap();
+        let f = wait_for(&mut bus, tpdo, Duration::from_secs(5)).expect("TPDO1");
+        let sw = u16::from_le_bytes([f.data[0], f.data[1]]);
+        assert_eq!(sw & 0x006F, want, "statusword {sw:#06x} after {cw:#06x}");
+    }
+    // The first SYNC after enabling starts at θ = 0; SYNC k then samples θ(k·Ts).
+    let (j, b, m, ts) = (1.04e-3, 1.45e-3, 0.34, 0.006);
+    let rad_per_count = std::f64::consts::TAU / 1_048_576.0;
+    for k in 0..=100u32 {
+        bus.send(&frame(0x080, &[])).unwrap();
+        let f = wait_for(&mut bus, tpdo, Duration::from_secs(5)).expect("TPDO1");
+        let c = i32::from_le_bytes([f.data[2], f.data[3], f.data[4], f.data[5]]);
+        let theta = f64::from(c) * rad_per_count;
+        let expect = closed_form(j, b, m, f64::from(k) * ts);
+        if k == 0 {
+            assert_eq!(c, 0);
+        } else {
+            assert!(
+                (theta - expect).abs() <= 0.01 * expect,
+                "k={k}: θ = {theta} rad, closed form {expect} rad"
+            );
+        }
+    }
+    drop(rotor);
+    STOP.store(true, std::sync::atomic::Ordering::Relaxed);
+    let seen = listener.join().unwrap();
+    assert!(seen.len() > 200, "only {} frames captured", seen.len());
+    for (id, dlc) in seen {
+        assert_eq!(
+            id & (libc::CAN_EFF_FLAG | libc::CAN_RTR_FLAG | libc::CAN_ERR_FLAG),
+            0,
+            "not a standard data frame: {id:#x}"
+        );
+        assert!(id <= 0x7FF, "identifier {id:#x}");
+        assert!(dlc <= 8, "dlc {dlc}");
+    }
+}
+
+static STOP: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
