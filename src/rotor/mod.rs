@@ -14,14 +14,20 @@
 //!   (reset communication restores 0x1000–0x1FFF, reset node also the application; both boot
 //!   again). Leaving Operational while the drive is switched on disables it (Disable voltage),
 //!   so the rotor never runs on without PDOs.
+//! - The object dictionary is the one of `sim/virtual-rotor.eds` / `sim/virtual-rotor-od.md`
+//!   ([`od`]).
 //! - Heartbeat produced per 0x1017; the host's heartbeat consumed per 0x1016 sub 1 (armed by
 //!   the first heartbeat received). A timeout sends EMCY 0x8130 (manufacturer byte 0 = 1) and
-//!   faults the drive.
+//!   faults the drive. An RPDO event timer (sub 5) is a deadline: once an RPDO came, the next
+//!   must follow within it, else EMCY 0x8250. Communication faults also move NMT to
+//!   Pre-operational (CiA 301's default error behaviour).
+//! - RPDOs of type 254/255 are written on receipt, of types 0..=240 at the next SYNC.
 //! - SYNC: the rotor is sampled and each enabled synchronous TPDO is sent in Operational
 //!   (type 1..=240 on every n-th SYNC, type 0 when its data changed). Event-driven TPDOs (254,
 //!   255) go out on their event timer (sub 5) if it is set.
-//! - Torque: 0x6071 (per mille of 0x6076) limited to ±0x6072 acts only in Operation enabled;
-//!   it takes effect on receipt or at the next SYNC ([`TorqueApply`]).
+//! - Torque: 0x6071 (per mille of 0x6076) limited to ±0x6072 acts only in Operation enabled
+//!   (statusword bit 11 while limiting); it takes effect on receipt or at the next SYNC
+//!   ([`TorqueApply`], from `[drive].torque_apply`), and never before its RPDO is written.
 //! - Physics, [`Timing::RealTime`]: the state is integrated exactly (ZOH) from event to event
 //!   with the torque in force, so a torque change at any instant is honoured. Physics,
 //!   [`Timing::Lockstep`]: only SYNCs move time, each by exactly one nominal period: at SYNC k
@@ -876,7 +882,9 @@ impl RotorNode {
         }
         for i in 0..2 {
             let p = self.od.tpdo(i);
-            let event = matches!(p.transmission(), 254 | 255) && p.enabled();
+            let event = matches!(p.transmission(), 254 | 255)
+                && p.enabled()
+                && self.nmt.state() == NmtState::Operational;
             let ms = u64::from(p.event_timer_ms());
             if event && ms > 0 {
                 self.event_due[i].get_or_insert(now + Duration::from_millis(ms));

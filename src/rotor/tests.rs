@@ -681,3 +681,27 @@ fn runs_in_a_thread_on_the_memory_bus() {
     let stats = h.stop().unwrap();
     assert_eq!(stats.dropped, 0);
 }
+
+#[test]
+fn event_timer_tpdo_only_in_operational() {
+    let mut s = settings(Timing::Lockstep);
+    s.heartbeat_ms = 0;
+    let mut n = booted(s);
+    write(&mut n, 0x1801, 2, &[255]).unwrap();
+    write(&mut n, 0x1801, 5, &10u16.to_le_bytes()).unwrap();
+    // Pre-operational: nothing pending, no deadline.
+    assert_eq!(n.next_deadline(), None);
+    nmt(&mut n, NmtCommand::Start, MS(100));
+    assert_eq!(n.next_deadline(), Some(MS(110)));
+    assert!(n.poll(MS(109)).is_empty());
+    let out = n.poll(MS(110));
+    assert_eq!(out.len(), 1);
+    assert_eq!(out.as_slice()[0].id, 0x285);
+    assert_eq!(out.as_slice()[0].len, 7);
+    assert_eq!(n.next_deadline(), Some(MS(120)));
+    // SYNCs do not fire an event-driven TPDO.
+    assert!(n
+        .on_frame(&sync_frame(), MS(111))
+        .iter()
+        .all(|f| f.id != 0x285));
+}
