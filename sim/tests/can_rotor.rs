@@ -284,31 +284,33 @@ fn lockstep_constant_torque_matches_the_closed_form_and_frames_are_well_formed()
         d[2..].copy_from_slice(&pm.to_le_bytes());
         frame(rpdo, &d)
     };
-    // Enable: Shutdown, Switch on, Enable operation, each acknowledged through TPDO1.
+    // Enable: Shutdown, Switch on, Enable operation, each acknowledged through TPDO1. The SYNC
+    // that acknowledges Enable operation is the first after entering it: θ = 0 there (k = 0).
+    let mut last_pos = None;
     for (cw, want) in [(0x0006u16, 0x0021u16), (0x0007, 0x0023), (0x000F, 0x0027)] {
         bus.send(&rpdo_frame(cw)).unwrap();
         bus.send(&frame(0x080, &[])).unwrap();
         let f = wait_for(&mut bus, tpdo, Duration::from_secs(5)).expect("TPDO1");
         let sw = u16::from_le_bytes([f.data[0], f.data[1]]);
         assert_eq!(sw & 0x006F, want, "statusword {sw:#06x} after {cw:#06x}");
+        last_pos = Some(i32::from_le_bytes([
+            f.data[2], f.data[3], f.data[4], f.data[5],
+        ]));
     }
-    // The first SYNC after enabling starts at θ = 0; SYNC k then samples θ(k·Ts).
+    assert_eq!(last_pos, Some(0));
+    // SYNC k samples θ(k·Ts).
     let (j, b, m, ts) = (1.04e-3, 1.45e-3, 0.34, 0.006);
     let rad_per_count = std::f64::consts::TAU / 1_048_576.0;
-    for k in 0..=100u32 {
+    for k in 1..=100u32 {
         bus.send(&frame(0x080, &[])).unwrap();
         let f = wait_for(&mut bus, tpdo, Duration::from_secs(5)).expect("TPDO1");
         let c = i32::from_le_bytes([f.data[2], f.data[3], f.data[4], f.data[5]]);
         let theta = f64::from(c) * rad_per_count;
         let expect = closed_form(j, b, m, f64::from(k) * ts);
-        if k == 0 {
-            assert_eq!(c, 0);
-        } else {
-            assert!(
-                (theta - expect).abs() <= 0.01 * expect,
-                "k={k}: θ = {theta} rad, closed form {expect} rad"
-            );
-        }
+        assert!(
+            (theta - expect).abs() <= 0.01 * expect,
+            "k={k}: θ = {theta} rad, closed form {expect} rad"
+        );
     }
     drop(rotor);
     STOP.store(true, std::sync::atomic::Ordering::Relaxed);
