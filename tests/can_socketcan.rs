@@ -40,12 +40,17 @@ fn open_fails_clearly_without_can_or_interface() {
 #[test]
 #[ignore = "needs vcan0: run through scripts/with-vcan"]
 fn send_and_receive_between_two_sockets() {
+    // Tests run in parallel threads on the one vcan0: each listens only for its own identifiers.
+    let ids = [0x605, 0x080, 0x28A];
+    let own: Vec<IdFilter> = ids.iter().map(|&i| IdFilter::exact(i)).collect();
     let mut a = open();
     let mut b = open();
+    a.set_filters(&own).unwrap();
+    b.set_filters(&own).unwrap();
     let sent = [
-        frame(0x605, &[0x40, 0x00, 0x10, 0x00, 0, 0, 0, 0]),
-        frame(0x080, &[]),
-        frame(0x185, &[1, 2, 3]),
+        frame(ids[0], &[0x40, 0x00, 0x10, 0x00, 0, 0, 0, 0]),
+        frame(ids[1], &[]),
+        frame(ids[2], &[1, 2, 3]),
     ];
     for f in &sent {
         a.send(f).unwrap();
