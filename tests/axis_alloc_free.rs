@@ -76,13 +76,15 @@ fn the_axis_cycle_allocates_nothing() {
         match k {
             10 => assert!(r.requests.push(AxisRequest::Move {
                 target: 80.0,
-                id: 1
+                id: 1,
+                record_samples: 0,
             })),
             400 => r.gains.publish(new_gains),
             700 => assert!(r.requests.push(AxisRequest::Stop)),
             800 => assert!(r.requests.push(AxisRequest::Move {
                 target: -20.0,
-                id: 2
+                id: 2,
+                record_samples: 0,
             })),
             _ => {}
         }

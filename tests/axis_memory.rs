@@ -31,19 +31,26 @@ fn the_papers_move_over_the_bus_matches_the_simulation() {
         assert!(r.run_until(200, enabled).0, "{name}: drive enabled");
         let spec = SimSpec::as_driven(&c).unwrap();
         let predicted = simulate(&spec, false).unwrap().metrics;
+        // Record the move over the simulation's horizon: the samples of move 1 are then exactly
+        // the simulation's k = 0 … horizon/Ts.
         assert!(r.requests.push(AxisRequest::Move {
             target: c.trajectory.unwrap().distance,
-            id: 1
+            id: 1,
+            record_samples: spec.samples() as u64,
         }));
         let mut acc = MetricsAccumulator::new(c.controller.period);
-        let mut samples = 0;
-        while samples < spec.samples() {
+        let mut ended = false;
+        for _ in 0..2 * spec.samples() {
             r.step();
             for t in r.telemetry.drain() {
                 match t {
-                    Telemetry::Sample(s) if samples < spec.samples() => {
-                        acc.add(s.error, s.torque);
-                        samples += 1;
+                    Telemetry::Sample(s) if s.move_id == 1 => acc.add(s.error, s.torque),
+                    Telemetry::Event {
+                        event: AxisEvent::MoveEnded { id: 1, end },
+                        ..
+                    } => {
+                        assert_eq!(end, MoveEnd::Completed, "{name}");
+                        ended = true;
                     }
                     Telemetry::Event {
                         event: AxisEvent::TpdoMissed { .. },
@@ -56,7 +63,16 @@ fn the_papers_move_over_the_bus_matches_the_simulation() {
                     _ => {}
                 }
             }
+            if ended {
+                break;
+            }
         }
+        assert!(ended, "{name}: the move did not end");
+        assert_eq!(
+            acc.samples(),
+            spec.samples() as u64,
+            "{name}: samples in the record"
+        );
         let m = acc.metrics();
         // The rotor in lockstep integrates the same exact ZOH as the simulation: agreement to
         // floating-point noise, far inside the 1 % the issue asks of the measured run.
@@ -120,6 +136,7 @@ fn following_error_faults_disable_the_drive() {
     r.requests.push(AxisRequest::Move {
         target: 80.0,
         id: 7,
+        record_samples: 0,
     });
     let (hit, seen) = r.run_until(400, |t| {
         matches!(

@@ -31,6 +31,7 @@ impl Axis for Loop {
             }),
             cycles: self.cycles.load(Ordering::SeqCst),
             faults: 0,
+            missed: 0,
             latency: LatencySummary::default(),
         }
     }

@@ -56,6 +56,9 @@ pub struct AxisCycle<B: CanBus> {
     overrun_streak: u32,
     last_torque: i16,
     move_id: u64,
+    /// Samples of the current move so far, and how many its record wants.
+    move_samples: u64,
+    record_samples: u64,
     k: u64,
     shutdown: bool,
 }
@@ -84,6 +87,8 @@ impl<B: CanBus> AxisCycle<B> {
             overrun_streak: 0,
             last_torque: 0,
             move_id: 0,
+            move_samples: 0,
+            record_samples: 0,
             k: 0,
             shutdown: false,
         }
@@ -165,7 +170,11 @@ impl<B: CanBus> AxisCycle<B> {
     fn take_requests(&mut self) {
         while let Some(r) = self.requests.pop() {
             match r {
-                AxisRequest::Move { target, id } => {
+                AxisRequest::Move {
+                    target,
+                    id,
+                    record_samples,
+                } => {
                     if self.phase != Phase::Running {
                         if let ServoState::Fault { fault } = self.servo.state() {
                             self.emit(AxisEvent::Refused(crate::servo::ServoRefusal::InFault(
@@ -178,6 +187,8 @@ impl<B: CanBus> AxisCycle<B> {
                         Ok(()) => {
                             self.end_move(MoveEnd::Stopped);
                             self.move_id = id;
+                            self.move_samples = 0;
+                            self.record_samples = record_samples;
                             self.emit(AxisEvent::MoveStarted { id, target });
                         }
                         Err(e) => self.emit(AxisEvent::Refused(e)),
@@ -271,17 +282,22 @@ impl<B: CanBus> AxisCycle<B> {
                         self.enter_fault(f);
                     } else {
                         torque = out.torque_per_mille;
-                        match (before, self.servo.state()) {
-                            (ServoState::Moving, ServoState::Holding) => {
-                                self.end_move(MoveEnd::Completed)
-                            }
-                            (ServoState::Stopping, ServoState::Holding) => {
-                                self.end_move(MoveEnd::Stopped)
-                            }
-                            _ => {}
+                        if (before, self.servo.state())
+                            == (ServoState::Stopping, ServoState::Holding)
+                        {
+                            self.end_move(MoveEnd::Stopped);
                         }
                     }
                     self.push_sample(info, &out);
+                    // A move ends with its profile, or once its record has the samples asked for.
+                    if self.move_id != 0 {
+                        self.move_samples += 1;
+                        if self.servo.state() == ServoState::Holding
+                            && self.move_samples >= self.record_samples
+                        {
+                            self.end_move(MoveEnd::Completed);
+                        }
+                    }
                 }
                 Some(Feedback::Missed { consecutive }) => {
                     // The law cannot step without a position: hold the last torque for this one

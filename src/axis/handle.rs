@@ -25,6 +25,7 @@ struct View {
     target: Option<f64>,
     gains: Gains,
     faults: u64,
+    missed: u64,
     latency: LatencyHistogram,
 }
 
@@ -35,6 +36,7 @@ pub struct AxisHandle {
     view: Mutex<View>,
     stats: Arc<RtStats>,
     next_move: AtomicU64,
+    period: f64,
 }
 
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
@@ -44,12 +46,13 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
 
 impl AxisHandle {
     /// A handle over the request ring and gains mailbox the RT cycle reads, and the RT thread's
-    /// live statistics; `gains` are those the cycle starts with.
+    /// live statistics; `gains` are those the cycle starts with, `period` its Ts in seconds.
     pub fn new(
         requests: EventSender<AxisRequest>,
         gains_writer: MailboxWriter<Gains>,
         stats: Arc<RtStats>,
         gains: Gains,
+        period: f64,
     ) -> Self {
         Self {
             requests: Mutex::new(requests),
@@ -61,10 +64,12 @@ impl AxisHandle {
                 target: None,
                 gains,
                 faults: 0,
+                missed: 0,
                 latency: LatencyHistogram::new(),
             }),
             stats,
             next_move: AtomicU64::new(1),
+            period,
         }
     }
 
@@ -106,6 +111,7 @@ impl AxisHandle {
                 } => {}
                 AxisEvent::MoveEnded { .. } => v.target = None,
                 AxisEvent::ShutDown => v.enabled = false,
+                AxisEvent::TpdoMissed { .. } => v.missed += 1,
                 _ => {}
             },
         }
@@ -150,6 +156,7 @@ impl Axis for AxisHandle {
             gains: v.gains,
             cycles: self.stats.snapshot().cycles,
             faults: v.faults,
+            missed: v.missed,
             latency,
         }
     }
@@ -161,7 +168,7 @@ impl Axis for AxisHandle {
             detail: detail.into(),
         };
         match cmd {
-            AxisCommand::Move { target } => {
+            AxisCommand::Move { target, record } => {
                 if !target.is_finite() {
                     return Err(AxisError::Invalid(
                         "move target must be a finite number of radians".into(),
@@ -172,7 +179,22 @@ impl Axis for AxisHandle {
                     AxisState::Idle => Err(wrong("the drive is not enabled yet")),
                     _ => {
                         let id = self.next_move.fetch_add(1, Ordering::Relaxed);
-                        self.send(AxisRequest::Move { target, id })
+                        let record_samples = match record {
+                            Some(r) if r.is_finite() && r >= 0.0 => {
+                                (r / self.period).round() as u64 + 1
+                            }
+                            Some(_) => {
+                                return Err(AxisError::Invalid(
+                                    "move record must be a finite, non-negative duration".into(),
+                                ))
+                            }
+                            None => 0,
+                        };
+                        self.send(AxisRequest::Move {
+                            target,
+                            id,
+                            record_samples,
+                        })
                     }
                 }
             }

@@ -14,6 +14,9 @@ pub enum AxisRequest {
         target: f64,
         /// The move's record id.
         id: u64,
+        /// Keep the move (and its record) open until it has this many samples, even after the
+        /// profile ends (0: end with the profile).
+        record_samples: u64,
     },
     /// Brake to a stop.
     Stop,

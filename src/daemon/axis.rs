@@ -69,6 +69,9 @@ pub struct AxisStatus {
     pub cycles: u64,
     /// Faults seen since start.
     pub faults: u64,
+    /// Cycles whose TPDO1 did not arrive in time (missed exchanges) since start.
+    #[serde(default)]
+    pub missed: u64,
     /// Cycle wake-up latency.
     pub latency: LatencySummary,
 }
@@ -81,6 +84,9 @@ pub enum AxisCommand {
     Move {
         /// rad
         target: f64,
+        /// Record the move for at least this many seconds from its start.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        record: Option<f64>,
     },
     /// Stop the current move and hold.
     Stop,
@@ -154,6 +160,7 @@ pub(crate) mod fake {
                     }),
                     cycles: 0,
                     faults: 0,
+                    missed: 0,
                     latency: LatencySummary {
                         p50_us: 12.0,
                         p99_us: 40.0,
@@ -181,7 +188,7 @@ pub(crate) mod fake {
                         detail: "reset the fault first".into(),
                     })
                 }
-                (_, AxisCommand::Move { target }) => {
+                (_, AxisCommand::Move { target, .. }) => {
                     s.state = AxisState::Moving;
                     s.target = Some(target);
                 }

@@ -237,7 +237,13 @@ mod tests {
         assert_eq!(ask(&mut a, b"{\"cmd\":\"stop\"}\n").await["ok"], true);
         assert_eq!(
             axis.commands.lock().unwrap()[..],
-            [AxisCommand::Move { target: 3.0 }, AxisCommand::Stop]
+            [
+                AxisCommand::Move {
+                    target: 3.0,
+                    record: None
+                },
+                AxisCommand::Stop
+            ]
         );
 
         stop_tx.send(()).unwrap();

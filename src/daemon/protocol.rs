@@ -26,6 +26,10 @@ pub enum Request {
     Move {
         /// rad
         target: f64,
+        /// Keep recording the move for at least this many seconds from its start (its record then
+        /// spans the settling after the profile ends, as the paper's metrics over 2 s do).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        record: Option<f64>,
     },
     /// Stop the move and hold.
     Stop,
@@ -82,9 +86,14 @@ pub fn parse_request(line: &[u8]) -> Result<Request, String> {
             format!("unknown cmd \"{cmd}\" (status, move, stop, fault-reset, gains)")
         }
     })?;
-    if let Request::Move { target } = request {
+    if let Request::Move { target, record } = request {
         if !target.is_finite() {
             return Err(format!("move target must be finite, got {target}"));
+        }
+        if let Some(r) = record {
+            if !(r.is_finite() && (0.0..=3600.0).contains(&r)) {
+                return Err(format!("move record must be 0 … 3600 s, got {r}"));
+            }
         }
     }
     Ok(request)
@@ -99,7 +108,7 @@ pub fn execute(axis: &dyn Axis, request: Request) -> Value {
     match request {
         Request::Status => json!({ "ok": true, "status": axis.status() }),
         Request::Gains => json!({ "ok": true, "gains": axis.status().gains }),
-        Request::Move { target } => command(AxisCommand::Move { target }),
+        Request::Move { target, record } => command(AxisCommand::Move { target, record }),
         Request::Stop => command(AxisCommand::Stop),
         Request::FaultReset => command(AxisCommand::FaultReset),
     }
@@ -149,7 +158,10 @@ mod tests {
         );
         assert_eq!(
             axis.commands.lock().unwrap()[..],
-            [AxisCommand::Move { target: -80.0 }]
+            [AxisCommand::Move {
+                target: -80.0,
+                record: None
+            }]
         );
         assert_eq!(axis.status().state, AxisState::Moving);
     }
@@ -212,7 +224,10 @@ mod tests {
     fn requests_round_trip_through_their_line_form() {
         for r in [
             Request::Status,
-            Request::Move { target: 2.5 },
+            Request::Move {
+                target: 2.5,
+                record: None,
+            },
             Request::Stop,
             Request::FaultReset,
             Request::Gains,

@@ -168,6 +168,7 @@ pub fn run(path: &Path) -> Result<(), RunError> {
         gains_tx,
         rt_handle.stats().clone(),
         gains,
+        config.controller.period,
     ));
 
     let runtime = tokio::runtime::Builder::new_current_thread()
@@ -201,7 +202,7 @@ pub fn run(path: &Path) -> Result<(), RunError> {
         if let Err(e) = r.finish("daemon shutdown") {
             tracing::error!("closing the move records: {e}");
         }
-        write_loop_report(&config.daemon.records, &report);
+        write_loop_report(&config.daemon.records, &report, handle.status().missed);
     }
     tracing::info!("fracaxis stopped");
     outcome
@@ -221,10 +222,11 @@ fn log_report(r: &RtReport) {
 }
 
 /// The loop's figures for this run, as `loop.json` beside the move records.
-fn write_loop_report(dir: &Path, r: &RtReport) {
+fn write_loop_report(dir: &Path, r: &RtReport, missed: u64) {
     let us = |ns: Option<u64>| ns.map(|n| n as f64 / 1e3);
     let v = serde_json::json!({
         "cycles": r.cycles,
+        "missed": missed,
         "overruns": r.overruns,
         "missed_phases": r.missed_phases,
         "latency_us": {

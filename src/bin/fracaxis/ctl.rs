@@ -44,6 +44,10 @@ enum Action {
         /// Target, rad.
         #[arg(allow_negative_numbers = true)]
         target: f64,
+        /// Keep recording for at least SECONDS from the start of the move (so the record covers
+        /// the settling too, like the paper's 2 s metrics).
+        #[arg(long, value_name = "SECONDS")]
+        record: Option<f64>,
     },
     /// Stop the current move and hold.
     Stop,
@@ -122,11 +126,11 @@ pub fn run(a: Args) -> CliResult {
     let path = socket_path(&a)?;
     let request = match a.action {
         Action::Status => Request::Status,
-        Action::Move { target } => {
+        Action::Move { target, record } => {
             if !target.is_finite() {
                 return Err(format!("move target must be finite, got {target}").into());
             }
-            Request::Move { target }
+            Request::Move { target, record }
         }
         Action::Stop => Request::Stop,
         Action::FaultReset => Request::FaultReset,
@@ -154,7 +158,7 @@ pub fn run(a: Args) -> CliResult {
                 .map_err(|e| format!("unexpected gains from the daemon ({e}): {line}"))?;
             println!("{}", gains_line(&g));
         }
-        Request::Move { target } => println!("moving to {target} rad"),
+        Request::Move { target, .. } => println!("moving to {target} rad"),
         Request::Stop => println!("stopping"),
         Request::FaultReset => println!("fault reset sent"),
     }
