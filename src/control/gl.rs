@@ -55,35 +55,92 @@ pub struct Differintegrator {
     alpha: f64,
     period: f64,
     memory: usize,
-    /// `T_s^{−α}·w_{memory−1−i}`: reversed, scaled weights.
+    /// `pad` zeros, then `T_s^{−α}·w_{memory−1−i}`: reversed, scaled weights, `padded` long.
     rev: Box<[f64]>,
-    /// `2·memory` samples; the window `buf[pos+1 .. pos+1+memory]` is the history oldest → newest
-    /// after a sample has been written at `pos`.
+    /// `pad + 2·memory` samples: ring slot i lives at `pad + i` and `pad + i + memory`, so
+    /// `buf[pos .. pos + padded]` is the history oldest → newest behind `pad` samples that meet
+    /// zero weights.
     buf: Box<[f64]>,
+    /// `memory` rounded up to a multiple of [`LANES`]: every dot product has this length.
+    padded: usize,
     /// The ring slot the next sample goes to.
     pos: usize,
+    /// AVX2 + FMA available (detected once here rather than at every step).
+    simd: bool,
 }
 
-/// `Σ a_i b_i` over equal-length slices, with eight independent accumulators so the loop
+/// `Σ a_i b_i` over equal-length slices, with sixteen independent accumulators so the loop
 /// vectorises (floating-point addition is not associative, so a single accumulator would not).
-#[inline]
-fn dot(a: &[f64], b: &[f64]) -> f64 {
+/// Lanes are reduced pairwise in order so the compiler keeps them contiguous (no shuffles).
+#[inline(always)]
+fn dot_body<const FMA: bool>(a: &[f64], b: &[f64]) -> f64 {
     let n = a.len().min(b.len());
     let (a, b) = (&a[..n], &b[..n]);
-    let mut acc = [0.0f64; 8];
-    let ca = a.chunks_exact(8);
-    let cb = b.chunks_exact(8);
+    let mut acc = [0.0f64; LANES];
+    let ca = a.chunks_exact(LANES);
+    let cb = b.chunks_exact(LANES);
     let (ra, rb) = (ca.remainder(), cb.remainder());
     for (x, y) in ca.zip(cb) {
-        for l in 0..8 {
-            acc[l] += x[l] * y[l];
+        for l in 0..LANES {
+            acc[l] = if FMA {
+                x[l].mul_add(y[l], acc[l])
+            } else {
+                acc[l] + x[l] * y[l]
+            };
         }
     }
     let mut tail = 0.0;
     for (x, y) in ra.iter().zip(rb) {
         tail += x * y;
     }
-    ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7])) + tail
+    let mut w = LANES;
+    while w > 1 {
+        w /= 2;
+        for l in 0..w {
+            acc[l] += acc[l + w];
+        }
+    }
+    acc[0] + tail
+}
+
+/// [`dot_body`] compiled for AVX2 with fused multiply-adds.
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA (checked once, in [`Differintegrator::new`]).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn dot_avx2_fma(a: &[f64], b: &[f64]) -> f64 {
+    dot_body::<true>(a, b)
+}
+
+/// Dot products run over a multiple of this many lanes (the accumulator count of [`dot_body`]).
+const LANES: usize = 16;
+
+fn padded(memory: usize) -> usize {
+    memory.div_ceil(LANES) * LANES
+}
+
+/// Whether the AVX2/FMA dot product may be used on this CPU.
+fn simd_available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+#[inline]
+fn dot(simd: bool, a: &[f64], b: &[f64]) -> f64 {
+    #[cfg(target_arch = "x86_64")]
+    if simd {
+        // SAFETY: `simd` is true only when `simd_available()` found AVX2 and FMA.
+        return unsafe { dot_avx2_fma(a, b) };
+    }
+    let _ = simd;
+    dot_body::<false>(a, b)
 }
 
 impl Differintegrator {
@@ -104,18 +161,17 @@ impl Differintegrator {
             period,
             memory,
             rev: Self::reversed_weights(alpha, period, memory),
-            buf: vec![0.0; 2 * memory].into_boxed_slice(),
+            buf: vec![0.0; padded(memory) - memory + 2 * memory].into_boxed_slice(),
+            padded: padded(memory),
             pos: 0,
+            simd: simd_available(),
         })
     }
 
     fn reversed_weights(alpha: f64, period: f64, memory: usize) -> Box<[f64]> {
         let scale = period.powf(-alpha);
-        let mut w = gl_weights(alpha, memory);
-        w.reverse();
-        for v in &mut w {
-            *v *= scale;
-        }
+        let mut w = vec![0.0; padded(memory) - memory];
+        w.extend(gl_weights(alpha, memory).iter().rev().map(|v| v * scale));
         w.into_boxed_slice()
     }
 
@@ -123,7 +179,7 @@ impl Differintegrator {
     /// of order applies the new weights to the same past samples. Never allocates; both must
     /// have the same memory and period.
     pub fn exchange_weights(&mut self, other: &mut Self) -> Result<(), GlError> {
-        if self.memory != other.memory || self.period != other.period {
+        if self.memory != other.memory || self.period.to_bits() != other.period.to_bits() {
             return Err(GlError::Mismatch);
         }
         std::mem::swap(&mut self.rev, &mut other.rev);
@@ -154,21 +210,29 @@ impl Differintegrator {
     }
 
     /// The value [`step`](Self::step)`(x)` would return, without taking the sample.
+    /// (`&mut` because it writes `x` where the push would put it and restores the slot after.)
     #[inline]
-    pub fn output_with(&self, x: f64) -> f64 {
-        let m = self.memory;
-        // After the push the window is buf[pos+1 ..= pos+m] with x last; the first m−1 samples of
-        // it are already in place.
-        let older = dot(&self.rev[..m - 1], &self.buf[self.pos + 1..self.pos + m]);
-        older + self.rev[m - 1] * x
+    pub fn output_with(&mut self, x: f64) -> f64 {
+        // After the push the window is buf[pos+1 .. pos+1+padded], x last at pad+pos+memory;
+        // the slot it takes holds the sample the push discards.
+        let last = self.buf.len() - self.memory + self.pos;
+        let kept = std::mem::replace(&mut self.buf[last], x);
+        let y = dot(
+            self.simd,
+            &self.rev,
+            &self.buf[self.pos + 1..self.pos + 1 + self.padded],
+        );
+        self.buf[last] = kept;
+        y
     }
 
     /// Take sample `x` without computing the output.
     #[inline]
     pub fn push(&mut self, x: f64) {
         let m = self.memory;
-        self.buf[self.pos] = x;
-        self.buf[self.pos + m] = x;
+        let first = self.padded - m + self.pos;
+        self.buf[first] = x;
+        self.buf[first + m] = x;
         self.pos = if self.pos + 1 == m { 0 } else { self.pos + 1 };
     }
 
@@ -177,7 +241,11 @@ impl Differintegrator {
     #[inline]
     pub fn output(&self) -> f64 {
         // The last sample went to slot pos−1, so the window is buf[pos .. pos+m].
-        dot(&self.rev, &self.buf[self.pos..self.pos + self.memory])
+        dot(
+            self.simd,
+            &self.rev,
+            &self.buf[self.pos..self.pos + self.padded],
+        )
     }
 
     /// Forget the history (all past samples 0).
@@ -206,16 +274,25 @@ mod tests {
 
     #[test]
     fn ring_buffer_matches_direct_sum_across_wraps() {
-        let (alpha, ts, m) = (0.5, 0.01, 7);
+        for m in [1, 7, 16, 17, 37] {
+            ring_case(m);
+        }
+    }
+
+    fn ring_case(m: usize) {
+        let (alpha, ts) = (0.5, 0.01);
         let w = gl_weights(alpha, m);
         let mut d = Differintegrator::new(alpha, ts, m).unwrap();
-        let xs: Vec<f64> = (0..40).map(|k| ((k * 7919) % 13) as f64 - 6.0).collect();
+        let xs: Vec<f64> = (0..120).map(|k| ((k * 7919) % 13) as f64 - 6.0).collect();
         for k in 0..xs.len() {
             let peek = d.output_with(xs[k]);
             let y = d.step(xs[k]);
             let direct: f64 =
                 (0..m.min(k + 1)).map(|j| w[j] * xs[k - j]).sum::<f64>() * ts.powf(-alpha);
-            assert!((y - direct).abs() < 1e-12 * direct.abs().max(1.0), "k={k}");
+            assert!(
+                (y - direct).abs() < 1e-12 * direct.abs().max(1.0),
+                "m={m} k={k}"
+            );
             assert_eq!(peek.to_bits(), y.to_bits());
             assert_eq!(d.output().to_bits(), y.to_bits());
         }

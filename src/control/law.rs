@@ -233,7 +233,7 @@ impl Law {
             Some(d) => d.step(e),
             None => 0.0,
         };
-        let fi_next = match &self.frac_int {
+        let fi_next = match &mut self.frac_int {
             Some(d) => d.output_with(e),
             None => 0.0,
         };
