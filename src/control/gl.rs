@@ -73,7 +73,7 @@ pub struct Differintegrator {
 /// vectorises (floating-point addition is not associative, so a single accumulator would not).
 /// Lanes are reduced pairwise in order so the compiler keeps them contiguous (no shuffles).
 #[inline(always)]
-fn dot_body<const FMA: bool>(a: &[f64], b: &[f64]) -> f64 {
+fn dot_body(a: &[f64], b: &[f64]) -> f64 {
     let n = a.len().min(b.len());
     let (a, b) = (&a[..n], &b[..n]);
     let mut acc = [0.0f64; LANES];
@@ -82,11 +82,7 @@ fn dot_body<const FMA: bool>(a: &[f64], b: &[f64]) -> f64 {
     let (ra, rb) = (ca.remainder(), cb.remainder());
     for (x, y) in ca.zip(cb) {
         for l in 0..LANES {
-            acc[l] = if FMA {
-                x[l].mul_add(y[l], acc[l])
-            } else {
-                acc[l] + x[l] * y[l]
-            };
+            acc[l] += x[l] * y[l];
         }
     }
     let mut tail = 0.0;
@@ -103,14 +99,38 @@ fn dot_body<const FMA: bool>(a: &[f64], b: &[f64]) -> f64 {
     acc[0] + tail
 }
 
-/// [`dot_body`] compiled for AVX2 with fused multiply-adds.
+/// The dot product with 256-bit AVX2 registers and fused multiply-adds: four independent
+/// accumulators of four lanes, the same sixteen lanes as [`dot_body`].
 ///
 /// # Safety
 /// The CPU must support AVX2 and FMA (checked once, in [`Differintegrator::new`]).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn dot_avx2_fma(a: &[f64], b: &[f64]) -> f64 {
-    dot_body::<true>(a, b)
+    use std::arch::x86_64::*;
+    let n = a.len().min(b.len());
+    let chunks = n / LANES;
+    let (pa, pb) = (a.as_ptr(), b.as_ptr());
+    // SAFETY: every load reads 4 f64 at offsets < chunks·16 ≤ n, inside both slices; unaligned
+    // loads have no alignment requirement; the features are guaranteed by the caller.
+    unsafe {
+        let mut acc = [_mm256_setzero_pd(); 4];
+        for c in 0..chunks {
+            let o = c * LANES;
+            for (l, v) in acc.iter_mut().enumerate() {
+                let x = _mm256_loadu_pd(pa.add(o + 4 * l));
+                let y = _mm256_loadu_pd(pb.add(o + 4 * l));
+                *v = _mm256_fmadd_pd(x, y, *v);
+            }
+        }
+        let s = _mm256_add_pd(_mm256_add_pd(acc[0], acc[1]), _mm256_add_pd(acc[2], acc[3]));
+        let h = _mm_add_pd(_mm256_castpd256_pd128(s), _mm256_extractf128_pd(s, 1));
+        let mut total = _mm_cvtsd_f64(_mm_add_sd(h, _mm_unpackhi_pd(h, h)));
+        for i in chunks * LANES..n {
+            total += a[i] * b[i];
+        }
+        total
+    }
 }
 
 /// Dot products run over a multiple of this many lanes (the accumulator count of [`dot_body`]).
@@ -140,7 +160,7 @@ fn dot(simd: bool, a: &[f64], b: &[f64]) -> f64 {
         return unsafe { dot_avx2_fma(a, b) };
     }
     let _ = simd;
-    dot_body::<false>(a, b)
+    dot_body(a, b)
 }
 
 impl Differintegrator {
