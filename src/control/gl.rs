@@ -319,6 +319,20 @@ mod tests {
     }
 
     #[test]
+    fn both_dot_products_agree_with_the_naive_sum() {
+        for n in [0, 16, 32, 4096] {
+            let a: Vec<f64> = (0..n).map(|i| ((i * 37) % 11) as f64 - 5.0).collect();
+            let b: Vec<f64> = (0..n).map(|i| 1.0 / (i as f64 + 1.0)).collect();
+            let naive: f64 = a.iter().zip(&b).map(|(x, y)| x * y).sum();
+            let tol = 1e-12 * a.iter().zip(&b).map(|(x, y)| (x * y).abs()).sum::<f64>();
+            assert!((dot(false, &a, &b) - naive).abs() <= tol, "portable n={n}");
+            if simd_available() {
+                assert!((dot(true, &a, &b) - naive).abs() <= tol, "avx2 n={n}");
+            }
+        }
+    }
+
+    #[test]
     fn one_tap_is_a_gain() {
         let mut d = Differintegrator::new(-0.5, 0.04, 1).unwrap();
         assert!((d.step(3.0) - 3.0 * 0.2).abs() < 1e-15);
