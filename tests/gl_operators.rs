@@ -92,8 +92,7 @@ fn half_integral_of_a_constant() {
             assert!((y - want).abs() < 2e-2 * want, "t={t}: {y} vs {want}");
         }
     }
-    // With the time grid shifted by half a sample the error is far smaller: check convergence
-    // instead — halving Ts must shrink the error at t = 1 s.
+    // And the sum converges: a quarter of the period gives a clearly smaller error at t = 1 s.
     let err = |ts: f64| {
         let steps = (1.0 / ts).round() as usize;
         let mut d = Differintegrator::new(-0.5, ts, steps + 1).unwrap();

@@ -65,7 +65,7 @@ pub struct Differintegrator {
     padded: usize,
     /// The ring slot the next sample goes to.
     pos: usize,
-    /// AVX2 + FMA available (detected once here rather than at every step).
+    /// Use the AVX2 + FMA dot product (detected once here rather than at every step).
     simd: bool,
 }
 
@@ -136,6 +136,9 @@ unsafe fn dot_avx2_fma(a: &[f64], b: &[f64]) -> f64 {
 /// Dot products run over a multiple of this many lanes (the accumulator count of [`dot_body`]).
 const LANES: usize = 16;
 
+/// Memories from which the AVX2 dot product is used (it cannot be inlined into the step).
+const SIMD_MIN_MEMORY: usize = 64;
+
 fn padded(memory: usize) -> usize {
     memory.div_ceil(LANES) * LANES
 }
@@ -184,7 +187,8 @@ impl Differintegrator {
             buf: vec![0.0; padded(memory) - memory + 2 * memory].into_boxed_slice(),
             padded: padded(memory),
             pos: 0,
-            simd: simd_available(),
+            // Below SIMD_MIN_MEMORY the inlined portable loop beats a call into the AVX2 path.
+            simd: memory >= SIMD_MIN_MEMORY && simd_available(),
         })
     }
 
