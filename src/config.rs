@@ -194,6 +194,9 @@ pub struct RawDrive {
     /// Longest wait for Operation enabled and for the mode display, ms.
     #[serde(default = "default_enable_timeout_ms")]
     pub enable_timeout_ms: u64,
+    /// The drive is the virtual rotor in lockstep (its physics advance per SYNC, not per second).
+    #[serde(default)]
+    pub lockstep: bool,
 }
 
 fn default_node_id() -> u8 {
@@ -251,6 +254,7 @@ impl Default for RawDrive {
             tpdo_timeout_us: None,
             tpdo_missing_limit: default_tpdo_missing_limit(),
             enable_timeout_ms: default_enable_timeout_ms(),
+            lockstep: false,
         }
     }
 }
@@ -479,6 +483,10 @@ pub struct DriveConfig {
     pub tpdo_missing_limit: u32,
     /// wait for Operation enabled and the mode display
     pub enable_timeout: std::time::Duration,
+    /// The drive is a simulation in lockstep (`virtual-rotor --lockstep`): its physics advance by
+    /// one period per SYNC whatever the clock says, so the loop may wait for a TPDO past the period
+    /// (`tpdo_timeout_us` up to 1 s) and overruns do not fault. Never for a real axis. Default false.
+    pub lockstep: bool,
 }
 
 /// A network interface name as Linux takes it (at most 15 bytes, IFNAMSIZ − 1), stored inline
@@ -850,6 +858,7 @@ impl Config {
             },
             tpdo_missing_limit: d.tpdo_missing_limit,
             enable_timeout: std::time::Duration::from_millis(d.enable_timeout_ms),
+            lockstep: d.lockstep,
         };
         for (key, id) in [
             ("node_id", drive.node_id),
@@ -904,12 +913,25 @@ impl Config {
                 ));
             }
         }
-        if drive.tpdo_timeout.is_zero() || drive.tpdo_timeout.as_secs_f64() >= period {
+        if drive.lockstep {
+            if drive.tpdo_timeout.is_zero()
+                || drive.tpdo_timeout > std::time::Duration::from_secs(1)
+            {
+                return Err(err(
+                    "drive",
+                    "tpdo_timeout_us",
+                    format!(
+                        "[drive].tpdo_timeout_us must be positive and at most 1 s with lockstep = true, got {} µs",
+                        drive.tpdo_timeout.as_micros()
+                    ),
+                ));
+            }
+        } else if drive.tpdo_timeout.is_zero() || drive.tpdo_timeout.as_secs_f64() >= period {
             return Err(err(
                 "drive",
                 "tpdo_timeout_us",
                 format!(
-                    "[drive].tpdo_timeout_us must be positive and shorter than the period ({} µs), got {} µs",
+                    "[drive].tpdo_timeout_us must be positive and shorter than the period ({} µs), got {} µs (only a lockstep simulation, [drive].lockstep = true, may wait longer)",
                     (period * 1e6).round(),
                     drive.tpdo_timeout.as_micros()
                 ),

@@ -71,7 +71,7 @@ pub fn parse_request(line: &[u8]) -> Result<Request, String> {
     // serde ignores extra keys of unit variants even with deny_unknown_fields: check them here.
     if let Some(object) = value.as_object() {
         let allowed: &[&str] = if cmd == "move" {
-            &["cmd", "target"]
+            &["cmd", "target", "record"]
         } else {
             &["cmd"]
         };

@@ -141,6 +141,13 @@ pub fn run(path: &Path) -> Result<(), RunError> {
     let (req_tx, req_rx) = rt::event_queue(64);
     let (gains_tx, gains_rx) = rt::mailbox(gains);
     let (tel_tx, tel_rx) = rt::event_queue(1 << 15);
+    // In lockstep the drive's physics wait for each SYNC: a late cycle costs time, not accuracy.
+    let overrun_limit = if config.drive.lockstep {
+        tracing::warn!("[drive].lockstep = true: the drive must be a lockstep simulation (virtual-rotor --lockstep); overruns do not fault. Never use this with a real axis.");
+        u32::MAX
+    } else {
+        config.safety.overrun_limit
+    };
     let cycle = AxisCycle::new(
         drive,
         servo,
@@ -148,7 +155,7 @@ pub fn run(path: &Path) -> Result<(), RunError> {
         gains_rx,
         tel_tx,
         config.controller.period,
-        config.safety.overrun_limit,
+        overrun_limit,
     );
     let rt_config = RtConfig {
         priority: config.rt.priority,

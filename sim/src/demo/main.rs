@@ -1,0 +1,470 @@
+//! `fracaxis-demo`: the end-to-end demonstration, run by `sim/demo`.
+//!
+//! For each of the paper's controllers (PID, PII½DD½ C_H, C_L) it starts the virtual rotor with
+//! the paper's plant in lockstep on a CAN interface, starts the daemon (`fracaxis run`) on the same
+//! configuration, waits until the axis holds, commands the paper's 80 rad trapezoidal move over the
+//! control socket with a 2 s record, and stops both with SIGTERM. It then compares what the daemon
+//! measured over CAN (its move record) with what the offline simulation predicts with the same delay
+//! and quantisation model, prints a table, writes SVG plots like the paper's Fig. 13 (measured
+//! solid, predicted dashed) and, with `--json`, one JSON object as its last line.
+//!
+//! Exit status 0 only when every run completed with no missed exchange and measured e_max and
+//! e_mean within 1 % of predicted.
+
+mod process;
+
+use std::io::{BufRead, BufReader, Write};
+use std::os::unix::net::UnixStream;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+use clap::Parser;
+use fracaxis::config::Config;
+use fracaxis::metrics::Metrics;
+use fracaxis::plot::{Figure, Panel, Series};
+use fracaxis::sim::{simulate, Sample, SimSpec};
+use serde_json::{json, Value};
+
+use process::Child;
+
+/// Close the loop over CAN against the virtual rotor on the paper's move, for the paper's three
+/// controllers, and compare the measured metrics with the offline prediction.
+#[derive(Parser, Debug)]
+#[command(name = "fracaxis-demo", version)]
+struct Args {
+    /// CAN interface (must exist and be up).
+    #[arg(long, default_value = "vcan0")]
+    interface: String,
+    /// Directory of the fracaxis and virtual-rotor binaries (default: this binary's).
+    #[arg(long, value_name = "DIR")]
+    bin_dir: Option<PathBuf>,
+    /// Directory of the preset configurations.
+    #[arg(long, value_name = "DIR", default_value = "config")]
+    presets: PathBuf,
+    /// Where to write the plots, the traces and the logs.
+    #[arg(long, value_name = "DIR", default_value = "target/demo")]
+    out: PathBuf,
+    /// TPDO timeout after SYNC, µs. The demo's drive is in lockstep (`[drive].lockstep`), so this
+    /// may exceed the period: generous by default, because the demo may run in an emulated VM.
+    #[arg(long, default_value_t = 200_000)]
+    tpdo_timeout_us: u64,
+    /// Print one JSON object as the last line.
+    #[arg(long)]
+    json: bool,
+}
+
+const RUNS: [(&str, &str); 3] = [
+    ("pid", "pid.toml"),
+    ("piidd-h", "piidd-h.toml"),
+    ("piidd-l", "piidd-l.toml"),
+];
+
+struct Run {
+    controller: &'static str,
+    measured: Metrics,
+    predicted: Metrics,
+    trace: Vec<Sample>,
+    predicted_trace: Vec<Sample>,
+    loop_report: Value,
+    exit_ok: bool,
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    match demo(&args) {
+        Ok(true) => ExitCode::SUCCESS,
+        Ok(false) => ExitCode::from(1),
+        Err(e) => {
+            eprintln!("fracaxis-demo: error: {e}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+type Res<T> = Result<T, Box<dyn std::error::Error>>;
+
+fn demo(args: &Args) -> Res<bool> {
+    let bin_dir = match &args.bin_dir {
+        Some(d) => d.clone(),
+        None => std::env::current_exe()?
+            .parent()
+            .ok_or("no binary directory")?
+            .to_path_buf(),
+    };
+    for b in ["fracaxis", "virtual-rotor"] {
+        if !bin_dir.join(b).exists() {
+            return Err(format!(
+                "{} not found in {}: build the workspace first (cargo build --release --workspace)",
+                b,
+                bin_dir.display()
+            )
+            .into());
+        }
+    }
+    std::fs::create_dir_all(&args.out)?;
+    let mut runs = Vec::new();
+    for (controller, preset) in RUNS {
+        eprintln!(
+            "== {controller}: virtual rotor + fracaxis run on {} ==",
+            args.interface
+        );
+        runs.push(one_run(
+            args,
+            &bin_dir,
+            controller,
+            &args.presets.join(preset),
+        )?);
+    }
+    report(args, &runs)
+}
+
+/// The preset with the daemon's files in `dir` and the demo's interface and TPDO timeout.
+fn demo_config(preset: &Path, dir: &Path, args: &Args) -> Res<PathBuf> {
+    let text = std::fs::read_to_string(preset).map_err(|e| format!("{}: {e}", preset.display()))?;
+    let mut table: toml::Table = text
+        .parse()
+        .map_err(|e| format!("{}: {e}", preset.display()))?;
+    let drive = table
+        .entry("drive")
+        .or_insert(toml::Value::Table(Default::default()));
+    let drive = drive.as_table_mut().ok_or("[drive] is not a table")?;
+    drive.insert("interface".into(), args.interface.clone().into());
+    drive.insert(
+        "tpdo_timeout_us".into(),
+        toml::Value::Integer(args.tpdo_timeout_us as i64),
+    );
+    // The rotor runs in lockstep: the daemon may wait for each TPDO past the period (an emulated
+    // VM is slower than the 6 ms loop), and the physics, hence the comparison, stay exact.
+    drive.insert("lockstep".into(), true.into());
+    // A Unix socket cannot live on the VM's shared (9p) directories: keep it in /tmp.
+    // (TMPDIR points at one inside the VM, so name /tmp itself.)
+    let name = dir.file_name().and_then(|n| n.to_str()).unwrap_or("run");
+    let socket =
+        PathBuf::from("/tmp").join(format!("fracaxis-demo-{}-{name}.sock", std::process::id()));
+    let mut daemon = toml::Table::new();
+    daemon.insert("socket".into(), socket.display().to_string().into());
+    daemon.insert(
+        "records".into(),
+        dir.join("records").display().to_string().into(),
+    );
+    table.insert("daemon".into(), toml::Value::Table(daemon));
+    let path = dir.join("demo.toml");
+    std::fs::write(&path, toml::to_string(&table)?)?;
+    // Validate as the daemon will, so a mistake shows here with its line.
+    Config::load(&path)?;
+    Ok(path)
+}
+
+fn request(socket: &Path, line: &Value) -> Res<Value> {
+    let mut s = UnixStream::connect(socket)?;
+    s.set_read_timeout(Some(Duration::from_secs(10)))?;
+    writeln!(s, "{line}")?;
+    let mut reply = String::new();
+    BufReader::new(&s).read_line(&mut reply)?;
+    Ok(serde_json::from_str(&reply)?)
+}
+
+fn wait_for<T>(
+    what: &str,
+    timeout: Duration,
+    mut f: impl FnMut() -> Option<T>,
+    watch: &mut [&mut Child],
+) -> Res<T> {
+    let start = Instant::now();
+    loop {
+        if let Some(v) = f() {
+            return Ok(v);
+        }
+        for c in watch.iter_mut() {
+            if let Some(status) = c.exited() {
+                return Err(format!(
+                    "{} exited ({status}) while waiting for {what}; its log: {}",
+                    c.name,
+                    c.log.display()
+                )
+                .into());
+            }
+        }
+        if start.elapsed() > timeout {
+            return Err(format!("timed out after {timeout:?} waiting for {what}").into());
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn one_run(args: &Args, bin_dir: &Path, controller: &'static str, preset: &Path) -> Res<Run> {
+    let dir = args.out.join(controller);
+    if dir.exists() {
+        std::fs::remove_dir_all(&dir)?;
+    }
+    std::fs::create_dir_all(&dir)?;
+    let config_path = demo_config(preset, &dir, args)?;
+    let config = Config::load(&config_path)?;
+    let socket = config.daemon.socket.clone();
+
+    let cfg = config_path.display().to_string();
+    let mut rotor = Child::spawn(
+        "virtual-rotor",
+        &bin_dir.join("virtual-rotor"),
+        &[
+            "--interface",
+            &args.interface,
+            "--node-id",
+            "1",
+            "--config",
+            &cfg,
+            "--lockstep",
+        ],
+        &dir.join("virtual-rotor.log"),
+    )?;
+    std::thread::sleep(Duration::from_millis(200));
+    let mut daemon = Child::spawn(
+        "fracaxis run",
+        &bin_dir.join("fracaxis"),
+        &["run", "--config", &cfg],
+        &dir.join("fracaxis.log"),
+    )?;
+
+    let status = |socket: &Path| request(socket, &json!({"cmd": "status"})).ok();
+    wait_for(
+        "the axis to hold",
+        Duration::from_secs(60),
+        || status(&socket).filter(|s| s["status"]["state"] == "holding"),
+        &mut [&mut daemon, &mut rotor],
+    )?;
+
+    let t = config.trajectory.ok_or("the preset has no [trajectory]")?;
+    let spec = SimSpec::as_driven(&config)?;
+    let reply = request(
+        &socket,
+        &json!({"cmd": "move", "target": t.distance, "record": config.horizon}),
+    )?;
+    if reply["ok"] != true {
+        return Err(format!("the daemon refused the move: {reply}").into());
+    }
+    let moves = dir.join("records").join("moves.jsonl");
+    let line: Value = wait_for(
+        "the move record",
+        Duration::from_secs(120),
+        || {
+            std::fs::read_to_string(&moves)
+                .ok()
+                .and_then(|s| s.lines().next().map(str::to_owned))
+                .and_then(|l| serde_json::from_str(&l).ok())
+        },
+        &mut [&mut daemon, &mut rotor],
+    )?;
+    let status_after = status(&socket).unwrap_or(Value::Null);
+
+    let code = daemon.terminate(Duration::from_secs(20))?;
+    let _ = rotor.terminate(Duration::from_secs(10));
+    let exit_ok = code == Some(0);
+    if !exit_ok {
+        eprintln!(
+            "  fracaxis run exited with {code:?} after SIGTERM (log: {})",
+            daemon.log.display()
+        );
+    }
+
+    let outcome = line["outcome"].as_str().unwrap_or("?");
+    if outcome != "completed" {
+        return Err(format!(
+            "{controller}: the move ended with \"{outcome}\" (log: {})",
+            daemon.log.display()
+        )
+        .into());
+    }
+    let f = |k: &str| line[k].as_f64().unwrap_or(f64::NAN);
+    let measured = Metrics {
+        e_max: f("e_max"),
+        e_mean: f("e_mean"),
+        m_max: f("m_max"),
+        e_c: f("e_c"),
+    };
+    let csv = dir
+        .join("records")
+        .join(line["csv"].as_str().ok_or("the record names no CSV")?);
+    let trace = read_trace(&csv)?;
+    let predicted_run = simulate(&spec, true)?;
+    let mut loop_report: Value = std::fs::read_to_string(dir.join("records").join("loop.json"))
+        .ok()
+        .and_then(|s| serde_json::from_str(&s).ok())
+        .unwrap_or(Value::Null);
+    if loop_report.is_null() {
+        loop_report = json!({"cycles": status_after["status"]["cycles"], "missed": status_after["status"]["missed"]});
+    }
+    if line["samples"].as_u64() != Some(spec.samples() as u64) {
+        eprintln!(
+            "  warning: the record has {} samples, the prediction {}",
+            line["samples"],
+            spec.samples()
+        );
+    }
+    Ok(Run {
+        controller,
+        measured,
+        predicted: predicted_run.metrics,
+        trace,
+        predicted_trace: predicted_run.trace,
+        loop_report,
+        exit_ok,
+    })
+}
+
+/// The move CSV of the daemon's records, as samples with t from the move's start.
+fn read_trace(path: &Path) -> Res<Vec<Sample>> {
+    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().ok_or("empty trace")?.split(',').collect();
+    let col = |name: &str| {
+        header
+            .iter()
+            .position(|h| h.trim() == name)
+            .ok_or(format!("no column {name} in {}", path.display()))
+    };
+    let (ct, cr, cp, ce, cm) = (
+        col("t")?,
+        col("theta_ref")?,
+        col("theta")?,
+        col("e")?,
+        col("M")?,
+    );
+    let mut out = Vec::new();
+    for l in lines {
+        let v: Vec<f64> = l
+            .split(',')
+            .map(|x| x.trim().parse().unwrap_or(f64::NAN))
+            .collect();
+        if v.len() == header.len() {
+            out.push(Sample {
+                t: v[ct],
+                theta_ref: v[cr],
+                theta: v[cp],
+                error: v[ce],
+                torque: v[cm],
+            });
+        }
+    }
+    if let Some(t0) = out.first().map(|s| s.t) {
+        out.iter_mut().for_each(|s| s.t -= t0);
+    }
+    Ok(out)
+}
+
+fn rel(a: f64, b: f64) -> f64 {
+    (a - b) / b
+}
+
+fn report(args: &Args, runs: &[Run]) -> Res<bool> {
+    let mut ok = true;
+    println!();
+    println!(
+        "{:<9} {:>21} {:>21} {:>21} {:>23}   {:>7} {:>6}  latency µs p50/p99/max",
+        "", "e_max rad", "e_mean rad", "M_max N·m", "E_c N²m²s", "cycles", "missed"
+    );
+    println!(
+        "{:<9} {:>21} {:>21} {:>21} {:>23}",
+        "", "meas / pred", "meas / pred", "meas / pred", "meas / pred"
+    );
+    for r in runs {
+        let (m, p) = (r.measured, r.predicted);
+        let l = &r.loop_report;
+        let lat = &l["latency_us"];
+        println!(
+            "{:<9} {:>9.4} / {:<9.4} {:>9.4} / {:<9.4} {:>9.4} / {:<9.4} {:>10.5} / {:<10.5}   {:>7} {:>6}  {}/{}/{}",
+            r.controller, m.e_max, p.e_max, m.e_mean, p.e_mean, m.m_max, p.m_max, m.e_c, p.e_c, l["cycles"], l["missed"],
+            fmt_us(&lat["p50"]), fmt_us(&lat["p99"]), fmt_us(&lat["max"])
+        );
+        let close = rel(m.e_max, p.e_max).abs() <= 0.01 && rel(m.e_mean, p.e_mean).abs() <= 0.01;
+        let missed = l["missed"].as_u64().unwrap_or(u64::MAX);
+        if !close {
+            println!(
+                "  {}: measured e_max/e_mean differ from predicted by more than 1 %",
+                r.controller
+            );
+        }
+        if missed != 0 {
+            println!("  {}: {missed} missed exchanges", r.controller);
+        }
+        ok &= close && missed == 0 && r.exit_ok;
+    }
+    plot(args, runs)?;
+    println!("plots: {}/fig13.svg (measured solid, predicted dashed); traces and logs in {}/<controller>/", args.out.display(), args.out.display());
+    println!(
+        "demo: {}",
+        if ok {
+            "PASS (measured within 1 % of predicted, no missed exchange)"
+        } else {
+            "FAIL"
+        }
+    );
+    if args.json {
+        let m = |x: &Metrics| json!({"e_max": x.e_max, "e_mean": x.e_mean, "m_max": x.m_max, "e_c": x.e_c});
+        let runs: Vec<Value> = runs
+            .iter()
+            .map(|r| {
+                let l = &r.loop_report;
+                json!({
+                    "controller": r.controller,
+                    "measured": m(&r.measured),
+                    "predicted": m(&r.predicted),
+                    "loop": {"cycles": l["cycles"], "missed": l["missed"], "latency_us": {"p50": l["latency_us"]["p50"], "p99": l["latency_us"]["p99"], "max": l["latency_us"]["max"]}},
+                })
+            })
+            .collect();
+        println!("{}", json!({ "runs": runs }));
+    }
+    Ok(ok)
+}
+
+fn fmt_us(v: &Value) -> String {
+    v.as_f64()
+        .map(|x| format!("{x:.0}"))
+        .unwrap_or_else(|| "?".into())
+}
+
+fn plot(args: &Args, runs: &[Run]) -> Res<()> {
+    let mut panels = [Vec::new(), Vec::new(), Vec::new()];
+    for (i, r) in runs.iter().enumerate() {
+        for (trace, dashed, what) in [
+            (&r.trace, false, "measured"),
+            (&r.predicted_trace, true, "predicted"),
+        ] {
+            let fields: [fn(&Sample) -> f64; 3] = [|s| s.theta, |s| s.error, |s| s.torque];
+            for (panel, f) in panels.iter_mut().zip(fields) {
+                panel.push(Series {
+                    label: format!("{} {what}", r.controller),
+                    points: trace.iter().map(|s| (s.t, f(s))).collect(),
+                    color: i,
+                    dashed,
+                });
+            }
+        }
+    }
+    if let Some(r) = runs.first() {
+        panels[0].push(Series {
+            label: "set-point".into(),
+            points: r
+                .predicted_trace
+                .iter()
+                .map(|s| (s.t, s.theta_ref))
+                .collect(),
+            color: 3,
+            dashed: false,
+        });
+    }
+    let [theta, error, torque] = panels;
+    Figure {
+        title: "Trapezoidal move over CAN against the virtual rotor: measured (solid) and predicted (dashed)".into(),
+        x_label: "t (s)".into(),
+        log_x: false,
+        panels: vec![
+            Panel { y_label: "θ (rad)".into(), series: theta },
+            Panel { y_label: "e (rad)".into(), series: error },
+            Panel { y_label: "M (N·m)".into(), series: torque },
+        ],
+    }
+    .write_svg(&args.out.join("fig13.svg"))?;
+    Ok(())
+}
