@@ -1,31 +1,10 @@
 //! `Law::step` never allocates: a counting global allocator watches many steps of all three laws
 //! at 6 and 4096 taps, a bumpless gain change and saturation included.
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering};
+
+#[path = "support/counting_alloc.rs"]
+mod counting_alloc;
 
 use fracaxis::control::{Gains, Law, PiLambdaDMuGains, PidGains, PiiddGains};
-
-struct Counting;
-
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::SeqCst);
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        ALLOCS.fetch_add(1, Ordering::SeqCst);
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::SeqCst);
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
 
 fn laws() -> Vec<(Gains, Gains)> {
     let piidd = PiiddGains {
@@ -74,15 +53,15 @@ fn step_never_allocates() {
         for (g, g2) in laws() {
             let mut law = Law::new(g, 0.006, memory, Some(0.4)).unwrap();
             let mut sink = 0.0;
-            let before = ALLOCS.load(Ordering::SeqCst);
+            counting_alloc::start();
             for k in 0..20_000 {
                 sink += law.step((k as f64 * 0.01).sin() * 3.0);
             }
-            let during = ALLOCS.load(Ordering::SeqCst) - before;
+            let during = counting_alloc::stop();
             assert_eq!(during, 0, "{} memory {memory}", g.law_name());
             // set_gains may allocate (new weights); the switch step and the rest may not.
             law.set_gains(g2).unwrap();
-            let before = ALLOCS.load(Ordering::SeqCst);
+            counting_alloc::start();
             for k in 0..5_000 {
                 sink += law.step((k as f64 * 0.013).cos());
             }
@@ -90,7 +69,7 @@ fn step_never_allocates() {
             for k in 0..100 {
                 sink += law.step(k as f64 * 1e-3);
             }
-            let during = ALLOCS.load(Ordering::SeqCst) - before;
+            let during = counting_alloc::stop();
             assert_eq!(
                 during,
                 0,

@@ -3,49 +3,13 @@
 //! move (and holds, takes requests and new gains) over the in-memory bus against the virtual
 //! rotor's node in its own thread.
 
+#[path = "support/counting_alloc.rs"]
+mod counting_alloc;
 mod rig;
-
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 
 use fracaxis::axis::{AxisEvent, AxisRequest, Telemetry};
 use fracaxis::control::{Gains, TuneSpec};
 use fracaxis::rotor::FaultInjection;
-
-struct Counting;
-
-thread_local! {
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-    static EVENTS: Cell<u64> = const { Cell::new(0) };
-}
-
-fn note() {
-    if COUNTING.try_with(|c| c.get()).unwrap_or(false) {
-        let _ = EVENTS.try_with(|e| e.set(e.get() + 1));
-    }
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note();
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        note();
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        note();
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static ALLOCATOR: Counting = Counting;
 
 #[test]
 fn the_axis_cycle_allocates_nothing() {
@@ -88,11 +52,7 @@ fn the_axis_cycle_allocates_nothing() {
             })),
             _ => {}
         }
-        EVENTS.with(|e| e.set(0));
-        COUNTING.with(|f| f.set(true));
-        r.step();
-        COUNTING.with(|f| f.set(false));
-        let n = EVENTS.with(|e| e.get());
+        let (_, n) = counting_alloc::count(|| r.step());
         if n > 0 {
             eprintln!("cycle {k}: {n} allocation events");
         }
@@ -109,10 +69,7 @@ fn the_axis_cycle_allocates_nothing() {
 
 #[test]
 fn the_counter_sees_allocations() {
-    COUNTING.with(|f| f.set(true));
-    EVENTS.with(|e| e.set(0));
-    let v: Vec<u64> = (0..10).collect();
-    COUNTING.with(|f| f.set(false));
+    let (v, n) = counting_alloc::count(|| (0..10).collect::<Vec<u64>>());
     assert_eq!(v.len(), 10);
-    assert!(EVENTS.with(|e| e.get()) >= 1);
+    assert!(n >= 1);
 }

@@ -2,51 +2,18 @@
 //! counting global allocator watches 1000 cycles on the in-memory bus against the fake slave.
 //! The slave runs in its own thread and may allocate; only this thread's allocations count.
 
+#[path = "support/counting_alloc.rs"]
+mod counting_alloc;
 #[path = "drive_support/fake.rs"]
 mod fake;
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use fracaxis::bus::memory::MemoryHub;
 use fracaxis::canopen::NodeId;
 use fracaxis::drive::{monotonic_clock, Drive, DriveSettings, Feedback};
-
-struct Counting;
-
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
-
-thread_local! {
-    static WATCHED: Cell<bool> = const { Cell::new(false) };
-}
-
-fn note() {
-    // `try_with`: the slot may be gone while a thread exits.
-    if WATCHED.try_with(|w| w.get()).unwrap_or(false) {
-        ALLOCS.fetch_add(1, Ordering::SeqCst);
-    }
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note();
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        note();
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
 
 #[test]
 fn cyclic_exchange_allocates_nothing() {
@@ -72,11 +39,9 @@ fn cyclic_exchange_allocates_nothing() {
     let mut rt_clock = move || origin.elapsed();
     let mut fresh = 0;
     // The counter counts: one box is two events (alloc + dealloc).
-    WATCHED.with(|w| w.set(true));
-    drop(std::hint::black_box(Box::new(7u64)));
-    WATCHED.with(|w| w.set(false));
-    assert_eq!(ALLOCS.swap(0, Ordering::SeqCst), 2);
-    WATCHED.with(|w| w.set(true));
+    let ((), boxed) = counting_alloc::count(|| drop(std::hint::black_box(Box::new(7u64))));
+    assert_eq!(boxed, 2);
+    counting_alloc::start();
     for k in 0..1000i32 {
         let now = rt_clock();
         drive.begin_cycle(now).unwrap();
@@ -85,8 +50,7 @@ fn cyclic_exchange_allocates_nothing() {
         }
         drive.send_command((k % 100) as i16).unwrap();
     }
-    WATCHED.with(|w| w.set(false));
-    let n = ALLOCS.load(Ordering::SeqCst);
+    let n = counting_alloc::stop();
     knobs.stop.store(true, Ordering::SeqCst);
     t.join().unwrap();
     assert_eq!(fresh, 1000);

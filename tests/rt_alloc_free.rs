@@ -1,68 +1,21 @@
 //! The real RT thread runs 2000 cycles at 1 ms and allocates nothing in its loop.
 //!
 //! A counting global allocator counts allocations, reallocations and frees made on a thread while
-//! that thread's `COUNTING` flag is set. The cycle sets the flag at cycle 1 and clears it at the
+//! that thread is counting (tests/support/counting_alloc.rs). The cycle sets the flag at cycle 1 and clears it at the
 //! last cycle, so everything the loop does in between — the sleep, the clock reads, the histogram
 //! records, the statistics stores, plus the mailbox reads and event pushes this cycle makes — is
 //! counted, and nothing any other thread does is.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::time::Duration;
+
+#[path = "support/counting_alloc.rs"]
+mod counting_alloc;
+use counting_alloc::{start as start_counting, stop as stop_counting};
 
 use fracaxis::rt::{
     event_queue, mailbox, spawn, Cycle, CycleControl, CycleInfo, EventSender, MailboxReader,
     RtConfig,
 };
-
-struct Counting;
-
-thread_local! {
-    /// Whether this thread's allocations are being counted.
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-    /// This thread's allocation events while counting.
-    static EVENTS: Cell<u64> = const { Cell::new(0) };
-}
-
-fn note() {
-    if COUNTING.try_with(|c| c.get()).unwrap_or(false) {
-        let _ = EVENTS.try_with(|e| e.set(e.get() + 1));
-    }
-}
-
-/// Starts counting this thread's allocation events from zero.
-fn start_counting() {
-    EVENTS.with(|e| e.set(0));
-    COUNTING.with(|c| c.set(true));
-}
-
-/// Stops counting and returns this thread's allocation events since `start_counting`.
-fn stop_counting() -> u64 {
-    COUNTING.with(|c| c.set(false));
-    EVENTS.with(|e| e.get())
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note();
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        note();
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        note();
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
 
 #[derive(Clone, Copy)]
 struct Gains {
@@ -176,7 +129,7 @@ fn the_counter_sees_allocations_on_its_own_thread_only() {
     // … and a thread that did not start counting counts nothing.
     let child_seen = std::thread::spawn(|| {
         let _ = std::hint::black_box(vec![0u8; 1000]);
-        EVENTS.with(|e| e.get())
+        stop_counting()
     })
     .join()
     .unwrap();
