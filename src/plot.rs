@@ -162,8 +162,18 @@ impl Figure {
                                 .draw_series(LineSeries::new(pts, style))
                                 .map_err(|e| fail(e.to_string()))?
                         };
+                        let dashed = s.dashed;
                         anno.label(s.label.clone()).legend(move |(x, y)| {
-                            PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+                            // A dashed series shows as two dashes, a solid one as a line.
+                            let style = color.stroke_width(2);
+                            let (first, second) = if dashed {
+                                (vec![(0, 0), (8, 0)], vec![(12, 0), (20, 0)])
+                            } else {
+                                (vec![(0, 0), (20, 0)], vec![])
+                            };
+                            EmptyElement::at((x, y))
+                                + PathElement::new(first, style)
+                                + PathElement::new(second, style)
                         });
                     }
                     chart
