@@ -1,0 +1,974 @@
+//! The daemon (`fracaxis run`) against the virtual rotor over a real SocketCAN interface (vcan0;
+//! name from `FRACAXIS_CAN_IF`): every fault class ends in torque 0 with the drive disabled
+//! within two cycles, with the move record flushed; signals end the daemon gracefully; SIGHUP
+//! applies valid gains bumplessly and refuses bad files. Run through `scripts/can-tests`, which
+//! builds both binaries and boots a VM with vcan where the kernel has no CAN.
+//!
+//! What each test checks comes from the bus itself, seen by a raw CAN_RAW listener with kernel
+//! time stamps (RPDO1 0x201 = controlword + target torque, TPDO1 0x181, EMCY 0x081, NMT 0x000,
+//! heartbeat 0x701), from the move records and from the daemon's own log — never from the
+//! daemon's earlier output. All tests share vcan0 and node 1, and the rotor in lockstep advances
+//! on every SYNC on the wire, so they run one at a time (a process-wide lock).
+
+use std::fs::File;
+use std::io::{BufRead, BufReader, Write};
+use std::os::unix::net::UnixStream;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+use fracaxis::bus::socketcan::SocketCanBus;
+use fracaxis::bus::{BusEvent, CanBus};
+use fracaxis::canopen::{NodeId, SdoClient, SdoOutcome};
+use fracaxis::daemon::axis::{AxisState, AxisStatus};
+use serde_json::Value;
+
+const RPDO1: u32 = 0x201;
+const TPDO1: u32 = 0x181;
+const EMCY: u32 = 0x081;
+const HEARTBEAT: u32 = 0x701;
+const NMT: u32 = 0x000;
+const SYNC: u32 = 0x080;
+/// Counts per revolution of the presets.
+const CPR: f64 = 1_048_576.0;
+/// Ts of the presets, s.
+const TS: f64 = 0.006;
+
+fn iface() -> String {
+    std::env::var("FRACAXIS_CAN_IF").unwrap_or_else(|_| "vcan0".into())
+}
+
+fn serial() -> MutexGuard<'static, ()> {
+    static LOCK: Mutex<()> = Mutex::new(());
+    LOCK.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+fn preset(name: &str) -> String {
+    let p = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/").to_string() + name;
+    std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("read {p}: {e}"))
+}
+
+/// `fracaxis`, built beside `virtual-rotor` in the same target directory.
+fn fracaxis_bin() -> PathBuf {
+    let rotor = Path::new(env!("CARGO_BIN_EXE_virtual-rotor"));
+    let p = rotor.parent().unwrap().join("fracaxis");
+    assert!(
+        p.is_file(),
+        "{} is missing: build the workspace's binaries (scripts/can-tests does)",
+        p.display()
+    );
+    p
+}
+
+/// A child process, killed (SIGKILL) and reaped on drop if still running.
+struct Proc {
+    child: Child,
+    name: &'static str,
+}
+
+impl Proc {
+    fn signal(&self, sig: libc::c_int) {
+        // SAFETY: kill(2) on our own child's pid.
+        unsafe { libc::kill(self.child.id() as libc::pid_t, sig) };
+    }
+
+    fn alive(&mut self) -> bool {
+        self.child.try_wait().expect("wait").is_none()
+    }
+
+    /// The exit status within `timeout`.
+    fn wait(&mut self, timeout: Duration) -> Option<ExitStatus> {
+        let t0 = Instant::now();
+        loop {
+            if let Some(st) = self.child.try_wait().expect("wait") {
+                return Some(st);
+            }
+            if t0.elapsed() > timeout {
+                return None;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if self.alive() {
+            if self.name == "virtual-rotor" {
+                self.signal(libc::SIGTERM);
+                if self.wait(Duration::from_secs(5)).is_some() {
+                    return;
+                }
+            }
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+/// One frame as the raw listener saw it; `ts` is the kernel's receive time stamp, s.
+#[derive(Debug, Clone, Copy)]
+struct Frame {
+    ts: f64,
+    id: u32,
+    len: usize,
+    data: [u8; 8],
+}
+
+impl Frame {
+    fn u16_at(&self, i: usize) -> u16 {
+        u16::from_le_bytes([self.data[i], self.data[i + 1]])
+    }
+    fn i16_at(&self, i: usize) -> i16 {
+        i16::from_le_bytes([self.data[i], self.data[i + 1]])
+    }
+    fn i32_at(&self, i: usize) -> i32 {
+        i32::from_le_bytes([
+            self.data[i],
+            self.data[i + 1],
+            self.data[i + 2],
+            self.data[i + 3],
+        ])
+    }
+    /// An RPDO1 that does anything but "Disable voltage, torque 0".
+    fn active_rpdo(&self) -> bool {
+        self.id == RPDO1 && (self.u16_at(0) != 0 || self.i16_at(2) != 0)
+    }
+}
+
+/// A raw CAN_RAW socket on its own thread, recording every frame on the interface.
+struct Capture {
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<Vec<Frame>>>,
+    frames: Arc<Mutex<Vec<Frame>>>,
+}
+
+const SIOCGSTAMP: libc::c_ulong = 0x8906;
+
+fn raw_socket(ifname: &str) -> libc::c_int {
+    // SAFETY: plain socket/bind/setsockopt calls with valid, initialised arguments.
+    unsafe {
+        let fd = libc::socket(libc::AF_CAN, libc::SOCK_RAW, libc::CAN_RAW);
+        assert!(
+            fd >= 0,
+            "socket(AF_CAN): {}",
+            std::io::Error::last_os_error()
+        );
+        let name = std::ffi::CString::new(ifname).unwrap();
+        let idx = libc::if_nametoindex(name.as_ptr());
+        assert!(idx > 0, "no interface {ifname}");
+        let mut addr: libc::sockaddr_can = std::mem::zeroed();
+        addr.can_family = libc::AF_CAN as libc::sa_family_t;
+        addr.can_ifindex = idx as libc::c_int;
+        let r = libc::bind(
+            fd,
+            &addr as *const libc::sockaddr_can as *const libc::sockaddr,
+            std::mem::size_of::<libc::sockaddr_can>() as libc::socklen_t,
+        );
+        assert_eq!(r, 0, "bind: {}", std::io::Error::last_os_error());
+        let tv = libc::timeval {
+            tv_sec: 0,
+            tv_usec: 20_000,
+        };
+        libc::setsockopt(
+            fd,
+            libc::SOL_SOCKET,
+            libc::SO_RCVTIMEO,
+            &tv as *const libc::timeval as *const libc::c_void,
+            std::mem::size_of::<libc::timeval>() as libc::socklen_t,
+        );
+        // A big receive buffer: the test thread may be descheduled for a while in the VM.
+        let size: libc::c_int = 4 << 20;
+        libc::setsockopt(
+            fd,
+            libc::SOL_SOCKET,
+            libc::SO_RCVBUF,
+            &size as *const libc::c_int as *const libc::c_void,
+            std::mem::size_of::<libc::c_int>() as libc::socklen_t,
+        );
+        fd
+    }
+}
+
+fn raw_read(fd: libc::c_int) -> Option<Frame> {
+    let mut f: libc::can_frame = unsafe { std::mem::zeroed() };
+    // SAFETY: reading at most one can_frame into a buffer of that size.
+    let n = unsafe {
+        libc::read(
+            fd,
+            &mut f as *mut libc::can_frame as *mut libc::c_void,
+            std::mem::size_of::<libc::can_frame>(),
+        )
+    };
+    if n != std::mem::size_of::<libc::can_frame>() as isize {
+        return None;
+    }
+    let mut tv = libc::timeval {
+        tv_sec: 0,
+        tv_usec: 0,
+    };
+    // SAFETY: SIOCGSTAMP writes one timeval: the receive time of the frame just read.
+    unsafe { libc::ioctl(fd, SIOCGSTAMP as _, &mut tv as *mut libc::timeval) };
+    Some(Frame {
+        ts: tv.tv_sec as f64 + tv.tv_usec as f64 * 1e-6,
+        id: f.can_id & libc::CAN_SFF_MASK,
+        len: usize::from(f.can_dlc).min(8),
+        data: f.data,
+    })
+}
+
+fn raw_write(fd: libc::c_int, id: u32, data: &[u8]) {
+    let mut f: libc::can_frame = unsafe { std::mem::zeroed() };
+    f.can_id = id;
+    f.can_dlc = data.len() as u8;
+    f.data[..data.len()].copy_from_slice(data);
+    // SAFETY: writing one initialised can_frame.
+    let n = unsafe {
+        libc::write(
+            fd,
+            &f as *const libc::can_frame as *const libc::c_void,
+            std::mem::size_of::<libc::can_frame>(),
+        )
+    };
+    assert_eq!(n, std::mem::size_of::<libc::can_frame>() as isize);
+}
+
+impl Capture {
+    fn start() -> Self {
+        let fd = raw_socket(&iface());
+        let stop = Arc::new(AtomicBool::new(false));
+        let frames = Arc::new(Mutex::new(Vec::new()));
+        let (s, fr) = (stop.clone(), frames.clone());
+        let thread = std::thread::spawn(move || {
+            while !s.load(Ordering::Relaxed) {
+                if let Some(f) = raw_read(fd) {
+                    fr.lock().unwrap().push(f);
+                }
+            }
+            // SAFETY: closing our own descriptor.
+            unsafe { libc::close(fd) };
+            std::mem::take(&mut *fr.lock().unwrap())
+        });
+        Self {
+            stop,
+            thread: Some(thread),
+            frames,
+        }
+    }
+
+    /// Wait until `pred` holds for a frame seen so far; its index.
+    fn wait_for(&self, timeout: Duration, pred: impl Fn(&Frame) -> bool) -> Option<usize> {
+        let t0 = Instant::now();
+        while t0.elapsed() < timeout {
+            if let Some(i) = self.frames.lock().unwrap().iter().position(&pred) {
+                return Some(i);
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        None
+    }
+
+    fn finish(mut self) -> Vec<Frame> {
+        // Let the last frames through the listener first.
+        std::thread::sleep(Duration::from_millis(200));
+        self.stop.store(true, Ordering::Relaxed);
+        self.thread.take().unwrap().join().unwrap()
+    }
+}
+
+impl Drop for Capture {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// The rotor, the daemon, their files.
+struct Rig {
+    dir: PathBuf,
+    config: PathBuf,
+    socket: PathBuf,
+    records: PathBuf,
+    log: PathBuf,
+    rotor_started: Instant,
+    // Drop order: the daemon first (it is the SYNC producer), then the rotor.
+    daemon: Proc,
+    rotor: Proc,
+}
+
+static RIG_N: AtomicU32 = AtomicU32::new(0);
+
+/// The preset `base` (whose last table is `[drive]`) with the test's `[drive]` additions, a
+/// `[daemon]` table pointing into a fresh directory, and `extra` tables.
+fn write_config(dir: &Path, base: &str, extra: &str) -> PathBuf {
+    let text = config_text(dir, base, extra);
+    let path = dir.join("fracaxis.toml");
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+fn config_text(dir: &Path, base: &str, extra: &str) -> String {
+    let base = preset(base);
+    assert!(
+        base.rfind("[drive]") > base.rfind("[sim]"),
+        "the preset must end with [drive]"
+    );
+    format!(
+        "{base}interface = {:?}\n# The VM's CPU is emulated: give the TPDO time.\ntpdo_timeout_us = 4000\n\n\
+         [daemon]\nsocket = {:?}\nrecords = {:?}\nlog_level = \"info\"\n\n{extra}",
+        iface(),
+        dir.join("fracaxis.sock").display().to_string(),
+        dir.join("records").display().to_string(),
+    )
+}
+
+impl Rig {
+    /// Start the rotor (node 1, with `rotor_args`) and the daemon on `base` + `extra`; wait until
+    /// the daemon reports holding.
+    fn start(base: &str, extra: &str, rotor_args: &[&str]) -> Self {
+        let mut rig = Self::spawn(base, extra, rotor_args);
+        rig.wait_state("holding", Duration::from_secs(60));
+        eprintln!(
+            "daemon holding {:.1} s after the rotor started",
+            rig.rotor_started.elapsed().as_secs_f64()
+        );
+        rig
+    }
+
+    /// Start the rotor and the daemon; do not wait.
+    fn spawn(base: &str, extra: &str, rotor_args: &[&str]) -> Self {
+        let dir = std::env::temp_dir().join(format!(
+            "can-daemon-{}-{}",
+            std::process::id(),
+            RIG_N.fetch_add(1, Ordering::Relaxed)
+        ));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(dir.join("records")).unwrap();
+        let config = write_config(&dir, base, extra);
+        let rotor_started = Instant::now();
+        let rotor = Proc {
+            child: Command::new(env!("CARGO_BIN_EXE_virtual-rotor"))
+                .args(["--interface", &iface(), "--node-id", "1", "--config"])
+                .arg(&config)
+                .args(rotor_args)
+                .stdout(Stdio::null())
+                .stderr(Stdio::from(File::create(dir.join("rotor.log")).unwrap()))
+                .spawn()
+                .expect("start virtual-rotor"),
+            name: "virtual-rotor",
+        };
+        // Let the rotor open the bus before the daemon looks for its boot-up or heartbeat.
+        std::thread::sleep(Duration::from_millis(300));
+        let log = dir.join("daemon.log");
+        let daemon = Proc {
+            child: Command::new(fracaxis_bin())
+                .args(["run", "--config"])
+                .arg(&config)
+                .env("RUST_LOG", "info")
+                .stdout(Stdio::null())
+                .stderr(Stdio::from(File::create(&log).unwrap()))
+                .spawn()
+                .expect("start fracaxis run"),
+            name: "fracaxis",
+        };
+        Rig {
+            socket: dir.join("fracaxis.sock"),
+            records: dir.join("records"),
+            dir,
+            config,
+            log,
+            rotor_started,
+            daemon,
+            rotor,
+        }
+    }
+
+    fn log_text(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+
+    fn fail(&self, what: &str) -> ! {
+        let rotor = std::fs::read_to_string(self.dir.join("rotor.log")).unwrap_or_default();
+        panic!(
+            "{what}\n--- daemon log ---\n{}\n--- rotor log ---\n{rotor}",
+            self.log_text()
+        );
+    }
+
+    /// One request on the control socket, its reply.
+    fn request(&self, line: &str) -> Value {
+        let s = UnixStream::connect(&self.socket)
+            .unwrap_or_else(|e| self.fail(&format!("connect {}: {e}", self.socket.display())));
+        s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+        (&s).write_all(format!("{line}\n").as_bytes()).unwrap();
+        let mut reply = String::new();
+        BufReader::new(&s).read_line(&mut reply).unwrap();
+        serde_json::from_str(&reply).unwrap_or_else(|e| self.fail(&format!("reply {reply:?}: {e}")))
+    }
+
+    fn status(&self) -> AxisStatus {
+        let r = self.request(r#"{"cmd":"status"}"#);
+        assert_eq!(r["ok"], true, "{r}");
+        serde_json::from_value(r["status"].clone()).unwrap()
+    }
+
+    /// Wait until the daemon reports state `word`; the status then.
+    fn wait_state(&mut self, word: &str, timeout: Duration) -> AxisStatus {
+        let t0 = Instant::now();
+        let mut last = None;
+        while t0.elapsed() < timeout {
+            if let Some(st) = self.daemon.child.try_wait().expect("wait") {
+                self.fail(&format!("the daemon exited ({st}) while waiting for {word}"));
+            }
+            if self.socket.exists() {
+                if let Ok(s) = UnixStream::connect(&self.socket) {
+                    drop(s);
+                    let st = self.status();
+                    if st.state.word() == word {
+                        return st;
+                    }
+                    last = Some(st);
+                }
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        self.fail(&format!("no state {word} within {timeout:?}; last {last:?}"))
+    }
+
+    fn command(&self, line: &str) {
+        let r = self.request(line);
+        if r["ok"] != true {
+            self.fail(&format!("{line}: {r}"));
+        }
+    }
+
+    /// The `moves.jsonl` line of a move whose outcome begins with `prefix`, within `timeout`.
+    fn wait_record(&self, prefix: &str, timeout: Duration) -> Value {
+        let t0 = Instant::now();
+        let path = self.records.join("moves.jsonl");
+        while t0.elapsed() < timeout {
+            for line in std::fs::read_to_string(&path).unwrap_or_default().lines() {
+                let v: Value = serde_json::from_str(line).unwrap();
+                if v["outcome"].as_str().is_some_and(|o| o.starts_with(prefix)) {
+                    return v;
+                }
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        self.fail(&format!(
+            "no move record with outcome {prefix:?} in {}: {:?}",
+            path.display(),
+            std::fs::read_to_string(&path).unwrap_or_default()
+        ))
+    }
+
+    /// The CSV of a record: rows of t, θ_ref, θ, e, M, latency.
+    fn csv(&self, record: &Value) -> Vec<[f64; 6]> {
+        let name = record["csv"].as_str().expect("csv field");
+        let p = self.records.join(name);
+        let p = if p.exists() { p } else { PathBuf::from(name) };
+        let text = std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+        let mut lines = text.lines();
+        assert_eq!(lines.next(), Some("t,theta_ref,theta,e,M,latency_us"));
+        lines
+            .map(|l| {
+                let v: Vec<f64> = l.split(',').map(|x| x.parse().unwrap()).collect();
+                [v[0], v[1], v[2], v[3], v[4], v[5]]
+            })
+            .collect()
+    }
+
+    /// Lines of the daemon's log containing `needle`.
+    fn log_lines(&self, needle: &str) -> Vec<String> {
+        self.log_text()
+            .lines()
+            .filter(|l| l.contains(needle))
+            .map(str::to_string)
+            .collect()
+    }
+
+    fn wait_log(&self, needle: &str, count: usize, timeout: Duration) -> Vec<String> {
+        let t0 = Instant::now();
+        while t0.elapsed() < timeout {
+            let l = self.log_lines(needle);
+            if l.len() >= count {
+                return l;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        self.fail(&format!("{count} log lines with {needle:?} not seen"))
+    }
+
+    /// Wait until the rotor has run for `t` s.
+    fn until_rotor_time(&self, t: f64) {
+        let el = self.rotor_started.elapsed().as_secs_f64();
+        if el + 1.0 > t {
+            self.fail(&format!(
+                "bring-up took {el:.1} s: too long for a fault injected at {t} s"
+            ));
+        }
+    }
+
+    fn fault_reset_to_holding(&mut self) {
+        self.command(r#"{"cmd":"fault-reset"}"#);
+        self.wait_state("holding", Duration::from_secs(20));
+    }
+}
+
+/// Active RPDO1s (anything but Disable voltage with torque 0) after frame `from`, up to the
+/// first fault-reset controlword (bit 7), which begins the re-enabling.
+fn active_after(frames: &[Frame], from: usize) -> usize {
+    frames[from + 1..]
+        .iter()
+        .filter(|f| f.id == RPDO1)
+        .take_while(|f| f.u16_at(0) & 0x0080 == 0)
+        .filter(|f| f.active_rpdo())
+        .count()
+}
+
+/// The fault reaction on the wire: after `from`, at most two active RPDO1s, then Disable voltage
+/// with torque 0 (at least one such frame before any fault reset).
+fn assert_reaction(frames: &[Frame], from: usize, what: &str) {
+    let active = active_after(frames, from);
+    assert!(
+        active <= 2,
+        "{what}: {active} RPDO1 frames with torque or an enabling controlword after the fault"
+    );
+    let disabled = frames[from + 1..]
+        .iter()
+        .filter(|f| f.id == RPDO1)
+        .take_while(|f| f.u16_at(0) & 0x0080 == 0)
+        .any(|f| !f.active_rpdo());
+    assert!(disabled, "{what}: no RPDO1 with Disable voltage, torque 0");
+    eprintln!("{what}: {active} active RPDO1 after the fault");
+}
+
+fn emcy_index(frames: &[Frame], code: u16) -> Option<usize> {
+    frames
+        .iter()
+        .position(|f| f.id == EMCY && f.len == 8 && f.u16_at(0) == code)
+}
+
+fn assert_fault_state(st: &AxisStatus, reason: &str) {
+    match &st.state {
+        AxisState::Fault { reason: r } => assert!(r.contains(reason), "fault {r:?}, want {reason}"),
+        s => panic!("state {s:?}, want fault {reason}"),
+    }
+}
+
+/// Start a long move (the presets cruise at 100 rad/s: 2000 rad is 20 s).
+fn long_move(rig: &mut Rig) {
+    rig.command(r#"{"cmd":"move","target":2000.0}"#);
+    rig.wait_state("moving", Duration::from_secs(10));
+}
+
+#[test]
+#[ignore = "needs vcan0: run through scripts/with-vcan"]
+fn drive_heartbeat_lost() {
+    let _g = serial();
+    let cap = Capture::start();
+    let t_stop = 15.0;
+    let mut rig = Rig::start(
+        "pid.toml",
+        "",
+        &["--lockstep", "--stop-heartbeat-at", &t_stop.to_string()],
+    );
+    rig.until_rotor_time(t_stop);
+    long_move(&mut rig);
+    let st = rig.wait_state("fault", Duration::from_secs_f64(t_stop + 20.0));
+    assert_fault_state(&st, "heartbeat");
+    let rec = rig.wait_record("fault: drive heartbeat lost", Duration::from_secs(10));
+    assert!(rec["samples"].as_u64().unwrap() > 10, "{rec}");
+    let frames = cap.finish();
+    // The condition exists from the last heartbeat + 3 × 100 ms (the host's consumer timeout).
+    let last_hb = frames.iter().rposition(|f| f.id == HEARTBEAT).unwrap();
+    let deadline = frames[last_hb].ts + 0.3;
+    let from = frames
+        .iter()
+        .rposition(|f| f.ts <= deadline)
+        .expect("frames before the deadline");
+    assert_reaction(&frames, from, "heartbeat lost");
+    // The rotor has no heartbeat to give back: a reset cannot bring it back; the daemon lives.
+    assert!(rig.daemon.alive());
+}
+
+#[test]
+#[ignore = "needs vcan0: run through scripts/with-vcan"]
+fn tpdo_missing_then_fault_reset() {
+    let _g = serial();
+    let cap = Capture::start();
+    let mut rig = Rig::start("pid.toml", "", &["--lockstep"]);
+    long_move(&mut rig);
+    std::thread::sleep(Duration::from_millis(300));
+    // Freeze the rotor for 150 ms: TPDO1 misses the 4 ms window of 3 cycles (18 ms) long before
+    // its heartbeat (300 ms) or the host's heartbeat on the rotor's side (300 ms) time out.
+    rig.rotor.signal(libc::SIGSTOP);
+    std::thread::sleep(Duration::from_millis(150));
+    rig.rotor.signal(libc::SIGCONT);
+    let st = rig.wait_state("fault", Duration::from_secs(10));
+    assert_fault_state(&st, "TPDO");
+    rig.wait_record("fault: TPDO missing", Duration::from_secs(10));
+    rig.fault_reset_to_holding();
+    let frames = cap.finish();
+    // The last TPDO1 before the fault reset's controlword: the misses begin after it.
+    let reset = frames
+        .iter()
+        .position(|f| f.id == RPDO1 && f.u16_at(0) & 0x80 != 0)
+        .expect("fault reset on the wire");
+    let last_tpdo = frames[..reset]
+        .iter()
+        .rposition(|f| f.id == TPDO1)
+        .expect("a TPDO1");
+    // Two missed cycles hold the last torque by design (limit 3); the third disables.
+    assert_reaction(&frames, last_tpdo, "TPDO missing");
+}
+
+#[test]
+#[ignore = "needs vcan0: run through scripts/with-vcan"]
+fn emcy_then_fault_reset() {
+    let _g = serial();
+    let cap = Capture::start();
+    let t_fault = 15.0;
+    let mut rig = Rig::start(
+        "piidd-h.toml",
+        "",
+        &["--lockstep", "--fault-at", &t_fault.to_string()],
+    );
+    rig.until_rotor_time(t_fault);
+    long_move(&mut rig);
+    let st = rig.wait_state("fault", Duration::from_secs_f64(t_fault + 20.0));
+    assert_fault_state(&st, "EMCY 0x2310");
+    rig.wait_record("fault: EMCY from the drive", Duration::from_secs(10));
+    rig.fault_reset_to_holding();
+    let frames = cap.finish();
+    let e = emcy_index(&frames, 0x2310).expect("EMCY 0x2310 on the wire");
+    assert_reaction(&frames, e, "EMCY");
+    // The rotor acknowledged the reset with EMCY 0x0000.
+    assert!(emcy_index(&frames, 0x0000).is_some_and(|i| i > e));
+}
+
+#[test]
+#[ignore = "needs vcan0: run through scripts/with-vcan"]
+fn statusword_fault_without_emcy() {
+    let _g = serial();
+    let cap = Capture::start();
+    // The rotor answers each SYNC 1.5 ms late (inside the 4 ms window); the test answers one SYNC
+    // at once with a TPDO1 of statusword Fault (0x0008) at the last position the rotor reported:
+    // the daemon takes the first TPDO1 of the cycle.
+    let mut rig = Rig::start("pid.toml", "", &["--lockstep", "--tpdo-delay-us", "1500"]);
+    long_move(&mut rig);
+    std::thread::sleep(Duration::from_millis(200));
+    let fd = raw_socket(&iface());
+    let t0 = Instant::now();
+    let mut last_pos = None;
+    let mut forged = false;
+    while t0.elapsed() < Duration::from_secs(5) && !forged {
+        match raw_read(fd) {
+            Some(f) if f.id == TPDO1 => last_pos = Some(f.i32_at(2)),
+            Some(f) if f.id == SYNC => {
+                if let Some(p) = last_pos {
+                    let mut d = [0u8; 6];
+                    d[..2].copy_from_slice(&0x0008u16.to_le_bytes());
+                    d[2..].copy_from_slice(&p.to_le_bytes());
+                    raw_write(fd, TPDO1, &d);
+                    forged = true;
+                }
+            }
+            _ => {}
+        }
+    }
+    // SAFETY: closing our own descriptor.
+    unsafe { libc::close(fd) };
+    assert!(forged, "no SYNC/TPDO1 seen to answer");
+    let st = rig.wait_state("fault", Duration::from_secs(10));
+    assert_fault_state(&st, "drive reports Fault");
+    rig.wait_record("fault: drive reports Fault", Duration::from_secs(10));
+    rig.fault_reset_to_holding();
+    let frames = cap.finish();
+    // The forged frame: the TPDO1 with statusword Fault.
+    let f = frames
+        .iter()
+        .position(|f| f.id == TPDO1 && f.u16_at(0) & 0x004F == 0x0008)
+        .expect("the forged TPDO1");
+    assert!(
+        frames.iter().all(|f| f.id != EMCY),
+        "an EMCY was sent: the fault is not the statusword's alone"
+    );
+    assert_reaction(&frames, f, "statusword fault");
+}
+
+#[test]
+#[ignore = "needs vcan0: run through scripts/with-vcan"]
+fn following_error_over_the_limit_then_fault_reset() {
+    let _g = serial();
+    let cap = Capture::start();
+    // The PID lags the trapezoid's 500 rad/s² ramp by far more than 1 mrad.
+    let limit = 0.001;
+    let mut rig = Rig::start(
+        "pid.toml",
+        &format!("[safety]\nfollowing_error_limit = {limit}\n"),
+        &["--lockstep"],
+    );
+    rig.command(r#"{"cmd":"move","target":80.0}"#);
+    let st = rig.wait_state("fault", Duration::from_secs(20));
+    assert_fault_state(&st, "following error");
+    let rec = rig.wait_record(
+        "fault: following error over the limit",
+        Duration::from_secs(10),
+    );
+    let rows = rig.csv(&rec);
+    // The first sample over the limit is the last of the move: the fault acts in its cycle.
+    let over = rows.iter().position(|r| r[3].abs() > limit).expect("|e| > limit");
+    assert_eq!(over, rows.len() - 1, "samples after |e| first exceeded the limit");
+    let theta = rows[over][2];
+    rig.fault_reset_to_holding();
+    let frames = cap.finish();
+    // The TPDO1 that carried that θ.
+    let counts = (theta * CPR / std::f64::consts::TAU).round() as i32;
+    let t = frames
+        .iter()
+        .position(|f| f.id == TPDO1 && f.i32_at(2) == counts)
+        .expect("the TPDO1 of the faulting cycle");
+    assert_reaction(&frames, t, "following error");
+}
+
+#[test]
+#[ignore = "needs vcan0: run through scripts/with-vcan"]
+fn encoder_jump() {
+    let _g = serial();
+    let cap = Capture::start();
+    // ±20000 counts of noise (±0.12 rad) per sample; 5 rad/s allows 0.03 rad per period.
+    let max_speed = 5.0;
+    let mut rig = Rig::spawn(
+        "pid.toml",
+        &format!("[safety]\nmax_speed = {max_speed}\n"),
+        &["--lockstep", "--encoder-noise", "20000"],
+    );
+    // The noise is there from the first sample: the fault comes as the loop closes.
+    let st = rig.wait_state("fault", Duration::from_secs(60));
+    assert_fault_state(&st, "encoder jump");
+    assert!(rig.daemon.alive());
+    let frames = cap.finish();
+    // The first TPDO1 in Operation enabled whose step from the previous exceeds what max_speed
+    // allows in one period.
+    let allowed = max_speed * TS * CPR / std::f64::consts::TAU;
+    let tp: Vec<usize> = (0..frames.len())
+        .filter(|&i| frames[i].id == TPDO1 && frames[i].u16_at(0) & 0x006F == 0x0027)
+        .collect();
+    let jump = tp
+        .windows(2)
+        .find(|w| f64::from(frames[w[1]].i32_at(2) - frames[w[0]].i32_at(2)).abs() > allowed)
+        .map(|w| w[1])
+        .expect("a jump on the wire");
+    assert_reaction(&frames, jump, "encoder jump");
+}
+
+#[test]
+#[ignore = "needs vcan0: run through scripts/with-vcan"]
+fn sigterm_is_graceful() {
+    graceful(libc::SIGTERM, "SIGTERM");
+}
+
+#[test]
+#[ignore = "needs vcan0: run through scripts/with-vcan"]
+fn sigint_is_graceful() {
+    graceful(libc::SIGINT, "SIGINT");
+}
+
+fn graceful(sig: libc::c_int, name: &str) {
+    let _g = serial();
+    let cap = Capture::start();
+    let mut rig = Rig::start("pid.toml", "", &["--lockstep"]);
+    long_move(&mut rig);
+    std::thread::sleep(Duration::from_millis(300));
+    rig.daemon.signal(sig);
+    let st = rig
+        .daemon
+        .wait(Duration::from_secs(20))
+        .unwrap_or_else(|| rig.fail(&format!("the daemon did not exit on {name}")));
+    if !st.success() {
+        rig.fail(&format!("{name}: exit {st:?}"));
+    }
+    let frames = cap.finish();
+    let last_rpdo = frames.iter().rposition(|f| f.id == RPDO1).unwrap();
+    let f = frames[last_rpdo];
+    assert_eq!(
+        (f.u16_at(0), f.i16_at(2)),
+        (0, 0),
+        "last RPDO1: controlword, torque"
+    );
+    let nmt = frames
+        .iter()
+        .rposition(|f| f.id == NMT && f.len == 2 && f.data[..2] == [0x80, 0x01])
+        .expect("NMT enter pre-operational to node 1");
+    assert!(nmt > last_rpdo, "NMT pre-operational before the last RPDO1");
+    // The move in progress was closed in the records; the loop's figures were written.
+    let rec = rig.wait_record("fault: daemon shutdown", Duration::from_secs(2));
+    assert!(!rig.csv(&rec).is_empty());
+    assert!(rig.records.join("loop.json").is_file());
+    assert!(!rig.socket.exists() || UnixStream::connect(&rig.socket).is_err());
+}
+
+fn sdo_read(bus: &mut SocketCanBus, node: NodeId, index: u16, sub: u8) -> Vec<u8> {
+    let mut c = SdoClient::new(node, Duration::from_secs(5));
+    let first = c.start_upload(index, sub, Duration::ZERO).unwrap();
+    let tx = c.node().sdo_tx();
+    bus.send(&first).unwrap();
+    let t0 = Instant::now();
+    loop {
+        let now = t0.elapsed();
+        let step = match bus.recv(Duration::from_millis(50)).unwrap() {
+            Some(BusEvent::Frame(f)) if f.id == tx => c.on_frame(&f, now),
+            _ => c.poll(now),
+        };
+        if let Some(s) = step.send {
+            bus.send(&s).unwrap();
+        }
+        match step.outcome {
+            Some(SdoOutcome::Uploaded { data, .. }) => return data.as_slice().to_vec(),
+            Some(o) => panic!("SDO upload {index:#06x}: {o:?}"),
+            None => {}
+        }
+    }
+}
+
+#[test]
+#[ignore = "needs vcan0: run through scripts/with-vcan"]
+fn sigkill_rotor_stops_itself() {
+    let _g = serial();
+    let cap = Capture::start();
+    let mut rig = Rig::start("pid.toml", "", &["--lockstep"]);
+    long_move(&mut rig);
+    std::thread::sleep(Duration::from_millis(300));
+    rig.daemon.signal(libc::SIGKILL);
+    rig.daemon.wait(Duration::from_secs(5)).expect("killed");
+    // The rotor's consumer of the host heartbeat (or its SYNC watchdog) times out: EMCY 0x8130.
+    cap.wait_for(Duration::from_secs(10), |f| {
+        f.id == EMCY && f.len == 8 && f.u16_at(0) == 0x8130
+    })
+    .unwrap_or_else(|| rig.fail("no EMCY 0x8130 after SIGKILL"));
+    let mut bus = SocketCanBus::open(&iface()).unwrap();
+    let sw = sdo_read(&mut bus, NodeId::new(1).unwrap(), 0x6041, 0);
+    let sw = u16::from_le_bytes([sw[0], sw[1]]);
+    assert_eq!(sw & 0x004F, 0x0008, "statusword {sw:#06x} is not Fault");
+    assert!(rig.rotor.alive());
+    drop(cap);
+}
+
+#[test]
+#[ignore = "needs vcan0: run through scripts/with-vcan"]
+fn sighup_applies_valid_gains_bumplessly() {
+    let _g = serial();
+    let mut rig = Rig::start("pid.toml", "", &["--lockstep"]);
+    // A 300 rad move cruises at 100 rad/s for 2.8 s; there the integral term carries the viscous
+    // torque B·ω = 0.145 N·m alone (type-2 loop: e → 0), so doubling ki without a bumpless
+    // transfer would step M by 0.145 N·m.
+    rig.command(r#"{"cmd":"move","target":300.0}"#);
+    rig.wait_state("moving", Duration::from_secs(10));
+    std::thread::sleep(Duration::from_millis(1000));
+    let text = config_text(&rig.dir, "pid.toml", "").replace("ki = 0.005", "ki = 0.01");
+    std::fs::write(&rig.config, text).unwrap();
+    rig.daemon.signal(libc::SIGHUP);
+    let applied = rig.wait_log("new gains in effect", 1, Duration::from_secs(10));
+    let k: u64 = applied[0]
+        .split("cycle=")
+        .nth(1)
+        .and_then(|s| s.split_whitespace().next())
+        .and_then(|s| s.parse().ok())
+        .unwrap_or_else(|| rig.fail(&format!("no cycle in {:?}", applied[0])));
+    let g = rig.request(r#"{"cmd":"gains"}"#);
+    assert_eq!(g["gains"]["ki"], 0.01, "{g}");
+    let rec = rig.wait_record("completed", Duration::from_secs(30));
+    let rows = rig.csv(&rec);
+    let t_change = k as f64 * TS;
+    let i = rows
+        .iter()
+        .position(|r| (r[0] - t_change).abs() < TS / 2.0)
+        .unwrap_or_else(|| rig.fail(&format!("no sample at t = {t_change}")));
+    assert!(i >= 5 && i + 5 < rows.len());
+    let speed = (rows[i + 1][1] - rows[i - 1][1]) / (rows[i + 1][0] - rows[i - 1][0]);
+    assert!(
+        (speed - 100.0).abs() < 1.0,
+        "the change fell outside the cruise (θ_ref' = {speed})"
+    );
+    for j in i - 3..i + 4 {
+        let dm = rows[j + 1][4] - rows[j][4];
+        assert!(
+            dm.abs() < 0.02,
+            "M steps by {dm} N·m at t = {} (gains changed at {t_change})",
+            rows[j + 1][0]
+        );
+    }
+    assert!(rig.daemon.alive());
+}
+
+#[test]
+#[ignore = "needs vcan0: run through scripts/with-vcan"]
+fn sighup_refuses_bad_files_and_keeps_the_gains() {
+    let _g = serial();
+    let mut rig = Rig::start("piidd-h.toml", "", &["--lockstep"]);
+    let before = rig.request(r#"{"cmd":"gains"}"#)["gains"].clone();
+    let good = config_text(&rig.dir, "piidd-h.toml", "");
+    // An unstable explicit PII½DD½ set: `fracaxis stability` finds roots at |arg σ| = 31° < 45°.
+    let tune = good.find("[controller.tune]").unwrap();
+    let traj = good.find("[trajectory]").unwrap();
+    let unstable = format!(
+        "{}kp = 0.001\nki = 10.0\nkd = 0.001\nkhi = 0.01\nkhd = 0.001\n\n{}",
+        &good[..tune],
+        &good[traj..]
+    );
+    let cases = [
+        ("broken TOML", good.replace("kp = 0.25", "kp = = 0.25"), "fracaxis.toml"),
+        (
+            "period in ms",
+            good.replace("period = 0.006", "period = 6"),
+            "period",
+        ),
+        ("unstable gains", unstable, "unstable"),
+        (
+            "rho out of range",
+            good.replace("rho = 4.0", "rho = 1000.0"),
+            "rho",
+        ),
+    ];
+    for (n, (what, text, needle)) in cases.iter().enumerate() {
+        std::fs::write(&rig.config, text).unwrap();
+        rig.daemon.signal(libc::SIGHUP);
+        let lines = rig.wait_log("reload refused", n + 1, Duration::from_secs(10));
+        let line = &lines[n];
+        assert!(line.contains(needle), "{what}: {line}");
+        assert!(rig.daemon.alive(), "{what}: the daemon died");
+        assert_eq!(rig.status().state.word(), "holding", "{what}");
+        // `fracaxis ctl gains` reports the old gains.
+        let out = Command::new(fracaxis_bin())
+            .args(["ctl", "--config"])
+            .arg(&rig.config_for_ctl())
+            .args(["gains", "--json"])
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{what}: ctl: {out:?}");
+        let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert_eq!(v["gains"], before, "{what}: the gains changed");
+        eprintln!("{what}: refused: {line}");
+    }
+    assert!(rig.log_lines("new gains in effect").is_empty());
+}
+
+impl Rig {
+    /// A config for `fracaxis ctl` (the daemon's own file may be broken on purpose).
+    fn config_for_ctl(&self) -> PathBuf {
+        let p = self.dir.join("ctl.toml");
+        if !p.exists() {
+            std::fs::write(
+                &p,
+                config_text(&self.dir, "pid.toml", "").replace("\r", ""),
+            )
+            .unwrap();
+        }
+        p
+    }
+}
