@@ -181,3 +181,50 @@ fn a_dead_drive_heartbeat_is_a_fault() {
     assert!(r.run_until(200, enabled).0);
     assert_fault_reaction(&mut r, |f| f == FaultKind::HeartbeatLost, 1_000_000);
 }
+
+/// A burst of overruns (forced here by reporting missed phases to the cycle, as the RT thread
+/// does; an emulated VM cannot overrun on demand): `[safety] overrun_limit` consecutive late
+/// cycles fault the axis in the last one's own RPDO1, fewer do not.
+#[test]
+fn a_burst_of_overruns_faults_in_the_cycle_that_completes_it() {
+    let c = preset("pid.toml");
+    let limit = c.safety.overrun_limit;
+    assert!(limit >= 2, "the preset's overrun_limit is {limit}");
+    let mut r = rig(&c, FaultInjection::default(), f64::INFINITY);
+    assert!(r.run_until(200, enabled).0);
+    let faulted = |r: &mut rig::Rig| {
+        r.telemetry.drain().into_iter().find_map(|t| match t {
+            Telemetry::Event {
+                event: AxisEvent::Fault(f),
+                ..
+            } => Some(f),
+            _ => None,
+        })
+    };
+    // limit − 1 late cycles, one on time, limit − 1 late again: the streak restarts, no fault.
+    for _ in 0..2 {
+        for _ in 1..limit {
+            r.step_late(1);
+        }
+        r.step();
+    }
+    assert_eq!(faulted(&mut r), None);
+    assert_eq!(r.host_view().1, 0x000F, "still Enable operation");
+    // limit in a row: the last one faults, and its own RPDO1 is already Disable voltage, torque 0.
+    for _ in 1..limit {
+        r.step_late(2);
+        assert_eq!(faulted(&mut r), None);
+    }
+    r.step_late(1);
+    assert_eq!(faulted(&mut r), Some(FaultKind::Overruns));
+    let (_, cw, torque) = r.host_view();
+    assert_eq!((cw, torque), (0x0000, 0));
+    r.step();
+    let (state, _, _) = r.host_view();
+    assert!(
+        !matches!(state, Some(Cia402State::OperationEnabled)),
+        "{state:?}"
+    );
+    r.requests.push(AxisRequest::FaultReset);
+    assert!(r.run_until(500, enabled).0, "re-enabled after fault-reset");
+}

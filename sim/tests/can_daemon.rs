@@ -303,12 +303,24 @@ struct Rig {
 static RIG_N: AtomicU32 = AtomicU32::new(0);
 
 /// The preset `base` (whose last table is `[drive]`) with the test's `[drive]` additions, a
-/// `[daemon]` table pointing into a fresh directory, and `extra` tables.
+/// `[daemon]` table pointing into a fresh directory, and a `[safety]` table ending in `extra`
+/// (lines of `[safety]` keys).
 fn write_config(dir: &Path, base: &str, extra: &str) -> PathBuf {
     let text = config_text(dir, base, extra);
     let path = dir.join("fracaxis.toml");
     std::fs::write(&path, text).unwrap();
     path
+}
+
+/// The control socket of the rig in `dir`. Inside with-vcan's VM, `$TMPDIR` is a shared folder
+/// on which a Unix socket cannot be bound (ENXIO); the guest's own /tmp (an overlay) can.
+fn socket_path(dir: &Path) -> PathBuf {
+    let name = format!("{}.sock", dir.file_name().unwrap().to_string_lossy());
+    if std::env::var_os("FRACAXIS_IN_VM").is_some() {
+        Path::new("/tmp").join(name)
+    } else {
+        dir.join(name)
+    }
 }
 
 fn config_text(dir: &Path, base: &str, extra: &str) -> String {
@@ -319,9 +331,11 @@ fn config_text(dir: &Path, base: &str, extra: &str) -> String {
     );
     format!(
         "{base}interface = {:?}\n# The VM's CPU is emulated: give the TPDO time.\ntpdo_timeout_us = 4000\n\n\
-         [daemon]\nsocket = {:?}\nrecords = {:?}\nlog_level = \"info\"\n\n{extra}",
+         [daemon]\nsocket = {:?}\nrecords = {:?}\nlog_level = \"info\"\n\n\
+         # The VM's loop overruns often; only the tests' own faults may end it.\n\
+         [safety]\noverrun_limit = 1000\n{extra}",
         iface(),
-        dir.join("fracaxis.sock").display().to_string(),
+        socket_path(dir).display().to_string(),
         dir.join("records").display().to_string(),
     )
 }
@@ -376,7 +390,7 @@ impl Rig {
             name: "fracaxis",
         };
         Rig {
-            socket: dir.join("fracaxis.sock"),
+            socket: socket_path(&dir),
             records: dir.join("records"),
             dir,
             config,
@@ -710,7 +724,7 @@ fn following_error_over_the_limit_then_fault_reset() {
     let limit = 0.001;
     let mut rig = Rig::start(
         "pid.toml",
-        &format!("[safety]\nfollowing_error_limit = {limit}\n"),
+        &format!("following_error_limit = {limit}\n"),
         &["--lockstep"],
     );
     rig.command(r#"{"cmd":"move","target":80.0}"#);
@@ -745,7 +759,7 @@ fn encoder_jump() {
     let max_speed = 5.0;
     let mut rig = Rig::spawn(
         "pid.toml",
-        &format!("[safety]\nmax_speed = {max_speed}\n"),
+        &format!("max_speed = {max_speed}\n"),
         &["--lockstep", "--encoder-noise", "20000"],
     );
     // The noise is there from the first sample: the fault comes as the loop closes.

@@ -107,6 +107,23 @@ impl Rig {
         self.cycle.step(&info)
     }
 
+    /// Run one cycle that woke `missed` whole periods late, as the RT thread reports an overrun:
+    /// the cycle index skips the missed phases.
+    pub fn step_late(&mut self, missed: u32) -> CycleControl {
+        let now = monotonic().as_nanos() as u64;
+        self.k += u64::from(missed);
+        let info = CycleInfo {
+            index: self.k,
+            deadline_ns: now,
+            wake_ns: now,
+            latency_ns: u64::from(missed) * self.period_ns,
+            missed_phases: missed.into(),
+            period_ns: self.period_ns,
+        };
+        self.k += 1;
+        self.cycle.step(&info)
+    }
+
     /// What the host knows of the drive after the last cycle: the CiA 402 state of the last
     /// statusword, the controlword and the torque (per mille) of the last RPDO1.
     pub fn host_view(&self) -> (Option<Cia402State>, u16, i16) {
