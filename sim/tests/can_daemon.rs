@@ -35,6 +35,11 @@ const SYNC: u32 = 0x080;
 const CPR: f64 = 1_048_576.0;
 /// Ts of the presets, s.
 const TS: f64 = 0.006;
+/// The tests' heartbeat period (both ways), ms, and the periods until one is lost.
+const HB_MS: u32 = 250;
+const HB_FACTOR: u32 = 4;
+/// The tests' consecutive missing TPDO1s before the fault.
+const TPDO_LIMIT: usize = 10;
 
 fn iface() -> String {
     std::env::var("FRACAXIS_CAN_IF").unwrap_or_else(|_| "vcan0".into())
@@ -330,7 +335,10 @@ fn config_text(dir: &Path, base: &str, extra: &str) -> String {
         "the preset must end with [drive]"
     );
     format!(
-        "{base}interface = {:?}\n# The VM's CPU is emulated: give the TPDO time.\ntpdo_timeout_us = 4000\n\n\
+        "{base}interface = {:?}\n# The VM's CPU is emulated: give the TPDO time.\ntpdo_timeout_us = 5000\n\
+         # Its scheduling stalls reach 0.3 s: supervision with room ({HB_MS} ms × {HB_FACTOR}, \
+         {TPDO_LIMIT} TPDOs).\nheartbeat_ms = {HB_MS}\nhost_heartbeat_ms = {HB_MS}\n\
+         heartbeat_timeout_factor = {HB_FACTOR}\ntpdo_missing_limit = {TPDO_LIMIT}\n\n\
          [daemon]\nsocket = {:?}\nrecords = {:?}\nlog_level = \"info\"\n\n\
          # The VM's loop overruns often; only the tests' own faults may end it.\n\
          [safety]\noverrun_limit = 1000\n{extra}",
@@ -436,7 +444,9 @@ impl Rig {
         let mut last = None;
         while t0.elapsed() < timeout {
             if let Some(st) = self.daemon.child.try_wait().expect("wait") {
-                self.fail(&format!("the daemon exited ({st}) while waiting for {word}"));
+                self.fail(&format!(
+                    "the daemon exited ({st}) while waiting for {word}"
+                ));
             }
             if self.socket.exists() {
                 if let Ok(s) = UnixStream::connect(&self.socket) {
@@ -445,12 +455,17 @@ impl Rig {
                     if st.state.word() == word {
                         return st;
                     }
+                    if st.state.word() == "fault" {
+                        self.fail(&format!("fault while waiting for {word}: {st:?}"));
+                    }
                     last = Some(st);
                 }
             }
             std::thread::sleep(Duration::from_millis(50));
         }
-        self.fail(&format!("no state {word} within {timeout:?}; last {last:?}"))
+        self.fail(&format!(
+            "no state {word} within {timeout:?}; last {last:?}"
+        ))
     }
 
     fn command(&self, line: &str) {
@@ -585,7 +600,7 @@ fn long_move(rig: &mut Rig) {
 fn drive_heartbeat_lost() {
     let _g = serial();
     let cap = Capture::start();
-    let t_stop = 15.0;
+    let t_stop = 20.0;
     let mut rig = Rig::start(
         "pid.toml",
         "",
@@ -598,9 +613,9 @@ fn drive_heartbeat_lost() {
     let rec = rig.wait_record("fault: drive heartbeat lost", Duration::from_secs(10));
     assert!(rec["samples"].as_u64().unwrap() > 10, "{rec}");
     let frames = cap.finish();
-    // The condition exists from the last heartbeat + 3 × 100 ms (the host's consumer timeout).
+    // The condition exists from the last heartbeat + the host's consumer timeout.
     let last_hb = frames.iter().rposition(|f| f.id == HEARTBEAT).unwrap();
-    let deadline = frames[last_hb].ts + 0.3;
+    let deadline = frames[last_hb].ts + f64::from(HB_MS * HB_FACTOR) / 1e3;
     let from = frames
         .iter()
         .rposition(|f| f.ts <= deadline)
@@ -618,10 +633,10 @@ fn tpdo_missing_then_fault_reset() {
     let mut rig = Rig::start("pid.toml", "", &["--lockstep"]);
     long_move(&mut rig);
     std::thread::sleep(Duration::from_millis(300));
-    // Freeze the rotor for 150 ms: TPDO1 misses the 4 ms window of 3 cycles (18 ms) long before
-    // its heartbeat (300 ms) or the host's heartbeat on the rotor's side (300 ms) time out.
+    // Freeze the rotor for 400 ms: TPDO1 misses its window in 10 cycles (60 ms) long before
+    // the heartbeats (1 s both ways) time out.
     rig.rotor.signal(libc::SIGSTOP);
-    std::thread::sleep(Duration::from_millis(150));
+    std::thread::sleep(Duration::from_millis(400));
     rig.rotor.signal(libc::SIGCONT);
     let st = rig.wait_state("fault", Duration::from_secs(10));
     assert_fault_state(&st, "TPDO");
@@ -637,8 +652,16 @@ fn tpdo_missing_then_fault_reset() {
         .iter()
         .rposition(|f| f.id == TPDO1)
         .expect("a TPDO1");
-    // Two missed cycles hold the last torque by design (limit 3); the third disables.
-    assert_reaction(&frames, last_tpdo, "TPDO missing");
+    // The missed cycles before the limit hold the last torque by design; the condition exists
+    // from the SYNC of the limit-th cycle without TPDO1.
+    let nth_sync = frames[last_tpdo..]
+        .iter()
+        .enumerate()
+        .filter(|(_, f)| f.id == SYNC)
+        .nth(TPDO_LIMIT - 1)
+        .map(|(i, _)| last_tpdo + i)
+        .expect("SYNCs after the last TPDO1");
+    assert_reaction(&frames, nth_sync, "TPDO missing");
 }
 
 #[test]
@@ -646,7 +669,7 @@ fn tpdo_missing_then_fault_reset() {
 fn emcy_then_fault_reset() {
     let _g = serial();
     let cap = Capture::start();
-    let t_fault = 15.0;
+    let t_fault = 20.0;
     let mut rig = Rig::start(
         "piidd-h.toml",
         "",
@@ -736,8 +759,15 @@ fn following_error_over_the_limit_then_fault_reset() {
     );
     let rows = rig.csv(&rec);
     // The first sample over the limit is the last of the move: the fault acts in its cycle.
-    let over = rows.iter().position(|r| r[3].abs() > limit).expect("|e| > limit");
-    assert_eq!(over, rows.len() - 1, "samples after |e| first exceeded the limit");
+    let over = rows
+        .iter()
+        .position(|r| r[3].abs() > limit)
+        .expect("|e| > limit");
+    assert_eq!(
+        over,
+        rows.len() - 1,
+        "samples after |e| first exceeded the limit"
+    );
     let theta = rows[over][2];
     rig.fault_reset_to_holding();
     let frames = cap.finish();
@@ -936,7 +966,11 @@ fn sighup_refuses_bad_files_and_keeps_the_gains() {
         &good[traj..]
     );
     let cases = [
-        ("broken TOML", good.replace("kp = 0.25", "kp = = 0.25"), "fracaxis.toml"),
+        (
+            "broken TOML",
+            good.replace("kp = 0.25", "kp = = 0.25"),
+            "fracaxis.toml",
+        ),
         (
             "period in ms",
             good.replace("period = 0.006", "period = 6"),
@@ -977,11 +1011,7 @@ impl Rig {
     fn config_for_ctl(&self) -> PathBuf {
         let p = self.dir.join("ctl.toml");
         if !p.exists() {
-            std::fs::write(
-                &p,
-                config_text(&self.dir, "pid.toml", "").replace("\r", ""),
-            )
-            .unwrap();
+            std::fs::write(&p, config_text(&self.dir, "pid.toml", "").replace("\r", "")).unwrap();
         }
         p
     }

@@ -28,6 +28,10 @@ impl<B: CanBus> Drive<B> {
     pub fn begin_cycle(&mut self, now: Duration) -> Result<(), DriveFault> {
         self.cycle_start = now;
         self.cycles += 1;
+        // Whatever is queued now arrived before this cycle's SYNC: a TPDO1 among it answers an
+        // earlier SYNC (it came after that cycle's window) and must not stand in for this one.
+        // Drain it here; the other frames (heartbeat, EMCY, bus errors) are handled as usual.
+        self.drain_before_sync(now)?;
         let sync = self.sync.next_frame();
         self.send_frame(&sync)?;
         if let Some(hb) = self.host_hb.poll(now, NmtState::Operational) {
@@ -174,6 +178,23 @@ impl<B: CanBus> Drive<B> {
         self.fault = Some(f);
         self.mode = HostMode::Disabled;
         Err(f)
+    }
+
+    fn drain_before_sync(&mut self, now: Duration) -> Result<(), DriveFault> {
+        // Bounded: a babbling bus cannot hold the cycle here (await_feedback drains the rest).
+        for _ in 0..64 {
+            match self.bus.recv(Duration::ZERO) {
+                Err(e) => return self.latch(DriveFault::Io(IoFailure::from_bus(&e))),
+                Ok(None) => return Ok(()),
+                Ok(Some(BusEvent::Error(e))) if e.is_fatal() => self.latch(DriveFault::Bus(e))?,
+                Ok(Some(BusEvent::Error(_))) => {
+                    self.bus_warnings = self.bus_warnings.wrapping_add(1)
+                }
+                Ok(Some(BusEvent::Frame(f))) if f.id == self.tpdo_id => {}
+                Ok(Some(BusEvent::Frame(f))) => self.on_other_frame(&f, now)?,
+            }
+        }
+        Ok(())
     }
 
     fn on_other_frame(&mut self, f: &CanFrame, now: Duration) -> Result<(), DriveFault> {
