@@ -994,7 +994,7 @@ fn sighup_refuses_bad_files_and_keeps_the_gains() {
         // `fracaxis ctl gains` reports the old gains.
         let out = Command::new(fracaxis_bin())
             .args(["ctl", "--config"])
-            .arg(&rig.config_for_ctl())
+            .arg(rig.config_for_ctl())
             .args(["gains", "--json"])
             .output()
             .unwrap();

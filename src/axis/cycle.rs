@@ -120,6 +120,10 @@ impl<B: CanBus> AxisCycle<B> {
         } else {
             0.0
         };
+        self.push_sample_torque(info, out, torque);
+    }
+
+    fn push_sample_torque(&mut self, info: &CycleInfo, out: &ServoOutput, torque: f64) {
         self.telemetry.push(Telemetry::Sample(CycleSample {
             k: self.k,
             t: self.k as f64 * self.period,
@@ -268,6 +272,9 @@ impl<B: CanBus> AxisCycle<B> {
                     let before = self.servo.state();
                     let out = self.servo.step(reading.position);
                     if let Some(f) = out.fault {
+                        // The faulting cycle's sample (the |e| or the jump that faulted) belongs
+                        // to the move: hand it over before the move ends; its RPDO carries 0.
+                        self.push_sample_torque(info, &out, 0.0);
                         self.enter_fault(f);
                     } else {
                         torque = out.torque_per_mille;
@@ -280,8 +287,8 @@ impl<B: CanBus> AxisCycle<B> {
                             }
                             _ => {}
                         }
+                        self.push_sample(info, &out);
                     }
-                    self.push_sample(info, &out);
                 }
                 Some(Feedback::Missed { consecutive }) => {
                     // The law cannot step without a position: hold the last torque for this one
