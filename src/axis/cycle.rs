@@ -125,6 +125,10 @@ impl<B: CanBus> AxisCycle<B> {
         } else {
             0.0
         };
+        self.push_sample_torque(info, out, torque);
+    }
+
+    fn push_sample_torque(&mut self, info: &CycleInfo, out: &ServoOutput, torque: f64) {
         self.telemetry.push(Telemetry::Sample(CycleSample {
             k: self.k,
             t: self.k as f64 * self.period,
@@ -279,23 +283,23 @@ impl<B: CanBus> AxisCycle<B> {
                     let before = self.servo.state();
                     let out = self.servo.step(reading.position);
                     if let Some(f) = out.fault {
+                        // The faulting cycle's sample (the |e| or the jump that faulted) belongs
+                        // to the move: hand it over before the move ends; its RPDO carries 0.
+                        self.push_sample_torque(info, &out, 0.0);
                         self.enter_fault(f);
                     } else {
                         torque = out.torque_per_mille;
-                        if (before, self.servo.state())
-                            == (ServoState::Stopping, ServoState::Holding)
-                        {
-                            self.end_move(MoveEnd::Stopped);
-                        }
-                    }
-                    self.push_sample(info, &out);
-                    // A move ends with its profile, or once its record has the samples asked for.
-                    if self.move_id != 0 {
-                        self.move_samples += 1;
-                        if self.servo.state() == ServoState::Holding
-                            && self.move_samples >= self.record_samples
-                        {
-                            self.end_move(MoveEnd::Completed);
+                        self.push_sample(info, &out);
+                        // A move ends with its stop, with its profile, or once its record has the
+                        // samples asked for — after this cycle's sample, which belongs to it.
+                        if self.move_id != 0 {
+                            self.move_samples += 1;
+                            let holding = self.servo.state() == ServoState::Holding;
+                            if before == ServoState::Stopping && holding {
+                                self.end_move(MoveEnd::Stopped);
+                            } else if holding && self.move_samples >= self.record_samples {
+                                self.end_move(MoveEnd::Completed);
+                            }
                         }
                     }
                 }
