@@ -39,7 +39,14 @@ const TS: f64 = 0.006;
 const HB_MS: u32 = 250;
 const HB_FACTOR: u32 = 4;
 /// The tests' consecutive missing TPDO1s before the fault.
-const TPDO_LIMIT: usize = 10;
+const TPDO_LIMIT: usize = 3;
+/// The tests' TPDO window after SYNC, µs. The rotor runs in lockstep and the daemon is told so
+/// (`[drive].lockstep`): it may wait past the period, so the emulated VM's stalls cost time, not
+/// exchanges; a missing TPDO then means the rotor really did not answer.
+const TPDO_TIMEOUT_US: u32 = 100_000;
+/// When the fixed-time injections (--fault-at, --stop-heartbeat-at) fire, s after the rotor starts:
+/// well after bring-up even on a slow VM.
+const INJECT_AT: f64 = 30.0;
 
 fn iface() -> String {
     std::env::var("FRACAXIS_CAN_IF").unwrap_or_else(|_| "vcan0".into())
@@ -335,7 +342,8 @@ fn config_text(dir: &Path, base: &str, extra: &str) -> String {
         "the preset must end with [drive]"
     );
     format!(
-        "{base}interface = {:?}\n# The VM's CPU is emulated: give the TPDO time.\ntpdo_timeout_us = 5000\n\
+        "{base}interface = {:?}\n# The VM's CPU is emulated: lockstep, and the TPDO may take its time.\n\
+         lockstep = true\ntpdo_timeout_us = {TPDO_TIMEOUT_US}\n\
          # Its scheduling stalls reach 0.3 s: supervision with room ({HB_MS} ms × {HB_FACTOR}, \
          {TPDO_LIMIT} TPDOs).\nheartbeat_ms = {HB_MS}\nhost_heartbeat_ms = {HB_MS}\n\
          heartbeat_timeout_factor = {HB_FACTOR}\ntpdo_missing_limit = {TPDO_LIMIT}\n\n\
@@ -548,19 +556,18 @@ impl Rig {
     }
 }
 
-/// Active RPDO1s (anything but Disable voltage with torque 0) after frame `from`, up to the
-/// first fault-reset controlword (bit 7), which begins the re-enabling.
+/// Active RPDO1s (anything but Disable voltage with torque 0) after frame `from`, before the
+/// first one that disables: the cycles the fault reaction took.
 fn active_after(frames: &[Frame], from: usize) -> usize {
     frames[from + 1..]
         .iter()
         .filter(|f| f.id == RPDO1)
-        .take_while(|f| f.u16_at(0) & 0x0080 == 0)
-        .filter(|f| f.active_rpdo())
+        .take_while(|f| f.active_rpdo())
         .count()
 }
 
-/// The fault reaction on the wire: after `from`, at most two active RPDO1s, then Disable voltage
-/// with torque 0 (at least one such frame before any fault reset).
+/// The fault reaction on the wire: after `from`, at most two active RPDO1s, then one with
+/// Disable voltage and torque 0.
 fn assert_reaction(frames: &[Frame], from: usize, what: &str) {
     let active = active_after(frames, from);
     assert!(
@@ -569,9 +576,7 @@ fn assert_reaction(frames: &[Frame], from: usize, what: &str) {
     );
     let disabled = frames[from + 1..]
         .iter()
-        .filter(|f| f.id == RPDO1)
-        .take_while(|f| f.u16_at(0) & 0x0080 == 0)
-        .any(|f| !f.active_rpdo());
+        .any(|f| f.id == RPDO1 && !f.active_rpdo());
     assert!(disabled, "{what}: no RPDO1 with Disable voltage, torque 0");
     eprintln!("{what}: {active} active RPDO1 after the fault");
 }
@@ -589,9 +594,9 @@ fn assert_fault_state(st: &AxisStatus, reason: &str) {
     }
 }
 
-/// Start a long move (the presets cruise at 100 rad/s: 2000 rad is 20 s).
+/// Start a long move (the presets cruise at 100 rad/s: 6000 rad is 60 s, past INJECT_AT).
 fn long_move(rig: &mut Rig) {
-    rig.command(r#"{"cmd":"move","target":2000.0}"#);
+    rig.command(r#"{"cmd":"move","target":6000.0}"#);
     rig.wait_state("moving", Duration::from_secs(10));
 }
 
@@ -600,7 +605,7 @@ fn long_move(rig: &mut Rig) {
 fn drive_heartbeat_lost() {
     let _g = serial();
     let cap = Capture::start();
-    let t_stop = 20.0;
+    let t_stop = INJECT_AT;
     let mut rig = Rig::start(
         "pid.toml",
         "",
@@ -633,25 +638,29 @@ fn tpdo_missing_then_fault_reset() {
     let mut rig = Rig::start("pid.toml", "", &["--lockstep"]);
     long_move(&mut rig);
     std::thread::sleep(Duration::from_millis(300));
-    // Freeze the rotor for 400 ms: TPDO1 misses its window in 10 cycles (60 ms) long before
+    // Freeze the rotor for 600 ms: TPDO1 misses its 100 ms window in 3 cycles (300 ms) before
     // the heartbeats (1 s both ways) time out.
     rig.rotor.signal(libc::SIGSTOP);
-    std::thread::sleep(Duration::from_millis(400));
+    std::thread::sleep(Duration::from_millis(600));
     rig.rotor.signal(libc::SIGCONT);
     let st = rig.wait_state("fault", Duration::from_secs(10));
     assert_fault_state(&st, "TPDO");
     rig.wait_record("fault: TPDO missing", Duration::from_secs(10));
     rig.fault_reset_to_holding();
     let frames = cap.finish();
-    // The last TPDO1 before the fault reset's controlword: the misses begin after it.
-    let reset = frames
-        .iter()
-        .position(|f| f.id == RPDO1 && f.u16_at(0) & 0x80 != 0)
-        .expect("fault reset on the wire");
-    let last_tpdo = frames[..reset]
-        .iter()
-        .rposition(|f| f.id == TPDO1)
-        .expect("a TPDO1");
+    // The last TPDO1 before the freeze: the one followed by the longest silence of TPDO1s. (The
+    // drive itself did not fault, so the reset needs no fault-reset edge on the wire.)
+    let tpdos: Vec<usize> = (0..frames.len())
+        .filter(|&i| frames[i].id == TPDO1)
+        .collect();
+    let last_tpdo = tpdos
+        .windows(2)
+        .max_by(|a, b| {
+            let gap = |w: &[usize]| frames[w[1]].ts - frames[w[0]].ts;
+            gap(a).total_cmp(&gap(b))
+        })
+        .map(|w| w[0])
+        .expect("TPDO1s on the wire");
     // The missed cycles before the limit hold the last torque by design; the condition exists
     // from the SYNC of the limit-th cycle without TPDO1.
     let nth_sync = frames[last_tpdo..]
@@ -669,7 +678,7 @@ fn tpdo_missing_then_fault_reset() {
 fn emcy_then_fault_reset() {
     let _g = serial();
     let cap = Capture::start();
-    let t_fault = 20.0;
+    let t_fault = INJECT_AT;
     let mut rig = Rig::start(
         "piidd-h.toml",
         "",
@@ -771,11 +780,20 @@ fn following_error_over_the_limit_then_fault_reset() {
     let theta = rows[over][2];
     rig.fault_reset_to_holding();
     let frames = cap.finish();
-    // The TPDO1 that carried that θ.
+    // The TPDO1 that carried that θ: the last one with it before the loop first disabled the
+    // drive (θ stays near 0 for the first cycles of the move, as it did while holding).
     let counts = (theta * CPR / std::f64::consts::TAU).round() as i32;
-    let t = frames
+    let rpdos: Vec<usize> = (0..frames.len())
+        .filter(|&i| frames[i].id == RPDO1)
+        .collect();
+    let disable = rpdos
+        .windows(2)
+        .find(|w| frames[w[0]].active_rpdo() && !frames[w[1]].active_rpdo())
+        .map(|w| w[1])
+        .expect("the loop disabled the drive");
+    let t = frames[..disable]
         .iter()
-        .position(|f| f.id == TPDO1 && f.i32_at(2) == counts)
+        .rposition(|f| f.id == TPDO1 && f.i32_at(2) == counts)
         .expect("the TPDO1 of the faulting cycle");
     assert_reaction(&frames, t, "following error");
 }

@@ -21,6 +21,9 @@ use super::telemetry::{AxisEvent, AxisRequest, MoveEnd, Telemetry};
 struct View {
     state: ServoState,
     enabled: bool,
+    /// A fault reset was sent and the loop has not reported Enabled (or a new fault) since:
+    /// samples still in flight from the Fault phase must not put the view back in Fault.
+    resetting: bool,
     position: f64,
     target: Option<f64>,
     gains: Gains,
@@ -60,6 +63,7 @@ impl AxisHandle {
             view: Mutex::new(View {
                 state: ServoState::Holding,
                 enabled: false,
+                resetting: false,
                 position: 0.0,
                 target: None,
                 gains,
@@ -93,13 +97,19 @@ impl AxisHandle {
         let mut v = lock(&self.view);
         match *t {
             Telemetry::Sample(s) => {
-                v.state = s.state;
+                if !(v.resetting && matches!(s.state, ServoState::Fault { .. })) {
+                    v.state = s.state;
+                }
                 v.position = s.position;
                 v.latency.record(s.latency_ns);
             }
             Telemetry::Event { event, .. } => match event {
-                AxisEvent::Enabled => v.enabled = true,
+                AxisEvent::Enabled => {
+                    v.enabled = true;
+                    v.resetting = false;
+                }
                 AxisEvent::Fault(f) => {
+                    v.resetting = false;
                     v.faults += 1;
                     v.state = ServoState::Fault { fault: f };
                     v.target = None;
@@ -200,7 +210,16 @@ impl Axis for AxisHandle {
             }
             AxisCommand::Stop => self.send(AxisRequest::Stop),
             AxisCommand::FaultReset => match state {
-                AxisState::Fault { .. } => self.send(AxisRequest::FaultReset),
+                AxisState::Fault { .. } => {
+                    self.send(AxisRequest::FaultReset)?;
+                    // The loop now re-enables the drive: idle until it reports Enabled (or a
+                    // new fault if the drive cannot leave Fault).
+                    let mut v = lock(&self.view);
+                    v.state = ServoState::Holding;
+                    v.enabled = false;
+                    v.resetting = true;
+                    Ok(())
+                }
                 _ => Err(wrong("there is no fault to reset")),
             },
         }
