@@ -7,6 +7,7 @@
 #![deny(missing_docs)]
 
 pub mod axis;
+pub mod bench;
 pub mod bus;
 pub mod canopen;
 pub mod config;

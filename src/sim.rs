@@ -115,58 +115,104 @@ pub struct SimRun {
 }
 
 /// Simulate one move; `record` keeps the trace.
+///
+/// The per-step loop is monomorphised over the options (quantisation, torque timing, recording),
+/// so the ideal DTS — the case every sweep runs — carries no branch on them.
 pub fn simulate(spec: &SimSpec, record: bool) -> Result<SimRun, SimError> {
     let ts = spec.controller.period;
     let c = &spec.controller;
-    let mut law = Law::new(c.gains, ts, c.memory, c.torque_limit)?;
+    let law = Law::new(c.gains, ts, c.memory, c.torque_limit)?;
     let profile = Trapezoid::new(
         0.0,
         spec.trajectory.distance,
         spec.trajectory.accel,
         spec.trajectory.speed,
     )?;
-    let zoh = spec.plant.zoh(ts);
-    let n = spec.samples();
-    let mut trace = Vec::with_capacity(if record { n } else { 0 });
-    let mut acc = MetricsAccumulator::new(ts);
-    let mut state = PlantState::default();
-    let mut pending = 0.0; // the torque the drive applies next, for NextSync
-    for k in 0..n {
-        let t = k as f64 * ts;
-        let theta = match spec.quantisation {
-            None => state.position,
-            Some(q) => {
-                let counts = (state.position / units::rad_per_count(q.counts_per_rev)).round();
-                units::counts_to_rad(counts as i64, q.counts_per_rev)
-            }
-        };
-        let theta_ref = profile.sample(t).position;
-        let error = theta_ref - theta;
-        let mut torque = law.step(error);
-        if let Some(q) = spec.quantisation {
-            torque = units::per_mille_to_torque(
-                units::torque_to_per_mille(torque, q.rated_torque, i16::MAX as u16),
-                q.rated_torque,
-            );
-        }
-        acc.add(error, torque);
-        if record {
-            trace.push(Sample {
-                t,
-                theta_ref,
-                theta,
-                error,
-                torque,
-            });
-        }
-        let applied = match spec.torque_apply {
-            TorqueApply::OnReceipt => torque,
-            TorqueApply::NextSync => std::mem::replace(&mut pending, torque),
-        };
-        state = zoh.apply(state, applied);
-    }
-    Ok(SimRun {
-        trace,
-        metrics: acc.metrics(),
+    let next_sync = spec.torque_apply == TorqueApply::NextSync;
+    let run = Run {
+        law,
+        profile,
+        zoh: spec.plant.zoh(ts),
+        ts,
+        n: spec.samples(),
+        q: spec.quantisation.unwrap_or(Quantisation {
+            counts_per_rev: 1,
+            rated_torque: 1.0,
+        }),
+    };
+    Ok(match (spec.quantisation.is_some(), next_sync, record) {
+        (false, false, false) => run.go::<false, false, false>(),
+        (false, false, true) => run.go::<false, false, true>(),
+        (false, true, false) => run.go::<false, true, false>(),
+        (false, true, true) => run.go::<false, true, true>(),
+        (true, false, false) => run.go::<true, false, false>(),
+        (true, false, true) => run.go::<true, false, true>(),
+        (true, true, false) => run.go::<true, true, false>(),
+        (true, true, true) => run.go::<true, true, true>(),
     })
+}
+
+/// One move ready to run.
+struct Run {
+    law: Law,
+    profile: Trapezoid,
+    zoh: crate::plant::ZohStep,
+    ts: f64,
+    n: usize,
+    /// Used only when quantising.
+    q: Quantisation,
+}
+
+impl Run {
+    /// The loop: `QUANT` quantises at the CANopen boundary, `NEXT_SYNC` delays the torque one
+    /// period, `RECORD` keeps the trace.
+    #[inline(never)]
+    fn go<const QUANT: bool, const NEXT_SYNC: bool, const RECORD: bool>(mut self) -> SimRun {
+        let ts = self.ts;
+        let n = self.n;
+        let q = self.q;
+        let rad_per_count = units::rad_per_count(q.counts_per_rev);
+        let mut trace = Vec::with_capacity(if RECORD { n } else { 0 });
+        let mut acc = MetricsAccumulator::new(ts);
+        let mut state = PlantState::default();
+        let mut pending = 0.0; // the torque the drive applies next, for NextSync
+        for k in 0..n {
+            let t = k as f64 * ts;
+            let theta = if QUANT {
+                let counts = (state.position / rad_per_count).round();
+                units::counts_to_rad(counts as i64, q.counts_per_rev)
+            } else {
+                state.position
+            };
+            let theta_ref = self.profile.sample(t).position;
+            let error = theta_ref - theta;
+            let mut torque = self.law.step(error);
+            if QUANT {
+                torque = units::per_mille_to_torque(
+                    units::torque_to_per_mille(torque, q.rated_torque, i16::MAX as u16),
+                    q.rated_torque,
+                );
+            }
+            acc.add(error, torque);
+            if RECORD {
+                trace.push(Sample {
+                    t,
+                    theta_ref,
+                    theta,
+                    error,
+                    torque,
+                });
+            }
+            let applied = if NEXT_SYNC {
+                std::mem::replace(&mut pending, torque)
+            } else {
+                torque
+            };
+            state = self.zoh.apply(state, applied);
+        }
+        SimRun {
+            trace,
+            metrics: acc.metrics(),
+        }
+    }
 }

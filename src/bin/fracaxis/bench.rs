@@ -1,8 +1,17 @@
 //! `fracaxis bench`: measurements that go into BENCHMARKS.md. They report times; nothing here
 //! asserts one.
+//!
+//! * `bench loop` — the RT thread's wake-up latency while it runs the daemon's axis cycle on the
+//!   in-memory bus (to compare with `cyclictest` at the same period and priority:
+//!   `scripts/bench-loop`);
+//! * `bench cycle` — the same run read for the exchange: missed TPDOs, overruns, faults, latency
+//!   and compute time, at a given period for N cycles;
+//! * `bench sim` — simulated steps per second.
 
-use std::path::PathBuf;
-use std::time::Instant;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use fracaxis::bench::{run_axis_bench, AxisBenchReport, AxisBenchSpec};
 
 use fracaxis::config::Config;
 use fracaxis::control::tuning::{rho_max, tune};
@@ -11,7 +20,7 @@ use fracaxis::sim::{simulate, SimSpec};
 
 use crate::output::CliResult;
 
-/// Benchmarks: simulation throughput (and, with the daemon, the real-time loop).
+/// Benchmarks: the real-time loop (against cyclictest), the full CAN cycle, simulation throughput.
 #[derive(clap::Args, Debug)]
 pub struct Args {
     #[command(subcommand)]
@@ -20,7 +29,84 @@ pub struct Args {
 
 #[derive(clap::Subcommand, Debug)]
 enum What {
+    Loop(LoopArgs),
+    Cycle(LoopArgs),
     Sim(SimArgs),
+}
+
+/// The daemon's RT thread and axis cycle on the in-memory bus against the virtual rotor (in its
+/// own thread): `loop` reports the wake-up latency (p50/p99/p99.9/max) and overruns, `cycle`
+/// adds missed exchanges (TPDO1 not in time), faults, moves and compute time.
+#[derive(clap::Args, Debug)]
+struct LoopArgs {
+    /// Cycle period: a number with a unit (500us, 1ms) or a bare number of µs (as cyclictest -i).
+    #[arg(long, default_value = "1ms", value_parser = parse_period)]
+    period: Duration,
+    /// Cycles to run.
+    #[arg(long, default_value_t = 10_000)]
+    cycles: u64,
+    /// SCHED_FIFO priority of the RT thread (1…99).
+    #[arg(long, default_value_t = 80)]
+    priority: i32,
+    /// SCHED_FIFO priority of the virtual rotor's thread (0: normal scheduling). Default: one
+    /// below --priority.
+    #[arg(long)]
+    rotor_priority: Option<i32>,
+    /// Pin the RT thread to this CPU.
+    #[arg(long)]
+    cpu: Option<usize>,
+    /// How long to wait for TPDO1 after SYNC (same units as --period); default a third of the
+    /// period.
+    #[arg(long, value_parser = parse_period)]
+    tpdo_timeout: Option<Duration>,
+    /// The virtual drive's SYNC watchdog (same units as --period; 0 turns it off). A real drive's
+    /// would be about three periods; the default is long so that one stall of a loaded,
+    /// non-PREEMPT_RT machine shows as missed exchanges instead of ending the run with the drive
+    /// in NMT pre-operational.
+    #[arg(long, default_value = "50ms", value_parser = parse_watchdog)]
+    drive_sync_timeout: Duration,
+    /// Hold position instead of moving back and forth.
+    #[arg(long)]
+    hold: bool,
+    /// The axis (default: the paper's PII½DD½ C_H, config/piidd-h.toml, built in).
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Print one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+/// The paper's C_H axis, so `bench loop` runs without a file.
+const PAPER_CH: &str = include_str!("../../../config/piidd-h.toml");
+
+fn parse_watchdog(s: &str) -> Result<Duration, String> {
+    if s.trim() == "0" {
+        return Ok(Duration::ZERO);
+    }
+    parse_period(s)
+}
+
+fn parse_period(s: &str) -> Result<Duration, String> {
+    let s = s.trim();
+    let split = s
+        .find(|c: char| !(c.is_ascii_digit() || c == '.'))
+        .unwrap_or(s.len());
+    let (num, unit) = s.split_at(split);
+    let v: f64 = num
+        .parse()
+        .map_err(|_| format!("{s:?} is not a duration (try 500us or 1ms)"))?;
+    let scale = match unit.trim() {
+        "" | "us" | "µs" => 1e-6,
+        "ns" => 1e-9,
+        "ms" => 1e-3,
+        "s" => 1.0,
+        u => return Err(format!("unknown unit {u:?} (ns, us, ms, s)")),
+    };
+    let secs = v * scale;
+    if !(secs.is_finite() && secs > 0.0 && secs <= 1.0) {
+        return Err(format!("{s:?} must be more than 0 and at most 1 s"));
+    }
+    Ok(Duration::from_secs_f64(secs))
 }
 
 /// Simulated steps per second for one configuration's move, and for a sweep of ρ over
@@ -44,8 +130,118 @@ struct SimArgs {
 
 pub fn run(a: Args) -> CliResult {
     match a.what {
+        What::Loop(l) => bench_axis(l, false),
+        What::Cycle(l) => bench_axis(l, true),
         What::Sim(s) => bench_sim(s),
     }
+}
+
+fn bench_axis(a: LoopArgs, full: bool) -> CliResult {
+    let config = match &a.config {
+        Some(p) => Config::load(p)?,
+        None => Config::parse(PAPER_CH, Path::new("config/piidd-h.toml"))?,
+    };
+    let rotor_priority = match a.rotor_priority {
+        Some(0) => None,
+        Some(p) => Some(p),
+        None => Some((a.priority - 1).max(1)),
+    };
+    let spec = AxisBenchSpec {
+        config,
+        period: a.period,
+        cycles: a.cycles,
+        priority: a.priority,
+        rotor_priority,
+        cpu: a.cpu,
+        tpdo_timeout: a.tpdo_timeout,
+        moves: !a.hold,
+        drive_sync_timeout: Some(a.drive_sync_timeout).filter(|d| !d.is_zero()),
+    };
+    let r = run_axis_bench(&spec)?;
+    for w in &r.rt.startup.warnings {
+        eprintln!("fracaxis: warning: REAL-TIME NOT GUARANTEED: {w}");
+    }
+    if rotor_priority.is_some() && !r.rotor_realtime {
+        eprintln!("fracaxis: warning: the virtual rotor runs without SCHED_FIFO (not permitted)");
+    }
+    let v = report_json(&spec, &r);
+    if a.json {
+        println!("{v}");
+        return Ok(());
+    }
+    let us = |p: &str| v["latency_us"][p].as_f64().unwrap_or(f64::NAN);
+    println!(
+        "{} cycles of {:?} at SCHED_FIFO {} ({}): wake-up latency p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs; {} overruns",
+        r.rt.cycles,
+        a.period,
+        r.rt.startup.priority,
+        if r.rt.startup.realtime { "real-time" } else { "NOT real-time" },
+        us("p50"),
+        us("p99"),
+        us("p999"),
+        us("max"),
+        r.rt.overruns
+    );
+    if full {
+        let cu = |p: &str| v["compute_us"][p].as_f64().unwrap_or(f64::NAN);
+        println!(
+            "exchanges: {} missed (TPDO1 not within {:.0} µs of SYNC), {} faults, {} moves completed",
+            r.missed_exchanges,
+            v["tpdo_timeout_us"].as_f64().unwrap_or(f64::NAN),
+            r.fault_count,
+            r.moves_completed
+        );
+        println!(
+            "cycle time (SYNC → TPDO1 → law → RPDO1): p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs",
+            cu("p50"),
+            cu("p99"),
+            cu("max")
+        );
+        for (k, f) in &r.faults {
+            println!("  fault at cycle {k}: {}", f.label());
+        }
+    }
+    Ok(())
+}
+
+fn report_json(spec: &AxisBenchSpec, r: &AxisBenchReport) -> serde_json::Value {
+    let us = |ns: Option<u64>| ns.map(|n| n as f64 / 1e3);
+    let lat = &r.rt.latency;
+    let cmp = &r.rt.compute;
+    let tpdo_timeout = spec
+        .tpdo_timeout
+        .unwrap_or_else(|| spec.period / 3)
+        .as_secs_f64()
+        * 1e6;
+    serde_json::json!({
+        "period_us": spec.period.as_secs_f64() * 1e6,
+        "priority": r.rt.startup.priority,
+        "realtime": r.rt.startup.realtime,
+        "cycles": r.rt.cycles,
+        "overruns": r.rt.overruns,
+        "missed_phases": r.rt.missed_phases,
+        "latency_us": {
+            "p50": us(lat.percentile(50.0)),
+            "p99": us(lat.percentile(99.0)),
+            "p999": us(lat.percentile(99.9)),
+            "max": us(lat.max()),
+        },
+        "compute_us": {
+            "p50": us(cmp.percentile(50.0)),
+            "p99": us(cmp.percentile(99.0)),
+            "p999": us(cmp.percentile(99.9)),
+            "max": us(cmp.max()),
+        },
+        "tpdo_timeout_us": tpdo_timeout,
+        "drive_sync_timeout_us": spec.drive_sync_timeout.map(|d| d.as_secs_f64() * 1e6),
+        "missed_exchanges": r.missed_exchanges,
+        "faults": r.fault_count,
+        "fault_kinds": r.faults.iter().map(|(k, f)| serde_json::json!({"cycle": k, "fault": f.label()})).collect::<Vec<_>>(),
+        "moves_completed": r.moves_completed,
+        "enabled_at_cycle": r.enabled_at,
+        "telemetry_dropped": r.telemetry_dropped,
+        "rotor_realtime": r.rotor_realtime,
+    })
 }
 
 fn bench_sim(a: SimArgs) -> CliResult {

@@ -1,0 +1,342 @@
+//! The hardware-free axis under the real-time thread, for `fracaxis bench loop` and
+//! `fracaxis bench cycle`: the daemon's own [`AxisCycle`] (SYNC → TPDO1 → servo → RPDO1) driven by
+//! [`crate::rt::spawn`] exactly as `fracaxis run` drives it, but on the in-memory bus against the
+//! virtual rotor's node running in a thread of its own (in real time: its physics follow the
+//! clock, its TPDO answers each SYNC as a drive would).
+//!
+//! [`run_axis_bench`] brings the drive up over SDO/NMT, starts the RT thread, and while the loop
+//! runs keeps the axis busy from the caller's thread — moves back and forth between 0 and the
+//! configuration's move distance, and a fault reset after any fault — while it counts what the
+//! cycle reports: missed exchanges (`AxisEvent::TpdoMissed`, one per cycle whose TPDO1 did not
+//! arrive within the TPDO timeout), faults by kind, and completed moves. The RT thread's own
+//! figures (wake-up latency and compute histograms, overruns) come back in the [`RtReport`].
+//!
+//! It measures; it never asserts a time, and it is never part of the daemon. Set-up allocates;
+//! the cycle itself is the daemon's, allocation-free.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use thiserror::Error;
+
+use crate::axis::{monotonic, AxisCycle, AxisEvent, AxisRequest, MoveEnd, Telemetry};
+use crate::bus::memory::{MemoryEndpoint, MemoryHub};
+use crate::canopen::NodeId;
+use crate::config::Config;
+use crate::control::Law;
+use crate::drive::{Drive, DriveSettings};
+use crate::rotor::{run_loop, RotorNode, RotorSettings, RotorStats, Timing};
+use crate::rt::{self, Cycle, CycleControl, CycleInfo, RtConfig, RtReport};
+use crate::servo::{FaultKind, Servo, ServoConfig};
+
+/// What to run.
+#[derive(Debug, Clone)]
+pub struct AxisBenchSpec {
+    /// The axis: `[plant]`, `[controller]` (law, gains, memory, limit), `[trajectory]`, `[drive]`,
+    /// `[safety]`. Its `[controller].period` is replaced by `period`.
+    pub config: Config,
+    /// The cycle period.
+    pub period: Duration,
+    /// Cycles to run (after bring-up; enabling the drive takes the first few).
+    pub cycles: u64,
+    /// SCHED_FIFO priority of the RT thread, 1..=99.
+    pub priority: i32,
+    /// SCHED_FIFO priority of the rotor's thread (`None`: normal scheduling). The rotor stands in
+    /// for a drive, which has its own processor: giving it a priority keeps the host's load out
+    /// of its answer time.
+    pub rotor_priority: Option<i32>,
+    /// Pin the RT thread to this CPU.
+    pub cpu: Option<usize>,
+    /// How long after SYNC the cycle waits for TPDO1 (`None`: the configuration's
+    /// `[drive].tpdo_timeout`, by default a third of the period).
+    pub tpdo_timeout: Option<Duration>,
+    /// Keep the axis moving (back and forth over the configured distance) instead of holding.
+    pub moves: bool,
+    /// The virtual drive's SYNC watchdog (`None`: off). Its loss puts the drive in Fault and NMT
+    /// pre-operational, which ends the exchange for the rest of the run; the daemon's own
+    /// default is three periods.
+    pub drive_sync_timeout: Option<Duration>,
+}
+
+/// What the run measured.
+#[derive(Debug, Clone)]
+pub struct AxisBenchReport {
+    /// The RT thread's report: wake-up latency, compute time, overruns, cycles.
+    pub rt: RtReport,
+    /// Cycles whose TPDO1 did not arrive in time while the axis was running.
+    pub missed_exchanges: u64,
+    /// Faults, in the order they came, with the cycle index (at most [`MAX_FAULTS_KEPT`] kept).
+    pub faults: Vec<(u64, FaultKind)>,
+    /// All faults, including those beyond the ones kept.
+    pub fault_count: u64,
+    /// Moves that reached their target.
+    pub moves_completed: u64,
+    /// Cycle index of the first Operation enabled (None: never enabled).
+    pub enabled_at: Option<u64>,
+    /// Telemetry items the RT side dropped because the ring was full.
+    pub telemetry_dropped: u64,
+    /// Whether the rotor's thread runs under SCHED_FIFO (it falls back when not permitted).
+    pub rotor_realtime: bool,
+    /// The rotor node's counters.
+    pub rotor: Option<RotorStats>,
+}
+
+/// Faults kept by value in [`AxisBenchReport::faults`].
+pub const MAX_FAULTS_KEPT: usize = 32;
+
+/// Why a benchmark could not run.
+#[derive(Debug, Error)]
+pub enum BenchError {
+    /// Something in the spec cannot work.
+    #[error("{0}")]
+    Spec(String),
+    /// The virtual rotor could not start or failed.
+    #[error("virtual rotor: {0}")]
+    Rotor(String),
+    /// The drive could not be brought up.
+    #[error("drive bring-up on the memory bus: {0}")]
+    BringUp(String),
+    /// The RT thread could not start or failed.
+    #[error("real-time loop: {0}")]
+    Rt(String),
+}
+
+/// The daemon's cycle, stopped after a fixed number of cycles.
+struct Counted<C> {
+    inner: C,
+    cycles: u64,
+}
+
+impl<C: Cycle> Cycle for Counted<C> {
+    fn run_cycle(&mut self, info: &CycleInfo) -> CycleControl {
+        let c = self.inner.run_cycle(info);
+        if info.index + 1 >= self.cycles {
+            CycleControl::Stop
+        } else {
+            c
+        }
+    }
+}
+
+/// Put the calling thread under SCHED_FIFO at `priority`; false when refused.
+fn set_fifo(priority: i32) -> bool {
+    let param = libc::sched_param {
+        sched_priority: priority,
+    };
+    // SAFETY: pthread_self is always valid for the calling thread; param is a valid pointer.
+    unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) == 0 }
+}
+
+struct RotorThread {
+    stop: Arc<AtomicBool>,
+    thread: std::thread::JoinHandle<Option<RotorStats>>,
+    realtime: bool,
+}
+
+fn spawn_rotor(
+    mut bus: MemoryEndpoint,
+    settings: RotorSettings,
+    priority: Option<i32>,
+) -> Result<RotorThread, BenchError> {
+    let mut node = RotorNode::new(settings).map_err(|e| BenchError::Rotor(e.to_string()))?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = Arc::clone(&stop);
+    let (tx, rx) = std::sync::mpsc::sync_channel(1);
+    let thread = std::thread::Builder::new()
+        .name("virtual-rotor".into())
+        .spawn(move || {
+            let rt = priority.is_some_and(set_fifo);
+            let _ = tx.send(rt);
+            run_loop(&mut bus, &mut node, &flag).ok()
+        })
+        .map_err(|e| BenchError::Rotor(e.to_string()))?;
+    let realtime = rx
+        .recv()
+        .map_err(|_| BenchError::Rotor("the rotor thread ended at start".into()))?;
+    Ok(RotorThread {
+        stop,
+        thread,
+        realtime,
+    })
+}
+
+impl RotorThread {
+    fn stop(self) -> Option<RotorStats> {
+        self.stop.store(true, Ordering::Relaxed);
+        self.thread.join().ok().flatten()
+    }
+}
+
+/// Run the daemon's cycle for `spec.cycles` periods on the memory bus against the virtual rotor
+/// and count what happened (see the module docs).
+pub fn run_axis_bench(spec: &AxisBenchSpec) -> Result<AxisBenchReport, BenchError> {
+    if spec.cycles == 0 {
+        return Err(BenchError::Spec("cycles must be at least 1".into()));
+    }
+    let period_s = spec.period.as_secs_f64();
+    if !(1e-5..=1.0).contains(&period_s) {
+        return Err(BenchError::Spec(format!(
+            "period {:?} is outside 10 µs … 1 s",
+            spec.period
+        )));
+    }
+    let mut config = spec.config.clone();
+    config.controller.period = period_s;
+    let t = config.trajectory.ok_or_else(|| {
+        BenchError::Spec("the configuration needs a [trajectory] (accel and speed)".into())
+    })?;
+    let node = NodeId::new(config.drive.node_id)
+        .ok_or_else(|| BenchError::Spec("[drive].node_id is not 1…127".into()))?;
+
+    let (host, drive_side) = MemoryHub::pair(256);
+    let mut rotor_settings = RotorSettings::from_config(&config, node, Timing::RealTime);
+    rotor_settings.sync_timeout = spec.drive_sync_timeout;
+    let rotor = spawn_rotor(drive_side, rotor_settings, spec.rotor_priority)?;
+    let mut settings = DriveSettings::from_config(&config.drive);
+    settings.tpdo_timeout = spec
+        .tpdo_timeout
+        .unwrap_or_else(|| Duration::from_secs_f64(period_s / 3.0));
+    let drive = match Drive::bring_up(host, settings, monotonic) {
+        Ok(d) => d,
+        Err(e) => {
+            rotor.stop();
+            return Err(BenchError::BringUp(e.to_string()));
+        }
+    };
+    let info = *drive.info();
+    let c = &config.controller;
+    let law = Law::new(c.gains, period_s, c.memory, c.torque_limit)
+        .map_err(|e| BenchError::Spec(format!("control law: {e}")))?;
+    let max_pm = match c.torque_limit {
+        Some(l) => ((l / info.rated_torque) * 1000.0)
+            .floor()
+            .clamp(0.0, i16::MAX as f64) as u16,
+        None => i16::MAX as u16,
+    };
+    let servo = Servo::new(
+        ServoConfig {
+            period: period_s,
+            counts_per_rev: info.counts_per_rev,
+            rated_torque: info.rated_torque,
+            max_torque_per_mille: max_pm,
+            following_error_limit: config.safety.following_error_limit,
+            max_speed: config.safety.max_speed,
+            accel: t.accel,
+            speed: t.speed,
+        },
+        law,
+    );
+    let (mut req_tx, req_rx) = rt::event_queue(64);
+    let (_gains_tx, gains_rx) = rt::mailbox(c.gains);
+    let (tel_tx, mut tel_rx) = rt::event_queue(1 << 15);
+    let cycle = AxisCycle::new(
+        drive,
+        servo,
+        req_rx,
+        gains_rx,
+        tel_tx,
+        period_s,
+        config.safety.overrun_limit,
+    );
+    let rt_config = RtConfig {
+        priority: spec.priority,
+        cpu: spec.cpu,
+        period: spec.period,
+        // As cyclictest does by default: keep the CPUs out of deep idle states while measuring.
+        cpu_dma_latency_us: Some(0),
+        ..RtConfig::default()
+    };
+    let handle = match rt::spawn(
+        rt_config,
+        Counted {
+            inner: cycle,
+            cycles: spec.cycles,
+        },
+    ) {
+        Ok(h) => h,
+        Err(e) => {
+            rotor.stop();
+            return Err(BenchError::Rt(e.to_string()));
+        }
+    };
+
+    let mut missed = 0u64;
+    let mut faults = Vec::new();
+    let mut fault_count = 0u64;
+    let mut moves_completed = 0u64;
+    let mut enabled_at = None;
+    let mut next_id = 1u64;
+    let mut target = t.distance;
+    let mut absorb = |tel: Telemetry, req: &mut rt::EventSender<AxisRequest>| {
+        let Telemetry::Event { k, event } = tel else {
+            return;
+        };
+        match event {
+            AxisEvent::TpdoMissed { .. } => missed += 1,
+            AxisEvent::Fault(f) => {
+                fault_count += 1;
+                if faults.len() < MAX_FAULTS_KEPT {
+                    faults.push((k, f));
+                }
+                req.push(AxisRequest::FaultReset);
+            }
+            AxisEvent::Enabled => {
+                enabled_at.get_or_insert(k);
+                if spec.moves {
+                    req.push(AxisRequest::Move {
+                        target,
+                        id: next_id,
+                    });
+                    next_id += 1;
+                }
+            }
+            AxisEvent::MoveEnded { end, .. } => {
+                if end == MoveEnd::Completed {
+                    moves_completed += 1;
+                    target = if target == 0.0 { t.distance } else { 0.0 };
+                    req.push(AxisRequest::Move {
+                        target,
+                        id: next_id,
+                    });
+                    next_id += 1;
+                }
+            }
+            _ => {}
+        }
+    };
+    while !handle.is_finished() {
+        std::thread::sleep(Duration::from_millis(2));
+        for tel in tel_rx.drain() {
+            absorb(tel, &mut req_tx);
+        }
+    }
+    let joined = handle.join();
+    for tel in tel_rx.drain() {
+        absorb(tel, &mut req_tx);
+    }
+    let telemetry_dropped = tel_rx.dropped();
+    let (report, counted) = match joined {
+        Ok(r) => r,
+        Err(e) => {
+            rotor.stop();
+            return Err(BenchError::Rt(e.to_string()));
+        }
+    };
+    let mut drive = counted.inner.into_drive();
+    // Leave the rotor as the daemon leaves a drive; a failure here does not spoil the figures.
+    let _ = drive.safe_stop(monotonic, spec.period);
+    let rotor_realtime = rotor.realtime;
+    let rotor_stats = rotor.stop();
+    Ok(AxisBenchReport {
+        rt: report,
+        missed_exchanges: missed,
+        faults,
+        fault_count,
+        moves_completed,
+        enabled_at,
+        telemetry_dropped,
+        rotor_realtime,
+        rotor: rotor_stats,
+    })
+}
