@@ -291,16 +291,17 @@ pub fn run_axis_bench(spec: &AxisBenchSpec) -> Result<AxisBenchReport, BenchErro
                     next_id += 1;
                 }
             }
-            AxisEvent::MoveEnded { end, .. } => {
-                if end == MoveEnd::Completed {
-                    moves_completed += 1;
-                    target = if target == 0.0 { t.distance } else { 0.0 };
-                    req.push(AxisRequest::Move {
-                        target,
-                        id: next_id,
-                    });
-                    next_id += 1;
-                }
+            AxisEvent::MoveEnded {
+                end: MoveEnd::Completed,
+                ..
+            } => {
+                moves_completed += 1;
+                target = if target == 0.0 { t.distance } else { 0.0 };
+                req.push(AxisRequest::Move {
+                    target,
+                    id: next_id,
+                });
+                next_id += 1;
             }
             _ => {}
         }

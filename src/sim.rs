@@ -6,13 +6,20 @@
 //! drive applies a torque (`[drive].torque_apply`: on receipt, or at the next SYNC — one period
 //! later) and the quantisation at the CANopen boundary (encoder counts, per mille of rated torque).
 //!
+//! [`simulate_batch`] runs many moves that differ only in their gains (a sweep of ρ, say) side by
+//! side, [`LANES`] at a time, sharing the reference and the Grünwald–Letnikov weights; each lane
+//! follows the rules of [`Law::step`] exactly (anti-windup hold included), so its figures agree with
+//! [`simulate`]'s to rounding.
+//!
 //! Offline only: it allocates its trace and is never called from the real-time loop.
 
 use serde::Serialize;
 use thiserror::Error;
 
 use crate::config::{Config, ControllerConfig, TorqueApply, TrajectoryConfig};
+use crate::control::gl::{gl_weights, Differintegrator};
 use crate::control::law::{Law, LawError};
+use crate::control::Gains;
 use crate::metrics::{Metrics, MetricsAccumulator};
 use crate::plant::{Plant, PlantState};
 use crate::trajectory::{TrajectoryError, Trapezoid};
@@ -214,5 +221,288 @@ impl Run {
             trace,
             metrics: acc.metrics(),
         }
+    }
+}
+
+/// Moves a batch runs side by side.
+pub const LANES: usize = 8;
+
+/// `M = kp e + ki I + kd D¹e + kfi D^{−a}e + kfd D^{b}e`: the law's gains in one shape, with the
+/// orders (a, b) of its fractional terms (none for a PID).
+fn lane_coefs(g: &Gains) -> ([f64; 5], Option<(f64, f64)>) {
+    match *g {
+        Gains::Pid(g) => ([g.kp, g.ki, g.kd, 0.0, 0.0], None),
+        Gains::PiLambdaDMu(g) => ([g.kp, 0.0, 0.0, g.kfi, g.kfd], Some((g.lambda, g.mu))),
+        Gains::Piidd(g) => ([g.kp, g.ki, g.kd, g.khi, g.khd], Some((0.5, 0.5))),
+    }
+}
+
+/// Can `b` run in the same batch as `a`: everything but the gains equal, the ideal DTS, and the
+/// same kind of law with the same fractional orders.
+fn batchable(a: &SimSpec, b: &SimSpec) -> bool {
+    let ideal = |s: &SimSpec| s.quantisation.is_none() && s.torque_apply == TorqueApply::OnReceipt;
+    ideal(a)
+        && ideal(b)
+        && a.plant == b.plant
+        && a.trajectory == b.trajectory
+        && a.horizon == b.horizon
+        && a.controller.period == b.controller.period
+        && a.controller.memory == b.controller.memory
+        && a.controller.torque_limit == b.controller.torque_limit
+        && std::mem::discriminant(&a.controller.gains)
+            == std::mem::discriminant(&b.controller.gains)
+        && lane_coefs(&a.controller.gains).1 == lane_coefs(&b.controller.gains).1
+}
+
+/// The figures of each move in `specs`, in order. Runs of consecutive specs that differ only in
+/// their gains (and are the ideal DTS) go [`LANES`] at a time through one loop; any other spec is
+/// simulated alone by [`simulate`].
+pub fn simulate_batch(specs: &[SimSpec]) -> Result<Vec<Metrics>, SimError> {
+    let mut out = Vec::with_capacity(specs.len());
+    let mut i = 0;
+    while i < specs.len() {
+        let first = &specs[i];
+        let mut n = 1;
+        while n < LANES && i + n < specs.len() && batchable(first, &specs[i + n]) {
+            n += 1;
+        }
+        if n == 1 && !batchable(first, first) {
+            out.push(simulate(first, false)?.metrics);
+        } else {
+            out.extend_from_slice(&simulate_lanes(&specs[i..i + n])?[..n]);
+        }
+        i += n;
+    }
+    Ok(out)
+}
+
+/// Up to [`LANES`] batchable moves in one loop (unused lanes repeat the first move).
+fn simulate_lanes(specs: &[SimSpec]) -> Result<[Metrics; LANES], SimError> {
+    let s0 = &specs[0];
+    let c = &s0.controller;
+    let ts = c.period;
+    let m = c.memory;
+    // The scalar law validates every lane's gains, period, memory and limit.
+    for s in specs {
+        Law::new(s.controller.gains, ts, m, c.torque_limit)?;
+    }
+    let profile = Trapezoid::new(
+        0.0,
+        s0.trajectory.distance,
+        s0.trajectory.accel,
+        s0.trajectory.speed,
+    )?;
+    let zoh = s0.plant.zoh(ts);
+    let n = s0.samples();
+
+    let mut k = [[0.0f64; LANES]; 5]; // kp, ki, kd, kfi, kfd per lane
+    for l in 0..LANES {
+        let g = lane_coefs(&specs[l.min(specs.len() - 1)].controller.gains).0;
+        for (row, v) in k.iter_mut().zip(g) {
+            row[l] = v;
+        }
+    }
+    let [kp, ki, kd, kfi, kfd] = k;
+    let ki_ts: [f64; LANES] = std::array::from_fn(|l| ki[l] * ts);
+    // Weights, newest sample first, scaled by Ts^{−α}; a PID has none (all zero).
+    let weights = |alpha: Option<f64>| -> Result<Vec<f64>, SimError> {
+        Ok(match alpha {
+            None => vec![0.0; m],
+            Some(alpha) => {
+                Differintegrator::new(alpha, ts, m).map_err(LawError::from)?;
+                let scale = ts.powf(-alpha);
+                gl_weights(alpha, m)
+                    .into_iter()
+                    .map(|w| w * scale)
+                    .collect()
+            }
+        })
+    };
+    let orders = lane_coefs(&c.gains).1;
+    let wi = weights(orders.map(|(a, _)| -a))?;
+    let wd = weights(orders.map(|(_, b)| b))?;
+    // Histories, newest first: hd[j][l] = e_{k−j} after this step's push; hi the same for the
+    // samples the integral took (it skips those it held back).
+    let mut hd = vec![[0.0f64; LANES]; m];
+    let mut hi = vec![[0.0f64; LANES]; m];
+    let limit = c.torque_limit;
+
+    let mut e_prev = [0.0f64; LANES];
+    let mut integral = [0.0f64; LANES];
+    let mut fi_out = [0.0f64; LANES];
+    let mut pos = [0.0f64; LANES];
+    let mut speed = [0.0f64; LANES];
+    let mut e_max = [0.0f64; LANES];
+    let mut e_sum = [0.0f64; LANES];
+    let mut m_max = [0.0f64; LANES];
+    let mut m_sq = [0.0f64; LANES];
+    for step in 0..n {
+        let theta_ref = profile.sample(step as f64 * ts).position;
+        let e: [f64; LANES] = std::array::from_fn(|l| theta_ref - pos[l]);
+        hd.copy_within(0..m - 1, 1);
+        hd[0] = e;
+        let mut fd = [0.0f64; LANES];
+        let mut fi_next: [f64; LANES] = std::array::from_fn(|l| wi[0] * e[l]);
+        for j in 0..m {
+            for l in 0..LANES {
+                fd[l] += wd[j] * hd[j][l];
+            }
+        }
+        for j in 1..m {
+            for l in 0..LANES {
+                fi_next[l] += wi[j] * hi[j - 1][l];
+            }
+        }
+        let mut take = [true; LANES];
+        for l in 0..LANES {
+            let d1 = (e[l] - e_prev[l]) / ts;
+            let held =
+                kp[l] * e[l] + kd[l] * d1 + kfd[l] * fd[l] + integral[l] + kfi[l] * fi_out[l];
+            let delta = ki_ts[l] * e[l] + kfi[l] * (fi_next[l] - fi_out[l]);
+            let tentative = held + delta;
+            let hold = match limit {
+                Some(lim) => tentative.abs() > lim && delta * tentative > 0.0,
+                None => false,
+            };
+            let u = if hold { held } else { tentative };
+            if !hold {
+                integral[l] += ki_ts[l] * e[l];
+                fi_out[l] = fi_next[l];
+            }
+            take[l] = !hold;
+            e_prev[l] = e[l];
+            let mk = match limit {
+                Some(lim) => u.clamp(-lim, lim),
+                None => u,
+            };
+            e_max[l] = e_max[l].max(e[l].abs());
+            e_sum[l] += e[l].abs();
+            m_max[l] = m_max[l].max(mk.abs());
+            m_sq[l] += mk * mk;
+            let st = zoh.apply(
+                PlantState {
+                    position: pos[l],
+                    speed: speed[l],
+                },
+                mk,
+            );
+            pos[l] = st.position;
+            speed[l] = st.speed;
+        }
+        if take == [true; LANES] {
+            hi.copy_within(0..m - 1, 1);
+            hi[0] = e;
+        } else {
+            for j in (1..m).rev() {
+                for l in 0..LANES {
+                    if take[l] {
+                        hi[j][l] = hi[j - 1][l];
+                    }
+                }
+            }
+            for l in 0..LANES {
+                if take[l] {
+                    hi[0][l] = e[l];
+                }
+            }
+        }
+    }
+    let samples = n.max(1) as f64;
+    Ok(std::array::from_fn(|l| Metrics {
+        e_max: e_max[l],
+        e_mean: e_sum[l] / samples,
+        m_max: m_max[l],
+        e_c: m_sq[l] * ts,
+    }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::{PiLambdaDMuGains, PidGains, PiiddGains};
+
+    fn preset(name: &str) -> Config {
+        Config::load(
+            &std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("config")
+                .join(name),
+        )
+        .unwrap()
+    }
+
+    fn close(a: f64, b: f64) -> bool {
+        (a - b).abs() <= 1e-9 * a.abs().max(b.abs()).max(1e-12)
+    }
+
+    /// The batch against the scalar simulation (itself checked against Table 2) for every law,
+    /// with and without a torque limit that the anti-windup hold has to act on, in runs longer
+    /// and shorter than a batch, with a non-batchable spec in between.
+    #[test]
+    fn batch_agrees_with_the_scalar_simulation() {
+        let base = SimSpec::ideal(&preset("piidd-h.toml")).unwrap();
+        let mut specs = Vec::new();
+        for limit in [None, Some(0.3)] {
+            for i in 0..11 {
+                let f = 1.0 + 0.07 * i as f64;
+                let mut s = base.clone();
+                s.controller.torque_limit = limit;
+                s.controller.gains = match i % 3 {
+                    0 => Gains::Piidd(PiiddGains {
+                        kp: 0.33 * f,
+                        ki: 0.005,
+                        khi: 0.093 * f,
+                        kd: 0.035,
+                        khd: 0.25 / f,
+                    }),
+                    1 => Gains::Pid(PidGains {
+                        kp: 0.25 * f,
+                        ki: 0.005,
+                        kd: 0.035 * f,
+                    }),
+                    _ => Gains::PiLambdaDMu(PiLambdaDMuGains {
+                        kp: 0.3 * f,
+                        kfi: 0.05,
+                        kfd: 0.1,
+                        lambda: 0.7,
+                        mu: 0.4,
+                    }),
+                };
+                specs.push(s);
+            }
+            let mut long = base.clone();
+            long.controller.memory = 40;
+            long.controller.torque_limit = limit;
+            specs.extend(std::iter::repeat_n(long, 9));
+        }
+        let mut driven = SimSpec::as_driven(&preset("piidd-l.toml")).unwrap();
+        driven.torque_apply = TorqueApply::NextSync;
+        specs.insert(5, driven);
+        // Same kind, sorted, so most of them batch.
+        specs.sort_by_key(|s| s.controller.gains.law_name());
+        let batch = simulate_batch(&specs).unwrap();
+        assert_eq!(batch.len(), specs.len());
+        let mut saturated = 0;
+        for (s, b) in specs.iter().zip(&batch) {
+            let a = simulate(s, false).unwrap().metrics;
+            if s.controller.torque_limit.is_some_and(|l| a.m_max >= l) {
+                saturated += 1;
+            }
+            for (x, y) in [
+                (a.e_max, b.e_max),
+                (a.e_mean, b.e_mean),
+                (a.m_max, b.m_max),
+                (a.e_c, b.e_c),
+            ] {
+                assert!(
+                    close(x, y),
+                    "{:?}: scalar {x} batch {y}",
+                    s.controller.gains
+                );
+            }
+        }
+        assert!(
+            saturated > 5,
+            "the limit must bite in some runs: {saturated}"
+        );
     }
 }

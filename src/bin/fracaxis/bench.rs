@@ -16,7 +16,7 @@ use fracaxis::bench::{run_axis_bench, AxisBenchReport, AxisBenchSpec};
 use fracaxis::config::Config;
 use fracaxis::control::tuning::{rho_max, tune};
 use fracaxis::control::{Gains, TuneSpec};
-use fracaxis::sim::{simulate, SimSpec};
+use fracaxis::sim::{simulate, simulate_batch, SimSpec};
 
 use crate::output::CliResult;
 
@@ -276,10 +276,11 @@ fn bench_sim(a: SimArgs) -> CliResult {
                 Ok(s)
             })
             .collect::<Result<_, fracaxis::control::tuning::TuningError>>()?;
+        simulate_batch(&specs)?; // warm-up
         let t0 = Instant::now();
+        let metrics = simulate_batch(&specs)?;
         let mut best = (f64::INFINITY, 0.0);
-        for (s, &rho) in specs.iter().zip(&rhos) {
-            let m = simulate(s, false)?.metrics;
+        for (m, &rho) in metrics.iter().zip(&rhos) {
             if m.e_mean < best.0 {
                 best = (m.e_mean, rho);
             }
