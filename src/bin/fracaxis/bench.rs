@@ -68,6 +68,10 @@ struct LoopArgs {
     /// Hold position instead of moving back and forth.
     #[arg(long)]
     hold: bool,
+    /// `loop` only: run the RT thread with an empty cycle (no bus, no rotor) — the thread's own
+    /// timing, as cyclictest measures its own.
+    #[arg(long)]
+    idle: bool,
     /// The axis (default: the paper's PII½DD½ C_H, config/piidd-h.toml, built in).
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
@@ -137,6 +141,12 @@ pub fn run(a: Args) -> CliResult {
 }
 
 fn bench_axis(a: LoopArgs, full: bool) -> CliResult {
+    if a.idle {
+        if full {
+            return Err("--idle is for `bench loop`: `bench cycle` measures the exchange".into());
+        }
+        return bench_idle(&a);
+    }
     let config = match &a.config {
         Some(p) => Config::load(p)?,
         None => Config::parse(PAPER_CH, Path::new("config/piidd-h.toml"))?,
@@ -200,6 +210,40 @@ fn bench_axis(a: LoopArgs, full: bool) -> CliResult {
         for (k, f) in &r.faults {
             println!("  fault at cycle {k}: {}", f.label());
         }
+    }
+    Ok(())
+}
+
+fn bench_idle(a: &LoopArgs) -> CliResult {
+    let r = fracaxis::rt::run_idle_loop(a.period, a.cycles, a.priority)?;
+    for w in &r.startup.warnings {
+        eprintln!("fracaxis: warning: REAL-TIME NOT GUARANTEED: {w}");
+    }
+    let us = |ns: Option<u64>| ns.map(|n| n as f64 / 1e3);
+    let l = &r.latency;
+    let v = serde_json::json!({
+        "idle": true,
+        "period_us": a.period.as_secs_f64() * 1e6,
+        "priority": r.startup.priority,
+        "realtime": r.startup.realtime,
+        "cycles": r.cycles,
+        "overruns": r.overruns,
+        "missed_phases": r.missed_phases,
+        "latency_us": {
+            "p50": us(l.percentile(50.0)),
+            "p99": us(l.percentile(99.0)),
+            "p999": us(l.percentile(99.9)),
+            "max": us(l.max()),
+        },
+    });
+    if a.json {
+        println!("{v}");
+    } else {
+        let f = |p: &str| v["latency_us"][p].as_f64().unwrap_or(f64::NAN);
+        println!(
+            "{} empty cycles of {:?} at SCHED_FIFO {}: wake-up latency p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs; {} overruns",
+            r.cycles, a.period, r.startup.priority, f("p50"), f("p99"), f("p999"), f("max"), r.overruns
+        );
     }
     Ok(())
 }

@@ -1,0 +1,45 @@
+//! `fracaxis::bench::run_axis_bench`: the daemon's cycle under the RT thread on the memory bus
+//! against the virtual rotor. Checks what the run must do whatever the machine's timing — the
+//! cycle count, the bring-up and enabling, the move bookkeeping — and never a time or a count
+//! that depends on timing (missed exchanges, overruns).
+
+use std::path::Path;
+use std::time::Duration;
+
+use fracaxis::bench::{run_axis_bench, AxisBenchSpec};
+use fracaxis::config::Config;
+
+fn spec(cycles: u64, moves: bool) -> AxisBenchSpec {
+    let config =
+        Config::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("config/piidd-h.toml")).unwrap();
+    AxisBenchSpec {
+        config,
+        // Long periods and a generous TPDO wait: this runs beside the whole test suite.
+        period: Duration::from_millis(4),
+        cycles,
+        priority: 50,
+        rotor_priority: Some(49),
+        cpu: None,
+        tpdo_timeout: Some(Duration::from_millis(3)),
+        moves,
+        drive_sync_timeout: None,
+    }
+}
+
+#[test]
+fn runs_the_asked_cycles_and_enables_the_drive() {
+    let r = run_axis_bench(&spec(150, false)).unwrap();
+    assert_eq!(r.rt.cycles, 150);
+    assert_eq!(r.rt.latency.count(), 150);
+    // CiA 402: Shutdown → Switch on → Enable operation takes a few cycles, well under 150.
+    let at = r.enabled_at.expect("the drive reached Operation enabled");
+    assert!(at < 50, "enabled at cycle {at}");
+    assert_eq!(r.moves_completed, 0, "holding: no move");
+    let rotor = r.rotor.expect("the rotor thread ended cleanly");
+    assert!(rotor.syncs >= 150, "the rotor saw {} SYNCs", rotor.syncs);
+}
+
+#[test]
+fn zero_cycles_is_refused() {
+    assert!(run_axis_bench(&spec(0, true)).is_err());
+}
