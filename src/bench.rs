@@ -1,8 +1,9 @@
 //! The hardware-free axis under the real-time thread, for `fracaxis bench loop` and
 //! `fracaxis bench cycle`: the daemon's own [`AxisCycle`] (SYNC → TPDO1 → servo → RPDO1) driven by
 //! [`crate::rt::spawn`] exactly as `fracaxis run` drives it, but on the in-memory bus against the
-//! virtual rotor's node running in a thread of its own (in real time: its physics follow the
-//! clock, its TPDO answers each SYNC as a drive would).
+//! virtual rotor's node running in a thread of its own (or over a SocketCAN interface such as
+//! vcan0: [`run_axis_bench_on`]), in real time: its physics follow the clock, its TPDO answers
+//! each SYNC as a drive would.
 //!
 //! [`run_axis_bench`] brings the drive up over SDO/NMT, starts the RT thread, and while the loop
 //! runs keeps the axis busy from the caller's thread — moves back and forth between 0 and the
@@ -21,7 +22,8 @@ use std::time::Duration;
 use thiserror::Error;
 
 use crate::axis::{monotonic, AxisCycle, AxisEvent, AxisRequest, MoveEnd, Telemetry};
-use crate::bus::memory::{MemoryEndpoint, MemoryHub};
+use crate::bus::memory::MemoryHub;
+use crate::bus::CanBus;
 use crate::canopen::NodeId;
 use crate::config::Config;
 use crate::control::Law;
@@ -134,8 +136,8 @@ struct RotorThread {
     realtime: bool,
 }
 
-fn spawn_rotor(
-    mut bus: MemoryEndpoint,
+fn spawn_rotor<D: CanBus + Send + 'static>(
+    mut bus: D,
     settings: RotorSettings,
     priority: Option<i32>,
 ) -> Result<RotorThread, BenchError> {
@@ -171,6 +173,21 @@ impl RotorThread {
 /// Run the daemon's cycle for `spec.cycles` periods on the memory bus against the virtual rotor
 /// and count what happened (see the module docs).
 pub fn run_axis_bench(spec: &AxisBenchSpec) -> Result<AxisBenchReport, BenchError> {
+    let (host, drive_side) = MemoryHub::pair(256);
+    run_axis_bench_on(spec, host, drive_side)
+}
+
+/// [`run_axis_bench`] on any bus: the host's cycle on `host`, the virtual rotor on `drive_side`
+/// (two sockets on one SocketCAN interface, say).
+pub fn run_axis_bench_on<H, D>(
+    spec: &AxisBenchSpec,
+    host: H,
+    drive_side: D,
+) -> Result<AxisBenchReport, BenchError>
+where
+    H: CanBus + Send + 'static,
+    D: CanBus + Send + 'static,
+{
     if spec.cycles == 0 {
         return Err(BenchError::Spec("cycles must be at least 1".into()));
     }
@@ -189,7 +206,6 @@ pub fn run_axis_bench(spec: &AxisBenchSpec) -> Result<AxisBenchReport, BenchErro
     let node = NodeId::new(config.drive.node_id)
         .ok_or_else(|| BenchError::Spec("[drive].node_id is not 1…127".into()))?;
 
-    let (host, drive_side) = MemoryHub::pair(256);
     let mut rotor_settings = RotorSettings::from_config(&config, node, Timing::RealTime);
     rotor_settings.sync_timeout = spec.drive_sync_timeout;
     let rotor = spawn_rotor(drive_side, rotor_settings, spec.rotor_priority)?;

@@ -11,7 +11,8 @@
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use fracaxis::bench::{run_axis_bench, AxisBenchReport, AxisBenchSpec};
+use fracaxis::bench::{run_axis_bench, run_axis_bench_on, AxisBenchReport, AxisBenchSpec};
+use fracaxis::bus::socketcan::SocketCanBus;
 
 use fracaxis::config::Config;
 use fracaxis::control::tuning::{rho_max, tune};
@@ -72,6 +73,10 @@ struct LoopArgs {
     /// timing, as cyclictest measures its own.
     #[arg(long)]
     idle: bool,
+    /// Run over this SocketCAN interface (e.g. vcan0: one socket for the host, one for the
+    /// virtual rotor) instead of the in-memory bus.
+    #[arg(long, value_name = "IFACE")]
+    iface: Option<String>,
     /// The axis (default: the paper's PII½DD½ C_H, config/piidd-h.toml, built in).
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
@@ -167,14 +172,20 @@ fn bench_axis(a: LoopArgs, full: bool) -> CliResult {
         moves: !a.hold,
         drive_sync_timeout: Some(a.drive_sync_timeout).filter(|d| !d.is_zero()),
     };
-    let r = run_axis_bench(&spec)?;
+    let r = match &a.iface {
+        None => run_axis_bench(&spec)?,
+        Some(i) => {
+            let open = || SocketCanBus::open(i).map_err(|e| format!("CAN interface {i}: {e}"));
+            run_axis_bench_on(&spec, open()?, open()?)?
+        }
+    };
     for w in &r.rt.startup.warnings {
         eprintln!("fracaxis: warning: REAL-TIME NOT GUARANTEED: {w}");
     }
     if rotor_priority.is_some() && !r.rotor_realtime {
         eprintln!("fracaxis: warning: the virtual rotor runs without SCHED_FIFO (not permitted)");
     }
-    let v = report_json(&spec, &r);
+    let v = report_json(&spec, &r, a.iface.as_deref().unwrap_or("memory"));
     if a.json {
         println!("{v}");
         return Ok(());
@@ -248,7 +259,7 @@ fn bench_idle(a: &LoopArgs) -> CliResult {
     Ok(())
 }
 
-fn report_json(spec: &AxisBenchSpec, r: &AxisBenchReport) -> serde_json::Value {
+fn report_json(spec: &AxisBenchSpec, r: &AxisBenchReport, bus: &str) -> serde_json::Value {
     let us = |ns: Option<u64>| ns.map(|n| n as f64 / 1e3);
     let lat = &r.rt.latency;
     let cmp = &r.rt.compute;
@@ -259,6 +270,7 @@ fn report_json(spec: &AxisBenchSpec, r: &AxisBenchReport) -> serde_json::Value {
         * 1e6;
     serde_json::json!({
         "period_us": spec.period.as_secs_f64() * 1e6,
+        "bus": bus,
         "priority": r.rt.startup.priority,
         "realtime": r.rt.startup.realtime,
         "cycles": r.rt.cycles,
