@@ -321,11 +321,76 @@ fn simulate_lanes(specs: &[SimSpec]) -> Result<[Metrics; LANES], SimError> {
     let orders = lane_coefs(&c.gains).1;
     let wi = weights(orders.map(|(a, _)| -a))?;
     let wd = weights(orders.map(|(_, b)| b))?;
+    let p = LaneParams {
+        m,
+        n,
+        ts,
+        wi,
+        wd,
+        kp,
+        kd,
+        kfi,
+        kfd,
+        ki_ts,
+        limit: c.torque_limit,
+        profile,
+        zoh,
+    };
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked just above); the function is otherwise safe.
+        return Ok(unsafe { lanes_loop_avx2(&p) });
+    }
+    Ok(lanes_loop(&p))
+}
+
+/// What the lanes share, and each lane's gains.
+struct LaneParams {
+    m: usize,
+    n: usize,
+    ts: f64,
+    wi: Vec<f64>,
+    wd: Vec<f64>,
+    kp: [f64; LANES],
+    kd: [f64; LANES],
+    kfi: [f64; LANES],
+    kfd: [f64; LANES],
+    ki_ts: [f64; LANES],
+    limit: Option<f64>,
+    profile: Trapezoid,
+    zoh: crate::plant::ZohStep,
+}
+
+/// [`lanes_loop`] compiled for AVX2 (four lanes per instruction; no FMA, so it rounds exactly as
+/// the baseline build does).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn lanes_loop_avx2(p: &LaneParams) -> [Metrics; LANES] {
+    lanes_loop(p)
+}
+
+/// The batch's loop: [`Law::step`]'s rules, lane by lane, and the exact ZOH plant.
+#[inline(always)]
+fn lanes_loop(p: &LaneParams) -> [Metrics; LANES] {
+    let LaneParams {
+        m,
+        n,
+        ts,
+        ref wi,
+        ref wd,
+        kp,
+        kd,
+        kfi,
+        kfd,
+        ki_ts,
+        limit,
+        profile,
+        zoh,
+    } = *p;
     // Histories, newest first: hd[j][l] = e_{k−j} after this step's push; hi the same for the
     // samples the integral took (it skips those it held back).
     let mut hd = vec![[0.0f64; LANES]; m];
     let mut hi = vec![[0.0f64; LANES]; m];
-    let limit = c.torque_limit;
 
     let mut e_prev = [0.0f64; LANES];
     let mut integral = [0.0f64; LANES];
@@ -408,12 +473,12 @@ fn simulate_lanes(specs: &[SimSpec]) -> Result<[Metrics; LANES], SimError> {
         }
     }
     let samples = n.max(1) as f64;
-    Ok(std::array::from_fn(|l| Metrics {
+    std::array::from_fn(|l| Metrics {
         e_max: e_max[l],
         e_mean: e_sum[l] / samples,
         m_max: m_max[l],
         e_c: m_sq[l] * ts,
-    }))
+    })
 }
 
 #[cfg(test)]
