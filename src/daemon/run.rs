@@ -141,6 +141,13 @@ pub fn run(path: &Path) -> Result<(), RunError> {
     let (req_tx, req_rx) = rt::event_queue(64);
     let (gains_tx, gains_rx) = rt::mailbox(gains);
     let (tel_tx, tel_rx) = rt::event_queue(1 << 15);
+    // In lockstep the drive's physics wait for each SYNC: a late cycle costs time, not accuracy.
+    let overrun_limit = if config.drive.lockstep {
+        tracing::warn!("[drive].lockstep = true: the drive must be a lockstep simulation (virtual-rotor --lockstep); overruns do not fault. Never use this with a real axis.");
+        u32::MAX
+    } else {
+        config.safety.overrun_limit
+    };
     let cycle = AxisCycle::new(
         drive,
         servo,
@@ -148,7 +155,7 @@ pub fn run(path: &Path) -> Result<(), RunError> {
         gains_rx,
         tel_tx,
         config.controller.period,
-        config.safety.overrun_limit,
+        overrun_limit,
     );
     let rt_config = RtConfig {
         priority: config.rt.priority,
@@ -168,6 +175,7 @@ pub fn run(path: &Path) -> Result<(), RunError> {
         gains_tx,
         rt_handle.stats().clone(),
         gains,
+        config.controller.period,
     ));
 
     let runtime = tokio::runtime::Builder::new_current_thread()
@@ -201,7 +209,7 @@ pub fn run(path: &Path) -> Result<(), RunError> {
         if let Err(e) = r.finish("daemon shutdown") {
             tracing::error!("closing the move records: {e}");
         }
-        write_loop_report(&config.daemon.records, &report);
+        write_loop_report(&config.daemon.records, &report, handle.status().missed);
     }
     tracing::info!("fracaxis stopped");
     outcome
@@ -221,10 +229,11 @@ fn log_report(r: &RtReport) {
 }
 
 /// The loop's figures for this run, as `loop.json` beside the move records.
-fn write_loop_report(dir: &Path, r: &RtReport) {
+fn write_loop_report(dir: &Path, r: &RtReport, missed: u64) {
     let us = |ns: Option<u64>| ns.map(|n| n as f64 / 1e3);
     let v = serde_json::json!({
         "cycles": r.cycles,
+        "missed": missed,
         "overruns": r.overruns,
         "missed_phases": r.missed_phases,
         "latency_us": {
