@@ -303,6 +303,7 @@ where
                     req.push(AxisRequest::Move {
                         target,
                         id: next_id,
+                        record_samples: 0,
                     });
                     next_id += 1;
                 }
@@ -316,6 +317,7 @@ where
                 req.push(AxisRequest::Move {
                     target,
                     id: next_id,
+                    record_samples: 0,
                 });
                 next_id += 1;
             }
