@@ -30,7 +30,11 @@ pub struct Args {
 
 #[derive(clap::Subcommand, Debug)]
 enum What {
+    /// Wake-up latency (p50/p99/p99.9/max) and overruns of the daemon's RT thread running its axis
+    /// cycle on the in-memory bus against the virtual rotor (compare: scripts/bench-loop).
     Loop(LoopArgs),
+    /// The full cycle SYNC → TPDO1 → law → RPDO1 at a period for N cycles: missed exchanges,
+    /// overruns, faults, latency and cycle time.
     Cycle(LoopArgs),
     Sim(SimArgs),
 }
