@@ -344,6 +344,7 @@ fn config_text(dir: &Path, base: &str, extra: &str) -> String {
     format!(
         "{base}interface = {:?}\n# The VM's CPU is emulated: lockstep, and the TPDO may take its time.\n\
          lockstep = true\ntpdo_timeout_us = {TPDO_TIMEOUT_US}\n\
+         # A cold VM loads the rotor's binary slowly: wait for its boot-up.\nboot_timeout_ms = 30000\n\
          # Its scheduling stalls reach 0.3 s: supervision with room ({HB_MS} ms × {HB_FACTOR}, \
          {TPDO_LIMIT} TPDOs).\nheartbeat_ms = {HB_MS}\nhost_heartbeat_ms = {HB_MS}\n\
          heartbeat_timeout_factor = {HB_FACTOR}\ntpdo_missing_limit = {TPDO_LIMIT}\n\n\

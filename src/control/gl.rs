@@ -61,7 +61,8 @@ pub struct Differintegrator {
     /// `buf[pos .. pos + padded]` is the history oldest → newest behind `pad` samples that meet
     /// zero weights.
     buf: Box<[f64]>,
-    /// `memory` rounded up to a multiple of [`LANES`]: every dot product has this length.
+    /// `memory` rounded up to a multiple of [`SHORT_LANES`] or [`LANES`]: every dot product has
+    /// this length.
     padded: usize,
     /// The ring slot the next sample goes to.
     pos: usize,
@@ -73,15 +74,15 @@ pub struct Differintegrator {
 /// vectorises (floating-point addition is not associative, so a single accumulator would not).
 /// Lanes are reduced pairwise in order so the compiler keeps them contiguous (no shuffles).
 #[inline(always)]
-fn dot_body(a: &[f64], b: &[f64]) -> f64 {
+fn dot_body<const L: usize>(a: &[f64], b: &[f64]) -> f64 {
     let n = a.len().min(b.len());
     let (a, b) = (&a[..n], &b[..n]);
-    let mut acc = [0.0f64; LANES];
-    let ca = a.chunks_exact(LANES);
-    let cb = b.chunks_exact(LANES);
+    let mut acc = [0.0f64; L];
+    let ca = a.chunks_exact(L);
+    let cb = b.chunks_exact(L);
     let (ra, rb) = (ca.remainder(), cb.remainder());
     for (x, y) in ca.zip(cb) {
-        for l in 0..LANES {
+        for l in 0..L {
             acc[l] += x[l] * y[l];
         }
     }
@@ -89,7 +90,7 @@ fn dot_body(a: &[f64], b: &[f64]) -> f64 {
     for (x, y) in ra.iter().zip(rb) {
         tail += x * y;
     }
-    let mut w = LANES;
+    let mut w = L;
     while w > 1 {
         w /= 2;
         for l in 0..w {
@@ -133,14 +134,23 @@ unsafe fn dot_avx2_fma(a: &[f64], b: &[f64]) -> f64 {
     }
 }
 
-/// Dot products run over a multiple of this many lanes (the accumulator count of [`dot_body`]).
+/// Dot products of long memories run over a multiple of this many lanes (the accumulators of
+/// [`dot_body`] and of the AVX2 path).
 const LANES: usize = 16;
+
+/// Short memories (below [`SIMD_MIN_MEMORY`]) are padded to a multiple of this many lanes only:
+/// the paper's 6 taps then cost an 8-long dot product, not a 16-long one.
+const SHORT_LANES: usize = 4;
 
 /// Memories from which the AVX2 dot product is used (it cannot be inlined into the step).
 const SIMD_MIN_MEMORY: usize = 64;
 
 fn padded(memory: usize) -> usize {
-    memory.div_ceil(LANES) * LANES
+    if memory < SIMD_MIN_MEMORY {
+        memory.div_ceil(SHORT_LANES) * SHORT_LANES
+    } else {
+        memory.div_ceil(LANES) * LANES
+    }
 }
 
 /// Whether the AVX2/FMA dot product may be used on this CPU.
@@ -163,7 +173,11 @@ fn dot(simd: bool, a: &[f64], b: &[f64]) -> f64 {
         return unsafe { dot_avx2_fma(a, b) };
     }
     let _ = simd;
-    dot_body(a, b)
+    if a.len() < SIMD_MIN_MEMORY {
+        dot_body::<SHORT_LANES>(a, b)
+    } else {
+        dot_body::<LANES>(a, b)
+    }
 }
 
 impl Differintegrator {

@@ -137,6 +137,8 @@ fn demo_config(preset: &Path, dir: &Path, args: &Args) -> Res<PathBuf> {
     // The rotor runs in lockstep: the daemon may wait for each TPDO past the period (an emulated
     // VM is slower than the 6 ms loop), and the physics, hence the comparison, stay exact.
     drive.insert("lockstep".into(), true.into());
+    // A cold VM may take seconds to load the rotor's binary: wait for its boot-up.
+    drive.insert("boot_timeout_ms".into(), toml::Value::Integer(30_000));
     // A Unix socket cannot live on the VM's shared (9p) directories: keep it in /tmp.
     // (TMPDIR points at one inside the VM, so name /tmp itself.)
     let name = dir.file_name().and_then(|n| n.to_str()).unwrap_or("run");
