@@ -224,23 +224,9 @@ where
     let c = &config.controller;
     let law = Law::new(c.gains, period_s, c.memory, c.torque_limit)
         .map_err(|e| BenchError::Spec(format!("control law: {e}")))?;
-    let max_pm = match c.torque_limit {
-        Some(l) => ((l / info.rated_torque) * 1000.0)
-            .floor()
-            .clamp(0.0, i16::MAX as f64) as u16,
-        None => i16::MAX as u16,
-    };
     let servo = Servo::new(
-        ServoConfig {
-            period: period_s,
-            counts_per_rev: info.counts_per_rev,
-            rated_torque: info.rated_torque,
-            max_torque_per_mille: max_pm,
-            following_error_limit: config.safety.following_error_limit,
-            max_speed: config.safety.max_speed,
-            accel: t.accel,
-            speed: t.speed,
-        },
+        ServoConfig::for_axis(&config, period_s, info.rated_torque, info.counts_per_rev)
+            .map_err(BenchError::Spec)?,
         law,
     );
     let (mut req_tx, req_rx) = rt::event_queue(64);

@@ -117,6 +117,42 @@ pub struct ServoConfig {
     pub speed: f64,
 }
 
+impl ServoConfig {
+    /// The servo of an axis configured by `config` — `[safety]` supervision, `[trajectory]` move
+    /// limits, the torque limit of `[controller]` — at `period` seconds, with the scales the drive
+    /// itself reported (rated torque 0x6076 in N·m, counts per revolution from 0x608F).
+    pub fn for_axis(
+        config: &crate::config::Config,
+        period: f64,
+        rated_torque: f64,
+        counts_per_rev: u32,
+    ) -> Result<Self, String> {
+        let t = config.trajectory.ok_or_else(|| {
+            format!(
+                "{}: the daemon needs [trajectory] accel and speed: they limit every move",
+                config.path.display()
+            )
+        })?;
+        // The law's anti-windup must know the limit the command will actually meet.
+        let max_torque_per_mille = match config.controller.torque_limit {
+            Some(l) => ((l / rated_torque) * 1000.0)
+                .floor()
+                .clamp(0.0, i16::MAX as f64) as u16,
+            None => i16::MAX as u16,
+        };
+        Ok(Self {
+            period,
+            counts_per_rev,
+            rated_torque,
+            max_torque_per_mille,
+            following_error_limit: config.safety.following_error_limit,
+            max_speed: config.safety.max_speed,
+            accel: t.accel,
+            speed: t.speed,
+        })
+    }
+}
+
 /// What one cycle produced.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ServoOutput {

@@ -85,34 +85,11 @@ pub fn stability_check(g: &Gains, p: &Plant) -> Result<(), String> {
 
 fn servo_for(config: &Config, rated_torque: f64, counts_per_rev: u32) -> Result<Servo, RunError> {
     let c = &config.controller;
-    let t = config.trajectory.ok_or_else(|| {
-        RunError::Setup(format!(
-            "{}: the daemon needs [trajectory] accel and speed: they limit every move",
-            config.path.display()
-        ))
-    })?;
-    // The law's anti-windup must know the limit the command will actually meet.
-    let max_pm = match c.torque_limit {
-        Some(l) => ((l / rated_torque) * 1000.0)
-            .floor()
-            .clamp(0.0, i16::MAX as f64) as u16,
-        None => i16::MAX as u16,
-    };
+    let servo = ServoConfig::for_axis(config, c.period, rated_torque, counts_per_rev)
+        .map_err(RunError::Setup)?;
     let law = Law::new(c.gains, c.period, c.memory, c.torque_limit)
         .map_err(|e| RunError::Setup(format!("control law: {e}")))?;
-    Ok(Servo::new(
-        ServoConfig {
-            period: c.period,
-            counts_per_rev,
-            rated_torque,
-            max_torque_per_mille: max_pm,
-            following_error_limit: config.safety.following_error_limit,
-            max_speed: config.safety.max_speed,
-            accel: t.accel,
-            speed: t.speed,
-        },
-        law,
-    ))
+    Ok(Servo::new(servo, law))
 }
 
 /// Run the daemon with the configuration at `path` until SIGTERM/SIGINT (Ok) or a failure (Err).
