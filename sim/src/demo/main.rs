@@ -137,8 +137,12 @@ fn demo_config(preset: &Path, dir: &Path, args: &Args) -> Res<PathBuf> {
     // The rotor runs in lockstep: the daemon may wait for each TPDO past the period (an emulated
     // VM is slower than the 6 ms loop), and the physics, hence the comparison, stay exact.
     drive.insert("lockstep".into(), true.into());
-    // A cold VM may take seconds to load the rotor's binary: wait for its boot-up.
+    // A cold VM may take seconds to load the rotor's binary: wait for its boot-up. And its
+    // scheduling stalls reach a few hundred ms: heartbeats (both ways) lost only after 1 s.
     drive.insert("boot_timeout_ms".into(), toml::Value::Integer(30_000));
+    drive.insert("heartbeat_ms".into(), toml::Value::Integer(250));
+    drive.insert("host_heartbeat_ms".into(), toml::Value::Integer(250));
+    drive.insert("heartbeat_timeout_factor".into(), toml::Value::Integer(4));
     // A Unix socket cannot live on the VM's shared (9p) directories: keep it in /tmp.
     // (TMPDIR points at one inside the VM, so name /tmp itself.)
     let name = dir.file_name().and_then(|n| n.to_str()).unwrap_or("run");
@@ -217,6 +221,9 @@ fn one_run(args: &Args, bin_dir: &Path, controller: &'static str, preset: &Path)
             "--config",
             &cfg,
             "--lockstep",
+            // Its SYNC watchdog at 5 s, for the same stalls.
+            "--sync-timeout-ms",
+            "5000",
         ],
         &dir.join("virtual-rotor.log"),
     )?;
