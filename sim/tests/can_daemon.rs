@@ -25,6 +25,9 @@ use fracaxis::canopen::{NodeId, SdoClient, SdoOutcome};
 use fracaxis::daemon::axis::{AxisState, AxisStatus};
 use serde_json::Value;
 
+#[path = "support/raw_can.rs"]
+mod raw_can;
+
 const RPDO1: u32 = 0x201;
 const TPDO1: u32 = 0x181;
 const EMCY: u32 = 0x081;
@@ -160,37 +163,9 @@ struct Capture {
 const SIOCGSTAMP: libc::c_ulong = 0x8906;
 
 fn raw_socket(ifname: &str) -> libc::c_int {
-    // SAFETY: plain socket/bind/setsockopt calls with valid, initialised arguments.
+    let fd = raw_can::open(ifname, 20_000);
+    // SAFETY: setsockopt with a valid, initialised int.
     unsafe {
-        let fd = libc::socket(libc::AF_CAN, libc::SOCK_RAW, libc::CAN_RAW);
-        assert!(
-            fd >= 0,
-            "socket(AF_CAN): {}",
-            std::io::Error::last_os_error()
-        );
-        let name = std::ffi::CString::new(ifname).unwrap();
-        let idx = libc::if_nametoindex(name.as_ptr());
-        assert!(idx > 0, "no interface {ifname}");
-        let mut addr: libc::sockaddr_can = std::mem::zeroed();
-        addr.can_family = libc::AF_CAN as libc::sa_family_t;
-        addr.can_ifindex = idx as libc::c_int;
-        let r = libc::bind(
-            fd,
-            &addr as *const libc::sockaddr_can as *const libc::sockaddr,
-            std::mem::size_of::<libc::sockaddr_can>() as libc::socklen_t,
-        );
-        assert_eq!(r, 0, "bind: {}", std::io::Error::last_os_error());
-        let tv = libc::timeval {
-            tv_sec: 0,
-            tv_usec: 20_000,
-        };
-        libc::setsockopt(
-            fd,
-            libc::SOL_SOCKET,
-            libc::SO_RCVTIMEO,
-            &tv as *const libc::timeval as *const libc::c_void,
-            std::mem::size_of::<libc::timeval>() as libc::socklen_t,
-        );
         // A big receive buffer: the test thread may be descheduled for a while in the VM.
         let size: libc::c_int = 4 << 20;
         libc::setsockopt(

@@ -14,6 +14,8 @@ use fracaxis::bus::socketcan::SocketCanBus;
 use fracaxis::bus::{BusEvent, CanBus};
 use fracaxis::canopen::{CanFrame, Emcy, NmtCommand, NodeId, SdoAbort, SdoClient, SdoOutcome};
 
+#[path = "support/raw_can.rs"]
+mod raw_can;
 fn iface() -> String {
     std::env::var("FRACAXIS_CAN_IF").unwrap_or_else(|_| "vcan0".into())
 }
@@ -190,39 +192,7 @@ struct RawListener(libc::c_int);
 
 impl RawListener {
     fn open(ifname: &str) -> Self {
-        // SAFETY: plain socket/bind calls with valid, initialised arguments.
-        unsafe {
-            let fd = libc::socket(libc::AF_CAN, libc::SOCK_RAW, libc::CAN_RAW);
-            assert!(
-                fd >= 0,
-                "socket(AF_CAN): {}",
-                std::io::Error::last_os_error()
-            );
-            let name = std::ffi::CString::new(ifname).unwrap();
-            let idx = libc::if_nametoindex(name.as_ptr());
-            assert!(idx > 0, "no interface {ifname}");
-            let mut addr: libc::sockaddr_can = std::mem::zeroed();
-            addr.can_family = libc::AF_CAN as libc::sa_family_t;
-            addr.can_ifindex = idx as libc::c_int;
-            let r = libc::bind(
-                fd,
-                &addr as *const libc::sockaddr_can as *const libc::sockaddr,
-                std::mem::size_of::<libc::sockaddr_can>() as libc::socklen_t,
-            );
-            assert_eq!(r, 0, "bind: {}", std::io::Error::last_os_error());
-            let tv = libc::timeval {
-                tv_sec: 0,
-                tv_usec: 50_000,
-            };
-            libc::setsockopt(
-                fd,
-                libc::SOL_SOCKET,
-                libc::SO_RCVTIMEO,
-                &tv as *const libc::timeval as *const libc::c_void,
-                std::mem::size_of::<libc::timeval>() as libc::socklen_t,
-            );
-            Self(fd)
-        }
+        Self(raw_can::open(ifname, 50_000))
     }
 
     /// The raw (can_id, dlc) of the next frame, if one arrives within 50 ms.
