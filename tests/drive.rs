@@ -10,7 +10,7 @@ use std::time::Duration;
 
 use fracaxis::bus::memory::{MemoryEndpoint, MemoryHub};
 use fracaxis::bus::{BusError, CanBus};
-use fracaxis::canopen::{AbortOrigin, Cia402State, ModeOfOperation, NodeId};
+use fracaxis::canopen::{AbortOrigin, Cia402State, ModeOfOperation, NmtState, NodeId};
 use fracaxis::drive::{
     monotonic_clock, BringUpCause, BringUpStep, Drive, DriveFault, DriveSettings, Feedback,
     HostMode,
@@ -267,6 +267,30 @@ fn statusword_fault_then_fault_reset_and_enable_again() {
         .run_until_enabled(&mut clock, Duration::from_millis(2))
         .unwrap();
     assert_eq!(rig.drive.state(), Some(Cia402State::OperationEnabled));
+}
+
+#[test]
+fn a_rebooted_drive_stays_faulted_through_a_fault_reset() {
+    let (mut rig, mut clock) = running();
+    cycle(&mut rig.drive, &mut clock, 10).unwrap();
+    // A boot-up message: the drive reset itself and lost the PDO mapping of the bring-up.
+    rig.injector
+        .send(&fracaxis::canopen::nmt::boot_up_frame(
+            NodeId::new(NODE).unwrap(),
+        ))
+        .unwrap();
+    let f = cycle_until_fault(&mut rig, &mut clock, 10);
+    assert_eq!(
+        f,
+        DriveFault::NmtLeftOperational {
+            state: NmtState::Initialising
+        }
+    );
+    rig.drive.fault_reset();
+    let again = cycle(&mut rig.drive, &mut clock, 0).unwrap_err();
+    assert_eq!(again, f, "a reset cannot bring back a lost mapping");
+    assert_eq!(rig.drive.fault(), Some(f));
+    assert_eq!(rig.drive.last_controlword(), 0x0000);
 }
 
 #[test]

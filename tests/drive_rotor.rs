@@ -1,6 +1,7 @@
 //! The drive driver against the virtual rotor (`fracaxis::rotor`) on the in-memory bus, the
 //! rotor in its own thread: bring-up reports the rotor's scales, 1000 cycles of constant torque
-//! follow the closed form, and the heartbeat/EMCY fault paths in both directions.
+//! follow the closed form, and the heartbeat/EMCY fault paths in both directions, with the
+//! fault reset of a rotor that went Pre-operational.
 
 #[path = "drive_support/rotor_rig.rs"]
 mod rig;
@@ -97,6 +98,25 @@ fn host_stall_makes_the_rotor_send_emcy_8130() {
         states.iter().all(|s| *s != Cia402State::OperationEnabled),
         "{states:?}"
     );
+    // The rotor went Pre-operational with its Fault (as a drive does on heartbeat loss, 0x1029):
+    // its TPDOs stopped. A fault reset starts it again (NMT start) and clears its Fault.
+    assert!(!matches!(
+        rig::cycle(&mut d, &mut clock, 0),
+        Ok(fracaxis::drive::Feedback::Fresh(_))
+    ));
+    d.fault_reset();
+    for _ in 0..20 {
+        rig::cycle(&mut d, &mut clock, 0).unwrap();
+        if d.mode() == HostMode::Disabled {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    assert_eq!(d.mode(), HostMode::Disabled, "the reset did not end");
+    assert_eq!(d.fault(), None);
+    d.run_until_enabled(&mut clock, Duration::from_millis(1))
+        .unwrap();
+    assert_eq!(d.state(), Some(Cia402State::OperationEnabled));
 }
 
 #[test]

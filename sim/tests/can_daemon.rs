@@ -614,18 +614,32 @@ fn tpdo_missing_then_fault_reset() {
     let mut rig = Rig::start("pid.toml", "", &["--lockstep"]);
     long_move(&mut rig);
     std::thread::sleep(Duration::from_millis(300));
-    // Freeze the rotor for 600 ms: TPDO1 misses its 100 ms window in 3 cycles (300 ms) before
-    // the heartbeats (1 s both ways) time out.
+    // Freeze the rotor for 1.5 s: TPDO1 misses its 100 ms window in 3 cycles (300 ms), before
+    // the heartbeats (1 s both ways) time out, so the daemon's fault is TPDO missing. Thawed,
+    // the rotor finds the host's heartbeat 1.5 s old: it goes Fault and Pre-operational (EMCY
+    // 0x8130), as a drive does, so the fault reset must restart it (NMT start) and clear its
+    // Fault (a fault-reset edge) before the daemon holds again.
     rig.rotor.signal(libc::SIGSTOP);
-    std::thread::sleep(Duration::from_millis(600));
+    std::thread::sleep(Duration::from_millis(1500));
     rig.rotor.signal(libc::SIGCONT);
     let st = rig.wait_state("fault", Duration::from_secs(10));
     assert_fault_state(&st, "TPDO");
     rig.wait_record("fault: TPDO missing", Duration::from_secs(10));
     rig.fault_reset_to_holding();
     let frames = cap.finish();
-    // The last TPDO1 before the freeze: the one followed by the longest silence of TPDO1s. (The
-    // drive itself did not fault, so the reset needs no fault-reset edge on the wire.)
+    let hb_emcy = emcy_index(&frames, 0x8130).expect("the rotor's EMCY 0x8130");
+    let start = frames[hb_emcy..]
+        .iter()
+        .position(|f| f.id == NMT && f.len == 2 && f.data[..2] == [0x01, 0x01])
+        .map(|i| hb_emcy + i)
+        .expect("NMT start to node 1 after the rotor's EMCY");
+    assert!(
+        frames[start..]
+            .iter()
+            .any(|f| f.id == RPDO1 && f.u16_at(0) & 0x0080 != 0),
+        "no fault-reset edge after the NMT start"
+    );
+    // The last TPDO1 before the freeze: the one followed by the longest silence of TPDO1s.
     let tpdos: Vec<usize> = (0..frames.len())
         .filter(|&i| frames[i].id == TPDO1)
         .collect();

@@ -57,6 +57,8 @@ impl<B: CanBus> Drive<B> {
             last_cw: 0,
             last_torque: 0,
             cycles: 0,
+            nmt_start_pending: false,
+            rebooted: false,
         };
         let filters = [
             IdFilter::exact(d.tpdo_id),

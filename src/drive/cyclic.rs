@@ -9,7 +9,7 @@ use crate::bus::BusEvent;
 use crate::canopen::cia402::controlword_toward_enabled;
 #[cfg(test)]
 use crate::canopen::ControlCommand;
-use crate::canopen::{CanFrame, Emcy, HeartbeatEvent, NmtState};
+use crate::canopen::{CanFrame, Emcy, HeartbeatEvent, NmtCommand, NmtState};
 
 const CW_DISABLE_VOLTAGE: u16 = 0x0000;
 const CW_QUICK_STOP: u16 = 0x0002;
@@ -32,6 +32,16 @@ impl<B: CanBus> Drive<B> {
         // earlier SYNC (it came after that cycle's window) and must not stand in for this one.
         // Drain it here; the other frames (heartbeat, EMCY, bus errors) are handled as usual.
         self.drain_before_sync(now)?;
+        if self.rebooted && self.mode == HostMode::FaultReset {
+            // Nothing the cycle can send brings back a mapping lost in a reboot.
+            self.latch(DriveFault::NmtLeftOperational {
+                state: NmtState::Initialising,
+            })?;
+        }
+        if std::mem::take(&mut self.nmt_start_pending) {
+            let node = self.settings.node_id;
+            self.send_frame(&NmtCommand::Start.encode(Some(node)))?;
+        }
         let sync = self.sync.next_frame();
         self.send_frame(&sync)?;
         if let Some(hb) = self.host_hb.poll(now, NmtState::Operational) {
@@ -161,11 +171,21 @@ impl<B: CanBus> Drive<B> {
     }
 
     /// Clear the latched fault and send fault-reset edges until the drive leaves Fault; the mode
-    /// then becomes [`HostMode::Disabled`] (call [`Drive::enable`] to run again).
+    /// then becomes [`HostMode::Disabled`] (call [`Drive::enable`] to run again). A drive whose
+    /// last heartbeat reported Pre-operational or Stopped (a drive that lost the host's
+    /// heartbeat goes there, CiA 301 0x1029) is sent NMT start with the next SYNC, so its PDOs
+    /// run again; its PDO mapping survives those states. A drive that rebooted (boot-up seen)
+    /// has lost its mapping and needs a new bring-up (restart fracaxis): the next cycle latches
+    /// [`DriveFault::NmtLeftOperational`] again.
     pub fn fault_reset(&mut self) {
         self.fault = None;
         self.missed = 0;
         self.mode = HostMode::FaultReset;
+        self.nmt_start_pending = !self.rebooted
+            && matches!(
+                self.drive_hb.last_state(),
+                Some(NmtState::PreOperational | NmtState::Stopped)
+            );
     }
 
     /// Latch `f` as the drive's fault (the first one wins); the host mode becomes Disabled.
@@ -208,9 +228,12 @@ impl<B: CanBus> Drive<B> {
             return Ok(());
         }
         match self.drive_hb.on_frame(f, now) {
-            Some(HeartbeatEvent::BootUp(_)) => self.latch(DriveFault::NmtLeftOperational {
-                state: NmtState::Initialising,
-            }),
+            Some(HeartbeatEvent::BootUp(_)) => {
+                self.rebooted = true;
+                self.latch(DriveFault::NmtLeftOperational {
+                    state: NmtState::Initialising,
+                })
+            }
             Some(HeartbeatEvent::StateChanged { to, .. }) if to != NmtState::Operational => {
                 self.latch(DriveFault::NmtLeftOperational { state: to })
             }

@@ -40,6 +40,8 @@
 //! with controlword Disable voltage whatever it is given, until [`Drive::fault_reset`]. So a
 //! fault found in `await_feedback` of cycle k is acted on by the `send_command` of the same cycle,
 //! which meets the upstream rule "torque 0 and drive disabled within two cycles of the fault".
+//! The reset sends the drive NMT start first when its heartbeat says Pre-operational or Stopped
+//! (where a drive goes when it loses the host's heartbeat); a drive that rebooted stays faulted.
 //!
 //! This module never reads the configuration file and never spawns; it talks to the bus only
 //! through [`CanBus`].
@@ -257,6 +259,11 @@ pub struct Drive<B: CanBus> {
     last_cw: u16,
     last_torque: i16,
     cycles: u64,
+    /// A fault reset found the drive Pre-operational or Stopped: NMT start goes out with the
+    /// next SYNC.
+    nmt_start_pending: bool,
+    /// The drive sent a boot-up message since bring-up: its PDO mapping is gone.
+    rebooted: bool,
 }
 
 impl<B: CanBus> Drive<B> {
