@@ -100,6 +100,88 @@ fn dot_body<const L: usize>(a: &[f64], b: &[f64]) -> f64 {
     acc[0] + tail
 }
 
+/// `(Σ a_i h_i, Σ b_i h_i)` in one pass over `h`: each sum is accumulated exactly as
+/// [`dot_body`] accumulates it (same lanes, same order), so each equals its own `dot_body`.
+#[inline(always)]
+fn dot2_body<const L: usize>(a: &[f64], b: &[f64], h: &[f64]) -> (f64, f64) {
+    let n = a.len().min(b.len()).min(h.len());
+    let (a, b, h) = (&a[..n], &b[..n], &h[..n]);
+    let mut acc_a = [0.0f64; L];
+    let mut acc_b = [0.0f64; L];
+    let (ca, cb, ch) = (a.chunks_exact(L), b.chunks_exact(L), h.chunks_exact(L));
+    let (ra, rb, rh) = (ca.remainder(), cb.remainder(), ch.remainder());
+    for ((x, y), z) in ca.zip(cb).zip(ch) {
+        for l in 0..L {
+            acc_a[l] += x[l] * z[l];
+            acc_b[l] += y[l] * z[l];
+        }
+    }
+    let (mut tail_a, mut tail_b) = (0.0, 0.0);
+    for ((x, y), z) in ra.iter().zip(rb).zip(rh) {
+        tail_a += x * z;
+        tail_b += y * z;
+    }
+    let mut w = L;
+    while w > 1 {
+        w /= 2;
+        for l in 0..w {
+            acc_a[l] += acc_a[l + w];
+            acc_b[l] += acc_b[l + w];
+        }
+    }
+    (acc_a[0] + tail_a, acc_b[0] + tail_b)
+}
+
+/// Sixteen lanes of `Σ x_i y_i` as four AVX2 registers and the scalar tail, reduced in the order
+/// [`dot_avx2_fma`] and [`dot2_avx2_fma`] share.
+///
+/// # Safety
+/// AVX2 and FMA must be available.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn reduce_avx2(acc: [std::arch::x86_64::__m256d; 4]) -> f64 {
+    use std::arch::x86_64::*;
+    let s = _mm256_add_pd(_mm256_add_pd(acc[0], acc[1]), _mm256_add_pd(acc[2], acc[3]));
+    let h = _mm_add_pd(_mm256_castpd256_pd128(s), _mm256_extractf128_pd(s, 1));
+    _mm_cvtsd_f64(_mm_add_sd(h, _mm_unpackhi_pd(h, h)))
+}
+
+/// [`dot2_body`] with AVX2 and FMA: each sum is exactly what [`dot_avx2_fma`] gives for it, and
+/// `h` is loaded once for both.
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA (checked once, in [`Differintegrator::new`]).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn dot2_avx2_fma(a: &[f64], b: &[f64], h: &[f64]) -> (f64, f64) {
+    use std::arch::x86_64::*;
+    let n = a.len().min(b.len()).min(h.len());
+    let chunks = n / LANES;
+    let (pa, pb, ph) = (a.as_ptr(), b.as_ptr(), h.as_ptr());
+    // SAFETY: every load reads 4 f64 at offsets < chunks·16 ≤ n, inside all three slices;
+    // unaligned loads have no alignment requirement; the features are guaranteed by the caller.
+    unsafe {
+        let mut acc_a = [_mm256_setzero_pd(); 4];
+        let mut acc_b = [_mm256_setzero_pd(); 4];
+        for c in 0..chunks {
+            let o = c * LANES;
+            for l in 0..4 {
+                let z = _mm256_loadu_pd(ph.add(o + 4 * l));
+                let x = _mm256_loadu_pd(pa.add(o + 4 * l));
+                let y = _mm256_loadu_pd(pb.add(o + 4 * l));
+                acc_a[l] = _mm256_fmadd_pd(x, z, acc_a[l]);
+                acc_b[l] = _mm256_fmadd_pd(y, z, acc_b[l]);
+            }
+        }
+        let (mut total_a, mut total_b) = (reduce_avx2(acc_a), reduce_avx2(acc_b));
+        for i in chunks * LANES..n {
+            total_a += a[i] * h[i];
+            total_b += b[i] * h[i];
+        }
+        (total_a, total_b)
+    }
+}
+
 /// The dot product with 256-bit AVX2 registers and fused multiply-adds: four independent
 /// accumulators of four lanes, the same sixteen lanes as [`dot_body`].
 ///
@@ -124,9 +206,7 @@ unsafe fn dot_avx2_fma(a: &[f64], b: &[f64]) -> f64 {
                 *v = _mm256_fmadd_pd(x, y, *v);
             }
         }
-        let s = _mm256_add_pd(_mm256_add_pd(acc[0], acc[1]), _mm256_add_pd(acc[2], acc[3]));
-        let h = _mm_add_pd(_mm256_castpd256_pd128(s), _mm256_extractf128_pd(s, 1));
-        let mut total = _mm_cvtsd_f64(_mm_add_sd(h, _mm_unpackhi_pd(h, h)));
+        let mut total = reduce_avx2(acc);
         for i in chunks * LANES..n {
             total += a[i] * b[i];
         }
@@ -165,6 +245,13 @@ fn simd_available() -> bool {
     }
 }
 
+/// Memories of 5 to 8 taps (the paper's 6) are padded to 8: a slice of that length as an array,
+/// so the dot products over it are unrolled with no length checks (the same sums, the same order).
+#[inline(always)]
+fn paper_size(s: &[f64]) -> Option<&[f64; 2 * SHORT_LANES]> {
+    s.try_into().ok()
+}
+
 #[inline]
 fn dot(simd: bool, a: &[f64], b: &[f64]) -> f64 {
     #[cfg(target_arch = "x86_64")]
@@ -173,10 +260,31 @@ fn dot(simd: bool, a: &[f64], b: &[f64]) -> f64 {
         return unsafe { dot_avx2_fma(a, b) };
     }
     let _ = simd;
+    if let (Some(a), Some(b)) = (paper_size(a), paper_size(b)) {
+        return dot_body::<SHORT_LANES>(a, b);
+    }
     if a.len() < SIMD_MIN_MEMORY {
         dot_body::<SHORT_LANES>(a, b)
     } else {
         dot_body::<LANES>(a, b)
+    }
+}
+
+#[inline]
+fn dot2(simd: bool, a: &[f64], b: &[f64], h: &[f64]) -> (f64, f64) {
+    #[cfg(target_arch = "x86_64")]
+    if simd {
+        // SAFETY: `simd` is true only when `simd_available()` found AVX2 and FMA.
+        return unsafe { dot2_avx2_fma(a, b, h) };
+    }
+    let _ = simd;
+    if let (Some(a), Some(b), Some(h)) = (paper_size(a), paper_size(b), paper_size(h)) {
+        return dot2_body::<SHORT_LANES>(a, b, h);
+    }
+    if a.len() < SIMD_MIN_MEMORY {
+        dot2_body::<SHORT_LANES>(a, b, h)
+    } else {
+        dot2_body::<LANES>(a, b, h)
     }
 }
 
@@ -264,6 +372,36 @@ impl Differintegrator {
         y
     }
 
+    /// `(self.step(x), twin.output_with(x))`, the second computed from `self`'s history when
+    /// `same_history` says that `twin`'s last `memory − 1` samples are `self`'s (then both
+    /// windows hold the same samples once `x` is in, and one pass over them gives both outputs,
+    /// each bit for bit what its own call gives). `same_history` is the caller's promise; it is
+    /// ignored when the memories or periods differ.
+    #[inline]
+    pub fn step_and_peek(&mut self, x: f64, twin: &mut Self, same_history: bool) -> (f64, f64) {
+        let shared = same_history
+            && twin.memory == self.memory
+            && twin.simd == self.simd
+            && twin.period.to_bits() == self.period.to_bits();
+        if !shared {
+            let y = self.step(x);
+            return (y, twin.output_with(x));
+        }
+        self.push(x);
+        let (y, peek) = dot2(
+            self.simd,
+            &self.rev,
+            &twin.rev,
+            &self.buf[self.pos..self.pos + self.padded],
+        );
+        debug_assert_eq!(
+            peek.to_bits(),
+            twin.output_with(x).to_bits(),
+            "step_and_peek: the twin's history is not this one's"
+        );
+        (y, peek)
+    }
+
     /// Take sample `x` without computing the output.
     #[inline]
     pub fn push(&mut self, x: f64) {
@@ -346,6 +484,54 @@ mod tests {
             assert!((dot(false, &a, &b) - naive).abs() <= tol, "portable n={n}");
             if simd_available() {
                 assert!((dot(true, &a, &b) - naive).abs() <= tol, "avx2 n={n}");
+            }
+        }
+    }
+
+    #[test]
+    fn step_and_peek_is_the_two_calls_bit_for_bit() {
+        // Short (portable) and long (AVX2 where present) memories; the twin takes every sample
+        // the operator takes, so their histories agree and the shared pass is used.
+        for m in [1, 6, 63, 64, 100, 4096] {
+            let (mut a, mut b) = (
+                Differintegrator::new(0.5, 0.006, m).unwrap(),
+                Differintegrator::new(-0.5, 0.006, m).unwrap(),
+            );
+            let (mut a2, mut b2) = (a.clone(), b.clone());
+            for k in 0..(2 * m + 40) {
+                let x = ((k * 7919) % 13) as f64 * 0.37 - 2.0;
+                let (y, peek) = a.step_and_peek(x, &mut b, true);
+                assert_eq!(y.to_bits(), a2.step(x).to_bits(), "m={m} k={k}");
+                assert_eq!(peek.to_bits(), b2.output_with(x).to_bits(), "m={m} k={k}");
+                b.push(x);
+                b2.push(x);
+            }
+        }
+    }
+
+    #[test]
+    fn both_pair_dot_products_agree_with_the_single_ones() {
+        for n in [0, 3, 8, 16, 40, 4096] {
+            let a: Vec<f64> = (0..n).map(|i| ((i * 37) % 11) as f64 - 5.0).collect();
+            let b: Vec<f64> = (0..n).map(|i| 1.0 / (i as f64 + 1.0)).collect();
+            let h: Vec<f64> = (0..n).map(|i| ((i * 13) % 7) as f64 * 0.5 - 1.0).collect();
+            let simds: &[bool] = if simd_available() {
+                &[false, true]
+            } else {
+                &[false]
+            };
+            for &simd in simds {
+                let (x, y) = dot2(simd, &a, &b, &h);
+                assert_eq!(
+                    x.to_bits(),
+                    dot(simd, &a, &h).to_bits(),
+                    "n={n} simd={simd}"
+                );
+                assert_eq!(
+                    y.to_bits(),
+                    dot(simd, &b, &h).to_bits(),
+                    "n={n} simd={simd}"
+                );
             }
         }
     }

@@ -158,6 +158,8 @@ fn validate(g: &Gains) -> Result<(), LawError> {
 #[derive(Debug, Clone)]
 pub struct Law {
     gains: Gains,
+    /// `gains` in the shape every law shares (kept with them by `install`).
+    coefs: Coefs,
     period: f64,
     memory: usize,
     limit: Option<f64>,
@@ -168,6 +170,10 @@ pub struct Law {
     frac_int: Option<Differintegrator>,
     /// Its output at the last step it took a sample.
     frac_int_out: f64,
+    /// Steps before the fractional integral's window again holds the same samples as the
+    /// derivative's (set to `memory` when the integral holds, counted down as it takes samples);
+    /// at 0 one pass over the derivative's history gives both terms.
+    int_lag: usize,
     /// D^{½} or D^{μ}.
     frac_der: Option<Differintegrator>,
     saturated: bool,
@@ -208,6 +214,7 @@ impl Law {
         };
         Ok(Law {
             gains,
+            coefs: Coefs::of(&gains),
             period,
             memory,
             limit: torque_limit,
@@ -215,6 +222,7 @@ impl Law {
             integral: 0.0,
             frac_int,
             frac_int_out: 0.0,
+            int_lag: 0,
             frac_der,
             saturated: false,
             pending: None,
@@ -229,15 +237,12 @@ impl Law {
         let e = error;
         let ts = self.period;
         let d1 = (e - self.e_prev) / ts;
-        let fd = match &mut self.frac_der {
-            Some(d) => d.step(e),
-            None => 0.0,
+        self.int_lag = self.int_lag.saturating_sub(1);
+        let (fd, fi_next) = match (&mut self.frac_der, &mut self.frac_int) {
+            (Some(d), Some(i)) => d.step_and_peek(e, i, self.int_lag == 0),
+            _ => (0.0, 0.0),
         };
-        let fi_next = match &mut self.frac_int {
-            Some(d) => d.output_with(e),
-            None => 0.0,
-        };
-        let c = Coefs::of(&self.gains);
+        let c = self.coefs;
         let held = c.kp * e + c.kd * d1 + c.kfd * fd + self.integral + c.kfi * self.frac_int_out;
         let delta = c.ki * ts * e + c.kfi * (fi_next - self.frac_int_out);
         let tentative = held + delta;
@@ -246,7 +251,9 @@ impl Law {
             None => false,
         };
         let u = if hold { held } else { tentative };
-        if !hold {
+        if hold {
+            self.int_lag = self.memory;
+        } else {
             self.integral += c.ki * ts * e;
             if let Some(d) = &mut self.frac_int {
                 d.push(e);
@@ -259,7 +266,7 @@ impl Law {
                 (Some(d), Some(_)) => d.output(),
                 _ => fd,
             };
-            let c = Coefs::of(&self.gains);
+            let c = self.coefs;
             self.integral = u - (c.kp * e + c.kd * d1 + c.kfd * fd_new + c.kfi * self.frac_int_out);
         }
         self.e_prev = e;
@@ -275,6 +282,7 @@ impl Law {
     /// integral's committed output under them. Never allocates.
     fn install(&mut self, new: Gains) {
         self.gains = new;
+        self.coefs = Coefs::of(&new);
         if let (Some(d), Some(s)) = (&mut self.frac_int, &mut self.spare_int) {
             // Same memory and period by construction; nothing to do if that ever failed.
             if d.exchange_weights(s).is_ok() {
@@ -321,6 +329,7 @@ impl Law {
         self.e_prev = 0.0;
         self.integral = 0.0;
         self.frac_int_out = 0.0;
+        self.int_lag = 0;
         self.saturated = false;
         for d in [&mut self.frac_int, &mut self.frac_der]
             .into_iter()
