@@ -10,8 +10,18 @@
 //! linear dot product with independent accumulators that the compiler vectorises; it never
 //! allocates and never branches on how much history there is. Everything that allocates happens
 //! in [`Differintegrator::new`].
+//!
+//! From [`SPLIT_MIN_MEMORY`] taps the direct sum is bound by memory traffic (the weights and the
+//! window no longer fit in the L1 cache), so it is split: the last 32 taps are summed at every
+//! step as above, and the far past is summed ahead of time, a slice at every step, by the
+//! private module `control::gl_tail`. The output is the same sum in another order (equal to rounding).
+//!
+//! [`Differintegrator::step_and_peek`] serves a law with two operators on the same error: while
+//! their histories agree it makes one pass over the window for both.
 
 use thiserror::Error;
+
+use super::gl_tail::{Tail, HEAD};
 
 /// Largest memory a [`Differintegrator`] accepts, taps.
 pub const MAX_MEMORY: usize = 1 << 16;
@@ -55,7 +65,9 @@ pub struct Differintegrator {
     alpha: f64,
     period: f64,
     memory: usize,
-    /// `pad` zeros, then `T_s^{−α}·w_{memory−1−i}`: reversed, scaled weights, `padded` long.
+    /// The weights of the taps summed at every step, reversed and scaled (`T_s^{−α}·w_j`,
+    /// oldest sample first): `pad` zeros then all `memory` weights, `padded` long; or, for a
+    /// memory split into head and tail, the [`HEAD`] weights of the head.
     rev: Box<[f64]>,
     /// `pad + 2·memory` samples: ring slot i lives at `pad + i` and `pad + i + memory`, so
     /// `buf[pos .. pos + padded]` is the history oldest → newest behind `pad` samples that meet
@@ -66,6 +78,8 @@ pub struct Differintegrator {
     padded: usize,
     /// The ring slot the next sample goes to.
     pos: usize,
+    /// The far past of a long memory (from [`SPLIT_MIN_MEMORY`] taps), summed ahead of time.
+    tail: Option<Tail>,
     /// Use the AVX2 + FMA dot product (detected once here rather than at every step).
     simd: bool,
 }
@@ -225,6 +239,11 @@ const SHORT_LANES: usize = 4;
 /// Memories from which the AVX2 dot product is used (it cannot be inlined into the step).
 const SIMD_MIN_MEMORY: usize = 64;
 
+/// Memories from which the sum is split into a head summed at every step and a tail summed ahead
+/// of time (module `control::gl_tail`): below it both operators' weights and histories fit in the L1
+/// cache and the direct sum is faster.
+pub const SPLIT_MIN_MEMORY: usize = 1024;
+
 fn padded(memory: usize) -> usize {
     if memory < SIMD_MIN_MEMORY {
         memory.div_ceil(SHORT_LANES) * SHORT_LANES
@@ -234,7 +253,7 @@ fn padded(memory: usize) -> usize {
 }
 
 /// Whether the AVX2/FMA dot product may be used on this CPU.
-fn simd_available() -> bool {
+pub(super) fn simd_available() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
         std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
@@ -253,7 +272,7 @@ fn paper_size(s: &[f64]) -> Option<&[f64; 2 * SHORT_LANES]> {
 }
 
 #[inline]
-fn dot(simd: bool, a: &[f64], b: &[f64]) -> f64 {
+pub(super) fn dot(simd: bool, a: &[f64], b: &[f64]) -> f64 {
     #[cfg(target_arch = "x86_64")]
     if simd {
         // SAFETY: `simd` is true only when `simd_available()` found AVX2 and FMA.
@@ -301,24 +320,51 @@ impl Differintegrator {
         if !(period.is_finite() && period > 0.0) {
             return Err(GlError::Period(period));
         }
+        // Below SIMD_MIN_MEMORY the inlined portable loop beats a call into the AVX2 path.
+        let simd = memory >= SIMD_MIN_MEMORY && simd_available();
+        let (rev, tail) = Self::weights(alpha, period, memory, simd);
         Ok(Self {
             alpha,
             period,
             memory,
-            rev: Self::reversed_weights(alpha, period, memory),
+            rev,
             buf: vec![0.0; padded(memory) - memory + 2 * memory].into_boxed_slice(),
             padded: padded(memory),
             pos: 0,
-            // Below SIMD_MIN_MEMORY the inlined portable loop beats a call into the AVX2 path.
-            simd: memory >= SIMD_MIN_MEMORY && simd_available(),
+            tail,
+            simd,
         })
     }
 
-    fn reversed_weights(alpha: f64, period: f64, memory: usize) -> Box<[f64]> {
+    /// The reversed weights summed at every step, and the tail for a split memory.
+    fn weights(alpha: f64, period: f64, memory: usize, simd: bool) -> (Box<[f64]>, Option<Tail>) {
         let scale = period.powf(-alpha);
-        let mut w = vec![0.0; padded(memory) - memory];
-        w.extend(gl_weights(alpha, memory).iter().rev().map(|v| v * scale));
-        w.into_boxed_slice()
+        let w: Vec<f64> = gl_weights(alpha, memory)
+            .iter()
+            .map(|v| v * scale)
+            .collect();
+        if memory >= SPLIT_MIN_MEMORY {
+            let head = w[..HEAD].iter().rev().copied().collect();
+            return (head, Some(Tail::new(&w, simd)));
+        }
+        let mut rev = vec![0.0; padded(memory) - memory];
+        rev.extend(w.iter().rev());
+        (rev.into_boxed_slice(), None)
+    }
+
+    /// The samples the head weights meet, oldest first (all `padded` for a direct sum).
+    #[inline]
+    fn head_window(&self, after: usize) -> &[f64] {
+        let end = self.pos + after + self.padded;
+        &self.buf[end - self.rev.len()..end]
+    }
+
+    /// Recompute the tail's sums from the history (after a change of weights or history).
+    fn recompute_tail(&mut self) {
+        let start = self.pos + self.padded - self.memory;
+        if let Some(t) = &mut self.tail {
+            t.recompute(&self.buf[start..start + self.memory]);
+        }
     }
 
     /// Exchange weights (and hence orders) with `other`, keeping each one's history, so a change
@@ -330,6 +376,12 @@ impl Differintegrator {
         }
         std::mem::swap(&mut self.rev, &mut other.rev);
         std::mem::swap(&mut self.alpha, &mut other.alpha);
+        if let (Some(a), Some(b)) = (&mut self.tail, &mut other.tail) {
+            // A full pass over both memories, once per change of order.
+            a.exchange_weights(b);
+            self.recompute_tail();
+            other.recompute_tail();
+        }
         Ok(())
     }
 
@@ -363,13 +415,9 @@ impl Differintegrator {
         // the slot it takes holds the sample the push discards.
         let last = self.buf.len() - self.memory + self.pos;
         let kept = std::mem::replace(&mut self.buf[last], x);
-        let y = dot(
-            self.simd,
-            &self.rev,
-            &self.buf[self.pos + 1..self.pos + 1 + self.padded],
-        );
+        let y = dot(self.simd, &self.rev, self.head_window(1));
         self.buf[last] = kept;
-        y
+        y + self.tail.as_ref().map_or(0.0, Tail::coming)
     }
 
     /// `(self.step(x), twin.output_with(x))`, the second computed from `self`'s history when
@@ -387,12 +435,12 @@ impl Differintegrator {
             let y = self.step(x);
             return (y, twin.output_with(x));
         }
+        let twin_tail = twin.tail.as_ref().map_or(0.0, Tail::coming);
         self.push(x);
-        let (y, peek) = dot2(
-            self.simd,
-            &self.rev,
-            &twin.rev,
-            &self.buf[self.pos..self.pos + self.padded],
+        let (head, twin_head) = dot2(self.simd, &self.rev, &twin.rev, self.head_window(0));
+        let (y, peek) = (
+            head + self.tail.as_ref().map_or(0.0, Tail::last),
+            twin_head + twin_tail,
         );
         debug_assert_eq!(
             peek.to_bits(),
@@ -410,6 +458,12 @@ impl Differintegrator {
         self.buf[first] = x;
         self.buf[first + m] = x;
         self.pos = if self.pos + 1 == m { 0 } else { self.pos + 1 };
+        if self.tail.is_some() {
+            let start = self.pos + self.padded - m;
+            if let Some(t) = &mut self.tail {
+                t.advance(&self.buf[start..start + m]);
+            }
+        }
     }
 
     /// The output for the samples taken so far (what the last [`step`](Self::step) returned; 0
@@ -417,22 +471,23 @@ impl Differintegrator {
     #[inline]
     pub fn output(&self) -> f64 {
         // The last sample went to slot pos−1, so the window is buf[pos .. pos+m].
-        dot(
-            self.simd,
-            &self.rev,
-            &self.buf[self.pos..self.pos + self.padded],
-        )
+        dot(self.simd, &self.rev, self.head_window(0)) + self.tail.as_ref().map_or(0.0, Tail::last)
     }
 
     /// Forget the history (all past samples 0).
     pub fn reset(&mut self) {
-        self.fill(0.0);
+        self.buf.iter_mut().for_each(|v| *v = 0.0);
+        self.pos = 0;
+        if let Some(t) = &mut self.tail {
+            t.reset();
+        }
     }
 
     /// Make every remembered sample equal to `x`, as if `x` had been applied for `memory` steps.
     pub fn fill(&mut self, x: f64) {
         self.buf.iter_mut().for_each(|v| *v = x);
         self.pos = 0;
+        self.recompute_tail();
     }
 }
 
@@ -488,11 +543,83 @@ mod tests {
         }
     }
 
+    /// Direct `T_s^{−α} Σ_{j<m} w_j x_{k−j}` over all of `xs[..=k]`.
+    fn direct(w: &[f64], scale: f64, xs: &[f64], k: usize) -> (f64, f64) {
+        let terms = (0..w.len().min(k + 1)).map(|j| w[j] * xs[k - j] * scale);
+        terms.fold((0.0, 0.0), |(s, a), t| (s + t, a + t.abs()))
+    }
+
+    #[test]
+    fn split_memories_match_the_direct_sum() {
+        // Head + tail summed ahead (gl_tail) against the direct sum, across many blocks, with
+        // peeks, for memories at, just above and far from the split threshold and not a multiple
+        // of the block.
+        for m in [SPLIT_MIN_MEMORY, SPLIT_MIN_MEMORY + 37, 3000] {
+            for alpha in [0.5, -0.5, 0.73] {
+                let ts = 0.001;
+                let w = gl_weights(alpha, m);
+                let mut d = Differintegrator::new(alpha, ts, m).unwrap();
+                assert!(d.tail.is_some());
+                let xs: Vec<f64> = (0..m + 400)
+                    .map(|k| (k as f64 * 0.37).sin() + 0.2)
+                    .collect();
+                for k in 0..xs.len() {
+                    let peek = d.output_with(xs[k]);
+                    let y = d.step(xs[k]);
+                    let (want, size) = direct(&w, ts.powf(-alpha), &xs, k);
+                    let tol = 1e-13 * size.max(1e-300);
+                    assert!(
+                        (y - want).abs() <= tol,
+                        "m={m} α={alpha} k={k}: {y} vs {want}"
+                    );
+                    assert_eq!(peek.to_bits(), y.to_bits(), "m={m} k={k}");
+                    assert_eq!(d.output().to_bits(), y.to_bits(), "m={m} k={k}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn split_memories_survive_exchange_fill_and_reset() {
+        let (m, ts) = (SPLIT_MIN_MEMORY + 5, 0.002);
+        let xs: Vec<f64> = (0..m + 50)
+            .map(|k| ((k * 7919) % 23) as f64 - 11.0)
+            .collect();
+        let mut a = Differintegrator::new(0.5, ts, m).unwrap();
+        let mut b = Differintegrator::new(-0.3, ts, m).unwrap();
+        // Mid-block (k % BLOCK ≠ 0), the orders change hands; each keeps its history.
+        for &x in &xs[..m + 7] {
+            a.step(x);
+        }
+        a.exchange_weights(&mut b).unwrap();
+        let w = gl_weights(-0.3, m);
+        let scale = ts.powf(0.3);
+        let (want, size) = direct(&w, scale, &xs, m + 6);
+        assert!((a.output() - want).abs() <= 1e-13 * size);
+        for k in m + 7..xs.len() {
+            let y = a.step(xs[k]);
+            let (want, size) = direct(&w, scale, &xs, k);
+            assert!((y - want).abs() <= 1e-13 * size, "k={k}");
+        }
+        // b had no samples: still all zero with a's old weights.
+        assert_eq!(b.step(0.0), 0.0);
+        // fill(x): as if x had been applied for memory steps.
+        a.fill(2.0);
+        let total: f64 = w.iter().sum::<f64>() * scale * 2.0;
+        assert!((a.output() - total).abs() <= 1e-13 * total.abs().max(1.0));
+        for _ in 0..40 {
+            assert!((a.step(2.0) - total).abs() <= 1e-12 * total.abs().max(1.0));
+        }
+        a.reset();
+        assert_eq!(a.output(), 0.0);
+        assert_eq!(a.step(0.0), 0.0);
+    }
+
     #[test]
     fn step_and_peek_is_the_two_calls_bit_for_bit() {
         // Short (portable) and long (AVX2 where present) memories; the twin takes every sample
         // the operator takes, so their histories agree and the shared pass is used.
-        for m in [1, 6, 63, 64, 100, 4096] {
+        for m in [1, 6, 63, 64, 100, SPLIT_MIN_MEMORY + 3, 4096] {
             let (mut a, mut b) = (
                 Differintegrator::new(0.5, 0.006, m).unwrap(),
                 Differintegrator::new(-0.5, 0.006, m).unwrap(),

@@ -7,6 +7,7 @@
 pub mod freq;
 pub mod gains;
 pub mod gl;
+mod gl_tail;
 pub mod law;
 pub mod stability;
 pub mod tuning;

@@ -1,4 +1,4 @@
-//! The control socket: a Unix stream listener that answers [`protocol`](super::protocol) lines
+//! The control socket: a Unix stream listener that answers [`protocol`] lines
 //! from any number of clients through the [`Axis`].
 //!
 //! The socket file is created mode 0660 (set explicitly, whatever the umask), a stale file left by
