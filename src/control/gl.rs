@@ -424,13 +424,11 @@ impl Differintegrator {
     /// `same_history` says that `twin`'s last `memory − 1` samples are `self`'s (then both
     /// windows hold the same samples once `x` is in, and one pass over them gives both outputs,
     /// each bit for bit what its own call gives). `same_history` is the caller's promise; it is
-    /// ignored when the memories or periods differ.
+    /// ignored when the memories differ.
     #[inline]
     pub fn step_and_peek(&mut self, x: f64, twin: &mut Self, same_history: bool) -> (f64, f64) {
-        let shared = same_history
-            && twin.memory == self.memory
-            && twin.simd == self.simd
-            && twin.period.to_bits() == self.period.to_bits();
+        // Equal memories have equal windows, heads and dot products (`simd` follows the memory).
+        let shared = same_history && twin.memory == self.memory;
         if !shared {
             let y = self.step(x);
             return (y, twin.output_with(x));
@@ -451,7 +449,7 @@ impl Differintegrator {
     }
 
     /// Take sample `x` without computing the output.
-    #[inline]
+    #[inline(always)]
     pub fn push(&mut self, x: f64) {
         let m = self.memory;
         let first = self.padded - m + self.pos;
@@ -459,10 +457,16 @@ impl Differintegrator {
         self.buf[first + m] = x;
         self.pos = if self.pos + 1 == m { 0 } else { self.pos + 1 };
         if self.tail.is_some() {
-            let start = self.pos + self.padded - m;
-            if let Some(t) = &mut self.tail {
-                t.advance(&self.buf[start..start + m]);
-            }
+            self.advance_tail();
+        }
+    }
+
+    /// The tail's share of a push (out of line: it costs hundreds of taps, the call nothing).
+    #[inline(never)]
+    fn advance_tail(&mut self) {
+        let start = self.pos + self.padded - self.memory;
+        if let Some(t) = &mut self.tail {
+            t.advance(&self.buf[start..start + self.memory]);
         }
     }
 
