@@ -1,0 +1,262 @@
+//! The TOML configuration: its schema, its parsing and its validation.
+//!
+//! A configuration file is read in two stages: `toml` + `serde` with `deny_unknown_fields` turn the
+//! text into the raw tables below (syntax errors and unknown keys are reported with file, line and
+//! key by the parser itself), then [`Config::from_raw`] checks units and ranges and builds the typed
+//! [`Config`]; those errors name file, line and key too, found by [`locate`]. Nothing is silently
+//! ignored: a key that the chosen law does not use is an error.
+//!
+//! The files: `raw.rs` the tables as written (keys, defaults), `validate.rs` [`Config::from_raw`],
+//! this one the validated types, [`locate`] and [`Config::load`]/[`Config::parse`]; `tests.rs`.
+//!
+//! This module does no I/O beyond reading the one file it is given; the gains of a
+//! `[controller.tune]` table are derived by [`crate::control::tuning`].
+
+use std::path::{Path, PathBuf};
+
+use thiserror::Error;
+
+use crate::control::{Gains, PiLambdaDMuGains, PidGains, PiiddGains, TuneSpec};
+use crate::plant::Plant;
+
+mod raw;
+#[cfg(test)]
+mod tests;
+mod validate;
+
+pub use raw::*;
+
+/// A configuration that could not be used, with where and why.
+#[derive(Debug, Error)]
+#[error("{path}{}: {message}", line.map(|l| format!(":{l}")).unwrap_or_default())]
+pub struct ConfigError {
+    /// The file.
+    pub path: PathBuf,
+    /// 1-based line of the offending key, where known.
+    pub line: Option<usize>,
+    /// What is wrong, naming the key.
+    pub message: String,
+}
+
+/// The validated `[rt]`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RtSection {
+    /// SCHED_FIFO priority, 1…99 (default 80).
+    pub priority: i32,
+    /// CPU to pin the loop to (default: none).
+    pub cpu: Option<usize>,
+    /// Refuse to start without SCHED_FIFO and locked memory (default: warn and run on).
+    pub require_realtime: bool,
+}
+
+/// The validated `[safety]`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SafetySection {
+    /// |e| above this faults the axis, rad (default 2π: one revolution).
+    pub following_error_limit: f64,
+    /// The fastest the axis can physically turn, rad/s: a position step implying more is an
+    /// encoder jump and faults the axis (default 1000 rad/s).
+    pub max_speed: f64,
+    /// This many overruns in a row fault the axis (default 5).
+    pub overrun_limit: u32,
+}
+
+/// The validated `[daemon]`. Relative paths are taken relative to the configuration file's
+/// directory, so the daemon and `fracaxis ctl --config` agree wherever they are started.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct DaemonConfig {
+    /// The control socket's path.
+    pub socket: PathBuf,
+    /// The directory of move records.
+    pub records: PathBuf,
+    /// One of [`LOG_LEVELS`].
+    pub log_level: String,
+}
+
+/// The validated controller settings.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ControllerConfig {
+    /// The law and its gains (derived by the ρ rule where `[controller.tune]` says so).
+    pub gains: Gains,
+    /// Ts, s.
+    pub period: f64,
+    /// Taps of each fractional term.
+    pub memory: usize,
+    /// Symmetric torque limit, N·m, if any.
+    pub torque_limit: Option<f64>,
+    /// The ρ-rule request the gains came from, if they did.
+    pub tune: Option<TuneSpec>,
+}
+
+/// The validated `[trajectory]`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrajectoryConfig {
+    /// rad/s²
+    pub accel: f64,
+    /// rad/s
+    pub speed: f64,
+    /// rad
+    pub distance: f64,
+}
+
+/// The validated `[drive]`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DriveConfig {
+    /// N·m
+    pub rated_torque: f64,
+    /// counts per revolution
+    pub counts_per_rev: u32,
+    /// when a target torque takes effect
+    pub torque_apply: TorqueApply,
+    /// the drive's node ID, 1…127
+    pub node_id: u8,
+    /// the CAN interface
+    pub interface: IfName,
+    /// the host's node ID, 1…127
+    pub host_node_id: u8,
+    /// SDO timeout
+    pub sdo_timeout: std::time::Duration,
+    /// boot-up / heartbeat / Operational wait
+    pub boot_timeout: std::time::Duration,
+    /// the drive's heartbeat period, ms
+    pub heartbeat_ms: u16,
+    /// the host's heartbeat period, ms
+    pub host_heartbeat_ms: u16,
+    /// heartbeat timeout in periods
+    pub heartbeat_timeout_factor: u16,
+    /// TPDO wait after SYNC
+    pub tpdo_timeout: std::time::Duration,
+    /// consecutive missing TPDOs before a fault
+    pub tpdo_missing_limit: u32,
+    /// wait for Operation enabled and the mode display
+    pub enable_timeout: std::time::Duration,
+    /// The drive is a simulation in lockstep (`virtual-rotor --lockstep`): its physics advance by
+    /// one period per SYNC whatever the clock says, so the loop may wait for a TPDO past the period
+    /// (`tpdo_timeout_us` up to 1 s) and overruns do not fault. Never for a real axis. Default false.
+    pub lockstep: bool,
+}
+
+/// A network interface name as Linux takes it (at most 15 bytes, IFNAMSIZ − 1), stored inline
+/// so [`DriveConfig`] stays `Copy`.
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub struct IfName {
+    buf: [u8; 15],
+    len: u8,
+}
+
+impl IfName {
+    /// `None` unless `name` is 1…15 bytes of ASCII letters, digits, `_`, `-`, `.`.
+    pub fn new(name: &str) -> Option<Self> {
+        let b = name.as_bytes();
+        let ok = (1..=15).contains(&b.len())
+            && b.iter()
+                .all(|c| c.is_ascii_alphanumeric() || matches!(c, b'_' | b'-' | b'.'));
+        if !ok {
+            return None;
+        }
+        let mut buf = [0u8; 15];
+        buf[..b.len()].copy_from_slice(b);
+        Some(Self {
+            buf,
+            len: b.len() as u8,
+        })
+    }
+
+    /// The name.
+    pub fn as_str(&self) -> &str {
+        // Only ASCII is ever stored.
+        std::str::from_utf8(&self.buf[..usize::from(self.len)]).unwrap_or("")
+    }
+}
+
+impl std::fmt::Debug for IfName {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{:?}", self.as_str())
+    }
+}
+
+impl std::fmt::Display for IfName {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// A validated configuration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Config {
+    /// Where it was read from.
+    pub path: PathBuf,
+    /// `[plant]`
+    pub plant: Plant,
+    /// `[controller]`
+    pub controller: ControllerConfig,
+    /// `[trajectory]`, if given.
+    pub trajectory: Option<TrajectoryConfig>,
+    /// `[sim].horizon`, s.
+    pub horizon: f64,
+    /// `[drive]`
+    pub drive: DriveConfig,
+    /// `[daemon]`
+    pub daemon: DaemonConfig,
+    /// `[rt]`
+    pub rt: RtSection,
+    /// `[safety]`
+    pub safety: SafetySection,
+}
+
+/// Largest fractional memory accepted, taps.
+pub const MAX_MEMORY: usize = 1 << 16;
+
+/// The 1-based line where `key` is set inside table `[section]` of `source`, if it is.
+pub fn locate(source: &str, section: &str, key: &str) -> Option<usize> {
+    let mut current = String::new();
+    for (i, line) in source.lines().enumerate() {
+        let t = line.trim();
+        if let Some(rest) = t.strip_prefix('[') {
+            current = rest
+                .trim_start_matches('[')
+                .split(']')
+                .next()
+                .unwrap_or("")
+                .trim()
+                .to_string();
+            continue;
+        }
+        if current == section {
+            if let Some((k, _)) = t.split_once('=') {
+                if k.trim().trim_matches('"') == key {
+                    return Some(i + 1);
+                }
+            }
+        }
+    }
+    // The table header itself, for a missing key.
+    source
+        .lines()
+        .position(|l| l.trim() == format!("[{section}]"))
+        .map(|i| i + 1)
+}
+
+impl Config {
+    /// Read, parse and validate a configuration file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let source = std::fs::read_to_string(path).map_err(|e| ConfigError {
+            path: path.to_owned(),
+            line: None,
+            message: format!("cannot read: {e}"),
+        })?;
+        Self::parse(&source, path)
+    }
+
+    /// Parse and validate configuration text; `path` names it in errors.
+    pub fn parse(source: &str, path: &Path) -> Result<Self, ConfigError> {
+        let raw: RawConfig = toml::from_str(source).map_err(|e| ConfigError {
+            path: path.to_owned(),
+            line: e
+                .span()
+                .map(|s| source[..s.start.min(source.len())].matches('\n').count() + 1),
+            message: e.message().to_string(),
+        })?;
+        Self::from_raw(raw, source, path)
+    }
+}

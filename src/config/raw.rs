@@ -1,0 +1,370 @@
+//! The configuration's tables as written, for `serde`: every key with its default, unknown keys
+//! refused. Nothing here checks a value; [`super::Config::from_raw`] does.
+
+use std::path::PathBuf;
+
+use serde::Deserialize;
+
+use crate::control::Criterion;
+
+/// `[plant]`, the axis model.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawPlant {
+    /// J, kg·m².
+    pub inertia: f64,
+    /// B, N·m·s/rad.
+    pub damping: f64,
+}
+
+/// `[controller]` as written.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawController {
+    /// "pid" | "pilambdadmu" | "piidd"
+    pub law: String,
+    /// Ts, s.
+    pub period: f64,
+    /// Taps of each fractional term.
+    #[serde(default = "default_memory")]
+    pub memory: usize,
+    /// Optional symmetric torque limit, N·m.
+    pub torque_limit: Option<f64>,
+    #[allow(missing_docs)]
+    pub kp: Option<f64>,
+    #[allow(missing_docs)]
+    pub ki: Option<f64>,
+    #[allow(missing_docs)]
+    pub kd: Option<f64>,
+    #[allow(missing_docs)]
+    pub khi: Option<f64>,
+    #[allow(missing_docs)]
+    pub khd: Option<f64>,
+    #[allow(missing_docs)]
+    pub kfi: Option<f64>,
+    #[allow(missing_docs)]
+    pub kfd: Option<f64>,
+    #[allow(missing_docs)]
+    pub lambda: Option<f64>,
+    #[allow(missing_docs)]
+    pub mu: Option<f64>,
+    /// `[controller.tune]`
+    pub tune: Option<RawTune>,
+}
+
+fn default_memory() -> usize {
+    6
+}
+
+/// `[controller.tune]` as written.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawTune {
+    #[allow(missing_docs)]
+    pub kp: f64,
+    #[allow(missing_docs)]
+    pub ki: f64,
+    #[allow(missing_docs)]
+    pub kd: f64,
+    #[allow(missing_docs)]
+    pub rho: f64,
+    /// "H" (default) or "L".
+    #[serde(default = "default_criterion")]
+    pub criterion: Criterion,
+}
+
+fn default_criterion() -> Criterion {
+    Criterion::High
+}
+
+/// `[trajectory]` as written.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawTrajectory {
+    /// Only "trapezoid" for now.
+    #[serde(default = "default_kind")]
+    pub kind: String,
+    /// rad/s²
+    pub accel: f64,
+    /// rad/s
+    pub speed: f64,
+    /// rad
+    pub distance: f64,
+}
+
+fn default_kind() -> String {
+    "trapezoid".into()
+}
+
+/// `[sim]` as written.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawSim {
+    /// s
+    #[serde(default = "default_horizon")]
+    pub horizon: f64,
+}
+
+fn default_horizon() -> f64 {
+    2.0
+}
+
+impl Default for RawSim {
+    fn default() -> Self {
+        Self {
+            horizon: default_horizon(),
+        }
+    }
+}
+
+/// When the drive applies a received target torque.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TorqueApply {
+    /// As soon as the RPDO arrives (the paper's DTS: M_k acts from instant k).
+    OnReceipt,
+    /// At the next SYNC (M_k acts from instant k+1: one period of delay).
+    NextSync,
+}
+
+/// `[drive]` as written.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawDrive {
+    /// N·m (0x6076 holds mN·m).
+    #[serde(default = "default_rated_torque")]
+    pub rated_torque: f64,
+    /// Encoder counts per revolution (0x608F).
+    #[serde(default = "default_counts_per_rev")]
+    pub counts_per_rev: u32,
+    /// When the drive applies a target torque; the simulation models the same.
+    #[serde(default = "default_torque_apply")]
+    pub torque_apply: TorqueApply,
+    /// The drive's CANopen node ID, 1…127.
+    #[serde(default = "default_node_id")]
+    pub node_id: u8,
+    /// The CAN interface (SocketCAN name).
+    #[serde(default = "default_interface")]
+    pub interface: String,
+    /// The host's node ID (its heartbeat), 1…127, not the drive's.
+    #[serde(default = "default_host_node_id")]
+    pub host_node_id: u8,
+    /// SDO timeout, ms.
+    #[serde(default = "default_sdo_timeout_ms")]
+    pub sdo_timeout_ms: u64,
+    /// Wait for boot-up / heartbeat / Operational, ms.
+    #[serde(default = "default_boot_timeout_ms")]
+    pub boot_timeout_ms: u64,
+    /// The drive's heartbeat period (its 0x1017), ms.
+    #[serde(default = "default_heartbeat_ms")]
+    pub heartbeat_ms: u16,
+    /// The host's heartbeat period, ms.
+    #[serde(default = "default_heartbeat_ms")]
+    pub host_heartbeat_ms: u16,
+    /// A heartbeat is lost after this many periods without one (both directions).
+    #[serde(default = "default_heartbeat_timeout_factor")]
+    pub heartbeat_timeout_factor: u16,
+    /// How long after SYNC the TPDO is awaited, µs (default: a third of the period).
+    pub tpdo_timeout_us: Option<u64>,
+    /// Consecutive cycles without TPDO before a fault.
+    #[serde(default = "default_tpdo_missing_limit")]
+    pub tpdo_missing_limit: u32,
+    /// Longest wait for Operation enabled and for the mode display, ms.
+    #[serde(default = "default_enable_timeout_ms")]
+    pub enable_timeout_ms: u64,
+    /// The drive is the virtual rotor in lockstep (its physics advance per SYNC, not per second).
+    #[serde(default)]
+    pub lockstep: bool,
+}
+
+fn default_node_id() -> u8 {
+    1
+}
+fn default_interface() -> String {
+    "vcan0".into()
+}
+fn default_host_node_id() -> u8 {
+    127
+}
+fn default_sdo_timeout_ms() -> u64 {
+    200
+}
+fn default_boot_timeout_ms() -> u64 {
+    5000
+}
+fn default_heartbeat_ms() -> u16 {
+    100
+}
+fn default_heartbeat_timeout_factor() -> u16 {
+    3
+}
+fn default_tpdo_missing_limit() -> u32 {
+    3
+}
+fn default_enable_timeout_ms() -> u64 {
+    1000
+}
+
+fn default_rated_torque() -> f64 {
+    3.4
+}
+fn default_counts_per_rev() -> u32 {
+    1 << 20
+}
+fn default_torque_apply() -> TorqueApply {
+    TorqueApply::OnReceipt
+}
+
+impl Default for RawDrive {
+    fn default() -> Self {
+        Self {
+            rated_torque: default_rated_torque(),
+            counts_per_rev: default_counts_per_rev(),
+            torque_apply: default_torque_apply(),
+            node_id: default_node_id(),
+            interface: default_interface(),
+            host_node_id: default_host_node_id(),
+            sdo_timeout_ms: default_sdo_timeout_ms(),
+            boot_timeout_ms: default_boot_timeout_ms(),
+            heartbeat_ms: default_heartbeat_ms(),
+            host_heartbeat_ms: default_heartbeat_ms(),
+            heartbeat_timeout_factor: default_heartbeat_timeout_factor(),
+            tpdo_timeout_us: None,
+            tpdo_missing_limit: default_tpdo_missing_limit(),
+            enable_timeout_ms: default_enable_timeout_ms(),
+            lockstep: false,
+        }
+    }
+}
+
+/// The whole file as written.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawConfig {
+    #[allow(missing_docs)]
+    pub plant: RawPlant,
+    #[allow(missing_docs)]
+    pub controller: RawController,
+    #[allow(missing_docs)]
+    pub trajectory: Option<RawTrajectory>,
+    #[allow(missing_docs)]
+    #[serde(default)]
+    pub sim: RawSim,
+    #[allow(missing_docs)]
+    #[serde(default)]
+    pub drive: RawDrive,
+    #[allow(missing_docs)]
+    #[serde(default)]
+    pub daemon: RawDaemon,
+    #[allow(missing_docs)]
+    #[serde(default)]
+    pub rt: RawRt,
+    #[allow(missing_docs)]
+    #[serde(default)]
+    pub safety: RawSafety,
+}
+
+/// `[rt]` as written: the real-time thread.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawRt {
+    /// SCHED_FIFO priority, 1…99.
+    #[serde(default = "default_priority")]
+    pub priority: i32,
+    /// Pin the loop to this CPU.
+    pub cpu: Option<usize>,
+    /// Refuse to start without SCHED_FIFO and locked memory.
+    #[serde(default)]
+    pub require_realtime: bool,
+}
+
+fn default_priority() -> i32 {
+    80
+}
+
+impl Default for RawRt {
+    fn default() -> Self {
+        Self {
+            priority: default_priority(),
+            cpu: None,
+            require_realtime: false,
+        }
+    }
+}
+
+/// `[safety]` as written: the supervision of the loop.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawSafety {
+    /// rad
+    #[serde(default = "default_following_error_limit")]
+    pub following_error_limit: f64,
+    /// rad/s
+    #[serde(default = "default_max_speed")]
+    pub max_speed: f64,
+    /// consecutive cycles
+    #[serde(default = "default_overrun_limit")]
+    pub overrun_limit: u32,
+}
+
+fn default_following_error_limit() -> f64 {
+    std::f64::consts::TAU
+}
+fn default_max_speed() -> f64 {
+    1000.0
+}
+fn default_overrun_limit() -> u32 {
+    5
+}
+
+impl Default for RawSafety {
+    fn default() -> Self {
+        Self {
+            following_error_limit: default_following_error_limit(),
+            max_speed: default_max_speed(),
+            overrun_limit: default_overrun_limit(),
+        }
+    }
+}
+
+/// Where the daemon listens when `[daemon].socket` is not given.
+pub const DEFAULT_SOCKET: &str = "/run/fracaxis/fracaxis.sock";
+/// Where the daemon writes move records when `[daemon].records` is not given.
+pub const DEFAULT_RECORDS: &str = "/var/lib/fracaxis/records";
+/// The log levels `[daemon].log_level` accepts.
+pub const LOG_LEVELS: [&str; 6] = ["off", "error", "warn", "info", "debug", "trace"];
+
+/// `[daemon]` as written: the services around the loop.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawDaemon {
+    /// The control socket's path.
+    #[serde(default = "default_socket")]
+    pub socket: PathBuf,
+    /// The directory of move records.
+    #[serde(default = "default_records")]
+    pub records: PathBuf,
+    /// One of [`LOG_LEVELS`]; `RUST_LOG` overrides it.
+    #[serde(default = "default_log_level")]
+    pub log_level: String,
+}
+
+fn default_socket() -> PathBuf {
+    DEFAULT_SOCKET.into()
+}
+fn default_records() -> PathBuf {
+    DEFAULT_RECORDS.into()
+}
+fn default_log_level() -> String {
+    "info".into()
+}
+
+impl Default for RawDaemon {
+    fn default() -> Self {
+        Self {
+            socket: default_socket(),
+            records: default_records(),
+            log_level: default_log_level(),
+        }
+    }
+}

@@ -1,0 +1,145 @@
+//! The configuration's parsing and validation, from TOML text.
+
+use super::*;
+
+const PID: &str = r#"
+[plant]
+inertia = 1.04e-3
+damping = 1.45e-3
+
+[controller]
+law = "pid"
+period = 0.006
+kp = 0.25
+ki = 0.005
+kd = 0.035
+
+[trajectory]
+accel = 500.0
+speed = 100.0
+distance = 80.0
+"#;
+
+fn parse(s: &str) -> Result<Config, ConfigError> {
+    Config::parse(s, Path::new("test.toml"))
+}
+
+#[test]
+fn rt_and_safety_defaults_and_ranges() {
+    let c = parse(PID).unwrap();
+    assert_eq!(
+        c.rt,
+        RtSection {
+            priority: 80,
+            cpu: None,
+            require_realtime: false
+        }
+    );
+    assert_eq!(c.safety.overrun_limit, 5);
+    let e = parse(&format!("{PID}\n[rt]\npriority = 100\n")).unwrap_err();
+    assert!(e.message.contains("1 … 99"), "{}", e.message);
+    let e = parse(&format!("{PID}\n[safety]\nmax_speed = -1.0\n")).unwrap_err();
+    assert!(e.message.contains("max_speed"), "{}", e.message);
+}
+
+#[test]
+fn pid_preset_parses_with_defaults() {
+    let c = parse(PID).unwrap();
+    assert_eq!(
+        c.controller.gains,
+        Gains::Pid(PidGains {
+            kp: 0.25,
+            ki: 0.005,
+            kd: 0.035
+        })
+    );
+    assert_eq!(c.controller.memory, 6);
+    assert_eq!(c.horizon, 2.0);
+    assert_eq!(c.drive.counts_per_rev, 1 << 20);
+}
+
+#[test]
+fn unknown_key_names_file_line_and_key() {
+    let text = PID.replace("kd = 0.035", "kd = 0.035\nkdd = 1.0");
+    let e = parse(&text).unwrap_err();
+    let shown = e.to_string();
+    assert!(shown.starts_with("test.toml:12:"), "{shown}");
+    assert!(shown.contains("kdd"), "{shown}");
+}
+
+#[test]
+fn gain_of_another_law_is_refused_not_ignored() {
+    let text = PID.replace("kd = 0.035", "kd = 0.035\nkhd = 0.2");
+    let e = parse(&text).unwrap_err();
+    assert_eq!(e.line, Some(12));
+    assert!(e.message.contains("khd"), "{}", e.message);
+}
+
+#[test]
+fn negative_inertia_and_millisecond_period_are_refused_with_their_line() {
+    let e = parse(&PID.replace("inertia = 1.04e-3", "inertia = -1.0")).unwrap_err();
+    assert_eq!(e.line, Some(3));
+    let e = parse(&PID.replace("period = 0.006", "period = 6.0")).unwrap_err();
+    assert_eq!(e.line, Some(8));
+    assert!(e.message.contains("seconds"));
+}
+
+#[test]
+fn daemon_section_defaults_and_relative_paths() {
+    let c = Config::parse(PID, Path::new("etc/axis.toml")).unwrap();
+    assert_eq!(c.daemon.socket, PathBuf::from(DEFAULT_SOCKET));
+    assert_eq!(c.daemon.records, PathBuf::from(DEFAULT_RECORDS));
+    assert_eq!(c.daemon.log_level, "info");
+    let text = format!("{PID}\n[daemon]\nsocket = \"run/a.sock\"\nlog_level = \"debug\"\n");
+    let c = Config::parse(&text, Path::new("etc/axis.toml")).unwrap();
+    assert_eq!(c.daemon.socket, PathBuf::from("etc/run/a.sock"));
+    assert_eq!(c.daemon.log_level, "debug");
+}
+
+#[test]
+fn bad_log_level_and_unknown_daemon_key_are_named() {
+    let text = format!("{PID}\n[daemon]\nlog_level = \"loud\"\n");
+    let e = parse(&text).unwrap_err();
+    // PID's lines, the blank line, `[daemon]`, then the key.
+    assert_eq!(e.line, Some(PID.lines().count() + 3), "{e}");
+    assert!(e.message.contains("log_level"), "{e}");
+    let text = format!("{PID}\n[daemon]\nsockett = \"x\"\n");
+    let e = parse(&text).unwrap_err();
+    assert!(e.to_string().contains("sockett"), "{e}");
+}
+
+#[test]
+fn drive_link_defaults_and_checks() {
+    let c = parse(PID).unwrap();
+    assert_eq!(c.drive.node_id, 1);
+    assert_eq!(c.drive.host_node_id, 127);
+    assert_eq!(c.drive.interface.as_str(), "vcan0");
+    assert_eq!(c.drive.heartbeat_ms, 100);
+    // A third of the 6 ms period.
+    assert_eq!(c.drive.tpdo_timeout, std::time::Duration::from_millis(2));
+    let text =
+        format!("{PID}\n[drive]\nnode_id = 3\ninterface = \"can1\"\ntpdo_timeout_us = 1500\n");
+    let c = parse(&text).unwrap();
+    assert_eq!((c.drive.node_id, c.drive.interface.as_str()), (3, "can1"));
+    assert_eq!(c.drive.tpdo_timeout, std::time::Duration::from_micros(1500));
+    let header = PID.lines().count() + 2;
+    let e = parse(&format!("{PID}\n[drive]\nnode_id = 128\n")).unwrap_err();
+    assert_eq!(e.line, Some(header + 1), "{e}");
+    assert!(e.message.contains("node_id"), "{e}");
+    let e = parse(&format!("{PID}\n[drive]\nhost_node_id = 1\n")).unwrap_err();
+    assert!(e.message.contains("differ"), "{e}");
+    let e = parse(&format!("{PID}\n[drive]\ntpdo_timeout_us = 6000\n")).unwrap_err();
+    assert_eq!(e.line, Some(header + 1), "{e}");
+    let e = parse(&format!("{PID}\n[drive]\ninterface = \"a/b\"\n")).unwrap_err();
+    assert!(e.message.contains("interface"), "{e}");
+    let e = parse(&format!("{PID}\n[drive]\nheartbeat_ms = 30000\n")).unwrap_err();
+    assert!(e.message.contains("65535"), "{e}");
+    let e = parse(&format!("{PID}\n[drive]\nsdo_timeout = 3\n")).unwrap_err();
+    assert!(e.to_string().contains("sdo_timeout"), "{e}");
+}
+
+#[test]
+fn missing_gain_is_named() {
+    let e = parse(&PID.replace("ki = 0.005\n", "")).unwrap_err();
+    assert!(e.message.contains("ki is required"), "{}", e.message);
+}

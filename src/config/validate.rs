@@ -1,0 +1,418 @@
+//! [`Config::from_raw`]: units, ranges and the choice of keys of every table, each error naming the
+//! file, the line and the key. No I/O.
+
+use std::path::Path;
+
+use super::*;
+
+impl Config {
+    /// Validate raw tables; `source` is used to point at the offending line.
+    pub fn from_raw(raw: RawConfig, source: &str, path: &Path) -> Result<Self, ConfigError> {
+        let err = |section: &str, key: &str, message: String| ConfigError {
+            path: path.to_owned(),
+            line: locate(source, section, key),
+            message,
+        };
+        let positive = |section: &str, key: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(v)
+            } else {
+                Err(err(
+                    section,
+                    key,
+                    format!("[{section}].{key} must be positive and finite, got {v}"),
+                ))
+            }
+        };
+        let non_negative = |section: &str, key: &str, v: f64| {
+            if v.is_finite() && v >= 0.0 {
+                Ok(v)
+            } else {
+                Err(err(
+                    section,
+                    key,
+                    format!("[{section}].{key} must be zero or positive, got {v}"),
+                ))
+            }
+        };
+
+        let plant = Plant {
+            inertia: positive("plant", "inertia", raw.plant.inertia)?,
+            damping: non_negative("plant", "damping", raw.plant.damping)?,
+        };
+
+        let c = &raw.controller;
+        let period = positive("controller", "period", c.period)?;
+        if period > 1.0 {
+            return Err(err("controller", "period", format!("[controller].period is in seconds; {period} s is not a control period (at most 1 s)")));
+        }
+        if c.memory == 0 || c.memory > MAX_MEMORY {
+            return Err(err(
+                "controller",
+                "memory",
+                format!(
+                    "[controller].memory must be 1 … {MAX_MEMORY} taps, got {}",
+                    c.memory
+                ),
+            ));
+        }
+        let torque_limit = match c.torque_limit {
+            Some(v) => Some(positive("controller", "torque_limit", v)?),
+            None => None,
+        };
+
+        let all: [(&str, Option<f64>); 9] = [
+            ("kp", c.kp),
+            ("ki", c.ki),
+            ("kd", c.kd),
+            ("khi", c.khi),
+            ("khd", c.khd),
+            ("kfi", c.kfi),
+            ("kfd", c.kfd),
+            ("lambda", c.lambda),
+            ("mu", c.mu),
+        ];
+        let (used, tunable): (&[&str], bool) = match c.law.as_str() {
+            "pid" => (&["kp", "ki", "kd"], false),
+            "piidd" => (&["kp", "ki", "khi", "kd", "khd"], true),
+            "pilambdadmu" => (&["kp", "kfi", "kfd", "lambda", "mu"], false),
+            other => {
+                return Err(err("controller", "law", format!("[controller].law must be \"pid\", \"pilambdadmu\" or \"piidd\", got \"{other}\"")))
+            }
+        };
+        for (name, value) in all {
+            if value.is_some() && !used.contains(&name) {
+                return Err(err(
+                    "controller",
+                    name,
+                    format!(
+                        "[controller].{name} is not a gain of law \"{}\" (it takes {})",
+                        c.law,
+                        used.join(", ")
+                    ),
+                ));
+            }
+            if let Some(v) = value {
+                non_negative("controller", name, v)?;
+            }
+        }
+        let get = |name: &str| -> Result<f64, ConfigError> {
+            all.iter()
+                .find(|(n, _)| *n == name)
+                .and_then(|(_, v)| *v)
+                .ok_or_else(|| {
+                    err(
+                        "controller",
+                        name,
+                        format!("[controller].{name} is required by law \"{}\"", c.law),
+                    )
+                })
+        };
+
+        let tune = match (&c.tune, tunable) {
+            (Some(_), false) => {
+                return Err(err(
+                    "controller.tune",
+                    "rho",
+                    format!(
+                        "[controller.tune] derives piidd gains; law \"{}\" cannot use it",
+                        c.law
+                    ),
+                ))
+            }
+            (Some(t), true) => {
+                if let Some((name, _)) = all[..5].iter().find(|(_, v)| v.is_some()) {
+                    return Err(err("controller", name, format!("[controller].{name} is given while [controller.tune] derives the gains: keep one of the two")));
+                }
+                Some(TuneSpec {
+                    pid: PidGains {
+                        kp: positive("controller.tune", "kp", t.kp)?,
+                        ki: positive("controller.tune", "ki", t.ki)?,
+                        kd: positive("controller.tune", "kd", t.kd)?,
+                    },
+                    rho: t.rho,
+                    criterion: t.criterion,
+                })
+            }
+            (None, _) => None,
+        };
+
+        let gains = match (c.law.as_str(), tune) {
+            ("piidd", Some(spec)) => {
+                Gains::Piidd(crate::control::tuning::tune(&spec).map_err(|e| {
+                    err("controller.tune", "rho", format!("[controller.tune]: {e}"))
+                })?)
+            }
+            ("pid", _) => Gains::Pid(PidGains {
+                kp: get("kp")?,
+                ki: get("ki")?,
+                kd: get("kd")?,
+            }),
+            ("piidd", None) => Gains::Piidd(PiiddGains {
+                kp: get("kp")?,
+                ki: get("ki")?,
+                khi: get("khi")?,
+                kd: get("kd")?,
+                khd: get("khd")?,
+            }),
+            _ => {
+                let g = PiLambdaDMuGains {
+                    kp: get("kp")?,
+                    kfi: get("kfi")?,
+                    kfd: get("kfd")?,
+                    lambda: get("lambda")?,
+                    mu: get("mu")?,
+                };
+                for (name, v) in [("lambda", g.lambda), ("mu", g.mu)] {
+                    if !(v > 0.0 && v <= 2.0) {
+                        return Err(err(
+                            "controller",
+                            name,
+                            format!("[controller].{name} is a fractional order in (0, 2], got {v}"),
+                        ));
+                    }
+                }
+                Gains::PiLambdaDMu(g)
+            }
+        };
+
+        let trajectory = match &raw.trajectory {
+            None => None,
+            Some(t) => {
+                if t.kind != "trapezoid" {
+                    return Err(err(
+                        "trajectory",
+                        "kind",
+                        format!(
+                            "[trajectory].kind must be \"trapezoid\", got \"{}\"",
+                            t.kind
+                        ),
+                    ));
+                }
+                Some(TrajectoryConfig {
+                    accel: positive("trajectory", "accel", t.accel)?,
+                    speed: positive("trajectory", "speed", t.speed)?,
+                    distance: {
+                        if !t.distance.is_finite() {
+                            return Err(err(
+                                "trajectory",
+                                "distance",
+                                format!("[trajectory].distance must be finite, got {}", t.distance),
+                            ));
+                        }
+                        t.distance
+                    },
+                })
+            }
+        };
+
+        let horizon = positive("sim", "horizon", raw.sim.horizon)?;
+        if horizon / period > 1e9 {
+            return Err(err(
+                "sim",
+                "horizon",
+                format!("[sim].horizon {horizon} s is more than 10⁹ periods"),
+            ));
+        }
+
+        let d = &raw.drive;
+        let drive = DriveConfig {
+            rated_torque: positive("drive", "rated_torque", d.rated_torque)?,
+            counts_per_rev: if d.counts_per_rev == 0 {
+                return Err(err(
+                    "drive",
+                    "counts_per_rev",
+                    "[drive].counts_per_rev must be positive".into(),
+                ));
+            } else {
+                d.counts_per_rev
+            },
+            torque_apply: d.torque_apply,
+            node_id: d.node_id,
+            interface: IfName::new(&d.interface).ok_or_else(|| {
+                err(
+                    "drive",
+                    "interface",
+                    format!(
+                        "[drive].interface must be a network interface name (1…15 letters, digits, _ - .), got {:?}",
+                        d.interface
+                    ),
+                )
+            })?,
+            host_node_id: d.host_node_id,
+            sdo_timeout: std::time::Duration::from_millis(d.sdo_timeout_ms),
+            boot_timeout: std::time::Duration::from_millis(d.boot_timeout_ms),
+            heartbeat_ms: d.heartbeat_ms,
+            host_heartbeat_ms: d.host_heartbeat_ms,
+            heartbeat_timeout_factor: d.heartbeat_timeout_factor,
+            tpdo_timeout: match d.tpdo_timeout_us {
+                Some(us) => std::time::Duration::from_micros(us),
+                None => std::time::Duration::from_secs_f64(period / 3.0),
+            },
+            tpdo_missing_limit: d.tpdo_missing_limit,
+            enable_timeout: std::time::Duration::from_millis(d.enable_timeout_ms),
+            lockstep: d.lockstep,
+        };
+        for (key, id) in [
+            ("node_id", drive.node_id),
+            ("host_node_id", drive.host_node_id),
+        ] {
+            if !(1..=127).contains(&id) {
+                return Err(err(
+                    "drive",
+                    key,
+                    format!("[drive].{key} must be a CANopen node ID 1…127, got {id}"),
+                ));
+            }
+        }
+        if drive.node_id == drive.host_node_id {
+            return Err(err(
+                "drive",
+                "host_node_id",
+                format!(
+                    "[drive].host_node_id must differ from [drive].node_id ({})",
+                    drive.node_id
+                ),
+            ));
+        }
+        for (key, v) in [
+            ("sdo_timeout_ms", d.sdo_timeout_ms),
+            ("boot_timeout_ms", d.boot_timeout_ms),
+            ("enable_timeout_ms", d.enable_timeout_ms),
+            ("heartbeat_ms", u64::from(d.heartbeat_ms)),
+            ("host_heartbeat_ms", u64::from(d.host_heartbeat_ms)),
+            (
+                "heartbeat_timeout_factor",
+                u64::from(d.heartbeat_timeout_factor),
+            ),
+            ("tpdo_missing_limit", u64::from(d.tpdo_missing_limit)),
+        ] {
+            if v == 0 {
+                return Err(err("drive", key, format!("[drive].{key} must be positive")));
+            }
+        }
+        for (key, ms) in [
+            ("heartbeat_ms", d.heartbeat_ms),
+            ("host_heartbeat_ms", d.host_heartbeat_ms),
+        ] {
+            if u32::from(ms) * u32::from(d.heartbeat_timeout_factor) > 0xFFFF {
+                return Err(err(
+                    "drive",
+                    key,
+                    format!(
+                        "[drive].{key} × heartbeat_timeout_factor = {} ms exceeds the 65535 ms a heartbeat consumer (0x1016) holds",
+                        u32::from(ms) * u32::from(d.heartbeat_timeout_factor)
+                    ),
+                ));
+            }
+        }
+        if drive.lockstep {
+            if drive.tpdo_timeout.is_zero()
+                || drive.tpdo_timeout > std::time::Duration::from_secs(1)
+            {
+                return Err(err(
+                    "drive",
+                    "tpdo_timeout_us",
+                    format!(
+                        "[drive].tpdo_timeout_us must be positive and at most 1 s with lockstep = true, got {} µs",
+                        drive.tpdo_timeout.as_micros()
+                    ),
+                ));
+            }
+        } else if drive.tpdo_timeout.is_zero() || drive.tpdo_timeout.as_secs_f64() >= period {
+            return Err(err(
+                "drive",
+                "tpdo_timeout_us",
+                format!(
+                    "[drive].tpdo_timeout_us must be positive and shorter than the period ({} µs), got {} µs (only a lockstep simulation, [drive].lockstep = true, may wait longer)",
+                    (period * 1e6).round(),
+                    drive.tpdo_timeout.as_micros()
+                ),
+            ));
+        }
+
+        let dm = &raw.daemon;
+        let base = path.parent().unwrap_or(Path::new(""));
+        let resolve = |key: &str, p: &Path| {
+            if p.as_os_str().is_empty() {
+                Err(err(
+                    "daemon",
+                    key,
+                    format!("[daemon].{key} must not be empty"),
+                ))
+            } else {
+                Ok(base.join(p))
+            }
+        };
+        let daemon = DaemonConfig {
+            socket: resolve("socket", &dm.socket)?,
+            records: resolve("records", &dm.records)?,
+            log_level: if LOG_LEVELS.contains(&dm.log_level.as_str()) {
+                dm.log_level.clone()
+            } else {
+                return Err(err(
+                    "daemon",
+                    "log_level",
+                    format!(
+                        "[daemon].log_level must be one of {}, got \"{}\"",
+                        LOG_LEVELS.join(", "),
+                        dm.log_level
+                    ),
+                ));
+            },
+        };
+
+        let rt = RtSection {
+            priority: if (1..=99).contains(&raw.rt.priority) {
+                raw.rt.priority
+            } else {
+                return Err(err(
+                    "rt",
+                    "priority",
+                    format!(
+                        "[rt].priority is a SCHED_FIFO priority, 1 … 99, got {}",
+                        raw.rt.priority
+                    ),
+                ));
+            },
+            cpu: raw.rt.cpu,
+            require_realtime: raw.rt.require_realtime,
+        };
+        let sf = &raw.safety;
+        let safety = SafetySection {
+            following_error_limit: positive(
+                "safety",
+                "following_error_limit",
+                sf.following_error_limit,
+            )?,
+            max_speed: positive("safety", "max_speed", sf.max_speed)?,
+            overrun_limit: if sf.overrun_limit == 0 {
+                return Err(err(
+                    "safety",
+                    "overrun_limit",
+                    "[safety].overrun_limit must be at least 1".into(),
+                ));
+            } else {
+                sf.overrun_limit
+            },
+        };
+
+        Ok(Config {
+            path: path.to_owned(),
+            plant,
+            controller: ControllerConfig {
+                gains,
+                period,
+                memory: c.memory,
+                torque_limit,
+                tune,
+            },
+            trajectory,
+            horizon,
+            drive,
+            daemon,
+            rt,
+            safety,
+        })
+    }
+}
