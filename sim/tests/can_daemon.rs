@@ -692,43 +692,57 @@ fn emcy_then_fault_reset() {
 fn statusword_fault_without_emcy() {
     let _g = serial();
     let cap = Capture::start();
-    // The rotor answers each SYNC 1.5 ms late (inside the 4 ms window); the test answers one SYNC
-    // at once with a TPDO1 of statusword Fault (0x0008) at the last position the rotor reported:
-    // the daemon takes the first TPDO1 of the cycle.
+    // The rotor answers each SYNC 1.5 ms late (inside the 4 ms window); the test answers SYNCs at
+    // once with a TPDO1 of statusword Fault (0x0008) at the last position the rotor reported:
+    // the daemon takes the first TPDO1 of the cycle. On a slow machine the forged frame may still
+    // come second (the daemon then drops it as stale): the test forges again at the next SYNC,
+    // until the daemon disables the drive.
     let mut rig = Rig::start("pid.toml", "", &["--lockstep", "--tpdo-delay-us", "1500"]);
     long_move(&mut rig);
     std::thread::sleep(Duration::from_millis(200));
     let fd = raw_socket(&iface());
     let t0 = Instant::now();
     let mut last_pos = None;
-    let mut forged = false;
-    while t0.elapsed() < Duration::from_secs(5) && !forged {
+    let mut forged = 0;
+    while t0.elapsed() < Duration::from_secs(5) {
         match raw_read(fd) {
-            Some(f) if f.id == TPDO1 => last_pos = Some(f.i32_at(2)),
+            Some(f) if f.id == TPDO1 && f.u16_at(0) & 0x004F != 0x0008 => {
+                last_pos = Some(f.i32_at(2))
+            }
             Some(f) if f.id == SYNC => {
                 if let Some(p) = last_pos {
                     let mut d = [0u8; 6];
                     d[..2].copy_from_slice(&0x0008u16.to_le_bytes());
                     d[2..].copy_from_slice(&p.to_le_bytes());
                     raw_write(fd, TPDO1, &d);
-                    forged = true;
+                    forged += 1;
                 }
             }
+            Some(f) if f.id == RPDO1 && !f.active_rpdo() && forged > 0 => break,
             _ => {}
         }
     }
     // SAFETY: closing our own descriptor.
     unsafe { libc::close(fd) };
-    assert!(forged, "no SYNC/TPDO1 seen to answer");
+    assert!(forged > 0, "no SYNC/TPDO1 seen to answer");
+    eprintln!("forged {forged} TPDO1 before the daemon disabled the drive");
     let st = rig.wait_state("fault", Duration::from_secs(10));
     assert_fault_state(&st, "drive reports Fault");
     rig.wait_record("fault: drive reports Fault", Duration::from_secs(10));
     rig.fault_reset_to_holding();
     let frames = cap.finish();
-    // The forged frame: the TPDO1 with statusword Fault.
-    let f = frames
+    // The forged frame the daemon acted on: the last TPDO1 with statusword Fault before the first
+    // disabling RPDO1 that follows a forged frame.
+    let is_forged = |f: &Frame| f.id == TPDO1 && f.u16_at(0) & 0x004F == 0x0008;
+    let first = frames.iter().position(is_forged).expect("the forged TPDO1");
+    let disabled = frames[first..]
         .iter()
-        .position(|f| f.id == TPDO1 && f.u16_at(0) & 0x004F == 0x0008)
+        .position(|f| f.id == RPDO1 && !f.active_rpdo())
+        .map(|i| first + i)
+        .expect("a disabling RPDO1 after the forged TPDO1");
+    let f = frames[..disabled]
+        .iter()
+        .rposition(is_forged)
         .expect("the forged TPDO1");
     assert!(
         frames.iter().all(|f| f.id != EMCY),
