@@ -164,7 +164,10 @@ fn floor(c: &mut Criterion) {
     for k in 0..5000u64 {
         let e = ((k & 1023) as f64) * 1e-3 - 0.5;
         let (a, b) = (law.step(e), f.step(e));
-        assert!((a - b).abs() <= 1e-12 * a.abs().max(1.0), "k={k}: law {a}, floor {b}");
+        assert!(
+            (a - b).abs() <= 1e-12 * a.abs().max(1.0),
+            "k={k}: law {a}, floor {b}"
+        );
     }
     let mut k = 0u64;
     c.bench_function("floor/piidd/6", |b| {

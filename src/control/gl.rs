@@ -377,7 +377,8 @@ impl Differintegrator {
         std::mem::swap(&mut self.rev, &mut other.rev);
         std::mem::swap(&mut self.alpha, &mut other.alpha);
         if let (Some(a), Some(b)) = (&mut self.tail, &mut other.tail) {
-            // A full pass over both memories, once per change of order.
+            // Up to 2·16 + 1 passes over each memory (tens of µs at 4096 taps), once per change of
+            // order: the real-time step that applies a new λ or μ pays it.
             a.exchange_weights(b);
             self.recompute_tail();
             other.recompute_tail();
