@@ -1,5 +1,5 @@
 //! [`Config::from_raw`]: units, ranges and the choice of keys of every table, each error naming the
-//! file, the line and the key. No I/O.
+//! file, the line and the key. One function per table; no I/O.
 
 use std::path::Path;
 
@@ -8,46 +8,80 @@ use super::*;
 impl Config {
     /// Validate raw tables; `source` is used to point at the offending line.
     pub fn from_raw(raw: RawConfig, source: &str, path: &Path) -> Result<Self, ConfigError> {
-        let err = |section: &str, key: &str, message: String| ConfigError {
+        let check = Check { source, path };
+        let plant = check.plant(&raw.plant)?;
+        let controller = check.controller(&raw.controller)?;
+        let period = controller.period;
+        Ok(Config {
             path: path.to_owned(),
-            line: locate(source, section, key),
+            plant,
+            controller,
+            trajectory: check.trajectory(raw.trajectory.as_ref())?,
+            horizon: check.horizon(&raw.sim, period)?,
+            drive: check.drive(&raw.drive, period)?,
+            daemon: check.daemon(&raw.daemon)?,
+            rt: check.rt(&raw.rt)?,
+            safety: check.safety(&raw.safety)?,
+        })
+    }
+}
+
+/// The file being checked: every error names it and the line of the key.
+struct Check<'a> {
+    source: &'a str,
+    path: &'a Path,
+}
+
+impl Check<'_> {
+    fn err(&self, section: &str, key: &str, message: String) -> ConfigError {
+        ConfigError {
+            path: self.path.to_owned(),
+            line: locate(self.source, section, key),
             message,
-        };
-        let positive = |section: &str, key: &str, v: f64| {
-            if v.is_finite() && v > 0.0 {
-                Ok(v)
-            } else {
-                Err(err(
-                    section,
-                    key,
-                    format!("[{section}].{key} must be positive and finite, got {v}"),
-                ))
-            }
-        };
-        let non_negative = |section: &str, key: &str, v: f64| {
-            if v.is_finite() && v >= 0.0 {
-                Ok(v)
-            } else {
-                Err(err(
-                    section,
-                    key,
-                    format!("[{section}].{key} must be zero or positive, got {v}"),
-                ))
-            }
-        };
+        }
+    }
 
+    fn positive(&self, section: &str, key: &str, v: f64) -> Result<f64, ConfigError> {
+        if v.is_finite() && v > 0.0 {
+            Ok(v)
+        } else {
+            Err(self.err(
+                section,
+                key,
+                format!("[{section}].{key} must be positive and finite, got {v}"),
+            ))
+        }
+    }
+
+    fn non_negative(&self, section: &str, key: &str, v: f64) -> Result<f64, ConfigError> {
+        if v.is_finite() && v >= 0.0 {
+            Ok(v)
+        } else {
+            Err(self.err(
+                section,
+                key,
+                format!("[{section}].{key} must be zero or positive, got {v}"),
+            ))
+        }
+    }
+
+    /// `[plant]`.
+    fn plant(&self, p: &RawPlant) -> Result<Plant, ConfigError> {
         let plant = Plant {
-            inertia: positive("plant", "inertia", raw.plant.inertia)?,
-            damping: non_negative("plant", "damping", raw.plant.damping)?,
+            inertia: self.positive("plant", "inertia", p.inertia)?,
+            damping: self.non_negative("plant", "damping", p.damping)?,
         };
+        Ok(plant)
+    }
 
-        let c = &raw.controller;
-        let period = positive("controller", "period", c.period)?;
+    /// `[controller]` and `[controller.tune]`: the law's gains (derived by the ρ rule where asked).
+    fn controller(&self, c: &RawController) -> Result<ControllerConfig, ConfigError> {
+        let period = self.positive("controller", "period", c.period)?;
         if period > 1.0 {
-            return Err(err("controller", "period", format!("[controller].period is in seconds; {period} s is not a control period (at most 1 s)")));
+            return Err(self.err("controller", "period", format!("[controller].period is in seconds; {period} s is not a control period (at most 1 s)")));
         }
         if c.memory == 0 || c.memory > MAX_MEMORY {
-            return Err(err(
+            return Err(self.err(
                 "controller",
                 "memory",
                 format!(
@@ -57,7 +91,7 @@ impl Config {
             ));
         }
         let torque_limit = match c.torque_limit {
-            Some(v) => Some(positive("controller", "torque_limit", v)?),
+            Some(v) => Some(self.positive("controller", "torque_limit", v)?),
             None => None,
         };
 
@@ -77,12 +111,12 @@ impl Config {
             "piidd" => (&["kp", "ki", "khi", "kd", "khd"], true),
             "pilambdadmu" => (&["kp", "kfi", "kfd", "lambda", "mu"], false),
             other => {
-                return Err(err("controller", "law", format!("[controller].law must be \"pid\", \"pilambdadmu\" or \"piidd\", got \"{other}\"")))
+                return Err(self.err("controller", "law", format!("[controller].law must be \"pid\", \"pilambdadmu\" or \"piidd\", got \"{other}\"")))
             }
         };
         for (name, value) in all {
             if value.is_some() && !used.contains(&name) {
-                return Err(err(
+                return Err(self.err(
                     "controller",
                     name,
                     format!(
@@ -93,7 +127,7 @@ impl Config {
                 ));
             }
             if let Some(v) = value {
-                non_negative("controller", name, v)?;
+                self.non_negative("controller", name, v)?;
             }
         }
         let get = |name: &str| -> Result<f64, ConfigError> {
@@ -101,7 +135,7 @@ impl Config {
                 .find(|(n, _)| *n == name)
                 .and_then(|(_, v)| *v)
                 .ok_or_else(|| {
-                    err(
+                    self.err(
                         "controller",
                         name,
                         format!("[controller].{name} is required by law \"{}\"", c.law),
@@ -111,7 +145,7 @@ impl Config {
 
         let tune = match (&c.tune, tunable) {
             (Some(_), false) => {
-                return Err(err(
+                return Err(self.err(
                     "controller.tune",
                     "rho",
                     format!(
@@ -122,13 +156,13 @@ impl Config {
             }
             (Some(t), true) => {
                 if let Some((name, _)) = all[..5].iter().find(|(_, v)| v.is_some()) {
-                    return Err(err("controller", name, format!("[controller].{name} is given while [controller.tune] derives the gains: keep one of the two")));
+                    return Err(self.err("controller", name, format!("[controller].{name} is given while [controller.tune] derives the gains: keep one of the two")));
                 }
                 Some(TuneSpec {
                     pid: PidGains {
-                        kp: positive("controller.tune", "kp", t.kp)?,
-                        ki: positive("controller.tune", "ki", t.ki)?,
-                        kd: positive("controller.tune", "kd", t.kd)?,
+                        kp: self.positive("controller.tune", "kp", t.kp)?,
+                        ki: self.positive("controller.tune", "ki", t.ki)?,
+                        kd: self.positive("controller.tune", "kd", t.kd)?,
                     },
                     rho: t.rho,
                     criterion: t.criterion,
@@ -140,7 +174,7 @@ impl Config {
         let gains = match (c.law.as_str(), tune) {
             ("piidd", Some(spec)) => {
                 Gains::Piidd(crate::control::tuning::tune(&spec).map_err(|e| {
-                    err("controller.tune", "rho", format!("[controller.tune]: {e}"))
+                    self.err("controller.tune", "rho", format!("[controller.tune]: {e}"))
                 })?)
             }
             ("pid", _) => Gains::Pid(PidGains {
@@ -165,7 +199,7 @@ impl Config {
                 };
                 for (name, v) in [("lambda", g.lambda), ("mu", g.mu)] {
                     if !(v > 0.0 && v <= 2.0) {
-                        return Err(err(
+                        return Err(self.err(
                             "controller",
                             name,
                             format!("[controller].{name} is a fractional order in (0, 2], got {v}"),
@@ -175,12 +209,25 @@ impl Config {
                 Gains::PiLambdaDMu(g)
             }
         };
+        Ok(ControllerConfig {
+            gains,
+            period,
+            memory: c.memory,
+            torque_limit,
+            tune,
+        })
+    }
 
-        let trajectory = match &raw.trajectory {
+    /// `[trajectory]`, if given.
+    fn trajectory(
+        &self,
+        t: Option<&RawTrajectory>,
+    ) -> Result<Option<TrajectoryConfig>, ConfigError> {
+        let trajectory = match t {
             None => None,
             Some(t) => {
                 if t.kind != "trapezoid" {
-                    return Err(err(
+                    return Err(self.err(
                         "trajectory",
                         "kind",
                         format!(
@@ -190,11 +237,11 @@ impl Config {
                     ));
                 }
                 Some(TrajectoryConfig {
-                    accel: positive("trajectory", "accel", t.accel)?,
-                    speed: positive("trajectory", "speed", t.speed)?,
+                    accel: self.positive("trajectory", "accel", t.accel)?,
+                    speed: self.positive("trajectory", "speed", t.speed)?,
                     distance: {
                         if !t.distance.is_finite() {
-                            return Err(err(
+                            return Err(self.err(
                                 "trajectory",
                                 "distance",
                                 format!("[trajectory].distance must be finite, got {}", t.distance),
@@ -205,21 +252,28 @@ impl Config {
                 })
             }
         };
+        Ok(trajectory)
+    }
 
-        let horizon = positive("sim", "horizon", raw.sim.horizon)?;
+    /// `[sim]`.
+    fn horizon(&self, sim: &RawSim, period: f64) -> Result<f64, ConfigError> {
+        let horizon = self.positive("sim", "horizon", sim.horizon)?;
         if horizon / period > 1e9 {
-            return Err(err(
+            return Err(self.err(
                 "sim",
                 "horizon",
                 format!("[sim].horizon {horizon} s is more than 10⁹ periods"),
             ));
         }
+        Ok(horizon)
+    }
 
-        let d = &raw.drive;
+    /// `[drive]`: the link to the drive, its timeouts against the control `period` (s).
+    fn drive(&self, d: &RawDrive, period: f64) -> Result<DriveConfig, ConfigError> {
         let drive = DriveConfig {
-            rated_torque: positive("drive", "rated_torque", d.rated_torque)?,
+            rated_torque: self.positive("drive", "rated_torque", d.rated_torque)?,
             counts_per_rev: if d.counts_per_rev == 0 {
-                return Err(err(
+                return Err(self.err(
                     "drive",
                     "counts_per_rev",
                     "[drive].counts_per_rev must be positive".into(),
@@ -230,7 +284,7 @@ impl Config {
             torque_apply: d.torque_apply,
             node_id: d.node_id,
             interface: IfName::new(&d.interface).ok_or_else(|| {
-                err(
+                self.err(
                     "drive",
                     "interface",
                     format!(
@@ -258,7 +312,7 @@ impl Config {
             ("host_node_id", drive.host_node_id),
         ] {
             if !(1..=127).contains(&id) {
-                return Err(err(
+                return Err(self.err(
                     "drive",
                     key,
                     format!("[drive].{key} must be a CANopen node ID 1…127, got {id}"),
@@ -266,7 +320,7 @@ impl Config {
             }
         }
         if drive.node_id == drive.host_node_id {
-            return Err(err(
+            return Err(self.err(
                 "drive",
                 "host_node_id",
                 format!(
@@ -288,7 +342,7 @@ impl Config {
             ("tpdo_missing_limit", u64::from(d.tpdo_missing_limit)),
         ] {
             if v == 0 {
-                return Err(err("drive", key, format!("[drive].{key} must be positive")));
+                return Err(self.err("drive", key, format!("[drive].{key} must be positive")));
             }
         }
         for (key, ms) in [
@@ -296,7 +350,7 @@ impl Config {
             ("host_heartbeat_ms", d.host_heartbeat_ms),
         ] {
             if u32::from(ms) * u32::from(d.heartbeat_timeout_factor) > 0xFFFF {
-                return Err(err(
+                return Err(self.err(
                     "drive",
                     key,
                     format!(
@@ -310,7 +364,7 @@ impl Config {
             if drive.tpdo_timeout.is_zero()
                 || drive.tpdo_timeout > std::time::Duration::from_secs(1)
             {
-                return Err(err(
+                return Err(self.err(
                     "drive",
                     "tpdo_timeout_us",
                     format!(
@@ -320,7 +374,7 @@ impl Config {
                 ));
             }
         } else if drive.tpdo_timeout.is_zero() || drive.tpdo_timeout.as_secs_f64() >= period {
-            return Err(err(
+            return Err(self.err(
                 "drive",
                 "tpdo_timeout_us",
                 format!(
@@ -330,16 +384,15 @@ impl Config {
                 ),
             ));
         }
+        Ok(drive)
+    }
 
-        let dm = &raw.daemon;
-        let base = path.parent().unwrap_or(Path::new(""));
+    /// `[daemon]`: relative paths are taken from the configuration file's directory.
+    fn daemon(&self, dm: &RawDaemon) -> Result<DaemonConfig, ConfigError> {
+        let base = self.path.parent().unwrap_or(Path::new(""));
         let resolve = |key: &str, p: &Path| {
             if p.as_os_str().is_empty() {
-                Err(err(
-                    "daemon",
-                    key,
-                    format!("[daemon].{key} must not be empty"),
-                ))
+                Err(self.err("daemon", key, format!("[daemon].{key} must not be empty")))
             } else {
                 Ok(base.join(p))
             }
@@ -350,7 +403,7 @@ impl Config {
             log_level: if LOG_LEVELS.contains(&dm.log_level.as_str()) {
                 dm.log_level.clone()
             } else {
-                return Err(err(
+                return Err(self.err(
                     "daemon",
                     "log_level",
                     format!(
@@ -361,33 +414,41 @@ impl Config {
                 ));
             },
         };
+        Ok(daemon)
+    }
 
+    /// `[rt]`.
+    fn rt(&self, r: &RawRt) -> Result<RtSection, ConfigError> {
         let rt = RtSection {
-            priority: if (1..=99).contains(&raw.rt.priority) {
-                raw.rt.priority
+            priority: if (1..=99).contains(&r.priority) {
+                r.priority
             } else {
-                return Err(err(
+                return Err(self.err(
                     "rt",
                     "priority",
                     format!(
                         "[rt].priority is a SCHED_FIFO priority, 1 … 99, got {}",
-                        raw.rt.priority
+                        r.priority
                     ),
                 ));
             },
-            cpu: raw.rt.cpu,
-            require_realtime: raw.rt.require_realtime,
+            cpu: r.cpu,
+            require_realtime: r.require_realtime,
         };
-        let sf = &raw.safety;
+        Ok(rt)
+    }
+
+    /// `[safety]`.
+    fn safety(&self, sf: &RawSafety) -> Result<SafetySection, ConfigError> {
         let safety = SafetySection {
-            following_error_limit: positive(
+            following_error_limit: self.positive(
                 "safety",
                 "following_error_limit",
                 sf.following_error_limit,
             )?,
-            max_speed: positive("safety", "max_speed", sf.max_speed)?,
+            max_speed: self.positive("safety", "max_speed", sf.max_speed)?,
             overrun_limit: if sf.overrun_limit == 0 {
-                return Err(err(
+                return Err(self.err(
                     "safety",
                     "overrun_limit",
                     "[safety].overrun_limit must be at least 1".into(),
@@ -396,23 +457,6 @@ impl Config {
                 sf.overrun_limit
             },
         };
-
-        Ok(Config {
-            path: path.to_owned(),
-            plant,
-            controller: ControllerConfig {
-                gains,
-                period,
-                memory: c.memory,
-                torque_limit,
-                tune,
-            },
-            trajectory,
-            horizon,
-            drive,
-            daemon,
-            rt,
-            safety,
-        })
+        Ok(safety)
     }
 }
