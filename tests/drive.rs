@@ -1,8 +1,12 @@
 //! The drive driver against a scripted fake CiA 402 slave on the in-memory bus (a thread):
 //! bring-up and its failures, 1000 cycles, and every fault path with its `FaultKind`.
 
+#[path = "drive_support/cycle.rs"]
+mod cycle_support;
 #[path = "drive_support/fake.rs"]
 mod fake;
+
+use cycle_support::cycle;
 
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
@@ -71,20 +75,6 @@ fn start(knobs: fake::Knobs) -> Result<Rig, (fracaxis::drive::BringUpError, Arc<
             Err((e, knobs))
         }
     }
-}
-
-/// One cycle as the RT loop runs it: SYNC, feedback, command (always sent, fault or not).
-fn cycle(
-    d: &mut Drive<MemoryEndpoint>,
-    clock: &mut impl FnMut() -> Duration,
-    torque: i16,
-) -> Result<Feedback, DriveFault> {
-    let now = clock();
-    let begun = d.begin_cycle(now);
-    let fb = d.await_feedback(&mut *clock);
-    d.send_command(torque).unwrap();
-    begun?;
-    fb
 }
 
 fn running() -> (Rig, impl FnMut() -> Duration) {

@@ -5,9 +5,13 @@ use std::time::Duration;
 
 use fracaxis::bus::CanBus;
 use fracaxis::canopen::NodeId;
-use fracaxis::drive::{Drive, DriveFault, DriveSettings, Feedback};
+use fracaxis::drive::{Drive, DriveSettings, Feedback};
 use fracaxis::rotor::RotorSettings;
 use fracaxis::units::{counts_to_rad, per_mille_to_torque, Unwrapper};
+
+#[path = "cycle.rs"]
+mod cycle_support;
+pub use cycle_support::cycle;
 
 pub fn settings(node: NodeId) -> DriveSettings {
     DriveSettings {
@@ -23,20 +27,6 @@ pub fn settings(node: NodeId) -> DriveSettings {
         enable_timeout: Duration::from_secs(5),
         ..DriveSettings::default()
     }
-}
-
-/// One cycle as the RT loop runs it: SYNC, feedback, command (always sent).
-pub fn cycle<B: CanBus>(
-    d: &mut Drive<B>,
-    clock: &mut impl FnMut() -> Duration,
-    torque: i16,
-) -> Result<Feedback, DriveFault> {
-    let now = clock();
-    let begun = d.begin_cycle(now);
-    let fb = d.await_feedback(&mut *clock);
-    d.send_command(torque).unwrap();
-    begun?;
-    fb
 }
 
 /// Enabled drive on a lockstep rotor: command `per_mille` for `n` cycles; every TPDO must
