@@ -177,31 +177,122 @@ fn piidd_verdicts_agree_with_the_argument_principle() {
     assert!(!matignon(&Gains::Piidd(g), &PLANT).unwrap().stable);
 }
 
+/// Without K_i (or K_hi) the equation is not multiplied by s. A PD is J s² + (B + K_d) s + K_p:
+/// stable, its two roots (σ² = s) where the quadratic formula puts them. A PDD½ (the C_H gains
+/// without either integral) and a PI½DD½ without K_i agree with the argument principle on the
+/// polynomial written out here. A pure D leaves the plant's free integrator: marginal, one σ = 0.
 #[test]
-fn zero_integral_gain_is_marginal() {
-    let g = PiiddGains {
+fn pd_and_pdd_half_are_stable_pure_d_is_marginal() {
+    let (j, b) = (PLANT.inertia, PLANT.damping);
+    let (kp, kd) = (1.0, 0.01);
+    let pd = matignon(&Gains::Pid(PidGains { kp, ki: 0.0, kd }), &PLANT).unwrap();
+    assert!(pd.stable && !pd.marginal, "{pd:?}");
+    assert_eq!(pd.roots.len(), 4, "{pd:?}");
+    let disc = Complex64::new((b + kd).powi(2) - 4.0 * j * kp, 0.0).sqrt();
+    let s_roots = [
+        (-(b + kd) + disc) / (2.0 * j),
+        (-(b + kd) - disc) / (2.0 * j),
+    ];
+    for r in &pd.roots {
+        let s = Complex64::new(r.re, r.im).powi(2);
+        assert!(
+            s_roots.iter().any(|x| (x - s).norm() < 1e-9 * x.norm()),
+            "σ² = {s} not in {s_roots:?}"
+        );
+    }
+
+    let base = common::tuned(Criterion::High);
+    let pdd = PiiddGains {
         ki: 0.0,
-        ..common::tuned(Criterion::High)
+        khi: 0.0,
+        ..base
     };
-    let rep = matignon(&Gains::Piidd(g), &PLANT).unwrap();
-    assert!(!rep.stable && rep.marginal, "{rep:?}");
-    let zero: Vec<_> = rep
-        .roots
-        .iter()
-        .filter(|r| r.re == 0.0 && r.im == 0.0)
-        .collect();
-    assert_eq!(zero.len(), 1);
-    assert_eq!(zero[0].region, Region::Marginal);
-    let pd = matignon(
-        &Gains::Pid(PidGains {
-            kp: 0.25,
-            ki: 0.0,
-            kd: 0.035,
+    let rep = matignon(&Gains::Piidd(pdd), &PLANT).unwrap();
+    assert!(rep.stable, "{rep:?}");
+    assert_eq!(unstable_count(&[pdd.kp, pdd.khd, b + pdd.kd, 0.0, j]), 0);
+    assert_eq!(rep.roots.len(), 4);
+
+    let no_ki = PiiddGains { ki: 0.0, ..base };
+    let rep = matignon(&Gains::Piidd(no_ki), &PLANT).unwrap();
+    let poly = [no_ki.khi, no_ki.kp, no_ki.khd, b + no_ki.kd, 0.0, j];
+    assert_eq!(rep.stable, unstable_count(&poly) == 0, "{rep:?}");
+    assert!(rep.stable, "{rep:?}");
+    assert_eq!(rep.roots.len(), 5);
+
+    // PI^½D^½ without the integral: J s² + B s + K_fd s^½ + K_p.
+    let pldm = matignon(
+        &Gains::PiLambdaDMu(PiLambdaDMuGains {
+            kp: 0.33,
+            kfi: 0.0,
+            kfd: 0.25,
+            lambda: 0.5,
+            mu: 0.5,
         }),
         &PLANT,
     )
     .unwrap();
-    assert!(!pd.stable && pd.marginal);
+    assert!(pldm.stable, "{pldm:?}");
+    assert_eq!(pldm.roots.len(), 4);
+
+    for g in [
+        Gains::Pid(PidGains {
+            kp: 0.0,
+            ki: 0.0,
+            kd: 0.035,
+        }),
+        Gains::Piidd(PiiddGains {
+            kp: 0.0,
+            ki: 0.0,
+            khi: 0.0,
+            ..base
+        }),
+    ] {
+        let rep = matignon(&g, &PLANT).unwrap();
+        assert!(!rep.stable && rep.marginal, "{rep:?}");
+        let zero: Vec<_> = rep
+            .roots
+            .iter()
+            .filter(|r| r.re == 0.0 && r.im == 0.0)
+            .collect();
+        // s = 0 is σ = 0 twice when nothing else has a σ term (the PID), once with K_hd σ.
+        let want = if matches!(g, Gains::Pid(_)) { 2 } else { 1 };
+        assert_eq!(zero.len(), want, "{rep:?}");
+        assert!(zero.iter().all(|r| r.region == Region::Marginal));
+    }
+}
+
+/// The continuous ideal of a PID is stable for any K_p large enough (Routh–Hurwitz:
+/// (B + K_d) K_p > J K_i), however large: the root finder must neither overflow nor invent a root.
+/// Past K_p ≈ 10²⁰ the roots' angle from the boundary, ≈ (B + K_d)/(2 √(J K_p)) rad, is below
+/// what a double resolves, and the honest verdict is marginal; never unstable, never an error.
+/// (The loop as it runs is another matter: tests/sampled_loop.rs.)
+#[test]
+fn huge_gains_are_judged_by_routh_hurwitz_not_by_overflow() {
+    for kp in [25.0, 1e6, 1e10, 1e100, 1e300] {
+        let g = Gains::Pid(PidGains {
+            kp,
+            ki: 0.5,
+            kd: 3.5,
+        });
+        let rep = matignon(&g, &PLANT).unwrap_or_else(|e| panic!("kp = {kp}: {e}"));
+        assert!(
+            rep.roots.iter().all(|r| r.region != Region::Unstable),
+            "kp = {kp}: {rep:?}"
+        );
+        assert_eq!(rep.stable, kp <= 1e10, "kp = {kp}: {rep:?}");
+        assert_eq!(rep.roots.len(), 6, "kp = {kp}");
+        if kp < 1e6 {
+            continue;
+        }
+        // Once the pair is complex, four roots with |s| = |σ|² ≈ √(K_p/J).
+        let wn = (kp / PLANT.inertia).sqrt();
+        let big = rep
+            .roots
+            .iter()
+            .filter(|r| ((r.re * r.re + r.im * r.im) / wn - 1.0).abs() < 1e-3)
+            .count();
+        assert_eq!(big, 4, "kp = {kp}: {rep:?}");
+    }
 }
 
 #[test]

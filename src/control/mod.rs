@@ -9,6 +9,7 @@ pub mod gains;
 pub mod gl;
 mod gl_tail;
 pub mod law;
+pub mod sampled;
 pub mod stability;
 pub mod tuning;
 
@@ -19,4 +20,5 @@ pub use freq::{
 pub use gains::{Criterion, Gains, PiLambdaDMuGains, PidGains, PiiddGains, TuneSpec};
 pub use gl::{gl_weights, Differintegrator, GlError};
 pub use law::{Law, LawError};
+pub use sampled::{SampledLoop, SampledReport};
 pub use stability::{matignon, Region, Root, StabilityError, StabilityReport};

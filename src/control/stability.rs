@@ -2,22 +2,32 @@
 //! the paper's damping regions (Section 5).
 //!
 //! A loop of commensurate order q has a characteristic polynomial in `σ = s^q`; it is stable iff
-//! every root has `|arg σ| > qπ/2`. Multiplying `1 + C(s)/(J s² + B s) = 0` by `J s² + B s`, then
-//! by the lowest power that clears negative exponents:
-//! - PID and PII^½DD^½ (q = ½, times s): `J σ⁶ + (B + K_d) σ⁴ + K_hd σ³ + K_p σ² + K_hi σ + K_i`
+//! every root has `|arg σ| > qπ/2`.
+//!
+//! Multiplying `1 + C(s)/(J s² + B s) = 0` by `J s² + B s` gives `J s² + B s + C(s) = 0`, whose
+//! lowest power is that of the integrating term actually present; it is multiplied by that
+//! power's inverse and no more (multiplying by s when K_i = 0 would add a σ = 0 root that the loop
+//! does not have):
+//! - PID and PII^½DD^½ (q = ½): `J σ⁶ + (B + K_d) σ⁴ + K_hd σ³ + K_p σ² + K_hi σ + K_i` when
+//!   K_i ≠ 0 (times s); divided by σ when K_i = 0 but K_hi ≠ 0, by σ² when both are 0
 //!   (PID: `K_hd = K_hi = 0`);
-//! - PI^λD^μ (times s^λ): `J s^{2+λ} + B s^{1+λ} + K_fd s^{λ+μ} + K_p s^λ + K_fi` with
-//!   `q = 1/n`, the smallest `n ≤ 20` for which λ and μ are multiples of q within
-//!   [`COMMENSURATE_TOL`]; otherwise the test is refused.
+//! - PI^λD^μ: `J s^{2+λ} + B s^{1+λ} + K_fd s^{λ+μ} + K_p s^λ + K_fi` (times s^λ) when K_fi ≠ 0,
+//!   else `J s² + B s + K_fd s^μ + K_p`; `q = 1/n`, the smallest `n ≤ 20` for which λ and μ
+//!   are multiples of q within [`COMMENSURATE_TOL`]; otherwise the test is refused.
+//!
+//! A genuine σ = 0 root then remains only when no term gives position feedback (K_p = K_i =
+//! K_hi = 0, or K_p = K_fi = 0: a pure derivative leaves the plant's free integrator), and the
+//! verdict is marginal. This is the *continuous* ideal; the loop as it runs (period, memory, the
+//! drive's delay) is judged by [`super::sampled`].
 //!
 //! Regions by `θ = |arg σ|`, with `=` meaning within [`ANGLE_TOL`] rad: unstable `θ < qπ/2`,
 //! marginal `θ = qπ/2` or `σ = 0`, under-damped `qπ/2 < θ < qπ`, over-damped `θ = qπ`
 //! (a negative real pole in s), hyper-damped `qπ < θ < π`, ultra-damped `θ = π`. For q = ½ these are
-//! the paper's π/4, π/2 and π. A zero constant term (K_i = 0, or K_fi = 0) puts a root at σ = 0:
-//! the verdict is marginal, not stable.
+//! the paper's π/4, π/2 and π.
 //!
-//! Roots are found by the Aberth–Ehrlich iteration and polished by Newton's method; no linear
-//! algebra dependency. Pure computation, no I/O.
+//! Roots are found by the Aberth–Ehrlich iteration on the polynomial scaled so that its extreme
+//! coefficients are equal (gains from 10⁻³⁰⁰ to 10³⁰⁰ neither overflow nor mislead it), and
+//! polished by Newton's method; no linear algebra dependency. Pure computation, no I/O.
 
 use std::f64::consts::PI;
 
@@ -147,15 +157,24 @@ pub fn characteristic(g: &Gains, p: &Plant) -> Result<Characteristic, StabilityE
         }
     }
     let (j, b) = (p.inertia, p.damping);
+    // Times s (σ²) only as far as the integrating terms present need it.
+    let half_order = |ki: f64, khi: f64, kp: f64, khd: f64, kd: f64| {
+        let full = [ki, khi, kp, khd, b + kd, 0.0, j];
+        let shift = if ki != 0.0 {
+            0
+        } else if khi != 0.0 {
+            1
+        } else {
+            2
+        };
+        Characteristic {
+            q: 0.5,
+            coefficients: full[shift..].to_vec(),
+        }
+    };
     match *g {
-        Gains::Pid(g) => Ok(Characteristic {
-            q: 0.5,
-            coefficients: vec![g.ki, 0.0, g.kp, 0.0, b + g.kd, 0.0, j],
-        }),
-        Gains::Piidd(g) => Ok(Characteristic {
-            q: 0.5,
-            coefficients: vec![g.ki, g.khi, g.kp, g.khd, b + g.kd, 0.0, j],
-        }),
+        Gains::Pid(g) => Ok(half_order(g.ki, 0.0, g.kp, 0.0, g.kd)),
+        Gains::Piidd(g) => Ok(half_order(g.ki, g.khi, g.kp, g.khd, g.kd)),
         Gains::PiLambdaDMu(g) => {
             for (name, value) in [("lambda", g.lambda), ("mu", g.mu)] {
                 if value <= 0.0 {
@@ -183,9 +202,11 @@ pub fn characteristic(g: &Gains, p: &Plant) -> Result<Characteristic, StabilityE
             c[a + bb] += g.kfd;
             c[a] += g.kp;
             c[0] += g.kfi;
+            // Without K_fi nothing needed the factor s^λ: divide it out again.
+            let shift = if g.kfi != 0.0 { 0 } else { a };
             Ok(Characteristic {
                 q: 1.0 / nf,
-                coefficients: c,
+                coefficients: c.split_off(shift),
             })
         }
     }
@@ -253,15 +274,64 @@ fn region(z: Complex64, q: f64) -> Region {
     }
 }
 
-/// p(z) and p'(z) by Horner, coefficients ascending.
-fn eval(c: &[Complex64], z: Complex64) -> (Complex64, Complex64) {
-    let mut p = Complex64::new(0.0, 0.0);
-    let mut d = Complex64::new(0.0, 0.0);
-    for &a in c.iter().rev() {
-        d = d * z + p;
-        p = p * z + a;
+/// The Newton ratio `p(z)/p'(z)` and `ln |p(z)|`, coefficients ascending. Outside the unit circle
+/// both come from the reversed polynomial in `u = 1/z` (`p(z) = z^n R(u)`,
+/// `p/p' = z R / (n R − u R')`), so a root of modulus 10⁷⁵ overflows nothing.
+fn newton(c: &[Complex64], z: Complex64) -> (Complex64, f64) {
+    let zero = Complex64::new(0.0, 0.0);
+    if z.norm() <= 1.0 {
+        let (mut p, mut d) = (zero, zero);
+        for &a in c.iter().rev() {
+            d = d * z + p;
+            p = p * z + a;
+        }
+        (if p == zero { zero } else { p / d }, p.norm().ln())
+    } else {
+        let u = 1.0 / z;
+        let n = (c.len() - 1) as f64;
+        let (mut r, mut dr) = (zero, zero);
+        for &a in c {
+            dr = dr * u + r;
+            r = r * u + a;
+        }
+        let ratio = if r == zero {
+            zero
+        } else {
+            z * r / (n * r - u * dr)
+        };
+        (ratio, r.norm().ln() + n * z.norm().ln())
     }
-    (p, d)
+}
+
+/// One starting modulus per root: along each edge of the upper convex hull of the points
+/// `(i, ln |c_i|)` from i to j lie j − i roots of modulus about `(|c_i|/|c_j|)^{1/(j−i)}`.
+fn start_radii(c: &[Complex64]) -> Vec<f64> {
+    let pts: Vec<(f64, f64)> = c
+        .iter()
+        .enumerate()
+        .filter(|(_, a)| a.norm() > 0.0)
+        .map(|(i, a)| (i as f64, a.norm().ln()))
+        .collect();
+    let mut hull: Vec<(f64, f64)> = Vec::new();
+    for &p in &pts {
+        while hull.len() >= 2 {
+            let (a, b) = (hull[hull.len() - 2], hull[hull.len() - 1]);
+            // Drop b if it lies on or below the segment from a to p.
+            if (b.1 - a.1) * (p.0 - a.0) <= (p.1 - a.1) * (b.0 - a.0) {
+                hull.pop();
+            } else {
+                break;
+            }
+        }
+        hull.push(p);
+    }
+    let mut radii = Vec::with_capacity(c.len() - 1);
+    for w in hull.windows(2) {
+        let (a, b) = (w[0], w[1]);
+        let r = ((a.1 - b.1) / (b.0 - a.0)).exp();
+        radii.extend(std::iter::repeat_n(r, (b.0 - a.0) as usize));
+    }
+    radii
 }
 
 /// All roots of `Σ c_i z^i` (ascending coefficients, real), with multiplicity. Exact zero
@@ -273,34 +343,53 @@ pub fn polynomial_roots(c: &[f64]) -> Result<Vec<Complex64>, StabilityError> {
     };
     let lo = c.iter().position(|&a| a != 0.0).unwrap_or(0);
     let mut roots = vec![Complex64::new(0.0, 0.0); lo];
-    let poly: Vec<Complex64> = c[lo..=hi].iter().map(|&a| Complex64::new(a, 0.0)).collect();
-    let deg = poly.len() - 1;
+    let deg = hi - lo;
     if deg == 0 {
         return Ok(roots);
     }
-    // Start on a circle of the roots' geometric-mean modulus, rotated off the real axis.
-    let r = (poly[0].norm() / poly[deg].norm()).powf(1.0 / deg as f64);
-    let mut z: Vec<Complex64> = (0..deg)
-        .map(|k| Complex64::from_polar(r, 2.0 * PI * k as f64 / deg as f64 + 0.4))
+    // z = r·y with r the roots' geometric-mean modulus: the polynomial in y has equal extreme
+    // coefficients, the others scaled in logarithms so that nothing overflows.
+    let ln_r = (c[lo].abs().ln() - c[hi].abs().ln()) / deg as f64;
+    let ln_top = c[hi].abs().ln() + deg as f64 * ln_r;
+    let poly: Vec<Complex64> = c[lo..=hi]
+        .iter()
+        .enumerate()
+        .map(|(i, &a)| {
+            let v = if a == 0.0 {
+                0.0
+            } else {
+                a.signum() * (a.abs().ln() + i as f64 * ln_r - ln_top).exp()
+            };
+            Complex64::new(v, 0.0)
+        })
+        .collect();
+    // Start on circles whose radii the Newton polygon gives (roots of moduli 10⁻¹⁵⁰ and 10⁷⁵ in
+    // one polynomial start where they are), rotated off the real axis.
+    let mut z: Vec<Complex64> = start_radii(&poly)
+        .into_iter()
+        .enumerate()
+        .map(|(k, r)| Complex64::from_polar(r, 2.0 * PI * k as f64 / deg as f64 + 0.4))
         .collect();
     let mut converged = false;
     for _ in 0..2000 {
         let mut worst: f64 = 0.0;
         for i in 0..deg {
-            let (p, d) = eval(&poly, z[i]);
-            if p.norm() == 0.0 {
+            let (ratio, _) = newton(&poly, z[i]);
+            if ratio == Complex64::new(0.0, 0.0) {
                 continue;
             }
-            let ratio = p / d;
             let sum: Complex64 = (0..deg)
                 .filter(|&k| k != i)
                 .map(|k| 1.0 / (z[i] - z[k]))
                 .sum();
             let w = ratio / (1.0 - ratio * sum);
-            if w.is_finite() {
-                z[i] -= w;
-                worst = worst.max(w.norm() / z[i].norm().max(f64::MIN_POSITIVE));
+            if !w.is_finite() {
+                // Never taken as convergence: an iterate the arithmetic cannot follow.
+                worst = f64::INFINITY;
+                continue;
             }
+            z[i] -= w;
+            worst = worst.max(w.norm() / z[i].norm().max(f64::MIN_POSITIVE));
         }
         if worst < 1e-15 {
             converged = true;
@@ -313,16 +402,17 @@ pub fn polynomial_roots(c: &[f64]) -> Result<Vec<Complex64>, StabilityError> {
     // Newton polishing, kept only where it lowers |p|.
     for v in &mut z {
         for _ in 0..3 {
-            let (p, d) = eval(&poly, *v);
-            let next = *v - p / d;
-            if next.is_finite() && eval(&poly, next).0.norm() < p.norm() {
+            let (ratio, ln_p) = newton(&poly, *v);
+            let next = *v - ratio;
+            if next.is_finite() && newton(&poly, next).1 < ln_p {
                 *v = next;
             } else {
                 break;
             }
         }
     }
-    roots.extend(z);
+    let scale = ln_r.exp();
+    roots.extend(z.into_iter().map(|y| y * scale));
     Ok(roots)
 }
 
