@@ -206,7 +206,8 @@ where
     let node = NodeId::new(config.drive.node_id)
         .ok_or_else(|| BenchError::Spec("[drive].node_id is not 1…127".into()))?;
 
-    let mut rotor_settings = RotorSettings::from_config(&config, node, Timing::RealTime);
+    let mut rotor_settings = RotorSettings::from_config(&config, node, Timing::RealTime)
+        .map_err(|e| BenchError::Spec(e.to_string()))?;
     rotor_settings.sync_timeout = spec.drive_sync_timeout;
     let rotor = spawn_rotor(drive_side, rotor_settings, spec.rotor_priority)?;
     let mut settings = DriveSettings::from_config(&config.drive);

@@ -31,6 +31,9 @@ pub enum SimError {
     /// The configuration has no `[trajectory]`.
     #[error("the configuration has no [trajectory] table: the simulation needs a move")]
     NoTrajectory,
+    /// The configuration has no `[plant]`.
+    #[error("the configuration has no [plant] table: the simulation needs the axis model (inertia, damping)")]
+    NoPlant,
     /// The law could not be built.
     #[error("control law: {0}")]
     Law(#[from] LawError),
@@ -69,7 +72,7 @@ impl SimSpec {
     /// The paper's DTS for this configuration: torque applied at once, no quantisation.
     pub fn ideal(config: &Config) -> Result<Self, SimError> {
         Ok(Self {
-            plant: config.plant,
+            plant: config.plant.ok_or(SimError::NoPlant)?,
             controller: config.controller.clone(),
             trajectory: config.trajectory.ok_or(SimError::NoTrajectory)?,
             horizon: config.horizon,

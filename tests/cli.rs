@@ -139,3 +139,56 @@ fn a_config_error_names_file_line_and_key_with_a_nonzero_exit() {
     assert!(err.contains("bad.toml:14") && err.contains("kx"), "{err}");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// The paper's C_H preset without its `[plant]` table, in a fresh directory.
+fn controller_only(tag: &str) -> (PathBuf, PathBuf) {
+    let dir = std::env::temp_dir().join(format!("fracaxis-cli-{tag}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let text = std::fs::read_to_string(preset("piidd-h.toml")).unwrap();
+    let start = text.find("[plant]").unwrap();
+    let end = start + text[start..].find("[controller]").unwrap();
+    let file = dir.join("ctrl.toml");
+    std::fs::write(&file, format!("{}{}", &text[..start], &text[end..])).unwrap();
+    (dir, file)
+}
+
+#[test]
+fn bode_without_a_plant_gives_the_controller_only_and_the_loop_commands_refuse() {
+    let (dir, file) = controller_only("noplant");
+    let out_dir = dir.join("out");
+    let out = fracaxis(&[
+        "bode",
+        "--config",
+        file.to_str().unwrap(),
+        "--out",
+        out_dir.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("need [plant]"), "{text}");
+    assert!(out_dir.join("controller.svg").exists());
+    assert!(!out_dir.join("closed-loop.svg").exists());
+    let csv = std::fs::read_to_string(out_dir.join("ctrl-bode.csv")).unwrap();
+    assert!(
+        csv.starts_with("w_rad_s,controller_db,controller_deg\n"),
+        "{csv}"
+    );
+    let v = json(&fracaxis(&[
+        "bode",
+        "--config",
+        file.to_str().unwrap(),
+        "--json",
+    ]));
+    assert!(v["crossover"].is_null() && v["note"].as_str().unwrap().contains("[plant]"));
+    for cmd in ["sim", "stability"] {
+        let out = fracaxis(&[cmd, "--config", file.to_str().unwrap()]);
+        assert!(!out.status.success(), "{cmd} ran without [plant]");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains("[plant]"), "{cmd}: {err}");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}

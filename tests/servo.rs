@@ -48,7 +48,7 @@ fn close_loop(
     n: usize,
     mut at: impl FnMut(usize, &mut Servo),
 ) -> (MetricsAccumulator, PlantState) {
-    let zoh = c.plant.zoh(c.controller.period);
+    let zoh = c.plant.unwrap().zoh(c.controller.period);
     let mut state = PlantState::default();
     let mut acc = MetricsAccumulator::new(c.controller.period);
     for k in 0..n {
@@ -120,7 +120,7 @@ fn following_error_over_the_limit_faults_and_cuts_torque() {
     let c = preset("pid.toml");
     let mut servo = servo_for(&c, 0.5); // the PID lags 1.9 rad on this move
     let mut faulted_at = None;
-    let zoh = c.plant.zoh(c.controller.period);
+    let zoh = c.plant.unwrap().zoh(c.controller.period);
     let mut state = PlantState::default();
     servo.start_move(80.0).unwrap();
     for k in 0..300 {

@@ -158,7 +158,8 @@ fn settings(args: &Args) -> Result<RotorSettings, String> {
     } else {
         Timing::RealTime
     };
-    let mut s = RotorSettings::from_config(&cfg, args.node_id, timing);
+    let mut s =
+        RotorSettings::from_config(&cfg, args.node_id, timing).map_err(|e| e.to_string())?;
     if let Some(p) = args.period {
         s.period = Duration::from_secs_f64(p);
     }

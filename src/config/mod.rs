@@ -186,8 +186,10 @@ impl std::fmt::Display for IfName {
 pub struct Config {
     /// Where it was read from.
     pub path: PathBuf,
-    /// `[plant]`
-    pub plant: Plant,
+    /// The top-level `name`, if given: the controller's label in legends (see [`Config::label`]).
+    pub name: Option<String>,
+    /// `[plant]`, if given; [`Config::plant_for`] gives it to the commands that need it.
+    pub plant: Option<Plant>,
     /// `[controller]`
     pub controller: ControllerConfig,
     /// `[trajectory]`, if given.
@@ -238,6 +240,35 @@ pub fn locate(source: &str, section: &str, key: &str) -> Option<usize> {
 }
 
 impl Config {
+    /// `[plant]`, or an error saying that `need` (a command, "the daemon", …) needs it.
+    pub fn plant_for(&self, need: &str) -> Result<Plant, ConfigError> {
+        self.plant.ok_or_else(|| ConfigError {
+            path: self.path.clone(),
+            line: None,
+            message: format!(
+                "{need} needs a [plant] table (inertia = J kg·m², damping = B N·m·s/rad); this file has none"
+            ),
+        })
+    }
+
+    /// The controller's label for legends and tables: the top-level `name` if given, else one
+    /// from the law and, for gains derived by the ρ rule, its criterion — "PID", "PII½DD½ C_H",
+    /// "PII½DD½ C_L", "PII½DD½", "PI^λD^μ (λ=0.5, μ=0.5)".
+    pub fn label(&self) -> String {
+        if let Some(n) = &self.name {
+            return n.clone();
+        }
+        match (&self.controller.gains, &self.controller.tune) {
+            (Gains::Pid(_), _) => "PID".into(),
+            (Gains::Piidd(_), Some(t)) => match t.criterion {
+                crate::control::Criterion::High => "PII½DD½ C_H".into(),
+                crate::control::Criterion::Low => "PII½DD½ C_L".into(),
+            },
+            (Gains::Piidd(_), None) => "PII½DD½".into(),
+            (Gains::PiLambdaDMu(g), _) => format!("PI^λD^μ (λ={}, μ={})", g.lambda, g.mu),
+        }
+    }
+
     /// Read, parse and validate a configuration file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let source = std::fs::read_to_string(path).map_err(|e| ConfigError {

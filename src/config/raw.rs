@@ -241,8 +241,11 @@ impl Default for RawDrive {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawConfig {
-    #[allow(missing_docs)]
-    pub plant: RawPlant,
+    /// The controller's name in legends and tables (a top-level key, before the first table).
+    pub name: Option<String>,
+    /// Optional: only the commands that need the loop (sim, bode's loop part, stability, the
+    /// daemon, the virtual rotor) require it.
+    pub plant: Option<RawPlant>,
     #[allow(missing_docs)]
     pub controller: RawController,
     #[allow(missing_docs)]

@@ -143,3 +143,53 @@ fn missing_gain_is_named() {
     let e = parse(&PID.replace("ki = 0.005\n", "")).unwrap_err();
     assert!(e.message.contains("ki is required"), "{}", e.message);
 }
+
+#[test]
+fn name_key_labels_the_controller_and_the_default_comes_from_law_and_criterion() {
+    assert_eq!(parse(PID).unwrap().label(), "PID");
+    let named = parse(&format!("name = \"my PID\"\n{PID}")).unwrap();
+    assert_eq!(named.name.as_deref(), Some("my PID"));
+    assert_eq!(named.label(), "my PID");
+    let tuned = |criterion: &str| {
+        PID.replace(
+            "law = \"pid\"\nperiod = 0.006\nkp = 0.25\nki = 0.005\nkd = 0.035",
+            &format!("law = \"piidd\"\nperiod = 0.006\n\n[controller.tune]\nkp = 0.25\nki = 0.005\nkd = 0.035\nrho = 4.0\ncriterion = \"{criterion}\""),
+        )
+    };
+    assert_eq!(parse(&tuned("H")).unwrap().label(), "PII½DD½ C_H");
+    assert_eq!(parse(&tuned("L")).unwrap().label(), "PII½DD½ C_L");
+    let explicit = PID.replace(
+        "law = \"pid\"\nperiod = 0.006\nkp = 0.25\nki = 0.005\nkd = 0.035",
+        "law = \"piidd\"\nperiod = 0.006\nkp = 0.3\nki = 0.005\nkhi = 0.09\nkd = 0.04\nkhd = 0.25",
+    );
+    assert_eq!(parse(&explicit).unwrap().label(), "PII½DD½");
+    let fomcon = PID.replace(
+        "law = \"pid\"\nperiod = 0.006\nkp = 0.25\nki = 0.005\nkd = 0.035",
+        "law = \"pilambdadmu\"\nperiod = 0.006\nkp = 0.3\nkfi = 0.01\nkfd = 0.04\nlambda = 0.5\nmu = 0.7",
+    );
+    assert_eq!(parse(&fomcon).unwrap().label(), "PI^λD^μ (λ=0.5, μ=0.7)");
+    // An empty name is refused with its line; an unknown top-level key still is.
+    let e = parse(&format!("name = \"  \"\n{PID}")).unwrap_err();
+    assert_eq!(e.line, Some(1));
+    assert!(e.message.contains("name"), "{}", e.message);
+    let e = parse(&format!("nmae = \"x\"\n{PID}")).unwrap_err();
+    assert!(e.to_string().contains("nmae"), "{e}");
+}
+
+#[test]
+fn plant_is_optional_and_its_users_say_they_need_it() {
+    let text = PID.replace("[plant]\ninertia = 1.04e-3\ndamping = 1.45e-3\n", "");
+    assert!(!text.contains("[plant]"));
+    let c = parse(&text).unwrap();
+    assert_eq!(c.plant, None);
+    let e = c.plant_for("fracaxis sim").unwrap_err();
+    assert!(
+        e.to_string()
+            .starts_with("test.toml: fracaxis sim needs a [plant] table"),
+        "{e}"
+    );
+    assert!(parse(PID).unwrap().plant_for("x").is_ok());
+    // A [plant] table with a key missing is still an error.
+    let e = parse(&PID.replace("damping = 1.45e-3\n", "")).unwrap_err();
+    assert!(e.to_string().contains("damping"), "{e}");
+}

@@ -9,11 +9,16 @@ impl Config {
     /// Validate raw tables; `source` is used to point at the offending line.
     pub fn from_raw(raw: RawConfig, source: &str, path: &Path) -> Result<Self, ConfigError> {
         let check = Check { source, path };
-        let plant = check.plant(&raw.plant)?;
+        let name = check.name(raw.name.as_deref())?;
+        let plant = match &raw.plant {
+            Some(p) => Some(check.plant(p)?),
+            None => None,
+        };
         let controller = check.controller(&raw.controller)?;
         let period = controller.period;
         Ok(Config {
             path: path.to_owned(),
+            name,
             plant,
             controller,
             trajectory: check.trajectory(raw.trajectory.as_ref())?,
@@ -62,6 +67,23 @@ impl Check<'_> {
                 key,
                 format!("[{section}].{key} must be zero or positive, got {v}"),
             ))
+        }
+    }
+
+    /// The top-level `name`: non-empty, one line.
+    fn name(&self, name: Option<&str>) -> Result<Option<String>, ConfigError> {
+        match name {
+            None => Ok(None),
+            Some(n) if n.trim().is_empty() || n.contains('\n') => Err(ConfigError {
+                path: self.path.to_owned(),
+                line: self
+                    .source
+                    .lines()
+                    .position(|l| l.trim_start().starts_with("name"))
+                    .map(|i| i + 1),
+                message: format!("name must be one non-empty line of text, got {n:?}"),
+            }),
+            Some(n) => Ok(Some(n.trim().to_string())),
         }
     }
 

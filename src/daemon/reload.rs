@@ -52,14 +52,14 @@ fn fixed_settings(was: &Config, now: &Config) -> Vec<Fixed> {
         (
             "plant",
             "inertia",
-            a.plant.inertia.to_string(),
-            b.plant.inertia.to_string(),
+            a.plant.map_or("none".into(), |p| p.inertia.to_string()),
+            b.plant.map_or("none".into(), |p| p.inertia.to_string()),
         ),
         (
             "plant",
             "damping",
-            a.plant.damping.to_string(),
-            b.plant.damping.to_string(),
+            a.plant.map_or("none".into(), |p| p.damping.to_string()),
+            b.plant.map_or("none".into(), |p| p.damping.to_string()),
         ),
         (
             "controller",
@@ -179,6 +179,7 @@ pub fn review_reload(
         message: format!("cannot read: {e}"),
     })?;
     let new = Config::parse(&source, path)?;
+    let plant = new.plant_for("a reload (Matignon's check of the new gains)")?;
     if let Some((section, key, was, now)) = fixed_settings(current, &new).into_iter().next() {
         let name = if key.is_empty() {
             format!("[{section}]")
@@ -194,7 +195,7 @@ pub fn review_reload(
         });
     }
     let gains = new.controller.gains;
-    check(&gains, &new.plant).map_err(ReloadRefusal::Unstable)?;
+    check(&gains, &plant).map_err(ReloadRefusal::Unstable)?;
     Ok(gains)
 }
 
@@ -276,6 +277,17 @@ rho = 4.0
         let (g, p) = seen.into_inner().unwrap();
         assert_eq!(g, expected);
         assert_eq!((p.inertia, p.damping), (1.04e-3, 1.45e-3));
+    }
+
+    #[test]
+    fn a_file_without_plant_is_refused_naming_it() {
+        let start = PID.find("[plant]").unwrap();
+        let end = start + PID[start..].find("[controller]").unwrap();
+        let text = format!("{}{}", &PID[..start], &PID[end..]);
+        let (_d, current, path) = setup("noplant", PID, &text);
+        let e = review_reload(&current, &path, stable).unwrap_err();
+        assert!(matches!(e, ReloadRefusal::Invalid(_)), "{e}");
+        assert!(e.to_string().contains("needs a [plant] table"), "{e}");
     }
 
     #[test]

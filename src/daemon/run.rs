@@ -95,6 +95,8 @@ fn servo_for(config: &Config, rated_torque: f64, counts_per_rev: u32) -> Result<
 /// Run the daemon with the configuration at `path` until SIGTERM/SIGINT (Ok) or a failure (Err).
 pub fn run(path: &Path) -> Result<(), RunError> {
     let mut config = Config::load(path)?;
+    // A reload's stability check needs the plant: refuse at start, not at the first SIGHUP.
+    config.plant_for("fracaxis run (Matignon's check of every reload)")?;
     if let Err(e) = crate::daemon::logging::init(&config.daemon.log_level) {
         eprintln!("fracaxis: logging: {e}");
     }

@@ -56,7 +56,7 @@ use crate::canopen::pdo::TransmissionType;
 use crate::canopen::pdo::MAX_ENTRIES;
 use crate::canopen::{CanFrame, NmtCommand, NmtSlave, NmtState, NmtTransition, NodeId};
 use crate::canopen::{ObjectDictionary, SdoServer};
-use crate::config::{Config, TorqueApply};
+use crate::config::{Config, ConfigError, TorqueApply};
 use crate::plant::{Plant, PlantState, ZohStep};
 use crate::units::{per_mille_to_torque, rad_per_count, rad_to_wrapped_counts};
 
@@ -184,12 +184,13 @@ impl RotorSettings {
     }
 
     /// From a validated configuration: `[plant]`, `[drive]`, and `[controller].period` as the
-    /// nominal period; heartbeat 100 ms, no consumer, no faults.
-    pub fn from_config(cfg: &Config, node: NodeId, timing: Timing) -> Self {
+    /// nominal period; heartbeat 100 ms, no consumer, no faults. Refuses a configuration without
+    /// `[plant]`: the rotor's physics are the plant.
+    pub fn from_config(cfg: &Config, node: NodeId, timing: Timing) -> Result<Self, ConfigError> {
         let period = Duration::from_secs_f64(cfg.controller.period.max(1e-6));
-        Self {
+        Ok(Self {
             node,
-            plant: cfg.plant,
+            plant: cfg.plant_for("the virtual rotor")?,
             rated_torque: cfg.drive.rated_torque,
             counts_per_rev: cfg.drive.counts_per_rev,
             torque_apply: cfg.drive.torque_apply,
@@ -199,7 +200,7 @@ impl RotorSettings {
             heartbeat_ms: 100,
             consumer: None,
             faults: FaultInjection::default(),
-        }
+        })
     }
 
     /// Check the settings.

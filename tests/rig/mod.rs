@@ -41,7 +41,7 @@ pub struct Rig {
 pub fn rig(config: &Config, faults: FaultInjection, following_error_limit: f64) -> Rig {
     let node = NodeId::new(1).unwrap();
     let (host, drive_side) = MemoryHub::pair(256);
-    let mut rs = RotorSettings::from_config(config, node, Timing::Lockstep);
+    let mut rs = RotorSettings::from_config(config, node, Timing::Lockstep).unwrap();
     rs.faults = faults;
     let rotor = spawn_on_bus(drive_side, rs).unwrap();
     let settings = DriveSettings {

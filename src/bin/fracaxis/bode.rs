@@ -14,6 +14,7 @@ use crate::output::{ensure_dir, load_all, name_of, write_csv, CliResult};
 
 /// Continuous-time frequency response of the controller and of the closed loop with `[plant]`.
 ///
+/// Without `[plant]` only the controller's C(jω) is given (controller.svg, the paper's Figs. 2, 9).
 /// Prints the open loop's gain-crossover frequency (rad/s), its phase margin (degrees) and the
 /// closed loop's −3 dB bandwidth (rad/s). The fractional terms are the exact s^±½ (the
 /// discretised filters of the real loop differ from them near the Nyquist frequency π/Ts).
@@ -38,6 +39,10 @@ pub struct Args {
     #[arg(long, default_value_t = 1e4)]
     w_max: f64,
 }
+
+/// What a configuration without `[plant]` gets instead of the loop's figures.
+const NO_PLANT: &str =
+    "no [plant]: controller response only (the loop figures and closed-loop.svg need [plant])";
 
 fn db(z: Complex64) -> f64 {
     20.0 * z.norm().log10()
@@ -71,11 +76,18 @@ pub fn run(a: Args) -> CliResult {
     }
     let configs: Vec<Config> = load_all(&a.configs)?;
     let mut figures = Vec::new();
+    // A configuration without [plant] gives the controller's response only.
     for c in &configs {
-        let f = loop_figures(&c.controller.gains, &c.plant)
-            .map_err(|e| format!("{}: {e}", c.path.display()))?;
+        let f = match &c.plant {
+            Some(p) => Some(
+                loop_figures(&c.controller.gains, p)
+                    .map_err(|e| format!("{}: {e}", c.path.display()))?,
+            ),
+            None => None,
+        };
         figures.push(f);
     }
+    let any_plant = figures.iter().any(Option::is_some);
 
     if let Some(dir) = &a.out {
         ensure_dir(dir)?;
@@ -87,15 +99,29 @@ pub fn run(a: Args) -> CliResult {
         for (i, c) in configs.iter().enumerate() {
             let g = &c.controller.gains;
             let ctrl: Vec<Complex64> = w.iter().map(|&w| controller_response(g, w)).collect();
-            let ol: Vec<Complex64> = w.iter().map(|&w| open_loop(g, &c.plant, w)).collect();
-            let cl: Vec<Complex64> = w.iter().map(|&w| closed_loop(g, &c.plant, w)).collect();
-            let (p_ctrl, p_ol, p_cl) = (
-                unwrapped_phase(&ctrl),
-                unwrapped_phase(&ol),
-                unwrapped_phase(&cl),
-            );
+            let p_ctrl = unwrapped_phase(&ctrl);
+            let series = |ys: Vec<f64>| Series {
+                label: c.label(),
+                points: w.iter().copied().zip(ys).collect(),
+                color: i,
+                dashed: false,
+            };
+            ctrl_mag.push(series(ctrl.iter().map(|z| db(*z)).collect()));
+            let csv = dir.join(format!("{}-bode.csv", name_of(c)));
+            let Some(plant) = c.plant else {
+                write_csv(
+                    &csv,
+                    &["w_rad_s", "controller_db", "controller_deg"],
+                    (0..w.len()).map(|k| vec![w[k], db(ctrl[k]), p_ctrl[k]]),
+                )?;
+                ctrl_ph.push(series(p_ctrl));
+                continue;
+            };
+            let ol: Vec<Complex64> = w.iter().map(|&w| open_loop(g, &plant, w)).collect();
+            let cl: Vec<Complex64> = w.iter().map(|&w| closed_loop(g, &plant, w)).collect();
+            let (p_ol, p_cl) = (unwrapped_phase(&ol), unwrapped_phase(&cl));
             write_csv(
-                &dir.join(format!("{}-bode.csv", name_of(c))),
+                &csv,
                 &[
                     "w_rad_s",
                     "controller_db",
@@ -117,13 +143,6 @@ pub fn run(a: Args) -> CliResult {
                     ]
                 }),
             )?;
-            let series = |ys: Vec<f64>| Series {
-                label: name_of(c),
-                points: w.iter().copied().zip(ys).collect(),
-                color: i,
-                dashed: false,
-            };
-            ctrl_mag.push(series(ctrl.iter().map(|z| db(*z)).collect()));
             ctrl_ph.push(series(p_ctrl));
             cl_mag.push(series(cl.iter().map(|z| db(*z)).collect()));
             cl_ph.push(series(p_cl));
@@ -144,19 +163,29 @@ pub fn run(a: Args) -> CliResult {
             ],
         };
         figure("Controllers", ctrl_mag, ctrl_ph).write_svg(&dir.join("controller.svg"))?;
-        figure("Closed loop with the plant", cl_mag, cl_ph)
-            .write_svg(&dir.join("closed-loop.svg"))?;
+        if any_plant {
+            figure("Closed loop with the plant", cl_mag, cl_ph)
+                .write_svg(&dir.join("closed-loop.svg"))?;
+        }
     }
 
+    // Without [plant] the loop's figures are null and "note" says why.
+    let json_of = |f: &Option<fracaxis::control::freq::LoopFigures>| match f {
+        Some(f) => serde_json::to_value(f).unwrap_or_default(),
+        None => serde_json::json!({
+            "crossover": null, "phase_margin": null, "bandwidth": null,
+            "note": NO_PLANT,
+        }),
+    };
     if a.json {
         if configs.len() == 1 {
-            println!("{}", serde_json::to_value(figures[0])?);
+            println!("{}", json_of(&figures[0]));
         } else {
             let runs: Vec<_> = configs
                 .iter()
                 .zip(&figures)
                 .map(|(c, f)| {
-                    let mut v = serde_json::to_value(f).unwrap_or_default();
+                    let mut v = json_of(f);
                     v["config"] = c.path.display().to_string().into();
                     v
                 })
@@ -169,6 +198,10 @@ pub fn run(a: Args) -> CliResult {
             "controller", "crossover rad/s", "phase margin deg", "bandwidth rad/s"
         );
         for (c, f) in configs.iter().zip(&figures) {
+            let Some(f) = f else {
+                println!("{:<16} {NO_PLANT}", name_of(c));
+                continue;
+            };
             println!(
                 "{:<16} {:>16.3} {:>18.2} {:>16.3}",
                 name_of(c),
@@ -178,10 +211,17 @@ pub fn run(a: Args) -> CliResult {
             );
         }
         if let Some(dir) = &a.out {
-            println!(
-                "wrote {}/controller.svg, closed-loop.svg and one CSV per controller",
-                dir.display()
-            );
+            if any_plant {
+                println!(
+                    "wrote {}/controller.svg, closed-loop.svg and one CSV per controller",
+                    dir.display()
+                );
+            } else {
+                println!(
+                    "wrote {}/controller.svg and one CSV per controller (closed-loop.svg needs [plant])",
+                    dir.display()
+                );
+            }
         }
     }
     Ok(())

@@ -69,7 +69,7 @@ pub fn run(a: Args) -> CliResult {
             runs.iter()
                 .enumerate()
                 .map(|(i, (c, run))| Series {
-                    label: name_of(c),
+                    label: c.label(),
                     points: run.trace.iter().map(|s| (s.t, f(s))).collect(),
                     color: i,
                     dashed: false,

@@ -26,7 +26,7 @@ pub struct Args {
 
 pub fn run(a: Args) -> CliResult {
     let c = Config::load(&a.config)?;
-    let report = matignon(&c.controller.gains, &c.plant)?;
+    let report = matignon(&c.controller.gains, &c.plant_for("fracaxis stability")?)?;
     if a.json {
         println!("{}", serde_json::to_value(&report)?);
     } else {
