@@ -2,12 +2,30 @@
 //! time histories of the paper's Figs. 10 and 13 (θ, e, M) and the Bode diagrams of Figs. 5 and 6
 //! (magnitude and phase).
 //!
+//! The SVG is written directly (`svg.rs`): coordinates to 0.01 px so curves are smooth, decades
+//! labelled 10ⁿ on log axes, no "−0" on linear ones, and every legend beside its panel, outside
+//! the plotting area, so it never covers a curve. `sigma.rs` draws the σ-plane map of Fig. 3.
+//!
 //! Offline only (it allocates and writes files); never called from the real-time loop.
 
 use std::path::Path;
 
-use plotters::prelude::*;
 use thiserror::Error;
+
+pub mod sigma;
+pub mod svg;
+
+use svg::{rgb, text_width, Anchor, Axis, Rect, Svg};
+
+/// A colour, (r, g, b).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RGBColor(pub u8, pub u8, pub u8);
+
+impl RGBColor {
+    fn css(self) -> String {
+        rgb((self.0, self.1, self.2))
+    }
+}
 
 /// Why a figure could not be written.
 #[derive(Debug, Error)]
@@ -65,7 +83,40 @@ pub struct Figure {
     pub panels: Vec<Panel>,
 }
 
-fn bounds(values: impl Iterator<Item = f64>) -> Option<(f64, f64)> {
+/// A vertical mark across one panel at `x`, labelled above it (a corner frequency).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Mark {
+    /// Index of the panel, top first.
+    pub panel: usize,
+    /// Where, in x units.
+    pub x: f64,
+    /// Text above the panel.
+    pub label: String,
+    /// Index into [`PALETTE`] (wraps).
+    pub color: usize,
+}
+
+/// Where each panel's plotting area and legend sit, px.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Layout {
+    /// Whole figure.
+    pub width: f64,
+    /// Whole figure.
+    pub height: f64,
+    /// Per panel: the plotting area (curves are clipped to it) and the legend box, beside it.
+    pub panels: Vec<(Rect, Rect)>,
+}
+
+const LEFT: f64 = 86.0;
+const PLOT_W: f64 = 720.0;
+const PLOT_H: f64 = 230.0;
+const GAP: f64 = 18.0;
+const RIGHT: f64 = 14.0;
+const TITLE_H: f64 = 46.0;
+const FONT: f64 = 13.0;
+const ENTRY_H: f64 = 20.0;
+
+pub(crate) fn bounds(values: impl Iterator<Item = f64>) -> Option<(f64, f64)> {
     let (lo, hi) = values
         .filter(|v| v.is_finite())
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
@@ -82,49 +133,112 @@ fn bounds(values: impl Iterator<Item = f64>) -> Option<(f64, f64)> {
     Some((lo - pad, hi + pad))
 }
 
+/// The legend's width for these labels.
+fn legend_width<'a>(labels: impl Iterator<Item = &'a str>) -> f64 {
+    let widest = labels.map(|l| text_width(l, FONT)).fold(0.0, f64::max);
+    (widest + 52.0).max(110.0)
+}
+
+fn write_file(path: &Path, text: &str) -> Result<(), PlotError> {
+    std::fs::write(path, text).map_err(|e| PlotError {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    })
+}
+
 impl Figure {
+    /// Where the plotting areas and the legends go (marks need a band above their panel).
+    pub fn layout(&self, marks: &[Mark]) -> Layout {
+        let lw = legend_width(
+            self.panels
+                .iter()
+                .flat_map(|p| p.series.iter().map(|s| s.label.as_str())),
+        );
+        let width = LEFT + PLOT_W + GAP + lw + RIGHT;
+        let mut y = TITLE_H;
+        let mut panels = Vec::new();
+        for (i, p) in self.panels.iter().enumerate() {
+            y += if marks.iter().any(|m| m.panel == i) {
+                24.0
+            } else {
+                8.0
+            };
+            let plot = Rect {
+                x: LEFT,
+                y,
+                w: PLOT_W,
+                h: PLOT_H,
+            };
+            let legend = Rect {
+                x: plot.right() + GAP,
+                y,
+                w: lw,
+                h: 10.0 + ENTRY_H * p.series.len() as f64,
+            };
+            panels.push((plot, legend));
+            y += PLOT_H + 30.0;
+        }
+        Layout {
+            width,
+            height: y + 26.0,
+            panels,
+        }
+    }
+
     /// Write the figure as an SVG file.
     pub fn write_svg(&self, path: &Path) -> Result<(), PlotError> {
-        let fail = |m: String| PlotError {
+        self.write_svg_marked(path, &[])
+    }
+
+    /// Write the figure with vertical marks (e.g. corner frequencies) as an SVG file.
+    pub fn write_svg_marked(&self, path: &Path, marks: &[Mark]) -> Result<(), PlotError> {
+        let text = self.to_svg(marks).map_err(|message| PlotError {
             path: path.display().to_string(),
-            message: m,
-        };
+            message,
+        })?;
+        write_file(path, &text)
+    }
+
+    /// The SVG text.
+    pub fn to_svg(&self, marks: &[Mark]) -> Result<String, String> {
         let points = || {
             self.panels
                 .iter()
                 .flat_map(|p| p.series.iter())
                 .flat_map(|s| s.points.iter())
         };
-        let (xlo, xhi) = if self.log_x {
-            let (lo, hi) = points()
-                .map(|p| p.0)
-                .filter(|x| *x > 0.0)
-                .fold((f64::INFINITY, 0.0f64), |(lo, hi), x| {
-                    (lo.min(x), hi.max(x))
-                });
-            if lo >= hi {
-                return Err(fail("a log axis needs positive x values".into()));
-            }
-            (lo, hi)
-        } else {
-            let (lo, hi) = points()
-                .map(|p| p.0)
-                .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), x| {
-                    (lo.min(x), hi.max(x))
-                });
-            if lo.partial_cmp(&hi) != Some(std::cmp::Ordering::Less) {
-                return Err(fail("nothing to plot".into()));
-            }
-            (lo, hi)
+        let xs = points()
+            .map(|p| p.0)
+            .filter(|x| x.is_finite() && (!self.log_x || *x > 0.0));
+        let (xlo, xhi) = xs.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), x| {
+            (lo.min(x), hi.max(x))
+        });
+        if xlo.partial_cmp(&xhi) != Some(std::cmp::Ordering::Less) {
+            return Err(if self.log_x {
+                "a log axis needs positive x values".into()
+            } else {
+                "nothing to plot".into()
+            });
+        }
+        let xa = Axis {
+            lo: xlo,
+            hi: xhi,
+            log: self.log_x,
         };
-        let height = 60 + 300 * self.panels.len() as u32;
-        let root = SVGBackend::new(path, (1000, height)).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| fail(e.to_string()))?;
-        let root = root
-            .titled(&self.title, ("sans-serif", 22))
-            .map_err(|e| fail(e.to_string()))?;
-        let areas = root.split_evenly((self.panels.len(), 1));
-        for (panel, area) in self.panels.iter().zip(areas.iter()) {
+        let layout = self.layout(marks);
+        let mut svg = Svg::new(layout.width, layout.height);
+        // The title shrinks to fit the width rather than run off it.
+        let chars = self.title.chars().count().max(1) as f64;
+        svg.text(
+            (layout.width / 2.0, 28.0),
+            &self.title,
+            (0.95 * layout.width / (0.6 * chars)).min(17.0),
+            Anchor::Middle,
+            false,
+            "title",
+        );
+        let last = self.panels.len().saturating_sub(1);
+        for (i, (panel, (plot, legend))) in self.panels.iter().zip(&layout.panels).enumerate() {
             let (ylo, yhi) = bounds(
                 panel
                     .series
@@ -132,71 +246,131 @@ impl Figure {
                     .flat_map(|s| s.points.iter().map(|p| p.1)),
             )
             .unwrap_or((-1.0, 1.0));
-            let mut builder = ChartBuilder::on(area);
-            builder
-                .margin(12)
-                .x_label_area_size(40)
-                .y_label_area_size(70);
-            macro_rules! draw {
-                ($chart:expr) => {{
-                    let mut chart = $chart;
-                    chart
-                        .configure_mesh()
-                        .x_desc(&self.x_label)
-                        .y_desc(&panel.y_label)
-                        .label_style(("sans-serif", 14))
-                        .draw()
-                        .map_err(|e| fail(e.to_string()))?;
-                    for s in &panel.series {
-                        let color = PALETTE[s.color % PALETTE.len()];
-                        let pts = s.points.iter().copied().filter(|p| {
-                            p.0.is_finite() && p.1.is_finite() && (!self.log_x || p.0 > 0.0)
-                        });
-                        let style = color.stroke_width(2);
-                        let anno = if s.dashed {
-                            chart
-                                .draw_series(DashedLineSeries::new(pts, 8, 5, style))
-                                .map_err(|e| fail(e.to_string()))?
-                        } else {
-                            chart
-                                .draw_series(LineSeries::new(pts, style))
-                                .map_err(|e| fail(e.to_string()))?
-                        };
-                        let dashed = s.dashed;
-                        anno.label(s.label.clone()).legend(move |(x, y)| {
-                            // A dashed series shows as two dashes, a solid one as a line.
-                            let style = color.stroke_width(2);
-                            let (first, second) = if dashed {
-                                (vec![(0, 0), (8, 0)], vec![(12, 0), (20, 0)])
-                            } else {
-                                (vec![(0, 0), (20, 0)], vec![])
-                            };
-                            EmptyElement::at((x, y))
-                                + PathElement::new(first, style)
-                                + PathElement::new(second, style)
-                        });
-                    }
-                    chart
-                        .configure_series_labels()
-                        .background_style(WHITE.mix(0.85))
-                        .border_style(BLACK)
-                        .label_font(("sans-serif", 14))
-                        .draw()
-                        .map_err(|e| fail(e.to_string()))?;
-                }};
+            let ya = Axis {
+                lo: ylo,
+                hi: yhi,
+                log: false,
+            };
+            let px = |x: f64| plot.x + xa.frac(x) * plot.w;
+            let py = |y: f64| plot.bottom() - ya.frac(y) * plot.h;
+            svg.rect(*plot, "white", Some("rgb(90,90,90)"), Some("plot-area"));
+            let (xmaj, xmin) = xa.ticks();
+            for x in xmin {
+                svg.line(
+                    (px(x), plot.y),
+                    (px(x), plot.bottom()),
+                    "rgb(238,238,238)",
+                    1.0,
+                    None,
+                );
             }
-            if self.log_x {
-                draw!(builder
-                    .build_cartesian_2d((xlo..xhi).log_scale(), ylo..yhi)
-                    .map_err(|e| fail(e.to_string()))?);
-            } else {
-                draw!(builder
-                    .build_cartesian_2d(xlo..xhi, ylo..yhi)
-                    .map_err(|e| fail(e.to_string()))?);
+            for (x, label) in &xmaj {
+                svg.line(
+                    (px(*x), plot.y),
+                    (px(*x), plot.bottom()),
+                    "rgb(210,210,210)",
+                    1.0,
+                    None,
+                );
+                svg.text(
+                    (px(*x), plot.bottom() + 17.0),
+                    label,
+                    FONT,
+                    Anchor::Middle,
+                    false,
+                    "tick",
+                );
+            }
+            for (y, label) in ya.ticks().0 {
+                svg.line(
+                    (plot.x, py(y)),
+                    (plot.right(), py(y)),
+                    "rgb(210,210,210)",
+                    1.0,
+                    None,
+                );
+                svg.text(
+                    (plot.x - 6.0, py(y) + 4.5),
+                    &label,
+                    FONT,
+                    Anchor::End,
+                    false,
+                    "tick",
+                );
+            }
+            svg.text(
+                (plot.x - 64.0, plot.y + plot.h / 2.0),
+                &panel.y_label,
+                14.0,
+                Anchor::Middle,
+                true,
+                "axis-label",
+            );
+            if i == last {
+                svg.text(
+                    (plot.x + plot.w / 2.0, plot.bottom() + 38.0),
+                    &self.x_label,
+                    14.0,
+                    Anchor::Middle,
+                    false,
+                    "axis-label",
+                );
+            }
+            svg.clip_to(*plot);
+            for m in marks.iter().filter(|m| m.panel == i) {
+                let c = PALETTE[m.color % PALETTE.len()].css();
+                svg.line(
+                    (px(m.x), plot.y),
+                    (px(m.x), plot.bottom()),
+                    &c,
+                    1.0,
+                    Some("2 3"),
+                );
+            }
+            for s in &panel.series {
+                let pts: Vec<(f64, f64)> = s
+                    .points
+                    .iter()
+                    .filter(|p| p.0.is_finite() && p.1.is_finite() && (!self.log_x || p.0 > 0.0))
+                    .map(|&(x, y)| (px(x), py(y)))
+                    .collect();
+                let c = PALETTE[s.color % PALETTE.len()].css();
+                svg.polyline(&pts, &c, 2.0, s.dashed.then_some("8 5"));
+            }
+            svg.end_group();
+            for m in marks.iter().filter(|m| m.panel == i) {
+                let c = PALETTE[m.color % PALETTE.len()].css();
+                svg.raw(&format!(
+                    "<text class=\"mark\" x=\"{}\" y=\"{}\" font-size=\"12\" text-anchor=\"middle\" fill=\"{c}\">{}</text>",
+                    svg::n(px(m.x)),
+                    svg::n(plot.y - 6.0),
+                    svg::esc(&m.label)
+                ));
+            }
+            if !panel.series.is_empty() {
+                svg.rect(*legend, "white", Some("rgb(90,90,90)"), Some("legend"));
+                for (k, s) in panel.series.iter().enumerate() {
+                    let y = legend.y + 15.0 + ENTRY_H * k as f64;
+                    let c = PALETTE[s.color % PALETTE.len()].css();
+                    svg.line(
+                        (legend.x + 8.0, y),
+                        (legend.x + 36.0, y),
+                        &c,
+                        2.0,
+                        s.dashed.then_some("8 5"),
+                    );
+                    svg.text(
+                        (legend.x + 42.0, y + 4.5),
+                        &s.label,
+                        FONT,
+                        Anchor::Start,
+                        false,
+                        "legend-label",
+                    );
+                }
             }
         }
-        root.present().map_err(|e| fail(e.to_string()))?;
-        Ok(())
+        Ok(svg.finish())
     }
 }
 
@@ -236,6 +410,24 @@ mod tests {
             assert!(svg.contains(label), "{label} missing");
         }
         assert!(svg.matches("<polyline").count() >= 3);
+        // Smooth: the curves' coordinates are not whole pixels.
+        let fractional = svg
+            .split("points=\"")
+            .skip(1)
+            .flat_map(|p| p.split('"').next().unwrap_or("").split([' ', ',']))
+            .filter(|v| v.contains('.'))
+            .count();
+        assert!(fractional > 100, "{fractional} fractional coordinates");
+        // Decades as 10ⁿ.
+        assert!(svg.contains(">10⁰<") && svg.contains(">10¹<"));
+        // Legends beside their panels, clear of the plotting areas.
+        let layout = fig.layout(&[]);
+        for (plot, legend) in &layout.panels {
+            for (other, _) in &layout.panels {
+                assert!(!legend.overlaps(other), "{legend:?} over {other:?}");
+            }
+            assert!(legend.x >= plot.right() && legend.right() <= layout.width);
+        }
         std::fs::remove_dir_all(&dir).ok();
     }
 

@@ -162,10 +162,28 @@ pub fn run(a: Args) -> CliResult {
                 },
             ],
         };
-        figure("Controllers", ctrl_mag, ctrl_ph).write_svg(&dir.join("controller.svg"))?;
+        figure(
+            "Controller C(jω), continuous time, exact s^±½",
+            ctrl_mag,
+            ctrl_ph,
+        )
+        .write_svg(&dir.join("controller.svg"))?;
         if any_plant {
-            figure("Closed loop with the plant", cl_mag, cl_ph)
-                .write_svg(&dir.join("closed-loop.svg"))?;
+            let plants: Vec<_> = configs.iter().filter_map(|c| c.plant).collect();
+            let plant = if plants.iter().all(|p| *p == plants[0]) {
+                format!(
+                    "J = {:e} kg·m², B = {:e} N·m·s/rad",
+                    plants[0].inertia, plants[0].damping
+                )
+            } else {
+                "of each config".into()
+            };
+            figure(
+                &format!("Closed loop C·P/(1 + C·P), continuous time, plant {plant}"),
+                cl_mag,
+                cl_ph,
+            )
+            .write_svg(&dir.join("closed-loop.svg"))?;
         }
     }
 

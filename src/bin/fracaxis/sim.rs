@@ -86,7 +86,7 @@ pub fn run(a: Args) -> CliResult {
             });
         }
         let fig = Figure {
-            title: "Trapezoidal move, discrete-time simulation".into(),
+            title: sim_title(&configs, a.as_driven),
             x_label: "t (s)".into(),
             log_x: false,
             panels: vec![
@@ -148,4 +148,45 @@ pub fn run(a: Args) -> CliResult {
         }
     }
     Ok(())
+}
+
+/// What was simulated: the move, the period, the plant and the model of the drive.
+fn sim_title(configs: &[fracaxis::config::Config], as_driven: bool) -> String {
+    let c = &configs[0];
+    let same =
+        |f: &dyn Fn(&fracaxis::config::Config) -> String| configs.iter().all(|o| f(o) == f(c));
+    let mv = |c: &fracaxis::config::Config| {
+        c.trajectory
+            .map(|t| {
+                format!(
+                    "{} rad at {} rad/s, {} rad/s²",
+                    t.distance, t.speed, t.accel
+                )
+            })
+            .unwrap_or_default()
+    };
+    let ts = |c: &fracaxis::config::Config| format!("Ts = {} ms", c.controller.period * 1e3);
+    let plant = |c: &fracaxis::config::Config| {
+        c.plant
+            .map(|p| format!("J = {:e} kg·m², B = {:e} N·m·s/rad", p.inertia, p.damping))
+            .unwrap_or_default()
+    };
+    let part = |f: &dyn Fn(&fracaxis::config::Config) -> String, each: &str| {
+        if same(f) {
+            f(c)
+        } else {
+            each.to_string()
+        }
+    };
+    format!(
+        "Trapezoidal move {}: discrete-time simulation{}, {}, plant {}",
+        part(&mv, "(per config)"),
+        if as_driven {
+            " as driven (drive timing, quantisation)"
+        } else {
+            ""
+        },
+        part(&ts, "Ts per config"),
+        part(&plant, "per config"),
+    )
 }
