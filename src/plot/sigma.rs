@@ -165,8 +165,12 @@ impl SigmaMap {
         svg.text(
             (width / 2.0, 45.0),
             &format!(
-                "σ = s^{}; angles true, radius log |σ| (rings at decades)",
-                n(self.q)
+                "σ = s^{}; angles true, radius on a log scale of |σ| (dashed rings at the decades)",
+                if self.q == 0.5 {
+                    "½".to_string()
+                } else {
+                    n(self.q)
+                }
             ),
             12.0,
             Anchor::Middle,
@@ -230,10 +234,10 @@ impl SigmaMap {
         for e in a..=b {
             let r = radius(10f64.powi(e));
             svg.text(
-                (c.0 + r + 2.0, c.1 + 14.0),
+                (c.0 + r - 3.0, c.1 + 14.0),
                 &format!("10{}", superscript(e)),
                 11.0,
-                Anchor::Start,
+                Anchor::End,
                 false,
                 "ring",
             );
@@ -247,7 +251,7 @@ impl SigmaMap {
             "axis-label",
         );
         svg.text(
-            (c.0 + 6.0, plot.y + 16.0),
+            (c.0 + 9.0, plot.y + 16.0),
             "Im σ",
             13.0,
             Anchor::Start,

@@ -8,6 +8,7 @@ use clap::{Parser, Subcommand};
 mod bench;
 mod bode;
 mod ctl;
+mod figures;
 mod output;
 mod run;
 mod sim;

@@ -22,11 +22,21 @@ pub struct Args {
     /// Print one JSON object {"stable", "marginal", "q", "roots":[{"re","im","arg_deg","region"}]}.
     #[arg(long)]
     json: bool,
+    /// Write the σ-plane map (the paper's Fig. 3) with the roots: sigma-map.svg and .csv in DIR.
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
 }
 
 pub fn run(a: Args) -> CliResult {
     let c = Config::load(&a.config)?;
     let report = matignon(&c.controller.gains, &c.plant_for("fracaxis stability")?)?;
+    if let Some(dir) = &a.out {
+        crate::figures::sigma_map(
+            &[(c.label(), &report)],
+            &crate::figures::plant_text(&c),
+            dir,
+        )?;
+    }
     if a.json {
         println!("{}", serde_json::to_value(&report)?);
     } else {

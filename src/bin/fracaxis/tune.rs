@@ -12,9 +12,13 @@ use crate::output::CliResult;
 /// the gains, keeping the PID's K_i (criterion H). Criterion L then scales all five gains so the
 /// controller's minimum magnitude equals the PID's. ρ must lie in (1, ρ_max), ρ_max = (ω_c2/ω_c1)^½;
 /// the paper uses ρ = 4.
+///
+/// With --out DIR: for one ρ, rho-rule.svg/.csv (Fig. 4: |C(jω)| of the PID, C_H and C_L, exact
+/// and asymptotic, corners marked); for a list of ρ, rho-family.svg/.csv (Fig. 8: the Bode
+/// diagram of the PID and of the rule's controller for each ρ, with --criterion).
 #[derive(clap::Args, Debug)]
 #[command(
-    after_help = "Example (the paper's Table 1):\n  fracaxis tune --kp 0.25 --ki 0.005 --kd 0.035 --rho 4 --criterion L"
+    after_help = "Examples (the paper's Table 1, Fig. 4 and Fig. 8):\n  fracaxis tune --kp 0.25 --ki 0.005 --kd 0.035 --rho 4 --criterion L\n  fracaxis tune --kp 0.25 --ki 0.005 --kd 0.035 --rho 4 --out target/fig4\n  fracaxis tune --kp 0.25 --ki 0.005 --kd 0.035 --rho 1.5,4,10,18 --out target/fig8"
 )]
 pub struct Args {
     /// PID proportional gain K_p, N·m/rad.
@@ -26,15 +30,23 @@ pub struct Args {
     /// PID derivative gain K_d, N·m·s/rad.
     #[arg(long, allow_negative_numbers = true)]
     kd: f64,
-    /// ρ, the spread of the half-order corners, 1 < ρ < ρ_max.
-    #[arg(long, allow_negative_numbers = true)]
-    rho: f64,
+    /// ρ, the spread of the half-order corners, 1 < ρ < ρ_max; a comma-separated list for a family.
+    #[arg(
+        long,
+        allow_negative_numbers = true,
+        value_delimiter = ',',
+        required = true
+    )]
+    rho: Vec<f64>,
     /// C_H (H) keeps the PID's integral gain; C_L (L) matches the PID's minimum magnitude.
     #[arg(long, value_parser = ["H", "L"], default_value = "H")]
     criterion: String,
-    /// Print one JSON object instead of a table.
+    /// Print JSON: one object for one ρ, {"runs":[…]} (each with "rho") for several.
     #[arg(long)]
     json: bool,
+    /// Write the figure (Fig. 4 for one ρ, Fig. 8 for several) as SVG and CSV into DIR.
+    #[arg(long, value_name = "DIR")]
+    out: Option<std::path::PathBuf>,
 }
 
 pub fn run(a: Args) -> CliResult {
@@ -43,37 +55,69 @@ pub fn run(a: Args) -> CliResult {
     } else {
         Criterion::High
     };
-    let spec = TuneSpec {
-        pid: PidGains {
-            kp: a.kp,
-            ki: a.ki,
-            kd: a.kd,
-        },
-        rho: a.rho,
-        criterion,
+    let pid = PidGains {
+        kp: a.kp,
+        ki: a.ki,
+        kd: a.kd,
     };
-    let t = tune_detailed(&spec)?;
-    let g = t.gains;
-    if a.json {
-        let v = serde_json::json!({
+    let mut runs = Vec::new();
+    for &rho in &a.rho {
+        let spec = TuneSpec {
+            pid,
+            rho,
+            criterion,
+        };
+        runs.push((rho, tune_detailed(&spec)?));
+    }
+    if let Some(dir) = &a.out {
+        if let [rho] = a.rho[..] {
+            crate::figures::rho_rule(&pid, rho, dir)?;
+        } else {
+            crate::figures::rho_family(&pid, &a.rho, criterion, dir)?;
+        }
+    }
+    let object = |rho: f64, t: &fracaxis::control::tuning::Tuned| {
+        let g = t.gains;
+        serde_json::json!({
             "kp": g.kp, "ki": g.ki, "khi": g.khi, "kd": g.kd, "khd": g.khd,
-            "corners": t.corners, "rho_max": t.rho_max,
-        });
-        println!("{v}");
+            "corners": t.corners, "rho_max": t.rho_max, "rho": rho,
+        })
+    };
+    if a.json {
+        if let [(rho, t)] = &runs[..] {
+            println!("{}", object(*rho, t));
+        } else {
+            let all: Vec<_> = runs.iter().map(|(rho, t)| object(*rho, t)).collect();
+            println!("{}", serde_json::json!({ "runs": all }));
+        }
     } else {
-        println!(
-            "ρ rule, criterion C_{}, ρ = {} (ρ_max = {:.4})",
-            a.criterion, a.rho, t.rho_max
-        );
-        println!(
-            "corners ω'_c1…4 (rad/s): {:.4e} {:.4e} {:.4e} {:.4e}",
-            t.corners[0], t.corners[1], t.corners[2], t.corners[3]
-        );
-        println!("  kp  = {:.4e} N·m/rad", g.kp);
-        println!("  ki  = {:.4e} N·m/(rad·s)", g.ki);
-        println!("  khi = {:.4e} N·m/(rad·s^½)", g.khi);
-        println!("  kd  = {:.4e} N·m·s/rad", g.kd);
-        println!("  khd = {:.4e} N·m·s^½/rad", g.khd);
+        for (i, (rho, t)) in runs.iter().enumerate() {
+            if i > 0 {
+                println!();
+            }
+            let g = t.gains;
+            println!(
+                "ρ rule, criterion C_{}, ρ = {} (ρ_max = {:.4})",
+                a.criterion, rho, t.rho_max
+            );
+            println!(
+                "corners ω'_c1…4 (rad/s): {:.4e} {:.4e} {:.4e} {:.4e}",
+                t.corners[0], t.corners[1], t.corners[2], t.corners[3]
+            );
+            println!("  kp  = {:.4e} N·m/rad", g.kp);
+            println!("  ki  = {:.4e} N·m/(rad·s)", g.ki);
+            println!("  khi = {:.4e} N·m/(rad·s^½)", g.khi);
+            println!("  kd  = {:.4e} N·m·s/rad", g.kd);
+            println!("  khd = {:.4e} N·m·s^½/rad", g.khd);
+        }
+        if let Some(dir) = &a.out {
+            let name = if a.rho.len() == 1 {
+                "rho-rule"
+            } else {
+                "rho-family"
+            };
+            println!("wrote {}/{name}.svg and {name}.csv", dir.display());
+        }
     }
     Ok(())
 }
