@@ -108,7 +108,7 @@ fn pid_text(pid: &PidGains) -> String {
 
 /// Fig. 4: |C(jω)| of the PID and of the PII½DD½ by the ρ rule (C_H and C_L), exact and
 /// asymptotic, with the PID's corners ω_c1, ω_c2 and the rule's ω'_c1…ω'_c4 marked;
-/// `rho-rule.svg` and `rho-rule.csv`.
+/// `rho-rule.svg`, `rho-rule.csv` (the curves) and `rho-rule-corners.csv` (the marks).
 pub fn rho_rule(pid: &PidGains, rho: f64, dir: &Path) -> Res {
     ensure_dir(dir)?;
     let tuned = |criterion| {
@@ -167,6 +167,13 @@ pub fn rho_rule(pid: &PidGains, rho: f64, dir: &Path) -> Res {
             row
         }),
     )?;
+    let mut corners = String::from("corner,w_rad_s\n");
+    corners.push_str(&format!("w_c1,{wc1:.9e}\nw_c2,{wc2:.9e}\n"));
+    for (i, c) in high.corners.iter().enumerate() {
+        corners.push_str(&format!("w'_c{},{c:.9e}\n", i + 1));
+    }
+    let path = dir.join("rho-rule-corners.csv");
+    std::fs::write(&path, corners).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
     let mut marks = vec![
         Mark {
             panel: 0,
