@@ -63,6 +63,9 @@ pub enum SampledError {
         /// taps
         memory: usize,
     },
+    /// The configuration has no `[plant]`.
+    #[error("the sampled loop needs a [plant] table (inertia, damping); this configuration has none")]
+    NoPlant,
     /// A gain is not finite.
     #[error("gain {name} = {value} is not finite")]
     Gain {
@@ -317,7 +320,7 @@ impl SampledLoop {
         let c = &config.controller;
         Self::new(
             &c.gains,
-            &config.plant,
+            &config.plant.ok_or(SampledError::NoPlant)?,
             c.period,
             c.memory,
             torque_delay(config.drive.torque_apply),
