@@ -77,6 +77,38 @@ pub fn controller_response(g: &Gains, w: f64) -> Complex64 {
     }
 }
 
+/// `s^a` on the principal branch, `|s|^a·e^{j a·arg s}` with `arg s ∈ (−π, π]` (the branch cut on
+/// the negative real axis); `s^0 = 1`.
+pub fn pow_principal(s: Complex64, a: f64) -> Complex64 {
+    if a == 0.0 {
+        return Complex64::new(1.0, 0.0);
+    }
+    Complex64::from_polar(s.norm().powf(a), a * s.arg())
+}
+
+/// `C(s)` of the law in `g` at a complex `s ≠ 0`: the exact transfer function, fractional powers
+/// `s^{±½}` (`s^{−λ}`, `s^{μ}`) on the principal branch. On `s = jω` it is
+/// [`controller_response`]`(g, ω)`.
+pub fn controller_at(g: &Gains, s: Complex64) -> Complex64 {
+    match *g {
+        Gains::Pid(g) => g.kp + g.ki / s + g.kd * s,
+        Gains::PiLambdaDMu(g) => {
+            g.kp + g.kfi * pow_principal(s, -g.lambda) + g.kfd * pow_principal(s, g.mu)
+        }
+        Gains::Piidd(g) => {
+            let r = pow_principal(s, 0.5);
+            g.kp + g.ki / s + g.khi / r + g.kd * s + g.khd * r
+        }
+    }
+}
+
+/// The closed loop `T(s) = C P/(1 + C P)` at a complex `s ≠ 0`, computed as `C/(C + J s² + B s)`
+/// (no cancellation where |C P| is large, near s = 0).
+pub fn closed_loop_at(g: &Gains, p: &Plant, s: Complex64) -> Complex64 {
+    let c = controller_at(g, s);
+    c / (c + p.inertia * s * s + p.damping * s)
+}
+
 /// `P(jω) = 1/(J s² + B s)` at `s = jω`.
 pub fn plant_response(p: &Plant, w: f64) -> Complex64 {
     let s = Complex64::new(0.0, w);
@@ -183,6 +215,45 @@ mod tests {
         assert!((v[2] - 10.0).abs() < 1e-12);
         assert!(log_space(1.0, 2.0, 0).is_empty());
         assert_eq!(log_space(3.0, 9.0, 1), vec![3.0]);
+    }
+
+    #[test]
+    fn complex_s_on_the_imaginary_axis_is_the_frequency_response() {
+        use super::super::gains::{PiLambdaDMuGains, PiiddGains};
+        let plant = Plant {
+            inertia: 1.04e-3,
+            damping: 1.45e-3,
+        };
+        let laws = [
+            Gains::Piidd(PiiddGains {
+                kp: 0.33,
+                ki: 0.005,
+                khi: 0.093,
+                kd: 0.035,
+                khd: 0.25,
+            }),
+            Gains::PiLambdaDMu(PiLambdaDMuGains {
+                kp: 0.3,
+                kfi: 0.02,
+                kfd: 0.05,
+                lambda: 0.7,
+                mu: 1.3,
+            }),
+        ];
+        for g in &laws {
+            for w in [1e-3, 0.37, 34.0, 1e5] {
+                let s = Complex64::new(0.0, w);
+                let (a, b) = (controller_at(g, s), controller_response(g, w));
+                assert!((a - b).norm() <= 1e-12 * b.norm(), "{g:?} at {w}");
+                let (a, b) = (closed_loop_at(g, &plant, s), closed_loop(g, &plant, w));
+                assert!((a - b).norm() <= 1e-12 * b.norm().max(1e-300), "{g:?} at {w}");
+            }
+        }
+        // The principal branch: (−4 ± 0i)^½ approached from above and below.
+        let up = pow_principal(Complex64::new(-4.0, 1e-300), 0.5);
+        let down = pow_principal(Complex64::new(-4.0, -1e-300), 0.5);
+        assert!((up - Complex64::new(0.0, 2.0)).norm() < 1e-12);
+        assert!((down - Complex64::new(0.0, -2.0)).norm() < 1e-12);
     }
 
     #[test]

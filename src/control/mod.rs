@@ -1,5 +1,5 @@
 //! The mathematics of the paper: Grünwald–Letnikov operators, the three control laws, the ρ
-//! tuning rule, frequency responses and Matignon's stability test.
+//! tuning rule, frequency responses, continuous-time step responses and Matignon's stability test.
 //!
 //! Pure computation. Nothing here does I/O, reads a clock or logs; a law allocates only when it is
 //! built, never in its step, so the real-time loop can call it.
@@ -10,13 +10,15 @@ pub mod gl;
 mod gl_tail;
 pub mod law;
 pub mod stability;
+pub mod step_response;
 pub mod tuning;
 
 pub use freq::{
-    closed_loop, controller_response, log_space, loop_figures, open_loop, plant_response,
+    closed_loop, closed_loop_at, controller_at, controller_response, log_space, loop_figures, open_loop, plant_response,
     FreqError, LoopFigures,
 };
 pub use gains::{Criterion, Gains, PiLambdaDMuGains, PidGains, PiiddGains, TuneSpec};
 pub use gl::{gl_weights, Differintegrator, GlError};
 pub use law::{Law, LawError};
 pub use stability::{matignon, Region, Root, StabilityError, StabilityReport};
+pub use step_response::{StepError, StepFigures, StepResponse};
