@@ -13,8 +13,16 @@
 //! `θ_k = kπ/M`, `s_k = s(θ_k)`, `σ_k = θ_k + (θ_k cot θ_k − 1) cot θ_k`.
 //!
 //! The contour runs to `Re s → −∞` on both sides of the negative real axis, so it encloses the
-//! branch cut of the principal `s^{±½}` (`s^λ`, `s^μ`) and every pole in the left half-plane near
-//! enough to matter at time `t` (a pole the contour leaves out contributes less than `e^{−40}`).
+//! branch cut of the principal `s^{±½}` (`s^λ`, `s^μ`) and the real poles; but it reaches only
+//! `|Im s| < rπ`, so a complex pole `p` falls outside it once `t·|Im p| > 0.4Mπ` — for a lightly
+//! damped loop while its contribution `e^{Re p·t}` still matters. So the complex poles are taken
+//! out first: the closed loop's poles on the principal sheet are the roots of its characteristic
+//! polynomial in `σ = s^q` ([`super::stability::characteristic`]) with `|arg σ| < qπ`, mapped by
+//! `s = σ^{1/q}` and polished by Newton's method on `C(s) + J s² + B s`; each complex one's residue
+//! `ρ = C(p)/(p·D'(p))` gives `ρ e^{pt}` exactly, and Talbot inverts the rest,
+//! `F(s) − Σ ρ/(s − p)`, which has only the cut and real poles left. (A non-commensurate PI^λD^μ,
+//! whose poles are not found, or a repeated pole, gets plain Talbot.)
+//!
 //! `C(s)` is evaluated exactly ([`super::freq::controller_at`]): no Grünwald–Letnikov filter, no
 //! finite memory, no sampling. With [`TALBOT_NODES`] nodes in double precision the result is good
 //! to about 1e−9 of the final value (tests/step_response.rs checks it against closed forms and
@@ -30,8 +38,9 @@ use num_complex::Complex64;
 use serde::Serialize;
 use thiserror::Error;
 
-use super::freq::closed_loop_at;
+use super::freq::{closed_loop_at, controller_at, pow_principal};
 use super::gains::Gains;
+use super::stability::{characteristic, polynomial_roots};
 use crate::plant::Plant;
 
 /// Talbot nodes `M`: in double precision the roundoff of the `e^{rt} = e^{0.4M}` factor and the
@@ -72,6 +81,14 @@ pub enum StepError {
     /// The loop has no finite, non-zero final value (it is unstable or does not follow a step).
     #[error("the closed loop has no usable final value (T(0) = {0}): it does not follow a step")]
     FinalValue(f64),
+    /// A closed-loop pole lies in the closed right half-plane.
+    #[error("the closed loop is unstable (a pole at {re} {im:+}i rad/s): it has no step response to measure")]
+    Unstable {
+        /// Re p, rad/s
+        re: f64,
+        /// Im p, rad/s
+        im: f64,
+    },
     /// The response did not settle within [`MAX_AUTO_HORIZON`].
     #[error("the step response is not within ±2 % of its final value for the last half of {MAX_AUTO_HORIZON} s: is the loop stable?")]
     NotSettled,
@@ -92,11 +109,13 @@ pub fn talbot(f: impl Fn(Complex64) -> Complex64, t: f64, m: usize) -> f64 {
 }
 
 /// The unit-step response of one closed loop.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct StepResponse {
     gains: Gains,
     plant: Plant,
     final_value: f64,
+    /// The complex poles taken out of `F` and their residues (conjugates included).
+    poles: Vec<(Complex64, Complex64)>,
 }
 
 /// The figures of a step response, from [`StepResponse::figures`].
@@ -140,11 +159,19 @@ impl StepResponse {
         if !(final_value.is_finite() && final_value.abs() > 1e-9) {
             return Err(StepError::FinalValue(final_value));
         }
+        let poles = complex_poles(gains, plant)?;
         Ok(StepResponse {
             gains: *gains,
             plant: *plant,
             final_value,
+            poles,
         })
+    }
+
+    /// The complex closed-loop poles whose residues are added exactly, each with its residue in
+    /// `T(s)/s` (both of a conjugate pair).
+    pub fn complex_poles(&self) -> &[(Complex64, Complex64)] {
+        &self.poles
     }
 
     /// `y_∞ = T(0)`.
@@ -159,7 +186,15 @@ impl StepResponse {
             return 0.0;
         }
         let (g, p) = (self.gains, self.plant);
-        talbot(|s| closed_loop_at(&g, &p, s) / s, t, TALBOT_NODES)
+        let rest = |s: Complex64| {
+            let mut f = closed_loop_at(&g, &p, s) / s;
+            for &(pole, res) in &self.poles {
+                f -= res / (s - pole);
+            }
+            f
+        };
+        let exact: Complex64 = self.poles.iter().map(|&(q, r)| r * (q * t).exp()).sum();
+        talbot(rest, t, TALBOT_NODES) + exact.re
     }
 
     /// `(t, y(t))` at `n + 1` evenly spaced times from 0 to `horizon`.
@@ -257,6 +292,69 @@ impl StepResponse {
         }
         Err(StepError::NotSettled)
     }
+}
+
+/// `D(s) = C(s) + J s² + B s` and `D'(s)`: the closed loop's poles are the zeros of `D`.
+fn characteristic_at(g: &Gains, p: &Plant, s: Complex64) -> (Complex64, Complex64) {
+    let dc = match *g {
+        Gains::Pid(g) => g.kd - g.ki / (s * s),
+        Gains::Piidd(g) => {
+            g.kd - g.ki / (s * s) - 0.5 * g.khi * pow_principal(s, -1.5)
+                + 0.5 * g.khd * pow_principal(s, -0.5)
+        }
+        Gains::PiLambdaDMu(g) => {
+            -g.lambda * g.kfi * pow_principal(s, -g.lambda - 1.0)
+                + g.mu * g.kfd * pow_principal(s, g.mu - 1.0)
+        }
+    };
+    (
+        controller_at(g, s) + p.inertia * s * s + p.damping * s,
+        dc + 2.0 * p.inertia * s + p.damping,
+    )
+}
+
+/// The closed loop's complex poles on the principal sheet with their residues in `T(s)/s`
+/// (module documentation); empty where the poles cannot be found or a residue is not finite.
+fn complex_poles(g: &Gains, p: &Plant) -> Result<Vec<(Complex64, Complex64)>, StepError> {
+    let Ok(ch) = characteristic(g, p) else {
+        return Ok(Vec::new());
+    };
+    let Ok(roots) = polynomial_roots(&ch.coefficients) else {
+        return Ok(Vec::new());
+    };
+    let q = ch.q;
+    let mut out = Vec::new();
+    for w in roots {
+        // σ = 0 comes from clearing negative powers, not from the loop.
+        if w.norm() < 1e-12 || w.arg().abs() >= q * std::f64::consts::PI * (1.0 - 1e-9) {
+            continue;
+        }
+        let mut pole = Complex64::from_polar(w.norm().powf(1.0 / q), w.arg() / q);
+        for _ in 0..8 {
+            let (d, dd) = characteristic_at(g, p, pole);
+            let next = pole - d / dd;
+            if !(next.re.is_finite() && next.im.is_finite()) {
+                break;
+            }
+            pole = next;
+        }
+        if pole.re >= 0.0 {
+            return Err(StepError::Unstable {
+                re: pole.re,
+                im: pole.im,
+            });
+        }
+        if pole.im.abs() <= 1e-9 * pole.norm() {
+            continue; // on the negative real axis: inside Talbot's contour
+        }
+        let (_, dd) = characteristic_at(g, p, pole);
+        let res = controller_at(g, pole) / (pole * dd);
+        if !(res.re.is_finite() && res.im.is_finite()) || dd.norm() < 1e-12 * pole.norm() {
+            return Ok(Vec::new()); // a repeated pole: leave it to Talbot
+        }
+        out.push((pole, res));
+    }
+    Ok(out)
 }
 
 /// A root of `f` in `[a, b]` where `f(a)` and `f(b)` differ in sign (or the nearer end if not).
