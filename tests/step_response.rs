@@ -200,3 +200,53 @@ fn talbot_agrees_with_a_converged_full_memory_gl_simulation_on_the_paper_loops()
         assert!(vs_talbot < tol, "{name}: {vs_talbot:e}");
     }
 }
+
+#[test]
+fn pi_lambda_d_mu_of_integer_orders_is_the_pid_closed_form() {
+    use fracaxis::control::PiLambdaDMuGains;
+    // A lightly damped PID (complex poles near the imaginary axis): the poles found through the
+    // commensurate-order polynomial (q = 1 here) must carry the response far out.
+    let (kp, ki, kd) = (0.25, 0.05, 0.004);
+    let g = Gains::PiLambdaDMu(PiLambdaDMuGains {
+        kp,
+        kfi: ki,
+        kfd: kd,
+        lambda: 1.0,
+        mu: 1.0,
+    });
+    let resp = StepResponse::new(&g, &PAPER).unwrap();
+    assert!(!resp.complex_poles().is_empty());
+    let mut worst: f64 = 0.0;
+    for t in times(3.0, 300) {
+        worst = worst.max((resp.at(t) - pid_closed_form(kp, ki, kd, PAPER, t)).abs());
+    }
+    eprintln!("PI^1D^1, lightly damped: max |Talbot − closed form| = {worst:.2e}");
+    assert!(worst < 1e-6, "{worst:e}");
+}
+
+#[test]
+fn a_lightly_damped_half_order_loop_agrees_with_the_gl_simulation() {
+    use fracaxis::control::PiiddGains;
+    // Small derivative gains: complex principal-sheet poles that the response takes out by their
+    // residues (the path the paper's loops use too, but here they dominate the response).
+    let g = Gains::Piidd(PiiddGains {
+        kp: 0.25,
+        ki: 0.005,
+        khi: 0.02,
+        kd: 0.002,
+        khd: 0.005,
+    });
+    let resp = StepResponse::new(&g, &PAPER).unwrap();
+    assert!(!resp.complex_poles().is_empty());
+    let (h, horizon) = (1e-4, 0.8);
+    let coarse = gl_step(&g, &PAPER, h, horizon);
+    let fine = gl_step(&g, &PAPER, h / 2.0, horizon);
+    let (mut vs_talbot, mut halving): (f64, f64) = (0.0, 0.0);
+    for (k, &yc) in coarse.iter().enumerate().skip(100) {
+        let t = k as f64 * h;
+        halving = halving.max((yc - fine[2 * k]).abs());
+        vs_talbot = vs_talbot.max((fine[2 * k] - resp.at(t)).abs());
+    }
+    eprintln!("light piidd: |GL(h/2) − Talbot| = {vs_talbot:.2e}, |GL(h) − GL(h/2)| = {halving:.2e}");
+    assert!(halving < 0.01 && vs_talbot < 0.01);
+}
