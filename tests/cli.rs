@@ -139,3 +139,54 @@ fn a_config_error_names_file_line_and_key_with_a_nonzero_exit() {
     assert!(err.contains("bad.toml:14") && err.contains("kx"), "{err}");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn step_json_on_the_paper_configs_shows_the_fractional_loops_readier() {
+    let dir = std::env::temp_dir().join(format!("fracaxis-cli-step-{}", std::process::id()));
+    let (pid, h, l) = (
+        preset("pid.toml"),
+        preset("piidd-h.toml"),
+        preset("piidd-l.toml"),
+    );
+    let v = json(&fracaxis(&[
+        "step",
+        "--config",
+        &pid,
+        "--config",
+        &h,
+        "--config",
+        &l,
+        "--json",
+        "--out",
+        dir.to_str().unwrap(),
+    ]));
+    let runs = v["runs"]
+        .as_array()
+        .expect("{\"runs\":[…]} for several configs");
+    assert_eq!(runs.len(), 3);
+    let labels: Vec<&str> = runs.iter().map(|r| r["label"].as_str().unwrap()).collect();
+    assert_eq!(labels, ["pid", "piidd-h", "piidd-l"]);
+    for r in runs {
+        for key in ["overshoot_pct", "rise_s", "settling_s", "peak_s"] {
+            assert!(r[key].as_f64().unwrap() > 0.0, "{key} in {r}");
+        }
+        let (rise, peak, settle) = (
+            r["rise_s"].as_f64().unwrap(),
+            r["peak_s"].as_f64().unwrap(),
+            r["settling_s"].as_f64().unwrap(),
+        );
+        assert!(rise < peak && peak < settle, "{r}");
+    }
+    // The paper (Section 7.1, Fig. 7): both PII½DD½ loops are readier than the PID.
+    let rise = |i: usize| runs[i]["rise_s"].as_f64().unwrap();
+    assert!(rise(1) < rise(0) && rise(2) < rise(0));
+    assert!(dir.join("step.svg").exists());
+    let csv = std::fs::read_to_string(dir.join("step.csv")).unwrap();
+    assert!(csv.starts_with("t_s,y_pid,y_piidd-h,y_piidd-l\n"));
+    assert_eq!(csv.lines().count(), 1 + 1001);
+    std::fs::remove_dir_all(&dir).ok();
+
+    let one = json(&fracaxis(&["step", "--config", &h, "--json"]));
+    assert_eq!(one["label"], "piidd-h");
+    assert!(one["overshoot_pct"].as_f64().unwrap() > 0.0);
+}

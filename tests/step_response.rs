@@ -133,7 +133,10 @@ fn the_figures_of_a_pure_second_order_loop() {
     let wd = wn * (1.0 - zeta * zeta).sqrt();
     let y = |t: f64| pd_closed_form(kp, 0.0, p, t);
     let overshoot = 100.0 * (-zeta * std::f64::consts::PI / (1.0 - zeta * zeta).sqrt()).exp();
-    assert!((f.overshoot_pct - overshoot).abs() < 1e-6, "{f:?} vs {overshoot}");
+    assert!(
+        (f.overshoot_pct - overshoot).abs() < 1e-6,
+        "{f:?} vs {overshoot}"
+    );
     assert!((f.peak_s.unwrap() - std::f64::consts::PI / wd).abs() < 1e-5);
     // Rise and settling from the closed form on a 1 µs grid.
     let grid: Vec<(f64, f64)> = (0..=(horizon * 1e6) as usize)
@@ -182,22 +185,64 @@ fn talbot_agrees_with_a_converged_full_memory_gl_simulation_on_the_paper_loops()
         let resp = StepResponse::new(g, &c.plant).unwrap();
         let coarse = gl_step(g, &c.plant, h, horizon);
         let fine = gl_step(g, &c.plant, h / 2.0, horizon);
-        let (mut vs_talbot, mut halving): (f64, f64) = (0.0, 0.0);
+        let (mut vs_talbot, mut halving, mut richardson): (f64, f64, f64) = (0.0, 0.0, 0.0);
         for (k, &yc) in coarse.iter().enumerate() {
             let t = k as f64 * h;
             if t < t0 {
                 continue;
             }
-            let yf = fine[2 * k];
+            let (yf, yt) = (fine[2 * k], resp.at(t));
             halving = halving.max((yc - yf).abs());
-            vs_talbot = vs_talbot.max((yf - resp.at(t)).abs());
+            vs_talbot = vs_talbot.max((yf - yt).abs());
+            // The scheme is first order in h: its extrapolation 2·GL(h/2) − GL(h) is closer still.
+            richardson = richardson.max((2.0 * yf - yc - yt).abs());
         }
         eprintln!(
-            "{name}: max |GL(h/2) − Talbot| = {vs_talbot:.2e}, max |GL(h) − GL(h/2)| = {halving:.2e} \
-             (h = {h:e} s, t ≥ {t0} s)"
+            "{name}: max |GL(h/2) − Talbot| = {vs_talbot:.2e}, max |GL(h) − GL(h/2)| = {halving:.2e}, \
+             Richardson {richardson:.2e} (h = {h:e} s, t ≥ {t0} s)"
         );
+        assert!(richardson < 1e-4, "{name}: not first order, {richardson:e}");
         assert!(halving < tol, "{name}: not converged, {halving:e}");
         assert!(vs_talbot < tol, "{name}: {vs_talbot:e}");
+
+        // The figures, read off the GL trace (linear interpolation) against Talbot's.
+        let f = resp.figures(horizon).unwrap();
+        let hf = h / 2.0;
+        let cross = |lvl: f64, from_end: bool| -> f64 {
+            let idx: Vec<usize> = (1..fine.len()).collect();
+            let hit = |&k: &usize| (fine[k - 1] - lvl) * (fine[k] - lvl) <= 0.0;
+            let k = if from_end {
+                *idx.iter().rev().find(|k| hit(k)).unwrap()
+            } else {
+                *idx.iter().find(|k| hit(k)).unwrap()
+            };
+            hf * ((k - 1) as f64 + (lvl - fine[k - 1]) / (fine[k] - fine[k - 1]))
+        };
+        let peak = fine.iter().copied().fold(f64::MIN, f64::max);
+        let gl_overshoot = 100.0 * (peak - 1.0);
+        let gl_rise = cross(0.9, false) - cross(0.1, false);
+        let band = if fine
+            .iter()
+            .rposition(|y| (y - 1.0).abs() > 0.02)
+            .map(|k| fine[k] > 1.0)
+            == Some(true)
+        {
+            1.02
+        } else {
+            0.98
+        };
+        let gl_settle = cross(band, true);
+        eprintln!(
+            "{name}: overshoot {:.3} / {gl_overshoot:.3} %, rise {:.2} / {:.2} ms, settling {:.2} / {:.2} ms (Talbot / GL)",
+            f.overshoot_pct,
+            1e3 * f.rise_s.unwrap(),
+            1e3 * gl_rise,
+            1e3 * f.settling_s.unwrap(),
+            1e3 * gl_settle
+        );
+        assert!((f.overshoot_pct - gl_overshoot).abs() < 0.1, "{name}");
+        assert!((f.rise_s.unwrap() - gl_rise).abs() < 0.5e-3, "{name}");
+        assert!((f.settling_s.unwrap() - gl_settle).abs() < 2e-3, "{name}");
     }
 }
 
@@ -247,6 +292,8 @@ fn a_lightly_damped_half_order_loop_agrees_with_the_gl_simulation() {
         halving = halving.max((yc - fine[2 * k]).abs());
         vs_talbot = vs_talbot.max((fine[2 * k] - resp.at(t)).abs());
     }
-    eprintln!("light piidd: |GL(h/2) − Talbot| = {vs_talbot:.2e}, |GL(h) − GL(h/2)| = {halving:.2e}");
+    eprintln!(
+        "light piidd: |GL(h/2) − Talbot| = {vs_talbot:.2e}, |GL(h) − GL(h/2)| = {halving:.2e}"
+    );
     assert!(halving < 0.01 && vs_talbot < 0.01);
 }

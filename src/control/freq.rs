@@ -246,7 +246,10 @@ mod tests {
                 let (a, b) = (controller_at(g, s), controller_response(g, w));
                 assert!((a - b).norm() <= 1e-12 * b.norm(), "{g:?} at {w}");
                 let (a, b) = (closed_loop_at(g, &plant, s), closed_loop(g, &plant, w));
-                assert!((a - b).norm() <= 1e-12 * b.norm().max(1e-300), "{g:?} at {w}");
+                assert!(
+                    (a - b).norm() <= 1e-12 * b.norm().max(1e-300),
+                    "{g:?} at {w}"
+                );
             }
         }
         // The principal branch: (−4 ± 0i)^½ approached from above and below.

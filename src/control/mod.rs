@@ -14,8 +14,8 @@ pub mod step_response;
 pub mod tuning;
 
 pub use freq::{
-    closed_loop, closed_loop_at, controller_at, controller_response, log_space, loop_figures, open_loop, plant_response,
-    FreqError, LoopFigures,
+    closed_loop, closed_loop_at, controller_at, controller_response, log_space, loop_figures,
+    open_loop, plant_response, FreqError, LoopFigures,
 };
 pub use gains::{Criterion, Gains, PiLambdaDMuGains, PidGains, PiiddGains, TuneSpec};
 pub use gl::{gl_weights, Differintegrator, GlError};

@@ -12,6 +12,7 @@ mod output;
 mod run;
 mod sim;
 mod stability;
+mod step;
 mod tune;
 
 /// Fractional-order position control of a servo axis over CANopen.
@@ -34,7 +35,8 @@ const EXAMPLES: &str = "Examples:
   fracaxis tune --kp 0.25 --ki 0.005 --kd 0.035 --rho 4          # Table 1, criterion C_H
   fracaxis sim --config config/pid.toml --config config/piidd-h.toml --out target/sim
   fracaxis bode --config config/piidd-h.toml --json
-  fracaxis stability --config config/piidd-l.toml";
+  fracaxis stability --config config/piidd-l.toml
+  fracaxis step --config config/pid.toml --config config/piidd-h.toml --out target/step";
 
 #[derive(Subcommand, Debug)]
 enum Command {
@@ -44,6 +46,7 @@ enum Command {
     Tune(tune::Args),
     Bode(bode::Args),
     Stability(stability::Args),
+    Step(step::Args),
     Ctl(ctl::Args),
 }
 
@@ -56,6 +59,7 @@ fn main() -> ExitCode {
         Command::Tune(a) => tune::run(a),
         Command::Bode(a) => bode::run(a),
         Command::Stability(a) => stability::run(a),
+        Command::Step(a) => step::run(a),
         Command::Ctl(a) => ctl::run(a),
     };
     match result {
