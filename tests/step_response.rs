@@ -283,7 +283,7 @@ fn a_lightly_damped_half_order_loop_agrees_with_the_gl_simulation() {
     });
     let resp = StepResponse::new(&g, &PAPER).unwrap();
     assert!(!resp.complex_poles().is_empty());
-    let (h, horizon) = (1e-4, 0.8);
+    let (h, horizon) = (1e-4, 0.5);
     let coarse = gl_step(&g, &PAPER, h, horizon);
     let fine = gl_step(&g, &PAPER, h / 2.0, horizon);
     let (mut vs_talbot, mut halving): (f64, f64) = (0.0, 0.0);

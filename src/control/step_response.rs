@@ -53,7 +53,7 @@ pub const GRID_POINTS: usize = 2000;
 /// The settling band: ±2 % of the final value.
 pub const SETTLING_BAND: f64 = 0.02;
 
-/// Horizons tried by [`auto_horizon`], s: 0.25·2^k up to this.
+/// Horizons tried by [`StepResponse::auto_horizon`], s: 0.25·2^k up to this.
 pub const MAX_AUTO_HORIZON: f64 = 64.0;
 
 /// Why a step response or its figures cannot be given.
@@ -422,6 +422,28 @@ mod tests {
             let want = 2.0 * (t / std::f64::consts::PI).sqrt();
             assert!((h - want).abs() < 1e-9 * want.max(1.0), "t^½ at {t}: {h}");
         }
+    }
+
+    #[test]
+    fn an_unstable_loop_is_refused() {
+        // J s³ + (B + kd) s² + kp s + ki is Hurwitz iff ki < (B + kd)·kp/J (≈ 0.35 here).
+        use super::super::gains::PidGains;
+        let plant = Plant {
+            inertia: 1.04e-3,
+            damping: 1.45e-3,
+        };
+        let pid = |ki| {
+            Gains::Pid(PidGains {
+                kp: 0.25,
+                ki,
+                kd: 0.0,
+            })
+        };
+        assert!(matches!(
+            StepResponse::new(&pid(1.0), &plant),
+            Err(StepError::Unstable { .. })
+        ));
+        assert!(StepResponse::new(&pid(0.2), &plant).is_ok());
     }
 
     #[test]

@@ -19,13 +19,13 @@ use crate::output::{ensure_dir, gains_json, load_all, name_of, write_csv, CliRes
 ///
 /// Method: y(t) is the inverse Laplace transform of T(s)/s, by the fixed Talbot method
 /// (Abate & Whitt 2006, 24 nodes) at each t; the loop's complex poles (from Matignon's polynomial in
-/// σ = s^½, polished by Newton) are taken out by their residues first, so lightly damped loops are
+/// σ = s^½ or s^q, polished by Newton) are taken out by their residues first, so lightly damped loops are
 /// exact too. Accuracy about 1e−9: the tests check it against the closed forms of PD and PID loops
 /// (to 1e−6) and against a fine-step, full-memory Grünwald–Letnikov simulation of the paper's three
 /// loops that has converged (halving the step changes it by < 0.2 %; it agrees within 1 % from
 /// 10 ms on).
 ///
-/// Figures, relative to the final value y∞ = T(0) (1 here): overshoot %, 10–90 % rise time,
+/// Figures, relative to the final value y∞ = T(0) (1 whenever C(0) ≠ 0): overshoot %, 10–90 % rise time,
 /// 2 % settling time (the last time |y − y∞| = 0.02 y∞), and the time of the peak; located on a
 /// grid of 2000 intervals over the horizon, then refined on y(t) itself.
 ///
