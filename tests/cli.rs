@@ -335,22 +335,6 @@ fn tune_out_writes_fig_4_with_the_corners_of_the_reading_notes() {
         "0.035",
         "--rho",
         "4",
-#[test]
-fn step_json_on_the_paper_configs_shows_the_fractional_loops_readier() {
-    let dir = std::env::temp_dir().join(format!("fracaxis-cli-step-{}", std::process::id()));
-    let (pid, h, l) = (
-        preset("pid.toml"),
-        preset("piidd-h.toml"),
-        preset("piidd-l.toml"),
-    );
-    let v = json(&fracaxis(&[
-        "step",
-        "--config",
-        &pid,
-        "--config",
-        &h,
-        "--config",
-        &l,
         "--json",
         "--out",
         dir.to_str().unwrap(),
@@ -532,12 +516,34 @@ fn bode_and_sim_figures_are_labelled_by_law_and_criterion_and_figs_2_and_9_need_
     assert!(two.iter().zip(&zero).all(|(t, z)| t > z));
     assert!(slope("fig9-two-half-zeros-bode.csv") > 15.0);
     std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn step_json_on_the_paper_configs_shows_the_fractional_loops_readier() {
+    let dir = std::env::temp_dir().join(format!("fracaxis-cli-step-{}", std::process::id()));
+    let (pid, h, l) = (
+        preset("pid.toml"),
+        preset("piidd-h.toml"),
+        preset("piidd-l.toml"),
+    );
+    let v = json(&fracaxis(&[
+        "step",
+        "--config",
+        &pid,
+        "--config",
+        &h,
+        "--config",
+        &l,
+        "--json",
+        "--out",
+        dir.to_str().unwrap(),
+    ]));
     let runs = v["runs"]
         .as_array()
         .expect("{\"runs\":[…]} for several configs");
     assert_eq!(runs.len(), 3);
     let labels: Vec<&str> = runs.iter().map(|r| r["label"].as_str().unwrap()).collect();
-    assert_eq!(labels, ["pid", "piidd-h", "piidd-l"]);
+    assert_eq!(labels, ["PID", "PII½DD½ C_H", "PII½DD½ C_L"]);
     for r in runs {
         for key in ["overshoot_pct", "rise_s", "settling_s", "peak_s"] {
             assert!(r[key].as_f64().unwrap() > 0.0, "{key} in {r}");
@@ -559,6 +565,6 @@ fn bode_and_sim_figures_are_labelled_by_law_and_criterion_and_figs_2_and_9_need_
     std::fs::remove_dir_all(&dir).ok();
 
     let one = json(&fracaxis(&["step", "--config", &h, "--json"]));
-    assert_eq!(one["label"], "piidd-h");
+    assert_eq!(one["label"], "PII½DD½ C_H");
     assert!(one["overshoot_pct"].as_f64().unwrap() > 0.0);
 }

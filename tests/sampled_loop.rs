@@ -21,6 +21,78 @@ fn config(name: &str) -> Config {
     .unwrap()
 }
 
+/// The paper's C_H at 6 ms: an independent z-domain computation (filed with the issue) gave
+/// M_s = 1.49 with the torque applied on receipt and 2.67 at the next SYNC; its continuous ideal
+/// has M_s ≈ 1.27. The issue's PID (K_p = 25, K_i = 0.5, K_d = 3.5), stable in the continuous
+/// ideal, is unstable as sampled at 6 ms.
+#[test]
+fn paper_c_h_sensitivity_with_both_torque_timings() {
+    let c = config("piidd-h.toml");
+    let at = |delay| {
+        SampledLoop::new(&c.controller.gains, &PAPER, 0.006, 6, delay)
+            .unwrap()
+            .report()
+    };
+    let (now, next) = (at(0), at(1));
+    assert!(now.stable && next.stable);
+    assert!((now.ms - 1.49).abs() < 0.01, "{now:?}");
+    assert!((next.ms - 2.67).abs() < 0.01, "{next:?}");
+    // One more period of delay costs ω_c·T_s of phase at the same crossover: 60.8 rad/s · 6 ms.
+    let (pm0, pm1) = (
+        now.phase_margin_deg.unwrap(),
+        next.phase_margin_deg.unwrap(),
+    );
+    let wc = now.crossover.unwrap();
+    assert!((next.crossover.unwrap() - wc).abs() < 1e-6 * wc);
+    assert!(
+        ((pm0 - pm1) - (wc * 0.006).to_degrees()).abs() < 1e-6,
+        "{pm0} {pm1}"
+    );
+    assert!((now.delay_periods.unwrap() - next.delay_periods.unwrap() - 1.0).abs() < 1e-9);
+
+    let hot = Gains::Pid(PidGains {
+        kp: 25.0,
+        ki: 0.5,
+        kd: 3.5,
+    });
+    assert!(fracaxis::control::matignon(&hot, &PAPER).unwrap().stable);
+    let r = SampledLoop::new(&hot, &PAPER, 0.006, 6, 0)
+        .unwrap()
+        .report();
+    assert!(!r.stable && r.spectral_radius > 1.0, "{r:?}");
+}
+
+/// For short memories the poles can be computed directly: the spectral radius by the argument
+/// principle agrees with the largest root modulus of P(z) found by Aberth's iteration.
+#[test]
+fn spectral_radius_agrees_with_directly_computed_roots() {
+    let mut rng = Rng(0x2545_f491_4f6c_dd1d);
+    for i in 0..120 {
+        let mut c = random_case(&mut rng);
+        c.memory = c.memory.min(12);
+        let l = SampledLoop::new(&c.gains, &c.plant, c.period, c.memory, c.delay).unwrap();
+        // P(z) = Σ q_{n−i} z^i: the reversed Q(x).
+        let p: Vec<f64> = l.characteristic().iter().rev().copied().collect();
+        let roots = polynomial_roots(&p)
+            .unwrap_or_else(|e| panic!("case {i}: {e}: {p:?} {:?} {:?}", c.gains, c.plant));
+        assert_eq!(roots.len(), l.poles());
+        let direct = roots.iter().map(|z| z.norm()).fold(0.0, f64::max);
+        let counted = l.spectral_radius();
+        assert!(
+            (direct - counted).abs() < 1e-6 * direct,
+            "case {i}: {:?} memory {}: roots give {direct}, counting gives {counted}",
+            c.gains,
+            c.memory
+        );
+        let (outside, _) = l.unstable_poles();
+        assert_eq!(
+            outside,
+            roots.iter().filter(|z| z.norm() >= 1.0).count(),
+            "case {i}"
+        );
+    }
+}
+
 /// A small deterministic generator (xorshift64*), so every run tests the same loops.
 struct Rng(u64);
 

@@ -106,11 +106,11 @@ fn talbot_matches_the_paper_pid_closed_form_to_1e_6() {
     let Gains::Pid(g) = c.controller.gains else {
         panic!("pid.toml is a PID")
     };
-    let resp = StepResponse::new(&c.controller.gains, &c.plant).unwrap();
+    let resp = StepResponse::new(&c.controller.gains, &c.plant.unwrap()).unwrap();
     let mut worst: f64 = 0.0;
     // Out to 20 s: the slow pole of the integral (≈ −0.02 rad/s) is still in play.
     for t in times(0.5, 300).chain(times(20.0, 200)) {
-        let want = pid_closed_form(g.kp, g.ki, g.kd, c.plant, t);
+        let want = pid_closed_form(g.kp, g.ki, g.kd, c.plant.unwrap(), t);
         worst = worst.max((resp.at(t) - want).abs());
     }
     eprintln!("paper PID: max |Talbot − closed form| = {worst:.2e}");
@@ -182,9 +182,9 @@ fn talbot_agrees_with_a_converged_full_memory_gl_simulation_on_the_paper_loops()
     for name in ["pid.toml", "piidd-h.toml", "piidd-l.toml"] {
         let c = preset(name);
         let g = &c.controller.gains;
-        let resp = StepResponse::new(g, &c.plant).unwrap();
-        let coarse = gl_step(g, &c.plant, h, horizon);
-        let fine = gl_step(g, &c.plant, h / 2.0, horizon);
+        let resp = StepResponse::new(g, &c.plant.unwrap()).unwrap();
+        let coarse = gl_step(g, &c.plant.unwrap(), h, horizon);
+        let fine = gl_step(g, &c.plant.unwrap(), h / 2.0, horizon);
         let (mut vs_talbot, mut halving, mut richardson): (f64, f64, f64) = (0.0, 0.0, 0.0);
         for (k, &yc) in coarse.iter().enumerate() {
             let t = k as f64 * h;

@@ -211,7 +211,7 @@ impl<B: CanBus> AxisCycle<B> {
         }
         if let Some(g) = self.gains.poll() {
             match self.servo.set_gains(g) {
-                Ok(()) => self.emit(AxisEvent::GainsApplied),
+                Ok(()) => self.emit(AxisEvent::GainsApplied(g)),
                 Err(_) => self.emit(AxisEvent::GainsRefused),
             }
         }

@@ -122,6 +122,8 @@ impl AxisHandle {
                 AxisEvent::MoveEnded { .. } => v.target = None,
                 AxisEvent::ShutDown => v.enabled = false,
                 AxisEvent::TpdoMissed { .. } => v.missed += 1,
+                // The loop confirmed them: only now are they the gains in force.
+                AxisEvent::GainsApplied(g) => v.gains = g,
                 _ => {}
             },
         }
@@ -226,7 +228,7 @@ impl Axis for AxisHandle {
     }
 
     fn set_gains(&self, gains: Gains) -> Result<(), AxisError> {
-        let mut v = lock(&self.view);
+        let v = lock(&self.view);
         if std::mem::discriminant(&gains) != std::mem::discriminant(&v.gains) {
             return Err(AxisError::Gains(format!(
                 "the running law is {}; a {} gain set needs a restart",
@@ -234,8 +236,8 @@ impl Axis for AxisHandle {
                 gains.law_name()
             )));
         }
+        // `v.gains` changes when the loop reports the gains in effect (`absorb`), not here.
         lock(&self.gains).publish(gains);
-        v.gains = gains;
         Ok(())
     }
 

@@ -3,6 +3,7 @@
 //! Every type here is `Copy` and heap-free, so it travels through the wait-free rings of
 //! [`crate::rt::handoff`] without the RT side ever allocating or locking.
 
+use crate::control::Gains;
 use crate::servo::{FaultKind, ServoRefusal, ServoState};
 
 /// A request from the services to the RT cycle.
@@ -48,8 +49,8 @@ pub enum AxisEvent {
     Fault(FaultKind),
     /// A request was refused.
     Refused(ServoRefusal),
-    /// New gains took effect at this cycle.
-    GainsApplied,
+    /// New gains took effect at this cycle (the law took them: these are the gains in force).
+    GainsApplied(Gains),
     /// New gains could not be installed (the law refused them).
     GainsRefused,
     /// One TPDO did not arrive in time (the cycle sent zero torque); `consecutive` so far.

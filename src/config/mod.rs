@@ -59,6 +59,9 @@ pub struct SafetySection {
     pub max_speed: f64,
     /// This many overruns in a row fault the axis (default 5).
     pub overrun_limit: u32,
+    /// The gain gate accepts a gain set only if the sampled loop's peak sensitivity
+    /// M_s = max |1/(1 + L(e^{jωT_s}))| is at most this (default 2.0, 6 dB).
+    pub max_sensitivity: f64,
 }
 
 /// The validated `[daemon]`. Relative paths are taken relative to the configuration file's

@@ -308,6 +308,9 @@ pub struct RawSafety {
     /// consecutive cycles
     #[serde(default = "default_overrun_limit")]
     pub overrun_limit: u32,
+    /// The largest peak sensitivity M_s of the sampled loop that the gain gate accepts.
+    #[serde(default = "default_max_sensitivity")]
+    pub max_sensitivity: f64,
 }
 
 fn default_following_error_limit() -> f64 {
@@ -319,6 +322,9 @@ fn default_max_speed() -> f64 {
 fn default_overrun_limit() -> u32 {
     5
 }
+fn default_max_sensitivity() -> f64 {
+    2.0
+}
 
 impl Default for RawSafety {
     fn default() -> Self {
@@ -326,6 +332,7 @@ impl Default for RawSafety {
             following_error_limit: default_following_error_limit(),
             max_speed: default_max_speed(),
             overrun_limit: default_overrun_limit(),
+            max_sensitivity: default_max_sensitivity(),
         }
     }
 }

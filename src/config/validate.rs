@@ -478,6 +478,18 @@ impl Check<'_> {
             } else {
                 sf.overrun_limit
             },
+            max_sensitivity: if sf.max_sensitivity.is_finite() && sf.max_sensitivity > 1.0 {
+                sf.max_sensitivity
+            } else {
+                return Err(self.err(
+                    "safety",
+                    "max_sensitivity",
+                    format!(
+                        "[safety].max_sensitivity is a peak sensitivity M_s = max |1/(1 + L)|, which is never below 1; it must be a finite number above 1 (default 2.0, 6 dB), got {}",
+                        sf.max_sensitivity
+                    ),
+                ));
+            },
         };
         Ok(safety)
     }

@@ -6,6 +6,7 @@
 
 pub mod freq;
 pub mod gains;
+pub mod gate;
 pub mod gl;
 mod gl_tail;
 pub mod law;
@@ -19,6 +20,7 @@ pub use freq::{
     open_loop, plant_response, FreqError, LoopFigures,
 };
 pub use gains::{Criterion, Gains, PiLambdaDMuGains, PidGains, PiiddGains, TuneSpec};
+pub use gate::{gate, judge, GateRefusal, LoopTiming, LoopVerdict};
 pub use gl::{gl_weights, Differintegrator, GlError};
 pub use law::{Law, LawError};
 pub use sampled::{SampledLoop, SampledReport};

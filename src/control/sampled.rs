@@ -64,7 +64,9 @@ pub enum SampledError {
         memory: usize,
     },
     /// The configuration has no `[plant]`.
-    #[error("the sampled loop needs a [plant] table (inertia, damping); this configuration has none")]
+    #[error(
+        "the sampled loop needs a [plant] table (inertia, damping); this configuration has none"
+    )]
     NoPlant,
     /// A gain is not finite.
     #[error("gain {name} = {value} is not finite")]
@@ -312,6 +314,16 @@ impl SampledLoop {
             phi,
             q,
         })
+    }
+
+    /// The timing `config` runs its loop with: `[controller].period`, `memory`,
+    /// `[drive].torque_apply`.
+    pub fn timing_of(config: &crate::config::Config) -> super::gate::LoopTiming {
+        super::gate::LoopTiming {
+            period: config.controller.period,
+            memory: config.controller.memory,
+            torque_delay: torque_delay(config.drive.torque_apply),
+        }
     }
 
     /// The loop as `config` runs it: its gains, `[plant]`, `[controller].period` and `memory`,

@@ -371,8 +371,9 @@ pub fn polynomial_roots(c: &[f64]) -> Result<Vec<Complex64>, StabilityError> {
         .map(|(k, r)| Complex64::from_polar(r, 2.0 * PI * k as f64 / deg as f64 + 0.4))
         .collect();
     let mut converged = false;
+    let mut worst: f64 = f64::INFINITY;
     for _ in 0..2000 {
-        let mut worst: f64 = 0.0;
+        worst = 0.0;
         for i in 0..deg {
             let (ratio, _) = newton(&poly, z[i]);
             if ratio == Complex64::new(0.0, 0.0) {
@@ -396,6 +397,9 @@ pub fn polynomial_roots(c: &[f64]) -> Result<Vec<Complex64>, StabilityError> {
             break;
         }
     }
+    // Close roots (a near-double pair) leave the corrections at a noise floor above 1e-15: accept
+    // that floor, never a diverging or non-finite iterate.
+    converged |= worst < 1e-9;
     if !converged || z.iter().any(|v| !v.is_finite()) {
         return Err(StabilityError::NoConvergence(deg));
     }

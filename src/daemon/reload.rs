@@ -3,8 +3,9 @@
 //!
 //! [`review_reload`] re-reads and fully validates the file (syntax, unknown keys, units, ranges,
 //! the ρ rule's bounds: all by [`Config::parse`]), refuses every change that the running loop
-//! cannot take without a restart, naming the key, and asks a stability check (Matignon's test in
-//! the daemon, a stand-in in tests) for its verdict on the new gains with `[plant]`. Only gains
+//! cannot take without a restart, naming the key, and asks a stability check (the gain gate of
+//! [`crate::control::gate`] in the daemon — continuous and sampled loop, M_s — a stand-in in
+//! tests) for its verdict on the new gains with the file's `[plant]` and timing. Only gains
 //! come out; the caller hands them to the axis, which applies them bumplessly.
 //!
 //! This module decides; it never touches the axis, and a refusal leaves the running loop as it was.
@@ -37,8 +38,8 @@ pub enum ReloadRefusal {
         /// The value in the file.
         now: String,
     },
-    /// The stability check rejected the new gains.
-    #[error("new gains refused: the closed loop with [plant] is not stable: {0}")]
+    /// The stability check (the gain gate) rejected the new gains.
+    #[error("new gains refused by the gain gate: {0}")]
     Unstable(String),
 }
 
@@ -164,13 +165,37 @@ fn fixed_settings(was: &Config, now: &Config) -> Vec<Fixed> {
     keys
 }
 
+/// The daemon's stability check, at start and on every reload: the gain gate
+/// ([`crate::control::gate`]) on `gains` with `plant`, run with `config`'s period, memory and
+/// torque timing, against its `[safety].max_sensitivity`. `Err` names the failing criterion.
+pub fn gain_gate(gains: &Gains, plant: &Plant, config: &Config) -> Result<(), String> {
+    let timing = crate::control::SampledLoop::timing_of(config);
+    match crate::control::gate(gains, plant, timing, config.safety.max_sensitivity) {
+        Ok(v) => {
+            let s = &v.sampled;
+            tracing::info!(
+                ms = s.ms,
+                spectral_radius = s.spectral_radius,
+                phase_margin_deg = s.phase_margin_deg,
+                gain_margin_db = s.gain_margin_db,
+                delay_margin_periods = s.delay_periods,
+                "gain gate passed: continuous and sampled loop stable, M_s {:.3} ≤ {}",
+                s.ms,
+                config.safety.max_sensitivity
+            );
+            Ok(())
+        }
+        Err(e) => Err(e.to_string()),
+    }
+}
+
 /// Review the file at `path` as a replacement for the running configuration `current`: the new
 /// gains if they may be applied live, else why not. `check` is the stability test of the gains
-/// with the plant (`Err` carries its reason).
+/// with the plant, run as the (unchanged) rest of the file says (`Err` carries its reason).
 pub fn review_reload(
     current: &Config,
     path: &Path,
-    check: impl Fn(&Gains, &Plant) -> Result<(), String>,
+    check: impl Fn(&Gains, &Plant, &Config) -> Result<(), String>,
 ) -> Result<Gains, ReloadRefusal> {
     // As Config::load, keeping the text to point at the offending line.
     let source = std::fs::read_to_string(path).map_err(|e| ConfigError {
@@ -179,7 +204,7 @@ pub fn review_reload(
         message: format!("cannot read: {e}"),
     })?;
     let new = Config::parse(&source, path)?;
-    let plant = new.plant_for("a reload (Matignon's check of the new gains)")?;
+    let plant = new.plant_for("a reload (the gain gate's check of the new gains)")?;
     if let Some((section, key, was, now)) = fixed_settings(current, &new).into_iter().next() {
         let name = if key.is_empty() {
             format!("[{section}]")
@@ -195,7 +220,7 @@ pub fn review_reload(
         });
     }
     let gains = new.controller.gains;
-    check(&gains, &plant).map_err(ReloadRefusal::Unstable)?;
+    check(&gains, &plant, &new).map_err(ReloadRefusal::Unstable)?;
     Ok(gains)
 }
 
@@ -255,7 +280,7 @@ rho = 4.0
         (Dir(dir), current, path)
     }
 
-    fn stable(_: &Gains, _: &Plant) -> Result<(), String> {
+    fn stable(_: &Gains, _: &Plant, _: &Config) -> Result<(), String> {
         Ok(())
     }
 
@@ -263,7 +288,7 @@ rho = 4.0
     fn new_gains_are_accepted_and_checked_with_the_plant() {
         let (_d, current, path) = setup("ok", PID, &PID.replace("kp = 0.25", "kp = 0.3"));
         let seen = RefCell::new(None);
-        let gains = review_reload(&current, &path, |g, p| {
+        let gains = review_reload(&current, &path, |g, p, _| {
             *seen.borrow_mut() = Some((*g, *p));
             Ok(())
         })
@@ -399,13 +424,35 @@ rho = 4.0
     #[test]
     fn unstable_verdict_is_refused_with_its_reason() {
         let (_d, current, path) = setup("unstable", PID, &PID.replace("kp = 0.25", "kp = 90.0"));
-        let e =
-            review_reload(&current, &path, |_, _| Err("root at arg 12° < 45°".into())).unwrap_err();
+        let e = review_reload(&current, &path, |_, _, _| {
+            Err("root at arg 12° < 45°".into())
+        })
+        .unwrap_err();
         assert!(
             matches!(&e, ReloadRefusal::Unstable(r) if r.contains("12°")),
             "{e}"
         );
-        assert!(e.to_string().contains("not stable"), "{e}");
+        assert!(e.to_string().contains("gain gate"), "{e}");
+    }
+
+    /// The daemon's own check: gains stable in the continuous ideal but not as sampled at 6 ms
+    /// are refused, naming the spectral radius; the paper's PID passes.
+    #[test]
+    fn the_gain_gate_refuses_a_sampled_unstable_set() {
+        let hot = PID
+            .replace("kp = 0.25", "kp = 25.0")
+            .replace("ki = 0.005", "ki = 0.5")
+            .replace("kd = 0.035", "kd = 3.5");
+        let (_d, current, path) = setup("sampled", PID, &hot);
+        let e = review_reload(&current, &path, gain_gate)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("sampled loop unstable") && e.contains("spectral radius"),
+            "{e}"
+        );
+        let (_d, current, path) = setup("paper", PID, PID);
+        assert!(review_reload(&current, &path, gain_gate).is_ok());
     }
 
     #[test]

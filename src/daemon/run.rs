@@ -1,11 +1,12 @@
 //! `fracaxis run`: the daemon's life from configuration to exit.
 //!
-//! 1. Load and validate the configuration; set up logging.
+//! 1. Load and validate the configuration; set up logging; the gains must pass the gain gate
+//!    (continuous and sampled loop stable, M_s within `[safety].max_sensitivity`).
 //! 2. Open the CAN interface and bring the drive up (SDO configuration, PDO mapping, NMT start).
 //! 3. Build the law and the servo, start the SCHED_FIFO thread with the [`AxisCycle`].
 //! 4. On one tokio thread: the control socket, the telemetry pump (status, move records, log
 //!    lines of the RT side's events), the systemd notifications and watchdog, and the signals —
-//!    SIGHUP reviews the file and hands valid gains to the loop, SIGTERM/SIGINT shut down.
+//!    SIGHUP reviews the file (the same gate) and hands valid gains to the loop, SIGTERM/SIGINT shut down.
 //! 5. Shutdown: the loop sends torque 0 with Disable voltage and ends; the drive is put into NMT
 //!    pre-operational; open records are closed; the loop's figures are logged and written.
 //!
@@ -22,14 +23,13 @@ use tokio::signal::unix::{signal, SignalKind};
 use crate::axis::{monotonic, AxisCycle, AxisEvent, AxisHandle, MoveEnd, Telemetry};
 use crate::bus::socketcan::SocketCanBus;
 use crate::config::{Config, ConfigError};
-use crate::control::{matignon, Gains, Law};
+use crate::control::Law;
 use crate::daemon::axis::Axis;
 use crate::daemon::control_socket::ControlSocket;
 use crate::daemon::notify::{spawn_watchdog, Notifier};
 use crate::daemon::records::{MoveOutcome, Recorder, TraceSample};
-use crate::daemon::reload::review_reload;
+use crate::daemon::reload::{gain_gate, review_reload};
 use crate::drive::{Drive, DriveSettings};
-use crate::plant::Plant;
 use crate::rt::{self, EventReceiver, RtConfig, RtReport};
 use crate::servo::{Servo, ServoConfig};
 
@@ -61,28 +61,6 @@ pub enum RunError {
     Io(String),
 }
 
-/// The closed-loop stability check a reload must pass: Matignon's test with `[plant]`.
-pub fn stability_check(g: &Gains, p: &Plant) -> Result<(), String> {
-    match matignon(g, p) {
-        Ok(r) if r.stable => Ok(()),
-        Ok(r) if r.marginal => {
-            Err("the closed loop would be only marginally stable (a root on the boundary)".into())
-        }
-        Ok(r) => {
-            let worst = r
-                .roots
-                .iter()
-                .map(|x| x.arg_deg.abs())
-                .fold(f64::INFINITY, f64::min);
-            Err(format!(
-                "the closed loop would be unstable: a root of the characteristic polynomial has |arg| = {worst:.1}° ≤ {:.1}° (Matignon)",
-                r.q * 90.0
-            ))
-        }
-        Err(e) => Err(format!("stability cannot be decided: {e}")),
-    }
-}
-
 fn servo_for(config: &Config, rated_torque: f64, counts_per_rev: u32) -> Result<Servo, RunError> {
     let c = &config.controller;
     let servo = ServoConfig::for_axis(config, c.period, rated_torque, counts_per_rev)
@@ -95,11 +73,18 @@ fn servo_for(config: &Config, rated_torque: f64, counts_per_rev: u32) -> Result<
 /// Run the daemon with the configuration at `path` until SIGTERM/SIGINT (Ok) or a failure (Err).
 pub fn run(path: &Path) -> Result<(), RunError> {
     let mut config = Config::load(path)?;
-    // A reload's stability check needs the plant: refuse at start, not at the first SIGHUP.
-    config.plant_for("fracaxis run (Matignon's check of every reload)")?;
+    // The gain gate needs the plant, at start and at every reload.
+    let plant = config.plant_for("fracaxis run (the gain gate at start and on every reload)")?;
     if let Err(e) = crate::daemon::logging::init(&config.daemon.log_level) {
         eprintln!("fracaxis: logging: {e}");
     }
+    // The gains must pass the gate before anything touches the bus.
+    gain_gate(&config.controller.gains, &plant, &config).map_err(|e| {
+        RunError::Setup(format!(
+            "{}: the gains are refused by the gain gate: {e}",
+            path.display()
+        ))
+    })?;
     let period = Duration::from_secs_f64(config.controller.period);
     let iface = config.drive.interface.as_str().to_string();
     tracing::info!(config = %path.display(), law = config.controller.gains.law_name(), period_ms = config.controller.period * 1e3, interface = %iface, "fracaxis starting");
@@ -283,7 +268,7 @@ async fn services(
             }
             _ = hup.recv() => {
                 let _ = notifier.reloading();
-                match review_reload(config, path, stability_check) {
+                match review_reload(config, path, gain_gate) {
                     Ok(g) => match handle.set_gains(g) {
                         Ok(()) => {
                             config.controller.gains = g;
@@ -366,7 +351,7 @@ fn log_event(t: &Telemetry) {
             "FAULT: {f}: torque 0, drive disabled; send fault-reset to resume"
         ),
         AxisEvent::Refused(r) => tracing::warn!(cycle = k, "request refused: {r}"),
-        AxisEvent::GainsApplied => tracing::info!(cycle = k, "new gains in effect"),
+        AxisEvent::GainsApplied(g) => tracing::info!(cycle = k, gains = ?g, "new gains in effect"),
         AxisEvent::GainsRefused => tracing::error!(
             cycle = k,
             "the law refused the new gains; the old ones are kept"
