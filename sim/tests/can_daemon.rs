@@ -987,6 +987,11 @@ fn sighup_refuses_bad_files_and_keeps_the_gains() {
         &good[..tune],
         &good[traj..]
     );
+    let sampled_unstable = format!(
+        "{}kp = 25.0\nki = 0.5\nkd = 3.5\nkhi = 0.0\nkhd = 0.0\n\n{}",
+        &good[..tune],
+        &good[traj..]
+    );
     let cases = [
         (
             "broken TOML",
@@ -999,6 +1004,13 @@ fn sighup_refuses_bad_files_and_keeps_the_gains() {
             "period",
         ),
         ("unstable gains", unstable, "unstable"),
+        // Stable in the continuous ideal (Matignon), unstable as sampled at 6 ms: the gate's
+        // sampled-loop criterion refuses it (spectral radius 8.2 for this PID-like set).
+        (
+            "sampled-unstable gains",
+            sampled_unstable,
+            "sampled loop unstable",
+        ),
         (
             "rho out of range",
             good.replace("rho = 4.0", "rho = 1000.0"),

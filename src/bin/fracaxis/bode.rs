@@ -10,6 +10,9 @@ use fracaxis::control::freq::{
 use fracaxis::plot::{Figure, Panel, Series};
 use num_complex::Complex64;
 
+use fracaxis::control::sampled::SampledReport;
+use fracaxis::control::SampledLoop;
+
 use crate::output::{ensure_dir, load_all, name_of, write_csv, CliResult};
 
 /// Continuous-time frequency response of the controller and of the closed loop with `[plant]`.
@@ -38,6 +41,11 @@ pub struct Args {
     /// Highest frequency of the plots, rad/s.
     #[arg(long, default_value_t = 1e4)]
     w_max: f64,
+    /// With --out: also write sampled.svg, the open loop as it runs, L(e^{jωTs}) for
+    /// 0 < ω ≤ π/Ts (ZOH plant, the law's discretisation and memory, [drive].torque_apply),
+    /// beside the continuous ideal, and one <name>-sampled.csv per config.
+    #[arg(long)]
+    sampled: bool,
 }
 
 /// What a configuration without `[plant]` gets instead of the loop's figures.
@@ -88,6 +96,23 @@ pub fn run(a: Args) -> CliResult {
         figures.push(f);
     }
     let any_plant = figures.iter().any(Option::is_some);
+    // The loop as it runs, for every config with a plant.
+    let mut sampled = Vec::new();
+    for c in &configs {
+        sampled.push(match c.plant {
+            Some(_) => {
+                Some(SampledLoop::of_config(c).map_err(|e| format!("{}: {e}", c.path.display()))?)
+            }
+            None => None,
+        });
+    }
+    let reports: Vec<Option<SampledReport>> = sampled
+        .iter()
+        .map(|l| l.as_ref().map(SampledLoop::report))
+        .collect();
+    if a.sampled && a.out.is_none() {
+        return Err("--sampled draws a figure: give --out DIR too".into());
+    }
 
     if let Some(dir) = &a.out {
         ensure_dir(dir)?;
@@ -187,23 +212,33 @@ pub fn run(a: Args) -> CliResult {
         }
     }
 
+    if let (true, Some(dir)) = (a.sampled, &a.out) {
+        write_sampled(&configs, &sampled, dir)?;
+    }
+
     // Without [plant] the loop's figures are null and "note" says why.
-    let json_of = |f: &Option<fracaxis::control::freq::LoopFigures>| match f {
-        Some(f) => serde_json::to_value(f).unwrap_or_default(),
-        None => serde_json::json!({
-            "crossover": null, "phase_margin": null, "bandwidth": null,
-            "note": NO_PLANT,
-        }),
+    let json_of = |f: &Option<fracaxis::control::freq::LoopFigures>, s: &Option<SampledReport>| {
+        let mut v = match f {
+            Some(f) => serde_json::to_value(f).unwrap_or_default(),
+            None => serde_json::json!({
+                "crossover": null, "phase_margin": null, "bandwidth": null,
+                "note": NO_PLANT,
+            }),
+        };
+        if let Some(s) = s {
+            v["sampled"] = serde_json::to_value(s).unwrap_or_default();
+        }
+        v
     };
     if a.json {
         if configs.len() == 1 {
-            println!("{}", json_of(&figures[0]));
+            println!("{}", json_of(&figures[0], &reports[0]));
         } else {
             let runs: Vec<_> = configs
                 .iter()
-                .zip(&figures)
-                .map(|(c, f)| {
-                    let mut v = json_of(f);
+                .zip(figures.iter().zip(&reports))
+                .map(|(c, (f, s))| {
+                    let mut v = json_of(f, s);
                     v["config"] = c.path.display().to_string().into();
                     v
                 })
@@ -212,22 +247,50 @@ pub fn run(a: Args) -> CliResult {
         }
     } else {
         println!(
-            "{:<16} {:>16} {:>18} {:>16}",
-            "controller", "crossover rad/s", "phase margin deg", "bandwidth rad/s"
+            "{:<16} {:>36}   {}",
+            "", "continuous ideal (exact s^±½)", "the loop as it runs (T_s, memory, torque_apply)"
         );
-        for (c, f) in configs.iter().zip(&figures) {
+        println!(
+            "{:<16} {:>11} {:>10} {:>13}   {:>11} {:>10} {:>8} {:>7} {:>8}",
+            "controller",
+            "crossover",
+            "PM deg",
+            "bandwidth",
+            "crossover",
+            "PM deg",
+            "GM dB",
+            "M_s",
+            "delay T_s"
+        );
+        let opt = |x: Option<f64>, d: usize| x.map_or("—".to_string(), |v| format!("{v:.d$}"));
+        for ((c, f), s) in configs.iter().zip(&figures).zip(&reports) {
             let Some(f) = f else {
-                println!("{:<16} {NO_PLANT}", name_of(c));
+                println!("{:<16} {NO_PLANT}", c.label());
                 continue;
             };
-            println!(
-                "{:<16} {:>16.3} {:>18.2} {:>16.3}",
-                name_of(c),
-                f.crossover,
-                f.phase_margin,
-                f.bandwidth
+            let cont = format!(
+                "{:>11.3} {:>10.2} {:>13.3}",
+                f.crossover, f.phase_margin, f.bandwidth
             );
+            match s {
+                Some(s) if s.stable => println!(
+                    "{:<16} {cont}   {:>11} {:>10} {:>8} {:>7.3} {:>8}",
+                    c.label(),
+                    opt(s.crossover, 3),
+                    opt(s.phase_margin_deg, 2),
+                    opt(s.gain_margin_db, 1).replace('—', "∞"),
+                    s.ms,
+                    opt(s.delay_periods, 2),
+                ),
+                Some(s) => println!(
+                    "{:<16} {cont}   UNSTABLE as sampled (spectral radius {:.4}): its margins mean nothing",
+                    c.label(),
+                    s.spectral_radius
+                ),
+                None => println!("{:<16} {cont}", c.label()),
+            }
         }
+        println!("(rad/s; PM phase margin, GM gain margin, delay margin in periods T_s)");
         if let Some(dir) = &a.out {
             if any_plant {
                 println!(
@@ -242,5 +305,88 @@ pub fn run(a: Args) -> CliResult {
             }
         }
     }
+    Ok(())
+}
+
+/// sampled.svg and one CSV per config: |L| and ∠L of the loop as it runs on 0 < ω ≤ π/T_s, with
+/// the continuous ideal dashed over the same range.
+fn write_sampled(
+    configs: &[Config],
+    loops: &[Option<SampledLoop>],
+    dir: &std::path::Path,
+) -> CliResult {
+    ensure_dir(dir)?;
+    let mut mag = Vec::new();
+    let mut ph = Vec::new();
+    let mut periods = Vec::new();
+    for (i, (c, l)) in configs.iter().zip(loops).enumerate() {
+        let (Some(l), Some(plant)) = (l, c.plant) else {
+            continue;
+        };
+        let nyquist = std::f64::consts::PI / c.controller.period;
+        periods.push(c.controller.period);
+        let w = log_space(nyquist * 1e-5, nyquist, 800);
+        let ls: Vec<Complex64> = w.iter().map(|&w| l.open_loop(w)).collect();
+        let lc: Vec<Complex64> = w
+            .iter()
+            .map(|&w| open_loop(&c.controller.gains, &plant, w))
+            .collect();
+        let (ps, pc) = (unwrapped_phase(&ls), unwrapped_phase(&lc));
+        write_csv(
+            &dir.join(format!("{}-sampled.csv", name_of(c))),
+            &[
+                "w_rad_s",
+                "sampled_open_loop_db",
+                "sampled_open_loop_deg",
+                "continuous_open_loop_db",
+                "continuous_open_loop_deg",
+            ],
+            (0..w.len()).map(|k| vec![w[k], db(ls[k]), ps[k], db(lc[k]), pc[k]]),
+        )?;
+        let series = |label: String, ys: Vec<f64>, dashed: bool| Series {
+            label,
+            points: w.iter().copied().zip(ys).collect(),
+            color: i,
+            dashed,
+        };
+        mag.push(series(
+            format!("{} as it runs", c.label()),
+            ls.iter().map(|z| db(*z)).collect(),
+            false,
+        ));
+        mag.push(series(
+            format!("{} continuous", c.label()),
+            lc.iter().map(|z| db(*z)).collect(),
+            true,
+        ));
+        ph.push(series(format!("{} as it runs", c.label()), ps, false));
+        ph.push(series(format!("{} continuous", c.label()), pc, true));
+    }
+    if mag.is_empty() {
+        return Err("--sampled needs a config with [plant]".into());
+    }
+    let ts = if periods.iter().all(|p| *p == periods[0]) {
+        format!("T_s = {} ms", periods[0] * 1e3)
+    } else {
+        "each config's T_s".into()
+    };
+    Figure {
+        title: format!(
+            "Open loop L(e^jωTs) as it runs ({ts}, ZOH plant, GL memory, torque_apply) up to π/T_s; continuous ideal dashed"
+        ),
+        x_label: "ω (rad/s)".into(),
+        log_x: true,
+        panels: vec![
+            Panel {
+                y_label: "magnitude (dB)".into(),
+                series: mag,
+            },
+            Panel {
+                y_label: "phase (deg)".into(),
+                series: ph,
+            },
+        ],
+    }
+    .write_svg(&dir.join("sampled.svg"))?;
     Ok(())
 }

@@ -2,6 +2,10 @@
 
 use std::path::PathBuf;
 
+use fracaxis::config::Config;
+use fracaxis::control::sampled::torque_delay;
+use fracaxis::control::SampledLoop;
+use fracaxis::metrics::Metrics;
 use fracaxis::plot::{Figure, Panel, Series};
 use fracaxis::sim::{simulate, SimSpec};
 
@@ -44,6 +48,7 @@ pub fn run(a: Args) -> CliResult {
         };
         let run =
             simulate(&spec, a.out.is_some()).map_err(|e| format!("{}: {e}", c.path.display()))?;
+        check_divergence(c, &spec, &run.metrics)?;
         runs.push((c, run));
     }
 
@@ -112,11 +117,19 @@ pub fn run(a: Args) -> CliResult {
             .iter()
             .map(|(c, run)| {
                 let m = run.metrics;
-                serde_json::json!({
+                let mut v = serde_json::json!({
                     "config": c.path.display().to_string(),
+                    "label": c.label(),
                     "e_max": m.e_max, "e_mean": m.e_mean, "m_max": m.m_max, "e_c": m.e_c,
                     "gains": gains_json(&c.controller.gains),
-                })
+                });
+                if !std::ptr::eq(*c, runs[0].0) {
+                    let d = change_pct(&runs[0].1.metrics, &m);
+                    v["change_pct"] = serde_json::json!({
+                        "e_max": d[0], "e_mean": d[1], "m_max": d[2], "e_c": d[3],
+                    });
+                }
+                v
             })
             .collect();
         if objs.len() == 1 {
@@ -133,15 +146,30 @@ pub fn run(a: Args) -> CliResult {
             let m = run.metrics;
             println!(
                 "{:<16} {:>10.4} {:>10.4} {:>10.4} {:>12.5}",
-                name_of(c),
+                c.label(),
                 m.e_max,
                 m.e_mean,
                 m.m_max,
                 m.e_c
             );
         }
+        if runs.len() > 1 {
+            // As the paper's Table 2: each figure's change against the first configuration.
+            println!("change against {}:", runs[0].0.label());
+            for (c, run) in &runs[1..] {
+                let d = change_pct(&runs[0].1.metrics, &run.metrics);
+                println!(
+                    "{:<16} {:>+9.1}% {:>+9.1}% {:>+9.1}% {:>+11.1}%",
+                    c.label(),
+                    d[0],
+                    d[1],
+                    d[2],
+                    d[3]
+                );
+            }
+        }
         for (c, _) in &runs {
-            println!("  {}: {}", name_of(c), gains_line(&c.controller.gains));
+            println!("  {}: {}", c.label(), gains_line(&c.controller.gains));
         }
         if let Some(dir) = &a.out {
             println!("wrote {}/sim.svg and one CSV per controller", dir.display());
@@ -189,4 +217,64 @@ fn sim_title(configs: &[fracaxis::config::Config], as_driven: bool) -> String {
         part(&ts, "Ts per config"),
         part(&plant, "per config"),
     )
+}
+
+/// Each Table 2 figure of `m` against `base`, percent: e_max, e_mean, M_max, E_c.
+fn change_pct(base: &Metrics, m: &Metrics) -> [f64; 4] {
+    let pct = |a: f64, b: f64| 100.0 * (b - a) / a;
+    [
+        pct(base.e_max, m.e_max),
+        pct(base.e_mean, m.e_mean),
+        pct(base.m_max, m.m_max),
+        pct(base.e_c, m.e_c),
+    ]
+}
+
+/// A simulated move whose figures overflow or run away (|e| a thousand times the move) is an
+/// error naming the sampled loop's spectral radius, never a table of runaway numbers; a loop
+/// unstable as sampled that the torque limit keeps bounded is simulated but flagged on stderr.
+fn check_divergence(c: &Config, spec: &SimSpec, m: &Metrics) -> Result<(), String> {
+    let distance = spec.trajectory.distance.abs().max(1.0);
+    let runaway = ![m.e_max, m.e_mean, m.m_max, m.e_c]
+        .iter()
+        .all(|v| v.is_finite())
+        || m.e_max > 1e3 * distance;
+    let plant = spec.plant;
+    let cc = &spec.controller;
+    let delay = torque_delay(spec.torque_apply);
+    let report = SampledLoop::new(&cc.gains, &plant, cc.period, cc.memory, delay)
+        .map_err(|e| format!("{}: {e}", c.path.display()))?
+        .report();
+    let timing = format!(
+        "T_s = {} ms, memory {}, torque delay {} period(s)",
+        cc.period * 1e3,
+        cc.memory,
+        delay
+    );
+    if runaway {
+        return Err(if report.stable {
+            format!(
+                "{}: the simulated move runs away (e_max = {:.3e} rad) although the sampled loop is stable (spectral radius {:.6}, {timing}): the torque limit or the move drives it out of its linear range",
+                c.path.display(),
+                m.e_max,
+                report.spectral_radius
+            )
+        } else {
+            format!(
+                "{}: the simulated move diverges (e_max = {:.3e} rad): the loop as it runs is unstable, spectral radius {:.4} > 1 ({timing}); see fracaxis stability --config {}",
+                c.path.display(),
+                m.e_max,
+                report.spectral_radius,
+                c.path.display()
+            )
+        });
+    }
+    if !report.stable {
+        eprintln!(
+            "fracaxis: warning: {}: the loop as it runs is unstable (spectral radius {:.4}, {timing}); the figures are those of a limit cycle held by the torque limit",
+            c.path.display(),
+            report.spectral_radius
+        );
+    }
+    Ok(())
 }
