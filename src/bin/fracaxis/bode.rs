@@ -247,8 +247,8 @@ pub fn run(a: Args) -> CliResult {
         }
     } else {
         println!(
-            "{:<16} {:>36}   {}",
-            "", "continuous ideal (exact s^±½)", "the loop as it runs (T_s, memory, torque_apply)"
+            "{:<16} {:>36}   the loop as it runs (T_s, memory, torque_apply)",
+            "", "continuous ideal (exact s^±½)"
         );
         println!(
             "{:<16} {:>11} {:>10} {:>13}   {:>11} {:>10} {:>8} {:>7} {:>8}",
