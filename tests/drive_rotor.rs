@@ -146,3 +146,32 @@ fn safe_stop_on_the_rotor() {
         Ok(fracaxis::drive::Feedback::Fresh(_))
     ));
 }
+
+#[test]
+fn after_a_safe_stop_the_host_may_go_silent_without_faulting_the_rotor() {
+    use fracaxis::bus::{BusEvent, CanBus};
+    use fracaxis::canopen::emcy::Emcy;
+    let (mut d, _h, mut clock) = start(RotorSettings::paper(node(), Timing::Lockstep));
+    for _ in 0..20 {
+        rig::cycle(&mut d, &mut clock, 100).unwrap();
+    }
+    d.safe_stop(&mut clock, Duration::from_millis(1)).unwrap();
+    // The host exits: no more heartbeats. The rotor's consumer of them (20 ms × 10 = 200 ms)
+    // must have been disarmed, or it faults with EMCY 0x8130 (heartbeat loss).
+    let mut clock2 = monotonic_clock();
+    let mut emcys = Vec::new();
+    while clock2() < Duration::from_millis(700) {
+        if let Ok(Some(BusEvent::Frame(f))) = d.bus_mut().recv(Duration::from_millis(50)) {
+            if let Some((n, e)) = Emcy::decode(&f) {
+                if n == node() && e.code != 0 {
+                    emcys.push(e.code);
+                }
+            }
+        }
+    }
+    assert_eq!(
+        emcys,
+        Vec::<u16>::new(),
+        "EMCY from the rotor after a clean stop"
+    );
+}

@@ -101,10 +101,17 @@ impl WatchdogGate {
 
 /// Every `interval / 2`, ping the watchdog if the axis's cycle counter advanced. Runs until the
 /// task is aborted.
+///
+/// The counter is read once at the start as the baseline, without a verdict: the first look
+/// cannot tell a stall from a loop that just started (a `tokio::time::interval` also completes
+/// its first tick at once, so judging that look reported every healthy start as a stall). The
+/// first verdict comes half an interval later, well inside systemd's `WatchdogSec`.
 pub async fn run_watchdog(notifier: Notifier, axis: Arc<dyn Axis>, interval: Duration) {
-    let mut ticks = tokio::time::interval(interval / 2);
+    let half = interval / 2;
+    let mut ticks = tokio::time::interval_at(tokio::time::Instant::now() + half, half);
     ticks.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut gate = WatchdogGate::default();
+    gate.observe(axis.progressed());
     let mut stalled = false;
     loop {
         ticks.tick().await;

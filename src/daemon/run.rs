@@ -31,7 +31,7 @@ use crate::daemon::reload::review_reload;
 use crate::drive::{Drive, DriveSettings};
 use crate::plant::Plant;
 use crate::rt::{self, EventReceiver, RtConfig, RtReport};
-use crate::servo::{Servo, ServoConfig};
+use crate::servo::{FaultKind, Servo, ServoConfig};
 
 /// Why the daemon could not start or ended badly.
 #[derive(Debug, Error)]
@@ -111,7 +111,7 @@ pub fn run(path: &Path) -> Result<(), RunError> {
         Drive::bring_up(bus, settings, monotonic).map_err(|e| RunError::BringUp(e.to_string()))?;
     let info = *drive.info();
     drive.warn_if_config_differs(config.drive.rated_torque, config.drive.counts_per_rev);
-    tracing::info!(rated_torque_nm = info.rated_torque, counts_per_rev = info.counts_per_rev, mode = ?info.mode, "drive up");
+    tracing::info!(axis = %axis_label(&config), rated_torque_nm = info.rated_torque, counts_per_rev = info.counts_per_rev, mode = ?info.mode, "drive up");
 
     let servo = servo_for(&config, info.rated_torque, info.counts_per_rev)?;
     let gains = config.controller.gains;
@@ -146,7 +146,7 @@ pub fn run(path: &Path) -> Result<(), RunError> {
     for w in &startup.warnings {
         tracing::warn!("REAL-TIME NOT GUARANTEED: {w}");
     }
-    tracing::info!(realtime = startup.realtime, policy = ?startup.policy, priority = startup.priority, memory_locked = startup.memory_locked, "control loop running");
+    tracing::info!(axis = %axis_label(&config), gains = ?gains, realtime = startup.realtime, policy = ?startup.policy, priority = startup.priority, memory_locked = startup.memory_locked, "control loop running");
     let handle = Arc::new(AxisHandle::new(
         req_tx,
         gains_tx,
@@ -241,6 +241,7 @@ async fn services(
     rt_handle: &rt::RtHandle<AxisCycle<SocketCanBus>>,
 ) -> Result<ServicesEnd, RunError> {
     let notifier = Notifier::from_env();
+    let axis_label = axis_label(config);
     let records_dir: PathBuf = config.daemon.records.clone();
     let mut recorder = Recorder::new(&records_dir, config.controller.period)
         .map_err(|e| RunError::Io(format!("records directory {}: {e}", records_dir.display())))?;
@@ -271,7 +272,7 @@ async fn services(
                 for t in telemetry.drain() {
                     handle.absorb(&t);
                     record(&mut recorder, &t, config.controller.period);
-                    log_event(&t);
+                    log_event(&axis_label, &t);
                 }
                 if rt_handle.is_finished() {
                     break if stopping { Ok(()) } else {
@@ -285,11 +286,11 @@ async fn services(
                     Ok(g) => match handle.set_gains(g) {
                         Ok(()) => {
                             config.controller.gains = g;
-                            tracing::info!(gains = ?g, "reload: new gains handed to the loop (bumpless, at the next cycle)");
+                            tracing::info!(axis = %axis_label, reload = "applied", gains = ?g, "reload: new gains handed to the loop (bumpless, at the next cycle)");
                         }
-                        Err(e) => tracing::error!("reload refused: {e}; the running gains are kept"),
+                        Err(e) => tracing::error!(axis = %axis_label, reload = "refused", reason = %e, gains = ?config.controller.gains, "reload refused: {e}; the running gains are kept"),
                     },
-                    Err(e) => tracing::error!("reload refused: {e}; the running gains are kept"),
+                    Err(e) => tracing::error!(axis = %axis_label, reload = "refused", reason = %e, gains = ?config.controller.gains, "reload refused: {e}; the running gains are kept"),
                 }
                 let _ = notifier.ready();
             }
@@ -301,7 +302,7 @@ async fn services(
     for t in telemetry.drain() {
         handle.absorb(&t);
         record(&mut recorder, &t, config.controller.period);
-        log_event(&t);
+        log_event(&axis_label, &t);
     }
     let _ = stop_tx.send(());
     let _ = server.await;
@@ -353,14 +354,37 @@ fn record(recorder: &mut Recorder, t: &Telemetry, period: f64) {
     }
 }
 
-fn log_event(t: &Telemetry) {
+/// The axis as the log names it (journal field `AXIS`): interface and drive node, "vcan0/1".
+fn axis_label(config: &Config) -> String {
+    format!(
+        "{}/{}",
+        config.drive.interface.as_str(),
+        config.drive.node_id
+    )
+}
+
+/// The fault's kind as a stable word (its serde tag: "heartbeat-lost", "emcy" …), for the
+/// journal field `FAULT_KIND`.
+fn fault_kind(f: &FaultKind) -> String {
+    serde_json::to_value(f)
+        .ok()
+        .and_then(|v| v.get("kind").and_then(|k| k.as_str()).map(str::to_string))
+        .unwrap_or_else(|| format!("{f:?}"))
+}
+
+fn log_event(axis: &str, t: &Telemetry) {
     let Telemetry::Event { k, event } = *t else {
         return;
     };
     match event {
-        AxisEvent::Enabled => tracing::info!(cycle = k, "drive enabled: holding position"),
+        AxisEvent::Enabled => {
+            tracing::info!(axis, cycle = k, "drive enabled: holding position")
+        }
         AxisEvent::Fault(f) => tracing::error!(
+            axis,
             cycle = k,
+            fault_kind = %fault_kind(&f),
+            emcy_code = %match f { FaultKind::Emcy { code } => format!("0x{code:04X}"), _ => String::new() },
             "FAULT: {f}: torque 0, drive disabled; send fault-reset to resume"
         ),
         AxisEvent::Refused(r) => tracing::warn!(cycle = k, "request refused: {r}"),

@@ -289,10 +289,12 @@ impl<B: CanBus> Drive<B> {
     /// Stop the drive safely: torque 0 with Quick stop, in cycles of `period`, until the drive
     /// is out of Operation enabled and either out of Quick stop active too or has been in it for
     /// `quick_stop_time` (drives with quick-stop option codes 5–8 stay there); then Disable
-    /// voltage, then NMT Enter pre-operational (PDOs stop). Not for the RT thread. Faults on
-    /// the way do not interrupt it (they make it send Disable voltage at once, the aim anyway).
-    /// Errors: an interface failure, or the drive still in Operation enabled after
-    /// `enable_timeout` (Disable voltage and pre-operational are sent all the same).
+    /// voltage; then the drive's consumer of the host heartbeat is disarmed (SDO write
+    /// 0x1016:1 = 0, so that the host's exit does not fault the drive); then NMT Enter
+    /// pre-operational (PDOs stop). Not for the RT thread. Faults on the way do not interrupt it
+    /// (they make it send Disable voltage at once, the aim anyway). Errors: an interface
+    /// failure, the drive still in Operation enabled after `enable_timeout`, or the disarming
+    /// write refused or unanswered (Disable voltage and pre-operational are sent all the same).
     pub fn safe_stop<C: FnMut() -> Duration>(
         &mut self,
         mut clock: C,
@@ -331,6 +333,17 @@ impl<B: CanBus> Drive<B> {
         self.mode = HostMode::Disabled;
         self.send_rpdo(0x0000, 0)
             .map_err(|f| err(Step::SafeStop, None, Cause::Fault(f)))?;
+        // Disarm the drive's consumer of the host heartbeat (0x1016:1 = 0) while that heartbeat
+        // still runs: the host stops producing it when it exits, and an armed consumer would then
+        // fault the drive (EMCY 0x8130) a timeout after a clean stop. A failure here does not
+        // stop the shutdown; it is reported after pre-operational was sent.
+        let disarmed = self.download(
+            Step::SafeStop,
+            CONSUMER_HEARTBEAT,
+            1,
+            &0u32.to_le_bytes(),
+            &mut clock,
+        );
         let node = self.settings.node_id;
         self.send(
             Step::SafeStop,
@@ -347,7 +360,7 @@ impl<B: CanBus> Drive<B> {
                 },
             ));
         }
-        Ok(())
+        disarmed
     }
 
     fn send(
