@@ -59,9 +59,8 @@ pub fn init(level: &str) -> Result<(), String> {
     let under_journal = std::env::var_os("JOURNAL_STREAM").is_some();
     if journal_wanted() {
         if let Ok(layer) = tracing_journald::layer() {
-            let layer = layer
-                .with_field_prefix(None)
-                .with_syslog_identifier("fracaxis".into());
+            // SYSLOG_IDENTIFIER stays the program's name (fracaxis, virtual-rotor).
+            let layer = layer.with_field_prefix(None);
             return tracing_subscriber::registry()
                 .with(filter)
                 .with(layer)
