@@ -35,6 +35,8 @@ pub fn stderr_is_journal(journal_stream: &str, stderr: &nix::sys::stat::FileStat
         return false;
     };
     match (dev.parse::<u64>(), ino.parse::<u64>()) {
+        // dev_t and ino_t are u64 here but not on every target.
+        #[allow(clippy::unnecessary_cast)]
         (Ok(dev), Ok(ino)) => stderr.st_dev as u64 == dev && stderr.st_ino as u64 == ino,
         _ => false,
     }
