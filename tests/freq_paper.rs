@@ -65,7 +65,9 @@ fn a_loop_without_gain_has_no_crossover() {
     };
     assert!(matches!(
         loop_figures(&common::pid(), &bad),
-        Err(FreqError::Plant { .. })
+        Err(FreqError::Input(
+            fracaxis::control::loop_input::LoopInputError::Plant { .. }
+        ))
     ));
     assert!((log_space(1.0, 100.0, 3)[1] - 10.0).abs() < 1e-12);
 }

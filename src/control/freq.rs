@@ -12,6 +12,8 @@ use num_complex::Complex64;
 use serde::Serialize;
 use thiserror::Error;
 
+use super::loop_input::LoopInputError;
+
 use super::gains::Gains;
 use crate::plant::Plant;
 
@@ -24,22 +26,9 @@ const GRID_POINTS: usize = 1401; // 100 per decade
 /// Why the loop figures cannot be given.
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum FreqError {
-    /// J must be positive and finite, B non-negative and finite.
-    #[error("the plant needs inertia > 0 and damping ≥ 0, both finite (got J = {inertia}, B = {damping})")]
-    Plant {
-        /// J
-        inertia: f64,
-        /// B
-        damping: f64,
-    },
-    /// A gain is not finite.
-    #[error("gain {name} = {value} is not finite")]
-    Gain {
-        /// the gain's name
-        name: &'static str,
-        /// its value
-        value: f64,
-    },
+    /// The plant or a gain is not usable.
+    #[error(transparent)]
+    Input(#[from] LoopInputError),
     /// |L(jω)| never falls through 1 between GRID_LO and GRID_HI.
     #[error("the open-loop gain does not cross 1 between {GRID_LO:e} and {GRID_HI:e} rad/s")]
     NoCrossover,
@@ -171,17 +160,7 @@ fn first_fall(f: impl Fn(f64) -> f64) -> Option<f64> {
 
 /// Crossover, phase margin and bandwidth of the loop `g` with plant `p`.
 pub fn loop_figures(g: &Gains, p: &Plant) -> Result<LoopFigures, FreqError> {
-    if !(p.inertia.is_finite() && p.inertia > 0.0 && p.damping.is_finite() && p.damping >= 0.0) {
-        return Err(FreqError::Plant {
-            inertia: p.inertia,
-            damping: p.damping,
-        });
-    }
-    for (name, value) in g.named() {
-        if !value.is_finite() {
-            return Err(FreqError::Gain { name, value });
-        }
-    }
+    super::loop_input::check(g, p)?;
     let crossover = first_fall(|w| open_loop(g, p, w).norm().ln()).ok_or(FreqError::NoCrossover)?;
     // ∠P = −90° − atan(Jω/B) ∈ (−180°, −90°], added to the principal ∠C so the sum is unwrapped.
     let phase_c = controller_response(g, crossover).arg();

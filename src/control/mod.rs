@@ -10,6 +10,8 @@ pub mod gate;
 pub mod gl;
 mod gl_tail;
 pub mod law;
+pub mod loop_input;
+mod numeric;
 pub mod sampled;
 pub mod stability;
 pub mod step_response;

@@ -39,6 +39,9 @@ use rustfft::FftPlanner;
 use serde::Serialize;
 use thiserror::Error;
 
+use super::loop_input::LoopInputError;
+use super::numeric::{bisect, golden_argmax};
+
 use super::gains::Gains;
 use super::gl::gl_weights;
 use crate::config::TorqueApply;
@@ -47,14 +50,9 @@ use crate::plant::{Plant, PlantState};
 /// Why the sampled loop cannot be analysed.
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum SampledError {
-    /// J must be positive and finite, B non-negative and finite.
-    #[error("the plant needs inertia > 0 and damping ≥ 0, both finite (got J = {inertia}, B = {damping})")]
-    Plant {
-        /// J
-        inertia: f64,
-        /// B
-        damping: f64,
-    },
+    /// The plant or a gain is not usable.
+    #[error(transparent)]
+    Input(#[from] LoopInputError),
     /// The period is not positive and finite, or the memory is 0.
     #[error("the loop needs a period > 0 and a memory ≥ 1 tap (got {period} s, {memory} taps)")]
     Timing {
@@ -68,14 +66,6 @@ pub enum SampledError {
         "the sampled loop needs a [plant] table (inertia, damping); this configuration has none"
     )]
     NoPlant,
-    /// A gain is not finite.
-    #[error("gain {name} = {value} is not finite")]
-    Gain {
-        /// its name
-        name: &'static str,
-        /// its value
-        value: f64,
-    },
 }
 
 /// The sampled loop's verdict and figures (module documentation).
@@ -236,24 +226,7 @@ impl SampledLoop {
         memory: usize,
         torque_delay: usize,
     ) -> Result<Self, SampledError> {
-        if !(plant.inertia.is_finite()
-            && plant.inertia > 0.0
-            && plant.damping.is_finite()
-            && plant.damping >= 0.0)
-        {
-            return Err(SampledError::Plant {
-                inertia: plant.inertia,
-                damping: plant.damping,
-            });
-        }
-        if !(period.is_finite() && period > 0.0) || memory == 0 {
-            return Err(SampledError::Timing { period, memory });
-        }
-        for (name, value) in gains.named() {
-            if !value.is_finite() {
-                return Err(SampledError::Gain { name, value });
-            }
-        }
+        super::loop_input::check(gains, plant)?;
         let ts = period;
         let (kp, ki, kd, frac) = match *gains {
             Gains::Pid(g) => (g.kp, g.ki, g.kd, None),
@@ -486,7 +459,7 @@ impl SampledLoop {
         );
         let lo = grid[imax.saturating_sub(1)];
         let hi = grid[(imax + 1).min(grid.len() - 1)];
-        let ms = golden_max(&s, lo, hi).max(s(grid[imax]));
+        let ms = s(golden_argmax(s, lo, hi)).max(s(grid[imax]));
 
         // Unwrapped phase, starting in (−360°, 0] at the lowest frequency.
         let mut phase = Vec::with_capacity(l.len());
@@ -576,44 +549,6 @@ pub fn torque_delay(t: TorqueApply) -> usize {
         TorqueApply::OnReceipt => 0,
         TorqueApply::NextSync => 1,
     }
-}
-
-/// A zero of `f` between `a` and `b`, where it changes sign.
-fn bisect(f: impl Fn(f64) -> f64, mut a: f64, mut b: f64) -> f64 {
-    let fa = f(a);
-    for _ in 0..80 {
-        let m = 0.5 * (a + b);
-        if (f(m) >= 0.0) == (fa >= 0.0) {
-            a = m;
-        } else {
-            b = m;
-        }
-    }
-    0.5 * (a + b)
-}
-
-/// The maximum of `f` on `[a, b]` by golden-section search.
-fn golden_max(f: &impl Fn(f64) -> f64, mut a: f64, mut b: f64) -> f64 {
-    let g = (5f64.sqrt() - 1.0) / 2.0;
-    let mut c = b - g * (b - a);
-    let mut d = a + g * (b - a);
-    let (mut fc, mut fd) = (f(c), f(d));
-    for _ in 0..60 {
-        if fc > fd {
-            b = d;
-            d = c;
-            fd = fc;
-            c = b - g * (b - a);
-            fc = f(c);
-        } else {
-            a = c;
-            c = d;
-            fc = fd;
-            d = a + g * (b - a);
-            fd = f(d);
-        }
-    }
-    fc.max(fd)
 }
 
 #[cfg(test)]

@@ -35,6 +35,8 @@ use num_complex::Complex64;
 use serde::Serialize;
 use thiserror::Error;
 
+use super::loop_input::LoopInputError;
+
 use super::gains::Gains;
 use crate::plant::Plant;
 
@@ -48,14 +50,9 @@ pub const MAX_DENOMINATOR: u32 = 20;
 /// Why the test cannot be run.
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum StabilityError {
-    /// J must be positive and finite, B non-negative and finite.
-    #[error("the plant needs inertia > 0 and damping ≥ 0, both finite (got J = {inertia}, B = {damping})")]
-    Plant {
-        /// J
-        inertia: f64,
-        /// B
-        damping: f64,
-    },
+    /// The plant or a gain is not usable.
+    #[error(transparent)]
+    Input(#[from] LoopInputError),
     /// A gain is not finite or an order not positive.
     #[error("gain {name} = {value} is not allowed (gains finite, orders positive)")]
     Gain {
@@ -145,17 +142,7 @@ pub struct Characteristic {
 
 /// The closed loop's characteristic polynomial in σ = s^q (module documentation).
 pub fn characteristic(g: &Gains, p: &Plant) -> Result<Characteristic, StabilityError> {
-    if !(p.inertia.is_finite() && p.inertia > 0.0 && p.damping.is_finite() && p.damping >= 0.0) {
-        return Err(StabilityError::Plant {
-            inertia: p.inertia,
-            damping: p.damping,
-        });
-    }
-    for (name, value) in g.named() {
-        if !value.is_finite() {
-            return Err(StabilityError::Gain { name, value });
-        }
-    }
+    super::loop_input::check(g, p)?;
     let (j, b) = (p.inertia, p.damping);
     // Times s (σ²) only as far as the integrating terms present need it.
     let half_order = |ki: f64, khi: f64, kp: f64, khd: f64, kd: f64| {

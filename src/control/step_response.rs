@@ -38,6 +38,9 @@ use num_complex::Complex64;
 use serde::Serialize;
 use thiserror::Error;
 
+use super::loop_input::LoopInputError;
+use super::numeric::{bisect, golden_argmax};
+
 use super::freq::{closed_loop_at, controller_at, pow_principal};
 use super::gains::Gains;
 use super::stability::{characteristic, polynomial_roots};
@@ -59,22 +62,9 @@ pub const MAX_AUTO_HORIZON: f64 = 64.0;
 /// Why a step response or its figures cannot be given.
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum StepError {
-    /// J must be positive and finite, B non-negative and finite.
-    #[error("the plant needs inertia > 0 and damping ≥ 0, both finite (got J = {inertia}, B = {damping})")]
-    Plant {
-        /// J
-        inertia: f64,
-        /// B
-        damping: f64,
-    },
-    /// A gain is not finite.
-    #[error("gain {name} = {value} is not finite")]
-    Gain {
-        /// the gain's name
-        name: &'static str,
-        /// its value
-        value: f64,
-    },
+    /// The plant or a gain is not usable.
+    #[error(transparent)]
+    Input(#[from] LoopInputError),
     /// The horizon is not positive and finite.
     #[error("the horizon must be positive and finite, got {0} s")]
     Horizon(f64),
@@ -139,21 +129,7 @@ pub struct StepFigures {
 impl StepResponse {
     /// The closed loop of `gains` with `plant`; checks that it has a final value to measure against.
     pub fn new(gains: &Gains, plant: &Plant) -> Result<Self, StepError> {
-        if !(plant.inertia.is_finite()
-            && plant.inertia > 0.0
-            && plant.damping.is_finite()
-            && plant.damping >= 0.0)
-        {
-            return Err(StepError::Plant {
-                inertia: plant.inertia,
-                damping: plant.damping,
-            });
-        }
-        for (name, value) in gains.named() {
-            if !value.is_finite() {
-                return Err(StepError::Gain { name, value });
-            }
-        }
+        super::loop_input::check(gains, plant)?;
         // Final value theorem: y(∞) = T(0), taken just right of the origin.
         let final_value = closed_loop_at(gains, plant, Complex64::new(1e-12, 0.0)).re;
         if !(final_value.is_finite() && final_value.abs() > 1e-9) {
@@ -257,7 +233,7 @@ impl StepResponse {
         let (peak_s, overshoot_pct) = if zmax > 1.0 && imax + 1 < zs.len() {
             let lo = grid[imax.saturating_sub(1)].0;
             let hi = grid[imax + 1].0;
-            let tp = golden_max(z, lo, hi);
+            let tp = golden_argmax(z, lo, hi);
             (Some(tp), 100.0 * (z(tp).max(zmax) - 1.0))
         } else if zmax > 1.0 {
             (Some(grid[imax].0), 100.0 * (zmax - 1.0))
@@ -357,55 +333,6 @@ fn complex_poles(g: &Gains, p: &Plant) -> Result<Vec<(Complex64, Complex64)>, St
     Ok(out)
 }
 
-/// A root of `f` in `[a, b]` where `f(a)` and `f(b)` differ in sign (or the nearer end if not).
-fn bisect(f: impl Fn(f64) -> f64, mut a: f64, mut b: f64) -> f64 {
-    let mut fa = f(a);
-    if fa == 0.0 {
-        return a;
-    }
-    for _ in 0..60 {
-        let m = 0.5 * (a + b);
-        if m <= a || m >= b {
-            break;
-        }
-        let fm = f(m);
-        if (fm < 0.0) == (fa < 0.0) {
-            a = m;
-            fa = fm;
-        } else {
-            b = m;
-        }
-    }
-    0.5 * (a + b)
-}
-
-/// The maximum of a unimodal `f` on `[a, b]` by golden-section search.
-fn golden_max(f: impl Fn(f64) -> f64, mut a: f64, mut b: f64) -> f64 {
-    let g = 0.5 * (5f64.sqrt() - 1.0);
-    let mut c = b - g * (b - a);
-    let mut d = a + g * (b - a);
-    let (mut fc, mut fd) = (f(c), f(d));
-    for _ in 0..80 {
-        if (b - a) <= 1e-12 * b.abs().max(1e-300) {
-            break;
-        }
-        if fc > fd {
-            b = d;
-            d = c;
-            fd = fc;
-            c = b - g * (b - a);
-            fc = f(c);
-        } else {
-            a = c;
-            c = d;
-            fc = fd;
-            d = a + g * (b - a);
-            fd = f(d);
-        }
-    }
-    0.5 * (a + b)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -444,11 +371,5 @@ mod tests {
             Err(StepError::Unstable { .. })
         ));
         assert!(StepResponse::new(&pid(0.2), &plant).is_ok());
-    }
-
-    #[test]
-    fn bisect_and_golden_find_what_they_should() {
-        assert!((bisect(|x| x * x - 2.0, 1.0, 2.0) - 2f64.sqrt()).abs() < 1e-12);
-        assert!((golden_max(|x| -(x - 0.3).powi(2), 0.0, 1.0) - 0.3).abs() < 1e-6);
     }
 }
