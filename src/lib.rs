@@ -3,7 +3,7 @@
 //! the gains.
 //!
 //! Layers, from pure to I/O: [`control`] (the mathematics), [`plant`], [`trajectory`],
-//! [`metrics`], [`sim`] (offline closed loop), [`config`] (the TOML schema).
+//! [`metrics`], [`sim`] (offline closed loop), [`identify`] (J, B, c from a recorded move), [`config`] (the TOML schema).
 #![deny(missing_docs)]
 
 pub mod axis;
@@ -14,6 +14,7 @@ pub mod config;
 pub mod control;
 pub mod daemon;
 pub mod drive;
+pub mod identify;
 pub mod metrics;
 pub mod plant;
 pub mod plot;

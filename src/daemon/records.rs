@@ -23,6 +23,29 @@ use serde_json::json;
 
 use crate::metrics::MetricsAccumulator;
 
+/// The CSV column of t, s.
+pub const COL_T: &str = "t";
+/// The CSV column of θ_ref, rad.
+pub const COL_THETA_REF: &str = "theta_ref";
+/// The CSV column of θ as measured, rad.
+pub const COL_THETA: &str = "theta";
+/// The CSV column of e = θ_ref − θ, rad.
+pub const COL_ERROR: &str = "e";
+/// The CSV column of M as commanded, N·m.
+pub const COL_TORQUE: &str = "M";
+/// The CSV column of the cycle's wake-up latency, µs.
+pub const COL_LATENCY: &str = "latency_us";
+/// The CSV header, in the order the columns are written; readers find columns by name
+/// ([`crate::identify::Record::from_csv`]).
+pub const CSV_COLUMNS: [&str; 6] = [
+    COL_T,
+    COL_THETA_REF,
+    COL_THETA,
+    COL_ERROR,
+    COL_TORQUE,
+    COL_LATENCY,
+];
+
 /// How a move ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum MoveOutcome {
@@ -214,7 +237,7 @@ impl Recorder {
             io::Error::new(e.kind(), format!("cannot create {}: {e}", path.display()))
         })?;
         let mut csv = BufWriter::new(file);
-        writeln!(csv, "t,theta_ref,theta,e,M,latency_us")?;
+        writeln!(csv, "{}", CSV_COLUMNS.join(","))?;
         Ok(OpenMove {
             id: s.move_id,
             csv_name,
