@@ -395,3 +395,110 @@ fn the_csv_is_read_by_name_and_a_gap_or_a_missing_column_is_refused() {
     let e = Record::from_csv("t,theta_ref,e,latency_us\n0,0,0,1\n").unwrap_err();
     assert!(e.to_string().contains("`theta`, `M`"), "{e}");
 }
+
+fn fracaxis(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_fracaxis"))
+        .args(args)
+        .output()
+        .expect("runs")
+}
+
+fn temp_csv(name: &str, text: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("fracaxis-identify-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join(name);
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+#[test]
+fn the_command_line_prints_json_and_a_plant_table() {
+    let made = make_with(
+        Excitation::Dwell,
+        0.02,
+        6e-3,
+        8.0,
+        TorqueApply::NextSync,
+        21,
+    );
+    let path = temp_csv("friction.csv", &made.csv);
+    let p = path.to_str().unwrap();
+    let out = fracaxis(&[
+        "identify",
+        "--record",
+        p,
+        "--friction",
+        "--torque-apply",
+        "next-sync",
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
+    let f = |k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+    assert!(rel(f("inertia"), J).abs() < 1e-4, "{v}");
+    assert!(rel(f("damping"), B).abs() < 1e-4, "{v}");
+    assert!(rel(f("coulomb"), 0.02).abs() < 1e-3, "{v}");
+    for k in ["inertia", "damping", "coulomb"] {
+        assert!(v["stderr"][k].as_f64().unwrap() > 0.0, "{v}");
+    }
+    assert!(f("rms_rad") < 4e-6, "{v}");
+    assert_eq!(v["samples"].as_u64(), Some(made.record.len() as u64 - 1));
+
+    // Without --friction: coulomb null; text output ends with the [plant] table.
+    let made = make(0.0, 1e-3, 4.0, TorqueApply::OnReceipt, 22);
+    let path = temp_csv("plain.csv", &made.csv);
+    let p = path.to_str().unwrap();
+    let v: serde_json::Value =
+        serde_json::from_slice(&fracaxis(&["identify", "--record", p, "--json"]).stdout).unwrap();
+    assert!(
+        v["coulomb"].is_null() && v["stderr"]["coulomb"].is_null(),
+        "{v}"
+    );
+    let out = fracaxis(&["identify", "--record", p]);
+    assert!(out.status.success());
+    let text = String::from_utf8_lossy(&out.stdout);
+    let table = &text[text.find("[plant]").expect("a [plant] table")..];
+    let value = |key: &str| -> f64 {
+        let line = table.lines().find(|l| l.starts_with(key)).expect(key);
+        line.split('=')
+            .nth(1)
+            .unwrap()
+            .split('#')
+            .next()
+            .unwrap()
+            .trim()
+            .parse()
+            .unwrap()
+    };
+    assert!(rel(value("inertia"), J).abs() < 1e-4, "{text}");
+    assert!(rel(value("damping"), B).abs() < 1e-4, "{text}");
+    assert!(text.contains("rms residual"), "{text}");
+    // --period overrides the t column's spacing (here: wrongly, so J comes out 36× off).
+    let v: serde_json::Value = serde_json::from_slice(
+        &fracaxis(&["identify", "--record", p, "--period", "0.006", "--json"]).stdout,
+    )
+    .unwrap();
+    assert!(v["inertia"].as_f64().unwrap() > 10.0 * J, "{v}");
+}
+
+#[test]
+fn the_command_line_refuses_with_the_reason_on_stderr() {
+    let missing = temp_csv("missing.csv", "t,theta_ref,theta,e\n0,0,0,0\n");
+    let out = fracaxis(&["identify", "--record", missing.to_str().unwrap()]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("no column `M`"), "{err}");
+    let made = make(0.0, 1e-3, 0.03, TorqueApply::OnReceipt, 23);
+    let short = temp_csv("short.csv", &made.csv);
+    let out = fracaxis(&["identify", "--record", short.to_str().unwrap(), "--json"]);
+    assert!(!out.status.success() && out.stdout.is_empty());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("too short") && err.contains("fracaxis ctl identify"),
+        "{err}"
+    );
+}

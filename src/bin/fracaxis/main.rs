@@ -9,6 +9,7 @@ mod bench;
 mod bode;
 mod ctl;
 mod figures;
+mod identify;
 mod output;
 mod run;
 mod sim;
@@ -23,7 +24,8 @@ mod tune;
 /// (Appl. Sci. 2021) — and gives you the paper's tools to choose and trust the gains first.
 ///
 /// A typical session: derive fractional gains from a PID you trust (`tune`), check the loop
-/// (`bode`, `stability`), predict a move (`sim`), then run the daemon on the axis (`run`).
+/// (`bode`, `stability`), predict a move (`sim`), then run the daemon on the axis (`run`). A new axis: record a
+/// move and get its `[plant]` with `identify`.
 /// The paper's three controllers are ready in config/: pid.toml, piidd-h.toml, piidd-l.toml.
 #[derive(Parser, Debug)]
 #[command(name = "fracaxis", version, about, long_about, after_help = EXAMPLES)]
@@ -37,7 +39,8 @@ const EXAMPLES: &str = "Examples:
   fracaxis sim --config config/pid.toml --config config/piidd-h.toml --out target/sim
   fracaxis bode --config config/piidd-h.toml --json
   fracaxis stability --config config/piidd-l.toml
-  fracaxis step --config config/pid.toml --config config/piidd-h.toml --out target/step";
+  fracaxis step --config config/pid.toml --config config/piidd-h.toml --out target/step
+  fracaxis identify --record move.csv --friction                 # [plant] from a recorded move";
 
 #[derive(Subcommand, Debug)]
 enum Command {
@@ -49,6 +52,7 @@ enum Command {
     Stability(stability::Args),
     Step(step::Args),
     Ctl(ctl::Args),
+    Identify(identify::Args),
 }
 
 fn main() -> ExitCode {
@@ -62,6 +66,7 @@ fn main() -> ExitCode {
         Command::Stability(a) => stability::run(a),
         Command::Step(a) => step::run(a),
         Command::Ctl(a) => ctl::run(a),
+        Command::Identify(a) => identify::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
