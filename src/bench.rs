@@ -123,11 +123,7 @@ impl<C: Cycle> Cycle for Counted<C> {
 
 /// Put the calling thread under SCHED_FIFO at `priority`; false when refused.
 fn set_fifo(priority: i32) -> bool {
-    let param = libc::sched_param {
-        sched_priority: priority,
-    };
-    // SAFETY: pthread_self is always valid for the calling thread; param is a valid pointer.
-    unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) == 0 }
+    crate::rt::thread::set_fifo(priority).is_ok()
 }
 
 struct RotorThread {

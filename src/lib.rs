@@ -5,6 +5,9 @@
 //! Layers, from pure to I/O: [`control`] (the mathematics), [`plant`], [`trajectory`],
 //! [`metrics`], [`sim`] (offline closed loop), [`identify`] (J, B, c from a recorded move), [`config`] (the TOML schema).
 #![deny(missing_docs)]
+// Unsafe code is allowed only in the modules that say why (the rt thread, the SocketCAN bus, the
+// wait-free hand-offs and the SIMD dot products): each opts in with `#![allow(unsafe_code)]`.
+#![deny(unsafe_code)]
 
 pub mod axis;
 pub mod bench;

@@ -12,6 +12,8 @@
 //! [`simulate`]'s to rounding.
 //!
 //! Offline only: it allocates its trace and is never called from the real-time loop.
+// Unsafe code here: the batched simulation's AVX2 build of the lane loop, behind a runtime feature check; every block says why it is sound (SAFETY).
+#![allow(unsafe_code)]
 
 use serde::Serialize;
 use thiserror::Error;

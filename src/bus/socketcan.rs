@@ -8,6 +8,8 @@
 //!
 //! On a kernel without CAN support, `open` fails with [`BusIoError::NoKernelSupport`] instead
 //! of an obscure "no such device".
+// Unsafe code here: raw SocketCAN calls (socket options, error-frame reads) that the socketcan crate does not wrap; every block says why it is sound (SAFETY).
+#![allow(unsafe_code)]
 
 use std::os::fd::AsRawFd;
 use std::time::{Duration, Instant};

@@ -18,6 +18,8 @@
 //!
 //! [`Differintegrator::step_and_peek`] serves a law with two operators on the same error: while
 //! their histories agree it makes one pass over the window for both.
+// Unsafe code here: the AVX2 + FMA dot product behind a runtime feature check (`#[target_feature]` functions are unsafe to call); every block says why it is sound (SAFETY).
+#![allow(unsafe_code)]
 
 use thiserror::Error;
 

@@ -17,6 +17,8 @@
 //! this module only sees the window of the last `m` samples, oldest first, after each push.
 //!
 //! Like the rest of `gl`, nothing here allocates after [`Tail::new`].
+// Unsafe code here: the AVX2 + FMA dot product of the tail, behind the same runtime feature check as gl.rs; every block says why it is sound (SAFETY).
+#![allow(unsafe_code)]
 
 use super::gl::dot;
 

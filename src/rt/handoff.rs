@@ -15,6 +15,8 @@
 //! single-consumer contract hold by construction.
 //!
 //! Nothing here locks, allocates after construction, logs or makes a system call.
+// Unsafe code here: the wait-free rings and mailboxes: slots written by one thread and read by another under the atomics' protocol; every block says why it is sound (SAFETY).
+#![allow(unsafe_code)]
 
 use std::cell::UnsafeCell;
 use std::mem::MaybeUninit;

@@ -40,6 +40,8 @@
 //! instant. The two histograms stay owned by the RT thread (no sharing, no copying during the run)
 //! and are handed back whole in the [`RtReport`] returned by [`RtHandle::join`]. Overruns are also
 //! pushed as [`RtEvent`]s on a bounded lock-free queue ([`RtHandle::events`]) whose drops are counted.
+// Unsafe code here: the scheduling, memory-locking and timer calls of the real-time thread (libc); every block says why it is sound (SAFETY).
+#![allow(unsafe_code)]
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{mpsc, Arc};
@@ -523,8 +525,8 @@ fn pin_to_cpu(cpu: usize) -> Result<(), std::io::Error> {
     Ok(())
 }
 
-/// Sets `SCHED_FIFO` at `priority` on the calling thread.
-fn set_fifo(priority: i32) -> Result<(), std::io::Error> {
+/// Sets `SCHED_FIFO` at `priority` on the calling thread (also the bench's rotor thread).
+pub(crate) fn set_fifo(priority: i32) -> Result<(), std::io::Error> {
     let param = libc::sched_param {
         sched_priority: priority,
     };

@@ -13,6 +13,8 @@
 //! retried on `EINTR` with the same absolute deadline.
 //!
 //! Nothing here allocates, locks or logs; the only system call is the sleep.
+// Unsafe code here: clock_nanosleep and clock_gettime on CLOCK_MONOTONIC (libc); every block says why it is sound (SAFETY).
+#![allow(unsafe_code)]
 
 use std::time::Duration;
 
