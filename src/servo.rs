@@ -191,8 +191,11 @@ pub struct Servo {
     law: Law,
     unwrapper: Unwrapper,
     state: ServoState,
-    /// The last position read, rad (None before the first reading).
+    /// The last position read, rad (None before the first reading); after a missed exchange,
+    /// the position predicted for it.
     position: Option<f64>,
+    /// The last change of position per period, rad: the rule for a missed exchange repeats it.
+    last_step: f64,
     /// The reference while Holding; the start of the move or stop otherwise.
     hold: f64,
     profile: Option<Trapezoid>,
@@ -213,6 +216,7 @@ impl Servo {
             unwrapper: Unwrapper::new(),
             state: ServoState::Holding,
             position: None,
+            last_step: 0.0,
             hold: 0.0,
             profile: None,
             stop_speed: 0.0,
@@ -349,10 +353,39 @@ impl Servo {
     pub fn step(&mut self, raw_position: i32) -> ServoOutput {
         let counts = self.unwrapper.update(raw_position);
         let position = units::counts_to_rad(counts, self.config.counts_per_rev);
+        self.step_at(position)
+    }
+
+    /// One cycle whose exchange was missed (no position arrived). Time does not slip: the
+    /// reference and the law advance one period as in any cycle, on a position predicted by a
+    /// stated rule — the last measured change per period repeated (constant speed):
+    /// `θ̂_k = θ_{k−1} + (θ_{k−1} − θ_{k−2})`, and again from θ̂ for consecutive misses. The law's
+    /// histories thus hold one sample per period, and the derivative spans one period. Before any
+    /// reading (nothing to predict from) the torque is 0.
+    pub fn step_missed(&mut self) -> ServoOutput {
+        match self.position {
+            Some(last) => self.step_at(last + self.last_step),
+            None => ServoOutput {
+                torque_per_mille: 0,
+                torque: 0.0,
+                position: 0.0,
+                reference: self.hold,
+                error: 0.0,
+                fault: None,
+            },
+        }
+    }
+
+    /// The cycle on position `position` (rad), read or predicted.
+    fn step_at(&mut self, position: f64) -> ServoOutput {
         let previous = self.position.replace(position);
+        self.last_step = previous.map_or(0.0, |p| position - p);
         // At start and after a fault reset the previous reading may be long stale: take this
         // one as the reference and as the base of the jump check.
         let rehome = std::mem::take(&mut self.hold_next_reading);
+        if rehome {
+            self.last_step = 0.0;
+        }
         if rehome && matches!(self.state, ServoState::Holding) {
             self.hold = position;
         }

@@ -245,3 +245,70 @@ fn a_burst_of_overruns_faults_in_the_cycle_that_completes_it() {
     r.requests.push(AxisRequest::FaultReset);
     assert!(r.run_until(500, enabled).0, "re-enabled after fault-reset");
 }
+
+/// Time never slips: with a tenth of the SYNCs lost before the rotor (so their TPDOs never come),
+/// the paper's move still ends on the cycle it ends on without drops, its
+/// record has one sample per cycle, and the missed cycles are among them (the servo stepped on its
+/// predicted position instead of freezing the reference and the law).
+#[test]
+fn missed_exchanges_do_not_delay_the_move() {
+    let c = preset("pid.toml");
+    let spec = SimSpec::as_driven(&c).unwrap();
+    let run = |drop_rate: f64| -> (u64, u64, u64) {
+        let faults = FaultInjection {
+            sync_drop_rate: drop_rate,
+            seed: 7,
+            ..FaultInjection::default()
+        };
+        let mut r = rig(&c, faults, f64::INFINITY);
+        assert!(r.run_until(400, enabled).0, "drive enabled");
+        assert!(r.requests.push(AxisRequest::Move {
+            target: c.trajectory.unwrap().distance,
+            id: 1,
+            record_samples: spec.samples() as u64,
+        }));
+        let (mut started, mut samples, mut missed) = (None, 0u64, 0u64);
+        for _ in 0..2 * spec.samples() {
+            r.step();
+            for t in r.telemetry.drain() {
+                match t {
+                    Telemetry::Sample(s) if s.move_id == 1 => samples += 1,
+                    Telemetry::Event {
+                        k,
+                        event: AxisEvent::MoveStarted { id: 1, .. },
+                    } => started = Some(k),
+                    Telemetry::Event {
+                        event: AxisEvent::TpdoMissed { .. },
+                        ..
+                    } if started.is_some() => missed += 1,
+                    Telemetry::Event {
+                        k,
+                        event: AxisEvent::MoveEnded { id: 1, end },
+                    } => {
+                        assert_eq!(end, MoveEnd::Completed, "drop rate {drop_rate}");
+                        return (k - started.unwrap(), samples, missed);
+                    }
+                    Telemetry::Event {
+                        event: AxisEvent::Fault(f),
+                        ..
+                    } => panic!("drop rate {drop_rate}: fault {f}"),
+                    _ => {}
+                }
+            }
+        }
+        panic!("drop rate {drop_rate}: the move did not end");
+    };
+    let (clean_cycles, clean_samples, clean_missed) = run(0.0);
+    let (cycles, samples, missed) = run(0.1);
+    assert_eq!(clean_missed, 0);
+    assert!(
+        missed >= 3,
+        "only {missed} exchanges missed: the test shows nothing"
+    );
+    assert_eq!(
+        cycles, clean_cycles,
+        "the move ended {missed} misses later or earlier"
+    );
+    assert_eq!(samples, clean_samples);
+    assert_eq!(samples, spec.samples() as u64);
+}

@@ -184,3 +184,56 @@ fn stop_brakes_the_reference_at_the_acceleration_limit() {
     );
     assert!((end.position - servo.target()).abs() < 0.01);
 }
+
+/// Missed exchanges never freeze time: with a PID (kp, ki, kd) on a move, cycles 40 and 41 lose
+/// their position; the servo predicts θ̂ by repeating the last change per period, and the torque
+/// is the PID's closed form on that error, the reference having advanced two periods. Written out
+/// here: M_k = kp e_k + ki Ts Σ_{j≤k} e_j + kd (e_k − e_{k−1})/Ts, quantised to per mille.
+#[test]
+fn missed_exchanges_advance_the_reference_and_the_law_on_the_predicted_position() {
+    let c = preset("pid.toml");
+    let fracaxis::control::Gains::Pid(g) = c.controller.gains else {
+        panic!("pid.toml is a PID")
+    };
+    let ts = c.controller.period;
+    let cpr = c.drive.counts_per_rev;
+    let mut servo = servo_for(&c, 1e9);
+    let zoh = c.plant.unwrap().zoh(ts);
+    let mut state = PlantState::default();
+    // The reference each cycle, and θ as the servo takes it (measured or predicted).
+    let (mut sum_e, mut e_prev) = (0.0, 0.0);
+    let mut seen: Vec<f64> = Vec::new();
+    let mut refs = Vec::new();
+    for k in 0..80 {
+        if k == 1 {
+            servo.start_move(80.0).unwrap();
+        }
+        let out = if k == 40 || k == 41 {
+            let n = seen.len();
+            let predicted = seen[n - 1] + (seen[n - 1] - seen[n - 2]);
+            let out = servo.step_missed();
+            assert!(
+                (out.position - predicted).abs() < 1e-12,
+                "cycle {k}: predicted {predicted}, servo used {}",
+                out.position
+            );
+            out
+        } else {
+            let raw = units::rad_to_wrapped_counts(state.position, cpr);
+            servo.step(raw)
+        };
+        seen.push(out.position);
+        refs.push(out.reference);
+        let e = out.reference - out.position;
+        sum_e += e;
+        let m = g.kp * e + g.ki * ts * sum_e + g.kd * (e - e_prev) / ts;
+        let want = units::torque_to_per_mille(m, c.drive.rated_torque, i16::MAX as u16);
+        assert_eq!(out.torque_per_mille, want, "cycle {k}: M = {m}");
+        e_prev = e;
+        state = zoh.apply(state, out.torque);
+    }
+    // The reference advanced on every cycle, misses included (no frozen period).
+    for k in 2..79 {
+        assert!(refs[k + 1] > refs[k], "reference stalled at cycle {k}");
+    }
+}

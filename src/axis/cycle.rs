@@ -278,38 +278,38 @@ impl<B: CanBus> AxisCycle<B> {
             self.push_sample(info, &out);
         }
         if self.phase == Phase::Running {
-            match feedback {
-                Some(Feedback::Fresh(reading)) => {
-                    let before = self.servo.state();
-                    let out = self.servo.step(reading.position);
-                    if let Some(f) = out.fault {
-                        // The faulting cycle's sample (the |e| or the jump that faulted) belongs
-                        // to the move: hand it over before the move ends; its RPDO carries 0.
-                        self.push_sample_torque(info, &out, 0.0);
-                        self.enter_fault(f);
-                    } else {
-                        torque = out.torque_per_mille;
-                        self.push_sample(info, &out);
-                        // A move ends with its stop, with its profile, or once its record has the
-                        // samples asked for — after this cycle's sample, which belongs to it.
-                        if self.move_id != 0 {
-                            self.move_samples += 1;
-                            let holding = self.servo.state() == ServoState::Holding;
-                            if before == ServoState::Stopping && holding {
-                                self.end_move(MoveEnd::Stopped);
-                            } else if holding && self.move_samples >= self.record_samples {
-                                self.end_move(MoveEnd::Completed);
-                            }
+            // A missed exchange still advances the reference and the law one period, on the
+            // position the servo's stated rule predicts (`Servo::step_missed`): time never slips.
+            let before = self.servo.state();
+            let out = match feedback {
+                Some(Feedback::Fresh(reading)) => Some(self.servo.step(reading.position)),
+                Some(Feedback::Missed { consecutive }) => {
+                    self.emit(AxisEvent::TpdoMissed { consecutive });
+                    Some(self.servo.step_missed())
+                }
+                None => None,
+            };
+            if let Some(out) = out {
+                if let Some(f) = out.fault {
+                    // The faulting cycle's sample (the |e| or the jump that faulted) belongs
+                    // to the move: hand it over before the move ends; its RPDO carries 0.
+                    self.push_sample_torque(info, &out, 0.0);
+                    self.enter_fault(f);
+                } else {
+                    torque = out.torque_per_mille;
+                    self.push_sample(info, &out);
+                    // A move ends with its stop, with its profile, or once its record has the
+                    // samples asked for — after this cycle's sample, which belongs to it.
+                    if self.move_id != 0 {
+                        self.move_samples += 1;
+                        let holding = self.servo.state() == ServoState::Holding;
+                        if before == ServoState::Stopping && holding {
+                            self.end_move(MoveEnd::Stopped);
+                        } else if holding && self.move_samples >= self.record_samples {
+                            self.end_move(MoveEnd::Completed);
                         }
                     }
                 }
-                Some(Feedback::Missed { consecutive }) => {
-                    // The law cannot step without a position: hold the last torque for this one
-                    // period (the drive driver faults after tpdo_missing_limit misses).
-                    torque = self.last_torque;
-                    self.emit(AxisEvent::TpdoMissed { consecutive });
-                }
-                None => {}
             }
         }
         if self.phase != Phase::Running {

@@ -53,7 +53,8 @@ pub enum AxisEvent {
     GainsApplied(Gains),
     /// New gains could not be installed (the law refused them).
     GainsRefused,
-    /// One TPDO did not arrive in time (the cycle sent zero torque); `consecutive` so far.
+    /// One TPDO did not arrive in time: the cycle stepped the servo on the position its rule
+    /// predicts (`Servo::step_missed`); `consecutive` so far.
     TpdoMissed {
         /// Misses in a row.
         consecutive: u32,

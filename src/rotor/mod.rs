@@ -91,6 +91,9 @@ pub enum Timing {
 pub struct FaultInjection {
     /// Share of received frames dropped, 0..=1 (seeded by `seed`).
     pub drop_rate: f64,
+    /// Share of received SYNCs dropped, 0..=1 (seeded by `seed`): the exchanges of those cycles
+    /// are lost (no TPDO answers them) while the bring-up, heartbeats and RPDOs go through.
+    pub sync_drop_rate: f64,
     /// Seed of the random generator (drops and encoder noise).
     pub seed: u64,
     /// Delay of every TPDO after its SYNC.
@@ -218,9 +221,10 @@ impl RotorSettings {
         if self.period.is_zero() {
             return Err(SettingsError::Period);
         }
-        let p = self.faults.drop_rate;
-        if !(0.0..=1.0).contains(&p) {
-            return Err(SettingsError::DropRate(p));
+        for p in [self.faults.drop_rate, self.faults.sync_drop_rate] {
+            if !(0.0..=1.0).contains(&p) {
+                return Err(SettingsError::DropRate(p));
+            }
         }
         Ok(())
     }
@@ -562,7 +566,15 @@ impl RotorNode {
             }
             return out;
         }
-        if st != NmtState::Stopped && frame.id == self.od.sync_id() && frame.len <= 1 {
+        let is_sync = frame.id == self.od.sync_id() && frame.len <= 1;
+        if is_sync
+            && self.s.faults.sync_drop_rate > 0.0
+            && self.rng.unit() < self.s.faults.sync_drop_rate
+        {
+            self.stats.dropped += 1;
+            return out;
+        }
+        if st != NmtState::Stopped && is_sync {
             self.sync_count = self.sync_count.wrapping_add(1);
             self.on_sync(now, &mut out);
             self.bookkeeping(now, &mut out);
