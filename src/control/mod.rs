@@ -4,6 +4,7 @@
 //! Pure computation. Nothing here does I/O, reads a clock or logs; a law allocates only when it is
 //! built, never in its step, so the real-time loop can call it.
 
+pub mod design;
 pub mod freq;
 pub mod gains;
 pub mod gate;

@@ -7,7 +7,9 @@ use clap::{Parser, Subcommand};
 
 mod bench;
 mod bode;
+mod configs;
 mod ctl;
+mod design;
 mod figures;
 mod output;
 mod run;
@@ -49,6 +51,7 @@ enum Command {
     Stability(stability::Args),
     Step(step::Args),
     Ctl(ctl::Args),
+    Design(design::Args),
 }
 
 fn main() -> ExitCode {
@@ -62,6 +65,7 @@ fn main() -> ExitCode {
         Command::Stability(a) => stability::run(a),
         Command::Step(a) => step::run(a),
         Command::Ctl(a) => ctl::run(a),
+        Command::Design(a) => design::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,0 +1,153 @@
+//! `fracaxis design`: the PID it writes, checked on a sampled loop computed here from the plant's
+//! zero-order-hold closed form (not the project's `SampledLoop`), and the written configurations
+//! accepted by `sim` and `stability`.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+use num_complex::Complex64;
+
+const J: f64 = 1.04e-3;
+const B: f64 = 1.45e-3;
+const TS: f64 = 0.006;
+
+/// L(e^{jωT_s}) of the PID as the law discretises it on the ZOH of 1/(s(Js + B)):
+/// G(z) = (1/J)[T_s/(a(z − 1)) − 1/a² + (z − 1)/(a²(z − φ))], a = B/J, φ = e^{−aT_s}.
+fn open_loop(kp: f64, ki: f64, kd: f64, w: f64) -> Complex64 {
+    let z = Complex64::from_polar(1.0, w * TS);
+    let a = B / J;
+    let phi = (-a * TS).exp();
+    let g = (TS / (a * (z - 1.0)) - 1.0 / (a * a) + (z - 1.0) / (a * a * (z - phi))) / J;
+    let x = 1.0 / z;
+    let c = kp + kd * (1.0 - x) / TS + ki * TS / (1.0 - x);
+    c * g
+}
+
+/// The 0 dB crossover (the only one on a scan up to π/T_s) and the phase margin, degrees.
+fn crossover(kp: f64, ki: f64, kd: f64) -> (f64, f64) {
+    let f = |w: f64| open_loop(kp, ki, kd, w).norm().ln();
+    let n = 4000;
+    let wn = std::f64::consts::PI / TS;
+    let grid: Vec<f64> = (0..=n)
+        .map(|i| wn * 1e-4 * 1e4f64.powf(i as f64 / n as f64))
+        .collect();
+    let mut found = Vec::new();
+    for p in grid.windows(2) {
+        if (f(p[0]) >= 0.0) != (f(p[1]) >= 0.0) {
+            let (mut lo, mut hi) = (p[0], p[1]);
+            for _ in 0..100 {
+                let m = 0.5 * (lo + hi);
+                if (f(m) >= 0.0) == (f(lo) >= 0.0) {
+                    lo = m;
+                } else {
+                    hi = m;
+                }
+            }
+            found.push(0.5 * (lo + hi));
+        }
+    }
+    assert_eq!(found.len(), 1, "crossovers {found:?}");
+    let wc = found[0];
+    let pm = 180.0 + open_loop(kp, ki, kd, wc).arg().to_degrees();
+    (wc, pm)
+}
+
+fn design(args: &[&str]) -> serde_json::Value {
+    let cfg = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("config/pid.toml");
+    let out = Command::new(env!("CARGO_BIN_EXE_fracaxis"))
+        .args(["design", "--config", cfg.to_str().unwrap(), "--json"])
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+fn pid_of(v: &serde_json::Value) -> (f64, f64, f64) {
+    let g = &v["runs"][0]["gains"];
+    assert_eq!(g["law"], "pid");
+    (
+        g["kp"].as_f64().unwrap(),
+        g["ki"].as_f64().unwrap(),
+        g["kd"].as_f64().unwrap(),
+    )
+}
+
+#[test]
+fn the_designed_pid_crosses_where_asked_with_the_margin_asked() {
+    for (w, p, r) in [(35.0, 60.0, 30.0), (50.0, 45.0, 10.0), (20.0, 70.0, 100.0)] {
+        let v = design(&[
+            "--crossover",
+            &w.to_string(),
+            "--phase-margin",
+            &p.to_string(),
+            "--corner-ratio",
+            &r.to_string(),
+        ]);
+        let (kp, ki, kd) = pid_of(&v);
+        let (wc, pm) = crossover(kp, ki, kd);
+        assert!((wc - w).abs() < 1e-6 * w, "crossover {wc} asked {w}");
+        assert!((pm - p).abs() < 1e-6, "phase margin {pm} asked {p}");
+        assert!((ki / kp - w / r).abs() < 1e-9 * w);
+        let sampled = &v["runs"][0]["sampled"];
+        assert!((sampled["phase_margin"].as_f64().unwrap() - p).abs() < 1e-3);
+        assert_eq!(sampled["stable"], true);
+    }
+}
+
+#[test]
+fn the_papers_pid_is_found_again_from_its_own_crossover_and_margin() {
+    // The paper's PID (0.25, 0.005, 0.035): its sampled crossover, margin and K_p/K_i ratio from
+    // the closed form here; designing for them must give those gains back.
+    let (wc, pm) = crossover(0.25, 0.005, 0.035);
+    let r = wc / (0.005 / 0.25);
+    let v = design(&[
+        "--crossover",
+        &wc.to_string(),
+        "--phase-margin",
+        &pm.to_string(),
+        "--corner-ratio",
+        &r.to_string(),
+    ]);
+    let (kp, ki, kd) = pid_of(&v);
+    for (got, want) in [(kp, 0.25), (ki, 0.005), (kd, 0.035)] {
+        assert!((got - want).abs() < 1e-6 * want, "{got} vs {want}");
+    }
+}
+
+#[test]
+fn the_written_configs_run_in_sim_and_stability() {
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("design-out");
+    let _ = std::fs::remove_dir_all(&dir);
+    let v = design(&["--out", dir.to_str().unwrap()]);
+    for (i, f) in ["pid.toml", "piidd-h.toml", "piidd-l.toml"]
+        .iter()
+        .enumerate()
+    {
+        let path = dir.join(f);
+        for cmd in ["sim", "stability"] {
+            let out = Command::new(env!("CARGO_BIN_EXE_fracaxis"))
+                .args([cmd, "--config", path.to_str().unwrap(), "--json"])
+                .output()
+                .unwrap();
+            assert!(
+                out.status.success(),
+                "{cmd} {f}: {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+            if cmd == "sim" {
+                let s: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+                assert_eq!(s["gains"], v["runs"][i]["gains"], "{f}");
+                assert!(s["e_max"].as_f64().unwrap().is_finite());
+            }
+        }
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert!(
+            text.contains("[plant]") && text.contains("[trajectory]") && text.contains("[drive]")
+        );
+    }
+}
