@@ -10,6 +10,7 @@ pub mod axis;
 pub mod bench;
 pub mod bus;
 pub mod canopen;
+pub mod compare;
 pub mod config;
 pub mod control;
 pub mod daemon;

@@ -240,12 +240,12 @@ fn lane_coefs(g: &Gains) -> ([f64; 5], Option<(f64, f64)>) {
     }
 }
 
-/// Can `b` run in the same batch as `a`: everything but the gains equal, the ideal DTS, and the
+/// Can `b` run in the same batch as `a`: everything but the gains equal, no quantisation (either torque timing), and the
 /// same kind of law with the same fractional orders.
 fn batchable(a: &SimSpec, b: &SimSpec) -> bool {
-    let ideal = |s: &SimSpec| s.quantisation.is_none() && s.torque_apply == TorqueApply::OnReceipt;
-    ideal(a)
-        && ideal(b)
+    a.quantisation.is_none()
+        && b.quantisation.is_none()
+        && a.torque_apply == b.torque_apply
         && a.plant == b.plant
         && a.trajectory == b.trajectory
         && a.horizon == b.horizon
@@ -258,7 +258,7 @@ fn batchable(a: &SimSpec, b: &SimSpec) -> bool {
 }
 
 /// The figures of each move in `specs`, in order. Runs of consecutive specs that differ only in
-/// their gains (and are the ideal DTS) go [`LANES`] at a time through one loop; any other spec is
+/// their gains (unquantised, either torque timing) go [`LANES`] at a time through one loop; any other spec is
 /// simulated alone by [`simulate`].
 pub fn simulate_batch(specs: &[SimSpec]) -> Result<Vec<Metrics>, SimError> {
     let mut out = Vec::with_capacity(specs.len());
@@ -269,7 +269,8 @@ pub fn simulate_batch(specs: &[SimSpec]) -> Result<Vec<Metrics>, SimError> {
         while n < LANES && i + n < specs.len() && batchable(first, &specs[i + n]) {
             n += 1;
         }
-        if n == 1 && !batchable(first, first) {
+        // A lone move runs alone: the lanes would repeat it LANES times.
+        if n == 1 {
             out.push(simulate(first, false)?.metrics);
         } else {
             out.extend_from_slice(&simulate_lanes(&specs[i..i + n])?[..n]);
@@ -339,12 +340,23 @@ fn simulate_lanes(specs: &[SimSpec]) -> Result<[Metrics; LANES], SimError> {
         profile,
         zoh,
     };
+    let next_sync = s0.torque_apply == TorqueApply::NextSync;
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU has AVX2 (checked just above); the function is otherwise safe.
-        return Ok(unsafe { lanes_loop_avx2(&p) });
+        return Ok(unsafe {
+            if next_sync {
+                lanes_loop_avx2::<true>(&p)
+            } else {
+                lanes_loop_avx2::<false>(&p)
+            }
+        });
     }
-    Ok(lanes_loop(&p))
+    Ok(if next_sync {
+        lanes_loop::<true>(&p)
+    } else {
+        lanes_loop::<false>(&p)
+    })
 }
 
 /// What the lanes share, and each lane's gains.
@@ -368,13 +380,14 @@ struct LaneParams {
 /// the baseline build does).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn lanes_loop_avx2(p: &LaneParams) -> [Metrics; LANES] {
-    lanes_loop(p)
+unsafe fn lanes_loop_avx2<const NEXT_SYNC: bool>(p: &LaneParams) -> [Metrics; LANES] {
+    lanes_loop::<NEXT_SYNC>(p)
 }
 
-/// The batch's loop: [`Law::step`]'s rules, lane by lane, and the exact ZOH plant.
+/// The batch's loop: [`Law::step`]'s rules, lane by lane, and the exact ZOH plant; `NEXT_SYNC`
+/// applies each torque one period late (`[drive].torque_apply = "next-sync"`).
 #[inline(always)]
-fn lanes_loop(p: &LaneParams) -> [Metrics; LANES] {
+fn lanes_loop<const NEXT_SYNC: bool>(p: &LaneParams) -> [Metrics; LANES] {
     let LaneParams {
         m,
         n,
@@ -404,6 +417,7 @@ fn lanes_loop(p: &LaneParams) -> [Metrics; LANES] {
     let mut e_sum = [0.0f64; LANES];
     let mut m_max = [0.0f64; LANES];
     let mut m_sq = [0.0f64; LANES];
+    let mut pending = [0.0f64; LANES];
     for step in 0..n {
         let theta_ref = profile.sample(step as f64 * ts).position;
         let e: [f64; LANES] = std::array::from_fn(|l| theta_ref - pos[l]);
@@ -447,12 +461,17 @@ fn lanes_loop(p: &LaneParams) -> [Metrics; LANES] {
             e_sum[l] += e[l].abs();
             m_max[l] = m_max[l].max(mk.abs());
             m_sq[l] += mk * mk;
+            let applied = if NEXT_SYNC {
+                std::mem::replace(&mut pending[l], mk)
+            } else {
+                mk
+            };
             let st = zoh.apply(
                 PlantState {
                     position: pos[l],
                     speed: speed[l],
                 },
-                mk,
+                applied,
             );
             pos[l] = st.position;
             speed[l] = st.speed;
@@ -541,6 +560,17 @@ mod tests {
             long.controller.memory = 40;
             long.controller.torque_limit = limit;
             specs.extend(std::iter::repeat_n(long, 9));
+        }
+        // The torque one period late, batched too.
+        for i in 0..10 {
+            let mut s = base.clone();
+            s.torque_apply = TorqueApply::NextSync;
+            s.controller.gains = Gains::Pid(PidGains {
+                kp: 0.2 + 0.01 * i as f64,
+                ki: 0.005,
+                kd: 0.03,
+            });
+            specs.push(s);
         }
         let mut driven = SimSpec::as_driven(&preset("piidd-l.toml")).unwrap();
         driven.torque_apply = TorqueApply::NextSync;

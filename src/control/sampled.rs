@@ -427,6 +427,14 @@ impl SampledLoop {
         hi
     }
 
+    /// The cheap part of [`Self::report`]: whether every pole lies inside the unit circle
+    /// (one winding count, no spectral radius) and the peak sensitivity M_s, the same figures the
+    /// report gives. For searches that judge many gain sets.
+    pub fn stable_and_ms(&self) -> (bool, f64) {
+        let (outside, on_circle) = self.unstable_poles();
+        (outside == 0 && !on_circle, self.margins().ms)
+    }
+
     /// The verdict and the margins (module documentation).
     pub fn report(&self) -> SampledReport {
         let (outside, on_circle) = self.unstable_poles();

@@ -7,6 +7,7 @@ use clap::{Parser, Subcommand};
 
 mod bench;
 mod bode;
+mod compare;
 mod configs;
 mod ctl;
 mod design;
@@ -52,6 +53,7 @@ enum Command {
     Step(step::Args),
     Ctl(ctl::Args),
     Design(design::Args),
+    Compare(compare::Args),
 }
 
 fn main() -> ExitCode {
@@ -66,6 +68,7 @@ fn main() -> ExitCode {
         Command::Step(a) => step::run(a),
         Command::Ctl(a) => ctl::run(a),
         Command::Design(a) => design::run(a),
+        Command::Compare(a) => compare::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
