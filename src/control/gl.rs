@@ -441,10 +441,15 @@ impl Differintegrator {
             head + self.tail.as_ref().map_or(0.0, Tail::last),
             twin_head + twin_tail,
         );
-        debug_assert_eq!(
-            peek.to_bits(),
-            twin.output_with(x).to_bits(),
-            "step_and_peek: the twin's history is not this one's"
+        // Bit for bit, except in a run that has diverged (inf − inf is NaN in one order of the
+        // sums, inf in the other).
+        debug_assert!(
+            {
+                let own = twin.output_with(x);
+                peek.to_bits() == own.to_bits() || !(peek.is_finite() && own.is_finite())
+            },
+            "step_and_peek: the twin's history is not this one's ({peek:e} vs {:e}, x {x:e})",
+            twin.output_with(x)
         );
         (y, peek)
     }

@@ -47,6 +47,9 @@ pub struct Args {
     /// The search's seed.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Generations of differential evolution per law (fewer: a quicker, rougher search).
+    #[arg(long, default_value_t = Search::default().generations)]
+    generations: usize,
     /// Print JSON (one object, the last line).
     #[arg(long)]
     json: bool,
@@ -174,6 +177,7 @@ pub fn run(a: Args) -> CliResult {
     };
     let search = Search {
         seed: a.seed,
+        generations: a.generations,
         ..Search::default()
     };
     let mut rows = Vec::new();
