@@ -332,6 +332,19 @@ pub fn run(a: Args) -> CliResult {
         }
         println!("(e in rad, M_max N·m, E_c N²m²s; M_s and PM of the sampled loop; Δ against the config's own gains)");
         for r in &rows {
+            let law = r.outcome.law;
+            let names: Vec<&str> = r.outcome.best.gains.named().map(|(n, _)| n).collect();
+            for (j, (&x, &(lo, hi))) in r.outcome.x.iter().zip(&law.bounds()).enumerate() {
+                if (x - lo).abs() < 1e-3 * (hi - lo) || (hi - x).abs() < 1e-3 * (hi - lo) {
+                    println!(
+                        "  note: {}'s optimum lies on the search box's edge in {} (the objective is flat there or wants more)",
+                        law.label(),
+                        names.get(j).copied().unwrap_or("?")
+                    );
+                }
+            }
+        }
+        for r in &rows {
             match &r.gate {
                 None => println!(
                     "  {}: the gain gate admits it (continuous and sampled stable, M_s ≤ {})",
