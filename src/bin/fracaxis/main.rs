@@ -40,7 +40,9 @@ const EXAMPLES: &str = "Examples:
   fracaxis sim --config config/pid.toml --config config/piidd-h.toml --out target/sim
   fracaxis bode --config config/piidd-h.toml --json
   fracaxis stability --config config/piidd-l.toml
-  fracaxis step --config config/pid.toml --config config/piidd-h.toml --out target/step";
+  fracaxis step --config config/pid.toml --config config/piidd-h.toml --out target/step
+  fracaxis design --config config/pid.toml --crossover 35 --phase-margin 60 --out target/design
+  fracaxis compare --config config/pid.toml --limit m_max=+5% --limit e_c=+5% --limit ms=1.6";
 
 #[derive(Subcommand, Debug)]
 enum Command {
