@@ -7,7 +7,10 @@ use clap::{Parser, Subcommand};
 
 mod bench;
 mod bode;
+mod compare;
+mod configs;
 mod ctl;
+mod design;
 mod figures;
 mod identify;
 mod output;
@@ -40,7 +43,10 @@ const EXAMPLES: &str = "Examples:
   fracaxis bode --config config/piidd-h.toml --json
   fracaxis stability --config config/piidd-l.toml
   fracaxis step --config config/pid.toml --config config/piidd-h.toml --out target/step
-  fracaxis identify --record move.csv --friction                 # [plant] from a recorded move";
+  fracaxis identify --record move.csv --friction                 # [plant] from a recorded move
+
+  fracaxis design --config config/pid.toml --crossover 35 --phase-margin 60 --out target/design
+  fracaxis compare --config config/pid.toml --limit m_max=+5% --limit e_c=+5% --limit ms=1.6";
 
 #[derive(Subcommand, Debug)]
 enum Command {
@@ -53,6 +59,8 @@ enum Command {
     Step(step::Args),
     Ctl(ctl::Args),
     Identify(identify::Args),
+    Design(design::Args),
+    Compare(compare::Args),
 }
 
 fn main() -> ExitCode {
@@ -67,6 +75,8 @@ fn main() -> ExitCode {
         Command::Step(a) => step::run(a),
         Command::Ctl(a) => ctl::run(a),
         Command::Identify(a) => identify::run(a),
+        Command::Design(a) => design::run(a),
+        Command::Compare(a) => compare::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
