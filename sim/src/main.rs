@@ -14,8 +14,8 @@ use fracaxis::config::Config;
 use fracaxis::rotor::{default_sync_timeout, run_loop, RotorNode, RotorSettings, Timing};
 
 const ABOUT: &str = "The virtual rotor: a CiA 402 servo drive (cyclic synchronous torque) whose \
-motor is the exact J·θ'' + B·θ' = M physics of the configuration's [plant], on a SocketCAN \
-interface. It boots with a boot-up message, follows NMT, produces its heartbeat (0x1017), watches \
+motor is the exact J·θ'' + B·θ' + c·sign θ' = M physics (stiction at rest while |M| ≤ c) of the \
+configuration's [plant] and [rotor] tables, on a SocketCAN interface. It boots with a boot-up message, follows NMT, produces its heartbeat (0x1017), watches \
 the host's heartbeat (0x1016), answers SDO, takes RPDO1 (0x6040 controlword + 0x6071 target \
 torque, per mille of [drive].rated_torque) and sends TPDO1 (0x6041 statusword + 0x6064 position \
 in counts) on every SYNC while Operational.";
@@ -42,8 +42,9 @@ struct Args {
     /// Node ID of the drive, 1..=127.
     #[arg(long, short = 'n', value_name = "N", value_parser = parse_node)]
     node_id: NodeId,
-    /// Configuration file: [plant], [drive] (rated_torque, counts_per_rev, torque_apply) and
-    /// [controller].period are used.
+    /// Configuration file: [plant], [rotor] (inertia, damping: the rotor's own J and B over
+    /// [plant]'s; coulomb: friction, N·m), [drive] (rated_torque, counts_per_rev, torque_apply)
+    /// and [controller].period are used. The daemon reads the same file and ignores [rotor].
     #[arg(long, short = 'c', value_name = "FILE")]
     config: PathBuf,
     /// Host node ID whose heartbeat to watch from the start (0x1016 sub 1); the host may also
@@ -214,6 +215,9 @@ fn main() -> ExitCode {
     tracing::info!(
         interface = %args.interface,
         node = args.node_id.get(),
+        inertia = node.settings().plant.inertia,
+        damping = node.settings().plant.damping,
+        coulomb = node.settings().coulomb,
         timing = ?node.settings().timing,
         period_s = node.settings().period.as_secs_f64(),
         "virtual rotor up"

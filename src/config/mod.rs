@@ -64,6 +64,18 @@ pub struct SafetySection {
     pub max_sensitivity: f64,
 }
 
+/// The validated `[rotor]`: the virtual rotor's own physics where they differ from `[plant]`.
+/// Only `virtual-rotor` reads it; the daemon and the offline tools use `[plant]` alone.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct RotorSection {
+    /// J, kg·m², if the rotor's differs from `[plant].inertia`.
+    pub inertia: Option<f64>,
+    /// B, N·m·s/rad, if the rotor's differs from `[plant].damping`.
+    pub damping: Option<f64>,
+    /// Coulomb friction c, N·m (0: none), with stiction at rest while |M| ≤ c.
+    pub coulomb: f64,
+}
+
 /// The validated `[daemon]`. Relative paths are taken relative to the configuration file's
 /// directory, so the daemon and `fracaxis ctl --config` agree wherever they are started.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -207,6 +219,8 @@ pub struct Config {
     pub rt: RtSection,
     /// `[safety]`
     pub safety: SafetySection,
+    /// `[rotor]` (the virtual rotor only)
+    pub rotor: RotorSection,
 }
 
 /// Largest fractional memory accepted, taps.

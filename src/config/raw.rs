@@ -17,6 +17,20 @@ pub struct RawPlant {
     pub damping: f64,
 }
 
+/// `[rotor]`: the virtual rotor's own physics, read only by `virtual-rotor` (the daemon and the
+/// offline tools ignore it), so the simulated axis can differ from the `[plant]` model.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawRotor {
+    /// J, kg·m² (default: `[plant].inertia`).
+    pub inertia: Option<f64>,
+    /// B, N·m·s/rad (default: `[plant].damping`).
+    pub damping: Option<f64>,
+    /// Coulomb friction c, N·m, with stiction at rest while |M| ≤ c (default 0).
+    #[serde(default)]
+    pub coulomb: f64,
+}
+
 /// `[controller]` as written.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -265,6 +279,9 @@ pub struct RawConfig {
     #[allow(missing_docs)]
     #[serde(default)]
     pub safety: RawSafety,
+    #[allow(missing_docs)]
+    #[serde(default)]
+    pub rotor: RawRotor,
 }
 
 /// `[rt]` as written: the real-time thread.

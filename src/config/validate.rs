@@ -27,6 +27,7 @@ impl Config {
             daemon: check.daemon(&raw.daemon)?,
             rt: check.rt(&raw.rt)?,
             safety: check.safety(&raw.safety)?,
+            rotor: check.rotor(&raw.rotor)?,
         })
     }
 }
@@ -85,6 +86,21 @@ impl Check<'_> {
             }),
             Some(n) => Ok(Some(n.trim().to_string())),
         }
+    }
+
+    /// `[rotor]`: J > 0, B ≥ 0, c ≥ 0 where given.
+    fn rotor(&self, r: &RawRotor) -> Result<RotorSection, ConfigError> {
+        Ok(RotorSection {
+            inertia: r
+                .inertia
+                .map(|j| self.positive("rotor", "inertia", j))
+                .transpose()?,
+            damping: r
+                .damping
+                .map(|b| self.non_negative("rotor", "damping", b))
+                .transpose()?,
+            coulomb: self.non_negative("rotor", "coulomb", r.coulomb)?,
+        })
     }
 
     /// `[plant]`.

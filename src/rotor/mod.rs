@@ -28,8 +28,12 @@
 //! - Torque: 0x6071 (per mille of 0x6076) limited to ±0x6072 acts only in Operation enabled
 //!   (statusword bit 11 while limiting); it takes effect on receipt or at the next SYNC
 //!   ([`TorqueApply`], from `[drive].torque_apply`), and never before its RPDO is written.
-//! - Physics, [`Timing::RealTime`]: the state is integrated exactly (ZOH) from event to event
-//!   with the torque in force, so a torque change at any instant is honoured. Physics,
+//! - Physics: `J θ'' + B θ' + c·sign θ' = M` with stiction at rest while |M| ≤ c
+//!   ([`friction`]; c = 0 by default, set by `[rotor].coulomb`), J and B from `[plant]` unless
+//!   `[rotor]` overrides them (so the rotor can differ from the model the daemon is given).
+//!   [`Timing::RealTime`]: the state is integrated exactly (ZOH, stick/slip events within the
+//!   interval) from event to event with the torque in force, so a torque change at any instant
+//!   is honoured. Physics,
 //!   [`Timing::Lockstep`]: only SYNCs move time, each by exactly one nominal period: at SYNC k
 //!   the rotor first advances `period` under the torque in force, then is sampled; the first
 //!   SYNC after entering Operation enabled restarts the rotor at rest at θ = 0 without
@@ -43,6 +47,7 @@
 //!   (torque off); a fault reset sends the EMCY "error reset" (0x0000).
 //! - Short RPDOs are dropped with EMCY 0x8210 (PDO not processed due to length error).
 
+pub mod friction;
 pub mod od;
 pub mod run;
 
@@ -57,8 +62,9 @@ use crate::canopen::pdo::MAX_ENTRIES;
 use crate::canopen::{CanFrame, NmtCommand, NmtSlave, NmtState, NmtTransition, NodeId};
 use crate::canopen::{ObjectDictionary, SdoServer};
 use crate::config::{Config, ConfigError, TorqueApply};
-use crate::plant::{Plant, PlantState, ZohStep};
+use crate::plant::{Plant, PlantState};
 use crate::units::{per_mille_to_torque, rad_per_count, rad_to_wrapped_counts};
+use friction::FrictionZoh;
 
 pub use od::RotorOd;
 pub use run::{run_loop, spawn_on_bus, RotorHandle, RunError};
@@ -110,6 +116,9 @@ pub struct RotorSettings {
     pub node: NodeId,
     /// J and B.
     pub plant: Plant,
+    /// Coulomb friction c, N·m (0: none): `J θ'' + B θ' + c·sign θ' = M`, sticking at rest
+    /// while |M| ≤ c (see [`friction`]).
+    pub coulomb: f64,
     /// Rated torque, N·m (0x6076 = this in mN·m; 0x6071 is per mille of it).
     pub rated_torque: f64,
     /// Encoder counts per revolution (0x608F sub 1).
@@ -145,6 +154,9 @@ pub enum SettingsError {
     /// J ≤ 0, B < 0 or not finite.
     #[error("plant: inertia must be > 0 and damping ≥ 0 (finite), got J = {0}, B = {1}")]
     Plant(f64, f64),
+    /// Coulomb friction < 0 or not finite.
+    #[error("Coulomb friction must be a finite value ≥ 0 N·m, got {0}")]
+    Coulomb(f64),
     /// Rated torque ≤ 0 or not finite.
     #[error("rated torque must be a finite value > 0 N·m, got {0}")]
     RatedTorque(f64),
@@ -171,6 +183,7 @@ impl RotorSettings {
                 inertia: 1.04e-3,
                 damping: 1.45e-3,
             },
+            coulomb: 0.0,
             rated_torque: 3.4,
             counts_per_rev: 1 << 20,
             torque_apply: TorqueApply::OnReceipt,
@@ -183,14 +196,25 @@ impl RotorSettings {
         }
     }
 
-    /// From a validated configuration: `[plant]`, `[drive]`, and `[controller].period` as the
+    /// From a validated configuration: `[plant]` with the overrides of `[rotor]` (its own
+    /// inertia, damping and Coulomb friction), `[drive]`, and `[controller].period` as the
     /// nominal period; heartbeat 100 ms, no consumer, no faults. Refuses a configuration without
-    /// `[plant]`: the rotor's physics are the plant.
+    /// `[plant]`: the rotor's physics are the plant unless `[rotor]` gives both J and B.
     pub fn from_config(cfg: &Config, node: NodeId, timing: Timing) -> Result<Self, ConfigError> {
         let period = Duration::from_secs_f64(cfg.controller.period.max(1e-6));
+        let r = cfg.rotor;
+        let plant = match (r.inertia, r.damping, cfg.plant) {
+            (Some(inertia), Some(damping), _) => Plant { inertia, damping },
+            (j, b, Some(p)) => Plant {
+                inertia: j.unwrap_or(p.inertia),
+                damping: b.unwrap_or(p.damping),
+            },
+            (_, _, None) => cfg.plant_for("the virtual rotor")?,
+        };
         Ok(Self {
             node,
-            plant: cfg.plant_for("the virtual rotor")?,
+            plant,
+            coulomb: r.coulomb,
             rated_torque: cfg.drive.rated_torque,
             counts_per_rev: cfg.drive.counts_per_rev,
             torque_apply: cfg.drive.torque_apply,
@@ -208,6 +232,9 @@ impl RotorSettings {
         let (j, b) = (self.plant.inertia, self.plant.damping);
         if !(j.is_finite() && b.is_finite() && j > 0.0 && b >= 0.0) {
             return Err(SettingsError::Plant(j, b));
+        }
+        if !(self.coulomb.is_finite() && self.coulomb >= 0.0) {
+            return Err(SettingsError::Coulomb(self.coulomb));
         }
         if !(self.rated_torque.is_finite() && self.rated_torque > 0.0) {
             return Err(SettingsError::RatedTorque(self.rated_torque));
@@ -398,7 +425,7 @@ pub struct RotorNode {
     hb_due: Option<Duration>,
     consumer: HeartbeatConsumer,
     host_seen: Option<Duration>,
-    zoh_period: ZohStep,
+    physics: FrictionZoh,
     state: PlantState,
     t_phys: Option<Duration>,
     latched: i16,
@@ -430,7 +457,7 @@ impl RotorNode {
             hb_due: None,
             consumer: HeartbeatConsumer::from_1016(s.consumer_1016()),
             host_seen: None,
-            zoh_period: s.plant.zoh(s.period.as_secs_f64()),
+            physics: FrictionZoh::new(s.plant, s.coulomb, s.period.as_secs_f64()),
             state: PlantState::default(),
             t_phys: None,
             latched: 0,
@@ -700,7 +727,7 @@ impl RotorNode {
         match self.t_phys {
             Some(t) if now > t => {
                 let h = (now - t).as_secs_f64();
-                self.state = self.s.plant.zoh(h).apply(self.state, self.torque());
+                self.state = self.physics.advance(self.state, self.torque(), h);
                 self.t_phys = Some(now);
             }
             Some(_) => {}
@@ -732,7 +759,7 @@ impl RotorNode {
                 self.fresh = false;
                 self.state = PlantState::default();
             } else {
-                self.state = self.zoh_period.apply(self.state, self.torque());
+                self.state = self.physics.step(self.state, self.torque());
             }
         }
         self.measure();

@@ -705,3 +705,51 @@ fn event_timer_tpdo_only_in_operational() {
         .iter()
         .all(|f| f.id != 0x285));
 }
+
+#[test]
+fn lockstep_coulomb_friction_sticks_below_c_and_slips_above_with_m_minus_c() {
+    // c = 0.1 N·m: 0.068 N·m (20 ‰ of 3.4) never moves it; 0.34 N·m moves it as the frictionless
+    // closed form under M − c = 0.24 N·m.
+    for (pm, m_eff) in [(20i16, 0.0), (100, 0.34 - 0.1)] {
+        let mut s = settings(Timing::Lockstep);
+        s.coulomb = 0.1;
+        let mut n = booted(s);
+        enable(&mut n, pm, MS(1));
+        let p = n.settings().plant;
+        for k in 0..=200u32 {
+            let out = n.on_frame(&sync_frame(), MS(2) + MS(u64::from(k)));
+            let (_, c) = tpdo1(&out).unwrap();
+            let t = f64::from(k) * 0.006;
+            let theta = counts_to_rad(c);
+            let expect = if m_eff == 0.0 {
+                0.0
+            } else {
+                closed_form(p, m_eff, t)
+            };
+            assert!(
+                (theta - expect).abs() <= 1e-5 + 1e-6 * expect,
+                "pm={pm} k={k}: {theta} vs {expect}"
+            );
+        }
+    }
+}
+
+#[test]
+fn rotor_table_overrides_the_plant_for_the_rotor_only() {
+    let text = "[plant]\ninertia = 1.0e-3\ndamping = 2.0e-3\n\n[controller]\nlaw = \"pid\"\n\
+                period = 0.006\nkp = 0.25\nki = 0.005\nkd = 0.035\n\n\
+                [rotor]\ninertia = 1.2e-3\ncoulomb = 0.02\n";
+    let cfg = Config::parse(text, std::path::Path::new("t.toml")).unwrap();
+    let s = RotorSettings::from_config(&cfg, node_id(), Timing::Lockstep).unwrap();
+    assert_eq!(s.plant.inertia, 1.2e-3);
+    assert_eq!(s.plant.damping, 2.0e-3);
+    assert_eq!(s.coulomb, 0.02);
+    // The model the daemon and the tools use is still [plant].
+    assert_eq!(cfg.plant.unwrap().inertia, 1.0e-3);
+    let bad = text.replace("coulomb = 0.02", "coulomb = -1.0");
+    let e = Config::parse(&bad, std::path::Path::new("t.toml")).unwrap_err();
+    assert!(e.to_string().contains("[rotor].coulomb"), "{e}");
+    assert_eq!(e.line, Some(14));
+    let unknown = text.replace("coulomb = 0.02", "stiction = 0.02");
+    assert!(Config::parse(&unknown, std::path::Path::new("t.toml")).is_err());
+}
