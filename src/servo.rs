@@ -4,7 +4,8 @@
 //! Data flows one way, as the physics does: encoder counts (i32, wrapping) → unwrapped counts →
 //! radians → error against the reference of the current move → control law → torque limit → per
 //! mille of rated torque. The state machine is Holding (a constant reference) → Moving (a planned
-//! trapezoid) → Holding, with Stopping (braking the reference at the acceleration limit) in
+//! [`Profile`]: a trapezoid to a target, or the multisine of an identification move around the
+//! current reference) → Holding, with Stopping (braking the reference at the acceleration limit) in
 //! between when asked, and Fault, where the torque is 0 until a fault reset.
 //!
 //! This module decides nothing about CAN and reads no clock: the real-time thread feeds it the
@@ -15,7 +16,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::control::law::{Law, LawError};
 use crate::control::Gains;
-use crate::trajectory::Trapezoid;
+use crate::trajectory::{Multisine, Profile, Trapezoid};
 use crate::units::{self, Unwrapper};
 
 /// Why the axis is in Fault. Copy, so it can cross lock-free queues.
@@ -195,7 +196,7 @@ pub struct Servo {
     position: Option<f64>,
     /// The reference while Holding; the start of the move or stop otherwise.
     hold: f64,
-    profile: Option<Trapezoid>,
+    profile: Option<Profile>,
     /// Speed of the reference when a stop began, rad/s.
     stop_speed: f64,
     /// Cycles since the current move or stop began.
@@ -294,14 +295,29 @@ impl Servo {
         // did, holding is the safe answer.
         match Trapezoid::new(from, target, self.config.accel, self.config.speed) {
             Ok(p) => {
-                self.hold = from;
-                self.profile = Some(p);
-                self.elapsed_cycles = 0;
-                self.state = ServoState::Moving;
+                self.begin(from, Profile::Trapezoid(p));
                 Ok(())
             }
             Err(_) => Err(ServoRefusal::BadTarget),
         }
+    }
+
+    /// Start an identification move: `reference` (planned around 0) followed around the
+    /// current reference, which is its centre; returns that centre, rad.
+    pub fn start_identify(&mut self, reference: Multisine) -> Result<f64, ServoRefusal> {
+        if let ServoState::Fault { fault } = self.state {
+            return Err(ServoRefusal::InFault(fault));
+        }
+        let from = self.current_reference();
+        self.begin(from, Profile::Multisine(reference.around(from)));
+        Ok(from)
+    }
+
+    fn begin(&mut self, from: f64, profile: Profile) {
+        self.hold = from;
+        self.profile = Some(profile);
+        self.elapsed_cycles = 0;
+        self.state = ServoState::Moving;
     }
 
     /// Brake the reference to a stop at the acceleration limit (nothing to do when holding).

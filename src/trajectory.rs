@@ -1,11 +1,15 @@
-//! Speed laws for the position reference: the trapezoid of the paper (constant acceleration,
-//! constant speed, constant deceleration), a triangle when the distance is too short to reach the
-//! speed limit.
+//! Position references: the trapezoid of the paper (constant acceleration, constant speed,
+//! constant deceleration), a triangle when the distance is too short to reach the speed limit;
+//! and the multisine of an identification move ([`Multisine`]: a sum of sines around a centre,
+//! faded in and out, which starts and ends at rest where it began). [`Profile`] is either.
 //!
 //! A profile is planned once (outside the real-time loop) and then sampled at any time with no
-//! allocation, so the RT cycle can evaluate `θ_ref(t)` every period.
+//! allocation — it is `Copy`, its components in fixed arrays — so the RT cycle can evaluate
+//! `θ_ref(t)` every period.
 
 use thiserror::Error;
+
+use crate::plant::Plant;
 
 /// Why a move cannot be planned.
 #[derive(Debug, Error, PartialEq)]
@@ -17,6 +21,20 @@ pub enum TrajectoryError {
         name: &'static str,
         /// The offending value.
         value: f64,
+    },
+    /// A multisine that cannot be built.
+    #[error("multisine: {components} components (1…{MULTISINE_MAX}) over {w_lo}…{w_hi} rad/s with fades of {fade} s in {duration} s cannot be planned")]
+    Multisine {
+        /// Components asked for.
+        components: usize,
+        /// Lowest frequency, rad/s.
+        w_lo: f64,
+        /// Highest frequency, rad/s.
+        w_hi: f64,
+        /// Fade time, s.
+        fade: f64,
+        /// Duration, s.
+        duration: f64,
     },
     /// Start or target is not a finite number.
     #[error("trajectory endpoints must be finite, got start {start} and target {target}")]
@@ -125,9 +143,320 @@ impl Trapezoid {
     }
 }
 
+/// Most sine components of a [`Multisine`].
+pub const MULTISINE_MAX: usize = 16;
+
+/// An identification reference: `θ_ref(t) = c + w(t)·Σ a_i sin(ω_i t + φ_i)` over
+/// `0 ≤ t ≤ T`, where the window `w` rises as a quintic smoothstep over the first `fade` seconds
+/// and falls the same way over the last (so θ_ref, θ_ref' and θ_ref'' are continuous, also at 0
+/// and T: the move starts and ends at rest at `c` without a torque step). The ω_i are log-spaced over the band, the a_i give every component the
+/// same speed amplitude (a_i ∝ 1/ω_i: low frequencies move the axis far, high ones accelerate
+/// it), the φ_i are Schroeder's (φ_i = −π i (i+1)/n, a low crest factor), and the sum is scaled
+/// so that its largest excursion from `c` is the requested amplitude (found on a grid of 64
+/// points per shortest period: within 0.2 % of the true peak).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Multisine {
+    center: f64,
+    n: usize,
+    amp: [f64; MULTISINE_MAX],
+    freq: [f64; MULTISINE_MAX],
+    phase: [f64; MULTISINE_MAX],
+    duration: f64,
+    fade: f64,
+}
+
+/// The largest figures of a planned reference over its whole duration.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Peaks {
+    /// max |θ_ref − c|, rad.
+    pub excursion: f64,
+    /// max |θ_ref'|, rad/s.
+    pub speed: f64,
+    /// max |θ_ref''|, rad/s².
+    pub accel: f64,
+    /// max |J θ_ref'' + B θ_ref'|: the torque the plant model needs to follow it, N·m.
+    pub torque: f64,
+}
+
+impl Multisine {
+    /// Plan `components` sines log-spaced over `[w_lo, w_hi]` rad/s, peak excursion
+    /// `amplitude` rad, `duration` s with fades of `fade` s at both ends, around 0 (see
+    /// [`around`](Self::around)).
+    pub fn new(
+        amplitude: f64,
+        duration: f64,
+        w_lo: f64,
+        w_hi: f64,
+        components: usize,
+        fade: f64,
+    ) -> Result<Self, TrajectoryError> {
+        for (name, value) in [
+            ("amplitude", amplitude),
+            ("duration", duration),
+            ("lowest frequency", w_lo),
+            ("highest frequency", w_hi),
+            ("fade", fade),
+        ] {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(TrajectoryError::NonPositive { name, value });
+            }
+        }
+        if !(1..=MULTISINE_MAX).contains(&components) || w_hi < w_lo || 2.0 * fade > duration {
+            return Err(TrajectoryError::Multisine {
+                components,
+                w_lo,
+                w_hi,
+                fade,
+                duration,
+            });
+        }
+        let mut m = Self {
+            center: 0.0,
+            n: components,
+            amp: [0.0; MULTISINE_MAX],
+            freq: [0.0; MULTISINE_MAX],
+            phase: [0.0; MULTISINE_MAX],
+            duration,
+            fade,
+        };
+        let nf = components as f64;
+        for i in 0..components {
+            let x = if components == 1 {
+                0.0
+            } else {
+                i as f64 / (nf - 1.0)
+            };
+            let w = w_lo * (w_hi / w_lo).powf(x);
+            m.freq[i] = w;
+            m.amp[i] = 1.0 / w;
+            let k = i as f64;
+            m.phase[i] = -std::f64::consts::PI * k * (k + 1.0) / nf;
+        }
+        let peak = m.peaks(None).excursion;
+        let scale = amplitude / peak;
+        for a in &mut m.amp[..components] {
+            *a *= scale;
+        }
+        Ok(m)
+    }
+
+    /// The same reference around `center` rad.
+    pub fn around(mut self, center: f64) -> Self {
+        self.center = center;
+        self
+    }
+
+    /// The centre (where it starts and ends), rad.
+    pub fn center(&self) -> f64 {
+        self.center
+    }
+
+    /// Total duration, s.
+    pub fn duration(&self) -> f64 {
+        self.duration
+    }
+
+    /// The fade-in (and fade-out) time, s.
+    pub fn fade(&self) -> f64 {
+        self.fade
+    }
+
+    /// The components as (amplitude rad, frequency rad/s, phase rad).
+    pub fn components(&self) -> impl Iterator<Item = (f64, f64, f64)> + '_ {
+        (0..self.n).map(|i| (self.amp[i], self.freq[i], self.phase[i]))
+    }
+
+    /// The window w(t) and its two derivatives.
+    fn window(&self, t: f64) -> (f64, f64, f64) {
+        let f = self.fade;
+        let ramp = |t: f64| {
+            // The quintic smoothstep u³(10 − 15u + 6u²), u = t/f: 0 → 1 with zero first and
+            // second derivatives at both ends, so θ_ref'' has no step at the start or the end.
+            let u = t / f;
+            (
+                u * u * u * (10.0 - 15.0 * u + 6.0 * u * u),
+                30.0 * u * u * (1.0 - u) * (1.0 - u) / f,
+                60.0 * u * (1.0 - u) * (1.0 - 2.0 * u) / (f * f),
+            )
+        };
+        if t < f {
+            ramp(t)
+        } else if t > self.duration - f {
+            let (w, d, dd) = ramp(self.duration - t);
+            (w, -d, dd)
+        } else {
+            (1.0, 0.0, 0.0)
+        }
+    }
+
+    /// The reference at `t` s after the start (the centre, at rest, outside 0…T).
+    pub fn sample(&self, t: f64) -> Setpoint {
+        if !(t > 0.0 && t < self.duration) {
+            return Setpoint {
+                position: self.center,
+                speed: 0.0,
+                accel: 0.0,
+            };
+        }
+        let (mut s, mut ds, mut dds) = (0.0, 0.0, 0.0);
+        for i in 0..self.n {
+            let (a, w) = (self.amp[i], self.freq[i]);
+            let (sin, cos) = (w * t + self.phase[i]).sin_cos();
+            s += a * sin;
+            ds += a * w * cos;
+            dds -= a * w * w * sin;
+        }
+        let (w, dw, ddw) = self.window(t);
+        Setpoint {
+            position: self.center + w * s,
+            speed: dw * s + w * ds,
+            accel: ddw * s + 2.0 * dw * ds + w * dds,
+        }
+    }
+
+    /// The peaks over the whole reference on a grid of 64 points per shortest period (and at
+    /// most 1 ms apart); the torque with `plant` (0 without).
+    pub fn peaks(&self, plant: Option<&Plant>) -> Peaks {
+        let w_max = self.freq[..self.n].iter().fold(0.0f64, |a, &b| a.max(b));
+        let dt = (std::f64::consts::TAU / w_max / 64.0).min(1e-3);
+        let steps = (self.duration / dt).ceil() as usize;
+        let mut p = Peaks::default();
+        for k in 0..=steps {
+            let sp = self.sample(k as f64 * dt);
+            p.excursion = p.excursion.max((sp.position - self.center).abs());
+            p.speed = p.speed.max(sp.speed.abs());
+            p.accel = p.accel.max(sp.accel.abs());
+            if let Some(pl) = plant {
+                let m = pl.inertia * sp.accel + pl.damping * sp.speed;
+                p.torque = p.torque.max(m.abs());
+            }
+        }
+        p
+    }
+}
+
+/// A planned reference of any kind: what the servo follows.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Profile {
+    /// A point-to-point move.
+    Trapezoid(Trapezoid),
+    /// An identification move.
+    Multisine(Multisine),
+}
+
+impl Profile {
+    /// The reference at `t` s after the start.
+    #[inline]
+    pub fn sample(&self, t: f64) -> Setpoint {
+        match self {
+            Profile::Trapezoid(p) => p.sample(t),
+            Profile::Multisine(m) => m.sample(t),
+        }
+    }
+
+    /// Total duration, s.
+    pub fn duration(&self) -> f64 {
+        match self {
+            Profile::Trapezoid(p) => p.duration(),
+            Profile::Multisine(m) => m.duration(),
+        }
+    }
+
+    /// Where it ends, rad.
+    pub fn target(&self) -> f64 {
+        match self {
+            Profile::Trapezoid(p) => p.target(),
+            Profile::Multisine(m) => m.center(),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn multisine_starts_and_ends_at_rest_and_peaks_at_its_amplitude() {
+        let m = Multisine::new(0.8, 10.0, 2.0, 50.0, 12, 1.0)
+            .unwrap()
+            .around(3.0);
+        for t in [-1.0, 0.0, 10.0, 11.0] {
+            assert_eq!(
+                m.sample(t),
+                Setpoint {
+                    position: 3.0,
+                    speed: 0.0,
+                    accel: 0.0
+                }
+            );
+        }
+        // Continuous at both ends and at the fades' edges (position, speed and acceleration).
+        for t in [1e-9, 10.0 - 1e-9] {
+            let s = m.sample(t);
+            assert!(
+                (s.position - 3.0).abs() < 1e-9 && s.speed.abs() < 1e-6 && s.accel.abs() < 1e-6
+            );
+        }
+        for t in [1.0, 9.0] {
+            let (a, b) = (m.sample(t - 1e-9), m.sample(t + 1e-9));
+            assert!((a.position - b.position).abs() < 1e-8);
+            assert!((a.speed - b.speed).abs() < 1e-6);
+            assert!((a.accel - b.accel).abs() < 1e-4);
+        }
+        // Excursion: the grid's peak is the amplitude; a 10× finer search finds at most 0.2 % more.
+        let p = m.peaks(None);
+        assert!((p.excursion - 0.8).abs() < 1e-12);
+        let fine = (0..=1_000_000)
+            .map(|k| (m.sample(k as f64 * 1e-5).position - 3.0).abs())
+            .fold(0.0, f64::max);
+        assert!(fine >= 0.8 && fine <= 0.8 * 1.002, "{fine}");
+        // Components: log-spaced, equal speed amplitudes.
+        let c: Vec<_> = m.components().collect();
+        assert_eq!(c.len(), 12);
+        assert!((c[0].1 - 2.0).abs() < 1e-12 && (c[11].1 - 50.0).abs() < 1e-9);
+        let ratio = c[1].1 / c[0].1;
+        for w in c.windows(2) {
+            assert!((w[1].1 / w[0].1 - ratio).abs() < 1e-12);
+            assert!((w[1].0 * w[1].1 - w[0].0 * w[0].1).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn multisine_derivatives_are_those_of_its_position() {
+        let m = Multisine::new(1.0, 6.0, 1.0, 30.0, 8, 0.5).unwrap();
+        let h = 1e-6;
+        for t in [0.2, 0.49, 0.7, 3.1, 5.7] {
+            let (a, b, c) = (m.sample(t - h), m.sample(t), m.sample(t + h));
+            let ds = (c.position - a.position) / (2.0 * h);
+            let dds = (c.position - 2.0 * b.position + a.position) / (h * h);
+            assert!(
+                (ds - b.speed).abs() < 1e-5 * b.speed.abs().max(1.0),
+                "t={t}"
+            );
+            assert!(
+                (dds - b.accel).abs() < 1e-3 * b.accel.abs().max(10.0),
+                "t={t}"
+            );
+        }
+        // The model torque is J θ'' + B θ' at its worst instant.
+        let pl = Plant {
+            inertia: 1e-3,
+            damping: 2e-3,
+        };
+        let p = m.peaks(Some(&pl));
+        assert!(p.torque <= pl.inertia * p.accel + pl.damping * p.speed);
+        assert!(p.torque >= pl.inertia * p.accel * 0.9);
+    }
+
+    #[test]
+    fn multisine_refuses_bad_plans() {
+        assert!(Multisine::new(0.0, 10.0, 1.0, 10.0, 4, 1.0).is_err());
+        assert!(Multisine::new(1.0, 10.0, 10.0, 1.0, 4, 1.0).is_err());
+        assert!(Multisine::new(1.0, 1.0, 1.0, 10.0, 4, 1.0).is_err());
+        assert!(Multisine::new(1.0, 10.0, 1.0, 10.0, 0, 1.0).is_err());
+        assert!(Multisine::new(1.0, 10.0, 1.0, 10.0, MULTISINE_MAX + 1, 1.0).is_err());
+        assert!(Multisine::new(1.0, f64::NAN, 1.0, 10.0, 4, 1.0).is_err());
+    }
 
     #[test]
     fn paper_move_has_the_papers_phases() {
