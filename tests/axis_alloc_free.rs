@@ -1,6 +1,6 @@
 //! The RT cycle of the daemon — SYNC, TPDO1, servo, law, RPDO1, telemetry — allocates nothing:
 //! a counting global allocator counts this thread's allocations while the cycle runs the paper's
-//! move (and holds, takes requests and new gains) over the in-memory bus against the virtual
+//! move and an identification move (and holds, takes requests and new gains) over the in-memory bus against the virtual
 //! rotor's node in its own thread.
 
 #[path = "support/counting_alloc.rs"]
@@ -33,10 +33,14 @@ fn the_axis_cycle_allocates_nothing() {
         .unwrap(),
     );
 
+    // Planned outside the loop, as the services do: 4 s, ±0.5 rad, 12 sines over 2…50 rad/s.
+    let identify = fracaxis::trajectory::Multisine::new(0.5, 4.0, 2.0, 50.0, 12, 0.5).unwrap();
+    let mut identified = (false, false);
+
     // Count only the cycles: the test's own draining of telemetry is outside the window.
     let mut events = 0;
     let mut cycles = 0;
-    for k in 0..1500u32 {
+    for k in 0..2400u32 {
         match k {
             10 => assert!(r.requests.push(AxisRequest::Move {
                 target: 80.0,
@@ -50,6 +54,11 @@ fn the_axis_cycle_allocates_nothing() {
                 id: 2,
                 record_samples: 0,
             })),
+            1500 => assert!(r.requests.push(AxisRequest::Identify {
+                reference: identify,
+                id: 3,
+                record_samples: 0,
+            })),
             _ => {}
         }
         let (_, n) = counting_alloc::count(|| r.step());
@@ -58,9 +67,30 @@ fn the_axis_cycle_allocates_nothing() {
         }
         events += n;
         cycles += 1;
-        let _ = r.telemetry.drain().count();
+        for t in r.telemetry.drain() {
+            match t {
+                Telemetry::Event {
+                    event: AxisEvent::MoveStarted { id: 3, target },
+                    ..
+                } => identified.0 = (target + 20.0).abs() < 1e-9,
+                Telemetry::Event {
+                    event:
+                        AxisEvent::MoveEnded {
+                            id: 3,
+                            end: fracaxis::axis::MoveEnd::Completed,
+                        },
+                    ..
+                } => identified.1 = true,
+                _ => {}
+            }
+        }
     }
-    assert_eq!(cycles, 1500);
+    assert_eq!(cycles, 2400);
+    assert_eq!(
+        identified,
+        (true, true),
+        "the identification move around −20 rad started and completed"
+    );
     assert_eq!(
         events, 0,
         "allocations, reallocations or frees in the RT cycle"

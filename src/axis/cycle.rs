@@ -171,6 +171,38 @@ impl<B: CanBus> AxisCycle<B> {
         }
     }
 
+    /// Outside Running a move cannot start: say why if in Fault. True when refused.
+    fn refuse_unless_running(&mut self) -> bool {
+        if self.phase == Phase::Running {
+            return false;
+        }
+        if let ServoState::Fault { fault } = self.servo.state() {
+            self.emit(AxisEvent::Refused(crate::servo::ServoRefusal::InFault(
+                fault,
+            )));
+        }
+        true
+    }
+
+    /// A move (or identification move) the servo began towards `target`, or refused.
+    fn started(
+        &mut self,
+        r: Result<f64, crate::servo::ServoRefusal>,
+        id: u64,
+        record_samples: u64,
+    ) {
+        match r {
+            Ok(target) => {
+                self.end_move(MoveEnd::Stopped);
+                self.move_id = id;
+                self.move_samples = 0;
+                self.record_samples = record_samples;
+                self.emit(AxisEvent::MoveStarted { id, target });
+            }
+            Err(e) => self.emit(AxisEvent::Refused(e)),
+        }
+    }
+
     fn take_requests(&mut self) {
         while let Some(r) = self.requests.pop() {
             match r {
@@ -179,24 +211,22 @@ impl<B: CanBus> AxisCycle<B> {
                     id,
                     record_samples,
                 } => {
-                    if self.phase != Phase::Running {
-                        if let ServoState::Fault { fault } = self.servo.state() {
-                            self.emit(AxisEvent::Refused(crate::servo::ServoRefusal::InFault(
-                                fault,
-                            )));
-                        }
+                    if self.refuse_unless_running() {
                         continue;
                     }
-                    match self.servo.start_move(target) {
-                        Ok(()) => {
-                            self.end_move(MoveEnd::Stopped);
-                            self.move_id = id;
-                            self.move_samples = 0;
-                            self.record_samples = record_samples;
-                            self.emit(AxisEvent::MoveStarted { id, target });
-                        }
-                        Err(e) => self.emit(AxisEvent::Refused(e)),
+                    let r = self.servo.start_move(target).map(|()| target);
+                    self.started(r, id, record_samples);
+                }
+                AxisRequest::Identify {
+                    reference,
+                    id,
+                    record_samples,
+                } => {
+                    if self.refuse_unless_running() {
+                        continue;
                     }
+                    let r = self.servo.start_identify(reference);
+                    self.started(r, id, record_samples);
                 }
                 AxisRequest::Stop => self.servo.stop(),
                 AxisRequest::FaultReset => {

@@ -11,6 +11,7 @@ use std::sync::{Arc, Mutex, MutexGuard};
 
 use crate::control::Gains;
 use crate::daemon::axis::{Axis, AxisCommand, AxisError, AxisState, AxisStatus, LatencySummary};
+use crate::daemon::excitation::{self, IdentifyLimits, IdentifyPlan, IdentifySpec};
 use crate::rt::handoff::{EventSender, MailboxWriter};
 use crate::rt::histogram::LatencyHistogram;
 use crate::rt::RtStats;
@@ -40,6 +41,7 @@ pub struct AxisHandle {
     stats: Arc<RtStats>,
     next_move: AtomicU64,
     period: f64,
+    identify: Mutex<Option<IdentifyLimits>>,
 }
 
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
@@ -74,6 +76,23 @@ impl AxisHandle {
             stats,
             next_move: AtomicU64::new(1),
             period,
+            identify: Mutex::new(None),
+        }
+    }
+
+    /// Allow identification moves within `limits` (the daemon sets them from the configuration
+    /// and the drive; without them `identify` is refused).
+    pub fn set_identify_limits(&self, limits: IdentifyLimits) {
+        *lock(&self.identify) = Some(limits);
+    }
+
+    fn record_samples(&self, record: Option<f64>) -> Result<u64, AxisError> {
+        match record {
+            Some(r) if r.is_finite() && r >= 0.0 => Ok((r / self.period).round() as u64 + 1),
+            Some(_) => Err(AxisError::Invalid(
+                "move record must be a finite, non-negative duration".into(),
+            )),
+            None => Ok(0),
         }
     }
 
@@ -190,18 +209,8 @@ impl Axis for AxisHandle {
                     AxisState::Fault { .. } => Err(wrong("send fault-reset first")),
                     AxisState::Idle => Err(wrong("the drive is not enabled yet")),
                     _ => {
+                        let record_samples = self.record_samples(record)?;
                         let id = self.next_move.fetch_add(1, Ordering::Relaxed);
-                        let record_samples = match record {
-                            Some(r) if r.is_finite() && r >= 0.0 => {
-                                (r / self.period).round() as u64 + 1
-                            }
-                            Some(_) => {
-                                return Err(AxisError::Invalid(
-                                    "move record must be a finite, non-negative duration".into(),
-                                ))
-                            }
-                            None => 0,
-                        };
                         self.send(AxisRequest::Move {
                             target,
                             id,
@@ -243,5 +252,33 @@ impl Axis for AxisHandle {
 
     fn progressed(&self) -> u64 {
         self.stats.snapshot().cycles
+    }
+
+    fn identify(&self, spec: IdentifySpec) -> Result<IdentifyPlan, AxisError> {
+        let Some(limits) = *lock(&self.identify) else {
+            return Err(AxisError::Unavailable(
+                "identification moves need the axis' limits, which this loop was not given".into(),
+            ));
+        };
+        let (state, gains) = {
+            let v = lock(&self.view);
+            (state_of(&v), v.gains)
+        };
+        if state != AxisState::Holding {
+            return Err(AxisError::WrongState {
+                state: state.word().into(),
+                detail: "an identification move starts from holding (stop the move, reset the fault or wait for the drive)".into(),
+            });
+        }
+        let (reference, plan) = excitation::plan(&gains, &limits, &spec)
+            .map_err(|e| AxisError::Invalid(format!("identification move refused: {e}")))?;
+        let record_samples = self.record_samples(spec.record)?;
+        let id = self.next_move.fetch_add(1, Ordering::Relaxed);
+        self.send(AxisRequest::Identify {
+            reference,
+            id,
+            record_samples,
+        })?;
+        Ok(plan)
     }
 }

@@ -5,6 +5,7 @@
 
 use crate::control::Gains;
 use crate::servo::{FaultKind, ServoRefusal, ServoState};
+use crate::trajectory::Multisine;
 
 /// A request from the services to the RT cycle.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -17,6 +18,16 @@ pub enum AxisRequest {
         id: u64,
         /// Keep the move (and its record) open until it has this many samples, even after the
         /// profile ends (0: end with the profile).
+        record_samples: u64,
+    },
+    /// An identification move: follow `reference` (planned around 0) around the current
+    /// reference; recorded like a move.
+    Identify {
+        /// The reference, planned by [`crate::daemon::excitation::plan`].
+        reference: Multisine,
+        /// The move's record id.
+        id: u64,
+        /// As for [`AxisRequest::Move`].
         record_samples: u64,
     },
     /// Brake to a stop.
@@ -58,7 +69,7 @@ pub enum AxisEvent {
         /// Misses in a row.
         consecutive: u32,
     },
-    /// A move began.
+    /// A move began (an identification move too: its target is its centre).
     MoveStarted {
         /// The move's id.
         id: u64,

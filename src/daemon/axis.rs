@@ -9,6 +9,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::control::Gains;
+use crate::daemon::excitation::{IdentifyPlan, IdentifySpec};
 
 /// What the axis is doing.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -125,6 +126,14 @@ pub trait Axis: Send + Sync {
     fn command(&self, cmd: AxisCommand) -> Result<(), AxisError>;
     /// Hand new gains to the loop, applied bumplessly at a cycle boundary.
     fn set_gains(&self, gains: Gains) -> Result<(), AxisError>;
+    /// Plan an identification move ([`crate::daemon::excitation`]) and hand it to the loop;
+    /// `Ok` gives the plan (accepted, not done). By default: not available.
+    fn identify(&self, spec: IdentifySpec) -> Result<IdentifyPlan, AxisError> {
+        let _ = spec;
+        Err(AxisError::Unavailable(
+            "this axis does not run identification moves".into(),
+        ))
+    }
     /// The cycle counter: it advances while the loop runs (the watchdog's evidence of life).
     fn progressed(&self) -> u64;
 }

@@ -8,6 +8,7 @@
 
 pub mod axis;
 pub mod control_socket;
+pub mod excitation;
 pub mod logging;
 pub mod notify;
 pub mod protocol;

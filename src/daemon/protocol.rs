@@ -1,8 +1,11 @@
 //! The control protocol: one JSON object per line over a Unix stream socket.
 //!
 //! Requests: `{"cmd":"status"}`, `{"cmd":"move","target":RAD}`, `{"cmd":"stop"}`,
-//! `{"cmd":"fault-reset"}`, `{"cmd":"gains"}`. Each is answered by one line:
-//! `{"ok":true}` (move, stop, fault-reset), `{"ok":true,"status":{…}}`,
+//! `{"cmd":"fault-reset"}`, `{"cmd":"gains"}`,
+//! `{"cmd":"identify","amplitude":RAD,"duration":S,"record":S}` (all three optional). Each is
+//! answered by one line: `{"ok":true}` (move, stop, fault-reset), `{"ok":true,"status":{…}}`,
+//! `{"ok":true,"identify":{"amplitude","duration","fade","band","components","crossover",
+//! "peak_torque","torque_limit","peak_speed"}}` (the plan, see [`super::excitation`]),
 //! `{"ok":true,"gains":{"law":…,"kp":…,…}}`, or `{"ok":false,"error":"…"}` — also for a line that
 //! is not valid JSON or not a known request, so a client's mistake never costs it the connection.
 //!
@@ -12,6 +15,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 
 use super::axis::{Axis, AxisCommand};
+use super::excitation::IdentifySpec;
 
 /// The longest request line accepted, bytes (without the newline).
 pub const MAX_LINE: usize = 4096;
@@ -37,6 +41,18 @@ pub enum Request {
     FaultReset,
     /// The gains in force.
     Gains,
+    /// An identification move around the current position (see [`super::excitation`]).
+    Identify {
+        /// Peak excursion, rad (default: chosen from the torque limit).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        amplitude: Option<f64>,
+        /// Duration, s.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        duration: Option<f64>,
+        /// Keep recording at least this long from the start, s.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        record: Option<f64>,
+    },
 }
 
 impl Request {
@@ -66,24 +82,24 @@ pub fn parse_request(line: &[u8]) -> Result<Request, String> {
         serde_json::from_str(text).map_err(|e| format!("request is not valid JSON: {e}"))?;
     let cmd = value
         .get("cmd")
-        .ok_or("request has no \"cmd\" (status, move, stop, fault-reset, gains)")?;
+        .ok_or("request has no \"cmd\" (status, move, stop, fault-reset, gains, identify)")?;
     let cmd = cmd.as_str().ok_or("\"cmd\" must be a string")?.to_string();
     // serde ignores extra keys of unit variants even with deny_unknown_fields: check them here.
     if let Some(object) = value.as_object() {
-        let allowed: &[&str] = if cmd == "move" {
-            &["cmd", "target", "record"]
-        } else {
-            &["cmd"]
+        let allowed: &[&str] = match cmd.as_str() {
+            "move" => &["cmd", "target", "record"],
+            "identify" => &["cmd", "amplitude", "duration", "record"],
+            _ => &["cmd"],
         };
         if let Some(extra) = object.keys().find(|k| !allowed.contains(&k.as_str())) {
             return Err(format!("unknown key \"{extra}\" in a \"{cmd}\" request"));
         }
     }
     let request: Request = serde_json::from_value(value).map_err(|e| {
-        if ["status", "move", "stop", "fault-reset", "gains"].contains(&cmd.as_str()) {
+        if ["status", "move", "stop", "fault-reset", "gains", "identify"].contains(&cmd.as_str()) {
             format!("bad \"{cmd}\" request: {e}")
         } else {
-            format!("unknown cmd \"{cmd}\" (status, move, stop, fault-reset, gains)")
+            format!("unknown cmd \"{cmd}\" (status, move, stop, fault-reset, gains, identify)")
         }
     })?;
     if let Request::Move { target, record } = request {
@@ -111,6 +127,18 @@ pub fn execute(axis: &dyn Axis, request: Request) -> Value {
         Request::Move { target, record } => command(AxisCommand::Move { target, record }),
         Request::Stop => command(AxisCommand::Stop),
         Request::FaultReset => command(AxisCommand::FaultReset),
+        Request::Identify {
+            amplitude,
+            duration,
+            record,
+        } => match axis.identify(IdentifySpec {
+            amplitude,
+            duration,
+            record,
+        }) {
+            Ok(plan) => json!({ "ok": true, "identify": plan }),
+            Err(e) => error_reply(&e.to_string()),
+        },
     }
 }
 
@@ -183,6 +211,26 @@ mod tests {
     }
 
     #[test]
+    fn identify_reaches_the_axis_and_its_refusal_is_a_reply() {
+        // The fake axis does not run identification moves (the trait's default).
+        let axis = FakeAxis::new();
+        let r = reply(&axis, r#"{"cmd":"identify","amplitude":0.5,"duration":8}"#);
+        assert_eq!(r["ok"], false);
+        assert!(
+            r["error"].as_str().unwrap().contains("identification"),
+            "{r}"
+        );
+        assert_eq!(
+            parse_request(br#"{"cmd":"identify"}"#),
+            Ok(Request::Identify {
+                amplitude: None,
+                duration: None,
+                record: None
+            })
+        );
+    }
+
+    #[test]
     fn axis_refusal_becomes_an_error_reply() {
         let axis = FakeAxis::new();
         axis.status.lock().unwrap().state = AxisState::Fault {
@@ -209,6 +257,11 @@ mod tests {
             (r#"{"cmd":"move"}"#, "bad \"move\" request"),
             (r#"{"cmd":"move","target":"far"}"#, "bad \"move\" request"),
             (r#"{"cmd":"stop","force":true}"#, "force"),
+            (r#"{"cmd":"identify","target":1}"#, "target"),
+            (
+                r#"{"cmd":"identify","amplitude":"big"}"#,
+                "bad \"identify\"",
+            ),
         ] {
             let r = reply(&axis, line);
             assert_eq!(r["ok"], false, "{line}");
@@ -231,6 +284,11 @@ mod tests {
             Request::Stop,
             Request::FaultReset,
             Request::Gains,
+            Request::Identify {
+                amplitude: Some(0.5),
+                duration: None,
+                record: Some(14.0),
+            },
         ] {
             let line = r.to_line();
             assert_eq!(parse_request(line.trim_end().as_bytes()), Ok(r));

@@ -141,6 +141,17 @@ pub fn run(path: &Path) -> Result<(), RunError> {
         gains,
         config.controller.period,
     ));
+    // Identification moves (`ctl identify`) are planned with the model and checked against the
+    // torque limit the drive will really meet: [controller].torque_limit, else the rated torque.
+    handle.set_identify_limits(crate::daemon::excitation::IdentifyLimits {
+        plant,
+        period: config.controller.period,
+        torque_limit: config
+            .controller
+            .torque_limit
+            .map_or(info.rated_torque, |l| l.min(info.rated_torque)),
+        max_speed: config.safety.max_speed,
+    });
 
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()

@@ -8,6 +8,7 @@ use std::time::Duration;
 use fracaxis::config::{Config, DEFAULT_SOCKET};
 use fracaxis::control::Gains;
 use fracaxis::daemon::axis::{AxisState, AxisStatus};
+use fracaxis::daemon::excitation::IdentifyPlan;
 use fracaxis::daemon::protocol::Request;
 use serde_json::Value;
 
@@ -19,7 +20,7 @@ use crate::output::{gains_line, CliResult};
 /// /run/fracaxis/fracaxis.sock. It is mode 0660: run as root or as a member of its group.
 #[derive(clap::Args, Debug)]
 #[command(
-    after_help = "Examples:\n  fracaxis ctl status\n  fracaxis ctl --config /etc/fracaxis/fracaxis.toml move 80\n  fracaxis ctl stop --json"
+    after_help = "Examples:\n  fracaxis ctl status\n  fracaxis ctl --config /etc/fracaxis/fracaxis.toml move 80\n  fracaxis ctl stop --json\n  fracaxis ctl identify --amplitude 1 --duration 12"
 )]
 pub struct Args {
     /// The control socket.
@@ -55,6 +56,24 @@ enum Action {
     FaultReset,
     /// The gains in force.
     Gains,
+    /// An identification move: a multisine position reference around the current position
+    /// under the running law, recorded like a move (for `fracaxis identify --record`).
+    ///
+    /// The band is placed around the loop's gain crossover (with [plant] and the gains in
+    /// force) and well below it; the amplitude (default: the largest that keeps the model's
+    /// torque J θ'' + B θ' within 25 % of the torque limit, at most 2 rad) is refused if that
+    /// torque would exceed 50 % of it. The axis must be holding.
+    Identify {
+        /// Peak excursion around the current position, rad.
+        #[arg(long, value_name = "RAD")]
+        amplitude: Option<f64>,
+        /// Duration, s (default 12).
+        #[arg(long, value_name = "SECONDS")]
+        duration: Option<f64>,
+        /// Keep recording for at least SECONDS from the start (default: the duration).
+        #[arg(long, value_name = "SECONDS")]
+        record: Option<f64>,
+    },
 }
 
 fn socket_path(a: &Args) -> Result<PathBuf, Box<dyn std::error::Error>> {
@@ -135,6 +154,15 @@ pub fn run(a: Args) -> CliResult {
         Action::Stop => Request::Stop,
         Action::FaultReset => Request::FaultReset,
         Action::Gains => Request::Gains,
+        Action::Identify {
+            amplitude,
+            duration,
+            record,
+        } => Request::Identify {
+            amplitude,
+            duration,
+            record,
+        },
     };
     let line = exchange(&path, request)?;
     let reply: Value = serde_json::from_str(&line)
@@ -161,6 +189,18 @@ pub fn run(a: Args) -> CliResult {
         Request::Move { target, .. } => println!("moving to {target} rad"),
         Request::Stop => println!("stopping"),
         Request::FaultReset => println!("fault reset sent"),
+        Request::Identify { .. } => {
+            let p: IdentifyPlan = serde_json::from_value(reply["identify"].clone())
+                .map_err(|e| format!("unexpected plan from the daemon ({e}): {line}"))?;
+            println!(
+                "identification move: ±{:.4} rad for {} s (fades {} s), {} sines over {:.3} … {:.3} rad/s (crossover {:.3} rad/s)",
+                p.amplitude, p.duration, p.fade, p.components, p.band[0], p.band[1], p.crossover
+            );
+            println!(
+                "model torque peak {:.4} N·m of the {} N·m limit, peak speed {:.3} rad/s; the record lands in [daemon].records",
+                p.peak_torque, p.torque_limit, p.peak_speed
+            );
+        }
     }
     Ok(())
 }

@@ -1,0 +1,276 @@
+//! The identification move's plan (`fracaxis ctl identify`): a [`Multisine`] position reference
+//! around the current position, chosen from the running loop and checked against the axis'
+//! limits before it reaches the real-time loop.
+//!
+//! The rule, with the plant model `[plant]` (J, B) and the gains in force:
+//! - **Band**: log-spaced over `[ω_lo, ω_hi]` with ω_hi = min(1.5 ω_c, π/(10 T_s)) — around the
+//!   loop's continuous gain crossover ω_c and at least 20 samples per period — and
+//!   ω_lo = max(ω_c/20, 4π/(T − 2 t_f)): well below the crossover (where the damping B shows:
+//!   B/J is the plant's corner), yet two whole periods of the slowest component in the steady
+//!   part of the move. [`COMPONENTS`] components, equal speed amplitudes, Schroeder phases.
+//! - **Duration** T ([`DEFAULT_DURATION`] s by default) with fades t_f = min(1 s, T/8) at both
+//!   ends: the reference starts and ends at rest at the current position.
+//! - **Torque**: the plant model's torque to follow the reference, max |J θ_ref'' + B θ_ref'|
+//!   over the move, must stay within [`MAX_TORQUE_SHARE`] of the torque limit (the smaller of
+//!   `[controller].torque_limit` and the drive's rated torque): the model may be off by tens of
+//!   percent (that is why one identifies) and the feedback adds its share. The default
+//!   amplitude is the largest that keeps it within [`DEFAULT_TORQUE_SHARE`], at most
+//!   [`DEFAULT_MAX_AMPLITUDE`] rad; an explicit amplitude over the limit is refused with the
+//!   figures and the largest amplitude that would pass.
+//! - **Travel and speed**: the reference stays within ±amplitude of the current position (its
+//!   peak excursion is the amplitude), at most [`MAX_AMPLITUDE`] rad; its peak speed must stay
+//!   within half of `[safety].max_speed`.
+//!
+//! Pure computation outside the RT thread; the plan is `Copy` and crosses the request ring.
+
+use serde::{Deserialize, Serialize};
+
+use crate::control::freq::loop_figures;
+use crate::control::Gains;
+use crate::plant::Plant;
+use crate::trajectory::{Multisine, Peaks};
+
+/// Sine components of the reference.
+pub const COMPONENTS: usize = 12;
+/// Default duration, s.
+pub const DEFAULT_DURATION: f64 = 12.0;
+/// The default amplitude keeps the model torque within this share of the torque limit.
+pub const DEFAULT_TORQUE_SHARE: f64 = 0.25;
+/// Any amplitude must keep the model torque within this share of the torque limit.
+pub const MAX_TORQUE_SHARE: f64 = 0.5;
+/// The default amplitude is at most this, rad.
+pub const DEFAULT_MAX_AMPLITUDE: f64 = 2.0;
+/// No amplitude above this, rad.
+pub const MAX_AMPLITUDE: f64 = 50.0;
+/// Duration bounds, s.
+pub const DURATION_RANGE: (f64, f64) = (2.0, 600.0);
+
+/// What the axis allows, from the configuration and the drive.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct IdentifyLimits {
+    /// The model, `[plant]`.
+    pub plant: Plant,
+    /// T_s, s.
+    pub period: f64,
+    /// The torque limit, N·m: min(`[controller].torque_limit`, rated torque).
+    pub torque_limit: f64,
+    /// `[safety].max_speed`, rad/s.
+    pub max_speed: f64,
+}
+
+/// What the operator asks for (all optional).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct IdentifySpec {
+    /// Peak excursion, rad.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub amplitude: Option<f64>,
+    /// Duration, s.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub duration: Option<f64>,
+    /// Keep recording at least this long from the start, s (default: the duration).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub record: Option<f64>,
+}
+
+/// The plan, as the socket reports it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct IdentifyPlan {
+    /// Peak excursion around the current position, rad.
+    pub amplitude: f64,
+    /// Duration, s.
+    pub duration: f64,
+    /// Fade-in and fade-out time, s.
+    pub fade: f64,
+    /// Lowest and highest frequency, rad/s.
+    pub band: [f64; 2],
+    /// Number of sines.
+    pub components: usize,
+    /// The loop's gain crossover with `[plant]` and the gains in force, rad/s.
+    pub crossover: f64,
+    /// max |J θ_ref'' + B θ_ref'| with `[plant]`, N·m.
+    pub peak_torque: f64,
+    /// The torque limit it is checked against, N·m.
+    pub torque_limit: f64,
+    /// max |θ_ref'|, rad/s.
+    pub peak_speed: f64,
+}
+
+/// Plan the identification move for `gains` within `limits`; `Err` says why not, with figures.
+pub fn plan(
+    gains: &Gains,
+    limits: &IdentifyLimits,
+    spec: &IdentifySpec,
+) -> Result<(Multisine, IdentifyPlan), String> {
+    let duration = spec.duration.unwrap_or(DEFAULT_DURATION);
+    let (d_lo, d_hi) = DURATION_RANGE;
+    if !(duration.is_finite() && (d_lo..=d_hi).contains(&duration)) {
+        return Err(format!(
+            "identify duration must be {d_lo} … {d_hi} s, got {duration}"
+        ));
+    }
+    if let Some(a) = spec.amplitude {
+        if !(a.is_finite() && a > 0.0 && a <= MAX_AMPLITUDE) {
+            return Err(format!(
+                "identify amplitude must be > 0 and at most {MAX_AMPLITUDE} rad, got {a}"
+            ));
+        }
+    }
+    if let Some(r) = spec.record {
+        if !(r.is_finite() && (0.0..=3600.0).contains(&r)) {
+            return Err(format!("identify record must be 0 … 3600 s, got {r}"));
+        }
+    }
+    let crossover = loop_figures(gains, &limits.plant)
+        .map_err(|e| format!("no crossover of the loop to place the band around: {e}"))?
+        .crossover;
+    let fade = (duration / 8.0).min(1.0);
+    let w_hi = (1.5 * crossover).min(std::f64::consts::PI / (10.0 * limits.period));
+    let w_lo = (crossover / 20.0).max(4.0 * std::f64::consts::PI / (duration - 2.0 * fade));
+    if w_lo >= w_hi {
+        return Err(format!(
+            "a {duration} s move cannot hold two periods of its slowest sine below the band's top \
+             ({w_hi:.3} rad/s, crossover {crossover:.3} rad/s): make it longer"
+        ));
+    }
+    let unit =
+        Multisine::new(1.0, duration, w_lo, w_hi, COMPONENTS, fade).map_err(|e| e.to_string())?;
+    let p1: Peaks = unit.peaks(Some(&limits.plant));
+    let limit = limits.torque_limit;
+    let by_torque = MAX_TORQUE_SHARE * limit / p1.torque;
+    let by_speed = 0.5 * limits.max_speed / p1.speed;
+    let amplitude = match spec.amplitude {
+        Some(a) => a,
+        None => (DEFAULT_TORQUE_SHARE * limit / p1.torque)
+            .min(DEFAULT_MAX_AMPLITUDE)
+            .min(by_speed),
+    };
+    if amplitude * p1.torque > MAX_TORQUE_SHARE * limit {
+        return Err(format!(
+            "an amplitude of {amplitude} rad over {w_lo:.3} … {w_hi:.3} rad/s in {duration} s needs \
+             a peak torque J θ'' + B θ' = {:.4} N·m by [plant], over {:.0} % of the torque limit \
+             {limit} N·m ({:.4} N·m): at most {:.4} rad",
+            amplitude * p1.torque,
+            MAX_TORQUE_SHARE * 100.0,
+            MAX_TORQUE_SHARE * limit,
+            by_torque
+        ));
+    }
+    if amplitude * p1.speed > 0.5 * limits.max_speed {
+        return Err(format!(
+            "an amplitude of {amplitude} rad reaches {:.3} rad/s, over half of [safety].max_speed \
+             {} rad/s: at most {by_speed:.4} rad",
+            amplitude * p1.speed,
+            limits.max_speed
+        ));
+    }
+    let reference = Multisine::new(amplitude, duration, w_lo, w_hi, COMPONENTS, fade)
+        .map_err(|e| e.to_string())?;
+    Ok((
+        reference,
+        IdentifyPlan {
+            amplitude,
+            duration,
+            fade,
+            band: [w_lo, w_hi],
+            components: COMPONENTS,
+            crossover,
+            peak_torque: amplitude * p1.torque,
+            torque_limit: limit,
+            peak_speed: amplitude * p1.speed,
+        },
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::PidGains;
+
+    const PID: Gains = Gains::Pid(PidGains {
+        kp: 0.25,
+        ki: 0.005,
+        kd: 0.035,
+    });
+
+    fn limits() -> IdentifyLimits {
+        IdentifyLimits {
+            plant: Plant {
+                inertia: 1.04e-3,
+                damping: 1.45e-3,
+            },
+            period: 0.006,
+            torque_limit: 3.4,
+            max_speed: 1000.0,
+        }
+    }
+
+    #[test]
+    fn defaults_on_the_papers_pid_axis() {
+        let (m, p) = plan(&PID, &limits(), &IdentifySpec::default()).unwrap();
+        eprintln!("{p:?}");
+        let wc = p.crossover;
+        assert!(wc > 20.0 && wc < 60.0, "{wc}");
+        assert!((p.band[1] - (1.5 * wc).min(std::f64::consts::PI / 0.06)).abs() < 1e-9);
+        assert!((p.band[0] - (wc / 20.0).max(4.0 * std::f64::consts::PI / 10.0)).abs() < 1e-9);
+        assert_eq!(p.duration, DEFAULT_DURATION);
+        // Either the torque share or the default cap decides the amplitude.
+        assert!(p.peak_torque <= DEFAULT_TORQUE_SHARE * 3.4 * (1.0 + 1e-9));
+        assert!(p.amplitude <= DEFAULT_MAX_AMPLITUDE);
+        // The model torque checked is that of the reference itself, independently recomputed.
+        let pl = limits().plant;
+        let worst = (0..=(12.0 / 1e-4) as usize)
+            .map(|k| {
+                let s = m.sample(k as f64 * 1e-4);
+                (pl.inertia * s.accel + pl.damping * s.speed).abs()
+            })
+            .fold(0.0, f64::max);
+        assert!(
+            (worst - p.peak_torque).abs() <= 0.01 * p.peak_torque,
+            "{worst} vs {}",
+            p.peak_torque
+        );
+    }
+
+    #[test]
+    fn too_large_an_amplitude_is_refused_with_the_figures() {
+        let spec = IdentifySpec {
+            amplitude: Some(40.0),
+            ..Default::default()
+        };
+        let e = plan(&PID, &limits(), &spec).unwrap_err();
+        assert!(e.contains("over 50 % of the torque limit 3.4 N·m"), "{e}");
+        let most: f64 = e
+            .rsplit("at most ")
+            .next()
+            .unwrap()
+            .trim_end_matches(" rad")
+            .parse()
+            .unwrap();
+        // The largest amplitude it names passes.
+        let ok = IdentifySpec {
+            amplitude: Some(most * 0.999),
+            ..Default::default()
+        };
+        let (_, p) = plan(&PID, &limits(), &ok).unwrap();
+        assert!(p.peak_torque <= 0.5 * 3.4);
+        for (spec, needle) in [
+            (
+                IdentifySpec {
+                    duration: Some(1.0),
+                    ..Default::default()
+                },
+                "duration",
+            ),
+            (
+                IdentifySpec {
+                    amplitude: Some(-1.0),
+                    ..Default::default()
+                },
+                "amplitude",
+            ),
+        ] {
+            let e = plan(&PID, &limits(), &spec).unwrap_err();
+            assert!(e.contains(needle), "{e}");
+        }
+    }
+}
