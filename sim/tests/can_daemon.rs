@@ -465,7 +465,10 @@ impl Rig {
         let path = self.records.join("moves.jsonl");
         while t0.elapsed() < timeout {
             for line in std::fs::read_to_string(&path).unwrap_or_default().lines() {
-                let v: Value = serde_json::from_str(line).unwrap();
+                // The recorder may be writing the last line right now: skip it until whole.
+                let Ok(v) = serde_json::from_str::<Value>(line) else {
+                    continue;
+                };
                 if v["outcome"].as_str().is_some_and(|o| o.starts_with(prefix)) {
                     return v;
                 }
@@ -1048,5 +1051,86 @@ impl Rig {
             std::fs::write(&p, config_text(&self.dir, "pid.toml", "").replace("\r", "")).unwrap();
         }
         p
+    }
+}
+
+/// `fracaxis identify --record CSV [--friction] --json` on a record of the rig; its JSON.
+fn identify_record(rig: &Rig, record: &Value, friction: bool) -> Value {
+    let name = record["csv"].as_str().expect("csv field");
+    let p = rig.records.join(name);
+    let p = if p.exists() { p } else { PathBuf::from(name) };
+    let mut cmd = Command::new(fracaxis_bin());
+    cmd.args(["identify", "--record"]).arg(&p).arg("--json");
+    if friction {
+        cmd.arg("--friction");
+    }
+    let out = cmd.output().unwrap();
+    if !out.status.success() {
+        rig.fail(&format!(
+            "fracaxis identify on {}: {}",
+            p.display(),
+            String::from_utf8_lossy(&out.stderr)
+        ));
+    }
+    let text = String::from_utf8_lossy(&out.stdout);
+    serde_json::from_str(text.lines().last().unwrap_or_default())
+        .unwrap_or_else(|e| rig.fail(&format!("identify's JSON {text:?}: {e}")))
+}
+
+#[test]
+#[ignore = "needs vcan0: run through scripts/with-vcan"]
+fn identification_move_identifies_the_rotor_not_the_model() {
+    let _g = serial();
+    // The daemon's [plant] is the paper's (J = 1.04e-3, B = 1.45e-3); the rotor's own physics
+    // ([rotor], which the daemon ignores) are J +20 %, B −30 %, then also c = 0.02 N·m.
+    let (j, b) = (1.04e-3 * 1.2, 1.45e-3 * 0.7);
+    for coulomb in [0.0, 0.02] {
+        let friction = coulomb > 0.0;
+        let extra = format!("\n[rotor]\ninertia = {j:e}\ndamping = {b:e}\ncoulomb = {coulomb}\n");
+        let mut rig = Rig::start("pid.toml", &extra, &["--lockstep"]);
+        let out = Command::new(fracaxis_bin())
+            .args(["ctl", "--config"])
+            .arg(&rig.config)
+            .args(["identify", "--json"])
+            .output()
+            .unwrap();
+        if !out.status.success() {
+            rig.fail(&format!("ctl identify: {out:?}"));
+        }
+        let plan: Value = serde_json::from_slice(&out.stdout).unwrap();
+        let plan = &plan["identify"];
+        eprintln!("identification move: {plan}");
+        assert!(plan["peak_torque"].as_f64().unwrap() <= 0.5 * 3.4);
+        rig.wait_state("moving", Duration::from_secs(10));
+        // 12 s of lockstep cycles; the emulated VM may step them slower than real time.
+        let rec = rig.wait_record("completed", Duration::from_secs(300));
+        assert_eq!(rec["missing"], 0, "{rec}");
+        let rows = rig.csv(&rec);
+        let duration = plan["duration"].as_f64().unwrap();
+        assert!(rows.len() as f64 >= duration / TS, "{} rows", rows.len());
+        // It moved around where it was and came back there.
+        let (first, last) = (rows[0][1], rows[rows.len() - 1][1]);
+        assert!((first - last).abs() < 1e-9, "{first} … {last}");
+        let id = identify_record(&rig, &rec, friction);
+        let (ij, ib) = (
+            id["inertia"].as_f64().unwrap(),
+            id["damping"].as_f64().unwrap(),
+        );
+        let (ej, eb) = (ij / j - 1.0, ib / b - 1.0);
+        eprintln!(
+            "rotor J {j:.4e} B {b:.4e} c {coulomb}: identified J {ij:.6e} ({:+.4} %), B {ib:.6e} ({:+.4} %), c {}, rms {} rad, {} samples",
+            ej * 100.0,
+            eb * 100.0,
+            id["coulomb"],
+            id["rms_rad"],
+            id["samples"]
+        );
+        if friction {
+            assert!(ej.abs() < 0.03, "J off by {:+.3} %", ej * 100.0);
+        } else {
+            assert!(ej.abs() < 0.01, "J off by {:+.3} %", ej * 100.0);
+            assert!(eb.abs() < 0.01, "B off by {:+.3} %", eb * 100.0);
+        }
+        assert!(rig.daemon.alive());
     }
 }
