@@ -1127,6 +1127,8 @@ fn identification_move_identifies_the_rotor_not_the_model() {
         );
         if friction {
             assert!(ej.abs() < 0.03, "J off by {:+.3} %", ej * 100.0);
+            let ic = id["coulomb"].as_f64().unwrap();
+            assert!((ic / coulomb - 1.0).abs() < 0.1, "c = {ic} N·m");
         } else {
             assert!(ej.abs() < 0.01, "J off by {:+.3} %", ej * 100.0);
             assert!(eb.abs() < 0.01, "B off by {:+.3} %", eb * 100.0);
