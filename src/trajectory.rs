@@ -336,6 +336,8 @@ impl Multisine {
 }
 
 /// A planned reference of any kind: what the servo follows.
+// Inline, not boxed: the servo holds it without a heap (the RT step allocates nothing).
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Profile {
     /// A point-to-point move.
@@ -409,7 +411,7 @@ mod tests {
         let fine = (0..=1_000_000)
             .map(|k| (m.sample(k as f64 * 1e-5).position - 3.0).abs())
             .fold(0.0, f64::max);
-        assert!(fine >= 0.8 && fine <= 0.8 * 1.002, "{fine}");
+        assert!((0.8..=0.8 * 1.002).contains(&fine), "{fine}");
         // Components: log-spaced, equal speed amplitudes.
         let c: Vec<_> = m.components().collect();
         assert_eq!(c.len(), 12);

@@ -8,6 +8,9 @@ use crate::servo::{FaultKind, ServoRefusal, ServoState};
 use crate::trajectory::Multisine;
 
 /// A request from the services to the RT cycle.
+// Inline, not boxed: requests are Copy through the wait-free ring, and a Box would be freed on
+// the RT side.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum AxisRequest {
     /// Move to `target` rad; `id` names the move in the records.

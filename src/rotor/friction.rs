@@ -47,7 +47,7 @@ impl FrictionZoh {
 
     /// Advance `state` over `h` seconds with `torque` (N·m) held.
     pub fn advance(&self, state: PlantState, torque: f64, h: f64) -> PlantState {
-        if !(h > 0.0) {
+        if h.is_nan() || h <= 0.0 {
             return state;
         }
         let c = self.coulomb;
