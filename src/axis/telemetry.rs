@@ -5,8 +5,12 @@
 
 use crate::control::Gains;
 use crate::servo::{FaultKind, ServoRefusal, ServoState};
+use crate::trajectory::Multisine;
 
 /// A request from the services to the RT cycle.
+// Inline, not boxed: requests are Copy through the wait-free ring, and a Box would be freed on
+// the RT side.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum AxisRequest {
     /// Move to `target` rad; `id` names the move in the records.
@@ -17,6 +21,16 @@ pub enum AxisRequest {
         id: u64,
         /// Keep the move (and its record) open until it has this many samples, even after the
         /// profile ends (0: end with the profile).
+        record_samples: u64,
+    },
+    /// An identification move: follow `reference` (planned around 0) around the current
+    /// reference; recorded like a move.
+    Identify {
+        /// The reference, planned by [`crate::daemon::excitation::plan`].
+        reference: Multisine,
+        /// The move's record id.
+        id: u64,
+        /// As for [`AxisRequest::Move`].
         record_samples: u64,
     },
     /// Brake to a stop.
@@ -59,7 +73,7 @@ pub enum AxisEvent {
         /// Misses in a row.
         consecutive: u32,
     },
-    /// A move began.
+    /// A move began (an identification move too: its target is its centre).
     MoveStarted {
         /// The move's id.
         id: u64,
