@@ -36,10 +36,13 @@ fn open() -> CanSocket {
     })
 }
 
-/// A receiver that sees only frames whose identifier matches one of `filters`.
+/// A receiver that sees only frames whose identifier matches one of `filters`. A socket receives
+/// everything from the moment it is opened, so frames of the other tests that arrived before the
+/// filter was set are drained here; nothing of this test's own has been sent yet.
 fn receiver(filters: &[CanFilter]) -> CanSocket {
     let rx = open();
     rx.set_filters(filters).expect("set CAN filters");
+    while rx.read_frame_timeout(Duration::from_millis(20)).is_ok() {}
     rx
 }
 
