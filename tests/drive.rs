@@ -56,13 +56,20 @@ impl Drop for Rig {
 }
 
 fn start(knobs: fake::Knobs) -> Result<Rig, (fracaxis::drive::BringUpError, Arc<fake::Knobs>)> {
+    start_with(settings(), knobs)
+}
+
+fn start_with(
+    settings: DriveSettings,
+    knobs: fake::Knobs,
+) -> Result<Rig, (fracaxis::drive::BringUpError, Arc<fake::Knobs>)> {
     let knobs = Arc::new(knobs);
     let mut eps = MemoryHub::hub(3, 256);
     let injector = eps.pop().unwrap();
     let slave_ep = eps.pop().unwrap();
     let host = eps.pop().unwrap();
     let slave = fake::spawn(slave_ep, NodeId::new(NODE).unwrap(), knobs.clone());
-    match Drive::bring_up(host, settings(), monotonic_clock()) {
+    match Drive::bring_up(host, settings, monotonic_clock()) {
         Ok(drive) => Ok(Rig {
             drive,
             knobs,
@@ -142,6 +149,46 @@ fn bring_up_falls_back_to_profile_torque() {
     let rig = start(knobs).unwrap();
     assert_eq!(rig.drive.info().mode, ModeOfOperation::ProfileTorque);
     assert_eq!(rig.drive.info().mode.code(), 4);
+}
+
+/// Nothing is written to a node before it has shown it is the device meant: a CiA 401 module at
+/// the drive's node ID, or a drive of another product than `[drive].product_code`, is refused at
+/// the identity step, naming the object, with not one SDO write sent; the right identity passes.
+#[test]
+fn bring_up_checks_identity_before_writing_anything() {
+    let knobs = fake::Knobs::default();
+    knobs.not_a_drive.store(true, Ordering::SeqCst);
+    let (e, knobs) = start(knobs)
+        .err()
+        .expect("a CiA 401 device must be refused");
+    assert_eq!(
+        (e.step, e.object),
+        (BringUpStep::Identity, Some((0x1000, 0)))
+    );
+    assert!(e.to_string().contains("not CiA 402"), "{e}");
+    assert_eq!(knobs.writes.load(Ordering::SeqCst), 0);
+
+    let wrong = DriveSettings {
+        vendor_id: Some(0xAB),
+        product_code: Some(8),
+        ..settings()
+    };
+    let (e, knobs) = start_with(wrong, fake::Knobs::default())
+        .err()
+        .expect("another product must be refused");
+    assert_eq!(
+        (e.step, e.object),
+        (BringUpStep::Identity, Some((0x1018, 2)))
+    );
+    assert!(e.to_string().contains("0x00000007"), "{e}");
+    assert_eq!(knobs.writes.load(Ordering::SeqCst), 0);
+
+    let right = DriveSettings {
+        vendor_id: Some(0xAB),
+        product_code: Some(7),
+        ..settings()
+    };
+    assert!(start_with(right, fake::Knobs::default()).is_ok());
 }
 
 #[test]

@@ -149,6 +149,10 @@ pub struct DriveConfig {
     /// one period per SYNC whatever the clock says, so the loop may wait for a TPDO past the period
     /// (`tpdo_timeout_us` up to 1 s) and overruns do not fault. Never for a real axis. Default false.
     pub lockstep: bool,
+    /// The vendor ID (0x1018:1) the drive must report, if configured.
+    pub vendor_id: Option<u32>,
+    /// The product code (0x1018:2) the drive must report, if configured.
+    pub product_code: Option<u32>,
 }
 
 /// A network interface name as Linux takes it (at most 15 bytes, IFNAMSIZ − 1), stored inline

@@ -189,6 +189,12 @@ pub struct RawDrive {
     /// The drive is the virtual rotor in lockstep (its physics advance per SYNC, not per second).
     #[serde(default)]
     pub lockstep: bool,
+    /// The 0x1018:1 vendor ID the drive must report before anything is written to it.
+    #[serde(default)]
+    pub vendor_id: Option<u32>,
+    /// The 0x1018:2 product code the drive must report before anything is written to it.
+    #[serde(default)]
+    pub product_code: Option<u32>,
 }
 
 fn default_node_id() -> u8 {
@@ -247,6 +253,8 @@ impl Default for RawDrive {
             tpdo_missing_limit: default_tpdo_missing_limit(),
             enable_timeout_ms: default_enable_timeout_ms(),
             lockstep: false,
+            vendor_id: None,
+            product_code: None,
         }
     }
 }

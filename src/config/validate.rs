@@ -344,6 +344,8 @@ impl Check<'_> {
             tpdo_missing_limit: d.tpdo_missing_limit,
             enable_timeout: std::time::Duration::from_millis(d.enable_timeout_ms),
             lockstep: d.lockstep,
+            vendor_id: d.vendor_id,
+            product_code: d.product_code,
         };
         for (key, id) in [
             ("node_id", drive.node_id),

@@ -72,6 +72,40 @@ impl<B: CanBus> Drive<B> {
 
         // 1. The drive is there: a boot-up or any heartbeat.
         d.wait_heartbeat(Step::WaitBoot, &mut clock, |_| true, "boot-up or heartbeat")?;
+        // 1b. It is the device meant: nothing is written to a node that is not a CiA 402 drive,
+        // or not the configured vendor's product (a wrong node_id must not remap another device).
+        let obj = (DEVICE_TYPE, 0);
+        let device_type = d.upload_u32(Step::Identity, obj, &mut clock)?;
+        if device_type & 0xFFFF != PROFILE_402 {
+            return Err(err(
+                Step::Identity,
+                Some(obj),
+                Cause::BadValue(format!(
+                    "device type 0x{device_type:08X} names profile {}, not CiA 402: node {} is not a drive (check [drive].node_id)",
+                    device_type & 0xFFFF,
+                    node.get()
+                )),
+            ));
+        }
+        for (sub, want, what) in [
+            (1, settings.vendor_id, "vendor ID"),
+            (2, settings.product_code, "product code"),
+        ] {
+            if let Some(want) = want {
+                let obj = (IDENTITY, sub);
+                let got = d.upload_u32(Step::Identity, obj, &mut clock)?;
+                if got != want {
+                    return Err(err(
+                        Step::Identity,
+                        Some(obj),
+                        Cause::BadValue(format!(
+                            "{what} 0x{got:08X}, but [drive] expects 0x{want:08X}: node {} is another device (check [drive].node_id)",
+                            node.get()
+                        )),
+                    ));
+                }
+            }
+        }
         // 2. Reset communication: PDO and heartbeat parameters back to their defaults.
         d.send(
             Step::ResetCommunication,

@@ -136,6 +136,9 @@ pub enum BringUpStep {
     Filters,
     /// Wait for the drive's boot-up message or heartbeat.
     WaitBoot,
+    /// Read 0x1000 (a CiA 402 device?) and, when configured, 0x1018 vendor ID and product code,
+    /// before anything is written to the node.
+    Identity,
     /// NMT reset communication, then wait for the boot-up message.
     ResetCommunication,
     /// Write the drive's heartbeat producer time 0x1017.
@@ -171,6 +174,7 @@ impl fmt::Display for BringUpStep {
         f.write_str(match self {
             Self::Filters => "set CAN filters",
             Self::WaitBoot => "wait for boot-up or heartbeat",
+            Self::Identity => "check the device's identity (0x1000, 0x1018)",
             Self::ResetCommunication => "NMT reset communication",
             Self::ProducerHeartbeat => "set the drive's heartbeat producer time",
             Self::ConsumerHeartbeat => "set the drive's heartbeat consumer",

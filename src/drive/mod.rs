@@ -73,6 +73,12 @@ pub const POSITION_ENCODER_RESOLUTION: u16 = 0x608F;
 pub const PRODUCER_HEARTBEAT: u16 = 0x1017;
 /// Consumer heartbeat time (0x1016) index.
 pub const CONSUMER_HEARTBEAT: u16 = 0x1016;
+/// 0x1000 device type: the low 16 bits name the device profile (402 for a drive).
+pub const DEVICE_TYPE: u16 = 0x1000;
+/// 0x1018 identity object: 1 vendor ID, 2 product code.
+pub const IDENTITY: u16 = 0x1018;
+/// The device profile number of CiA 402 drives in 0x1000's low 16 bits.
+pub const PROFILE_402: u32 = 402;
 
 /// How the host talks to one drive. Defaults are those of [`DriveSettings::default`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -106,6 +112,10 @@ pub struct DriveSettings {
     /// When the drive applies the target torque: RPDO1 transmission type 255 (on receipt) or 1
     /// (at the next SYNC). Default on receipt, as the paper's discretisation assumes.
     pub torque_apply: TorqueApply,
+    /// The vendor ID 0x1018:1 must report (checked before anything is written), if set.
+    pub vendor_id: Option<u32>,
+    /// The product code 0x1018:2 must report (checked before anything is written), if set.
+    pub product_code: Option<u32>,
 }
 
 impl Default for DriveSettings {
@@ -123,6 +133,8 @@ impl Default for DriveSettings {
             enable_timeout: Duration::from_secs(1),
             quick_stop_time: Duration::from_millis(500),
             torque_apply: TorqueApply::OnReceipt,
+            vendor_id: None,
+            product_code: None,
         }
     }
 }
@@ -144,6 +156,8 @@ impl DriveSettings {
             enable_timeout: c.enable_timeout,
             quick_stop_time: Duration::from_millis(500),
             torque_apply: c.torque_apply,
+            vendor_id: c.vendor_id,
+            product_code: c.product_code,
         }
     }
 

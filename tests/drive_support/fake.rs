@@ -39,6 +39,10 @@ pub struct Knobs {
     pub answered: AtomicU32,
     /// Last target torque received (as u16 bits).
     pub torque: AtomicU32,
+    /// Report 0x1000 = 0x0000_0191: a CiA 401 I/O module, not a drive.
+    pub not_a_drive: AtomicBool,
+    /// SDO writes the node accepted or refused (every download request).
+    pub writes: AtomicU32,
 }
 
 struct Od {
@@ -67,6 +71,13 @@ impl ObjectDictionary for Od {
             (0x6041, 0) => put(buf, &self.dev.statusword().to_le_bytes()),
             (0x6060, 0) => put(buf, &[self.dev.mode_of_operation() as u8]),
             (0x6061, 0) => put(buf, &[self.dev.mode_of_operation_display() as u8]),
+            // A CiA 402 servo drive (profile 402, type bits 0x0002), vendor 0x0000_00AB, product 7.
+            (0x1000, 0) if self.knobs.not_a_drive.load(Ordering::SeqCst) => {
+                put(buf, &0x0000_0191u32.to_le_bytes())
+            }
+            (0x1000, 0) => put(buf, &0x0002_0192u32.to_le_bytes()),
+            (0x1018, 1) => put(buf, &0xABu32.to_le_bytes()),
+            (0x1018, 2) => put(buf, &7u32.to_le_bytes()),
             (0x6076, 0) => put(buf, &2500u32.to_le_bytes()),
             (0x608F, 1) => put(buf, &(4u32 << 20).to_le_bytes()),
             (0x608F, 2) => put(buf, &4u32.to_le_bytes()),
@@ -79,6 +90,7 @@ impl ObjectDictionary for Od {
     }
 
     fn write(&mut self, index: u16, sub: u8, data: &[u8]) -> Result<(), SdoAbort> {
+        self.knobs.writes.fetch_add(1, Ordering::SeqCst);
         let u16v = || {
             data.try_into()
                 .map(u16::from_le_bytes)
