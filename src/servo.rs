@@ -244,6 +244,11 @@ impl Servo {
         }
     }
 
+    /// The axis' speed over the last period, rad/s (0 before two readings).
+    pub fn speed(&self) -> f64 {
+        self.last_step / self.config.period
+    }
+
     /// The last position read, rad.
     pub fn position(&self) -> Option<f64> {
         self.position

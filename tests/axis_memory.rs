@@ -312,3 +312,57 @@ fn missed_exchanges_do_not_delay_the_move() {
     assert_eq!(samples, clean_samples);
     assert_eq!(samples, spec.samples() as u64);
 }
+
+/// A shutdown while the axis cruises at 100 rad/s brakes it on the host-side ramp under the law
+/// (500 rad/s²: 0.2 s) before disabling the drive, instead of letting it coast: the loop stops only
+/// once the axis is slower than 0.5 rad/s, and the move is ended by the shutdown.
+#[test]
+fn shutdown_while_moving_brakes_before_disabling() {
+    let c = preset("pid.toml");
+    let ts = c.controller.period;
+    let mut r = rig(&c, FaultInjection::default(), f64::INFINITY);
+    assert!(r.run_until(200, enabled).0, "drive enabled");
+    assert!(r.requests.push(AxisRequest::Move {
+        target: 300.0,
+        id: 1,
+        record_samples: 0,
+    }));
+    for _ in 0..120 {
+        r.step();
+    }
+    r.telemetry.drain().for_each(drop);
+    assert!(r.requests.push(AxisRequest::Shutdown));
+    let mut cycles = 0;
+    let mut positions = Vec::new();
+    let (mut braking_speed, mut end) = (None, None);
+    loop {
+        cycles += 1;
+        let stop = r.step() == fracaxis::rt::CycleControl::Stop;
+        for t in r.telemetry.drain() {
+            match t {
+                Telemetry::Sample(s) => positions.push(s.position),
+                Telemetry::Event {
+                    event: AxisEvent::ShutdownBraking { speed },
+                    ..
+                } => braking_speed = Some(speed),
+                Telemetry::Event {
+                    event: AxisEvent::MoveEnded { id: 1, end: e },
+                    ..
+                } => end = Some(e),
+                _ => {}
+            }
+        }
+        if stop {
+            break;
+        }
+        assert!(cycles < 2000, "the shutdown never ended");
+    }
+    let v0 = braking_speed.expect("a moving axis is braked");
+    assert!((v0 - 100.0).abs() < 5.0, "braking began at {v0} rad/s");
+    // The ramp alone takes 0.2 s (33 cycles); disabling at once would take one cycle.
+    assert!(cycles as f64 * ts >= 0.2, "stopped after {cycles} cycles");
+    let n = positions.len();
+    let v_end = (positions[n - 1] - positions[n - 2]) / ts;
+    assert!(v_end.abs() < 0.5, "disabled at {v_end} rad/s");
+    assert_eq!(end, Some(MoveEnd::Shutdown));
+}

@@ -43,6 +43,11 @@ enum Phase {
     Resetting,
 }
 
+/// Longest a shutdown brakes a moving axis before it disables the drive anyway, s.
+pub const SHUTDOWN_BRAKE_LIMIT_S: f64 = 5.0;
+/// Below this speed a braked axis counts as stopped and the drive is disabled, rad/s.
+pub const SHUTDOWN_STOPPED_SPEED: f64 = 0.5;
+
 /// The RT cycle of one axis on bus `B`.
 pub struct AxisCycle<B: CanBus> {
     drive: Drive<B>,
@@ -61,6 +66,8 @@ pub struct AxisCycle<B: CanBus> {
     record_samples: u64,
     k: u64,
     shutdown: bool,
+    /// Cycles spent braking a moving axis since the shutdown request.
+    shutdown_braking: u64,
 }
 
 impl<B: CanBus> AxisCycle<B> {
@@ -91,6 +98,7 @@ impl<B: CanBus> AxisCycle<B> {
             record_samples: 0,
             k: 0,
             shutdown: false,
+            shutdown_braking: 0,
         }
     }
 
@@ -259,9 +267,28 @@ impl<B: CanBus> AxisCycle<B> {
             self.overrun_streak = 0;
         }
         self.take_requests();
-        if self.shutdown {
-            // Graceful: torque 0 and Disable voltage now; the services then take the drive back,
-            // put it in NMT pre-operational and flush the records.
+        // Graceful, in two parts. An axis that moves is first braked under the running law: the
+        // reference decelerates at [trajectory].accel (the servo's stop ramp, host side) until it
+        // holds and the axis is slower than SHUTDOWN_STOPPED_SPEED, for at most
+        // SHUTDOWN_BRAKE_LIMIT; disabling at speed would let it coast. Then torque 0 and Disable
+        // voltage; the services take the drive back, put it in NMT pre-operational and flush the
+        // records.
+        let moving = !(self.servo.state() == ServoState::Holding
+            && self.servo.speed().abs() < SHUTDOWN_STOPPED_SPEED);
+        let brake_limit = (SHUTDOWN_BRAKE_LIMIT_S / self.period).ceil() as u64;
+        if self.shutdown
+            && self.phase == Phase::Running
+            && moving
+            && self.shutdown_braking < brake_limit
+        {
+            if self.shutdown_braking == 0 {
+                self.servo.stop();
+                self.emit(AxisEvent::ShutdownBraking {
+                    speed: self.servo.speed(),
+                });
+            }
+            self.shutdown_braking += 1;
+        } else if self.shutdown {
             self.end_move(MoveEnd::Shutdown);
             self.drive.disable();
             let r = self.drive.begin_cycle(monotonic());
@@ -330,7 +357,8 @@ impl<B: CanBus> AxisCycle<B> {
                     self.push_sample(info, &out);
                     // A move ends with its stop, with its profile, or once its record has the
                     // samples asked for — after this cycle's sample, which belongs to it.
-                    if self.move_id != 0 {
+                    // (While a shutdown brakes the axis the move goes on; the shutdown ends it.)
+                    if self.move_id != 0 && !self.shutdown {
                         self.move_samples += 1;
                         let holding = self.servo.state() == ServoState::Holding;
                         if before == ServoState::Stopping && holding {

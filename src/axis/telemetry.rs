@@ -63,6 +63,11 @@ pub enum AxisEvent {
     Fault(FaultKind),
     /// A request was refused.
     Refused(ServoRefusal),
+    /// A shutdown found the axis moving: it is braked on the host-side ramp first.
+    ShutdownBraking {
+        /// The axis' speed when braking began, rad/s.
+        speed: f64,
+    },
     /// New gains took effect at this cycle (the law took them: these are the gains in force).
     GainsApplied(Gains),
     /// New gains could not be installed (the law refused them).

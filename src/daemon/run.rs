@@ -311,7 +311,7 @@ async fn services(
 }
 
 fn begin_stop(notifier: &Notifier, handle: &AxisHandle, why: &str) {
-    tracing::info!("{why}: stopping (torque 0, drive disabled, NMT pre-operational)");
+    tracing::info!("{why}: stopping (a moving axis is braked first; then torque 0, drive disabled, NMT pre-operational)");
     let _ = notifier.stopping();
     handle.request_shutdown();
 }
@@ -392,12 +392,17 @@ fn log_event(axis: &str, t: &Telemetry) {
             "the law refused the new gains; the old ones are kept"
         ),
         AxisEvent::TpdoMissed { consecutive } => {
-            tracing::warn!(cycle = k, consecutive, "TPDO1 missed: last torque held")
+            tracing::warn!(cycle = k, consecutive, "TPDO1 missed: the loop stepped on the predicted position")
         }
         AxisEvent::MoveStarted { id, target } => {
             tracing::info!(cycle = k, id, target, "move started")
         }
         AxisEvent::MoveEnded { id, end } => tracing::info!(cycle = k, id, end = ?end, "move ended"),
+        AxisEvent::ShutdownBraking { speed } => tracing::info!(
+            cycle = k,
+            speed,
+            "shutdown: the axis moves at {speed:.2} rad/s; braking on the host-side ramp ([trajectory].accel) under the running law before disabling"
+        ),
         AxisEvent::ShutDown => {
             tracing::info!(cycle = k, "loop shut down: torque 0, drive disabled")
         }
