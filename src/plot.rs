@@ -147,6 +147,53 @@ fn write_file(path: &Path, text: &str) -> Result<(), PlotError> {
 }
 
 impl Figure {
+    /// A Bode diagram: magnitude (dB) over phase (deg) on a logarithmic ω axis.
+    pub fn bode(title: impl Into<String>, magnitude: Vec<Series>, phase: Vec<Series>) -> Self {
+        Self {
+            title: title.into(),
+            x_label: "ω (rad/s)".into(),
+            log_x: true,
+            panels: vec![
+                Panel {
+                    y_label: "magnitude (dB)".into(),
+                    series: magnitude,
+                },
+                Panel {
+                    y_label: "phase (deg)".into(),
+                    series: phase,
+                },
+            ],
+        }
+    }
+
+    /// A move's time history, as the paper's Figs. 10 and 13: θ, e and M over t.
+    pub fn time_history(
+        title: impl Into<String>,
+        theta: Vec<Series>,
+        error: Vec<Series>,
+        torque: Vec<Series>,
+    ) -> Self {
+        Self {
+            title: title.into(),
+            x_label: "t (s)".into(),
+            log_x: false,
+            panels: vec![
+                Panel {
+                    y_label: "θ (rad)".into(),
+                    series: theta,
+                },
+                Panel {
+                    y_label: "e (rad)".into(),
+                    series: error,
+                },
+                Panel {
+                    y_label: "M (N·m)".into(),
+                    series: torque,
+                },
+            ],
+        }
+    }
+
     /// Where the plotting areas and the legends go (marks need a band above their panel).
     pub fn layout(&self, marks: &[Mark]) -> Layout {
         let lw = legend_width(

@@ -22,7 +22,7 @@ use std::time::{Duration, Instant};
 use clap::Parser;
 use fracaxis::config::Config;
 use fracaxis::metrics::Metrics;
-use fracaxis::plot::{Figure, Panel, Series};
+use fracaxis::plot::{Figure, Series};
 use fracaxis::sim::{simulate, Sample, SimSpec};
 use serde_json::{json, Value};
 
@@ -464,16 +464,7 @@ fn plot(args: &Args, runs: &[Run]) -> Res<()> {
         });
     }
     let [theta, error, torque] = panels;
-    Figure {
-        title: "Trapezoidal move over CAN against the virtual rotor: measured (solid) and predicted (dashed)".into(),
-        x_label: "t (s)".into(),
-        log_x: false,
-        panels: vec![
-            Panel { y_label: "θ (rad)".into(), series: theta },
-            Panel { y_label: "e (rad)".into(), series: error },
-            Panel { y_label: "M (N·m)".into(), series: torque },
-        ],
-    }
+    Figure::time_history("Trapezoidal move over CAN against the virtual rotor: measured (solid) and predicted (dashed)", theta, error, torque)
     .write_svg(&args.out.join("fig13.svg"))?;
     Ok(())
 }

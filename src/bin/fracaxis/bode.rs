@@ -7,7 +7,7 @@ use fracaxis::config::Config;
 use fracaxis::control::freq::{
     closed_loop, controller_response, log_space, loop_figures, open_loop,
 };
-use fracaxis::plot::{Figure, Panel, Series};
+use fracaxis::plot::{Figure, Series};
 use num_complex::Complex64;
 
 use fracaxis::control::sampled::SampledReport;
@@ -172,21 +172,7 @@ pub fn run(a: Args) -> CliResult {
             cl_mag.push(series(cl.iter().map(|z| db(*z)).collect()));
             cl_ph.push(series(p_cl));
         }
-        let figure = |title: &str, mag, ph| Figure {
-            title: title.into(),
-            x_label: "ω (rad/s)".into(),
-            log_x: true,
-            panels: vec![
-                Panel {
-                    y_label: "magnitude (dB)".into(),
-                    series: mag,
-                },
-                Panel {
-                    y_label: "phase (deg)".into(),
-                    series: ph,
-                },
-            ],
-        };
+        let figure = |title: &str, mag, ph| Figure::bode(title, mag, ph);
         figure(
             "Controller C(jω), continuous time, exact s^±½",
             ctrl_mag,
@@ -370,23 +356,9 @@ fn write_sampled(
     } else {
         "each config's T_s".into()
     };
-    Figure {
-        title: format!(
+    Figure::bode(format!(
             "Open loop L(e^jωTs) as it runs ({ts}, ZOH plant, GL memory, torque_apply) up to π/T_s; continuous ideal dashed"
-        ),
-        x_label: "ω (rad/s)".into(),
-        log_x: true,
-        panels: vec![
-            Panel {
-                y_label: "magnitude (dB)".into(),
-                series: mag,
-            },
-            Panel {
-                y_label: "phase (deg)".into(),
-                series: ph,
-            },
-        ],
-    }
+        ), mag, ph)
     .write_svg(&dir.join("sampled.svg"))?;
     Ok(())
 }

@@ -9,7 +9,7 @@ use fracaxis::control::design::{design_pid, DesignSpec};
 use fracaxis::control::sampled::torque_delay;
 use fracaxis::control::{judge, Gains, SampledLoop, SampledReport};
 use fracaxis::metrics::Metrics;
-use fracaxis::plot::{Figure, Panel, Series};
+use fracaxis::plot::{Figure, Series};
 use fracaxis::sim::{simulate, SimSpec};
 
 use crate::configs::write_with_gains;
@@ -261,28 +261,15 @@ pub fn run(a: Args) -> CliResult {
             color: 3,
             dashed: true,
         });
-        Figure {
-            title: format!(
+        Figure::time_history(
+            format!(
                 "The three laws at their optima: minimum {} under {limit_line}",
                 objective.name()
             ),
-            x_label: "t (s)".into(),
-            log_x: false,
-            panels: vec![
-                Panel {
-                    y_label: "θ (rad)".into(),
-                    series: theta,
-                },
-                Panel {
-                    y_label: "e (rad)".into(),
-                    series: series(|s| s.error),
-                },
-                Panel {
-                    y_label: "M (N·m)".into(),
-                    series: series(|s| s.torque),
-                },
-            ],
-        }
+            theta,
+            series(|s| s.error),
+            series(|s| s.torque),
+        )
         .write_svg(&dir.join("compare.svg"))?;
     }
 

@@ -279,18 +279,10 @@ pub fn rho_family(pid: &PidGains, rhos: &[f64], criterion: Criterion, dir: &Path
             row
         }),
     )?;
-    let fig = Figure {
-        title: format!(
+    let fig = Figure::bode(format!(
             "Influence of ρ: Bode diagram of the PID ({}) and of PII½DD½ {crit} by the ρ rule; continuous time, exact s^±½",
             pid_text(pid)
-        ),
-        x_label: "ω (rad/s)".into(),
-        log_x: true,
-        panels: vec![
-            Panel { y_label: "magnitude (dB)".into(), series: mag },
-            Panel { y_label: "phase (deg)".into(), series: ph },
-        ],
-    };
+        ), mag, ph);
     fig.write_svg(&dir.join("rho-family.svg"))?;
     Ok(())
 }

@@ -6,7 +6,7 @@ use fracaxis::config::Config;
 use fracaxis::control::sampled::torque_delay;
 use fracaxis::control::SampledLoop;
 use fracaxis::metrics::Metrics;
-use fracaxis::plot::{Figure, Panel, Series};
+use fracaxis::plot::{Figure, Series};
 use fracaxis::sim::{simulate, SimSpec};
 
 use crate::output::{ensure_dir, gains_json, gains_line, load_all, name_of, write_csv, CliResult};
@@ -90,25 +90,12 @@ pub fn run(a: Args) -> CliResult {
                 dashed: true,
             });
         }
-        let fig = Figure {
-            title: sim_title(&configs, a.as_driven),
-            x_label: "t (s)".into(),
-            log_x: false,
-            panels: vec![
-                Panel {
-                    y_label: "θ (rad)".into(),
-                    series: theta,
-                },
-                Panel {
-                    y_label: "e (rad)".into(),
-                    series: series(|s| s.error),
-                },
-                Panel {
-                    y_label: "M (N·m)".into(),
-                    series: series(|s| s.torque),
-                },
-            ],
-        };
+        let fig = Figure::time_history(
+            sim_title(&configs, a.as_driven),
+            theta,
+            series(|s| s.error),
+            series(|s| s.torque),
+        );
         fig.write_svg(&dir.join("sim.svg"))?;
     }
 
