@@ -10,49 +10,12 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use fracaxis::control::{Gains, PidGains};
-use fracaxis::daemon::axis::{Axis, AxisCommand, AxisError, AxisState, AxisStatus, LatencySummary};
+use fracaxis::daemon::axis::Axis;
 use fracaxis::daemon::notify::{self, Notifier};
 
-/// A loop whose counter advances on each look while `running`, and counts the looks.
-struct Loop {
-    running: AtomicBool,
-    cycles: AtomicU64,
-    looks: AtomicU64,
-}
-
-impl Axis for Loop {
-    fn status(&self) -> AxisStatus {
-        AxisStatus {
-            state: AxisState::Holding,
-            position: 0.0,
-            target: None,
-            gains: Gains::Pid(PidGains {
-                kp: 0.25,
-                ki: 0.005,
-                kd: 0.035,
-            }),
-            cycles: self.cycles.load(Ordering::SeqCst),
-            faults: 0,
-            missed: 0,
-            latency: LatencySummary::default(),
-        }
-    }
-    fn command(&self, _: AxisCommand) -> Result<(), AxisError> {
-        Ok(())
-    }
-    fn set_gains(&self, _: Gains) -> Result<(), AxisError> {
-        Ok(())
-    }
-    fn progressed(&self) -> u64 {
-        self.looks.fetch_add(1, Ordering::SeqCst);
-        if self.running.load(Ordering::SeqCst) {
-            self.cycles.fetch_add(1, Ordering::SeqCst) + 1
-        } else {
-            self.cycles.load(Ordering::SeqCst)
-        }
-    }
-}
+#[path = "support/fake_loop.rs"]
+mod fake_loop;
+use fake_loop::Loop;
 
 /// The log lines, shared with the subscriber.
 #[derive(Clone, Default)]

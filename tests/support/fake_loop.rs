@@ -1,0 +1,47 @@
+//! A stand-in [`Axis`] for the tests of the watchdog and sd_notify: a loop counter that advances
+//! on each look while `running`, nothing else.
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+
+use fracaxis::control::{Gains, PidGains};
+use fracaxis::daemon::axis::{Axis, AxisCommand, AxisError, AxisState, AxisStatus, LatencySummary};
+
+/// A loop whose counter advances on each look while `running`, and counts the looks.
+pub struct Loop {
+    pub running: AtomicBool,
+    pub cycles: AtomicU64,
+    pub looks: AtomicU64,
+}
+
+impl Axis for Loop {
+    fn status(&self) -> AxisStatus {
+        AxisStatus {
+            state: AxisState::Holding,
+            position: 0.0,
+            target: None,
+            gains: Gains::Pid(PidGains {
+                kp: 0.25,
+                ki: 0.005,
+                kd: 0.035,
+            }),
+            cycles: self.cycles.load(Ordering::SeqCst),
+            faults: 0,
+            missed: 0,
+            latency: LatencySummary::default(),
+        }
+    }
+    fn command(&self, _: AxisCommand) -> Result<(), AxisError> {
+        Ok(())
+    }
+    fn set_gains(&self, _: Gains) -> Result<(), AxisError> {
+        Ok(())
+    }
+    fn progressed(&self) -> u64 {
+        self.looks.fetch_add(1, Ordering::SeqCst);
+        if self.running.load(Ordering::SeqCst) {
+            self.cycles.fetch_add(1, Ordering::SeqCst) + 1
+        } else {
+            self.cycles.load(Ordering::SeqCst)
+        }
+    }
+}
