@@ -169,3 +169,19 @@ pub trait CanBus {
     /// Replace the acceptance filters for data frames (error events always pass).
     fn set_filters(&mut self, filters: &[IdFilter]) -> Result<(), BusIoError>;
 }
+
+/// A borrowed bus is a bus: several drives are brought up one after another on the one bus the
+/// cycle will own (`Drive::bring_up(&mut bus, …)`).
+impl<B: CanBus + ?Sized> CanBus for &mut B {
+    fn send(&mut self, frame: &CanFrame) -> Result<(), BusIoError> {
+        (**self).send(frame)
+    }
+
+    fn recv(&mut self, timeout: Duration) -> Result<Option<BusEvent>, BusIoError> {
+        (**self).recv(timeout)
+    }
+
+    fn set_filters(&mut self, filters: &[IdFilter]) -> Result<(), BusIoError> {
+        (**self).set_filters(filters)
+    }
+}

@@ -5,7 +5,7 @@ use std::time::Duration;
 
 use super::fault::{BringUpCause as Cause, BringUpError, BringUpStep as Step};
 use super::*;
-use crate::bus::{BusEvent, IdFilter};
+use crate::bus::BusEvent;
 use crate::canopen::cia402::{
     MODES_OF_OPERATION, MODES_OF_OPERATION_DISPLAY, STATUSWORD, SUPPORTED_DRIVE_MODES,
 };
@@ -30,42 +30,14 @@ impl<B: CanBus> Drive<B> {
         mut clock: C,
     ) -> Result<Self, BringUpError> {
         let node = settings.node_id;
-        let mut d = Drive {
-            bus,
-            settings,
-            info: DriveInfo {
-                rated_torque: 0.0,
-                counts_per_rev: 0,
-                supported_modes: 0,
-                mode: ModeOfOperation::CyclicSyncTorque,
-                statusword: 0,
-            },
-            sdo: SdoClient::new(node, settings.sdo_timeout),
-            drive_hb: HeartbeatConsumer::new(node, settings.drive_heartbeat_timeout_ms()),
-            host_hb: HeartbeatProducer::new(settings.host_node_id, settings.host_heartbeat_ms),
-            sync: SyncProducer::new(Duration::ZERO, 0),
-            tpdo_id: node.tpdo(1).expect("PDO 1 exists"),
-            rpdo_id: node.rpdo(1).expect("PDO 1 exists"),
-            mode: HostMode::Disabled,
-            fault: None,
-            suppressed: 0,
-            bus_warnings: 0,
-            missed: 0,
-            cycle_start: Duration::ZERO,
-            statusword: 0,
-            state: None,
-            last_cw: 0,
-            last_torque: 0,
-            cycles: 0,
-            nmt_start_pending: false,
-            rebooted: false,
-        };
-        let filters = [
-            IdFilter::exact(d.tpdo_id),
-            IdFilter::exact(node.emcy()),
-            IdFilter::exact(node.heartbeat()),
-            IdFilter::exact(node.sdo_tx()),
-        ];
+        let host = HostCore::new(
+            vec![DriveCore::new(settings)],
+            settings.host_node_id,
+            settings.host_heartbeat_ms,
+        )
+        .map_err(|e| err(Step::Filters, None, Cause::BadValue(e.to_string())))?;
+        let mut d = Drive { bus, host };
+        let filters = d.host.filters();
         d.bus
             .set_filters(&filters)
             .map_err(|e| err(Step::Filters, None, Cause::Io(e)))?;
@@ -137,7 +109,7 @@ impl<B: CanBus> Drive<B> {
         let rpdo = pdo::remap_sequence(
             pdo::PdoDirection::Rpdo,
             1,
-            u32::from(d.rpdo_id),
+            u32::from(d.core().rpdo_id()),
             settings.rpdo_transmission(),
             &rpdo1_mapping(),
         )
@@ -148,7 +120,7 @@ impl<B: CanBus> Drive<B> {
         let tpdo = pdo::remap_sequence(
             pdo::PdoDirection::Tpdo,
             1,
-            u32::from(d.tpdo_id) | pdo::COB_ID_NO_RTR,
+            u32::from(d.core().tpdo_id()) | pdo::COB_ID_NO_RTR,
             TransmissionType::SyncEvery(1),
             &tpdo1_mapping(),
         )
@@ -166,7 +138,7 @@ impl<B: CanBus> Drive<B> {
                 Cause::BadValue("rated torque 0 mN·m".into()),
             ));
         }
-        d.info.rated_torque = f64::from(mnm) / 1000.0;
+        d.c().info.rated_torque = f64::from(mnm) / 1000.0;
         let inc_obj = (POSITION_ENCODER_RESOLUTION, 1);
         let rev_obj = (POSITION_ENCODER_RESOLUTION, 2);
         let increments = d.upload_u32(Step::Resolution, inc_obj, &mut clock)?;
@@ -180,11 +152,11 @@ impl<B: CanBus> Drive<B> {
                 )),
             ));
         }
-        d.info.counts_per_rev = increments / revolutions;
+        d.c().info.counts_per_rev = increments / revolutions;
         // 6. Mode of operation.
         let obj = (SUPPORTED_DRIVE_MODES, 0);
         let modes = d.upload_u32(Step::SupportedModes, obj, &mut clock)?;
-        d.info.supported_modes = modes;
+        d.c().info.supported_modes = modes;
         let mode = [ModeOfOperation::CyclicSyncTorque, ModeOfOperation::ProfileTorque]
             .into_iter()
             .find(|m| modes & m.supported_bit() != 0)
@@ -197,7 +169,7 @@ impl<B: CanBus> Drive<B> {
                     )),
                 )
             })?;
-        d.info.mode = mode;
+        d.c().info.mode = mode;
         d.download(
             Step::SetMode,
             MODES_OF_OPERATION,
@@ -243,9 +215,9 @@ impl<B: CanBus> Drive<B> {
                     Cause::BadValue(format!("0x6041 is not two bytes: {a}")),
                 )
             })?;
-        d.statusword = sw;
-        d.state = Cia402State::from_statusword(sw);
-        d.info.statusword = sw;
+        d.c().statusword = sw;
+        d.c().state = Cia402State::from_statusword(sw);
+        d.c().info.statusword = sw;
         // 8. Operational.
         d.send(Step::Start, None, &NmtCommand::Start.encode(Some(node)))?;
         d.wait_heartbeat(
@@ -256,9 +228,9 @@ impl<B: CanBus> Drive<B> {
         )?;
         tracing::info!(
             node = node.get(),
-            rated_torque = d.info.rated_torque,
-            counts_per_rev = d.info.counts_per_rev,
-            mode = ?d.info.mode,
+            rated_torque = d.core().info().rated_torque,
+            counts_per_rev = d.core().info().counts_per_rev,
+            mode = ?d.core().info().mode,
             statusword = format_args!("0x{sw:04X}"),
             "drive brought up"
         );
@@ -268,17 +240,17 @@ impl<B: CanBus> Drive<B> {
     /// Warn (log) where the drive's reported scales differ from the configured ones; the drive's
     /// values are the ones used.
     pub fn warn_if_config_differs(&self, rated_torque: f64, counts_per_rev: u32) {
-        if (rated_torque - self.info.rated_torque).abs() > 1e-9 * rated_torque.abs().max(1.0) {
+        if (rated_torque - self.info().rated_torque).abs() > 1e-9 * rated_torque.abs().max(1.0) {
             tracing::warn!(
                 configured = rated_torque,
-                drive = self.info.rated_torque,
+                drive = self.info().rated_torque,
                 "[drive].rated_torque differs from the drive's 0x6076; using the drive's"
             );
         }
-        if counts_per_rev != self.info.counts_per_rev {
+        if counts_per_rev != self.info().counts_per_rev {
             tracing::warn!(
                 configured = counts_per_rev,
-                drive = self.info.counts_per_rev,
+                drive = self.info().counts_per_rev,
                 "[drive].counts_per_rev differs from the drive's 0x608F; using the drive's"
             );
         }
@@ -300,20 +272,20 @@ impl<B: CanBus> Drive<B> {
             )
         };
         self.enable().map_err(|f| fail(Cause::Fault(f)))?;
-        let give_up = clock() + self.settings.enable_timeout;
+        let give_up = clock() + self.c().settings.enable_timeout;
         loop {
             let start = clock();
             self.begin_cycle(start).map_err(|f| fail(Cause::Fault(f)))?;
             self.await_feedback(&mut clock)
                 .map_err(|f| fail(Cause::Fault(f)))?;
             self.send_command(0).map_err(|f| fail(Cause::Fault(f)))?;
-            if self.mode == HostMode::Running {
+            if self.c().mode == HostMode::Running {
                 return Ok(());
             }
             if clock() >= give_up {
                 return Err(fail(Cause::Timeout {
                     awaited: "Operation enabled",
-                    waited: self.settings.enable_timeout,
+                    waited: self.c().settings.enable_timeout,
                 }));
             }
             sleep_until(&mut clock, start + period);
@@ -335,7 +307,7 @@ impl<B: CanBus> Drive<B> {
         period: Duration,
     ) -> Result<(), BringUpError> {
         self.quick_stop();
-        let give_up = clock() + self.settings.enable_timeout;
+        let give_up = clock() + self.c().settings.enable_timeout;
         let mut ramp_end: Option<Duration> = None;
         let mut timed_out = false;
         loop {
@@ -344,27 +316,27 @@ impl<B: CanBus> Drive<B> {
             let _ = self.await_feedback(&mut clock);
             self.send_command(0)
                 .map_err(|f| err(Step::SafeStop, None, Cause::Fault(f)))?;
-            match self.state {
+            match self.c().state {
                 Some(Cia402State::OperationEnabled) => {}
                 Some(Cia402State::QuickStopActive) => {
-                    let end = *ramp_end.get_or_insert(start + self.settings.quick_stop_time);
+                    let end = *ramp_end.get_or_insert(start + self.c().settings.quick_stop_time);
                     if start >= end {
                         break;
                     }
                 }
                 _ => break,
             }
-            if self.fault.is_some() {
+            if self.core().fault().is_some() {
                 break;
             }
             if start >= give_up {
-                timed_out = self.state == Some(Cia402State::OperationEnabled);
+                timed_out = self.c().state == Some(Cia402State::OperationEnabled);
                 break;
             }
             sleep_until(&mut clock, start + period);
         }
         // Disable voltage and pre-operational in any case.
-        self.mode = HostMode::Disabled;
+        self.c().mode = HostMode::Disabled;
         self.send_rpdo(0x0000, 0)
             .map_err(|f| err(Step::SafeStop, None, Cause::Fault(f)))?;
         // Disarm the drive's consumer of the host heartbeat (0x1016:1 = 0) while that heartbeat
@@ -378,7 +350,7 @@ impl<B: CanBus> Drive<B> {
             &0u32.to_le_bytes(),
             &mut clock,
         );
-        let node = self.settings.node_id;
+        let node = self.c().settings.node_id;
         self.send(
             Step::SafeStop,
             None,
@@ -390,7 +362,7 @@ impl<B: CanBus> Drive<B> {
                 None,
                 Cause::Timeout {
                     awaited: "the drive to leave Operation enabled on Quick stop",
-                    waited: self.settings.enable_timeout,
+                    waited: self.c().settings.enable_timeout,
                 },
             ));
         }
@@ -421,11 +393,11 @@ impl<B: CanBus> Drive<B> {
             Ok(None) => Ok(None),
             Ok(Some(BusEvent::Error(e))) if e.is_fatal() => Err(err(step, object, Cause::Bus(e))),
             Ok(Some(BusEvent::Error(_))) => {
-                self.bus_warnings += 1;
+                self.c().bus_warnings += 1;
                 Ok(None)
             }
             Ok(Some(BusEvent::Frame(f))) => {
-                self.drive_hb.on_frame(&f, now);
+                self.c().drive_hb.on_frame(&f, now);
                 Ok(Some(f))
             }
         }
@@ -439,8 +411,8 @@ impl<B: CanBus> Drive<B> {
         ok: impl Fn(NmtState) -> bool,
         awaited: &'static str,
     ) -> Result<(), BringUpError> {
-        let node = self.settings.node_id;
-        let deadline = clock() + self.settings.boot_timeout;
+        let node = self.c().settings.node_id;
+        let deadline = clock() + self.c().settings.boot_timeout;
         loop {
             let now = clock();
             if now >= deadline {
@@ -449,7 +421,7 @@ impl<B: CanBus> Drive<B> {
                     None,
                     Cause::Timeout {
                         awaited,
-                        waited: self.settings.boot_timeout,
+                        waited: self.c().settings.boot_timeout,
                     },
                 ));
             }
@@ -473,13 +445,13 @@ impl<B: CanBus> Drive<B> {
         self.send(step, Some(obj), &first)?;
         loop {
             let now = clock();
-            let st = self.sdo.poll(now);
+            let st = self.c().sdo.poll(now);
             if let Some(v) = self.sdo_step(step, obj, st)? {
                 return Ok(v);
             }
-            let wait = self.settings.sdo_timeout.min(Duration::from_millis(20));
+            let wait = self.c().settings.sdo_timeout.min(Duration::from_millis(20));
             if let Some(f) = self.recv_bringup(step, Some(obj), wait, now)? {
-                let st = self.sdo.on_frame(&f, clock());
+                let st = self.c().sdo.on_frame(&f, clock());
                 if let Some(v) = self.sdo_step(step, obj, st)? {
                     return Ok(v);
                 }
@@ -516,6 +488,7 @@ impl<B: CanBus> Drive<B> {
     ) -> Result<(), BringUpError> {
         let obj = (index, sub);
         let first = self
+            .c()
             .sdo
             .start_download(index, sub, data, clock())
             .map_err(|e| err(step, Some(obj), Cause::BadValue(e.to_string())))?;
@@ -529,6 +502,7 @@ impl<B: CanBus> Drive<B> {
         clock: &mut C,
     ) -> Result<SdoBytes, BringUpError> {
         let first = self
+            .c()
             .sdo
             .start_upload(obj.0, obj.1, clock())
             .map_err(|e| err(step, Some(obj), Cause::BadValue(e.to_string())))?;

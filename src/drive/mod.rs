@@ -47,19 +47,24 @@
 //! through [`CanBus`].
 
 mod bringup;
+mod core;
 mod cyclic;
 mod fault;
+mod host;
+pub mod pump;
 
 use std::time::{Duration, Instant};
 
 use crate::bus::CanBus;
-use crate::canopen::{
-    pdo, Cia402State, HeartbeatConsumer, HeartbeatProducer, ModeOfOperation, NodeId, SdoClient,
-    SyncProducer, TransmissionType,
-};
+use crate::canopen::{pdo, Cia402State, ModeOfOperation, NodeId, TransmissionType};
 use crate::config::{DriveConfig, TorqueApply};
 
+pub use self::core::{DriveCore, Outbox, Sender, OUTBOX_CAPACITY};
 pub use fault::{BringUpCause, BringUpError, BringUpStep, DriveFault, IoFailure};
+pub use host::{HostCore, HostError};
+
+/// Most drives one host core serves on one bus (one cycle's outbox is sized for them).
+pub const MAX_DRIVES: usize = 16;
 
 /// Rated torque (0x6076) index.
 pub const RATED_TORQUE: u16 = 0x6076;
@@ -250,90 +255,78 @@ pub fn monotonic_clock() -> impl FnMut() -> Duration + Clone {
     move || origin.elapsed()
 }
 
-/// The host side of one CiA 402 drive on bus `B`.
+/// One drive with its bus, for the procedures that own the bus for a while (bring-up, enabling,
+/// the safe stop, single-drive tests): a [`HostCore`] of one [`DriveCore`] and the [`pump`].
+/// Several drives on one bus are brought up one after another on `&mut bus` and their cores
+/// joined in one [`HostCore`] ([`Drive::into_core`]).
 #[derive(Debug)]
 pub struct Drive<B: CanBus> {
     bus: B,
-    settings: DriveSettings,
-    info: DriveInfo,
-    sdo: SdoClient,
-    drive_hb: HeartbeatConsumer,
-    host_hb: HeartbeatProducer,
-    sync: SyncProducer,
-    tpdo_id: u16,
-    rpdo_id: u16,
-    mode: HostMode,
-    fault: Option<DriveFault>,
-    suppressed: u32,
-    bus_warnings: u32,
-    missed: u32,
-    cycle_start: Duration,
-    statusword: u16,
-    state: Option<Cia402State>,
-    last_cw: u16,
-    last_torque: i16,
-    cycles: u64,
-    /// A fault reset found the drive Pre-operational or Stopped: NMT start goes out with the
-    /// next SYNC.
-    nmt_start_pending: bool,
-    /// The drive sent a boot-up message since bring-up: its PDO mapping is gone.
-    rebooted: bool,
+    host: HostCore,
 }
 
 impl<B: CanBus> Drive<B> {
+    fn c(&mut self) -> &mut DriveCore {
+        self.host.drive_mut(0)
+    }
+
+    fn core(&self) -> &DriveCore {
+        self.host.drive(0)
+    }
+
     /// What the drive reported during bring-up.
     pub fn info(&self) -> &DriveInfo {
-        &self.info
+        self.core().info()
     }
 
     /// The settings in use.
     pub fn settings(&self) -> &DriveSettings {
-        &self.settings
+        self.core().settings()
     }
 
     /// The host-side mode.
     pub fn mode(&self) -> HostMode {
-        self.mode
+        self.core().mode()
     }
 
     /// The latched fault, if any.
     pub fn fault(&self) -> Option<DriveFault> {
-        self.fault
+        self.core().fault()
     }
 
     /// Faults found while one was already latched (not reported separately).
     pub fn suppressed_faults(&self) -> u32 {
-        self.suppressed
+        self.core().suppressed_faults()
     }
 
     /// Non-fatal bus error events seen (error warning, error passive, overflows …).
     pub fn bus_warnings(&self) -> u32 {
-        self.bus_warnings
+        self.core().bus_warnings()
     }
 
     /// The last statusword received (bring-up's SDO read until the first TPDO1).
     pub fn statusword(&self) -> u16 {
-        self.statusword
+        self.core().statusword()
     }
 
     /// The CiA 402 state of the last statusword.
     pub fn state(&self) -> Option<Cia402State> {
-        self.state
+        self.core().state()
     }
 
     /// The controlword sent in the last RPDO1.
     pub fn last_controlword(&self) -> u16 {
-        self.last_cw
+        self.core().last_controlword()
     }
 
     /// The target torque sent in the last RPDO1, per mille.
     pub fn last_torque(&self) -> i16 {
-        self.last_torque
+        self.core().last_torque()
     }
 
     /// Cycles begun since bring-up.
     pub fn cycles(&self) -> u64 {
-        self.cycles
+        self.core().cycles()
     }
 
     /// The bus, e.g. to inject errors in tests.
@@ -344,6 +337,20 @@ impl<B: CanBus> Drive<B> {
     /// Give the bus back.
     pub fn into_bus(self) -> B {
         self.bus
+    }
+
+    /// The drive's core (to join with others in one [`HostCore`]) and the bus.
+    pub fn into_core(self) -> (DriveCore, B) {
+        let mut drives = self.host.into_drives();
+        (drives.remove(0), self.bus)
+    }
+
+    /// A drive over `bus` and a core that was brought up on it (the safe stop after the loop).
+    pub fn from_core(core: DriveCore, bus: B) -> Self {
+        let s = *core.settings();
+        let host = HostCore::new(vec![core], s.host_node_id, s.host_heartbeat_ms)
+            .expect("one drive whose node differs from the host's (checked at bring-up)");
+        Self { bus, host }
     }
 }
 
