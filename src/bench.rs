@@ -21,16 +21,16 @@ use std::time::Duration;
 
 use thiserror::Error;
 
-use crate::axis::{monotonic, AxisCycle, AxisEvent, AxisRequest, MoveEnd, Telemetry};
+use crate::axis::{AxisEvent, AxisRequest, CycleRequest, MoveEnd, Telemetry};
 use crate::bus::memory::MemoryHub;
 use crate::bus::CanBus;
 use crate::canopen::NodeId;
+use crate::compose::{self, AxisPlan, LoopPlan};
 use crate::config::Config;
-use crate::control::Law;
 use crate::drive::{Drive, DriveSettings};
 use crate::rotor::{run_loop, RotorNode, RotorSettings, RotorStats, Timing};
 use crate::rt::{self, Cycle, CycleControl, CycleInfo, RtConfig, RtReport};
-use crate::servo::{FaultKind, Servo, ServoConfig};
+use crate::servo::FaultKind;
 
 /// What to run.
 #[derive(Debug, Clone)]
@@ -210,34 +210,25 @@ where
     settings.tpdo_timeout = spec
         .tpdo_timeout
         .unwrap_or_else(|| Duration::from_secs_f64(period_s / 3.0));
-    let drive = match Drive::bring_up(host, settings, monotonic) {
-        Ok(d) => d,
+    let plans = [AxisPlan {
+        name: "axis".into(),
+        config: config.clone(),
+        settings,
+    }];
+    let loop_plan = LoopPlan {
+        period: period_s,
+        overrun_limit: config.safety.overrun_limit,
+        policy: Default::default(),
+    };
+    let compose::Assembly { cycle, mut ends } = match compose::bring_up(host, &plans, loop_plan) {
+        Ok(a) => a,
         Err(e) => {
             rotor.stop();
             return Err(BenchError::BringUp(e.to_string()));
         }
     };
-    let info = *drive.info();
-    let c = &config.controller;
-    let law = Law::new(c.gains, period_s, c.memory, c.torque_limit)
-        .map_err(|e| BenchError::Spec(format!("control law: {e}")))?;
-    let servo = Servo::new(
-        ServoConfig::for_axis(&config, period_s, info.rated_torque, info.counts_per_rev)
-            .map_err(BenchError::Spec)?,
-        law,
-    );
-    let (mut req_tx, req_rx) = rt::event_queue(64);
-    let (_gains_tx, gains_rx) = rt::mailbox(c.gains);
-    let (tel_tx, mut tel_rx) = rt::event_queue(1 << 15);
-    let cycle = AxisCycle::new(
-        drive,
-        servo,
-        req_rx,
-        gains_rx,
-        tel_tx,
-        period_s,
-        config.safety.overrun_limit,
-    );
+    let tel_rx = &mut ends.telemetry;
+    let requests = ends.requests.clone();
     let rt_config = RtConfig {
         priority: spec.priority,
         cpu: spec.cpu,
@@ -267,8 +258,14 @@ where
     let mut enabled_at = None;
     let mut next_id = 1u64;
     let mut target = t.distance;
-    let mut absorb = |tel: Telemetry, req: &mut rt::EventSender<AxisRequest>| {
-        let Telemetry::Event { k, event } = tel else {
+    let push = |axis: u8, request: AxisRequest| {
+        requests
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .push(CycleRequest::Axis { axis, request })
+    };
+    let mut absorb = |tel: Telemetry| {
+        let Telemetry::Event { axis, k, event } = tel else {
             return;
         };
         match event {
@@ -278,16 +275,19 @@ where
                 if faults.len() < MAX_FAULTS_KEPT {
                     faults.push((k, f));
                 }
-                req.push(AxisRequest::FaultReset);
+                push(axis, AxisRequest::FaultReset);
             }
             AxisEvent::Enabled => {
                 enabled_at.get_or_insert(k);
                 if spec.moves {
-                    req.push(AxisRequest::Move {
-                        target,
-                        id: next_id,
-                        record_samples: 0,
-                    });
+                    push(
+                        axis,
+                        AxisRequest::Move {
+                            target,
+                            id: next_id,
+                            record_samples: 0,
+                        },
+                    );
                     next_id += 1;
                 }
             }
@@ -297,11 +297,14 @@ where
             } => {
                 moves_completed += 1;
                 target = if target == 0.0 { t.distance } else { 0.0 };
-                req.push(AxisRequest::Move {
-                    target,
-                    id: next_id,
-                    record_samples: 0,
-                });
+                push(
+                    axis,
+                    AxisRequest::Move {
+                        target,
+                        id: next_id,
+                        record_samples: 0,
+                    },
+                );
                 next_id += 1;
             }
             _ => {}
@@ -310,12 +313,12 @@ where
     while !handle.is_finished() {
         std::thread::sleep(Duration::from_millis(2));
         for tel in tel_rx.drain() {
-            absorb(tel, &mut req_tx);
+            absorb(tel);
         }
     }
     let joined = handle.join();
     for tel in tel_rx.drain() {
-        absorb(tel, &mut req_tx);
+        absorb(tel);
     }
     let telemetry_dropped = tel_rx.dropped();
     let (report, counted) = match joined {
@@ -325,9 +328,11 @@ where
             return Err(BenchError::Rt(e.to_string()));
         }
     };
-    let mut drive = counted.inner.into_drive();
+    let (mut bus, host) = counted.inner.into_parts();
     // Leave the rotor as the daemon leaves a drive; a failure here does not spoil the figures.
-    let _ = drive.safe_stop(monotonic, spec.period);
+    for core in host.into_drives() {
+        let _ = Drive::from_core(core, &mut bus).safe_stop(rt::monotonic, spec.period);
+    }
     let rotor_realtime = rotor.realtime;
     let rotor_stats = rotor.stop();
     Ok(AxisBenchReport {

@@ -14,6 +14,7 @@ pub mod bench;
 pub mod bus;
 pub mod canopen;
 pub mod compare;
+pub mod compose;
 pub mod config;
 pub mod control;
 pub mod daemon;

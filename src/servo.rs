@@ -44,6 +44,12 @@ pub enum FaultKind {
     Overruns,
     /// The drive left Operation enabled on its own.
     DriveDisabled,
+    /// Another axis on the bus faulted and the fault policy stops every axis: this one was
+    /// braked to a stop on its host-side ramp under its law, then disabled.
+    PeerFault {
+        /// The index (in the configuration's order) of the axis that faulted first.
+        axis: u8,
+    },
 }
 
 impl FaultKind {
@@ -60,6 +66,7 @@ impl FaultKind {
             FaultKind::BusError => "CAN bus error",
             FaultKind::Overruns => "burst of overruns",
             FaultKind::DriveDisabled => "drive left Operation enabled",
+            FaultKind::PeerFault { .. } => "another axis faulted",
         }
     }
 }
@@ -76,6 +83,10 @@ impl std::fmt::Display for FaultKind {
             FaultKind::BusError => write!(f, "CAN bus error"),
             FaultKind::Overruns => write!(f, "burst of overruns"),
             FaultKind::DriveDisabled => write!(f, "drive left Operation enabled"),
+            FaultKind::PeerFault { axis } => write!(
+                f,
+                "axis {axis} faulted; the fault policy stops every axis (braked, then disabled)"
+            ),
         }
     }
 }
@@ -183,6 +194,9 @@ pub enum ServoRefusal {
     /// Fault reset outside Fault.
     #[error("no fault to reset")]
     NoFault,
+    /// The axis is not closing its loop yet (its drive is still being enabled).
+    #[error("the axis is not running yet (its drive is being enabled)")]
+    NotRunning,
 }
 
 /// The servo cycle of one axis.
@@ -293,6 +307,23 @@ impl Servo {
 
     /// Start a trapezoidal move from the current reference to `target` rad.
     pub fn start_move(&mut self, target: f64) -> Result<(), ServoRefusal> {
+        self.start_move_lasting(target, 0.0)
+    }
+
+    /// How long a move from the current reference to `target` takes at the configured
+    /// acceleration and speed, s (`None` for a target the servo would refuse).
+    pub fn move_duration(&self, target: f64) -> Option<f64> {
+        let from = self.current_reference();
+        Trapezoid::new(from, target, self.config.accel, self.config.speed)
+            .ok()
+            .map(|p| p.duration())
+    }
+
+    /// Start a move to `target` that lasts `duration` s if that is longer than its own duration:
+    /// the profile of [`Servo::start_move`] slowed in time by s = duration / own duration (speed
+    /// ÷ s, acceleration ÷ s²), so several axes started together end together. A shorter
+    /// `duration` (0, say) is the move at its own pace.
+    pub fn start_move_lasting(&mut self, target: f64, duration: f64) -> Result<(), ServoRefusal> {
         if let ServoState::Fault { fault } = self.state {
             return Err(ServoRefusal::InFault(fault));
         }
@@ -300,9 +331,20 @@ impl Servo {
             return Err(ServoRefusal::BadTarget);
         }
         let from = self.current_reference();
+        let own = self.move_duration(target).unwrap_or(0.0);
+        let s = if duration.is_finite() && own > 0.0 && duration > own {
+            duration / own
+        } else {
+            1.0
+        };
         // Limits were validated with the configuration, so planning cannot fail here; if it
         // did, holding is the safe answer.
-        match Trapezoid::new(from, target, self.config.accel, self.config.speed) {
+        match Trapezoid::new(
+            from,
+            target,
+            self.config.accel / (s * s),
+            self.config.speed / s,
+        ) {
             Ok(p) => {
                 self.begin(from, Profile::Trapezoid(p));
                 Ok(())

@@ -4,7 +4,7 @@ use std::process::Command;
 use std::sync::{Arc, Mutex};
 
 use fracaxis::control::{Gains, PiiddGains};
-use fracaxis::daemon::axis::{Axis, AxisCommand, AxisError, AxisState, AxisStatus, LatencySummary};
+use fracaxis::axis::service::{Axis, AxisCommand, AxisError, AxisState, AxisStatus, LatencySummary};
 use fracaxis::daemon::control_socket::ControlSocket;
 
 struct Fake {

@@ -10,7 +10,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use fracaxis::daemon::axis::Axis;
+use fracaxis::axis::service::Axis;
 use fracaxis::daemon::notify::{self, Notifier};
 
 #[path = "support/fake_loop.rs"]

@@ -1,5 +1,5 @@
 //! The identification move end to end without hardware: `ctl identify`'s plan
-//! ([`fracaxis::daemon::excitation::plan`], with the daemon's `[plant]`) run by the real
+//! ([`fracaxis::axis::excitation::plan`], with the daemon's `[plant]`) run by the real
 //! AxisCycle and drive driver over the in-memory bus against the virtual rotor, whose own J and B
 //! (`[rotor]`) differ from `[plant]` by +20 % and −30 %; then `fracaxis identify`'s fit
 //! ([`fracaxis::identify::identify`]) on the samples the record would hold. The expected values
@@ -10,7 +10,7 @@ mod rig;
 
 use fracaxis::axis::{AxisEvent, AxisRequest, MoveEnd, Telemetry};
 use fracaxis::config::RotorSection;
-use fracaxis::daemon::excitation::{plan, IdentifyLimits, IdentifySpec};
+use fracaxis::axis::excitation::{plan, IdentifyLimits, IdentifySpec};
 use fracaxis::identify::{identify, IdentifyOptions, Record};
 use fracaxis::rotor::FaultInjection;
 

@@ -22,7 +22,7 @@ use std::time::{Duration, Instant};
 use fracaxis::bus::socketcan::SocketCanBus;
 use fracaxis::bus::{BusEvent, CanBus};
 use fracaxis::canopen::{NodeId, SdoClient, SdoOutcome};
-use fracaxis::daemon::axis::{AxisState, AxisStatus};
+use fracaxis::axis::service::{AxisState, AxisStatus};
 use serde_json::Value;
 
 #[path = "support/raw_can.rs"]

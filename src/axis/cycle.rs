@@ -1,36 +1,38 @@
-//! The real-time cycle of one axis: SYNC → TPDO1 → servo (reference, law, supervision) → RPDO1,
-//! plus the policy the services hand in (moves, stops, fault resets, gains, shutdown).
+//! The real-time cycle of N axes on one bus: one SYNC → N TPDO1 → N servos (reference, law,
+//! supervision) → N RPDO1, plus the policy the services hand in (moves, stops, fault resets,
+//! gains, shutdown).
 //!
 //! [`AxisCycle`] implements [`crate::rt::Cycle`]; the RT thread calls it once per period. It owns
-//! the [`Drive`] and the [`Servo`]; requests arrive through a wait-free ring, gains through a
-//! wait-free mailbox, and every cycle's measurements and every event leave through another ring.
-//! A cycle allocates nothing, takes no lock, logs nothing, and makes no system call but the bus'
-//! send and receive (and reading `CLOCK_MONOTONIC`, a vDSO call).
+//! the bus, the [`HostCore`] of the drives and a [`Servo`] per axis; requests arrive through one
+//! wait-free ring, gains through a wait-free mailbox per axis, and every cycle's measurements and
+//! every event leave through another ring, each item naming its axis. The time comes from the
+//! thread (`CycleInfo::wake_ns` starts the cycle) and from the one clock the cycle is handed (the
+//! TPDO waits); the cycle reads no other. A cycle allocates nothing, takes no lock, logs nothing,
+//! and makes no system call but the bus' send and receive (and the clock, a vDSO call).
 //!
-//! Fault reaction: any fault — found by the drive driver (heartbeat, TPDO, EMCY, statusword, bus),
-//! by the servo (following error, encoder jump) or by timing (overruns) — puts the servo in Fault
-//! (torque 0) and the drive in Disable voltage in the *same* cycle's RPDO1. The axis stays there
-//! until a fault reset, which clears both and re-enables the drive through the CiA 402 sequence.
+//! Fault reaction: any fault of an axis — found by its drive's core (heartbeat, TPDO, EMCY,
+//! statusword, bus), by its servo (following error, encoder jump) — puts that servo in Fault
+//! (torque 0) and that drive in Disable voltage in the *same* cycle's RPDO1. Then the
+//! [`FaultPolicy`]: by default every other axis is braked to a stop on its host-side ramp under
+//! its law and then disabled ([`FaultKind::PeerFault`]); with [`FaultPolicy::ThisAxis`] the others
+//! run on. Overruns are the loop's: they fault every axis. An axis stays in Fault until a fault
+//! reset, which clears it and re-enables its drive through the CiA 402 sequence.
 
 use std::time::Duration;
 
 use crate::bus::CanBus;
 use crate::control::Gains;
-use crate::drive::{Drive, DriveFault, Feedback, HostMode};
+use crate::drive::{pump, DriveCore, Feedback, HostCore, HostMode};
 use crate::rt::handoff::{EventReceiver, EventSender, MailboxReader};
-use crate::rt::timing::monotonic_now_ns;
+use crate::rt::timing::Clock;
 use crate::rt::{Cycle, CycleControl, CycleInfo};
-use crate::servo::{FaultKind, Servo, ServoOutput, ServoState};
+use crate::servo::{FaultKind, Servo, ServoOutput, ServoRefusal, ServoState};
 
-use super::telemetry::{AxisEvent, AxisRequest, CycleSample, MoveEnd, Telemetry};
+use super::telemetry::{
+    AxisEvent, AxisRequest, CycleRequest, CycleSample, MoveEnd, MoveSet, Telemetry,
+};
 
-/// The loop's clock: `CLOCK_MONOTONIC` as a `Duration`. Bring-up must use the same clock, since the
-/// drive driver keeps heartbeat times across both.
-pub fn monotonic() -> Duration {
-    Duration::from_nanos(monotonic_now_ns())
-}
-
-/// Where the axis is in its life.
+/// Where an axis is in its life.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Phase {
     /// Stepping the drive to Operation enabled.
@@ -43,101 +45,171 @@ enum Phase {
     Resetting,
 }
 
-/// Longest a shutdown brakes a moving axis before it disables the drive anyway, s.
+/// What a fault of one axis does to the others.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum FaultPolicy {
+    /// Every axis stops: the others are braked to a stop under their laws, then disabled
+    /// (machines whose axes work together: a gantry, a coordinated move). The default.
+    #[default]
+    StopAll,
+    /// Only the faulted axis stops; the others run on (independent axes on one bus).
+    ThisAxis,
+}
+
+/// Why an axis is being braked before it is disabled.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Brake {
+    /// The loop shuts down.
+    Shutdown,
+    /// Axis `0` faulted and the policy stops every axis.
+    Peer(u8),
+}
+
+/// Longest a shutdown (or a peer's fault) brakes a moving axis before it disables the drive
+/// anyway, s.
 pub const SHUTDOWN_BRAKE_LIMIT_S: f64 = 5.0;
 /// Below this speed a braked axis counts as stopped and the drive is disabled, rad/s.
 pub const SHUTDOWN_STOPPED_SPEED: f64 = 0.5;
 
-/// The RT cycle of one axis on bus `B`.
-pub struct AxisCycle<B: CanBus> {
-    drive: Drive<B>,
+/// One axis of the cycle.
+struct Slot {
     servo: Servo,
-    requests: EventReceiver<AxisRequest>,
     gains: MailboxReader<Gains>,
-    telemetry: EventSender<Telemetry>,
-    period: f64,
-    overrun_limit: u32,
     phase: Phase,
-    overrun_streak: u32,
     last_torque: i16,
     move_id: u64,
     /// Samples of the current move so far, and how many its record wants.
     move_samples: u64,
     record_samples: u64,
-    k: u64,
-    shutdown: bool,
-    /// Cycles spent braking a moving axis since the shutdown request.
-    shutdown_braking: u64,
+    /// Braked before disabling: why, and the cycles spent so far.
+    braking: Option<(Brake, u64)>,
 }
 
-impl<B: CanBus> AxisCycle<B> {
-    /// A cycle over a drive that finished bring-up (NMT Operational, not yet enabled) and a
-    /// servo with its law; `period` is Ts in seconds; `overrun_limit` overruns in a row fault.
+impl Slot {
+    /// Still moving (not holding below [`SHUTDOWN_STOPPED_SPEED`])?
+    fn moving(&self) -> bool {
+        !(self.servo.state() == ServoState::Holding
+            && self.servo.speed().abs() < SHUTDOWN_STOPPED_SPEED)
+    }
+}
+
+/// The parts of one axis for [`AxisCycle::new`].
+pub struct AxisParts {
+    /// The servo with its law.
+    pub servo: Servo,
+    /// Where its new gains arrive.
+    pub gains: MailboxReader<Gains>,
+}
+
+/// The RT cycle of the axes on bus `B`, timed by clock `C`.
+pub struct AxisCycle<B: CanBus, C: Clock> {
+    bus: B,
+    host: HostCore,
+    clock: C,
+    slots: Vec<Slot>,
+    requests: EventReceiver<CycleRequest>,
+    telemetry: EventSender<Telemetry>,
+    period: f64,
+    overrun_limit: u32,
+    policy: FaultPolicy,
+    overrun_streak: u32,
+    k: u64,
+    shutdown: bool,
+    /// The first axis (not a peer stop) that faulted in this cycle.
+    first_fault: Option<u8>,
+}
+
+impl<B: CanBus, C: Clock> AxisCycle<B, C> {
+    /// A cycle over drives that finished bring-up (NMT Operational, not yet enabled), joined in
+    /// `host` on `bus`, with one [`AxisParts`] per drive in the host's order; `period` is Ts in
+    /// seconds; `overrun_limit` overruns in a row fault every axis. `clock` must be the clock
+    /// the drives were brought up with (heartbeat times continue across both).
+    #[allow(clippy::too_many_arguments)]
     pub fn new(
-        drive: Drive<B>,
-        servo: Servo,
-        requests: EventReceiver<AxisRequest>,
-        gains: MailboxReader<Gains>,
+        bus: B,
+        host: HostCore,
+        clock: C,
+        axes: Vec<AxisParts>,
+        requests: EventReceiver<CycleRequest>,
         telemetry: EventSender<Telemetry>,
         period: f64,
         overrun_limit: u32,
-    ) -> Self {
-        Self {
-            drive,
-            servo,
+        policy: FaultPolicy,
+    ) -> Result<Self, String> {
+        if axes.len() != host.drives().len() {
+            return Err(format!(
+                "{} servos for {} drives",
+                axes.len(),
+                host.drives().len()
+            ));
+        }
+        let slots = axes
+            .into_iter()
+            .map(|a| Slot {
+                servo: a.servo,
+                gains: a.gains,
+                phase: Phase::Enabling,
+                last_torque: 0,
+                move_id: 0,
+                move_samples: 0,
+                record_samples: 0,
+                braking: None,
+            })
+            .collect();
+        Ok(Self {
+            bus,
+            host,
+            clock,
+            slots,
             requests,
-            gains,
             telemetry,
             period,
             overrun_limit: overrun_limit.max(1),
-            phase: Phase::Enabling,
+            policy,
             overrun_streak: 0,
-            last_torque: 0,
-            move_id: 0,
-            move_samples: 0,
-            record_samples: 0,
             k: 0,
             shutdown: false,
-            shutdown_braking: 0,
-        }
+            first_fault: None,
+        })
     }
 
-    /// Give the drive back (for the non-RT safe stop after the loop ends).
-    pub fn into_drive(self) -> Drive<B> {
-        self.drive
+    /// Give the bus and the drives back (for the non-RT safe stop after the loop ends).
+    pub fn into_parts(self) -> (B, HostCore) {
+        (self.bus, self.host)
     }
 
-    /// The servo (its state, gains, position).
-    pub fn servo(&self) -> &Servo {
-        &self.servo
+    /// Axes in the cycle.
+    pub fn axes(&self) -> usize {
+        self.slots.len()
     }
 
-    /// The drive driver (its state, last controlword, latched fault).
-    pub fn drive(&self) -> &Drive<B> {
-        &self.drive
+    /// Axis `i`'s servo (its state, gains, position).
+    pub fn servo(&self, i: usize) -> &Servo {
+        &self.slots[i].servo
     }
 
-    /// The torque the last RPDO1 carried, per mille of rated torque.
-    pub fn last_torque_per_mille(&self) -> i16 {
-        self.last_torque
+    /// Axis `i`'s drive core (its state, last controlword, latched fault).
+    pub fn drive(&self, i: usize) -> &DriveCore {
+        self.host.drive(i)
     }
 
-    fn emit(&mut self, event: AxisEvent) {
+    /// The torque the last RPDO1 of axis `i` carried, per mille of rated torque.
+    pub fn last_torque_per_mille(&self, i: usize) -> i16 {
+        self.slots[i].last_torque
+    }
+
+    fn emit(&mut self, axis: usize, event: AxisEvent) {
         // A full ring drops the event and counts it (EventSender::dropped): never block here.
-        self.telemetry.push(Telemetry::Event { k: self.k, event });
+        self.telemetry.push(Telemetry::Event {
+            axis: axis as u8,
+            k: self.k,
+            event,
+        });
     }
 
-    fn push_sample(&mut self, info: &CycleInfo, out: &ServoOutput) {
-        let torque = if self.phase == Phase::Running {
-            out.torque
-        } else {
-            0.0
-        };
-        self.push_sample_torque(info, out, torque);
-    }
-
-    fn push_sample_torque(&mut self, info: &CycleInfo, out: &ServoOutput, torque: f64) {
-        self.telemetry.push(Telemetry::Sample(CycleSample {
+    fn push_sample(&mut self, i: usize, info: &CycleInfo, out: &ServoOutput, torque: f64) {
+        let sample = CycleSample {
+            axis: i as u8,
             k: self.k,
             t: self.k as f64 * self.period,
             reference: out.reference,
@@ -145,242 +217,378 @@ impl<B: CanBus> AxisCycle<B> {
             error: out.error,
             torque,
             latency_ns: info.latency_ns,
-            state: self.servo.state(),
-            move_id: self.move_id,
-        }));
+            state: self.slots[i].servo.state(),
+            move_id: self.slots[i].move_id,
+        };
+        self.telemetry.push(Telemetry::Sample(sample));
     }
 
-    fn end_move(&mut self, end: MoveEnd) {
-        if self.move_id != 0 {
-            let id = std::mem::take(&mut self.move_id);
-            self.emit(AxisEvent::MoveEnded { id, end });
+    fn end_move(&mut self, i: usize, end: MoveEnd) {
+        if self.slots[i].move_id != 0 {
+            let id = std::mem::take(&mut self.slots[i].move_id);
+            self.emit(i, AxisEvent::MoveEnded { id, end });
         }
     }
 
-    /// Enter Fault from any source: the servo's torque goes to 0 and the drive to Disable voltage
+    /// Enter Fault from any source: axis `i`'s torque goes to 0 and its drive to Disable voltage
     /// in this cycle's RPDO1.
-    fn enter_fault(&mut self, fault: FaultKind) {
-        if self.phase == Phase::Faulted {
+    fn enter_fault(&mut self, i: usize, fault: FaultKind) {
+        if self.slots[i].phase == Phase::Faulted {
             return;
         }
-        self.servo.fault(fault);
-        if self.drive.fault().is_none() {
-            self.drive.disable();
+        let s = &mut self.slots[i];
+        s.servo.fault(fault);
+        s.phase = Phase::Faulted;
+        s.last_torque = 0;
+        s.braking = None;
+        if self.host.drive(i).fault().is_none() {
+            self.host.drive_mut(i).disable();
         }
-        self.phase = Phase::Faulted;
-        self.last_torque = 0;
-        self.end_move(MoveEnd::Fault(fault));
-        self.emit(AxisEvent::Fault(fault));
+        self.end_move(i, MoveEnd::Fault(fault));
+        self.emit(i, AxisEvent::Fault(fault));
+        if !matches!(fault, FaultKind::PeerFault { .. }) && self.first_fault.is_none() {
+            self.first_fault = Some(i as u8);
+        }
     }
 
-    fn on_drive(&mut self, r: Result<(), DriveFault>) {
-        if let Err(f) = r {
-            self.enter_fault(f.kind());
+    /// Why axis `i` cannot start a move now, if it cannot.
+    fn cannot_move(&self, i: usize) -> Option<ServoRefusal> {
+        let s = &self.slots[i];
+        if let ServoState::Fault { fault } = s.servo.state() {
+            return Some(ServoRefusal::InFault(fault));
+        }
+        match s.braking {
+            Some((Brake::Peer(a), _)) => Some(ServoRefusal::InFault(FaultKind::PeerFault {
+                axis: a,
+            })),
+            _ if self.shutdown || s.phase != Phase::Running => Some(ServoRefusal::NotRunning),
+            _ => None,
         }
     }
 
-    /// Outside Running a move cannot start: say why if in Fault. True when refused.
-    fn refuse_unless_running(&mut self) -> bool {
-        if self.phase == Phase::Running {
-            return false;
-        }
-        if let ServoState::Fault { fault } = self.servo.state() {
-            self.emit(AxisEvent::Refused(crate::servo::ServoRefusal::InFault(
-                fault,
-            )));
-        }
-        true
-    }
-
-    /// A move (or identification move) the servo began towards `target`, or refused.
+    /// A move (or identification move) axis `i`'s servo began towards `target`, or refused.
     fn started(
         &mut self,
-        r: Result<f64, crate::servo::ServoRefusal>,
+        i: usize,
+        r: Result<f64, ServoRefusal>,
         id: u64,
         record_samples: u64,
     ) {
         match r {
             Ok(target) => {
-                self.end_move(MoveEnd::Stopped);
-                self.move_id = id;
-                self.move_samples = 0;
-                self.record_samples = record_samples;
-                self.emit(AxisEvent::MoveStarted { id, target });
+                self.end_move(i, MoveEnd::Stopped);
+                let s = &mut self.slots[i];
+                s.move_id = id;
+                s.move_samples = 0;
+                s.record_samples = record_samples;
+                self.emit(i, AxisEvent::MoveStarted { id, target });
             }
-            Err(e) => self.emit(AxisEvent::Refused(e)),
+            Err(e) => self.emit(i, AxisEvent::Refused(e)),
+        }
+    }
+
+    fn axis_request(&mut self, i: usize, r: AxisRequest) {
+        match r {
+            AxisRequest::Move {
+                target,
+                id,
+                record_samples,
+            } => {
+                let r = match self.cannot_move(i) {
+                    Some(why) => Err(why),
+                    None => self.slots[i].servo.start_move(target).map(|()| target),
+                };
+                self.started(i, r, id, record_samples);
+            }
+            AxisRequest::Identify {
+                reference,
+                id,
+                record_samples,
+            } => {
+                let r = match self.cannot_move(i) {
+                    Some(why) => Err(why),
+                    None => self.slots[i].servo.start_identify(reference),
+                };
+                self.started(i, r, id, record_samples);
+            }
+            AxisRequest::Stop => self.slots[i].servo.stop(),
+            AxisRequest::FaultReset => {
+                if self.slots[i].phase == Phase::Faulted {
+                    self.host.drive_mut(i).fault_reset();
+                    let _ = self.slots[i].servo.fault_reset();
+                    self.slots[i].phase = Phase::Resetting;
+                }
+            }
+        }
+    }
+
+    /// Start a move set: all its moves in this cycle, or none.
+    fn start_moves(&mut self, set: &MoveSet) {
+        let n = self.slots.len();
+        let mut longest = 0.0f64;
+        for (i, m) in set.moves.iter().enumerate() {
+            let Some(m) = m else { continue };
+            let why = if i >= n {
+                Some(ServoRefusal::BadTarget)
+            } else {
+                self.cannot_move(i).or_else(|| {
+                    self.slots[i]
+                        .servo
+                        .move_duration(m.target)
+                        .map(|d| longest = longest.max(d))
+                        .map_or(Some(ServoRefusal::BadTarget), |()| None)
+                })
+            };
+            if let Some(why) = why {
+                for (j, other) in set.moves.iter().enumerate().take(n) {
+                    if other.is_some() {
+                        self.emit(
+                            j,
+                            AxisEvent::MovesRefused {
+                                axis: i as u8,
+                                why,
+                            },
+                        );
+                    }
+                }
+                return;
+            }
+        }
+        let lasting = if set.together { longest } else { 0.0 };
+        for (i, m) in set.moves.iter().enumerate().take(n) {
+            let Some(m) = *m else { continue };
+            let r = self.slots[i]
+                .servo
+                .start_move_lasting(m.target, lasting)
+                .map(|()| m.target);
+            self.started(i, r, m.id, m.record_samples);
         }
     }
 
     fn take_requests(&mut self) {
         while let Some(r) = self.requests.pop() {
             match r {
-                AxisRequest::Move {
-                    target,
-                    id,
-                    record_samples,
-                } => {
-                    if self.refuse_unless_running() {
-                        continue;
-                    }
-                    let r = self.servo.start_move(target).map(|()| target);
-                    self.started(r, id, record_samples);
+                CycleRequest::Axis { axis, request } if usize::from(axis) < self.slots.len() => {
+                    self.axis_request(usize::from(axis), request)
                 }
-                AxisRequest::Identify {
-                    reference,
-                    id,
-                    record_samples,
-                } => {
-                    if self.refuse_unless_running() {
-                        continue;
-                    }
-                    let r = self.servo.start_identify(reference);
-                    self.started(r, id, record_samples);
-                }
-                AxisRequest::Stop => self.servo.stop(),
-                AxisRequest::FaultReset => {
-                    if self.phase == Phase::Faulted {
-                        self.drive.fault_reset();
-                        let _ = self.servo.fault_reset();
-                        self.phase = Phase::Resetting;
-                    }
-                }
-                AxisRequest::Shutdown => self.shutdown = true,
+                // The services address only the axes they were given: nothing to do.
+                CycleRequest::Axis { .. } => {}
+                CycleRequest::Moves(set) => self.start_moves(&set),
+                CycleRequest::Shutdown => self.shutdown = true,
             }
         }
-        if let Some(g) = self.gains.poll() {
-            match self.servo.set_gains(g) {
-                Ok(()) => self.emit(AxisEvent::GainsApplied(g)),
-                Err(_) => self.emit(AxisEvent::GainsRefused),
+        for i in 0..self.slots.len() {
+            if let Some(g) = self.slots[i].gains.poll() {
+                match self.slots[i].servo.set_gains(g) {
+                    Ok(()) => self.emit(i, AxisEvent::GainsApplied(g)),
+                    Err(_) => self.emit(i, AxisEvent::GainsRefused),
+                }
             }
         }
     }
 
-    /// One period. Public for hardware-free tests that step the cycle without the RT thread.
-    pub fn step(&mut self, info: &CycleInfo) -> CycleControl {
-        self.k = info.index;
-        if info.missed_phases > 0 {
-            self.overrun_streak += 1;
-            if self.overrun_streak >= self.overrun_limit {
-                self.enter_fault(FaultKind::Overruns);
-            }
-        } else {
-            self.overrun_streak = 0;
+    /// Begin braking axis `i` for `why` (if it runs and is not braking yet).
+    fn brake(&mut self, i: usize, why: Brake) {
+        let s = &mut self.slots[i];
+        if s.phase != Phase::Running || s.braking.is_some() {
+            return;
         }
-        self.take_requests();
-        // Graceful, in two parts. An axis that moves is first braked under the running law: the
-        // reference decelerates at [trajectory].accel (the servo's stop ramp, host side) until it
-        // holds and the axis is slower than SHUTDOWN_STOPPED_SPEED, for at most
-        // SHUTDOWN_BRAKE_LIMIT; disabling at speed would let it coast. Then torque 0 and Disable
-        // voltage; the services take the drive back, put it in NMT pre-operational and flush the
-        // records.
-        let moving = !(self.servo.state() == ServoState::Holding
-            && self.servo.speed().abs() < SHUTDOWN_STOPPED_SPEED);
-        let brake_limit = (SHUTDOWN_BRAKE_LIMIT_S / self.period).ceil() as u64;
-        if self.shutdown
-            && self.phase == Phase::Running
-            && moving
-            && self.shutdown_braking < brake_limit
-        {
-            if self.shutdown_braking == 0 {
-                self.servo.stop();
-                self.emit(AxisEvent::ShutdownBraking {
-                    speed: self.servo.speed(),
-                });
+        s.servo.stop();
+        s.braking = Some((why, 0));
+        match why {
+            Brake::Shutdown => {
+                let speed = s.servo.speed();
+                if s.moving() {
+                    self.emit(i, AxisEvent::ShutdownBraking { speed });
+                }
             }
-            self.shutdown_braking += 1;
-        } else if self.shutdown {
-            self.end_move(MoveEnd::Shutdown);
-            self.drive.disable();
-            let r = self.drive.begin_cycle(monotonic());
-            self.on_drive(r);
-            let _ = self.drive.send_command(0);
-            self.emit(AxisEvent::ShutDown);
-            return CycleControl::Stop;
+            Brake::Peer(a) => {
+                self.end_move(i, MoveEnd::Fault(FaultKind::PeerFault { axis: a }));
+                self.emit(i, AxisEvent::PeerStopping { axis: a });
+            }
         }
+    }
 
-        let r = self.drive.begin_cycle(monotonic());
-        self.on_drive(r);
-        let feedback = match self.drive.await_feedback(monotonic) {
-            Ok(f) => Some(f),
-            Err(f) => {
-                self.enter_fault(f.kind());
-                None
+    /// Has axis `i`'s braking ended (stopped, or the time limit reached)? Counts a cycle.
+    fn braked(&mut self, i: usize) -> bool {
+        let limit = (SHUTDOWN_BRAKE_LIMIT_S / self.period).ceil() as u64;
+        let s = &mut self.slots[i];
+        let moving = s.moving();
+        match &mut s.braking {
+            Some((_, cycles)) => {
+                *cycles += 1;
+                !moving || *cycles > limit
             }
-        };
+            None => true,
+        }
+    }
 
-        match self.phase {
+    /// The last cycle of a shutdown: every move ends, torque 0 and Disable voltage to all.
+    fn finish_shutdown(&mut self, now: Duration) -> CycleControl {
+        for i in 0..self.slots.len() {
+            self.end_move(i, MoveEnd::Shutdown);
+            self.host.drive_mut(i).disable();
+        }
+        pump::begin(&mut self.bus, &mut self.host, now);
+        for i in 0..self.slots.len() {
+            self.host.command(i, 0);
+            self.slots[i].last_torque = 0;
+            let _ = self.host.take_new_fault(i);
+            self.emit(i, AxisEvent::ShutDown);
+        }
+        pump::flush(&mut self.bus, &mut self.host);
+        CycleControl::Stop
+    }
+
+    /// The servo part of axis `i`'s cycle: its torque command, per mille.
+    fn step_axis(&mut self, i: usize, info: &CycleInfo) -> i16 {
+        if let Some(f) = self.host.take_new_fault(i) {
+            self.enter_fault(i, f.kind());
+        }
+        match self.slots[i].phase {
             Phase::Enabling => {
-                if self.drive.mode() == HostMode::Running {
-                    self.phase = Phase::Running;
-                    self.emit(AxisEvent::Enabled);
-                } else if let Err(f) = self.drive.enable() {
-                    self.enter_fault(f.kind());
+                if self.host.drive(i).mode() == HostMode::Running {
+                    self.slots[i].phase = Phase::Running;
+                    self.emit(i, AxisEvent::Enabled);
+                } else if let Err(f) = self.host.drive_mut(i).enable() {
+                    self.enter_fault(i, f.kind());
                 }
             }
             Phase::Resetting => {
-                if self.drive.mode() == HostMode::Disabled && self.drive.fault().is_none() {
-                    match self.drive.enable() {
-                        Ok(()) => self.phase = Phase::Enabling,
-                        Err(f) => self.enter_fault(f.kind()),
+                let d = self.host.drive(i);
+                if d.mode() == HostMode::Disabled && d.fault().is_none() {
+                    match self.host.drive_mut(i).enable() {
+                        Ok(()) => self.slots[i].phase = Phase::Enabling,
+                        Err(f) => self.enter_fault(i, f.kind()),
                     }
                 }
             }
             Phase::Running | Phase::Faulted => {}
         }
-
-        let mut torque = 0;
-        if let (Phase::Faulted, Some(Feedback::Fresh(reading))) = (self.phase, feedback) {
+        let feedback = self.host.drive(i).feedback();
+        if let (Phase::Faulted, Some(Feedback::Fresh(reading))) = (self.slots[i].phase, feedback) {
             // Torque stays 0; stepping the servo keeps its position (and the status) current.
-            let out = self.servo.step(reading.position);
-            self.push_sample(info, &out);
+            let out = self.slots[i].servo.step(reading.position);
+            self.push_sample(i, info, &out, 0.0);
+            return 0;
         }
-        if self.phase == Phase::Running {
-            // A missed exchange still advances the reference and the law one period, on the
-            // position the servo's stated rule predicts (`Servo::step_missed`): time never slips.
-            let before = self.servo.state();
-            let out = match feedback {
-                Some(Feedback::Fresh(reading)) => Some(self.servo.step(reading.position)),
-                Some(Feedback::Missed { consecutive }) => {
-                    self.emit(AxisEvent::TpdoMissed { consecutive });
-                    Some(self.servo.step_missed())
+        if self.slots[i].phase != Phase::Running {
+            return 0;
+        }
+        // A missed exchange still advances the reference and the law one period, on the
+        // position the servo's stated rule predicts (`Servo::step_missed`): time never slips.
+        let before = self.slots[i].servo.state();
+        let out = match feedback {
+            Some(Feedback::Fresh(reading)) => self.slots[i].servo.step(reading.position),
+            Some(Feedback::Missed { consecutive }) => {
+                self.emit(i, AxisEvent::TpdoMissed { consecutive });
+                self.slots[i].servo.step_missed()
+            }
+            None => return 0,
+        };
+        if let Some(f) = out.fault {
+            // The faulting cycle's sample (the |e| or the jump that faulted) belongs to the
+            // move: hand it over before the move ends; its RPDO carries 0.
+            self.push_sample(i, info, &out, 0.0);
+            self.enter_fault(i, f);
+            return 0;
+        }
+        self.push_sample(i, info, &out, out.torque);
+        // A move ends with its stop, with its profile, or once its record has the samples asked
+        // for — after this cycle's sample, which belongs to it. (While a shutdown brakes the
+        // axis the move goes on; the shutdown ends it.)
+        let s = &mut self.slots[i];
+        if s.move_id != 0 && !self.shutdown {
+            s.move_samples += 1;
+            let holding = s.servo.state() == ServoState::Holding;
+            if before == ServoState::Stopping && holding {
+                self.end_move(i, MoveEnd::Stopped);
+            } else if holding && s.move_samples >= s.record_samples {
+                self.end_move(i, MoveEnd::Completed);
+            }
+        }
+        out.torque_per_mille
+    }
+
+    /// One period. Public for hardware-free tests that step the cycle without the RT thread.
+    pub fn step(&mut self, info: &CycleInfo) -> CycleControl {
+        self.k = info.index;
+        self.first_fault = None;
+        let now = Duration::from_nanos(info.wake_ns);
+        if info.missed_phases > 0 {
+            self.overrun_streak += 1;
+            if self.overrun_streak >= self.overrun_limit {
+                for i in 0..self.slots.len() {
+                    self.enter_fault(i, FaultKind::Overruns);
                 }
-                None => None,
+            }
+        } else {
+            self.overrun_streak = 0;
+        }
+        self.take_requests();
+        // Graceful, in two parts. Every axis that moves is first braked under its running law:
+        // the reference decelerates at [trajectory].accel (the servo's stop ramp, host side)
+        // until it holds and the axis is slower than SHUTDOWN_STOPPED_SPEED, for at most
+        // SHUTDOWN_BRAKE_LIMIT_S; disabling at speed would let it coast. Then torque 0 and
+        // Disable voltage to all; the services take the drives back, put them in NMT
+        // pre-operational and flush the records.
+        if self.shutdown {
+            let mut all_braked = true;
+            for i in 0..self.slots.len() {
+                if self.slots[i].phase == Phase::Running {
+                    self.brake(i, Brake::Shutdown);
+                    all_braked &= self.braked(i);
+                }
+            }
+            if all_braked {
+                return self.finish_shutdown(now);
+            }
+        }
+
+        let clock = &self.clock;
+        pump::exchange(&mut self.bus, &mut self.host, now, || {
+            Duration::from_nanos(clock.now_ns())
+        });
+        for i in 0..self.slots.len() {
+            let torque = self.step_axis(i, info);
+            let torque = if self.slots[i].phase == Phase::Running {
+                torque
+            } else {
+                0
             };
-            if let Some(out) = out {
-                if let Some(f) = out.fault {
-                    // The faulting cycle's sample (the |e| or the jump that faulted) belongs
-                    // to the move: hand it over before the move ends; its RPDO carries 0.
-                    self.push_sample_torque(info, &out, 0.0);
-                    self.enter_fault(f);
-                } else {
-                    torque = out.torque_per_mille;
-                    self.push_sample(info, &out);
-                    // A move ends with its stop, with its profile, or once its record has the
-                    // samples asked for — after this cycle's sample, which belongs to it.
-                    // (While a shutdown brakes the axis the move goes on; the shutdown ends it.)
-                    if self.move_id != 0 && !self.shutdown {
-                        self.move_samples += 1;
-                        let holding = self.servo.state() == ServoState::Holding;
-                        if before == ServoState::Stopping && holding {
-                            self.end_move(MoveEnd::Stopped);
-                        } else if holding && self.move_samples >= self.record_samples {
-                            self.end_move(MoveEnd::Completed);
-                        }
+            self.slots[i].last_torque = torque;
+        }
+        // The fault policy, and the end of a peer's braking.
+        if let (Some(a), FaultPolicy::StopAll) = (self.first_fault, self.policy) {
+            for i in 0..self.slots.len() {
+                match self.slots[i].phase {
+                    Phase::Running => self.brake(i, Brake::Peer(a)),
+                    Phase::Enabling | Phase::Resetting => {
+                        self.enter_fault(i, FaultKind::PeerFault { axis: a })
                     }
+                    Phase::Faulted => {}
                 }
             }
         }
-        if self.phase != Phase::Running {
-            torque = 0;
+        for i in 0..self.slots.len() {
+            if let Some((Brake::Peer(a), _)) = self.slots[i].braking {
+                if self.braked(i) {
+                    self.enter_fault(i, FaultKind::PeerFault { axis: a });
+                    self.slots[i].last_torque = 0;
+                }
+            }
         }
-        self.last_torque = torque;
-        let r = self.drive.send_command(torque);
-        self.on_drive(r);
+        for i in 0..self.slots.len() {
+            self.host.command(i, self.slots[i].last_torque);
+        }
+        pump::flush(&mut self.bus, &mut self.host);
+        // A send that failed is found here; it is acted on in the next cycle's RPDO (the frame
+        // did not go out anyway).
         CycleControl::Continue
     }
 }
 
-impl<B: CanBus> Cycle for AxisCycle<B> {
+impl<B: CanBus, C: Clock> Cycle for AxisCycle<B, C> {
     fn run_cycle(&mut self, info: &CycleInfo) -> CycleControl {
         self.step(info)
     }

@@ -1,5 +1,7 @@
-//! The services' side of the axis: [`AxisHandle`] implements [`crate::daemon::axis::Axis`] on top
-//! of the rings to and from the RT cycle.
+//! The services' side of the axes: [`AxisHandle`] implements [`crate::axis::service::Axis`] for
+//! one axis on top of the rings to and from the RT cycle; [`LoopGroup`] begins moves of several
+//! axes in one cycle ([`crate::axis::service::AxisGroup`]). All handles of a loop share its one
+//! request ring (behind a lock the RT side never sees).
 //!
 //! It keeps a view of the axis (state, position, target, gains, fault count, a latency histogram)
 //! built from the RT side's telemetry by [`AxisHandle::absorb`], and turns the socket's commands
@@ -10,14 +12,21 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 
 use crate::control::Gains;
-use crate::daemon::axis::{Axis, AxisCommand, AxisError, AxisState, AxisStatus, LatencySummary};
-use crate::daemon::excitation::{self, IdentifyLimits, IdentifyPlan, IdentifySpec};
+use crate::axis::service::{
+    Axis, AxisCommand, AxisError, AxisGroup, AxisState, AxisStatus, LatencySummary,
+};
+use crate::axis::excitation::{self, IdentifyLimits, IdentifyPlan, IdentifySpec};
 use crate::rt::handoff::{EventSender, MailboxWriter};
 use crate::rt::histogram::LatencyHistogram;
 use crate::rt::RtStats;
 use crate::servo::{FaultKind, ServoState};
 
-use super::telemetry::{AxisEvent, AxisRequest, MoveEnd, Telemetry};
+use super::telemetry::{
+    AxisEvent, AxisRequest, CycleRequest, MoveEnd, MoveSet, SetMove, Telemetry, MAX_AXES,
+};
+
+/// The loop's one request ring, shared by every handle of the loop.
+pub type SharedRequests = Arc<Mutex<EventSender<CycleRequest>>>;
 
 struct View {
     state: ServoState,
@@ -35,11 +44,12 @@ struct View {
 
 /// The services' handle on the running axis.
 pub struct AxisHandle {
-    requests: Mutex<EventSender<AxisRequest>>,
+    axis: u8,
+    requests: SharedRequests,
     gains: Mutex<MailboxWriter<Gains>>,
     view: Mutex<View>,
     stats: Arc<RtStats>,
-    next_move: AtomicU64,
+    next_move: Arc<AtomicU64>,
     period: f64,
     identify: Mutex<Option<IdentifyLimits>>,
 }
@@ -50,17 +60,22 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
 }
 
 impl AxisHandle {
-    /// A handle over the request ring and gains mailbox the RT cycle reads, and the RT thread's
-    /// live statistics; `gains` are those the cycle starts with, `period` its Ts in seconds.
+    /// A handle on axis `axis` (its index in the cycle) over the loop's request ring, the
+    /// axis' gains mailbox and the RT thread's live statistics; `gains` are those the cycle
+    /// starts with, `period` its Ts in seconds; `move_ids` numbers the moves of all axes (one
+    /// counter per loop, so record ids never repeat across axes).
     pub fn new(
-        requests: EventSender<AxisRequest>,
+        axis: u8,
+        requests: SharedRequests,
         gains_writer: MailboxWriter<Gains>,
         stats: Arc<RtStats>,
         gains: Gains,
         period: f64,
+        move_ids: Arc<AtomicU64>,
     ) -> Self {
         Self {
-            requests: Mutex::new(requests),
+            axis,
+            requests,
             gains: Mutex::new(gains_writer),
             view: Mutex::new(View {
                 state: ServoState::Holding,
@@ -74,7 +89,7 @@ impl AxisHandle {
                 latency: LatencyHistogram::new(),
             }),
             stats,
-            next_move: AtomicU64::new(1),
+            next_move: move_ids,
             period,
             identify: Mutex::new(None),
         }
@@ -96,12 +111,21 @@ impl AxisHandle {
         }
     }
 
-    /// Ask the RT cycle to shut down gracefully (torque 0, drive disabled).
+    /// Ask the RT cycle to shut down gracefully (every axis braked, torque 0, drives disabled).
     pub fn request_shutdown(&self) -> bool {
-        lock(&self.requests).push(AxisRequest::Shutdown)
+        lock(&self.requests).push(CycleRequest::Shutdown)
     }
 
-    fn send(&self, r: AxisRequest) -> Result<(), AxisError> {
+    /// The axis' index in the cycle.
+    pub fn index(&self) -> u8 {
+        self.axis
+    }
+
+    fn send(&self, request: AxisRequest) -> Result<(), AxisError> {
+        let r = CycleRequest::Axis {
+            axis: self.axis,
+            request,
+        };
         if lock(&self.requests).push(r) {
             Ok(())
         } else {
@@ -111,8 +135,11 @@ impl AxisHandle {
         }
     }
 
-    /// Fold one piece of telemetry into the view.
+    /// Fold one piece of telemetry into the view (items of other axes are ignored).
     pub fn absorb(&self, t: &Telemetry) {
+        if t.axis() != self.axis {
+            return;
+        }
         let mut v = lock(&self.view);
         match *t {
             Telemetry::Sample(s) => {
@@ -153,6 +180,79 @@ impl AxisHandle {
         match lock(&self.view).state {
             ServoState::Fault { fault } => Some(fault),
             _ => None,
+        }
+    }
+}
+
+impl AxisHandle {
+    /// Check a move to `target` against the axis' state and number it.
+    fn plan_move(&self, target: f64, record: Option<f64>) -> Result<SetMove, AxisError> {
+        if !target.is_finite() {
+            return Err(AxisError::Invalid(
+                "move target must be a finite number of radians".into(),
+            ));
+        }
+        let state = state_of(&lock(&self.view));
+        let wrong = |detail: &str| AxisError::WrongState {
+            state: state.word().into(),
+            detail: detail.into(),
+        };
+        match state {
+            AxisState::Fault { .. } => Err(wrong("send fault-reset first")),
+            AxisState::Idle => Err(wrong("the drive is not enabled yet")),
+            _ => Ok(SetMove {
+                target,
+                record_samples: self.record_samples(record)?,
+                id: self.next_move.fetch_add(1, Ordering::Relaxed),
+            }),
+        }
+    }
+}
+
+/// The handles of one loop, to begin moves of several axes in one cycle.
+pub struct LoopGroup {
+    handles: Vec<Arc<AxisHandle>>,
+    requests: SharedRequests,
+}
+
+impl LoopGroup {
+    /// A group over the handles of one loop (in the cycle's order) and its request ring.
+    pub fn new(handles: Vec<Arc<AxisHandle>>, requests: SharedRequests) -> Self {
+        Self { handles, requests }
+    }
+}
+
+impl AxisGroup for LoopGroup {
+    fn move_together(
+        &self,
+        moves: &[(usize, f64)],
+        together: bool,
+        record: Option<f64>,
+    ) -> Result<(), AxisError> {
+        let mut set = MoveSet {
+            moves: [None; MAX_AXES],
+            together,
+        };
+        if moves.is_empty() {
+            return Err(AxisError::Invalid("no axis to move".into()));
+        }
+        for &(i, target) in moves {
+            let h = self.handles.get(i).ok_or_else(|| {
+                AxisError::Invalid(format!("axis index {i} is not one of this loop's"))
+            })?;
+            if set.moves[i].is_some() {
+                return Err(AxisError::Invalid(format!(
+                    "axis index {i} is given two targets"
+                )));
+            }
+            set.moves[i] = Some(h.plan_move(target, record)?);
+        }
+        if lock(&self.requests).push(CycleRequest::Moves(set)) {
+            Ok(())
+        } else {
+            Err(AxisError::Unavailable(
+                "the request queue to the control loop is full".into(),
+            ))
         }
     }
 }
@@ -200,24 +300,12 @@ impl Axis for AxisHandle {
         };
         match cmd {
             AxisCommand::Move { target, record } => {
-                if !target.is_finite() {
-                    return Err(AxisError::Invalid(
-                        "move target must be a finite number of radians".into(),
-                    ));
-                }
-                match state {
-                    AxisState::Fault { .. } => Err(wrong("send fault-reset first")),
-                    AxisState::Idle => Err(wrong("the drive is not enabled yet")),
-                    _ => {
-                        let record_samples = self.record_samples(record)?;
-                        let id = self.next_move.fetch_add(1, Ordering::Relaxed);
-                        self.send(AxisRequest::Move {
-                            target,
-                            id,
-                            record_samples,
-                        })
-                    }
-                }
+                let m = self.plan_move(target, record)?;
+                self.send(AxisRequest::Move {
+                    target: m.target,
+                    id: m.id,
+                    record_samples: m.record_samples,
+                })
             }
             AxisCommand::Stop => self.send(AxisRequest::Stop),
             AxisCommand::FaultReset => match state {

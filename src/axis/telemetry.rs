@@ -26,7 +26,7 @@ pub enum AxisRequest {
     /// An identification move: follow `reference` (planned around 0) around the current
     /// reference; recorded like a move.
     Identify {
-        /// The reference, planned by [`crate::daemon::excitation::plan`].
+        /// The reference, planned by [`crate::axis::excitation::plan`].
         reference: Multisine,
         /// The move's record id.
         id: u64,
@@ -37,8 +37,49 @@ pub enum AxisRequest {
     Stop,
     /// Leave Fault and re-enable the drive.
     FaultReset,
-    /// Torque 0, disable the drive, end the loop (graceful shutdown).
+}
+
+/// Most axes one cycle drives (one host core's drives).
+pub const MAX_AXES: usize = crate::drive::MAX_DRIVES;
+
+/// A request to the RT cycle of all axes.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum CycleRequest {
+    /// To axis `axis` (its index in the configuration's order).
+    Axis {
+        /// The axis.
+        axis: u8,
+        /// What it is to do.
+        request: AxisRequest,
+    },
+    /// Moves of several axes, begun in the same cycle.
+    Moves(MoveSet),
+    /// Every axis braked to a stop, then torque 0 and Disable voltage; the loop ends (graceful
+    /// shutdown).
     Shutdown,
+}
+
+/// One axis's part of a [`MoveSet`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SetMove {
+    /// rad
+    pub target: f64,
+    /// The move's record id.
+    pub id: u64,
+    /// As for [`AxisRequest::Move`].
+    pub record_samples: u64,
+}
+
+/// Moves of several axes begun in the same cycle; with `together`, each is slowed in time so
+/// that all end when the longest does ([`crate::servo::Servo::start_move_lasting`]). If any axis
+/// cannot move (not running, in fault, a bad target) none of them starts.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MoveSet {
+    /// The move of axis `i`, if it takes part.
+    pub moves: [Option<SetMove>; MAX_AXES],
+    /// Time-scale the moves to end together.
+    pub together: bool,
 }
 
 /// How a move ended, as the RT side reports it.
@@ -94,11 +135,36 @@ pub enum AxisEvent {
     },
     /// The drive is disabled and the loop is ending.
     ShutDown,
+    /// A move set was refused as a whole: the axis named could not start its part.
+    MovesRefused {
+        /// The axis that could not move.
+        axis: u8,
+        /// Why.
+        why: ServoRefusal,
+    },
+    /// The fault policy stops this axis because axis `axis` faulted: it is braked on its
+    /// host-side ramp, then disabled (a [`FaultKind::PeerFault`]).
+    PeerStopping {
+        /// The axis that faulted.
+        axis: u8,
+    },
+}
+
+impl Telemetry {
+    /// The axis this is about.
+    pub fn axis(&self) -> u8 {
+        match self {
+            Telemetry::Sample(s) => s.axis,
+            Telemetry::Event { axis, .. } => *axis,
+        }
+    }
 }
 
 /// One cycle as the RT side measured it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CycleSample {
+    /// The axis (its index in the configuration's order).
+    pub axis: u8,
     /// Cycle index.
     pub k: u64,
     /// k·Ts, s.
@@ -126,6 +192,8 @@ pub enum Telemetry {
     Sample(CycleSample),
     /// An event.
     Event {
+        /// The axis (its index in the configuration's order).
+        axis: u8,
         /// The cycle it happened in.
         k: u64,
         /// What happened.

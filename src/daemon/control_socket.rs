@@ -14,7 +14,7 @@ use std::sync::Arc;
 use tokio::io::{AsyncBufReadExt, AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt, BufReader};
 use tokio::net::UnixListener;
 
-use super::axis::Axis;
+use crate::axis::service::AxisSet;
 use super::protocol::{self, MAX_LINE};
 
 /// The mode of the socket file: owner and group may connect.
@@ -86,17 +86,21 @@ impl ControlSocket {
 
     /// Accept clients until `shutdown` completes, each served by its own task; then stop
     /// accepting and remove the socket file (connections already open finish their line).
-    pub async fn serve(self, axis: Arc<dyn Axis>, shutdown: impl std::future::Future<Output = ()>) {
+    pub async fn serve(
+        self,
+        axes: Arc<AxisSet>,
+        shutdown: impl std::future::Future<Output = ()>,
+    ) {
         tokio::pin!(shutdown);
         loop {
             tokio::select! {
                 _ = &mut shutdown => break,
                 accepted = self.listener.accept() => match accepted {
                     Ok((stream, _)) => {
-                        let axis = axis.clone();
+                        let axes = axes.clone();
                         tokio::spawn(async move {
                             let (read, write) = stream.into_split();
-                            if let Err(e) = serve_client(axis.as_ref(), read, write).await {
+                            if let Err(e) = serve_client(axes.as_ref(), read, write).await {
                                 tracing::debug!("control client gone: {e}");
                             }
                         });
@@ -125,7 +129,7 @@ impl Drop for ControlSocket {
 
 /// Answer the lines of one client until it closes its side.
 pub async fn serve_client(
-    axis: &dyn Axis,
+    axis: &AxisSet,
     read: impl AsyncRead + Unpin,
     mut write: impl AsyncWrite + Unpin,
 ) -> io::Result<()> {
@@ -172,8 +176,8 @@ pub async fn serve_client(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::daemon::axis::fake::FakeAxis;
-    use crate::daemon::axis::AxisCommand;
+    use crate::axis::service::fake::FakeAxis;
+    use crate::axis::service::AxisCommand;
     use serde_json::Value;
     use tokio::io::{AsyncBufReadExt, AsyncWriteExt};
     use tokio::net::UnixStream;

@@ -2,13 +2,11 @@
 //! (SIGHUP), systemd notification and watchdog, move records and logging.
 //!
 //! Everything here runs on an ordinary tokio thread and reaches the loop only through the
-//! [`axis::Axis`] seam and a lock-free queue of trace samples. None of it may ever block, lock
+//! [`crate::axis::service::Axis`] seam and a lock-free queue of trace samples. None of it may ever block, lock
 //! against or allocate on behalf of the RT thread: a slow disk or a stuck client must cost the
 //! services time, never the loop.
 
-pub mod axis;
 pub mod control_socket;
-pub mod excitation;
 pub mod logging;
 pub mod notify;
 pub mod protocol;

@@ -13,7 +13,7 @@ use std::time::Duration;
 use sd_notify::NotifyState;
 use tokio::task::JoinHandle;
 
-use super::axis::Axis;
+use crate::axis::service::Axis;
 
 /// Sends state changes to the service manager, or nothing when there is none.
 #[derive(Debug, Clone, Copy)]

@@ -2,46 +2,79 @@
 //!
 //! Requests: `{"cmd":"status"}`, `{"cmd":"move","target":RAD}`, `{"cmd":"stop"}`,
 //! `{"cmd":"fault-reset"}`, `{"cmd":"gains"}`,
-//! `{"cmd":"identify","amplitude":RAD,"duration":S,"record":S}` (all three optional). Each is
-//! answered by one line: `{"ok":true}` (move, stop, fault-reset), `{"ok":true,"status":{…}}`,
+//! `{"cmd":"identify","amplitude":RAD,"duration":S,"record":S}` (all three optional). Each takes
+//! an optional `"axis":"NAME"`; with several axes, `status` without one answers for all
+//! (`{"ok":true,"axes":{"a":{…},"b":{…}}}`), `stop` and `fault-reset` without one act on all,
+//! and the others need one. Moves of several axes begun in one cycle:
+//! `{"cmd":"move","targets":{"a":10,"b":20},"together":true,"record":S}` (with `together` each
+//! is slowed to end with the longest). Each is answered by one line: `{"ok":true}` (move, stop,
+//! fault-reset), `{"ok":true,"status":{…}}`,
 //! `{"ok":true,"identify":{"amplitude","duration","fade","band","components","crossover",
-//! "peak_torque","torque_limit","peak_speed"}}` (the plan, see [`super::excitation`]),
+//! "peak_torque","torque_limit","peak_speed"}}` (the plan, see [`crate::axis::excitation`]),
 //! `{"ok":true,"gains":{"law":…,"kp":…,…}}`, or `{"ok":false,"error":"…"}` — also for a line that
 //! is not valid JSON or not a known request, so a client's mistake never costs it the connection.
 //!
-//! This module is pure: bytes in, bytes out, through an [`Axis`]. It does no I/O of its own.
+//! This module is pure: bytes in, bytes out, through an [`AxisSet`]. It does no I/O of its own.
+
+use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 
-use super::axis::{Axis, AxisCommand};
-use super::excitation::IdentifySpec;
+use crate::axis::excitation::IdentifySpec;
+use crate::axis::service::{AxisCommand, AxisError, AxisSet};
 
 /// The longest request line accepted, bytes (without the newline).
 pub const MAX_LINE: usize = 4096;
 
 /// A request as a client sends it.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "cmd", rename_all = "kebab-case")]
 pub enum Request {
-    /// The axis snapshot.
-    Status,
-    /// Move to `target`, rad.
+    /// The axis snapshot (all axes' without `axis`, when there are several).
+    Status {
+        /// The axis, by name.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        axis: Option<String>,
+    },
+    /// Move to `target`, rad; or several axes to their `targets` in one cycle.
     Move {
-        /// rad
-        target: f64,
+        /// rad (one axis).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        target: Option<f64>,
+        /// Axis name → rad (several axes, begun in the same cycle).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        targets: Option<BTreeMap<String, f64>>,
+        /// With `targets`: slow each move in time so that all end together.
+        #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+        together: bool,
         /// Keep recording the move for at least this many seconds from its start (its record then
         /// spans the settling after the profile ends, as the paper's metrics over 2 s do).
         #[serde(default, skip_serializing_if = "Option::is_none")]
         record: Option<f64>,
+        /// The axis, by name (with `target`).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        axis: Option<String>,
     },
-    /// Stop the move and hold.
-    Stop,
-    /// Clear a fault.
-    FaultReset,
+    /// Stop the move and hold (every axis without `axis`).
+    Stop {
+        /// The axis, by name.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        axis: Option<String>,
+    },
+    /// Clear a fault (every faulted axis without `axis`).
+    FaultReset {
+        /// The axis, by name.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        axis: Option<String>,
+    },
     /// The gains in force.
-    Gains,
-    /// An identification move around the current position (see [`super::excitation`]).
+    Gains {
+        /// The axis, by name.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        axis: Option<String>,
+    },
+    /// An identification move around the current position (see [`crate::axis::excitation`]).
     Identify {
         /// Peak excursion, rad (default: chosen from the torque limit).
         #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -52,6 +85,9 @@ pub enum Request {
         /// Keep recording at least this long from the start, s.
         #[serde(default, skip_serializing_if = "Option::is_none")]
         record: Option<f64>,
+        /// The axis, by name.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        axis: Option<String>,
     },
 }
 
@@ -69,6 +105,17 @@ pub fn error_reply(message: &str) -> Value {
     json!({ "ok": false, "error": message })
 }
 
+const COMMANDS: &str = "status, move, stop, fault-reset, gains, identify";
+
+fn check_record(r: Option<f64>) -> Result<(), String> {
+    match r {
+        Some(r) if !(r.is_finite() && (0.0..=3600.0).contains(&r)) => {
+            Err(format!("move record must be 0 … 3600 s, got {r}"))
+        }
+        _ => Ok(()),
+    }
+}
+
 /// Parse one request line (without its newline).
 pub fn parse_request(line: &[u8]) -> Result<Request, String> {
     let text = std::str::from_utf8(line).map_err(|_| "request is not UTF-8".to_string())?;
@@ -82,59 +129,165 @@ pub fn parse_request(line: &[u8]) -> Result<Request, String> {
         serde_json::from_str(text).map_err(|e| format!("request is not valid JSON: {e}"))?;
     let cmd = value
         .get("cmd")
-        .ok_or("request has no \"cmd\" (status, move, stop, fault-reset, gains, identify)")?;
+        .ok_or(format!("request has no \"cmd\" ({COMMANDS})"))?;
     let cmd = cmd.as_str().ok_or("\"cmd\" must be a string")?.to_string();
-    // serde ignores extra keys of unit variants even with deny_unknown_fields: check them here.
     if let Some(object) = value.as_object() {
         let allowed: &[&str] = match cmd.as_str() {
-            "move" => &["cmd", "target", "record"],
-            "identify" => &["cmd", "amplitude", "duration", "record"],
-            _ => &["cmd"],
+            "move" => &["cmd", "target", "targets", "together", "record", "axis"],
+            "identify" => &["cmd", "amplitude", "duration", "record", "axis"],
+            _ => &["cmd", "axis"],
         };
         if let Some(extra) = object.keys().find(|k| !allowed.contains(&k.as_str())) {
             return Err(format!("unknown key \"{extra}\" in a \"{cmd}\" request"));
         }
     }
     let request: Request = serde_json::from_value(value).map_err(|e| {
-        if ["status", "move", "stop", "fault-reset", "gains", "identify"].contains(&cmd.as_str()) {
+        if COMMANDS.split(", ").any(|c| c == cmd) {
             format!("bad \"{cmd}\" request: {e}")
         } else {
-            format!("unknown cmd \"{cmd}\" (status, move, stop, fault-reset, gains, identify)")
+            format!("unknown cmd \"{cmd}\" ({COMMANDS})")
         }
     })?;
-    if let Request::Move { target, record } = request {
-        if !target.is_finite() {
-            return Err(format!("move target must be finite, got {target}"));
-        }
-        if let Some(r) = record {
-            if !(r.is_finite() && (0.0..=3600.0).contains(&r)) {
-                return Err(format!("move record must be 0 … 3600 s, got {r}"));
+    if let Request::Move {
+        target,
+        targets,
+        together,
+        record,
+        axis,
+    } = &request
+    {
+        match (target, targets) {
+            (Some(t), None) if !t.is_finite() => {
+                return Err(format!("move target must be finite, got {t}"))
             }
+            (Some(_), None) if *together => {
+                return Err("\"together\" goes with \"targets\" (several axes)".into())
+            }
+            (Some(_), None) => {}
+            (None, Some(ts)) => {
+                if axis.is_some() {
+                    return Err("\"targets\" names its axes: leave out \"axis\"".into());
+                }
+                if ts.is_empty() {
+                    return Err("\"targets\" is empty".into());
+                }
+                if let Some((n, t)) = ts.iter().find(|(_, t)| !t.is_finite()) {
+                    return Err(format!("move target of axis {n:?} must be finite, got {t}"));
+                }
+            }
+            (Some(_), Some(_)) => {
+                return Err("a move has \"target\" (one axis) or \"targets\", not both".into())
+            }
+            (None, None) => return Err("a move needs \"target\" (rad) or \"targets\"".into()),
         }
+        check_record(*record)?;
     }
     Ok(request)
 }
 
-/// Carry out one request on the axis and build its reply.
-pub fn execute(axis: &dyn Axis, request: Request) -> Value {
-    let command = |cmd| match axis.command(cmd) {
+fn done(r: Result<(), AxisError>) -> Value {
+    match r {
         Ok(()) => json!({ "ok": true }),
         Err(e) => error_reply(&e.to_string()),
-    };
+    }
+}
+
+/// `cmd` to the named axis, or to every axis (in order; all are tried, the first error is
+/// answered) when there are several and none is named.
+fn each(axes: &AxisSet, axis: Option<&str>, cmd: AxisCommand) -> Value {
+    if axis.is_some() || axes.len() == 1 {
+        return done(axes.pick(axis).and_then(|a| a.command(cmd)));
+    }
+    let mut first = None;
+    for (name, a) in axes.iter() {
+        if let Err(e) = a.command(cmd) {
+            first.get_or_insert(format!("axis {name}: {e}"));
+        }
+    }
+    match first {
+        None => json!({ "ok": true }),
+        Some(e) => error_reply(&e),
+    }
+}
+
+/// Carry out one request on the axes and build its reply.
+pub fn execute(axes: &AxisSet, request: Request) -> Value {
     match request {
-        Request::Status => json!({ "ok": true, "status": axis.status() }),
-        Request::Gains => json!({ "ok": true, "gains": axis.status().gains }),
-        Request::Move { target, record } => command(AxisCommand::Move { target, record }),
-        Request::Stop => command(AxisCommand::Stop),
-        Request::FaultReset => command(AxisCommand::FaultReset),
+        Request::Status { axis: None } if axes.len() > 1 => {
+            let all: serde_json::Map<String, Value> = axes
+                .iter()
+                .map(|(n, a)| (n.to_string(), json!(a.status())))
+                .collect();
+            json!({ "ok": true, "axes": all })
+        }
+        Request::Status { axis } => match axes.pick(axis.as_deref()) {
+            Ok(a) => json!({ "ok": true, "status": a.status() }),
+            Err(e) => error_reply(&e.to_string()),
+        },
+        Request::Gains { axis } => match axes.pick(axis.as_deref()) {
+            Ok(a) => json!({ "ok": true, "gains": a.status().gains }),
+            Err(e) => error_reply(&e.to_string()),
+        },
+        Request::Move {
+            target: Some(target),
+            record,
+            axis,
+            ..
+        } => done(
+            axes.pick(axis.as_deref())
+                .and_then(|a| a.command(AxisCommand::Move { target, record })),
+        ),
+        Request::Move {
+            targets: Some(targets),
+            together,
+            record,
+            ..
+        } => {
+            let moves: Result<Vec<(usize, f64)>, AxisError> = targets
+                .iter()
+                .map(|(n, &t)| axes.index(n).map(|i| (i, t)))
+                .collect();
+            done(moves.and_then(|m| match axes.group() {
+                Some(g) => g.move_together(&m, together, record),
+                None => Err(AxisError::Unavailable(
+                    "this loop cannot begin moves of several axes together".into(),
+                )),
+            }))
+        }
+        Request::Move { .. } => error_reply("a move needs \"target\" (rad) or \"targets\""),
+        Request::Stop { axis } => each(axes, axis.as_deref(), AxisCommand::Stop),
+        Request::FaultReset { axis } => {
+            if axis.is_none() && axes.len() > 1 {
+                // Every faulted axis; the others are fine as they are.
+                let faulted: Vec<&str> = axes
+                    .iter()
+                    .filter(|(_, a)| a.status().state.word() == "fault")
+                    .map(|(n, _)| n)
+                    .collect();
+                if faulted.is_empty() {
+                    return error_reply("no axis is in fault");
+                }
+                let mut first = None;
+                for n in faulted {
+                    if let Err(e) = axes.pick(Some(n)).and_then(|a| a.command(AxisCommand::FaultReset)) {
+                        first.get_or_insert(format!("axis {n}: {e}"));
+                    }
+                }
+                return first.map_or_else(|| json!({ "ok": true }), |e| error_reply(&e));
+            }
+            each(axes, axis.as_deref(), AxisCommand::FaultReset)
+        }
         Request::Identify {
             amplitude,
             duration,
             record,
-        } => match axis.identify(IdentifySpec {
-            amplitude,
-            duration,
-            record,
+            axis,
+        } => match axes.pick(axis.as_deref()).and_then(|a| {
+            a.identify(IdentifySpec {
+                amplitude,
+                duration,
+                record,
+            })
         }) {
             Ok(plan) => json!({ "ok": true, "identify": plan }),
             Err(e) => error_reply(&e.to_string()),
@@ -143,9 +296,9 @@ pub fn execute(axis: &dyn Axis, request: Request) -> Value {
 }
 
 /// Answer one request line (without its newline): the reply line, newline included.
-pub fn answer(axis: &dyn Axis, line: &[u8]) -> String {
+pub fn answer(axes: &AxisSet, line: &[u8]) -> String {
     let reply = match parse_request(line) {
-        Ok(request) => execute(axis, request),
+        Ok(request) => execute(axes, request),
         Err(message) => error_reply(&message),
     };
     let mut s = reply.to_string();
@@ -156,8 +309,8 @@ pub fn answer(axis: &dyn Axis, line: &[u8]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::daemon::axis::fake::FakeAxis;
-    use crate::daemon::axis::AxisState;
+    use crate::axis::service::fake::FakeAxis;
+    use crate::axis::service::AxisState;
 
     fn reply(axis: &FakeAxis, line: &str) -> Value {
         let text = answer(axis, line.as_bytes());

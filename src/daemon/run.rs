@@ -20,18 +20,18 @@ use std::time::Duration;
 use thiserror::Error;
 use tokio::signal::unix::{signal, SignalKind};
 
-use crate::axis::{monotonic, AxisCycle, AxisEvent, AxisHandle, MoveEnd, Telemetry};
+use crate::axis::service::{Axis, AxisSet};
+use crate::axis::{AxisCycle, AxisEvent, AxisHandle, MoveEnd, Telemetry};
 use crate::bus::socketcan::SocketCanBus;
+use crate::compose::{self, AxisPlan, ComposeError, LoopPlan};
 use crate::config::{Config, ConfigError};
-use crate::control::Law;
-use crate::daemon::axis::Axis;
 use crate::daemon::control_socket::ControlSocket;
 use crate::daemon::notify::{spawn_watchdog, Notifier};
 use crate::daemon::records::{MoveOutcome, Recorder, TraceSample};
 use crate::daemon::reload::{gain_gate, review_reload};
-use crate::drive::{Drive, DriveSettings};
-use crate::rt::{self, EventReceiver, RtConfig, RtReport};
-use crate::servo::{FaultKind, Servo, ServoConfig};
+use crate::drive::Drive;
+use crate::rt::{self, EventReceiver, MonotonicClock, RtConfig, RtReport};
+use crate::servo::FaultKind;
 
 /// Why the daemon could not start or ended badly.
 #[derive(Debug, Error)]
@@ -61,70 +61,81 @@ pub enum RunError {
     Io(String),
 }
 
-fn servo_for(config: &Config, rated_torque: f64, counts_per_rev: u32) -> Result<Servo, RunError> {
-    let c = &config.controller;
-    let servo = ServoConfig::for_axis(config, c.period, rated_torque, counts_per_rev)
-        .map_err(RunError::Setup)?;
-    let law = Law::new(c.gains, c.period, c.memory, c.torque_limit)
-        .map_err(|e| RunError::Setup(format!("control law: {e}")))?;
-    Ok(Servo::new(servo, law))
+/// One axis as the daemon runs it: its name and configuration.
+#[derive(Debug, Clone)]
+pub struct RunAxis {
+    /// The axis' name.
+    pub name: String,
+    /// Its configuration (the whole file's, with its `[[axis]]` table merged in).
+    pub config: Config,
+}
+
+fn load_axes(path: &Path) -> Result<Vec<RunAxis>, RunError> {
+    let config = Config::load(path)?;
+    Ok(vec![RunAxis {
+        name: "axis".into(),
+        config,
+    }])
 }
 
 /// Run the daemon with the configuration at `path` until SIGTERM/SIGINT (Ok) or a failure (Err).
 pub fn run(path: &Path) -> Result<(), RunError> {
-    let mut config = Config::load(path)?;
-    // The gain gate needs the plant, at start and at every reload.
-    let plant = config.plant_for("fracaxis run (the gain gate at start and on every reload)")?;
-    if let Err(e) = crate::daemon::logging::init(&config.daemon.log_level) {
+    let mut axes = load_axes(path)?;
+    let shared = axes[0].config.clone();
+    if let Err(e) = crate::daemon::logging::init(&shared.daemon.log_level) {
         eprintln!("fracaxis: logging: {e}");
     }
-    // The gains must pass the gate before anything touches the bus.
-    gain_gate(&config.controller.gains, &plant, &config).map_err(|e| {
-        RunError::Setup(format!(
-            "{}: the gains are refused by the gain gate: {e}",
-            path.display()
-        ))
-    })?;
-    let period = Duration::from_secs_f64(config.controller.period);
-    let iface = config.drive.interface.as_str().to_string();
-    tracing::info!(config = %path.display(), law = config.controller.gains.law_name(), period_ms = config.controller.period * 1e3, interface = %iface, "fracaxis starting");
+    // The gains must pass the gate before anything touches the bus; the gate needs the plant, at
+    // start and at every reload.
+    for a in &axes {
+        let plant = a
+            .config
+            .plant_for("fracaxis run (the gain gate at start and on every reload)")?;
+        gain_gate(&a.config.controller.gains, &plant, &a.config).map_err(|e| {
+            RunError::Setup(format!(
+                "{}: axis {:?}: the gains are refused by the gain gate: {e}",
+                path.display(),
+                a.name
+            ))
+        })?;
+    }
+    let period = Duration::from_secs_f64(shared.controller.period);
+    let iface = shared.drive.interface.as_str().to_string();
+    tracing::info!(config = %path.display(), axes = axes.len(), period_ms = shared.controller.period * 1e3, interface = %iface, "fracaxis starting");
 
     let bus = SocketCanBus::open(&iface).map_err(|e| RunError::Bus {
         iface: iface.clone(),
         message: e.to_string(),
     })?;
-    let settings = DriveSettings::from_config(&config.drive);
-    let drive =
-        Drive::bring_up(bus, settings, monotonic).map_err(|e| RunError::BringUp(e.to_string()))?;
-    let info = *drive.info();
-    drive.warn_if_config_differs(config.drive.rated_torque, config.drive.counts_per_rev);
-    tracing::info!(axis = %axis_label(&config), rated_torque_nm = info.rated_torque, counts_per_rev = info.counts_per_rev, mode = ?info.mode, "drive up");
-
-    let servo = servo_for(&config, info.rated_torque, info.counts_per_rev)?;
-    let gains = config.controller.gains;
-    let (req_tx, req_rx) = rt::event_queue(64);
-    let (gains_tx, gains_rx) = rt::mailbox(gains);
-    let (tel_tx, tel_rx) = rt::event_queue(1 << 15);
     // In lockstep the drive's physics wait for each SYNC: a late cycle costs time, not accuracy.
-    let overrun_limit = if config.drive.lockstep {
+    let overrun_limit = if shared.drive.lockstep {
         tracing::warn!("[drive].lockstep = true: the drive must be a lockstep simulation (virtual-rotor --lockstep); overruns do not fault. Never use this with a real axis.");
         u32::MAX
     } else {
-        config.safety.overrun_limit
+        shared.safety.overrun_limit
     };
-    let cycle = AxisCycle::new(
-        drive,
-        servo,
-        req_rx,
-        gains_rx,
-        tel_tx,
-        config.controller.period,
+    let plans: Vec<AxisPlan> = axes
+        .iter()
+        .map(|a| AxisPlan::from_config(&a.name, &a.config))
+        .collect();
+    let loop_plan = LoopPlan {
+        period: shared.controller.period,
         overrun_limit,
-    );
+        policy: Default::default(),
+    };
+    let assembly = compose::bring_up(bus, &plans, loop_plan).map_err(|e| match e {
+        ComposeError::BringUp { .. } => RunError::BringUp(e.to_string()),
+        ComposeError::Setup(m) => RunError::Setup(m),
+    })?;
+    let labels: Vec<String> = axes.iter().map(|a| axis_label(&a.name, &a.config, axes.len())).collect();
+    for (label, info) in labels.iter().zip(&assembly.ends.drives) {
+        tracing::info!(axis = %label, rated_torque_nm = info.rated_torque, counts_per_rev = info.counts_per_rev, mode = ?info.mode, "drive up");
+    }
+    let compose::Assembly { cycle, mut ends } = assembly;
     let rt_config = RtConfig {
-        priority: config.rt.priority,
-        cpu: config.rt.cpu,
-        require_realtime: config.rt.require_realtime,
+        priority: shared.rt.priority,
+        cpu: shared.rt.cpu,
+        require_realtime: shared.rt.require_realtime,
         period,
         ..RtConfig::default()
     };
@@ -133,61 +144,79 @@ pub fn run(path: &Path) -> Result<(), RunError> {
     for w in &startup.warnings {
         tracing::warn!("REAL-TIME NOT GUARANTEED: {w}");
     }
-    tracing::info!(axis = %axis_label(&config), gains = ?gains, realtime = startup.realtime, policy = ?startup.policy, priority = startup.priority, memory_locked = startup.memory_locked, "control loop running");
-    let handle = Arc::new(AxisHandle::new(
-        req_tx,
-        gains_tx,
-        rt_handle.stats().clone(),
-        gains,
-        config.controller.period,
+    let handles = ends.handles(rt_handle.stats());
+    for ((a, label), h) in axes.iter().zip(&labels).zip(&handles.axes) {
+        tracing::info!(axis = %label, gains = ?a.config.controller.gains, realtime = startup.realtime, policy = ?startup.policy, priority = startup.priority, memory_locked = startup.memory_locked, "control loop running");
+        h.set_identify_limits(identify_limits(&a.config, &ends.drives[h.index() as usize])?);
+    }
+    let set = AxisSet::new(
+        axes.iter()
+            .zip(&handles.axes)
+            .map(|(a, h)| (a.name.clone(), h.clone() as Arc<dyn Axis>))
+            .collect(),
+        Some(handles.group.clone()),
+    );
+
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| RunError::Io(format!("cannot start the services' runtime: {e}")))?;
+    let telemetry = std::mem::replace(&mut ends.telemetry, rt::event_queue(1).1);
+    let services = runtime.block_on(services(
+        &mut axes,
+        &labels,
+        path,
+        &handles.axes,
+        set,
+        telemetry,
+        &rt_handle,
     ));
-    // Identification moves (`ctl identify`) are planned with the model and checked against the
-    // torque limit the drive will really meet: [controller].torque_limit, else the rated torque.
-    handle.set_identify_limits(crate::daemon::excitation::IdentifyLimits {
-        plant,
+    // Whatever ended the services, end the loop (brake, torque 0, disable) and take the drives
+    // back.
+    if !rt_handle.is_finished() {
+        handles.axes[0].request_shutdown();
+        let give_up = rt::monotonic() + Duration::from_secs(6);
+        while !rt_handle.is_finished() && rt::monotonic() < give_up {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        rt_handle.stop();
+    }
+    let (report, cycle) = rt_handle.join().map_err(|e| RunError::Rt(e.to_string()))?;
+    let (mut bus, host) = cycle.into_parts();
+    for (core, label) in host.into_drives().into_iter().zip(&labels) {
+        let mut drive = Drive::from_core(core, &mut bus);
+        if let Err(e) = drive.safe_stop(rt::monotonic, period) {
+            tracing::error!(axis = %label, "safe stop: {e}");
+        }
+    }
+    log_report(&report);
+    let (recorders, outcome) = services?;
+    for mut r in recorders {
+        if let Err(e) = r.finish("daemon shutdown") {
+            tracing::error!("closing the move records: {e}");
+        }
+    }
+    let missed: u64 = handles.axes.iter().map(|h| h.status().missed).sum();
+    write_loop_report(&shared.daemon.records, &report, missed);
+    tracing::info!("fracaxis stopped");
+    outcome
+}
+
+/// The limits an identification move of this axis is planned within: [controller].torque_limit
+/// (else the rated torque the drive reported) and [safety].max_speed.
+fn identify_limits(
+    config: &Config,
+    info: &crate::drive::DriveInfo,
+) -> Result<crate::axis::excitation::IdentifyLimits, RunError> {
+    Ok(crate::axis::excitation::IdentifyLimits {
+        plant: config.plant_for("identification moves")?,
         period: config.controller.period,
         torque_limit: config
             .controller
             .torque_limit
             .map_or(info.rated_torque, |l| l.min(info.rated_torque)),
         max_speed: config.safety.max_speed,
-    });
-
-    let runtime = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .map_err(|e| RunError::Io(format!("cannot start the services' runtime: {e}")))?;
-    let services = runtime.block_on(services(
-        &mut config,
-        path,
-        handle.clone(),
-        tel_rx,
-        &rt_handle,
-    ));
-    // Whatever ended the services, end the loop (torque 0, disable) and take the drive back.
-    if !rt_handle.is_finished() {
-        handle.request_shutdown();
-        let give_up = monotonic() + Duration::from_secs(1);
-        while !rt_handle.is_finished() && monotonic() < give_up {
-            std::thread::sleep(Duration::from_millis(5));
-        }
-        rt_handle.stop();
-    }
-    let (report, cycle) = rt_handle.join().map_err(|e| RunError::Rt(e.to_string()))?;
-    let mut drive = cycle.into_drive();
-    if let Err(e) = drive.safe_stop(monotonic, period) {
-        tracing::error!("safe stop: {e}");
-    }
-    log_report(&report);
-    let (recorder, outcome) = services?;
-    if let Some(mut r) = recorder {
-        if let Err(e) = r.finish("daemon shutdown") {
-            tracing::error!("closing the move records: {e}");
-        }
-        write_loop_report(&config.daemon.records, &report, handle.status().missed);
-    }
-    tracing::info!("fracaxis stopped");
-    outcome
+    })
 }
 
 fn log_report(r: &RtReport) {
@@ -228,29 +257,46 @@ fn write_loop_report(dir: &Path, r: &RtReport, missed: u64) {
     }
 }
 
-type ServicesEnd = (Option<Recorder>, Result<(), RunError>);
+type ServicesEnd = (Vec<Recorder>, Result<(), RunError>);
 
-/// The services' event loop; returns the recorder (to close) and how the daemon should end.
+/// Where axis `name`'s move records go: `[daemon].records` itself for a single axis (as before
+/// there were several), its subdirectory `name` when the loop drives several.
+pub fn records_dir(config: &Config, name: &str, axes: usize) -> PathBuf {
+    if axes == 1 {
+        config.daemon.records.clone()
+    } else {
+        config.daemon.records.join(name)
+    }
+}
+
+/// The services' event loop; returns the recorders (to close) and how the daemon should end.
 async fn services(
-    config: &mut Config,
+    axes: &mut [RunAxis],
+    labels: &[String],
     path: &Path,
-    handle: Arc<AxisHandle>,
+    handles: &[Arc<AxisHandle>],
+    set: AxisSet,
     mut telemetry: EventReceiver<Telemetry>,
-    rt_handle: &rt::RtHandle<AxisCycle<SocketCanBus>>,
+    rt_handle: &rt::RtHandle<AxisCycle<SocketCanBus, MonotonicClock>>,
 ) -> Result<ServicesEnd, RunError> {
     let notifier = Notifier::from_env();
-    let axis_label = axis_label(config);
-    let records_dir: PathBuf = config.daemon.records.clone();
-    let mut recorder = Recorder::new(&records_dir, config.controller.period)
-        .map_err(|e| RunError::Io(format!("records directory {}: {e}", records_dir.display())))?;
+    let shared = axes[0].config.clone();
+    let period = shared.controller.period;
+    let mut recorders = Vec::with_capacity(axes.len());
+    for a in axes.iter() {
+        let dir = records_dir(&a.config, &a.name, axes.len());
+        recorders.push(
+            Recorder::new(&dir, period)
+                .map_err(|e| RunError::Io(format!("records directory {}: {e}", dir.display())))?,
+        );
+    }
     let socket =
-        ControlSocket::bind(&config.daemon.socket).map_err(|e| RunError::Io(e.to_string()))?;
+        ControlSocket::bind(&shared.daemon.socket).map_err(|e| RunError::Io(e.to_string()))?;
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let axis: Arc<dyn Axis> = handle.clone();
-    let server = tokio::spawn(socket.serve(axis.clone(), async move {
+    let server = tokio::spawn(socket.serve(Arc::new(set), async move {
         let _ = stop_rx.await;
     }));
-    let watchdog = spawn_watchdog(notifier, axis.clone());
+    let watchdog = spawn_watchdog(notifier, handles[0].clone() as Arc<dyn Axis>);
     let sig =
         |k| signal(k).map_err(|e| RunError::Io(format!("cannot install a signal handler: {e}")));
     let (mut hup, mut term, mut int) = (
@@ -260,17 +306,23 @@ async fn services(
     );
     let _ = notifier.ready();
     let _ = notifier.status("control loop running");
-    tracing::info!(socket = %config.daemon.socket.display(), "ready");
+    tracing::info!(socket = %shared.daemon.socket.display(), "ready");
 
+    let absorb = |t: &Telemetry, recorders: &mut [Recorder]| {
+        let i = usize::from(t.axis());
+        if let (Some(h), Some(r), Some(label)) = (handles.get(i), recorders.get_mut(i), labels.get(i)) {
+            h.absorb(t);
+            record(r, t, period);
+            log_event(label, labels, t);
+        }
+    };
     let mut pump = tokio::time::interval(Duration::from_millis(5));
     let mut stopping = false;
     let outcome = loop {
         tokio::select! {
             _ = pump.tick() => {
                 for t in telemetry.drain() {
-                    handle.absorb(&t);
-                    record(&mut recorder, &t, config.controller.period);
-                    log_event(&axis_label, &t);
+                    absorb(&t, &mut recorders);
                 }
                 if rt_handle.is_finished() {
                     break if stopping { Ok(()) } else {
@@ -280,34 +332,44 @@ async fn services(
             }
             _ = hup.recv() => {
                 let _ = notifier.reloading();
-                match review_reload(config, path, gain_gate) {
-                    Ok(g) => match handle.set_gains(g) {
-                        Ok(()) => {
-                            config.controller.gains = g;
-                            tracing::info!(axis = %axis_label, reload = "applied", gains = ?g, "reload: new gains handed to the loop (bumpless, at the next cycle)");
-                        }
-                        Err(e) => tracing::error!(axis = %axis_label, reload = "refused", reason = %e, gains = ?config.controller.gains, "reload refused: {e}; the running gains are kept"),
-                    },
-                    Err(e) => tracing::error!(axis = %axis_label, reload = "refused", reason = %e, gains = ?config.controller.gains, "reload refused: {e}; the running gains are kept"),
-                }
+                reload(axes, labels, path, handles);
                 let _ = notifier.ready();
             }
-            _ = term.recv(), if !stopping => { stopping = true; begin_stop(&notifier, &handle, "SIGTERM"); }
-            _ = int.recv(), if !stopping => { stopping = true; begin_stop(&notifier, &handle, "SIGINT"); }
+            _ = term.recv(), if !stopping => { stopping = true; begin_stop(&notifier, &handles[0], "SIGTERM"); }
+            _ = int.recv(), if !stopping => { stopping = true; begin_stop(&notifier, &handles[0], "SIGINT"); }
         }
     };
     // Drain what the loop said last (its shutdown, a final fault) into the records.
     for t in telemetry.drain() {
-        handle.absorb(&t);
-        record(&mut recorder, &t, config.controller.period);
-        log_event(&axis_label, &t);
+        absorb(&t, &mut recorders);
     }
     let _ = stop_tx.send(());
     let _ = server.await;
     if let Some(w) = watchdog {
         w.abort();
     }
-    Ok((Some(recorder), outcome))
+    Ok((recorders, outcome))
+}
+
+/// SIGHUP: review the file (the gain gate for every axis) and hand each axis' valid new gains to
+/// the loop; a refusal keeps that axis' running gains and says why.
+fn reload(axes: &mut [RunAxis], labels: &[String], path: &Path, handles: &[Arc<AxisHandle>]) {
+    for ((a, label), h) in axes.iter_mut().zip(labels).zip(handles) {
+        let refused = |e: &dyn std::fmt::Display, g: &crate::control::Gains| {
+            tracing::error!(axis = %label, reload = "refused", reason = %e, gains = ?g, "reload refused: {e}; the running gains are kept")
+        };
+        match review_reload(&a.config, path, gain_gate) {
+            Ok(g) if g == a.config.controller.gains => {}
+            Ok(g) => match h.set_gains(g) {
+                Ok(()) => {
+                    a.config.controller.gains = g;
+                    tracing::info!(axis = %label, reload = "applied", gains = ?g, "reload: new gains handed to the loop (bumpless, at the next cycle)");
+                }
+                Err(e) => refused(&e, &a.config.controller.gains),
+            },
+            Err(e) => refused(&e, &a.config.controller.gains),
+        }
+    }
 }
 
 fn begin_stop(notifier: &Notifier, handle: &AxisHandle, why: &str) {
@@ -332,10 +394,12 @@ fn record(recorder: &mut Recorder, t: &Telemetry, period: f64) {
         Telemetry::Event {
             k,
             event: AxisEvent::MoveStarted { id, .. },
+            ..
         } => TraceSample::start(id, k, k as f64 * period),
         Telemetry::Event {
             k,
             event: AxisEvent::MoveEnded { id, end },
+            ..
         } => {
             let outcome = match end {
                 MoveEnd::Completed => MoveOutcome::Completed,
@@ -352,13 +416,19 @@ fn record(recorder: &mut Recorder, t: &Telemetry, period: f64) {
     }
 }
 
-/// The axis as the log names it (journal field `AXIS`): interface and drive node, "vcan0/1".
-fn axis_label(config: &Config) -> String {
-    format!(
+/// The axis as the log names it (journal field `AXIS`): interface and drive node, "vcan0/1",
+/// and its name when the loop drives several, "vcan0/2 b".
+fn axis_label(name: &str, config: &Config, axes: usize) -> String {
+    let node = format!(
         "{}/{}",
         config.drive.interface.as_str(),
         config.drive.node_id
-    )
+    );
+    if axes == 1 {
+        node
+    } else {
+        format!("{node} {name}")
+    }
 }
 
 /// The fault's kind as a stable word (its serde tag: "heartbeat-lost", "emcy" …), for the
@@ -370,10 +440,11 @@ fn fault_kind(f: &FaultKind) -> String {
         .unwrap_or_else(|| format!("{f:?}"))
 }
 
-fn log_event(axis: &str, t: &Telemetry) {
-    let Telemetry::Event { k, event } = *t else {
+fn log_event(axis: &str, labels: &[String], t: &Telemetry) {
+    let Telemetry::Event { k, event, .. } = *t else {
         return;
     };
+    let name = |a: u8| labels.get(usize::from(a)).map_or("?", String::as_str);
     match event {
         AxisEvent::Enabled => {
             tracing::info!(axis, cycle = k, "drive enabled: holding position")
@@ -385,26 +456,40 @@ fn log_event(axis: &str, t: &Telemetry) {
             emcy_code = %match f { FaultKind::Emcy { code } => format!("0x{code:04X}"), _ => String::new() },
             "FAULT: {f}: torque 0, drive disabled; send fault-reset to resume"
         ),
-        AxisEvent::Refused(r) => tracing::warn!(cycle = k, "request refused: {r}"),
-        AxisEvent::GainsApplied(g) => tracing::info!(cycle = k, gains = ?g, "new gains in effect"),
+        AxisEvent::Refused(r) => tracing::warn!(axis, cycle = k, "request refused: {r}"),
+        AxisEvent::GainsApplied(g) => tracing::info!(axis, cycle = k, gains = ?g, "new gains in effect"),
         AxisEvent::GainsRefused => tracing::error!(
+            axis,
             cycle = k,
             "the law refused the new gains; the old ones are kept"
         ),
         AxisEvent::TpdoMissed { consecutive } => {
-            tracing::warn!(cycle = k, consecutive, "TPDO1 missed: the loop stepped on the predicted position")
+            tracing::warn!(axis, cycle = k, consecutive, "TPDO1 missed: the loop stepped on the predicted position")
         }
         AxisEvent::MoveStarted { id, target } => {
-            tracing::info!(cycle = k, id, target, "move started")
+            tracing::info!(axis, cycle = k, id, target, "move started")
         }
-        AxisEvent::MoveEnded { id, end } => tracing::info!(cycle = k, id, end = ?end, "move ended"),
+        AxisEvent::MoveEnded { id, end } => tracing::info!(axis, cycle = k, id, end = ?end, "move ended"),
         AxisEvent::ShutdownBraking { speed } => tracing::info!(
+            axis,
             cycle = k,
             speed,
             "shutdown: the axis moves at {speed:.2} rad/s; braking on the host-side ramp ([trajectory].accel) under the running law before disabling"
         ),
         AxisEvent::ShutDown => {
-            tracing::info!(cycle = k, "loop shut down: torque 0, drive disabled")
+            tracing::info!(axis, cycle = k, "loop shut down: torque 0, drive disabled")
         }
+        AxisEvent::MovesRefused { axis: a, why } => tracing::warn!(
+            axis,
+            cycle = k,
+            "moves together refused: axis {} cannot move ({why}); none started",
+            name(a)
+        ),
+        AxisEvent::PeerStopping { axis: a } => tracing::warn!(
+            axis,
+            cycle = k,
+            "axis {} faulted: braking this axis to a stop, then disabling it (fault policy: stop all)",
+            name(a)
+        ),
     }
 }

@@ -23,7 +23,7 @@ fn err(step: Step, object: Option<(u16, u8)>, cause: Cause) -> BringUpError {
 impl<B: CanBus> Drive<B> {
     /// Bring the drive on `bus` up as the module docs describe, ending in NMT Operational with
     /// the power stage still off ([`HostMode::Disabled`]). `clock` gives the time (any fixed
-    /// origin; [`monotonic_clock`] will do). Blocks for at most the sum of the step timeouts.
+    /// origin; [`crate::rt::monotonic`] will do). Blocks for at most the sum of the step timeouts.
     pub fn bring_up<C: FnMut() -> Duration>(
         bus: B,
         settings: DriveSettings,

@@ -157,6 +157,8 @@ pub struct DriveCore {
     nmt_start_pending: bool,
     /// The drive sent a boot-up message since bring-up: its PDO mapping is gone.
     rebooted: bool,
+    /// When its last heartbeat (or boot-up) arrived.
+    last_heartbeat: Option<Duration>,
 }
 
 impl DriveCore {
@@ -195,6 +197,7 @@ impl DriveCore {
             cycles: 0,
             nmt_start_pending: false,
             rebooted: false,
+            last_heartbeat: None,
         }
     }
 
@@ -249,6 +252,10 @@ impl DriveCore {
     /// Cycles begun since bring-up.
     pub fn cycles(&self) -> u64 {
         self.cycles
+    }
+    /// When the drive's last heartbeat (or boot-up) was received, on the caller's clock.
+    pub fn last_heartbeat(&self) -> Option<Duration> {
+        self.last_heartbeat
     }
     /// TPDO1's COB-ID.
     pub fn tpdo_id(&self) -> u16 {
@@ -332,6 +339,7 @@ impl DriveCore {
         if f.id != node.heartbeat() {
             return false;
         }
+        self.last_heartbeat = Some(now);
         match self.drive_hb.on_frame(f, now) {
             Some(HeartbeatEvent::BootUp(_)) => {
                 self.rebooted = true;

@@ -53,7 +53,7 @@ mod fault;
 mod host;
 pub mod pump;
 
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use crate::bus::CanBus;
 use crate::canopen::{pdo, Cia402State, ModeOfOperation, NodeId, TransmissionType};
@@ -246,13 +246,6 @@ pub enum HostMode {
     QuickStopping,
     /// Fault reset edges (0x0080 / 0x0000) until the drive leaves Fault, then Disabled.
     FaultReset,
-}
-
-/// A monotonic clock for the non-RT procedures: time since the first call of this function's
-/// returned closure's creation.
-pub fn monotonic_clock() -> impl FnMut() -> Duration + Clone {
-    let origin = Instant::now();
-    move || origin.elapsed()
 }
 
 /// One drive with its bus, for the procedures that own the bus for a while (bring-up, enabling,

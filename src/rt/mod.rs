@@ -23,4 +23,4 @@ pub use thread::{
     run_idle_loop, spawn, Cycle, CycleControl, CycleInfo, EndReason, IdleCycle, RtConfig, RtError,
     RtHandle, RtReport, RtStartup, RtStats, RtStatsSnapshot, RtWarning, SchedPolicy,
 };
-pub use timing::{Clock, MonotonicClock, PeriodicTimer, TimerError, WakeInfo};
+pub use timing::{monotonic, Clock, MonotonicClock, PeriodicTimer, TimerError, WakeInfo};

@@ -46,6 +46,13 @@ impl Clock for MonotonicClock {
     }
 }
 
+/// The one clock of fracaxis as a `Duration`: `CLOCK_MONOTONIC` since boot. Bring-up, the cycle
+/// (through [`MonotonicClock`]) and the non-RT procedures all read it, so heartbeat and TPDO
+/// times carry across them.
+pub fn monotonic() -> std::time::Duration {
+    std::time::Duration::from_nanos(monotonic_now_ns())
+}
+
 /// Reads `CLOCK_MONOTONIC` in nanoseconds.
 #[inline]
 pub fn monotonic_now_ns() -> u64 {

@@ -4,7 +4,7 @@
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 use fracaxis::control::{Gains, PidGains};
-use fracaxis::daemon::axis::{Axis, AxisCommand, AxisError, AxisState, AxisStatus, LatencySummary};
+use fracaxis::axis::service::{Axis, AxisCommand, AxisError, AxisState, AxisStatus, LatencySummary};
 
 /// A loop whose counter advances on each look while `running`, and counts the looks.
 pub struct Loop {

@@ -7,8 +7,8 @@ use std::time::Duration;
 
 use fracaxis::config::{Config, DEFAULT_SOCKET};
 use fracaxis::control::Gains;
-use fracaxis::daemon::axis::{AxisState, AxisStatus};
-use fracaxis::daemon::excitation::IdentifyPlan;
+use fracaxis::axis::service::{AxisState, AxisStatus};
+use fracaxis::axis::excitation::IdentifyPlan;
 use fracaxis::daemon::protocol::Request;
 use serde_json::Value;
 
@@ -20,7 +20,7 @@ use crate::output::{gains_line, CliResult};
 /// /run/fracaxis/fracaxis.sock. It is mode 0660: run as root or as a member of its group.
 #[derive(clap::Args, Debug)]
 #[command(
-    after_help = "Examples:\n  fracaxis ctl status\n  fracaxis ctl --config /etc/fracaxis/fracaxis.toml move 80\n  fracaxis ctl stop --json\n  fracaxis ctl identify --amplitude 1 --duration 12"
+    after_help = "Examples:\n  fracaxis ctl status\n  fracaxis ctl --config /etc/fracaxis/fracaxis.toml move 80\n  fracaxis ctl stop --json\n  fracaxis ctl identify --amplitude 1 --duration 12\n\nSeveral axes ([[axis]] tables): name one with --axis NAME; status, stop and fault-reset without\n--axis act on every axis. Moves of several axes begin on the same cycle:\n  fracaxis ctl move a=10 b=20             each at its own pace\n  fracaxis ctl move a=10 b=20 --together  slowed in time so that all end together"
 )]
 pub struct Args {
     /// The control socket.
@@ -32,6 +32,10 @@ pub struct Args {
     /// Print the daemon's JSON reply instead of a summary.
     #[arg(long, global = true)]
     json: bool,
+    /// The axis, by its [[axis]] name (needed for move, gains and identify when the daemon
+    /// drives several).
+    #[arg(long, global = true, value_name = "NAME")]
+    axis: Option<String>,
     #[command(subcommand)]
     action: Action,
 }
@@ -40,11 +44,15 @@ pub struct Args {
 enum Action {
     /// State, position, gains, cycle count and loop latency.
     Status,
-    /// Move to an absolute position, rad.
+    /// Move to an absolute position, rad: `move 80`, or several axes on the same cycle:
+    /// `move a=10 b=20 [--together]`.
     Move {
-        /// Target, rad.
-        #[arg(allow_negative_numbers = true)]
-        target: f64,
+        /// Target, rad; or NAME=RAD for each axis to move together.
+        #[arg(allow_negative_numbers = true, required = true, num_args = 1..)]
+        targets: Vec<String>,
+        /// With NAME=RAD targets: slow each move in time so that all end when the longest does.
+        #[arg(long)]
+        together: bool,
         /// Keep recording for at least SECONDS from the start of the move (so the record covers
         /// the settling too, like the paper's 2 s metrics).
         #[arg(long, value_name = "SECONDS")]
@@ -141,19 +149,71 @@ fn print_status(s: &AxisStatus) {
     );
 }
 
+/// `move 80` (one axis) or `move a=10 b=20` (several, on the same cycle).
+fn move_request(
+    targets: &[String],
+    together: bool,
+    record: Option<f64>,
+    axis: Option<String>,
+) -> Result<Request, String> {
+    let number = |s: &str| -> Result<f64, String> {
+        let v: f64 = s
+            .parse()
+            .map_err(|_| format!("{s:?} is not a number of radians"))?;
+        if v.is_finite() {
+            Ok(v)
+        } else {
+            Err(format!("move target must be finite, got {s}"))
+        }
+    };
+    if let [one] = targets {
+        if !one.contains('=') {
+            if together {
+                return Err("--together moves several axes: give NAME=RAD targets".into());
+            }
+            return Ok(Request::Move {
+                target: Some(number(one)?),
+                targets: None,
+                together: false,
+                record,
+                axis,
+            });
+        }
+    }
+    if axis.is_some() {
+        return Err("NAME=RAD targets name their axes: leave out --axis".into());
+    }
+    let mut map = std::collections::BTreeMap::new();
+    for t in targets {
+        let (name, v) = t
+            .split_once('=')
+            .ok_or_else(|| format!("{t:?}: several targets are given as NAME=RAD"))?;
+        if map.insert(name.to_string(), number(v)?).is_some() {
+            return Err(format!("axis {name:?} is given two targets"));
+        }
+    }
+    Ok(Request::Move {
+        target: None,
+        targets: Some(map),
+        together,
+        record,
+        axis: None,
+    })
+}
+
 pub fn run(a: Args) -> CliResult {
     let path = socket_path(&a)?;
+    let axis = a.axis.clone();
     let request = match a.action {
-        Action::Status => Request::Status,
-        Action::Move { target, record } => {
-            if !target.is_finite() {
-                return Err(format!("move target must be finite, got {target}").into());
-            }
-            Request::Move { target, record }
-        }
-        Action::Stop => Request::Stop,
-        Action::FaultReset => Request::FaultReset,
-        Action::Gains => Request::Gains,
+        Action::Status => Request::Status { axis },
+        Action::Move {
+            targets,
+            together,
+            record,
+        } => move_request(&targets, together, record, axis)?,
+        Action::Stop => Request::Stop { axis },
+        Action::FaultReset => Request::FaultReset { axis },
+        Action::Gains => Request::Gains { axis },
         Action::Identify {
             amplitude,
             duration,
@@ -162,9 +222,10 @@ pub fn run(a: Args) -> CliResult {
             amplitude,
             duration,
             record,
+            axis,
         },
     };
-    let line = exchange(&path, request)?;
+    let line = exchange(&path, request.clone())?;
     let reply: Value = serde_json::from_str(&line)
         .map_err(|e| format!("the daemon's reply is not JSON ({e}): {line}"))?;
     if reply["ok"] != Value::Bool(true) {
@@ -176,19 +237,47 @@ pub fn run(a: Args) -> CliResult {
         return Ok(());
     }
     match request {
-        Request::Status => {
+        Request::Status { .. } if reply.get("axes").is_some() => {
+            let axes = reply["axes"].as_object().cloned().unwrap_or_default();
+            for (i, (name, v)) in axes.iter().enumerate() {
+                let s: AxisStatus = serde_json::from_value(v.clone())
+                    .map_err(|e| format!("unexpected status from the daemon ({e}): {line}"))?;
+                if i > 0 {
+                    println!();
+                }
+                println!("axis      {name}");
+                print_status(&s);
+            }
+        }
+        Request::Status { .. } => {
             let s: AxisStatus = serde_json::from_value(reply["status"].clone())
                 .map_err(|e| format!("unexpected status from the daemon ({e}): {line}"))?;
             print_status(&s);
         }
-        Request::Gains => {
+        Request::Gains { .. } => {
             let g: Gains = serde_json::from_value(reply["gains"].clone())
                 .map_err(|e| format!("unexpected gains from the daemon ({e}): {line}"))?;
             println!("{}", gains_line(&g));
         }
-        Request::Move { target, .. } => println!("moving to {target} rad"),
-        Request::Stop => println!("stopping"),
-        Request::FaultReset => println!("fault reset sent"),
+        Request::Move {
+            target: Some(target),
+            ..
+        } => println!("moving to {target} rad"),
+        Request::Move {
+            targets: Some(t),
+            together,
+            ..
+        } => {
+            let list: Vec<String> = t.iter().map(|(n, v)| format!("{n} to {v} rad")).collect();
+            println!(
+                "moving {}{}",
+                list.join(", "),
+                if together { ", ending together" } else { "" }
+            )
+        }
+        Request::Move { .. } => {}
+        Request::Stop { .. } => println!("stopping"),
+        Request::FaultReset { .. } => println!("fault reset sent"),
         Request::Identify { .. } => {
             let p: IdentifyPlan = serde_json::from_value(reply["identify"].clone())
                 .map_err(|e| format!("unexpected plan from the daemon ({e}): {line}"))?;

@@ -1,7 +1,9 @@
-//! The seam between the daemon's services and the real-time loop: the [`Axis`] trait.
+//! The seam between the daemon's services and the real-time loop: the [`Axis`] trait, and the
+//! [`AxisSet`] of named axes the control socket serves.
 //!
-//! The control socket, the watchdog and the reload path see the axis only through this trait; the
-//! RT thread's handle implements it, tests implement it with a fake. Every method must return
+//! The control socket, the watchdog and the reload path see each axis only through this trait;
+//! the RT thread's handle implements it, tests implement it with a fake. Moves of several axes
+//! that must begin in one cycle go through the set's [`AxisGroup`]. Every method must return
 //! quickly and never block on the RT thread: the services run on one tokio thread and call these
 //! from async tasks. Nothing here decides policy; it only carries requests and snapshots.
 
@@ -9,7 +11,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::control::Gains;
-use crate::daemon::excitation::{IdentifyPlan, IdentifySpec};
+use crate::axis::excitation::{IdentifyPlan, IdentifySpec};
 
 /// What the axis is doing.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -126,7 +128,7 @@ pub trait Axis: Send + Sync {
     fn command(&self, cmd: AxisCommand) -> Result<(), AxisError>;
     /// Hand new gains to the loop, applied bumplessly at a cycle boundary.
     fn set_gains(&self, gains: Gains) -> Result<(), AxisError>;
-    /// Plan an identification move ([`crate::daemon::excitation`]) and hand it to the loop;
+    /// Plan an identification move ([`crate::axis::excitation`]) and hand it to the loop;
     /// `Ok` gives the plan (accepted, not done). By default: not available.
     fn identify(&self, spec: IdentifySpec) -> Result<IdentifyPlan, AxisError> {
         let _ = spec;
@@ -136,6 +138,97 @@ pub trait Axis: Send + Sync {
     }
     /// The cycle counter: it advances while the loop runs (the watchdog's evidence of life).
     fn progressed(&self) -> u64;
+}
+
+/// Several axes begun on one cycle: implemented by the loop's group of handles.
+pub trait AxisGroup: Send + Sync {
+    /// Start moves of the axes (index in the set, target rad) in the same cycle, time-scaled
+    /// to end together with `together`, each recorded at least `record` s. All or none start.
+    fn move_together(
+        &self,
+        moves: &[(usize, f64)],
+        together: bool,
+        record: Option<f64>,
+    ) -> Result<(), AxisError>;
+}
+
+/// The named axes of one loop, in the configuration's order.
+#[derive(Clone)]
+pub struct AxisSet {
+    axes: Vec<(String, std::sync::Arc<dyn Axis>)>,
+    group: Option<std::sync::Arc<dyn AxisGroup>>,
+}
+
+impl AxisSet {
+    /// A set of one axis (named "axis", the name a configuration without `[[axis]]` gives).
+    pub fn single(axis: std::sync::Arc<dyn Axis>) -> Self {
+        Self {
+            axes: vec![("axis".into(), axis)],
+            group: None,
+        }
+    }
+
+    /// A set of named axes and, for moves begun together, their group.
+    pub fn new(
+        axes: Vec<(String, std::sync::Arc<dyn Axis>)>,
+        group: Option<std::sync::Arc<dyn AxisGroup>>,
+    ) -> Self {
+        Self { axes, group }
+    }
+
+    /// The names, in order.
+    pub fn names(&self) -> impl Iterator<Item = &str> {
+        self.axes.iter().map(|(n, _)| n.as_str())
+    }
+
+    /// How many axes.
+    pub fn len(&self) -> usize {
+        self.axes.len()
+    }
+
+    /// No axis at all?
+    pub fn is_empty(&self) -> bool {
+        self.axes.is_empty()
+    }
+
+    /// The axes with their names.
+    pub fn iter(&self) -> impl Iterator<Item = (&str, &dyn Axis)> {
+        self.axes.iter().map(|(n, a)| (n.as_str(), a.as_ref()))
+    }
+
+    /// The index of the axis named `name`.
+    pub fn index(&self, name: &str) -> Result<usize, AxisError> {
+        self.axes.iter().position(|(n, _)| n == name).ok_or_else(|| {
+            AxisError::Invalid(format!(
+                "no axis {name:?}; the axes are {}",
+                self.names().collect::<Vec<_>>().join(", ")
+            ))
+        })
+    }
+
+    /// The axis named `name`, or the only one when `name` is `None`; several axes and no name is
+    /// an error that lists them.
+    pub fn pick(&self, name: Option<&str>) -> Result<&dyn Axis, AxisError> {
+        match name {
+            Some(n) => Ok(self.axes[self.index(n)?].1.as_ref()),
+            None if self.axes.len() == 1 => Ok(self.axes[0].1.as_ref()),
+            None => Err(AxisError::Invalid(format!(
+                "{} axes run here: name one with \"axis\" (ctl --axis NAME): {}",
+                self.axes.len(),
+                self.names().collect::<Vec<_>>().join(", ")
+            ))),
+        }
+    }
+
+    /// The group that begins moves of several axes together, if the loop has one.
+    pub fn group(&self) -> Option<&dyn AxisGroup> {
+        self.group.as_deref()
+    }
+
+    /// The cycle counter of the loop (all axes share it): the watchdog's evidence of life.
+    pub fn progressed(&self) -> u64 {
+        self.axes.first().map_or(0, |(_, a)| a.progressed())
+    }
 }
 
 #[cfg(test)]

@@ -1,0 +1,243 @@
+//! The composition root: the one place where drives, servos, laws, rings and the cycle are wired
+//! into a loop. `fracaxis run`, `fracaxis bench` and the hardware-free test rig all build their
+//! loop here, so what they run is the same thing.
+//!
+//! [`bring_up`] brings every axis' drive up on the one bus (one after another, on `&mut bus`),
+//! joins their cores in one [`HostCore`] with the bus' filters for all of them, waits for a
+//! fresh heartbeat of every drive (the drives brought up first were not listened to while the
+//! others were), and builds each axis' law and servo from its configuration and what its drive
+//! reported. [`Assembly::handles`] then gives the services their handles once the RT thread
+//! runs. Not real-time: it blocks, allocates and logs.
+
+use std::sync::atomic::AtomicU64;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use crate::axis::handle::{LoopGroup, SharedRequests};
+use crate::axis::{AxisCycle, AxisHandle, AxisParts, CycleRequest, FaultPolicy, Telemetry};
+use crate::bus::CanBus;
+use crate::config::Config;
+use crate::control::{Gains, Law};
+use crate::drive::{pump, BringUpError, Drive, DriveInfo, DriveSettings, HostCore};
+use crate::rt::{self, EventReceiver, MailboxWriter, MonotonicClock, RtStats};
+use crate::servo::{Servo, ServoConfig};
+
+/// One axis to bring up: its name, its full configuration (law, plant, limits, drive) and the
+/// settings its drive is driven with.
+#[derive(Debug, Clone)]
+pub struct AxisPlan {
+    /// The axis' name (`ctl --axis`, records, logs).
+    pub name: String,
+    /// Its configuration.
+    pub config: Config,
+    /// How its drive is talked to.
+    pub settings: DriveSettings,
+}
+
+impl AxisPlan {
+    /// The plan of an axis as configured (drive settings from its `[drive]`).
+    pub fn from_config(name: &str, config: &Config) -> Self {
+        Self {
+            name: name.into(),
+            config: config.clone(),
+            settings: DriveSettings::from_config(&config.drive),
+        }
+    }
+}
+
+/// What the whole loop shares.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LoopPlan {
+    /// Ts, s.
+    pub period: f64,
+    /// Overruns in a row that fault every axis.
+    pub overrun_limit: u32,
+    /// What a fault of one axis does to the others.
+    pub policy: FaultPolicy,
+}
+
+/// Why the loop could not be built.
+#[derive(Debug, thiserror::Error)]
+pub enum ComposeError {
+    /// A drive did not come up.
+    #[error("axis {axis:?}: {source}")]
+    BringUp {
+        /// The axis.
+        axis: String,
+        /// Why.
+        source: BringUpError,
+    },
+    /// The axes cannot share the loop, or a servo cannot be built.
+    #[error("{0}")]
+    Setup(String),
+}
+
+/// A loop ready to be handed to the RT thread, and the services' ends of its rings.
+pub struct Assembly<B: CanBus> {
+    /// The cycle (give it to [`rt::spawn`]).
+    pub cycle: AxisCycle<B, MonotonicClock>,
+    /// The services' ends.
+    pub ends: LoopEnds,
+}
+
+/// The services' ends of an assembled loop.
+pub struct LoopEnds {
+    /// What each drive reported at bring-up, in the axes' order.
+    pub drives: Vec<DriveInfo>,
+    /// The telemetry of all axes, in order.
+    pub telemetry: EventReceiver<Telemetry>,
+    /// The request ring into the cycle.
+    pub requests: SharedRequests,
+    gains: Vec<(MailboxWriter<Gains>, Gains)>,
+    period: f64,
+}
+
+/// The services' side of an assembled loop.
+pub struct Handles {
+    /// One per axis, in order.
+    pub axes: Vec<Arc<AxisHandle>>,
+    /// Moves of several axes in one cycle.
+    pub group: Arc<LoopGroup>,
+}
+
+impl LoopEnds {
+    /// The handles on the running loop (`stats` of its RT thread). Call once: the gains
+    /// mailboxes' writers move into the handles.
+    pub fn handles(&mut self, stats: &Arc<RtStats>) -> Handles {
+        let ids = Arc::new(AtomicU64::new(1));
+        let axes: Vec<Arc<AxisHandle>> = std::mem::take(&mut self.gains)
+            .into_iter()
+            .enumerate()
+            .map(|(i, (writer, gains))| {
+                Arc::new(AxisHandle::new(
+                    i as u8,
+                    self.requests.clone(),
+                    writer,
+                    stats.clone(),
+                    gains,
+                    self.period,
+                    ids.clone(),
+                ))
+            })
+            .collect();
+        let group = Arc::new(LoopGroup::new(axes.clone(), self.requests.clone()));
+        Handles { axes, group }
+    }
+}
+
+/// The servo of an axis from its configuration and what its drive reported.
+pub fn servo_for(config: &Config, period: f64, info: &DriveInfo) -> Result<Servo, String> {
+    let c = &config.controller;
+    let servo = ServoConfig::for_axis(config, period, info.rated_torque, info.counts_per_rev)?;
+    let law = Law::new(c.gains, period, c.memory, c.torque_limit)
+        .map_err(|e| format!("control law: {e}"))?;
+    Ok(Servo::new(servo, law))
+}
+
+/// Bring up every axis of `plans` on `bus` and build the loop (see the module docs). The drives
+/// are brought up with [`rt::monotonic`], the clock the cycle then reads.
+pub fn bring_up<B: CanBus>(
+    mut bus: B,
+    plans: &[AxisPlan],
+    plan: LoopPlan,
+) -> Result<Assembly<B>, ComposeError> {
+    if plans.is_empty() {
+        return Err(ComposeError::Setup("no axis to bring up".into()));
+    }
+    let mut cores = Vec::with_capacity(plans.len());
+    for p in plans {
+        let drive = Drive::bring_up(&mut bus, p.settings, rt::monotonic).map_err(|source| {
+            ComposeError::BringUp {
+                axis: p.name.clone(),
+                source,
+            }
+        })?;
+        drive.warn_if_config_differs(p.config.drive.rated_torque, p.config.drive.counts_per_rev);
+        cores.push(drive.into_core().0);
+    }
+    let first = plans[0].settings;
+    let mut host = HostCore::new(cores, first.host_node_id, first.host_heartbeat_ms)
+        .map_err(|e| ComposeError::Setup(e.to_string()))?;
+    bus.set_filters(&host.filters())
+        .map_err(|e| ComposeError::Setup(format!("CAN filters: {e}")))?;
+    if plans.len() > 1 {
+        fresh_heartbeats(&mut bus, &mut host, plans)?;
+    }
+    let drives: Vec<DriveInfo> = host.drives().iter().map(|d| *d.info()).collect();
+
+    let (req_tx, req_rx) = rt::event_queue::<CycleRequest>(64);
+    let (tel_tx, tel_rx) = rt::event_queue(1 << 15);
+    let mut parts = Vec::with_capacity(plans.len());
+    let mut gains = Vec::with_capacity(plans.len());
+    for (p, info) in plans.iter().zip(&drives) {
+        let servo = servo_for(&p.config, plan.period, info)
+            .map_err(|e| ComposeError::Setup(format!("axis {:?}: {e}", p.name)))?;
+        let g = p.config.controller.gains;
+        let (writer, reader) = rt::mailbox(g);
+        parts.push(AxisParts {
+            servo,
+            gains: reader,
+        });
+        gains.push((writer, g));
+    }
+    let cycle = AxisCycle::new(
+        bus,
+        host,
+        MonotonicClock,
+        parts,
+        req_rx,
+        tel_tx,
+        plan.period,
+        plan.overrun_limit,
+        plan.policy,
+    )
+    .map_err(ComposeError::Setup)?;
+    Ok(Assembly {
+        cycle,
+        ends: LoopEnds {
+            drives,
+            telemetry: tel_rx,
+            requests: Arc::new(Mutex::new(req_tx)),
+            gains,
+            period: plan.period,
+        },
+    })
+}
+
+/// Listen until every drive's heartbeat was heard again (within each one's boot timeout): a
+/// drive brought up early was not listened to while the others were, and its consumer on the
+/// host would otherwise time out at the first cycle. (The host's own heartbeat starts with the
+/// first cycle, as for one drive: the drives' consumers arm on its first frame.)
+fn fresh_heartbeats<B: CanBus>(
+    bus: &mut B,
+    host: &mut HostCore,
+    plans: &[AxisPlan],
+) -> Result<(), ComposeError> {
+    let since = rt::monotonic();
+    let wait = plans
+        .iter()
+        .map(|p| p.settings.boot_timeout)
+        .max()
+        .unwrap_or(Duration::from_secs(1));
+    loop {
+        let now = rt::monotonic();
+        pump::drain(bus, host, now);
+        let stale: Vec<&str> = host
+            .drives()
+            .iter()
+            .zip(plans)
+            .filter(|(d, _)| d.last_heartbeat().is_none_or(|t| t < since))
+            .map(|(_, p)| p.name.as_str())
+            .collect();
+        if stale.is_empty() {
+            return Ok(());
+        }
+        if now >= since + wait {
+            return Err(ComposeError::Setup(format!(
+                "no heartbeat from axis {} within {wait:?} after bring-up",
+                stale.join(", ")
+            )));
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
