@@ -101,6 +101,15 @@ pub struct Handles {
 }
 
 impl LoopEnds {
+    /// The gains mailboxes' writers, in the axes' order, for a caller that steps the cycle
+    /// itself (the test rig) instead of running [`LoopEnds::handles`].
+    pub fn take_gain_writers(&mut self) -> Vec<MailboxWriter<Gains>> {
+        std::mem::take(&mut self.gains)
+            .into_iter()
+            .map(|(w, _)| w)
+            .collect()
+    }
+
     /// The handles on the running loop (`stats` of its RT thread). Call once: the gains
     /// mailboxes' writers move into the handles.
     pub fn handles(&mut self, stats: &Arc<RtStats>) -> Handles {

@@ -5,7 +5,7 @@
 
 mod rig;
 
-use fracaxis::axis::{AxisEvent, AxisRequest, MoveEnd, Telemetry};
+use fracaxis::axis::{AxisEvent, AxisRequest, CycleRequest, MoveEnd, Telemetry};
 use fracaxis::canopen::Cia402State;
 use fracaxis::metrics::MetricsAccumulator;
 use fracaxis::rotor::FaultInjection;
@@ -276,6 +276,7 @@ fn missed_exchanges_do_not_delay_the_move() {
                     Telemetry::Event {
                         k,
                         event: AxisEvent::MoveStarted { id: 1, .. },
+                        ..
                     } => started = Some(k),
                     Telemetry::Event {
                         event: AxisEvent::TpdoMissed { .. },
@@ -284,6 +285,7 @@ fn missed_exchanges_do_not_delay_the_move() {
                     Telemetry::Event {
                         k,
                         event: AxisEvent::MoveEnded { id: 1, end },
+                        ..
                     } => {
                         assert_eq!(end, MoveEnd::Completed, "drop rate {drop_rate}");
                         return (k - started.unwrap(), samples, missed);
@@ -331,7 +333,7 @@ fn shutdown_while_moving_brakes_before_disabling() {
         r.step();
     }
     r.telemetry.drain().for_each(drop);
-    assert!(r.requests.push(AxisRequest::Shutdown));
+    assert!(r.requests.push_cycle(CycleRequest::Shutdown));
     let mut cycles = 0;
     let mut positions = Vec::new();
     let (mut braking_speed, mut end) = (None, None);

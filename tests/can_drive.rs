@@ -11,7 +11,7 @@ use std::time::Duration;
 
 use fracaxis::bus::socketcan::SocketCanBus;
 use fracaxis::canopen::{ModeOfOperation, NodeId};
-use fracaxis::drive::{monotonic_clock, Drive, HostMode};
+use fracaxis::drive::{Drive, HostMode};
 use fracaxis::rotor::{spawn_on_bus, RotorSettings, Timing};
 
 fn iface() -> String {
@@ -24,7 +24,7 @@ fn bring_up_and_constant_torque_on_vcan() {
     let node = NodeId::new(1).unwrap();
     let rotor = RotorSettings::paper(node, Timing::Lockstep);
     let _h = spawn_on_bus(SocketCanBus::open(&iface()).unwrap(), rotor.clone()).unwrap();
-    let mut clock = monotonic_clock();
+    let mut clock = fracaxis::rt::monotonic;
     let host = SocketCanBus::open(&iface()).unwrap();
     let mut d = Drive::bring_up(host, rig::settings(node), &mut clock).unwrap();
     assert!((d.info().rated_torque - 3.4).abs() < 1e-12);

@@ -3,8 +3,10 @@
 use std::process::Command;
 use std::sync::{Arc, Mutex};
 
+use fracaxis::axis::service::{
+    Axis, AxisCommand, AxisError, AxisState, AxisStatus, LatencySummary,
+};
 use fracaxis::control::{Gains, PiiddGains};
-use fracaxis::axis::service::{Axis, AxisCommand, AxisError, AxisState, AxisStatus, LatencySummary};
 use fracaxis::daemon::control_socket::ControlSocket;
 
 struct Fake {
@@ -90,9 +92,12 @@ fn ctl_talks_to_the_daemon_and_reports_refusals() {
     let server = std::thread::spawn({
         let axis = axis.clone();
         move || {
-            rt.block_on(socket.serve(axis, async move {
-                let _ = rx.await;
-            }))
+            rt.block_on(socket.serve(
+                std::sync::Arc::new(fracaxis::axis::service::AxisSet::single(axis)),
+                async move {
+                    let _ = rx.await;
+                },
+            ))
         }
     });
 

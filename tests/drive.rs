@@ -16,8 +16,7 @@ use fracaxis::bus::memory::{MemoryEndpoint, MemoryHub};
 use fracaxis::bus::{BusError, CanBus};
 use fracaxis::canopen::{AbortOrigin, Cia402State, ModeOfOperation, NmtState, NodeId};
 use fracaxis::drive::{
-    monotonic_clock, BringUpCause, BringUpStep, Drive, DriveFault, DriveSettings, Feedback,
-    HostMode,
+    BringUpCause, BringUpStep, Drive, DriveFault, DriveSettings, Feedback, HostMode,
 };
 use fracaxis::servo::FaultKind;
 
@@ -69,7 +68,7 @@ fn start_with(
     let slave_ep = eps.pop().unwrap();
     let host = eps.pop().unwrap();
     let slave = fake::spawn(slave_ep, NodeId::new(NODE).unwrap(), knobs.clone());
-    match Drive::bring_up(host, settings, monotonic_clock()) {
+    match Drive::bring_up(host, settings, fracaxis::rt::monotonic) {
         Ok(drive) => Ok(Rig {
             drive,
             knobs,
@@ -86,7 +85,7 @@ fn start_with(
 
 fn running() -> (Rig, impl FnMut() -> Duration) {
     let mut rig = start(fake::Knobs::default()).unwrap();
-    let mut clock = monotonic_clock();
+    let mut clock = fracaxis::rt::monotonic;
     rig.drive
         .run_until_enabled(&mut clock, Duration::from_millis(2))
         .unwrap();

@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 
 use fracaxis::bus::memory::MemoryHub;
 use fracaxis::canopen::NodeId;
-use fracaxis::drive::{monotonic_clock, Drive, DriveSettings, Feedback};
+use fracaxis::drive::{Drive, DriveSettings, Feedback};
 
 #[test]
 fn cyclic_exchange_allocates_nothing() {
@@ -29,8 +29,8 @@ fn cyclic_exchange_allocates_nothing() {
         tpdo_timeout: Duration::from_millis(50),
         ..DriveSettings::default()
     };
-    let mut drive = Drive::bring_up(host, settings, monotonic_clock()).unwrap();
-    let mut clock = monotonic_clock();
+    let mut drive = Drive::bring_up(host, settings, fracaxis::rt::monotonic).unwrap();
+    let mut clock = fracaxis::rt::monotonic;
     drive
         .run_until_enabled(&mut clock, Duration::from_millis(2))
         .unwrap();

@@ -10,7 +10,7 @@ use std::time::Duration;
 
 use fracaxis::bus::memory::{MemoryEndpoint, MemoryHub};
 use fracaxis::canopen::{Cia402State, ModeOfOperation, NodeId};
-use fracaxis::drive::{monotonic_clock, Drive, DriveFault, HostMode};
+use fracaxis::drive::{Drive, DriveFault, HostMode};
 use fracaxis::rotor::{spawn_on_bus, RotorHandle, RotorSettings, Timing, HEARTBEAT_LOSS};
 use fracaxis::servo::FaultKind;
 
@@ -21,7 +21,7 @@ fn node() -> NodeId {
 fn start(rotor: RotorSettings) -> (Drive<MemoryEndpoint>, RotorHandle, impl FnMut() -> Duration) {
     let (host, slave) = MemoryHub::pair(512);
     let handle = spawn_on_bus(slave, rotor).unwrap();
-    let mut clock = monotonic_clock();
+    let mut clock = fracaxis::rt::monotonic;
     let mut d = Drive::bring_up(host, rig::settings(node()), &mut clock).unwrap();
     d.run_until_enabled(&mut clock, Duration::from_millis(1))
         .unwrap();
@@ -158,7 +158,7 @@ fn after_a_safe_stop_the_host_may_go_silent_without_faulting_the_rotor() {
     d.safe_stop(&mut clock, Duration::from_millis(1)).unwrap();
     // The host exits: no more heartbeats. The rotor's consumer of them (20 ms × 10 = 200 ms)
     // must have been disarmed, or it faults with EMCY 0x8130 (heartbeat loss).
-    let mut clock2 = monotonic_clock();
+    let clock2 = fracaxis::rt::monotonic;
     let mut emcys = Vec::new();
     while clock2() < Duration::from_millis(700) {
         if let Ok(Some(BusEvent::Frame(f))) = d.bus_mut().recv(Duration::from_millis(50)) {

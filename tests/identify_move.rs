@@ -8,9 +8,9 @@
 
 mod rig;
 
+use fracaxis::axis::excitation::{plan, IdentifyLimits, IdentifySpec};
 use fracaxis::axis::{AxisEvent, AxisRequest, MoveEnd, Telemetry};
 use fracaxis::config::RotorSection;
-use fracaxis::axis::excitation::{plan, IdentifyLimits, IdentifySpec};
 use fracaxis::identify::{identify, IdentifyOptions, Record};
 use fracaxis::rotor::FaultInjection;
 

@@ -19,10 +19,10 @@ use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
+use fracaxis::axis::service::{AxisState, AxisStatus};
 use fracaxis::bus::socketcan::SocketCanBus;
 use fracaxis::bus::{BusEvent, CanBus};
 use fracaxis::canopen::{NodeId, SdoClient, SdoOutcome};
-use fracaxis::axis::service::{AxisState, AxisStatus};
 use serde_json::Value;
 
 #[path = "support/raw_can.rs"]

@@ -258,22 +258,16 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
             return Some(ServoRefusal::InFault(fault));
         }
         match s.braking {
-            Some((Brake::Peer(a), _)) => Some(ServoRefusal::InFault(FaultKind::PeerFault {
-                axis: a,
-            })),
+            Some((Brake::Peer(a), _)) => {
+                Some(ServoRefusal::InFault(FaultKind::PeerFault { axis: a }))
+            }
             _ if self.shutdown || s.phase != Phase::Running => Some(ServoRefusal::NotRunning),
             _ => None,
         }
     }
 
     /// A move (or identification move) axis `i`'s servo began towards `target`, or refused.
-    fn started(
-        &mut self,
-        i: usize,
-        r: Result<f64, ServoRefusal>,
-        id: u64,
-        record_samples: u64,
-    ) {
+    fn started(&mut self, i: usize, r: Result<f64, ServoRefusal>, id: u64, record_samples: u64) {
         match r {
             Ok(target) => {
                 self.end_move(i, MoveEnd::Stopped);
@@ -342,13 +336,7 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
             if let Some(why) = why {
                 for (j, other) in set.moves.iter().enumerate().take(n) {
                     if other.is_some() {
-                        self.emit(
-                            j,
-                            AxisEvent::MovesRefused {
-                                axis: i as u8,
-                                why,
-                            },
-                        );
+                        self.emit(j, AxisEvent::MovesRefused { axis: i as u8, why });
                     }
                 }
                 return;

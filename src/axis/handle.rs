@@ -11,11 +11,11 @@
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 
-use crate::control::Gains;
+use crate::axis::excitation::{self, IdentifyLimits, IdentifyPlan, IdentifySpec};
 use crate::axis::service::{
     Axis, AxisCommand, AxisError, AxisGroup, AxisState, AxisStatus, LatencySummary,
 };
-use crate::axis::excitation::{self, IdentifyLimits, IdentifyPlan, IdentifySpec};
+use crate::control::Gains;
 use crate::rt::handoff::{EventSender, MailboxWriter};
 use crate::rt::histogram::LatencyHistogram;
 use crate::rt::RtStats;

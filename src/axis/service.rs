@@ -10,8 +10,8 @@
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use crate::control::Gains;
 use crate::axis::excitation::{IdentifyPlan, IdentifySpec};
+use crate::control::Gains;
 
 /// What the axis is doing.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -198,12 +198,15 @@ impl AxisSet {
 
     /// The index of the axis named `name`.
     pub fn index(&self, name: &str) -> Result<usize, AxisError> {
-        self.axes.iter().position(|(n, _)| n == name).ok_or_else(|| {
-            AxisError::Invalid(format!(
-                "no axis {name:?}; the axes are {}",
-                self.names().collect::<Vec<_>>().join(", ")
-            ))
-        })
+        self.axes
+            .iter()
+            .position(|(n, _)| n == name)
+            .ok_or_else(|| {
+                AxisError::Invalid(format!(
+                    "no axis {name:?}; the axes are {}",
+                    self.names().collect::<Vec<_>>().join(", ")
+                ))
+            })
     }
 
     /// The axis named `name`, or the only one when `name` is `None`; several axes and no name is

@@ -14,8 +14,8 @@ use std::sync::Arc;
 use tokio::io::{AsyncBufReadExt, AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt, BufReader};
 use tokio::net::UnixListener;
 
-use crate::axis::service::AxisSet;
 use super::protocol::{self, MAX_LINE};
+use crate::axis::service::AxisSet;
 
 /// The mode of the socket file: owner and group may connect.
 pub const SOCKET_MODE: u32 = 0o660;
@@ -86,11 +86,7 @@ impl ControlSocket {
 
     /// Accept clients until `shutdown` completes, each served by its own task; then stop
     /// accepting and remove the socket file (connections already open finish their line).
-    pub async fn serve(
-        self,
-        axes: Arc<AxisSet>,
-        shutdown: impl std::future::Future<Output = ()>,
-    ) {
+    pub async fn serve(self, axes: Arc<AxisSet>, shutdown: impl std::future::Future<Output = ()>) {
         tokio::pin!(shutdown);
         loop {
             tokio::select! {
@@ -212,9 +208,12 @@ mod tests {
         assert_eq!(second.kind(), io::ErrorKind::AddrInUse, "{second}");
 
         let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-        let server = tokio::spawn(socket.serve(axis.clone(), async move {
-            let _ = stop_rx.await;
-        }));
+        let server = tokio::spawn(socket.serve(
+            Arc::new(AxisSet::single(axis.clone())),
+            async move {
+                let _ = stop_rx.await;
+            },
+        ));
 
         let mut a = BufReader::new(UnixStream::connect(&path).await.unwrap());
         let mut b = BufReader::new(UnixStream::connect(&path).await.unwrap());
@@ -269,7 +268,7 @@ mod tests {
 
     #[tokio::test]
     async fn a_last_line_without_newline_is_answered() {
-        let axis = FakeAxis::new();
+        let axis = AxisSet::single(Arc::new(FakeAxis::new()));
         let mut out = Vec::new();
         serve_client(
             &axis,

@@ -269,7 +269,10 @@ pub fn execute(axes: &AxisSet, request: Request) -> Value {
                 }
                 let mut first = None;
                 for n in faulted {
-                    if let Err(e) = axes.pick(Some(n)).and_then(|a| a.command(AxisCommand::FaultReset)) {
+                    if let Err(e) = axes
+                        .pick(Some(n))
+                        .and_then(|a| a.command(AxisCommand::FaultReset))
+                    {
                         first.get_or_insert(format!("axis {n}: {e}"));
                     }
                 }
@@ -310,17 +313,22 @@ pub fn answer(axes: &AxisSet, line: &[u8]) -> String {
 mod tests {
     use super::*;
     use crate::axis::service::fake::FakeAxis;
-    use crate::axis::service::AxisState;
+    use crate::axis::service::{Axis, AxisState};
+    use std::sync::Arc;
 
-    fn reply(axis: &FakeAxis, line: &str) -> Value {
-        let text = answer(axis, line.as_bytes());
+    fn set(axis: &Arc<FakeAxis>) -> AxisSet {
+        AxisSet::single(axis.clone())
+    }
+
+    fn reply(axis: &Arc<FakeAxis>, line: &str) -> Value {
+        let text = answer(&set(axis), line.as_bytes());
         assert!(text.ends_with('\n') && !text[..text.len() - 1].contains('\n'));
         serde_json::from_str(&text).unwrap()
     }
 
     #[test]
     fn status_carries_the_snapshot() {
-        let axis = FakeAxis::new();
+        let axis = Arc::new(FakeAxis::new());
         let r = reply(&axis, r#"{"cmd":"status"}"#);
         assert_eq!(r["ok"], true);
         assert_eq!(r["status"]["state"], "holding");
@@ -332,7 +340,7 @@ mod tests {
 
     #[test]
     fn move_reaches_the_axis_with_its_target() {
-        let axis = FakeAxis::new();
+        let axis = Arc::new(FakeAxis::new());
         assert_eq!(
             reply(&axis, r#" {"cmd":"move","target":-80.0} "#),
             json!({"ok":true})
@@ -349,7 +357,7 @@ mod tests {
 
     #[test]
     fn stop_reset_and_gains() {
-        let axis = FakeAxis::new();
+        let axis = Arc::new(FakeAxis::new());
         assert_eq!(reply(&axis, r#"{"cmd":"stop"}"#)["ok"], true);
         assert_eq!(reply(&axis, r#"{"cmd":"fault-reset"}"#)["ok"], true);
         assert_eq!(
@@ -366,7 +374,7 @@ mod tests {
     #[test]
     fn identify_reaches_the_axis_and_its_refusal_is_a_reply() {
         // The fake axis does not run identification moves (the trait's default).
-        let axis = FakeAxis::new();
+        let axis = Arc::new(FakeAxis::new());
         let r = reply(&axis, r#"{"cmd":"identify","amplitude":0.5,"duration":8}"#);
         assert_eq!(r["ok"], false);
         assert!(
@@ -378,14 +386,15 @@ mod tests {
             Ok(Request::Identify {
                 amplitude: None,
                 duration: None,
-                record: None
+                record: None,
+                axis: None
             })
         );
     }
 
     #[test]
     fn axis_refusal_becomes_an_error_reply() {
-        let axis = FakeAxis::new();
+        let axis = Arc::new(FakeAxis::new());
         axis.status.lock().unwrap().state = AxisState::Fault {
             reason: "following error".into(),
         };
@@ -400,7 +409,7 @@ mod tests {
 
     #[test]
     fn malformed_requests_are_answered_with_a_reason() {
-        let axis = FakeAxis::new();
+        let axis = Arc::new(FakeAxis::new());
         for (line, needle) in [
             ("not json", "not valid JSON"),
             ("", "empty request"),
@@ -421,7 +430,7 @@ mod tests {
             let e = r["error"].as_str().unwrap();
             assert!(e.contains(needle), "{line}: {e}");
         }
-        let r = answer(&axis, b"\xff\xfe");
+        let r = answer(&set(&axis), b"\xff\xfe");
         assert!(r.contains("not UTF-8"), "{r}");
         assert!(axis.commands.lock().unwrap().is_empty());
     }
@@ -429,23 +438,106 @@ mod tests {
     #[test]
     fn requests_round_trip_through_their_line_form() {
         for r in [
-            Request::Status,
-            Request::Move {
-                target: 2.5,
-                record: None,
+            Request::Status { axis: None },
+            Request::Status {
+                axis: Some("b".into()),
             },
-            Request::Stop,
-            Request::FaultReset,
-            Request::Gains,
+            Request::Move {
+                target: Some(2.5),
+                targets: None,
+                together: false,
+                record: None,
+                axis: None,
+            },
+            Request::Move {
+                target: None,
+                targets: Some([("a".to_string(), 1.0), ("b".to_string(), -2.0)].into()),
+                together: true,
+                record: Some(3.0),
+                axis: None,
+            },
+            Request::Stop { axis: None },
+            Request::FaultReset { axis: None },
+            Request::Gains { axis: None },
             Request::Identify {
                 amplitude: Some(0.5),
                 duration: None,
                 record: Some(14.0),
+                axis: Some("a".into()),
             },
         ] {
             let line = r.to_line();
             assert_eq!(parse_request(line.trim_end().as_bytes()), Ok(r));
         }
-        assert_eq!(Request::FaultReset.to_line(), "{\"cmd\":\"fault-reset\"}\n");
+        assert_eq!(
+            Request::FaultReset { axis: None }.to_line(),
+            "{\"cmd\":\"fault-reset\"}\n"
+        );
+    }
+
+    /// Two fake axes, "a" and "b", and a group that records what it was asked.
+    struct Group(std::sync::Mutex<Vec<(Vec<(usize, f64)>, bool)>>);
+    impl crate::axis::service::AxisGroup for Group {
+        fn move_together(
+            &self,
+            moves: &[(usize, f64)],
+            together: bool,
+            _record: Option<f64>,
+        ) -> Result<(), AxisError> {
+            self.0.lock().unwrap().push((moves.to_vec(), together));
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn several_axes_are_addressed_by_name() {
+        let a = Arc::new(FakeAxis::new());
+        let b = Arc::new(FakeAxis::new());
+        let group = Arc::new(Group(Default::default()));
+        let set = AxisSet::new(
+            vec![
+                ("a".into(), a.clone() as Arc<dyn Axis>),
+                ("b".into(), b.clone() as Arc<dyn Axis>),
+            ],
+            Some(group.clone()),
+        );
+        let ask =
+            |line: &str| -> Value { serde_json::from_str(&answer(&set, line.as_bytes())).unwrap() };
+        // Status without a name: every axis, by name.
+        let r = ask(r#"{"cmd":"status"}"#);
+        assert_eq!(r["axes"]["a"]["state"], "holding", "{r}");
+        assert_eq!(r["axes"]["b"]["state"], "holding", "{r}");
+        // A one-axis move needs a name, and reaches only that axis.
+        let r = ask(r#"{"cmd":"move","target":1.0}"#);
+        assert!(r["error"].as_str().unwrap().contains("name one"), "{r}");
+        assert_eq!(ask(r#"{"cmd":"move","target":1.0,"axis":"b"}"#)["ok"], true);
+        assert!(a.commands.lock().unwrap().is_empty());
+        assert_eq!(b.commands.lock().unwrap().len(), 1);
+        let r = ask(r#"{"cmd":"gains","axis":"c"}"#);
+        assert!(
+            r["error"].as_str().unwrap().contains("no axis \"c\""),
+            "{r}"
+        );
+        // Stop without a name: both.
+        assert_eq!(ask(r#"{"cmd":"stop"}"#)["ok"], true);
+        assert_eq!(a.commands.lock().unwrap()[..], [AxisCommand::Stop]);
+        // Several targets go to the group, by index, in one request.
+        let r = ask(r#"{"cmd":"move","targets":{"b":20,"a":10},"together":true}"#);
+        assert_eq!(r["ok"], true, "{r}");
+        assert_eq!(
+            group.0.lock().unwrap()[..],
+            [(vec![(0, 10.0), (1, 20.0)], true)]
+        );
+        for (line, needle) in [
+            (r#"{"cmd":"move","targets":{"a":1,"z":2}}"#, "no axis \"z\""),
+            (r#"{"cmd":"move","target":1,"targets":{"a":1}}"#, "not both"),
+            (r#"{"cmd":"move","target":1,"together":true}"#, "together"),
+            (r#"{"cmd":"move","targets":{}}"#, "empty"),
+            (r#"{"cmd":"move"}"#, "needs"),
+        ] {
+            let r = ask(line);
+            assert_eq!(r["ok"], false, "{line}");
+            assert!(r["error"].as_str().unwrap().contains(needle), "{line}: {r}");
+        }
     }
 }

@@ -127,7 +127,10 @@ pub fn run(path: &Path) -> Result<(), RunError> {
         ComposeError::BringUp { .. } => RunError::BringUp(e.to_string()),
         ComposeError::Setup(m) => RunError::Setup(m),
     })?;
-    let labels: Vec<String> = axes.iter().map(|a| axis_label(&a.name, &a.config, axes.len())).collect();
+    let labels: Vec<String> = axes
+        .iter()
+        .map(|a| axis_label(&a.name, &a.config, axes.len()))
+        .collect();
     for (label, info) in labels.iter().zip(&assembly.ends.drives) {
         tracing::info!(axis = %label, rated_torque_nm = info.rated_torque, counts_per_rev = info.counts_per_rev, mode = ?info.mode, "drive up");
     }
@@ -147,7 +150,10 @@ pub fn run(path: &Path) -> Result<(), RunError> {
     let handles = ends.handles(rt_handle.stats());
     for ((a, label), h) in axes.iter().zip(&labels).zip(&handles.axes) {
         tracing::info!(axis = %label, gains = ?a.config.controller.gains, realtime = startup.realtime, policy = ?startup.policy, priority = startup.priority, memory_locked = startup.memory_locked, "control loop running");
-        h.set_identify_limits(identify_limits(&a.config, &ends.drives[h.index() as usize])?);
+        h.set_identify_limits(identify_limits(
+            &a.config,
+            &ends.drives[h.index() as usize],
+        )?);
     }
     let set = AxisSet::new(
         axes.iter()
@@ -310,7 +316,9 @@ async fn services(
 
     let absorb = |t: &Telemetry, recorders: &mut [Recorder]| {
         let i = usize::from(t.axis());
-        if let (Some(h), Some(r), Some(label)) = (handles.get(i), recorders.get_mut(i), labels.get(i)) {
+        if let (Some(h), Some(r), Some(label)) =
+            (handles.get(i), recorders.get_mut(i), labels.get(i))
+        {
             h.absorb(t);
             record(r, t, period);
             log_event(label, labels, t);
@@ -355,9 +363,7 @@ async fn services(
 /// the loop; a refusal keeps that axis' running gains and says why.
 fn reload(axes: &mut [RunAxis], labels: &[String], path: &Path, handles: &[Arc<AxisHandle>]) {
     for ((a, label), h) in axes.iter_mut().zip(labels).zip(handles) {
-        let refused = |e: &dyn std::fmt::Display, g: &crate::control::Gains| {
-            tracing::error!(axis = %label, reload = "refused", reason = %e, gains = ?g, "reload refused: {e}; the running gains are kept")
-        };
+        let refused = |e: &dyn std::fmt::Display, g: &crate::control::Gains| tracing::error!(axis = %label, reload = "refused", reason = %e, gains = ?g, "reload refused: {e}; the running gains are kept");
         match review_reload(&a.config, path, gain_gate) {
             Ok(g) if g == a.config.controller.gains => {}
             Ok(g) => match h.set_gains(g) {

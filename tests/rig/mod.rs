@@ -6,17 +6,18 @@
 use std::path::Path;
 use std::time::Duration;
 
-use fracaxis::axis::{monotonic, AxisCycle, AxisRequest, Telemetry};
+use fracaxis::axis::handle::SharedRequests;
+use fracaxis::axis::{AxisCycle, AxisRequest, CycleRequest, Telemetry};
 use fracaxis::bus::memory::{MemoryEndpoint, MemoryHub};
 use fracaxis::canopen::{Cia402State, NodeId};
+use fracaxis::compose::{self, AxisPlan, LoopPlan};
 use fracaxis::config::Config;
-use fracaxis::control::{Gains, Law};
-use fracaxis::drive::{Drive, DriveSettings};
+use fracaxis::control::Gains;
+use fracaxis::drive::DriveSettings;
 use fracaxis::rotor::{spawn_on_bus, FaultInjection, RotorHandle, RotorSettings, Timing};
 use fracaxis::rt::{
-    event_queue, mailbox, CycleControl, CycleInfo, EventReceiver, EventSender, MailboxWriter,
+    monotonic, CycleControl, CycleInfo, EventReceiver, MailboxWriter, MonotonicClock,
 };
-use fracaxis::servo::{Servo, ServoConfig};
 
 pub fn preset(name: &str) -> Config {
     Config::load(
@@ -27,9 +28,24 @@ pub fn preset(name: &str) -> Config {
     .unwrap()
 }
 
+/// The rig's end of the request ring: requests to its one axis.
+pub struct Requests(pub SharedRequests);
+
+impl Requests {
+    /// A request to the axis.
+    pub fn push(&mut self, request: AxisRequest) -> bool {
+        self.push_cycle(CycleRequest::Axis { axis: 0, request })
+    }
+
+    /// A request to the cycle.
+    pub fn push_cycle(&mut self, r: CycleRequest) -> bool {
+        self.0.lock().unwrap().push(r)
+    }
+}
+
 pub struct Rig {
-    pub cycle: AxisCycle<MemoryEndpoint>,
-    pub requests: EventSender<AxisRequest>,
+    pub cycle: AxisCycle<MemoryEndpoint, MonotonicClock>,
+    pub requests: Requests,
     pub gains: MailboxWriter<Gains>,
     pub telemetry: EventReceiver<Telemetry>,
     pub rotor: RotorHandle,
@@ -37,54 +53,41 @@ pub struct Rig {
     pub period_ns: u64,
 }
 
-/// Bring up the preset's axis with `faults` injected into the rotor and `following_error_limit`.
+/// Bring up the preset's axis with `faults` injected into the rotor and `following_error_limit`,
+/// through the daemon's composition root.
 pub fn rig(config: &Config, faults: FaultInjection, following_error_limit: f64) -> Rig {
     let node = NodeId::new(1).unwrap();
     let (host, drive_side) = MemoryHub::pair(256);
     let mut rs = RotorSettings::from_config(config, node, Timing::Lockstep).unwrap();
     rs.faults = faults;
     let rotor = spawn_on_bus(drive_side, rs).unwrap();
+    let mut config = config.clone();
+    config.safety.following_error_limit = following_error_limit;
     let settings = DriveSettings {
         // Generous: the rotor thread shares two loaded cores with the whole test suite.
         tpdo_timeout: Duration::from_millis(200),
         ..DriveSettings::from_config(&config.drive)
     };
-    let drive =
-        Drive::bring_up(host, settings, monotonic).expect("bring-up against the virtual rotor");
-    let info = *drive.info();
     let c = &config.controller;
-    let t = config.trajectory.unwrap();
-    let law = Law::new(c.gains, c.period, c.memory, c.torque_limit).unwrap();
-    let servo = Servo::new(
-        ServoConfig {
-            period: c.period,
-            counts_per_rev: info.counts_per_rev,
-            rated_torque: info.rated_torque,
-            max_torque_per_mille: i16::MAX as u16,
-            following_error_limit,
-            max_speed: config.safety.max_speed,
-            accel: t.accel,
-            speed: t.speed,
-        },
-        law,
-    );
-    let (req_tx, req_rx) = event_queue(64);
-    let (g_tx, g_rx) = mailbox(c.gains);
-    let (tel_tx, tel_rx) = event_queue(1 << 14);
-    let cycle = AxisCycle::new(
-        drive,
-        servo,
-        req_rx,
-        g_rx,
-        tel_tx,
-        c.period,
-        config.safety.overrun_limit,
-    );
+    let plan = LoopPlan {
+        period: c.period,
+        overrun_limit: config.safety.overrun_limit,
+        policy: Default::default(),
+    };
+    let plans = [AxisPlan {
+        name: "axis".into(),
+        config: config.clone(),
+        settings,
+    }];
+    let compose::Assembly { cycle, mut ends } =
+        compose::bring_up(host, &plans, plan).expect("bring-up against the virtual rotor");
+    let gains = ends.take_gain_writers().remove(0);
+    let telemetry = std::mem::replace(&mut ends.telemetry, fracaxis::rt::event_queue(1).1);
     Rig {
         cycle,
-        requests: req_tx,
-        gains: g_tx,
-        telemetry: tel_rx,
+        requests: Requests(ends.requests.clone()),
+        gains,
+        telemetry,
         rotor,
         k: 0,
         period_ns: (c.period * 1e9) as u64,
@@ -127,11 +130,11 @@ impl Rig {
     /// What the host knows of the drive after the last cycle: the CiA 402 state of the last
     /// statusword, the controlword and the torque (per mille) of the last RPDO1.
     pub fn host_view(&self) -> (Option<Cia402State>, u16, i16) {
-        let d = self.cycle.drive();
+        let d = self.cycle.drive(0);
         (
             d.state(),
             d.last_controlword(),
-            self.cycle.last_torque_per_mille(),
+            self.cycle.last_torque_per_mille(0),
         )
     }
 

@@ -3,8 +3,10 @@
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
+use fracaxis::axis::service::{
+    Axis, AxisCommand, AxisError, AxisState, AxisStatus, LatencySummary,
+};
 use fracaxis::control::{Gains, PidGains};
-use fracaxis::axis::service::{Axis, AxisCommand, AxisError, AxisState, AxisStatus, LatencySummary};
 
 /// A loop whose counter advances on each look while `running`, and counts the looks.
 pub struct Loop {

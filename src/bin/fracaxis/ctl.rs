@@ -5,10 +5,10 @@ use std::os::unix::net::UnixStream;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
+use fracaxis::axis::excitation::IdentifyPlan;
+use fracaxis::axis::service::{AxisState, AxisStatus};
 use fracaxis::config::{Config, DEFAULT_SOCKET};
 use fracaxis::control::Gains;
-use fracaxis::axis::service::{AxisState, AxisStatus};
-use fracaxis::axis::excitation::IdentifyPlan;
 use fracaxis::daemon::protocol::Request;
 use serde_json::Value;
 
