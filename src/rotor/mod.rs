@@ -6,8 +6,9 @@
 //! [`Outbox`]. `now` is a [`Duration`] since the runner's origin (its start); the
 //! fault-injection times of [`FaultInjection`] are on that clock. The node never reads a clock,
 //! does I/O, sleeps, logs or allocates after construction. [`run`] holds the event loop over a
-//! [`crate::bus::CanBus`] ([`run::run_loop`]) and a thread helper ([`run::spawn_on_bus`]) for
-//! tests and benchmarks; the `virtual-rotor` binary (`sim/`) runs the same loop on SocketCAN.
+//! [`crate::bus::CanBus`] for one node or several on one bus ([`run::run_loop`],
+//! [`run::run_nodes`]) and thread helpers ([`run::spawn_on_bus`], [`run::spawn_many_on_bus`])
+//! for tests and benchmarks; the `virtual-rotor` binary (`sim/`) runs the same loop on SocketCAN.
 //!
 //! Behaviour:
 //! - Boot: the first [`poll`](RotorNode::poll) sends the boot-up message; NMT follows CiA 301
@@ -67,7 +68,10 @@ use crate::units::{per_mille_to_torque, rad_per_count, rad_to_wrapped_counts};
 use friction::FrictionZoh;
 
 pub use od::RotorOd;
-pub use run::{run_loop, spawn_on_bus, RotorHandle, RunError};
+pub use run::{
+    check_nodes, run_loop, run_nodes, spawn_many_on_bus, spawn_on_bus, RotorHandle, RotorsHandle,
+    RunError,
+};
 
 /// EMCY error code for a short RPDO (CiA 301: PDO not processed due to length error).
 pub const CODE_PDO_LENGTH: u16 = 0x8210;
