@@ -73,9 +73,11 @@ fn gather(host: &mut MemoryEndpoint, d: Duration) -> Vec<CanFrame> {
 /// A heartbeat of `node` reporting NMT state byte `state` (0x7F pre-op, 0x05 op, 0x04 stopped).
 fn wait_heartbeat(host: &mut MemoryEndpoint, node: u8, state: u8) {
     let cob = 0x700 + u16::from(node);
-    until(host, &format!("heartbeat {state:#04x} of node {node}"), |f| {
-        f.id == cob && f.len == 1 && f.data[0] == state
-    });
+    until(
+        host,
+        &format!("heartbeat {state:#04x} of node {node}"),
+        |f| f.id == cob && f.len == 1 && f.data[0] == state,
+    );
 }
 
 /// TPDO1 in the default mapping: (statusword, position counts).
@@ -92,7 +94,11 @@ fn sync(host: &mut MemoryEndpoint, nodes: &[u8]) -> Vec<(u16, i32)> {
     let mut got: Vec<Option<(u16, i32)>> = vec![None; nodes.len()];
     until(host, "the TPDO1s of a SYNC", |f| {
         if let Some(k) = nodes.iter().position(|&n| f.id == 0x180 + u16::from(n)) {
-            assert!(got[k].is_none(), "two TPDO1s of node {} for one SYNC", nodes[k]);
+            assert!(
+                got[k].is_none(),
+                "two TPDO1s of node {} for one SYNC",
+                nodes[k]
+            );
             got[k] = Some(tpdo1(f));
         }
         got.iter().all(Option::is_some)
@@ -159,7 +165,10 @@ fn both_boot_and_an_nmt_broadcast_starts_both_then_each_answers_a_sync_once() {
     });
     // Pre-operational: a SYNC is answered by nobody.
     send(&mut host, frame(0x080, &[]));
-    assert_eq!(tpdo1_ids(&gather(&mut host, Duration::from_millis(60))), Vec::<u16>::new());
+    assert_eq!(
+        tpdo1_ids(&gather(&mut host, Duration::from_millis(60))),
+        Vec::<u16>::new()
+    );
     // NMT start to all (node 0): both Operational, both answer the next SYNC once.
     send(&mut host, NmtCommand::Start.encode(None));
     wait_heartbeat(&mut host, A, 0x05);
@@ -167,7 +176,11 @@ fn both_boot_and_an_nmt_broadcast_starts_both_then_each_answers_a_sync_once() {
     let answers = sync(&mut host, &[A, B]);
     assert_eq!(answers, [(0x0240, 0), (0x0240, 0)]);
     let late = gather(&mut host, Duration::from_millis(60));
-    assert_eq!(tpdo1_ids(&late), Vec::<u16>::new(), "more than one TPDO1 per node");
+    assert_eq!(
+        tpdo1_ids(&late),
+        Vec::<u16>::new(),
+        "more than one TPDO1 per node"
+    );
     let stats = h.stop().unwrap();
     assert_eq!(stats.len(), 2);
     for s in &stats {
@@ -266,7 +279,10 @@ fn a_fault_injected_on_one_node_faults_only_that_node() {
     enable(&mut host, A, 50);
     enable(&mut host, B, 50);
     let first = sync(&mut host, &[A, B]);
-    assert!(op_enabled(first[0].0) && op_enabled(first[1].0), "{first:?}");
+    assert!(
+        op_enabled(first[0].0) && op_enabled(first[1].0),
+        "{first:?}"
+    );
     let mut emcy_from_b = 0;
     until(&mut host, "the EMCY of node A", |f| {
         match Emcy::decode(f) {
@@ -302,7 +318,10 @@ fn sets_that_cannot_share_a_bus_are_refused() {
     other.period = Duration::from_millis(4);
     let e = check_nodes(&[settings(A, 1e-3), other]).unwrap_err();
     assert!(matches!(e, RunError::PeriodMismatch { node: B, .. }), "{e}");
-    assert!(e.to_string().contains("6ms") && e.to_string().contains("4ms"), "{e}");
+    assert!(
+        e.to_string().contains("6ms") && e.to_string().contains("4ms"),
+        "{e}"
+    );
     let e = check_nodes(&[settings(A, 1e-3), settings(B, -1.0)]).unwrap_err();
     assert!(matches!(e, RunError::NodeSettings { node: B, .. }), "{e}");
     let (_host, rotors) = MemoryHub::pair(16);

@@ -1,6 +1,9 @@
-//! `virtual-rotor`: the stand-in CiA 402 drive on SocketCAN. It parses the command line, opens
-//! the interface and runs [`fracaxis::rotor::run_loop`]; all node behaviour lives in the library
-//! ([`fracaxis::rotor`]). Logs go to stderr; SIGTERM and SIGINT end it cleanly (exit 0).
+//! `virtual-rotor`: the stand-in CiA 402 drive on SocketCAN — one node, or several nodes (each
+//! with its own plant) on one interface from one process. It parses the command line, builds
+//! every node's [`RotorSettings`] ([`rotor_settings`], the one place that does), opens the
+//! interface and runs [`fracaxis::rotor::run_nodes`]; all node behaviour lives in the library
+//! ([`fracaxis::rotor`]). It must not grow node behaviour of its own. Logs go to stderr; SIGTERM
+//! and SIGINT end it cleanly (exit 0).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -11,8 +14,9 @@ use clap::Parser;
 use fracaxis::bus::socketcan::SocketCanBus;
 use fracaxis::canopen::NodeId;
 use fracaxis::config::Config;
-use fracaxis::rotor::{default_sync_timeout, run_loop, RotorNode, RotorSettings, Timing};
-
+use fracaxis::rotor::{
+    check_nodes, default_sync_timeout, run_nodes, FaultInjection, RotorNode, RotorSettings, Timing,
+};
 const ABOUT: &str = "The virtual rotor: a CiA 402 servo drive (cyclic synchronous torque) whose \
 motor is the exact J·θ'' + B·θ' + c·sign θ' = M physics (stiction at rest while |M| ≤ c) of the \
 configuration's [plant] and [rotor] tables, on a SocketCAN interface. It boots with a boot-up message, follows NMT, produces its heartbeat (0x1017), watches \
@@ -30,6 +34,16 @@ seen in Operation enabled, sends EMCY 0x8130 and puts the drive in Fault (torque
 --fault-at raises EMCY 0x2310. A fault reset (controlword bit 7 rising) clears it and sends \
 EMCY 0x0000.
 
+Several nodes: --node-id 1,2,3 serves nodes 1, 2 and 3 from this one process on one interface, \
+each with its own rotor (plant, drive state, object dictionary); every frame received reaches \
+every node, so an NMT broadcast and the SYNC reach all. Give --config once (every node uses that \
+file's [plant], [rotor] and [drive]) or once per node, in the order of --node-id; any other \
+count is refused. The nodes answer one SYNC, so [controller].period must be the same in every \
+file (unless --period sets it for all). The other options apply to every node, except that \
+the fault-injection options (--drop-rate, --tpdo-delay-us, --stop-heartbeat-at, --fault-at, \
+--encoder-noise) apply only to the nodes of --fault-node when it is given; node k of --node-id \
+(from 0) seeds its generator with --seed + k. Node IDs must differ.
+
 Logging: RUST_LOG (default info) on stderr. Exit status: 0 after SIGTERM/SIGINT, 1 on a bus \
 failure, 2 on bad arguments or configuration.";
 
@@ -39,14 +53,17 @@ struct Args {
     /// SocketCAN interface.
     #[arg(long, short = 'i', default_value = "vcan0", value_name = "IF")]
     interface: String,
-    /// Node ID of the drive, 1..=127.
-    #[arg(long, short = 'n', value_name = "N", value_parser = parse_node)]
-    node_id: NodeId,
+    /// Node ID of the drive, 1..=127; several, comma-separated, serve several drives from this
+    /// process (each its own rotor).
+    #[arg(long, short = 'n', value_name = "N[,N...]", value_parser = parse_node,
+          value_delimiter = ',', required = true)]
+    node_id: Vec<NodeId>,
     /// Configuration file: [plant], [rotor] (inertia, damping: the rotor's own J and B over
     /// [plant]'s; coulomb: friction, N·m), [drive] (rated_torque, counts_per_rev, torque_apply)
     /// and [controller].period are used. The daemon reads the same file and ignores [rotor].
-    #[arg(long, short = 'c', value_name = "FILE")]
-    config: PathBuf,
+    /// Once for all nodes, or once per node in the order of --node-id.
+    #[arg(long, short = 'c', value_name = "FILE", required = true)]
+    config: Vec<PathBuf>,
     /// Host node ID whose heartbeat to watch from the start (0x1016 sub 1); the host may also
     /// write 0x1016 itself.
     #[arg(long, value_name = "N", value_parser = parse_node)]
@@ -60,17 +77,23 @@ struct Args {
     /// Lockstep: each SYNC advances the physics by exactly one --period.
     #[arg(long)]
     lockstep: bool,
-    /// Nominal SYNC period, s (default: [controller].period of the configuration).
+    /// Nominal SYNC period, s, of every node (default: [controller].period of the
+    /// configuration).
     #[arg(long, value_name = "SECONDS", value_parser = parse_positive)]
     period: Option<f64>,
     /// SYNC-loss timeout, ms; 0 = no SYNC watchdog (default: 3 periods; in lockstep the larger
     /// of 3 periods and 500 ms).
     #[arg(long, value_name = "MS")]
     sync_timeout_ms: Option<u64>,
+    /// Restrict the fault-injection options (--drop-rate, --tpdo-delay-us, --stop-heartbeat-at,
+    /// --fault-at, --encoder-noise) to these nodes of --node-id (default: all of them).
+    #[arg(long, value_name = "N[,N...]", value_parser = parse_node, value_delimiter = ',')]
+    fault_node: Vec<NodeId>,
     /// Drop this share (0..=1) of received frames, chosen by a generator seeded with --seed.
     #[arg(long, value_name = "P", default_value_t = 0.0, value_parser = parse_share)]
     drop_rate: f64,
-    /// Seed of the fault-injection generator (drops, encoder noise).
+    /// Seed of the fault-injection generator (drops, encoder noise); node k of --node-id (from
+    /// 0) uses S + k.
     #[arg(long, value_name = "S", default_value_t = 1)]
     seed: u64,
     /// Delay every TPDO by this many µs after its SYNC.
@@ -152,33 +175,169 @@ fn install_signals() -> Result<(), String> {
     Ok(())
 }
 
-fn settings(args: &Args) -> Result<RotorSettings, String> {
-    let cfg = Config::load(&args.config).map_err(|e| e.to_string())?;
-    let timing = if args.lockstep {
-        Timing::Lockstep
-    } else {
-        Timing::RealTime
-    };
-    let mut s =
-        RotorSettings::from_config(&cfg, args.node_id, timing).map_err(|e| e.to_string())?;
-    if let Some(p) = args.period {
-        s.period = Duration::from_secs_f64(p);
+/// One node to serve: its ID and the configuration its rotor is built from. Today from
+/// --node-id and --config ([`node_sources`]); a multi-axis configuration can give the same list.
+#[derive(Debug, Clone, Copy)]
+struct NodeSource<'a> {
+    node: NodeId,
+    config: &'a Config,
+}
+
+/// What the command line sets for the nodes beyond their configurations: shared timing,
+/// heartbeats and watchdog, and the faults with the nodes they apply to.
+#[derive(Debug, Clone, PartialEq)]
+struct Common {
+    timing: Timing,
+    /// Overrides every configuration's [controller].period, s.
+    period: Option<f64>,
+    /// `Some(0)`: no SYNC watchdog; `None`: the default.
+    sync_timeout_ms: Option<u64>,
+    heartbeat_ms: u16,
+    consumer: Option<(NodeId, u16)>,
+    /// The injected faults; `seed` is node 0's (node k uses seed + k).
+    faults: FaultInjection,
+    /// The nodes the faults apply to; empty: all.
+    fault_nodes: Vec<NodeId>,
+}
+
+impl Common {
+    fn from_args(args: &Args) -> Self {
+        Self {
+            timing: if args.lockstep {
+                Timing::Lockstep
+            } else {
+                Timing::RealTime
+            },
+            period: args.period,
+            sync_timeout_ms: args.sync_timeout_ms,
+            heartbeat_ms: args.heartbeat_ms,
+            consumer: args.host_node_id.map(|h| (h, args.host_heartbeat_ms)),
+            faults: FaultInjection {
+                drop_rate: args.drop_rate,
+                sync_drop_rate: 0.0,
+                seed: args.seed,
+                tpdo_delay: Duration::from_micros(args.tpdo_delay_us),
+                stop_heartbeat_at: args.stop_heartbeat_at.map(Duration::from_secs_f64),
+                fault_at: args.fault_at.map(Duration::from_secs_f64),
+                encoder_noise: args.encoder_noise,
+            },
+            fault_nodes: args.fault_node.clone(),
+        }
     }
-    s.sync_timeout = match args.sync_timeout_ms {
-        Some(0) => None,
-        Some(ms) => Some(Duration::from_millis(ms)),
-        None => Some(default_sync_timeout(timing, s.period)),
-    };
-    s.heartbeat_ms = args.heartbeat_ms;
-    s.consumer = args.host_node_id.map(|h| (h, args.host_heartbeat_ms));
-    s.faults.drop_rate = args.drop_rate;
-    s.faults.seed = args.seed;
-    s.faults.tpdo_delay = Duration::from_micros(args.tpdo_delay_us);
-    s.faults.stop_heartbeat_at = args.stop_heartbeat_at.map(Duration::from_secs_f64);
-    s.faults.fault_at = args.fault_at.map(Duration::from_secs_f64);
-    s.faults.encoder_noise = args.encoder_noise;
-    s.validate().map_err(|e| e.to_string())?;
-    Ok(s)
+}
+
+/// The argument checks that need no file: no node ID twice, one --config or one per node, the
+/// --fault-node IDs among --node-id.
+fn check_args(args: &Args) -> Result<(), String> {
+    for (k, n) in args.node_id.iter().enumerate() {
+        if args.node_id[..k].contains(n) {
+            return Err(format!(
+                "--node-id: node ID {} is given twice; every node on the bus needs its own",
+                n.get()
+            ));
+        }
+    }
+    let (nodes, files) = (args.node_id.len(), args.config.len());
+    if files != 1 && files != nodes {
+        return Err(format!(
+            "--config is given {files} times for {nodes} node IDs: give it once (for all nodes) \
+             or once per node, in the order of --node-id"
+        ));
+    }
+    if let Some(n) = args.fault_node.iter().find(|n| !args.node_id.contains(n)) {
+        return Err(format!(
+            "--fault-node {} is not one of the --node-id nodes ({})",
+            n.get(),
+            list(&args.node_id)
+        ));
+    }
+    Ok(())
+}
+
+fn list(nodes: &[NodeId]) -> String {
+    let v: Vec<String> = nodes.iter().map(|n| n.get().to_string()).collect();
+    v.join(",")
+}
+
+/// Pair the --node-id nodes with their configurations (`configs`: one for all, or one per node,
+/// as [`check_args`] ensured).
+fn node_sources<'a>(nodes: &[NodeId], configs: &'a [Config]) -> Vec<NodeSource<'a>> {
+    nodes
+        .iter()
+        .enumerate()
+        .map(|(k, &node)| NodeSource {
+            node,
+            config: &configs[if configs.len() == 1 { 0 } else { k }],
+        })
+        .collect()
+}
+
+/// Every node's settings, in the order of `nodes`: the rotor of its configuration
+/// ([`RotorSettings::from_config`]) with what `common` sets. Refuses configurations whose
+/// [controller].period differ (without `common.period`), and any set [`check_nodes`] refuses.
+fn rotor_settings(nodes: &[NodeSource], common: &Common) -> Result<Vec<RotorSettings>, String> {
+    if common.period.is_none() {
+        if let Some(first) = nodes.first() {
+            let p0 = first.config.controller.period;
+            if let Some(other) = nodes.iter().find(|n| n.config.controller.period != p0) {
+                return Err(format!(
+                    "the nodes answer one SYNC, so [controller].period must be the same for all: \
+                     {} gives {} s (node {}), {} gives {} s (node {}); make them equal or give \
+                     --period",
+                    first.config.path.display(),
+                    p0,
+                    first.node.get(),
+                    other.config.path.display(),
+                    other.config.controller.period,
+                    other.node.get()
+                ));
+            }
+        }
+    }
+    let mut out = Vec::with_capacity(nodes.len());
+    for (k, n) in nodes.iter().enumerate() {
+        let mut s = RotorSettings::from_config(n.config, n.node, common.timing)
+            .map_err(|e| e.to_string())?;
+        if let Some(p) = common.period {
+            s.period = Duration::from_secs_f64(p);
+        }
+        s.sync_timeout = match common.sync_timeout_ms {
+            Some(0) => None,
+            Some(ms) => Some(Duration::from_millis(ms)),
+            None => Some(default_sync_timeout(common.timing, s.period)),
+        };
+        s.heartbeat_ms = common.heartbeat_ms;
+        s.consumer = common.consumer;
+        let seed = common.faults.seed.wrapping_add(k as u64);
+        s.faults = if common.fault_nodes.is_empty() || common.fault_nodes.contains(&n.node) {
+            FaultInjection {
+                seed,
+                ..common.faults.clone()
+            }
+        } else {
+            FaultInjection {
+                seed,
+                ..FaultInjection::default()
+            }
+        };
+        out.push(s);
+    }
+    check_nodes(&out).map_err(|e| e.to_string())?;
+    Ok(out)
+}
+
+/// The settings of the command line: [`check_args`], the files, [`rotor_settings`].
+fn settings(args: &Args) -> Result<Vec<RotorSettings>, String> {
+    check_args(args)?;
+    let configs = args
+        .config
+        .iter()
+        .map(|p| Config::load(p).map_err(|e| e.to_string()))
+        .collect::<Result<Vec<_>, _>>()?;
+    rotor_settings(
+        &node_sources(&args.node_id, &configs),
+        &Common::from_args(args),
+    )
 }
 
 fn main() -> ExitCode {
@@ -187,8 +346,16 @@ fn main() -> ExitCode {
         eprintln!("virtual-rotor: {e}");
         return ExitCode::from(2);
     }
-    let s = match settings(&args) {
+    let settings = match settings(&args) {
         Ok(s) => s,
+        Err(e) => {
+            eprintln!("virtual-rotor: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let nodes: Result<Vec<RotorNode>, _> = settings.into_iter().map(RotorNode::new).collect();
+    let mut nodes = match nodes {
+        Ok(n) => n,
         Err(e) => {
             eprintln!("virtual-rotor: {e}");
             return ExitCode::from(2);
@@ -205,26 +372,29 @@ fn main() -> ExitCode {
             return ExitCode::from(1);
         }
     };
-    let mut node = match RotorNode::new(s) {
-        Ok(n) => n,
-        Err(e) => {
-            eprintln!("virtual-rotor: {e}");
-            return ExitCode::from(2);
-        }
-    };
-    tracing::info!(
-        interface = %args.interface,
-        node = args.node_id.get(),
-        inertia = node.settings().plant.inertia,
-        damping = node.settings().plant.damping,
-        coulomb = node.settings().coulomb,
-        timing = ?node.settings().timing,
-        period_s = node.settings().period.as_secs_f64(),
-        "virtual rotor up"
-    );
-    match run_loop(&mut bus, &mut node, &STOP) {
-        Ok(stats) => {
-            tracing::info!(?stats, "virtual rotor stopped");
+    for node in &nodes {
+        let s = node.settings();
+        tracing::info!(
+            interface = %args.interface,
+            node = s.node.get(),
+            inertia = s.plant.inertia,
+            damping = s.plant.damping,
+            coulomb = s.coulomb,
+            timing = ?s.timing,
+            period_s = s.period.as_secs_f64(),
+            "virtual rotor up"
+        );
+    }
+    match run_nodes(&mut bus, &mut nodes, &STOP) {
+        Ok(()) => {
+            for node in &nodes {
+                let stats = node.stats();
+                tracing::info!(
+                    node = node.settings().node.get(),
+                    ?stats,
+                    "virtual rotor stopped"
+                );
+            }
             ExitCode::SUCCESS
         }
         Err(e) => {
@@ -232,5 +402,114 @@ fn main() -> ExitCode {
             eprintln!("virtual-rotor: {e}");
             ExitCode::from(1)
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::Path;
+
+    fn config(inertia: f64, period: f64, name: &str) -> Config {
+        let text = format!(
+            "[plant]\ninertia = {inertia:e}\ndamping = 2.0e-3\n\n[controller]\nlaw = \"pid\"\n\
+             period = {period}\nkp = 0.25\nki = 0.005\nkd = 0.035\n"
+        );
+        Config::parse(&text, Path::new(name)).unwrap()
+    }
+
+    fn args(line: &[&str]) -> Args {
+        Args::try_parse_from(std::iter::once("virtual-rotor").chain(line.iter().copied())).unwrap()
+    }
+
+    fn ids(v: &[u8]) -> Vec<NodeId> {
+        v.iter().map(|&n| NodeId::new(n).unwrap()).collect()
+    }
+
+    #[test]
+    fn node_ids_are_one_or_a_comma_separated_list() {
+        assert_eq!(args(&["-n", "4", "-c", "a.toml"]).node_id, ids(&[4]));
+        let a = args(&["--node-id", "1,2,3", "--config", "a.toml"]);
+        assert_eq!(a.node_id, ids(&[1, 2, 3]));
+        assert!(check_args(&a).is_ok());
+        let a = args(&[
+            "-n",
+            "1,2",
+            "-c",
+            "a.toml",
+            "-c",
+            "b.toml",
+            "--fault-node",
+            "2",
+        ]);
+        assert_eq!(a.fault_node, ids(&[2]));
+        assert!(check_args(&a).is_ok());
+        let bad = Args::try_parse_from(["virtual-rotor", "-n", "1,x", "-c", "a.toml"]);
+        assert!(bad.is_err());
+        let bad = Args::try_parse_from(["virtual-rotor", "-n", "1,128", "-c", "a.toml"]);
+        assert!(bad.is_err());
+    }
+
+    #[test]
+    fn argument_errors_say_what_is_wrong() {
+        let e = check_args(&args(&["-n", "1,2,3", "-c", "a", "-c", "b"])).unwrap_err();
+        assert!(
+            e.contains("--config is given 2 times for 3 node IDs"),
+            "{e}"
+        );
+        let e = check_args(&args(&["-n", "1,2,1", "-c", "a"])).unwrap_err();
+        assert!(e.contains("node ID 1 is given twice"), "{e}");
+        let e = check_args(&args(&["-n", "1,2", "-c", "a", "--fault-node", "3"])).unwrap_err();
+        assert!(e.contains("--fault-node 3") && e.contains("(1,2)"), "{e}");
+    }
+
+    #[test]
+    fn one_config_per_node_gives_each_node_its_plant_and_faults_go_where_told() {
+        let configs = [
+            config(1.0e-3, 0.006, "a.toml"),
+            config(3.0e-3, 0.006, "b.toml"),
+        ];
+        let nodes = node_sources(&ids(&[1, 2]), &configs);
+        let mut common = Common::from_args(&args(&["-n", "1,2", "-c", "a", "-c", "b"]));
+        common.faults.fault_at = Some(Duration::from_secs(2));
+        common.faults.drop_rate = 0.1;
+        common.fault_nodes = ids(&[2]);
+        let s = rotor_settings(&nodes, &common).unwrap();
+        assert_eq!(s.len(), 2);
+        assert_eq!((s[0].node.get(), s[1].node.get()), (1, 2));
+        assert_eq!((s[0].plant.inertia, s[1].plant.inertia), (1.0e-3, 3.0e-3));
+        assert_eq!(s[0].faults.fault_at, None);
+        assert_eq!(s[0].faults.drop_rate, 0.0);
+        assert_eq!(s[1].faults.fault_at, Some(Duration::from_secs(2)));
+        assert_eq!(s[1].faults.drop_rate, 0.1);
+        assert_eq!((s[0].faults.seed, s[1].faults.seed), (1, 2));
+        // Without --fault-node the faults reach every node.
+        common.fault_nodes.clear();
+        let s = rotor_settings(&nodes, &common).unwrap();
+        assert!(s
+            .iter()
+            .all(|s| s.faults.fault_at == Some(Duration::from_secs(2))));
+        // One file for all: the same plant, own node IDs.
+        let one = [config(2.0e-3, 0.006, "a.toml")];
+        let s = rotor_settings(&node_sources(&ids(&[5, 6, 7]), &one), &common).unwrap();
+        assert!(s.iter().all(|s| s.plant.inertia == 2.0e-3));
+        assert_eq!(s[2].node.get(), 7);
+    }
+
+    #[test]
+    fn different_periods_are_refused_with_the_figures_unless_period_is_given() {
+        let configs = [
+            config(1.0e-3, 0.006, "a.toml"),
+            config(1.0e-3, 0.004, "b.toml"),
+        ];
+        let nodes = node_sources(&ids(&[1, 2]), &configs);
+        let mut common = Common::from_args(&args(&["-n", "1,2", "-c", "a", "-c", "b"]));
+        let e = rotor_settings(&nodes, &common).unwrap_err();
+        assert!(e.contains("[controller].period"), "{e}");
+        assert!(e.contains("a.toml gives 0.006 s (node 1)"), "{e}");
+        assert!(e.contains("b.toml gives 0.004 s (node 2)"), "{e}");
+        common.period = Some(0.005);
+        let s = rotor_settings(&nodes, &common).unwrap();
+        assert!(s.iter().all(|s| s.period == Duration::from_millis(5)));
     }
 }

@@ -29,8 +29,13 @@ struct Rotor(Child);
 
 impl Rotor {
     fn start(node: u8, extra: &[&str]) -> Self {
+        Self::start_nodes(&node.to_string(), extra)
+    }
+
+    /// A rotor process serving the comma-separated node IDs `nodes`.
+    fn start_nodes(nodes: &str, extra: &[&str]) -> Self {
         let child = Command::new(env!("CARGO_BIN_EXE_virtual-rotor"))
-            .args(["--interface", &iface(), "--node-id", &node.to_string()])
+            .args(["--interface", &iface(), "--node-id", nodes])
             .args(["--config", &config()])
             .args(extra)
             .stdout(Stdio::null())
@@ -185,6 +190,63 @@ fn emcy_on_host_heartbeat_loss() {
     // The drive is in Fault: statusword 0x6041 = Fault pattern (x0xx 1000) with remote.
     let sw = read(&mut bus, node, 0x6041, 0).unwrap();
     assert_eq!(u16::from_le_bytes([sw[0], sw[1]]) & 0x004F, 0x0008);
+}
+
+#[test]
+#[ignore = "needs vcan0: run through scripts/with-vcan"]
+fn two_nodes_from_one_process_boot_serve_sdo_and_fault_alone() {
+    // No SYNC and no NMT broadcast here: the other tests' rotors share the interface.
+    let (a, b) = (NodeId::new(14).unwrap(), NodeId::new(15).unwrap());
+    let mut bus = open();
+    let started = Instant::now();
+    let mut rotor = Rotor::start_nodes("14,15", &["--fault-node", "15", "--fault-at", "1"]);
+    let mut boots = [false; 2];
+    let t0 = Instant::now();
+    while boots != [true, true] && t0.elapsed() < Duration::from_secs(20) {
+        if let Some(BusEvent::Frame(f)) = bus.recv(Duration::from_millis(50)).unwrap() {
+            for (k, n) in [a, b].into_iter().enumerate() {
+                boots[k] |= f == frame(n.heartbeat(), &[0x00]);
+            }
+        }
+    }
+    assert_eq!(boots, [true, true], "boot-ups of nodes 14 and 15");
+    for n in [a, b] {
+        // Each node's own dictionary: COB-ID EMCY = $NODEID + 0x80.
+        let cob = 0x80 + u32::from(n.get());
+        assert_eq!(read(&mut bus, n, 0x1014, 0), Ok(cob.to_le_bytes().to_vec()));
+    }
+    // An NMT command to node 14 only: 14 reports Stopped, 15 still Pre-operational.
+    bus.send(&NmtCommand::Stop.encode(Some(a))).unwrap();
+    let hb = |bus: &mut SocketCanBus, n: NodeId| {
+        let f = wait_for(bus, n.heartbeat(), Duration::from_secs(10)).expect("heartbeat");
+        let f = if f.data[0] == 0x7F && n == a {
+            // Possibly sent before the command arrived.
+            wait_for(bus, n.heartbeat(), Duration::from_secs(10)).expect("heartbeat")
+        } else {
+            f
+        };
+        f.data[0]
+    };
+    assert_eq!(hb(&mut bus, a), 0x04);
+    assert_eq!(hb(&mut bus, b), 0x7F);
+    bus.send(&NmtCommand::EnterPreOperational.encode(Some(a)))
+        .unwrap();
+    // --fault-at 1 --fault-node 15: after 1 s node 15 is in Fault with 0x603F = 0x2310; 14 is not.
+    std::thread::sleep(Duration::from_secs(3).saturating_sub(started.elapsed()));
+    let error_code = |bus: &mut SocketCanBus, n: NodeId| {
+        let v = read(bus, n, 0x603F, 0).unwrap();
+        u16::from_le_bytes([v[0], v[1]])
+    };
+    let statusword = |bus: &mut SocketCanBus, n: NodeId| {
+        let v = read(bus, n, 0x6041, 0).unwrap();
+        u16::from_le_bytes([v[0], v[1]])
+    };
+    assert_eq!(error_code(&mut bus, b), 0x2310);
+    assert_eq!(statusword(&mut bus, b) & 0x004F, 0x0008);
+    assert_eq!(error_code(&mut bus, a), 0x0000);
+    assert_eq!(statusword(&mut bus, a) & 0x004F, 0x0040);
+    let st = rotor.terminate();
+    assert!(st.success(), "exit {st:?} (signal {:?})", st.signal());
 }
 
 /// A raw CAN_RAW socket that sees everything on the interface, to check frames as they are.
