@@ -10,6 +10,7 @@
 //!
 //! `send` and `recv` never allocate; `set_filters` may (it is a set-up call).
 
+pub mod load;
 pub mod memory;
 pub mod socketcan;
 

@@ -19,11 +19,17 @@ use thiserror::Error;
 use crate::control::{Gains, PiLambdaDMuGains, PidGains, PiiddGains, TuneSpec};
 use crate::plant::Plant;
 
+mod axes;
 mod raw;
 #[cfg(test)]
 mod tests;
+#[cfg(test)]
+mod tests_axes;
 mod validate;
 
+pub use axes::{
+    AxesConfig, AxisSetup, AXIS_TABLES, GAIN_KEYS, SHARED_KEYS, SHARED_TABLES, SINGLE_AXIS_NAME,
+};
 pub use raw::*;
 
 /// A configuration that could not be used, with where and why.
@@ -36,6 +42,15 @@ pub struct ConfigError {
     pub line: Option<usize>,
     /// What is wrong, naming the key.
     pub message: String,
+}
+
+/// The validated `[bus]`: the CAN bus that every axis of the file shares.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BusConfig {
+    /// bit/s, one of [`BITRATES`] (default 1 Mbit/s).
+    pub bitrate: u32,
+    /// The largest share of the bus the cyclic traffic may take, 0 < max_load ≤ 1 (default 0.70).
+    pub max_load: f64,
 }
 
 /// The validated `[rt]`.
@@ -290,25 +305,28 @@ impl Config {
         }
     }
 
-    /// Read, parse and validate a configuration file.
+    /// Read, parse and validate a configuration file. With `[[axis]]` tables: the first axis's
+    /// configuration (every axis is validated); [`AxesConfig::load`] gives them all.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let source = std::fs::read_to_string(path).map_err(|e| ConfigError {
-            path: path.to_owned(),
-            line: None,
-            message: format!("cannot read: {e}"),
-        })?;
-        Self::parse(&source, path)
+        Self::first(AxesConfig::load(path)?)
     }
 
-    /// Parse and validate configuration text; `path` names it in errors.
+    /// Parse and validate configuration text; `path` names it in errors. With `[[axis]]` tables:
+    /// the first axis's configuration (every axis is validated); [`AxesConfig::parse`] gives them all.
     pub fn parse(source: &str, path: &Path) -> Result<Self, ConfigError> {
-        let raw: RawConfig = toml::from_str(source).map_err(|e| ConfigError {
-            path: path.to_owned(),
-            line: e
-                .span()
-                .map(|s| source[..s.start.min(source.len())].matches('\n').count() + 1),
-            message: e.message().to_string(),
-        })?;
-        Self::from_raw(raw, source, path)
+        Self::first(AxesConfig::parse(source, path)?)
+    }
+
+    fn first(axes: AxesConfig) -> Result<Self, ConfigError> {
+        let path = axes.path;
+        axes.axes
+            .into_iter()
+            .next()
+            .map(|a| a.config)
+            .ok_or(ConfigError {
+                path,
+                line: None,
+                message: "no axis".into(),
+            })
     }
 }

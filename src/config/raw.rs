@@ -290,6 +290,42 @@ pub struct RawConfig {
     #[allow(missing_docs)]
     #[serde(default)]
     pub rotor: RawRotor,
+    #[allow(missing_docs)]
+    #[serde(default)]
+    pub bus: RawBus,
+}
+
+/// The bit rates of CiA 301 (bit/s) that `[bus].bitrate` accepts.
+pub const BITRATES: [u32; 8] = [
+    10_000, 20_000, 50_000, 125_000, 250_000, 500_000, 800_000, 1_000_000,
+];
+
+/// `[bus]` as written: the CAN bus that all axes share.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawBus {
+    /// bit/s, one of [`BITRATES`].
+    #[serde(default = "default_bitrate")]
+    pub bitrate: u32,
+    /// The largest share of the bus the cyclic traffic may take, 0 < max_load ≤ 1.
+    #[serde(default = "default_max_load")]
+    pub max_load: f64,
+}
+
+fn default_bitrate() -> u32 {
+    1_000_000
+}
+fn default_max_load() -> f64 {
+    0.70
+}
+
+impl Default for RawBus {
+    fn default() -> Self {
+        Self {
+            bitrate: default_bitrate(),
+            max_load: default_max_load(),
+        }
+    }
 }
 
 /// `[rt]` as written: the real-time thread.

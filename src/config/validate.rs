@@ -3,12 +3,29 @@
 
 use std::path::Path;
 
+use super::axes::KeyLines;
 use super::*;
 
 impl Config {
-    /// Validate raw tables; `source` is used to point at the offending line.
+    /// Validate raw tables; `source` is used to point at the offending line. `[bus]` is checked
+    /// too, though [`Config`] does not keep it ([`AxesConfig`] does).
     pub fn from_raw(raw: RawConfig, source: &str, path: &Path) -> Result<Self, ConfigError> {
-        let check = Check { source, path };
+        Self::validate(raw, source, path, None).map(|(config, _)| config)
+    }
+
+    /// [`Config::from_raw`] and `[bus]`; `lines`, for one axis of a file with `[[axis]]` tables,
+    /// says where that axis's keys were written (else they are searched for in `source`).
+    pub(super) fn validate(
+        raw: RawConfig,
+        source: &str,
+        path: &Path,
+        lines: Option<&KeyLines>,
+    ) -> Result<(Self, BusConfig), ConfigError> {
+        let check = Check {
+            source,
+            path,
+            lines,
+        };
         let name = check.name(raw.name.as_deref())?;
         let plant = match &raw.plant {
             Some(p) => Some(check.plant(p)?),
@@ -16,7 +33,7 @@ impl Config {
         };
         let controller = check.controller(&raw.controller)?;
         let period = controller.period;
-        Ok(Config {
+        let config = Config {
             path: path.to_owned(),
             name,
             plant,
@@ -28,7 +45,9 @@ impl Config {
             rt: check.rt(&raw.rt)?,
             safety: check.safety(&raw.safety)?,
             rotor: check.rotor(&raw.rotor)?,
-        })
+        };
+        let bus = check.bus(&raw.bus)?;
+        Ok((config, bus))
     }
 }
 
@@ -36,15 +55,50 @@ impl Config {
 struct Check<'a> {
     source: &'a str,
     path: &'a Path,
+    /// Where one axis's merged keys were written; `None`: search `source`.
+    lines: Option<&'a KeyLines>,
 }
 
 impl Check<'_> {
     fn err(&self, section: &str, key: &str, message: String) -> ConfigError {
         ConfigError {
             path: self.path.to_owned(),
-            line: locate(self.source, section, key),
+            line: match self.lines {
+                Some(lines) => lines.line(section, key),
+                None => locate(self.source, section, key),
+            },
             message,
         }
+    }
+
+    /// `[bus]`: a CiA 301 bit rate, a load limit in (0, 1].
+    fn bus(&self, b: &RawBus) -> Result<BusConfig, ConfigError> {
+        if !BITRATES.contains(&b.bitrate) {
+            let list: Vec<String> = BITRATES.iter().map(|r| r.to_string()).collect();
+            return Err(self.err(
+                "bus",
+                "bitrate",
+                format!(
+                    "[bus].bitrate must be a CiA 301 bit rate in bit/s, one of {}, got {}",
+                    list.join(", "),
+                    b.bitrate
+                ),
+            ));
+        }
+        if !(b.max_load.is_finite() && b.max_load > 0.0 && b.max_load <= 1.0) {
+            return Err(self.err(
+                "bus",
+                "max_load",
+                format!(
+                    "[bus].max_load is the share of the bus the cyclic traffic may take, above 0 and at most 1 (default 0.70), got {}",
+                    b.max_load
+                ),
+            ));
+        }
+        Ok(BusConfig {
+            bitrate: b.bitrate,
+            max_load: b.max_load,
+        })
     }
 
     fn positive(&self, section: &str, key: &str, v: f64) -> Result<f64, ConfigError> {
