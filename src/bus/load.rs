@@ -217,7 +217,10 @@ mod tests {
         assert!(close(l.frames_per_period, 3.12), "{l:?}");
         assert!(close(l.bits_per_period, 272.8), "{l:?}");
         assert!(close(l.load, 272.8 / 6000.0), "{l:?}");
-        assert!(close(l.shortest_period.unwrap(), 265.0 / 698_700.0), "{l:?}");
+        assert!(
+            close(l.shortest_period.unwrap(), 265.0 / 698_700.0),
+            "{l:?}"
+        );
         assert!(l.check().is_ok());
     }
 
@@ -268,11 +271,21 @@ mod tests {
         assert!(close(l.load, 0.5), "{l:?}");
         assert!(close(l.frames_per_period, 3.0), "{l:?}");
         // A zero heartbeat period (CiA 301: disabled) counts as none.
-        let l0 = bus_load(530e-6, 1_000_000, Some(0.0), &[AxisTraffic::cia402(Some(0.0))], 0.5);
+        let l0 = bus_load(
+            530e-6,
+            1_000_000,
+            Some(0.0),
+            &[AxisTraffic::cia402(Some(0.0))],
+            0.5,
+        );
         assert_eq!(l0.bits_per_period, 265.0);
         // A period of zero is an infinite load, refused; NaN too.
-        assert!(bus_load(0.0, 1_000_000, None, &[axis], 0.7).check().is_err());
-        assert!(bus_load(f64::NAN, 1_000_000, None, &[axis], 0.7).check().is_err());
+        assert!(bus_load(0.0, 1_000_000, None, &[axis], 0.7)
+            .check()
+            .is_err());
+        assert!(bus_load(f64::NAN, 1_000_000, None, &[axis], 0.7)
+            .check()
+            .is_err());
         // Heartbeats alone over the limit: no period helps.
         let l = bus_load(0.001, 10_000, Some(0.001), &[axis], 0.7);
         assert_eq!(l.shortest_period, None);

@@ -147,13 +147,7 @@ impl AxesConfig {
             ),
             None => (0.0, None),
         };
-        load::bus_load(
-            period,
-            self.bus.bitrate,
-            host,
-            &traffic,
-            self.bus.max_load,
-        )
+        load::bus_load(period, self.bus.bitrate, host, &traffic, self.bus.max_load)
     }
 
     /// [`AxesConfig::bus_load`], refused above `[bus].max_load` with the figures.
@@ -188,7 +182,11 @@ impl AxesConfig {
 /// The 1-based line of byte `offset` of `source`.
 fn line_of(source: &str, offset: usize) -> usize {
     let end = offset.min(source.len());
-    source.as_bytes()[..end].iter().filter(|&&b| b == b'\n').count() + 1
+    source.as_bytes()[..end]
+        .iter()
+        .filter(|&&b| b == b'\n')
+        .count()
+        + 1
 }
 
 /// Where one axis's merged keys were written: what [`Config::validate`] points its errors at.
@@ -226,8 +224,7 @@ fn valid_name(name: &str) -> bool {
     let b = name.as_bytes();
     (1..=16).contains(&b.len())
         && b[0].is_ascii_lowercase()
-        && b
-            .iter()
+        && b.iter()
             .all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || matches!(c, b'_' | b'-'))
 }
 
@@ -518,9 +515,10 @@ impl<'i> Multi<'i> {
         };
         for (key, value) in top.iter() {
             if let Some(t) = value.get_ref().as_table() {
-                lines
-                    .headers
-                    .insert(key.get_ref().to_string(), line_of(self.source, value.span().start));
+                lines.headers.insert(
+                    key.get_ref().to_string(),
+                    line_of(self.source, value.span().start),
+                );
                 if let Some(tune) = t.get("tune").filter(|v| v.get_ref().is_table()) {
                     lines.headers.insert(
                         format!("{}.tune", key.get_ref()),
@@ -540,10 +538,9 @@ impl<'i> Multi<'i> {
                 .headers
                 .insert(k.to_string(), line_of(self.source, value.span().start));
             if let Some(tune) = sub.get("tune").filter(|v| v.get_ref().is_table()) {
-                lines.headers.insert(
-                    format!("{k}.tune"),
-                    line_of(self.source, tune.span().start),
-                );
+                lines
+                    .headers
+                    .insert(format!("{k}.tune"), line_of(self.source, tune.span().start));
             }
             match merged.get_mut(k).map(|v| v.get_mut()) {
                 Some(DeValue::Table(base)) => {
@@ -556,6 +553,8 @@ impl<'i> Multi<'i> {
                     }
                     for (sk, sv) in sub.iter() {
                         overridden.push((k.to_string(), sk.get_ref().to_string()));
+                        // Removed first: `insert` would keep the top-level key, and its line.
+                        base.remove(sk.get_ref().as_ref());
                         base.insert(sk.clone(), sv.clone());
                     }
                 }
@@ -569,6 +568,7 @@ impl<'i> Multi<'i> {
         if let Some((k, v)) = table.get_key_value("node_id") {
             match merged.get_mut("drive").map(|d| d.get_mut()) {
                 Some(DeValue::Table(drive)) => {
+                    drive.remove("node_id");
                     drive.insert(k.clone(), v.clone());
                 }
                 Some(_) => {}
@@ -620,21 +620,30 @@ impl<'i> Multi<'i> {
             }
         }
 
-        let prefix = |e: ConfigError| ConfigError {
-            message: format!("axis \"{name}\": {}", e.message),
-            ..e
+        // An error about a shared value is the file's, not the axis's: no prefix.
+        let prefix = |e: ConfigError| {
+            let shared = SHARED_TABLES
+                .iter()
+                .map(|t| format!("[{t}]"))
+                .chain(["[controller].period ".into(), "[drive].interface ".into()])
+                .any(|p| e.message.starts_with(&p));
+            if shared {
+                e
+            } else {
+                ConfigError {
+                    message: format!("axis \"{name}\": {}", e.message),
+                    ..e
+                }
+            }
         };
-        let raw = RawConfig::deserialize(toml::de::Deserializer::from(Spanned::new(
-            doc_span, merged,
-        )))
-        .map_err(|e| {
-            self.fail(
-                e.span()
-                    .map(|s| line_of(self.source, s.start))
-                    .or(header),
-                format!("axis \"{name}\": {}", e.message()),
-            )
-        })?;
+        let raw =
+            RawConfig::deserialize(toml::de::Deserializer::from(Spanned::new(doc_span, merged)))
+                .map_err(|e| {
+                    self.fail(
+                        e.span().map(|s| line_of(self.source, s.start)).or(header),
+                        format!("axis \"{name}\": {}", e.message()),
+                    )
+                })?;
         if raw.drive.host_node_id == node_id {
             return Err(self.fail(
                 node_line,
