@@ -6,8 +6,17 @@
 //! [`Config`]; those errors name file, line and key too, found by [`locate`]. Nothing is silently
 //! ignored: a key that the chosen law does not use is an error.
 //!
+//! A file may describe several axes on one bus with `[[axis]]` tables (`axes.rs`, [`AxesConfig`]):
+//! each axis is the top-level tables with its own `[axis.*]` tables laid over them key by key, read
+//! by the same two stages, so every check and error applies per axis (`axis "b": …`, with the line
+//! of the key). A file without `[[axis]]` is one axis named `"axis"`, exactly as before.
+//! [`Config::load`]/[`Config::parse`] give the first axis of such a file, for the offline tools.
+//! `[bus]` (bit rate, load limit) is shared; [`AxesConfig::bus_load`] is the worst-case load of the
+//! cyclic traffic ([`crate::bus::load`]).
+//!
 //! The files: `raw.rs` the tables as written (keys, defaults), `validate.rs` [`Config::from_raw`],
-//! this one the validated types, [`locate`] and [`Config::load`]/[`Config::parse`]; `tests.rs`.
+//! `axes.rs` the `[[axis]]` tables and their merge, this one the validated types, [`locate`] and
+//! [`Config::load`]/[`Config::parse`]; `tests.rs`, `tests_axes.rs`.
 //!
 //! This module does no I/O beyond reading the one file it is given; the gains of a
 //! `[controller.tune]` table are derived by [`crate::control::tuning`].

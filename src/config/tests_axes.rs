@@ -590,7 +590,7 @@ fn axis_must_be_an_array_of_tables() {
 
 #[test]
 fn bus_table_bitrate_and_load_limit() {
-    let c = axes(&format!("{TWO}")).unwrap();
+    let c = axes(TWO).unwrap();
     assert_eq!(
         c.bus,
         BusConfig {
@@ -615,14 +615,9 @@ fn bus_table_bitrate_and_load_limit() {
             }
         );
     }
-    for text in [&single, &TWO.to_string()] {
+    // A [bus] header after the [[axis]] tables is a top-level table as well.
+    for text in [single.as_str(), TWO] {
         let bad = format!("{text}\n[bus]\nbitrate = 100000\n");
-        // In a multi-axis file [bus] comes before the axes (else it would be axis "b"'s).
-        let bad = if text.contains("[[axis]]") {
-            TWO.replace("[plant]", "[bus]\nbitrate = 100000\n\n[plant]")
-        } else {
-            bad
-        };
         let e = axes(&bad).unwrap_err();
         // A shared table's error is the file's: no axis named.
         assert!(
