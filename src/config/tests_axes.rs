@@ -662,3 +662,29 @@ fn eight_axes_at_1_ms_on_125_kbit_overload_the_bus() {
     let load = axes(&slow).unwrap().check_bus_load().unwrap();
     assert!((load.load - 1770.1 / 6000.0).abs() < 1e-9, "{load:?}");
 }
+
+#[test]
+fn every_cut_of_the_example_is_read_or_refused_without_a_panic() {
+    let text = std::fs::read_to_string(repo("config/two-axis.toml")).unwrap();
+    let mut refused = 0;
+    for (i, _) in text.char_indices().step_by(5) {
+        match axes(&text[..i]) {
+            Ok(c) => assert!(!c.axes.is_empty()),
+            Err(e) => {
+                assert!(!e.message.is_empty());
+                refused += 1;
+            }
+        }
+    }
+    assert!(refused > 0);
+    // The whole file, and the file with every line dropped in turn.
+    assert!(axes(&text).is_ok());
+    let lines: Vec<&str> = text.lines().collect();
+    for skip in 0..lines.len() {
+        let cut: Vec<&str> = (0..lines.len())
+            .filter(|&i| i != skip)
+            .map(|i| lines[i])
+            .collect();
+        let _ = axes(&cut.join("\n"));
+    }
+}
