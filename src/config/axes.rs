@@ -289,7 +289,7 @@ impl<'i> Multi<'i> {
             ));
         }
 
-        // Every top-level key of an axis table, with its line and whether an axis inherits it.
+        // The top-level keys of the axis tables that no axis has inherited yet, with their lines.
         let mut unused: Vec<(String, String, Option<usize>)> = Vec::new();
         for (table, value) in top.iter() {
             if let (true, Some(t)) = (
