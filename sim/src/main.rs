@@ -13,7 +13,7 @@ use std::time::Duration;
 use clap::Parser;
 use fracaxis::bus::socketcan::SocketCanBus;
 use fracaxis::canopen::NodeId;
-use fracaxis::config::Config;
+use fracaxis::config::{AxesConfig, Config};
 use fracaxis::rotor::{
     check_nodes, default_sync_timeout, run_nodes, FaultInjection, RotorNode, RotorSettings, Timing,
 };
@@ -329,11 +329,41 @@ fn rotor_settings(nodes: &[NodeSource], common: &Common) -> Result<Vec<RotorSett
 /// The settings of the command line: [`check_args`], the files, [`rotor_settings`].
 fn settings(args: &Args) -> Result<Vec<RotorSettings>, String> {
     check_args(args)?;
-    let configs = args
-        .config
-        .iter()
-        .map(|p| Config::load(p).map_err(|e| e.to_string()))
-        .collect::<Result<Vec<_>, _>>()?;
+    let configs = if let [one] = &args.config[..] {
+        // One file for all nodes: a daemon configuration with [[axis]] tables gives each node the
+        // axis configured on it (its [plant], [rotor], [drive]).
+        let axes = AxesConfig::load(one).map_err(|e| e.to_string())?;
+        if axes.is_single() {
+            vec![axes.axes[0].config.clone()]
+        } else {
+            args.node_id
+                .iter()
+                .map(|n| {
+                    axes.axes
+                        .iter()
+                        .find(|a| a.config.drive.node_id == n.get())
+                        .map(|a| a.config.clone())
+                        .ok_or_else(|| {
+                            format!(
+                                "{}: no [[axis]] has node_id = {} (the axes are on nodes {})",
+                                one.display(),
+                                n.get(),
+                                axes.axes
+                                    .iter()
+                                    .map(|a| a.config.drive.node_id.to_string())
+                                    .collect::<Vec<_>>()
+                                    .join(", ")
+                            )
+                        })
+                })
+                .collect::<Result<Vec<_>, _>>()?
+        }
+    } else {
+        args.config
+            .iter()
+            .map(|p| Config::load(p).map_err(|e| e.to_string()))
+            .collect::<Result<Vec<_>, _>>()?
+    };
     rotor_settings(
         &node_sources(&args.node_id, &configs),
         &Common::from_args(args),

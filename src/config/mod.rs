@@ -110,6 +110,9 @@ pub struct DaemonConfig {
     pub records: PathBuf,
     /// One of [`LOG_LEVELS`].
     pub log_level: String,
+    /// `fault_policy = "stop-all"` (the default): a fault on any axis stops every axis (the
+    /// others braked under their laws, then disabled); `"this-axis"`: only the faulted one.
+    pub stop_all_on_fault: bool,
 }
 
 /// The validated controller settings.

@@ -418,6 +418,13 @@ pub struct RawDaemon {
     /// One of [`LOG_LEVELS`]; `RUST_LOG` overrides it.
     #[serde(default = "default_log_level")]
     pub log_level: String,
+    /// What a fault of one axis does to the others: "stop-all" (default) or "this-axis".
+    #[serde(default = "default_fault_policy")]
+    pub fault_policy: String,
+}
+
+fn default_fault_policy() -> String {
+    "stop-all".into()
 }
 
 fn default_socket() -> PathBuf {
@@ -436,6 +443,7 @@ impl Default for RawDaemon {
             socket: default_socket(),
             records: default_records(),
             log_level: default_log_level(),
+            fault_policy: default_fault_policy(),
         }
     }
 }

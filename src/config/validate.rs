@@ -507,6 +507,19 @@ impl Check<'_> {
                     ),
                 ));
             },
+            stop_all_on_fault: match dm.fault_policy.as_str() {
+                "stop-all" => true,
+                "this-axis" => false,
+                other => {
+                    return Err(self.err(
+                        "daemon",
+                        "fault_policy",
+                        format!(
+                            "[daemon].fault_policy must be \"stop-all\" (a fault on any axis stops every axis) or \"this-axis\" (only the faulted one stops), got \"{other}\""
+                        ),
+                    ))
+                }
+            },
         };
         Ok(daemon)
     }

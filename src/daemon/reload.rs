@@ -194,6 +194,7 @@ pub fn gain_gate(gains: &Gains, plant: &Plant, config: &Config) -> Result<(), St
 /// with the plant, run as the (unchanged) rest of the file says (`Err` carries its reason).
 pub fn review_reload(
     current: &Config,
+    axis: &str,
     path: &Path,
     check: impl Fn(&Gains, &Plant, &Config) -> Result<(), String>,
 ) -> Result<Gains, ReloadRefusal> {
@@ -203,7 +204,19 @@ pub fn review_reload(
         line: None,
         message: format!("cannot read: {e}"),
     })?;
-    let new = Config::parse(&source, path)?;
+    let axes = crate::config::AxesConfig::parse(&source, path)?;
+    let new = match axes.axis(axis) {
+        Some(a) => a.config.clone(),
+        None => {
+            return Err(ReloadRefusal::Invalid(ConfigError {
+                path: path.to_owned(),
+                line: None,
+                message: format!(
+                    "axis {axis:?} is no longer in the file (the axes cannot change while running: restart the service)"
+                ),
+            }))
+        }
+    };
     let plant = new.plant_for("a reload (the gain gate's check of the new gains)")?;
     if let Some((section, key, was, now)) = fixed_settings(current, &new).into_iter().next() {
         let name = if key.is_empty() {
@@ -288,7 +301,7 @@ rho = 4.0
     fn new_gains_are_accepted_and_checked_with_the_plant() {
         let (_d, current, path) = setup("ok", PID, &PID.replace("kp = 0.25", "kp = 0.3"));
         let seen = RefCell::new(None);
-        let gains = review_reload(&current, &path, |g, p, _| {
+        let gains = review_reload(&current, "axis", &path, |g, p, _| {
             *seen.borrow_mut() = Some((*g, *p));
             Ok(())
         })
@@ -310,7 +323,7 @@ rho = 4.0
         let end = start + PID[start..].find("[controller]").unwrap();
         let text = format!("{}{}", &PID[..start], &PID[end..]);
         let (_d, current, path) = setup("noplant", PID, &text);
-        let e = review_reload(&current, &path, stable).unwrap_err();
+        let e = review_reload(&current, "axis", &path, stable).unwrap_err();
         assert!(matches!(e, ReloadRefusal::Invalid(_)), "{e}");
         assert!(e.to_string().contains("needs a [plant] table"), "{e}");
     }
@@ -319,13 +332,13 @@ rho = 4.0
     fn distance_and_horizon_may_change_they_serve_only_the_simulation() {
         let text = PID.replace("distance = 80.0", "distance = 40.0") + "\n[sim]\nhorizon = 3.0\n";
         let (_d, current, path) = setup("sim", PID, &text);
-        assert!(review_reload(&current, &path, stable).is_ok());
+        assert!(review_reload(&current, "axis", &path, stable).is_ok());
     }
 
     #[test]
     fn broken_file_is_refused_with_its_line() {
         let (_d, current, path) = setup("syntax", PID, &PID.replace("ki = 0.005", "ki = "));
-        let e = review_reload(&current, &path, stable).unwrap_err();
+        let e = review_reload(&current, "axis", &path, stable).unwrap_err();
         assert!(
             matches!(&e, ReloadRefusal::Invalid(c) if c.line == Some(9)),
             "{e}"
@@ -335,7 +348,7 @@ rho = 4.0
     #[test]
     fn period_in_the_wrong_unit_is_refused() {
         let (_d, current, path) = setup("unit", PID, &PID.replace("period = 0.006", "period = 6"));
-        let e = review_reload(&current, &path, stable)
+        let e = review_reload(&current, "axis", &path, stable)
             .unwrap_err()
             .to_string();
         assert!(e.contains("period") && e.contains("seconds"), "{e}");
@@ -344,7 +357,7 @@ rho = 4.0
     #[test]
     fn negative_gain_is_refused() {
         let (_d, current, path) = setup("neg", PID, &PID.replace("kd = 0.035", "kd = -0.035"));
-        let e = review_reload(&current, &path, stable)
+        let e = review_reload(&current, "axis", &path, stable)
             .unwrap_err()
             .to_string();
         assert!(e.contains("kd") && e.contains("-0.035"), "{e}");
@@ -355,14 +368,14 @@ rho = 4.0
         // The PID's corners are ω_c1,c2 = (kp ∓ √(kp² − 4 ki kd)) / (2 kd): 0.0201 and 7.122 rad/s,
         // so ρ_max = (ω_c2/ω_c1)^½ ≈ 18.8 and ρ = 25 is out of range.
         let (_d, current, path) = setup("rho", PIIDD, &PIIDD.replace("rho = 4.0", "rho = 25.0"));
-        let e = review_reload(&current, &path, stable)
+        let e = review_reload(&current, "axis", &path, stable)
             .unwrap_err()
             .to_string();
         assert!(e.contains("rho = 25") && e.contains("18.8"), "{e}");
         // And a ρ inside the range is taken.
         let (_d, current, path) = setup("rho2", PIIDD, &PIIDD.replace("rho = 4.0", "rho = 3.0"));
         assert!(matches!(
-            review_reload(&current, &path, stable),
+            review_reload(&current, "axis", &path, stable),
             Ok(Gains::Piidd(_))
         ));
     }
@@ -374,7 +387,7 @@ rho = 4.0
             PID,
             &PID.replace("period = 0.006", "period = 0.004"),
         );
-        let e = review_reload(&current, &path, stable).unwrap_err();
+        let e = review_reload(&current, "axis", &path, stable).unwrap_err();
         match &e {
             ReloadRefusal::NotLive {
                 key,
@@ -405,14 +418,14 @@ rho = 4.0
             let text = PID.replace(from, to);
             assert_ne!(text, PID);
             let (_d, current, path) = setup("fixed", PID, &text);
-            match review_reload(&current, &path, stable).unwrap_err() {
+            match review_reload(&current, "axis", &path, stable).unwrap_err() {
                 ReloadRefusal::NotLive { key: k, .. } => assert_eq!(k, key),
                 other => panic!("{key}: {other}"),
             }
         }
         let text = format!("{PID}\n[drive]\ncounts_per_rev = 4096\n");
         let (_d, current, path) = setup("drive", PID, &text);
-        let e = review_reload(&current, &path, stable)
+        let e = review_reload(&current, "axis", &path, stable)
             .unwrap_err()
             .to_string();
         assert!(
@@ -424,7 +437,7 @@ rho = 4.0
     #[test]
     fn unstable_verdict_is_refused_with_its_reason() {
         let (_d, current, path) = setup("unstable", PID, &PID.replace("kp = 0.25", "kp = 90.0"));
-        let e = review_reload(&current, &path, |_, _, _| {
+        let e = review_reload(&current, "axis", &path, |_, _, _| {
             Err("root at arg 12° < 45°".into())
         })
         .unwrap_err();
@@ -444,7 +457,7 @@ rho = 4.0
             .replace("ki = 0.005", "ki = 0.5")
             .replace("kd = 0.035", "kd = 3.5");
         let (_d, current, path) = setup("sampled", PID, &hot);
-        let e = review_reload(&current, &path, gain_gate)
+        let e = review_reload(&current, "axis", &path, gain_gate)
             .unwrap_err()
             .to_string();
         assert!(
@@ -452,14 +465,14 @@ rho = 4.0
             "{e}"
         );
         let (_d, current, path) = setup("paper", PID, PID);
-        assert!(review_reload(&current, &path, gain_gate).is_ok());
+        assert!(review_reload(&current, "axis", &path, gain_gate).is_ok());
     }
 
     #[test]
     fn missing_file_is_refused() {
         let (_d, current, path) = setup("missing", PID, PID);
         std::fs::remove_file(&path).unwrap();
-        let e = review_reload(&current, &path, stable)
+        let e = review_reload(&current, "axis", &path, stable)
             .unwrap_err()
             .to_string();
         assert!(e.contains("cannot read"), "{e}");

@@ -21,10 +21,10 @@ use thiserror::Error;
 use tokio::signal::unix::{signal, SignalKind};
 
 use crate::axis::service::{Axis, AxisSet};
-use crate::axis::{AxisCycle, AxisEvent, AxisHandle, MoveEnd, Telemetry};
+use crate::axis::{AxisCycle, AxisEvent, AxisHandle, FaultPolicy, MoveEnd, Telemetry};
 use crate::bus::socketcan::SocketCanBus;
 use crate::compose::{self, AxisPlan, ComposeError, LoopPlan};
-use crate::config::{Config, ConfigError};
+use crate::config::{AxesConfig, Config, ConfigError};
 use crate::daemon::control_socket::ControlSocket;
 use crate::daemon::notify::{spawn_watchdog, Notifier};
 use crate::daemon::records::{MoveOutcome, Recorder, TraceSample};
@@ -70,12 +70,19 @@ pub struct RunAxis {
     pub config: Config,
 }
 
+/// The axes of the file at `path` (one, named "axis", without `[[axis]]` tables), refused when
+/// their cyclic traffic would load the bus above `[bus].max_load`.
 fn load_axes(path: &Path) -> Result<Vec<RunAxis>, RunError> {
-    let config = Config::load(path)?;
-    Ok(vec![RunAxis {
-        name: "axis".into(),
-        config,
-    }])
+    let axes = AxesConfig::load(path)?;
+    axes.check_bus_load()?;
+    Ok(axes
+        .axes
+        .into_iter()
+        .map(|a| RunAxis {
+            name: a.name,
+            config: a.config,
+        })
+        .collect())
 }
 
 /// Run the daemon with the configuration at `path` until SIGTERM/SIGINT (Ok) or a failure (Err).
@@ -99,6 +106,15 @@ pub fn run(path: &Path) -> Result<(), RunError> {
             ))
         })?;
     }
+    if axes.len() > 1 {
+        let load = AxesConfig::load(path)?.bus_load();
+        tracing::info!(
+            axes = axes.len(),
+            load_percent = load.load * 100.0,
+            limit_percent = load.max_load * 100.0,
+            "bus load of the cyclic traffic (worst-case bit stuffing)"
+        );
+    }
     let period = Duration::from_secs_f64(shared.controller.period);
     let iface = shared.drive.interface.as_str().to_string();
     tracing::info!(config = %path.display(), axes = axes.len(), period_ms = shared.controller.period * 1e3, interface = %iface, "fracaxis starting");
@@ -121,7 +137,11 @@ pub fn run(path: &Path) -> Result<(), RunError> {
     let loop_plan = LoopPlan {
         period: shared.controller.period,
         overrun_limit,
-        policy: Default::default(),
+        policy: if shared.daemon.stop_all_on_fault {
+            FaultPolicy::StopAll
+        } else {
+            FaultPolicy::ThisAxis
+        },
     };
     let assembly = compose::bring_up(bus, &plans, loop_plan).map_err(|e| match e {
         ComposeError::BringUp { .. } => RunError::BringUp(e.to_string()),
@@ -364,7 +384,7 @@ async fn services(
 fn reload(axes: &mut [RunAxis], labels: &[String], path: &Path, handles: &[Arc<AxisHandle>]) {
     for ((a, label), h) in axes.iter_mut().zip(labels).zip(handles) {
         let refused = |e: &dyn std::fmt::Display, g: &crate::control::Gains| tracing::error!(axis = %label, reload = "refused", reason = %e, gains = ?g, "reload refused: {e}; the running gains are kept");
-        match review_reload(&a.config, path, gain_gate) {
+        match review_reload(&a.config, &a.name, path, gain_gate) {
             Ok(g) if g == a.config.controller.gains => {}
             Ok(g) => match h.set_gains(g) {
                 Ok(()) => {
