@@ -28,7 +28,7 @@ use crate::canopen::NodeId;
 use crate::compose::{self, AxisPlan, LoopPlan};
 use crate::config::Config;
 use crate::drive::{Drive, DriveSettings};
-use crate::rotor::{run_loop, RotorNode, RotorSettings, RotorStats, Timing};
+use crate::rotor::{run_nodes, RotorNode, RotorSettings, RotorStats, Timing};
 use crate::rt::{self, Cycle, CycleControl, CycleInfo, RtConfig, RtReport};
 use crate::servo::FaultKind;
 
@@ -40,6 +40,9 @@ pub struct AxisBenchSpec {
     pub config: Config,
     /// The cycle period.
     pub period: Duration,
+    /// Axes on the bus (1 ..= 16): nodes 1 ..= N, each the configuration's axis, one SYNC for
+    /// all, served by one virtual-rotor thread.
+    pub axes: usize,
     /// Cycles to run (after bring-up; enabling the drive takes the first few).
     pub cycles: u64,
     /// SCHED_FIFO priority of the RT thread, 1..=99.
@@ -66,8 +69,10 @@ pub struct AxisBenchSpec {
 pub struct AxisBenchReport {
     /// The RT thread's report: wake-up latency, compute time, overruns, cycles.
     pub rt: RtReport,
-    /// Cycles whose TPDO1 did not arrive in time while the axis was running.
+    /// Cycles whose TPDO1 did not arrive in time while the axis was running (all axes).
     pub missed_exchanges: u64,
+    /// The same, per axis.
+    pub missed_per_axis: Vec<u64>,
     /// Faults, in the order they came, with the cycle index (at most [`MAX_FAULTS_KEPT`] kept).
     pub faults: Vec<(u64, FaultKind)>,
     /// All faults, including those beyond the ones kept.
@@ -80,8 +85,8 @@ pub struct AxisBenchReport {
     pub telemetry_dropped: u64,
     /// Whether the rotor's thread runs under SCHED_FIFO (it falls back when not permitted).
     pub rotor_realtime: bool,
-    /// The rotor node's counters.
-    pub rotor: Option<RotorStats>,
+    /// The rotor nodes' counters, one per axis.
+    pub rotor: Vec<RotorStats>,
 }
 
 /// Faults kept by value in [`AxisBenchReport::faults`].
@@ -128,16 +133,20 @@ fn set_fifo(priority: i32) -> bool {
 
 struct RotorThread {
     stop: Arc<AtomicBool>,
-    thread: std::thread::JoinHandle<Option<RotorStats>>,
+    thread: std::thread::JoinHandle<Vec<RotorStats>>,
     realtime: bool,
 }
 
 fn spawn_rotor<D: CanBus + Send + 'static>(
     mut bus: D,
-    settings: RotorSettings,
+    settings: Vec<RotorSettings>,
     priority: Option<i32>,
 ) -> Result<RotorThread, BenchError> {
-    let mut node = RotorNode::new(settings).map_err(|e| BenchError::Rotor(e.to_string()))?;
+    let mut nodes = settings
+        .into_iter()
+        .map(RotorNode::new)
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| BenchError::Rotor(e.to_string()))?;
     let stop = Arc::new(AtomicBool::new(false));
     let flag = Arc::clone(&stop);
     let (tx, rx) = std::sync::mpsc::sync_channel(1);
@@ -146,7 +155,8 @@ fn spawn_rotor<D: CanBus + Send + 'static>(
         .spawn(move || {
             let rt = priority.is_some_and(set_fifo);
             let _ = tx.send(rt);
-            run_loop(&mut bus, &mut node, &flag).ok()
+            let _ = run_nodes(&mut bus, &mut nodes, &flag);
+            nodes.iter().map(RotorNode::stats).collect()
         })
         .map_err(|e| BenchError::Rotor(e.to_string()))?;
     let realtime = rx
@@ -160,9 +170,9 @@ fn spawn_rotor<D: CanBus + Send + 'static>(
 }
 
 impl RotorThread {
-    fn stop(self) -> Option<RotorStats> {
+    fn stop(self) -> Vec<RotorStats> {
         self.stop.store(true, Ordering::Relaxed);
-        self.thread.join().ok().flatten()
+        self.thread.join().unwrap_or_default()
     }
 }
 
@@ -199,22 +209,34 @@ where
     let t = config.trajectory.ok_or_else(|| {
         BenchError::Spec("the configuration needs a [trajectory] (accel and speed)".into())
     })?;
-    let node = NodeId::new(config.drive.node_id)
-        .ok_or_else(|| BenchError::Spec("[drive].node_id is not 1…127".into()))?;
-
-    let mut rotor_settings = RotorSettings::from_config(&config, node, Timing::RealTime)
-        .map_err(|e| BenchError::Spec(e.to_string()))?;
-    rotor_settings.sync_timeout = spec.drive_sync_timeout;
-    let rotor = spawn_rotor(drive_side, rotor_settings, spec.rotor_priority)?;
-    let mut settings = DriveSettings::from_config(&config.drive);
-    settings.tpdo_timeout = spec
-        .tpdo_timeout
-        .unwrap_or_else(|| Duration::from_secs_f64(period_s / 3.0));
-    let plans = [AxisPlan {
-        name: "axis".into(),
-        config: config.clone(),
-        settings,
-    }];
+    if !(1..=crate::axis::MAX_AXES).contains(&spec.axes) {
+        return Err(BenchError::Spec(format!(
+            "{} axes: 1 … {} on one bus",
+            spec.axes,
+            crate::axis::MAX_AXES
+        )));
+    }
+    let mut plans = Vec::with_capacity(spec.axes);
+    let mut rotors = Vec::with_capacity(spec.axes);
+    for i in 0..spec.axes {
+        let mut c = config.clone();
+        c.drive.node_id = i as u8 + 1;
+        let node = NodeId::new(c.drive.node_id).expect("1 … 16 are node IDs");
+        let mut rs = RotorSettings::from_config(&c, node, Timing::RealTime)
+            .map_err(|e| BenchError::Spec(e.to_string()))?;
+        rs.sync_timeout = spec.drive_sync_timeout;
+        rotors.push(rs);
+        let mut settings = DriveSettings::from_config(&c.drive);
+        settings.tpdo_timeout = spec
+            .tpdo_timeout
+            .unwrap_or_else(|| Duration::from_secs_f64(period_s / 3.0));
+        plans.push(AxisPlan {
+            name: format!("axis{}", i + 1),
+            config: c,
+            settings,
+        });
+    }
+    let rotor = spawn_rotor(drive_side, rotors, spec.rotor_priority)?;
     let loop_plan = LoopPlan {
         period: period_s,
         overrun_limit: config.safety.overrun_limit,
@@ -252,12 +274,13 @@ where
     };
 
     let mut missed = 0u64;
+    let mut missed_per_axis = vec![0u64; spec.axes];
+    let mut targets = vec![t.distance; spec.axes];
     let mut faults = Vec::new();
     let mut fault_count = 0u64;
     let mut moves_completed = 0u64;
     let mut enabled_at = None;
     let mut next_id = 1u64;
-    let mut target = t.distance;
     let push = |axis: u8, request: AxisRequest| {
         requests
             .lock()
@@ -269,7 +292,12 @@ where
             return;
         };
         match event {
-            AxisEvent::TpdoMissed { .. } => missed += 1,
+            AxisEvent::TpdoMissed { .. } => {
+                missed += 1;
+                if let Some(m) = missed_per_axis.get_mut(usize::from(axis)) {
+                    *m += 1;
+                }
+            }
             AxisEvent::Fault(f) => {
                 fault_count += 1;
                 if faults.len() < MAX_FAULTS_KEPT {
@@ -283,7 +311,7 @@ where
                     push(
                         axis,
                         AxisRequest::Move {
-                            target,
+                            target: t.distance,
                             id: next_id,
                             record_samples: 0,
                         },
@@ -296,7 +324,9 @@ where
                 ..
             } => {
                 moves_completed += 1;
-                target = if target == 0.0 { t.distance } else { 0.0 };
+                let target = &mut targets[usize::from(axis)];
+                *target = if *target == 0.0 { t.distance } else { 0.0 };
+                let target = *target;
                 push(
                     axis,
                     AxisRequest::Move {
@@ -338,6 +368,7 @@ where
     Ok(AxisBenchReport {
         rt: report,
         missed_exchanges: missed,
+        missed_per_axis,
         faults,
         fault_count,
         moves_completed,

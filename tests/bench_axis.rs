@@ -16,6 +16,7 @@ fn spec(cycles: u64, moves: bool) -> AxisBenchSpec {
         config,
         // Long periods and a generous TPDO wait: this runs beside the whole test suite.
         period: Duration::from_millis(4),
+        axes: 1,
         cycles,
         priority: 50,
         rotor_priority: Some(49),
@@ -35,8 +36,26 @@ fn runs_the_asked_cycles_and_enables_the_drive() {
     let at = r.enabled_at.expect("the drive reached Operation enabled");
     assert!(at < 50, "enabled at cycle {at}");
     assert_eq!(r.moves_completed, 0, "holding: no move");
-    let rotor = r.rotor.expect("the rotor thread ended cleanly");
+    let rotor = r.rotor.first().expect("the rotor thread ended cleanly");
     assert!(rotor.syncs >= 150, "the rotor saw {} SYNCs", rotor.syncs);
+}
+
+#[test]
+fn three_axes_share_one_sync_and_all_enable() {
+    let mut s = spec(200, false);
+    s.axes = 3;
+    let r = run_axis_bench(&s).unwrap();
+    assert_eq!(r.rt.cycles, 200);
+    assert_eq!(r.rotor.len(), 3, "one rotor node per axis");
+    // One SYNC per period for all: every node saw (nearly) every one of the host's SYNCs, the
+    // same count, not three times as many.
+    let syncs: Vec<u64> = r.rotor.iter().map(|n| n.syncs).collect();
+    assert!(
+        syncs.iter().all(|&n| (190..=200).contains(&n)),
+        "SYNCs seen by the nodes: {syncs:?}"
+    );
+    assert_eq!(r.missed_per_axis.len(), 3);
+    assert!(r.enabled_at.is_some_and(|k| k < 60), "{:?}", r.enabled_at);
 }
 
 #[test]

@@ -50,6 +50,10 @@ struct LoopArgs {
     /// Cycles to run.
     #[arg(long, default_value_t = 10_000)]
     cycles: u64,
+    /// Axes on the one bus (`bench cycle`): nodes 1…N, each the configuration's axis, one SYNC
+    /// per period for all, one virtual-rotor thread serving every node.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=16))]
+    axes: u64,
     /// SCHED_FIFO priority of the RT thread (1…99).
     #[arg(long, default_value_t = 80)]
     priority: i32,
@@ -168,6 +172,7 @@ fn bench_axis(a: LoopArgs, full: bool) -> CliResult {
     let spec = AxisBenchSpec {
         config,
         period: a.period,
+        axes: a.axes as usize,
         cycles: a.cycles,
         priority: a.priority,
         rotor_priority,
@@ -274,6 +279,8 @@ fn report_json(spec: &AxisBenchSpec, r: &AxisBenchReport, bus: &str) -> serde_js
         * 1e6;
     serde_json::json!({
         "period_us": spec.period.as_secs_f64() * 1e6,
+        "axes": spec.axes,
+        "missed_per_axis": r.missed_per_axis,
         "bus": bus,
         "priority": r.rt.startup.priority,
         "realtime": r.rt.startup.realtime,
