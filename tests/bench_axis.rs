@@ -47,11 +47,12 @@ fn three_axes_share_one_sync_and_all_enable() {
     let r = run_axis_bench(&s).unwrap();
     assert_eq!(r.rt.cycles, 200);
     assert_eq!(r.rotor.len(), 3, "one rotor node per axis");
-    // One SYNC per period for all: every node saw (nearly) every one of the host's SYNCs, the
-    // same count, not three times as many.
+    // One SYNC per period for all: every node saw the same SYNCs — the 200 cycles' and those of
+    // the three safe stops after the loop (a few dozen) — not one SYNC per axis per period
+    // (which would be ≥ 600).
     let syncs: Vec<u64> = r.rotor.iter().map(|n| n.syncs).collect();
     assert!(
-        syncs.iter().all(|&n| (190..=200).contains(&n)),
+        syncs.iter().all(|&n| n == syncs[0]) && (200..400).contains(&syncs[0]),
         "SYNCs seen by the nodes: {syncs:?}"
     );
     assert_eq!(r.missed_per_axis.len(), 3);

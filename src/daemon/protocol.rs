@@ -416,7 +416,7 @@ mod tests {
             (r#"{"target":1}"#, "no \"cmd\""),
             (r#"{"cmd":3}"#, "must be a string"),
             (r#"{"cmd":"jump"}"#, "unknown cmd \"jump\""),
-            (r#"{"cmd":"move"}"#, "bad \"move\" request"),
+            (r#"{"cmd":"move"}"#, "a move needs \"target\""),
             (r#"{"cmd":"move","target":"far"}"#, "bad \"move\" request"),
             (r#"{"cmd":"stop","force":true}"#, "force"),
             (r#"{"cmd":"identify","target":1}"#, "target"),
