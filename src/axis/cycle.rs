@@ -178,6 +178,11 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
         (self.bus, self.host)
     }
 
+    /// The bus (tests look at what a recorded bus has left).
+    pub fn bus(&self) -> &B {
+        &self.bus
+    }
+
     /// Axes in the cycle.
     pub fn axes(&self) -> usize {
         self.slots.len()
