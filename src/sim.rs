@@ -8,8 +8,9 @@
 //!
 //! [`simulate_batch`] runs many moves that differ only in their gains (a sweep of ρ, say) side by
 //! side, [`LANES`] at a time, sharing the reference and the Grünwald–Letnikov weights; each lane
-//! follows the rules of [`Law::step`] exactly (anti-windup hold included), so its figures agree with
-//! [`simulate`]'s to rounding.
+//! applies the rules [`Law::step`] applies, the same functions (`control::rules`: difference, sum of
+//! the terms, anti-windup hold, limit) and the same weights ([`scaled_gl_weights`]), so its figures
+//! agree with [`simulate`]'s to rounding (only the order of the GL sums' additions differs).
 //!
 //! Offline only: it allocates its trace and is never called from the real-time loop.
 // Unsafe code here: the batched simulation's AVX2 build of the lane loop, behind a runtime feature check; every block says why it is sound (SAFETY).
@@ -19,8 +20,9 @@ use serde::Serialize;
 use thiserror::Error;
 
 use crate::config::{Config, ControllerConfig, TorqueApply, TrajectoryConfig};
-use crate::control::gl::{gl_weights, Differintegrator};
+use crate::control::gl::scaled_gl_weights;
 use crate::control::law::{Law, LawError};
+use crate::control::rules::{self, Coefs, Terms};
 use crate::control::Gains;
 use crate::metrics::{Metrics, MetricsAccumulator};
 use crate::plant::{Plant, PlantState};
@@ -232,16 +234,6 @@ impl Run {
 /// Moves a batch runs side by side.
 pub const LANES: usize = 8;
 
-/// `M = kp e + ki I + kd D¹e + kfi D^{−a}e + kfd D^{b}e`: the law's gains in one shape, with the
-/// orders (a, b) of its fractional terms (none for a PID).
-fn lane_coefs(g: &Gains) -> ([f64; 5], Option<(f64, f64)>) {
-    match *g {
-        Gains::Pid(g) => ([g.kp, g.ki, g.kd, 0.0, 0.0], None),
-        Gains::PiLambdaDMu(g) => ([g.kp, 0.0, 0.0, g.kfi, g.kfd], Some((g.lambda, g.mu))),
-        Gains::Piidd(g) => ([g.kp, g.ki, g.kd, g.khi, g.khd], Some((0.5, 0.5))),
-    }
-}
-
 /// Can `b` run in the same batch as `a`: everything but the gains equal, no quantisation (either torque timing), and the
 /// same kind of law with the same fractional orders.
 fn batchable(a: &SimSpec, b: &SimSpec) -> bool {
@@ -256,7 +248,7 @@ fn batchable(a: &SimSpec, b: &SimSpec) -> bool {
         && a.controller.torque_limit == b.controller.torque_limit
         && std::mem::discriminant(&a.controller.gains)
             == std::mem::discriminant(&b.controller.gains)
-        && lane_coefs(&a.controller.gains).1 == lane_coefs(&b.controller.gains).1
+        && rules::orders(&a.controller.gains) == rules::orders(&b.controller.gains)
 }
 
 /// The figures of each move in `specs`, in order. Runs of consecutive specs that differ only in
@@ -301,32 +293,24 @@ fn simulate_lanes(specs: &[SimSpec]) -> Result<[Metrics; LANES], SimError> {
     let zoh = s0.plant.zoh(ts);
     let n = s0.samples();
 
-    let mut k = [[0.0f64; LANES]; 5]; // kp, ki, kd, kfi, kfd per lane
-    for l in 0..LANES {
-        let g = lane_coefs(&specs[l.min(specs.len() - 1)].controller.gains).0;
-        for (row, v) in k.iter_mut().zip(g) {
-            row[l] = v;
-        }
-    }
-    let [kp, ki, kd, kfi, kfd] = k;
-    let ki_ts: [f64; LANES] = std::array::from_fn(|l| ki[l] * ts);
-    // Weights, newest sample first, scaled by Ts^{−α}; a PID has none (all zero).
-    let weights = |alpha: Option<f64>| -> Result<Vec<f64>, SimError> {
-        Ok(match alpha {
-            None => vec![0.0; m],
-            Some(alpha) => {
-                Differintegrator::new(alpha, ts, m).map_err(LawError::from)?;
-                let scale = ts.powf(-alpha);
-                gl_weights(alpha, m)
-                    .into_iter()
-                    .map(|w| w * scale)
-                    .collect()
-            }
-        })
+    // Unused lanes repeat the last move.
+    let gains: [&Gains; LANES] =
+        std::array::from_fn(|l| &specs[l.min(specs.len() - 1)].controller.gains);
+    let coefs = gains.map(|g| Coefs::of(g, ts));
+    let kp = coefs.map(|c| c.kp);
+    let ki_ts = coefs.map(|c| c.ki_ts);
+    let kd = coefs.map(|c| c.kd);
+    let kfi = coefs.map(|c| c.kfi);
+    let kfd = coefs.map(|c| c.kfd);
+    // Weights, newest sample first, scaled by Ts^{−α} (the law's, bit for bit); a PID has none
+    // (all zero). The orders were validated by `Law::new` above.
+    let weights = |alpha: Option<f64>| match alpha {
+        None => vec![0.0; m],
+        Some(alpha) => scaled_gl_weights(alpha, ts, m),
     };
-    let orders = lane_coefs(&c.gains).1;
-    let wi = weights(orders.map(|(a, _)| -a))?;
-    let wd = weights(orders.map(|(_, b)| b))?;
+    let orders = rules::orders(&c.gains);
+    let wi = weights(orders.map(|(a, _)| -a));
+    let wd = weights(orders.map(|(_, b)| b));
     let p = LaneParams {
         m,
         n,
@@ -386,7 +370,7 @@ unsafe fn lanes_loop_avx2<const NEXT_SYNC: bool>(p: &LaneParams) -> [Metrics; LA
     lanes_loop::<NEXT_SYNC>(p)
 }
 
-/// The batch's loop: [`Law::step`]'s rules, lane by lane, and the exact ZOH plant; `NEXT_SYNC`
+/// The batch's loop: [`Law::step`]'s rules (`control::rules`), lane by lane, and the exact ZOH plant; `NEXT_SYNC`
 /// applies each torque one period late (`[drive].torque_apply = "next-sync"`).
 #[inline(always)]
 fn lanes_loop<const NEXT_SYNC: bool>(p: &LaneParams) -> [Metrics; LANES] {
@@ -439,26 +423,27 @@ fn lanes_loop<const NEXT_SYNC: bool>(p: &LaneParams) -> [Metrics; LANES] {
         }
         let mut take = [true; LANES];
         for l in 0..LANES {
-            let d1 = (e[l] - e_prev[l]) / ts;
-            let held =
-                kp[l] * e[l] + kd[l] * d1 + kfd[l] * fd[l] + integral[l] + kfi[l] * fi_out[l];
-            let delta = ki_ts[l] * e[l] + kfi[l] * (fi_next[l] - fi_out[l]);
-            let tentative = held + delta;
-            let hold = match limit {
-                Some(lim) => tentative.abs() > lim && delta * tentative > 0.0,
-                None => false,
+            let c = Coefs {
+                kp: kp[l],
+                ki_ts: ki_ts[l],
+                kd: kd[l],
+                kfi: kfi[l],
+                kfd: kfd[l],
             };
-            let u = if hold { held } else { tentative };
-            if !hold {
-                integral[l] += ki_ts[l] * e[l];
-                fi_out[l] = fi_next[l];
-            }
-            take[l] = !hold;
+            let t = Terms {
+                e: e[l],
+                d1: rules::difference(e[l], e_prev[l], ts),
+                fd: fd[l],
+                q: integral[l],
+                fi_out: fi_out[l],
+                fi_next: fi_next[l],
+            };
+            let o = rules::step(&c, limit, &t);
+            integral[l] = o.q;
+            fi_out[l] = o.fi_out;
+            take[l] = o.take;
             e_prev[l] = e[l];
-            let mk = match limit {
-                Some(lim) => u.clamp(-lim, lim),
-                None => u,
-            };
+            let mk = o.torque;
             e_max[l] = e_max[l].max(e[l].abs());
             e_sum[l] += e[l].abs();
             m_max[l] = m_max[l].max(mk.abs());

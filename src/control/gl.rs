@@ -9,7 +9,8 @@
 //! reversed (and pre-multiplied by `T_s^{−α}`) to match it. A step is therefore two stores and one
 //! linear dot product with independent accumulators that the compiler vectorises; it never
 //! allocates and never branches on how much history there is. Everything that allocates happens
-//! in [`Differintegrator::new`].
+//! in [`Differintegrator::new`]; a change of order ([`Differintegrator::set_order`]) rewrites the
+//! weights in the tables `new` made.
 //!
 //! From [`SPLIT_MIN_MEMORY`] taps the direct sum is bound by memory traffic (the weights and the
 //! window no longer fit in the L1 cache), so it is split: the last 32 taps are summed at every
@@ -48,15 +49,31 @@ pub enum GlError {
 /// The first `n` Grünwald–Letnikov weights of order `alpha`, eq. (5):
 /// `w_0 = 1`, `w_j = (1 − (α+1)/j)·w_{j−1}`, i.e. `w_j = (−1)^j·C(α, j)`.
 pub fn gl_weights(alpha: f64, n: usize) -> Vec<f64> {
-    let mut w = Vec::with_capacity(n);
+    let mut w = vec![0.0; n];
+    each_weight(alpha, 1.0, n, |j, v| w[j] = v);
+    w
+}
+
+/// The first `n` weights of order `alpha` scaled by `T_s^{−α}` (`period`), `w_0` first: what a
+/// Grünwald–Letnikov sum multiplies the samples `x_k, x_{k−1}, …` by. The same values, bit for bit,
+/// as a [`Differintegrator`] of that order, period and memory uses.
+pub fn scaled_gl_weights(alpha: f64, period: f64, n: usize) -> Vec<f64> {
+    let mut w = vec![0.0; n];
+    each_weight(alpha, period.powf(-alpha), n, |j, v| w[j] = v);
+    w
+}
+
+/// `put(j, scale·w_j)` for `j < n`, in order: the one recursion every weight table is made by, so
+/// that tables written in place (a change of order) equal the ones first built.
+#[inline]
+fn each_weight(alpha: f64, scale: f64, n: usize, mut put: impl FnMut(usize, f64)) {
     let mut prev = 1.0;
     for j in 0..n {
         if j > 0 {
             prev *= 1.0 - (alpha + 1.0) / j as f64;
         }
-        w.push(prev);
+        put(j, prev * scale);
     }
-    w
 }
 
 /// A fixed-memory Grünwald–Letnikov operator `D^α` sampled every `period` seconds.
@@ -324,34 +341,66 @@ impl Differintegrator {
         }
         // Below SIMD_MIN_MEMORY the inlined portable loop beats a call into the AVX2 path.
         let simd = memory >= SIMD_MIN_MEMORY && simd_available();
-        let (rev, tail) = Self::weights(alpha, period, memory, simd);
-        Ok(Self {
+        // The weight tables are allocated here once, for every order: a change of order
+        // (`set_order`) rewrites them in place.
+        let (rev_len, tail) = if memory >= SPLIT_MIN_MEMORY {
+            (HEAD, Some(Tail::new(memory, simd)))
+        } else {
+            (padded(memory), None)
+        };
+        let mut d = Self {
             alpha,
             period,
             memory,
-            rev,
+            rev: vec![0.0; rev_len].into_boxed_slice(),
             buf: vec![0.0; padded(memory) - memory + 2 * memory].into_boxed_slice(),
             padded: padded(memory),
             pos: 0,
             tail,
             simd,
-        })
+        };
+        d.write_weights();
+        Ok(d)
     }
 
-    /// The reversed weights summed at every step, and the tail for a split memory.
-    fn weights(alpha: f64, period: f64, memory: usize, simd: bool) -> (Box<[f64]>, Option<Tail>) {
-        let scale = period.powf(-alpha);
-        let w: Vec<f64> = gl_weights(alpha, memory)
-            .iter()
-            .map(|v| v * scale)
-            .collect();
-        if memory >= SPLIT_MIN_MEMORY {
-            let head = w[..HEAD].iter().rev().copied().collect();
-            return (head, Some(Tail::new(&w, simd)));
+    /// Write the weights of `self.alpha` into the tables made by `new` (reversed and scaled; the
+    /// head's and the tail's for a split memory), in place.
+    fn write_weights(&mut self) {
+        let (m, scale) = (self.memory, self.period.powf(-self.alpha));
+        let rev = &mut self.rev;
+        match &mut self.tail {
+            Some(t) => {
+                let tail = t.weights_mut();
+                each_weight(self.alpha, scale, m, |j, v| {
+                    if j < HEAD {
+                        rev[HEAD - 1 - j] = v;
+                    } else {
+                        tail[m - 1 - j] = v;
+                    }
+                });
+            }
+            None => {
+                let pad = rev.len() - m;
+                rev[..pad].fill(0.0);
+                each_weight(self.alpha, scale, m, |j, v| rev[pad + m - 1 - j] = v);
+            }
         }
-        let mut rev = vec![0.0; padded(memory) - memory];
-        rev.extend(w.iter().rev());
-        (rev.into_boxed_slice(), None)
+    }
+
+    /// Become `D^alpha`, keeping the history: the new weights meet the same past samples. Writes
+    /// the weights into this operator's own tables: never allocates. Costs one pass over the
+    /// memory (and, for a split memory, the tail's sums recomputed: up to 2·16 + 1 passes).
+    pub fn set_order(&mut self, alpha: f64) -> Result<(), GlError> {
+        if !alpha.is_finite() {
+            return Err(GlError::Order(alpha));
+        }
+        if alpha.to_bits() == self.alpha.to_bits() {
+            return Ok(());
+        }
+        self.alpha = alpha;
+        self.write_weights();
+        self.recompute_tail();
+        Ok(())
     }
 
     /// The samples the head weights meet, oldest first (all `padded` for a direct sum).

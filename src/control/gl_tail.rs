@@ -16,7 +16,8 @@
 //! compare the two). The history stays in [`super::gl::Differintegrator`]'s doubled ring buffer;
 //! this module only sees the window of the last `m` samples, oldest first, after each push.
 //!
-//! Like the rest of `gl`, nothing here allocates after [`Tail::new`].
+//! Like the rest of `gl`, nothing here allocates after [`Tail::new`] (a change of order writes
+//! the weights in place).
 // Unsafe code here: the AVX2 + FMA dot product of the tail, behind the same runtime feature check as gl.rs; every block says why it is sound (SAFETY).
 #![allow(unsafe_code)]
 
@@ -91,12 +92,13 @@ pub(super) struct Tail {
 }
 
 impl Tail {
-    /// The tail of `weights` (`w_0 … w_{m−1}`, scaled; `m > H`) for an all-zero history.
-    pub(super) fn new(weights: &[f64], simd: bool) -> Self {
-        let m = weights.len();
+    /// The tail of a memory of `m` taps (`m > H`) for an all-zero history, its weights all 0:
+    /// the owner writes them through [`Tail::weights_mut`] (at once, and at every change of
+    /// order), then recomputes the sums if there is a history.
+    pub(super) fn new(m: usize, simd: bool) -> Self {
         debug_assert!(m > HEAD);
         let len = m - HEAD;
-        let rev: Box<[f64]> = weights[HEAD..].iter().rev().copied().collect();
+        let rev: Box<[f64]> = vec![0.0; len].into_boxed_slice();
         let mut bounds = [0; BLOCK + 1];
         for (c, b) in bounds.iter_mut().enumerate() {
             *b = c * len / BLOCK;
@@ -184,6 +186,12 @@ impl Tail {
             };
             self.next[s] = self.partial(window, BLOCK + s - r + 1, 0, self.bounds[r]);
         }
+    }
+
+    /// The tail's weights, `w_{m−1−i}` at `i` (scaled), to write in place; the caller then
+    /// recomputes the sums.
+    pub(super) fn weights_mut(&mut self) -> &mut [f64] {
+        &mut self.rev
     }
 
     /// Exchange weights with `other` (same memory), keeping each one's sums: the caller then

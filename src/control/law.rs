@@ -35,7 +35,8 @@
 //! law, applied to the same state, gives that same pre-limit torque:
 //! `Q_new = u_old − (new gains × the current non-integral and fractional terms)`. From the step
 //! after, the new law runs from that state, so the torque moves on continuously. A changed λ or μ
-//! swaps in weights computed by `set_gains`; the error history is kept. For PI^λD^μ, which has
+//! rewrites that operator's weights in place at the switch (one pass over the memory, and the
+//! tail's sums for a split one); the error history is kept. For PI^λD^μ, which has
 //! no integer integrator, `Q` is a constant transfer offset (0 until the first gain change); a
 //! law whose new `K_i` is 0 keeps the re-seeded `Q` likewise. [`Law::reset`] clears it.
 //! Changing the kind of law (say PID → PII^½DD^½) is refused with [`LawError::KindChange`]:
@@ -43,13 +44,20 @@
 //!
 //! # What a step must never do
 //!
-//! Allocate, lock, log, block or panic. [`Law::new`] and [`Law::set_gains`] allocate; `step` only
-//! reads and writes buffers made by them (`tests/alloc_free.rs` counts allocations).
+//! Allocate, lock, log, block or panic. Only [`Law::new`] allocates: it makes every table any
+//! gain set of the law's kind can need at its memory (the weight tables are rewritten in place
+//! when an order changes). [`Law::set_gains`] only validates and stores the gains, so it cannot
+//! allocate either; `step`, `set_gains` and `reset` read and write buffers made by `new`
+//! (`tests/alloc_free.rs` and `tests/set_gains_alloc_free.rs` count allocations).
+//!
+//! The rules of a step (difference, sum of the terms, conditional integration, limit, re-seeding)
+//! are in the private module `control::rules`, shared with the batched simulation.
 
 use thiserror::Error;
 
 use super::gains::Gains;
 use super::gl::{Differintegrator, GlError};
+use super::rules::{self, orders, Coefs, Terms};
 
 /// Why a law cannot be built or its gains changed.
 #[derive(Debug, Error, Clone, PartialEq)]
@@ -81,53 +89,6 @@ pub enum LawError {
         /// the law asked for
         to: &'static str,
     },
-}
-
-/// The gains of any law in one shape: `M = kp e + ki I + kd D¹e + kfi D^{−a}e + kfd D^{b}e`.
-#[derive(Debug, Clone, Copy)]
-struct Coefs {
-    kp: f64,
-    ki: f64,
-    kd: f64,
-    kfi: f64,
-    kfd: f64,
-}
-
-impl Coefs {
-    fn of(g: &Gains) -> Self {
-        match *g {
-            Gains::Pid(g) => Self {
-                kp: g.kp,
-                ki: g.ki,
-                kd: g.kd,
-                kfi: 0.0,
-                kfd: 0.0,
-            },
-            Gains::PiLambdaDMu(g) => Self {
-                kp: g.kp,
-                ki: 0.0,
-                kd: 0.0,
-                kfi: g.kfi,
-                kfd: g.kfd,
-            },
-            Gains::Piidd(g) => Self {
-                kp: g.kp,
-                ki: g.ki,
-                kd: g.kd,
-                kfi: g.khi,
-                kfd: g.khd,
-            },
-        }
-    }
-}
-
-/// The orders (integral, derivative) of the fractional terms, if the law has them.
-fn orders(g: &Gains) -> Option<(f64, f64)> {
-    match *g {
-        Gains::Pid(_) => None,
-        Gains::PiLambdaDMu(g) => Some((g.lambda, g.mu)),
-        Gains::Piidd(_) => Some((0.5, 0.5)),
-    }
 }
 
 fn validate(g: &Gains) -> Result<(), LawError> {
@@ -179,10 +140,6 @@ pub struct Law {
     saturated: bool,
     /// Gains to install at the next step.
     pending: Option<Gains>,
-    /// New weights for the fractional terms when a change alters their orders (swapped in at the
-    /// switch; they then hold the old weights until the next `set_gains`).
-    spare_int: Option<Differintegrator>,
-    spare_der: Option<Differintegrator>,
 }
 
 impl Law {
@@ -214,7 +171,7 @@ impl Law {
         };
         Ok(Law {
             gains,
-            coefs: Coefs::of(&gains),
+            coefs: Coefs::of(&gains, period),
             period,
             memory,
             limit: torque_limit,
@@ -226,8 +183,6 @@ impl Law {
             frac_der,
             saturated: false,
             pending: None,
-            spare_int: None,
-            spare_der: None,
         })
     }
 
@@ -235,67 +190,78 @@ impl Law {
     #[inline]
     pub fn step(&mut self, error: f64) -> f64 {
         let e = error;
-        let ts = self.period;
-        let d1 = (e - self.e_prev) / ts;
+        let d1 = rules::difference(e, self.e_prev, self.period);
         self.int_lag = self.int_lag.saturating_sub(1);
         let (fd, fi_next) = match (&mut self.frac_der, &mut self.frac_int) {
             (Some(d), Some(i)) => d.step_and_peek(e, i, self.int_lag == 0),
             _ => (0.0, 0.0),
         };
-        let c = self.coefs;
-        let held = c.kp * e + c.kd * d1 + c.kfd * fd + self.integral + c.kfi * self.frac_int_out;
-        let delta = c.ki * ts * e + c.kfi * (fi_next - self.frac_int_out);
-        let tentative = held + delta;
-        let hold = match self.limit {
-            Some(l) => tentative.abs() > l && delta * tentative > 0.0,
-            None => false,
+        let t = Terms {
+            e,
+            d1,
+            fd,
+            q: self.integral,
+            fi_out: self.frac_int_out,
+            fi_next,
         };
-        let u = if hold { held } else { tentative };
-        if hold {
-            self.int_lag = self.memory;
-        } else {
-            self.integral += c.ki * ts * e;
+        let o = rules::step(&self.coefs, self.limit, &t);
+        if o.take {
             if let Some(d) = &mut self.frac_int {
                 d.push(e);
             }
-            self.frac_int_out = fi_next;
+        } else {
+            self.int_lag = self.memory;
         }
+        self.integral = o.q;
+        self.frac_int_out = o.fi_out;
         if let Some(new) = self.pending.take() {
-            self.install(new);
-            let fd_new = match (&self.frac_der, &self.spare_der) {
-                (Some(d), Some(_)) => d.output(),
-                _ => fd,
+            let fd = if self.install(new) {
+                self.frac_der.as_ref().map_or(fd, Differintegrator::output)
+            } else {
+                fd
             };
-            let c = self.coefs;
-            self.integral = u - (c.kp * e + c.kd * d1 + c.kfd * fd_new + c.kfi * self.frac_int_out);
+            let t = Terms {
+                fd,
+                fi_out: self.frac_int_out,
+                ..t
+            };
+            self.integral = rules::reseed(&self.coefs, o.u, &t);
         }
         self.e_prev = e;
-        let m = match self.limit {
-            Some(l) => u.clamp(-l, l),
-            None => u,
-        };
-        self.saturated = m != u;
-        m
+        self.saturated = o.torque != o.u;
+        o.torque
     }
 
-    /// Make `new` the running gains, swapping in prepared weights; refreshes the fractional
-    /// integral's committed output under them. Never allocates.
-    fn install(&mut self, new: Gains) {
+    /// Make `new` the running gains. A changed order rewrites that operator's weights in place
+    /// (its history kept); a changed integral order refreshes the fractional integral's committed
+    /// output under the new weights. Returns whether the derivative's order changed. Never
+    /// allocates: the operators' tables were all made by [`Law::new`].
+    fn install(&mut self, new: Gains) -> bool {
+        let (old_orders, new_orders) = (orders(&self.gains), orders(&new));
         self.gains = new;
-        self.coefs = Coefs::of(&new);
-        if let (Some(d), Some(s)) = (&mut self.frac_int, &mut self.spare_int) {
-            // Same memory and period by construction; nothing to do if that ever failed.
-            if d.exchange_weights(s).is_ok() {
-                self.frac_int_out = d.output();
+        self.coefs = Coefs::of(&new, self.period);
+        let (Some((a0, b0)), Some((a1, b1))) = (old_orders, new_orders) else {
+            return false;
+        };
+        // The orders were validated by `set_gains` (finite), so `set_order` cannot refuse them.
+        if a0 != a1 {
+            if let Some(d) = &mut self.frac_int {
+                if d.set_order(-a1).is_ok() {
+                    self.frac_int_out = d.output();
+                }
             }
         }
-        if let (Some(d), Some(s)) = (&mut self.frac_der, &mut self.spare_der) {
-            let _ = d.exchange_weights(s);
+        if b0 != b1 {
+            if let Some(d) = &mut self.frac_der {
+                return d.set_order(b1).is_ok();
+            }
         }
+        false
     }
 
     /// Change the gains bumplessly (module documentation): the change takes effect at the next
-    /// step, whose torque is what the old gains give. The kind of law cannot change.
+    /// step, whose torque is what the old gains give. The kind of law cannot change. Only checks
+    /// and stores the gains: never allocates or frees, so the real-time loop may call it.
     pub fn set_gains(&mut self, gains: Gains) -> Result<(), LawError> {
         if std::mem::discriminant(&gains) != std::mem::discriminant(&self.gains) {
             return Err(LawError::KindChange {
@@ -304,16 +270,6 @@ impl Law {
             });
         }
         validate(&gains)?;
-        self.spare_int = None;
-        self.spare_der = None;
-        if let (Some((a0, b0)), Some((a1, b1))) = (orders(&self.gains), orders(&gains)) {
-            if a0 != a1 {
-                self.spare_int = Some(Differintegrator::new(-a1, self.period, self.memory)?);
-            }
-            if b0 != b1 {
-                self.spare_der = Some(Differintegrator::new(b1, self.period, self.memory)?);
-            }
-        }
         self.pending = Some(gains);
         Ok(())
     }
@@ -324,8 +280,6 @@ impl Law {
         if let Some(new) = self.pending.take() {
             self.install(new);
         }
-        // The spares (retired weights) are kept: dropping them here would free memory, and
-        // `reset` may be called from the real-time loop. The next `set_gains` replaces them.
         self.e_prev = 0.0;
         self.integral = 0.0;
         self.frac_int_out = 0.0;

@@ -13,6 +13,7 @@ mod gl_tail;
 pub mod law;
 pub mod loop_input;
 mod numeric;
+pub(crate) mod rules;
 pub mod sampled;
 pub mod stability;
 pub mod step_response;
@@ -24,7 +25,7 @@ pub use freq::{
 };
 pub use gains::{Criterion, Gains, PiLambdaDMuGains, PidGains, PiiddGains, TuneSpec};
 pub use gate::{gate, judge, GateRefusal, LoopTiming, LoopVerdict};
-pub use gl::{gl_weights, Differintegrator, GlError};
+pub use gl::{gl_weights, scaled_gl_weights, Differintegrator, GlError};
 pub use law::{Law, LawError};
 pub use sampled::{SampledLoop, SampledReport};
 pub use stability::{matignon, Region, Root, StabilityError, StabilityReport};
