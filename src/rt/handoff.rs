@@ -15,15 +15,63 @@
 //! single-consumer contract hold by construction.
 //!
 //! Nothing here locks, allocates after construction, logs or makes a system call.
+//!
+//! The atomics, `Arc` and `UnsafeCell` come from a small shim (`sync` below): loom's under
+//! `--cfg fracaxis_loom`, so `scripts/loom` model-checks these very hand-offs (tests in
+//! `loom_tests`).
 // Unsafe code here: the wait-free rings and mailboxes: slots written by one thread and read by another under the atomics' protocol; every block says why it is sound (SAFETY).
 #![allow(unsafe_code)]
 
-use std::cell::UnsafeCell;
 use std::mem::MaybeUninit;
-use std::sync::atomic::{AtomicU64, AtomicU8, AtomicUsize, Ordering};
-use std::sync::Arc;
 
 use crossbeam_utils::CachePadded;
+
+use self::sync::{Arc, AtomicU64, AtomicU8, AtomicUsize, Ordering, UnsafeCell};
+
+/// The atomics, `Arc` and `UnsafeCell` this module uses: the standard library's, or loom's
+/// model-checked ones when built with `--cfg fracaxis_loom` (`scripts/loom`). Nothing else in the
+/// module names `std::sync` or `std::cell` directly, so what loom checks is what runs.
+mod sync {
+    #[cfg(fracaxis_loom)]
+    pub(super) use loom::{
+        cell::UnsafeCell,
+        sync::{
+            atomic::{AtomicU64, AtomicU8, AtomicUsize, Ordering},
+            Arc,
+        },
+    };
+    #[cfg(not(fracaxis_loom))]
+    pub(super) use std::sync::{
+        atomic::{AtomicU64, AtomicU8, AtomicUsize, Ordering},
+        Arc,
+    };
+
+    /// `std::cell::UnsafeCell` with loom's access API (`with`, `with_mut`): loom's cell records
+    /// every access to check it against the atomics' happens-before; this one compiles to the
+    /// plain pointer.
+    #[cfg(not(fracaxis_loom))]
+    #[derive(Debug)]
+    pub(super) struct UnsafeCell<T>(std::cell::UnsafeCell<T>);
+
+    #[cfg(not(fracaxis_loom))]
+    impl<T> UnsafeCell<T> {
+        pub(super) const fn new(value: T) -> Self {
+            Self(std::cell::UnsafeCell::new(value))
+        }
+
+        /// `f` with a pointer for reading.
+        #[inline(always)]
+        pub(super) fn with<R>(&self, f: impl FnOnce(*const T) -> R) -> R {
+            f(self.0.get())
+        }
+
+        /// `f` with a pointer for writing.
+        #[inline(always)]
+        pub(super) fn with_mut<R>(&self, f: impl FnOnce(*mut T) -> R) -> R {
+            f(self.0.get())
+        }
+    }
+}
 
 /// Marks the middle slot as written since the reader last took it.
 const FRESH: u8 = 0b100;
@@ -78,7 +126,7 @@ impl<T: Copy + Send> MailboxWriter<T> {
     /// Publishes `value`, replacing any value the reader has not taken yet. Wait-free.
     pub fn publish(&mut self, value: T) {
         // SAFETY: `back` is owned by the writer alone (see `Triple`).
-        unsafe { *self.shared.slots[self.back as usize].get() = value };
+        self.shared.slots[self.back as usize].with_mut(|p| unsafe { *p = value });
         let old = self.shared.middle.swap(self.back | FRESH, Ordering::AcqRel);
         self.back = old & INDEX;
     }
@@ -95,7 +143,7 @@ impl<T: Copy + Send> MailboxReader<T> {
         let old = self.shared.middle.swap(self.front, Ordering::AcqRel);
         self.front = old & INDEX;
         // SAFETY: `front` is now owned by the reader alone.
-        Some(unsafe { *self.shared.slots[self.front as usize].get() })
+        Some(self.shared.slots[self.front as usize].with(|p| unsafe { *p }))
     }
 
     /// The newest value: freshly published or, if nothing new arrived, the one taken last.
@@ -104,7 +152,7 @@ impl<T: Copy + Send> MailboxReader<T> {
         match self.poll() {
             Some(v) => v,
             // SAFETY: `front` is owned by the reader alone.
-            None => unsafe { *self.shared.slots[self.front as usize].get() },
+            None => self.shared.slots[self.front as usize].with(|p| unsafe { *p }),
         }
     }
 }
@@ -166,7 +214,7 @@ impl<T: Copy + Send> EventSender<T> {
             return false;
         }
         // SAFETY: the slot at `tail` is outside [head, tail), so the consumer does not touch it.
-        unsafe { (*r.slots[tail % r.slots.len()].get()).write(event) };
+        r.slots[tail % r.slots.len()].with_mut(|p| unsafe { (*p).write(event) });
         r.tail.store(tail.wrapping_add(1), Ordering::Release);
         true
     }
@@ -187,7 +235,7 @@ impl<T: Copy + Send> EventReceiver<T> {
             return None;
         }
         // SAFETY: the slot at `head` is inside [head, tail): written and published by the producer.
-        let v = unsafe { (*r.slots[head % r.slots.len()].get()).assume_init() };
+        let v = r.slots[head % r.slots.len()].with(|p| unsafe { (*p).assume_init() });
         r.head.store(head.wrapping_add(1), Ordering::Release);
         Some(v)
     }
@@ -238,7 +286,7 @@ pub enum RtEvent {
     },
 }
 
-#[cfg(test)]
+#[cfg(all(test, not(fracaxis_loom)))]
 mod tests {
     use super::*;
     use std::thread;
@@ -342,5 +390,121 @@ mod tests {
         assert_eq!(got.len() as u64, accepted);
         // Received values are strictly increasing: FIFO order, no duplicates, no torn slots.
         assert!(got.windows(2).all(|w| w[0] < w[1]));
+    }
+}
+
+/// Model checks of both hand-offs under every interleaving loom explores (`scripts/loom`). loom's
+/// `UnsafeCell` also fails a test on any access to a slot that the atomics do not order against
+/// the other side's: a torn value is a failure whether or not the check field shows it.
+#[cfg(all(test, fracaxis_loom))]
+mod loom_tests {
+    use super::*;
+    use loom::thread;
+
+    /// A value whose two halves must agree.
+    #[derive(Debug, Clone, Copy, PartialEq)]
+    struct Pair {
+        seq: u64,
+        check: u64,
+    }
+
+    fn pair(seq: u64) -> Pair {
+        Pair { seq, check: !seq }
+    }
+
+    /// The writer publishes 1, 2, 3 (all three slots change hands) while the reader polls: every
+    /// value it sees is whole and newer than the one before; once the writer is done, the reader
+    /// gets 3.
+    #[test]
+    fn mailbox_reader_sees_whole_values_in_order_and_then_the_latest() {
+        loom::model(|| {
+            let (mut w, mut r) = mailbox(pair(0));
+            let writer = thread::spawn(move || {
+                for seq in 1..=3 {
+                    w.publish(pair(seq));
+                }
+            });
+            let mut last = 0;
+            for _ in 0..3 {
+                if let Some(p) = r.poll() {
+                    assert_eq!(p.check, !p.seq, "torn: {p:?}");
+                    assert!(p.seq > last, "went from {last} back to {}", p.seq);
+                    last = p.seq;
+                }
+            }
+            writer.join().unwrap();
+            assert_eq!(r.latest(), pair(3));
+            assert_eq!(r.poll(), None);
+        });
+    }
+
+    /// `latest` while the writer publishes: whole values, never going back.
+    #[test]
+    fn mailbox_latest_never_goes_back() {
+        loom::model(|| {
+            let (mut w, mut r) = mailbox(pair(0));
+            let writer = thread::spawn(move || {
+                w.publish(pair(1));
+                w.publish(pair(2));
+            });
+            let (a, b) = (r.latest(), r.latest());
+            assert!(a.check == !a.seq && b.check == !b.seq, "torn: {a:?} {b:?}");
+            assert!(b.seq >= a.seq, "{a:?} then {b:?}");
+            writer.join().unwrap();
+            assert_eq!(r.latest(), pair(2));
+        });
+    }
+
+    /// Three events through a ring of two (a slot is reused) while the consumer pops: what it
+    /// gets, with what is left after the producer is done, is exactly the accepted events in
+    /// order (no loss, no duplicate), and every refused push is counted.
+    #[test]
+    fn event_queue_loses_and_duplicates_nothing_under_concurrent_push_and_pop() {
+        loom::model(|| {
+            let (mut tx, mut rx) = event_queue::<u64>(2);
+            let producer = thread::spawn(move || {
+                let accepted: Vec<u64> = (1..=3).filter(|&v| tx.push(v)).collect();
+                (accepted, tx.dropped())
+            });
+            let mut got = Vec::new();
+            for _ in 0..2 {
+                assert!(rx.len() <= rx.capacity());
+                got.extend(rx.pop());
+            }
+            let (accepted, dropped) = producer.join().unwrap();
+            got.extend(rx.drain());
+            assert_eq!(got, accepted);
+            assert_eq!(dropped, 3 - accepted.len() as u64);
+            assert_eq!(rx.dropped(), dropped);
+        });
+    }
+
+    /// A full queue drops and counts while the consumer frees a slot: a push after the pop that
+    /// it saw is accepted, every other push beyond the capacity is dropped.
+    #[test]
+    fn event_queue_counts_drops_when_full() {
+        loom::model(|| {
+            let (mut tx, mut rx) = event_queue::<u64>(1);
+            assert!(tx.push(1));
+            let producer = thread::spawn(move || {
+                let second = tx.push(2);
+                let third = tx.push(3);
+                (second, third, tx.dropped())
+            });
+            let first = rx.pop();
+            let (second, third, dropped) = producer.join().unwrap();
+            assert_eq!(first, Some(1));
+            // One slot: the pop frees it for exactly one of the two pushes, or neither if both
+            // came first.
+            assert!(!(second && third));
+            assert_eq!(dropped, u64::from(!second) + u64::from(!third));
+            assert_eq!(rx.dropped(), dropped);
+            let rest: Vec<u64> = rx.drain().collect();
+            let want: Vec<u64> = [(second, 2), (third, 3)]
+                .into_iter()
+                .filter_map(|(ok, v)| ok.then_some(v))
+                .collect();
+            assert_eq!(rest, want);
+        });
     }
 }
