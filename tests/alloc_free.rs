@@ -59,7 +59,8 @@ fn step_never_allocates() {
             }
             let during = counting_alloc::stop();
             assert_eq!(during, 0, "{} memory {memory}", g.law_name());
-            // set_gains may allocate (new weights); the switch step and the rest may not.
+            // set_gains cannot allocate either (tests/set_gains_alloc_free.rs counts it); here the
+            // switch step and the steps after it are counted.
             law.set_gains(g2).unwrap();
             counting_alloc::start();
             for k in 0..5_000 {

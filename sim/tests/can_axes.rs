@@ -329,9 +329,8 @@ fn assert_one_exchange_per_sync(frames: &[Frame], nodes: &[u8]) {
         .map(|(i, _)| i)
         .collect();
     assert!(syncs.len() > 50, "only {} SYNCs seen", syncs.len());
-    let mut rounds = 0;
     // The last round may be cut off by the end of the capture.
-    for w in syncs.windows(2) {
+    for (rounds, w) in syncs.windows(2).enumerate() {
         let between = &frames[w[0] + 1..w[1]];
         for &n in nodes {
             for (base, what) in [(0x180u32, "TPDO1"), (0x200u32, "RPDO1")] {
@@ -346,7 +345,6 @@ fn assert_one_exchange_per_sync(frames: &[Frame], nodes: &[u8]) {
                 );
             }
         }
-        rounds += 1;
     }
 }
 

@@ -476,7 +476,8 @@ mod tests {
     }
 
     /// Two fake axes, "a" and "b", and a group that records what it was asked.
-    struct Group(std::sync::Mutex<Vec<(Vec<(usize, f64)>, bool)>>);
+    type Asked = Vec<(Vec<(usize, f64)>, bool)>;
+    struct Group(std::sync::Mutex<Asked>);
     impl crate::axis::service::AxisGroup for Group {
         fn move_together(
             &self,

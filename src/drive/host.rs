@@ -110,12 +110,23 @@ impl HostCore {
         self.unclaimed
     }
 
-    /// The acceptance filters of all drives' frames (TPDO1, EMCY, heartbeat, SDO reply).
+    /// The acceptance filters of all drives' frames (TPDO1, EMCY, heartbeat, SDO reply): one
+    /// exact filter per frame for up to four drives, else one per function code (TPDO1, EMCY,
+    /// heartbeat and SDO reply of any node; the frames of nodes that are not ours are then
+    /// counted as unclaimed), so that any number of drives fits a controller's filter bank.
     pub fn filters(&self) -> Vec<IdFilter> {
-        self.drives
-            .iter()
-            .flat_map(|d| d.receive_ids())
-            .map(IdFilter::exact)
+        if self.drives.len() <= 4 {
+            return self
+                .drives
+                .iter()
+                .flat_map(|d| d.receive_ids())
+                .map(IdFilter::exact)
+                .collect();
+        }
+        // The function code is the top four bits of the 11-bit COB-ID (CiA 301).
+        [0x180, 0x080, 0x700, 0x580]
+            .into_iter()
+            .map(|id| IdFilter { id, mask: 0x780 })
             .collect()
     }
 
