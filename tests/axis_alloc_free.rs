@@ -5,6 +5,7 @@
 
 #[path = "support/counting_alloc.rs"]
 mod counting_alloc;
+#[path = "support/axis_rig.rs"]
 mod rig;
 
 use fracaxis::axis::{AxisEvent, AxisRequest, Telemetry};

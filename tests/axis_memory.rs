@@ -3,6 +3,7 @@
 //! delay and quantisation model, and each fault class ends in torque 0 with the drive disabled
 //! within two cycles.
 
+#[path = "support/axis_rig.rs"]
 mod rig;
 
 use fracaxis::axis::{AxisEvent, AxisRequest, CycleRequest, MoveEnd, Telemetry};

@@ -4,7 +4,7 @@
 //! FRACAXIS_CAN_IF, default vcan0). The rotor runs in lockstep timing, so the check holds
 //! however slow the machine (an emulated VM) is.
 
-#[path = "drive_support/rotor_rig.rs"]
+#[path = "support/rotor_rig.rs"]
 mod rig;
 
 use std::time::Duration;

@@ -1,9 +1,9 @@
 //! The drive driver against a scripted fake CiA 402 slave on the in-memory bus (a thread):
 //! bring-up and its failures, 1000 cycles, and every fault path with its `FaultKind`.
 
-#[path = "drive_support/cycle.rs"]
+#[path = "support/drive_cycle.rs"]
 mod cycle_support;
-#[path = "drive_support/fake.rs"]
+#[path = "support/fake_drive.rs"]
 mod fake;
 
 use cycle_support::cycle;

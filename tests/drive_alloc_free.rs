@@ -4,7 +4,7 @@
 
 #[path = "support/counting_alloc.rs"]
 mod counting_alloc;
-#[path = "drive_support/fake.rs"]
+#[path = "support/fake_drive.rs"]
 mod fake;
 
 use std::sync::atomic::Ordering;

@@ -3,7 +3,7 @@
 //! follow the closed form, and the heartbeat/EMCY fault paths in both directions, with the
 //! fault reset of a rotor that went Pre-operational.
 
-#[path = "drive_support/rotor_rig.rs"]
+#[path = "support/rotor_rig.rs"]
 mod rig;
 
 use std::time::Duration;

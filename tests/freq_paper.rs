@@ -1,5 +1,6 @@
 //! Loop figures against READING-NOTES.md (checked independently of this code): crossover,
 //! phase margin, closed-loop −3 dB bandwidth for the PID and both PII½DD½ criteria.
+#[path = "support/paper.rs"]
 mod common;
 
 use common::{close, PLANT};

@@ -6,6 +6,7 @@
 //! are the rotor's settings, never the daemon's output. (The same over vcan with the binaries:
 //! sim/tests/can_daemon.rs.)
 
+#[path = "support/axis_rig.rs"]
 mod rig;
 
 use fracaxis::axis::excitation::{plan, IdentifyLimits, IdentifySpec};

@@ -1,5 +1,6 @@
 //! The control laws against the discretisation of DESIGN.md written out by hand, plus the
 //! torque limit, anti-windup and bumpless gain changes.
+#[path = "support/paper.rs"]
 mod common;
 
 use fracaxis::control::{Criterion, Gains, Law, LawError, PiLambdaDMuGains, PidGains, PiiddGains};

@@ -1,6 +1,7 @@
 //! Matignon's test against independent methods: Routh–Hurwitz for the PID, the argument
 //! principle (winding number of the characteristic polynomial around the unstable sector) and
 //! sign changes on the negative real axis, and the paper's C_H root angles.
+#[path = "support/paper.rs"]
 mod common;
 
 use std::f64::consts::PI;

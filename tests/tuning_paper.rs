@@ -1,4 +1,5 @@
 //! The ρ rule against the paper: Table 1, the PID corners (eq. 23), ω_min, ρ_max and refusals.
+#[path = "support/paper.rs"]
 mod common;
 
 use common::{close, two_digits, PID};

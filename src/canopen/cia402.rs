@@ -14,18 +14,10 @@
 //! Switch on `0xxx 0111`, Enable operation `0xxx 1111`, Disable voltage `0xxx xx0x`, Quick stop
 //! `0xxx x01x`, Disable operation `0xxx 0111`, Fault reset: rising edge of bit 7.
 
+pub use super::objects::{
+    CONTROLWORD, MODES_OF_OPERATION, MODES_OF_OPERATION_DISPLAY, STATUSWORD, SUPPORTED_DRIVE_MODES,
+};
 use super::sdo::SdoAbort;
-
-/// Controlword (0x6040) index.
-pub const CONTROLWORD: u16 = 0x6040;
-/// Statusword (0x6041) index.
-pub const STATUSWORD: u16 = 0x6041;
-/// Modes of operation (0x6060) index.
-pub const MODES_OF_OPERATION: u16 = 0x6060;
-/// Modes of operation display (0x6061) index.
-pub const MODES_OF_OPERATION_DISPLAY: u16 = 0x6061;
-/// Supported drive modes (0x6502) index.
-pub const SUPPORTED_DRIVE_MODES: u16 = 0x6502;
 
 /// Statusword bit 4: voltage enabled.
 pub const SW_VOLTAGE_ENABLED: u16 = 1 << 4;

@@ -31,6 +31,7 @@ pub mod emcy;
 pub mod frame;
 pub mod heartbeat;
 pub mod nmt;
+pub mod objects;
 pub mod od;
 pub mod pdo;
 pub mod sdo;

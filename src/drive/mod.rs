@@ -66,22 +66,10 @@ pub use host::{HostCore, HostError};
 /// Most drives one host core serves on one bus (one cycle's outbox is sized for them).
 pub const MAX_DRIVES: usize = 16;
 
-/// Rated torque (0x6076) index.
-pub const RATED_TORQUE: u16 = 0x6076;
-/// Target torque (0x6071) index.
-pub const TARGET_TORQUE: u16 = 0x6071;
-/// Position actual value (0x6064) index.
-pub const POSITION_ACTUAL: u16 = 0x6064;
-/// Position encoder resolution (0x608F) index: sub 1 encoder increments, sub 2 motor revolutions.
-pub const POSITION_ENCODER_RESOLUTION: u16 = 0x608F;
-/// Producer heartbeat time (0x1017) index.
-pub const PRODUCER_HEARTBEAT: u16 = 0x1017;
-/// Consumer heartbeat time (0x1016) index.
-pub const CONSUMER_HEARTBEAT: u16 = 0x1016;
-/// 0x1000 device type: the low 16 bits name the device profile (402 for a drive).
-pub const DEVICE_TYPE: u16 = 0x1000;
-/// 0x1018 identity object: 1 vendor ID, 2 product code.
-pub const IDENTITY: u16 = 0x1018;
+pub use crate::canopen::objects::{
+    CONSUMER_HEARTBEAT, DEVICE_TYPE, IDENTITY, POSITION_ACTUAL, POSITION_ENCODER_RESOLUTION,
+    PRODUCER_HEARTBEAT, RATED_TORQUE, TARGET_TORQUE,
+};
 /// The device profile number of CiA 402 drives in 0x1000's low 16 bits.
 pub const PROFILE_402: u32 = 402;
 

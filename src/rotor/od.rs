@@ -32,47 +32,15 @@ pub const DEFAULT_MAX_TORQUE: u16 = 1000;
 /// 0x6060 default: cyclic synchronous torque.
 pub const DEFAULT_MODE: i8 = 10;
 
-/// Controlword.
-pub const IDX_CONTROLWORD: u16 = 0x6040;
-/// Statusword.
-pub const IDX_STATUSWORD: u16 = 0x6041;
-/// Modes of operation.
-pub const IDX_MODES: u16 = 0x6060;
-/// Modes of operation display.
-pub const IDX_MODES_DISPLAY: u16 = 0x6061;
-/// Position actual value, counts.
-pub const IDX_POSITION: u16 = 0x6064;
-/// Velocity actual value, counts/s.
-pub const IDX_VELOCITY: u16 = 0x606C;
-/// Target torque, per mille of rated torque.
-pub const IDX_TARGET_TORQUE: u16 = 0x6071;
-/// Max torque, per mille of rated torque.
-pub const IDX_MAX_TORQUE: u16 = 0x6072;
-/// Motor rated torque, mN·m.
-pub const IDX_RATED_TORQUE: u16 = 0x6076;
-/// Torque actual value, per mille of rated torque.
-pub const IDX_TORQUE_ACTUAL: u16 = 0x6077;
-/// Position encoder resolution.
-pub const IDX_ENCODER_RESOLUTION: u16 = 0x608F;
-/// Supported drive modes.
-pub const IDX_SUPPORTED_MODES: u16 = 0x6502;
-/// Error register.
-pub const IDX_ERROR_REGISTER: u16 = 0x1001;
-/// CiA 402 error code (last error, 0 = none).
-pub const IDX_ERROR_CODE: u16 = 0x603F;
-
-/// COB-ID SYNC.
-pub const IDX_COB_ID_SYNC: u16 = 0x1005;
-/// COB-ID EMCY.
-pub const IDX_COB_ID_EMCY: u16 = 0x1014;
+use crate::canopen::objects as obj;
 
 /// Objects an RPDO may map: (index, sub, bits); 0x0002..=0x0007 are the dummy entries, which
 /// only skip bits of a received frame.
 pub const RPDO_MAPPABLE: [(u16, u8, u8); 10] = [
-    (IDX_CONTROLWORD, 0, 16),
-    (IDX_MODES, 0, 8),
-    (IDX_TARGET_TORQUE, 0, 16),
-    (IDX_MAX_TORQUE, 0, 16),
+    (obj::CONTROLWORD, 0, 16),
+    (obj::MODES_OF_OPERATION, 0, 8),
+    (obj::TARGET_TORQUE, 0, 16),
+    (obj::MAX_TORQUE, 0, 16),
     (0x0002, 0, 8),
     (0x0003, 0, 16),
     (0x0004, 0, 32),
@@ -82,17 +50,17 @@ pub const RPDO_MAPPABLE: [(u16, u8, u8); 10] = [
 ];
 /// Objects a TPDO may map: (index, sub, bits).
 pub const TPDO_MAPPABLE: [(u16, u8, u8); 11] = [
-    (IDX_ERROR_REGISTER, 0, 8),
-    (IDX_ERROR_CODE, 0, 16),
-    (IDX_CONTROLWORD, 0, 16),
-    (IDX_STATUSWORD, 0, 16),
-    (IDX_MODES, 0, 8),
-    (IDX_MODES_DISPLAY, 0, 8),
-    (IDX_POSITION, 0, 32),
-    (IDX_VELOCITY, 0, 32),
-    (IDX_TARGET_TORQUE, 0, 16),
-    (IDX_MAX_TORQUE, 0, 16),
-    (IDX_TORQUE_ACTUAL, 0, 16),
+    (obj::ERROR_REGISTER, 0, 8),
+    (obj::ERROR_CODE, 0, 16),
+    (obj::CONTROLWORD, 0, 16),
+    (obj::STATUSWORD, 0, 16),
+    (obj::MODES_OF_OPERATION, 0, 8),
+    (obj::MODES_OF_OPERATION_DISPLAY, 0, 8),
+    (obj::POSITION_ACTUAL, 0, 32),
+    (obj::VELOCITY_ACTUAL, 0, 32),
+    (obj::TARGET_TORQUE, 0, 16),
+    (obj::MAX_TORQUE, 0, 16),
+    (obj::TORQUE_ACTUAL, 0, 16),
 ];
 
 /// Is `index` one of the dummy entries 0x0002..=0x0007 (mappable into an RPDO only)?
@@ -120,16 +88,16 @@ pub fn default_pdos(node: NodeId) -> ([PdoConfig; 2], [PdoConfig; 2]) {
             0x200 + n,
             TransmissionType::EventProfile,
             m(&[
-                MapEntry::new(IDX_CONTROLWORD, 0, 16),
-                MapEntry::new(IDX_TARGET_TORQUE, 0, 16),
+                MapEntry::new(obj::CONTROLWORD, 0, 16),
+                MapEntry::new(obj::TARGET_TORQUE, 0, 16),
             ]),
         ),
         PdoConfig::new(
             0x300 + n,
             TransmissionType::EventProfile,
             m(&[
-                MapEntry::new(IDX_CONTROLWORD, 0, 16),
-                MapEntry::new(IDX_MODES, 0, 8),
+                MapEntry::new(obj::CONTROLWORD, 0, 16),
+                MapEntry::new(obj::MODES_OF_OPERATION, 0, 8),
             ]),
         ),
     ];
@@ -138,17 +106,17 @@ pub fn default_pdos(node: NodeId) -> ([PdoConfig; 2], [PdoConfig; 2]) {
             0x180 + n,
             TransmissionType::SyncEvery(1),
             m(&[
-                MapEntry::new(IDX_STATUSWORD, 0, 16),
-                MapEntry::new(IDX_POSITION, 0, 32),
+                MapEntry::new(obj::STATUSWORD, 0, 16),
+                MapEntry::new(obj::POSITION_ACTUAL, 0, 32),
             ]),
         ),
         PdoConfig::new(
             0x280 + n,
             TransmissionType::SyncEvery(1),
             m(&[
-                MapEntry::new(IDX_VELOCITY, 0, 32),
-                MapEntry::new(IDX_TORQUE_ACTUAL, 0, 16),
-                MapEntry::new(IDX_MODES_DISPLAY, 0, 8),
+                MapEntry::new(obj::VELOCITY_ACTUAL, 0, 32),
+                MapEntry::new(obj::TORQUE_ACTUAL, 0, 16),
+                MapEntry::new(obj::MODES_OF_OPERATION_DISPLAY, 0, 8),
             ]),
         ),
     ];
@@ -192,49 +160,79 @@ impl RotorOd {
     /// The dictionary at power-on (or after reset node) for `s`.
     pub fn new(s: &RotorSettings) -> Self {
         let mut t = Dictionary::new();
-        t.insert_value(0x1000, 0, Access::Ro, Kind::U32, i64::from(DEVICE_TYPE));
-        t.insert_value(IDX_ERROR_REGISTER, 0, Access::Ro, Kind::U8, 0);
+        t.insert_value(
+            obj::DEVICE_TYPE,
+            0,
+            Access::Ro,
+            Kind::U32,
+            i64::from(DEVICE_TYPE),
+        );
+        t.insert_value(obj::ERROR_REGISTER, 0, Access::Ro, Kind::U8, 0);
         t.insert_str(0x1008, 0, DEVICE_NAME);
         t.insert_value(
-            IDX_COB_ID_EMCY,
+            obj::COB_ID_EMCY,
             0,
             Access::Ro,
             Kind::U32,
             i64::from(s.node.emcy()),
         );
-        t.insert_value(0x1018, 0, Access::Ro, Kind::U8, 4);
-        t.insert_value(0x1018, 1, Access::Ro, Kind::U32, i64::from(VENDOR_ID));
-        t.insert_value(0x1018, 2, Access::Ro, Kind::U32, i64::from(PRODUCT_CODE));
-        t.insert_value(0x1018, 3, Access::Ro, Kind::U32, i64::from(REVISION));
-        t.insert_value(0x1018, 4, Access::Ro, Kind::U32, i64::from(SERIAL));
-        t.insert_value(IDX_ERROR_CODE, 0, Access::Ro, Kind::U16, 0);
-        t.insert_value(IDX_POSITION, 0, Access::Ro, Kind::I32, 0);
-        t.insert_value(IDX_VELOCITY, 0, Access::Ro, Kind::I32, 0);
-        t.insert_value(IDX_TARGET_TORQUE, 0, Access::Rw, Kind::I16, 0);
+        t.insert_value(obj::IDENTITY, 0, Access::Ro, Kind::U8, 4);
         t.insert_value(
-            IDX_MAX_TORQUE,
+            obj::IDENTITY,
+            1,
+            Access::Ro,
+            Kind::U32,
+            i64::from(VENDOR_ID),
+        );
+        t.insert_value(
+            obj::IDENTITY,
+            2,
+            Access::Ro,
+            Kind::U32,
+            i64::from(PRODUCT_CODE),
+        );
+        t.insert_value(obj::IDENTITY, 3, Access::Ro, Kind::U32, i64::from(REVISION));
+        t.insert_value(obj::IDENTITY, 4, Access::Ro, Kind::U32, i64::from(SERIAL));
+        t.insert_value(obj::ERROR_CODE, 0, Access::Ro, Kind::U16, 0);
+        t.insert_value(obj::POSITION_ACTUAL, 0, Access::Ro, Kind::I32, 0);
+        t.insert_value(obj::VELOCITY_ACTUAL, 0, Access::Ro, Kind::I32, 0);
+        t.insert_value(obj::TARGET_TORQUE, 0, Access::Rw, Kind::I16, 0);
+        t.insert_value(
+            obj::MAX_TORQUE,
             0,
             Access::Rw,
             Kind::U16,
             i64::from(DEFAULT_MAX_TORQUE),
         );
-        t.set_range(IDX_MAX_TORQUE, 0, 0, i64::from(i16::MAX));
+        t.set_range(obj::MAX_TORQUE, 0, 0, i64::from(i16::MAX));
         let rated_mnm = (s.rated_torque * 1000.0)
             .round()
             .clamp(0.0, f64::from(u32::MAX));
-        t.insert_value(IDX_RATED_TORQUE, 0, Access::Ro, Kind::U32, rated_mnm as i64);
-        t.insert_value(IDX_TORQUE_ACTUAL, 0, Access::Ro, Kind::I16, 0);
-        t.insert_value(IDX_ENCODER_RESOLUTION, 0, Access::Ro, Kind::U8, 2);
         t.insert_value(
-            IDX_ENCODER_RESOLUTION,
+            obj::RATED_TORQUE,
+            0,
+            Access::Ro,
+            Kind::U32,
+            rated_mnm as i64,
+        );
+        t.insert_value(obj::TORQUE_ACTUAL, 0, Access::Ro, Kind::I16, 0);
+        t.insert_value(obj::POSITION_ENCODER_RESOLUTION, 0, Access::Ro, Kind::U8, 2);
+        t.insert_value(
+            obj::POSITION_ENCODER_RESOLUTION,
             1,
             Access::Ro,
             Kind::U32,
             i64::from(s.counts_per_rev),
         );
-        t.insert_value(IDX_ENCODER_RESOLUTION, 2, Access::Ro, Kind::U32, 1);
         t.insert_value(
-            IDX_SUPPORTED_MODES,
+            obj::POSITION_ENCODER_RESOLUTION,
+            2,
+            Access::Ro,
+            Kind::U32,
+            1,
+        );
+        t.insert_value(
+            obj::SUPPORTED_DRIVE_MODES,
             0,
             Access::Ro,
             Kind::U32,
@@ -270,7 +268,7 @@ impl RotorOd {
         self.heartbeat_ms = s.heartbeat_ms;
         self.consumer_1016 = s.consumer_1016();
         self.comm_changed = true;
-        let _ = self.table.set_local(IDX_ERROR_REGISTER, 0, &[0]);
+        let _ = self.table.set_local(obj::ERROR_REGISTER, 0, &[0]);
     }
 
     /// The CiA 402 state machine.
@@ -321,38 +319,40 @@ impl RotorOd {
     /// 0x6071, per mille.
     pub fn target_torque(&self) -> i16 {
         self.table
-            .read_array::<2>(IDX_TARGET_TORQUE, 0)
+            .read_array::<2>(obj::TARGET_TORQUE, 0)
             .map(i16::from_le_bytes)
             .unwrap_or(0)
     }
 
     /// 0x6072, per mille.
     pub fn max_torque(&self) -> u16 {
-        self.table.read_u16(IDX_MAX_TORQUE, 0).unwrap_or(0)
+        self.table.read_u16(obj::MAX_TORQUE, 0).unwrap_or(0)
     }
 
     /// Store the measured values: 0x6064 counts, 0x606C counts/s, 0x6077 per mille.
     pub fn set_measurements(&mut self, position: i32, velocity: i32, torque: i16) {
         let _ = self
             .table
-            .set_local(IDX_POSITION, 0, &position.to_le_bytes());
+            .set_local(obj::POSITION_ACTUAL, 0, &position.to_le_bytes());
         let _ = self
             .table
-            .set_local(IDX_VELOCITY, 0, &velocity.to_le_bytes());
+            .set_local(obj::VELOCITY_ACTUAL, 0, &velocity.to_le_bytes());
         let _ = self
             .table
-            .set_local(IDX_TORQUE_ACTUAL, 0, &torque.to_le_bytes());
+            .set_local(obj::TORQUE_ACTUAL, 0, &torque.to_le_bytes());
     }
 
     /// Record an error: 0x1001 gets `register` (0 clears it) and 0x603F `code`.
     pub fn set_error(&mut self, code: u16, register: u8) {
-        let _ = self.table.set_local(IDX_ERROR_REGISTER, 0, &[register]);
-        let _ = self.table.set_local(IDX_ERROR_CODE, 0, &code.to_le_bytes());
+        let _ = self.table.set_local(obj::ERROR_REGISTER, 0, &[register]);
+        let _ = self
+            .table
+            .set_local(obj::ERROR_CODE, 0, &code.to_le_bytes());
     }
 
     /// 0x1001.
     pub fn error_register(&self) -> u8 {
-        self.table.read_u8(IDX_ERROR_REGISTER, 0).unwrap_or(0)
+        self.table.read_u8(obj::ERROR_REGISTER, 0).unwrap_or(0)
     }
 
     /// A listed object of `list` with its type's size, else [`SdoAbort::NotMappable`].
@@ -381,7 +381,7 @@ impl ObjectDictionary for RotorOd {
                 _ => Err(SdoAbort::SubindexDoesNotExist),
             },
             0x1017 => only0(&self.heartbeat_ms.to_le_bytes(), buf),
-            IDX_COB_ID_SYNC => only0(&self.sync_cob.to_le_bytes(), buf),
+            obj::COB_ID_SYNC => only0(&self.sync_cob.to_le_bytes(), buf),
             0x1400 | 0x1401 => self.rpdo[usize::from(index - 0x1400)].read_comm(sub, buf),
             0x1800 | 0x1801 if sub == 3 => put(
                 buf,
@@ -390,10 +390,12 @@ impl ObjectDictionary for RotorOd {
             0x1600 | 0x1601 => self.rpdo[usize::from(index - 0x1600)].read_mapping(sub, buf),
             0x1800 | 0x1801 => self.tpdo[usize::from(index - 0x1800)].read_comm(sub, buf),
             0x1A00 | 0x1A01 => self.tpdo[usize::from(index - 0x1A00)].read_mapping(sub, buf),
-            IDX_CONTROLWORD => only0(&self.controlword.to_le_bytes(), buf),
-            IDX_STATUSWORD => only0(&self.dev.statusword().to_le_bytes(), buf),
-            IDX_MODES => only0(&self.dev.mode_of_operation().to_le_bytes(), buf),
-            IDX_MODES_DISPLAY => only0(&self.dev.mode_of_operation_display().to_le_bytes(), buf),
+            obj::CONTROLWORD => only0(&self.controlword.to_le_bytes(), buf),
+            obj::STATUSWORD => only0(&self.dev.statusword().to_le_bytes(), buf),
+            obj::MODES_OF_OPERATION => only0(&self.dev.mode_of_operation().to_le_bytes(), buf),
+            obj::MODES_OF_OPERATION_DISPLAY => {
+                only0(&self.dev.mode_of_operation_display().to_le_bytes(), buf)
+            }
             _ => self.table.read(index, sub, buf),
         }
     }
@@ -426,7 +428,7 @@ impl ObjectDictionary for RotorOd {
                 self.comm_changed = true;
                 Ok(())
             }
-            IDX_COB_ID_SYNC => {
+            obj::COB_ID_SYNC => {
                 sub0()?;
                 let v = u32_of(data)?;
                 if v & 0x7FFF_F800 != 0 {
@@ -470,19 +472,19 @@ impl ObjectDictionary for RotorOd {
                 self.tpdo[usize::from(index - 0x1A00)]
                     .write_mapping(sub, data, |e| Self::mappable(&TPDO_MAPPABLE, e))
             }
-            IDX_CONTROLWORD => {
+            obj::CONTROLWORD => {
                 sub0()?;
                 let cw = u16_of(data)?;
                 self.controlword = cw;
                 self.dev.on_controlword(cw);
                 Ok(())
             }
-            IDX_MODES => {
+            obj::MODES_OF_OPERATION => {
                 sub0()?;
                 let [m] = <[u8; 1]>::try_from(data).map_err(|_| SdoAbort::LengthMismatch)?;
                 self.dev.set_mode_of_operation(m as i8)
             }
-            IDX_STATUSWORD | IDX_MODES_DISPLAY => {
+            obj::STATUSWORD | obj::MODES_OF_OPERATION_DISPLAY => {
                 sub0()?;
                 Err(SdoAbort::ReadOnly)
             }

@@ -9,7 +9,7 @@ use fracaxis::drive::{Drive, DriveSettings, Feedback};
 use fracaxis::rotor::RotorSettings;
 use fracaxis::units::{counts_to_rad, per_mille_to_torque, Unwrapper};
 
-#[path = "cycle.rs"]
+#[path = "drive_cycle.rs"]
 mod cycle_support;
 pub use cycle_support::cycle;
 
