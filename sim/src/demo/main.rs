@@ -8,8 +8,16 @@
 //! and quantisation model, prints a table, writes SVG plots like the paper's Fig. 13 (measured
 //! solid, predicted dashed) and, with `--json`, one JSON object as its last line.
 //!
+//! Then a coordinated run of two axes on one bus (config/two-axis.toml: axis "a" the paper's rotor
+//! with C_H on node 1, axis "b" twice its J and B with the doubled PID's C_H on node 2, one
+//! virtual-rotor process serving both): `move a=80 b=40 --together`, begun on one cycle, the
+//! shorter move slowed in time to end with the longer. Its prediction is the offline simulation of
+//! each axis on the trapezoid slowed by the closed-form factor s = T_a / T_b (speed ÷ s,
+//! acceleration ÷ s²), computed here, not by the daemon.
+//!
 //! Exit status 0 only when every run completed with no missed exchange and measured e_max and
-//! e_mean within 1 % of predicted.
+//! e_mean within 1 % of predicted, and the two coordinated moves reach their targets on the same
+//! cycle.
 
 mod process;
 
@@ -61,7 +69,7 @@ const RUNS: [(&str, &str); 3] = [
 ];
 
 struct Run {
-    controller: &'static str,
+    controller: String,
     measured: Metrics,
     predicted: Metrics,
     trace: Vec<Sample>,
@@ -116,7 +124,168 @@ fn demo(args: &Args) -> Res<bool> {
             &args.presets.join(preset),
         )?);
     }
-    report(args, &runs)
+    eprintln!(
+        "== two axes on one bus: one virtual-rotor for nodes 1 and 2 + fracaxis run on {} ==",
+        args.interface
+    );
+    let (two, ends) = two_axis_run(args, &bin_dir, &args.presets.join("two-axis.toml"))?;
+    runs.extend(two);
+    report(args, &runs, Some(ends))
+}
+
+/// When each coordinated move's reference reached its target, s from the move's start.
+#[derive(Debug, Clone, Copy)]
+struct Ends {
+    a: f64,
+    b: f64,
+    period: f64,
+}
+
+/// The trapezoid's duration at `accel`, `speed` over `distance`, s (closed form).
+fn trapezoid_duration(distance: f64, accel: f64, speed: f64) -> f64 {
+    if distance >= speed * speed / accel {
+        distance / speed + speed / accel
+    } else {
+        2.0 * (distance / accel).sqrt()
+    }
+}
+
+fn two_axis_run(args: &Args, bin_dir: &Path, preset: &Path) -> Res<(Vec<Run>, Ends)> {
+    let dir = args.out.join("two-axis");
+    if dir.exists() {
+        std::fs::remove_dir_all(&dir)?;
+    }
+    std::fs::create_dir_all(&dir)?;
+    let config_path = demo_config(preset, &dir, args)?;
+    let axes = fracaxis::config::AxesConfig::load(&config_path)?;
+    let socket = axes.axes[0].config.daemon.socket.clone();
+    let cfg = config_path.display().to_string();
+    let mut rotor = Child::spawn(
+        "virtual-rotor",
+        &bin_dir.join("virtual-rotor"),
+        &[
+            "--interface",
+            &args.interface,
+            "--node-id",
+            "1,2",
+            "--config",
+            &cfg,
+            "--lockstep",
+            "--sync-timeout-ms",
+            "5000",
+        ],
+        &dir.join("virtual-rotor.log"),
+    )?;
+    std::thread::sleep(Duration::from_millis(200));
+    let mut daemon = Child::spawn(
+        "fracaxis run",
+        &bin_dir.join("fracaxis"),
+        &["run", "--config", &cfg],
+        &dir.join("fracaxis.log"),
+    )?;
+    let holding = |socket: &Path| {
+        request(socket, &json!({"cmd": "status"})).ok().filter(|s| {
+            ["a", "b"]
+                .iter()
+                .all(|n| s["axes"][n]["state"] == "holding")
+        })
+    };
+    wait_for(
+        "both axes to hold",
+        Duration::from_secs(90),
+        || holding(&socket),
+        &mut [&mut daemon, &mut rotor],
+    )?;
+    let (ta, tb) = (80.0, 40.0);
+    let horizon = axes.axes[0].config.horizon;
+    let reply = request(
+        &socket,
+        &json!({"cmd": "move", "targets": {"a": ta, "b": tb}, "together": true, "record": horizon}),
+    )?;
+    if reply["ok"] != true {
+        return Err(format!("the daemon refused the moves: {reply}").into());
+    }
+    let record = |name: &str| -> Res<Value> {
+        let moves = dir.join("records").join(name).join("moves.jsonl");
+        wait_for(
+            "the move records",
+            Duration::from_secs(120),
+            || {
+                std::fs::read_to_string(&moves)
+                    .ok()
+                    .and_then(|s| s.lines().next().map(str::to_owned))
+                    .and_then(|l| serde_json::from_str(&l).ok())
+            },
+            &mut [],
+        )
+    };
+    let lines = [record("a")?, record("b")?];
+    let code = daemon.terminate(Duration::from_secs(20))?;
+    let _ = rotor.terminate(Duration::from_secs(10));
+    let exit_ok = code == Some(0);
+    let loop_report: Value = std::fs::read_to_string(dir.join("records").join("loop.json"))
+        .ok()
+        .and_then(|s| serde_json::from_str(&s).ok())
+        .unwrap_or(Value::Null);
+    // The closed-form time scale of the shorter move: both last as long as the longer.
+    let t = |c: &Config| c.trajectory.ok_or("two-axis.toml has no [trajectory]");
+    let (ca, cb) = (&axes.axes[0].config, &axes.axes[1].config);
+    let (pa, pb) = (t(ca)?, t(cb)?);
+    let da = trapezoid_duration(ta, pa.accel, pa.speed);
+    let db = trapezoid_duration(tb, pb.accel, pb.speed);
+    let longest = da.max(db);
+    let mut runs = Vec::new();
+    let mut reached = [f64::NAN; 2];
+    for (i, ((name, target, own, c), line)) in [("a", ta, da, ca), ("b", tb, db, cb)]
+        .into_iter()
+        .zip(&lines)
+        .enumerate()
+    {
+        let outcome = line["outcome"].as_str().unwrap_or("?");
+        if outcome != "completed" {
+            return Err(format!("axis {name}: the move ended with \"{outcome}\"").into());
+        }
+        let s = longest / own;
+        let mut scaled = c.clone();
+        let tr = t(c)?;
+        scaled.trajectory = Some(fracaxis::config::TrajectoryConfig {
+            accel: tr.accel / (s * s),
+            speed: tr.speed / s,
+            distance: target,
+        });
+        let spec = SimSpec::as_driven(&scaled)?;
+        let predicted = simulate(&spec, true)?;
+        let f = |k: &str| line[k].as_f64().unwrap_or(f64::NAN);
+        let csv = dir
+            .join("records")
+            .join(name)
+            .join(line["csv"].as_str().ok_or("the record names no CSV")?);
+        let trace = read_trace(&csv)?;
+        reached[i] = trace
+            .iter()
+            .find(|p| (p.theta_ref - target).abs() < 1e-9)
+            .map_or(f64::NAN, |p| p.t);
+        runs.push(Run {
+            controller: format!("2-axis {name}"),
+            measured: Metrics {
+                e_max: f("e_max"),
+                e_mean: f("e_mean"),
+                m_max: f("m_max"),
+                e_c: f("e_c"),
+            },
+            predicted: predicted.metrics,
+            trace,
+            predicted_trace: predicted.trace,
+            loop_report: loop_report.clone(),
+            exit_ok,
+        });
+    }
+    let ends = Ends {
+        a: reached[0],
+        b: reached[1],
+        period: ca.controller.period,
+    };
+    Ok((runs, ends))
 }
 
 /// The preset with the daemon's files in `dir` and the demo's interface and TPDO timeout.
@@ -200,6 +369,7 @@ fn wait_for<T>(
 }
 
 fn one_run(args: &Args, bin_dir: &Path, controller: &'static str, preset: &Path) -> Res<Run> {
+    let controller_name = controller.to_string();
     let dir = args.out.join(controller);
     if dir.exists() {
         std::fs::remove_dir_all(&dir)?;
@@ -311,7 +481,7 @@ fn one_run(args: &Args, bin_dir: &Path, controller: &'static str, preset: &Path)
         );
     }
     Ok(Run {
-        controller,
+        controller: controller_name,
         measured,
         predicted: predicted_run.metrics,
         trace,
@@ -365,7 +535,7 @@ fn rel(a: f64, b: f64) -> f64 {
     (a - b) / b
 }
 
-fn report(args: &Args, runs: &[Run]) -> Res<bool> {
+fn report(args: &Args, runs: &[Run], ends: Option<Ends>) -> Res<bool> {
     let mut ok = true;
     println!();
     println!(
@@ -398,7 +568,21 @@ fn report(args: &Args, runs: &[Run]) -> Res<bool> {
         }
         ok &= close && missed == 0 && r.exit_ok;
     }
-    plot(args, runs)?;
+    if let Some(e) = ends {
+        let together = (e.a - e.b).abs() <= 0.5 * e.period;
+        println!(
+            "two axes, move a=80 b=40 --together: references at their targets {:.3} s and {:.3} s after the start ({})",
+            e.a,
+            e.b,
+            if together { "the same cycle" } else { "NOT together" }
+        );
+        ok &= together;
+    }
+    let single: Vec<&Run> = runs
+        .iter()
+        .filter(|r| !r.controller.starts_with("2-axis"))
+        .collect();
+    plot(args, &single)?;
     println!("plots: {}/fig13.svg (measured solid, predicted dashed); traces and logs in {}/<controller>/", args.out.display(), args.out.display());
     println!(
         "demo: {}",
@@ -416,13 +600,17 @@ fn report(args: &Args, runs: &[Run]) -> Res<bool> {
                 let l = &r.loop_report;
                 json!({
                     "controller": r.controller,
+                    "axes": if r.controller.starts_with("2-axis") { 2 } else { 1 },
                     "measured": m(&r.measured),
                     "predicted": m(&r.predicted),
                     "loop": {"cycles": l["cycles"], "missed": l["missed"], "latency_us": {"p50": l["latency_us"]["p50"], "p99": l["latency_us"]["p99"], "max": l["latency_us"]["max"]}},
                 })
             })
             .collect();
-        println!("{}", json!({ "runs": runs }));
+        let together = ends.map(
+            |e| json!({"a_s": e.a, "b_s": e.b, "same_cycle": (e.a - e.b).abs() <= 0.5 * e.period}),
+        );
+        println!("{}", json!({ "runs": runs, "together": together }));
     }
     Ok(ok)
 }
@@ -433,7 +621,7 @@ fn fmt_us(v: &Value) -> String {
         .unwrap_or_else(|| "?".into())
 }
 
-fn plot(args: &Args, runs: &[Run]) -> Res<()> {
+fn plot(args: &Args, runs: &[&Run]) -> Res<()> {
     let mut panels = [Vec::new(), Vec::new(), Vec::new()];
     for (i, r) in runs.iter().enumerate() {
         for (trace, dashed, what) in [
