@@ -63,14 +63,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     // Step the cycle as the RT thread would (here without SCHED_FIFO: lockstep makes timing moot).
     let mut step = |k: u64| {
         let now = monotonic().as_nanos() as u64;
-        cycle.step(&CycleInfo {
-            index: k,
-            deadline_ns: now,
-            wake_ns: now,
-            latency_ns: 0,
-            missed_phases: 0,
-            period_ns: (period * 1e9) as u64,
-        })
+        cycle.step(&CycleInfo::on_time(k, now, (period * 1e9) as u64))
     };
     let mut enabled = 0;
     let mut ended = [None; 2];

@@ -145,14 +145,7 @@ fn the_host_sends_every_recorded_frame_from_the_recorded_drive_frames() {
     let mut k = 0;
     while cycle.bus().past_end == 0 {
         let now = monotonic().as_nanos() as u64;
-        let info = CycleInfo {
-            index: k,
-            deadline_ns: now,
-            wake_ns: now,
-            latency_ns: 0,
-            missed_phases: 0,
-            period_ns: (period * 1e9) as u64,
-        };
+        let info = CycleInfo::on_time(k, now, (period * 1e9) as u64);
         assert_eq!(cycle.step(&info), CycleControl::Continue, "cycle {k}");
         assert!(
             cycle.drive(0).fault().is_none(),

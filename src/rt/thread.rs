@@ -156,6 +156,21 @@ pub struct CycleInfo {
     pub period_ns: u64,
 }
 
+impl CycleInfo {
+    /// Cycle `index` run on time at `now_ns` (no latency, no skipped phase), as a caller that
+    /// steps a cycle itself (a test rig, a replay, an example) hands it.
+    pub fn on_time(index: u64, now_ns: u64, period_ns: u64) -> Self {
+        Self {
+            index,
+            deadline_ns: now_ns,
+            wake_ns: now_ns,
+            latency_ns: 0,
+            missed_phases: 0,
+            period_ns,
+        }
+    }
+}
+
 /// What the cycle wants next.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum CycleControl {

@@ -97,15 +97,7 @@ pub fn rig(config: &Config, faults: FaultInjection, following_error_limit: f64) 
 impl Rig {
     /// Run one cycle as the RT thread would (on time, no missed phases).
     pub fn step(&mut self) -> CycleControl {
-        let now = monotonic().as_nanos() as u64;
-        let info = CycleInfo {
-            index: self.k,
-            deadline_ns: now,
-            wake_ns: now,
-            latency_ns: 0,
-            missed_phases: 0,
-            period_ns: self.period_ns,
-        };
+        let info = CycleInfo::on_time(self.k, monotonic().as_nanos() as u64, self.period_ns);
         self.k += 1;
         self.cycle.step(&info)
     }
