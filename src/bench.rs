@@ -1,7 +1,8 @@
 //! The hardware-free axis under the real-time thread, for `fracaxis bench loop` and
 //! `fracaxis bench cycle`: the daemon's own [`AxisCycle`] (SYNC → TPDO1 → servo → RPDO1) driven by
 //! [`crate::rt::spawn`] exactly as `fracaxis run` drives it, but on the in-memory bus against the
-//! virtual rotor's node running in a thread of its own (or over a SocketCAN interface such as
+//! virtual rotor's nodes running in a thread of their own — one for all by default, or one per
+//! node as each drive has its own processor ([`RotorThreads`]) — (or over a SocketCAN interface such as
 //! vcan0: [`run_axis_bench_on`]), in real time: its physics follow the clock, its TPDO answers
 //! each SYNC as a drive would.
 //!
@@ -41,13 +42,16 @@ pub struct AxisBenchSpec {
     /// The cycle period.
     pub period: Duration,
     /// Axes on the bus (1 ..= 16): nodes 1 ..= N, each the configuration's axis, one SYNC for
-    /// all, served by one virtual-rotor thread.
+    /// all.
     pub axes: usize,
+    /// How the virtual rotor serves the nodes: one thread for all of them, or a thread (and a
+    /// bus endpoint) per node, as drives each have their own processor.
+    pub rotor_threads: RotorThreads,
     /// Cycles to run (after bring-up; enabling the drive takes the first few).
     pub cycles: u64,
     /// SCHED_FIFO priority of the RT thread, 1..=99.
     pub priority: i32,
-    /// SCHED_FIFO priority of the rotor's thread (`None`: normal scheduling). The rotor stands in
+    /// SCHED_FIFO priority of the rotor's threads (`None`: normal scheduling). The rotor stands in
     /// for a drive, which has its own processor: giving it a priority keeps the host's load out
     /// of its answer time.
     pub rotor_priority: Option<i32>,
@@ -62,6 +66,28 @@ pub struct AxisBenchSpec {
     /// pre-operational, which ends the exchange for the rest of the run; the daemon's own
     /// default is three periods.
     pub drive_sync_timeout: Option<Duration>,
+}
+
+/// How the virtual rotor's nodes are spread over threads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum RotorThreads {
+    /// One thread answers every node in turn ([`run_nodes`]). The default: on a machine with
+    /// few CPUs it wakes once per frame, where a thread per node wakes N times (BENCHMARKS.md §7).
+    #[default]
+    One,
+    /// A thread and a bus endpoint per node: each node answers the SYNC on its own, as a drive
+    /// with its own processor does.
+    PerNode,
+}
+
+impl RotorThreads {
+    /// Its name in `--rotor-threads` and the JSON report.
+    pub fn label(self) -> &'static str {
+        match self {
+            Self::One => "one",
+            Self::PerNode => "per-node",
+        }
+    }
 }
 
 /// What the run measured.
@@ -83,7 +109,7 @@ pub struct AxisBenchReport {
     pub enabled_at: Option<u64>,
     /// Telemetry items the RT side dropped because the ring was full.
     pub telemetry_dropped: u64,
-    /// Whether the rotor's thread runs under SCHED_FIFO (it falls back when not permitted).
+    /// Whether every rotor thread runs under SCHED_FIFO (it falls back when not permitted).
     pub rotor_realtime: bool,
     /// The rotor nodes' counters, one per axis.
     pub rotor: Vec<RotorStats>,
@@ -131,24 +157,64 @@ fn set_fifo(priority: i32) -> bool {
     crate::rt::thread::set_fifo(priority).is_ok()
 }
 
-struct RotorThread {
+/// The virtual rotor's threads, stopped together.
+struct RotorPool {
     stop: Arc<AtomicBool>,
-    thread: std::thread::JoinHandle<Vec<RotorStats>>,
+    threads: Vec<std::thread::JoinHandle<Vec<RotorStats>>>,
     realtime: bool,
+}
+
+/// One thread per bus of `buses`, serving its share of `settings`: all of them when there is
+/// one bus, else one node each.
+fn spawn_rotors<D: CanBus + Send + 'static>(
+    buses: Vec<D>,
+    settings: Vec<RotorSettings>,
+    priority: Option<i32>,
+) -> Result<RotorPool, BenchError> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let mut all = RotorPool {
+        stop: Arc::clone(&stop),
+        threads: Vec::new(),
+        realtime: true,
+    };
+    let groups: Vec<Vec<RotorSettings>> = if buses.len() == 1 {
+        vec![settings]
+    } else if buses.len() == settings.len() {
+        settings.into_iter().map(|s| vec![s]).collect()
+    } else {
+        return Err(BenchError::Spec(format!(
+            "{} rotor buses for {} nodes: give one, or one per node",
+            buses.len(),
+            settings.len()
+        )));
+    };
+    for (bus, group) in buses.into_iter().zip(groups) {
+        match spawn_rotor(bus, group, priority, Arc::clone(&stop)) {
+            Ok((thread, rt)) => {
+                all.threads.push(thread);
+                all.realtime &= rt;
+            }
+            Err(e) => {
+                all.stop();
+                return Err(e);
+            }
+        }
+    }
+    Ok(all)
 }
 
 fn spawn_rotor<D: CanBus + Send + 'static>(
     mut bus: D,
     settings: Vec<RotorSettings>,
     priority: Option<i32>,
-) -> Result<RotorThread, BenchError> {
+    stop: Arc<AtomicBool>,
+) -> Result<(std::thread::JoinHandle<Vec<RotorStats>>, bool), BenchError> {
     let mut nodes = settings
         .into_iter()
         .map(RotorNode::new)
         .collect::<Result<Vec<_>, _>>()
         .map_err(|e| BenchError::Rotor(e.to_string()))?;
-    let stop = Arc::new(AtomicBool::new(false));
-    let flag = Arc::clone(&stop);
+    let flag = stop;
     let (tx, rx) = std::sync::mpsc::sync_channel(1);
     let thread = std::thread::Builder::new()
         .name("virtual-rotor".into())
@@ -162,33 +228,39 @@ fn spawn_rotor<D: CanBus + Send + 'static>(
     let realtime = rx
         .recv()
         .map_err(|_| BenchError::Rotor("the rotor thread ended at start".into()))?;
-    Ok(RotorThread {
-        stop,
-        thread,
-        realtime,
-    })
+    Ok((thread, realtime))
 }
 
-impl RotorThread {
+impl RotorPool {
+    /// Stop every thread; the nodes' counters in node order.
     fn stop(self) -> Vec<RotorStats> {
         self.stop.store(true, Ordering::Relaxed);
-        self.thread.join().unwrap_or_default()
+        self.threads
+            .into_iter()
+            .flat_map(|t| t.join().unwrap_or_default())
+            .collect()
     }
 }
 
 /// Run the daemon's cycle for `spec.cycles` periods on the memory bus against the virtual rotor
 /// and count what happened (see the module docs).
 pub fn run_axis_bench(spec: &AxisBenchSpec) -> Result<AxisBenchReport, BenchError> {
-    let (host, drive_side) = MemoryHub::pair(256);
-    run_axis_bench_on(spec, host, drive_side)
+    let rotor_buses = match spec.rotor_threads {
+        RotorThreads::One => 1,
+        RotorThreads::PerNode => spec.axes.max(1),
+    };
+    let mut ends = MemoryHub::hub(1 + rotor_buses, 256);
+    let host = ends.remove(0);
+    run_axis_bench_on(spec, host, ends)
 }
 
-/// [`run_axis_bench`] on any bus: the host's cycle on `host`, the virtual rotor on `drive_side`
-/// (two sockets on one SocketCAN interface, say).
+/// [`run_axis_bench`] on any bus: the host's cycle on `host`, the virtual rotor on
+/// `rotor_buses` — one bus for one thread serving every node, or one per node (sockets on one
+/// SocketCAN interface, say).
 pub fn run_axis_bench_on<H, D>(
     spec: &AxisBenchSpec,
     host: H,
-    drive_side: D,
+    rotor_buses: Vec<D>,
 ) -> Result<AxisBenchReport, BenchError>
 where
     H: CanBus + Send + 'static,
@@ -236,7 +308,7 @@ where
             settings,
         });
     }
-    let rotor = spawn_rotor(drive_side, rotors, spec.rotor_priority)?;
+    let rotor = spawn_rotors(rotor_buses, rotors, spec.rotor_priority)?;
     let loop_plan = LoopPlan {
         period: period_s,
         overrun_limit: config.safety.overrun_limit,

@@ -6,7 +6,7 @@
 use std::path::Path;
 use std::time::Duration;
 
-use fracaxis::bench::{run_axis_bench, AxisBenchSpec};
+use fracaxis::bench::{run_axis_bench, AxisBenchSpec, RotorThreads};
 use fracaxis::config::Config;
 
 fn spec(cycles: u64, moves: bool) -> AxisBenchSpec {
@@ -17,6 +17,7 @@ fn spec(cycles: u64, moves: bool) -> AxisBenchSpec {
         // Long periods and a generous TPDO wait: this runs beside the whole test suite.
         period: Duration::from_millis(4),
         axes: 1,
+        rotor_threads: RotorThreads::PerNode,
         cycles,
         priority: 50,
         rotor_priority: Some(49),
@@ -44,6 +45,8 @@ fn runs_the_asked_cycles_and_enables_the_drive() {
 fn three_axes_share_one_sync_and_all_enable() {
     let mut s = spec(200, false);
     s.axes = 3;
+    // One rotor thread sees every frame for all three nodes: their SYNC counts must be equal.
+    s.rotor_threads = RotorThreads::One;
     let r = run_axis_bench(&s).unwrap();
     assert_eq!(r.rt.cycles, 200);
     assert_eq!(r.rotor.len(), 3, "one rotor node per axis");
@@ -56,6 +59,22 @@ fn three_axes_share_one_sync_and_all_enable() {
         "SYNCs seen by the nodes: {syncs:?}"
     );
     assert_eq!(r.missed_per_axis.len(), 3);
+    assert!(r.enabled_at.is_some_and(|k| k < 60), "{:?}", r.enabled_at);
+}
+
+#[test]
+fn three_axes_with_a_rotor_thread_each() {
+    let mut s = spec(200, false);
+    s.axes = 3;
+    s.rotor_threads = RotorThreads::PerNode;
+    let r = run_axis_bench(&s).unwrap();
+    assert_eq!(r.rt.cycles, 200);
+    assert_eq!(r.rotor.len(), 3, "one rotor node per axis");
+    // Each thread stops on its own, so a SYNC in flight at the stop may be counted by one node
+    // and not another; still one SYNC per period for all, not one per axis.
+    for n in &r.rotor {
+        assert!((200..400).contains(&n.syncs), "SYNCs seen: {:?}", r.rotor);
+    }
     assert!(r.enabled_at.is_some_and(|k| k < 60), "{:?}", r.enabled_at);
 }
 

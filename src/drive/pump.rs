@@ -87,6 +87,11 @@ pub fn begin<B: CanBus>(bus: &mut B, host: &mut HostCore, now: Duration) {
 
 /// The second half of [`exchange`]: receive until no drive awaits its TPDO1, drain what queued
 /// behind, close the feedback phase.
+///
+/// A window expires only once the queue is empty at or after its deadline: a TPDO1 already
+/// received when the host looks (late, say, because it was preempted while it waited) counts
+/// as on time. It was sent after this cycle's SYNC — what came before the SYNC was drained in
+/// [`begin`] — so it answers this SYNC, whatever the host's own delay.
 pub fn await_feedback<B: CanBus, C: FnMut() -> Duration>(
     bus: &mut B,
     host: &mut HostCore,
@@ -94,6 +99,12 @@ pub fn await_feedback<B: CanBus, C: FnMut() -> Duration>(
 ) {
     loop {
         let t = clock();
+        if host.next_deadline().is_some_and(|d| t >= d) {
+            // The deadline has passed by the clock, but the thread may have been kept off the
+            // CPU past it while the TPDO1 sat in the receive queue: take what is queued before
+            // judging, so a frame is judged by when it came, not by when the host looked.
+            drain(bus, host, t);
+        }
         host.poll(t);
         let Some(deadline) = host.next_deadline() else {
             break;
@@ -105,4 +116,77 @@ pub fn await_feedback<B: CanBus, C: FnMut() -> Duration>(
     // Frames queued behind the last TPDO1 (a newer TPDO, an EMCY) belong to this cycle too.
     drain(bus, host, clock());
     host.end_feedback(clock());
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::bus::memory::MemoryHub;
+    use crate::canopen::NodeId;
+    use crate::drive::{tpdo1_mapping, DriveCore, DriveSettings, Feedback};
+
+    fn host(timeout: Duration) -> HostCore {
+        let settings = DriveSettings {
+            node_id: NodeId::new(3).unwrap(),
+            tpdo_timeout: timeout,
+            ..DriveSettings::default()
+        };
+        HostCore::new(vec![DriveCore::new(settings)], NodeId::new(127).unwrap(), 0).unwrap()
+    }
+
+    fn tpdo1(statusword: u16, position: i32) -> crate::bus::CanFrame {
+        let node = NodeId::new(3).unwrap();
+        tpdo1_mapping()
+            .pack(
+                node.tpdo(1).unwrap(),
+                &[u64::from(statusword), position as u32 as u64],
+            )
+            .unwrap()
+    }
+
+    /// The host looks only after the deadline (its clock jumped: it was off the CPU), but the
+    /// TPDO1 had arrived in time: it is this cycle's feedback, not a miss.
+    #[test]
+    fn a_queued_tpdo1_is_on_time_however_late_the_host_looks() {
+        let (mut bus, mut drive) = MemoryHub::pair(16);
+        let mut h = host(Duration::from_micros(500));
+        begin(&mut bus, &mut h, Duration::ZERO);
+        drive.send(&tpdo1(0x0637, 1234)).unwrap();
+        let mut late = || Duration::from_millis(3);
+        await_feedback(&mut bus, &mut h, &mut late);
+        match h.drive(0).feedback() {
+            Some(Feedback::Fresh(r)) => assert_eq!(r.position, 1234),
+            other => panic!("expected the queued TPDO1, got {other:?}"),
+        }
+    }
+
+    /// Nothing queued when the deadline has passed: a miss, and the pump does not wait on.
+    #[test]
+    fn an_empty_queue_after_the_deadline_is_a_miss() {
+        let (mut bus, _drive) = MemoryHub::pair(16);
+        let mut h = host(Duration::from_micros(500));
+        begin(&mut bus, &mut h, Duration::ZERO);
+        let mut late = || Duration::from_millis(3);
+        await_feedback(&mut bus, &mut h, &mut late);
+        assert!(matches!(
+            h.drive(0).feedback(),
+            Some(Feedback::Missed { consecutive: 1 })
+        ));
+    }
+
+    /// A TPDO1 that came before this cycle's SYNC is stale, even when the host looks late.
+    #[test]
+    fn a_tpdo1_from_before_the_sync_is_stale() {
+        let (mut bus, mut drive) = MemoryHub::pair(16);
+        let mut h = host(Duration::from_micros(500));
+        drive.send(&tpdo1(0x0637, 99)).unwrap();
+        begin(&mut bus, &mut h, Duration::ZERO);
+        let mut late = || Duration::from_millis(3);
+        await_feedback(&mut bus, &mut h, &mut late);
+        assert!(matches!(
+            h.drive(0).feedback(),
+            Some(Feedback::Missed { .. })
+        ));
+        assert_eq!(h.drive(0).stale_tpdos(), 1);
+    }
 }

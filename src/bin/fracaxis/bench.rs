@@ -11,7 +11,9 @@
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use fracaxis::bench::{run_axis_bench, run_axis_bench_on, AxisBenchReport, AxisBenchSpec};
+use fracaxis::bench::{
+    run_axis_bench, run_axis_bench_on, AxisBenchReport, AxisBenchSpec, RotorThreads,
+};
 use fracaxis::bus::socketcan::SocketCanBus;
 
 use fracaxis::config::Config;
@@ -51,9 +53,14 @@ struct LoopArgs {
     #[arg(long, default_value_t = 10_000)]
     cycles: u64,
     /// Axes on the one bus (`bench cycle`): nodes 1…N, each the configuration's axis, one SYNC
-    /// per period for all, one virtual-rotor thread serving every node.
+    /// per period for all.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=16))]
     axes: u64,
+    /// How the virtual rotor serves the nodes: one thread answering them in turn, or a thread
+    /// (and bus endpoint or socket) per node, as each drive has its own processor. On a machine
+    /// with few CPUs one thread wakes less (BENCHMARKS.md §7).
+    #[arg(long, value_enum, default_value_t = RotorThreadsArg::One)]
+    rotor_threads: RotorThreadsArg,
     /// SCHED_FIFO priority of the RT thread (1…99).
     #[arg(long, default_value_t = 80)]
     priority: i32,
@@ -91,6 +98,14 @@ struct LoopArgs {
     /// Print one JSON object.
     #[arg(long)]
     json: bool,
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug)]
+enum RotorThreadsArg {
+    /// One thread for every node.
+    One,
+    /// One thread per node.
+    PerNode,
 }
 
 /// The paper's C_H axis, so `bench loop` runs without a file.
@@ -173,6 +188,10 @@ fn bench_axis(a: LoopArgs, full: bool) -> CliResult {
         config,
         period: a.period,
         axes: a.axes as usize,
+        rotor_threads: match a.rotor_threads {
+            RotorThreadsArg::PerNode => RotorThreads::PerNode,
+            RotorThreadsArg::One => RotorThreads::One,
+        },
         cycles: a.cycles,
         priority: a.priority,
         rotor_priority,
@@ -185,7 +204,14 @@ fn bench_axis(a: LoopArgs, full: bool) -> CliResult {
         None => run_axis_bench(&spec)?,
         Some(i) => {
             let open = || SocketCanBus::open(i).map_err(|e| format!("CAN interface {i}: {e}"));
-            run_axis_bench_on(&spec, open()?, open()?)?
+            let rotor_buses = match spec.rotor_threads {
+                RotorThreads::One => 1,
+                RotorThreads::PerNode => spec.axes,
+            };
+            let buses = (0..rotor_buses)
+                .map(|_| open())
+                .collect::<Result<Vec<_>, _>>()?;
+            run_axis_bench_on(&spec, open()?, buses)?
         }
     };
     for w in &r.rt.startup.warnings {
@@ -280,6 +306,7 @@ fn report_json(spec: &AxisBenchSpec, r: &AxisBenchReport, bus: &str) -> serde_js
     serde_json::json!({
         "period_us": spec.period.as_secs_f64() * 1e6,
         "axes": spec.axes,
+        "rotor_threads": spec.rotor_threads.label(),
         "missed_per_axis": r.missed_per_axis,
         "bus": bus,
         "priority": r.rt.startup.priority,
