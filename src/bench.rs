@@ -99,6 +99,9 @@ pub struct AxisBenchReport {
     pub missed_exchanges: u64,
     /// The same, per axis.
     pub missed_per_axis: Vec<u64>,
+    /// Cycles in which at least one axis missed its exchange: the cycle's exchange (one SYNC,
+    /// N TPDO1s) was incomplete. With one axis it equals `missed_exchanges`.
+    pub cycles_with_miss: u64,
     /// Faults, in the order they came, with the cycle index (at most [`MAX_FAULTS_KEPT`] kept).
     pub faults: Vec<(u64, FaultKind)>,
     /// All faults, including those beyond the ones kept.
@@ -347,6 +350,8 @@ where
 
     let mut missed = 0u64;
     let mut missed_per_axis = vec![0u64; spec.axes];
+    let mut cycles_with_miss = 0u64;
+    let mut last_missed_cycle = None;
     let mut targets = vec![t.distance; spec.axes];
     let mut faults = Vec::new();
     let mut fault_count = 0u64;
@@ -366,6 +371,11 @@ where
         match event {
             AxisEvent::TpdoMissed { .. } => {
                 missed += 1;
+                // Events come in cycle order: a new cycle index is a new incomplete cycle.
+                if last_missed_cycle != Some(k) {
+                    last_missed_cycle = Some(k);
+                    cycles_with_miss += 1;
+                }
                 if let Some(m) = missed_per_axis.get_mut(usize::from(axis)) {
                     *m += 1;
                 }
@@ -441,6 +451,7 @@ where
         rt: report,
         missed_exchanges: missed,
         missed_per_axis,
+        cycles_with_miss,
         faults,
         fault_count,
         moves_completed,

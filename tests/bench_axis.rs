@@ -37,6 +37,10 @@ fn runs_the_asked_cycles_and_enables_the_drive() {
     let at = r.enabled_at.expect("the drive reached Operation enabled");
     assert!(at < 50, "enabled at cycle {at}");
     assert_eq!(r.moves_completed, 0, "holding: no move");
+    assert_eq!(
+        r.cycles_with_miss, r.missed_exchanges,
+        "one axis: a miss is a cycle's miss"
+    );
     let rotor = r.rotor.first().expect("the rotor thread ended cleanly");
     assert!(rotor.syncs >= 150, "the rotor saw {} SYNCs", rotor.syncs);
 }
@@ -59,6 +63,9 @@ fn three_axes_share_one_sync_and_all_enable() {
         "SYNCs seen by the nodes: {syncs:?}"
     );
     assert_eq!(r.missed_per_axis.len(), 3);
+    // An incomplete cycle has at least one miss and at most one per axis.
+    assert!(r.cycles_with_miss <= r.missed_exchanges);
+    assert!(r.missed_exchanges <= 3 * r.cycles_with_miss);
     assert!(r.enabled_at.is_some_and(|k| k < 60), "{:?}", r.enabled_at);
 }
 

@@ -241,8 +241,9 @@ fn bench_axis(a: LoopArgs, full: bool) -> CliResult {
     if full {
         let cu = |p: &str| v["compute_us"][p].as_f64().unwrap_or(f64::NAN);
         println!(
-            "exchanges: {} missed (TPDO1 not within {:.0} µs of SYNC), {} faults, {} moves completed",
+            "exchanges: {} missed (TPDO1 not within {:.0} µs of SYNC) in {} cycles, {} faults, {} moves completed",
             r.missed_exchanges,
+            r.cycles_with_miss,
             v["tpdo_timeout_us"].as_f64().unwrap_or(f64::NAN),
             r.fault_count,
             r.moves_completed
@@ -308,6 +309,7 @@ fn report_json(spec: &AxisBenchSpec, r: &AxisBenchReport, bus: &str) -> serde_js
         "axes": spec.axes,
         "rotor_threads": spec.rotor_threads.label(),
         "missed_per_axis": r.missed_per_axis,
+        "cycles_with_miss": r.cycles_with_miss,
         "bus": bus,
         "priority": r.rt.startup.priority,
         "realtime": r.rt.startup.realtime,
