@@ -568,3 +568,44 @@ fn step_json_on_the_paper_configs_shows_the_fractional_loops_readier() {
     assert_eq!(one["label"], "PII½DD½ C_H");
     assert!(one["overshoot_pct"].as_f64().unwrap() > 0.0);
 }
+
+/// A file of several `[[axis]]` tables: a one-axis tool needs `--axis`, never takes the first
+/// silently; `--axis a` of config/two-axis.toml is the paper's C_H axis, so its simulation is the
+/// one of config/piidd-h.toml.
+#[test]
+fn one_axis_tools_choose_an_axis_of_a_multi_axis_file_by_name() {
+    let two = preset("two-axis.toml");
+    let out = fracaxis(&["sim", "--config", &two, "--json"]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("2 axes (a, b)") && err.contains("--axis"),
+        "{err}"
+    );
+
+    let out = fracaxis(&["stability", "--config", &two, "--axis", "c", "--json"]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("no axis \"c\"; the axes are a, b"), "{err}");
+
+    let metrics = |args: &[&str]| {
+        let v = json(&fracaxis(args));
+        ["e_max", "e_mean", "m_max", "gains"].map(|k| v[k].clone())
+    };
+    let a = metrics(&["sim", "--config", &two, "--axis", "a", "--json"]);
+    let paper = metrics(&["sim", "--config", &preset("piidd-h.toml"), "--json"]);
+    assert!(a[0].is_number(), "{a:?}");
+    assert_eq!(a, paper);
+    let b = metrics(&["sim", "--config", &two, "--axis", "b", "--json"]);
+    // J, B and the gains doubled: the same error peak, another mean error and torque.
+    assert_ne!(b, paper, "axis b has its own plant and gains");
+
+    let out = fracaxis(&["sim", "--config", &paper_path(), "--axis", "a", "--json"]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("no [[axis]] tables"), "{err}");
+}
+
+fn paper_path() -> String {
+    preset("piidd-h.toml")
+}

@@ -132,6 +132,49 @@ impl AxesConfig {
         self.axes.iter().find(|a| a.name == name)
     }
 
+    /// The one axis a tool that works on one axis should use: the file's only axis, or the one
+    /// named `name`. A file of several axes without a name, and a name the file does not have,
+    /// are errors that list the axes — never a silent choice of the first.
+    pub fn select(self, name: Option<&str>) -> Result<Config, ConfigError> {
+        let names = || {
+            self.axes
+                .iter()
+                .map(|a| a.name.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        let fail = |message: String| ConfigError {
+            path: self.path.clone(),
+            line: None,
+            message,
+        };
+        let index = match name {
+            None if self.axes.len() == 1 => 0,
+            None => {
+                return Err(fail(format!(
+                    "{} axes ({}): name the one to use with --axis NAME",
+                    self.axes.len(),
+                    names()
+                )))
+            }
+            Some(n) => match self.axes.iter().position(|a| a.name == n) {
+                Some(i) => i,
+                None if self.is_single() && self.axes[0].name == SINGLE_AXIS_NAME => {
+                    return Err(fail(format!(
+                        "no [[axis]] tables, so no axis {n:?}: leave --axis out for this file"
+                    )))
+                }
+                None => return Err(fail(format!("no axis {n:?}; the axes are {}", names()))),
+            },
+        };
+        Ok(self
+            .axes
+            .into_iter()
+            .nth(index)
+            .expect("index found above")
+            .config)
+    }
+
     /// The worst-case load of the cyclic traffic on the bus: per period one SYNC, each axis's
     /// TPDO1 and RPDO1, and the heartbeats of the host and of every drive.
     pub fn bus_load(&self) -> BusLoad {

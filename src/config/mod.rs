@@ -329,6 +329,12 @@ impl Config {
         Self::first(AxesConfig::parse(source, path)?)
     }
 
+    /// Read one axis of a configuration file: its only axis, or the `[[axis]]` named `axis`
+    /// ([`AxesConfig::select`]: a file of several axes needs the name).
+    pub fn load_axis(path: &Path, axis: Option<&str>) -> Result<Self, ConfigError> {
+        AxesConfig::load(path)?.select(axis)
+    }
+
     fn first(axes: AxesConfig) -> Result<Self, ConfigError> {
         let path = axes.path;
         axes.axes

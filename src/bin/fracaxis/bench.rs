@@ -21,7 +21,7 @@ use fracaxis::control::tuning::{rho_max, tune};
 use fracaxis::control::{Gains, TuneSpec};
 use fracaxis::sim::{simulate, simulate_batch, SimSpec};
 
-use crate::output::CliResult;
+use crate::output::{AxisChoice, CliResult};
 
 /// Benchmarks: the real-time loop (against cyclictest), the full CAN cycle, simulation throughput.
 #[derive(clap::Args, Debug)]
@@ -95,6 +95,8 @@ struct LoopArgs {
     /// The axis (default: the paper's PII½DD½ C_H, config/piidd-h.toml, built in).
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
+    #[command(flatten)]
+    axis: AxisChoice,
     /// Print one JSON object.
     #[arg(long)]
     json: bool,
@@ -149,6 +151,8 @@ struct SimArgs {
     /// Configuration file (the paper's C_H case: config/piidd-h.toml).
     #[arg(long, value_name = "FILE")]
     config: PathBuf,
+    #[command(flatten)]
+    axis: AxisChoice,
     /// Repetitions of the move to time.
     #[arg(long, default_value_t = 2000)]
     repeat: usize,
@@ -176,7 +180,7 @@ fn bench_axis(a: LoopArgs, full: bool) -> CliResult {
         return bench_idle(&a);
     }
     let config = match &a.config {
-        Some(p) => Config::load(p)?,
+        Some(p) => a.axis.load(p)?,
         None => Config::parse(PAPER_CH, Path::new("config/piidd-h.toml"))?,
     };
     let rotor_priority = match a.rotor_priority {
@@ -344,7 +348,7 @@ fn bench_sim(a: SimArgs) -> CliResult {
     if a.repeat == 0 {
         return Err("--repeat must be at least 1".into());
     }
-    let c = Config::load(&a.config)?;
+    let c = a.axis.load(&a.config)?;
     let spec = SimSpec::ideal(&c)?;
     let steps = spec.samples();
     simulate(&spec, false)?; // warm-up

@@ -13,7 +13,7 @@ use num_complex::Complex64;
 use fracaxis::control::sampled::SampledReport;
 use fracaxis::control::SampledLoop;
 
-use crate::output::{ensure_dir, load_all, name_of, write_csv, CliResult};
+use crate::output::{ensure_dir, load_all, name_of, write_csv, AxisChoice, CliResult};
 
 /// Continuous-time frequency response of the controller and of the closed loop with `[plant]`.
 ///
@@ -29,6 +29,8 @@ pub struct Args {
     /// Configuration file; repeat to compare controllers in one figure.
     #[arg(long = "config", value_name = "FILE", required = true)]
     configs: Vec<PathBuf>,
+    #[command(flatten)]
+    axis: AxisChoice,
     /// Print JSON: one object for one config, {"runs":[…]} for several.
     #[arg(long)]
     json: bool,
@@ -82,7 +84,7 @@ pub fn run(a: Args) -> CliResult {
         )
         .into());
     }
-    let configs: Vec<Config> = load_all(&a.configs)?;
+    let configs: Vec<Config> = load_all(&a.configs, &a.axis)?;
     let mut figures = Vec::new();
     // A configuration without [plant] gives the controller's response only.
     for c in &configs {

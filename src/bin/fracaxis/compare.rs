@@ -13,7 +13,7 @@ use fracaxis::plot::{Figure, Series};
 use fracaxis::sim::{simulate, SimSpec};
 
 use crate::configs::write_with_gains;
-use crate::output::{ensure_dir, gains_json, gains_line, CliResult};
+use crate::output::{ensure_dir, gains_json, gains_line, AxisChoice, CliResult};
 
 /// Tune PID, PII½DD½ (all five gains) and PI^λD^μ (K_p, K_fi, K_fd, λ, μ) on the configuration's
 /// plant, move, period, memory and `[drive].torque_apply`, each to minimise the same objective
@@ -38,6 +38,8 @@ pub struct Args {
     /// Configuration: plant, move, period, memory, torque timing; its gains set relative limits.
     #[arg(long, value_name = "FILE")]
     config: PathBuf,
+    #[command(flatten)]
+    axis: AxisChoice,
     /// A limit NAME=VALUE[%]: m_max, e_c or ms; repeat for several.
     #[arg(long = "limit", value_name = "NAME=VALUE")]
     limits: Vec<String>,
@@ -116,7 +118,7 @@ fn gate_verdict(config: &Config, g: &Gains) -> Option<String> {
 
 pub fn run(a: Args) -> CliResult {
     let started = Instant::now();
-    let config = Config::load(&a.config)?;
+    let config = a.axis.load(&a.config)?;
     let plant = config.plant_for("compare")?;
     let mut spec = SimSpec::ideal(&config)?;
     spec.torque_apply = config.drive.torque_apply;

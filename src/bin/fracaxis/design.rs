@@ -2,14 +2,13 @@
 
 use std::path::PathBuf;
 
-use fracaxis::config::Config;
 use fracaxis::control::design::{design_pid, DesignSpec};
 use fracaxis::control::sampled::torque_delay;
 use fracaxis::control::tuning::tune;
 use fracaxis::control::{Criterion, Gains, SampledLoop, SampledReport, TuneSpec};
 
 use crate::configs::write_with_gains;
-use crate::output::{ensure_dir, gains_json, gains_line, CliResult};
+use crate::output::{ensure_dir, gains_json, gains_line, AxisChoice, CliResult};
 
 /// Design a PID for the configuration's `[plant]` on the loop as it runs, then PII½DD½ C_H and
 /// C_L from it by the ρ rule.
@@ -31,6 +30,8 @@ pub struct Args {
     /// Configuration with `[plant]` (its controller gains are ignored).
     #[arg(long, value_name = "FILE")]
     config: PathBuf,
+    #[command(flatten)]
+    axis: AxisChoice,
     /// The sampled loop's gain crossover, rad/s (default: the fastest admissible).
     #[arg(long, value_name = "W")]
     crossover: Option<f64>,
@@ -61,7 +62,7 @@ fn report_json(r: &SampledReport) -> serde_json::Value {
 }
 
 pub fn run(a: Args) -> CliResult {
-    let config = Config::load(&a.config)?;
+    let config = a.axis.load(&a.config)?;
     let plant = config.plant_for("design")?;
     let c = &config.controller;
     let delay = torque_delay(config.drive.torque_apply);

@@ -10,14 +10,33 @@ use fracaxis::control::Gains;
 /// A subcommand's failure, shown as `fracaxis: error: …`.
 pub type CliResult = Result<(), Box<dyn std::error::Error>>;
 
-/// Load every configuration named with `--config`.
-pub fn load_all(paths: &[PathBuf]) -> Result<Vec<Config>, Box<dyn std::error::Error>> {
+/// `--axis NAME`: which axis of a configuration file with `[[axis]]` tables a one-axis tool uses.
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct AxisChoice {
+    /// In a configuration file with several `[[axis]]` tables, the axis to use, by name (required
+    /// for such a file; a file of one axis needs none).
+    #[arg(long, value_name = "NAME")]
+    pub axis: Option<String>,
+}
+
+impl AxisChoice {
+    /// The chosen axis of the file at `path` ([`Config::load_axis`]).
+    pub fn load(&self, path: &Path) -> Result<Config, fracaxis::config::ConfigError> {
+        Config::load_axis(path, self.axis.as_deref())
+    }
+}
+
+/// Load every configuration named with `--config`, each the axis `axis` chooses.
+pub fn load_all(
+    paths: &[PathBuf],
+    axis: &AxisChoice,
+) -> Result<Vec<Config>, Box<dyn std::error::Error>> {
     if paths.is_empty() {
         return Err("give at least one --config FILE (see config/ for the paper's presets)".into());
     }
     Ok(paths
         .iter()
-        .map(|p| Config::load(p))
+        .map(|p| axis.load(p))
         .collect::<Result<_, _>>()?)
 }
 

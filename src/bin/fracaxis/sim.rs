@@ -9,7 +9,9 @@ use fracaxis::metrics::Metrics;
 use fracaxis::plot::{Figure, Series};
 use fracaxis::sim::{simulate, SimSpec};
 
-use crate::output::{ensure_dir, gains_json, gains_line, load_all, name_of, write_csv, CliResult};
+use crate::output::{
+    ensure_dir, gains_json, gains_line, load_all, name_of, write_csv, AxisChoice, CliResult,
+};
 
 /// Simulate the `[trajectory]` move in discrete time and print the paper's Table 2 figures.
 ///
@@ -25,6 +27,8 @@ pub struct Args {
     /// Configuration file; repeat to compare controllers.
     #[arg(long = "config", value_name = "FILE", required = true)]
     configs: Vec<PathBuf>,
+    #[command(flatten)]
+    axis: AxisChoice,
     /// Model the drive as the daemon drives it: `[drive].torque_apply` timing and the quantisation
     /// of position (counts) and torque (per mille of rated torque). Without it, the paper's ideal DTS.
     #[arg(long)]
@@ -38,7 +42,7 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> CliResult {
-    let configs = load_all(&a.configs)?;
+    let configs = load_all(&a.configs, &a.axis)?;
     let mut runs = Vec::new();
     for c in &configs {
         let spec = if a.as_driven {

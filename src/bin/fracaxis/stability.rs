@@ -11,7 +11,7 @@ use fracaxis::control::SampledLoop;
 use fracaxis::plant::Plant;
 use serde_json::json;
 
-use crate::output::CliResult;
+use crate::output::{AxisChoice, CliResult};
 
 /// Stability of the closed loop with `[plant]`: the continuous ideal and the loop as it runs.
 ///
@@ -35,6 +35,8 @@ pub struct Args {
     /// Configuration file.
     #[arg(long, value_name = "FILE")]
     config: PathBuf,
+    #[command(flatten)]
+    axis: AxisChoice,
     /// Print one JSON object {"stable", "marginal", "q", "roots":[{"re","im","arg_deg","region"}],
     /// "sampled": {"stable", "spectral_radius", "ms", "gain_margin_db", "phase_margin_deg",
     /// "delay_periods", …}, "sampled_by_torque_apply": {"on-receipt": …, "next-sync": …}}.
@@ -46,7 +48,7 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> CliResult {
-    let c = Config::load(&a.config)?;
+    let c = a.axis.load(&a.config)?;
     let plant = c.plant_for("fracaxis stability")?;
     let report = matignon(&c.controller.gains, &plant)?;
     if let Some(dir) = &a.out {

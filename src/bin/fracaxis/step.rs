@@ -7,7 +7,7 @@ use fracaxis::config::Config;
 use fracaxis::control::{StepFigures, StepResponse};
 use fracaxis::plot::{Figure, Panel, Series};
 
-use crate::output::{ensure_dir, gains_json, load_all, name_of, write_csv, CliResult};
+use crate::output::{ensure_dir, gains_json, load_all, name_of, write_csv, AxisChoice, CliResult};
 
 /// Continuous-time unit-step response of each closed loop, as in the paper's Fig. 7.
 ///
@@ -40,6 +40,8 @@ pub struct Args {
     /// Configuration file ([plant], [controller]); repeat to compare controllers in one figure.
     #[arg(long = "config", value_name = "FILE", required = true)]
     configs: Vec<PathBuf>,
+    #[command(flatten)]
+    axis: AxisChoice,
     /// Print JSON: one object for one config, {"runs":[…]} for several.
     #[arg(long)]
     json: bool,
@@ -61,7 +63,7 @@ pub fn run(a: Args) -> CliResult {
             return Err(format!("--horizon must be positive, got {h}").into());
         }
     }
-    let configs: Vec<Config> = load_all(&a.configs)?;
+    let configs: Vec<Config> = load_all(&a.configs, &a.axis)?;
     let mut responses = Vec::new();
     for c in &configs {
         let r = StepResponse::new(&c.controller.gains, &c.plant_for("fracaxis step")?)
