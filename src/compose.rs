@@ -90,6 +90,7 @@ pub struct LoopEnds {
     pub requests: SharedRequests,
     gains: Vec<(MailboxWriter<Gains>, Gains)>,
     period: f64,
+    names: Arc<[String]>,
 }
 
 /// The services' side of an assembled loop.
@@ -118,7 +119,7 @@ impl LoopEnds {
             .into_iter()
             .enumerate()
             .map(|(i, (writer, gains))| {
-                Arc::new(AxisHandle::new(
+                let handle = AxisHandle::new(
                     i as u8,
                     self.requests.clone(),
                     writer,
@@ -126,7 +127,8 @@ impl LoopEnds {
                     gains,
                     self.period,
                     ids.clone(),
-                ))
+                );
+                Arc::new(handle.with_axis_names(self.names.clone()))
             })
             .collect();
         let group = Arc::new(LoopGroup::new(axes.clone(), self.requests.clone()));
@@ -209,6 +211,7 @@ pub fn bring_up<B: CanBus>(
             requests: Arc::new(Mutex::new(req_tx)),
             gains,
             period: plan.period,
+            names: plans.iter().map(|p| p.name.clone()).collect(),
         },
     })
 }

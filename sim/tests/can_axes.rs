@@ -416,7 +416,7 @@ fn a_fault_on_one_of_three_axes_stops_all_by_default() {
     };
     assert!(reason("b").contains("EMCY 0x2310"), "{states:?}");
     for n in ["a", "c"] {
-        assert!(reason(n).contains("axis 1 faulted"), "{n}: {states:?}");
+        assert!(reason(n).contains("axis b faulted"), "{n}: {states:?}");
     }
     // Every drive's last RPDO1 carries torque 0 with Disable voltage.
     for n in [1u32, 2, 3] {

@@ -52,6 +52,8 @@ pub struct AxisHandle {
     next_move: Arc<AtomicU64>,
     period: f64,
     identify: Mutex<Option<IdentifyLimits>>,
+    /// Every axis' name, by index: a fault that names another axis names it so.
+    names: Arc<[String]>,
 }
 
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
@@ -92,7 +94,15 @@ impl AxisHandle {
             next_move: move_ids,
             period,
             identify: Mutex::new(None),
+            names: Arc::from(Vec::new()),
         }
+    }
+
+    /// The names of the loop's axes, by index, for the faults that name another axis (without
+    /// them such a fault names the axis by its index).
+    pub fn with_axis_names(mut self, names: Arc<[String]>) -> Self {
+        self.names = names;
+        self
     }
 
     /// Allow identification moves within `limits` (the daemon sets them from the configuration
@@ -192,7 +202,7 @@ impl AxisHandle {
                 "move target must be a finite number of radians".into(),
             ));
         }
-        let state = state_of(&lock(&self.view));
+        let state = state_of(&lock(&self.view), &self.names);
         let wrong = |detail: &str| AxisError::WrongState {
             state: state.word().into(),
             detail: detail.into(),
@@ -257,7 +267,20 @@ impl AxisGroup for LoopGroup {
     }
 }
 
-fn state_of(v: &View) -> AxisState {
+/// A fault as the services say it: one that names another axis names it by its name.
+fn fault_text(fault: &FaultKind, names: &[String]) -> String {
+    match fault {
+        FaultKind::PeerFault { axis } => match names.get(usize::from(*axis)) {
+            Some(name) => format!(
+                "axis {name} faulted; the fault policy stops every axis (braked, then disabled)"
+            ),
+            None => fault.to_string(),
+        },
+        f => f.to_string(),
+    }
+}
+
+fn state_of(v: &View, names: &[String]) -> AxisState {
     if !v.enabled && !matches!(v.state, ServoState::Fault { .. }) {
         return AxisState::Idle;
     }
@@ -266,7 +289,7 @@ fn state_of(v: &View) -> AxisState {
         ServoState::Moving => AxisState::Moving,
         ServoState::Stopping => AxisState::Stopping,
         ServoState::Fault { fault } => AxisState::Fault {
-            reason: fault.to_string(),
+            reason: fault_text(&fault, names),
         },
     }
 }
@@ -281,7 +304,7 @@ impl Axis for AxisHandle {
             max_us: us(v.latency.max()),
         };
         AxisStatus {
-            state: state_of(&v),
+            state: state_of(&v, &self.names),
             position: v.position,
             target: v.target,
             gains: v.gains,
@@ -293,7 +316,7 @@ impl Axis for AxisHandle {
     }
 
     fn command(&self, cmd: AxisCommand) -> Result<(), AxisError> {
-        let state = state_of(&lock(&self.view));
+        let state = state_of(&lock(&self.view), &self.names);
         let wrong = |detail: &str| AxisError::WrongState {
             state: state.word().into(),
             detail: detail.into(),
@@ -350,7 +373,7 @@ impl Axis for AxisHandle {
         };
         let (state, gains) = {
             let v = lock(&self.view);
-            (state_of(&v), v.gains)
+            (state_of(&v, &self.names), v.gains)
         };
         if state != AxisState::Holding {
             return Err(AxisError::WrongState {
@@ -368,5 +391,22 @@ impl Axis for AxisHandle {
             record_samples,
         })?;
         Ok(plan)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_peer_fault_names_the_other_axis_by_its_name() {
+        let names = ["a".to_string(), "b".to_string()];
+        let t = fault_text(&FaultKind::PeerFault { axis: 1 }, &names);
+        assert!(t.starts_with("axis b faulted;"), "{t}");
+        // Without the names (a handle built alone), the index.
+        let t = fault_text(&FaultKind::PeerFault { axis: 1 }, &[]);
+        assert!(t.starts_with("axis 1 faulted;"), "{t}");
+        let t = fault_text(&FaultKind::Emcy { code: 0x2310 }, &names);
+        assert_eq!(t, "EMCY 0x2310 from the drive");
     }
 }
