@@ -150,39 +150,59 @@ fn trapezoid_duration(distance: f64, accel: f64, speed: f64) -> f64 {
     }
 }
 
-fn two_axis_run(args: &Args, bin_dir: &Path, preset: &Path) -> Res<(Vec<Run>, Ends)> {
-    let dir = args.out.join("two-axis");
+/// A fresh run directory `args.out/name` holding the demo's configuration made from `preset`.
+fn fresh_run_dir(args: &Args, name: &str, preset: &Path) -> Res<(PathBuf, PathBuf)> {
+    let dir = args.out.join(name);
     if dir.exists() {
         std::fs::remove_dir_all(&dir)?;
     }
     std::fs::create_dir_all(&dir)?;
     let config_path = demo_config(preset, &dir, args)?;
-    let axes = fracaxis::config::AxesConfig::load(&config_path)?;
-    let socket = axes.axes[0].config.daemon.socket.clone();
-    let cfg = config_path.display().to_string();
-    let mut rotor = Child::spawn(
+    Ok((dir, config_path))
+}
+
+/// The virtual rotor for `nodes` (e.g. "1" or "1,2") in lockstep and then the daemon, both on
+/// `config`, logging into `dir`.
+fn start_rotor_and_daemon(
+    args: &Args,
+    bin_dir: &Path,
+    dir: &Path,
+    config: &Path,
+    nodes: &str,
+) -> Res<(Child, Child)> {
+    let cfg = config.display().to_string();
+    let rotor = Child::spawn(
         "virtual-rotor",
         &bin_dir.join("virtual-rotor"),
         &[
             "--interface",
             &args.interface,
             "--node-id",
-            "1,2",
+            nodes,
             "--config",
             &cfg,
             "--lockstep",
+            // Its SYNC watchdog at 5 s, for the emulated VM's stalls.
             "--sync-timeout-ms",
             "5000",
         ],
         &dir.join("virtual-rotor.log"),
     )?;
     std::thread::sleep(Duration::from_millis(200));
-    let mut daemon = Child::spawn(
+    let daemon = Child::spawn(
         "fracaxis run",
         &bin_dir.join("fracaxis"),
         &["run", "--config", &cfg],
         &dir.join("fracaxis.log"),
     )?;
+    Ok((rotor, daemon))
+}
+
+fn two_axis_run(args: &Args, bin_dir: &Path, preset: &Path) -> Res<(Vec<Run>, Ends)> {
+    let (dir, config_path) = fresh_run_dir(args, "two-axis", preset)?;
+    let axes = fracaxis::config::AxesConfig::load(&config_path)?;
+    let socket = axes.axes[0].config.daemon.socket.clone();
+    let (mut rotor, mut daemon) = start_rotor_and_daemon(args, bin_dir, &dir, &config_path, "1,2")?;
     let holding = |socket: &Path| {
         request(socket, &json!({"cmd": "status"})).ok().filter(|s| {
             ["a", "b"]
@@ -370,40 +390,10 @@ fn wait_for<T>(
 
 fn one_run(args: &Args, bin_dir: &Path, controller: &'static str, preset: &Path) -> Res<Run> {
     let controller_name = controller.to_string();
-    let dir = args.out.join(controller);
-    if dir.exists() {
-        std::fs::remove_dir_all(&dir)?;
-    }
-    std::fs::create_dir_all(&dir)?;
-    let config_path = demo_config(preset, &dir, args)?;
+    let (dir, config_path) = fresh_run_dir(args, controller, preset)?;
     let config = Config::load(&config_path)?;
     let socket = config.daemon.socket.clone();
-
-    let cfg = config_path.display().to_string();
-    let mut rotor = Child::spawn(
-        "virtual-rotor",
-        &bin_dir.join("virtual-rotor"),
-        &[
-            "--interface",
-            &args.interface,
-            "--node-id",
-            "1",
-            "--config",
-            &cfg,
-            "--lockstep",
-            // Its SYNC watchdog at 5 s, for the same stalls.
-            "--sync-timeout-ms",
-            "5000",
-        ],
-        &dir.join("virtual-rotor.log"),
-    )?;
-    std::thread::sleep(Duration::from_millis(200));
-    let mut daemon = Child::spawn(
-        "fracaxis run",
-        &bin_dir.join("fracaxis"),
-        &["run", "--config", &cfg],
-        &dir.join("fracaxis.log"),
-    )?;
+    let (mut rotor, mut daemon) = start_rotor_and_daemon(args, bin_dir, &dir, &config_path, "1")?;
 
     let status = |socket: &Path| request(socket, &json!({"cmd": "status"})).ok();
     wait_for(
