@@ -572,8 +572,23 @@ fn report(args: &Args, runs: &[Run], ends: Option<Ends>) -> Res<bool> {
         .iter()
         .filter(|r| !r.controller.starts_with("2-axis"))
         .collect();
-    plot(args, &single)?;
-    println!("plots: {}/fig13.svg (measured solid, predicted dashed); traces and logs in {}/<controller>/", args.out.display(), args.out.display());
+    plot(
+        &args.out.join("fig13.svg"),
+        "Trapezoidal move over CAN against the virtual rotor: measured (solid) and predicted (dashed)",
+        &single,
+    )?;
+    let two: Vec<&Run> = runs
+        .iter()
+        .filter(|r| r.controller.starts_with("2-axis"))
+        .collect();
+    if !two.is_empty() {
+        plot(
+            &args.out.join("two-axis.svg"),
+            "Two axes on one bus, move a=80 b=40 --together: measured (solid) and predicted (dashed)",
+            &two,
+        )?;
+    }
+    println!("plots: {0}/fig13.svg and {0}/two-axis.svg (measured solid, predicted dashed); traces and logs in {0}/<controller>/ and {0}/two-axis/", args.out.display());
     println!(
         "demo: {}",
         if ok {
@@ -611,7 +626,9 @@ fn fmt_us(v: &Value) -> String {
         .unwrap_or_else(|| "?".into())
 }
 
-fn plot(args: &Args, runs: &[&Run]) -> Res<()> {
+/// θ, e and M of `runs` against time, measured solid and predicted dashed, with the set-point of
+/// each run whose reference differs from the first's, into the SVG file `path`.
+fn plot(path: &Path, title: &str, runs: &[&Run]) -> Res<()> {
     let mut panels = [Vec::new(), Vec::new(), Vec::new()];
     for (i, r) in runs.iter().enumerate() {
         for (trace, dashed, what) in [
@@ -629,20 +646,32 @@ fn plot(args: &Args, runs: &[&Run]) -> Res<()> {
             }
         }
     }
-    if let Some(r) = runs.first() {
+    // One set-point for runs of one reference (the three controllers), one per run otherwise.
+    let end = |r: &Run| r.predicted_trace.last().map(|s| s.theta_ref);
+    let distinct = runs
+        .iter()
+        .any(|r| end(r) != runs.first().and_then(|f| end(f)));
+    for (i, r) in runs
+        .iter()
+        .enumerate()
+        .take(if distinct { runs.len() } else { 1 })
+    {
         panels[0].push(Series {
-            label: "set-point".into(),
+            label: if distinct {
+                format!("{} set-point", r.controller)
+            } else {
+                "set-point".into()
+            },
             points: r
                 .predicted_trace
                 .iter()
                 .map(|s| (s.t, s.theta_ref))
                 .collect(),
-            color: 3,
+            color: runs.len() + i,
             dashed: false,
         });
     }
     let [theta, error, torque] = panels;
-    Figure::time_history("Trapezoidal move over CAN against the virtual rotor: measured (solid) and predicted (dashed)", theta, error, torque)
-    .write_svg(&args.out.join("fig13.svg"))?;
+    Figure::time_history(title, theta, error, torque).write_svg(path)?;
     Ok(())
 }
