@@ -39,7 +39,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let settings = DriveSettings {
             // Lockstep: the rotor answers each SYNC when its thread runs; give it time.
             tpdo_timeout: Duration::from_millis(200),
-            ..DriveSettings::from_config(&c.drive)
+            ..DriveSettings::from_config(&c.drive, c.controller.period)
         };
         plans.push(AxisPlan {
             name: name.into(),

@@ -298,7 +298,7 @@ where
             .map_err(|e| BenchError::Spec(e.to_string()))?;
         rs.sync_timeout = spec.drive_sync_timeout;
         rotors.push(rs);
-        let mut settings = DriveSettings::from_config(&c.drive);
+        let mut settings = DriveSettings::from_config(&c.drive, c.controller.period);
         settings.tpdo_timeout = spec
             .tpdo_timeout
             .unwrap_or_else(|| Duration::from_secs_f64(period_s / 3.0));

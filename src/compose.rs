@@ -40,7 +40,7 @@ impl AxisPlan {
         Self {
             name: name.into(),
             config: config.clone(),
-            settings: DriveSettings::from_config(&config.drive),
+            settings: DriveSettings::from_config(&config.drive, config.controller.period),
         }
     }
 }
@@ -137,7 +137,7 @@ impl LoopEnds {
 /// The servo of an axis from its configuration and what its drive reported.
 pub fn servo_for(config: &Config, period: f64, info: &DriveInfo) -> Result<Servo, String> {
     let c = &config.controller;
-    let servo = ServoConfig::for_axis(config, period, info.rated_torque, info.counts_per_rev)?;
+    let servo = ServoConfig::for_axis(config, period, info.rated_torque, info.counts_per_rad)?;
     let law = Law::new(c.gains, period, c.memory, c.torque_limit)
         .map_err(|e| format!("control law: {e}"))?;
     Ok(Servo::new(servo, law))

@@ -113,8 +113,8 @@ pub enum ServoState {
 pub struct ServoConfig {
     /// Ts, s.
     pub period: f64,
-    /// Encoder counts per revolution.
-    pub counts_per_rev: u32,
+    /// 0x6064 counts per radian of the load ([`crate::drive::DriveInfo::counts_per_rad`]).
+    pub counts_per_rad: f64,
     /// Rated torque, N·m (the unit of the per-mille command).
     pub rated_torque: f64,
     /// Largest torque command, per mille of rated (the drive's 0x6072 caps it too).
@@ -132,12 +132,13 @@ pub struct ServoConfig {
 impl ServoConfig {
     /// The servo of an axis configured by `config` — `[safety]` supervision, `[trajectory]` move
     /// limits, the torque limit of `[controller]` — at `period` seconds, with the scales the drive
-    /// itself reported (rated torque 0x6076 in N·m, counts per revolution from 0x608F).
+    /// itself reported (rated torque 0x6076 in N·m, counts per radian of the load from its factor
+    /// group 0x608F, 0x6091, 0x6092, 0x60A8).
     pub fn for_axis(
         config: &crate::config::Config,
         period: f64,
         rated_torque: f64,
-        counts_per_rev: u32,
+        counts_per_rad: f64,
     ) -> Result<Self, String> {
         let t = config.trajectory.ok_or_else(|| {
             format!(
@@ -154,7 +155,7 @@ impl ServoConfig {
         };
         Ok(Self {
             period,
-            counts_per_rev,
+            counts_per_rad,
             rated_torque,
             max_torque_per_mille,
             following_error_limit: config.safety.following_error_limit,
@@ -415,7 +416,7 @@ impl Servo {
     /// One cycle: the drive's position register in, the torque command out.
     pub fn step(&mut self, raw_position: i32) -> ServoOutput {
         let counts = self.unwrapper.update(raw_position);
-        let position = units::counts_to_rad(counts, self.config.counts_per_rev);
+        let position = counts as f64 / self.config.counts_per_rad;
         self.step_at(position)
     }
 

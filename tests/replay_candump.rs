@@ -122,7 +122,12 @@ fn the_host_sends_every_recorded_frame_from_the_recorded_drive_frames() {
     let period = config.controller.period;
     let settings = DriveSettings {
         tpdo_timeout: Duration::from_millis(100),
-        ..DriveSettings::from_config(&config.drive)
+        // The recording predates the commissioning writes (0x1006, 0x60C2, 0x607E) and the
+        // factor-group reads of issue 10: replay the bring-up it recorded.
+        cycle_period: None,
+        polarity: None,
+        factor_group: false,
+        ..DriveSettings::from_config(&config.drive, config.controller.period)
     };
     let plans = [AxisPlan {
         name: "axis".into(),

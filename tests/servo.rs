@@ -28,7 +28,7 @@ fn servo_for(c: &Config, following_error_limit: f64) -> Servo {
     Servo::new(
         ServoConfig {
             period: cc.period,
-            counts_per_rev: c.drive.counts_per_rev,
+            counts_per_rad: f64::from(c.drive.counts_per_rev) / std::f64::consts::TAU,
             rated_torque: c.drive.rated_torque,
             max_torque_per_mille: i16::MAX as u16,
             following_error_limit,

@@ -14,7 +14,9 @@
 //! - [`sdo`] (abort codes, value buffer), [`sdo_client`], [`sdo_server`], [`od`] (the
 //!   [`ObjectDictionary`] trait a slave implements);
 //! - [`pdo`]: mappings, pack/unpack, transmission types, the remapping SDO sequence;
-//! - [`sync`], [`emcy`]; [`cia402`]: drive states, controlword commands, modes of operation.
+//! - [`sync`], [`emcy`]; [`cia402`]: drive states, controlword commands, modes of operation;
+//! - [`commissioning`]: the values of 0x1006, 0x60C2, 0x607E and typed extra SDO writes;
+//!   [`position_units`]: what a count of 0x6064 is, from 0x608F, 0x6091, 0x6092, 0x60A8.
 //!
 //! A host-side bring-up, in outline: send [`NmtCommand::EnterPreOperational`]; for each
 //! parameter drive an [`SdoClient`] (`start_download` → send → `on_frame` … until an
@@ -27,6 +29,7 @@
 
 pub mod cia402;
 pub mod cobid;
+pub mod commissioning;
 pub mod emcy;
 pub mod frame;
 pub mod heartbeat;
@@ -34,6 +37,7 @@ pub mod nmt;
 pub mod objects;
 pub mod od;
 pub mod pdo;
+pub mod position_units;
 pub mod sdo;
 pub mod sdo_client;
 pub mod sdo_server;

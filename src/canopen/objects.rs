@@ -8,6 +8,8 @@ pub const DEVICE_TYPE: u16 = 0x1000;
 pub const ERROR_REGISTER: u16 = 0x1001;
 /// 0x1005 COB-ID SYNC.
 pub const COB_ID_SYNC: u16 = 0x1005;
+/// 0x1006 communication cycle period, µs (the SYNC interval).
+pub const COMMUNICATION_CYCLE_PERIOD: u16 = 0x1006;
 /// 0x1014 COB-ID EMCY.
 pub const COB_ID_EMCY: u16 = 0x1014;
 /// 0x1016 consumer heartbeat time (sub 1…: node << 16 | ms).
@@ -40,5 +42,17 @@ pub const RATED_TORQUE: u16 = 0x6076;
 pub const TORQUE_ACTUAL: u16 = 0x6077;
 /// 0x608F position encoder resolution: sub 1 encoder increments, sub 2 motor revolutions.
 pub const POSITION_ENCODER_RESOLUTION: u16 = 0x608F;
+/// 0x607E polarity: bit 7 position, bit 6 velocity.
+pub const POLARITY: u16 = 0x607E;
+/// 0x6091 gear ratio: sub 1 motor revolutions, sub 2 driving-shaft revolutions.
+pub const GEAR_RATIO: u16 = 0x6091;
+/// 0x6092 feed constant: sub 1 feed, sub 2 driving-shaft revolutions.
+pub const FEED_CONSTANT: u16 = 0x6092;
+/// 0x60A8 SI unit position.
+pub const SI_UNIT_POSITION: u16 = 0x60A8;
+/// 0x60A9 SI unit velocity.
+pub const SI_UNIT_VELOCITY: u16 = 0x60A9;
+/// 0x60C2 interpolation time period: sub 1 value (u8), sub 2 index (i8), value·10^index s.
+pub const INTERPOLATION_TIME_PERIOD: u16 = 0x60C2;
 /// 0x6502 supported drive modes.
 pub const SUPPORTED_DRIVE_MODES: u16 = 0x6502;

@@ -34,6 +34,12 @@ pub enum SdoAbort {
     Timeout,
     /// 0x05040001 client/server command specifier not valid or unknown.
     CommandSpecifier,
+    /// 0x05040002 invalid block size (block mode only).
+    InvalidBlockSize,
+    /// 0x05040003 invalid sequence number (block mode only).
+    InvalidSequence,
+    /// 0x05040004 CRC error (block mode only).
+    Crc,
     /// 0x05040005 out of memory.
     OutOfMemory,
     /// 0x06010000 unsupported access to an object.
@@ -50,6 +56,8 @@ pub enum SdoAbort {
     PdoLengthExceeded,
     /// 0x06040043 general parameter incompatibility.
     ParameterIncompatible,
+    /// 0x06040047 general internal incompatibility in the device.
+    InternalIncompatibility,
     /// 0x06060000 access failed due to a hardware error.
     HardwareError,
     /// 0x06070010 data type does not match, length of service parameter does not match.
@@ -66,6 +74,10 @@ pub enum SdoAbort {
     ValueTooHigh,
     /// 0x06090032 value of parameter written too low.
     ValueTooLow,
+    /// 0x06090036 maximum value is less than minimum value.
+    MaxBelowMin,
+    /// 0x060A0023 resource not available: SDO connection.
+    NoSdoConnection,
     /// 0x08000000 general error.
     General,
     /// 0x08000020 data cannot be transferred or stored to the application.
@@ -74,11 +86,15 @@ pub enum SdoAbort {
     LocalControl,
     /// 0x08000022 ... because of the present device state.
     DeviceState,
+    /// 0x08000023 object dictionary dynamic generation fails or no object dictionary is present.
+    NoDictionary,
+    /// 0x08000024 no data available.
+    NoData,
     /// Any other code, kept as received.
     Other(u32),
 }
 
-const TABLE: [(SdoAbort, u32, &str); 23] = [
+const TABLE: [(SdoAbort, u32, &str); 31] = [
     (
         SdoAbort::ToggleBit,
         0x0503_0000,
@@ -90,6 +106,17 @@ const TABLE: [(SdoAbort, u32, &str); 23] = [
         0x0504_0001,
         "command specifier not valid or unknown",
     ),
+    (
+        SdoAbort::InvalidBlockSize,
+        0x0504_0002,
+        "invalid block size (block mode only)",
+    ),
+    (
+        SdoAbort::InvalidSequence,
+        0x0504_0003,
+        "invalid sequence number (block mode only)",
+    ),
+    (SdoAbort::Crc, 0x0504_0004, "CRC error (block mode only)"),
     (SdoAbort::OutOfMemory, 0x0504_0005, "out of memory"),
     (
         SdoAbort::UnsupportedAccess,
@@ -125,6 +152,11 @@ const TABLE: [(SdoAbort, u32, &str); 23] = [
         SdoAbort::ParameterIncompatible,
         0x0604_0043,
         "general parameter incompatibility",
+    ),
+    (
+        SdoAbort::InternalIncompatibility,
+        0x0604_0047,
+        "general internal incompatibility in the device",
     ),
     (
         SdoAbort::HardwareError,
@@ -166,6 +198,16 @@ const TABLE: [(SdoAbort, u32, &str); 23] = [
         0x0609_0032,
         "value of parameter written too low",
     ),
+    (
+        SdoAbort::MaxBelowMin,
+        0x0609_0036,
+        "maximum value is less than minimum value",
+    ),
+    (
+        SdoAbort::NoSdoConnection,
+        0x060A_0023,
+        "resource not available: SDO connection",
+    ),
     (SdoAbort::General, 0x0800_0000, "general error"),
     (
         SdoAbort::CannotStore,
@@ -182,6 +224,12 @@ const TABLE: [(SdoAbort, u32, &str); 23] = [
         0x0800_0022,
         "data cannot be stored in the present device state",
     ),
+    (
+        SdoAbort::NoDictionary,
+        0x0800_0023,
+        "object dictionary dynamic generation fails or no object dictionary is present",
+    ),
+    (SdoAbort::NoData, 0x0800_0024, "no data available"),
 ];
 
 impl SdoAbort {
@@ -361,7 +409,18 @@ mod tests {
             (SdoAbort::CommandSpecifier, 0x0504_0001),
             (SdoAbort::General, 0x0800_0000),
             (SdoAbort::ToggleBit, 0x0503_0000),
+            (SdoAbort::InvalidBlockSize, 0x0504_0002),
+            (SdoAbort::InvalidSequence, 0x0504_0003),
+            (SdoAbort::Crc, 0x0504_0004),
+            (SdoAbort::InternalIncompatibility, 0x0604_0047),
+            (SdoAbort::MaxBelowMin, 0x0609_0036),
+            (SdoAbort::NoSdoConnection, 0x060A_0023),
+            (SdoAbort::DeviceState, 0x0800_0022),
+            (SdoAbort::NoDictionary, 0x0800_0023),
+            (SdoAbort::NoData, 0x0800_0024),
         ];
+        // CiA 301 Table 22 lists 31 codes; each has its own entry here.
+        assert_eq!(TABLE.len(), 31);
         for (a, c) in cases {
             assert_eq!(u32::from(a), c);
             assert_eq!(SdoAbort::from(c), a);

@@ -30,6 +30,7 @@ use crate::plant::Plant;
 
 mod axes;
 mod raw;
+mod sdo;
 #[cfg(test)]
 mod tests;
 #[cfg(test)]
@@ -40,6 +41,7 @@ pub use axes::{
     AxesConfig, AxisSetup, AXIS_TABLES, GAIN_KEYS, SHARED_KEYS, SHARED_TABLES, SINGLE_AXIS_NAME,
 };
 pub use raw::*;
+pub use sdo::{SdoWrite, SdoWrites, MAX_NOTE, MAX_SDO_WRITES};
 
 /// A configuration that could not be used, with where and why.
 #[derive(Debug, Error)]
@@ -180,6 +182,12 @@ pub struct DriveConfig {
     pub vendor_id: Option<u32>,
     /// The product code (0x1018:2) the drive must report, if configured.
     pub product_code: Option<u32>,
+    /// Write 0x1006 and 0x60C2 from `[controller].period` at bring-up (default true).
+    pub write_cycle_period: bool,
+    /// 0x607E, written at bring-up (default normal).
+    pub polarity: Polarity,
+    /// `[[drive.sdo]]`, written in this order after the identity check, before the PDO mapping.
+    pub sdo: SdoWrites,
 }
 
 /// A network interface name as Linux takes it (at most 15 bytes, IFNAMSIZ − 1), stored inline

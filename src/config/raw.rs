@@ -195,6 +195,49 @@ pub struct RawDrive {
     /// The 0x1018:2 product code the drive must report before anything is written to it.
     #[serde(default)]
     pub product_code: Option<u32>,
+    /// Write 0x1006 (communication cycle period) and 0x60C2 (interpolation time period) from
+    /// `[controller].period` at bring-up.
+    #[serde(default = "default_write_cycle_period")]
+    pub write_cycle_period: bool,
+    /// 0x607E: "normal" or "reversed" (position and velocity polarity).
+    #[serde(default)]
+    pub polarity: Polarity,
+    /// `[[drive.sdo]]`: extra writes at bring-up, in file order.
+    #[serde(default)]
+    pub sdo: Vec<RawSdoWrite>,
+}
+
+fn default_write_cycle_period() -> bool {
+    true
+}
+
+/// `[drive].polarity`: the sense of the drive's position and velocity (object 0x607E).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Polarity {
+    /// 0x607E = 0.
+    #[default]
+    Normal,
+    /// 0x607E = 0xC0: position and velocity (and, with them, torque) reversed in the drive.
+    Reversed,
+}
+
+/// One `[[drive.sdo]]` as written; the spans give the lines of errors.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawSdoWrite {
+    /// Object index, 0x0000…0xFFFF.
+    pub index: toml::Spanned<i64>,
+    /// Sub-index, 0…255.
+    pub sub: toml::Spanned<i64>,
+    /// "u8" | "u16" | "u32" | "i8" | "i16" | "i32".
+    #[serde(rename = "type")]
+    pub kind: toml::Spanned<String>,
+    /// The value, within the type's range.
+    pub value: toml::Spanned<i64>,
+    /// Why it is written.
+    #[serde(default)]
+    pub note: Option<toml::Spanned<String>>,
 }
 
 fn default_node_id() -> u8 {
@@ -255,6 +298,9 @@ impl Default for RawDrive {
             lockstep: false,
             vendor_id: None,
             product_code: None,
+            write_cycle_period: default_write_cycle_period(),
+            polarity: Polarity::Normal,
+            sdo: Vec::new(),
         }
     }
 }

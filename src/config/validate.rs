@@ -400,7 +400,11 @@ impl Check<'_> {
             lockstep: d.lockstep,
             vendor_id: d.vendor_id,
             product_code: d.product_code,
+            write_cycle_period: d.write_cycle_period,
+            polarity: d.polarity,
+            sdo: self.sdo_writes(&d.sdo)?,
         };
+        self.cycle_period_objects(d, period)?;
         for (key, id) in [
             ("node_id", drive.node_id),
             ("host_node_id", drive.host_node_id),
@@ -479,6 +483,108 @@ impl Check<'_> {
             ));
         }
         Ok(drive)
+    }
+
+    /// `[drive].write_cycle_period`: the period must fit 0x1006 (whole µs) and 0x60C2 (value 1…255
+    /// times a power of ten) exactly, else the file is refused now rather than the drive later.
+    fn cycle_period_objects(&self, d: &RawDrive, period: f64) -> Result<(), ConfigError> {
+        if !d.write_cycle_period {
+            return Ok(());
+        }
+        let check = crate::canopen::commissioning::cycle_period_us(period)
+            .and(crate::canopen::commissioning::interpolation_period(period));
+        check.map(|_| ()).map_err(|e| {
+            self.err(
+                "controller",
+                "period",
+                format!(
+                    "[controller].period {period} s cannot be written to the drive: {e} (or set [drive].write_cycle_period = false to write neither 0x1006 nor 0x60C2)"
+                ),
+            )
+        })
+    }
+
+    /// `[[drive.sdo]]`: index and sub in range, a known type, the value within it; each error
+    /// names the line of the offending key.
+    fn sdo_writes(&self, list: &[RawSdoWrite]) -> Result<SdoWrites, ConfigError> {
+        use crate::canopen::commissioning::SdoType;
+        let fail = |offset: usize, message: String| ConfigError {
+            path: self.path.to_owned(),
+            line: Some(
+                self.source.as_bytes()[..offset.min(self.source.len())]
+                    .iter()
+                    .filter(|&&b| b == b'\n')
+                    .count()
+                    + 1,
+            ),
+            message,
+        };
+        if list.len() > MAX_SDO_WRITES {
+            return Err(fail(
+                list[MAX_SDO_WRITES].index.span().start,
+                format!("[[drive.sdo]]: at most {MAX_SDO_WRITES} writes per drive"),
+            ));
+        }
+        let mut out = SdoWrites::default();
+        for (n, w) in list.iter().enumerate() {
+            let at = |s: &toml::Spanned<i64>| s.span().start;
+            let index = u16::try_from(*w.index.get_ref()).map_err(|_| {
+                fail(
+                    at(&w.index),
+                    format!(
+                        "[[drive.sdo]] #{}: index must be an object index 0x0000…0xFFFF, got {}",
+                        n + 1,
+                        w.index.get_ref()
+                    ),
+                )
+            })?;
+            let sub = u8::try_from(*w.sub.get_ref()).map_err(|_| {
+                fail(
+                    at(&w.sub),
+                    format!(
+                        "[[drive.sdo]] #{} ({index:04X}): sub must be a sub-index 0…255, got {}",
+                        n + 1,
+                        w.sub.get_ref()
+                    ),
+                )
+            })?;
+            let kind = SdoType::from_name(w.kind.get_ref()).ok_or_else(|| {
+                fail(
+                    w.kind.span().start,
+                    format!(
+                        "[[drive.sdo]] #{} ({index:04X}:{sub:02X}): type must be one of {}, got {:?}",
+                        n + 1,
+                        SdoType::ALL.map(|(_, n)| format!("\"{n}\"")).join(", "),
+                        w.kind.get_ref()
+                    ),
+                )
+            })?;
+            let value = *w.value.get_ref();
+            let (lo, hi) = kind.range();
+            let note = w.note.as_ref().map_or("", |s| s.get_ref().as_str());
+            if note.len() > MAX_NOTE {
+                return Err(fail(
+                    w.note.as_ref().map_or(0, |s| s.span().start),
+                    format!(
+                        "[[drive.sdo]] #{} ({index:04X}:{sub:02X}): note is at most {MAX_NOTE} bytes, got {}",
+                        n + 1,
+                        note.len()
+                    ),
+                ));
+            }
+            let line = fail(at(&w.index), String::new()).line.unwrap_or(0);
+            let write = SdoWrite::new(index, sub, kind, value, note, line).ok_or_else(|| {
+                fail(
+                    at(&w.value),
+                    format!(
+                        "[[drive.sdo]] #{} ({index:04X}:{sub:02X}): value {value} does not fit type {kind} ({lo} … {hi})",
+                        n + 1
+                    ),
+                )
+            })?;
+            out.push(write);
+        }
+        Ok(out)
     }
 
     /// `[daemon]`: relative paths are taken from the configuration file's directory.

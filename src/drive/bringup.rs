@@ -105,6 +105,8 @@ impl<B: CanBus> Drive<B> {
             &settings.consumer_entry().to_le_bytes(),
             &mut clock,
         )?;
+        // 3b. Commissioning: cycle period, polarity, [[drive.sdo]] (commission.rs).
+        d.commission(&mut clock)?;
         // 4. PDOs.
         let rpdo = pdo::remap_sequence(
             pdo::PdoDirection::Rpdo,
@@ -139,20 +141,7 @@ impl<B: CanBus> Drive<B> {
             ));
         }
         d.c().info.rated_torque = f64::from(mnm) / 1000.0;
-        let inc_obj = (POSITION_ENCODER_RESOLUTION, 1);
-        let rev_obj = (POSITION_ENCODER_RESOLUTION, 2);
-        let increments = d.upload_u32(Step::Resolution, inc_obj, &mut clock)?;
-        let revolutions = d.upload_u32(Step::Resolution, rev_obj, &mut clock)?;
-        if increments == 0 || revolutions == 0 || increments % revolutions != 0 {
-            return Err(err(
-                Step::Resolution,
-                Some(inc_obj),
-                Cause::BadValue(format!(
-                    "resolution {increments} increments / {revolutions} revolutions is not a whole number of counts per revolution"
-                )),
-            ));
-        }
-        d.c().info.counts_per_rev = increments / revolutions;
+        d.read_position_scale(&mut clock)?;
         // 6. Mode of operation.
         let obj = (SUPPORTED_DRIVE_MODES, 0);
         let modes = d.upload_u32(Step::SupportedModes, obj, &mut clock)?;
@@ -230,6 +219,7 @@ impl<B: CanBus> Drive<B> {
             node = node.get(),
             rated_torque = d.core().info().rated_torque,
             counts_per_rev = d.core().info().counts_per_rev,
+            counts_per_rad = d.core().info().counts_per_rad,
             mode = ?d.core().info().mode,
             statusword = format_args!("0x{sw:04X}"),
             "drive brought up"
@@ -247,11 +237,12 @@ impl<B: CanBus> Drive<B> {
                 "[drive].rated_torque differs from the drive's 0x6076; using the drive's"
             );
         }
-        if counts_per_rev != self.info().counts_per_rev {
+        let drive_per_rev = self.info().counts_per_rad * std::f64::consts::TAU;
+        if (f64::from(counts_per_rev) - drive_per_rev).abs() > 1e-6 * drive_per_rev {
             tracing::warn!(
                 configured = counts_per_rev,
-                drive = self.info().counts_per_rev,
-                "[drive].counts_per_rev differs from the drive's 0x608F; using the drive's"
+                drive = drive_per_rev,
+                "[drive].counts_per_rev differs from the counts per load revolution of the drive's factor group (0x608F, 0x6091, 0x6092, 0x60A8); using the drive's"
             );
         }
     }
@@ -478,7 +469,7 @@ impl<B: CanBus> Drive<B> {
         }
     }
 
-    fn download<C: FnMut() -> Duration>(
+    pub(super) fn download<C: FnMut() -> Duration>(
         &mut self,
         step: Step,
         index: u16,
@@ -495,7 +486,7 @@ impl<B: CanBus> Drive<B> {
         self.transfer(step, obj, first, clock).map(|_| ())
     }
 
-    fn upload<C: FnMut() -> Duration>(
+    pub(super) fn upload<C: FnMut() -> Duration>(
         &mut self,
         step: Step,
         obj: (u16, u8),
@@ -509,7 +500,7 @@ impl<B: CanBus> Drive<B> {
         self.transfer(step, obj, first, clock)
     }
 
-    fn upload_u32<C: FnMut() -> Duration>(
+    pub(super) fn upload_u32<C: FnMut() -> Duration>(
         &mut self,
         step: Step,
         obj: (u16, u8),

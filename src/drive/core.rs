@@ -170,6 +170,13 @@ impl DriveCore {
             info: DriveInfo {
                 rated_torque: 0.0,
                 counts_per_rev: 0,
+                counts_per_rad: 0.0,
+                position_objects: crate::canopen::position_units::PositionObjects {
+                    resolution: crate::canopen::position_units::Ratio::new(0, 0),
+                    gear: None,
+                    feed: None,
+                    si_position: None,
+                },
                 supported_modes: 0,
                 mode: crate::canopen::ModeOfOperation::CyclicSyncTorque,
                 statusword: 0,

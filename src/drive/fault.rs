@@ -167,6 +167,16 @@ pub enum BringUpStep {
     Enable,
     /// Quick stop and disable voltage, then NMT pre-operational.
     SafeStop,
+    /// Write the communication cycle period 0x1006.
+    CyclePeriod,
+    /// Write the interpolation time period 0x60C2 (sub 1 value, sub 2 index).
+    InterpolationPeriod,
+    /// Write the polarity 0x607E.
+    Polarity,
+    /// A `[[drive.sdo]]` write and its read-back.
+    ExtraSdo,
+    /// Read the factor group 0x6091, 0x6092, 0x60A8, 0x60A9 and derive the position scale.
+    PositionUnits,
 }
 
 impl fmt::Display for BringUpStep {
@@ -189,6 +199,11 @@ impl fmt::Display for BringUpStep {
             Self::Start => "NMT start",
             Self::Enable => "enable operation",
             Self::SafeStop => "safe stop",
+            Self::CyclePeriod => "write the communication cycle period",
+            Self::InterpolationPeriod => "write the interpolation time period",
+            Self::Polarity => "write the polarity",
+            Self::ExtraSdo => "write a [[drive.sdo]] object and read it back",
+            Self::PositionUnits => "derive the position scale from the factor group",
         })
     }
 }

@@ -4,10 +4,14 @@
 //! **Bring-up** ([`Drive::bring_up`], not real-time: it blocks, allocates, may log): wait for the
 //! drive's boot-up or heartbeat; NMT reset communication and wait for the boot-up again; write
 //! the drive's heartbeat producer time (0x1017) and its consumer entry for the host (0x1016:1 =
-//! host node-id << 16 | host heartbeat × factor ms); remap RPDO1 = controlword 0x6040 + target
-//! torque 0x6071 and TPDO1 = statusword 0x6041 + position actual value 0x6064 (transmission type
-//! 1, every SYNC) in the standard order of [`pdo::remap_sequence`]; read the rated torque 0x6076
-//! (mN·m) and the resolution 0x608F (encoder increments / motor revolutions); read 0x6502 and
+//! host node-id << 16 | host heartbeat × factor ms); commission (`commission.rs`): 0x1006
+//! communication cycle period and 0x60C2 interpolation time period from the period, 0x607E
+//! polarity, then the `[[drive.sdo]]` writes, each read back; remap RPDO1 = controlword 0x6040 +
+//! target torque 0x6071 and TPDO1 = statusword 0x6041 + position actual value 0x6064
+//! (transmission type 1, every SYNC) in the standard order of [`pdo::remap_sequence`]; read the
+//! rated torque 0x6076 (mN·m) and the position scale: 0x608F and the factor group 0x6091, 0x6092,
+//! 0x60A8 where present ([`crate::canopen::position_units`]; the position is the load's, after
+//! the gear: [`DriveInfo::counts_per_rad`]); read 0x6502 and
 //! select cyclic synchronous torque (0x6060 = 10), or profile torque (4) when CST is missing;
 //! check 0x6061; read 0x6041; NMT start. Every wait has its own timeout ([`DriveSettings`]), and
 //! every failure names the step, the object (index:sub) and the SDO abort code
@@ -47,6 +51,7 @@
 //! through [`CanBus`].
 
 mod bringup;
+mod commission;
 mod core;
 mod cyclic;
 mod fault;
@@ -56,8 +61,9 @@ pub mod pump;
 use std::time::Duration;
 
 use crate::bus::CanBus;
+use crate::canopen::position_units::PositionObjects;
 use crate::canopen::{pdo, Cia402State, ModeOfOperation, NodeId, TransmissionType};
-use crate::config::{DriveConfig, TorqueApply};
+use crate::config::{DriveConfig, Polarity, SdoWrites, TorqueApply};
 
 pub use self::core::{DriveCore, Outbox, Sender, OUTBOX_CAPACITY};
 pub use fault::{BringUpCause, BringUpError, BringUpStep, DriveFault, IoFailure};
@@ -109,6 +115,20 @@ pub struct DriveSettings {
     pub vendor_id: Option<u32>,
     /// The product code 0x1018:2 must report (checked before anything is written), if set.
     pub product_code: Option<u32>,
+    /// Write 0x1006 (communication cycle period, µs) and 0x60C2 (interpolation time period)
+    /// for this period, s, at bring-up; `None`: write neither (and say so in the log). Default
+    /// 6 ms, the paper's period (as `tpdo_timeout`'s default assumes).
+    pub cycle_period: Option<f64>,
+    /// Write 0x607E at bring-up; `None`: leave the drive's polarity as it is. Default normal.
+    pub polarity: Option<Polarity>,
+    /// Read the CiA 402 factor group besides 0x608F — 0x6091 gear ratio, 0x6092 feed constant,
+    /// 0x60A8/0x60A9 SI units, each where the drive has it — for the scale of 0x6064
+    /// ([`crate::canopen::position_units`]). Default true; false: 0x608F alone (a drive known to
+    /// report increments; the replay of a recording made before these reads existed).
+    pub factor_group: bool,
+    /// `[[drive.sdo]]`: written in order after fracaxis' own commissioning writes (so they can
+    /// override them), before the PDO mapping, each read back.
+    pub sdo: SdoWrites,
 }
 
 impl Default for DriveSettings {
@@ -128,13 +148,18 @@ impl Default for DriveSettings {
             torque_apply: TorqueApply::OnReceipt,
             vendor_id: None,
             product_code: None,
+            cycle_period: Some(0.006),
+            polarity: Some(Polarity::Normal),
+            factor_group: true,
+            sdo: SdoWrites::default(),
         }
     }
 }
 
 impl DriveSettings {
-    /// The settings of a validated `[drive]` table.
-    pub fn from_config(c: &DriveConfig) -> Self {
+    /// The settings of a validated `[drive]` table for a loop of `period` s (`[controller].period`:
+    /// the value of 0x1006 and 0x60C2 unless `write_cycle_period = false`).
+    pub fn from_config(c: &DriveConfig, period: f64) -> Self {
         let d = Self::default();
         Self {
             node_id: NodeId::new(c.node_id).unwrap_or(d.node_id),
@@ -151,6 +176,10 @@ impl DriveSettings {
             torque_apply: c.torque_apply,
             vendor_id: c.vendor_id,
             product_code: c.product_code,
+            cycle_period: c.write_cycle_period.then_some(period),
+            polarity: Some(c.polarity),
+            factor_group: true,
+            sdo: c.sdo,
         }
     }
 
@@ -184,8 +213,13 @@ impl DriveSettings {
 pub struct DriveInfo {
     /// Rated torque, N·m (0x6076 / 1000): the unit of the per-mille torque command.
     pub rated_torque: f64,
-    /// Encoder counts per motor revolution (0x608F:1 / 0x608F:2).
+    /// Encoder increments per motor revolution (0x608F:1 / 0x608F:2, rounded).
     pub counts_per_rev: u32,
+    /// 0x6064 counts per radian of the load (the driving shaft after the gear), derived from
+    /// the factor group ([`crate::canopen::position_units`]): the scale of every position.
+    pub counts_per_rad: f64,
+    /// The factor group as the drive reported it (`None`: object absent).
+    pub position_objects: PositionObjects,
     /// Supported drive modes (0x6502).
     pub supported_modes: u32,
     /// The torque mode selected (cyclic synchronous torque, or profile torque).

@@ -56,15 +56,17 @@ use std::time::Duration;
 
 use crate::canopen::cia402::Cia402State;
 use crate::canopen::cia402::SW_INTERNAL_LIMIT;
+use crate::canopen::commissioning::POLARITY_POSITION;
 use crate::canopen::emcy::{self, Emcy};
 use crate::canopen::heartbeat::{self, HeartbeatConsumer, HeartbeatEvent, HeartbeatProducer};
 use crate::canopen::pdo::TransmissionType;
 use crate::canopen::pdo::MAX_ENTRIES;
+pub use crate::canopen::position_units::Ratio;
 use crate::canopen::{CanFrame, NmtCommand, NmtSlave, NmtState, NmtTransition, NodeId};
 use crate::canopen::{ObjectDictionary, SdoServer};
 use crate::config::{Config, ConfigError, TorqueApply};
 use crate::plant::{Plant, PlantState};
-use crate::units::{per_mille_to_torque, rad_per_count, rad_to_wrapped_counts};
+use crate::units::per_mille_to_torque;
 use friction::FrictionZoh;
 
 pub use od::RotorOd;
@@ -81,6 +83,11 @@ pub const CODE_RPDO_TIMEOUT: u16 = 0x8250;
 pub const HEARTBEAT_LOSS: u8 = 1;
 /// Manufacturer byte 0 of EMCY 0x8130 when SYNC was lost.
 pub const SYNC_LOSS: u8 = 2;
+/// EMCY error code for a parameter the drive cannot run with (CiA 301 0x63xx data set, 0x6320
+/// parameter error): sent with [`INTERPOLATION_MISMATCH`] when 0x60C2 disagrees with the period.
+pub const CODE_PARAMETER: u16 = 0x6320;
+/// Manufacturer byte 0 of EMCY 0x6320 when 0x60C2 differs from the SYNC period by more than 1 %.
+pub const INTERPOLATION_MISMATCH: u8 = 3;
 /// Capacity of an [`Outbox`].
 pub const OUTBOX_CAP: usize = 16;
 /// Most TPDO frames held back by [`FaultInjection::tpdo_delay`] at once (more are dropped and
@@ -128,8 +135,14 @@ pub struct RotorSettings {
     pub coulomb: f64,
     /// Rated torque, N·m (0x6076 = this in mN·m; 0x6071 is per mille of it).
     pub rated_torque: f64,
-    /// Encoder counts per revolution (0x608F sub 1).
+    /// Encoder counts per motor revolution (0x608F sub 1).
     pub counts_per_rev: u32,
+    /// 0x6091 gear ratio, motor revolutions per load revolution (default 1/1). The physics are
+    /// the load's; 0x6064 counts `counts_per_rev × gear` per load revolution without a feed.
+    pub gear: Ratio,
+    /// 0x6092 feed constant (`None`: the object does not exist, the default): with it, 0x6064
+    /// counts `feed` per load revolution (CiA 402: position units = increments / position factor).
+    pub feed: Option<Ratio>,
     /// When a received target torque takes effect.
     pub torque_apply: TorqueApply,
     /// Real time or lockstep.
@@ -170,6 +183,9 @@ pub enum SettingsError {
     /// counts_per_rev = 0.
     #[error("counts per revolution must be > 0")]
     CountsPerRev,
+    /// A gear ratio or feed constant with a zero term.
+    #[error("gear ratio and feed constant need non-zero terms, got gear {0}, feed {1}")]
+    Factor(Ratio, Ratio),
     /// Zero period.
     #[error("the nominal SYNC period must be > 0")]
     Period,
@@ -193,6 +209,8 @@ impl RotorSettings {
             coulomb: 0.0,
             rated_torque: 3.4,
             counts_per_rev: 1 << 20,
+            gear: Ratio::new(1, 1),
+            feed: None,
             torque_apply: TorqueApply::OnReceipt,
             timing,
             period,
@@ -224,6 +242,8 @@ impl RotorSettings {
             coulomb: r.coulomb,
             rated_torque: cfg.drive.rated_torque,
             counts_per_rev: cfg.drive.counts_per_rev,
+            gear: Ratio::new(1, 1),
+            feed: None,
             torque_apply: cfg.drive.torque_apply,
             timing,
             period,
@@ -249,6 +269,10 @@ impl RotorSettings {
         if self.counts_per_rev == 0 {
             return Err(SettingsError::CountsPerRev);
         }
+        let feed = self.feed.unwrap_or(Ratio::new(1, 1));
+        if [self.gear.num, self.gear.den, feed.num, feed.den].contains(&0) {
+            return Err(SettingsError::Factor(self.gear, feed));
+        }
         if self.period.is_zero() {
             return Err(SettingsError::Period);
         }
@@ -258,6 +282,15 @@ impl RotorSettings {
             }
         }
         Ok(())
+    }
+
+    /// 0x6064 counts per load revolution: the feed constant if there is one, else the encoder
+    /// increments times the gear ratio.
+    pub fn counts_per_load_rev(&self) -> f64 {
+        self.feed.map_or(
+            f64::from(self.counts_per_rev) * self.gear.value(),
+            Ratio::value,
+        )
     }
 
     /// The 0x1016 sub 1 value of [`consumer`](Self::consumer).
@@ -508,11 +541,18 @@ impl RotorNode {
         self.state
     }
 
-    /// The torque acting now, N·m (0 unless Operation enabled).
+    /// The torque acting now, N·m (0 unless Operation enabled). With 0x607E's position polarity
+    /// bit the setpoint acts negated (see [`od`]: the rotor's choice, as CiA 402 defines 0x607E
+    /// for position and velocity values only).
     pub fn torque(&self) -> f64 {
         if self.od.device().torque_enabled() {
             let lim = self.od.max_torque().min(i16::MAX as u16) as i16;
-            per_mille_to_torque(self.latched.clamp(-lim, lim), self.s.rated_torque)
+            let m = per_mille_to_torque(self.latched.clamp(-lim, lim), self.s.rated_torque);
+            if self.od.polarity() & POLARITY_POSITION != 0 {
+                -m
+            } else {
+                m
+            }
         } else {
             0.0
         }
@@ -753,10 +793,16 @@ impl RotorNode {
 
     /// Update 0x6064, 0x606C and 0x6077 from the rotor's state.
     fn measure(&mut self) {
-        let cpr = self.s.counts_per_rev;
+        let per_rad = self.od.counts_per_load_rev() / std::f64::consts::TAU;
+        let polarity = self.od.polarity();
+        let sign = |bit: u8| if polarity & bit != 0 { -1.0 } else { 1.0 };
         let noise = self.rng.symmetric(self.s.faults.encoder_noise);
-        let pos = rad_to_wrapped_counts(self.state.position, cpr).wrapping_add(noise as i32);
-        let vel = (self.state.speed / rad_per_count(cpr)).round();
+        let counts = (sign(POLARITY_POSITION) * self.state.position * per_rad).round();
+        // Wrap through i64 (exact for |c| < 2⁶³) as a real encoder register does.
+        let pos = ((counts as i64) as i32).wrapping_add(noise as i32);
+        let vel =
+            (sign(crate::canopen::commissioning::POLARITY_VELOCITY) * self.state.speed * per_rad)
+                .round();
         let vel = if vel.is_nan() {
             0
         } else {
@@ -897,9 +943,29 @@ impl RotorNode {
         }
     }
 
+    /// Does 0x60C2 agree with the nominal SYNC period within 1 % (or is it unset, value 0)? The
+    /// nominal period ([`RotorSettings::period`], `[controller].period`) is the reference, not
+    /// the intervals measured between SYNCs: in lockstep those follow the host's pace, not the
+    /// period, and in real time on a shared machine one interval's jitter can exceed 1 %.
+    fn interpolation_ok(&self) -> bool {
+        self.od.interpolation_period().is_none_or(|w| {
+            crate::canopen::commissioning::interpolation_matches(
+                w,
+                self.s.period.as_secs_f64(),
+                0.01,
+            )
+        })
+    }
+
     /// After anything that may have changed objects: follow the drive state, the heartbeat
     /// objects, event timers and the on-receipt torque.
     fn bookkeeping(&mut self, now: Duration, out: &mut Outbox) {
+        let st = self.od.device().state();
+        if st != self.prev_drive && st == Cia402State::OperationEnabled && !self.interpolation_ok()
+        {
+            // AKD-like: no Operation enabled while 0x60C2 disagrees with the SYNC period.
+            self.fault(out, CODE_PARAMETER, 0, INTERPOLATION_MISMATCH);
+        }
         let st = self.od.device().state();
         if st != self.prev_drive {
             if st == Cia402State::OperationEnabled {

@@ -9,6 +9,7 @@
 //! [`RotorOd::set_measurements`] and reads the setpoints back.
 
 use crate::canopen::cia402::Cia402Device;
+use crate::canopen::commissioning::InterpolationPeriod;
 use crate::canopen::od::{Access, Dictionary, Kind, ObjectDictionary};
 use crate::canopen::pdo::{MapEntry, PdoConfig, PdoMapping, TransmissionType};
 use crate::canopen::{ModeOfOperation, NodeId, SdoAbort};
@@ -231,6 +232,26 @@ impl RotorOd {
             Kind::U32,
             1,
         );
+        // Commissioning objects (issue 10): 0x1006, 0x607E, 0x6091, 0x6092 (with a feed),
+        // 0x60C2. The rotor scales 0x6064 by the factor group as it stands in the dictionary.
+        t.insert_value(obj::COMMUNICATION_CYCLE_PERIOD, 0, Access::Rw, Kind::U32, 0);
+        t.insert_value(obj::POLARITY, 0, Access::Rw, Kind::U8, 0);
+        t.insert_value(obj::GEAR_RATIO, 0, Access::Ro, Kind::U8, 2);
+        for (sub, v) in [(1, s.gear.num), (2, s.gear.den)] {
+            t.insert_value(obj::GEAR_RATIO, sub, Access::Rw, Kind::U32, i64::from(v));
+            t.set_range(obj::GEAR_RATIO, sub, 1, i64::from(u32::MAX));
+        }
+        if let Some(f) = s.feed {
+            t.insert_value(obj::FEED_CONSTANT, 0, Access::Ro, Kind::U8, 2);
+            for (sub, v) in [(1, f.num), (2, f.den)] {
+                t.insert_value(obj::FEED_CONSTANT, sub, Access::Rw, Kind::U32, i64::from(v));
+                t.set_range(obj::FEED_CONSTANT, sub, 1, i64::from(u32::MAX));
+            }
+        }
+        t.insert_value(obj::INTERPOLATION_TIME_PERIOD, 0, Access::Ro, Kind::U8, 2);
+        t.insert_value(obj::INTERPOLATION_TIME_PERIOD, 1, Access::Rw, Kind::U8, 0);
+        t.insert_value(obj::INTERPOLATION_TIME_PERIOD, 2, Access::Rw, Kind::I8, -3);
+        t.set_range(obj::INTERPOLATION_TIME_PERIOD, 2, -128, 63);
         t.insert_value(
             obj::SUPPORTED_DRIVE_MODES,
             0,
@@ -269,6 +290,48 @@ impl RotorOd {
         self.consumer_1016 = s.consumer_1016();
         self.comm_changed = true;
         let _ = self.table.set_local(obj::ERROR_REGISTER, 0, &[0]);
+        let _ = self
+            .table
+            .set_local(obj::COMMUNICATION_CYCLE_PERIOD, 0, &0u32.to_le_bytes());
+    }
+
+    /// 0x607E.
+    pub fn polarity(&self) -> u8 {
+        self.table.read_u8(obj::POLARITY, 0).unwrap_or(0)
+    }
+
+    /// 0x1006, µs (0: not set).
+    pub fn cycle_period_us(&self) -> u32 {
+        self.table
+            .read_array::<4>(obj::COMMUNICATION_CYCLE_PERIOD, 0)
+            .map(u32::from_le_bytes)
+            .unwrap_or(0)
+    }
+
+    /// 0x60C2, `None` while its value (sub 1) is 0: not set.
+    pub fn interpolation_period(&self) -> Option<InterpolationPeriod> {
+        let value = self.table.read_u8(obj::INTERPOLATION_TIME_PERIOD, 1).ok()?;
+        let index = self
+            .table
+            .read_array::<1>(obj::INTERPOLATION_TIME_PERIOD, 2)
+            .map(|b| b[0] as i8)
+            .ok()?;
+        (value != 0).then_some(InterpolationPeriod { value, index })
+    }
+
+    /// 0x6064 counts per load revolution from the factor group as it stands: 0x6092 where it
+    /// exists, else 0x608F × 0x6091 (see [`crate::canopen::position_units`]).
+    pub fn counts_per_load_rev(&self) -> f64 {
+        let ratio = |index: u16| -> Option<f64> {
+            let a = self.table.read_array::<4>(index, 1).ok()?;
+            let b = self.table.read_array::<4>(index, 2).ok()?;
+            let (a, b) = (u32::from_le_bytes(a), u32::from_le_bytes(b));
+            (a != 0 && b != 0).then(|| f64::from(a) / f64::from(b))
+        };
+        ratio(obj::FEED_CONSTANT).unwrap_or_else(|| {
+            ratio(obj::POSITION_ENCODER_RESOLUTION).unwrap_or(1.0)
+                * ratio(obj::GEAR_RATIO).unwrap_or(1.0)
+        })
     }
 
     /// The CiA 402 state machine.

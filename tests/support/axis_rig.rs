@@ -66,7 +66,7 @@ pub fn rig(config: &Config, faults: FaultInjection, following_error_limit: f64) 
     let settings = DriveSettings {
         // Generous: the rotor thread shares two loaded cores with the whole test suite.
         tpdo_timeout: Duration::from_millis(200),
-        ..DriveSettings::from_config(&config.drive)
+        ..DriveSettings::from_config(&config.drive, config.controller.period)
     };
     let c = &config.controller;
     let plan = LoopPlan {
