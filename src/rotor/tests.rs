@@ -753,3 +753,6 @@ fn rotor_table_overrides_the_plant_for_the_rotor_only() {
     let unknown = text.replace("coulomb = 0.02", "stiction = 0.02");
     assert!(Config::parse(&unknown, std::path::Path::new("t.toml")).is_err());
 }
+
+#[path = "tests_commission.rs"]
+mod commission;
