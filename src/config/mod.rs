@@ -35,6 +35,8 @@ mod sdo;
 mod tests;
 #[cfg(test)]
 mod tests_axes;
+#[cfg(test)]
+mod tests_commission;
 mod validate;
 
 pub use axes::{
