@@ -16,7 +16,9 @@
 //! each axis (prefixed `axis "b": `, with the line of the key, in the axis's table or the top-level
 //! one it came from). The axis's `node_id` becomes its `[drive].node_id`. The rules of the merge:
 //!
-//! - A key set in `[axis.T]` replaces the key of `[T]`; every other key of `[T]` is inherited.
+//! - A key set in `[axis.T]` replaces the key of `[T]`; every other key of `[T]` is inherited. An
+//!   array of tables is one key: an axis's `[[axis.drive.sdo]]` list replaces the top-level
+//!   `[[drive.sdo]]` list whole (the lists are not joined).
 //! - `[axis.controller]` that names a `law` or has an `[axis.controller.tune]` inherits none of the
 //!   top-level gains ([`GAIN_KEYS`]: `kp ki kd khi khd kfi kfd lambda mu` and `[controller.tune]`),
 //!   only `period`, `memory` and `torque_limit` (and `law` itself when it names none): an axis can

@@ -15,8 +15,9 @@
 //! cyclic traffic ([`crate::bus::load`]).
 //!
 //! The files: `raw.rs` the tables as written (keys, defaults), `validate.rs` [`Config::from_raw`],
-//! `axes.rs` the `[[axis]]` tables and their merge, this one the validated types, [`locate`] and
-//! [`Config::load`]/[`Config::parse`]; `tests.rs`, `tests_axes.rs`.
+//! `axes.rs` the `[[axis]]` tables and their merge, `sdo.rs` the `[[drive.sdo]]` writes stored
+//! inline ([`SdoWrites`]), this one the validated types, [`locate`] and
+//! [`Config::load`]/[`Config::parse`]; `tests.rs`, `tests_axes.rs`, `tests_commission.rs`.
 //!
 //! This module does no I/O beyond reading the one file it is given; the gains of a
 //! `[controller.tune]` table are derived by [`crate::control::tuning`].
