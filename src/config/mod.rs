@@ -151,7 +151,7 @@ pub struct TrajectoryConfig {
 pub struct DriveConfig {
     /// N·m
     pub rated_torque: f64,
-    /// counts per revolution
+    /// counts of 0x6064 per load revolution (the rotor, the simulation; the daemon uses the drive's)
     pub counts_per_rev: u32,
     /// when a target torque takes effect
     pub torque_apply: TorqueApply,

@@ -148,7 +148,8 @@ pub struct RawDrive {
     /// N·m (0x6076 holds mN·m).
     #[serde(default = "default_rated_torque")]
     pub rated_torque: f64,
-    /// Encoder counts per revolution (0x608F).
+    /// Counts of 0x6064 per revolution of the load, for the virtual rotor and the simulation; the
+    /// daemon uses what the drive's factor group (0x608F, 0x6091, 0x6092, 0x60A8) gives.
     #[serde(default = "default_counts_per_rev")]
     pub counts_per_rev: u32,
     /// When the drive applies a target torque; the simulation models the same.
