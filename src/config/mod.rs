@@ -15,8 +15,9 @@
 //! cyclic traffic ([`crate::bus::load`]).
 //!
 //! The files: `raw.rs` the tables as written (keys, defaults), `validate.rs` [`Config::from_raw`],
-//! `axes.rs` the `[[axis]]` tables and their merge, this one the validated types, [`locate`] and
-//! [`Config::load`]/[`Config::parse`]; `tests.rs`, `tests_axes.rs`.
+//! `axes.rs` the `[[axis]]` tables and their merge, `sdo.rs` the `[[drive.sdo]]` writes stored
+//! inline ([`SdoWrites`]), this one the validated types, [`locate`] and
+//! [`Config::load`]/[`Config::parse`]; `tests.rs`, `tests_axes.rs`, `tests_commission.rs`.
 //!
 //! This module does no I/O beyond reading the one file it is given; the gains of a
 //! `[controller.tune]` table are derived by [`crate::control::tuning`].
@@ -30,16 +31,20 @@ use crate::plant::Plant;
 
 mod axes;
 mod raw;
+mod sdo;
 #[cfg(test)]
 mod tests;
 #[cfg(test)]
 mod tests_axes;
+#[cfg(test)]
+mod tests_commission;
 mod validate;
 
 pub use axes::{
     AxesConfig, AxisSetup, AXIS_TABLES, GAIN_KEYS, SHARED_KEYS, SHARED_TABLES, SINGLE_AXIS_NAME,
 };
 pub use raw::*;
+pub use sdo::{SdoWrite, SdoWrites, MAX_NOTE, MAX_SDO_WRITES};
 
 /// A configuration that could not be used, with where and why.
 #[derive(Debug, Error)]
@@ -146,7 +151,7 @@ pub struct TrajectoryConfig {
 pub struct DriveConfig {
     /// N·m
     pub rated_torque: f64,
-    /// counts per revolution
+    /// counts of 0x6064 per load revolution (the rotor, the simulation; the daemon uses the drive's)
     pub counts_per_rev: u32,
     /// when a target torque takes effect
     pub torque_apply: TorqueApply,
@@ -180,6 +185,12 @@ pub struct DriveConfig {
     pub vendor_id: Option<u32>,
     /// The product code (0x1018:2) the drive must report, if configured.
     pub product_code: Option<u32>,
+    /// Write 0x1006 and 0x60C2 from `[controller].period` at bring-up (default true).
+    pub write_cycle_period: bool,
+    /// 0x607E, written at bring-up (default normal).
+    pub polarity: Polarity,
+    /// `[[drive.sdo]]`, written in this order after the identity check, before the PDO mapping.
+    pub sdo: SdoWrites,
 }
 
 /// A network interface name as Linux takes it (at most 15 bytes, IFNAMSIZ − 1), stored inline
