@@ -19,6 +19,7 @@ use crate::bus::CanBus;
 use crate::config::Config;
 use crate::control::{Gains, Law};
 use crate::drive::{pump, BringUpError, Drive, DriveInfo, DriveSettings, HostCore};
+use crate::limits::{AxisLimits, TorqueLimit, Travel};
 use crate::rt::{self, EventReceiver, MailboxWriter, MonotonicClock, RtStats};
 use crate::servo::{Servo, ServoConfig};
 
@@ -84,6 +85,8 @@ pub struct Assembly<B: CanBus> {
 pub struct LoopEnds {
     /// What each drive reported at bring-up, in the axes' order.
     pub drives: Vec<DriveInfo>,
+    /// Each axis' limits as decided at bring-up (host torque limit, soft travel limits).
+    pub limits: Vec<AxisLimits>,
     /// The telemetry of all axes, in order.
     pub telemetry: EventReceiver<Telemetry>,
     /// The request ring into the cycle.
@@ -118,7 +121,7 @@ impl LoopEnds {
             .into_iter()
             .enumerate()
             .map(|(i, (writer, gains))| {
-                Arc::new(AxisHandle::new(
+                let h = AxisHandle::new(
                     i as u8,
                     self.requests.clone(),
                     writer,
@@ -126,7 +129,11 @@ impl LoopEnds {
                     gains,
                     self.period,
                     ids.clone(),
-                ))
+                );
+                if let Some(l) = self.limits.get(i) {
+                    h.set_limits(*l);
+                }
+                Arc::new(h)
             })
             .collect();
         let group = Arc::new(LoopGroup::new(axes.clone(), self.requests.clone()));
@@ -134,13 +141,25 @@ impl LoopEnds {
     }
 }
 
-/// The servo of an axis from its configuration and what its drive reported.
-pub fn servo_for(config: &Config, period: f64, info: &DriveInfo) -> Result<Servo, String> {
+/// The servo of an axis from its configuration and what its drive reported: its law limited to
+/// the host torque limit [`TorqueLimit::at_bring_up`] (never none), which is returned too.
+pub fn servo_for(
+    config: &Config,
+    period: f64,
+    info: &DriveInfo,
+) -> Result<(Servo, TorqueLimit), String> {
     let c = &config.controller;
-    let servo = ServoConfig::for_axis(config, period, info.rated_torque, info.counts_per_rev)?;
-    let law = Law::new(c.gains, period, c.memory, c.torque_limit)
+    let limit = TorqueLimit::at_bring_up(config, info);
+    let servo = ServoConfig::for_axis_limited(
+        config,
+        period,
+        info.rated_torque,
+        info.counts_per_rev,
+        limit.value,
+    )?;
+    let law = Law::new(c.gains, period, c.memory, Some(limit.value))
         .map_err(|e| format!("control law: {e}"))?;
-    Ok(Servo::new(servo, law))
+    Ok((Servo::new(servo, law), limit))
 }
 
 /// Bring up every axis of `plans` on `bus` and build the loop (see the module docs). The drives
@@ -178,9 +197,22 @@ pub fn bring_up<B: CanBus>(
     let (tel_tx, tel_rx) = rt::event_queue(1 << 15);
     let mut parts = Vec::with_capacity(plans.len());
     let mut gains = Vec::with_capacity(plans.len());
+    let mut limits = Vec::with_capacity(plans.len());
     for (p, info) in plans.iter().zip(&drives) {
-        let servo = servo_for(&p.config, plan.period, info)
+        let (servo, torque) = servo_for(&p.config, plan.period, info)
             .map_err(|e| ComposeError::Setup(format!("axis {:?}: {e}", p.name)))?;
+        tracing::info!(
+            axis = %p.name,
+            torque_limit_nm = torque.value,
+            source = torque.source.describe(),
+            "host torque limit ±{} N·m, from {}",
+            torque.value,
+            torque.source.describe()
+        );
+        limits.push(AxisLimits {
+            torque,
+            travel: Travel::of(&p.config),
+        });
         let g = p.config.controller.gains;
         let (writer, reader) = rt::mailbox(g);
         parts.push(AxisParts {
@@ -205,6 +237,7 @@ pub fn bring_up<B: CanBus>(
         cycle,
         ends: LoopEnds {
             drives,
+            limits,
             telemetry: tel_rx,
             requests: Arc::new(Mutex::new(req_tx)),
             gains,

@@ -20,6 +20,7 @@ pub mod control;
 pub mod daemon;
 pub mod drive;
 pub mod identify;
+pub mod limits;
 pub mod metrics;
 pub mod plant;
 pub mod plot;

@@ -16,11 +16,12 @@ use serde::{Deserialize, Serialize};
 
 use crate::control::law::{Law, LawError};
 use crate::control::Gains;
+use crate::limits::{TorqueLimit, Travel};
 use crate::trajectory::{Multisine, Profile, Trapezoid};
 use crate::units::{self, Unwrapper};
 
 /// Why the axis is in Fault. Copy, so it can cross lock-free queues.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case", tag = "kind")]
 pub enum FaultKind {
     /// |e| exceeded the configured following-error limit.
@@ -50,6 +51,21 @@ pub enum FaultKind {
         /// The index (in the configuration's order) of the axis that faulted first.
         axis: u8,
     },
+    /// The measured position crossed a soft travel limit (`[safety].min_position` /
+    /// `max_position`) in closed loop: the axis was braked to a stop on its host-side ramp
+    /// under its law, then disabled.
+    SoftLimit {
+        /// The limit crossed, rad.
+        limit: f64,
+        /// The position measured when it was found beyond it, rad.
+        position: f64,
+    },
+    /// In cyclic synchronous torque mode, Operation enabled, the drive's statusword bit 12
+    /// said "target torque ignored" (0) for `tpdo_missing_limit` cycles in a row.
+    TargetIgnored {
+        /// Cycles in a row.
+        cycles: u32,
+    },
 }
 
 impl FaultKind {
@@ -67,6 +83,8 @@ impl FaultKind {
             FaultKind::Overruns => "burst of overruns",
             FaultKind::DriveDisabled => "drive left Operation enabled",
             FaultKind::PeerFault { .. } => "another axis faulted",
+            FaultKind::SoftLimit { .. } => "soft travel limit crossed",
+            FaultKind::TargetIgnored { .. } => "drive ignores the target torque",
         }
     }
 }
@@ -86,6 +104,14 @@ impl std::fmt::Display for FaultKind {
             FaultKind::PeerFault { axis } => write!(
                 f,
                 "axis {axis} faulted; the fault policy stops every axis (braked, then disabled)"
+            ),
+            FaultKind::SoftLimit { limit, position } => write!(
+                f,
+                "soft travel limit {limit} rad crossed: position {position} rad (braked to a stop, then disabled)"
+            ),
+            FaultKind::TargetIgnored { cycles } => write!(
+                f,
+                "drive ignores the target torque: statusword bit 12 clear for {cycles} cycles in Operation enabled, cyclic synchronous torque"
             ),
         }
     }
@@ -127,17 +153,42 @@ pub struct ServoConfig {
     pub accel: f64,
     /// Speed limit of planned moves, rad/s.
     pub speed: f64,
+    /// The largest acceleration a planned move may have, rad/s² (`[safety].max_accel`; infinite:
+    /// none). A move whose trapezoid would exceed it, or [`ServoConfig::max_speed`], is refused.
+    pub max_accel: f64,
+    /// Soft travel limits: moves to a target outside are refused; a measured position beyond
+    /// one in closed loop is reported once in [`ServoOutput::travel_crossed`].
+    pub travel: Travel,
 }
 
 impl ServoConfig {
     /// The servo of an axis configured by `config` — `[safety]` supervision, `[trajectory]` move
     /// limits, the torque limit of `[controller]` — at `period` seconds, with the scales the drive
-    /// itself reported (rated torque 0x6076 in N·m, counts per revolution from 0x608F).
+    /// itself reported (rated torque 0x6076 in N·m, counts per revolution from 0x608F), the torque
+    /// limit that of [`TorqueLimit::offline`] (the daemon uses [`ServoConfig::for_axis_limited`]
+    /// with the limit decided at bring-up).
     pub fn for_axis(
         config: &crate::config::Config,
         period: f64,
         rated_torque: f64,
         counts_per_rev: u32,
+    ) -> Result<Self, String> {
+        let limit = TorqueLimit::effective(
+            config.controller.torque_limit,
+            config.drive.max_torque,
+            rated_torque,
+        );
+        Self::for_axis_limited(config, period, rated_torque, counts_per_rev, limit.value)
+    }
+
+    /// [`ServoConfig::for_axis`] with the host torque limit `torque_limit` N·m (see
+    /// [`crate::limits`]).
+    pub fn for_axis_limited(
+        config: &crate::config::Config,
+        period: f64,
+        rated_torque: f64,
+        counts_per_rev: u32,
+        torque_limit: f64,
     ) -> Result<Self, String> {
         let t = config.trajectory.ok_or_else(|| {
             format!(
@@ -146,12 +197,9 @@ impl ServoConfig {
             )
         })?;
         // The law's anti-windup must know the limit the command will actually meet.
-        let max_torque_per_mille = match config.controller.torque_limit {
-            Some(l) => ((l / rated_torque) * 1000.0)
-                .floor()
-                .clamp(0.0, i16::MAX as f64) as u16,
-            None => i16::MAX as u16,
-        };
+        let max_torque_per_mille = ((torque_limit / rated_torque) * 1000.0)
+            .floor()
+            .clamp(0.0, i16::MAX as f64) as u16;
         Ok(Self {
             period,
             counts_per_rev,
@@ -161,6 +209,8 @@ impl ServoConfig {
             max_speed: config.safety.max_speed,
             accel: t.accel,
             speed: t.speed,
+            max_accel: config.safety.max_accel.unwrap_or(f64::INFINITY),
+            travel: Travel::of(config),
         })
     }
 }
@@ -180,6 +230,16 @@ pub struct ServoOutput {
     pub error: f64,
     /// A fault raised by this cycle, if any (the state is already Fault).
     pub fault: Option<FaultKind>,
+    /// The law was at its own torque limit this cycle ([`Law::saturated`]).
+    pub saturated: bool,
+    /// The drive reported its internal limit active (statusword bit 11) this cycle; the law
+    /// held its integrators as at its own limit.
+    pub drive_limit: bool,
+    /// The measured position was found beyond a soft travel limit this cycle (reported once
+    /// per crossing: again only after the axis was back within the limits): `(limit, position)`,
+    /// rad. The servo is already braking its reference ([`Servo::stop`]); the cycle faults the
+    /// axis once it stopped.
+    pub travel_crossed: Option<(f64, f64)>,
 }
 
 /// A command refused by the servo.
@@ -197,6 +257,28 @@ pub enum ServoRefusal {
     /// The axis is not closing its loop yet (its drive is still being enabled).
     #[error("the axis is not running yet (its drive is being enabled)")]
     NotRunning,
+    /// The target lies outside the soft travel limits.
+    #[error("move target {target} rad is outside the soft travel limits [{min}, {max}] rad ([safety].min_position / max_position)")]
+    OutsideTravel {
+        /// rad
+        target: f64,
+        /// rad
+        min: f64,
+        /// rad
+        max: f64,
+    },
+    /// The move's trapezoid would exceed `[safety].max_speed` or `max_accel`.
+    #[error("the move would reach {speed} rad/s and {accel} rad/s², beyond [safety].max_speed {max_speed} rad/s or max_accel {max_accel} rad/s²")]
+    TooFast {
+        /// The trapezoid's peak speed, rad/s.
+        speed: f64,
+        /// Its acceleration, rad/s².
+        accel: f64,
+        /// rad/s
+        max_speed: f64,
+        /// rad/s²
+        max_accel: f64,
+    },
 }
 
 /// The servo cycle of one axis.
@@ -220,6 +302,9 @@ pub struct Servo {
     elapsed_cycles: u64,
     /// Take the next reading as the hold reference (at start and after a fault reset).
     hold_next_reading: bool,
+    /// The soft-limit check is armed: the position was within the travel limits since the last
+    /// crossing (and since start).
+    travel_armed: bool,
 }
 
 impl Servo {
@@ -237,7 +322,13 @@ impl Servo {
             stop_speed: 0.0,
             elapsed_cycles: 0,
             hold_next_reading: true,
+            travel_armed: false,
         }
+    }
+
+    /// The limits and scales it runs with.
+    pub fn config(&self) -> &ServoConfig {
+        &self.config
     }
 
     /// The current state.
@@ -330,6 +421,14 @@ impl Servo {
         if !target.is_finite() {
             return Err(ServoRefusal::BadTarget);
         }
+        let travel = self.config.travel;
+        if !travel.contains(target) {
+            return Err(ServoRefusal::OutsideTravel {
+                target,
+                min: travel.min,
+                max: travel.max,
+            });
+        }
         let from = self.current_reference();
         let own = self.move_duration(target).unwrap_or(0.0);
         let s = if duration.is_finite() && own > 0.0 && duration > own {
@@ -339,12 +438,19 @@ impl Servo {
         };
         // Limits were validated with the configuration, so planning cannot fail here; if it
         // did, holding is the safe answer.
-        match Trapezoid::new(
-            from,
-            target,
-            self.config.accel / (s * s),
-            self.config.speed / s,
-        ) {
+        let (accel, speed) = (self.config.accel / (s * s), self.config.speed / s);
+        let peak = Trapezoid::new(from, target, accel, speed)
+            .map(|p| p.peak_speed())
+            .unwrap_or(speed);
+        if peak > self.config.max_speed || accel > self.config.max_accel {
+            return Err(ServoRefusal::TooFast {
+                speed: peak,
+                accel,
+                max_speed: self.config.max_speed,
+                max_accel: self.config.max_accel,
+            });
+        }
+        match Trapezoid::new(from, target, accel, speed) {
             Ok(p) => {
                 self.begin(from, Profile::Trapezoid(p));
                 Ok(())
@@ -414,9 +520,16 @@ impl Servo {
 
     /// One cycle: the drive's position register in, the torque command out.
     pub fn step(&mut self, raw_position: i32) -> ServoOutput {
+        self.step_limited(raw_position, false)
+    }
+
+    /// [`Servo::step`] told whether the drive reports its internal limit active (statusword
+    /// bit 11): the law then holds its integrators as at its own limit
+    /// ([`Law::step_limited`]).
+    pub fn step_limited(&mut self, raw_position: i32, drive_limit: bool) -> ServoOutput {
         let counts = self.unwrapper.update(raw_position);
         let position = units::counts_to_rad(counts, self.config.counts_per_rev);
-        self.step_at(position)
+        self.step_at(position, drive_limit)
     }
 
     /// One cycle whose exchange was missed (no position arrived). Time does not slip: the
@@ -427,7 +540,7 @@ impl Servo {
     /// reading (nothing to predict from) the torque is 0.
     pub fn step_missed(&mut self) -> ServoOutput {
         match self.position {
-            Some(last) => self.step_at(last + self.last_step),
+            Some(last) => self.step_at(last + self.last_step, false),
             None => ServoOutput {
                 torque_per_mille: 0,
                 torque: 0.0,
@@ -435,12 +548,15 @@ impl Servo {
                 reference: self.hold,
                 error: 0.0,
                 fault: None,
+                saturated: false,
+                drive_limit: false,
+                travel_crossed: None,
             },
         }
     }
 
     /// The cycle on position `position` (rad), read or predicted.
-    fn step_at(&mut self, position: f64) -> ServoOutput {
+    fn step_at(&mut self, position: f64, drive_limit: bool) -> ServoOutput {
         let previous = self.position.replace(position);
         self.last_step = previous.map_or(0.0, |p| position - p);
         // At start and after a fault reset the previous reading may be long stale: take this
@@ -472,10 +588,23 @@ impl Servo {
         if let Some(f) = fault {
             self.fault(f);
         }
-        let (torque_per_mille, torque) = if matches!(self.state, ServoState::Fault { .. }) {
+        let faulted = matches!(self.state, ServoState::Fault { .. });
+        // Soft travel limits: a crossing is reported once, and the reference braked from here;
+        // the check re-arms once the axis is back within the limits.
+        let mut travel_crossed = None;
+        match self.config.travel.crossed(position) {
+            None => self.travel_armed = true,
+            Some(limit) if self.travel_armed && !faulted => {
+                self.travel_armed = false;
+                travel_crossed = Some((limit, position));
+                self.stop();
+            }
+            Some(_) => {}
+        }
+        let (torque_per_mille, torque) = if faulted {
             (0, 0.0)
         } else {
-            let m = self.law.step(error);
+            let m = self.law.step_limited(error, drive_limit);
             let pm = units::torque_to_per_mille(
                 m,
                 self.config.rated_torque,
@@ -490,6 +619,9 @@ impl Servo {
             reference,
             error,
             fault,
+            saturated: !faulted && self.law.saturated(),
+            drive_limit: !faulted && drive_limit,
+            travel_crossed,
         }
     }
 }

@@ -53,6 +53,9 @@ pub struct Quantisation {
     pub counts_per_rev: u32,
     /// Rated torque, N·m: the torque crosses as per mille of it.
     pub rated_torque: f64,
+    /// The largest per-mille command, as the daemon's servo clamps it: ⌊limit / rated × 1000⌋
+    /// of the host torque limit ([`crate::servo::ServoConfig::for_axis_limited`]).
+    pub max_per_mille: u16,
 }
 
 /// Everything one simulated move needs.
@@ -75,9 +78,13 @@ pub struct SimSpec {
 impl SimSpec {
     /// The paper's DTS for this configuration: torque applied at once, no quantisation.
     pub fn ideal(config: &Config) -> Result<Self, SimError> {
+        // The torque limit the daemon would run with against a drive reporting `[drive]`'s
+        // figures: never none (`crate::limits`).
+        let mut controller = config.controller.clone();
+        controller.torque_limit = Some(crate::limits::TorqueLimit::offline(config).value);
         Ok(Self {
             plant: config.plant.ok_or(SimError::NoPlant)?,
-            controller: config.controller.clone(),
+            controller,
             trajectory: config.trajectory.ok_or(SimError::NoTrajectory)?,
             horizon: config.horizon,
             torque_apply: TorqueApply::OnReceipt,
@@ -93,6 +100,11 @@ impl SimSpec {
             quantisation: Some(Quantisation {
                 counts_per_rev: config.drive.counts_per_rev,
                 rated_torque: config.drive.rated_torque,
+                max_per_mille: ((crate::limits::TorqueLimit::offline(config).value
+                    / config.drive.rated_torque)
+                    * 1000.0)
+                    .floor()
+                    .clamp(0.0, i16::MAX as f64) as u16,
             }),
             ..Self::ideal(config)?
         })
@@ -152,6 +164,7 @@ pub fn simulate(spec: &SimSpec, record: bool) -> Result<SimRun, SimError> {
         q: spec.quantisation.unwrap_or(Quantisation {
             counts_per_rev: 1,
             rated_torque: 1.0,
+            max_per_mille: i16::MAX as u16,
         }),
     };
     Ok(match (spec.quantisation.is_some(), next_sync, record) {
@@ -203,7 +216,7 @@ impl Run {
             let mut torque = self.law.step(error);
             if QUANT {
                 torque = units::per_mille_to_torque(
-                    units::torque_to_per_mille(torque, q.rated_torque, i16::MAX as u16),
+                    units::torque_to_per_mille(torque, q.rated_torque, q.max_per_mille),
                     q.rated_torque,
                 );
             }

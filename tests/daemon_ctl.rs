@@ -36,6 +36,12 @@ impl Axis for Fake {
                 p99_us: 21.5,
                 max_us: 60.0,
             },
+            torque_limit: Some(fracaxis::limits::TorqueLimit {
+                value: 1.7,
+                source: fracaxis::limits::TorqueLimitSource::DriveMaxTorque,
+            }),
+            saturated_cycles: 12,
+            drive_limit_cycles: 3,
         }
     }
     fn command(&self, cmd: AxisCommand) -> Result<(), AxisError> {
@@ -105,7 +111,11 @@ fn ctl_talks_to_the_daemon_and_reports_refusals() {
     assert!(ok, "{err}");
     assert!(out.contains("fault: drive error 0x7500"), "{out}");
     assert!(
-        out.contains("-1.250000 rad") && out.contains("p99 21.5 µs"),
+        out.contains("-1.250000 rad")
+            && out.contains("p99 21.5 µs")
+            && out.contains("limit ±1.7 N·m (the drive's max torque 0x6072)")
+            && out
+                .contains("12 cycles at the host torque limit, 3 with the drive's internal limit"),
         "{out}"
     );
     assert!(

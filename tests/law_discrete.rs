@@ -335,3 +335,72 @@ fn reset_forgets_everything() {
         assert_eq!(a.step(x).to_bits(), b.step(x).to_bits());
     }
 }
+
+/// The drive's internal limit (statusword bit 11) holds the integrators as the law's own limit
+/// does: for the k cycles it is reported, Q and the half-integral stay where they were while
+/// the derivative terms advance — checked against the discretisation written out with the
+/// integrated samples frozen — and integration resumes when it clears.
+#[test]
+fn drive_internal_limit_holds_the_integrators() {
+    let ts = 0.006;
+    let g = common::tuned(Criterion::High);
+    let mut law = Law::new(Gains::Piidd(g), ts, 6, None).unwrap();
+    // A positive error that grows: the torque is positive and integrating pushes it further.
+    let e: Vec<f64> = (0..60).map(|k| 0.1 + 0.002 * k as f64).collect();
+    let limited = |k: usize| (20..35).contains(&k);
+    // The integral's samples: e_j for the cycles that integrated, none for the held ones.
+    let mut taken: Vec<f64> = Vec::new();
+    let mut sum = 0.0;
+    for k in 0..e.len() {
+        let prev = if k == 0 { 0.0 } else { e[k - 1] };
+        let (q, fi) = if limited(k) {
+            (sum, taken.clone())
+        } else {
+            let mut t = taken.clone();
+            t.push(e[k]);
+            (sum + e[k], t)
+        };
+        let half_int = gl(-0.5, ts, 6, &fi, fi.len() - 1);
+        let want = g.kp * e[k]
+            + g.ki * ts * q
+            + g.kd * (e[k] - prev) / ts
+            + g.khi * half_int
+            + g.khd * gl(0.5, ts, 6, &e, k);
+        let got = law.step_limited(e[k], limited(k));
+        assert!((got - want).abs() < 1e-11, "k={k}: {got} vs {want}");
+        assert!(!law.saturated(), "the law's own limit is not set");
+        if !limited(k) {
+            taken.push(e[k]);
+            sum += e[k];
+        }
+    }
+    // While held the torque moved only by the P, D and D^½ terms: over the held stretch the
+    // integral part of the torque is constant, where without the bit it would have grown.
+    let mut free = Law::new(Gains::Piidd(g), ts, 6, None).unwrap();
+    let mut held = Law::new(Gains::Piidd(g), ts, 6, None).unwrap();
+    let (mut a, mut b) = (0.0, 0.0);
+    for (k, &ek) in e.iter().enumerate().take(35) {
+        a = free.step(ek);
+        b = held.step_limited(ek, limited(k));
+    }
+    assert!(a > b + 1e-4, "integrating freely {a} must exceed held {b}");
+}
+
+/// Bit 11 does not hold an integration that pulls the torque back (Δ·u < 0).
+#[test]
+fn drive_internal_limit_lets_integration_pull_back() {
+    let ts = 0.006;
+    let g = PidGains {
+        kp: 1.0,
+        ki: 10.0,
+        kd: 0.0,
+    };
+    let mut law = Law::new(Gains::Pid(g), ts, 6, None).unwrap();
+    for _ in 0..50 {
+        law.step_limited(1.0, false);
+    }
+    // Q = 50 · 10 · 0.006 · 1 = 3; now e = −0.5: u = −0.5 + 3 − 0.03 > 0 and Δ < 0.
+    let got = law.step_limited(-0.5, true);
+    let want = 1.0 * -0.5 + 10.0 * ts * (50.0 - 0.5);
+    assert!((got - want).abs() < 1e-12, "{got} vs {want}");
+}

@@ -35,6 +35,8 @@ fn servo_for(c: &Config, following_error_limit: f64) -> Servo {
             max_speed: 1000.0,
             accel: t.accel,
             speed: t.speed,
+            max_accel: f64::INFINITY,
+            travel: fracaxis::limits::Travel::NONE,
         },
         law,
     )

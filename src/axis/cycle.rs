@@ -21,6 +21,7 @@
 use std::time::Duration;
 
 use crate::bus::CanBus;
+use crate::canopen::cia402::SW_INTERNAL_LIMIT;
 use crate::control::Gains;
 use crate::drive::{pump, DriveCore, Feedback, HostCore, HostMode};
 use crate::rt::handoff::{EventReceiver, EventSender, MailboxReader};
@@ -57,12 +58,15 @@ pub enum FaultPolicy {
 }
 
 /// Why an axis is being braked before it is disabled.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 enum Brake {
     /// The loop shuts down.
     Shutdown,
     /// Axis `0` faulted and the policy stops every axis.
     Peer(u8),
+    /// The axis crossed a soft travel limit: braked, then faulted with
+    /// [`FaultKind::SoftLimit`] (limit, position where it was found beyond it), rad.
+    Travel { limit: f64, position: f64 },
 }
 
 /// Longest a shutdown (or a peer's fault) brakes a moving axis before it disables the drive
@@ -224,6 +228,8 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
             latency_ns: info.latency_ns,
             state: self.slots[i].servo.state(),
             move_id: self.slots[i].move_id,
+            saturated: out.saturated,
+            drive_limit: out.drive_limit,
         };
         self.telemetry.push(Telemetry::Sample(sample));
     }
@@ -265,6 +271,12 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
         match s.braking {
             Some((Brake::Peer(a), _)) => {
                 Some(ServoRefusal::InFault(FaultKind::PeerFault { axis: a }))
+            }
+            Some((Brake::Travel { limit, position }, _)) => {
+                Some(ServoRefusal::InFault(FaultKind::SoftLimit {
+                    limit,
+                    position,
+                }))
             }
             _ if self.shutdown || s.phase != Phase::Running => Some(ServoRefusal::NotRunning),
             _ => None,
@@ -399,6 +411,10 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
                 self.end_move(i, MoveEnd::Fault(FaultKind::PeerFault { axis: a }));
                 self.emit(i, AxisEvent::PeerStopping { axis: a });
             }
+            Brake::Travel { limit, position } => {
+                self.end_move(i, MoveEnd::Fault(FaultKind::SoftLimit { limit, position }));
+                self.emit(i, AxisEvent::TravelStopping { limit, position });
+            }
         }
     }
 
@@ -472,7 +488,10 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
         // position the servo's stated rule predicts (`Servo::step_missed`): time never slips.
         let before = self.slots[i].servo.state();
         let out = match feedback {
-            Some(Feedback::Fresh(reading)) => self.slots[i].servo.step(reading.position),
+            Some(Feedback::Fresh(reading)) => {
+                let limited = reading.statusword & SW_INTERNAL_LIMIT != 0;
+                self.slots[i].servo.step_limited(reading.position, limited)
+            }
             Some(Feedback::Missed { consecutive }) => {
                 self.emit(i, AxisEvent::TpdoMissed { consecutive });
                 self.slots[i].servo.step_missed()
@@ -487,6 +506,11 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
             return 0;
         }
         self.push_sample(i, info, &out, out.torque);
+        if let Some((limit, position)) = out.travel_crossed {
+            // Braked on the host-side ramp under the law (the servo already stops its
+            // reference), then faulted below once it holds.
+            self.brake(i, Brake::Travel { limit, position });
+        }
         // A move ends with its stop, with its profile, or once its record has the samples asked
         // for — after this cycle's sample, which belongs to it. (While a shutdown brakes the
         // axis the move goes on; the shutdown ends it.)
@@ -564,10 +588,19 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
             }
         }
         for i in 0..self.slots.len() {
-            if let Some((Brake::Peer(a), _)) = self.slots[i].braking {
-                if self.braked(i) {
-                    self.enter_fault(i, FaultKind::PeerFault { axis: a });
-                    self.slots[i].last_torque = 0;
+            let fault = match self.slots[i].braking {
+                Some((Brake::Peer(a), _)) => FaultKind::PeerFault { axis: a },
+                Some((Brake::Travel { limit, position }, _)) => {
+                    FaultKind::SoftLimit { limit, position }
+                }
+                _ => continue,
+            };
+            if self.braked(i) {
+                self.enter_fault(i, fault);
+                self.slots[i].last_torque = 0;
+                if let (FaultKind::SoftLimit { .. }, None) = (fault, self.first_fault) {
+                    // A crossing is this axis' own fault: the policy applies to the others.
+                    self.first_fault = Some(i as u8);
                 }
             }
         }

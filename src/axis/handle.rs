@@ -16,10 +16,11 @@ use crate::axis::service::{
     Axis, AxisCommand, AxisError, AxisGroup, AxisState, AxisStatus, LatencySummary,
 };
 use crate::control::Gains;
+use crate::limits::AxisLimits;
 use crate::rt::handoff::{EventSender, MailboxWriter};
 use crate::rt::histogram::LatencyHistogram;
 use crate::rt::RtStats;
-use crate::servo::{FaultKind, ServoState};
+use crate::servo::{FaultKind, ServoRefusal, ServoState};
 
 use super::telemetry::{
     AxisEvent, AxisRequest, CycleRequest, MoveEnd, MoveSet, SetMove, Telemetry, MAX_AXES,
@@ -39,6 +40,10 @@ struct View {
     gains: Gains,
     faults: u64,
     missed: u64,
+    /// Cycles with the law at the host torque limit, and with the drive's internal limit
+    /// (statusword bit 11) reported.
+    saturated: u64,
+    drive_limit: u64,
     latency: LatencyHistogram,
 }
 
@@ -52,6 +57,7 @@ pub struct AxisHandle {
     next_move: Arc<AtomicU64>,
     period: f64,
     identify: Mutex<Option<IdentifyLimits>>,
+    limits: Mutex<Option<AxisLimits>>,
 }
 
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
@@ -86,13 +92,27 @@ impl AxisHandle {
                 gains,
                 faults: 0,
                 missed: 0,
+                saturated: 0,
+                drive_limit: 0,
                 latency: LatencyHistogram::new(),
             }),
             stats,
             next_move: move_ids,
             period,
             identify: Mutex::new(None),
+            limits: Mutex::new(None),
         }
+    }
+
+    /// The axis' limits as decided at bring-up: the status reports the torque limit, and moves
+    /// (and identification moves) outside the travel limits are refused here with the figures.
+    pub fn set_limits(&self, limits: AxisLimits) {
+        *lock(&self.limits) = Some(limits);
+    }
+
+    /// The limits given by [`AxisHandle::set_limits`], if any.
+    pub fn limits(&self) -> Option<AxisLimits> {
+        *lock(&self.limits)
     }
 
     /// Allow identification moves within `limits` (the daemon sets them from the configuration
@@ -147,6 +167,8 @@ impl AxisHandle {
                     v.state = s.state;
                 }
                 v.position = s.position;
+                v.saturated += u64::from(s.saturated);
+                v.drive_limit += u64::from(s.drive_limit);
                 v.latency.record(s.latency_ns);
             }
             Telemetry::Event { event, .. } => match event {
@@ -191,6 +213,18 @@ impl AxisHandle {
             return Err(AxisError::Invalid(
                 "move target must be a finite number of radians".into(),
             ));
+        }
+        if let Some(l) = *lock(&self.limits) {
+            if !l.travel.contains(target) {
+                return Err(AxisError::Invalid(
+                    ServoRefusal::OutsideTravel {
+                        target,
+                        min: l.travel.min,
+                        max: l.travel.max,
+                    }
+                    .to_string(),
+                ));
+            }
         }
         let state = state_of(&lock(&self.view));
         let wrong = |detail: &str| AxisError::WrongState {
@@ -289,6 +323,9 @@ impl Axis for AxisHandle {
             faults: v.faults,
             missed: v.missed,
             latency,
+            torque_limit: lock(&self.limits).map(|l| l.torque),
+            saturated_cycles: v.saturated,
+            drive_limit_cycles: v.drive_limit,
         }
     }
 
@@ -348,9 +385,9 @@ impl Axis for AxisHandle {
                 "identification moves need the axis' limits, which this loop was not given".into(),
             ));
         };
-        let (state, gains) = {
+        let (state, gains, position) = {
             let v = lock(&self.view);
-            (state_of(&v), v.gains)
+            (state_of(&v), v.gains, v.position)
         };
         if state != AxisState::Holding {
             return Err(AxisError::WrongState {
@@ -360,6 +397,15 @@ impl Axis for AxisHandle {
         }
         let (reference, plan) = excitation::plan(&gains, &limits, &spec)
             .map_err(|e| AxisError::Invalid(format!("identification move refused: {e}")))?;
+        if let Some(l) = *lock(&self.limits) {
+            let (lo, hi) = (position - plan.amplitude, position + plan.amplitude);
+            if !(l.travel.contains(lo) && l.travel.contains(hi)) {
+                return Err(AxisError::Invalid(format!(
+                    "identification move refused: it would sweep {lo} … {hi} rad (±{} rad around {position} rad), outside the soft travel limits [{}, {}] rad",
+                    plan.amplitude, l.travel.min, l.travel.max
+                )));
+            }
+        }
         let record_samples = self.record_samples(spec.record)?;
         let id = self.next_move.fetch_add(1, Ordering::Relaxed);
         self.send(AxisRequest::Identify {

@@ -12,6 +12,7 @@ use thiserror::Error;
 
 use crate::axis::excitation::{IdentifyPlan, IdentifySpec};
 use crate::control::Gains;
+use crate::limits::TorqueLimit;
 
 /// What the axis is doing.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -77,6 +78,15 @@ pub struct AxisStatus {
     pub missed: u64,
     /// Cycle wake-up latency.
     pub latency: LatencySummary,
+    /// The host torque limit in force and where it came from (decided at bring-up).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub torque_limit: Option<TorqueLimit>,
+    /// Cycles since start with the law at the host torque limit (its output clipped).
+    #[serde(default)]
+    pub saturated_cycles: u64,
+    /// Cycles since start whose statusword reported the drive's internal limit active (bit 11).
+    #[serde(default)]
+    pub drive_limit_cycles: u64,
 }
 
 /// A request to the axis.
@@ -271,6 +281,9 @@ pub(crate) mod fake {
                         p99_us: 40.0,
                         max_us: 95.0,
                     },
+                    torque_limit: None,
+                    saturated_cycles: 0,
+                    drive_limit_cycles: 0,
                 }),
                 commands: Mutex::new(Vec::new()),
                 cycles: AtomicU64::new(0),

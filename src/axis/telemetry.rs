@@ -83,7 +83,7 @@ pub struct MoveSet {
 }
 
 /// How a move ended, as the RT side reports it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum MoveEnd {
     /// Reached its target.
     Completed,
@@ -148,6 +148,14 @@ pub enum AxisEvent {
         /// The axis that faulted.
         axis: u8,
     },
+    /// The axis was found beyond a soft travel limit: it is braked on its host-side ramp
+    /// under its law, then faulted ([`FaultKind::SoftLimit`]).
+    TravelStopping {
+        /// The limit crossed, rad.
+        limit: f64,
+        /// The position found beyond it, rad.
+        position: f64,
+    },
 }
 
 impl Telemetry {
@@ -183,6 +191,10 @@ pub struct CycleSample {
     pub state: ServoState,
     /// The move this cycle belongs to (0: none).
     pub move_id: u64,
+    /// The law was at its own torque limit (the host torque limit) this cycle.
+    pub saturated: bool,
+    /// The drive reported its internal limit active (statusword bit 11) this cycle.
+    pub drive_limit: bool,
 }
 
 /// Everything the RT side reports, in order.

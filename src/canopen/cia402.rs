@@ -29,6 +29,12 @@ pub const SW_REMOTE: u16 = 1 << 9;
 pub const SW_TARGET_REACHED: u16 = 1 << 10;
 /// Statusword bit 11: internal limit active.
 pub const SW_INTERNAL_LIMIT: u16 = 1 << 11;
+/// Statusword bit 12 in the cyclic synchronous modes (CSP, CSV, CST): 1 = the target value
+/// (0x6071 in CST) is used as the input of the drive's control loop, 0 = it is ignored (CiA 402,
+/// IEC 61800-7-201, the cyclic synchronous modes' statusword; e.g. Synapticon SOMANET manual,
+/// "Operation mode dependent bits of the statusword": "0 = Target … ignored, 1 = … used as
+/// input").
+pub const SW_TARGET_USED: u16 = 1 << 12;
 /// Controlword bit 7: fault reset (acts on its rising edge).
 pub const CW_FAULT_RESET: u16 = 1 << 7;
 /// Controlword bit 8: halt.

@@ -86,6 +86,13 @@ pub struct SafetySection {
     /// The gain gate accepts a gain set only if the sampled loop's peak sensitivity
     /// M_s = max |1/(1 + L(e^{jωT_s}))| is at most this (default 2.0, 6 dB).
     pub max_sensitivity: f64,
+    /// The largest acceleration of a planned move, rad/s² (default: none).
+    pub max_accel: Option<f64>,
+    /// Soft travel limit below, rad (default: none): moves beyond it are refused, and crossing it
+    /// in closed loop brakes the axis to a stop and faults it.
+    pub min_position: Option<f64>,
+    /// Soft travel limit above, rad (default: none), as `min_position`.
+    pub max_position: Option<f64>,
 }
 
 /// The validated `[rotor]`: the virtual rotor's own physics where they differ from `[plant]`.
@@ -180,6 +187,8 @@ pub struct DriveConfig {
     pub vendor_id: Option<u32>,
     /// The product code (0x1018:2) the drive must report, if configured.
     pub product_code: Option<u32>,
+    /// The drive's torque limit to write to 0x6072 at bring-up, N·m (none: read 0x6072).
+    pub max_torque: Option<f64>,
 }
 
 /// A network interface name as Linux takes it (at most 15 bytes, IFNAMSIZ − 1), stored inline

@@ -195,6 +195,10 @@ pub struct RawDrive {
     /// The 0x1018:2 product code the drive must report before anything is written to it.
     #[serde(default)]
     pub product_code: Option<u32>,
+    /// N·m: written to the drive's 0x6072 (per mille of its rated torque 0x6076) at bring-up;
+    /// none: 0x6072 is read from the drive (or the rated torque where it has none).
+    #[serde(default)]
+    pub max_torque: Option<f64>,
 }
 
 fn default_node_id() -> u8 {
@@ -255,6 +259,7 @@ impl Default for RawDrive {
             lockstep: false,
             vendor_id: None,
             product_code: None,
+            max_torque: None,
         }
     }
 }
@@ -372,6 +377,15 @@ pub struct RawSafety {
     /// The largest peak sensitivity M_s of the sampled loop that the gain gate accepts.
     #[serde(default = "default_max_sensitivity")]
     pub max_sensitivity: f64,
+    /// rad/s²: the largest acceleration of a planned move (none: no limit beyond `[trajectory]`).
+    #[serde(default)]
+    pub max_accel: Option<f64>,
+    /// rad: the soft travel limit below (none: no limit).
+    #[serde(default)]
+    pub min_position: Option<f64>,
+    /// rad: the soft travel limit above (none: no limit).
+    #[serde(default)]
+    pub max_position: Option<f64>,
 }
 
 fn default_following_error_limit() -> f64 {
@@ -394,6 +408,9 @@ impl Default for RawSafety {
             max_speed: default_max_speed(),
             overrun_limit: default_overrun_limit(),
             max_sensitivity: default_max_sensitivity(),
+            max_accel: None,
+            min_position: None,
+            max_position: None,
         }
     }
 }

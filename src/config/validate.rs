@@ -46,6 +46,7 @@ impl Config {
             safety: check.safety(&raw.safety)?,
             rotor: check.rotor(&raw.rotor)?,
         };
+        check.moves_within_safety(&config)?;
         let bus = check.bus(&raw.bus)?;
         Ok((config, bus))
     }
@@ -400,7 +401,24 @@ impl Check<'_> {
             lockstep: d.lockstep,
             vendor_id: d.vendor_id,
             product_code: d.product_code,
+            max_torque: d
+                .max_torque
+                .map(|t| self.positive("drive", "max_torque", t))
+                .transpose()?,
         };
+        if let Some(t) = drive.max_torque {
+            let most = drive.rated_torque * f64::from(u16::MAX) / 1000.0;
+            if t > most {
+                return Err(self.err(
+                    "drive",
+                    "max_torque",
+                    format!(
+                        "[drive].max_torque {t} N·m is beyond what 0x6072 can hold: it is UNSIGNED16 per mille of the rated torque ({} N·m), at most {most} N·m",
+                        drive.rated_torque
+                    ),
+                ));
+            }
+        }
         for (key, id) in [
             ("node_id", drive.node_id),
             ("host_node_id", drive.host_node_id),
@@ -575,7 +593,72 @@ impl Check<'_> {
                     ),
                 ));
             },
+            max_accel: sf
+                .max_accel
+                .map(|a| self.positive("safety", "max_accel", a))
+                .transpose()?,
+            min_position: self.finite_opt("safety", "min_position", sf.min_position)?,
+            max_position: self.finite_opt("safety", "max_position", sf.max_position)?,
         };
+        if let (Some(lo), Some(hi)) = (safety.min_position, safety.max_position) {
+            if lo >= hi {
+                return Err(self.err(
+                    "safety",
+                    "max_position",
+                    format!(
+                        "[safety].max_position ({hi} rad) must be above [safety].min_position ({lo} rad)"
+                    ),
+                ));
+            }
+        }
         Ok(safety)
+    }
+
+    fn finite_opt(
+        &self,
+        section: &str,
+        key: &str,
+        v: Option<f64>,
+    ) -> Result<Option<f64>, ConfigError> {
+        match v {
+            Some(x) if !x.is_finite() => Err(self.err(
+                section,
+                key,
+                format!("[{section}].{key} must be a finite number, got {x}"),
+            )),
+            v => Ok(v),
+        }
+    }
+
+    /// Every planned move keeps within `[safety]`: the trapezoid's speed and acceleration of
+    /// `[trajectory]` (which moves, stops and time-scaled moves never exceed) at most
+    /// `[safety].max_speed` and `max_accel`.
+    fn moves_within_safety(&self, c: &Config) -> Result<(), ConfigError> {
+        let Some(t) = c.trajectory else {
+            return Ok(());
+        };
+        if t.speed > c.safety.max_speed {
+            return Err(self.err(
+                "trajectory",
+                "speed",
+                format!(
+                    "[trajectory].speed {} rad/s exceeds [safety].max_speed {} rad/s",
+                    t.speed, c.safety.max_speed
+                ),
+            ));
+        }
+        if let Some(a) = c.safety.max_accel {
+            if t.accel > a {
+                return Err(self.err(
+                    "trajectory",
+                    "accel",
+                    format!(
+                        "[trajectory].accel {} rad/s² exceeds [safety].max_accel {a} rad/s²",
+                        t.accel
+                    ),
+                ));
+            }
+        }
+        Ok(())
     }
 }

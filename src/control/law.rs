@@ -25,7 +25,9 @@
 //! Feeding the half-integral zeros instead would make it leak to 0 within `memory` steps, and
 //! feeding it the sample that keeps its output constant is an IIR recursion whose poles lie on or
 //! inside the unit circle (Eneström–Kakeya), so it can ring; freezing has neither problem.
-//! Derivative terms always advance.
+//! Derivative terms always advance. The same hold applies when the drive reports that it clamps
+//! the torque itself (CiA 402 statusword bit 11, internal limit active): [`Law::step_limited`]
+//! with `external_limit` holds the integrators whenever `Δ·u > 0`, whatever `L`.
 //!
 //! # Bumpless gain changes
 //!
@@ -189,6 +191,17 @@ impl Law {
     /// Take the error `e_k` (rad) and return the torque `M_k` (N·m), after the limit.
     #[inline]
     pub fn step(&mut self, error: f64) -> f64 {
+        self.step_limited(error, false)
+    }
+
+    /// [`Law::step`] told whether a limit outside the law clamps the torque: with
+    /// `external_limit` (the drive reports statusword bit 11, internal limit active) the
+    /// integrators hold exactly as at the law's own limit — `Q` is not incremented and the
+    /// fractional integral does not take `e_k` — whenever integrating would push the torque
+    /// further the way it points (`Δ·u > 0`, module documentation); derivative terms advance.
+    /// [`Law::saturated`] reports the law's own limit only.
+    #[inline]
+    pub fn step_limited(&mut self, error: f64, external_limit: bool) -> f64 {
         let e = error;
         let d1 = rules::difference(e, self.e_prev, self.period);
         self.int_lag = self.int_lag.saturating_sub(1);
@@ -204,7 +217,7 @@ impl Law {
             fi_out: self.frac_int_out,
             fi_next,
         };
-        let o = rules::step(&self.coefs, self.limit, &t);
+        let o = rules::step_limited(&self.coefs, self.limit, external_limit, &t);
         if o.take {
             if let Some(d) = &mut self.frac_int {
                 d.push(e);

@@ -100,14 +100,17 @@ pub(crate) fn held(c: &Coefs, t: &Terms) -> f64 {
     c.kp * t.e + c.kd * t.d1 + c.kfd * t.fd + t.q + c.kfi * t.fi_out
 }
 
-/// Whether the integrators must hold: a limit is set, the tentative torque `u` is beyond it, and
-/// `delta`, the change integrating makes, pushes it further out.
+/// Whether the integrators must hold: the tentative torque `u` is beyond a limit — the law's own
+/// (`limit`, when set) or one the drive reports it is clamping at (`external`, CiA 402
+/// statusword bit 11) — and `delta`, the change integrating makes, pushes it further out.
 #[inline(always)]
-pub(crate) fn must_hold(limit: Option<f64>, u: f64, delta: f64) -> bool {
-    match limit {
-        Some(l) => u.abs() > l && delta * u > 0.0,
-        None => false,
-    }
+pub(crate) fn must_hold(limit: Option<f64>, external: bool, u: f64, delta: f64) -> bool {
+    let beyond = external
+        || match limit {
+            Some(l) => u.abs() > l,
+            None => false,
+        };
+    beyond && delta * u > 0.0
 }
 
 /// `u` clipped to `±limit`.
@@ -123,11 +126,19 @@ pub(crate) fn clip(limit: Option<f64>, u: f64) -> f64 {
 /// integration, the limit.
 #[inline(always)]
 pub(crate) fn step(c: &Coefs, limit: Option<f64>, t: &Terms) -> Outcome {
+    step_limited(c, limit, false, t)
+}
+
+/// [`step`] where `external` says a limit outside the law (the drive's internal limit,
+/// statusword bit 11) clamps the torque: the integrators hold as they do at the law's own limit
+/// whenever integrating would push the torque further the way it already points.
+#[inline(always)]
+pub(crate) fn step_limited(c: &Coefs, limit: Option<f64>, external: bool, t: &Terms) -> Outcome {
     let increment = c.ki_ts * t.e;
     let held = held(c, t);
     let delta = increment + c.kfi * (t.fi_next - t.fi_out);
     let tentative = held + delta;
-    let take = !must_hold(limit, tentative, delta);
+    let take = !must_hold(limit, external, tentative, delta);
     let u = if take { tentative } else { held };
     Outcome {
         u,

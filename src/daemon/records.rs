@@ -7,10 +7,13 @@
 //! completed, stopped or faulted — and at shutdown, when a move still open is closed as
 //! interrupted. A failing disk loses records and is logged; it never reaches the loop.
 //!
-//! CSV columns: `t,theta_ref,theta,e,M,latency_us` (s, rad, rad, rad, N·m, µs), numbers in their
-//! shortest exact form. JSON line: `{"move","csv","start","end","started_unix","outcome",
-//! "samples","missing","e_max","e_mean","m_max","e_c"}`, figures as [`MetricsAccumulator`] makes
-//! them over the samples received.
+//! CSV columns: `t,theta_ref,theta,e,M,latency_us,saturated,drive_limit` (s, rad, rad, rad, N·m,
+//! µs, 0/1, 0/1), numbers in their shortest exact form; `saturated` is 1 in a cycle where the
+//! law was at the host torque limit (its output clipped), `drive_limit` 1 where the drive's
+//! statusword reported its internal limit active (bit 11). JSON line: `{"move","csv","start",
+//! "end","started_unix","outcome","samples","missing","e_max","e_mean","m_max","e_c",
+//! "saturated_cycles","drive_limit_cycles"}`, figures as [`MetricsAccumulator`] makes them over
+//! the samples received, and the samples with each flag set.
 
 use std::fs::{File, OpenOptions};
 use std::io::{self, BufWriter, Write};
@@ -35,15 +38,21 @@ pub const COL_ERROR: &str = "e";
 pub const COL_TORQUE: &str = "M";
 /// The CSV column of the cycle's wake-up latency, µs.
 pub const COL_LATENCY: &str = "latency_us";
+/// The CSV column of the law at the host torque limit, 0/1.
+pub const COL_SATURATED: &str = "saturated";
+/// The CSV column of the drive's internal limit (statusword bit 11), 0/1.
+pub const COL_DRIVE_LIMIT: &str = "drive_limit";
 /// The CSV header, in the order the columns are written; readers find columns by name
 /// ([`crate::identify::Record::from_csv`]).
-pub const CSV_COLUMNS: [&str; 6] = [
+pub const CSV_COLUMNS: [&str; 8] = [
     COL_T,
     COL_THETA_REF,
     COL_THETA,
     COL_ERROR,
     COL_TORQUE,
     COL_LATENCY,
+    COL_SATURATED,
+    COL_DRIVE_LIMIT,
 ];
 
 /// How a move ended.
@@ -100,6 +109,10 @@ pub struct TraceSample {
     pub torque: f64,
     /// How late the cycle woke, µs.
     pub latency_us: u32,
+    /// The law was at the host torque limit.
+    pub saturated: bool,
+    /// The drive reported its internal limit active (statusword bit 11).
+    pub drive_limit: bool,
 }
 
 impl TraceSample {
@@ -124,6 +137,8 @@ impl TraceSample {
             error: 0.0,
             torque: 0.0,
             latency_us: 0,
+            saturated: false,
+            drive_limit: false,
         }
     }
 }
@@ -151,6 +166,8 @@ struct OpenMove {
     started_unix: f64,
     next_k: Option<u64>,
     missing: u64,
+    saturated: u64,
+    drive_limit: u64,
 }
 
 /// Writes move records into a directory.
@@ -212,10 +229,19 @@ impl Recorder {
                 m.next_k = Some(s.k + 1);
                 m.last_t = s.t;
                 m.metrics.add(s.error, s.torque);
+                m.saturated += u64::from(s.saturated);
+                m.drive_limit += u64::from(s.drive_limit);
                 writeln!(
                     m.csv,
-                    "{},{},{},{},{},{}",
-                    s.t, s.theta_ref, s.theta, s.error, s.torque, s.latency_us
+                    "{},{},{},{},{},{},{},{}",
+                    s.t,
+                    s.theta_ref,
+                    s.theta,
+                    s.error,
+                    s.torque,
+                    s.latency_us,
+                    u8::from(s.saturated),
+                    u8::from(s.drive_limit)
                 )?;
             }
             Mark::End(outcome) => {
@@ -248,6 +274,8 @@ impl Recorder {
             started_unix: now.as_secs_f64(),
             next_k: None,
             missing: 0,
+            saturated: 0,
+            drive_limit: 0,
         })
     }
 
@@ -273,6 +301,8 @@ impl Recorder {
             "e_mean": f.e_mean,
             "m_max": f.m_max,
             "e_c": f.e_c,
+            "saturated_cycles": m.saturated,
+            "drive_limit_cycles": m.drive_limit,
         });
         let path = self.dir.join(MOVES_FILE);
         let mut log = OpenOptions::new()
@@ -367,6 +397,8 @@ mod tests {
             error: r - th,
             torque: m,
             latency_us: lat,
+            saturated: m.abs() >= 3.0,
+            drive_limit: lat == 30,
         }
     }
 
@@ -429,10 +461,17 @@ mod tests {
         let csv = std::fs::read_to_string(d.0.join(a["csv"].as_str().unwrap())).unwrap();
         assert_eq!(
             csv,
-            "t,theta_ref,theta,e,M,latency_us\n\
-             0.606,1,0.5,0.5,0.5,12\n\
-             0.612,2,2.25,-0.25,-1.5,30\n\
-             0.618,3,2.875,0.125,1,7\n"
+            "t,theta_ref,theta,e,M,latency_us,saturated,drive_limit\n\
+             0.606,1,0.5,0.5,0.5,12,0,0\n\
+             0.612,2,2.25,-0.25,-1.5,30,0,1\n\
+             0.618,3,2.875,0.125,1,7,0,0\n"
+        );
+        assert_eq!(
+            (
+                a["saturated_cycles"].as_u64(),
+                a["drive_limit_cycles"].as_u64()
+            ),
+            (Some(0), Some(1))
         );
 
         let b = &l[1];
@@ -444,6 +483,7 @@ mod tests {
         assert_eq!(b["e_max"].as_f64(), Some(0.5));
         assert_eq!(b["e_mean"].as_f64(), Some(0.375));
         assert_eq!(b["m_max"].as_f64(), Some(3.0));
+        assert_eq!(b["saturated_cycles"].as_u64(), Some(1));
         assert!(close(b["e_c"].as_f64().unwrap(), 13.0 * 0.006));
         let csv = std::fs::read_to_string(d.0.join(b["csv"].as_str().unwrap())).unwrap();
         assert_eq!(csv.lines().count(), 3, "{csv}");

@@ -228,8 +228,9 @@ pub fn run(path: &Path) -> Result<(), RunError> {
     outcome
 }
 
-/// The limits an identification move of this axis is planned within: [controller].torque_limit
-/// (else the rated torque the drive reported) and [safety].max_speed.
+/// The limits an identification move of this axis is planned within: the host torque limit in
+/// force (min of [controller].torque_limit, the drive's 0x6072, else its rated torque; see
+/// [`crate::limits`]) and [safety].max_speed.
 fn identify_limits(
     config: &Config,
     info: &crate::drive::DriveInfo,
@@ -237,10 +238,7 @@ fn identify_limits(
     Ok(crate::axis::excitation::IdentifyLimits {
         plant: config.plant_for("identification moves")?,
         period: config.controller.period,
-        torque_limit: config
-            .controller
-            .torque_limit
-            .map_or(info.rated_torque, |l| l.min(info.rated_torque)),
+        torque_limit: crate::limits::TorqueLimit::at_bring_up(config, info).value,
         max_speed: config.safety.max_speed,
     })
 }
@@ -416,6 +414,8 @@ fn record(recorder: &mut Recorder, t: &Telemetry, period: f64) {
             error: s.error,
             torque: s.torque,
             latency_us: (s.latency_ns / 1000).min(u32::MAX as u64) as u32,
+            saturated: s.saturated,
+            drive_limit: s.drive_limit,
         },
         Telemetry::Event {
             k,
@@ -510,6 +510,13 @@ fn log_event(axis: &str, labels: &[String], t: &Telemetry) {
             cycle = k,
             "moves together refused: axis {} cannot move ({why}); none started",
             name(a)
+        ),
+        AxisEvent::TravelStopping { limit, position } => tracing::error!(
+            axis,
+            cycle = k,
+            limit,
+            position,
+            "soft travel limit {limit} rad crossed at {position} rad: braking to a stop on the host-side ramp, then fault"
         ),
         AxisEvent::PeerStopping { axis: a } => tracing::warn!(
             axis,

@@ -153,6 +153,8 @@ impl<B: CanBus> Drive<B> {
             ));
         }
         d.c().info.counts_per_rev = increments / revolutions;
+        // 5b. The drive's own torque limit, 0x6072 (per mille of the rated torque).
+        d.c().info.max_torque = d.max_torque_step(&mut clock)?;
         // 6. Mode of operation.
         let obj = (SUPPORTED_DRIVE_MODES, 0);
         let modes = d.upload_u32(Step::SupportedModes, obj, &mut clock)?;
@@ -229,12 +231,76 @@ impl<B: CanBus> Drive<B> {
         tracing::info!(
             node = node.get(),
             rated_torque = d.core().info().rated_torque,
+            max_torque = ?d.core().info().max_torque,
             counts_per_rev = d.core().info().counts_per_rev,
             mode = ?d.core().info().mode,
             statusword = format_args!("0x{sw:04X}"),
             "drive brought up"
         );
         Ok(d)
+    }
+
+    /// Bring-up step 5b: with [`DriveSettings::max_torque`], write it to 0x6072 in per mille of
+    /// the rated torque just read and read it back; without, read 0x6072 (a drive without the
+    /// object, abort 0x06020000, is limited by its rated torque: `None`). The limit in N·m.
+    fn max_torque_step<C: FnMut() -> Duration>(
+        &mut self,
+        clock: &mut C,
+    ) -> Result<Option<f64>, BringUpError> {
+        let obj = (MAX_TORQUE, 0);
+        let rated = self.c().info.rated_torque;
+        let read = |d: &mut Self, clock: &mut C| -> Result<u16, BringUpError> {
+            d.upload(Step::MaxTorque, obj, clock)?
+                .to_u16()
+                .map_err(|a| {
+                    err(
+                        Step::MaxTorque,
+                        Some(obj),
+                        Cause::BadValue(format!("0x6072 is not a 2-byte UNSIGNED16: {a}")),
+                    )
+                })
+        };
+        let per_mille = match self.c().settings.max_torque {
+            Some(t) => {
+                let pm = per_mille_of(t, rated)
+                    .map_err(|why| err(Step::MaxTorque, Some(obj), Cause::BadValue(why)))?;
+                self.download(Step::MaxTorque, MAX_TORQUE, 0, &pm.to_le_bytes(), clock)?;
+                let back = read(self, clock)?;
+                if back != pm {
+                    return Err(err(
+                        Step::MaxTorque,
+                        Some(obj),
+                        Cause::BadValue(format!(
+                            "0x6072 reads back {back} ‰ after {pm} ‰ was written ([drive].max_torque = {t} N·m)"
+                        )),
+                    ));
+                }
+                pm
+            }
+            None => match read(self, clock) {
+                Ok(pm) => pm,
+                Err(BringUpError {
+                    cause:
+                        Cause::Sdo {
+                            abort: crate::canopen::SdoAbort::ObjectDoesNotExist,
+                            ..
+                        },
+                    ..
+                }) => return Ok(None),
+                Err(e) => return Err(e),
+            },
+        };
+        if per_mille == 0 {
+            return Err(err(
+                Step::MaxTorque,
+                Some(obj),
+                Cause::BadValue(
+                    "0x6072 is 0 ‰: the drive would apply no torque (set [drive].max_torque)"
+                        .into(),
+                ),
+            ));
+        }
+        Ok(Some(f64::from(per_mille) * rated / 1000.0))
     }
 
     /// Warn (log) where the drive's reported scales differ from the configured ones; the drive's
@@ -526,6 +592,19 @@ impl<B: CanBus> Drive<B> {
             )
         })
     }
+}
+
+/// `torque` N·m as the per mille of `rated` N·m that 0x6072 (UNSIGNED16) holds, rounded to the
+/// nearest; refused (with the figures) at 0 ‰ or beyond 65535 ‰.
+pub(crate) fn per_mille_of(torque: f64, rated: f64) -> Result<u16, String> {
+    let pm = (torque / rated * 1000.0).round();
+    if !(pm >= 1.0 && pm <= f64::from(u16::MAX)) {
+        return Err(format!(
+            "[drive].max_torque {torque} N·m is {pm} ‰ of the drive's rated torque {rated} N·m; 0x6072 holds 1 … 65535 ‰ (at most {} N·m)",
+            rated * f64::from(u16::MAX) / 1000.0
+        ));
+    }
+    Ok(pm as u16)
 }
 
 fn sleep_until<C: FnMut() -> Duration>(clock: &mut C, at: Duration) {

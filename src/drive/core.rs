@@ -143,6 +143,9 @@ pub struct DriveCore {
     suppressed: u32,
     pub(super) bus_warnings: u32,
     missed: u32,
+    /// Consecutive TPDO1s in CST Operation enabled whose statusword bit 12 said the target
+    /// torque is ignored.
+    ignored: u32,
     stale: u64,
     window: Window,
     tpdo: Option<CanFrame>,
@@ -170,6 +173,7 @@ impl DriveCore {
             info: DriveInfo {
                 rated_torque: 0.0,
                 counts_per_rev: 0,
+                max_torque: None,
                 supported_modes: 0,
                 mode: crate::canopen::ModeOfOperation::CyclicSyncTorque,
                 statusword: 0,
@@ -186,6 +190,7 @@ impl DriveCore {
             suppressed: 0,
             bus_warnings: 0,
             missed: 0,
+            ignored: 0,
             stale: 0,
             window: Window::Closed,
             tpdo: None,
@@ -403,6 +408,7 @@ impl DriveCore {
         };
         self.missed = 0;
         let state = self.on_statusword(statusword);
+        self.check_target_used(statusword, state);
         self.feedback = Some(Feedback::Fresh(Reading {
             statusword,
             position,
@@ -483,6 +489,7 @@ impl DriveCore {
         self.fault = None;
         self.new_fault = None;
         self.missed = 0;
+        self.ignored = 0;
         self.mode = HostMode::FaultReset;
         self.nmt_start_pending = !self.rebooted
             && matches!(
@@ -500,6 +507,29 @@ impl DriveCore {
         self.fault = Some(f);
         self.new_fault = Some(f);
         self.mode = HostMode::Disabled;
+    }
+
+    /// CiA 402 cyclic synchronous torque: in Operation enabled, while the host runs the drive,
+    /// statusword bit 12 clear says the drive ignores the target torque. `tpdo_missing_limit`
+    /// such TPDO1s in a row latch [`DriveFault::TargetIgnored`]: for the loop a target that
+    /// does not act is a missing exchange, so it tolerates as many cycles of it (a drive may
+    /// also raise the bit only once it has taken its first target after enabling).
+    fn check_target_used(&mut self, sw: u16, state: Cia402State) {
+        let cst = self.info.mode == crate::canopen::ModeOfOperation::CyclicSyncTorque;
+        if !(cst && self.mode == HostMode::Running && state == Cia402State::OperationEnabled) {
+            self.ignored = 0;
+            return;
+        }
+        if sw & crate::canopen::cia402::SW_TARGET_USED != 0 {
+            self.ignored = 0;
+            return;
+        }
+        self.ignored = self.ignored.saturating_add(1);
+        if self.ignored >= self.settings.tpdo_missing_limit.max(1) {
+            self.latch(DriveFault::TargetIgnored {
+                cycles: self.ignored,
+            });
+        }
     }
 
     /// Track the drive's state and the host mode; find statusword faults.

@@ -88,6 +88,12 @@ pub enum DriveFault {
     Bus(BusError),
     /// The CAN interface failed (send or receive returned an error).
     Io(IoFailure),
+    /// Cyclic synchronous torque, Operation enabled: statusword bit 12 was clear ("target
+    /// torque ignored") in `cycles` TPDO1s in a row (`tpdo_missing_limit`).
+    TargetIgnored {
+        /// TPDO1s in a row.
+        cycles: u32,
+    },
 }
 
 impl DriveFault {
@@ -100,6 +106,7 @@ impl DriveFault {
             Self::Emcy(e) => FaultKind::Emcy { code: e.code },
             Self::StatusFault { .. } => FaultKind::DriveFault,
             Self::Bus(_) | Self::Io(_) => FaultKind::BusError,
+            Self::TargetIgnored { cycles } => FaultKind::TargetIgnored { cycles: *cycles },
         }
     }
 }
@@ -123,6 +130,10 @@ impl fmt::Display for DriveFault {
             Self::Disabled { state } => write!(f, "drive left Operation enabled (now {state:?})"),
             Self::Bus(e) => write!(f, "CAN bus error: {e}"),
             Self::Io(e) => write!(f, "{e}"),
+            Self::TargetIgnored { cycles } => write!(
+                f,
+                "drive ignores the target torque (statusword bit 12 clear in {cycles} TPDO1s in a row, cyclic synchronous torque)"
+            ),
         }
     }
 }
@@ -153,6 +164,8 @@ pub enum BringUpStep {
     RatedTorque,
     /// Read the position encoder resolution 0x608F.
     Resolution,
+    /// Write (from `[drive].max_torque`) and read back, or read, the max torque 0x6072.
+    MaxTorque,
     /// Read the supported drive modes 0x6502.
     SupportedModes,
     /// Write the mode of operation 0x6060.
@@ -182,6 +195,7 @@ impl fmt::Display for BringUpStep {
             Self::RemapTpdo1 => "map TPDO1 (statusword, position actual value)",
             Self::RatedTorque => "read the rated torque",
             Self::Resolution => "read the position encoder resolution",
+            Self::MaxTorque => "set the drive's max torque",
             Self::SupportedModes => "read the supported drive modes",
             Self::SetMode => "select the mode of operation",
             Self::CheckMode => "check the mode of operation display",

@@ -7,7 +7,9 @@
 //! host node-id << 16 | host heartbeat × factor ms); remap RPDO1 = controlword 0x6040 + target
 //! torque 0x6071 and TPDO1 = statusword 0x6041 + position actual value 0x6064 (transmission type
 //! 1, every SYNC) in the standard order of [`pdo::remap_sequence`]; read the rated torque 0x6076
-//! (mN·m) and the resolution 0x608F (encoder increments / motor revolutions); read 0x6502 and
+//! (mN·m) and the resolution 0x608F (encoder increments / motor revolutions); write the max
+//! torque 0x6072 (per mille of the rated torque) from [`DriveSettings::max_torque`] and read it
+//! back, or read it (a drive without 0x6072 is limited by its rated torque); read 0x6502 and
 //! select cyclic synchronous torque (0x6060 = 10), or profile torque (4) when CST is missing;
 //! check 0x6061; read 0x6041; NMT start. Every wait has its own timeout ([`DriveSettings`]), and
 //! every failure names the step, the object (index:sub) and the SDO abort code
@@ -67,8 +69,8 @@ pub use host::{HostCore, HostError};
 pub const MAX_DRIVES: usize = 16;
 
 pub use crate::canopen::objects::{
-    CONSUMER_HEARTBEAT, DEVICE_TYPE, IDENTITY, POSITION_ACTUAL, POSITION_ENCODER_RESOLUTION,
-    PRODUCER_HEARTBEAT, RATED_TORQUE, TARGET_TORQUE,
+    CONSUMER_HEARTBEAT, DEVICE_TYPE, IDENTITY, MAX_TORQUE, POSITION_ACTUAL,
+    POSITION_ENCODER_RESOLUTION, PRODUCER_HEARTBEAT, RATED_TORQUE, TARGET_TORQUE,
 };
 /// The device profile number of CiA 402 drives in 0x1000's low 16 bits.
 pub const PROFILE_402: u32 = 402;
@@ -109,6 +111,9 @@ pub struct DriveSettings {
     pub vendor_id: Option<u32>,
     /// The product code 0x1018:2 must report (checked before anything is written), if set.
     pub product_code: Option<u32>,
+    /// The torque limit to write to 0x6072 at bring-up, N·m (`[drive].max_torque`); `None`: read
+    /// 0x6072 instead. Default none.
+    pub max_torque: Option<f64>,
 }
 
 impl Default for DriveSettings {
@@ -128,6 +133,7 @@ impl Default for DriveSettings {
             torque_apply: TorqueApply::OnReceipt,
             vendor_id: None,
             product_code: None,
+            max_torque: None,
         }
     }
 }
@@ -151,6 +157,7 @@ impl DriveSettings {
             torque_apply: c.torque_apply,
             vendor_id: c.vendor_id,
             product_code: c.product_code,
+            max_torque: c.max_torque,
         }
     }
 
@@ -186,6 +193,9 @@ pub struct DriveInfo {
     pub rated_torque: f64,
     /// Encoder counts per motor revolution (0x608F:1 / 0x608F:2).
     pub counts_per_rev: u32,
+    /// The drive's max torque 0x6072 in N·m (per mille × rated torque), as written from
+    /// [`DriveSettings::max_torque`] and read back, or as read; `None` if the drive has no 0x6072.
+    pub max_torque: Option<f64>,
     /// Supported drive modes (0x6502).
     pub supported_modes: u32,
     /// The torque mode selected (cyclic synchronous torque, or profile torque).

@@ -27,7 +27,8 @@
 //!   (type 1..=240 on every n-th SYNC, type 0 when its data changed). Event-driven TPDOs (254,
 //!   255) go out on their event timer (sub 5) if it is set.
 //! - Torque: 0x6071 (per mille of 0x6076) limited to ±0x6072 acts only in Operation enabled
-//!   (statusword bit 11 while limiting); it takes effect on receipt or at the next SYNC
+//!   (statusword bit 11 while limiting; bit 12, target torque used, set in cyclic synchronous
+//!   torque while Operation enabled); it takes effect on receipt or at the next SYNC
 //!   ([`TorqueApply`], from `[drive].torque_apply`), and never before its RPDO is written.
 //! - Physics: `J θ'' + B θ' + c·sign θ' = M` with stiction at rest while |M| ≤ c
 //!   ([`friction`]; c = 0 by default, set by `[rotor].coulomb`), J and B from `[plant]` unless
@@ -55,7 +56,7 @@ pub mod run;
 use std::time::Duration;
 
 use crate::canopen::cia402::Cia402State;
-use crate::canopen::cia402::SW_INTERNAL_LIMIT;
+use crate::canopen::cia402::{ModeOfOperation, SW_INTERNAL_LIMIT, SW_TARGET_USED};
 use crate::canopen::emcy::{self, Emcy};
 use crate::canopen::heartbeat::{self, HeartbeatConsumer, HeartbeatEvent, HeartbeatProducer};
 use crate::canopen::pdo::TransmissionType;
@@ -114,6 +115,10 @@ pub struct FaultInjection {
     pub fault_at: Option<Duration>,
     /// Uniform noise of ±this many counts on the reported position.
     pub encoder_noise: u32,
+    /// From this time on, ignore the target torque: apply none and clear statusword bit 12
+    /// (target used) in cyclic synchronous torque, as a drive whose torque input is taken
+    /// elsewhere does.
+    pub ignore_target_at: Option<Duration>,
 }
 
 /// Everything a [`RotorNode`] needs.
@@ -440,6 +445,8 @@ pub struct RotorNode {
     fresh: bool,
     last_sync: Option<Duration>,
     fault_done: bool,
+    /// `ignore_target_at` has come: no torque, bit 12 clear.
+    ignoring: bool,
     rng: Rng,
     delayed: DelayQueue,
     event_due: [Option<Duration>; 2],
@@ -472,6 +479,7 @@ impl RotorNode {
             fresh: false,
             last_sync: None,
             fault_done: false,
+            ignoring: false,
             rng: Rng(s.faults.seed),
             delayed: DelayQueue::new(),
             event_due: [None; 2],
@@ -510,7 +518,7 @@ impl RotorNode {
 
     /// The torque acting now, N·m (0 unless Operation enabled).
     pub fn torque(&self) -> f64 {
-        if self.od.device().torque_enabled() {
+        if self.od.device().torque_enabled() && !self.ignoring {
             let lim = self.od.max_torque().min(i16::MAX as u16) as i16;
             per_mille_to_torque(self.latched.clamp(-lim, lim), self.s.rated_torque)
         } else {
@@ -558,6 +566,9 @@ impl RotorNode {
         }
         if !self.fault_done {
             take(self.s.faults.fault_at);
+        }
+        if !self.ignoring {
+            take(self.s.faults.ignore_target_at);
         }
         take(self.delayed.front_due());
         for d in self.event_due {
@@ -671,6 +682,9 @@ impl RotorNode {
         if !self.fault_done && self.s.faults.fault_at.is_some_and(|t| now >= t) {
             self.fault_done = true;
             self.fault(&mut out, emcy::CODE_OVERCURRENT, emcy::REG_CURRENT, 0);
+        }
+        if !self.ignoring && self.s.faults.ignore_target_at.is_some_and(|t| now >= t) {
+            self.ignoring = true;
         }
         if let Some(HeartbeatEvent::Timeout(_)) = self.consumer.poll(now) {
             self.host_seen = None;
@@ -942,6 +956,11 @@ impl RotorNode {
         let limited = self.od.device().torque_enabled()
             && i32::from(self.od.target_torque()).abs() > i32::from(self.od.max_torque());
         self.od.device_mut().set_flag(SW_INTERNAL_LIMIT, limited);
+        // Bit 12 in cyclic synchronous torque: the target torque is used (Operation enabled).
+        let cst = self.od.device().mode_of_operation_display()
+            == ModeOfOperation::CyclicSyncTorque.code();
+        let used = cst && self.od.device().torque_enabled() && !self.ignoring;
+        self.od.device_mut().set_flag(SW_TARGET_USED, used);
     }
 }
 

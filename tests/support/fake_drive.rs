@@ -43,6 +43,9 @@ pub struct Knobs {
     pub not_a_drive: AtomicBool,
     /// SDO writes the node accepted or refused (every download request).
     pub writes: AtomicU32,
+    /// Clear statusword bit 12 ("target torque ignored") in cyclic synchronous torque; by
+    /// default the node sets it while Operation enabled, as CiA 402 says.
+    pub ignore_target: AtomicBool,
 }
 
 struct Od {
@@ -244,6 +247,13 @@ pub fn spawn(mut bus: MemoryEndpoint, node: NodeId, knobs: Arc<Knobs>) -> JoinHa
                 od.dev.complete_quick_stop();
                 position = position.wrapping_add(1);
                 knobs.answered.fetch_add(1, Ordering::SeqCst);
+                // Bit 12 in CST: the target torque is used while Operation enabled.
+                let used = od.dev.torque_enabled()
+                    && od.dev.mode_of_operation_display()
+                        == ModeOfOperation::CyclicSyncTorque.code()
+                    && !knobs.ignore_target.load(Ordering::SeqCst);
+                od.dev
+                    .set_flag(fracaxis::canopen::cia402::SW_TARGET_USED, used);
                 let sw = od.dev.statusword();
                 let v = [u64::from(sw), position as u32 as u64];
                 let t = od.tpdo.mapping().pack(od.tpdo.can_id(), &v).unwrap();

@@ -30,6 +30,9 @@ impl Axis for Loop {
             faults: 0,
             missed: 0,
             latency: LatencySummary::default(),
+            torque_limit: None,
+            saturated_cycles: 0,
+            drive_limit_cycles: 0,
         }
     }
     fn command(&self, _: AxisCommand) -> Result<(), AxisError> {

@@ -42,7 +42,8 @@ pub struct Args {
 
 #[derive(clap::Subcommand, Debug)]
 enum Action {
-    /// State, position, gains, cycle count and loop latency.
+    /// State, position, gains, cycle count, the host torque limit in force (and where it came
+    /// from), the cycles spent at it and at the drive's internal limit, and loop latency.
     Status,
     /// Move to an absolute position, rad: `move 80`, or several axes on the same cycle:
     /// `move a=10 b=20 [--together]`.
@@ -143,6 +144,13 @@ fn print_status(s: &AxisStatus) {
     }
     println!("gains     {}", gains_line(&s.gains));
     println!("cycles    {}   faults {}", s.cycles, s.faults);
+    if let Some(l) = s.torque_limit {
+        println!("torque    limit ±{} N·m ({})", l.value, l.source.describe());
+    }
+    println!(
+        "limited   {} cycles at the host torque limit, {} with the drive's internal limit (bit 11)",
+        s.saturated_cycles, s.drive_limit_cycles
+    );
     println!(
         "latency   p50 {:.1} µs   p99 {:.1} µs   max {:.1} µs",
         s.latency.p50_us, s.latency.p99_us, s.latency.max_us
