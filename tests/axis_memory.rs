@@ -369,3 +369,162 @@ fn shutdown_while_moving_brakes_before_disabling() {
     assert!(v_end.abs() < 0.5, "disabled at {v_end} rad/s");
     assert_eq!(end, Some(MoveEnd::Shutdown));
 }
+
+/// Soft travel limits over the bus. A move beyond `[safety].max_position` is refused with the
+/// figures. A move to just inside it whose overshoot crosses it (the offline as-driven
+/// simulation of the same move says where: lockstep reproduces it) brakes the axis and faults
+/// it with the limit and the first position measured beyond it, torque 0 and Disable voltage.
+#[test]
+fn crossing_a_soft_limit_brakes_and_faults_naming_limit_and_position() {
+    let mut c = preset("pid.toml");
+    let target = 10.0;
+    c.trajectory.as_mut().unwrap().distance = target;
+    let spec = SimSpec::as_driven(&c).unwrap();
+    let trace = simulate(&spec, true).unwrap().trace;
+    let peak = trace.iter().map(|s| s.theta).fold(f64::MIN, f64::max);
+    assert!(
+        peak > target + 0.05,
+        "the PID overshoots {target} rad: {peak}"
+    );
+    let limit = target + 0.5 * (peak - target);
+    let first_beyond = trace.iter().find(|s| s.theta > limit).unwrap().theta;
+    c.safety.max_position = Some(limit);
+    c.safety.min_position = Some(-1.0);
+
+    let mut r = rig(&c, FaultInjection::default(), f64::INFINITY);
+    assert!(r.run_until(200, enabled).0);
+    r.requests.push(AxisRequest::Move {
+        target: limit + 1.0,
+        id: 1,
+        record_samples: 0,
+    });
+    let (hit, _) = r.run_until(5, |t| {
+        matches!(
+            t,
+            Telemetry::Event {
+                event: AxisEvent::Refused(fracaxis::servo::ServoRefusal::OutsideTravel { .. }),
+                ..
+            }
+        )
+    });
+    assert!(hit, "a target beyond the limit is refused");
+    r.requests.push(AxisRequest::Move {
+        target,
+        id: 2,
+        record_samples: 0,
+    });
+    let mut stopping_at = None;
+    let (hit, seen) = r.run_until(1000, |t| {
+        matches!(
+            t,
+            Telemetry::Event {
+                event: AxisEvent::Fault(_),
+                ..
+            }
+        )
+    });
+    assert!(hit, "crossing the limit faults");
+    for t in &seen {
+        if let Telemetry::Event {
+            event: AxisEvent::TravelStopping { limit: l, position },
+            k,
+            ..
+        } = t
+        {
+            assert_eq!(*l, limit);
+            assert!(
+                (position - first_beyond).abs() < 1e-9,
+                "{position} vs {first_beyond}"
+            );
+            stopping_at = Some(*k);
+        }
+    }
+    let stopping_at = stopping_at.expect("braking announced");
+    let fault = seen
+        .iter()
+        .find_map(|t| match t {
+            Telemetry::Event {
+                event: AxisEvent::Fault(f),
+                k,
+                ..
+            } => Some((*f, *k)),
+            _ => None,
+        })
+        .unwrap();
+    match fault.0 {
+        FaultKind::SoftLimit { limit: l, position } => {
+            assert_eq!(l, limit);
+            assert!((position - first_beyond).abs() < 1e-9);
+        }
+        other => panic!("{other:?}"),
+    }
+    assert!(fault.1 >= stopping_at, "faulted after braking");
+    assert!(seen.iter().any(|t| matches!(
+        t,
+        Telemetry::Event {
+            event: AxisEvent::MoveEnded {
+                id: 2,
+                end: MoveEnd::Fault(FaultKind::SoftLimit { .. })
+            },
+            ..
+        }
+    )));
+    r.step();
+    r.step();
+    let (state, cw, torque) = r.host_view();
+    assert_eq!((cw, torque), (0x0000, 0));
+    assert!(
+        !matches!(state, Some(Cia402State::OperationEnabled)),
+        "{state:?}"
+    );
+}
+
+/// `[drive].max_torque` is written to the rotor's 0x6072 and becomes the host limit (below
+/// `[controller].torque_limit`): no RPDO1 carries more than its per mille, the law reports
+/// saturation in those cycles, and the figures are those of the offline simulation with the
+/// same limit.
+#[test]
+fn the_drives_max_torque_limits_the_host_and_saturation_is_counted() {
+    let mut c = preset("pid.toml");
+    c.drive.max_torque = Some(0.34); // 100 ‰ of 3.4 N·m, below the PID's 0.69 N·m peak
+    c.controller.torque_limit = Some(1.0);
+    let mut r = rig(&c, FaultInjection::default(), f64::INFINITY);
+    // Written (100 ‰) and read back at bring-up.
+    let max = r.cycle.drive(0).info().max_torque.unwrap();
+    assert!((max - 0.34).abs() < 1e-12, "{max}");
+    assert!(r.run_until(200, enabled).0);
+    r.requests.push(AxisRequest::Move {
+        target: 80.0,
+        id: 3,
+        record_samples: 0,
+    });
+    let mut saturated = 0;
+    let mut max_pm = 0i16;
+    let mut acc = MetricsAccumulator::new(c.controller.period);
+    let mut samples = 0;
+    let spec = SimSpec::as_driven(&c).unwrap();
+    let predicted = simulate(&spec, false).unwrap().metrics;
+    for _ in 0..spec.samples() + 50 {
+        r.step();
+        max_pm = max_pm.max(r.host_view().2.abs());
+        for t in r.telemetry.drain() {
+            if let Telemetry::Sample(s) = t {
+                if s.move_id == 3 && samples < spec.samples() {
+                    samples += 1;
+                    acc.add(s.error, s.torque);
+                    saturated += usize::from(s.saturated);
+                }
+            }
+        }
+    }
+    assert!(max_pm <= 100, "an RPDO1 carried {max_pm} ‰");
+    assert!(saturated > 10, "saturated cycles: {saturated}");
+    let m = acc.metrics();
+    assert!((m.m_max - 0.34).abs() < 1e-12, "M_max {}", m.m_max);
+    assert!(
+        (m.e_max - predicted.e_max).abs() < 1e-6 * predicted.e_max,
+        "e_max {} vs predicted {}",
+        m.e_max,
+        predicted.e_max
+    );
+}

@@ -416,3 +416,64 @@ fn safe_stop_disables_and_stops_pdos() {
     ));
     assert_eq!(rig.knobs.answered.load(Ordering::SeqCst), answered);
 }
+
+/// A drive without 0x6072 is limited by its rated torque (`max_torque` None); asked to write
+/// [drive].max_torque into it, bring-up fails at that step naming the object and the abort.
+#[test]
+fn max_torque_absent_is_none_and_writing_it_fails_naming_the_object() {
+    let rig = start(fake::Knobs::default()).unwrap();
+    assert_eq!(rig.drive.info().max_torque, None);
+    drop(rig);
+    let s = DriveSettings {
+        max_torque: Some(1.0),
+        ..settings()
+    };
+    let (e, _) = start_with(s, fake::Knobs::default())
+        .err()
+        .expect("no 0x6072 to write");
+    assert_eq!(e.step, BringUpStep::MaxTorque);
+    assert_eq!(e.object, Some((0x6072, 0)));
+    assert_eq!(e.abort_code(), Some(0x0602_0000));
+    assert!(e.to_string().contains("6072:00"), "{e}");
+    // Beyond what UNSIGNED16 per mille of the rated torque (2.5 N·m) holds: refused before any
+    // write, with the figures.
+    let s = DriveSettings {
+        max_torque: Some(2.5 * 65.536),
+        ..settings()
+    };
+    let (e, _) = start_with(s, fake::Knobs::default())
+        .err()
+        .expect("too large");
+    assert_eq!(e.step, BringUpStep::MaxTorque);
+    assert!(e.to_string().contains("65535"), "{e}");
+}
+
+/// CiA 402 CST: statusword bit 12 clear in Operation enabled means the target torque is
+/// ignored. The fake sets it normally (the 1000 cycles above run without a fault); cleared, the
+/// third TPDO1 in a row (tpdo_missing_limit = 3) faults with "drive ignores the target torque",
+/// and the drive is made safe as for any fault.
+#[test]
+fn target_ignored_in_cst_faults_after_the_limit() {
+    let (mut rig, mut clock) = running();
+    for _ in 0..20 {
+        cycle(&mut rig.drive, &mut clock, 50).unwrap();
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    assert_ne!(rig.drive.statusword() & (1 << 12), 0, "bit 12 set in CST");
+    rig.knobs.ignore_target.store(true, Ordering::SeqCst);
+    let mut fresh_before_fault = 0;
+    let f = loop {
+        match cycle(&mut rig.drive, &mut clock, 50) {
+            Ok(Feedback::Fresh(r)) if r.statusword & (1 << 12) == 0 => fresh_before_fault += 1,
+            Ok(_) => {}
+            Err(f) => break f,
+        }
+        assert!(fresh_before_fault < 10, "no fault");
+        std::thread::sleep(Duration::from_millis(2));
+    };
+    assert_eq!(f, DriveFault::TargetIgnored { cycles: 3 });
+    assert_eq!(f.kind(), FaultKind::TargetIgnored { cycles: 3 });
+    assert_eq!(fresh_before_fault, 2, "the third ignoring TPDO1 faults");
+    assert_eq!(f.kind().label(), "drive ignores the target torque");
+    assert_safe_within_two_cycles(&mut rig, &mut clock);
+}

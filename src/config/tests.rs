@@ -193,3 +193,70 @@ fn plant_is_optional_and_its_users_say_they_need_it() {
     let e = parse(&PID.replace("damping = 1.45e-3\n", "")).unwrap_err();
     assert!(e.to_string().contains("damping"), "{e}");
 }
+
+#[test]
+fn limits_keys_defaults_and_refusals() {
+    let c = parse(PID).unwrap();
+    assert_eq!(
+        (
+            c.drive.max_torque,
+            c.safety.max_accel,
+            c.safety.min_position,
+            c.safety.max_position
+        ),
+        (None, None, None, None)
+    );
+    let c = parse(&format!(
+        "{PID}\n[drive]\nmax_torque = 1.7\n[safety]\nmax_accel = 600.0\nmin_position = -1.5\nmax_position = 90.0\n"
+    ))
+    .unwrap();
+    assert_eq!(c.drive.max_torque, Some(1.7));
+    assert_eq!(c.safety.max_accel, Some(600.0));
+    assert_eq!(
+        (c.safety.min_position, c.safety.max_position),
+        (Some(-1.5), Some(90.0))
+    );
+    // 0x6072 is UNSIGNED16 per mille of the rated torque (3.4 N·m): at most 222.819 N·m.
+    let e = parse(&format!("{PID}\n[drive]\nmax_torque = 222.82\n")).unwrap_err();
+    assert!(
+        e.message.contains("0x6072") && e.message.contains("222.819"),
+        "{}",
+        e.message
+    );
+    let src = format!("{PID}\n[drive]\nmax_torque = 222.82\n");
+    assert_eq!(e.line, locate(&src, "drive", "max_torque"));
+    assert!(e.line.is_some());
+    let e = parse(&format!("{PID}\n[drive]\nmax_torque = 0.0\n")).unwrap_err();
+    assert!(
+        e.message.contains("max_torque must be positive"),
+        "{}",
+        e.message
+    );
+    let e = parse(&format!(
+        "{PID}\n[safety]\nmin_position = 2.0\nmax_position = 1.0\n"
+    ))
+    .unwrap_err();
+    assert!(
+        e.message
+            .contains("must be above [safety].min_position (2 rad)"),
+        "{}",
+        e.message
+    );
+    // The trapezoid of [trajectory] within [safety]: speed 100 rad/s, accel 500 rad/s².
+    let e = parse(&format!("{PID}\n[safety]\nmax_speed = 99.0\n")).unwrap_err();
+    assert!(
+        e.message
+            .contains("[trajectory].speed 100 rad/s exceeds [safety].max_speed 99 rad/s"),
+        "{}",
+        e.message
+    );
+    assert_eq!(e.line, locate(PID, "trajectory", "speed"));
+    assert!(e.line.is_some());
+    let e = parse(&format!("{PID}\n[safety]\nmax_accel = 499.0\n")).unwrap_err();
+    assert!(
+        e.message
+            .contains("[trajectory].accel 500 rad/s² exceeds [safety].max_accel 499 rad/s²"),
+        "{}",
+        e.message
+    );
+}
