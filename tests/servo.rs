@@ -239,3 +239,69 @@ fn missed_exchanges_advance_the_reference_and_the_law_on_the_predicted_position(
         assert!(refs[k + 1] > refs[k], "reference stalled at cycle {k}");
     }
 }
+
+/// Moves are checked against the soft travel limits and `[safety]` speed and acceleration, a
+/// time-scaled (`--together`) move too, each refusal with the figures.
+#[test]
+fn moves_outside_the_travel_or_beyond_the_limits_are_refused() {
+    use fracaxis::servo::ServoRefusal;
+    let c = preset("pid.toml");
+    let t = c.trajectory.unwrap();
+    let cc = &c.controller;
+    let make = |max_speed: f64, max_accel: f64| {
+        let law = Law::new(cc.gains, cc.period, cc.memory, Some(3.4)).unwrap();
+        Servo::new(
+            ServoConfig {
+                period: cc.period,
+                counts_per_rev: c.drive.counts_per_rev,
+                rated_torque: c.drive.rated_torque,
+                max_torque_per_mille: 1000,
+                following_error_limit: f64::INFINITY,
+                max_speed,
+                accel: t.accel,
+                speed: t.speed,
+                max_accel,
+                travel: fracaxis::limits::Travel {
+                    min: -2.0,
+                    max: 50.0,
+                },
+            },
+            law,
+        )
+    };
+    let mut s = make(1000.0, f64::INFINITY);
+    s.step(0);
+    assert_eq!(
+        s.start_move(80.0),
+        Err(ServoRefusal::OutsideTravel {
+            target: 80.0,
+            min: -2.0,
+            max: 50.0
+        })
+    );
+    let e = s.start_move(-3.0).unwrap_err().to_string();
+    assert!(e.contains("-3 rad") && e.contains("[-2, 50]"), "{e}");
+    assert!(s.start_move(50.0).is_ok());
+    // A 40 rad trapezoid at 500 rad/s², 100 rad/s reaches 100 rad/s: beyond max_speed 90.
+    let mut s = make(90.0, f64::INFINITY);
+    s.step(0);
+    match s.start_move(40.0) {
+        Err(ServoRefusal::TooFast { speed, .. }) => assert!((speed - 100.0).abs() < 1e-9),
+        other => panic!("{other:?}"),
+    }
+    // A short move (a triangle peaking at √(500·4) ≈ 44.7 rad/s) passes; slowed to last 2 s it
+    // passes too (time scaling only slows down).
+    assert!(s.start_move(4.0).is_ok());
+    let mut s = make(1000.0, 400.0);
+    s.step(0);
+    match s.start_move(10.0) {
+        Err(ServoRefusal::TooFast {
+            accel, max_accel, ..
+        }) => {
+            assert_eq!((accel, max_accel), (500.0, 400.0))
+        }
+        other => panic!("{other:?}"),
+    }
+    // The same move slowed to 10 s by a together move: acceleration 500/s² with s ≥ 2 passes.
+    assert!(s.start_move_lasting(10.0, 10.0).is_ok());
+}

@@ -468,6 +468,27 @@ rho = 4.0
         assert!(review_reload(&current, "axis", &path, gain_gate).is_ok());
     }
 
+    /// A reloaded file whose `[trajectory]` would exceed `[safety].max_speed` or `max_accel` is
+    /// refused as invalid, with the figures (before any live-change rule is looked at).
+    #[test]
+    fn a_trapezoid_beyond_the_safety_limits_is_refused() {
+        for (extra, want) in [
+            (
+                "\n[safety]\nmax_speed = 80.0\n",
+                "[trajectory].speed 100 rad/s exceeds [safety].max_speed 80 rad/s",
+            ),
+            (
+                "\n[safety]\nmax_accel = 400.0\n",
+                "[trajectory].accel 500 rad/s² exceeds [safety].max_accel 400 rad/s²",
+            ),
+        ] {
+            let (_d, current, path) = setup("safety", PID, &format!("{PID}{extra}"));
+            let e = review_reload(&current, "axis", &path, stable).unwrap_err();
+            assert!(matches!(e, ReloadRefusal::Invalid(_)), "{e}");
+            assert!(e.to_string().contains(want), "{e}");
+        }
+    }
+
     #[test]
     fn missing_file_is_refused() {
         let (_d, current, path) = setup("missing", PID, PID);
