@@ -41,7 +41,7 @@ file's [plant], [rotor] and [drive]) or once per node, in the order of --node-id
 count is refused. The nodes answer one SYNC, so [controller].period must be the same in every \
 file (unless --period sets it for all). The other options apply to every node, except that \
 the fault-injection options (--drop-rate, --tpdo-delay-us, --stop-heartbeat-at, --fault-at, \
---encoder-noise) apply only to the nodes of --fault-node when it is given; node k of --node-id \
+--encoder-noise, --ignore-target-at) apply only to the nodes of --fault-node when it is given; node k of --node-id \
 (from 0) seeds its generator with --seed + k. Node IDs must differ.
 
 Logging: RUST_LOG (default info) on stderr. Exit status: 0 after SIGTERM/SIGINT, 1 on a bus \
@@ -108,6 +108,10 @@ struct Args {
     /// Add uniform noise of ±COUNTS to the reported position.
     #[arg(long, value_name = "COUNTS", default_value_t = 0)]
     encoder_noise: u32,
+    /// Ignore the target torque from T seconds after start: apply none and clear statusword
+    /// bit 12 (target used) in cyclic synchronous torque.
+    #[arg(long, value_name = "T", value_parser = parse_time)]
+    ignore_target_at: Option<f64>,
 }
 
 fn parse_node(s: &str) -> Result<NodeId, String> {
@@ -220,6 +224,7 @@ impl Common {
                 stop_heartbeat_at: args.stop_heartbeat_at.map(Duration::from_secs_f64),
                 fault_at: args.fault_at.map(Duration::from_secs_f64),
                 encoder_noise: args.encoder_noise,
+                ignore_target_at: args.ignore_target_at.map(Duration::from_secs_f64),
             },
             fault_nodes: args.fault_node.clone(),
         }

@@ -292,8 +292,8 @@ static RIG_N: AtomicU32 = AtomicU32::new(0);
 /// The preset `base` (whose last table is `[drive]`) with the test's `[drive]` additions, a
 /// `[daemon]` table pointing into a fresh directory, and a `[safety]` table ending in `extra`
 /// (lines of `[safety]` keys).
-fn write_config(dir: &Path, base: &str, extra: &str) -> PathBuf {
-    let text = config_text(dir, base, extra);
+fn write_config(dir: &Path, base: &str, drive_extra: &str, extra: &str) -> PathBuf {
+    let text = config_text_with(dir, base, drive_extra, extra);
     let path = dir.join("fracaxis.toml");
     std::fs::write(&path, text).unwrap();
     path
@@ -311,7 +311,12 @@ fn socket_path(dir: &Path) -> PathBuf {
 }
 
 fn config_text(dir: &Path, base: &str, extra: &str) -> String {
-    let base = preset(base);
+    config_text_with(dir, base, "", extra)
+}
+
+/// [`config_text`] with `drive_extra` (lines of `[drive]` keys) added to the preset's `[drive]`.
+fn config_text_with(dir: &Path, base: &str, drive_extra: &str, extra: &str) -> String {
+    let base = preset(base) + drive_extra;
     assert!(
         base.rfind("[drive]") > base.rfind("[sim]"),
         "the preset must end with [drive]"
@@ -347,6 +352,11 @@ impl Rig {
 
     /// Start the rotor and the daemon; do not wait.
     fn spawn(base: &str, extra: &str, rotor_args: &[&str]) -> Self {
+        Self::spawn_with(base, "", extra, rotor_args)
+    }
+
+    /// [`Rig::spawn`] with `drive_extra` lines in the preset's `[drive]`.
+    fn spawn_with(base: &str, drive_extra: &str, extra: &str, rotor_args: &[&str]) -> Self {
         let dir = std::env::temp_dir().join(format!(
             "can-daemon-{}-{}",
             std::process::id(),
@@ -354,7 +364,7 @@ impl Rig {
         ));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(dir.join("records")).unwrap();
-        let config = write_config(&dir, base, extra);
+        let config = write_config(&dir, base, drive_extra, extra);
         let rotor_started = Instant::now();
         let rotor = Proc {
             child: Command::new(env!("CARGO_BIN_EXE_virtual-rotor"))
@@ -482,18 +492,37 @@ impl Rig {
         ))
     }
 
-    /// The CSV of a record: rows of t, θ_ref, θ, e, M, latency.
+    /// The CSV of a record: rows of t, θ_ref, θ, e, M, latency (the 0/1 columns `saturated`
+    /// and `drive_limit` after them are read by [`Rig::csv_flags`]).
     fn csv(&self, record: &Value) -> Vec<[f64; 6]> {
         let name = record["csv"].as_str().expect("csv field");
         let p = self.records.join(name);
         let p = if p.exists() { p } else { PathBuf::from(name) };
         let text = std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
         let mut lines = text.lines();
-        assert_eq!(lines.next(), Some("t,theta_ref,theta,e,M,latency_us"));
+        assert_eq!(
+            lines.next(),
+            Some("t,theta_ref,theta,e,M,latency_us,saturated,drive_limit")
+        );
         lines
             .map(|l| {
                 let v: Vec<f64> = l.split(',').map(|x| x.parse().unwrap()).collect();
                 [v[0], v[1], v[2], v[3], v[4], v[5]]
+            })
+            .collect()
+    }
+
+    /// The `saturated` and `drive_limit` columns of a record's CSV.
+    fn csv_flags(&self, record: &Value) -> Vec<[bool; 2]> {
+        let name = record["csv"].as_str().expect("csv field");
+        let p = self.records.join(name);
+        let p = if p.exists() { p } else { PathBuf::from(name) };
+        let text = std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+        text.lines()
+            .skip(1)
+            .map(|l| {
+                let v: Vec<&str> = l.split(',').collect();
+                [v[6] == "1", v[7] == "1"]
             })
             .collect()
     }
@@ -1135,4 +1164,91 @@ fn identification_move_identifies_the_rotor_not_the_model() {
         }
         assert!(rig.daemon.alive());
     }
+}
+
+/// The host torque limit on the wire: `[drive].max_torque` = 0.34 N·m is written to the
+/// rotor's 0x6072 (100 ‰ of 3.4 N·m, read back by SDO here too), no RPDO1 of the paper's PID
+/// move carries more than 100 ‰ (the PID asks up to 0.69 N·m, 202 ‰), the record marks the
+/// saturated cycles and the status counts them and names the limit's source.
+#[test]
+#[ignore = "needs vcan0: run through scripts/with-vcan"]
+fn max_torque_limits_every_rpdo_and_saturation_is_reported() {
+    let _g = serial();
+    let cap = Capture::start();
+    let mut rig = Rig::spawn_with("pid.toml", "max_torque = 0.34\n", "", &["--lockstep"]);
+    rig.wait_state("holding", Duration::from_secs(60));
+    rig.command(r#"{"cmd":"move","target":80.0,"record":2.0}"#);
+    let rec = rig.wait_record("completed", Duration::from_secs(120));
+    let flags = rig.csv_flags(&rec);
+    let saturated = flags.iter().filter(|f| f[0]).count();
+    assert!(saturated > 10, "saturated cycles {saturated}");
+    assert_eq!(rec["saturated_cycles"].as_u64(), Some(saturated as u64));
+    let m_max = rec["m_max"].as_f64().unwrap();
+    assert!((m_max - 0.34).abs() < 1e-9, "M_max {m_max}");
+    let st = rig.status();
+    let limit = st.torque_limit.expect("the status names the limit");
+    assert!((limit.value - 0.34).abs() < 1e-12, "{limit:?}");
+    assert_eq!(
+        limit.source,
+        fracaxis::limits::TorqueLimitSource::DriveMaxTorque
+    );
+    assert!(st.saturated_cycles >= saturated as u64);
+    drop(rig);
+    let frames = cap.finish();
+    let over = frames
+        .iter()
+        .filter(|f| f.id == RPDO1 && f.len >= 4)
+        .map(|f| f.u16_at(2) as i16)
+        .filter(|t| t.abs() > 100)
+        .count();
+    assert_eq!(over, 0, "RPDO1s beyond 100 ‰");
+    // The bring-up wrote 0x6072 = 100: an SDO download to node 1 (0x601) of 6072:00.
+    let wrote = frames.iter().any(|f| {
+        f.id == 0x601 && f.len == 8 && f.data[1] == 0x72 && f.data[2] == 0x60 && f.u16_at(4) == 100
+    });
+    assert!(wrote, "no SDO write of 0x6072 = 100");
+}
+
+/// Soft travel limits over the bus: a move beyond `[safety].max_position` is refused with the
+/// figures; a move to just inside whose overshoot crosses the limit (where: the offline
+/// as-driven simulation of the same lockstep move) is braked, then faulted naming the limit,
+/// the record ends in that fault and the drive is disabled.
+#[test]
+#[ignore = "needs vcan0: run through scripts/with-vcan"]
+fn crossing_a_soft_limit_brakes_then_faults() {
+    let _g = serial();
+    let dir = std::env::temp_dir();
+    let target = 10.0;
+    let text = config_text(&dir, "pid.toml", "").replace("distance = 80.0", "distance = 10.0");
+    let c = fracaxis::config::Config::parse(&text, Path::new("x.toml")).unwrap();
+    let spec = fracaxis::sim::SimSpec::as_driven(&c).unwrap();
+    let trace = fracaxis::sim::simulate(&spec, true).unwrap().trace;
+    let peak = trace.iter().map(|s| s.theta).fold(f64::MIN, f64::max);
+    assert!(peak > target + 0.05, "the PID overshoots: {peak}");
+    let limit = target + 0.5 * (peak - target);
+    let cap = Capture::start();
+    let mut rig = Rig::start(
+        "pid.toml",
+        &format!("min_position = -1.0\nmax_position = {limit}\n"),
+        &["--lockstep"],
+    );
+    let r = rig.request(&format!(r#"{{"cmd":"move","target":{}}}"#, limit + 1.0));
+    assert_eq!(r["ok"], false, "{r}");
+    assert!(
+        r.to_string().contains("outside the soft travel limits"),
+        "{r}"
+    );
+    rig.command(&format!(r#"{{"cmd":"move","target":{target}}}"#));
+    let st = rig.wait_state("fault", Duration::from_secs(60));
+    assert_fault_state(&st, &format!("soft travel limit {limit} rad crossed"));
+    rig.wait_record("fault: soft travel limit crossed", Duration::from_secs(10));
+    rig.wait_log(
+        "braking to a stop on the host-side ramp, then fault",
+        1,
+        Duration::from_secs(5),
+    );
+    drop(rig);
+    let frames = cap.finish();
+    let last = frames.iter().rev().find(|f| f.id == RPDO1).expect("RPDO1s");
+    assert!(!last.active_rpdo(), "the drive is left disabled");
 }
