@@ -1175,7 +1175,13 @@ fn identification_move_identifies_the_rotor_not_the_model() {
 fn max_torque_limits_every_rpdo_and_saturation_is_reported() {
     let _g = serial();
     let cap = Capture::start();
-    let mut rig = Rig::spawn_with("pid.toml", "max_torque = 0.34\n", "", &["--lockstep"]);
+    // At 0.34 N·m the axis cannot follow the 500 rad/s² ramp: no following-error fault here.
+    let mut rig = Rig::spawn_with(
+        "pid.toml",
+        "max_torque = 0.34\n",
+        "following_error_limit = 1000.0\n",
+        &["--lockstep"],
+    );
     rig.wait_state("holding", Duration::from_secs(60));
     rig.command(r#"{"cmd":"move","target":80.0,"record":2.0}"#);
     let rec = rig.wait_record("completed", Duration::from_secs(120));
