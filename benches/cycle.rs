@@ -121,7 +121,7 @@ fn enabled_cycle(n: usize) -> (AxisCycle<InlineDrives, MonotonicClock>, u64, u64
         nodes.push(RotorNode::new(rs).expect("rotor node"));
         plans.push(AxisPlan {
             name: format!("axis{}", i + 1),
-            settings: DriveSettings::from_config(&c.drive),
+            settings: DriveSettings::from_config(&c.drive, c.controller.period),
             config: c,
         });
     }

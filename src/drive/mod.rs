@@ -11,7 +11,9 @@
 //! (transmission type 1, every SYNC) in the standard order of [`pdo::remap_sequence`]; read the
 //! rated torque 0x6076 (mN·m) and the position scale: 0x608F and the factor group 0x6091, 0x6092,
 //! 0x60A8 where present ([`crate::canopen::position_units`]; the position is the load's, after
-//! the gear: [`DriveInfo::counts_per_rad`]); read 0x6502 and
+//! the gear: [`DriveInfo::counts_per_rad`]); write the max torque 0x6072 (per mille of the
+//! rated torque) from [`DriveSettings::max_torque`] and read it back, or read it (a drive
+//! without 0x6072 is limited by its rated torque); read 0x6502 and
 //! select cyclic synchronous torque (0x6060 = 10), or profile torque (4) when CST is missing;
 //! check 0x6061; read 0x6041; NMT start. Every wait has its own timeout ([`DriveSettings`]), and
 //! every failure names the step, the object (index:sub) and the SDO abort code
@@ -73,8 +75,8 @@ pub use host::{HostCore, HostError};
 pub const MAX_DRIVES: usize = 16;
 
 pub use crate::canopen::objects::{
-    CONSUMER_HEARTBEAT, DEVICE_TYPE, IDENTITY, POSITION_ACTUAL, POSITION_ENCODER_RESOLUTION,
-    PRODUCER_HEARTBEAT, RATED_TORQUE, TARGET_TORQUE,
+    CONSUMER_HEARTBEAT, DEVICE_TYPE, IDENTITY, MAX_TORQUE, POSITION_ACTUAL,
+    POSITION_ENCODER_RESOLUTION, PRODUCER_HEARTBEAT, RATED_TORQUE, TARGET_TORQUE,
 };
 /// The device profile number of CiA 402 drives in 0x1000's low 16 bits.
 pub const PROFILE_402: u32 = 402;
@@ -129,6 +131,9 @@ pub struct DriveSettings {
     /// `[[drive.sdo]]`: written in order after fracaxis' own commissioning writes (so they can
     /// override them), before the PDO mapping, each read back.
     pub sdo: SdoWrites,
+    /// The torque limit to write to 0x6072 at bring-up, N·m (`[drive].max_torque`); `None`: read
+    /// 0x6072 instead. Default none.
+    pub max_torque: Option<f64>,
 }
 
 impl Default for DriveSettings {
@@ -152,6 +157,7 @@ impl Default for DriveSettings {
             polarity: Some(Polarity::Normal),
             factor_group: true,
             sdo: SdoWrites::default(),
+            max_torque: None,
         }
     }
 }
@@ -180,6 +186,7 @@ impl DriveSettings {
             polarity: Some(c.polarity),
             factor_group: true,
             sdo: c.sdo,
+            max_torque: c.max_torque,
         }
     }
 
@@ -220,6 +227,9 @@ pub struct DriveInfo {
     pub counts_per_rad: f64,
     /// The factor group as the drive reported it (`None`: object absent).
     pub position_objects: PositionObjects,
+    /// The drive's max torque 0x6072 in N·m (per mille × rated torque), as written from
+    /// [`DriveSettings::max_torque`] and read back, or as read; `None` if the drive has no 0x6072.
+    pub max_torque: Option<f64>,
     /// Supported drive modes (0x6502).
     pub supported_modes: u32,
     /// The torque mode selected (cyclic synchronous torque, or profile torque).
