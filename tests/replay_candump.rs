@@ -1,8 +1,10 @@
 //! A recorded bus fed to the host: `tests/data/piidd-h-vcan0.candump` is `candump -L vcan0` of
-//! a real run over vcan0 (in the with-vcan VM, 2026-12-16) — `fracaxis run` on
-//! config/piidd-h.toml (lockstep) against `virtual-rotor --lockstep`: the bring-up (NMT, every
-//! SDO transfer, the PDO mapping), the CiA 402 enable sequence and the first ~100 cycles holding
-//! position. The file is the head of the capture: further on, candump in the emulated VM lost
+//! a real run over vcan0 (in the with-vcan VM, 2026-12-16, recorded again after the
+//! commissioning objects and the torque limit of issue 10 joined the bring-up) — `fracaxis run`
+//! on config/piidd-h.toml (lockstep) against `virtual-rotor --lockstep`: the bring-up (NMT,
+//! every SDO transfer: identity, heartbeats, 0x1006, 0x60C2, 0x607E, the PDO mapping, the
+//! factor group, 0x6072), the CiA 402 enable sequence and the first cycles holding position.
+//! The file is the head of the capture: further on, candump in the emulated VM lost
 //! frames (SYNCs with no RPDO1 between them, though the daemon sent one every cycle), and a
 //! lossy capture cannot be replayed frame for frame.
 //!
@@ -122,11 +124,6 @@ fn the_host_sends_every_recorded_frame_from_the_recorded_drive_frames() {
     let period = config.controller.period;
     let settings = DriveSettings {
         tpdo_timeout: Duration::from_millis(100),
-        // The recording predates the commissioning writes (0x1006, 0x60C2, 0x607E) and the
-        // factor-group reads of issue 10: replay the bring-up it recorded.
-        cycle_period: None,
-        polarity: None,
-        factor_group: false,
         ..DriveSettings::from_config(&config.drive, config.controller.period)
     };
     let plans = [AxisPlan {
