@@ -31,7 +31,7 @@ mod raw_can;
 
 const SYNC: u32 = 0x080;
 /// When the rotor's injected fault fires, s after it starts: well after bring-up on a slow VM.
-const FAULT_AT: f64 = 30.0;
+const FAULT_AT: f64 = 40.0;
 
 fn iface() -> String {
     std::env::var("FRACAXIS_CAN_IF").unwrap_or_else(|_| "vcan0".into())

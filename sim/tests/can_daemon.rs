@@ -49,7 +49,7 @@ const TPDO_LIMIT: usize = 3;
 const TPDO_TIMEOUT_US: u32 = 100_000;
 /// When the fixed-time injections (--fault-at, --stop-heartbeat-at) fire, s after the rotor starts:
 /// well after bring-up even on a slow VM.
-const INJECT_AT: f64 = 30.0;
+const INJECT_AT: f64 = 40.0;
 
 fn iface() -> String {
     std::env::var("FRACAXIS_CAN_IF").unwrap_or_else(|_| "vcan0".into())
