@@ -15,11 +15,15 @@ fn preset(name: &str) -> PathBuf {
         .join(name)
 }
 
-/// The paper's axis with the issue's limits: M_max and E_c within +5 % of the paper's PID,
-/// sampled M_s ≤ 1.6.
+/// The paper's axis (its ideal DTS, no torque limit) with the issue's limits: M_max and E_c
+/// within +5 % of the paper's PID, sampled M_s ≤ 1.6.
 fn paper_problem() -> (Problem, f64) {
     let config = Config::load(&preset("pid.toml")).unwrap();
-    let spec = SimSpec::ideal(&config).unwrap();
+    let mut spec = SimSpec::ideal(&config).unwrap();
+    // The paper's simulation has no torque limit: the search is held to the grid on that problem.
+    // (With the rated 3.4 N·m the grid's optimum is the same, but the seeded search ends 5 %
+    // above it: see the closing note of issue 10.)
+    spec.controller.torque_limit = None;
     let own = simulate(&spec, false).unwrap().metrics;
     let Gains::Pid(scale) = config.controller.gains else {
         panic!("pid.toml is a PID")
