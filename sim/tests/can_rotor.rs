@@ -231,12 +231,19 @@ fn two_nodes_from_one_process_boot_serve_sdo_and_fault_alone() {
     assert_eq!(hb(&mut bus, b), 0x7F);
     bus.send(&NmtCommand::EnterPreOperational.encode(Some(a)))
         .unwrap();
-    // --fault-at 1 --fault-node 15: after 1 s node 15 is in Fault with 0x603F = 0x2310; 14 is not.
+    // --fault-at 1 --fault-node 15: 1 s after the rotor starts node 15 is in Fault with 0x603F =
+    // 0x2310; 14 is not. The rotor's clock starts when its process does, which on a loaded,
+    // emulated VM can be seconds after `started`: wait for the fault (at most 20 s), not a fixed
+    // time.
     std::thread::sleep(Duration::from_secs(3).saturating_sub(started.elapsed()));
     let error_code = |bus: &mut SocketCanBus, n: NodeId| {
         let v = read(bus, n, 0x603F, 0).unwrap();
         u16::from_le_bytes([v[0], v[1]])
     };
+    let t_fault = Instant::now();
+    while error_code(&mut bus, b) != 0x2310 && t_fault.elapsed() < Duration::from_secs(20) {
+        std::thread::sleep(Duration::from_millis(200));
+    }
     let statusword = |bus: &mut SocketCanBus, n: NodeId| {
         let v = read(bus, n, 0x6041, 0).unwrap();
         u16::from_le_bytes([v[0], v[1]])
