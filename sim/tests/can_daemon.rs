@@ -839,12 +839,13 @@ fn following_error_over_the_limit_then_fault_reset() {
 fn encoder_jump() {
     let _g = serial();
     let cap = Capture::start();
-    // ±20000 counts of noise (±0.12 rad) per sample; 5 rad/s allows 0.03 rad per period.
-    let max_speed = 5.0;
+    // ±400000 counts of noise (±2.4 rad) per sample; 100 rad/s (the preset's move speed, which
+    // [safety].max_speed must not be below) allows 0.6 rad per period.
+    let max_speed = 100.0;
     let mut rig = Rig::spawn(
         "pid.toml",
         &format!("max_speed = {max_speed}\n"),
-        &["--lockstep", "--encoder-noise", "20000"],
+        &["--lockstep", "--encoder-noise", "400000"],
     );
     // The noise is there from the first sample: the fault comes as the loop closes.
     let st = rig.wait_state("fault", Duration::from_secs(60));
