@@ -572,17 +572,22 @@ impl<B: CanBus> Drive<B> {
         obj: (u16, u8),
         clock: &mut C,
     ) -> Result<u32, BringUpError> {
-        self.upload(step, obj, clock)?.to_u32().map_err(|a| {
-            err(
-                step,
-                Some(obj),
-                Cause::BadValue(format!(
-                    "{:04X}:{:02X} is not a 4-byte UNSIGNED32: {a}",
-                    obj.0, obj.1
-                )),
-            )
-        })
+        as_u32(step, obj, self.upload(step, obj, clock)?)
     }
+}
+
+/// An uploaded value of `obj` as the UNSIGNED32 it must be, or the bring-up error that says not.
+pub(super) fn as_u32(step: Step, obj: (u16, u8), v: SdoBytes) -> Result<u32, BringUpError> {
+    v.to_u32().map_err(|a| {
+        err(
+            step,
+            Some(obj),
+            Cause::BadValue(format!(
+                "{:04X}:{:02X} is not a 4-byte UNSIGNED32: {a}",
+                obj.0, obj.1
+            )),
+        )
+    })
 }
 
 /// `torque` N·m as the per mille of `rated` N·m that 0x6072 (UNSIGNED16) holds, rounded to the

@@ -82,18 +82,7 @@ impl<B: CanBus> Drive<B> {
         clock: &mut C,
     ) -> Result<Option<u32>, BringUpError> {
         self.upload_if_present(step, obj, clock)?
-            .map(|v| {
-                v.to_u32().map_err(|a| {
-                    err(
-                        step,
-                        Some(obj),
-                        Cause::BadValue(format!(
-                            "{:04X}:{:02X} is not a 4-byte UNSIGNED32: {a}",
-                            obj.0, obj.1
-                        )),
-                    )
-                })
-            })
+            .map(|v| super::bringup::as_u32(step, obj, v))
             .transpose()
     }
 
