@@ -159,14 +159,7 @@ fn following_error_faults_disable_the_drive() {
             ..
         }
     )));
-    r.step();
-    r.step();
-    let (state, cw, torque) = r.host_view();
-    assert_eq!((cw, torque), (0x0000, 0));
-    assert!(
-        !matches!(state, Some(Cia402State::OperationEnabled)),
-        "{state:?}"
-    );
+    r.assert_safe_within_two_cycles();
 }
 
 #[test]
@@ -469,14 +462,7 @@ fn crossing_a_soft_limit_brakes_and_faults_naming_limit_and_position() {
             ..
         }
     )));
-    r.step();
-    r.step();
-    let (state, cw, torque) = r.host_view();
-    assert_eq!((cw, torque), (0x0000, 0));
-    assert!(
-        !matches!(state, Some(Cia402State::OperationEnabled)),
-        "{state:?}"
-    );
+    r.assert_safe_within_two_cycles();
 }
 
 /// `[drive].max_torque` is written to the rotor's 0x6072 and becomes the host limit (below

@@ -119,6 +119,19 @@ impl Rig {
         self.cycle.step(&info)
     }
 
+    /// Two more cycles, after which the host must have made the drive safe: the last RPDO1 is
+    /// Disable voltage (controlword 0) with torque 0, and the drive is out of Operation enabled.
+    pub fn assert_safe_within_two_cycles(&mut self) {
+        self.step();
+        self.step();
+        let (state, cw, torque) = self.host_view();
+        assert_eq!((cw, torque), (0x0000, 0));
+        assert!(
+            !matches!(state, Some(Cia402State::OperationEnabled)),
+            "{state:?}"
+        );
+    }
+
     /// What the host knows of the drive after the last cycle: the CiA 402 state of the last
     /// statusword, the controlword and the torque (per mille) of the last RPDO1.
     pub fn host_view(&self) -> (Option<Cia402State>, u16, i16) {
