@@ -5,6 +5,12 @@
 //! virtual rotor (`sim/`) both step it, so what the daemon measures over CAN and what the
 //! simulation predicts differ only by what the bus and the clock add. It must stay pure
 //! computation: no I/O, no allocation.
+//!
+//! [`friction`] adds Coulomb friction with stiction, exactly; [`real_world`] what else a real
+//! axis adds (current loop, compliant load, transport delay, encoder resolution and noise).
+
+pub mod friction;
+pub mod real_world;
 
 /// Physical parameters of the rotor: inertia and viscous damping, SI units.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -49,7 +49,7 @@
 //!   (torque off); a fault reset sends the EMCY "error reset" (0x0000).
 //! - Short RPDOs are dropped with EMCY 0x8210 (PDO not processed due to length error).
 
-pub mod friction;
+pub use crate::plant::friction;
 pub mod od;
 pub mod run;
 
