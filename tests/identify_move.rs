@@ -13,6 +13,7 @@ use fracaxis::axis::excitation::{plan, IdentifyLimits, IdentifySpec};
 use fracaxis::axis::{AxisEvent, AxisRequest, MoveEnd, Telemetry};
 use fracaxis::config::RotorSection;
 use fracaxis::identify::{identify, IdentifyOptions, Record};
+use fracaxis::plant::real_world::RealWorld;
 use fracaxis::rotor::FaultInjection;
 
 /// Run `ctl identify`'s move on a rotor with `[rotor]` = `rotor`; the record's t, θ, M.
@@ -88,7 +89,7 @@ fn identification_move_finds_the_rotors_j_and_b_within_1_percent() {
         RotorSection {
             inertia: Some(j),
             damping: Some(b),
-            coulomb: 0.0,
+            real_world: RealWorld::default(),
         },
         None,
     );
@@ -113,7 +114,10 @@ fn identification_move_with_coulomb_friction_finds_j_within_3_percent() {
         RotorSection {
             inertia: Some(j),
             damping: Some(b),
-            coulomb: c,
+            real_world: RealWorld {
+                coulomb: c,
+                ..RealWorld::default()
+            },
         },
         None,
     );

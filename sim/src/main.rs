@@ -414,7 +414,7 @@ fn main() -> ExitCode {
             node = s.node.get(),
             inertia = s.plant.inertia,
             damping = s.plant.damping,
-            coulomb = s.coulomb,
+            real_world = ?s.real_world,
             timing = ?s.timing,
             period_s = s.period.as_secs_f64(),
             "virtual rotor up"

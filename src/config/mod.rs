@@ -101,15 +101,16 @@ pub struct SafetySection {
 }
 
 /// The validated `[rotor]`: the virtual rotor's own physics where they differ from `[plant]`.
-/// Only `virtual-rotor` reads it; the daemon and the offline tools use `[plant]` alone.
+/// Read by `virtual-rotor` and by `fracaxis sim --as-driven` (which predicts what the daemon
+/// measures against that rotor); the daemon and the other offline tools use `[plant]` alone.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct RotorSection {
-    /// J, kg·m², if the rotor's differs from `[plant].inertia`.
+    /// J, kg·m², if the rotor's differs from `[plant].inertia` (the whole axis, motor and load).
     pub inertia: Option<f64>,
     /// B, N·m·s/rad, if the rotor's differs from `[plant].damping`.
     pub damping: Option<f64>,
-    /// Coulomb friction c, N·m (0: none), with stiction at rest while |M| ≤ c.
-    pub coulomb: f64,
+    /// Friction, current loop, compliant load, transport delay, encoder (all off by default).
+    pub real_world: crate::plant::real_world::RealWorld,
 }
 
 /// The validated `[daemon]`. Relative paths are taken relative to the configuration file's
@@ -317,6 +318,20 @@ impl Config {
                 "{need} needs a [plant] table (inertia = J kg·m², damping = B N·m·s/rad); this file has none"
             ),
         })
+    }
+
+    /// The virtual rotor's axis: `[plant]` with `[rotor]`'s J and B where given (`who` names
+    /// the tool in the error when there is neither).
+    pub fn rotor_plant(&self, who: &str) -> Result<Plant, ConfigError> {
+        let r = &self.rotor;
+        match (r.inertia, r.damping, self.plant) {
+            (Some(inertia), Some(damping), _) => Ok(Plant { inertia, damping }),
+            (j, b, Some(p)) => Ok(Plant {
+                inertia: j.unwrap_or(p.inertia),
+                damping: b.unwrap_or(p.damping),
+            }),
+            (_, _, None) => self.plant_for(who),
+        }
     }
 
     /// The controller's label for legends and tables: the top-level `name` if given, else one

@@ -29,6 +29,40 @@ pub struct RawRotor {
     /// Coulomb friction c, N·m, with stiction at rest while |M| ≤ c (default 0).
     #[serde(default)]
     pub coulomb: f64,
+    /// Breakaway torque at rest, N·m, ≥ c (default: c).
+    pub stiction: Option<f64>,
+    /// −3 dB bandwidth of a first-order current loop, Hz (default: none, the torque follows at once).
+    pub current_bandwidth: Option<f64>,
+    /// Transport delay of the torque command, s (default 0; below the period).
+    #[serde(default)]
+    pub transport_delay: f64,
+    /// Encoder lines per motor revolution (default: as fine as 0x6064's counts).
+    pub encoder_resolution: Option<u32>,
+    /// Standard deviation of Gaussian position noise, counts of 0x6064 (default 0).
+    #[serde(default)]
+    pub encoder_noise: f64,
+    /// Seed of the noise (default 1).
+    #[serde(default = "default_noise_seed")]
+    pub seed: u64,
+    /// `[rotor.load]`: a load behind a compliant shaft (default: a rigid rotor).
+    pub load: Option<RawLoad>,
+}
+
+fn default_noise_seed() -> u64 {
+    1
+}
+
+/// `[rotor.load]` as written.
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawLoad {
+    /// J_l, kg·m²: the part of `[rotor].inertia` beyond the shaft.
+    pub inertia: f64,
+    /// k, N·m/rad.
+    pub stiffness: f64,
+    /// The shaft's damping, N·m·s/rad (default 0).
+    #[serde(default)]
+    pub damping: f64,
 }
 
 /// `[controller]` as written.

@@ -214,7 +214,7 @@ coulomb = 0.01
     assert_eq!(a.drive.tpdo_timeout, std::time::Duration::from_millis(2));
     assert_eq!(a.drive.vendor_id, None);
     assert_eq!(a.safety.max_speed, 1000.0);
-    assert_eq!(a.rotor.coulomb, 0.0);
+    assert_eq!(a.rotor.real_world.coulomb, 0.0);
     // "b": each key it sets, the rest inherited.
     assert_eq!(
         b.plant,
@@ -239,7 +239,7 @@ coulomb = 0.01
     assert_eq!(b.drive.vendor_id, Some(0x9a));
     assert_eq!(b.safety.max_speed, 200.0);
     assert_eq!(b.safety.overrun_limit, 5);
-    assert_eq!(b.rotor.coulomb, 0.01);
+    assert_eq!(b.rotor.real_world.coulomb, 0.01);
     assert_eq!((a.drive.node_id, b.drive.node_id), (1, 2));
     // Shared keys set at the top level reach every axis.
     let text = TWO.replace(

@@ -44,7 +44,7 @@ impl Config {
             daemon: check.daemon(&raw.daemon)?,
             rt: check.rt(&raw.rt)?,
             safety: check.safety(&raw.safety)?,
-            rotor: check.rotor(&raw.rotor)?,
+            rotor: check.rotor(&raw.rotor, plant, period)?,
         };
         check.moves_within_safety(&config)?;
         let bus = check.bus(&raw.bus)?;
@@ -143,18 +143,84 @@ impl Check<'_> {
         }
     }
 
-    /// `[rotor]`: J > 0, B ≥ 0, c ≥ 0 where given.
-    fn rotor(&self, r: &RawRotor) -> Result<RotorSection, ConfigError> {
+    /// `[rotor]`: J > 0, B ≥ 0, c ≥ 0 where given; stiction ≥ c; bandwidth, lines, stiffness,
+    /// load inertia > 0 and the load's below the axis's J; delay ≥ 0 and below the period.
+    fn rotor(
+        &self,
+        r: &RawRotor,
+        plant: Option<Plant>,
+        period: f64,
+    ) -> Result<RotorSection, ConfigError> {
+        use crate::plant::real_world::{CompliantLoad, RealWorld};
+        let inertia = r
+            .inertia
+            .map(|j| self.positive("rotor", "inertia", j))
+            .transpose()?;
+        let coulomb = self.non_negative("rotor", "coulomb", r.coulomb)?;
+        if let Some(s) = r.stiction {
+            if !(s.is_finite() && s >= coulomb) {
+                return Err(self.err(
+                    "rotor",
+                    "stiction",
+                    format!("[rotor].stiction (the breakaway torque) must be ≥ [rotor].coulomb = {coulomb} N·m, got {s}"),
+                ));
+            }
+        }
+        let delay = self.non_negative("rotor", "transport_delay", r.transport_delay)?;
+        if delay >= period {
+            return Err(self.err(
+                "rotor",
+                "transport_delay",
+                format!(
+                    "[rotor].transport_delay must be below the period ({period} s), got {delay} s"
+                ),
+            ));
+        }
+        if r.encoder_resolution == Some(0) {
+            return Err(self.err(
+                "rotor",
+                "encoder_resolution",
+                "[rotor].encoder_resolution must be > 0 lines per revolution".into(),
+            ));
+        }
+        let load = match r.load {
+            None => None,
+            Some(l) => {
+                let jl = self.positive("rotor.load", "inertia", l.inertia)?;
+                let axis = inertia.or(plant.map(|p| p.inertia));
+                if let Some(j) = axis.filter(|&j| jl >= j) {
+                    return Err(self.err(
+                        "rotor.load",
+                        "inertia",
+                        format!("[rotor.load].inertia ({jl} kg·m²) must be below the axis's inertia ({j} kg·m²): [rotor].inertia (else [plant].inertia) is the whole axis, motor and load"),
+                    ));
+                }
+                Some(CompliantLoad {
+                    inertia: jl,
+                    stiffness: self.positive("rotor.load", "stiffness", l.stiffness)?,
+                    damping: self.non_negative("rotor.load", "damping", l.damping)?,
+                })
+            }
+        };
         Ok(RotorSection {
-            inertia: r
-                .inertia
-                .map(|j| self.positive("rotor", "inertia", j))
-                .transpose()?,
+            inertia,
             damping: r
                 .damping
                 .map(|b| self.non_negative("rotor", "damping", b))
                 .transpose()?,
-            coulomb: self.non_negative("rotor", "coulomb", r.coulomb)?,
+            real_world: RealWorld {
+                coulomb,
+                stiction: r.stiction,
+                current_bandwidth: r
+                    .current_bandwidth
+                    .map(|f| self.positive("rotor", "current_bandwidth", f))
+                    .transpose()?,
+                load,
+                transport_delay: delay,
+                encoder_resolution: r.encoder_resolution,
+                encoder_noise: self.non_negative("rotor", "encoder_noise", r.encoder_noise)?,
+                seed: r.seed,
+            },
         })
     }
 

@@ -211,10 +211,9 @@ impl AxisModel {
     /// For `plant` (the whole axis: J, B on the motor) with `rw`, nominal interval `h` s. The
     /// options must have passed [`RealWorld::validate`].
     pub fn new(plant: Plant, rw: RealWorld, h: f64) -> Self {
-        let exact = (rw.load.is_none()
-            && rw.current_bandwidth.is_none()
-            && rw.breakaway() == rw.coulomb)
-            .then(|| FrictionZoh::new(plant, rw.coulomb, h));
+        let exact =
+            (rw.load.is_none() && rw.current_bandwidth.is_none() && rw.breakaway() == rw.coulomb)
+                .then(|| FrictionZoh::new(plant, rw.coulomb, h));
         Self {
             plant,
             rw,
@@ -441,7 +440,10 @@ pub struct Noise {
 impl Noise {
     /// A generator seeded with `seed`.
     pub fn new(seed: u64) -> Self {
-        Self { state: seed, spare: None }
+        Self {
+            state: seed,
+            spare: None,
+        }
     }
 
     fn unit(&mut self) -> f64 {

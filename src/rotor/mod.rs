@@ -49,6 +49,7 @@
 //!   (torque off); a fault reset sends the EMCY "error reset" (0x0000).
 //! - Short RPDOs are dropped with EMCY 0x8210 (PDO not processed due to length error).
 
+pub mod actuator;
 pub use crate::plant::friction;
 pub mod od;
 pub mod run;
@@ -66,9 +67,9 @@ pub use crate::canopen::position_units::Ratio;
 use crate::canopen::{CanFrame, NmtCommand, NmtSlave, NmtState, NmtTransition, NodeId};
 use crate::canopen::{ObjectDictionary, SdoServer};
 use crate::config::{Config, ConfigError, TorqueApply};
+use crate::plant::real_world::{AxisModel, AxisState, Noise, RealWorld, RealWorldError};
 use crate::plant::{Plant, PlantState};
 use crate::units::per_mille_to_torque;
-use friction::FrictionZoh;
 
 pub use od::RotorOd;
 pub use run::{
@@ -135,9 +136,10 @@ pub struct RotorSettings {
     pub node: NodeId,
     /// J and B.
     pub plant: Plant,
-    /// Coulomb friction c, N·m (0: none): `J θ'' + B θ' + c·sign θ' = M`, sticking at rest
-    /// while |M| ≤ c (see [`friction`]).
-    pub coulomb: f64,
+    /// What a real axis adds to J and B (all off by default): friction with breakaway, current
+    /// loop, compliant load, transport delay, encoder resolution and noise
+    /// ([`crate::plant::real_world`]).
+    pub real_world: RealWorld,
     /// Rated torque, N·m (0x6076 = this in mN·m; 0x6071 is per mille of it).
     pub rated_torque: f64,
     /// Encoder counts per motor revolution (0x608F sub 1).
@@ -179,9 +181,9 @@ pub enum SettingsError {
     /// J ≤ 0, B < 0 or not finite.
     #[error("plant: inertia must be > 0 and damping ≥ 0 (finite), got J = {0}, B = {1}")]
     Plant(f64, f64),
-    /// Coulomb friction < 0 or not finite.
-    #[error("Coulomb friction must be a finite value ≥ 0 N·m, got {0}")]
-    Coulomb(f64),
+    /// Real-world options that cannot work.
+    #[error("real-world options: {0}")]
+    RealWorld(#[from] RealWorldError),
     /// Rated torque ≤ 0 or not finite.
     #[error("rated torque must be a finite value > 0 N·m, got {0}")]
     RatedTorque(f64),
@@ -211,7 +213,7 @@ impl RotorSettings {
                 inertia: 1.04e-3,
                 damping: 1.45e-3,
             },
-            coulomb: 0.0,
+            real_world: RealWorld::default(),
             rated_torque: 3.4,
             counts_per_rev: 1 << 20,
             gear: Ratio::new(1, 1),
@@ -227,24 +229,15 @@ impl RotorSettings {
     }
 
     /// From a validated configuration: `[plant]` with the overrides of `[rotor]` (its own
-    /// inertia, damping and Coulomb friction), `[drive]`, and `[controller].period` as the
+    /// inertia, damping and real-world options), `[drive]`, and `[controller].period` as the
     /// nominal period; heartbeat 100 ms, no consumer, no faults. Refuses a configuration without
     /// `[plant]`: the rotor's physics are the plant unless `[rotor]` gives both J and B.
     pub fn from_config(cfg: &Config, node: NodeId, timing: Timing) -> Result<Self, ConfigError> {
         let period = Duration::from_secs_f64(cfg.controller.period.max(1e-6));
-        let r = cfg.rotor;
-        let plant = match (r.inertia, r.damping, cfg.plant) {
-            (Some(inertia), Some(damping), _) => Plant { inertia, damping },
-            (j, b, Some(p)) => Plant {
-                inertia: j.unwrap_or(p.inertia),
-                damping: b.unwrap_or(p.damping),
-            },
-            (_, _, None) => cfg.plant_for("the virtual rotor")?,
-        };
         Ok(Self {
             node,
-            plant,
-            coulomb: r.coulomb,
+            plant: cfg.rotor_plant("the virtual rotor")?,
+            real_world: cfg.rotor.real_world,
             rated_torque: cfg.drive.rated_torque,
             counts_per_rev: cfg.drive.counts_per_rev,
             gear: Ratio::new(1, 1),
@@ -265,9 +258,11 @@ impl RotorSettings {
         if !(j.is_finite() && b.is_finite() && j > 0.0 && b >= 0.0) {
             return Err(SettingsError::Plant(j, b));
         }
-        if !(self.coulomb.is_finite() && self.coulomb >= 0.0) {
-            return Err(SettingsError::Coulomb(self.coulomb));
+        if self.period.is_zero() {
+            return Err(SettingsError::Period);
         }
+        self.real_world
+            .validate(&self.plant, self.period.as_secs_f64())?;
         if !(self.rated_torque.is_finite() && self.rated_torque > 0.0) {
             return Err(SettingsError::RatedTorque(self.rated_torque));
         }
@@ -471,8 +466,12 @@ pub struct RotorNode {
     hb_due: Option<Duration>,
     consumer: HeartbeatConsumer,
     host_seen: Option<Duration>,
-    physics: FrictionZoh,
-    state: PlantState,
+    physics: AxisModel,
+    state: AxisState,
+    /// The command at the current loop's input (after the transport delay).
+    in_force: f64,
+    actuator: actuator::DelayLine,
+    noise: Noise,
     t_phys: Option<Duration>,
     latched: i16,
     fresh: bool,
@@ -505,8 +504,11 @@ impl RotorNode {
             hb_due: None,
             consumer: HeartbeatConsumer::from_1016(s.consumer_1016()),
             host_seen: None,
-            physics: FrictionZoh::new(s.plant, s.coulomb, s.period.as_secs_f64()),
-            state: PlantState::default(),
+            physics: AxisModel::new(s.plant, s.real_world, s.period.as_secs_f64()),
+            state: AxisState::default(),
+            in_force: 0.0,
+            actuator: actuator::DelayLine::default(),
+            noise: Noise::new(s.real_world.seed),
             t_phys: None,
             latched: 0,
             fresh: false,
@@ -544,12 +546,20 @@ impl RotorNode {
         self.od.device().statusword()
     }
 
-    /// The rotor's state (θ rad, θ' rad/s) as last integrated.
+    /// The rotor's state (θ rad, θ' rad/s) as last integrated: the motor's, where the encoder
+    /// is.
     pub fn plant_state(&self) -> PlantState {
+        self.state.motor
+    }
+
+    /// The whole state as last integrated: motor, load, delivered torque.
+    pub fn axis_state(&self) -> AxisState {
         self.state
     }
 
-    /// The torque acting now, N·m (0 unless Operation enabled). With 0x607E's position polarity
+    /// The torque commanded now, N·m (0 unless Operation enabled): what acts on the rotor after
+    /// the transport delay and through the current loop, when `[rotor]` has them, else at once.
+    /// With 0x607E's position polarity
     /// bit the setpoint acts negated (see [`od`]: the rotor's choice, as CiA 402 defines 0x607E
     /// for position and velocity values only).
     pub fn torque(&self) -> f64 {
@@ -789,19 +799,63 @@ impl RotorNode {
         }
     }
 
-    /// Real time: integrate from the last event to `now` under the torque in force.
+    /// Real time: integrate from the last event to `now` under the command in force, switching
+    /// at each delayed change due on the way.
     fn advance_to(&mut self, now: Duration) {
         if self.s.timing != Timing::RealTime {
             return;
         }
-        match self.t_phys {
-            Some(t) if now > t => {
-                let h = (now - t).as_secs_f64();
-                self.state = self.physics.advance(self.state, self.torque(), h);
-                self.t_phys = Some(now);
-            }
-            Some(_) => {}
-            None => self.t_phys = Some(now),
+        let Some(mut t) = self.t_phys else {
+            self.t_phys = Some(now);
+            return;
+        };
+        while let Some((due, command)) = self.actuator.pop_due(now) {
+            self.integrate(&mut t, due);
+            self.in_force = command;
+        }
+        self.integrate(&mut t, now);
+        self.t_phys = Some(t);
+    }
+
+    /// Integrate from `*t` to `to` (if later) under the command in force.
+    fn integrate(&mut self, t: &mut Duration, to: Duration) {
+        if to > *t {
+            let h = (to - *t).as_secs_f64();
+            self.state = self.physics.advance(self.state, self.in_force, h);
+            *t = to;
+        }
+    }
+
+    /// Real time, after an event at `now`: a changed command enters the delay line (or, without
+    /// a delay, is in force at once: the physics are already at `now`).
+    fn command_changed(&mut self, now: Duration) {
+        if self.s.timing != Timing::RealTime {
+            return;
+        }
+        let c = self.torque();
+        if c == self.actuator.last() {
+            return;
+        }
+        let delay = self.s.real_world.transport_delay;
+        if delay == 0.0 {
+            self.actuator.reset(c);
+            self.in_force = c;
+        } else if let Some((due, early)) =
+            self.actuator.push(now + Duration::from_secs_f64(delay), c)
+        {
+            // The line was full: the oldest change takes effect now, not at its time.
+            let _ = due;
+            self.in_force = early;
+        }
+    }
+
+    /// The torque delivered to the motor now, N·m: the current loop's output, else the command
+    /// in force.
+    pub fn actual_torque(&self) -> f64 {
+        if self.s.real_world.current_bandwidth.is_some() {
+            self.state.torque
+        } else {
+            self.in_force
         }
     }
 
@@ -810,19 +864,25 @@ impl RotorNode {
         let per_rad = self.od.counts_per_load_rev() / std::f64::consts::TAU;
         let polarity = self.od.polarity();
         let sign = |bit: u8| if polarity & bit != 0 { -1.0 } else { 1.0 };
-        let noise = self.rng.symmetric(self.s.faults.encoder_noise);
-        let counts = (sign(POLARITY_POSITION) * self.state.position * per_rad).round();
+        let noise = self.rng.symmetric(self.s.faults.encoder_noise) as f64
+            + self.noise.gaussian(self.s.real_world.encoder_noise);
+        let seen = self
+            .s
+            .real_world
+            .encoder_angle(self.state.motor.position, self.s.gear.value());
+        let counts = (sign(POLARITY_POSITION) * seen * per_rad + noise).round();
         // Wrap through i64 (exact for |c| < 2⁶³) as a real encoder register does.
-        let pos = ((counts as i64) as i32).wrapping_add(noise as i32);
-        let vel =
-            (sign(crate::canopen::commissioning::POLARITY_VELOCITY) * self.state.speed * per_rad)
-                .round();
+        let pos = (counts as i64) as i32;
+        let vel = (sign(crate::canopen::commissioning::POLARITY_VELOCITY)
+            * self.state.motor.speed
+            * per_rad)
+            .round();
         let vel = if vel.is_nan() {
             0
         } else {
             vel.clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32
         };
-        let tq = (self.torque() / self.s.rated_torque * 1000.0)
+        let tq = (self.actual_torque() / self.s.rated_torque * 1000.0)
             .round()
             .clamp(f64::from(i16::MIN), f64::from(i16::MAX)) as i16;
         self.od.set_measurements(pos, vel, tq);
@@ -831,12 +891,22 @@ impl RotorNode {
     fn on_sync(&mut self, now: Duration, out: &mut Outbox) {
         self.stats.syncs += 1;
         if self.s.timing == Timing::Lockstep {
+            let command = self.torque();
             if self.fresh {
                 self.fresh = false;
-                self.state = PlantState::default();
+                self.state = AxisState::default();
             } else {
-                self.state = self.physics.step(self.state, self.torque());
+                // The interval's first `transport_delay` s still under the previous command.
+                let d = self.s.real_world.transport_delay;
+                self.state = if d == 0.0 {
+                    self.physics.step(self.state, command)
+                } else {
+                    let s = self.physics.advance(self.state, self.in_force, d);
+                    self.physics
+                        .advance(s, command, self.s.period.as_secs_f64() - d)
+                };
             }
+            self.in_force = command;
         }
         self.measure();
         if self.od.device().torque_enabled() {
@@ -1027,6 +1097,7 @@ impl RotorNode {
             == ModeOfOperation::CyclicSyncTorque.code();
         let used = cst && self.od.device().torque_enabled() && !self.ignoring;
         self.od.device_mut().set_flag(SW_TARGET_USED, used);
+        self.command_changed(now);
     }
 }
 

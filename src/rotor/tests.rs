@@ -712,7 +712,7 @@ fn lockstep_coulomb_friction_sticks_below_c_and_slips_above_with_m_minus_c() {
     // closed form under M − c = 0.24 N·m.
     for (pm, m_eff) in [(20i16, 0.0), (100, 0.34 - 0.1)] {
         let mut s = settings(Timing::Lockstep);
-        s.coulomb = 0.1;
+        s.real_world.coulomb = 0.1;
         let mut n = booted(s);
         enable(&mut n, pm, MS(1));
         let p = n.settings().plant;
@@ -743,14 +743,14 @@ fn rotor_table_overrides_the_plant_for_the_rotor_only() {
     let s = RotorSettings::from_config(&cfg, node_id(), Timing::Lockstep).unwrap();
     assert_eq!(s.plant.inertia, 1.2e-3);
     assert_eq!(s.plant.damping, 2.0e-3);
-    assert_eq!(s.coulomb, 0.02);
+    assert_eq!(s.real_world.coulomb, 0.02);
     // The model the daemon and the tools use is still [plant].
     assert_eq!(cfg.plant.unwrap().inertia, 1.0e-3);
     let bad = text.replace("coulomb = 0.02", "coulomb = -1.0");
     let e = Config::parse(&bad, std::path::Path::new("t.toml")).unwrap_err();
     assert!(e.to_string().contains("[rotor].coulomb"), "{e}");
     assert_eq!(e.line, Some(14));
-    let unknown = text.replace("coulomb = 0.02", "stiction = 0.02");
+    let unknown = text.replace("coulomb = 0.02", "coulomb_friction = 0.02");
     assert!(Config::parse(&unknown, std::path::Path::new("t.toml")).is_err());
 }
 

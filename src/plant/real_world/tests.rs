@@ -147,8 +147,16 @@ fn the_shaft_resonates_at_the_closed_form_frequency() {
     let half = m.advance(s0, 0.0, period / 2.0);
     let full = m.advance(half, 0.0, period / 2.0);
     let twist = |s: &AxisState| s.motor.position - s.load.position;
-    assert!((twist(&half) + twist0).abs() < 1e-6 * twist0, "{}", twist(&half));
-    assert!((twist(&full) - twist0).abs() < 1e-6 * twist0, "{}", twist(&full));
+    assert!(
+        (twist(&half) + twist0).abs() < 1e-6 * twist0,
+        "{}",
+        twist(&half)
+    );
+    assert!(
+        (twist(&full) - twist0).abs() < 1e-6 * twist0,
+        "{}",
+        twist(&full)
+    );
     let p = jm * half.motor.speed + load.inertia * half.load.speed;
     assert!(p.abs() < 1e-12, "momentum {p}");
     // The centre of mass stays where it was: J_m θ_m + J_l θ_l = J_m · twist0.
