@@ -756,3 +756,6 @@ fn rotor_table_overrides_the_plant_for_the_rotor_only() {
 
 #[path = "tests_commission.rs"]
 mod commission;
+
+#[path = "tests_real_world.rs"]
+mod real_world;
