@@ -6,6 +6,12 @@
 //! drive applies a torque (`[drive].torque_apply`: on receipt, or at the next SYNC — one period
 //! later) and the quantisation at the CANopen boundary (encoder counts, per mille of rated torque).
 //!
+//! What else a real axis adds (`[rotor]`'s friction with breakaway, current loop, compliant
+//! load, transport delay, encoder lines and noise: [`crate::plant::real_world`]) is modelled
+//! by [`SimSpec::as_driven`] when the configuration's `[rotor]` has it, on the same equations the
+//! virtual rotor integrates and with its lockstep timing: the torque M_k, applied at k·Ts (or one
+//! period later), reaches the motor `transport_delay` later.
+//!
 //! [`simulate_batch`] runs many moves that differ only in their gains (a sweep of ρ, say) side by
 //! side, [`LANES`] at a time, sharing the reference and the Grünwald–Letnikov weights; each lane
 //! applies the rules [`Law::step`] applies, the same functions (`control::rules`: difference, sum of
@@ -25,6 +31,7 @@ use crate::control::law::{Law, LawError};
 use crate::control::rules::{self, Coefs, Terms};
 use crate::control::Gains;
 use crate::metrics::{Metrics, MetricsAccumulator};
+use crate::plant::real_world::{AxisModel, AxisState, Noise, RealWorld, RealWorldError};
 use crate::plant::{Plant, PlantState};
 use crate::trajectory::{TrajectoryError, Trapezoid};
 use crate::units;
@@ -44,6 +51,14 @@ pub enum SimError {
     /// The move could not be planned.
     #[error("trajectory: {0}")]
     Trajectory(#[from] TrajectoryError),
+    /// Real-world options that cannot work on this plant and period.
+    #[error("[rotor]: {0}")]
+    RealWorld(#[from] RealWorldError),
+    /// Encoder noise without the quantisation that gives its counts.
+    #[error(
+        "encoder noise is in counts of 0x6064: it needs the drive's quantisation (--as-driven)"
+    )]
+    NoiseWithoutCounts,
 }
 
 /// How the CANopen boundary quantises what crosses it.
@@ -73,6 +88,9 @@ pub struct SimSpec {
     pub torque_apply: TorqueApply,
     /// Quantise position and torque as the drive does; `None` for the paper's ideal DTS.
     pub quantisation: Option<Quantisation>,
+    /// What a real axis adds (all off: the paper's rigid rotor, exact ZOH). Its encoder noise
+    /// is in counts, so it needs `quantisation`.
+    pub real_world: RealWorld,
 }
 
 impl SimSpec {
@@ -89,13 +107,19 @@ impl SimSpec {
             horizon: config.horizon,
             torque_apply: TorqueApply::OnReceipt,
             quantisation: None,
+            real_world: RealWorld::default(),
         })
     }
 
-    /// What the daemon should measure over CAN with this configuration's `[drive]`: its torque
-    /// timing and its quantisation.
+    /// What the daemon should measure over CAN with this configuration's `[drive]` against the
+    /// virtual rotor of its `[rotor]`: the drive's torque timing and quantisation, the rotor's
+    /// J and B (`[plant]`'s where `[rotor]` gives none) and its real-world options.
     pub fn as_driven(config: &Config) -> Result<Self, SimError> {
         Ok(Self {
+            plant: config
+                .rotor_plant("the simulation")
+                .map_err(|_| SimError::NoPlant)?,
+            real_world: config.rotor.real_world,
             torque_apply: config.drive.torque_apply,
             quantisation: Some(Quantisation {
                 counts_per_rev: config.drive.counts_per_rev,
@@ -155,6 +179,9 @@ pub fn simulate(spec: &SimSpec, record: bool) -> Result<SimRun, SimError> {
         spec.trajectory.speed,
     )?;
     let next_sync = spec.torque_apply == TorqueApply::NextSync;
+    if !spec.real_world.is_ideal() {
+        return simulate_real_world(spec, law, profile, record);
+    }
     let run = Run {
         law,
         profile,
@@ -244,6 +271,80 @@ impl Run {
     }
 }
 
+/// [`simulate`] with [`SimSpec::real_world`]: the axis of [`AxisModel`], the encoder's lines and
+/// noise before the counts, the torque reaching the motor `transport_delay` after it is applied
+/// (as the virtual rotor in lockstep). Not monomorphised: a real-world run is one move, not a
+/// sweep.
+fn simulate_real_world(
+    spec: &SimSpec,
+    mut law: Law,
+    profile: Trapezoid,
+    record: bool,
+) -> Result<SimRun, SimError> {
+    let ts = spec.controller.period;
+    let rw = spec.real_world;
+    rw.validate(&spec.plant, ts)?;
+    if rw.encoder_noise > 0.0 && spec.quantisation.is_none() {
+        return Err(SimError::NoiseWithoutCounts);
+    }
+    let model = AxisModel::new(spec.plant, rw, ts);
+    let mut noise = Noise::new(rw.seed);
+    let n = spec.samples();
+    let mut trace = Vec::with_capacity(if record { n } else { 0 });
+    let mut acc = MetricsAccumulator::new(ts);
+    let mut state = AxisState::default();
+    let mut in_force = 0.0; // the command reaching the motor
+    let mut pending = 0.0; // NextSync: the torque the drive applies next
+    let d = rw.transport_delay;
+    for k in 0..n {
+        let t = k as f64 * ts;
+        let angle = rw.encoder_angle(state.motor.position, 1.0);
+        let theta = match spec.quantisation {
+            Some(q) => {
+                let per_count = units::rad_per_count(q.counts_per_rev);
+                let counts = (angle / per_count + noise.gaussian(rw.encoder_noise)).round();
+                units::counts_to_rad(counts as i64, q.counts_per_rev)
+            }
+            None => angle,
+        };
+        let theta_ref = profile.sample(t).position;
+        let error = theta_ref - theta;
+        let mut torque = law.step(error);
+        if let Some(q) = spec.quantisation {
+            torque = units::per_mille_to_torque(
+                units::torque_to_per_mille(torque, q.rated_torque, q.max_per_mille),
+                q.rated_torque,
+            );
+        }
+        acc.add(error, torque);
+        if record {
+            trace.push(Sample {
+                t,
+                theta_ref,
+                theta,
+                error,
+                torque,
+            });
+        }
+        let applied = if spec.torque_apply == TorqueApply::NextSync {
+            std::mem::replace(&mut pending, torque)
+        } else {
+            torque
+        };
+        state = if d == 0.0 {
+            model.step(state, applied)
+        } else {
+            let s = model.advance(state, in_force, d);
+            model.advance(s, applied, ts - d)
+        };
+        in_force = applied;
+    }
+    Ok(SimRun {
+        trace,
+        metrics: acc.metrics(),
+    })
+}
+
 /// Moves a batch runs side by side.
 pub const LANES: usize = 8;
 
@@ -252,6 +353,8 @@ pub const LANES: usize = 8;
 fn batchable(a: &SimSpec, b: &SimSpec) -> bool {
     a.quantisation.is_none()
         && b.quantisation.is_none()
+        && a.real_world.is_ideal()
+        && b.real_world.is_ideal()
         && a.torque_apply == b.torque_apply
         && a.plant == b.plant
         && a.trajectory == b.trajectory

@@ -91,6 +91,72 @@ fn the_papers_move_over_the_bus_matches_the_simulation() {
     }
 }
 
+/// Plumbing, not control: a `[rotor]` with every real-world option but noise (friction with
+/// breakaway, a 300 Hz current loop, a compliant load resonating near 150 Hz, 1 ms transport
+/// delay, 2¹⁶ encoder lines) in lockstep against the as-driven simulation of the same
+/// configuration. Both integrate the same equations ([`fracaxis::plant::real_world`]), so this
+/// shows that the rotor and the simulation agree on when the torque acts and what the encoder
+/// reports — not that the model is right (its own tests hold it to closed forms).
+#[test]
+fn a_real_world_rotor_in_lockstep_matches_the_as_driven_simulation() {
+    let mut c = preset("piidd-l.toml");
+    let text = std::fs::read_to_string(&c.path).unwrap()
+        + "\n[rotor]\ncoulomb = 0.01\nstiction = 0.015\ncurrent_bandwidth = 300.0\n\
+           transport_delay = 0.001\nencoder_resolution = 65536\n\n\
+           [rotor.load]\ninertia = 0.74e-3\nstiffness = 190.0\ndamping = 0.02\n";
+    c = fracaxis::config::Config::parse(&text, &c.path).unwrap();
+    let mut r = rig(&c, FaultInjection::default(), f64::INFINITY);
+    assert!(r.run_until(200, enabled).0, "drive enabled");
+    let spec = SimSpec::as_driven(&c).unwrap();
+    assert!(!spec.real_world.is_ideal());
+    let ideal = simulate(&SimSpec::as_driven(&preset("piidd-l.toml")).unwrap(), false)
+        .unwrap()
+        .metrics;
+    let predicted = simulate(&spec, false).unwrap().metrics;
+    assert!(r.requests.push(AxisRequest::Move {
+        target: c.trajectory.unwrap().distance,
+        id: 1,
+        record_samples: spec.samples() as u64,
+    }));
+    let mut acc = MetricsAccumulator::new(c.controller.period);
+    let (hit, _) = r.run_until(2 * spec.samples(), |t| {
+        if let Telemetry::Sample(s) = t {
+            if s.move_id == 1 {
+                acc.add(s.error, s.torque);
+            }
+        }
+        matches!(
+            t,
+            Telemetry::Event {
+                event: AxisEvent::MoveEnded {
+                    id: 1,
+                    end: MoveEnd::Completed
+                },
+                ..
+            }
+        )
+    });
+    assert!(hit, "the move did not complete");
+    assert_eq!(acc.samples(), spec.samples() as u64);
+    let m = acc.metrics();
+    eprintln!("measured {m:?}\nas-driven {predicted:?}\nideal {ideal:?}");
+    for (got, want, what) in [
+        (m.e_max, predicted.e_max, "e_max"),
+        (m.e_mean, predicted.e_mean, "e_mean"),
+        (m.m_max, predicted.m_max, "m_max"),
+    ] {
+        assert!(
+            ((got - want) / want).abs() < 1e-6,
+            "{what} {got} vs as-driven {want}"
+        );
+    }
+    // And the real-world options matter: the ideal prediction is off by more than 1 %.
+    assert!(
+        ((ideal.e_mean - m.e_mean) / m.e_mean).abs() > 0.01,
+        "{ideal:?} vs {m:?}"
+    );
+}
+
 /// Steps until the fault event, then checks that within two cycles the rotor is no longer in
 /// Operation enabled and applies no torque.
 fn assert_fault_reaction(r: &mut rig::Rig, want: impl Fn(FaultKind) -> bool, limit: usize) {
