@@ -15,9 +15,20 @@
 //! each axis on the trapezoid slowed by the closed-form factor s = T_a / T_b (speed ÷ s,
 //! acceleration ÷ s²), computed here, not by the daemon.
 //!
-//! Exit status 0 only when every run completed with no missed exchange and measured e_max and
-//! e_mean within 1 % of predicted, and the two coordinated moves reach their targets on the same
-//! cycle.
+//! Then the real-world runs: the three controllers again, on a virtual rotor that is not the
+//! daemon's model (config/real-world.toml's `[rotor]`: friction with breakaway, current loop,
+//! compliant load, transport delay, encoder lines and noise), in real time — the rotor's physics
+//! follow the clock, not the SYNCs — printing measured against the as-driven prediction of the
+//! same `[rotor]`, with the ideal prediction (the paper's rigid rotor) beside it. These differ
+//! honestly: the bus, the host's latency and the emulated machine's stalls are in the measurement
+//! and in no prediction. The daemon's overrun and missed-TPDO limits are raised for them (an
+//! emulated VM cannot hold 6 ms), and what was missed is reported.
+//!
+//! Exit status 0 only when every lockstep run completed with no missed exchange and measured
+//! e_max and e_mean within 1 % of predicted, the two coordinated moves reach their targets on the
+//! same cycle. The real-world runs are reported, not judged: their differences from the
+//! predictions are the point, and in real time on a loaded or emulated machine a run may even
+//! fault (it is then shown with the fault).
 
 mod process;
 
@@ -60,6 +71,17 @@ struct Args {
     /// Print one JSON object as the last line.
     #[arg(long)]
     json: bool,
+    /// Which runs: the lockstep runs on the paper's rotor (three controllers and the two-axis
+    /// run), the real-world runs in real time, or all.
+    #[arg(long, value_enum, default_value_t = Which::All)]
+    runs: Which,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Which {
+    All,
+    Lockstep,
+    RealWorld,
 }
 
 const RUNS: [(&str, &str); 3] = [
@@ -68,10 +90,28 @@ const RUNS: [(&str, &str); 3] = [
     ("piidd-l", "piidd-l.toml"),
 ];
 
+/// The preset whose `[rotor]` the real-world runs graft onto each controller.
+const REAL_WORLD: &str = "real-world.toml";
+
+/// Which virtual rotor a run closes the loop on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Axis {
+    /// The paper's rigid rotor in lockstep: exact, deterministic.
+    Ideal,
+    /// config/real-world.toml's `[rotor]`, in real time.
+    RealWorld,
+}
+
 struct Run {
     controller: String,
+    axis: Axis,
     measured: Metrics,
+    /// The as-driven prediction (of the run's own rotor).
     predicted: Metrics,
+    /// The ideal prediction (the paper's rigid rotor) of a real-world run.
+    ideal: Option<Metrics>,
+    /// How the move ended ("completed" for every lockstep run).
+    outcome: String,
     trace: Vec<Sample>,
     predicted_trace: Vec<Sample>,
     loop_report: Value,
@@ -112,7 +152,9 @@ fn demo(args: &Args) -> Res<bool> {
     }
     std::fs::create_dir_all(&args.out)?;
     let mut runs = Vec::new();
-    for (controller, preset) in RUNS {
+    let mut ends = None;
+    let lockstep = args.runs != Which::RealWorld;
+    for (controller, preset) in RUNS.into_iter().filter(|_| lockstep) {
         eprintln!(
             "== {controller}: virtual rotor + fracaxis run on {} ==",
             args.interface
@@ -122,15 +164,32 @@ fn demo(args: &Args) -> Res<bool> {
             &bin_dir,
             controller,
             &args.presets.join(preset),
+            Axis::Ideal,
         )?);
     }
-    eprintln!(
-        "== two axes on one bus: one virtual-rotor for nodes 1 and 2 + fracaxis run on {} ==",
-        args.interface
-    );
-    let (two, ends) = two_axis_run(args, &bin_dir, &args.presets.join("two-axis.toml"))?;
-    runs.extend(two);
-    report(args, &runs, Some(ends))
+    if lockstep {
+        eprintln!(
+            "== two axes on one bus: one virtual-rotor for nodes 1 and 2 + fracaxis run on {} ==",
+            args.interface
+        );
+        let (two, e) = two_axis_run(args, &bin_dir, &args.presets.join("two-axis.toml"))?;
+        runs.extend(two);
+        ends = Some(e);
+    }
+    for (controller, preset) in RUNS.into_iter().filter(|_| args.runs != Which::Lockstep) {
+        eprintln!(
+            "== {controller} on the real-world rotor ({REAL_WORLD}'s [rotor]), real time, on {} ==",
+            args.interface
+        );
+        runs.push(one_run(
+            args,
+            &bin_dir,
+            controller,
+            &args.presets.join(preset),
+            Axis::RealWorld,
+        )?);
+    }
+    report(args, &runs, ends)
 }
 
 /// When each coordinated move's reference reached its target, s from the move's start.
@@ -151,41 +210,45 @@ fn trapezoid_duration(distance: f64, accel: f64, speed: f64) -> f64 {
 }
 
 /// A fresh run directory `args.out/name` holding the demo's configuration made from `preset`.
-fn fresh_run_dir(args: &Args, name: &str, preset: &Path) -> Res<(PathBuf, PathBuf)> {
+fn fresh_run_dir(args: &Args, name: &str, preset: &Path, axis: Axis) -> Res<(PathBuf, PathBuf)> {
     let dir = args.out.join(name);
     if dir.exists() {
         std::fs::remove_dir_all(&dir)?;
     }
     std::fs::create_dir_all(&dir)?;
-    let config_path = demo_config(preset, &dir, args)?;
+    let config_path = demo_config(preset, &dir, args, axis)?;
     Ok((dir, config_path))
 }
 
-/// The virtual rotor for `nodes` (e.g. "1" or "1,2") in lockstep and then the daemon, both on
-/// `config`, logging into `dir`.
+/// The virtual rotor for `nodes` (e.g. "1" or "1,2"), in lockstep for [`Axis::Ideal`], and then
+/// the daemon, both on `config`, logging into `dir`.
 fn start_rotor_and_daemon(
     args: &Args,
     bin_dir: &Path,
     dir: &Path,
     config: &Path,
     nodes: &str,
+    axis: Axis,
 ) -> Res<(Child, Child)> {
     let cfg = config.display().to_string();
+    let mut rotor_args = vec![
+        "--interface",
+        &args.interface,
+        "--node-id",
+        nodes,
+        "--config",
+        &cfg,
+        // Its SYNC watchdog at 5 s, for the emulated VM's stalls.
+        "--sync-timeout-ms",
+        "5000",
+    ];
+    if axis == Axis::Ideal {
+        rotor_args.push("--lockstep");
+    }
     let rotor = Child::spawn(
         "virtual-rotor",
         &bin_dir.join("virtual-rotor"),
-        &[
-            "--interface",
-            &args.interface,
-            "--node-id",
-            nodes,
-            "--config",
-            &cfg,
-            "--lockstep",
-            // Its SYNC watchdog at 5 s, for the emulated VM's stalls.
-            "--sync-timeout-ms",
-            "5000",
-        ],
+        &rotor_args,
         &dir.join("virtual-rotor.log"),
     )?;
     std::thread::sleep(Duration::from_millis(200));
@@ -199,10 +262,11 @@ fn start_rotor_and_daemon(
 }
 
 fn two_axis_run(args: &Args, bin_dir: &Path, preset: &Path) -> Res<(Vec<Run>, Ends)> {
-    let (dir, config_path) = fresh_run_dir(args, "two-axis", preset)?;
+    let (dir, config_path) = fresh_run_dir(args, "two-axis", preset, Axis::Ideal)?;
     let axes = fracaxis::config::AxesConfig::load(&config_path)?;
     let socket = axes.axes[0].config.daemon.socket.clone();
-    let (mut rotor, mut daemon) = start_rotor_and_daemon(args, bin_dir, &dir, &config_path, "1,2")?;
+    let (mut rotor, mut daemon) =
+        start_rotor_and_daemon(args, bin_dir, &dir, &config_path, "1,2", Axis::Ideal)?;
     let holding = |socket: &Path| {
         request(socket, &json!({"cmd": "status"})).ok().filter(|s| {
             ["a", "b"]
@@ -287,6 +351,9 @@ fn two_axis_run(args: &Args, bin_dir: &Path, preset: &Path) -> Res<(Vec<Run>, En
             .map_or(f64::NAN, |p| p.t);
         runs.push(Run {
             controller: format!("2-axis {name}"),
+            axis: Axis::Ideal,
+            ideal: None,
+            outcome: outcome.to_string(),
             measured: Metrics {
                 e_max: f("e_max"),
                 e_mean: f("e_mean"),
@@ -308,24 +375,54 @@ fn two_axis_run(args: &Args, bin_dir: &Path, preset: &Path) -> Res<(Vec<Run>, En
     Ok((runs, ends))
 }
 
-/// The preset with the daemon's files in `dir` and the demo's interface and TPDO timeout.
-fn demo_config(preset: &Path, dir: &Path, args: &Args) -> Res<PathBuf> {
-    let text = std::fs::read_to_string(preset).map_err(|e| format!("{}: {e}", preset.display()))?;
-    let mut table: toml::Table = text
+/// A TOML file as a table.
+fn toml_table(path: &Path) -> Res<toml::Table> {
+    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    Ok(text
         .parse()
-        .map_err(|e| format!("{}: {e}", preset.display()))?;
+        .map_err(|e| format!("{}: {e}", path.display()))?)
+}
+
+/// The preset with the daemon's files in `dir` and the demo's interface and TPDO timeout; for
+/// [`Axis::RealWorld`] with config/real-world.toml's `[rotor]` and the real-time settings.
+fn demo_config(preset: &Path, dir: &Path, args: &Args, axis: Axis) -> Res<PathBuf> {
+    let mut table = toml_table(preset)?;
+    if axis == Axis::RealWorld {
+        let real = toml_table(&args.presets.join(REAL_WORLD))?;
+        let rotor = real
+            .get("rotor")
+            .ok_or(format!("{REAL_WORLD} has no [rotor] table"))?;
+        table.insert("rotor".into(), rotor.clone());
+        // An emulated VM cannot hold the 6 ms loop: let the run go on through overruns and
+        // missed TPDOs (counted and reported) instead of faulting, as no real axis should.
+        let safety = table
+            .entry("safety")
+            .or_insert(toml::Value::Table(Default::default()));
+        let safety = safety.as_table_mut().ok_or("[safety] is not a table")?;
+        safety.insert("overrun_limit".into(), toml::Value::Integer(1_000_000));
+    }
     let drive = table
         .entry("drive")
         .or_insert(toml::Value::Table(Default::default()));
     let drive = drive.as_table_mut().ok_or("[drive] is not a table")?;
     drive.insert("interface".into(), args.interface.clone().into());
-    drive.insert(
-        "tpdo_timeout_us".into(),
-        toml::Value::Integer(args.tpdo_timeout_us as i64),
-    );
-    // The rotor runs in lockstep: the daemon may wait for each TPDO past the period (an emulated
-    // VM is slower than the 6 ms loop), and the physics, hence the comparison, stay exact.
-    drive.insert("lockstep".into(), true.into());
+    match axis {
+        Axis::Ideal => {
+            drive.insert(
+                "tpdo_timeout_us".into(),
+                toml::Value::Integer(args.tpdo_timeout_us as i64),
+            );
+            // The rotor runs in lockstep: the daemon may wait for each TPDO past the period (an
+            // emulated VM is slower than the 6 ms loop), and the physics, hence the comparison,
+            // stay exact.
+            drive.insert("lockstep".into(), true.into());
+        }
+        Axis::RealWorld => {
+            // Real time: the TPDO within the period, and a run of misses does not fault.
+            drive.insert("tpdo_timeout_us".into(), toml::Value::Integer(5_000));
+            drive.insert("tpdo_missing_limit".into(), toml::Value::Integer(1_000_000));
+        }
+    }
     // A cold VM may take seconds to load the rotor's binary: wait for its boot-up. And its
     // scheduling stalls reach a few hundred ms: heartbeats (both ways) lost only after 1 s.
     drive.insert("boot_timeout_ms".into(), toml::Value::Integer(30_000));
@@ -388,12 +485,26 @@ fn wait_for<T>(
     }
 }
 
-fn one_run(args: &Args, bin_dir: &Path, controller: &'static str, preset: &Path) -> Res<Run> {
-    let controller_name = controller.to_string();
-    let (dir, config_path) = fresh_run_dir(args, controller, preset)?;
+fn one_run(
+    args: &Args,
+    bin_dir: &Path,
+    controller: &'static str,
+    preset: &Path,
+    axis: Axis,
+) -> Res<Run> {
+    let controller_name = match axis {
+        Axis::Ideal => controller.to_string(),
+        Axis::RealWorld => format!("real {controller}"),
+    };
+    let name = match axis {
+        Axis::Ideal => controller.to_string(),
+        Axis::RealWorld => format!("real-world-{controller}"),
+    };
+    let (dir, config_path) = fresh_run_dir(args, &name, preset, axis)?;
     let config = Config::load(&config_path)?;
     let socket = config.daemon.socket.clone();
-    let (mut rotor, mut daemon) = start_rotor_and_daemon(args, bin_dir, &dir, &config_path, "1")?;
+    let (mut rotor, mut daemon) =
+        start_rotor_and_daemon(args, bin_dir, &dir, &config_path, "1", axis)?;
 
     let status = |socket: &Path| request(socket, &json!({"cmd": "status"})).ok();
     wait_for(
@@ -436,8 +547,8 @@ fn one_run(args: &Args, bin_dir: &Path, controller: &'static str, preset: &Path)
         );
     }
 
-    let outcome = line["outcome"].as_str().unwrap_or("?");
-    if outcome != "completed" {
+    let outcome = line["outcome"].as_str().unwrap_or("?").to_string();
+    if outcome != "completed" && axis == Axis::Ideal {
         return Err(format!(
             "{controller}: the move ended with \"{outcome}\" (log: {})",
             daemon.log.display()
@@ -470,8 +581,15 @@ fn one_run(args: &Args, bin_dir: &Path, controller: &'static str, preset: &Path)
             spec.samples()
         );
     }
+    let ideal = match axis {
+        Axis::Ideal => None,
+        Axis::RealWorld => Some(simulate(&SimSpec::ideal(&config)?, false)?.metrics),
+    };
     Ok(Run {
         controller: controller_name,
+        axis,
+        ideal,
+        outcome,
         measured,
         predicted: predicted_run.metrics,
         trace,
@@ -536,7 +654,7 @@ fn report(args: &Args, runs: &[Run], ends: Option<Ends>) -> Res<bool> {
         "{:<9} {:>21} {:>21} {:>21} {:>23}",
         "", "meas / pred", "meas / pred", "meas / pred", "meas / pred"
     );
-    for r in runs {
+    for r in runs.iter().filter(|r| r.axis == Axis::Ideal) {
         let (m, p) = (r.measured, r.predicted);
         let l = &r.loop_report;
         let lat = &l["latency_us"];
@@ -568,15 +686,66 @@ fn report(args: &Args, runs: &[Run], ends: Option<Ends>) -> Res<bool> {
         );
         ok &= together;
     }
+    let real: Vec<&Run> = runs.iter().filter(|r| r.axis == Axis::RealWorld).collect();
+    if !real.is_empty() {
+        println!();
+        println!("real-world rotor ({REAL_WORLD}'s [rotor]) in real time: measured / as-driven prediction / ideal prediction, and measured against each");
+        println!(
+            "{:<13} {:>38} {:>38} {:>38}   {:>7} {:>6}  latency µs p50/p99/max",
+            "", "e_max rad", "e_mean rad", "M_max N·m", "cycles", "missed"
+        );
+        for r in &real {
+            let (m, p) = (r.measured, r.predicted);
+            let i = r.ideal.unwrap_or(p);
+            let cell = |a: f64, b: f64, c: f64| {
+                format!(
+                    "{a:.4} / {b:.4} / {c:.4} ({:+.1} %, {:+.1} %)",
+                    100.0 * rel(a, b),
+                    100.0 * rel(a, c)
+                )
+            };
+            let l = &r.loop_report;
+            let lat = &l["latency_us"];
+            println!(
+                "{:<13} {:>38} {:>38} {:>38}   {:>7} {:>6}  {}/{}/{}{}",
+                r.controller,
+                cell(m.e_max, p.e_max, i.e_max),
+                cell(m.e_mean, p.e_mean, i.e_mean),
+                cell(m.m_max, p.m_max, i.m_max),
+                l["cycles"],
+                l["missed"],
+                fmt_us(&lat["p50"]),
+                fmt_us(&lat["p99"]),
+                fmt_us(&lat["max"]),
+                if r.outcome == "completed" {
+                    String::new()
+                } else {
+                    format!("  (the move ended with \"{}\")", r.outcome)
+                }
+            );
+        }
+        let done = real.iter().filter(|r| r.outcome == "completed").count();
+        println!(
+            "real-world runs: {done} of {} completed (in real time on this machine; reported, not judged)",
+            real.len()
+        );
+        plot(
+            &args.out.join("real-world.svg"),
+            "Real-world rotor in real time over CAN: measured (solid) and as-driven prediction (dashed)",
+            &real,
+        )?;
+    }
     let single: Vec<&Run> = runs
         .iter()
-        .filter(|r| !r.controller.starts_with("2-axis"))
+        .filter(|r| r.axis == Axis::Ideal && !r.controller.starts_with("2-axis"))
         .collect();
-    plot(
-        &args.out.join("fig13.svg"),
-        "Trapezoidal move over CAN against the virtual rotor: measured (solid) and predicted (dashed)",
-        &single,
-    )?;
+    if !single.is_empty() {
+        plot(
+            &args.out.join("fig13.svg"),
+            "Trapezoidal move over CAN against the virtual rotor: measured (solid) and predicted (dashed)",
+            &single,
+        )?;
+    }
     let two: Vec<&Run> = runs
         .iter()
         .filter(|r| r.controller.starts_with("2-axis"))
@@ -588,11 +757,11 @@ fn report(args: &Args, runs: &[Run], ends: Option<Ends>) -> Res<bool> {
             &two,
         )?;
     }
-    println!("plots: {0}/fig13.svg and {0}/two-axis.svg (measured solid, predicted dashed); traces and logs in {0}/<controller>/ and {0}/two-axis/", args.out.display());
+    println!("plots: {0}/fig13.svg, {0}/two-axis.svg and {0}/real-world.svg (measured solid, predicted dashed); traces and logs in {0}/<controller>/, {0}/two-axis/ and {0}/real-world-<controller>/", args.out.display());
     println!(
         "demo: {}",
         if ok {
-            "PASS (measured within 1 % of predicted, no missed exchange)"
+            "PASS (lockstep runs: measured within 1 % of predicted, no missed exchange)"
         } else {
             "FAIL"
         }
@@ -606,8 +775,12 @@ fn report(args: &Args, runs: &[Run], ends: Option<Ends>) -> Res<bool> {
                 json!({
                     "controller": r.controller,
                     "axes": if r.controller.starts_with("2-axis") { 2 } else { 1 },
+                    "plant": match r.axis { Axis::Ideal => "ideal", Axis::RealWorld => "real-world" },
+                    "lockstep": r.axis == Axis::Ideal,
+                    "outcome": r.outcome,
                     "measured": m(&r.measured),
                     "predicted": m(&r.predicted),
+                    "predicted_ideal": r.ideal.as_ref().map(m),
                     "loop": {"cycles": l["cycles"], "missed": l["missed"], "latency_us": {"p50": l["latency_us"]["p50"], "p99": l["latency_us"]["p99"], "max": l["latency_us"]["max"]}},
                 })
             })

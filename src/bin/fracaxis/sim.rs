@@ -30,7 +30,10 @@ pub struct Args {
     #[command(flatten)]
     axis: AxisChoice,
     /// Model the drive as the daemon drives it: `[drive].torque_apply` timing and the quantisation
-    /// of position (counts) and torque (per mille of rated torque). Without it, the paper's ideal DTS.
+    /// of position (counts) and torque (per mille of rated torque) — and, where the config has a
+    /// `[rotor]` table, the virtual rotor's axis: its J and B, friction with breakaway, current
+    /// loop, compliant load, transport delay, encoder lines and noise (as the rotor in lockstep).
+    /// Without it, the paper's ideal DTS on `[plant]`.
     #[arg(long)]
     as_driven: bool,
     /// Print JSON: one object for one config, {"runs":[…]} for several.
@@ -186,8 +189,12 @@ fn sim_title(configs: &[fracaxis::config::Config], as_driven: bool) -> String {
     };
     let ts = |c: &fracaxis::config::Config| format!("Ts = {} ms", c.controller.period * 1e3);
     let plant = |c: &fracaxis::config::Config| {
-        c.plant
-            .map(|p| format!("J = {:e} kg·m², B = {:e} N·m·s/rad", p.inertia, p.damping))
+        let p = if as_driven {
+            c.rotor_plant("the simulation").ok()
+        } else {
+            c.plant
+        };
+        p.map(|p| format!("J = {:e} kg·m², B = {:e} N·m·s/rad", p.inertia, p.damping))
             .unwrap_or_default()
     };
     let part = |f: &dyn Fn(&fracaxis::config::Config) -> String, each: &str| {
@@ -200,10 +207,13 @@ fn sim_title(configs: &[fracaxis::config::Config], as_driven: bool) -> String {
     format!(
         "Trapezoidal move {}: discrete-time simulation{}, {}, plant {}",
         part(&mv, "(per config)"),
-        if as_driven {
-            " as driven (drive timing, quantisation)"
-        } else {
-            ""
+        match (
+            as_driven,
+            configs.iter().any(|c| !c.rotor.real_world.is_ideal())
+        ) {
+            (true, true) => " as driven (drive timing, quantisation, [rotor] real-world axis)",
+            (true, false) => " as driven (drive timing, quantisation)",
+            (false, _) => "",
         },
         part(&ts, "Ts per config"),
         part(&plant, "per config"),
