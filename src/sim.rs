@@ -624,6 +624,69 @@ mod tests {
         (a - b).abs() <= 1e-9 * a.abs().max(b.abs()).max(1e-12)
     }
 
+    /// The real-world path against the exact one, each limit by a second method: with no option
+    /// but a transport delay d it is the on-receipt DTS at d → 0 and the next-SYNC DTS (a delay of
+    /// one whole period, the exact path's own loop) as d → Ts.
+    #[test]
+    fn transport_delay_spans_on_receipt_to_next_sync() {
+        let c = preset("piidd-h.toml");
+        let driven = SimSpec::as_driven(&c).unwrap();
+        let on_receipt = simulate(&driven, false).unwrap().metrics;
+        let next_sync = simulate(
+            &SimSpec {
+                torque_apply: TorqueApply::NextSync,
+                ..driven.clone()
+            },
+            false,
+        )
+        .unwrap()
+        .metrics;
+        let delayed = |d: f64| {
+            let spec = SimSpec {
+                real_world: RealWorld {
+                    transport_delay: d,
+                    ..RealWorld::default()
+                },
+                ..driven.clone()
+            };
+            assert!(!spec.real_world.is_ideal());
+            simulate(&spec, false).unwrap().metrics
+        };
+        let ts = c.controller.period;
+        let (near0, near_ts) = (delayed(1e-9 * ts), delayed((1.0 - 1e-9) * ts));
+        for (a, b, what) in [
+            (near0.e_max, on_receipt.e_max, "e_max at d → 0"),
+            (near0.e_mean, on_receipt.e_mean, "e_mean at d → 0"),
+            (near_ts.e_max, next_sync.e_max, "e_max at d → Ts"),
+            (near_ts.e_mean, next_sync.e_mean, "e_mean at d → Ts"),
+        ] {
+            assert!(((a - b) / b).abs() < 1e-6, "{what}: {a} vs {b}");
+        }
+        // In between, the figures move from one to the other.
+        let half = delayed(0.5 * ts);
+        let (lo, hi) = if on_receipt.e_mean < next_sync.e_mean {
+            (on_receipt.e_mean, next_sync.e_mean)
+        } else {
+            (next_sync.e_mean, on_receipt.e_mean)
+        };
+        assert!(half.e_mean > lo && half.e_mean < hi, "{half:?}");
+    }
+
+    #[test]
+    fn noise_without_counts_is_refused() {
+        let spec = SimSpec {
+            real_world: RealWorld {
+                encoder_noise: 1.0,
+                ..RealWorld::default()
+            },
+            ..SimSpec::ideal(&preset("pid.toml")).unwrap()
+        };
+        assert!(matches!(
+            simulate(&spec, false),
+            Err(SimError::NoiseWithoutCounts)
+        ));
+    }
+
     /// The batch against the scalar simulation (itself checked against Table 2) for every law,
     /// with and without a torque limit that the anti-windup hold has to act on, in runs longer
     /// and shorter than a batch, with a non-batchable spec in between.
