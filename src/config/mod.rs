@@ -76,6 +76,12 @@ pub struct RtSection {
     pub cpu: Option<usize>,
     /// Refuse to start without SCHED_FIFO and locked memory (default: warn and run on).
     pub require_realtime: bool,
+    /// The loop runs every `slowdown` × `[controller].period` of wall time, and the virtual
+    /// rotor's real-time physics run `slowdown` times slower than the wall clock, so that a
+    /// machine too slow for the period (an emulated VM) still closes a real-time loop whose
+    /// timing errors shrink by that factor. 1 (the default) for every real axis: a real
+    /// drive's physics do not slow down. 1…100.
+    pub slowdown: u32,
 }
 
 /// The validated `[safety]`.

@@ -426,6 +426,14 @@ pub struct RawRt {
     /// Refuse to start without SCHED_FIFO and locked memory.
     #[serde(default)]
     pub require_realtime: bool,
+    /// Run the loop every `slowdown` periods of wall time, against a virtual rotor whose physics
+    /// run as many times slower (simulations only; default 1).
+    #[serde(default = "default_slowdown")]
+    pub slowdown: u32,
+}
+
+fn default_slowdown() -> u32 {
+    1
 }
 
 fn default_priority() -> i32 {
@@ -438,6 +446,7 @@ impl Default for RawRt {
             priority: default_priority(),
             cpu: None,
             require_realtime: false,
+            slowdown: default_slowdown(),
         }
     }
 }

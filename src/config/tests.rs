@@ -32,10 +32,31 @@ fn rt_and_safety_defaults_and_ranges() {
         RtSection {
             priority: 80,
             cpu: None,
-            require_realtime: false
+            require_realtime: false,
+            slowdown: 1,
         }
     );
     assert_eq!(c.safety.overrun_limit, 5);
+    let e = parse(&format!("{PID}\n[rt]\nslowdown = 0\n")).unwrap_err();
+    assert!(
+        e.message.contains("[rt].slowdown must be 1 … 100"),
+        "{}",
+        e.message
+    );
+    // The loop's TPDO window follows the slowed-down period: 6 ms × 4 = 24 ms of wall time.
+    let c = parse(&format!("{PID}\n[rt]\nslowdown = 4\n")).unwrap();
+    assert_eq!(c.drive.tpdo_timeout, std::time::Duration::from_millis(8));
+    let e = parse(&format!("{PID}\n[drive]\ntpdo_timeout_us = 7000\n")).unwrap_err();
+    assert!(
+        e.message
+            .contains("shorter than the loop's period (6000 µs)"),
+        "{}",
+        e.message
+    );
+    assert!(parse(&format!(
+        "{PID}\n[rt]\nslowdown = 4\n\n[drive]\ntpdo_timeout_us = 7000\n"
+    ))
+    .is_ok());
     let e = parse(&format!("{PID}\n[rt]\npriority = 100\n")).unwrap_err();
     assert!(e.message.contains("1 … 99"), "{}", e.message);
     let e = parse(&format!("{PID}\n[safety]\nmax_speed = -1.0\n")).unwrap_err();

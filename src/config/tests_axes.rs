@@ -508,7 +508,7 @@ fn errors_inside_an_axis_name_it_and_the_line() {
     let e = axes(&text).unwrap_err();
     assert!(
         e.message
-            .starts_with("axis \"b\": [drive].tpdo_timeout_us must be positive and shorter than the period (6000 µs)"),
+            .starts_with("axis \"b\": [drive].tpdo_timeout_us must be positive and shorter than the loop's period (6000 µs)"),
         "{e}"
     );
     assert_eq!(e.line, Some(nth_line(&text, "tpdo_timeout_us = 7000", 0)));

@@ -33,6 +33,9 @@ impl Config {
         };
         let controller = check.controller(&raw.controller)?;
         let period = controller.period;
+        let rt = check.rt(&raw.rt)?;
+        // The loop's period of wall time (the control period unless slowed down).
+        let wall_period = period * f64::from(rt.slowdown);
         let config = Config {
             path: path.to_owned(),
             name,
@@ -40,9 +43,9 @@ impl Config {
             controller,
             trajectory: check.trajectory(raw.trajectory.as_ref())?,
             horizon: check.horizon(&raw.sim, period)?,
-            drive: check.drive(&raw.drive, period)?,
+            drive: check.drive(&raw.drive, period, wall_period)?,
             daemon: check.daemon(&raw.daemon)?,
-            rt: check.rt(&raw.rt)?,
+            rt,
             safety: check.safety(&raw.safety)?,
             rotor: check.rotor(&raw.rotor, plant, period)?,
         };
@@ -427,8 +430,14 @@ impl Check<'_> {
         Ok(horizon)
     }
 
-    /// `[drive]`: the link to the drive, its timeouts against the control `period` (s).
-    fn drive(&self, d: &RawDrive, period: f64) -> Result<DriveConfig, ConfigError> {
+    /// `[drive]`: the link to the drive, its timeouts against the control `period` and the
+    /// loop's `wall_period` (s; the period times `[rt].slowdown`).
+    fn drive(
+        &self,
+        d: &RawDrive,
+        period: f64,
+        wall_period: f64,
+    ) -> Result<DriveConfig, ConfigError> {
         let drive = DriveConfig {
             rated_torque: self.positive("drive", "rated_torque", d.rated_torque)?,
             counts_per_rev: if d.counts_per_rev == 0 {
@@ -460,7 +469,7 @@ impl Check<'_> {
             heartbeat_timeout_factor: d.heartbeat_timeout_factor,
             tpdo_timeout: match d.tpdo_timeout_us {
                 Some(us) => std::time::Duration::from_micros(us),
-                None => std::time::Duration::from_secs_f64(period / 3.0),
+                None => std::time::Duration::from_secs_f64(wall_period / 3.0),
             },
             tpdo_missing_limit: d.tpdo_missing_limit,
             enable_timeout: std::time::Duration::from_millis(d.enable_timeout_ms),
@@ -555,13 +564,13 @@ impl Check<'_> {
                     ),
                 ));
             }
-        } else if drive.tpdo_timeout.is_zero() || drive.tpdo_timeout.as_secs_f64() >= period {
+        } else if drive.tpdo_timeout.is_zero() || drive.tpdo_timeout.as_secs_f64() >= wall_period {
             return Err(self.err(
                 "drive",
                 "tpdo_timeout_us",
                 format!(
-                    "[drive].tpdo_timeout_us must be positive and shorter than the period ({} µs), got {} µs (only a lockstep simulation, [drive].lockstep = true, may wait longer)",
-                    (period * 1e6).round(),
+                    "[drive].tpdo_timeout_us must be positive and shorter than the loop's period ({} µs), got {} µs (only a lockstep simulation, [drive].lockstep = true, may wait longer)",
+                    (wall_period * 1e6).round(),
                     drive.tpdo_timeout.as_micros()
                 ),
             ));
@@ -731,6 +740,15 @@ impl Check<'_> {
             },
             cpu: r.cpu,
             require_realtime: r.require_realtime,
+            slowdown: if (1..=100).contains(&r.slowdown) {
+                r.slowdown
+            } else {
+                return Err(self.err(
+                    "rt",
+                    "slowdown",
+                    format!("[rt].slowdown must be 1 … 100, got {}", r.slowdown),
+                ));
+            },
         };
         Ok(rt)
     }

@@ -155,11 +155,15 @@ pub fn run(path: &Path) -> Result<(), RunError> {
         tracing::info!(axis = %label, rated_torque_nm = info.rated_torque, counts_per_rev = info.counts_per_rev, mode = ?info.mode, "drive up");
     }
     let compose::Assembly { cycle, mut ends } = assembly;
+    let slowdown = shared.rt.slowdown;
+    if slowdown > 1 {
+        tracing::warn!(slowdown, "[rt].slowdown > 1: the loop runs every {slowdown} periods of wall time; the drive must be a virtual rotor slowed down as much. Never use this with a real axis.");
+    }
     let rt_config = RtConfig {
         priority: shared.rt.priority,
         cpu: shared.rt.cpu,
         require_realtime: shared.rt.require_realtime,
-        period,
+        period: period * slowdown,
         ..RtConfig::default()
     };
     let rt_handle = rt::spawn(rt_config, cycle).map_err(|e| RunError::Rt(e.to_string()))?;

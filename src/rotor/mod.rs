@@ -156,6 +156,10 @@ pub struct RotorSettings {
     pub timing: Timing,
     /// Nominal SYNC period (the lockstep step; the base of the SYNC watchdog).
     pub period: Duration,
+    /// Real time: the physics run this many times slower than the clock (`[rt].slowdown`, for a
+    /// daemon whose loop is slowed down as much on a machine too slow for the period; 1 by
+    /// default, ≥ 1). The SYNC watchdog's default and the transport delay scale with it.
+    pub slowdown: u32,
     /// SYNC-loss timeout (`None`: no SYNC watchdog).
     pub sync_timeout: Option<Duration>,
     /// Initial 0x1017, ms (0 = no heartbeat).
@@ -196,6 +200,9 @@ pub enum SettingsError {
     /// Zero period.
     #[error("the nominal SYNC period must be > 0")]
     Period,
+    /// A slowdown of 0.
+    #[error("the slowdown must be ≥ 1")]
+    Slowdown,
     /// Drop rate outside 0..=1.
     #[error("drop rate must be within 0..=1, got {0}")]
     DropRate(f64),
@@ -221,6 +228,7 @@ impl RotorSettings {
             torque_apply: TorqueApply::OnReceipt,
             timing,
             period,
+            slowdown: 1,
             sync_timeout: Some(default_sync_timeout(timing, period)),
             heartbeat_ms: 100,
             consumer: None,
@@ -245,7 +253,11 @@ impl RotorSettings {
             torque_apply: cfg.drive.torque_apply,
             timing,
             period,
-            sync_timeout: Some(default_sync_timeout(timing, period)),
+            slowdown: cfg.rt.slowdown,
+            sync_timeout: Some(default_sync_timeout(
+                timing,
+                period * cfg.rt.slowdown.max(1),
+            )),
             heartbeat_ms: 100,
             consumer: None,
             faults: FaultInjection::default(),
@@ -260,6 +272,9 @@ impl RotorSettings {
         }
         if self.period.is_zero() {
             return Err(SettingsError::Period);
+        }
+        if self.slowdown == 0 {
+            return Err(SettingsError::Slowdown);
         }
         self.real_world
             .validate(&self.plant, self.period.as_secs_f64())?;
@@ -820,7 +835,7 @@ impl RotorNode {
     /// Integrate from `*t` to `to` (if later) under the command in force.
     fn integrate(&mut self, t: &mut Duration, to: Duration) {
         if to > *t {
-            let h = (to - *t).as_secs_f64();
+            let h = (to - *t).as_secs_f64() / f64::from(self.s.slowdown);
             self.state = self.physics.advance(self.state, self.in_force, h);
             *t = to;
         }
@@ -836,7 +851,7 @@ impl RotorNode {
         if c == self.actuator.last() {
             return;
         }
-        let delay = self.s.real_world.transport_delay;
+        let delay = self.s.real_world.transport_delay * f64::from(self.s.slowdown);
         if delay == 0.0 {
             self.actuator.reset(c);
             self.in_force = c;

@@ -229,3 +229,28 @@ fn rotor_table_reads_the_real_world_options() {
     let e = bad("current_bandwidth = 0.0\n");
     assert!(e.contains("[rotor].current_bandwidth"), "{e}");
 }
+
+/// `[rt].slowdown` = 4 in real time: 24 ms of wall time advance the physics by 6 ms, and a
+/// 1 ms transport delay takes 4 ms of wall time.
+#[test]
+fn a_slowed_down_rotor_runs_its_physics_slower_than_the_clock() {
+    let mut s = settings(Timing::RealTime);
+    s.slowdown = 4;
+    s.real_world.transport_delay = 0.001;
+    let mut n = booted(s);
+    enable(&mut n, 0, MS(1));
+    let p = n.settings().plant;
+    let t0 = MS(10);
+    n.on_frame(&sync_frame(), t0);
+    n.on_frame(&rpdo1(0x0F, 100), t0);
+    for (wall_ms, physics_s) in [(4u64, 0.0), (8, 0.001), (28, 0.006)] {
+        let out = n.on_frame(&sync_frame(), t0 + MS(wall_ms));
+        let (_, c) = tpdo1(&out).unwrap();
+        let expect = closed_form(p, 0.34, physics_s);
+        assert!(
+            (counts_to_rad(c) - expect).abs() <= 1e-5,
+            "{wall_ms} ms: {} vs {expect}",
+            counts_to_rad(c)
+        );
+    }
+}

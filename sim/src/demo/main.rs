@@ -71,6 +71,12 @@ struct Args {
     /// Print one JSON object as the last line.
     #[arg(long)]
     json: bool,
+    /// The real-world runs' `[rt].slowdown`: the loop runs every K periods of wall time and the
+    /// rotor's physics K times slower than the clock, so that an emulated VM, which cannot hold
+    /// 6 ms, still closes a real-time loop whose timing errors shrink K-fold. 1 on a machine
+    /// that holds the period.
+    #[arg(long, value_name = "K", default_value_t = 4)]
+    slowdown: u32,
     /// Which runs: the lockstep runs on the paper's rotor (three controllers and the two-axis
     /// run), the real-world runs in real time, or all.
     #[arg(long, value_enum, default_value_t = Which::All)]
@@ -393,14 +399,20 @@ fn demo_config(preset: &Path, dir: &Path, args: &Args, axis: Axis) -> Res<PathBu
             .get("rotor")
             .ok_or(format!("{REAL_WORLD} has no [rotor] table"))?;
         table.insert("rotor".into(), rotor.clone());
-        // An emulated VM cannot hold the 6 ms loop: let the run go on through overruns and
-        // missed TPDOs (counted and reported) instead of faulting, as no real axis should.
-        let safety = table
-            .entry("safety")
+        let rt = table
+            .entry("rt")
             .or_insert(toml::Value::Table(Default::default()));
-        let safety = safety.as_table_mut().ok_or("[safety] is not a table")?;
-        safety.insert("overrun_limit".into(), toml::Value::Integer(1_000_000));
+        let rt = rt.as_table_mut().ok_or("[rt] is not a table")?;
+        rt.insert(
+            "slowdown".into(),
+            toml::Value::Integer(i64::from(args.slowdown)),
+        );
     }
+    let period = table
+        .get("controller")
+        .and_then(|c| c.get("period"))
+        .and_then(toml::Value::as_float)
+        .ok_or("the preset has no [controller].period")?;
     let drive = table
         .entry("drive")
         .or_insert(toml::Value::Table(Default::default()));
@@ -418,9 +430,9 @@ fn demo_config(preset: &Path, dir: &Path, args: &Args, axis: Axis) -> Res<PathBu
             drive.insert("lockstep".into(), true.into());
         }
         Axis::RealWorld => {
-            // Real time: the TPDO within the period, and a run of misses does not fault.
-            drive.insert("tpdo_timeout_us".into(), toml::Value::Integer(5_000));
-            drive.insert("tpdo_missing_limit".into(), toml::Value::Integer(1_000_000));
+            // Real time: the TPDO within 80 % of the loop's (slowed-down) period.
+            let window = (period * f64::from(args.slowdown) * 0.8 * 1e6) as i64;
+            drive.insert("tpdo_timeout_us".into(), toml::Value::Integer(window));
         }
     }
     // A cold VM may take seconds to load the rotor's binary: wait for its boot-up. And its
@@ -689,7 +701,7 @@ fn report(args: &Args, runs: &[Run], ends: Option<Ends>) -> Res<bool> {
     let real: Vec<&Run> = runs.iter().filter(|r| r.axis == Axis::RealWorld).collect();
     if !real.is_empty() {
         println!();
-        println!("real-world rotor ({REAL_WORLD}'s [rotor]) in real time: measured / as-driven prediction / ideal prediction, and measured against each");
+        println!("real-world rotor ({REAL_WORLD}'s [rotor]) in real time, slowed down {}-fold ([rt].slowdown): measured / as-driven prediction / ideal prediction, and measured against each", args.slowdown);
         println!(
             "{:<13} {:>38} {:>38} {:>38}   {:>7} {:>6}  latency µs p50/p99/max",
             "", "e_max rad", "e_mean rad", "M_max N·m", "cycles", "missed"
