@@ -19,7 +19,7 @@ use fracaxis::rotor::{
 };
 const ABOUT: &str = "The virtual rotor: a CiA 402 servo drive (cyclic synchronous torque) whose \
 motor is the exact J·θ'' + B·θ' + c·sign θ' = M physics (stiction at rest while |M| ≤ c) of the \
-configuration's [plant] and [rotor] tables, on a SocketCAN interface. It boots with a boot-up message, follows NMT, produces its heartbeat (0x1017), watches \
+configuration's [plant] and [rotor] tables — or, where [rotor] says so, a real-world axis (breakaway torque, a first-order current loop, a compliant load, a transport delay, encoder lines and noise) — on a SocketCAN interface. It boots with a boot-up message, follows NMT, produces its heartbeat (0x1017), watches \
 the host's heartbeat (0x1016), answers SDO, takes RPDO1 (0x6040 controlword + 0x6071 target \
 torque, per mille of [drive].rated_torque) and sends TPDO1 (0x6041 statusword + 0x6064 position \
 in counts) on every SYNC while Operational.";
@@ -27,7 +27,7 @@ in counts) on every SYNC while Operational.";
 const AFTER: &str = "Timing: by default the physics follows the wall clock, integrated exactly \
 between frames. With --lockstep only SYNCs move time, each by exactly --period: at SYNC k the \
 rotor advances one period under the torque in force and is then sampled; the first SYNC after \
-entering Operation enabled restarts it at rest at θ = 0. Runs are then deterministic.
+entering Operation enabled restarts it at rest at θ = 0. Runs are then deterministic. In real time with [rt].slowdown = K the physics run K times slower than the wall clock, for a daemon whose loop runs every K periods (a machine too slow for the period).
 
 Faults: a host heartbeat timeout, or no SYNC for longer than the SYNC timeout once SYNCs were \
 seen in Operation enabled, sends EMCY 0x8130 and puts the drive in Fault (torque off); \
@@ -59,8 +59,11 @@ struct Args {
           value_delimiter = ',', required = true)]
     node_id: Vec<NodeId>,
     /// Configuration file: [plant], [rotor] (inertia, damping: the rotor's own J and B over
-    /// [plant]'s; coulomb: friction, N·m), [drive] (rated_torque, counts_per_rev, torque_apply)
-    /// and [controller].period are used. The daemon reads the same file and ignores [rotor].
+    /// [plant]'s; coulomb, stiction: friction, N·m; current_bandwidth Hz; transport_delay s;
+    /// encoder_resolution lines/rev; encoder_noise σ counts; seed; [rotor.load] inertia,
+    /// stiffness, damping: a compliant load — see config/real-world.toml), [drive]
+    /// (rated_torque, counts_per_rev, torque_apply), [rt].slowdown and [controller].period are
+    /// used. The daemon reads the same file and ignores [rotor].
     /// Once for all nodes, or once per node in the order of --node-id.
     #[arg(long, short = 'c', value_name = "FILE", required = true)]
     config: Vec<PathBuf>,
