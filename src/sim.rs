@@ -73,6 +73,16 @@ pub struct Quantisation {
     pub max_per_mille: u16,
 }
 
+impl Quantisation {
+    /// `torque` N·m as it crosses: per mille of the rated torque, clamped to `max_per_mille`.
+    pub fn torque(&self, torque: f64) -> f64 {
+        units::per_mille_to_torque(
+            units::torque_to_per_mille(torque, self.rated_torque, self.max_per_mille),
+            self.rated_torque,
+        )
+    }
+}
+
 /// Everything one simulated move needs.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SimSpec {
@@ -242,10 +252,7 @@ impl Run {
             let error = theta_ref - theta;
             let mut torque = self.law.step(error);
             if QUANT {
-                torque = units::per_mille_to_torque(
-                    units::torque_to_per_mille(torque, q.rated_torque, q.max_per_mille),
-                    q.rated_torque,
-                );
+                torque = q.torque(torque);
             }
             acc.add(error, torque);
             if RECORD {
@@ -311,10 +318,7 @@ fn simulate_real_world(
         let error = theta_ref - theta;
         let mut torque = law.step(error);
         if let Some(q) = spec.quantisation {
-            torque = units::per_mille_to_torque(
-                units::torque_to_per_mille(torque, q.rated_torque, q.max_per_mille),
-                q.rated_torque,
-            );
+            torque = q.torque(torque);
         }
         acc.add(error, torque);
         if record {

@@ -159,21 +159,24 @@ fn demo(args: &Args) -> Res<bool> {
     std::fs::create_dir_all(&args.out)?;
     let mut runs = Vec::new();
     let mut ends = None;
-    let lockstep = args.runs != Which::RealWorld;
-    for (controller, preset) in RUNS.into_iter().filter(|_| lockstep) {
-        eprintln!(
-            "== {controller}: virtual rotor + fracaxis run on {} ==",
-            args.interface
-        );
-        runs.push(one_run(
-            args,
-            &bin_dir,
-            controller,
-            &args.presets.join(preset),
-            Axis::Ideal,
-        )?);
-    }
-    if lockstep {
+    let single = |axis: Axis| -> Res<Vec<Run>> {
+        RUNS.into_iter()
+            .map(|(controller, preset)| {
+                eprintln!(
+                    "== {controller}{}: virtual rotor + fracaxis run on {} ==",
+                    match axis {
+                        Axis::Ideal => "".to_string(),
+                        Axis::RealWorld =>
+                            format!(" on the real-world rotor ({REAL_WORLD}'s [rotor]), real time"),
+                    },
+                    args.interface
+                );
+                one_run(args, &bin_dir, controller, &args.presets.join(preset), axis)
+            })
+            .collect()
+    };
+    if args.runs != Which::RealWorld {
+        runs.extend(single(Axis::Ideal)?);
         eprintln!(
             "== two axes on one bus: one virtual-rotor for nodes 1 and 2 + fracaxis run on {} ==",
             args.interface
@@ -182,18 +185,8 @@ fn demo(args: &Args) -> Res<bool> {
         runs.extend(two);
         ends = Some(e);
     }
-    for (controller, preset) in RUNS.into_iter().filter(|_| args.runs != Which::Lockstep) {
-        eprintln!(
-            "== {controller} on the real-world rotor ({REAL_WORLD}'s [rotor]), real time, on {} ==",
-            args.interface
-        );
-        runs.push(one_run(
-            args,
-            &bin_dir,
-            controller,
-            &args.presets.join(preset),
-            Axis::RealWorld,
-        )?);
+    if args.runs != Which::Lockstep {
+        runs.extend(single(Axis::RealWorld)?);
     }
     report(args, &runs, ends)
 }
