@@ -1,5 +1,6 @@
 //! The drive driver against a scripted fake CiA 402 slave on the in-memory bus (a thread):
-//! bring-up and its failures, 1000 cycles, and every fault path with its `FaultKind`.
+//! bring-up and its failures, 1000 cycles, and every fault path with its `FaultKind`; the
+//! feedback TPDO2 (`[drive].feedback`): mapped, read, refused, missed.
 
 #[path = "support/drive_cycle.rs"]
 mod cycle_support;
@@ -16,7 +17,7 @@ use fracaxis::bus::memory::{MemoryEndpoint, MemoryHub};
 use fracaxis::bus::{BusError, CanBus};
 use fracaxis::canopen::{AbortOrigin, Cia402State, ModeOfOperation, NmtState, NodeId};
 use fracaxis::drive::{
-    BringUpCause, BringUpStep, Drive, DriveFault, DriveSettings, Feedback, HostMode,
+    Actual, BringUpCause, BringUpStep, Drive, DriveFault, DriveSettings, Feedback, HostMode,
 };
 use fracaxis::servo::FaultKind;
 
@@ -475,5 +476,115 @@ fn target_ignored_in_cst_faults_after_the_limit() {
     assert_eq!(f.kind(), FaultKind::TargetIgnored { cycles: 3 });
     assert_eq!(fresh_before_fault, 2, "the third ignoring TPDO1 faults");
     assert_eq!(f.kind().label(), "drive ignores the target torque");
+    assert_safe_within_two_cycles(&mut rig, &mut clock);
+}
+
+/// With feedback (the default) every cycle's reading carries the fake's TPDO2: velocity 10 ×
+/// the position it reports in TPDO1, and as torque actual the target torque of the RPDO1 before
+/// that SYNC (the command of the previous cycle).
+#[test]
+fn feedback_reads_tpdo2_with_each_tpdo1() {
+    let (mut rig, mut clock) = running();
+    assert!(rig.drive.settings().feedback);
+    let mut previous: Option<i16> = None;
+    for k in 0..200 {
+        let torque = (k % 50) as i16 * 7 - 150;
+        match cycle(&mut rig.drive, &mut clock, torque).unwrap() {
+            Feedback::Fresh(r) => {
+                let a = r.actual.unwrap_or_else(|| panic!("cycle {k}: no TPDO2"));
+                assert_eq!(a.velocity, r.position.wrapping_mul(10), "cycle {k}");
+                if let Some(p) = previous {
+                    assert_eq!(a.torque, p, "cycle {k}");
+                }
+            }
+            Feedback::Missed { consecutive } => panic!("cycle {k}: TPDO missed ({consecutive})"),
+        }
+        previous = Some(torque);
+    }
+    assert_eq!(rig.drive.feedback_misses(), 0);
+    // In SI: 0x606C over the position's counts per radian, 0x6077 per mille of 0x6076.
+    let info = *rig.drive.info();
+    let (v, m) = Actual {
+        velocity: 1000,
+        torque: -250,
+    }
+    .si(info.counts_per_rad, info.rated_torque);
+    assert!((v - 1000.0 / info.counts_per_rad).abs() < 1e-15, "{v}");
+    // The fake's 0x6076 is 2500 mN·m: −250 ‰ is −0.625 N·m.
+    assert!((m + 0.625).abs() < 1e-15, "{m}");
+}
+
+/// A drive without TPDO2 fails bring-up at the TPDO2 step, naming the object and the abort
+/// code; with `feedback = false` the same drive comes up, and readings carry no TPDO2.
+#[test]
+fn a_drive_that_refuses_tpdo2_fails_bring_up_unless_feedback_is_off() {
+    let knobs = fake::Knobs::default();
+    knobs.no_tpdo2.store(true, Ordering::SeqCst);
+    let (e, _) = start(knobs).err().expect("bring-up must fail");
+    assert_eq!(e.step, BringUpStep::RemapTpdo2);
+    assert_eq!(e.object.map(|(i, _)| i), Some(0x1801), "{e}");
+    assert_eq!(e.abort_code(), Some(0x0602_0000));
+    let shown = e.to_string();
+    for part in [
+        "1801:",
+        "0x06020000",
+        "TPDO2",
+        "0x606C",
+        "0x6077",
+        "feedback = false",
+    ] {
+        assert!(shown.contains(part), "{part:?} not in {shown}");
+    }
+
+    let knobs = fake::Knobs::default();
+    knobs.no_tpdo2.store(true, Ordering::SeqCst);
+    let off = DriveSettings {
+        feedback: false,
+        ..settings()
+    };
+    let mut rig = start_with(off, knobs).expect("feedback off: TPDO2 is not needed");
+    let mut clock = fracaxis::rt::monotonic;
+    rig.drive
+        .run_until_enabled(&mut clock, Duration::from_millis(2))
+        .unwrap();
+    for _ in 0..20 {
+        match cycle(&mut rig.drive, &mut clock, 5).unwrap() {
+            Feedback::Fresh(r) => assert_eq!(r.actual, None),
+            other => panic!("{other:?}"),
+        }
+    }
+    assert_eq!(rig.drive.feedback_misses(), 0);
+}
+
+/// A missing TPDO2 is counted but is not a missed exchange (TPDO1 came: the reading is fresh,
+/// without `actual`); `tpdo_missing_limit` (3) in a row latch `FeedbackMissing`, a TPDO fault.
+#[test]
+fn tpdo2_misses_are_counted_and_fault_at_the_limit() {
+    let (mut rig, mut clock) = running();
+    rig.knobs.drop_tpdo2.store(2, Ordering::SeqCst);
+    for _ in 0..2 {
+        match cycle(&mut rig.drive, &mut clock, 10).unwrap() {
+            Feedback::Fresh(r) => assert_eq!(r.actual, None),
+            other => panic!("{other:?}"),
+        }
+    }
+    match cycle(&mut rig.drive, &mut clock, 10).unwrap() {
+        Feedback::Fresh(r) => assert!(r.actual.is_some()),
+        other => panic!("{other:?}"),
+    }
+    assert_eq!(rig.drive.feedback_misses(), 2);
+    assert_eq!(rig.drive.fault(), None);
+    rig.knobs.drop_tpdo2.store(3, Ordering::SeqCst);
+    for _ in 0..2 {
+        assert!(matches!(
+            cycle(&mut rig.drive, &mut clock, 10).unwrap(),
+            Feedback::Fresh(_)
+        ));
+    }
+    let f = cycle(&mut rig.drive, &mut clock, 10).unwrap_err();
+    assert_eq!(f, DriveFault::FeedbackMissing { cycles: 3 });
+    assert_eq!(f.kind(), FaultKind::TpdoMissing);
+    assert!(f.to_string().contains("TPDO2"), "{f}");
+    assert_eq!(rig.drive.feedback_misses(), 5);
     assert_safe_within_two_cycles(&mut rig, &mut clock);
 }

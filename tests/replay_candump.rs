@@ -124,6 +124,8 @@ fn the_host_sends_every_recorded_frame_from_the_recorded_drive_frames() {
     let period = config.controller.period;
     let settings = DriveSettings {
         tpdo_timeout: Duration::from_millis(100),
+        // Recorded before [drive].feedback mapped TPDO2: its bring-up has no TPDO2 writes.
+        feedback: false,
         ..DriveSettings::from_config(&config.drive, config.controller.period)
     };
     let plans = [AxisPlan {

@@ -1,4 +1,5 @@
-//! The real-time cycle of N axes on one bus: one SYNC → N TPDO1 → N servos (reference, law,
+//! The real-time cycle of N axes on one bus: one SYNC → N TPDO1 (and TPDO2, the drive's velocity
+//! and torque actual, where `[drive].feedback` maps it) → N servos (reference, law,
 //! supervision) → N RPDO1, plus the policy the services hand in (moves, stops, fault resets,
 //! gains, shutdown).
 //!
@@ -23,7 +24,7 @@ use std::time::Duration;
 use crate::bus::CanBus;
 use crate::canopen::cia402::SW_INTERNAL_LIMIT;
 use crate::control::Gains;
-use crate::drive::{pump, DriveCore, Feedback, HostCore, HostMode};
+use crate::drive::{pump, DriveCore, Feedback, HostCore, HostMode, Reading};
 use crate::rt::handoff::{EventReceiver, EventSender, MailboxReader};
 use crate::rt::timing::Clock;
 use crate::rt::{Cycle, CycleControl, CycleInfo};
@@ -216,7 +217,27 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
         });
     }
 
-    fn push_sample(&mut self, i: usize, info: &CycleInfo, out: &ServoOutput, torque: f64) {
+    /// Axis `i`'s velocity (rad/s) and torque (N·m) actual of `reading`'s TPDO2, in the
+    /// position's scale (the servo's counts per radian) and the drive's rated torque; NaN
+    /// without one.
+    fn actual(&self, i: usize, reading: Option<&Reading>) -> (f64, f64) {
+        match reading.and_then(|r| r.actual) {
+            Some(a) => a.si(
+                self.slots[i].servo.config().counts_per_rad,
+                self.host.drive(i).info().rated_torque,
+            ),
+            None => (f64::NAN, f64::NAN),
+        }
+    }
+
+    fn push_sample(
+        &mut self,
+        i: usize,
+        info: &CycleInfo,
+        out: &ServoOutput,
+        torque: f64,
+        actual: (f64, f64),
+    ) {
         let sample = CycleSample {
             axis: i as u8,
             k: self.k,
@@ -225,6 +246,8 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
             position: out.position,
             error: out.error,
             torque,
+            velocity_actual: actual.0,
+            torque_actual: actual.1,
             latency_ns: info.latency_ns,
             state: self.slots[i].servo.state(),
             move_id: self.slots[i].move_id,
@@ -475,10 +498,15 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
             Phase::Running | Phase::Faulted => {}
         }
         let feedback = self.host.drive(i).feedback();
+        let fresh = match &feedback {
+            Some(Feedback::Fresh(r)) => Some(r),
+            _ => None,
+        };
+        let actual = self.actual(i, fresh);
         if let (Phase::Faulted, Some(Feedback::Fresh(reading))) = (self.slots[i].phase, feedback) {
             // Torque stays 0; stepping the servo keeps its position (and the status) current.
             let out = self.slots[i].servo.step(reading.position);
-            self.push_sample(i, info, &out, 0.0);
+            self.push_sample(i, info, &out, 0.0, actual);
             return 0;
         }
         if self.slots[i].phase != Phase::Running {
@@ -501,11 +529,11 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
         if let Some(f) = out.fault {
             // The faulting cycle's sample (the |e| or the jump that faulted) belongs to the
             // move: hand it over before the move ends; its RPDO carries 0.
-            self.push_sample(i, info, &out, 0.0);
+            self.push_sample(i, info, &out, 0.0, actual);
             self.enter_fault(i, f);
             return 0;
         }
-        self.push_sample(i, info, &out, out.torque);
+        self.push_sample(i, info, &out, out.torque, actual);
         if let Some((limit, position)) = out.travel_crossed {
             // Braked on the host-side ramp under the law (the servo already stops its
             // reference), then faulted below once it holds.

@@ -185,6 +185,12 @@ pub struct CycleSample {
     pub error: f64,
     /// M, N·m, as commanded.
     pub torque: f64,
+    /// The drive's velocity actual 0x606C of this cycle's TPDO2, rad/s (the position's scale
+    /// and polarity); NaN with `[drive].feedback = false` or when TPDO2 did not come.
+    pub velocity_actual: f64,
+    /// The drive's torque actual 0x6077 of this cycle's TPDO2, N·m (per mille of the rated
+    /// torque); NaN as `velocity_actual`.
+    pub torque_actual: f64,
     /// Wake-up latency, ns.
     pub latency_ns: u64,
     /// The servo's state after the cycle.

@@ -1,7 +1,8 @@
 //! The worst-case load of the cyclic traffic on a CAN bus: a pure figure from plain inputs.
 //!
 //! Per control period the bus carries one SYNC (no data), and for every axis the drive's TPDO1
-//! (statusword + position, [`TPDO1_BYTES`]) and the host's RPDO1 (controlword + torque,
+//! (statusword + position, [`TPDO1_BYTES`]), its TPDO2 where `[drive].feedback` maps it
+//! (velocity + torque actual, [`TPDO2_BYTES`]) and the host's RPDO1 (controlword + torque,
 //! [`RPDO1_BYTES`]). Heartbeats (one byte, the NMT state) are amortised over the periods: the
 //! host's every `host_heartbeat`, each drive's every `heartbeat` — so frames per period are
 //! fractional. SDO traffic (bring-up, gain reads) and EMCY frames are not cyclic and are not
@@ -22,6 +23,8 @@ use std::fmt;
 pub const SYNC_BYTES: u8 = 0;
 /// TPDO1 of a CiA 402 axis: statusword (2) + position actual value (4).
 pub const TPDO1_BYTES: u8 = 6;
+/// TPDO2 of a CiA 402 axis with `[drive].feedback`: velocity actual (4) + torque actual (2).
+pub const TPDO2_BYTES: u8 = 6;
 /// RPDO1 of a CiA 402 axis: controlword (2) + target torque (2).
 pub const RPDO1_BYTES: u8 = 4;
 /// A heartbeat: the NMT state.
@@ -39,6 +42,8 @@ pub fn frame_bits(data_bytes: u8) -> u32 {
 pub struct AxisTraffic {
     /// Data bytes of the TPDO the drive sends each period.
     pub tpdo_bytes: u8,
+    /// Data bytes of a second TPDO the drive sends each period, if it sends one.
+    pub tpdo2_bytes: Option<u8>,
     /// Data bytes of the RPDO the host sends each period.
     pub rpdo_bytes: u8,
     /// The drive's heartbeat period, s (`None`, or not positive and finite: no heartbeat).
@@ -46,10 +51,12 @@ pub struct AxisTraffic {
 }
 
 impl AxisTraffic {
-    /// A CiA 402 axis as fracaxis maps it: TPDO1 of [`TPDO1_BYTES`], RPDO1 of [`RPDO1_BYTES`].
-    pub fn cia402(heartbeat: Option<f64>) -> Self {
+    /// A CiA 402 axis as fracaxis maps it: TPDO1 of [`TPDO1_BYTES`], with `feedback` TPDO2 of
+    /// [`TPDO2_BYTES`], RPDO1 of [`RPDO1_BYTES`].
+    pub fn cia402(heartbeat: Option<f64>, feedback: bool) -> Self {
         Self {
             tpdo_bytes: TPDO1_BYTES,
+            tpdo2_bytes: feedback.then_some(TPDO2_BYTES),
             rpdo_bytes: RPDO1_BYTES,
             heartbeat,
         }
@@ -137,7 +144,7 @@ fn per_period(period: f64, every: Option<f64>) -> f64 {
     }
 }
 
-/// The worst-case load of one period's cyclic traffic: one SYNC, each axis's TPDO and RPDO, the
+/// The worst-case load of one period's cyclic traffic: one SYNC, each axis's TPDOs and RPDO, the
 /// heartbeats amortised. `period` in s, `bitrate` in bit/s, `host_heartbeat` in s, `max_load` a
 /// share of the bus (0…1).
 pub fn bus_load(
@@ -156,6 +163,10 @@ pub fn bus_load(
     for a in axes {
         fixed_frames += 2.0;
         fixed_bits += f64::from(frame_bits(a.tpdo_bytes)) + f64::from(frame_bits(a.rpdo_bytes));
+        if let Some(n) = a.tpdo2_bytes {
+            fixed_frames += 1.0;
+            fixed_bits += f64::from(frame_bits(n));
+        }
         heartbeats_per_s += per_period(1.0, a.heartbeat);
     }
     let frames_per_period = fixed_frames + heartbeats_per_s * period;
@@ -210,7 +221,7 @@ mod tests {
             0.006,
             1_000_000,
             Some(0.1),
-            &[AxisTraffic::cia402(Some(0.1))],
+            &[AxisTraffic::cia402(Some(0.1), false)],
             0.70,
         );
         assert_eq!(l.axes, 1);
@@ -225,9 +236,25 @@ mod tests {
     }
 
     #[test]
+    fn feedback_adds_one_tpdo2_frame_per_axis_and_period() {
+        // SYNC 55 + TPDO1 115 + TPDO2 115 (6 bytes) + RPDO1 95 = 380 bits, 4 frames; heartbeats
+        // as above, 7.8 bits and 0.12 frames: 387.8 bits in 6000 bit times.
+        // Shortest period: 380 / 698 700 s.
+        let axis = AxisTraffic::cia402(Some(0.1), true);
+        let l = bus_load(0.006, 1_000_000, Some(0.1), &[axis], 0.70);
+        assert!(close(l.frames_per_period, 4.12), "{l:?}");
+        assert!(close(l.bits_per_period, 387.8), "{l:?}");
+        assert!(close(l.load, 387.8 / 6000.0), "{l:?}");
+        assert!(
+            close(l.shortest_period.unwrap(), 380.0 / 698_700.0),
+            "{l:?}"
+        );
+    }
+
+    #[test]
     fn two_axes_at_6_ms_on_1_mbit_is_the_example_file() {
         // 55 + 2 × (115 + 95) = 475 bits; heartbeats 3 × 0.06 × 65 = 11.7 bits; 486.7 / 6000.
-        let axis = AxisTraffic::cia402(Some(0.1));
+        let axis = AxisTraffic::cia402(Some(0.1), false);
         let l = bus_load(0.006, 1_000_000, Some(0.1), &[axis, axis], 0.70);
         assert!(close(l.frames_per_period, 5.18), "{l:?}");
         assert!(close(l.bits_per_period, 486.7), "{l:?}");
@@ -239,7 +266,7 @@ mod tests {
         // 55 + 8 × 210 = 1735 bits; heartbeats 9 × (1/100) × 65 = 5.85 bits → 1740.85 bits;
         // 17 + 0.09 = 17.09 frames; 125 000 × 0.001 = 125 bit times: 1392.68 %.
         // Shortest period: 1735 / (0.7 × 125 000 − 9 × 10 × 65) = 1735 / 81 650 s = 21.249 ms.
-        let axes = [AxisTraffic::cia402(Some(0.1)); 8];
+        let axes = [AxisTraffic::cia402(Some(0.1), false); 8];
         let l = bus_load(0.001, 125_000, Some(0.1), &axes, 0.70);
         assert!(close(l.bits_per_period, 1740.85), "{l:?}");
         assert!(close(l.frames_per_period, 17.09), "{l:?}");
@@ -266,7 +293,7 @@ mod tests {
     fn without_heartbeats_and_at_the_limit() {
         // One axis, no heartbeats, 265 bits per period at 1 Mbit/s: a period of 265 µs / 0.5
         // = 530 µs is exactly 50 %.
-        let axis = AxisTraffic::cia402(None);
+        let axis = AxisTraffic::cia402(None, false);
         let l = bus_load(530e-6, 1_000_000, None, &[axis], 0.5);
         assert!(close(l.load, 0.5), "{l:?}");
         assert!(close(l.frames_per_period, 3.0), "{l:?}");
@@ -275,7 +302,7 @@ mod tests {
             530e-6,
             1_000_000,
             Some(0.0),
-            &[AxisTraffic::cia402(Some(0.0))],
+            &[AxisTraffic::cia402(Some(0.0), false)],
             0.5,
         );
         assert_eq!(l0.bits_per_period, 265.0);

@@ -178,12 +178,16 @@ impl AxesConfig {
     }
 
     /// The worst-case load of the cyclic traffic on the bus: per period one SYNC, each axis's
-    /// TPDO1 and RPDO1, and the heartbeats of the host and of every drive.
+    /// TPDO1, TPDO2 where `[drive].feedback` maps it, and RPDO1, and the heartbeats of the host
+    /// and of every drive.
     pub fn bus_load(&self) -> BusLoad {
         let traffic: Vec<AxisTraffic> = self
             .axes
             .iter()
-            .map(|a| AxisTraffic::cia402(Some(f64::from(a.config.drive.heartbeat_ms) * 1e-3)))
+            .map(|a| {
+                let d = &a.config.drive;
+                AxisTraffic::cia402(Some(f64::from(d.heartbeat_ms) * 1e-3), d.feedback)
+            })
             .collect();
         let (period, host) = match self.axes.first() {
             Some(a) => (

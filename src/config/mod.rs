@@ -200,6 +200,8 @@ pub struct DriveConfig {
     pub sdo: SdoWrites,
     /// The drive's torque limit to write to 0x6072 at bring-up, N·m (none: read 0x6072).
     pub max_torque: Option<f64>,
+    /// Map TPDO2 = 0x606C velocity actual + 0x6077 torque actual and record them (default true).
+    pub feedback: bool,
 }
 
 /// A network interface name as Linux takes it (at most 15 bytes, IFNAMSIZ − 1), stored inline

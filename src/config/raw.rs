@@ -210,9 +210,16 @@ pub struct RawDrive {
     /// none: 0x6072 is read from the drive (or the rated torque where it has none).
     #[serde(default)]
     pub max_torque: Option<f64>,
+    /// Map TPDO2 = velocity actual 0x606C + torque actual 0x6077 (every SYNC) at bring-up and
+    /// record them; false: TPDO2 is left as the drive has it and not read.
+    #[serde(default = "default_feedback")]
+    pub feedback: bool,
 }
 
 fn default_write_cycle_period() -> bool {
+    true
+}
+fn default_feedback() -> bool {
     true
 }
 
@@ -307,6 +314,7 @@ impl Default for RawDrive {
             polarity: Polarity::Normal,
             sdo: Vec::new(),
             max_torque: None,
+            feedback: default_feedback(),
         }
     }
 }

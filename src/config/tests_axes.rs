@@ -116,11 +116,18 @@ fn two_axis_example_parses_into_its_two_axes() {
             max_load: 0.70
         }
     );
-    // As the file's comment says: 55 + 2 × (115 + 95) = 475 bits, three heartbeats of 65 bits
-    // every 100 ms: 3 × 0.06 × 65 = 11.7 bits; 486.7 bits in 6000 bit times, 8.11 %.
+    // As the file's comment says: 55 + 2 × (115 + 115 + 95) = 705 bits (TPDO2 of
+    // [drive].feedback, on by default, included), three heartbeats of 65 bits every 100 ms:
+    // 3 × 0.06 × 65 = 11.7 bits; 716.7 bits in 6000 bit times, 11.9 %.
     let load = c.check_bus_load().unwrap();
+    assert!((load.bits_per_period - 716.7).abs() < 1e-9, "{load:?}");
+    assert!((load.load - 716.7 / 6000.0).abs() < 1e-12, "{load:?}");
+    // Without feedback TPDO2 is not counted: 55 + 2 × (115 + 95) + 11.7 = 486.7 bits.
+    let text = std::fs::read_to_string(repo("config/two-axis.toml")).unwrap();
+    let off = text.replace("[bus]\n", "feedback = false\n\n[bus]\n");
+    assert_ne!(off, text, "[drive] precedes [bus] in the example");
+    let load = axes(&off).unwrap().check_bus_load().unwrap();
     assert!((load.bits_per_period - 486.7).abs() < 1e-9, "{load:?}");
-    assert!((load.load - 486.7 / 6000.0).abs() < 1e-12, "{load:?}");
 }
 
 #[test]
@@ -646,21 +653,22 @@ fn eight_axes_at_1_ms_on_125_kbit_overload_the_bus() {
     }
     let c = axes(&text).unwrap();
     assert_eq!(c.axes.len(), 8);
-    // 55 + 8 × (115 + 95) = 1735 bits; 9 heartbeats of 65 bits every 100 ms: 9 × 0.01 × 65
-    // = 5.85 bits; 1740.85 bits in 125 bit times: 1392.68 %.
+    // 55 + 8 × (115 + 115 + 95) = 2655 bits (TPDO2 of [drive].feedback included); 9
+    // heartbeats of 65 bits every 100 ms: 9 × 0.01 × 65 = 5.85 bits; 2660.85 bits in 125 bit
+    // times: 2128.68 %.
     let load = c.bus_load();
-    assert!((load.load - 1740.85 / 125.0).abs() < 1e-9, "{load:?}");
+    assert!((load.load - 2660.85 / 125.0).abs() < 1e-9, "{load:?}");
     let e = c.check_bus_load().unwrap_err();
     assert_eq!(e.path, Path::new("test.toml"));
-    assert!(e.message.contains("1392.7 %"), "{e}");
+    assert!(e.message.contains("2128.7 %"), "{e}");
     assert!(e.message.contains("fewer axes"), "{e}");
-    // At 1 Mbit/s: 1740.85 / 1000 = 174 %, still too much; at 6 ms: 1735 + 9 × 0.06 × 65
-    // = 1770.1 bits in 6000: 29.5 %, fine.
+    // At 1 Mbit/s: 2660.85 / 1000 = 266 %, still too much; at 6 ms: 2655 + 9 × 0.06 × 65
+    // = 2690.1 bits in 6000: 44.8 %, fine.
     let fast = text.replace("bitrate = 125000", "bitrate = 1000000");
     assert!(axes(&fast).unwrap().check_bus_load().is_err());
     let slow = fast.replace("period = 0.001", "period = 0.006");
     let load = axes(&slow).unwrap().check_bus_load().unwrap();
-    assert!((load.load - 1770.1 / 6000.0).abs() < 1e-9, "{load:?}");
+    assert!((load.load - 2690.1 / 6000.0).abs() < 1e-9, "{load:?}");
 }
 
 #[test]

@@ -144,3 +144,21 @@ fn an_axis_list_of_drive_sdo_replaces_the_top_level_one() {
     assert_eq!(e.line, Some(line_of(&bad, "value = -7")));
     assert!(e.message.starts_with("axis \"b\""), "{}", e.message);
 }
+
+#[test]
+fn feedback_is_on_by_default_and_per_axis() {
+    assert!(parse(BASE).unwrap().drive.feedback);
+    let off = format!("{BASE}\n[drive]\nfeedback = false\n");
+    assert!(!parse(&off).unwrap().drive.feedback);
+    let text = format!("{BASE}\n[drive]\nfeedback = \"yes\"\n");
+    let e = parse(&text).unwrap_err();
+    let at = format!("test.toml:{}", line_of(&text, "feedback = \"yes\""));
+    assert!(e.to_string().contains(&at), "{e}");
+    assert!(e.to_string().contains("boolean"), "{e}");
+    let two = format!(
+        "{BASE}\n[[axis]]\nname = \"a\"\nnode_id = 1\n\n[[axis]]\nname = \"b\"\nnode_id = 2\n[axis.drive]\nfeedback = false\n"
+    );
+    let axes = crate::config::AxesConfig::parse(&two, Path::new("test.toml")).unwrap();
+    let got: Vec<bool> = axes.axes.iter().map(|a| a.config.drive.feedback).collect();
+    assert_eq!(got, [true, false]);
+}

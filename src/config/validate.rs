@@ -408,6 +408,7 @@ impl Check<'_> {
                 .max_torque
                 .map(|t| self.positive("drive", "max_torque", t))
                 .transpose()?,
+            feedback: d.feedback,
         };
         self.cycle_period_objects(d, period)?;
         if let Some(t) = drive.max_torque {

@@ -7,10 +7,15 @@
 //! completed, stopped or faulted — and at shutdown, when a move still open is closed as
 //! interrupted. A failing disk loses records and is logged; it never reaches the loop.
 //!
-//! CSV columns: `t,theta_ref,theta,e,M,latency_us,saturated,drive_limit` (s, rad, rad, rad, N·m,
-//! µs, 0/1, 0/1), numbers in their shortest exact form; `saturated` is 1 in a cycle where the
-//! law was at the host torque limit (its output clipped), `drive_limit` 1 where the drive's
-//! statusword reported its internal limit active (bit 11). JSON line: `{"move","csv","start",
+//! CSV columns: `t,theta_ref,theta,e,M,latency_us,saturated,drive_limit,velocity_actual,
+//! torque_actual` (s, rad, rad, rad, N·m, µs, 0/1, 0/1, rad/s, N·m), numbers in their shortest
+//! exact form; `saturated` is 1 in a cycle where the law was at the host torque limit (its
+//! output clipped), `drive_limit` 1 where the drive's statusword reported its internal limit
+//! active (bit 11); `velocity_actual` and `torque_actual` are the drive's own 0x606C and 0x6077
+//! of the cycle's TPDO2 (`[drive].feedback`), empty cells where there is none (feedback off, or
+//! the TPDO2 of that cycle missed). `M` is the torque the cycle commands; the drive applies it
+//! after the cycle, so `torque_actual` of a cycle reports the `M` of the cycle before,
+//! quantised to per mille of the rated torque (and within the drive's limit). JSON line: `{"move","csv","start",
 //! "end","started_unix","outcome","samples","missing","e_max","e_mean","m_max","e_c",
 //! "saturated_cycles","drive_limit_cycles"}`, figures as [`MetricsAccumulator`] makes them over
 //! the samples received, and the samples with each flag set.
@@ -42,9 +47,13 @@ pub const COL_LATENCY: &str = "latency_us";
 pub const COL_SATURATED: &str = "saturated";
 /// The CSV column of the drive's internal limit (statusword bit 11), 0/1.
 pub const COL_DRIVE_LIMIT: &str = "drive_limit";
+/// The CSV column of the drive's velocity actual (0x606C, TPDO2), rad/s; empty without it.
+pub const COL_VELOCITY_ACTUAL: &str = "velocity_actual";
+/// The CSV column of the drive's torque actual (0x6077, TPDO2), N·m; empty without it.
+pub const COL_TORQUE_ACTUAL: &str = "torque_actual";
 /// The CSV header, in the order the columns are written; readers find columns by name
 /// ([`crate::identify::Record::from_csv`]).
-pub const CSV_COLUMNS: [&str; 8] = [
+pub const CSV_COLUMNS: [&str; 10] = [
     COL_T,
     COL_THETA_REF,
     COL_THETA,
@@ -53,6 +62,8 @@ pub const CSV_COLUMNS: [&str; 8] = [
     COL_LATENCY,
     COL_SATURATED,
     COL_DRIVE_LIMIT,
+    COL_VELOCITY_ACTUAL,
+    COL_TORQUE_ACTUAL,
 ];
 
 /// How a move ended.
@@ -113,9 +124,32 @@ pub struct TraceSample {
     pub saturated: bool,
     /// The drive reported its internal limit active (statusword bit 11).
     pub drive_limit: bool,
+    /// The drive's velocity actual, rad/s (NaN: none this cycle).
+    pub velocity_actual: f64,
+    /// The drive's torque actual, N·m (NaN: none this cycle).
+    pub torque_actual: f64,
 }
 
 impl TraceSample {
+    /// The record's sample of one cycle the RT side measured (of move `s.move_id`).
+    pub fn of_cycle(s: &crate::axis::CycleSample) -> Self {
+        Self {
+            move_id: s.move_id,
+            k: s.k,
+            mark: Mark::Sample,
+            t: s.t,
+            theta_ref: s.reference,
+            theta: s.position,
+            error: s.error,
+            torque: s.torque,
+            latency_us: (s.latency_ns / 1000).min(u32::MAX as u64) as u32,
+            saturated: s.saturated,
+            drive_limit: s.drive_limit,
+            velocity_actual: s.velocity_actual,
+            torque_actual: s.torque_actual,
+        }
+    }
+
     /// The start marker of move `move_id` at cycle `k`, time `t`.
     pub fn start(move_id: u64, k: u64, t: f64) -> Self {
         Self::marker(move_id, k, t, Mark::Start)
@@ -139,6 +173,21 @@ impl TraceSample {
             latency_us: 0,
             saturated: false,
             drive_limit: false,
+            velocity_actual: f64::NAN,
+            torque_actual: f64::NAN,
+        }
+    }
+}
+
+/// A measured value as its CSV cell: the number, or nothing when there is none (NaN).
+struct Cell(f64);
+
+impl std::fmt::Display for Cell {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if self.0.is_nan() {
+            Ok(())
+        } else {
+            write!(f, "{}", self.0)
         }
     }
 }
@@ -233,7 +282,7 @@ impl Recorder {
                 m.drive_limit += u64::from(s.drive_limit);
                 writeln!(
                     m.csv,
-                    "{},{},{},{},{},{},{},{}",
+                    "{},{},{},{},{},{},{},{},{},{}",
                     s.t,
                     s.theta_ref,
                     s.theta,
@@ -241,7 +290,9 @@ impl Recorder {
                     s.torque,
                     s.latency_us,
                     u8::from(s.saturated),
-                    u8::from(s.drive_limit)
+                    u8::from(s.drive_limit),
+                    Cell(s.velocity_actual),
+                    Cell(s.torque_actual)
                 )?;
             }
             Mark::End(outcome) => {
@@ -399,6 +450,9 @@ mod tests {
             latency_us: lat,
             saturated: m.abs() >= 3.0,
             drive_limit: lat == 30,
+            // The drive's feedback of some cycles only: none where the latency is odd.
+            velocity_actual: if lat % 2 == 0 { th * 10.0 } else { f64::NAN },
+            torque_actual: if lat % 2 == 0 { m / 2.0 } else { f64::NAN },
         }
     }
 
@@ -461,10 +515,10 @@ mod tests {
         let csv = std::fs::read_to_string(d.0.join(a["csv"].as_str().unwrap())).unwrap();
         assert_eq!(
             csv,
-            "t,theta_ref,theta,e,M,latency_us,saturated,drive_limit\n\
-             0.606,1,0.5,0.5,0.5,12,0,0\n\
-             0.612,2,2.25,-0.25,-1.5,30,0,1\n\
-             0.618,3,2.875,0.125,1,7,0,0\n"
+            "t,theta_ref,theta,e,M,latency_us,saturated,drive_limit,velocity_actual,torque_actual\n\
+             0.606,1,0.5,0.5,0.5,12,0,0,5,0.25\n\
+             0.612,2,2.25,-0.25,-1.5,30,0,1,22.5,-0.75\n\
+             0.618,3,2.875,0.125,1,7,0,0,,\n"
         );
         assert_eq!(
             (

@@ -404,19 +404,7 @@ fn begin_stop(notifier: &Notifier, handle: &AxisHandle, why: &str) {
 
 fn record(recorder: &mut Recorder, t: &Telemetry, period: f64) {
     let sample = match *t {
-        Telemetry::Sample(s) if s.move_id != 0 => TraceSample {
-            move_id: s.move_id,
-            k: s.k,
-            mark: crate::daemon::records::Mark::Sample,
-            t: s.t,
-            theta_ref: s.reference,
-            theta: s.position,
-            error: s.error,
-            torque: s.torque,
-            latency_us: (s.latency_ns / 1000).min(u32::MAX as u64) as u32,
-            saturated: s.saturated,
-            drive_limit: s.drive_limit,
-        },
+        Telemetry::Sample(s) if s.move_id != 0 => TraceSample::of_cycle(&s),
         Telemetry::Event {
             k,
             event: AxisEvent::MoveStarted { id, .. },

@@ -130,6 +130,21 @@ impl<B: CanBus> Drive<B> {
         for w in tpdo.as_slice() {
             d.download(Step::RemapTpdo1, w.index, w.sub, w.data(), &mut clock)?;
         }
+        // 4b. [drive].feedback: TPDO2 = velocity actual + torque actual, every SYNC. A refusal
+        // fails bring-up (the error names the object); with feedback off TPDO2 is not touched.
+        if settings.feedback {
+            let tpdo2 = pdo::remap_sequence(
+                pdo::PdoDirection::Tpdo,
+                2,
+                u32::from(d.core().tpdo2_id()) | pdo::COB_ID_NO_RTR,
+                TransmissionType::SyncEvery(1),
+                &tpdo2_mapping(),
+            )
+            .map_err(|e| err(Step::RemapTpdo2, None, Cause::BadValue(e.to_string())))?;
+            for w in tpdo2.as_slice() {
+                d.download(Step::RemapTpdo2, w.index, w.sub, w.data(), &mut clock)?;
+            }
+        }
         // 5. Scales.
         let obj = (RATED_TORQUE, 0);
         let mnm = d.upload_u32(Step::RatedTorque, obj, &mut clock)?;
@@ -224,6 +239,7 @@ impl<B: CanBus> Drive<B> {
             counts_per_rev = d.core().info().counts_per_rev,
             counts_per_rad = d.core().info().counts_per_rad,
             mode = ?d.core().info().mode,
+            feedback = settings.feedback,
             statusword = format_args!("0x{sw:04X}"),
             "drive brought up"
         );

@@ -8,14 +8,21 @@
 //! [`super::Drive`] wraps one with its bus for the non-real-time procedures).
 //!
 //! The rules, per cycle:
-//! - [`begin_cycle`](DriveCore::begin_cycle)`(now)` opens the TPDO window: TPDO1 is awaited until
-//!   `now + tpdo_timeout`. Before it, a TPDO1 is stale (it answers an earlier SYNC) and dropped.
-//! - While the window is open the newest TPDO1 received is kept (a late one of the previous cycle
-//!   queued before it never stands in for this one).
+//! - [`begin_cycle`](DriveCore::begin_cycle)`(now)` opens the TPDO window: TPDO1 (and TPDO2,
+//!   with [`DriveSettings::feedback`]) is awaited until `now + tpdo_timeout`. Before it, a TPDO
+//!   is stale (it answers an earlier SYNC) and dropped.
+//! - While the window is open the newest TPDO1 and TPDO2 received are kept (a late one of the
+//!   previous cycle queued before it never stands in for this one); the window waits until both
+//!   came.
 //! - [`end_feedback`](DriveCore::end_feedback) closes the window: the drive heartbeat's timeout
 //!   is checked (after the queue was drained, so heartbeats that waited in it count), the kept
 //!   TPDO1 is unpacked through its [`PdoMapping`] and its statusword checked, or the miss is
-//!   counted; `tpdo_missing_limit` misses in a row latch [`DriveFault::TpdoMissing`].
+//!   counted; `tpdo_missing_limit` misses in a row latch [`DriveFault::TpdoMissing`]. With
+//!   feedback the kept TPDO2 is unpacked into [`Reading::actual`], or its miss is counted on its
+//!   own ([`DriveCore::feedback_misses`]): it is *not* a missed exchange — the loop has its
+//!   position and steps as usual, the cycle's velocity and torque actual are unknown — but
+//!   `tpdo_missing_limit` TPDO2 misses in a row latch [`DriveFault::FeedbackMissing`] (a drive
+//!   that stopped sending what bring-up mapped has changed under the host).
 //! - A fault is latched once (the first wins, later ones are counted as suppressed); the newly
 //!   latched one is handed out once by [`take_new_fault`](DriveCore::take_new_fault), and from
 //!   then on [`command`](DriveCore::command) sends torque 0 with Disable voltage.
@@ -23,7 +30,7 @@
 use std::time::Duration;
 
 use super::fault::IoFailure;
-use super::{DriveInfo, DriveSettings, Feedback, HostMode, Reading};
+use super::{Actual, DriveInfo, DriveSettings, Feedback, HostMode, Reading};
 use crate::bus::BusError;
 use crate::canopen::cia402::controlword_toward_enabled;
 use crate::canopen::pdo::PdoMapping;
@@ -134,8 +141,10 @@ pub struct DriveCore {
     pub(super) sdo: SdoClient,
     pub(super) drive_hb: HeartbeatConsumer,
     tpdo_id: u16,
+    tpdo2_id: u16,
     rpdo_id: u16,
     tpdo_map: PdoMapping,
+    tpdo2_map: PdoMapping,
     rpdo_map: PdoMapping,
     pub(super) mode: HostMode,
     fault: Option<DriveFault>,
@@ -149,6 +158,10 @@ pub struct DriveCore {
     stale: u64,
     window: Window,
     tpdo: Option<CanFrame>,
+    tpdo2: Option<CanFrame>,
+    /// Consecutive cycles without TPDO2 (feedback on), and all of them since bring-up.
+    feedback_missed: u32,
+    feedback_misses: u64,
     feedback: Option<Feedback>,
     pub(super) statusword: u16,
     pub(super) state: Option<Cia402State>,
@@ -188,8 +201,10 @@ impl DriveCore {
             sdo: SdoClient::new(node, settings.sdo_timeout),
             drive_hb: HeartbeatConsumer::new(node, settings.drive_heartbeat_timeout_ms()),
             tpdo_id: node.tpdo(1).expect("PDO 1 exists"),
+            tpdo2_id: node.tpdo(2).expect("PDO 2 exists"),
             rpdo_id: node.rpdo(1).expect("PDO 1 exists"),
             tpdo_map: super::tpdo1_mapping(),
+            tpdo2_map: super::tpdo2_mapping(),
             rpdo_map: super::rpdo1_mapping(),
             mode: HostMode::Disabled,
             fault: None,
@@ -201,6 +216,9 @@ impl DriveCore {
             stale: 0,
             window: Window::Closed,
             tpdo: None,
+            tpdo2: None,
+            feedback_missed: 0,
+            feedback_misses: 0,
             feedback: None,
             statusword: 0,
             state: None,
@@ -241,9 +259,14 @@ impl DriveCore {
     pub fn bus_warnings(&self) -> u32 {
         self.bus_warnings
     }
-    /// TPDO1s that arrived outside their window (answers to an earlier SYNC), dropped.
+    /// TPDO1s (and TPDO2s) that arrived outside their window (answers to an earlier SYNC),
+    /// dropped.
     pub fn stale_tpdos(&self) -> u64 {
         self.stale
+    }
+    /// Cycles since bring-up whose TPDO2 did not come (feedback on; 0 with it off).
+    pub fn feedback_misses(&self) -> u64 {
+        self.feedback_misses
     }
     /// The last statusword received (bring-up's SDO read until the first TPDO1).
     pub fn statusword(&self) -> u16 {
@@ -273,26 +296,35 @@ impl DriveCore {
     pub fn tpdo_id(&self) -> u16 {
         self.tpdo_id
     }
+    /// TPDO2's COB-ID (received only with [`DriveSettings::feedback`]).
+    pub fn tpdo2_id(&self) -> u16 {
+        self.tpdo2_id
+    }
     /// RPDO1's COB-ID.
     pub fn rpdo_id(&self) -> u16 {
         self.rpdo_id
     }
-    /// The COB-IDs this drive sends that the host must receive: TPDO1, EMCY, heartbeat, SDO.
-    pub fn receive_ids(&self) -> [u16; 4] {
+    /// The COB-IDs this drive sends that the host must receive: TPDO1, EMCY, heartbeat, SDO,
+    /// and TPDO2 with [`DriveSettings::feedback`].
+    pub fn receive_ids(&self) -> Vec<u16> {
         let n = self.settings.node_id;
-        [self.tpdo_id, n.emcy(), n.heartbeat(), n.sdo_tx()]
+        let mut ids = vec![self.tpdo_id, n.emcy(), n.heartbeat(), n.sdo_tx()];
+        if self.settings.feedback {
+            ids.push(self.tpdo2_id);
+        }
+        ids
     }
-    /// Is the TPDO window open and still without TPDO1?
+    /// Is the TPDO window open and still without TPDO1, or without TPDO2 when feedback is on?
     pub fn awaiting(&self) -> bool {
-        matches!(self.window, Window::Open { got: false, .. })
+        match self.window {
+            Window::Open { got, .. } => !got || (self.settings.feedback && self.tpdo2.is_none()),
+            _ => false,
+        }
     }
-    /// When the open window without TPDO1 closes, if it is open.
+    /// When the open window that still awaits a TPDO closes, if it is open.
     pub fn deadline(&self) -> Option<Duration> {
         match self.window {
-            Window::Open {
-                deadline,
-                got: false,
-            } => Some(deadline),
+            Window::Open { deadline, .. } if self.awaiting() => Some(deadline),
             _ => None,
         }
     }
@@ -308,6 +340,7 @@ impl DriveCore {
         self.cycles += 1;
         self.feedback = None;
         self.tpdo = None;
+        self.tpdo2 = None;
         if self.rebooted && self.mode == HostMode::FaultReset {
             // Nothing the cycle can send brings back a mapping lost in a reboot.
             self.latch(DriveFault::NmtLeftOperational {
@@ -335,6 +368,13 @@ impl DriveCore {
                         got: true,
                     };
                 }
+                Window::Closed | Window::Expired => self.stale += 1,
+            }
+            return true;
+        }
+        if self.settings.feedback && f.id == self.tpdo2_id {
+            match self.window {
+                Window::Open { .. } => self.tpdo2 = Some(*f),
                 Window::Closed | Window::Expired => self.stale += 1,
             }
             return true;
@@ -381,7 +421,7 @@ impl DriveCore {
         self.latch(DriveFault::Io(e));
     }
 
-    /// At `now`: an open window without TPDO1 whose deadline passed expires.
+    /// At `now`: an open window still awaiting a TPDO whose deadline passed expires.
     pub fn expire(&mut self, now: Duration) {
         if let Some(d) = self.deadline() {
             if now >= d {
@@ -408,6 +448,8 @@ impl DriveCore {
                     cycles: self.missed,
                 });
             }
+            // TPDO1's miss is latched first; TPDO2's is counted all the same.
+            let _ = self.end_tpdo2();
             self.feedback = Some(Feedback::Missed {
                 consecutive: self.missed,
             });
@@ -416,11 +458,41 @@ impl DriveCore {
         self.missed = 0;
         let state = self.on_statusword(statusword);
         self.check_target_used(statusword, state);
+        let actual = self.end_tpdo2();
         self.feedback = Some(Feedback::Fresh(Reading {
             statusword,
             position,
             state,
+            actual,
         }));
+    }
+
+    /// The feedback phase's TPDO2 ([`DriveSettings::feedback`]): unpacked, or its miss counted
+    /// (`tpdo_missing_limit` in a row latch [`DriveFault::FeedbackMissing`]). `None` with
+    /// feedback off.
+    fn end_tpdo2(&mut self) -> Option<Actual> {
+        if !self.settings.feedback {
+            return None;
+        }
+        let actual = self.tpdo2.take().and_then(|f| {
+            let v = self.tpdo2_map.unpack(&f).ok()?;
+            Some(Actual {
+                velocity: v[0] as u32 as i32,
+                torque: v[1] as u16 as i16,
+            })
+        });
+        if actual.is_some() {
+            self.feedback_missed = 0;
+            return actual;
+        }
+        self.feedback_missed = self.feedback_missed.saturating_add(1);
+        self.feedback_misses = self.feedback_misses.saturating_add(1);
+        if self.feedback_missed >= self.settings.tpdo_missing_limit.max(1) {
+            self.latch(DriveFault::FeedbackMissing {
+                cycles: self.feedback_missed,
+            });
+        }
+        None
     }
 
     /// Queue RPDO1: the controlword the host mode needs now and `torque_per_mille` (0x6071, per
@@ -496,6 +568,7 @@ impl DriveCore {
         self.fault = None;
         self.new_fault = None;
         self.missed = 0;
+        self.feedback_missed = 0;
         self.ignored = 0;
         self.mode = HostMode::FaultReset;
         self.nmt_start_pending = !self.rebooted

@@ -72,6 +72,12 @@ pub enum DriveFault {
         /// Consecutive cycles without TPDO1.
         cycles: u32,
     },
+    /// TPDO2 (velocity and torque actual, `[drive].feedback`) was missing for
+    /// `tpdo_missing_limit` consecutive cycles: the drive no longer sends what bring-up mapped.
+    FeedbackMissing {
+        /// Consecutive cycles without TPDO2.
+        cycles: u32,
+    },
     /// The drive sent an emergency message (other than "error reset").
     Emcy(Emcy),
     /// The statusword reports Fault or Fault reaction active, or is no CiA 402 state at all.
@@ -102,7 +108,7 @@ impl DriveFault {
         match self {
             Self::HeartbeatLost => FaultKind::HeartbeatLost,
             Self::NmtLeftOperational { .. } | Self::Disabled { .. } => FaultKind::DriveDisabled,
-            Self::TpdoMissing { .. } => FaultKind::TpdoMissing,
+            Self::TpdoMissing { .. } | Self::FeedbackMissing { .. } => FaultKind::TpdoMissing,
             Self::Emcy(e) => FaultKind::Emcy { code: e.code },
             Self::StatusFault { .. } => FaultKind::DriveFault,
             Self::Bus(_) | Self::Io(_) => FaultKind::BusError,
@@ -119,6 +125,10 @@ impl fmt::Display for DriveFault {
                 write!(f, "drive left NMT Operational (now {state:?})")
             }
             Self::TpdoMissing { cycles } => write!(f, "TPDO1 missing for {cycles} cycles"),
+            Self::FeedbackMissing { cycles } => write!(
+                f,
+                "TPDO2 (velocity and torque actual, [drive].feedback) missing for {cycles} cycles"
+            ),
             Self::Emcy(e) => write!(
                 f,
                 "EMCY 0x{:04X} (error register 0x{:02X}) from the drive",
@@ -160,6 +170,8 @@ pub enum BringUpStep {
     RemapRpdo1,
     /// Remap TPDO1 (statusword + position actual value).
     RemapTpdo1,
+    /// Remap TPDO2 (velocity actual + torque actual), `[drive].feedback`.
+    RemapTpdo2,
     /// Read the rated torque 0x6076.
     RatedTorque,
     /// Read the position encoder resolution 0x608F.
@@ -203,6 +215,7 @@ impl fmt::Display for BringUpStep {
             Self::ConsumerHeartbeat => "set the drive's heartbeat consumer",
             Self::RemapRpdo1 => "map RPDO1 (controlword, target torque)",
             Self::RemapTpdo1 => "map TPDO1 (statusword, position actual value)",
+            Self::RemapTpdo2 => "map TPDO2 (velocity actual 0x606C, torque actual 0x6077; [drive].feedback = false does without)",
             Self::RatedTorque => "read the rated torque",
             Self::Resolution => "read the position encoder resolution",
             Self::MaxTorque => "set the drive's max torque",

@@ -8,7 +8,7 @@
 //!    [`on_bus_error`](HostCore::on_bus_error), dispatched by COB-ID;
 //!    [`poll`](HostCore::poll)`(now)` expires the windows whose deadline passed;
 //!    [`next_deadline`](HostCore::next_deadline) tells how long a pump may wait;
-//!    [`awaiting`](HostCore::awaiting) whether any drive still waits for its TPDO1.
+//!    [`awaiting`](HostCore::awaiting) whether any drive still waits for its TPDO1 (or TPDO2).
 //! 3. [`end_feedback`](HostCore::end_feedback)`(now)`: every drive's feedback is decided.
 //! 4. [`command`](HostCore::command)`(i, torque)` for each drive queues its RPDO1.
 //!
@@ -110,7 +110,8 @@ impl HostCore {
         self.unclaimed
     }
 
-    /// The acceptance filters of all drives' frames (TPDO1, EMCY, heartbeat, SDO reply): one
+    /// The acceptance filters of all drives' frames (TPDO1, EMCY, heartbeat, SDO reply, TPDO2
+    /// where feedback is on): one
     /// exact filter per frame for up to four drives, else one per function code (TPDO1, EMCY,
     /// heartbeat and SDO reply of any node; the frames of nodes that are not ours are then
     /// counted as unclaimed), so that any number of drives fits a controller's filter bank.
@@ -123,9 +124,12 @@ impl HostCore {
                 .map(IdFilter::exact)
                 .collect();
         }
-        // The function code is the top four bits of the 11-bit COB-ID (CiA 301).
+        // The function code is the top four bits of the 11-bit COB-ID (CiA 301); TPDO2's (0x280)
+        // only when a drive maps it.
+        let tpdo2 = self.drives.iter().any(|d| d.settings().feedback);
         [0x180, 0x080, 0x700, 0x580]
             .into_iter()
+            .chain(tpdo2.then_some(0x280))
             .map(|id| IdFilter { id, mask: 0x780 })
             .collect()
     }
@@ -179,12 +183,12 @@ impl HostCore {
         }
     }
 
-    /// The earliest deadline of a drive still awaiting its TPDO1.
+    /// The earliest deadline of a drive still awaiting its TPDO1 (or its TPDO2).
     pub fn next_deadline(&self) -> Option<Duration> {
         self.drives.iter().filter_map(DriveCore::deadline).min()
     }
 
-    /// Does any drive still await its TPDO1 in this cycle?
+    /// Does any drive still await its TPDO1 (or its TPDO2) in this cycle?
     pub fn awaiting(&self) -> bool {
         self.drives.iter().any(DriveCore::awaiting)
     }

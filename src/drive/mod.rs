@@ -8,7 +8,10 @@
 //! communication cycle period and 0x60C2 interpolation time period from the period, 0x607E
 //! polarity, then the `[[drive.sdo]]` writes, each read back; remap RPDO1 = controlword 0x6040 +
 //! target torque 0x6071 and TPDO1 = statusword 0x6041 + position actual value 0x6064
-//! (transmission type 1, every SYNC) in the standard order of [`pdo::remap_sequence`]; read the
+//! (transmission type 1, every SYNC) in the standard order of [`pdo::remap_sequence`], and with
+//! [`DriveSettings::feedback`] TPDO2 = velocity actual 0x606C + torque actual 0x6077 (type 1;
+//! the four objects are 96 bits, more than one frame holds, hence a second TPDO; a drive that
+//! refuses the mapping fails bring-up, naming the object); read the
 //! rated torque 0x6076 (mN·m) and the position scale: 0x608F and the factor group 0x6091, 0x6092,
 //! 0x60A8 where present ([`crate::canopen::position_units`]; the position is the load's, after
 //! the gear: [`DriveInfo::counts_per_rad`]); write the max torque 0x6072 (per mille of the
@@ -32,8 +35,8 @@
 //! passed in; the only system calls are the bus' send and receive):
 //! 1. [`Drive::begin_cycle`]`(now)` sends SYNC (the host is the SYNC producer) and the host
 //!    heartbeat when due;
-//! 2. [`Drive::await_feedback`]`(clock)` receives until TPDO1 arrives or `tpdo_timeout` after
-//!    `now` passes, handling on the way the drive heartbeat, EMCY and bus error events. A single
+//! 2. [`Drive::await_feedback`]`(clock)` receives until TPDO1 (and TPDO2 with
+//!    [`DriveSettings::feedback`]) arrives or `tpdo_timeout` after `now` passes, handling on the way the drive heartbeat, EMCY and bus error events. A single
 //!    missing TPDO gives [`Feedback::Missed`]: the caller decides whether to hold the last
 //!    torque or send zero (fracaxis' servo holds: it cannot step its law without a position);
 //!    `tpdo_missing_limit` consecutive misses raise [`DriveFault::TpdoMissing`];
@@ -76,7 +79,8 @@ pub const MAX_DRIVES: usize = 16;
 
 pub use crate::canopen::objects::{
     CONSUMER_HEARTBEAT, DEVICE_TYPE, IDENTITY, MAX_TORQUE, POSITION_ACTUAL,
-    POSITION_ENCODER_RESOLUTION, PRODUCER_HEARTBEAT, RATED_TORQUE, TARGET_TORQUE,
+    POSITION_ENCODER_RESOLUTION, PRODUCER_HEARTBEAT, RATED_TORQUE, TARGET_TORQUE, TORQUE_ACTUAL,
+    VELOCITY_ACTUAL,
 };
 /// The device profile number of CiA 402 drives in 0x1000's low 16 bits.
 pub const PROFILE_402: u32 = 402;
@@ -134,6 +138,12 @@ pub struct DriveSettings {
     /// The torque limit to write to 0x6072 at bring-up, N·m (`[drive].max_torque`); `None`: read
     /// 0x6072 instead. Default none.
     pub max_torque: Option<f64>,
+    /// `[drive].feedback`: map TPDO2 = velocity actual 0x606C + torque actual 0x6077 at bring-up
+    /// (a refusal fails it) and await it every cycle with TPDO1 ([`Reading::actual`]); a
+    /// missing TPDO2 is counted, and `tpdo_missing_limit` in a row latch
+    /// [`DriveFault::FeedbackMissing`]. False: TPDO2 is neither mapped nor read (the drive's own
+    /// TPDO2, if it runs one, goes on unread). Default true.
+    pub feedback: bool,
 }
 
 impl Default for DriveSettings {
@@ -158,6 +168,7 @@ impl Default for DriveSettings {
             factor_group: true,
             sdo: SdoWrites::default(),
             max_torque: None,
+            feedback: true,
         }
     }
 }
@@ -187,6 +198,7 @@ impl DriveSettings {
             factor_group: true,
             sdo: c.sdo,
             max_torque: c.max_torque,
+            feedback: c.feedback,
         }
     }
 
@@ -238,7 +250,7 @@ pub struct DriveInfo {
     pub statusword: u16,
 }
 
-/// One TPDO1 as received.
+/// One TPDO1 as received, with the cycle's TPDO2 where [`DriveSettings::feedback`] maps it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Reading {
     /// 0x6041.
@@ -247,6 +259,29 @@ pub struct Reading {
     pub position: i32,
     /// The CiA 402 state the statusword encodes.
     pub state: Cia402State,
+    /// This cycle's TPDO2; `None` with feedback off, or when it did not come.
+    pub actual: Option<Actual>,
+}
+
+/// One TPDO2 as received: the drive's own measurements, in its units.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Actual {
+    /// 0x606C velocity actual value, counts of 0x6064 per second (polarity 0x607E applied by
+    /// the drive, as for the position).
+    pub velocity: i32,
+    /// 0x6077 torque actual value, per mille of the rated torque 0x6076.
+    pub torque: i16,
+}
+
+impl Actual {
+    /// The velocity in rad/s for `counts_per_rad` ([`DriveInfo::counts_per_rad`], the
+    /// position's scale) and the torque in N·m of `rated_torque` N·m.
+    pub fn si(&self, counts_per_rad: f64, rated_torque: f64) -> (f64, f64) {
+        (
+            f64::from(self.velocity) / counts_per_rad,
+            crate::units::per_mille_to_torque(self.torque, rated_torque),
+        )
+    }
 }
 
 /// The outcome of [`Drive::await_feedback`].
@@ -354,6 +389,12 @@ impl<B: CanBus> Drive<B> {
         self.core().cycles()
     }
 
+    /// Cycles whose TPDO2 did not come ([`DriveSettings::feedback`]; see
+    /// [`DriveCore::feedback_misses`]).
+    pub fn feedback_misses(&self) -> u64 {
+        self.core().feedback_misses()
+    }
+
     /// The bus, e.g. to inject errors in tests.
     pub fn bus_mut(&mut self) -> &mut B {
         &mut self.bus
@@ -386,6 +427,15 @@ pub fn rpdo1_mapping() -> pdo::PdoMapping {
         pdo::MapEntry::new(TARGET_TORQUE, 0, 16),
     ])
     .expect("32 bits in two entries is a valid mapping")
+}
+
+/// TPDO2's mapping ([`DriveSettings::feedback`]): velocity actual value, torque actual value.
+pub fn tpdo2_mapping() -> pdo::PdoMapping {
+    pdo::PdoMapping::new(&[
+        pdo::MapEntry::new(VELOCITY_ACTUAL, 0, 32),
+        pdo::MapEntry::new(TORQUE_ACTUAL, 0, 16),
+    ])
+    .expect("48 bits in two entries is a valid mapping")
 }
 
 /// TPDO1's mapping: statusword, position actual value.

@@ -46,6 +46,10 @@ pub struct Knobs {
     /// Clear statusword bit 12 ("target torque ignored") in cyclic synchronous torque; by
     /// default the node sets it while Operation enabled, as CiA 402 says.
     pub ignore_target: AtomicBool,
+    /// Have no TPDO2 (0x1801, 0x1A01 do not exist): a drive that cannot map the feedback.
+    pub no_tpdo2: AtomicBool,
+    /// Skip sending this many TPDO2s (TPDO1 still goes).
+    pub drop_tpdo2: AtomicU32,
 }
 
 struct Od {
@@ -53,6 +57,9 @@ struct Od {
     consumer: u32,
     rpdo: PdoConfig,
     tpdo: PdoConfig,
+    /// TPDO2, mappable with 0x606C (velocity = 10 × the position, counts/s) and 0x6077 (the last
+    /// target torque, per mille).
+    tpdo2: PdoConfig,
     dev: Cia402Device,
     knobs: Arc<Knobs>,
 }
@@ -71,6 +78,11 @@ impl ObjectDictionary for Od {
             (0x1600, s) => self.rpdo.read_mapping(s, buf),
             (0x1800, s) => self.tpdo.read_comm(s, buf),
             (0x1A00, s) => self.tpdo.read_mapping(s, buf),
+            (0x1801 | 0x1A01, _) if self.knobs.no_tpdo2.load(Ordering::SeqCst) => {
+                Err(SdoAbort::ObjectDoesNotExist)
+            }
+            (0x1801, s) => self.tpdo2.read_comm(s, buf),
+            (0x1A01, s) => self.tpdo2.read_mapping(s, buf),
             (0x6041, 0) => put(buf, &self.dev.statusword().to_le_bytes()),
             (0x6060, 0) => put(buf, &[self.dev.mode_of_operation() as u8]),
             (0x6061, 0) => put(buf, &[self.dev.mode_of_operation_display() as u8]),
@@ -111,6 +123,11 @@ impl ObjectDictionary for Od {
             (0x1600, s) => self.rpdo.write_mapping(s, data, |_| Ok(()))?,
             (0x1800, s) => self.tpdo.write_comm(s, data)?,
             (0x1A00, s) => self.tpdo.write_mapping(s, data, |_| Ok(()))?,
+            (0x1801 | 0x1A01, _) if self.knobs.no_tpdo2.load(Ordering::SeqCst) => {
+                return Err(SdoAbort::ObjectDoesNotExist)
+            }
+            (0x1801, s) => self.tpdo2.write_comm(s, data)?,
+            (0x1A01, s) => self.tpdo2.write_mapping(s, data, |_| Ok(()))?,
             (0x6060, 0) => self
                 .dev
                 .set_mode_of_operation(*data.first().ok_or(SdoAbort::LengthMismatch)? as i8)?,
@@ -120,7 +137,7 @@ impl ObjectDictionary for Od {
     }
 }
 
-fn pdos(node: NodeId) -> (PdoConfig, PdoConfig) {
+fn pdos(node: NodeId) -> (PdoConfig, PdoConfig, PdoConfig) {
     let empty = PdoMapping::new(&[]).unwrap();
     (
         PdoConfig::new(
@@ -130,6 +147,11 @@ fn pdos(node: NodeId) -> (PdoConfig, PdoConfig) {
         ),
         PdoConfig::new(
             u32::from(node.tpdo(1).unwrap()) | COB_ID_INVALID,
+            TransmissionType::EventProfile,
+            empty,
+        ),
+        PdoConfig::new(
+            u32::from(node.tpdo(2).unwrap()) | COB_ID_INVALID,
             TransmissionType::EventProfile,
             empty,
         ),
@@ -148,12 +170,13 @@ pub fn spawn(mut bus: MemoryEndpoint, node: NodeId, knobs: Arc<Knobs>) -> JoinHa
                 ModeOfOperation::CyclicSyncTorque,
             ])
         };
-        let (rpdo, tpdo) = pdos(node);
+        let (rpdo, tpdo, tpdo2) = pdos(node);
         let mut od = Od {
             hb_ms: 0,
             consumer: 0,
             rpdo,
             tpdo,
+            tpdo2,
             dev: Cia402Device::new(modes),
             knobs: knobs.clone(),
         };
@@ -211,9 +234,10 @@ pub fn spawn(mut bus: MemoryEndpoint, node: NodeId, knobs: Arc<Knobs>) -> JoinHa
                 if let Some(NmtTransition::ResetCommunication | NmtTransition::ResetNode) =
                     nmt.on_frame(&f)
                 {
-                    let (r, t) = pdos(node);
+                    let (r, t, t2) = pdos(node);
                     od.rpdo = r;
                     od.tpdo = t;
+                    od.tpdo2 = t2;
                     od.hb_ms = 0;
                     od.consumer = 0;
                     hb.set_period_ms(0);
@@ -258,6 +282,16 @@ pub fn spawn(mut bus: MemoryEndpoint, node: NodeId, knobs: Arc<Knobs>) -> JoinHa
                 let v = [u64::from(sw), position as u32 as u64];
                 let t = od.tpdo.mapping().pack(od.tpdo.can_id(), &v).unwrap();
                 bus.send(&t).unwrap();
+                if od.tpdo2.enabled() {
+                    if knobs.drop_tpdo2.load(Ordering::SeqCst) > 0 {
+                        knobs.drop_tpdo2.fetch_sub(1, Ordering::SeqCst);
+                        continue;
+                    }
+                    let torque = knobs.torque.load(Ordering::SeqCst) as u16;
+                    let v = [position.wrapping_mul(10) as u32 as u64, u64::from(torque)];
+                    let t = od.tpdo2.mapping().pack(od.tpdo2.can_id(), &v).unwrap();
+                    bus.send(&t).unwrap();
+                }
             } else if od.rpdo.enabled() && f.id == od.rpdo.can_id() {
                 let p = f.payload();
                 if p.len() >= 4 {
