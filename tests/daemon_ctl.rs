@@ -31,6 +31,7 @@ impl Axis for Fake {
             cycles: 1234,
             faults: 1,
             missed: 0,
+            feedback_missed: 0,
             latency: LatencySummary {
                 p50_us: 8.0,
                 p99_us: 21.5,

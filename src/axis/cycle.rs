@@ -517,6 +517,10 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
         let before = self.slots[i].servo.state();
         let out = match feedback {
             Some(Feedback::Fresh(reading)) => {
+                if reading.actual.is_none() && self.host.drive(i).settings().feedback {
+                    let consecutive = self.host.drive(i).feedback_missed();
+                    self.emit(i, AxisEvent::FeedbackMissed { consecutive });
+                }
                 let limited = reading.statusword & SW_INTERNAL_LIMIT != 0;
                 self.slots[i].servo.step_limited(reading.position, limited)
             }

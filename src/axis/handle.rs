@@ -40,6 +40,7 @@ struct View {
     gains: Gains,
     faults: u64,
     missed: u64,
+    feedback_missed: u64,
     /// Cycles with the law at the host torque limit, and with the drive's internal limit
     /// (statusword bit 11) reported.
     saturated: u64,
@@ -94,6 +95,7 @@ impl AxisHandle {
                 gains,
                 faults: 0,
                 missed: 0,
+                feedback_missed: 0,
                 saturated: 0,
                 drive_limit: 0,
                 latency: LatencyHistogram::new(),
@@ -200,6 +202,7 @@ impl AxisHandle {
                 AxisEvent::MoveEnded { .. } => v.target = None,
                 AxisEvent::ShutDown => v.enabled = false,
                 AxisEvent::TpdoMissed { .. } => v.missed += 1,
+                AxisEvent::FeedbackMissed { .. } => v.feedback_missed += 1,
                 // The loop confirmed them: only now are they the gains in force.
                 AxisEvent::GainsApplied(g) => v.gains = g,
                 _ => {}
@@ -345,6 +348,7 @@ impl Axis for AxisHandle {
             cycles: self.stats.snapshot().cycles,
             faults: v.faults,
             missed: v.missed,
+            feedback_missed: v.feedback_missed,
             latency,
             torque_limit: lock(&self.limits).map(|l| l.torque),
             saturated_cycles: v.saturated,

@@ -76,6 +76,10 @@ pub struct AxisStatus {
     /// Cycles whose TPDO1 did not arrive in time (missed exchanges) since start.
     #[serde(default)]
     pub missed: u64,
+    /// Cycles whose TPDO2 (`[drive].feedback`: velocity and torque actual) did not arrive in
+    /// time, while the loop ran, since start (no missed exchange: the position came).
+    #[serde(default)]
+    pub feedback_missed: u64,
     /// Cycle wake-up latency.
     pub latency: LatencySummary,
     /// The host torque limit in force and where it came from (decided at bring-up).
@@ -276,6 +280,7 @@ pub(crate) mod fake {
                     cycles: 0,
                     faults: 0,
                     missed: 0,
+                    feedback_missed: 0,
                     latency: LatencySummary {
                         p50_us: 12.0,
                         p99_us: 40.0,

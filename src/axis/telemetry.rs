@@ -119,6 +119,13 @@ pub enum AxisEvent {
         /// Misses in a row.
         consecutive: u32,
     },
+    /// The cycle's TPDO2 (`[drive].feedback`: velocity and torque actual) did not arrive in
+    /// time; TPDO1 did, so the loop stepped as usual (this is no missed exchange); the cycle's
+    /// velocity and torque actual are unknown. `consecutive` so far.
+    FeedbackMissed {
+        /// Misses in a row.
+        consecutive: u32,
+    },
     /// A move began (an identification move too: its target is its centre).
     MoveStarted {
         /// The move's id.

@@ -477,6 +477,9 @@ fn log_event(axis: &str, labels: &[String], t: &Telemetry) {
             cycle = k,
             "the law refused the new gains; the old ones are kept"
         ),
+        AxisEvent::FeedbackMissed { consecutive } => {
+            tracing::warn!(axis, cycle = k, consecutive, "TPDO2 (velocity and torque actual) missed: the record's cells of this cycle are empty")
+        }
         AxisEvent::TpdoMissed { consecutive } => {
             tracing::warn!(axis, cycle = k, consecutive, "TPDO1 missed: the loop stepped on the predicted position")
         }

@@ -264,6 +264,10 @@ impl DriveCore {
     pub fn stale_tpdos(&self) -> u64 {
         self.stale
     }
+    /// Consecutive cycles up to the last one whose TPDO2 did not come (feedback on).
+    pub fn feedback_missed(&self) -> u32 {
+        self.feedback_missed
+    }
     /// Cycles since bring-up whose TPDO2 did not come (feedback on; 0 with it off).
     pub fn feedback_misses(&self) -> u64 {
         self.feedback_misses

@@ -29,6 +29,7 @@ impl Axis for Loop {
             cycles: self.cycles.load(Ordering::SeqCst),
             faults: 0,
             missed: 0,
+            feedback_missed: 0,
             latency: LatencySummary::default(),
             torque_limit: None,
             saturated_cycles: 0,

@@ -143,7 +143,10 @@ fn print_status(s: &AxisStatus) {
         None => println!("target    none"),
     }
     println!("gains     {}", gains_line(&s.gains));
-    println!("cycles    {}   faults {}", s.cycles, s.faults);
+    println!(
+        "cycles    {}   faults {}   TPDO1 missed {}   TPDO2 missed {}",
+        s.cycles, s.faults, s.missed, s.feedback_missed
+    );
     if let Some(l) = s.torque_limit {
         println!("torque    limit ±{} N·m ({})", l.value, l.source.describe());
     }
