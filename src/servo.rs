@@ -257,6 +257,17 @@ pub enum ServoRefusal {
     /// The axis is not closing its loop yet (its drive is still being enabled).
     #[error("the axis is not running yet (its drive is being enabled)")]
     NotRunning,
+    /// Zeroing is refused unless the axis holds still, its loop closed.
+    #[error("the axis must hold still to take its position as zero (it is moving, stopping or has no position yet)")]
+    NotHolding,
+    /// Zero would lie outside the soft travel limits, which are in the zeroed frame.
+    #[error("zero is outside the soft travel limits [{min}, {max}] rad ([safety].min_position / max_position, which count from the zero): the axis would stand beyond them")]
+    ZeroOutsideTravel {
+        /// rad
+        min: f64,
+        /// rad
+        max: f64,
+    },
     /// The target lies outside the soft travel limits.
     #[error("move target {target} rad is outside the soft travel limits [{min}, {max}] rad ([safety].min_position / max_position)")]
     OutsideTravel {
@@ -305,6 +316,9 @@ pub struct Servo {
     /// The soft-limit check is armed: the position was within the travel limits since the last
     /// crossing (and since start).
     travel_armed: bool,
+    /// The host-side zero: the drive's position (0x6064 unwrapped, in rad) that counts as 0.
+    /// Every position, reference, move target and soft limit is relative to it.
+    zero: f64,
 }
 
 impl Servo {
@@ -323,7 +337,44 @@ impl Servo {
             elapsed_cycles: 0,
             hold_next_reading: true,
             travel_armed: false,
+            zero: 0.0,
         }
+    }
+
+    /// This servo with its zero at the drive's position `zero` rad (0x6064 unwrapped over its
+    /// counts per radian): the zero kept from an earlier run, set before the first reading.
+    pub fn with_zero(mut self, zero: f64) -> Self {
+        self.zero = zero;
+        self
+    }
+
+    /// The host-side zero: the drive's position, rad, that counts as 0.
+    pub fn zero(&self) -> f64 {
+        self.zero
+    }
+
+    /// Take the current position as zero ("current position is zero"): only while holding with
+    /// a position read, and only if 0 lies within the soft travel limits (they count from the
+    /// zero). Position and hold reference shift together, so the error, the law and the torque
+    /// are unchanged: the axis does not move. The new zero (the drive's position, rad).
+    pub fn set_zero_here(&mut self) -> Result<f64, ServoRefusal> {
+        if let ServoState::Fault { fault } = self.state {
+            return Err(ServoRefusal::InFault(fault));
+        }
+        let (ServoState::Holding, Some(here)) = (self.state, self.position) else {
+            return Err(ServoRefusal::NotHolding);
+        };
+        let travel = self.config.travel;
+        if !travel.contains(0.0) {
+            return Err(ServoRefusal::ZeroOutsideTravel {
+                min: travel.min,
+                max: travel.max,
+            });
+        }
+        self.zero += here;
+        self.position = Some(0.0);
+        self.hold -= here;
+        Ok(self.zero)
     }
 
     /// The limits and scales it runs with.
@@ -528,7 +579,7 @@ impl Servo {
     /// ([`Law::step_limited`]).
     pub fn step_limited(&mut self, raw_position: i32, drive_limit: bool) -> ServoOutput {
         let counts = self.unwrapper.update(raw_position);
-        let position = counts as f64 / self.config.counts_per_rad;
+        let position = counts as f64 / self.config.counts_per_rad - self.zero;
         self.step_at(position, drive_limit)
     }
 

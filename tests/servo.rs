@@ -305,3 +305,132 @@ fn moves_outside_the_travel_or_beyond_the_limits_are_refused() {
     // The same move slowed to 10 s by a together move: acceleration 500/s² with s ≥ 2 passes.
     assert!(s.start_move_lasting(10.0, 10.0).is_ok());
 }
+
+/// "Current position is zero": refused while moving; taken while holding, it shifts position
+/// and hold reference together (the torque of the next cycle is what it would have been, the
+/// axis does not move); moves then count from it — a move to 0 returns to the plant's absolute
+/// position where the zero was taken, and a move to 3 rad ends 3 rad beyond it. A zero kept
+/// from an earlier run (`with_zero`) reads the drive's position relative to it from the start.
+#[test]
+fn the_host_side_zero_shifts_positions_and_moves_count_from_it() {
+    use fracaxis::servo::ServoRefusal;
+    let c = preset("piidd-h.toml");
+    let zoh = c.plant.unwrap().zoh(c.controller.period);
+    let cpr = c.drive.counts_per_rev;
+    let mut servo = servo_for(&c, f64::INFINITY);
+    let mut state = PlantState::default();
+    let step = |servo: &mut Servo, state: &mut PlantState| {
+        let out = servo.step(units::rad_to_wrapped_counts(state.position, cpr));
+        *state = zoh.apply(*state, out.torque);
+        out
+    };
+    assert_eq!(servo.set_zero_here(), Err(ServoRefusal::NotHolding));
+    step(&mut servo, &mut state);
+    servo.start_move(7.5).unwrap();
+    for _ in 0..20 {
+        step(&mut servo, &mut state);
+    }
+    assert_eq!(servo.set_zero_here(), Err(ServoRefusal::NotHolding));
+    for _ in 0..1500 {
+        step(&mut servo, &mut state);
+    }
+    assert_eq!(servo.state(), ServoState::Holding);
+    let here = state.position;
+    assert!((here - 7.5).abs() < 0.01, "{here}");
+
+    // A twin that is not zeroed: the torques must stay the same cycle for cycle.
+    let mut twin = servo_for(&c, f64::INFINITY);
+    let mut twin_state = PlantState::default();
+    let twin_step = |twin: &mut Servo, st: &mut PlantState| {
+        let out = twin.step(units::rad_to_wrapped_counts(st.position, cpr));
+        *st = zoh.apply(*st, out.torque);
+        out
+    };
+    twin_step(&mut twin, &mut twin_state);
+    twin.start_move(7.5).unwrap();
+    for _ in 0..1520 {
+        twin_step(&mut twin, &mut twin_state);
+    }
+    let zero = servo.set_zero_here().unwrap();
+    assert_eq!(servo.zero(), zero);
+    // The zero is the drive's position as the servo last read it: its count, in rad.
+    let read = f64::from(units::rad_to_wrapped_counts(twin_state.position, cpr))
+        * units::rad_per_count(cpr);
+    assert!((zero - read).abs() < 1e-12, "{zero} vs {read}");
+    for k in 0..50 {
+        let (a, b) = (
+            step(&mut servo, &mut state),
+            twin_step(&mut twin, &mut twin_state),
+        );
+        assert_eq!(
+            a.torque_per_mille, b.torque_per_mille,
+            "cycle {k} after zeroing"
+        );
+        assert!((a.position - (b.position - zero)).abs() < 1e-9, "cycle {k}");
+        assert!(a.position.abs() < 0.01, "cycle {k}: {}", a.position);
+    }
+    servo.start_move(3.0).unwrap();
+    for _ in 0..1500 {
+        step(&mut servo, &mut state);
+    }
+    assert!(
+        (state.position - (here + 3.0)).abs() < 0.01,
+        "{} vs {here} + 3",
+        state.position
+    );
+    servo.start_move(0.0).unwrap();
+    for _ in 0..1500 {
+        step(&mut servo, &mut state);
+    }
+    assert!(
+        (state.position - here).abs() < 0.01,
+        "{} vs {here}",
+        state.position
+    );
+
+    // After a restart the kept zero applies from the first reading.
+    let mut again = servo_for(&c, f64::INFINITY).with_zero(zero);
+    let out = again.step(units::rad_to_wrapped_counts(state.position, cpr));
+    assert!(out.position.abs() < 0.01, "{}", out.position);
+    assert!((out.position - (state.position - zero)).abs() < 1e-5);
+}
+
+/// The soft travel limits count from the zero: a zero that would leave the axis beyond them
+/// (0 outside [min, max]) is refused, naming them.
+#[test]
+fn a_zero_outside_the_travel_limits_is_refused() {
+    use fracaxis::servo::ServoRefusal;
+    let c = preset("pid.toml");
+    let cc = &c.controller;
+    let law = Law::new(cc.gains, cc.period, cc.memory, Some(3.4)).unwrap();
+    let t = c.trajectory.unwrap();
+    let mut s = Servo::new(
+        ServoConfig {
+            period: cc.period,
+            counts_per_rad: f64::from(c.drive.counts_per_rev) / std::f64::consts::TAU,
+            rated_torque: c.drive.rated_torque,
+            max_torque_per_mille: 1000,
+            following_error_limit: f64::INFINITY,
+            max_speed: 1000.0,
+            accel: t.accel,
+            speed: t.speed,
+            max_accel: f64::INFINITY,
+            travel: fracaxis::limits::Travel {
+                min: 1.0,
+                max: 50.0,
+            },
+        },
+        law,
+    );
+    s.step(units::rad_to_wrapped_counts(5.0, c.drive.counts_per_rev));
+    let e = s.set_zero_here().unwrap_err();
+    assert_eq!(
+        e,
+        ServoRefusal::ZeroOutsideTravel {
+            min: 1.0,
+            max: 50.0
+        }
+    );
+    assert!(e.to_string().contains("[1, 50]"), "{e}");
+    assert_eq!(s.zero(), 0.0);
+}
