@@ -493,7 +493,9 @@ impl Rig {
     }
 
     /// The CSV of a record: rows of t, θ_ref, θ, e, M, latency (the 0/1 columns `saturated`
-    /// and `drive_limit` after them are read by [`Rig::csv_flags`]).
+    /// and `drive_limit` after them are read by [`Rig::csv_flags`]; `velocity_actual` and
+    /// `torque_actual`, the TPDO2 of `[drive].feedback`, on by default, must be in nearly every
+    /// row: a cell is empty only in a cycle whose TPDO2 missed).
     fn csv(&self, record: &Value) -> Vec<[f64; 6]> {
         let name = record["csv"].as_str().expect("csv field");
         let p = self.records.join(name);
@@ -502,14 +504,26 @@ impl Rig {
         let mut lines = text.lines();
         assert_eq!(
             lines.next(),
-            Some("t,theta_ref,theta,e,M,latency_us,saturated,drive_limit")
+            Some("t,theta_ref,theta,e,M,latency_us,saturated,drive_limit,velocity_actual,torque_actual")
         );
-        lines
+        let mut with_feedback = 0;
+        let rows: Vec<[f64; 6]> = lines
             .map(|l| {
-                let v: Vec<f64> = l.split(',').map(|x| x.parse().unwrap()).collect();
+                let cells: Vec<&str> = l.split(',').collect();
+                assert_eq!(cells.len(), 10, "{l}");
+                if cells[8..].iter().all(|c| c.parse::<f64>().is_ok()) {
+                    with_feedback += 1;
+                }
+                let v: Vec<f64> = cells[..6].iter().map(|x| x.parse().unwrap()).collect();
                 [v[0], v[1], v[2], v[3], v[4], v[5]]
             })
-            .collect()
+            .collect();
+        assert!(
+            with_feedback * 100 >= rows.len() * 95,
+            "{with_feedback} of {} rows carry the drive's velocity and torque actual",
+            rows.len()
+        );
+        rows
     }
 
     /// The `saturated` and `drive_limit` columns of a record's CSV.
