@@ -348,6 +348,12 @@ impl Servo {
         self
     }
 
+    /// Put the zero at the drive's position `zero` rad, as [`Servo::with_zero`]: before the
+    /// first reading only (later it would move every position at once).
+    pub fn keep_zero(&mut self, zero: f64) {
+        self.zero = zero;
+    }
+
     /// The host-side zero: the drive's position, rad, that counts as 0.
     pub fn zero(&self) -> f64 {
         self.zero

@@ -32,6 +32,7 @@ impl Axis for Fake {
             faults: 1,
             missed: 0,
             feedback_missed: 0,
+            zero: 0.0,
             latency: LatencySummary {
                 p50_us: 8.0,
                 p99_us: 21.5,

@@ -203,6 +203,12 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
         self.host.drive(i)
     }
 
+    /// Put axis `i`'s zero at the drive's position `zero` rad (kept from an earlier run), before
+    /// the loop runs ([`Servo::keep_zero`]).
+    pub fn keep_zero(&mut self, i: usize, zero: f64) {
+        self.slots[i].servo.keep_zero(zero);
+    }
+
     /// The torque the last RPDO1 of axis `i` carried, per mille of rated torque.
     pub fn last_torque_per_mille(&self, i: usize) -> i16 {
         self.slots[i].last_torque
@@ -346,6 +352,16 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
                 self.started(i, r, id, record_samples);
             }
             AxisRequest::Stop => self.slots[i].servo.stop(),
+            AxisRequest::Zero => {
+                let r = match self.cannot_move(i) {
+                    Some(why) => Err(why),
+                    None => self.slots[i].servo.set_zero_here(),
+                };
+                match r {
+                    Ok(zero) => self.emit(i, AxisEvent::Zeroed { zero }),
+                    Err(e) => self.emit(i, AxisEvent::Refused(e)),
+                }
+            }
             AxisRequest::FaultReset => {
                 if self.slots[i].phase == Phase::Faulted {
                     self.host.drive_mut(i).fault_reset();

@@ -41,6 +41,7 @@ struct View {
     faults: u64,
     missed: u64,
     feedback_missed: u64,
+    zero: f64,
     /// Cycles with the law at the host torque limit, and with the drive's internal limit
     /// (statusword bit 11) reported.
     saturated: u64,
@@ -96,6 +97,7 @@ impl AxisHandle {
                 faults: 0,
                 missed: 0,
                 feedback_missed: 0,
+                zero: 0.0,
                 saturated: 0,
                 drive_limit: 0,
                 latency: LatencyHistogram::new(),
@@ -203,11 +205,21 @@ impl AxisHandle {
                 AxisEvent::ShutDown => v.enabled = false,
                 AxisEvent::TpdoMissed { .. } => v.missed += 1,
                 AxisEvent::FeedbackMissed { .. } => v.feedback_missed += 1,
+                AxisEvent::Zeroed { zero } => {
+                    v.position -= zero - v.zero;
+                    v.target = v.target.map(|t| t - (zero - v.zero));
+                    v.zero = zero;
+                }
                 // The loop confirmed them: only now are they the gains in force.
                 AxisEvent::GainsApplied(g) => v.gains = g,
                 _ => {}
             },
         }
+    }
+
+    /// The zero the loop was started with (kept from an earlier run), for the status.
+    pub fn note_zero(&self, zero: f64) {
+        lock(&self.view).zero = zero;
     }
 
     /// The fault the axis is in, if it is.
@@ -349,6 +361,7 @@ impl Axis for AxisHandle {
             faults: v.faults,
             missed: v.missed,
             feedback_missed: v.feedback_missed,
+            zero: v.zero,
             latency,
             torque_limit: lock(&self.limits).map(|l| l.torque),
             saturated_cycles: v.saturated,
@@ -372,6 +385,12 @@ impl Axis for AxisHandle {
                 })
             }
             AxisCommand::Stop => self.send(AxisRequest::Stop),
+            AxisCommand::Home => match state {
+                AxisState::Holding => self.send(AxisRequest::Zero),
+                _ => Err(wrong(
+                    "the current position becomes zero only while the axis holds still (stop the move, reset the fault, or wait for the drive to be enabled)",
+                )),
+            },
             AxisCommand::FaultReset => match state {
                 AxisState::Fault { .. } => {
                     self.send(AxisRequest::FaultReset)?;

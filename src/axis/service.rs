@@ -80,6 +80,10 @@ pub struct AxisStatus {
     /// time, while the loop ran, since start (no missed exchange: the position came).
     #[serde(default)]
     pub feedback_missed: u64,
+    /// The host-side zero: the drive's position, rad, that counts as 0 (`ctl home`); every
+    /// position, target and soft limit here counts from it.
+    #[serde(default)]
+    pub zero: f64,
     /// Cycle wake-up latency.
     pub latency: LatencySummary,
     /// The host torque limit in force and where it came from (decided at bring-up).
@@ -109,6 +113,8 @@ pub enum AxisCommand {
     Stop,
     /// Clear a fault and bring the drive back to holding.
     FaultReset,
+    /// Take the current position as zero (refused unless holding).
+    Home,
 }
 
 /// Why the axis refused a request.
@@ -281,6 +287,7 @@ pub(crate) mod fake {
                     faults: 0,
                     missed: 0,
                     feedback_missed: 0,
+                    zero: 0.0,
                     latency: LatencySummary {
                         p50_us: 12.0,
                         p99_us: 40.0,
@@ -317,6 +324,11 @@ pub(crate) mod fake {
                 }
                 (_, AxisCommand::Stop) => s.state = AxisState::Stopping,
                 (_, AxisCommand::FaultReset) => s.state = AxisState::Holding,
+                (_, AxisCommand::Home) => {
+                    s.target = s.target.map(|t| t - s.position);
+                    s.zero += s.position;
+                    s.position = 0.0;
+                }
             }
             self.commands.lock().unwrap().push(cmd);
             Ok(())

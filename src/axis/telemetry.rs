@@ -35,6 +35,9 @@ pub enum AxisRequest {
     },
     /// Brake to a stop.
     Stop,
+    /// "Current position is zero" ([`crate::servo::Servo::set_zero_here`]): refused unless the
+    /// axis holds.
+    Zero,
     /// Leave Fault and re-enable the drive.
     FaultReset,
 }
@@ -125,6 +128,13 @@ pub enum AxisEvent {
     FeedbackMissed {
         /// Misses in a row.
         consecutive: u32,
+    },
+    /// The current position became zero: `zero` is the drive's position (0x6064 over its
+    /// counts per radian, rad) that now counts as 0 (the services keep it in the state
+    /// directory).
+    Zeroed {
+        /// rad, in the drive's frame.
+        zero: f64,
     },
     /// A move began (an identification move too: its target is its centre).
     MoveStarted {

@@ -120,6 +120,8 @@ pub struct DaemonConfig {
     pub socket: PathBuf,
     /// The directory of move records.
     pub records: PathBuf,
+    /// The directory of the daemon's state: `NAME.zero.json`, each axis' zero (`ctl home`).
+    pub state: PathBuf,
     /// One of [`LOG_LEVELS`].
     pub log_level: String,
     /// `fault_policy = "stop-all"` (the default): a fault on any axis stops every axis (the

@@ -474,6 +474,8 @@ impl Default for RawSafety {
 pub const DEFAULT_SOCKET: &str = "/run/fracaxis/fracaxis.sock";
 /// Where the daemon writes move records when `[daemon].records` is not given.
 pub const DEFAULT_RECORDS: &str = "/var/lib/fracaxis/records";
+/// Where the daemon keeps its state (the axes' zeros, `ctl home`) unless `[daemon].state` says.
+pub const DEFAULT_STATE: &str = "/var/lib/fracaxis/state";
 /// The log levels `[daemon].log_level` accepts.
 pub const LOG_LEVELS: [&str; 6] = ["off", "error", "warn", "info", "debug", "trace"];
 
@@ -487,6 +489,9 @@ pub struct RawDaemon {
     /// The directory of move records.
     #[serde(default = "default_records")]
     pub records: PathBuf,
+    /// The directory of the daemon's state: each axis' zero (`ctl home`), kept across restarts.
+    #[serde(default = "default_state")]
+    pub state: PathBuf,
     /// One of [`LOG_LEVELS`]; `RUST_LOG` overrides it.
     #[serde(default = "default_log_level")]
     pub log_level: String,
@@ -505,6 +510,9 @@ fn default_socket() -> PathBuf {
 fn default_records() -> PathBuf {
     DEFAULT_RECORDS.into()
 }
+fn default_state() -> PathBuf {
+    DEFAULT_STATE.into()
+}
 fn default_log_level() -> String {
     "info".into()
 }
@@ -514,6 +522,7 @@ impl Default for RawDaemon {
         Self {
             socket: default_socket(),
             records: default_records(),
+            state: default_state(),
             log_level: default_log_level(),
             fault_policy: default_fault_policy(),
         }

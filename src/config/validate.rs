@@ -619,6 +619,7 @@ impl Check<'_> {
         let daemon = DaemonConfig {
             socket: resolve("socket", &dm.socket)?,
             records: resolve("records", &dm.records)?,
+            state: resolve("state", &dm.state)?,
             log_level: if LOG_LEVELS.contains(&dm.log_level.as_str()) {
                 dm.log_level.clone()
             } else {

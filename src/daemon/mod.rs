@@ -13,3 +13,4 @@ pub mod protocol;
 pub mod records;
 pub mod reload;
 pub mod run;
+pub mod zero;

@@ -62,6 +62,13 @@ pub enum Request {
         #[serde(default, skip_serializing_if = "Option::is_none")]
         axis: Option<String>,
     },
+    /// "Current position is zero" (every axis without `axis`): refused unless holding; the
+    /// zero is kept in `[daemon].state` across restarts.
+    Home {
+        /// The axis, by name.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        axis: Option<String>,
+    },
     /// Clear a fault (every faulted axis without `axis`).
     FaultReset {
         /// The axis, by name.
@@ -256,6 +263,7 @@ pub fn execute(axes: &AxisSet, request: Request) -> Value {
         }
         Request::Move { .. } => error_reply("a move needs \"target\" (rad) or \"targets\""),
         Request::Stop { axis } => each(axes, axis.as_deref(), AxisCommand::Stop),
+        Request::Home { axis } => each(axes, axis.as_deref(), AxisCommand::Home),
         Request::FaultReset { axis } => {
             if axis.is_none() && axes.len() > 1 {
                 // Every faulted axis; the others are fine as they are.

@@ -130,6 +130,13 @@ pub fn run(path: &Path) -> Result<(), RunError> {
     } else {
         shared.safety.overrun_limit
     };
+    // The zeros kept by `ctl home`, read before anything touches the bus: a file that cannot be
+    // read refuses the start (a lost zero would move every target).
+    let zeros: Vec<f64> = axes
+        .iter()
+        .map(|a| crate::daemon::zero::load(&a.config.daemon.state, &a.name))
+        .collect::<Result<_, _>>()
+        .map_err(|e| RunError::Setup(format!("[daemon].state: {e}")))?;
     let plans: Vec<AxisPlan> = axes
         .iter()
         .map(|a| AxisPlan::from_config(&a.name, &a.config))
@@ -154,7 +161,16 @@ pub fn run(path: &Path) -> Result<(), RunError> {
     for (label, info) in labels.iter().zip(&assembly.ends.drives) {
         tracing::info!(axis = %label, rated_torque_nm = info.rated_torque, counts_per_rev = info.counts_per_rev, mode = ?info.mode, "drive up");
     }
-    let compose::Assembly { cycle, mut ends } = assembly;
+    let compose::Assembly {
+        mut cycle,
+        mut ends,
+    } = assembly;
+    for (i, (&zero, label)) in zeros.iter().zip(&labels).enumerate() {
+        cycle.keep_zero(i, zero);
+        if zero != 0.0 {
+            tracing::info!(axis = %label, zero, "zero kept from an earlier `ctl home`: the drive's position {zero} rad counts as 0");
+        }
+    }
     let rt_config = RtConfig {
         priority: shared.rt.priority,
         cpu: shared.rt.cpu,
@@ -170,6 +186,7 @@ pub fn run(path: &Path) -> Result<(), RunError> {
     let handles = ends.handles(rt_handle.stats());
     for ((a, label), h) in axes.iter().zip(&labels).zip(&handles.axes) {
         tracing::info!(axis = %label, gains = ?a.config.controller.gains, realtime = startup.realtime, policy = ?startup.policy, priority = startup.priority, memory_locked = startup.memory_locked, "control loop running");
+        h.note_zero(zeros[h.index() as usize]);
         h.set_identify_limits(identify_limits(
             &a.config,
             &ends.drives[h.index() as usize],
@@ -332,6 +349,10 @@ async fn services(
     let _ = notifier.status("control loop running");
     tracing::info!(socket = %shared.daemon.socket.display(), "ready");
 
+    let states: Vec<(String, PathBuf)> = axes
+        .iter()
+        .map(|a| (a.name.clone(), a.config.daemon.state.clone()))
+        .collect();
     let absorb = |t: &Telemetry, recorders: &mut [Recorder]| {
         let i = usize::from(t.axis());
         if let (Some(h), Some(r), Some(label)) =
@@ -340,6 +361,16 @@ async fn services(
             h.absorb(t);
             record(r, t, period);
             log_event(label, labels, t);
+            if let (
+                Telemetry::Event {
+                    event: AxisEvent::Zeroed { zero },
+                    ..
+                },
+                Some((name, dir)),
+            ) = (t, states.get(i))
+            {
+                keep_zero(label, dir, name, *zero);
+            }
         }
     };
     let mut pump = tokio::time::interval(Duration::from_millis(5));
@@ -400,6 +431,19 @@ fn begin_stop(notifier: &Notifier, handle: &AxisHandle, why: &str) {
     tracing::info!("{why}: stopping (a moving axis is braked first; then torque 0, drive disabled, NMT pre-operational)");
     let _ = notifier.stopping();
     handle.request_shutdown();
+}
+
+/// Keep axis `name`'s new zero in the state directory `dir`; a failure is logged loudly (the
+/// loop runs on with the zero, but a restart would not find it).
+fn keep_zero(label: &str, dir: &Path, name: &str, zero: f64) {
+    match crate::daemon::zero::store(dir, name, zero) {
+        Ok(()) => {
+            tracing::info!(axis = %label, zero, file = %crate::daemon::zero::path(dir, name).display(), "zero kept for the next start")
+        }
+        Err(e) => {
+            tracing::error!(axis = %label, zero, "cannot keep the zero in {}: {e}; it applies until the daemon stops, and a restart will not find it", dir.display())
+        }
+    }
 }
 
 fn record(recorder: &mut Recorder, t: &Telemetry, period: f64) {
@@ -476,6 +520,12 @@ fn log_event(axis: &str, labels: &[String], t: &Telemetry) {
             axis,
             cycle = k,
             "the law refused the new gains; the old ones are kept"
+        ),
+        AxisEvent::Zeroed { zero } => tracing::info!(
+            axis,
+            cycle = k,
+            zero,
+            "current position is zero: the drive's position {zero} rad counts as 0 from now on"
         ),
         AxisEvent::FeedbackMissed { consecutive } => {
             tracing::warn!(axis, cycle = k, consecutive, "TPDO2 (velocity and torque actual) missed: the record's cells of this cycle are empty")

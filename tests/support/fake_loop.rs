@@ -30,6 +30,7 @@ impl Axis for Loop {
             faults: 0,
             missed: 0,
             feedback_missed: 0,
+            zero: 0.0,
             latency: LatencySummary::default(),
             torque_limit: None,
             saturated_cycles: 0,

@@ -61,6 +61,11 @@ enum Action {
     },
     /// Stop the current move and hold.
     Stop,
+    /// Take the current position as zero: from then on positions, move targets, records and
+    /// the soft limits [safety].min_position / max_position count from it. Refused unless the
+    /// axis holds still. The zero is kept in [daemon].state (one file per axis) and applies
+    /// again after a restart of the daemon, as long as the drive keeps its position (0x6064).
+    Home,
     /// Clear a drive fault.
     FaultReset,
     /// The gains in force.
@@ -144,6 +149,10 @@ fn print_status(s: &AxisStatus) {
     }
     println!("gains     {}", gains_line(&s.gains));
     println!(
+        "zero      {:.6} rad of the drive's position (ctl home)",
+        s.zero
+    );
+    println!(
         "cycles    {}   faults {}   TPDO1 missed {}   TPDO2 missed {}",
         s.cycles, s.faults, s.missed, s.feedback_missed
     );
@@ -223,6 +232,7 @@ pub fn run(a: Args) -> CliResult {
             record,
         } => move_request(&targets, together, record, axis)?,
         Action::Stop => Request::Stop { axis },
+        Action::Home => Request::Home { axis },
         Action::FaultReset => Request::FaultReset { axis },
         Action::Gains => Request::Gains { axis },
         Action::Identify {
@@ -265,6 +275,9 @@ pub fn run(a: Args) -> CliResult {
                 .map_err(|e| format!("unexpected status from the daemon ({e}): {line}"))?;
             print_status(&s);
         }
+        Request::Home { .. } => println!(
+            "zero requested: the loop takes the current position as zero if the axis holds (see `ctl status`)"
+        ),
         Request::Gains { .. } => {
             let g: Gains = serde_json::from_value(reply["gains"].clone())
                 .map_err(|e| format!("unexpected gains from the daemon ({e}): {line}"))?;
