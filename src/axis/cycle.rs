@@ -1,4 +1,5 @@
-//! The real-time cycle of N axes on one bus: one SYNC → N TPDO1 → N servos (reference, law,
+//! The real-time cycle of N axes on one bus: one SYNC → N TPDO1 (and TPDO2, the drive's velocity
+//! and torque actual, where `[drive].feedback` maps it) → N servos (reference, law,
 //! supervision) → N RPDO1, plus the policy the services hand in (moves, stops, fault resets,
 //! gains, shutdown).
 //!
@@ -23,7 +24,7 @@ use std::time::Duration;
 use crate::bus::CanBus;
 use crate::canopen::cia402::SW_INTERNAL_LIMIT;
 use crate::control::Gains;
-use crate::drive::{pump, DriveCore, Feedback, HostCore, HostMode};
+use crate::drive::{pump, DriveCore, Feedback, HostCore, HostMode, Reading};
 use crate::rt::handoff::{EventReceiver, EventSender, MailboxReader};
 use crate::rt::timing::Clock;
 use crate::rt::{Cycle, CycleControl, CycleInfo};
@@ -202,6 +203,12 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
         self.host.drive(i)
     }
 
+    /// Put axis `i`'s zero at the drive's position `zero` rad (kept from an earlier run), before
+    /// the loop runs ([`Servo::keep_zero`]).
+    pub fn keep_zero(&mut self, i: usize, zero: f64) {
+        self.slots[i].servo.keep_zero(zero);
+    }
+
     /// The torque the last RPDO1 of axis `i` carried, per mille of rated torque.
     pub fn last_torque_per_mille(&self, i: usize) -> i16 {
         self.slots[i].last_torque
@@ -216,7 +223,27 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
         });
     }
 
-    fn push_sample(&mut self, i: usize, info: &CycleInfo, out: &ServoOutput, torque: f64) {
+    /// Axis `i`'s velocity (rad/s) and torque (N·m) actual of `reading`'s TPDO2, in the
+    /// position's scale (the servo's counts per radian) and the drive's rated torque; NaN
+    /// without one.
+    fn actual(&self, i: usize, reading: Option<&Reading>) -> (f64, f64) {
+        match reading.and_then(|r| r.actual) {
+            Some(a) => a.si(
+                self.slots[i].servo.config().counts_per_rad,
+                self.host.drive(i).info().rated_torque,
+            ),
+            None => (f64::NAN, f64::NAN),
+        }
+    }
+
+    fn push_sample(
+        &mut self,
+        i: usize,
+        info: &CycleInfo,
+        out: &ServoOutput,
+        torque: f64,
+        actual: (f64, f64),
+    ) {
         let sample = CycleSample {
             axis: i as u8,
             k: self.k,
@@ -225,6 +252,8 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
             position: out.position,
             error: out.error,
             torque,
+            velocity_actual: actual.0,
+            torque_actual: actual.1,
             latency_ns: info.latency_ns,
             state: self.slots[i].servo.state(),
             move_id: self.slots[i].move_id,
@@ -323,6 +352,16 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
                 self.started(i, r, id, record_samples);
             }
             AxisRequest::Stop => self.slots[i].servo.stop(),
+            AxisRequest::Zero => {
+                let r = match self.cannot_move(i) {
+                    Some(why) => Err(why),
+                    None => self.slots[i].servo.set_zero_here(),
+                };
+                match r {
+                    Ok(zero) => self.emit(i, AxisEvent::Zeroed { zero }),
+                    Err(e) => self.emit(i, AxisEvent::Refused(e)),
+                }
+            }
             AxisRequest::FaultReset => {
                 if self.slots[i].phase == Phase::Faulted {
                     self.host.drive_mut(i).fault_reset();
@@ -475,10 +514,15 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
             Phase::Running | Phase::Faulted => {}
         }
         let feedback = self.host.drive(i).feedback();
+        let fresh = match &feedback {
+            Some(Feedback::Fresh(r)) => Some(r),
+            _ => None,
+        };
+        let actual = self.actual(i, fresh);
         if let (Phase::Faulted, Some(Feedback::Fresh(reading))) = (self.slots[i].phase, feedback) {
             // Torque stays 0; stepping the servo keeps its position (and the status) current.
             let out = self.slots[i].servo.step(reading.position);
-            self.push_sample(i, info, &out, 0.0);
+            self.push_sample(i, info, &out, 0.0, actual);
             return 0;
         }
         if self.slots[i].phase != Phase::Running {
@@ -489,6 +533,10 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
         let before = self.slots[i].servo.state();
         let out = match feedback {
             Some(Feedback::Fresh(reading)) => {
+                if reading.actual.is_none() && self.host.drive(i).settings().feedback {
+                    let consecutive = self.host.drive(i).feedback_missed();
+                    self.emit(i, AxisEvent::FeedbackMissed { consecutive });
+                }
                 let limited = reading.statusword & SW_INTERNAL_LIMIT != 0;
                 self.slots[i].servo.step_limited(reading.position, limited)
             }
@@ -501,11 +549,11 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
         if let Some(f) = out.fault {
             // The faulting cycle's sample (the |e| or the jump that faulted) belongs to the
             // move: hand it over before the move ends; its RPDO carries 0.
-            self.push_sample(i, info, &out, 0.0);
+            self.push_sample(i, info, &out, 0.0, actual);
             self.enter_fault(i, f);
             return 0;
         }
-        self.push_sample(i, info, &out, out.torque);
+        self.push_sample(i, info, &out, out.torque, actual);
         if let Some((limit, position)) = out.travel_crossed {
             // Braked on the host-side ramp under the law (the servo already stops its
             // reference), then faulted below once it holds.

@@ -35,6 +35,9 @@ pub enum AxisRequest {
     },
     /// Brake to a stop.
     Stop,
+    /// "Current position is zero" ([`crate::servo::Servo::set_zero_here`]): refused unless the
+    /// axis holds.
+    Zero,
     /// Leave Fault and re-enable the drive.
     FaultReset,
 }
@@ -119,6 +122,20 @@ pub enum AxisEvent {
         /// Misses in a row.
         consecutive: u32,
     },
+    /// The cycle's TPDO2 (`[drive].feedback`: velocity and torque actual) did not arrive in
+    /// time; TPDO1 did, so the loop stepped as usual (this is no missed exchange); the cycle's
+    /// velocity and torque actual are unknown. `consecutive` so far.
+    FeedbackMissed {
+        /// Misses in a row.
+        consecutive: u32,
+    },
+    /// The current position became zero: `zero` is the drive's position (0x6064 over its
+    /// counts per radian, rad) that now counts as 0 (the services keep it in the state
+    /// directory).
+    Zeroed {
+        /// rad, in the drive's frame.
+        zero: f64,
+    },
     /// A move began (an identification move too: its target is its centre).
     MoveStarted {
         /// The move's id.
@@ -185,6 +202,12 @@ pub struct CycleSample {
     pub error: f64,
     /// M, N·m, as commanded.
     pub torque: f64,
+    /// The drive's velocity actual 0x606C of this cycle's TPDO2, rad/s (the position's scale
+    /// and polarity); NaN with `[drive].feedback = false` or when TPDO2 did not come.
+    pub velocity_actual: f64,
+    /// The drive's torque actual 0x6077 of this cycle's TPDO2, N·m (per mille of the rated
+    /// torque); NaN as `velocity_actual`.
+    pub torque_actual: f64,
     /// Wake-up latency, ns.
     pub latency_ns: u64,
     /// The servo's state after the cycle.

@@ -127,6 +127,8 @@ pub struct DaemonConfig {
     pub socket: PathBuf,
     /// The directory of move records.
     pub records: PathBuf,
+    /// The directory of the daemon's state: `NAME.zero.json`, each axis' zero (`ctl home`).
+    pub state: PathBuf,
     /// One of [`LOG_LEVELS`].
     pub log_level: String,
     /// `fault_policy = "stop-all"` (the default): a fault on any axis stops every axis (the
@@ -207,6 +209,8 @@ pub struct DriveConfig {
     pub sdo: SdoWrites,
     /// The drive's torque limit to write to 0x6072 at bring-up, N·m (none: read 0x6072).
     pub max_torque: Option<f64>,
+    /// Map TPDO2 = 0x606C velocity actual + 0x6077 torque actual and record them (default true).
+    pub feedback: bool,
 }
 
 /// A network interface name as Linux takes it (at most 15 bytes, IFNAMSIZ − 1), stored inline

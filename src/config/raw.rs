@@ -244,9 +244,16 @@ pub struct RawDrive {
     /// none: 0x6072 is read from the drive (or the rated torque where it has none).
     #[serde(default)]
     pub max_torque: Option<f64>,
+    /// Map TPDO2 = velocity actual 0x606C + torque actual 0x6077 (every SYNC) at bring-up and
+    /// record them; false: TPDO2 is left as the drive has it and not read.
+    #[serde(default = "default_feedback")]
+    pub feedback: bool,
 }
 
 fn default_write_cycle_period() -> bool {
+    true
+}
+fn default_feedback() -> bool {
     true
 }
 
@@ -341,6 +348,7 @@ impl Default for RawDrive {
             polarity: Polarity::Normal,
             sdo: Vec::new(),
             max_torque: None,
+            feedback: default_feedback(),
         }
     }
 }
@@ -509,6 +517,8 @@ impl Default for RawSafety {
 pub const DEFAULT_SOCKET: &str = "/run/fracaxis/fracaxis.sock";
 /// Where the daemon writes move records when `[daemon].records` is not given.
 pub const DEFAULT_RECORDS: &str = "/var/lib/fracaxis/records";
+/// Where the daemon keeps its state (the axes' zeros, `ctl home`) unless `[daemon].state` says.
+pub const DEFAULT_STATE: &str = "/var/lib/fracaxis/state";
 /// The log levels `[daemon].log_level` accepts.
 pub const LOG_LEVELS: [&str; 6] = ["off", "error", "warn", "info", "debug", "trace"];
 
@@ -522,6 +532,9 @@ pub struct RawDaemon {
     /// The directory of move records.
     #[serde(default = "default_records")]
     pub records: PathBuf,
+    /// The directory of the daemon's state: each axis' zero (`ctl home`), kept across restarts.
+    #[serde(default = "default_state")]
+    pub state: PathBuf,
     /// One of [`LOG_LEVELS`]; `RUST_LOG` overrides it.
     #[serde(default = "default_log_level")]
     pub log_level: String,
@@ -540,6 +553,9 @@ fn default_socket() -> PathBuf {
 fn default_records() -> PathBuf {
     DEFAULT_RECORDS.into()
 }
+fn default_state() -> PathBuf {
+    DEFAULT_STATE.into()
+}
 fn default_log_level() -> String {
     "info".into()
 }
@@ -549,6 +565,7 @@ impl Default for RawDaemon {
         Self {
             socket: default_socket(),
             records: default_records(),
+            state: default_state(),
             log_level: default_log_level(),
             fault_policy: default_fault_policy(),
         }

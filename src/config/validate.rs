@@ -483,6 +483,7 @@ impl Check<'_> {
                 .max_torque
                 .map(|t| self.positive("drive", "max_torque", t))
                 .transpose()?,
+            feedback: d.feedback,
         };
         self.cycle_period_objects(d, period)?;
         if let Some(t) = drive.max_torque {
@@ -693,6 +694,7 @@ impl Check<'_> {
         let daemon = DaemonConfig {
             socket: resolve("socket", &dm.socket)?,
             records: resolve("records", &dm.records)?,
+            state: resolve("state", &dm.state)?,
             log_level: if LOG_LEVELS.contains(&dm.log_level.as_str()) {
                 dm.log_level.clone()
             } else {
