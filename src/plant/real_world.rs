@@ -254,6 +254,16 @@ impl AxisModel {
                 torque: m,
             };
         }
+        // At rest, untwisted, with no torque delivered or commanded, nothing moves: skip the
+        // sub-steps (a rotor idle between heartbeats would otherwise integrate every 10 µs).
+        if m == 0.0
+            && s.torque == 0.0
+            && s.motor.speed == 0.0
+            && s.load.speed == 0.0
+            && s.motor.position == s.load.position
+        {
+            return s;
+        }
         let n = (h / MAX_SUBSTEP).ceil().max(1.0);
         let dt = h / n;
         let mut x = Vec5::of(&s, self.rw.load.is_some());
