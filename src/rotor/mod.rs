@@ -33,6 +33,10 @@
 //! - Physics: `J θ'' + B θ' + c·sign θ' = M` with stiction at rest while |M| ≤ c
 //!   ([`friction`]; c = 0 by default, set by `[rotor].coulomb`), J and B from `[plant]` unless
 //!   `[rotor]` overrides them (so the rotor can differ from the model the daemon is given).
+//!   `[rotor]` may add a breakaway torque, a current loop, a compliant load, encoder lines and
+//!   noise ([`crate::plant::real_world`]: the encoder reads the motor) and a transport delay of
+//!   the command ([`actuator`]); in real time `[rt].slowdown` runs the physics slower than the
+//!   clock.
 //!   [`Timing::RealTime`]: the state is integrated exactly (ZOH, stick/slip events within the
 //!   interval) from event to event with the torque in force, so a torque change at any instant
 //!   is honoured. Physics,
@@ -574,8 +578,7 @@ impl RotorNode {
 
     /// The torque commanded now, N·m (0 unless Operation enabled): what acts on the rotor after
     /// the transport delay and through the current loop, when `[rotor]` has them, else at once.
-    /// With 0x607E's position polarity
-    /// bit the setpoint acts negated (see [`od`]: the rotor's choice, as CiA 402 defines 0x607E
+    /// With 0x607E's position polarity bit the setpoint acts negated (see [`od`]: the rotor's choice, as CiA 402 defines 0x607E
     /// for position and velocity values only).
     pub fn torque(&self) -> f64 {
         if self.od.device().torque_enabled() && !self.ignoring {
