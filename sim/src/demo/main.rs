@@ -75,7 +75,7 @@ struct Args {
     /// rotor's physics K times slower than the clock, so that an emulated VM, which cannot hold
     /// 6 ms, still closes a real-time loop whose timing errors shrink K-fold. 1 on a machine
     /// that holds the period.
-    #[arg(long, value_name = "K", default_value_t = 4)]
+    #[arg(long, value_name = "K", default_value_t = 8)]
     slowdown: u32,
     /// Which runs: the lockstep runs on the paper's rotor (three controllers and the two-axis
     /// run), the real-world runs in real time, or all.
