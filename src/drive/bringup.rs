@@ -108,42 +108,36 @@ impl<B: CanBus> Drive<B> {
         // 3b. Commissioning: cycle period, polarity, [[drive.sdo]] (commission.rs).
         d.commission(&mut clock)?;
         // 4. PDOs.
-        let rpdo = pdo::remap_sequence(
+        d.remap(
+            Step::RemapRpdo1,
             pdo::PdoDirection::Rpdo,
             1,
             u32::from(d.core().rpdo_id()),
             settings.rpdo_transmission(),
             &rpdo1_mapping(),
-        )
-        .map_err(|e| err(Step::RemapRpdo1, None, Cause::BadValue(e.to_string())))?;
-        for w in rpdo.as_slice() {
-            d.download(Step::RemapRpdo1, w.index, w.sub, w.data(), &mut clock)?;
-        }
-        let tpdo = pdo::remap_sequence(
+            &mut clock,
+        )?;
+        d.remap(
+            Step::RemapTpdo1,
             pdo::PdoDirection::Tpdo,
             1,
             u32::from(d.core().tpdo_id()) | pdo::COB_ID_NO_RTR,
             TransmissionType::SyncEvery(1),
             &tpdo1_mapping(),
-        )
-        .map_err(|e| err(Step::RemapTpdo1, None, Cause::BadValue(e.to_string())))?;
-        for w in tpdo.as_slice() {
-            d.download(Step::RemapTpdo1, w.index, w.sub, w.data(), &mut clock)?;
-        }
+            &mut clock,
+        )?;
         // 4b. [drive].feedback: TPDO2 = velocity actual + torque actual, every SYNC. A refusal
         // fails bring-up (the error names the object); with feedback off TPDO2 is not touched.
         if settings.feedback {
-            let tpdo2 = pdo::remap_sequence(
+            d.remap(
+                Step::RemapTpdo2,
                 pdo::PdoDirection::Tpdo,
                 2,
                 u32::from(d.core().tpdo2_id()) | pdo::COB_ID_NO_RTR,
                 TransmissionType::SyncEvery(1),
                 &tpdo2_mapping(),
-            )
-            .map_err(|e| err(Step::RemapTpdo2, None, Cause::BadValue(e.to_string())))?;
-            for w in tpdo2.as_slice() {
-                d.download(Step::RemapTpdo2, w.index, w.sub, w.data(), &mut clock)?;
-            }
+                &mut clock,
+            )?;
         }
         // 5. Scales.
         let obj = (RATED_TORQUE, 0);
@@ -549,6 +543,27 @@ impl<B: CanBus> Drive<B> {
                 Err(err(step, Some(obj), Cause::Sdo { abort, origin }))
             }
         }
+    }
+
+    /// Map PDO `n` of `dir` on `cob_id` with `transmission` and `mapping`: CiA 301's sequence
+    /// (disable, clear, entries, count, enable), each write an SDO download under `step`.
+    #[allow(clippy::too_many_arguments)]
+    fn remap<C: FnMut() -> Duration>(
+        &mut self,
+        step: Step,
+        dir: pdo::PdoDirection,
+        n: u8,
+        cob_id: u32,
+        transmission: TransmissionType,
+        mapping: &pdo::PdoMapping,
+        clock: &mut C,
+    ) -> Result<(), BringUpError> {
+        let seq = pdo::remap_sequence(dir, n, cob_id, transmission, mapping)
+            .map_err(|e| err(step, None, Cause::BadValue(e.to_string())))?;
+        for w in seq.as_slice() {
+            self.download(step, w.index, w.sub, w.data(), clock)?;
+        }
+        Ok(())
     }
 
     pub(super) fn download<C: FnMut() -> Duration>(
