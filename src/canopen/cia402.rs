@@ -15,7 +15,8 @@
 //! `0xxx x01x`, Disable operation `0xxx 0111`, Fault reset: rising edge of bit 7.
 
 pub use super::objects::{
-    CONTROLWORD, MODES_OF_OPERATION, MODES_OF_OPERATION_DISPLAY, STATUSWORD, SUPPORTED_DRIVE_MODES,
+    CONTROLWORD, HOME_OFFSET, HOMING_METHOD, MODES_OF_OPERATION, MODES_OF_OPERATION_DISPLAY,
+    STATUSWORD, SUPPORTED_DRIVE_MODES,
 };
 use super::sdo::SdoAbort;
 
@@ -35,6 +36,14 @@ pub const SW_INTERNAL_LIMIT: u16 = 1 << 11;
 /// "Operation mode dependent bits of the statusword": "0 = Target … ignored, 1 = … used as
 /// input").
 pub const SW_TARGET_USED: u16 = 1 << 12;
+/// Statusword bit 12 in homing mode (6): homing attained (CiA 402, IEC 61800-7-201, homing
+/// mode's statusword: bit 13, 12, 10 = 0, 1, 1 "homing procedure is completed successfully").
+pub const SW_HOMING_ATTAINED: u16 = 1 << 12;
+/// Statusword bit 13 in homing mode (6): homing error.
+pub const SW_HOMING_ERROR: u16 = 1 << 13;
+/// Controlword bit 4 in homing mode (6): homing operation start (acts on its rising edge in
+/// Operation enabled; clearing it interrupts the procedure).
+pub const CW_HOMING_START: u16 = 1 << 4;
 /// Controlword bit 7: fault reset (acts on its rising edge).
 pub const CW_FAULT_RESET: u16 = 1 << 7;
 /// Controlword bit 8: halt.

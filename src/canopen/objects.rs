@@ -28,6 +28,12 @@ pub const STATUSWORD: u16 = 0x6041;
 pub const MODES_OF_OPERATION: u16 = 0x6060;
 /// 0x6061 modes of operation display.
 pub const MODES_OF_OPERATION_DISPLAY: u16 = 0x6061;
+/// 0x607C home offset (INTEGER32, position units): the offset between the home position and the
+/// zero, applied when homing completes. Drives differ in its sign; the virtual rotor, like KEB's
+/// F6, sets 0x6064 = 0x607C at the home position.
+pub const HOME_OFFSET: u16 = 0x607C;
+/// 0x6098 homing method (INTEGER8): 35 and 37 home on the current position.
+pub const HOMING_METHOD: u16 = 0x6098;
 /// 0x6064 position actual value, increments.
 pub const POSITION_ACTUAL: u16 = 0x6064;
 /// 0x606C velocity actual value.

@@ -52,6 +52,9 @@
 //! - Faults set 0x1001 and 0x603F, put the drive through Fault reaction active to Fault at once
 //!   (torque off); a fault reset sends the EMCY "error reset" (0x0000).
 //! - Short RPDOs are dropped with EMCY 0x8210 (PDO not processed due to length error).
+//! - Homing (0x6060 = 6): methods 35 and 37 (0x6098) on the rising edge of controlword bit 4 in
+//!   Operation enabled make the current position read 0x607C; no torque in mode 6; statusword
+//!   bits 13, 12, 10 as CiA 402's homing table (`sim/virtual-rotor-od.md`).
 
 pub mod actuator;
 pub use crate::plant::friction;
@@ -61,7 +64,9 @@ pub mod run;
 use std::time::Duration;
 
 use crate::canopen::cia402::Cia402State;
-use crate::canopen::cia402::{ModeOfOperation, SW_INTERNAL_LIMIT, SW_TARGET_USED};
+use crate::canopen::cia402::{
+    ModeOfOperation, SW_HOMING_ERROR, SW_INTERNAL_LIMIT, SW_TARGET_REACHED, SW_TARGET_USED,
+};
 use crate::canopen::commissioning::POLARITY_POSITION;
 use crate::canopen::emcy::{self, Emcy};
 use crate::canopen::heartbeat::{self, HeartbeatConsumer, HeartbeatEvent, HeartbeatProducer};
@@ -503,7 +508,22 @@ pub struct RotorNode {
     event_due: [Option<Duration>; 2],
     last_tpdo: [Option<CanFrame>; 2],
     prev_drive: Cia402State,
+    /// Counts added to the encoder's for 0x6064, fixed by homing (0 until then).
+    home_shift: i64,
+    /// The result of the last homing start, while the mode display is 6.
+    homing: Homing,
     stats: RotorStats,
+}
+
+/// Where the homing procedure stands (mode 6): statusword bits 13, 12, 10.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Homing {
+    /// Not started, or the mode was left: `0 0 1`.
+    NotStarted,
+    /// Completed: `0 1 1`.
+    Attained,
+    /// Failed with the axis at rest: `1 0 1`.
+    Failed,
 }
 
 impl RotorNode {
@@ -539,6 +559,8 @@ impl RotorNode {
             event_due: [None; 2],
             last_tpdo: [None; 2],
             prev_drive,
+            home_shift: 0,
+            homing: Homing::NotStarted,
             stats: RotorStats::default(),
             od,
             s,
@@ -581,7 +603,10 @@ impl RotorNode {
     /// With 0x607E's position polarity bit the setpoint acts negated (see [`od`]: the rotor's choice, as CiA 402 defines 0x607E
     /// for position and velocity values only).
     pub fn torque(&self) -> f64 {
-        if self.od.device().torque_enabled() && !self.ignoring {
+        let mode = self.od.device().mode_of_operation_display();
+        let torque_mode = mode == ModeOfOperation::CyclicSyncTorque.code()
+            || mode == ModeOfOperation::ProfileTorque.code();
+        if self.od.device().torque_enabled() && torque_mode && !self.ignoring {
             let lim = self.od.max_torque().min(i16::MAX as u16) as i16;
             let m = per_mille_to_torque(self.latched.clamp(-lim, lim), self.s.rated_torque);
             if self.od.polarity() & POLARITY_POSITION != 0 {
@@ -877,6 +902,36 @@ impl RotorNode {
         }
     }
 
+    /// The encoder's reading in 0x6064 counts before the home shift and the noise: the motor's
+    /// angle through the encoder lines, the gear, the factor group and the polarity.
+    fn encoder_counts(&self) -> f64 {
+        let per_rad = self.od.counts_per_load_rev() / std::f64::consts::TAU;
+        let sign = if self.od.polarity() & POLARITY_POSITION != 0 {
+            -1.0
+        } else {
+            1.0
+        };
+        let seen = self
+            .s
+            .real_world
+            .encoder_angle(self.state.motor.position, self.s.gear.value());
+        sign * seen * per_rad
+    }
+
+    /// A homing start (mode 6): methods 35 and 37 make the current position the home, where
+    /// 0x6064 reads 0x607C from now on; any other method (0) fails.
+    fn home(&mut self) {
+        self.homing = match self.od.homing_method() {
+            35 | 37 => {
+                let here = self.encoder_counts().round() as i64;
+                self.home_shift = i64::from(self.od.home_offset()) - here;
+                self.measure();
+                Homing::Attained
+            }
+            _ => Homing::Failed,
+        };
+    }
+
     /// Update 0x6064, 0x606C and 0x6077 from the rotor's state.
     fn measure(&mut self) {
         let per_rad = self.od.counts_per_load_rev() / std::f64::consts::TAU;
@@ -884,13 +939,9 @@ impl RotorNode {
         let sign = |bit: u8| if polarity & bit != 0 { -1.0 } else { 1.0 };
         let noise = self.rng.symmetric(self.s.faults.encoder_noise) as f64
             + self.noise.gaussian(self.s.real_world.encoder_noise);
-        let seen = self
-            .s
-            .real_world
-            .encoder_angle(self.state.motor.position, self.s.gear.value());
-        let counts = (sign(POLARITY_POSITION) * seen * per_rad + noise).round();
+        let counts = (self.encoder_counts() + noise).round();
         // Wrap through i64 (exact for |c| < 2⁶³) as a real encoder register does.
-        let pos = (counts as i64) as i32;
+        let pos = (counts as i64).wrapping_add(self.home_shift) as i32;
         let vel = (sign(crate::canopen::commissioning::POLARITY_VELOCITY)
             * self.state.motor.speed
             * per_rad)
@@ -1021,6 +1072,7 @@ impl RotorNode {
             NmtTransition::ResetNode | NmtTransition::ResetCommunication => {
                 if t == NmtTransition::ResetNode {
                     self.od = RotorOd::new(&self.s);
+                    self.home_shift = 0;
                     self.latched = 0;
                     self.fresh = false;
                 } else {
@@ -1111,10 +1163,26 @@ impl RotorNode {
             && i32::from(self.od.target_torque()).abs() > i32::from(self.od.max_torque());
         self.od.device_mut().set_flag(SW_INTERNAL_LIMIT, limited);
         // Bit 12 in cyclic synchronous torque: the target torque is used (Operation enabled).
-        let cst = self.od.device().mode_of_operation_display()
-            == ModeOfOperation::CyclicSyncTorque.code();
+        let mode = self.od.device().mode_of_operation_display();
+        let cst = mode == ModeOfOperation::CyclicSyncTorque.code();
+        let homing_mode = mode == ModeOfOperation::Homing.code();
+        if !homing_mode {
+            self.homing = Homing::NotStarted;
+        } else if self.od.take_homing_start() {
+            self.home();
+        }
         let used = cst && self.od.device().torque_enabled() && !self.ignoring;
-        self.od.device_mut().set_flag(SW_TARGET_USED, used);
+        let attained = homing_mode && self.homing == Homing::Attained;
+        // SW_TARGET_USED and SW_HOMING_ATTAINED are both bit 12, by mode.
+        self.od
+            .device_mut()
+            .set_flag(SW_TARGET_USED, used || attained);
+        let failed = homing_mode && self.homing == Homing::Failed;
+        self.od.device_mut().set_flag(SW_HOMING_ERROR, failed);
+        // Bit 10 in mode 6: no procedure is in progress (this rotor's end at once).
+        self.od
+            .device_mut()
+            .set_flag(SW_TARGET_REACHED, homing_mode);
         self.command_changed(now);
     }
 }

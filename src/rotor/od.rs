@@ -8,7 +8,7 @@
 //! ([`super::RotorNode`]) writes the measured values (0x6064, 0x606C, 0x6077) with
 //! [`RotorOd::set_measurements`] and reads the setpoints back.
 
-use crate::canopen::cia402::Cia402Device;
+use crate::canopen::cia402::{Cia402Device, CW_HOMING_START};
 use crate::canopen::commissioning::InterpolationPeriod;
 use crate::canopen::od::{Access, Dictionary, Kind, ObjectDictionary};
 use crate::canopen::pdo::{MapEntry, PdoConfig, PdoMapping, TransmissionType};
@@ -69,14 +69,19 @@ pub fn is_dummy(index: u16) -> bool {
     (0x0002..=0x0007).contains(&index)
 }
 
-/// The supported drive modes (0x6502): profile torque (bit 3) and cyclic synchronous torque
-/// (bit 9).
+/// The supported drive modes (0x6502): profile torque (bit 3), homing (bit 5; methods 35 and 37
+/// only) and cyclic synchronous torque (bit 9).
 pub fn supported_modes() -> u32 {
     ModeOfOperation::supported_mask(&[
         ModeOfOperation::ProfileTorque,
+        ModeOfOperation::Homing,
         ModeOfOperation::CyclicSyncTorque,
     ])
 }
+
+/// The homing methods the rotor runs (0x6098): 35 and 37 home on the current position; 0 is
+/// "no method" (a start then fails with statusword bit 13).
+pub const HOMING_METHODS: [i8; 3] = [0, 35, 37];
 
 /// The default PDO parameters of `node`, all valid: RPDO1 = 0x6040 + 0x6071 on 0x200+n, RPDO2 =
 /// 0x6040 + 0x6060 on 0x300+n (both type 255); TPDO1 = 0x6041 + 0x6064 on 0x180+n, TPDO2 =
@@ -137,6 +142,9 @@ pub struct RotorOd {
     consumer_1016: u32,
     controlword: u16,
     comm_changed: bool,
+    /// A rising edge of controlword bit 4 in Operation enabled and mode 6 came: the node runs
+    /// the homing method ([`RotorOd::take_homing_start`]).
+    homing_start: bool,
 }
 
 fn u32_of(data: &[u8]) -> Result<u32, SdoAbort> {
@@ -236,6 +244,8 @@ impl RotorOd {
         // 0x60C2. The rotor scales 0x6064 by the factor group as it stands in the dictionary.
         t.insert_value(obj::COMMUNICATION_CYCLE_PERIOD, 0, Access::Rw, Kind::U32, 0);
         t.insert_value(obj::POLARITY, 0, Access::Rw, Kind::U8, 0);
+        t.insert_value(obj::HOME_OFFSET, 0, Access::Rw, Kind::I32, 0);
+        t.insert_value(obj::HOMING_METHOD, 0, Access::Rw, Kind::I8, 0);
         t.insert_value(obj::GEAR_RATIO, 0, Access::Ro, Kind::U8, 2);
         for (sub, v) in [(1, s.gear.num), (2, s.gear.den)] {
             t.insert_value(obj::GEAR_RATIO, sub, Access::Rw, Kind::U32, i64::from(v));
@@ -275,6 +285,7 @@ impl RotorOd {
             consumer_1016: s.consumer_1016(),
             controlword: 0,
             comm_changed: true,
+            homing_start: false,
         }
     }
 
@@ -372,6 +383,28 @@ impl RotorOd {
     /// 0x1016 sub 1.
     pub fn consumer_1016(&self) -> u32 {
         self.consumer_1016
+    }
+
+    /// Did a homing start (controlword bit 4 rising in Operation enabled, mode 6) come since the
+    /// last call? Clears the flag.
+    pub fn take_homing_start(&mut self) -> bool {
+        std::mem::take(&mut self.homing_start)
+    }
+
+    /// 0x6098.
+    pub fn homing_method(&self) -> i8 {
+        self.table
+            .read_array::<1>(obj::HOMING_METHOD, 0)
+            .map(i8::from_le_bytes)
+            .unwrap_or(0)
+    }
+
+    /// 0x607C, counts.
+    pub fn home_offset(&self) -> i32 {
+        self.table
+            .read_array::<4>(obj::HOME_OFFSET, 0)
+            .map(i32::from_le_bytes)
+            .unwrap_or(0)
     }
 
     /// Was 0x1016 or 0x1017 written (or reset) since the last call? Clears the flag.
@@ -538,9 +571,24 @@ impl ObjectDictionary for RotorOd {
             obj::CONTROLWORD => {
                 sub0()?;
                 let cw = u16_of(data)?;
+                let rising = cw & CW_HOMING_START != 0 && self.controlword & CW_HOMING_START == 0;
                 self.controlword = cw;
                 self.dev.on_controlword(cw);
+                if rising
+                    && self.dev.torque_enabled()
+                    && self.dev.mode_of_operation_display() == ModeOfOperation::Homing.code()
+                {
+                    self.homing_start = true;
+                }
                 Ok(())
+            }
+            obj::HOMING_METHOD => {
+                sub0()?;
+                let [m] = <[u8; 1]>::try_from(data).map_err(|_| SdoAbort::LengthMismatch)?;
+                if !HOMING_METHODS.contains(&(m as i8)) {
+                    return Err(SdoAbort::ValueRange);
+                }
+                self.table.write(index, sub, data)
             }
             obj::MODES_OF_OPERATION => {
                 sub0()?;

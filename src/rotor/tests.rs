@@ -212,7 +212,9 @@ fn sdo_reads_of_every_object_give_the_eds_defaults() {
         (0x608F, 0, u8_(2)),
         (0x608F, 1, u32_(1_048_576)),
         (0x608F, 2, u32_(1)),
-        (0x6502, 0, u32_(0x0000_0208)),
+        (0x607C, 0, u32_(0)),
+        (0x6098, 0, u8_(0)),
+        (0x6502, 0, u32_(0x0000_0228)),
     ];
     let pdo = |comm: u16, cob: u32, ty: u8, map: &[u32]| {
         let mut v = vec![
@@ -759,3 +761,6 @@ mod commission;
 
 #[path = "tests_real_world.rs"]
 mod real_world;
+
+#[path = "tests_homing.rs"]
+mod homing;
