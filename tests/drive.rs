@@ -151,6 +151,25 @@ fn bring_up_falls_back_to_profile_torque() {
     assert_eq!(rig.drive.info().mode.code(), 4);
 }
 
+/// `[drive].homing_method` on a drive whose 0x6502 has no homing mode (bit 5): bring-up stops
+/// at the homing step, naming 0x6502 and saying what to do instead.
+#[test]
+fn homing_on_a_drive_without_homing_mode_is_refused_naming_0x6502() {
+    let s = DriveSettings {
+        homing: Some(fracaxis::config::HomingMethod::CurrentPosition37),
+        ..settings()
+    };
+    let (e, _) = start_with(s, fake::Knobs::default())
+        .err()
+        .expect("no homing mode: bring-up must fail");
+    assert_eq!((e.step, e.object), (BringUpStep::Homing, Some((0x6502, 0))));
+    let text = e.to_string();
+    assert!(
+        text.contains("no homing mode") && text.contains("ctl home"),
+        "{text}"
+    );
+}
+
 /// Nothing is written to a node before it has shown it is the device meant: a CiA 401 module at
 /// the drive's node ID, or a drive of another product than `[drive].product_code`, is refused at
 /// the identity step, naming the object, with not one SDO write sent; the right identity passes.

@@ -211,6 +211,42 @@ pub struct DriveConfig {
     pub max_torque: Option<f64>,
     /// Map TPDO2 = 0x606C velocity actual + 0x6077 torque actual and record them (default true).
     pub feedback: bool,
+    /// CiA 402 homing on the current position at bring-up (0x6098 = 35 or 37); none: no drive
+    /// homing (default).
+    pub homing_method: Option<HomingMethod>,
+    /// Longest wait for homing attained (default 2 s).
+    pub homing_timeout: std::time::Duration,
+}
+
+/// `[drive].homing_method`: the CiA 402 homing methods fracaxis runs, both "homing on the
+/// current position" (the axis does not move): the drive makes where it stands its home, and
+/// its 0x6064 reads its home offset 0x607C there. 35 is the number of the 2008 edition of
+/// CiA 402, deprecated for 37 since; drives implement one or both.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum HomingMethod {
+    /// 0x6098 = 35.
+    CurrentPosition35,
+    /// 0x6098 = 37.
+    CurrentPosition37,
+}
+
+impl HomingMethod {
+    /// From a 0x6098 value; `None` for any method but 35 and 37.
+    pub fn from_code(code: i64) -> Option<Self> {
+        match code {
+            35 => Some(Self::CurrentPosition35),
+            37 => Some(Self::CurrentPosition37),
+            _ => None,
+        }
+    }
+
+    /// The 0x6098 value.
+    pub fn code(self) -> i8 {
+        match self {
+            Self::CurrentPosition35 => 35,
+            Self::CurrentPosition37 => 37,
+        }
+    }
 }
 
 /// A network interface name as Linux takes it (at most 15 bytes, IFNAMSIZ − 1), stored inline

@@ -248,6 +248,13 @@ pub struct RawDrive {
     /// record them; false: TPDO2 is left as the drive has it and not read.
     #[serde(default = "default_feedback")]
     pub feedback: bool,
+    /// CiA 402 homing at bring-up with this method (0x6098): 35 or 37, "homing on the current
+    /// position"; none: no drive homing (`ctl home` still sets the host-side zero).
+    #[serde(default)]
+    pub homing_method: Option<i64>,
+    /// Longest wait for the drive to report homing attained (statusword bit 12), ms.
+    #[serde(default = "default_homing_timeout_ms")]
+    pub homing_timeout_ms: u64,
 }
 
 fn default_write_cycle_period() -> bool {
@@ -255,6 +262,9 @@ fn default_write_cycle_period() -> bool {
 }
 fn default_feedback() -> bool {
     true
+}
+fn default_homing_timeout_ms() -> u64 {
+    2000
 }
 
 /// `[drive].polarity`: the sense of the drive's position and velocity (object 0x607E).
@@ -349,6 +359,8 @@ impl Default for RawDrive {
             sdo: Vec::new(),
             max_torque: None,
             feedback: default_feedback(),
+            homing_method: None,
+            homing_timeout_ms: default_homing_timeout_ms(),
         }
     }
 }

@@ -162,3 +162,39 @@ fn feedback_is_on_by_default_and_per_axis() {
     let got: Vec<bool> = axes.axes.iter().map(|a| a.config.drive.feedback).collect();
     assert_eq!(got, [true, false]);
 }
+
+#[test]
+fn homing_method_is_35_or_37_and_off_by_default() {
+    use crate::config::HomingMethod;
+    let c = parse(BASE).unwrap();
+    assert_eq!(c.drive.homing_method, None);
+    assert_eq!(c.drive.homing_timeout, std::time::Duration::from_secs(2));
+    for (code, want) in [
+        (35, HomingMethod::CurrentPosition35),
+        (37, HomingMethod::CurrentPosition37),
+    ] {
+        let text = format!("{BASE}\n[drive]\nhoming_method = {code}\nhoming_timeout_ms = 500\n");
+        let c = parse(&text).unwrap();
+        assert_eq!(c.drive.homing_method, Some(want));
+        assert_eq!(i64::from(want.code()), code);
+        assert_eq!(
+            c.drive.homing_timeout,
+            std::time::Duration::from_millis(500)
+        );
+    }
+    // A method that searches a switch or an index moves the axis: refused, with its line.
+    for code in [1, 17, 34, 36, 0, -1] {
+        let text = format!("{BASE}\n[drive]\nhoming_method = {code}\n");
+        let e = parse(&text).unwrap_err();
+        let at = format!(
+            "test.toml:{}",
+            line_of(&text, &format!("homing_method = {code}"))
+        );
+        let msg = e.to_string();
+        assert!(msg.contains(&at), "{msg}");
+        assert!(
+            msg.contains("35 and 37") && msg.contains("ctl home"),
+            "{msg}"
+        );
+    }
+}

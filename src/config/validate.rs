@@ -484,6 +484,8 @@ impl Check<'_> {
                 .map(|t| self.positive("drive", "max_torque", t))
                 .transpose()?,
             feedback: d.feedback,
+            homing_method: self.homing_method(d)?,
+            homing_timeout: std::time::Duration::from_millis(d.homing_timeout_ms),
         };
         self.cycle_period_objects(d, period)?;
         if let Some(t) = drive.max_torque {
@@ -593,6 +595,22 @@ impl Check<'_> {
                 "period",
                 format!(
                     "[controller].period {period} s cannot be written to the drive: {e} (or set [drive].write_cycle_period = false to write neither 0x1006 nor 0x60C2)"
+                ),
+            )
+        })
+    }
+
+    /// `[drive].homing_method`: 35 or 37, the methods that home on the current position.
+    fn homing_method(&self, d: &RawDrive) -> Result<Option<HomingMethod>, ConfigError> {
+        let Some(code) = d.homing_method else {
+            return Ok(None);
+        };
+        HomingMethod::from_code(code).map(Some).ok_or_else(|| {
+            self.err(
+                "drive",
+                "homing_method",
+                format!(
+                    "[drive].homing_method = {code}: fracaxis runs the CiA 402 homing methods that home on the current position, 35 and 37 (the axis does not move; use the one your drive's manual lists for 0x6098). Methods that search a switch or an index pulse move the axis under the drive's own control and are not run from here; home with the drive's tool, or set the host-side zero with `fracaxis ctl home`"
                 ),
             )
         })

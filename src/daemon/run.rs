@@ -132,7 +132,7 @@ pub fn run(path: &Path) -> Result<(), RunError> {
     };
     // The zeros kept by `ctl home`, read before anything touches the bus: a file that cannot be
     // read refuses the start (a lost zero would move every target).
-    let zeros: Vec<f64> = axes
+    let mut zeros: Vec<f64> = axes
         .iter()
         .map(|a| crate::daemon::zero::load(&a.config.daemon.state, &a.name))
         .collect::<Result<_, _>>()
@@ -158,8 +158,21 @@ pub fn run(path: &Path) -> Result<(), RunError> {
         .iter()
         .map(|a| axis_label(&a.name, &a.config, axes.len()))
         .collect();
-    for (label, info) in labels.iter().zip(&assembly.ends.drives) {
+    for (i, (label, info)) in labels.iter().zip(&assembly.ends.drives).enumerate() {
         tracing::info!(axis = %label, rated_torque_nm = info.rated_torque, counts_per_rev = info.counts_per_rev, mode = ?info.mode, "drive up");
+        // [drive].homing_method: the drive's own reference was just set where the axis stands,
+        // so a zero kept by an earlier `ctl home` (a position against the old reference) no
+        // longer means anything: it is cleared, in memory and in its file.
+        if let Some(h) = info.homed {
+            if zeros[i] != 0.0 {
+                tracing::warn!(axis = %label, kept = zeros[i], method = h.method.code(), "the drive was homed at bring-up: the zero kept from an earlier `ctl home` ({} rad of the old reference) is cleared; positions count from the drive's home", zeros[i]);
+                zeros[i] = 0.0;
+                let a = &axes[i];
+                if let Err(e) = crate::daemon::zero::store(&a.config.daemon.state, &a.name, 0.0) {
+                    tracing::warn!(axis = %label, "could not clear the kept zero's file ({e}); the next start homes the drive and clears it again");
+                }
+            }
+        }
     }
     let compose::Assembly {
         mut cycle,

@@ -169,40 +169,13 @@ impl<B: CanBus> Drive<B> {
                     )),
                 )
             })?;
-        d.c().info.mode = mode;
-        d.download(
-            Step::SetMode,
-            MODES_OF_OPERATION,
-            0,
-            &[mode.code() as u8],
-            &mut clock,
-        )?;
-        let obj = (MODES_OF_OPERATION_DISPLAY, 0);
-        let give_up = clock() + settings.enable_timeout;
-        loop {
-            let shown = d.upload(Step::CheckMode, obj, &mut clock)?;
-            let shown = shown.to_i8().map_err(|a| {
-                err(
-                    Step::CheckMode,
-                    Some(obj),
-                    Cause::BadValue(format!("0x6061 is not one byte: {a}")),
-                )
-            })?;
-            if shown == mode.code() {
-                break;
-            }
-            if clock() >= give_up {
-                return Err(err(
-                    Step::CheckMode,
-                    Some(obj),
-                    Cause::BadValue(format!(
-                        "0x6061 shows mode {shown}, not the {} written to 0x6060",
-                        mode.code()
-                    )),
-                ));
-            }
-            std::thread::sleep(Duration::from_millis(1));
+        // 5c. [drive].homing_method: CiA 402 homing on the current position (homing.rs), in
+        // mode 6 before the torque mode is selected.
+        if let Some(method) = settings.homing {
+            d.c().info.homed = Some(d.home(method, &mut clock)?);
         }
+        d.c().info.mode = mode;
+        d.select_mode(mode, &mut clock)?;
         // 7. Where the drive's state machine is.
         let obj = (STATUSWORD, 0);
         let sw = d
@@ -238,6 +211,47 @@ impl<B: CanBus> Drive<B> {
             "drive brought up"
         );
         Ok(d)
+    }
+
+    /// Write 0x6060 = `mode` and wait (up to `enable_timeout`) for 0x6061 to show it.
+    pub(super) fn select_mode<C: FnMut() -> Duration>(
+        &mut self,
+        mode: ModeOfOperation,
+        clock: &mut C,
+    ) -> Result<(), BringUpError> {
+        self.download(
+            Step::SetMode,
+            MODES_OF_OPERATION,
+            0,
+            &[mode.code() as u8],
+            clock,
+        )?;
+        let obj = (MODES_OF_OPERATION_DISPLAY, 0);
+        let give_up = clock() + self.c().settings.enable_timeout;
+        loop {
+            let shown = self.upload(Step::CheckMode, obj, clock)?;
+            let shown = shown.to_i8().map_err(|a| {
+                err(
+                    Step::CheckMode,
+                    Some(obj),
+                    Cause::BadValue(format!("0x6061 is not one byte: {a}")),
+                )
+            })?;
+            if shown == mode.code() {
+                return Ok(());
+            }
+            if clock() >= give_up {
+                return Err(err(
+                    Step::CheckMode,
+                    Some(obj),
+                    Cause::BadValue(format!(
+                        "0x6061 shows mode {shown}, not the {} written to 0x6060",
+                        mode.code()
+                    )),
+                ));
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
     }
 
     /// Bring-up step 5b: with [`DriveSettings::max_torque`], write it to 0x6072 in per mille of

@@ -197,6 +197,7 @@ impl DriveCore {
                 supported_modes: 0,
                 mode: crate::canopen::ModeOfOperation::CyclicSyncTorque,
                 statusword: 0,
+                homed: None,
             },
             sdo: SdoClient::new(node, settings.sdo_timeout),
             drive_hb: HeartbeatConsumer::new(node, settings.drive_heartbeat_timeout_ms()),

@@ -202,6 +202,9 @@ pub enum BringUpStep {
     ExtraSdo,
     /// Read the factor group 0x6091, 0x6092, 0x60A8, 0x60A9 and derive the position scale.
     PositionUnits,
+    /// `[drive].homing_method`: CiA 402 homing on the current position (mode 6, 0x6098,
+    /// controlword bit 4, statusword bits 12/13).
+    Homing,
 }
 
 impl fmt::Display for BringUpStep {
@@ -231,6 +234,7 @@ impl fmt::Display for BringUpStep {
             Self::Polarity => "write the polarity",
             Self::ExtraSdo => "write a [[drive.sdo]] object and read it back",
             Self::PositionUnits => "derive the position scale from the factor group",
+            Self::Homing => "home the drive on its current position ([drive].homing_method)",
         })
     }
 }

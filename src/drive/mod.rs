@@ -60,6 +60,7 @@ mod commission;
 mod core;
 mod cyclic;
 mod fault;
+mod homing;
 mod host;
 pub mod pump;
 
@@ -68,7 +69,7 @@ use std::time::Duration;
 use crate::bus::CanBus;
 use crate::canopen::position_units::PositionObjects;
 use crate::canopen::{pdo, Cia402State, ModeOfOperation, NodeId, TransmissionType};
-use crate::config::{DriveConfig, Polarity, SdoWrites, TorqueApply};
+use crate::config::{DriveConfig, HomingMethod, Polarity, SdoWrites, TorqueApply};
 
 pub use self::core::{DriveCore, Outbox, Sender, OUTBOX_CAPACITY};
 pub use fault::{BringUpCause, BringUpError, BringUpStep, DriveFault, IoFailure};
@@ -144,6 +145,11 @@ pub struct DriveSettings {
     /// [`DriveFault::FeedbackMissing`]. False: TPDO2 is neither mapped nor read (the drive's own
     /// TPDO2, if it runs one, goes on unread). Default true.
     pub feedback: bool,
+    /// `[drive].homing_method`: CiA 402 homing on the current position at bring-up (`homing.rs`),
+    /// before the torque mode is selected; `None`: no drive homing. Default none.
+    pub homing: Option<HomingMethod>,
+    /// Longest wait for the drive to report homing attained. Default 2 s.
+    pub homing_timeout: Duration,
 }
 
 impl Default for DriveSettings {
@@ -169,6 +175,8 @@ impl Default for DriveSettings {
             sdo: SdoWrites::default(),
             max_torque: None,
             feedback: true,
+            homing: None,
+            homing_timeout: Duration::from_secs(2),
         }
     }
 }
@@ -199,6 +207,8 @@ impl DriveSettings {
             sdo: c.sdo,
             max_torque: c.max_torque,
             feedback: c.feedback,
+            homing: c.homing_method,
+            homing_timeout: c.homing_timeout,
         }
     }
 
@@ -248,6 +258,17 @@ pub struct DriveInfo {
     pub mode: ModeOfOperation,
     /// The statusword read at the end of bring-up.
     pub statusword: u16,
+    /// The drive's homing at bring-up ([`DriveSettings::homing`]), if it ran.
+    pub homed: Option<Homed>,
+}
+
+/// A homing the drive completed at bring-up.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Homed {
+    /// The method run (0x6098).
+    pub method: HomingMethod,
+    /// 0x6064 read right after, counts: the drive's home offset 0x607C (as this drive applies it).
+    pub position: i32,
 }
 
 /// One TPDO1 as received, with the cycle's TPDO2 where [`DriveSettings::feedback`] maps it.
