@@ -1,16 +1,19 @@
 //! The commissioning writes of bring-up (issue 10) over a real SocketCAN interface (vcan0; name
 //! from `FRACAXIS_CAN_IF`) against the `virtual-rotor` binary: fracaxis' drive driver writes
 //! 0x1006 and 0x60C2 from the period and 0x607E, read back by SDO from the rotor process; a
-//! rotor whose period the host's 0x60C2 does not match refuses Operation enabled with EMCY 0x6320.
-//! Run through `scripts/can-tests`. Each test has its own node ID.
+//! rotor whose period the host's 0x60C2 does not match refuses Operation enabled with EMCY 0x6320;
+//! CiA 402 homing on the current position, by fracaxis' driver at bring-up and by python-canopen's
+//! `BaseNode402.homing()` (a master not written here, `pycanopen_homing.py`), each making 0x6064
+//! read the 0x607C written. Run through `scripts/can-tests`. Each test has its own node ID.
 
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
 use fracaxis::bus::socketcan::SocketCanBus;
+use fracaxis::canopen::commissioning::SdoType;
 use fracaxis::canopen::NodeId;
-use fracaxis::config::Polarity;
-use fracaxis::drive::{BringUpCause, Drive, DriveFault, DriveSettings};
+use fracaxis::config::{HomingMethod, Polarity, SdoWrite, SdoWrites};
+use fracaxis::drive::{BringUpCause, Drive, DriveFault, DriveSettings, Feedback, Homed};
 
 #[path = "../../tests/support/sdo_probe.rs"]
 mod probe;
@@ -108,4 +111,81 @@ fn a_rotor_whose_period_differs_from_0x60c2_refuses_with_emcy_6320() {
         ref c => panic!("not the EMCY 0x6320: {c}"),
     }
     assert!(e.to_string().contains("0x6320"), "{e}");
+}
+
+#[test]
+#[ignore = "needs vcan0: run through scripts/with-vcan"]
+fn homing_37_at_bring_up_makes_0x6064_read_the_home_offset() {
+    let node = NodeId::new(23).unwrap();
+    let _rotor = Rotor::start(23);
+    let mut sdo = SdoWrites::default();
+    assert!(sdo.push(SdoWrite::new(0x607C, 0, SdoType::I32, -123_456, "home offset", 1).unwrap()));
+    let s = DriveSettings {
+        homing: Some(HomingMethod::CurrentPosition37),
+        homing_timeout: Duration::from_secs(10),
+        sdo,
+        ..settings(node, 0.006)
+    };
+    let bus = SocketCanBus::open(&iface()).unwrap_or_else(|e| panic!("open {}: {e}", iface()));
+    let mut d = Drive::bring_up(bus, s, fracaxis::rt::monotonic)
+        .unwrap_or_else(|e| panic!("bring-up: {e}"));
+    assert_eq!(
+        d.info().homed,
+        Some(Homed {
+            method: HomingMethod::CurrentPosition37,
+            position: -123_456
+        })
+    );
+    assert_eq!(
+        probe::read(d.bus_mut(), node, 0x6061, 0).unwrap().to_i8(),
+        Ok(10),
+        "the torque mode is back after homing"
+    );
+    let mut clock = fracaxis::rt::monotonic;
+    d.run_until_enabled(&mut clock, Duration::from_millis(6))
+        .unwrap_or_else(|e| panic!("enable: {e}"));
+    // The lockstep rotor is at rest: the cycle's TPDO1 reads the offset (reversed polarity
+    // negates the drive's counts, not the home: 0x6064 is what the drive reports).
+    let mut seen = None;
+    for _ in 0..20 {
+        let now = clock();
+        let _ = d.begin_cycle(now);
+        let fb = d.await_feedback(&mut clock);
+        d.send_command(0).unwrap();
+        if let Ok(Feedback::Fresh(r)) = fb {
+            seen = Some(r.position);
+            break;
+        }
+    }
+    assert_eq!(seen, Some(-123_456));
+    d.safe_stop(fracaxis::rt::monotonic, Duration::from_millis(6))
+        .unwrap_or_else(|e| panic!("safe stop: {e}"));
+}
+
+/// python-canopen's own CiA 402 master (`BaseNode402`) homes the rotor with method 35: its
+/// `homing()` reads the rotor's statusword by its table of homing states and reports success,
+/// and 0x6064 reads the 0x607C it wrote.
+#[test]
+#[ignore = "needs vcan0: run through scripts/with-vcan"]
+fn python_canopen_base_node_402_homes_the_rotor() {
+    let _rotor = Rotor::start(24);
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/pycanopen_homing.py");
+    let eds = concat!(env!("CARGO_MANIFEST_DIR"), "/virtual-rotor.eds");
+    let out = Command::new("python3")
+        .arg(script)
+        .args(["--interface", &iface(), "--node", "24", "--eds", eds])
+        .args(["--method", "35", "--offset", "77777"])
+        .stderr(Stdio::inherit())
+        .output()
+        .expect("run python3 (python-canopen is installed by .ci/run)");
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "pycanopen_homing failed: {text}");
+    let v: serde_json::Value = serde_json::from_str(text.trim())
+        .unwrap_or_else(|e| panic!("not the script's JSON ({e}): {text}"));
+    assert_eq!(v["homed"], true, "{v}");
+    assert_eq!(v["position"], 77777, "{v}");
+    assert_eq!(v["op_mode"], "HOMING", "{v}");
+    // CiA 402's homing table: bits 13, 12, 10 = 0 1 1, homing completed.
+    let sw = v["statusword"].as_u64().unwrap();
+    assert_eq!(sw & 0x3400, 0x1400, "statusword 0x{sw:04X}");
 }

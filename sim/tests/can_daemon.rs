@@ -328,12 +328,13 @@ fn config_text_with(dir: &Path, base: &str, drive_extra: &str, extra: &str) -> S
          # Its scheduling stalls reach 0.3 s: supervision with room ({HB_MS} ms × {HB_FACTOR}, \
          {TPDO_LIMIT} TPDOs).\nheartbeat_ms = {HB_MS}\nhost_heartbeat_ms = {HB_MS}\n\
          heartbeat_timeout_factor = {HB_FACTOR}\ntpdo_missing_limit = {TPDO_LIMIT}\n\n\
-         [daemon]\nsocket = {:?}\nrecords = {:?}\nlog_level = \"info\"\n\n\
+         [daemon]\nsocket = {:?}\nrecords = {:?}\nstate = {:?}\nlog_level = \"info\"\n\n\
          # The VM's loop overruns often; only the tests' own faults may end it.\n\
          [safety]\noverrun_limit = 1000\n{extra}",
         iface(),
         socket_path(dir).display().to_string(),
         dir.join("records").display().to_string(),
+        dir.join("state").display().to_string(),
     )
 }
 
@@ -357,6 +358,18 @@ impl Rig {
 
     /// [`Rig::spawn`] with `drive_extra` lines in the preset's `[drive]`.
     fn spawn_with(base: &str, drive_extra: &str, extra: &str, rotor_args: &[&str]) -> Self {
+        Self::spawn_prepared(base, drive_extra, extra, rotor_args, |_| {})
+    }
+
+    /// [`Rig::spawn_with`], with `prepare` run on the rig's fresh directory before either
+    /// process starts (e.g. to leave a kept zero in `state/`).
+    fn spawn_prepared(
+        base: &str,
+        drive_extra: &str,
+        extra: &str,
+        rotor_args: &[&str],
+        prepare: impl FnOnce(&Path),
+    ) -> Self {
         let dir = std::env::temp_dir().join(format!(
             "can-daemon-{}-{}",
             std::process::id(),
@@ -364,6 +377,7 @@ impl Rig {
         ));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(dir.join("records")).unwrap();
+        prepare(&dir);
         let config = write_config(&dir, base, drive_extra, extra);
         let rotor_started = Instant::now();
         let rotor = Proc {
@@ -1272,4 +1286,69 @@ fn crossing_a_soft_limit_brakes_then_faults() {
     let frames = cap.finish();
     let last = frames.iter().rev().find(|f| f.id == RPDO1).expect("RPDO1s");
     assert!(!last.active_rpdo(), "the drive is left disabled");
+}
+
+/// The zero file of the single axis ("axis") in the rig directory `dir`.
+fn zero_file(dir: &Path) -> PathBuf {
+    dir.join("state").join("axis.zero.json")
+}
+
+fn kept_zero(dir: &Path) -> f64 {
+    let text = std::fs::read_to_string(zero_file(dir)).unwrap();
+    let v: Value = serde_json::from_str(&text).unwrap();
+    assert_eq!(v["axis"], "axis", "{text}");
+    v["zero"].as_f64().unwrap()
+}
+
+fn leave_zero(dir: &Path, zero: f64) {
+    std::fs::create_dir_all(dir.join("state")).unwrap();
+    std::fs::write(
+        zero_file(dir),
+        format!("{{\"axis\":\"axis\",\"zero\":{zero}}}\n"),
+    )
+    .unwrap();
+}
+
+/// The host-side zero end to end: a zero kept in `[daemon].state` is loaded by `fracaxis run`
+/// (the rotor at rest at 0 rad reads −0.5 rad from a zero of 0.5 rad), `ctl home` over the
+/// control socket makes the current position 0 and rewrites the file; with
+/// `[drive].homing_method = 37` the drive itself is homed at bring-up and the kept zero, which
+/// was measured against the drive's old reference, is cleared in memory and in its file.
+#[test]
+#[ignore = "needs vcan0: run through scripts/with-vcan"]
+fn kept_zero_ctl_home_and_drive_homing() {
+    let _g = serial();
+    let rig = Rig::spawn_prepared("pid.toml", "", "", &["--lockstep"], |d| leave_zero(d, 0.5));
+    let mut rig = rig;
+    let st = rig.wait_state("holding", Duration::from_secs(60));
+    assert_eq!(st.zero, 0.5, "{st:?}");
+    assert!((st.position + 0.5).abs() < 1e-3, "{st:?}");
+    rig.command(r#"{"cmd":"home"}"#);
+    let st = rig.status();
+    assert!(st.position.abs() < 1e-3, "{st:?}");
+    assert!(
+        st.zero.abs() < 1e-3,
+        "the drive's position, ≈ 0 rad: {st:?}"
+    );
+    assert_eq!(kept_zero(&rig.dir), st.zero, "the file holds the new zero");
+    drop(rig);
+
+    let rig = Rig::spawn_prepared(
+        "pid.toml",
+        "homing_method = 37\nhoming_timeout_ms = 20000\n",
+        "",
+        &["--lockstep"],
+        |d| leave_zero(d, 0.5),
+    );
+    let mut rig = rig;
+    let st = rig.wait_state("holding", Duration::from_secs(60));
+    assert_eq!(st.zero, 0.0, "cleared after the drive's homing: {st:?}");
+    assert!(st.position.abs() < 1e-3, "{st:?}");
+    assert_eq!(kept_zero(&rig.dir), 0.0, "the file is cleared too");
+    rig.wait_log(
+        "drive homed on its current position",
+        1,
+        Duration::from_secs(5),
+    );
+    rig.wait_log("the drive was homed at bring-up", 1, Duration::from_secs(5));
 }
