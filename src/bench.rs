@@ -1,5 +1,5 @@
 //! The hardware-free axis under the real-time thread, for `fracaxis bench loop` and
-//! `fracaxis bench cycle`: the daemon's own [`AxisCycle`] (SYNC → TPDO1 → servo → RPDO1) driven by
+//! `fracaxis bench cycle`: the daemon's own [`AxisCycle`](crate::axis::cycle::AxisCycle) (SYNC → TPDO1 → servo → RPDO1) driven by
 //! [`crate::rt::spawn`] exactly as `fracaxis run` drives it, but on the in-memory bus against the
 //! virtual rotor's nodes running in a thread of their own — one for all by default, or one per
 //! node as each drive has its own processor ([`RotorThreads`]) — (or over a SocketCAN interface such as

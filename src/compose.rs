@@ -6,7 +6,7 @@
 //! joins their cores in one [`HostCore`] with the bus' filters for all of them, waits for a
 //! fresh heartbeat of every drive (the drives brought up first were not listened to while the
 //! others were), and builds each axis' law and servo from its configuration and what its drive
-//! reported. [`Assembly::handles`] then gives the services their handles once the RT thread
+//! reported. [`LoopEnds::handles`] (on [`Assembly`]`::ends`) then gives the services their handles once the RT thread
 //! runs. Not real-time: it blocks, allocates and logs.
 
 use std::sync::atomic::AtomicU64;

@@ -41,7 +41,7 @@ file's [plant], [rotor] and [drive]) or once per node, in the order of --node-id
 count is refused. The nodes answer one SYNC, so [controller].period must be the same in every \
 file (unless --period sets it for all). The other options apply to every node, except that \
 the fault-injection options (--drop-rate, --tpdo-delay-us, --stop-heartbeat-at, --fault-at, \
---encoder-noise, --ignore-target-at) apply only to the nodes of --fault-node when it is given; node k of --node-id \
+--encoder-noise, --ignore-target-at, --internal-limit) apply only to the nodes of --fault-node when it is given; node k of --node-id \
 (from 0) seeds its generator with --seed + k. Node IDs must differ.
 
 Logging: RUST_LOG (default info) on stderr. Exit status: 0 after SIGTERM/SIGINT, 1 on a bus \
@@ -115,6 +115,11 @@ struct Args {
     /// bit 12 (target used) in cyclic synchronous torque.
     #[arg(long, value_name = "T", value_parser = parse_time)]
     ignore_target_at: Option<f64>,
+    /// Limit the applied torque inside the drive to PM per mille of the rated torque, below
+    /// 0x6072 (as a drive's current limit does), with statusword bit 11 set while the target
+    /// exceeds it.
+    #[arg(long, value_name = "PM")]
+    internal_limit: Option<u16>,
 }
 
 fn parse_node(s: &str) -> Result<NodeId, String> {
@@ -228,6 +233,7 @@ impl Common {
                 fault_at: args.fault_at.map(Duration::from_secs_f64),
                 encoder_noise: args.encoder_noise,
                 ignore_target_at: args.ignore_target_at.map(Duration::from_secs_f64),
+                internal_limit: args.internal_limit,
             },
             fault_nodes: args.fault_node.clone(),
         }

@@ -1352,3 +1352,58 @@ fn kept_zero_ctl_home_and_drive_homing() {
     );
     rig.wait_log("the drive was homed at bring-up", 1, Duration::from_secs(5));
 }
+
+/// Statusword bit 11 over the bus: a rotor whose internal limit (40 ‰ = 0.136 N·m, below its
+/// 0x6072) clamps what the PID asks on the paper's move reports bit 11; the daemon counts those
+/// cycles in the record's `drive_limit` column and `drive_limit_cycles`, and in `ctl status`.
+#[test]
+#[ignore = "needs vcan0: run through scripts/with-vcan"]
+fn drive_internal_limit_bit_11_is_recorded() {
+    let _g = serial();
+    let rig = Rig::start(
+        "pid.toml",
+        "following_error_limit = 1000.0\n",
+        &["--lockstep", "--internal-limit", "40"],
+    );
+    rig.command(r#"{"cmd":"move","target":80.0,"record":2.0}"#);
+    let rec = rig.wait_record("completed", Duration::from_secs(120));
+    let flags = rig.csv_flags(&rec);
+    let limited = flags.iter().filter(|f| f[1]).count();
+    assert!(limited > 10, "cycles with bit 11: {limited}");
+    assert_eq!(rec["drive_limit_cycles"].as_u64(), Some(limited as u64));
+    assert!(rig.status().drive_limit_cycles >= limited as u64);
+}
+
+/// Statusword bit 12 over the bus: from INJECT_AT on, the rotor ignores the target torque and
+/// clears bit 12 in cyclic synchronous torque; after `tpdo_missing_limit` such TPDO1s the daemon
+/// faults, naming it, and disables the drive.
+#[test]
+#[ignore = "needs vcan0: run through scripts/with-vcan"]
+fn target_ignored_bit_12_faults() {
+    let _g = serial();
+    let cap = Capture::start();
+    let mut rig = Rig::start(
+        "pid.toml",
+        "",
+        &["--lockstep", "--ignore-target-at", &INJECT_AT.to_string()],
+    );
+    long_move(&mut rig);
+    let st = rig.wait_state("fault", Duration::from_secs(120));
+    assert_fault_state(&st, "drive ignores the target torque");
+    drop(rig);
+    let frames = cap.finish();
+    // The first TPDO1 in Operation enabled with bit 12 clear, then the reaction.
+    let first = frames
+        .iter()
+        .position(|f| f.id == TPDO1 && f.u16_at(0) & 0x006F == 0x0027 && f.u16_at(0) & 0x1000 == 0)
+        .expect("a TPDO1 in Operation enabled with bit 12 clear");
+    let n = frames[first..]
+        .iter()
+        .take_while(|f| !(f.id == RPDO1 && !f.active_rpdo()))
+        .filter(|f| f.id == TPDO1)
+        .count();
+    assert!(
+        n <= TPDO_LIMIT + 1,
+        "{n} TPDO1s before the drive was disabled (limit {TPDO_LIMIT})"
+    );
+}

@@ -7,8 +7,8 @@
 Run by sim/tests/can_commission.rs against a `virtual-rotor` process. The master is
 python-canopen's `BaseNode402` (canopen.profiles.p402), software not written here: its state
 machine walk, its mode switch and its `homing()` read the rotor's statusword by CiA 402's
-homing table as python-canopen understands it. Steps: NMT reset communication, wait for the
-boot-up, read the PDO configuration, start a SYNC producer, NMT start, write 0x6098 and 0x607C
+homing table as python-canopen understands it. Steps: wait for the rotor's heartbeat, read
+the PDO configuration, start a SYNC producer, NMT start, write 0x6098 and 0x607C
 by SDO, `homing()`, read 0x6064 by SDO, switch the power stage off and go back to
 pre-operational. Prints one JSON object: {"homed": bool, "position": int, "op_mode": str,
 "statusword": int}; exits 0 when the script ran to the end (the caller judges the values),
@@ -17,6 +17,7 @@ pre-operational. Prints one JSON object: {"homed": bool, "position": int, "op_mo
 
 import argparse
 import json
+import logging
 import sys
 import time
 
@@ -31,8 +32,16 @@ def main() -> int:
     ap.add_argument("--eds", required=True)
     ap.add_argument("--method", type=int, default=35)
     ap.add_argument("--offset", type=int, default=0)
-    ap.add_argument("--period", type=float, default=0.006)
+    # SYNC period of the master. Slow on purpose: python-canopen's homing() judges the first
+    # TPDO1 it receives after its start command, and a receive thread that lags (an emulated
+    # CPU) could hand it one sent before the start (statusword "not started" reads as
+    # 'INTERRUPTED'); at 50 ms the queue is drained between SYNCs. The lockstep rotor takes any
+    # SYNC rate.
+    ap.add_argument("--period", type=float, default=0.05)
     a = ap.parse_args()
+    # python-canopen says why homing() returned False only in its log.
+    logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
+    logging.getLogger("canopen.profiles.p402").setLevel(logging.INFO)
 
     network = canopen.Network()
     network.connect(interface="socketcan", channel=a.interface)
@@ -46,8 +55,9 @@ def main() -> int:
     node.sdo.RESPONSE_TIMEOUT = 2.0
     network.add_node(node)
     try:
-        node.nmt.state = "RESET COMMUNICATION"
-        node.nmt.wait_for_bootup(10)
+        # The rotor boots pre-operational and sends heartbeats (0x1017 = 100 ms). (Not an NMT
+        # reset and wait_for_bootup(): its boot-up can come before python-canopen listens.)
+        node.nmt.wait_for_heartbeat(10)
         node.setup_402_state_machine(read_pdos=True)
         network.sync.start(a.period)
         node.nmt.state = "OPERATIONAL"

@@ -1,5 +1,5 @@
 //! The control socket: a Unix stream listener that answers [`protocol`] lines
-//! from any number of clients through the [`Axis`].
+//! from any number of clients through the [`Axis`](crate::axis::service::Axis).
 //!
 //! The socket file is created mode 0660 (set explicitly, whatever the umask), a stale file left by
 //! a crashed daemon is removed at start only if nothing answers on it, and the file is removed

@@ -4,7 +4,7 @@
 //! [`review_reload`] re-reads and fully validates the file (syntax, unknown keys, units, ranges,
 //! the ρ rule's bounds: all by [`Config::parse`]), refuses every change that the running loop
 //! cannot take without a restart, naming the key, and asks a stability check (the gain gate of
-//! [`crate::control::gate`] in the daemon — continuous and sampled loop, M_s — a stand-in in
+//! [`crate::control::gate()`] in the daemon — continuous and sampled loop, M_s — a stand-in in
 //! tests) for its verdict on the new gains with the file's `[plant]` and timing. Only gains
 //! come out; the caller hands them to the axis, which applies them bumplessly.
 //!
@@ -166,7 +166,7 @@ fn fixed_settings(was: &Config, now: &Config) -> Vec<Fixed> {
 }
 
 /// The daemon's stability check, at start and on every reload: the gain gate
-/// ([`crate::control::gate`]) on `gains` with `plant`, run with `config`'s period, memory and
+/// ([`crate::control::gate()`]) on `gains` with `plant`, run with `config`'s period, memory and
 /// torque timing, against its `[safety].max_sensitivity`. `Err` names the failing criterion.
 pub fn gain_gate(gains: &Gains, plant: &Plant, config: &Config) -> Result<(), String> {
     let timing = crate::control::SampledLoop::timing_of(config);

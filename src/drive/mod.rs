@@ -16,8 +16,10 @@
 //! 0x60A8 where present ([`crate::canopen::position_units`]; the position is the load's, after
 //! the gear: [`DriveInfo::counts_per_rad`]); write the max torque 0x6072 (per mille of the
 //! rated torque) from [`DriveSettings::max_torque`] and read it back, or read it (a drive
-//! without 0x6072 is limited by its rated torque); read 0x6502 and
-//! select cyclic synchronous torque (0x6060 = 10), or profile torque (4) when CST is missing;
+//! without 0x6072 is limited by its rated torque); read 0x6502; with [`DriveSettings::homing`]
+//! home the drive on its current position (`homing.rs`: mode 6, methods 35/37, the power stage
+//! on by SDO and off again, [`DriveInfo::homed`]); select cyclic synchronous torque
+//! (0x6060 = 10), or profile torque (4) when CST is missing;
 //! check 0x6061; read 0x6041; NMT start. Every wait has its own timeout ([`DriveSettings`]), and
 //! every failure names the step, the object (index:sub) and the SDO abort code
 //! ([`BringUpError`]).

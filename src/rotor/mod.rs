@@ -136,6 +136,10 @@ pub struct FaultInjection {
     /// (target used) in cyclic synchronous torque, as a drive whose torque input is taken
     /// elsewhere does.
     pub ignore_target_at: Option<Duration>,
+    /// A limit inside the drive below 0x6072, per mille of the rated torque (as a current limit
+    /// such as the AKD's 0x6073 is): the applied torque is clamped to it, and statusword bit 11
+    /// is set while |0x6071| exceeds it. `None`: 0x6072 alone limits.
+    pub internal_limit: Option<u16>,
 }
 
 /// Everything a [`RotorNode`] needs.
@@ -607,7 +611,7 @@ impl RotorNode {
         let torque_mode = mode == ModeOfOperation::CyclicSyncTorque.code()
             || mode == ModeOfOperation::ProfileTorque.code();
         if self.od.device().torque_enabled() && torque_mode && !self.ignoring {
-            let lim = self.od.max_torque().min(i16::MAX as u16) as i16;
+            let lim = self.torque_limit_per_mille();
             let m = per_mille_to_torque(self.latched.clamp(-lim, lim), self.s.rated_torque);
             if self.od.polarity() & POLARITY_POSITION != 0 {
                 -m
@@ -617,6 +621,14 @@ impl RotorNode {
         } else {
             0.0
         }
+    }
+
+    /// The limit on the applied torque, per mille: 0x6072, or the injected internal limit
+    /// ([`FaultInjection::internal_limit`]) where lower.
+    fn torque_limit_per_mille(&self) -> i16 {
+        let lim = self.od.max_torque().min(i16::MAX as u16);
+        let lim = self.s.faults.internal_limit.map_or(lim, |l| l.min(lim));
+        lim as i16
     }
 
     /// The object dictionary (read access for tests and tools).
@@ -1160,7 +1172,7 @@ impl RotorNode {
             self.latched = self.od.target_torque();
         }
         let limited = self.od.device().torque_enabled()
-            && i32::from(self.od.target_torque()).abs() > i32::from(self.od.max_torque());
+            && i32::from(self.od.target_torque()).abs() > i32::from(self.torque_limit_per_mille());
         self.od.device_mut().set_flag(SW_INTERNAL_LIMIT, limited);
         // Bit 12 in cyclic synchronous torque: the target torque is used (Operation enabled).
         let mode = self.od.device().mode_of_operation_display();

@@ -123,3 +123,23 @@ fn a_wrong_interpolation_period_refuses_operation_enabled_with_emcy_6320() {
         }
     }
 }
+
+/// An internal limit below 0x6072 (`FaultInjection::internal_limit`, as a drive's current limit):
+/// 500 ‰ of 3.4 N·m applies 1.7 N·m and sets bit 11 above it; at or below it the setpoint acts
+/// as sent and bit 11 is clear; 0x6072 below the internal limit wins.
+#[test]
+fn an_internal_limit_below_0x6072_clamps_and_sets_bit_11() {
+    let mut s = settings(Timing::Lockstep);
+    s.faults.internal_limit = Some(500);
+    let mut n = booted(s);
+    enable(&mut n, 800, MS(1));
+    assert!((n.torque() - 1.7).abs() < 1e-12, "{}", n.torque());
+    assert_ne!(n.statusword() & (1 << 11), 0);
+    n.on_frame(&rpdo1(0x000F, -500), MS(2));
+    assert!((n.torque() + 1.7).abs() < 1e-12, "{}", n.torque());
+    assert_eq!(n.statusword() & (1 << 11), 0, "at the limit, not above it");
+    write(&mut n, 0x6072, 0, &300u16.to_le_bytes()).unwrap();
+    n.on_frame(&rpdo1(0x000F, 400), MS(3));
+    assert!((n.torque() - 1.02).abs() < 1e-12, "{}", n.torque());
+    assert_ne!(n.statusword() & (1 << 11), 0);
+}
