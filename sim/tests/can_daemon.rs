@@ -1399,7 +1399,7 @@ fn target_ignored_bit_12_faults() {
         .expect("a TPDO1 in Operation enabled with bit 12 clear");
     let n = frames[first..]
         .iter()
-        .take_while(|f| !(f.id == RPDO1 && !f.active_rpdo()))
+        .take_while(|f| f.id != RPDO1 || f.active_rpdo())
         .filter(|f| f.id == TPDO1)
         .count();
     assert!(
