@@ -384,6 +384,9 @@ impl Rig {
             child: Command::new(env!("CARGO_BIN_EXE_virtual-rotor"))
                 .args(["--interface", &iface(), "--node-id", "1", "--config"])
                 .arg(&config)
+                // The SYNC watchdog as long as the heartbeats' (HB_MS × HB_FACTOR = 1 s): the
+                // lockstep default, 500 ms, is within reach of the emulated CPU's stalls.
+                .args(["--sync-timeout-ms", "1000"])
                 .args(rotor_args)
                 .stdout(Stdio::null())
                 .stderr(Stdio::from(File::create(dir.join("rotor.log")).unwrap()))
@@ -1324,7 +1327,15 @@ fn kept_zero_ctl_home_and_drive_homing() {
     assert_eq!(st.zero, 0.5, "{st:?}");
     assert!((st.position + 0.5).abs() < 1e-3, "{st:?}");
     rig.command(r#"{"cmd":"home"}"#);
-    let st = rig.status();
+    // The loop takes the zero at its next cycle and the status follows its telemetry: wait.
+    let t0 = Instant::now();
+    let st = loop {
+        let st = rig.status();
+        if st.zero != 0.5 || t0.elapsed() > Duration::from_secs(10) {
+            break st;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
     assert!(st.position.abs() < 1e-3, "{st:?}");
     assert!(
         st.zero.abs() < 1e-3,
