@@ -40,7 +40,7 @@ const CPR: f64 = 1_048_576.0;
 const TS: f64 = 0.006;
 /// The tests' heartbeat period (both ways), ms, and the periods until one is lost.
 const HB_MS: u32 = 250;
-const HB_FACTOR: u32 = 4;
+const HB_FACTOR: u32 = 8;
 /// The tests' consecutive missing TPDO1s before the fault.
 const TPDO_LIMIT: usize = 3;
 /// The tests' TPDO window after SYNC, µs. The rotor runs in lockstep and the daemon is told so
@@ -384,9 +384,9 @@ impl Rig {
             child: Command::new(env!("CARGO_BIN_EXE_virtual-rotor"))
                 .args(["--interface", &iface(), "--node-id", "1", "--config"])
                 .arg(&config)
-                // The SYNC watchdog as long as the heartbeats' (HB_MS × HB_FACTOR = 1 s): the
+                // The SYNC watchdog as long as the heartbeats' (HB_MS × HB_FACTOR = 2 s): the
                 // lockstep default, 500 ms, is within reach of the emulated CPU's stalls.
-                .args(["--sync-timeout-ms", "1000"])
+                .args(["--sync-timeout-ms", &(HB_MS * HB_FACTOR).to_string()])
                 .args(rotor_args)
                 .stdout(Stdio::null())
                 .stderr(Stdio::from(File::create(dir.join("rotor.log")).unwrap()))
@@ -626,6 +626,16 @@ fn emcy_index(frames: &[Frame], code: u16) -> Option<usize> {
         .position(|f| f.id == EMCY && f.len == 8 && f.u16_at(0) == code)
 }
 
+impl Rig {
+    /// The axis state is the fault `reason`, else fail with both logs.
+    fn expect_fault(&self, st: &AxisStatus, reason: &str) {
+        match &st.state {
+            AxisState::Fault { reason: r } if r.contains(reason) => {}
+            s => self.fail(&format!("state {s:?}, want fault {reason}")),
+        }
+    }
+}
+
 fn assert_fault_state(st: &AxisStatus, reason: &str) {
     match &st.state {
         AxisState::Fault { reason: r } => assert!(r.contains(reason), "fault {r:?}, want {reason}"),
@@ -677,13 +687,13 @@ fn tpdo_missing_then_fault_reset() {
     let mut rig = Rig::start("pid.toml", "", &["--lockstep"]);
     long_move(&mut rig);
     std::thread::sleep(Duration::from_millis(300));
-    // Freeze the rotor for 1.5 s: TPDO1 misses its 100 ms window in 3 cycles (300 ms), before
-    // the heartbeats (1 s both ways) time out, so the daemon's fault is TPDO missing. Thawed,
-    // the rotor finds the host's heartbeat 1.5 s old: it goes Fault and Pre-operational (EMCY
+    // Freeze the rotor for 2.5 s: TPDO1 misses its 100 ms window in 3 cycles (300 ms), before
+    // the heartbeats (2 s both ways) time out, so the daemon's fault is TPDO missing. Thawed,
+    // the rotor finds the host's heartbeat 2.5 s old: it goes Fault and Pre-operational (EMCY
     // 0x8130), as a drive does, so the fault reset must restart it (NMT start) and clear its
     // Fault (a fault-reset edge) before the daemon holds again.
     rig.rotor.signal(libc::SIGSTOP);
-    std::thread::sleep(Duration::from_millis(1500));
+    std::thread::sleep(Duration::from_millis(2500));
     rig.rotor.signal(libc::SIGCONT);
     let st = rig.wait_state("fault", Duration::from_secs(10));
     assert_fault_state(&st, "TPDO");
@@ -740,7 +750,7 @@ fn emcy_then_fault_reset() {
     rig.until_rotor_time(t_fault);
     long_move(&mut rig);
     let st = rig.wait_state("fault", Duration::from_secs_f64(t_fault + 20.0));
-    assert_fault_state(&st, "EMCY 0x2310");
+    rig.expect_fault(&st, "EMCY 0x2310");
     rig.wait_record("fault: EMCY from the drive", Duration::from_secs(10));
     rig.fault_reset_to_holding();
     let frames = cap.finish();
@@ -755,19 +765,19 @@ fn emcy_then_fault_reset() {
 fn statusword_fault_without_emcy() {
     let _g = serial();
     let cap = Capture::start();
-    // The rotor answers each SYNC 1.5 ms late (inside the 4 ms window); the test answers SYNCs at
+    // The rotor answers each SYNC 3 ms late (inside the 100 ms window); the test answers SYNCs at
     // once with a TPDO1 of statusword Fault (0x0008) at the last position the rotor reported:
     // the daemon takes the first TPDO1 of the cycle. On a slow machine the forged frame may still
     // come second (the daemon then drops it as stale): the test forges again at the next SYNC,
     // until the daemon disables the drive.
-    let mut rig = Rig::start("pid.toml", "", &["--lockstep", "--tpdo-delay-us", "1500"]);
+    let mut rig = Rig::start("pid.toml", "", &["--lockstep", "--tpdo-delay-us", "3000"]);
     long_move(&mut rig);
     std::thread::sleep(Duration::from_millis(200));
     let fd = raw_socket(&iface());
     let t0 = Instant::now();
     let mut last_pos = None;
     let mut forged = 0;
-    while t0.elapsed() < Duration::from_secs(5) {
+    while t0.elapsed() < Duration::from_secs(10) {
         match raw_read(fd) {
             Some(f) if f.id == TPDO1 && f.u16_at(0) & 0x004F != 0x0008 => {
                 last_pos = Some(f.i32_at(2))
