@@ -80,7 +80,7 @@ impl<B: CanBus> Drive<B> {
         // Bit 4 low and the power stage off, whatever came of it (best effort after an error:
         // the first error is the one reported).
         let off = self
-            .controlword(0x000F, clock)
+            .controlword(ControlCommand::EnableOperation.controlword(), clock)
             .and_then(|()| self.controlword(ControlCommand::Shutdown.controlword(), clock));
         outcome?;
         off?;
@@ -161,7 +161,10 @@ impl<B: CanBus> Drive<B> {
         method: HomingMethod,
         clock: &mut C,
     ) -> Result<(), BringUpError> {
-        self.controlword(0x000F | CW_HOMING_START, clock)?;
+        self.controlword(
+            ControlCommand::EnableOperation.controlword() | CW_HOMING_START,
+            clock,
+        )?;
         let waited = self.c().settings.homing_timeout;
         let give_up = clock() + waited;
         loop {
