@@ -30,6 +30,7 @@ mod raw_can;
 
 const RPDO1: u32 = 0x201;
 const TPDO1: u32 = 0x181;
+const TPDO2: u32 = 0x281;
 const EMCY: u32 = 0x081;
 const HEARTBEAT: u32 = 0x701;
 const NMT: u32 = 0x000;
@@ -176,6 +177,37 @@ fn raw_socket(ifname: &str) -> libc::c_int {
             std::mem::size_of::<libc::c_int>() as libc::socklen_t,
         );
         fd
+    }
+}
+
+/// The calling thread at SCHED_FIFO `priority` while this lives (best effort: without the
+/// privilege it stays where it was and says so), back to SCHED_OTHER when dropped.
+struct FifoPriority(bool);
+
+impl FifoPriority {
+    fn raise(priority: libc::c_int) -> FifoPriority {
+        let p = libc::sched_param {
+            sched_priority: priority,
+        };
+        // SAFETY: pid 0 is the calling thread; `p` is a valid, initialised sched_param.
+        let ok = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &p) } == 0;
+        if !ok {
+            eprintln!(
+                "SCHED_FIFO {priority} refused ({}): the test thread races at its normal priority",
+                std::io::Error::last_os_error()
+            );
+        }
+        FifoPriority(ok)
+    }
+}
+
+impl Drop for FifoPriority {
+    fn drop(&mut self) {
+        if self.0 {
+            let p = libc::sched_param { sched_priority: 0 };
+            // SAFETY: as in `raise`.
+            unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &p) };
+        }
     }
 }
 
@@ -765,29 +797,36 @@ fn emcy_then_fault_reset() {
 fn statusword_fault_without_emcy() {
     let _g = serial();
     let cap = Capture::start();
-    // The rotor answers each SYNC 3 ms late (inside the 100 ms window); the test answers SYNCs at
-    // once with a TPDO1 of statusword Fault (0x0008) at the last position the rotor reported:
-    // the daemon takes the first TPDO1 of the cycle. On a slow machine the forged frame may still
-    // come second (the daemon then drops it as stale): the test forges again at the next SYNC,
+    // The rotor answers each SYNC 20 ms late (inside the 100 ms window); the test answers SYNCs at
+    // once with a TPDO1 of statusword Fault (0x0008) at the last position the rotor reported, and
+    // a copy of the rotor's last TPDO2 (velocity and torque actual). The daemon keeps the newest
+    // TPDO1 of the window and closes it when TPDO1 and TPDO2 both came: the forged pair closes it,
+    // and the rotor's answers come after, stale. The forging thread runs SCHED_FIFO above the
+    // daemon's loop where it may. On a slow machine the rotor's pair may still come first (the
+    // daemon then drops the forged frames as stale): the test forges again at the next SYNC,
     // until the daemon disables the drive.
-    let mut rig = Rig::start("pid.toml", "", &["--lockstep", "--tpdo-delay-us", "3000"]);
+    let mut rig = Rig::start("pid.toml", "", &["--lockstep", "--tpdo-delay-us", "20000"]);
     long_move(&mut rig);
     std::thread::sleep(Duration::from_millis(200));
+    let fifo = FifoPriority::raise(90);
     let fd = raw_socket(&iface());
     let t0 = Instant::now();
     let mut last_pos = None;
+    let mut last_tpdo2 = None;
     let mut forged = 0;
     while t0.elapsed() < Duration::from_secs(10) {
         match raw_read(fd) {
             Some(f) if f.id == TPDO1 && f.u16_at(0) & 0x004F != 0x0008 => {
                 last_pos = Some(f.i32_at(2))
             }
+            Some(f) if f.id == TPDO2 => last_tpdo2 = Some(f),
             Some(f) if f.id == SYNC => {
-                if let Some(p) = last_pos {
+                if let (Some(p), Some(t2)) = (last_pos, last_tpdo2) {
                     let mut d = [0u8; 6];
                     d[..2].copy_from_slice(&0x0008u16.to_le_bytes());
                     d[2..].copy_from_slice(&p.to_le_bytes());
                     raw_write(fd, TPDO1, &d);
+                    raw_write(fd, TPDO2, &t2.data[..t2.len]);
                     forged += 1;
                 }
             }
@@ -797,8 +836,9 @@ fn statusword_fault_without_emcy() {
     }
     // SAFETY: closing our own descriptor.
     unsafe { libc::close(fd) };
+    drop(fifo);
     assert!(forged > 0, "no SYNC/TPDO1 seen to answer");
-    eprintln!("forged {forged} TPDO1 before the daemon disabled the drive");
+    eprintln!("forged {forged} TPDO1/TPDO2 pairs before the daemon disabled the drive");
     let st = rig.wait_state("fault", Duration::from_secs(10));
     assert_fault_state(&st, "drive reports Fault");
     rig.wait_record("fault: drive reports Fault", Duration::from_secs(10));
