@@ -10,6 +10,7 @@
 //! [`Dictionary`] allocates when entries are inserted (set-up time); reads and writes of
 //! existing entries do not allocate.
 
+use super::commissioning::SdoType;
 use super::sdo::SdoAbort;
 
 /// Access rights of an entry.
@@ -98,28 +99,29 @@ pub enum Kind {
 }
 
 impl Kind {
-    /// Fixed length in bytes, `None` for [`Kind::Bytes`].
-    pub fn fixed_len(self) -> Option<usize> {
-        match self {
-            Self::U8 | Self::I8 => Some(1),
-            Self::U16 | Self::I16 => Some(2),
-            Self::U32 | Self::I32 => Some(4),
-            Self::Bytes => None,
-        }
-    }
-
-    /// Numeric value of `data` (exactly `len` bytes, little endian), sign-extended for signed kinds.
-    fn value(self, data: &[u8]) -> Option<i64> {
-        let mut b = [0u8; 8];
-        b[..data.len().min(8)].copy_from_slice(&data[..data.len().min(8)]);
-        let u = u64::from_le_bytes(b);
+    /// The CiA 301 basic type of a numeric kind (its length, range and byte order), `None` for
+    /// [`Kind::Bytes`].
+    pub fn basic(self) -> Option<SdoType> {
         Some(match self {
-            Self::U8 | Self::U16 | Self::U32 => u as i64,
-            Self::I8 => i64::from(u as u8 as i8),
-            Self::I16 => i64::from(u as u16 as i16),
-            Self::I32 => i64::from(u as u32 as i32),
+            Self::U8 => SdoType::U8,
+            Self::U16 => SdoType::U16,
+            Self::U32 => SdoType::U32,
+            Self::I8 => SdoType::I8,
+            Self::I16 => SdoType::I16,
+            Self::I32 => SdoType::I32,
             Self::Bytes => return None,
         })
+    }
+
+    /// Fixed length in bytes, `None` for [`Kind::Bytes`].
+    pub fn fixed_len(self) -> Option<usize> {
+        self.basic().map(SdoType::len)
+    }
+
+    /// Numeric value of `data` (exactly the kind's length, little endian), sign-extended for
+    /// signed kinds; `None` for [`Kind::Bytes`] or another length.
+    fn value(self, data: &[u8]) -> Option<i64> {
+        self.basic()?.decode(data)
     }
 }
 
