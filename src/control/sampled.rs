@@ -324,7 +324,11 @@ impl SampledLoop {
 
     /// The controller `C(e^{jωT_s})`.
     pub fn controller(&self, w: f64) -> Complex64 {
-        let x = Complex64::from_polar(1.0, -w * self.period);
+        self.controller_at(Complex64::from_polar(1.0, -w * self.period))
+    }
+
+    /// The controller at `x = z⁻¹`.
+    fn controller_at(&self, x: Complex64) -> Complex64 {
         let ts = self.period;
         let mut c = self.kp + self.kd * (1.0 - x) / ts + horner(&self.taps, x);
         if self.ki != 0.0 {
@@ -337,7 +341,7 @@ impl SampledLoop {
     pub fn open_loop(&self, w: f64) -> Complex64 {
         let x = Complex64::from_polar(1.0, -w * self.period);
         let g = x * (self.g1 + self.g2 * x) / ((1.0 - x) * (1.0 - self.phi * x));
-        self.controller(w) * g * x.powu(self.delay as u32)
+        self.controller_at(x) * g * x.powu(self.delay as u32)
     }
 
     /// How many closed-loop poles lie outside `|z| > r` (argument principle, module doc).
@@ -405,7 +409,9 @@ impl SampledLoop {
     /// report gives. For searches that judge many gain sets.
     pub fn stable_and_ms(&self) -> (bool, f64) {
         let (outside, on_circle) = self.unstable_poles();
-        (outside == 0 && !on_circle, self.margins().ms)
+        let grid = self.grid();
+        let l: Vec<Complex64> = grid.iter().map(|&w| self.open_loop(w)).collect();
+        (outside == 0 && !on_circle, self.peak_sensitivity(&grid, &l))
     }
 
     /// The verdict and the margins (module documentation).
@@ -449,16 +455,15 @@ impl SampledLoop {
         g
     }
 
-    fn margins(&self) -> Margins {
-        let grid = self.grid();
-        let l: Vec<Complex64> = grid.iter().map(|&w| self.open_loop(w)).collect();
-        let ts = self.period;
-        // Sensitivity peak: the grid's maximum refined by golden section around it.
+    /// M_s: the largest 1/|1 + L| over `grid` (where the open loop is `l`), refined by golden
+    /// section between the grid point's neighbours.
+    fn peak_sensitivity(&self, grid: &[f64], l: &[Complex64]) -> f64 {
         let s = |w: f64| 1.0 / (1.0 + self.open_loop(w)).norm();
-        let (imax, _) = l.iter().map(|z| 1.0 / (1.0 + z).norm()).enumerate().fold(
-            (0, f64::NEG_INFINITY),
+        // The smallest |1 + L|² is the largest 1/|1 + L| (no square root or division per point).
+        let (imax, _) = l.iter().map(|z| (1.0 + z).norm_sqr()).enumerate().fold(
+            (0, f64::INFINITY),
             |best, (i, v)| {
-                if v > best.1 {
+                if v < best.1 {
                     (i, v)
                 } else {
                     best
@@ -467,7 +472,14 @@ impl SampledLoop {
         );
         let lo = grid[imax.saturating_sub(1)];
         let hi = grid[(imax + 1).min(grid.len() - 1)];
-        let ms = s(golden_argmax(s, lo, hi)).max(s(grid[imax]));
+        s(golden_argmax(s, lo, hi)).max(s(grid[imax]))
+    }
+
+    fn margins(&self) -> Margins {
+        let grid = self.grid();
+        let l: Vec<Complex64> = grid.iter().map(|&w| self.open_loop(w)).collect();
+        let ts = self.period;
+        let ms = self.peak_sensitivity(&grid, &l);
 
         // Unwrapped phase, starting in (−360°, 0] at the lowest frequency.
         let mut phase = Vec::with_capacity(l.len());
