@@ -18,12 +18,19 @@
 //!
 //! **The search.** Differential evolution, current-to-pbest/1/bin (p = 10 %, F dithered in
 //! [0.5, 0.8] per generation, CR = 0.9, bounce-back at the bounds), from a population seeded by a
-//! splitmix64 generator (the reference point is one member), then a Nelder–Mead polish (two
-//! restarts) of the best. Constraints by Deb's feasibility rules: a feasible candidate beats an
-//! infeasible one, two feasible ones compare by the objective, two infeasible ones by their total
-//! violation (the relative excesses over the limits summed; an unstable sampled loop counts 1).
-//! The polish minimises the objective with an extreme barrier (infeasible points rank above every
-//! feasible one, by violation). The same seed gives the same result.
+//! splitmix64 generator (the reference point is one member), then a Nelder–Mead polish (run
+//! twice, the second from where the first stopped) of the best. Constraints by Deb's feasibility
+//! rules: a feasible candidate beats an infeasible one, two feasible ones compare by the
+//! objective, two infeasible ones by their total violation (the relative excesses over the limits
+//! summed; an unstable sampled loop counts 1). The polish minimises the objective with an extreme
+//! barrier (infeasible points rank above every feasible one, by violation).
+//!
+//! **Restarts.** Evolution and polish run [`Search::restarts`] times (3 by default), each from its
+//! own seed, sharing the evaluation cache; the best is kept and every restart's result is
+//! reported. One run is not enough where the optimum sits on a limit: the population then creeps
+//! along that limit, and on the paper's axis with the rated 3.4 N·m torque limit the PID's run from
+//! seed 1 ended 5.3 % above the exhaustive grid's optimum, seed 4's 12 % above, while seeds 2, 3,
+//! 5, 6 and 7 reached it (`tests/compare.rs`). The same seed gives the same result.
 //!
 //! **The cost.** Each generation is simulated as one [`simulate_batch`] (LANES moves per loop);
 //! the sampled loop (a winding count and the M_s scan, [`SampledLoop::stable_and_ms`]) is
@@ -244,6 +251,9 @@ pub struct Search {
     pub generations: usize,
     /// Evaluations of each Nelder–Mead run of the polish.
     pub polish_evals: usize,
+    /// Independent runs of evolution and polish, each from its own seed (the first from `seed`
+    /// itself); the best is kept, and their spread is reported ([`Outcome::restarts`]).
+    pub restarts: usize,
 }
 
 impl Default for Search {
@@ -253,6 +263,7 @@ impl Default for Search {
             population_per_dim: 12,
             generations: 300,
             polish_evals: 600,
+            restarts: 3,
         }
     }
 }
@@ -270,6 +281,9 @@ pub struct Outcome {
     pub evaluations: usize,
     /// Sampled loops analysed.
     pub analysed: usize,
+    /// The objective each restart ended on, in order, `None` where it found nothing feasible: a
+    /// wide spread says the search is not reliable on this problem.
+    pub restarts: Vec<Option<f64>>,
 }
 
 /// Evaluates candidates for one problem: batched simulation, the sampled loop only within the
@@ -414,11 +428,46 @@ pub fn optimise(problem: &Problem, law: LawKind, search: &Search) -> Result<Outc
             )));
         }
     }
+    if search.restarts == 0 {
+        return Err(CompareError::Problem(
+            "the search needs at least one restart".into(),
+        ));
+    }
     let mut ev = Evaluator::new(problem);
+    let mut best: Option<(Vec<f64>, Candidate)> = None;
+    let mut restarts = Vec::with_capacity(search.restarts);
+    for r in 0..search.restarts {
+        // Restart 0 is the seed itself; the others are spread by a golden-ratio multiple.
+        let seed = search.seed ^ (r as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        let (x, c) = evolve_and_polish(&mut ev, law, search, seed)?;
+        restarts.push(c.feasible().then_some(c.value));
+        if best.as_ref().is_none_or(|(_, b)| c.better_than(b)) {
+            best = Some((x, c));
+        }
+    }
+    let (x, best) = best.expect("at least one restart ran");
+    Ok(Outcome {
+        law,
+        best,
+        x,
+        evaluations: ev.simulated,
+        analysed: ev.analysed,
+        restarts,
+    })
+}
+
+/// One run of differential evolution from `seed`, then its polish: the best point and candidate.
+fn evolve_and_polish(
+    ev: &mut Evaluator,
+    law: LawKind,
+    search: &Search,
+    seed: u64,
+) -> Result<(Vec<f64>, Candidate), CompareError> {
+    let problem = ev.problem;
     let bounds = law.bounds();
     let dim = law.dim();
     let np = (search.population_per_dim * dim).max(8);
-    let mut rng = Rng(search.seed ^ (law as u64).wrapping_mul(0xA076_1D64_78BD_642F));
+    let mut rng = Rng(seed ^ (law as u64).wrapping_mul(0xA076_1D64_78BD_642F));
     let s = problem.scale;
     let to_gains =
         |xs: &[Vec<f64>]| -> Vec<Gains> { xs.iter().map(|x| law.gains(&s, x)).collect() };
@@ -503,19 +552,13 @@ pub fn optimise(problem: &Problem, law: LawKind, search: &Search) -> Result<Outc
 
     // Polish: Nelder–Mead, then once more from where it stopped with a smaller simplex.
     for step in [0.05, 0.01] {
-        let (nx, nc) = nelder_mead(&mut ev, law, &bounds, &x, step, search.polish_evals)?;
+        let (nx, nc) = nelder_mead(ev, law, &bounds, &x, step, search.polish_evals)?;
         if nc.better_than(&best) {
             x = nx;
             best = nc;
         }
     }
-    Ok(Outcome {
-        law,
-        best,
-        x,
-        evaluations: ev.simulated,
-        analysed: ev.analysed,
-    })
+    Ok((x, best))
 }
 
 /// Nelder–Mead (standard coefficients) on the extreme-barrier rank, inside the box.

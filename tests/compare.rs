@@ -15,15 +15,13 @@ fn preset(name: &str) -> PathBuf {
         .join(name)
 }
 
-/// The paper's axis (its ideal DTS, no torque limit) with the issue's limits: M_max and E_c
-/// within +5 % of the paper's PID, sampled M_s ≤ 1.6.
+/// The paper's axis (its ideal DTS, with the torque limit `fracaxis compare` assumes: the rated
+/// 3.4 N·m) with the issue's limits: M_max and E_c within +5 % of the paper's PID, sampled
+/// M_s ≤ 1.6.
 fn paper_problem() -> (Problem, f64) {
     let config = Config::load(&preset("pid.toml")).unwrap();
-    let mut spec = SimSpec::ideal(&config).unwrap();
-    // The paper's simulation has no torque limit: the search is held to the grid on that problem.
-    // (With the rated 3.4 N·m the grid's optimum is the same, but the seeded search ends 5 %
-    // above it: see the closing note of issue 10.)
-    spec.controller.torque_limit = None;
+    let spec = SimSpec::ideal(&config).unwrap();
+    assert_eq!(spec.controller.torque_limit, Some(3.4));
     let own = simulate(&spec, false).unwrap().metrics;
     let Gains::Pid(scale) = config.controller.gains else {
         panic!("pid.toml is a PID")
@@ -109,10 +107,20 @@ fn the_searched_pid_comes_within_1_percent_of_the_grid_optimum_and_beats_the_iss
     );
     let b = &found.best;
     eprintln!(
-        "search: e_max {:.6} {:?} ({} moves); grid: {grid:.6} {grid_gains:?} ({points} points)",
-        b.value, b.gains, found.evaluations
+        "search: e_max {:.6} {:?} ({} moves, restarts {:?}); grid: {grid:.6} {grid_gains:?} ({points} points)",
+        b.value, b.gains, found.evaluations, found.restarts
     );
     assert!(b.feasible());
+    // The best of the restarts is the one kept (with the torque limit, one run from seed 1 alone
+    // ends 5 % above the grid: the population creeps along the E_c limit).
+    assert_eq!(found.restarts.len(), Search::default().restarts);
+    let best_restart = found
+        .restarts
+        .iter()
+        .flatten()
+        .copied()
+        .fold(f64::INFINITY, f64::min);
+    assert_eq!(best_restart, b.value);
     // Within 1 % of the grid's optimum (and not beaten by it by more).
     assert!(
         (b.value - grid).abs() <= 0.01 * grid,

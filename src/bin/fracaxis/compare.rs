@@ -26,7 +26,8 @@ use crate::output::{ensure_dir, gains_json, gains_line, AxisChoice, CliResult};
 ///
 /// The search: seeded differential evolution in the logarithms of the gains around a reference
 /// PID (the configuration's PID, or the PID its ρ rule starts from, else the PID of `fracaxis
-/// design`), then a Nelder–Mead polish; constraints by feasibility rules. Same seed, same result.
+/// design`), then a Nelder–Mead polish; constraints by feasibility rules; --restarts independent
+/// runs per law, the best kept. Same seed, same result.
 ///
 /// With --out DIR: pid.toml, piidd.toml, pilambdadmu.toml (the input's other tables kept) that
 /// `fracaxis sim` re-simulates to the same figures, and compare.svg (θ, e, M of the three optima).
@@ -49,9 +50,15 @@ pub struct Args {
     /// The search's seed.
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    /// Generations of differential evolution per law (fewer: a quicker, rougher search).
+    /// Generations of differential evolution per law and restart (fewer: a quicker, rougher
+    /// search).
     #[arg(long, default_value_t = Search::default().generations)]
     generations: usize,
+    /// Independent runs of the search per law, each from its own seed; the best is kept and the
+    /// spread of their results is printed (a wide one says one run would not have been enough).
+    #[arg(long, value_name = "N", default_value_t = Search::default().restarts as u32,
+          value_parser = clap::value_parser!(u32).range(1..=100))]
+    restarts: u32,
     /// Print JSON (one object, the last line).
     #[arg(long)]
     json: bool,
@@ -180,6 +187,7 @@ pub fn run(a: Args) -> CliResult {
     let search = Search {
         seed: a.seed,
         generations: a.generations,
+        restarts: a.restarts as usize,
         ..Search::default()
     };
     let mut rows = Vec::new();
@@ -334,6 +342,13 @@ pub fn run(a: Args) -> CliResult {
             }
         }
         for r in &rows {
+            println!(
+                "  {}: {}",
+                r.outcome.law.label(),
+                restarts_line(&r.outcome.restarts, objective.name())
+            );
+        }
+        for r in &rows {
             match &r.gate {
                 None => println!(
                     "  {}: the gain gate admits it (continuous and sampled stable, M_s ≤ {})",
@@ -362,8 +377,8 @@ pub fn run(a: Args) -> CliResult {
         let evals: usize = rows.iter().map(|r| r.outcome.evaluations).sum();
         let analysed: usize = rows.iter().map(|r| r.outcome.analysed).sum();
         println!(
-            "search: seed {}, {evals} moves simulated, {analysed} sampled loops analysed, {elapsed:.1} s",
-            a.seed
+            "search: seed {}, {} restart(s) per law, {evals} moves simulated, {analysed} sampled loops analysed, {elapsed:.1} s",
+            a.seed, a.restarts
         );
         if let Some(dir) = &a.out {
             println!(
@@ -392,6 +407,7 @@ pub fn run(a: Args) -> CliResult {
                 "phase_margin": r.report.phase_margin_deg, "stable": r.report.stable,
                 "feasible": b.feasible(), "objective": b.value,
                 "evaluations": r.outcome.evaluations,
+                "restarts": r.outcome.restarts,
                 "gate": r.gate.is_none(), "gate_refusal": r.gate,
             })
         })
@@ -411,4 +427,29 @@ pub fn run(a: Args) -> CliResult {
         })
     );
     Ok(())
+}
+
+/// What the restarts of one law ended on: each objective, and the worst's excess over the best.
+fn restarts_line(restarts: &[Option<f64>], objective: &str) -> String {
+    let each: Vec<String> = restarts
+        .iter()
+        .map(|v| v.map_or("none feasible".into(), |v| format!("{v:.4}")))
+        .collect();
+    let feasible: Vec<f64> = restarts.iter().flatten().copied().collect();
+    let best = feasible.iter().copied().fold(f64::INFINITY, f64::min);
+    let worst = feasible.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let spread = if feasible.len() > 1 && best > 0.0 {
+        format!(
+            ", worst {:+.1} % above the best",
+            100.0 * (worst - best) / best
+        )
+    } else {
+        String::new()
+    };
+    format!(
+        "{} restart{}, {objective} {}{spread}",
+        restarts.len(),
+        if restarts.len() == 1 { "" } else { "s" },
+        each.join(" / ")
+    )
 }
