@@ -29,8 +29,9 @@
 //! own seed, sharing the evaluation cache; the best is kept and every restart's result is
 //! reported. One run is not enough where the optimum sits on a limit: the population then creeps
 //! along that limit, and on the paper's axis with the rated 3.4 N·m torque limit the PID's run from
-//! seed 1 ended 5.3 % above the exhaustive grid's optimum, seed 4's 12 % above, while seeds 2, 3,
-//! 5, 6 and 7 reached it (`tests/compare.rs`). The same seed gives the same result.
+//! seed 1 ended 5.3 % above the exhaustive grid's optimum (`tests/compare.rs`), seed 4's 12 %
+//! above, while seeds 2, 3, 5, 6 and 7 reached it (one run each, measured on 2026-12-17; the test
+//! checks the best of the default three). The same seed gives the same result.
 //!
 //! **The cost.** Each generation is simulated as one [`simulate_batch`] (LANES moves per loop);
 //! the sampled loop (a winding count and the M_s scan, [`SampledLoop::stable_and_ms`]) is
