@@ -19,121 +19,23 @@ use std::fs::File;
 use std::io::{BufRead, BufReader, Write};
 use std::os::unix::net::UnixStream;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
-use std::sync::{Arc, Mutex, MutexGuard};
+use std::process::{Command, Stdio};
+use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
+#[path = "support/procs.rs"]
+mod procs;
 #[path = "support/raw_can.rs"]
 mod raw_can;
+
+use procs::{fracaxis_bin, iface, serial, socket_path, OnDrop, Proc};
+use raw_can::{Capture, Frame};
 
 const SYNC: u32 = 0x080;
 /// When the rotor's injected fault fires, s after it starts: well after bring-up on a slow VM.
 const FAULT_AT: f64 = 40.0;
-
-fn iface() -> String {
-    std::env::var("FRACAXIS_CAN_IF").unwrap_or_else(|_| "vcan0".into())
-}
-
-fn serial() -> MutexGuard<'static, ()> {
-    static LOCK: Mutex<()> = Mutex::new(());
-    LOCK.lock().unwrap_or_else(|p| p.into_inner())
-}
-
-fn fracaxis_bin() -> PathBuf {
-    let rotor = Path::new(env!("CARGO_BIN_EXE_virtual-rotor"));
-    rotor.parent().unwrap().join("fracaxis")
-}
-
-struct Proc(Child);
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        if self.0.try_wait().ok().flatten().is_none() {
-            // SAFETY: kill(2) on our own child.
-            unsafe { libc::kill(self.0.id() as libc::pid_t, libc::SIGTERM) };
-            let t0 = Instant::now();
-            while t0.elapsed() < Duration::from_secs(10) {
-                if self.0.try_wait().ok().flatten().is_some() {
-                    return;
-                }
-                std::thread::sleep(Duration::from_millis(20));
-            }
-            let _ = self.0.kill();
-            let _ = self.0.wait();
-        }
-    }
-}
-
-#[derive(Debug, Clone, Copy)]
-struct Frame {
-    id: u32,
-    len: usize,
-    data: [u8; 8],
-}
-
-/// Every frame on the interface, from a thread of its own.
-struct Capture {
-    stop: Arc<AtomicBool>,
-    thread: Option<std::thread::JoinHandle<()>>,
-    frames: Arc<Mutex<Vec<Frame>>>,
-}
-
-impl Capture {
-    fn start() -> Self {
-        let fd = raw_can::open(&iface(), 20_000);
-        let stop = Arc::new(AtomicBool::new(false));
-        let frames = Arc::new(Mutex::new(Vec::new()));
-        let (s, fr) = (stop.clone(), frames.clone());
-        let thread = std::thread::spawn(move || {
-            while !s.load(Ordering::Relaxed) {
-                let mut f: libc::can_frame = unsafe { std::mem::zeroed() };
-                // SAFETY: reading at most one can_frame into a buffer of that size.
-                let n = unsafe {
-                    libc::read(
-                        fd,
-                        &mut f as *mut libc::can_frame as *mut libc::c_void,
-                        std::mem::size_of::<libc::can_frame>(),
-                    )
-                };
-                if n == std::mem::size_of::<libc::can_frame>() as isize {
-                    fr.lock().unwrap().push(Frame {
-                        id: f.can_id & libc::CAN_SFF_MASK,
-                        len: usize::from(f.can_dlc).min(8),
-                        data: f.data,
-                    });
-                }
-            }
-            // SAFETY: closing our own descriptor.
-            unsafe { libc::close(fd) };
-        });
-        Self {
-            stop,
-            thread: Some(thread),
-            frames,
-        }
-    }
-
-    fn finish(mut self) -> Vec<Frame> {
-        std::thread::sleep(Duration::from_millis(200));
-        self.stop.store(true, Ordering::Relaxed);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
-        std::mem::take(&mut *self.frames.lock().unwrap())
-    }
-}
-
-impl Drop for Capture {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::Relaxed);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
-    }
-}
 
 static N: AtomicU32 = AtomicU32::new(0);
 
@@ -179,17 +81,11 @@ impl Rig {
         ));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(dir.join("records")).unwrap();
-        // Inside with-vcan's VM a Unix socket cannot be bound on the shared $TMPDIR.
-        let sock_name = format!("{}.sock", dir.file_name().unwrap().to_string_lossy());
-        let socket = if std::env::var_os("FRACAXIS_IN_VM").is_some() {
-            Path::new("/tmp").join(sock_name)
-        } else {
-            dir.join(sock_name)
-        };
+        let socket = socket_path(&dir);
         let config = dir.join("fracaxis.toml");
         std::fs::write(&config, config_text(&dir, &socket, policy, axes)).unwrap();
         let nodes: Vec<String> = axes.iter().map(|a| a.1.to_string()).collect();
-        let rotor = Proc(
+        let rotor = Proc::new(
             Command::new(env!("CARGO_BIN_EXE_virtual-rotor"))
                 .args(["--interface", &iface(), "--lockstep", "--node-id"])
                 .arg(nodes.join(","))
@@ -200,9 +96,10 @@ impl Rig {
                 .stderr(Stdio::from(File::create(dir.join("rotor.log")).unwrap()))
                 .spawn()
                 .expect("start virtual-rotor"),
+            OnDrop::Terminate(Duration::from_secs(10)),
         );
         std::thread::sleep(Duration::from_millis(300));
-        let daemon = Proc(
+        let daemon = Proc::new(
             Command::new(fracaxis_bin())
                 .args(["run", "--config"])
                 .arg(&config)
@@ -211,6 +108,7 @@ impl Rig {
                 .stderr(Stdio::from(File::create(dir.join("daemon.log")).unwrap()))
                 .spawn()
                 .expect("start fracaxis run"),
+            OnDrop::Terminate(Duration::from_secs(10)),
         );
         let mut rig = Rig {
             dir,
@@ -264,7 +162,7 @@ impl Rig {
         let t0 = Instant::now();
         let mut last = Vec::new();
         while t0.elapsed() < timeout {
-            if let Ok(Some(st)) = self.daemon.0.try_wait() {
+            if let Some(st) = self.daemon.exited() {
                 self.fail(&format!("the daemon exited ({st}) waiting for {word}"));
             }
             if UnixStream::connect(&self.socket).is_ok() {
@@ -357,7 +255,7 @@ fn two_axes_one_sync_per_period_and_moves_begun_together_end_together() {
         &[("a", 1, 1.04e-3, 1.45e-3), ("b", 2, 2.08e-3, 2.90e-3)],
         &[],
     );
-    let cap = Capture::start();
+    let cap = Capture::start(&iface());
     // 2 rad and 6 rad at 500 rad/s², 100 rad/s: triangles of 2·√(d/a) = 0.126 s and 0.219 s on
     // their own; together both last 0.219 s.
     let r =
@@ -403,7 +301,7 @@ fn a_fault_on_one_of_three_axes_stops_all_by_default() {
         ],
         &["--fault-node", "2", "--fault-at", &at],
     );
-    let cap = Capture::start();
+    let cap = Capture::start(&iface());
     rig.wait_states(&["a", "b", "c"], "fault", Duration::from_secs(90));
     let frames = cap.finish();
     let states = rig.states();

@@ -17,10 +17,10 @@ use fracaxis::drive::{BringUpCause, Drive, DriveFault, DriveSettings, Feedback, 
 
 #[path = "../../tests/support/sdo_probe.rs"]
 mod probe;
+#[path = "support/procs.rs"]
+mod procs;
 
-fn iface() -> String {
-    std::env::var("FRACAXIS_CAN_IF").unwrap_or_else(|_| "vcan0".into())
-}
+use procs::iface;
 
 /// A lockstep rotor process on `node` with config/pid.toml (period 6 ms); killed on drop.
 struct Rotor(Child);

@@ -14,9 +14,8 @@ use std::fs::File;
 use std::io::{BufRead, BufReader, Write};
 use std::os::unix::net::UnixStream;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Stdio};
-use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
-use std::sync::{Arc, Mutex, MutexGuard};
+use std::process::{Command, Stdio};
+use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
 
 use fracaxis::axis::service::{AxisState, AxisStatus};
@@ -25,8 +24,13 @@ use fracaxis::bus::{BusEvent, CanBus};
 use fracaxis::canopen::{NodeId, SdoClient, SdoOutcome};
 use serde_json::Value;
 
+#[path = "support/procs.rs"]
+mod procs;
 #[path = "support/raw_can.rs"]
 mod raw_can;
+
+use procs::{fracaxis_bin, iface, serial, socket_path, OnDrop, Proc};
+use raw_can::{Capture, Frame};
 
 const RPDO1: u32 = 0x201;
 const TPDO1: u32 = 0x181;
@@ -52,132 +56,9 @@ const TPDO_TIMEOUT_US: u32 = 100_000;
 /// well after bring-up even on a slow VM.
 const INJECT_AT: f64 = 40.0;
 
-fn iface() -> String {
-    std::env::var("FRACAXIS_CAN_IF").unwrap_or_else(|_| "vcan0".into())
-}
-
-fn serial() -> MutexGuard<'static, ()> {
-    static LOCK: Mutex<()> = Mutex::new(());
-    LOCK.lock().unwrap_or_else(|p| p.into_inner())
-}
-
 fn preset(name: &str) -> String {
     let p = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/").to_string() + name;
     std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("read {p}: {e}"))
-}
-
-/// `fracaxis`, built beside `virtual-rotor` in the same target directory.
-fn fracaxis_bin() -> PathBuf {
-    let rotor = Path::new(env!("CARGO_BIN_EXE_virtual-rotor"));
-    let p = rotor.parent().unwrap().join("fracaxis");
-    assert!(
-        p.is_file(),
-        "{} is missing: build the workspace's binaries (scripts/can-tests does)",
-        p.display()
-    );
-    p
-}
-
-/// A child process, killed (SIGKILL) and reaped on drop if still running.
-struct Proc {
-    child: Child,
-    name: &'static str,
-}
-
-impl Proc {
-    fn signal(&self, sig: libc::c_int) {
-        // SAFETY: kill(2) on our own child's pid.
-        unsafe { libc::kill(self.child.id() as libc::pid_t, sig) };
-    }
-
-    fn alive(&mut self) -> bool {
-        self.child.try_wait().expect("wait").is_none()
-    }
-
-    /// The exit status within `timeout`.
-    fn wait(&mut self, timeout: Duration) -> Option<ExitStatus> {
-        let t0 = Instant::now();
-        loop {
-            if let Some(st) = self.child.try_wait().expect("wait") {
-                return Some(st);
-            }
-            if t0.elapsed() > timeout {
-                return None;
-            }
-            std::thread::sleep(Duration::from_millis(10));
-        }
-    }
-}
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        if self.alive() {
-            if self.name == "virtual-rotor" {
-                self.signal(libc::SIGTERM);
-                if self.wait(Duration::from_secs(5)).is_some() {
-                    return;
-                }
-            }
-            let _ = self.child.kill();
-            let _ = self.child.wait();
-        }
-    }
-}
-
-/// One frame as the raw listener saw it; `ts` is the kernel's receive time stamp, s.
-#[derive(Debug, Clone, Copy)]
-struct Frame {
-    ts: f64,
-    id: u32,
-    len: usize,
-    data: [u8; 8],
-}
-
-impl Frame {
-    fn u16_at(&self, i: usize) -> u16 {
-        u16::from_le_bytes([self.data[i], self.data[i + 1]])
-    }
-    fn i16_at(&self, i: usize) -> i16 {
-        i16::from_le_bytes([self.data[i], self.data[i + 1]])
-    }
-    fn i32_at(&self, i: usize) -> i32 {
-        i32::from_le_bytes([
-            self.data[i],
-            self.data[i + 1],
-            self.data[i + 2],
-            self.data[i + 3],
-        ])
-    }
-    /// An RPDO1 that does anything but "Disable voltage, torque 0".
-    fn active_rpdo(&self) -> bool {
-        self.id == RPDO1 && (self.u16_at(0) != 0 || self.i16_at(2) != 0)
-    }
-}
-
-/// A raw CAN_RAW socket on its own thread, recording every frame on the interface.
-struct Capture {
-    stop: Arc<AtomicBool>,
-    thread: Option<std::thread::JoinHandle<Vec<Frame>>>,
-    frames: Arc<Mutex<Vec<Frame>>>,
-}
-
-const SIOCGSTAMP: libc::c_ulong = 0x8906;
-
-fn raw_socket(ifname: &str) -> libc::c_int {
-    let fd = raw_can::open(ifname, 20_000);
-    // SAFETY: setsockopt with a valid, initialised int.
-    unsafe {
-        // A big receive buffer: the test thread may be descheduled for a while in the VM.
-        let size: libc::c_int = 4 << 20;
-        libc::setsockopt(
-            fd,
-            libc::SOL_SOCKET,
-            libc::SO_RCVBUF,
-            &size as *const libc::c_int as *const libc::c_void,
-            std::mem::size_of::<libc::c_int>() as libc::socklen_t,
-        );
-        fd
-    }
 }
 
 /// The calling thread at SCHED_FIFO `priority` while this lives (best effort: without the
@@ -211,101 +92,6 @@ impl Drop for FifoPriority {
     }
 }
 
-fn raw_read(fd: libc::c_int) -> Option<Frame> {
-    let mut f: libc::can_frame = unsafe { std::mem::zeroed() };
-    // SAFETY: reading at most one can_frame into a buffer of that size.
-    let n = unsafe {
-        libc::read(
-            fd,
-            &mut f as *mut libc::can_frame as *mut libc::c_void,
-            std::mem::size_of::<libc::can_frame>(),
-        )
-    };
-    if n != std::mem::size_of::<libc::can_frame>() as isize {
-        return None;
-    }
-    let mut tv = libc::timeval {
-        tv_sec: 0,
-        tv_usec: 0,
-    };
-    // SAFETY: SIOCGSTAMP writes one timeval: the receive time of the frame just read.
-    unsafe { libc::ioctl(fd, SIOCGSTAMP as _, &mut tv as *mut libc::timeval) };
-    Some(Frame {
-        ts: tv.tv_sec as f64 + tv.tv_usec as f64 * 1e-6,
-        id: f.can_id & libc::CAN_SFF_MASK,
-        len: usize::from(f.can_dlc).min(8),
-        data: f.data,
-    })
-}
-
-fn raw_write(fd: libc::c_int, id: u32, data: &[u8]) {
-    let mut f: libc::can_frame = unsafe { std::mem::zeroed() };
-    f.can_id = id;
-    f.can_dlc = data.len() as u8;
-    f.data[..data.len()].copy_from_slice(data);
-    // SAFETY: writing one initialised can_frame.
-    let n = unsafe {
-        libc::write(
-            fd,
-            &f as *const libc::can_frame as *const libc::c_void,
-            std::mem::size_of::<libc::can_frame>(),
-        )
-    };
-    assert_eq!(n, std::mem::size_of::<libc::can_frame>() as isize);
-}
-
-impl Capture {
-    fn start() -> Self {
-        let fd = raw_socket(&iface());
-        let stop = Arc::new(AtomicBool::new(false));
-        let frames = Arc::new(Mutex::new(Vec::new()));
-        let (s, fr) = (stop.clone(), frames.clone());
-        let thread = std::thread::spawn(move || {
-            while !s.load(Ordering::Relaxed) {
-                if let Some(f) = raw_read(fd) {
-                    fr.lock().unwrap().push(f);
-                }
-            }
-            // SAFETY: closing our own descriptor.
-            unsafe { libc::close(fd) };
-            std::mem::take(&mut *fr.lock().unwrap())
-        });
-        Self {
-            stop,
-            thread: Some(thread),
-            frames,
-        }
-    }
-
-    /// Wait until `pred` holds for a frame seen so far; its index.
-    fn wait_for(&self, timeout: Duration, pred: impl Fn(&Frame) -> bool) -> Option<usize> {
-        let t0 = Instant::now();
-        while t0.elapsed() < timeout {
-            if let Some(i) = self.frames.lock().unwrap().iter().position(&pred) {
-                return Some(i);
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        None
-    }
-
-    fn finish(mut self) -> Vec<Frame> {
-        // Let the last frames through the listener first.
-        std::thread::sleep(Duration::from_millis(200));
-        self.stop.store(true, Ordering::Relaxed);
-        self.thread.take().unwrap().join().unwrap()
-    }
-}
-
-impl Drop for Capture {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::Relaxed);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
-    }
-}
-
 /// The rotor, the daemon, their files.
 struct Rig {
     dir: PathBuf,
@@ -329,17 +115,6 @@ fn write_config(dir: &Path, base: &str, drive_extra: &str, extra: &str) -> PathB
     let path = dir.join("fracaxis.toml");
     std::fs::write(&path, text).unwrap();
     path
-}
-
-/// The control socket of the rig in `dir`. Inside with-vcan's VM, `$TMPDIR` is a shared folder
-/// on which a Unix socket cannot be bound (ENXIO); the guest's own /tmp (an overlay) can.
-fn socket_path(dir: &Path) -> PathBuf {
-    let name = format!("{}.sock", dir.file_name().unwrap().to_string_lossy());
-    if std::env::var_os("FRACAXIS_IN_VM").is_some() {
-        Path::new("/tmp").join(name)
-    } else {
-        dir.join(name)
-    }
 }
 
 fn config_text(dir: &Path, base: &str, extra: &str) -> String {
@@ -412,8 +187,8 @@ impl Rig {
         prepare(&dir);
         let config = write_config(&dir, base, drive_extra, extra);
         let rotor_started = Instant::now();
-        let rotor = Proc {
-            child: Command::new(env!("CARGO_BIN_EXE_virtual-rotor"))
+        let rotor = Proc::new(
+            Command::new(env!("CARGO_BIN_EXE_virtual-rotor"))
                 .args(["--interface", &iface(), "--node-id", "1", "--config"])
                 .arg(&config)
                 // The SYNC watchdog as long as the heartbeats' (HB_MS × HB_FACTOR = 2 s): the
@@ -424,13 +199,13 @@ impl Rig {
                 .stderr(Stdio::from(File::create(dir.join("rotor.log")).unwrap()))
                 .spawn()
                 .expect("start virtual-rotor"),
-            name: "virtual-rotor",
-        };
+            OnDrop::Terminate(Duration::from_secs(5)),
+        );
         // Let the rotor open the bus before the daemon looks for its boot-up or heartbeat.
         std::thread::sleep(Duration::from_millis(300));
         let log = dir.join("daemon.log");
-        let daemon = Proc {
-            child: Command::new(fracaxis_bin())
+        let daemon = Proc::new(
+            Command::new(fracaxis_bin())
                 .args(["run", "--config"])
                 .arg(&config)
                 .env("RUST_LOG", "info")
@@ -438,8 +213,8 @@ impl Rig {
                 .stderr(Stdio::from(File::create(&log).unwrap()))
                 .spawn()
                 .expect("start fracaxis run"),
-            name: "fracaxis",
-        };
+            OnDrop::Kill,
+        );
         Rig {
             socket: socket_path(&dir),
             records: dir.join("records"),
@@ -486,7 +261,7 @@ impl Rig {
         let t0 = Instant::now();
         let mut last = None;
         while t0.elapsed() < timeout {
-            if let Some(st) = self.daemon.child.try_wait().expect("wait") {
+            if let Some(st) = self.daemon.exited() {
                 self.fail(&format!(
                     "the daemon exited ({st}) while waiting for {word}"
                 ));
@@ -685,7 +460,7 @@ fn long_move(rig: &mut Rig) {
 #[ignore = "needs vcan0: run through scripts/with-vcan"]
 fn drive_heartbeat_lost() {
     let _g = serial();
-    let cap = Capture::start();
+    let cap = Capture::start(&iface());
     let t_stop = INJECT_AT;
     let mut rig = Rig::start(
         "pid.toml",
@@ -715,7 +490,7 @@ fn drive_heartbeat_lost() {
 #[ignore = "needs vcan0: run through scripts/with-vcan"]
 fn tpdo_missing_then_fault_reset() {
     let _g = serial();
-    let cap = Capture::start();
+    let cap = Capture::start(&iface());
     let mut rig = Rig::start("pid.toml", "", &["--lockstep"]);
     long_move(&mut rig);
     std::thread::sleep(Duration::from_millis(300));
@@ -772,7 +547,7 @@ fn tpdo_missing_then_fault_reset() {
 #[ignore = "needs vcan0: run through scripts/with-vcan"]
 fn emcy_then_fault_reset() {
     let _g = serial();
-    let cap = Capture::start();
+    let cap = Capture::start(&iface());
     let t_fault = INJECT_AT;
     let mut rig = Rig::start(
         "piidd-h.toml",
@@ -796,7 +571,7 @@ fn emcy_then_fault_reset() {
 #[ignore = "needs vcan0: run through scripts/with-vcan"]
 fn statusword_fault_without_emcy() {
     let _g = serial();
-    let cap = Capture::start();
+    let cap = Capture::start(&iface());
     // The rotor answers each SYNC 20 ms late (inside the 100 ms window); the test answers SYNCs at
     // once with a TPDO1 of statusword Fault (0x0008) at the last position the rotor reported, and
     // a copy of the rotor's last TPDO2 (velocity and torque actual). The daemon keeps the newest
@@ -809,13 +584,13 @@ fn statusword_fault_without_emcy() {
     long_move(&mut rig);
     std::thread::sleep(Duration::from_millis(200));
     let fifo = FifoPriority::raise(90);
-    let fd = raw_socket(&iface());
+    let fd = raw_can::open(&iface(), 20_000);
     let t0 = Instant::now();
     let mut last_pos = None;
     let mut last_tpdo2 = None;
     let mut forged = 0;
     while t0.elapsed() < Duration::from_secs(10) {
-        match raw_read(fd) {
+        match raw_can::read(fd) {
             Some(f) if f.id == TPDO1 && f.u16_at(0) & 0x004F != 0x0008 => {
                 last_pos = Some(f.i32_at(2))
             }
@@ -825,8 +600,8 @@ fn statusword_fault_without_emcy() {
                     let mut d = [0u8; 6];
                     d[..2].copy_from_slice(&0x0008u16.to_le_bytes());
                     d[2..].copy_from_slice(&p.to_le_bytes());
-                    raw_write(fd, TPDO1, &d);
-                    raw_write(fd, TPDO2, &t2.data[..t2.len]);
+                    raw_can::write(fd, TPDO1, &d);
+                    raw_can::write(fd, TPDO2, &t2.data[..t2.len]);
                     forged += 1;
                 }
             }
@@ -868,7 +643,7 @@ fn statusword_fault_without_emcy() {
 #[ignore = "needs vcan0: run through scripts/with-vcan"]
 fn following_error_over_the_limit_then_fault_reset() {
     let _g = serial();
-    let cap = Capture::start();
+    let cap = Capture::start(&iface());
     // The PID lags the trapezoid's 500 rad/s² ramp by far more than 1 mrad.
     let limit = 0.001;
     let mut rig = Rig::start(
@@ -919,7 +694,7 @@ fn following_error_over_the_limit_then_fault_reset() {
 #[ignore = "needs vcan0: run through scripts/with-vcan"]
 fn encoder_jump() {
     let _g = serial();
-    let cap = Capture::start();
+    let cap = Capture::start(&iface());
     // ±400000 counts of noise (±2.4 rad) per sample; 100 rad/s (the preset's move speed, which
     // [safety].max_speed must not be below) allows 0.6 rad per period.
     let max_speed = 100.0;
@@ -961,7 +736,7 @@ fn sigint_is_graceful() {
 
 fn graceful(sig: libc::c_int, name: &str) {
     let _g = serial();
-    let cap = Capture::start();
+    let cap = Capture::start(&iface());
     let mut rig = Rig::start("pid.toml", "", &["--lockstep"]);
     long_move(&mut rig);
     std::thread::sleep(Duration::from_millis(300));
@@ -1020,7 +795,7 @@ fn sdo_read(bus: &mut SocketCanBus, node: NodeId, index: u16, sub: u8) -> Vec<u8
 #[ignore = "needs vcan0: run through scripts/with-vcan"]
 fn sigkill_rotor_stops_itself() {
     let _g = serial();
-    let cap = Capture::start();
+    let cap = Capture::start(&iface());
     let mut rig = Rig::start("pid.toml", "", &["--lockstep"]);
     long_move(&mut rig);
     std::thread::sleep(Duration::from_millis(300));
@@ -1256,7 +1031,7 @@ fn identification_move_identifies_the_rotor_not_the_model() {
 #[ignore = "needs vcan0: run through scripts/with-vcan"]
 fn max_torque_limits_every_rpdo_and_saturation_is_reported() {
     let _g = serial();
-    let cap = Capture::start();
+    let cap = Capture::start(&iface());
     // At 0.34 N·m the axis cannot follow the 500 rad/s² ramp: no following-error fault here.
     let mut rig = Rig::spawn_with(
         "pid.toml",
@@ -1314,7 +1089,7 @@ fn crossing_a_soft_limit_brakes_then_faults() {
     let peak = trace.iter().map(|s| s.theta).fold(f64::MIN, f64::max);
     assert!(peak > target + 0.05, "the PID overshoots: {peak}");
     let limit = target + 0.5 * (peak - target);
-    let cap = Capture::start();
+    let cap = Capture::start(&iface());
     let mut rig = Rig::start(
         "pid.toml",
         &format!("min_position = -1.0\nmax_position = {limit}\n"),
@@ -1442,7 +1217,7 @@ fn drive_internal_limit_bit_11_is_recorded() {
 #[ignore = "needs vcan0: run through scripts/with-vcan"]
 fn target_ignored_bit_12_faults() {
     let _g = serial();
-    let cap = Capture::start();
+    let cap = Capture::start(&iface());
     let mut rig = Rig::start(
         "pid.toml",
         "",

@@ -14,12 +14,12 @@ use fracaxis::bus::socketcan::SocketCanBus;
 use fracaxis::bus::{BusEvent, CanBus};
 use fracaxis::canopen::{CanFrame, Emcy, NmtCommand, NodeId, SdoAbort, SdoClient, SdoOutcome};
 
+#[path = "support/procs.rs"]
+mod procs;
 #[path = "support/raw_can.rs"]
 mod raw_can;
-fn iface() -> String {
-    std::env::var("FRACAXIS_CAN_IF").unwrap_or_else(|_| "vcan0".into())
-}
 
+use procs::iface;
 fn config() -> String {
     concat!(env!("CARGO_MANIFEST_DIR"), "/../config/pid.toml").to_string()
 }

@@ -1,0 +1,111 @@
+//! What the daemon-and-rotor CAN tests share beside the bus: the interface's name, the lock that
+//! runs them one at a time, where `fracaxis` is, where a rig's control socket goes, and child
+//! processes that are stopped and reaped on drop. Tests only: panics on what a test cannot go on
+//! without.
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, ExitStatus};
+use std::sync::{Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+/// The CAN interface under test: `FRACAXIS_CAN_IF`, else vcan0.
+pub fn iface() -> String {
+    std::env::var("FRACAXIS_CAN_IF").unwrap_or_else(|_| "vcan0".into())
+}
+
+/// A process-wide lock: tests that share the interface and its node IDs run one at a time (a
+/// lockstep rotor advances on every SYNC on the wire, whoever sent it).
+pub fn serial() -> MutexGuard<'static, ()> {
+    static LOCK: Mutex<()> = Mutex::new(());
+    LOCK.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// `fracaxis`, built beside `virtual-rotor` in the same target directory.
+pub fn fracaxis_bin() -> PathBuf {
+    let rotor = Path::new(env!("CARGO_BIN_EXE_virtual-rotor"));
+    let p = rotor.parent().unwrap().join("fracaxis");
+    assert!(
+        p.is_file(),
+        "{} is missing: build the workspace's binaries (scripts/can-tests does)",
+        p.display()
+    );
+    p
+}
+
+/// The control socket of a rig whose files are in `dir`. Inside with-vcan's VM, `$TMPDIR` is a
+/// shared folder on which a Unix socket cannot be bound (ENXIO); the guest's own /tmp (an
+/// overlay) can.
+pub fn socket_path(dir: &Path) -> PathBuf {
+    let name = format!("{}.sock", dir.file_name().unwrap().to_string_lossy());
+    if std::env::var_os("FRACAXIS_IN_VM").is_some() {
+        Path::new("/tmp").join(name)
+    } else {
+        dir.join(name)
+    }
+}
+
+/// How a [`Proc`] still running is stopped on drop.
+#[derive(Debug, Clone, Copy)]
+pub enum OnDrop {
+    /// SIGTERM, then SIGKILL if it has not exited within this long.
+    Terminate(Duration),
+    /// SIGKILL at once.
+    Kill,
+}
+
+/// A child process, stopped as `on_drop` says and reaped on drop if still running.
+pub struct Proc {
+    pub child: Child,
+    on_drop: OnDrop,
+}
+
+impl Proc {
+    pub fn new(child: Child, on_drop: OnDrop) -> Self {
+        Self { child, on_drop }
+    }
+
+    pub fn signal(&self, sig: libc::c_int) {
+        // SAFETY: kill(2) on our own child's pid.
+        unsafe { libc::kill(self.child.id() as libc::pid_t, sig) };
+    }
+
+    /// Its exit status, if it has exited.
+    pub fn exited(&mut self) -> Option<ExitStatus> {
+        self.child.try_wait().expect("wait")
+    }
+
+    pub fn alive(&mut self) -> bool {
+        self.exited().is_none()
+    }
+
+    /// The exit status within `timeout`.
+    pub fn wait(&mut self, timeout: Duration) -> Option<ExitStatus> {
+        let t0 = Instant::now();
+        loop {
+            if let Some(st) = self.exited() {
+                return Some(st);
+            }
+            if t0.elapsed() > timeout {
+                return None;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if !matches!(self.child.try_wait(), Ok(None)) {
+            return;
+        }
+        if let OnDrop::Terminate(grace) = self.on_drop {
+            self.signal(libc::SIGTERM);
+            if self.wait(grace).is_some() {
+                return;
+            }
+        }
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
