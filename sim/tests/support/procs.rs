@@ -56,7 +56,7 @@ pub enum OnDrop {
 
 /// A child process, stopped as `on_drop` says and reaped on drop if still running.
 pub struct Proc {
-    pub child: Child,
+    child: Child,
     on_drop: OnDrop,
 }
 
