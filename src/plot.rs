@@ -4,7 +4,10 @@
 //!
 //! The SVG is written directly (`svg.rs`): coordinates to 0.01 px so curves are smooth, decades
 //! labelled 10ⁿ on log axes, no "−0" on linear ones, and every legend beside its panel, outside
-//! the plotting area, so it never covers a curve. `sigma.rs` draws the σ-plane map of Fig. 3.
+//! the plotting area, so it never covers a curve. Curves that coincide on screen (the paper's Fig. 5:
+//! the phases of C_H and C_L are one curve) are drawn dashed over a widened first one and named so in
+//! the legend; a [`Decor`] adds vertical marks (labels that would collide take rows), labelled
+//! points, notes under the title and per-series strokes. `sigma.rs` draws the σ-plane map of Fig. 3.
 //!
 //! Offline only (it allocates and writes files); never called from the real-time loop.
 
@@ -96,6 +99,67 @@ pub struct Mark {
     pub color: usize,
 }
 
+/// A labelled point inside a panel (a minimum, an operating point): a ringed dot with its text
+/// beside it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PointMark {
+    /// Index of the panel, top first.
+    pub panel: usize,
+    /// Where, in data units.
+    pub x: f64,
+    /// Where, in data units.
+    pub y: f64,
+    /// The text beside the dot.
+    pub label: String,
+    /// Index into [`PALETTE`] (wraps).
+    pub color: usize,
+    /// Which side of the dot the text goes.
+    pub side: Side,
+}
+
+/// Where a [`PointMark`]'s text sits against its dot.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Side {
+    /// Centred above.
+    Above,
+    /// Centred below.
+    Below,
+    /// To the right.
+    Right,
+    /// To the left.
+    Left,
+}
+
+/// How one series is stroked when the default (2 px, solid or dashed) will not do: an asymptote
+/// drawn over the exact curve it approximates, say.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SeriesStyle {
+    /// Index of the panel, top first.
+    pub panel: usize,
+    /// Index of the series in its panel.
+    pub series: usize,
+    /// Stroke width, px.
+    pub width: f64,
+    /// SVG dash pattern ("8 5"), or none for a solid line.
+    pub dash: Option<String>,
+    /// Stroke opacity, 0 to 1: a wide line under others can let them show through.
+    pub opacity: f64,
+}
+
+/// What a figure carries besides its curves: vertical marks, labelled points, notes under the
+/// title and stroke styles.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Decor {
+    /// Vertical marks across a panel, labelled above it; labels that would collide take rows.
+    pub marks: Vec<Mark>,
+    /// Labelled points.
+    pub points: Vec<PointMark>,
+    /// Lines of text under the title (what the figure shows beyond what was asked, say).
+    pub notes: Vec<String>,
+    /// Styles that replace the default stroke of a series.
+    pub styles: Vec<SeriesStyle>,
+}
+
 /// Where each panel's plotting area and legend sit, px.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Layout {
@@ -113,8 +177,19 @@ const PLOT_H: f64 = 230.0;
 const GAP: f64 = 18.0;
 const RIGHT: f64 = 14.0;
 const TITLE_H: f64 = 46.0;
+const TITLE_LINE: f64 = 21.0;
+const NOTE_LINE: f64 = 16.0;
+const TITLE_FONT: f64 = 17.0;
+const TITLE_FONT_MIN: f64 = 14.0;
 const FONT: f64 = 13.0;
+const MARK_FONT: f64 = 12.0;
+const MARK_ROW: f64 = 16.0;
 const ENTRY_H: f64 = 20.0;
+/// Two curves closer than this everywhere, px, are one line to the eye: the later is drawn
+/// dashed over a wider earlier one, and its legend says so.
+const COINCIDENT_PX: f64 = 1.0;
+const WIDE: f64 = 5.0;
+const DASH_OVER: &str = "7 5";
 
 pub(crate) fn bounds(values: impl Iterator<Item = f64>) -> Option<(f64, f64)> {
     let (lo, hi) = values
@@ -144,6 +219,58 @@ fn write_file(path: &Path, text: &str) -> Result<(), PlotError> {
         path: path.display().to_string(),
         message: e.to_string(),
     })
+}
+
+/// A title in one line if it fits at a readable size, else split in two at the separator
+/// (": ", "; ", ", ") nearest its middle; with the font size that fits `width`.
+fn title_lines(title: &str, width: f64) -> (Vec<String>, f64) {
+    let fit = |s: &str| (0.95 * width / (0.6 * s.chars().count().max(1) as f64)).min(TITLE_FONT);
+    if fit(title) >= TITLE_FONT_MIN {
+        return (vec![title.to_string()], fit(title));
+    }
+    // The separator nearest the middle, a comma counting as ten characters farther than ": "/"; ",
+    // a space as twenty, and any inside parentheses as forty more.
+    let mid = title.len() / 2;
+    let depth =
+        |i: usize| title[..i].matches('(').count() as i64 - title[..i].matches(')').count() as i64;
+    let split = [(": ", 0), ("; ", 0), (", ", 10), (" ", 20)]
+        .iter()
+        .flat_map(|&(sep, penalty)| {
+            title
+                .match_indices(sep)
+                .map(move |(i, _)| (i + sep.len(), penalty))
+        })
+        .min_by_key(|&(i, penalty)| i.abs_diff(mid) + penalty + if depth(i) > 0 { 40 } else { 0 })
+        .map(|(i, _)| i)
+        .filter(|i| *i > 0 && *i < title.len());
+    match split {
+        Some(i) => {
+            let (a, b) = (title[..i].trim_end().to_string(), title[i..].to_string());
+            let size = fit(&a).min(fit(&b));
+            (vec![a, b], size)
+        }
+        None => (vec![title.to_string()], fit(title)),
+    }
+}
+
+/// Per series: its pixel-free description of how to draw it.
+#[derive(Debug, Clone)]
+struct Stroke {
+    width: f64,
+    dash: Option<String>,
+    opacity: f64,
+    label: String,
+}
+
+/// Everything about a figure that depends on its data but not on where it sits.
+struct Prepared {
+    xa: Axis,
+    yas: Vec<Axis>,
+    strokes: Vec<Vec<Stroke>>,
+    /// Per mark (in `Decor::marks` order): its label row, 0 nearest the panel.
+    mark_rows: Vec<usize>,
+    title: (Vec<String>, f64),
+    layout: Layout,
 }
 
 impl Figure {
@@ -194,19 +321,125 @@ impl Figure {
         }
     }
 
-    /// Where the plotting areas and the legends go (marks need a band above their panel).
-    pub fn layout(&self, marks: &[Mark]) -> Layout {
-        let lw = legend_width(
-            self.panels
-                .iter()
-                .flat_map(|p| p.series.iter().map(|s| s.label.as_str())),
-        );
+    fn x_axis(&self) -> Result<Axis, String> {
+        let xs = self
+            .panels
+            .iter()
+            .flat_map(|p| p.series.iter())
+            .flat_map(|s| s.points.iter())
+            .map(|p| p.0)
+            .filter(|x| x.is_finite() && (!self.log_x || *x > 0.0));
+        let (lo, hi) = xs.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), x| {
+            (lo.min(x), hi.max(x))
+        });
+        if lo.partial_cmp(&hi) != Some(std::cmp::Ordering::Less) {
+            return Err(if self.log_x {
+                "a log axis needs positive x values".into()
+            } else {
+                "nothing to plot".into()
+            });
+        }
+        Ok(Axis {
+            lo,
+            hi,
+            log: self.log_x,
+        })
+    }
+
+    /// The strokes of one panel: the decor's styles, then curves that coincide on screen with an
+    /// earlier one drawn dashed over it (the earlier widened) and named so in the legend.
+    fn strokes(&self, i: usize, panel: &Panel, ya: &Axis, decor: &Decor) -> Vec<Stroke> {
+        let mut strokes: Vec<Stroke> = panel
+            .series
+            .iter()
+            .enumerate()
+            .map(|(k, s)| {
+                let style = decor.styles.iter().find(|t| t.panel == i && t.series == k);
+                Stroke {
+                    width: style.map_or(2.0, |t| t.width),
+                    dash: style
+                        .map_or_else(|| s.dashed.then(|| "8 5".to_string()), |t| t.dash.clone()),
+                    opacity: style.map_or(1.0, |t| t.opacity.clamp(0.0, 1.0)),
+                    label: s.label.clone(),
+                }
+            })
+            .collect();
+        let styled = |k: usize| decor.styles.iter().any(|t| t.panel == i && t.series == k);
+        for j in 1..panel.series.len() {
+            if styled(j) {
+                continue;
+            }
+            let under = (0..j).find(|&k| coincide(&panel.series[k], &panel.series[j], ya));
+            if let Some(k) = under {
+                if !styled(k) && strokes[k].dash.is_none() {
+                    strokes[k].width = strokes[k].width.max(WIDE);
+                }
+                strokes[j].dash = Some(DASH_OVER.into());
+                strokes[j].label = format!(
+                    "{} (same curve as {})",
+                    panel.series[j].label, panel.series[k].label
+                );
+            }
+        }
+        strokes
+    }
+
+    fn prepare(&self, decor: &Decor) -> Result<Prepared, String> {
+        let xa = self.x_axis()?;
+        let yas: Vec<Axis> = self
+            .panels
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                let ys = p.series.iter().flat_map(|s| s.points.iter().map(|q| q.1));
+                let ps = decor.points.iter().filter(|q| q.panel == i).map(|q| q.y);
+                let (lo, hi) = bounds(ys.chain(ps)).unwrap_or((-1.0, 1.0));
+                Axis { lo, hi, log: false }
+            })
+            .collect();
+        let strokes: Vec<Vec<Stroke>> = self
+            .panels
+            .iter()
+            .zip(&yas)
+            .enumerate()
+            .map(|(i, (p, ya))| self.strokes(i, p, ya, decor))
+            .collect();
+        // Mark labels, left to right per panel: each takes the lowest row where it clears the
+        // label before it.
+        let mut mark_rows = vec![0; decor.marks.len()];
+        let mut rows = vec![0; self.panels.len()];
+        for (i, n) in rows.iter_mut().enumerate() {
+            let mut order: Vec<usize> = (0..decor.marks.len())
+                .filter(|&m| decor.marks[m].panel == i)
+                .collect();
+            order.sort_by(|&a, &b| decor.marks[a].x.total_cmp(&decor.marks[b].x));
+            let mut right_edges: Vec<f64> = Vec::new();
+            for m in order {
+                let x = xa.frac(decor.marks[m].x) * PLOT_W;
+                let half = text_width(&decor.marks[m].label, MARK_FONT) / 2.0;
+                let row = right_edges
+                    .iter()
+                    .position(|&r| r + 4.0 <= x - half)
+                    .unwrap_or(right_edges.len());
+                if row == right_edges.len() {
+                    right_edges.push(x + half);
+                } else {
+                    right_edges[row] = x + half;
+                }
+                mark_rows[m] = row;
+            }
+            *n = right_edges.len();
+        }
+        let lw = legend_width(strokes.iter().flatten().map(|s| s.label.as_str()));
         let width = LEFT + PLOT_W + GAP + lw + RIGHT;
-        let mut y = TITLE_H;
+        let title = title_lines(&self.title, width);
+        let mut y = TITLE_H
+            + TITLE_LINE * (title.0.len() - 1) as f64
+            + NOTE_LINE * decor.notes.len() as f64;
         let mut panels = Vec::new();
         for (i, p) in self.panels.iter().enumerate() {
-            y += if marks.iter().any(|m| m.panel == i) {
-                24.0
+            y += if rows[i] > 0 {
+                8.0 + MARK_ROW * rows[i] as f64
             } else {
                 8.0
             };
@@ -225,21 +458,34 @@ impl Figure {
             panels.push((plot, legend));
             y += PLOT_H + 30.0;
         }
-        Layout {
-            width,
-            height: y + 26.0,
-            panels,
-        }
+        Ok(Prepared {
+            xa,
+            yas,
+            strokes,
+            mark_rows,
+            title,
+            layout: Layout {
+                width,
+                height: y + 26.0,
+                panels,
+            },
+        })
+    }
+
+    /// Where the plotting areas and the legends go (marks need a band above their panel, notes a
+    /// line each under the title).
+    pub fn layout(&self, decor: &Decor) -> Result<Layout, String> {
+        self.prepare(decor).map(|p| p.layout)
     }
 
     /// Write the figure as an SVG file.
     pub fn write_svg(&self, path: &Path) -> Result<(), PlotError> {
-        self.write_svg_marked(path, &[])
+        self.write_svg_decorated(path, &Decor::default())
     }
 
-    /// Write the figure with vertical marks (e.g. corner frequencies) as an SVG file.
-    pub fn write_svg_marked(&self, path: &Path, marks: &[Mark]) -> Result<(), PlotError> {
-        let text = self.to_svg(marks).map_err(|message| PlotError {
+    /// Write the figure with its marks, points, notes and styles as an SVG file.
+    pub fn write_svg_decorated(&self, path: &Path, decor: &Decor) -> Result<(), PlotError> {
+        let text = self.to_svg(decor).map_err(|message| PlotError {
             path: path.display().to_string(),
             message,
         })?;
@@ -247,57 +493,42 @@ impl Figure {
     }
 
     /// The SVG text.
-    pub fn to_svg(&self, marks: &[Mark]) -> Result<String, String> {
-        let points = || {
-            self.panels
-                .iter()
-                .flat_map(|p| p.series.iter())
-                .flat_map(|s| s.points.iter())
-        };
-        let xs = points()
-            .map(|p| p.0)
-            .filter(|x| x.is_finite() && (!self.log_x || *x > 0.0));
-        let (xlo, xhi) = xs.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), x| {
-            (lo.min(x), hi.max(x))
-        });
-        if xlo.partial_cmp(&xhi) != Some(std::cmp::Ordering::Less) {
-            return Err(if self.log_x {
-                "a log axis needs positive x values".into()
-            } else {
-                "nothing to plot".into()
-            });
-        }
-        let xa = Axis {
-            lo: xlo,
-            hi: xhi,
-            log: self.log_x,
-        };
-        let layout = self.layout(marks);
+    pub fn to_svg(&self, decor: &Decor) -> Result<String, String> {
+        let Prepared {
+            xa,
+            yas,
+            strokes,
+            mark_rows,
+            title,
+            layout,
+            ..
+        } = self.prepare(decor)?;
         let mut svg = Svg::new(layout.width, layout.height);
-        // The title shrinks to fit the width rather than run off it.
-        let chars = self.title.chars().count().max(1) as f64;
-        svg.text(
-            (layout.width / 2.0, 28.0),
-            &self.title,
-            (0.95 * layout.width / (0.6 * chars)).min(17.0),
-            Anchor::Middle,
-            false,
-            "title",
-        );
+        let (lines, size) = title;
+        for (k, line) in lines.iter().enumerate() {
+            svg.text(
+                (layout.width / 2.0, 28.0 + TITLE_LINE * k as f64),
+                line,
+                size,
+                Anchor::Middle,
+                false,
+                "title",
+            );
+        }
+        let notes_y = 28.0 + TITLE_LINE * (lines.len() - 1) as f64 + NOTE_LINE;
+        for (k, note) in decor.notes.iter().enumerate() {
+            svg.text(
+                (layout.width / 2.0, notes_y + NOTE_LINE * k as f64),
+                note,
+                MARK_FONT,
+                Anchor::Middle,
+                false,
+                "note",
+            );
+        }
         let last = self.panels.len().saturating_sub(1);
         for (i, (panel, (plot, legend))) in self.panels.iter().zip(&layout.panels).enumerate() {
-            let (ylo, yhi) = bounds(
-                panel
-                    .series
-                    .iter()
-                    .flat_map(|s| s.points.iter().map(|p| p.1)),
-            )
-            .unwrap_or((-1.0, 1.0));
-            let ya = Axis {
-                lo: ylo,
-                hi: yhi,
-                log: false,
-            };
+            let ya = yas[i];
             let px = |x: f64| plot.x + xa.frac(x) * plot.w;
             let py = |y: f64| plot.bottom() - ya.frac(y) * plot.h;
             svg.rect(*plot, "white", Some("rgb(90,90,90)"), Some("plot-area"));
@@ -364,7 +595,7 @@ impl Figure {
                 );
             }
             svg.clip_to(*plot);
-            for m in marks.iter().filter(|m| m.panel == i) {
+            for m in decor.marks.iter().filter(|m| m.panel == i) {
                 let c = PALETTE[m.color % PALETTE.len()].css();
                 svg.line(
                     (px(m.x), plot.y),
@@ -374,7 +605,7 @@ impl Figure {
                     Some("2 3"),
                 );
             }
-            for s in &panel.series {
+            for (s, st) in panel.series.iter().zip(&strokes[i]) {
                 let pts: Vec<(f64, f64)> = s
                     .points
                     .iter()
@@ -382,33 +613,58 @@ impl Figure {
                     .map(|&(x, y)| (px(x), py(y)))
                     .collect();
                 let c = PALETTE[s.color % PALETTE.len()].css();
-                svg.polyline(&pts, &c, 2.0, s.dashed.then_some("8 5"));
+                svg.polyline(&pts, &c, st.width, st.dash.as_deref(), st.opacity);
             }
             svg.end_group();
-            for m in marks.iter().filter(|m| m.panel == i) {
+            for (m, row) in decor.marks.iter().zip(&mark_rows) {
+                if m.panel != i {
+                    continue;
+                }
                 let c = PALETTE[m.color % PALETTE.len()].css();
+                let y = plot.y - 6.0 - MARK_ROW * *row as f64;
                 svg.raw(&format!(
-                    "<text class=\"mark\" x=\"{}\" y=\"{}\" font-size=\"12\" text-anchor=\"middle\" fill=\"{c}\">{}</text>",
+                    "<text class=\"mark\" x=\"{}\" y=\"{}\" font-size=\"{MARK_FONT}\" text-anchor=\"middle\" fill=\"{c}\">{}</text>",
                     svg::n(px(m.x)),
-                    svg::n(plot.y - 6.0),
+                    svg::n(y),
                     svg::esc(&m.label)
+                ));
+            }
+            for p in decor.points.iter().filter(|p| p.panel == i) {
+                let c = PALETTE[p.color % PALETTE.len()].css();
+                let (x, y) = (px(p.x), py(p.y));
+                svg.raw(&format!(
+                    "<circle class=\"point\" cx=\"{}\" cy=\"{}\" r=\"4.5\" fill=\"{c}\" stroke=\"white\" stroke-width=\"1.5\"/>",
+                    svg::n(x),
+                    svg::n(y)
+                ));
+                let (at, anchor) = match p.side {
+                    Side::Above => ((x, y - 9.0), "middle"),
+                    Side::Below => ((x, y + 18.0), "middle"),
+                    Side::Right => ((x + 9.0, y + 4.5), "start"),
+                    Side::Left => ((x - 9.0, y + 4.5), "end"),
+                };
+                svg.raw(&format!(
+                    "<text class=\"point-label\" x=\"{}\" y=\"{}\" font-size=\"{MARK_FONT}\" text-anchor=\"{anchor}\" fill=\"{c}\" stroke=\"white\" stroke-width=\"3\" paint-order=\"stroke\">{}</text>",
+                    svg::n(at.0),
+                    svg::n(at.1),
+                    svg::esc(&p.label)
                 ));
             }
             if !panel.series.is_empty() {
                 svg.rect(*legend, "white", Some("rgb(90,90,90)"), Some("legend"));
-                for (k, s) in panel.series.iter().enumerate() {
+                for (k, (s, st)) in panel.series.iter().zip(&strokes[i]).enumerate() {
                     let y = legend.y + 15.0 + ENTRY_H * k as f64;
                     let c = PALETTE[s.color % PALETTE.len()].css();
-                    svg.line(
-                        (legend.x + 8.0, y),
-                        (legend.x + 36.0, y),
+                    svg.polyline(
+                        &[(legend.x + 8.0, y), (legend.x + 36.0, y)],
                         &c,
-                        2.0,
-                        s.dashed.then_some("8 5"),
+                        st.width,
+                        st.dash.as_deref(),
+                        st.opacity,
                     );
                     svg.text(
                         (legend.x + 42.0, y + 4.5),
-                        &s.label,
+                        &st.label,
                         FONT,
                         Anchor::Start,
                         false,
@@ -419,6 +675,18 @@ impl Figure {
         }
         Ok(svg.finish())
     }
+}
+
+/// Do two curves draw as one line: the same x values and everywhere within [`COINCIDENT_PX`]
+/// vertically on this panel's axis?
+fn coincide(a: &Series, b: &Series, ya: &Axis) -> bool {
+    a.points.len() >= 2
+        && a.points.len() == b.points.len()
+        && a.points.iter().zip(&b.points).all(|(p, q)| {
+            let same_x = p.0 == q.0 || (p.0 - q.0).abs() <= 1e-12 * p.0.abs().max(q.0.abs());
+            let dy = (ya.frac(p.1) - ya.frac(q.1)).abs() * PLOT_H;
+            same_x && dy.is_finite() && dy < COINCIDENT_PX
+        })
 }
 
 #[cfg(test)]
@@ -468,7 +736,7 @@ mod tests {
         // Decades as 10ⁿ.
         assert!(svg.contains(">10⁰<") && svg.contains(">10¹<"));
         // Legends beside their panels, clear of the plotting areas.
-        let layout = fig.layout(&[]);
+        let layout = fig.layout(&Decor::default()).unwrap();
         for (plot, legend) in &layout.panels {
             for (other, _) in &layout.panels {
                 assert!(!legend.overlaps(other), "{legend:?} over {other:?}");

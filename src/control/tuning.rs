@@ -76,6 +76,54 @@ pub fn piidd_corners(pid: &PidGains, rho: f64) -> Result<[f64; 4], TuningError> 
     Ok([wc1 / rho, rho * wc1, wc2 / rho, rho * wc2])
 }
 
+/// The four corners of eq. (24) for any ρ > 0, inside the rule's range or not. Figures use it to
+/// draw what the paper draws beside the rule — ρ = 1 (corners paired two by two on the PID's) and
+/// ρ ≥ ρ_max (ω'_c2 ≥ ω'_c3) — while tuning goes through [`piidd_corners`], which refuses them.
+/// Only a ρ that is not positive and finite is refused here.
+pub fn spread_corners(pid: &PidGains, rho: f64) -> Result<[f64; 4], TuningError> {
+    let (wc1, wc2) = pid_corners(pid)?;
+    if !(rho.is_finite() && rho > 0.0) {
+        return Err(TuningError::RhoOutOfRange {
+            rho,
+            rho_max: (wc2 / wc1).sqrt(),
+        });
+    }
+    Ok([wc1 / rho, rho * wc1, wc2 / rho, rho * wc2])
+}
+
+/// The PID's magnitude minimum in closed form: (ω_min, min_PID) = ((K_i/K_d)^½, K_p). At
+/// ω_min = (ω_c1·ω_c2)^½ the terms K_d·ω and K_i/ω cancel, so |C_PID(jω)|² = K_p² + (K_d·ω − K_i/ω)²
+/// is smallest there and equals K_p; the magnitude is symmetric about ω_min on a log axis.
+pub fn pid_minimum(pid: &PidGains) -> Result<(f64, f64), TuningError> {
+    pid_corners(pid)?;
+    Ok(((pid.ki / pid.kd).sqrt(), pid.kp))
+}
+
+/// The magnitude minimum of K_i/s · Π_k (1 + (s/ω_k)^½) in closed form, for four corners
+/// symmetric about ω_m (the outer pair's and the inner pair's products both ω_m², as eq. (24)
+/// gives for every ρ): `None` if they are not. Each pair is (1 + u·√R)(1 + u/√R) with
+/// u = (s/ω_m)^½ and R = ω_m/ω_lower, so C(s) = (K_i/ω_m) · Π_pairs (u + 1/u + √R + 1/√R). On s = jω
+/// with y = (ω/ω_m)^½, u + 1/u = ((y + 1/y) + j(y − 1/y))/√2, and every factor's modulus is smallest
+/// at y = 1: the minimum is at ω_m and equals (K_i/ω_m) · Π_pairs (√2 + √R + 1/√R) — min_PIIDD of
+/// the paper's Section 6 for C_H. Returns (ω_m, minimum).
+pub fn symmetric_minimum(ki: f64, corners: [f64; 4]) -> Option<(f64, f64)> {
+    let mut c = corners;
+    if c.iter().any(|w| !(w.is_finite() && *w > 0.0)) {
+        return None;
+    }
+    c.sort_by(f64::total_cmp);
+    let (outer, inner) = ((c[0] * c[3]).ln(), (c[1] * c[2]).ln());
+    if (outer - inner).abs() > 1e-9 * outer.abs().max(1.0) {
+        return None;
+    }
+    let wm = (c[0] * c[3]).sqrt();
+    let factor = |lower: f64| {
+        let r = (wm / lower).sqrt();
+        2f64.sqrt() + r + 1.0 / r
+    };
+    Some((wm, ki / wm * factor(c[0]) * factor(c[1])))
+}
+
 /// Gains of PII^½DD^½ with integral gain `ki` and the four corners given, eqs. (17)–(20), with
 /// half-zeros z_i = −ω_i^½.
 pub fn gains_from_corners(ki: f64, corners: [f64; 4]) -> PiiddGains {

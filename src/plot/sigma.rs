@@ -165,7 +165,12 @@ impl SigmaMap {
         svg.text(
             (width / 2.0, 45.0),
             &format!(
-                "σ = s^{}; angles true, radius on a log scale of |σ| (dashed rings at the decades)",
+                "σ = s^{}; angles true, radius on a log scale of |σ| in (rad/s)^{} (dashed rings at the decades)",
+                if self.q == 0.5 {
+                    "½".to_string()
+                } else {
+                    n(self.q)
+                },
                 if self.q == 0.5 {
                     "½".to_string()
                 } else {
@@ -230,14 +235,21 @@ impl SigmaMap {
         }
         svg.line(c, at(big, PI), LINE_ULTRA, 3.0, None);
         svg.end_group();
-        // Ring labels just below the positive real axis, Re σ and Im σ at the axes' ends.
+        // Ring labels just below the positive real axis, each just outside its ring (the
+        // innermost ring is small: a label inside it would sit on the origin), the outermost
+        // inside its ring so it stays in the plot.
         for e in a..=b {
             let r = radius(10f64.powi(e));
+            let (x, anchor) = if e == b {
+                (c.0 + r - 3.0, Anchor::End)
+            } else {
+                (c.0 + r + 3.0, Anchor::Start)
+            };
             svg.text(
-                (c.0 + r - 3.0, c.1 + 14.0),
+                (x, c.1 + 14.0),
                 &format!("10{}", superscript(e)),
                 11.0,
-                Anchor::End,
+                anchor,
                 false,
                 "ring",
             );

@@ -113,6 +113,7 @@ impl Svg {
         stroke: &str,
         width: f64,
         dash: Option<&str>,
+        opacity: f64,
     ) {
         if pts.len() < 2 {
             return;
@@ -126,9 +127,14 @@ impl Svg {
         }
         let _ = writeln!(
             self.out,
-            "<polyline fill=\"none\" stroke=\"{stroke}\" stroke-width=\"{}\" stroke-linejoin=\"round\"{} points=\"{p}\"/>",
+            "<polyline fill=\"none\" stroke=\"{stroke}\" stroke-width=\"{}\" stroke-linejoin=\"round\"{}{} points=\"{p}\"/>",
             n(width),
-            dash.map(|d| format!(" stroke-dasharray=\"{d}\"")).unwrap_or_default()
+            dash.map(|d| format!(" stroke-dasharray=\"{d}\"")).unwrap_or_default(),
+            if opacity < 1.0 {
+                format!(" stroke-opacity=\"{}\"", n(opacity))
+            } else {
+                String::new()
+            }
         );
     }
 

@@ -8,10 +8,14 @@ use std::path::Path;
 
 use fracaxis::control::freq::{controller_response, log_space};
 use fracaxis::control::stability::StabilityReport;
-use fracaxis::control::tuning::{pid_corners, tune_detailed, Tuned};
+use fracaxis::control::tuning::{
+    gains_from_corners, log_minimum, pid_corners, pid_minimum, piidd_magnitude, rho_max,
+    spread_corners, symmetric_minimum, tune_detailed, TuningError,
+};
 use fracaxis::control::{Criterion, Gains, PidGains, PiiddGains, TuneSpec};
 use fracaxis::plot::sigma::{RootSet, SigmaMap};
-use fracaxis::plot::{Figure, Mark, Panel, Series};
+use fracaxis::plot::svg::linear_label;
+use fracaxis::plot::{Decor, Figure, Mark, Panel, PointMark, Series, SeriesStyle, Side};
 use num_complex::Complex64;
 
 use crate::output::{ensure_dir, write_csv};
@@ -106,20 +110,90 @@ fn pid_text(pid: &PidGains) -> String {
     format!("K_p = {}, K_i = {}, K_d = {}", pid.kp, pid.ki, pid.kd)
 }
 
-/// Fig. 4: |C(jω)| of the PID and of the PII½DD½ by the ρ rule (C_H and C_L), exact and
-/// asymptotic, with the PID's corners ω_c1, ω_c2 and the rule's ω'_c1…ω'_c4 marked;
-/// `rho-rule.svg`, `rho-rule.csv` (the curves) and `rho-rule-corners.csv` (the marks).
+/// One PII½DD½ of the ρ figures: the rule's gains and corners for (ρ, criterion), and whether ρ
+/// lies in the rule's range 1 < ρ < ρ_max.
+struct Ruled {
+    gains: PiiddGains,
+    corners: [f64; 4],
+    inside: bool,
+    rho_max: f64,
+}
+
+/// The rule's controller for this ρ: by [`tune_detailed`] where the rule applies, else (ρ = 1,
+/// ρ ≥ ρ_max, which the paper draws too) from the same corners of eq. (24) and eqs. (17)–(20), with
+/// C_L's scale min_PID / min_PIIDD from the closed-form minima.
+fn ruled(pid: &PidGains, rho: f64, criterion: Criterion) -> Result<Ruled, TuningError> {
+    match tune_detailed(&TuneSpec {
+        pid: *pid,
+        rho,
+        criterion,
+    }) {
+        Ok(t) => Ok(Ruled {
+            gains: t.gains,
+            corners: t.corners,
+            inside: true,
+            rho_max: t.rho_max,
+        }),
+        Err(TuningError::RhoOutOfRange { rho_max, .. }) => {
+            let corners = spread_corners(pid, rho)?;
+            let high = gains_from_corners(pid.ki, corners);
+            let gains = match criterion {
+                Criterion::High => high,
+                Criterion::Low => {
+                    let (_, min_pid) = pid_minimum(pid)?;
+                    let min_high = symmetric_minimum(pid.ki, corners).map_or_else(
+                        || {
+                            let (lo, hi) = (corners[0].min(corners[1]), corners[3].max(corners[2]));
+                            log_minimum(|w| piidd_magnitude(&high, w), lo / 10.0, hi * 10.0).1
+                        },
+                        |m| m.1,
+                    );
+                    high.scaled(min_pid / min_high)
+                }
+            };
+            Ok(Ruled {
+                gains,
+                corners,
+                inside: false,
+                rho_max,
+            })
+        }
+        Err(e) => Err(e),
+    }
+}
+
+/// The note a ρ figure carries (and `tune` prints on stderr) for the ρ it draws outside the rule.
+pub fn outside_note(outside: &[f64], rho_max: f64) -> Option<String> {
+    let list: Vec<String> = outside.iter().map(|r| r.to_string()).collect();
+    match list.len() {
+        0 => None,
+        n => Some(format!(
+            "ρ = {} {} outside the ρ rule's 1 < ρ < ρ_max = {rho_max:.2}: drawn for comparison; tuning refuses {}",
+            list.join(", "),
+            if n == 1 { "lies" } else { "lie" },
+            if n == 1 { "it" } else { "them" }
+        )),
+    }
+}
+
+/// Fig. 4: |C(jω)| of the PID and of the PII½DD½ by the ρ rule (C_H and C_L), exact (thin,
+/// underneath) and asymptotic (on top, dashed), with the PID's corners ω_c1, ω_c2, the rule's
+/// ω'_c1…ω'_c4 and ω_min marked and the two minima min_PID and min_PIIDD labelled;
+/// `rho-rule.svg`, `rho-rule.csv` (the curves), `rho-rule-corners.csv` (the marks) and
+/// `rho-rule-minima.csv` (the minima, closed form). A ρ outside the rule is drawn with a note.
 pub fn rho_rule(pid: &PidGains, rho: f64, dir: &Path) -> Res {
     ensure_dir(dir)?;
-    let tuned = |criterion| {
-        tune_detailed(&TuneSpec {
-            pid: *pid,
-            rho,
-            criterion,
-        })
-    };
-    let (high, low): (Tuned, Tuned) = (tuned(Criterion::High)?, tuned(Criterion::Low)?);
+    let (high, low) = (
+        ruled(pid, rho, Criterion::High)?,
+        ruled(pid, rho, Criterion::Low)?,
+    );
     let (wc1, wc2) = pid_corners(pid)?;
+    let (w_min, min_pid) = pid_minimum(pid)?;
+    let minimum = |r: &Ruled| {
+        symmetric_minimum(r.gains.ki, r.corners)
+            .ok_or("the rule's corners are not symmetric about ω_min")
+    };
+    let ((wm_h, min_h), (wm_l, min_l)) = (minimum(&high)?, minimum(&low)?);
     let w = grid(&[high.corners[0], high.corners[3], wc1, wc2]);
     let g_pid = Gains::Pid(*pid);
     let (g_h, g_l) = (Gains::Piidd(high.gains), Gains::Piidd(low.gains));
@@ -127,6 +201,8 @@ pub fn rho_rule(pid: &PidGains, rho: f64, dir: &Path) -> Res {
     let h_asym = |w: f64| db(asymptote(high.gains.ki, &high.corners, 0.5, w));
     let l_asym = |w: f64| db(asymptote(low.gains.ki, &low.corners, 0.5, w));
     let curve = |f: &dyn Fn(f64) -> f64| w.iter().map(|&w| (w, f(w))).collect::<Vec<_>>();
+    // The exact curves first, thin, so the asymptotes the figure is about are drawn over them;
+    // the PID's asymptote wide, so C_H's, dashed over it where the two coincide, leaves it seen.
     let series = vec![
         line(
             "PID, exact".into(),
@@ -134,31 +210,46 @@ pub fn rho_rule(pid: &PidGains, rho: f64, dir: &Path) -> Res {
             0,
             false,
         ),
-        line("PID, asymptotic".into(), curve(&pid_asym), 0, true),
         line(
             "PII½DD½ C_H, exact".into(),
             curve(&|w| gain_db(&g_h, w)),
             1,
             false,
         ),
-        line("PII½DD½ C_H, asymptotic".into(), curve(&h_asym), 1, true),
         line(
             "PII½DD½ C_L, exact".into(),
             curve(&|w| gain_db(&g_l, w)),
             2,
             false,
         ),
+        line("PID, asymptotic".into(), curve(&pid_asym), 0, true),
+        line("PII½DD½ C_H, asymptotic".into(), curve(&h_asym), 1, true),
         line("PII½DD½ C_L, asymptotic".into(), curve(&l_asym), 2, true),
+    ];
+    let style = |series: usize, width: f64, dash: Option<&str>, opacity: f64| SeriesStyle {
+        panel: 0,
+        series,
+        width,
+        dash: dash.map(str::to_string),
+        opacity,
+    };
+    let styles = vec![
+        style(0, 1.4, None, 1.0),
+        style(1, 1.4, None, 1.0),
+        style(2, 1.4, None, 1.0),
+        style(3, 5.0, Some("14 5"), 0.5),
+        style(4, 2.2, Some("5 4"), 1.0),
+        style(5, 2.2, Some("5 4"), 1.0),
     ];
     write_csv(
         &dir.join("rho-rule.csv"),
         &[
             "w_rad_s",
             "pid_db",
-            "pid_asymptote_db",
             "ch_db",
-            "ch_asymptote_db",
             "cl_db",
+            "pid_asymptote_db",
+            "ch_asymptote_db",
             "cl_asymptote_db",
         ],
         (0..w.len()).map(|k| {
@@ -172,30 +263,56 @@ pub fn rho_rule(pid: &PidGains, rho: f64, dir: &Path) -> Res {
     for (i, c) in high.corners.iter().enumerate() {
         corners.push_str(&format!("w'_c{},{c:.9e}\n", i + 1));
     }
+    corners.push_str(&format!("w_min,{w_min:.9e}\n"));
     let path = dir.join("rho-rule-corners.csv");
     std::fs::write(&path, corners).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+    let mut minima = String::from("controller,w_min_rad_s,min_magnitude,min_db\n");
+    for (name, wm, m) in [
+        ("pid", w_min, min_pid),
+        ("ch", wm_h, min_h),
+        ("cl", wm_l, min_l),
+    ] {
+        minima.push_str(&format!("{name},{wm:.9e},{m:.9e},{:.6}\n", db(m)));
+    }
+    let path = dir.join("rho-rule-minima.csv");
+    std::fs::write(&path, minima).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+    let mark = |x: f64, label: String, color: usize| Mark {
+        panel: 0,
+        x,
+        label,
+        color,
+    };
     let mut marks = vec![
-        Mark {
-            panel: 0,
-            x: wc1,
-            label: "ω_c1".into(),
-            color: 0,
-        },
-        Mark {
-            panel: 0,
-            x: wc2,
-            label: "ω_c2".into(),
-            color: 0,
-        },
+        mark(wc1, "ω_c1".into(), 0),
+        mark(wc2, "ω_c2".into(), 0),
+        mark(w_min, "ω_min".into(), 3),
     ];
     for (i, &c) in high.corners.iter().enumerate() {
-        marks.push(Mark {
-            panel: 0,
-            x: c,
-            label: format!("ω'_c{}", i + 1),
-            color: 1,
-        });
+        marks.push(mark(c, format!("ω'_c{}", i + 1), 1));
     }
+    let point = |y: f64, label: String, color: usize, side: Side| PointMark {
+        panel: 0,
+        x: w_min,
+        y: db(y),
+        label,
+        color,
+        side,
+    };
+    let points = vec![
+        point(
+            min_h,
+            format!("min_PIIDD = {} dB", linear_label(db(min_h), 2)),
+            1,
+            Side::Above,
+        ),
+        point(
+            min_pid,
+            format!("min_PID = K_p = {} dB", linear_label(db(min_pid), 2)),
+            0,
+            Side::Below,
+        ),
+    ];
+    let outside: Vec<f64> = if high.inside { vec![] } else { vec![rho] };
     let fig = Figure {
         title: format!(
             "ρ rule, ρ = {rho}: |C(jω)| exact and asymptotic, PID ({}) and PII½DD½ C_H, C_L; continuous time, exact s^±½",
@@ -203,27 +320,34 @@ pub fn rho_rule(pid: &PidGains, rho: f64, dir: &Path) -> Res {
         ),
         x_label: "ω (rad/s)".into(),
         log_x: true,
-        panels: vec![Panel { y_label: "magnitude (dB)".into(), series }],
+        panels: vec![Panel {
+            y_label: "magnitude (dB)".into(),
+            series,
+        }],
     };
-    fig.write_svg_marked(&dir.join("rho-rule.svg"), &marks)?;
+    let decor = Decor {
+        marks,
+        points,
+        notes: outside_note(&outside, high.rho_max).into_iter().collect(),
+        styles,
+    };
+    fig.write_svg_decorated(&dir.join("rho-rule.svg"), &decor)?;
     Ok(())
 }
 
 /// Fig. 8: the Bode diagram of the PID and of the PII½DD½ by the ρ rule for each ρ (criterion
-/// as given); `rho-family.svg` and `rho-family.csv` (one column pair per ρ).
+/// as given); `rho-family.svg` and `rho-family.csv` (one column pair per ρ). A ρ outside the
+/// rule's range (the paper's ρ = 1, 50, 200) is drawn, named so in the legend and in a note.
 pub fn rho_family(pid: &PidGains, rhos: &[f64], criterion: Criterion, dir: &Path) -> Res {
     ensure_dir(dir)?;
-    let mut tuned: Vec<PiiddGains> = Vec::new();
+    let mut tuned: Vec<Ruled> = Vec::new();
     let mut corners = Vec::new();
     for &rho in rhos {
-        let t = tune_detailed(&TuneSpec {
-            pid: *pid,
-            rho,
-            criterion,
-        })?;
-        tuned.push(t.gains);
+        let t = ruled(pid, rho, criterion)?;
         corners.extend(t.corners);
+        tuned.push(t);
     }
+    let rho_max = rho_max(pid)?;
     let w = grid(&corners);
     let crit = if criterion == Criterion::Low {
         "C_L"
@@ -231,8 +355,12 @@ pub fn rho_family(pid: &PidGains, rhos: &[f64], criterion: Criterion, dir: &Path
         "C_H"
     };
     let mut gains = vec![("PID".to_string(), Gains::Pid(*pid))];
-    for (rho, g) in rhos.iter().zip(&tuned) {
-        gains.push((format!("PII½DD½ {crit}, ρ = {rho}"), Gains::Piidd(*g)));
+    for (rho, t) in rhos.iter().zip(&tuned) {
+        let outside = if t.inside { "" } else { " (outside the rule)" };
+        gains.push((
+            format!("PII½DD½ {crit}, ρ = {rho}{outside}"),
+            Gains::Piidd(t.gains),
+        ));
     }
     // PID blue; the family red, orange, purple, teal, green, black.
     let colors = [0usize, 1, 4, 5, 6, 2, 3];
@@ -279,11 +407,21 @@ pub fn rho_family(pid: &PidGains, rhos: &[f64], criterion: Criterion, dir: &Path
             row
         }),
     )?;
+    let outside: Vec<f64> = rhos
+        .iter()
+        .zip(&tuned)
+        .filter(|(_, t)| !t.inside)
+        .map(|(r, _)| *r)
+        .collect();
     let fig = Figure::bode(format!(
             "Influence of ρ: Bode diagram of the PID ({}) and of PII½DD½ {crit} by the ρ rule; continuous time, exact s^±½",
             pid_text(pid)
         ), mag, ph);
-    fig.write_svg(&dir.join("rho-family.svg"))?;
+    let decor = Decor {
+        notes: outside_note(&outside, rho_max).into_iter().collect(),
+        ..Decor::default()
+    };
+    fig.write_svg_decorated(&dir.join("rho-family.svg"), &decor)?;
     Ok(())
 }
 
