@@ -747,6 +747,54 @@ mod tests {
     }
 
     #[test]
+    fn colliding_mark_labels_take_rows_and_coincident_curves_are_named() {
+        let line = |label: &str, k: f64| Series {
+            label: label.into(),
+            points: (1..50).map(|i| (i as f64, k * i as f64)).collect(),
+            color: 0,
+            dashed: false,
+        };
+        let fig = Figure {
+            title: "t".into(),
+            x_label: "x".into(),
+            log_x: true,
+            panels: vec![Panel {
+                y_label: "y".into(),
+                series: vec![line("a", 1.0), line("b", 1.0 + 1e-6), line("c", 2.0)],
+            }],
+        };
+        let mark = |x: f64, label: &str| Mark {
+            panel: 0,
+            x,
+            label: label.into(),
+            color: 0,
+        };
+        let apart = Decor {
+            marks: vec![mark(2.0, "one"), mark(20.0, "two")],
+            ..Decor::default()
+        };
+        let together = Decor {
+            marks: vec![mark(2.0, "one"), mark(2.0, "two"), mark(20.0, "three")],
+            ..Decor::default()
+        };
+        let top = |d: &Decor| fig.layout(d).unwrap().panels[0].0.y;
+        assert_eq!(top(&together) - top(&apart), MARK_ROW);
+        let svg = fig.to_svg(&together).unwrap();
+        let ys: Vec<&str> = svg
+            .split("class=\"mark\"")
+            .skip(1)
+            .map(|t| t.split("y=\"").nth(1).unwrap().split('"').next().unwrap())
+            .collect();
+        assert_eq!(ys.len(), 3);
+        assert_ne!(ys[0], ys[1]);
+        assert_eq!(ys[0], ys[2]);
+        // b lies on a (10⁻⁶ apart): named so and dashed; c does not.
+        assert!(svg.contains(">b (same curve as a)<"));
+        assert!(!svg.contains(">c (same"));
+        assert_eq!(svg.matches("stroke-dasharray=\"7 5\"").count(), 2);
+    }
+
+    #[test]
     fn refuses_a_log_axis_without_positive_x() {
         let fig = Figure {
             title: "t".into(),

@@ -409,5 +409,29 @@ mod tests {
         let (plot, legend, width, _) = map.layout();
         assert!(!plot.overlaps(&legend) && legend.right() <= width);
         assert!(svg.contains(">10⁻²<") && svg.contains(">10¹<"));
+        // No ring label covers the origin: each starts outside its ring (the last ends inside).
+        let centre = plot.x + plot.w / 2.0;
+        for t in svg.split("<text class=\"ring\"").skip(1) {
+            let x: f64 = t
+                .split("x=\"")
+                .nth(1)
+                .unwrap()
+                .split('"')
+                .next()
+                .unwrap()
+                .parse()
+                .unwrap();
+            let label = t.split('>').nth(1).unwrap().split('<').next().unwrap();
+            let w = text_width(label, 11.0);
+            let (lo, hi) = if t.contains("text-anchor=\"end\"") {
+                (x - w, x)
+            } else {
+                (x, x + w)
+            };
+            assert!(
+                lo > centre + 2.0 && hi <= plot.right(),
+                "{label} at {lo}..{hi}"
+            );
+        }
     }
 }

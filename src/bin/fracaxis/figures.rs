@@ -246,15 +246,16 @@ pub fn rho_rule(pid: &PidGains, rho: f64, dir: &Path) -> Res {
         &[
             "w_rad_s",
             "pid_db",
-            "ch_db",
-            "cl_db",
             "pid_asymptote_db",
+            "ch_db",
             "ch_asymptote_db",
+            "cl_db",
             "cl_asymptote_db",
         ],
+        // Each controller's exact curve beside its asymptote (the series draw all exact first).
         (0..w.len()).map(|k| {
             let mut row = vec![w[k]];
-            row.extend(series.iter().map(|s| s.points[k].1));
+            row.extend([0, 3, 1, 4, 2, 5].map(|i| series[i].points[k].1));
             row
         }),
     )?;
