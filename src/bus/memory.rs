@@ -7,6 +7,12 @@
 //! that receiver and it later receives a [`BusError`] with `rx_overflow` set — what a real
 //! controller reports — while the sender's `send` still succeeds.
 //!
+//! Acceptance filters are those of a SocketCAN raw socket: a list of (id, mask) pairs, a frame
+//! passing when any matches, at most [`MAX_FILTERS`] (the kernel's `CAN_RAW_FILTER_MAX`), so a
+//! configuration that runs on one bus runs on the other (eight axes with drive feedback take
+//! 40 exact filters on both). The list is held as given; setting it may allocate, receiving
+//! does not.
+//!
 //! Blocking receive with a timeout uses a short spin (64 `spin_loop` hints, well under a
 //! microsecond) and then `crossbeam_utils::sync::Parker::park_deadline`; every send unparks the
 //! receivers. The parker keeps a wake-up token, so a frame pushed between the receiver's last
@@ -22,10 +28,7 @@ use std::time::{Duration, Instant};
 use crossbeam_queue::ArrayQueue;
 use crossbeam_utils::sync::{Parker, Unparker};
 
-use super::{BusError, BusEvent, BusIoError, CanBus, CanFrame, IdFilter};
-
-/// The most acceptance filters an endpoint holds.
-pub const MAX_FILTERS: usize = 16;
+use super::{BusError, BusEvent, BusIoError, CanBus, CanFrame, IdFilter, MAX_FILTERS};
 
 const SPINS: u32 = 64;
 
@@ -67,8 +70,7 @@ impl MemoryHub {
                 me,
                 ports: Arc::clone(&ports),
                 parker,
-                filters: [IdFilter::exact(0); MAX_FILTERS],
-                nfilters: None,
+                filters: None,
             })
             .collect()
     }
@@ -79,8 +81,8 @@ pub struct MemoryEndpoint {
     me: usize,
     ports: Arc<[Port]>,
     parker: Parker,
-    filters: [IdFilter; MAX_FILTERS],
-    nfilters: Option<usize>,
+    /// `None`: no `set_filters` call yet, everything passes.
+    filters: Option<Vec<IdFilter>>,
 }
 
 impl std::fmt::Debug for MemoryEndpoint {
@@ -124,9 +126,9 @@ impl MemoryEndpoint {
     }
 
     fn passes(&self, f: &CanFrame) -> bool {
-        match self.nfilters {
+        match &self.filters {
             None => true,
-            Some(n) => self.filters[..n].iter().any(|x| x.matches(f.id)),
+            Some(list) => list.iter().any(|x| x.matches(f.id)),
         }
     }
 
@@ -192,8 +194,10 @@ impl CanBus for MemoryEndpoint {
                 max: MAX_FILTERS,
             });
         }
-        self.filters[..filters.len()].copy_from_slice(filters);
-        self.nfilters = Some(filters.len());
+        // A set-up call: it may allocate (once, when the list grows).
+        let list = self.filters.get_or_insert_with(Vec::new);
+        list.clear();
+        list.extend_from_slice(filters);
         Ok(())
     }
 }
@@ -237,9 +241,14 @@ mod tests {
         assert_eq!(v[2].pending(), 2);
         v[2].set_filters(&[]).unwrap();
         assert_eq!(v[2].recv(Duration::ZERO).unwrap(), None);
+        // The kernel's CAN_RAW_FILTER_MAX, 512, is the limit of both buses.
+        assert!(v[0].set_filters(&[IdFilter::exact(1); 512]).is_ok());
         assert!(matches!(
-            v[0].set_filters(&[IdFilter::exact(1); 17]),
-            Err(BusIoError::TooManyFilters { given: 17, max: 16 })
+            v[0].set_filters(&[IdFilter::exact(1); 513]),
+            Err(BusIoError::TooManyFilters {
+                given: 513,
+                max: 512
+            })
         ));
     }
 

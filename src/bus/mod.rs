@@ -136,6 +136,11 @@ pub enum BusIoError {
     },
 }
 
+/// The most acceptance filters a bus takes: the kernel's `CAN_RAW_FILTER_MAX` (512, in
+/// `<linux/can/raw.h>`), so that the in-memory bus and a SocketCAN socket accept the same
+/// filter lists and refuse longer ones with the same [`BusIoError::TooManyFilters`].
+pub const MAX_FILTERS: usize = libc::CAN_RAW_FILTER_MAX as usize;
+
 /// An acceptance filter: a frame passes when `frame.id & mask == id & mask`. An empty filter
 /// list passes nothing; the default (no `set_filters` call) passes everything.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

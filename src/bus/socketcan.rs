@@ -3,20 +3,20 @@
 //! [`SocketCanBus::open`] opens a raw socket on an interface (`can0`, `vcan0`), enables every
 //! class of error frame, and accepts all identifiers until [`CanBus::set_filters`] narrows
 //! them. Error frames are decoded by [`decode_error_frame`] into [`BusError`] events.
-//! Receiving waits with `ppoll` (microsecond timeout resolution), then reads one frame. Remote
+//! Receiving waits with `ppoll` (through nix; nanosecond timeout resolution), then reads one frame. Remote
 //! and extended-identifier frames are skipped: CANopen here uses neither.
 //!
 //! On a kernel without CAN support, `open` fails with [`BusIoError::NoKernelSupport`] instead
 //! of an obscure "no such device".
-// Unsafe code here: raw SocketCAN calls (socket options, error-frame reads) that the socketcan crate does not wrap; every block says why it is sound (SAFETY).
-#![allow(unsafe_code)]
 
-use std::os::fd::AsRawFd;
+use std::os::fd::AsFd;
+
+use nix::sys::time::TimeSpec;
 use std::time::{Duration, Instant};
 
 use socketcan::{CanFilter, CanSocket, EmbeddedFrame, Socket, SocketOptions, StandardId};
 
-use super::{BusError, BusEvent, BusIoError, CanBus, CanFrame, IdFilter};
+use super::{BusError, BusEvent, BusIoError, CanBus, CanFrame, IdFilter, MAX_FILTERS};
 
 // Error classes (can_id bits of an error frame) and details, from <linux/can/error.h>.
 const ERR_TX_TIMEOUT: u32 = 0x001;
@@ -63,19 +63,18 @@ pub fn decode_error_frame(can_id: u32, data: &[u8; 8]) -> BusError {
 
 /// Does this kernel support AF_CAN sockets? `Err(NoKernelSupport)` if not.
 pub fn probe_kernel_support() -> Result<(), BusIoError> {
-    // SAFETY: plain socket(2) call; the descriptor is closed right away.
-    let fd = unsafe { libc::socket(libc::AF_CAN, libc::SOCK_RAW, libc::CAN_RAW) };
-    if fd < 0 {
-        let e = std::io::Error::last_os_error();
-        return Err(if e.raw_os_error() == Some(libc::EAFNOSUPPORT) {
-            BusIoError::NoKernelSupport
-        } else {
-            BusIoError::Io(e)
-        });
+    use nix::sys::socket::{socket, AddressFamily, SockFlag, SockProtocol, SockType};
+    // The descriptor is an OwnedFd: closed when dropped, right away.
+    match socket(
+        AddressFamily::Can,
+        SockType::Raw,
+        SockFlag::empty(),
+        SockProtocol::CanRaw,
+    ) {
+        Ok(_fd) => Ok(()),
+        Err(nix::errno::Errno::EAFNOSUPPORT) => Err(BusIoError::NoKernelSupport),
+        Err(e) => Err(BusIoError::Io(e.into())),
     }
-    // SAFETY: fd is a descriptor we own.
-    unsafe { libc::close(fd) };
-    Ok(())
 }
 
 /// A raw SocketCAN socket bound to one interface.
@@ -107,25 +106,13 @@ impl SocketCanBus {
 
     /// Wait until readable or `timeout`; `Ok(false)` on timeout or signal.
     fn wait_readable(&self, timeout: Duration) -> Result<bool, BusIoError> {
-        let mut pfd = libc::pollfd {
-            fd: self.sock.as_raw_fd(),
-            events: libc::POLLIN,
-            revents: 0,
-        };
-        let ts = libc::timespec {
-            tv_sec: timeout.as_secs().min(i64::MAX as u64) as libc::time_t,
-            tv_nsec: libc::c_long::from(timeout.subsec_nanos() as i32),
-        };
-        // SAFETY: one valid pollfd, a valid timespec, no signal mask.
-        let r = unsafe { libc::ppoll(&mut pfd, 1, &ts, std::ptr::null()) };
-        if r < 0 {
-            let e = std::io::Error::last_os_error();
-            if e.kind() == std::io::ErrorKind::Interrupted {
-                return Ok(false);
-            }
-            return Err(e.into());
+        use nix::poll::{ppoll, PollFd, PollFlags};
+        let mut pfd = [PollFd::new(self.sock.as_fd(), PollFlags::POLLIN)];
+        match ppoll(&mut pfd, Some(TimeSpec::from_duration(timeout)), None) {
+            Ok(n) => Ok(n > 0),
+            Err(nix::errno::Errno::EINTR) => Ok(false),
+            Err(e) => Err(BusIoError::Io(e.into())),
         }
-        Ok(r > 0)
     }
 }
 
@@ -168,6 +155,13 @@ impl CanBus for SocketCanBus {
     }
 
     fn set_filters(&mut self, filters: &[IdFilter]) -> Result<(), BusIoError> {
+        // The kernel refuses more than CAN_RAW_FILTER_MAX with EINVAL: say so as the memory bus does.
+        if filters.len() > MAX_FILTERS {
+            return Err(BusIoError::TooManyFilters {
+                given: filters.len(),
+                max: MAX_FILTERS,
+            });
+        }
         if filters.is_empty() {
             self.sock.set_filter_drop_all()?;
             return Ok(());
