@@ -20,10 +20,33 @@
 //!   "no unit": the rules above. A length (metre 0x01) is a linear axis, which fracaxis does not
 //!   control; any other code is refused by name rather than guessed.
 //!
-//! Pure arithmetic: no I/O, no allocation except in error texts.
+//! Pure arithmetic: no I/O, no allocation except in error texts. A refusal is a [`ScaleError`]
+//! naming the object to blame, so that a caller points at it without reading the text.
 
 use std::f64::consts::TAU;
 use std::fmt;
+
+use super::objects::{FEED_CONSTANT, GEAR_RATIO, POSITION_ENCODER_RESOLUTION, SI_UNIT_POSITION};
+
+/// Why the scale of 0x6064 cannot be derived: the object (index, sub-index) that makes it
+/// impossible, and what is wrong with it.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{message}")]
+pub struct ScaleError {
+    /// The object to blame (0x608F, 0x6091 or 0x6092 sub 1; 0x60A8 sub 0).
+    pub object: (u16, u8),
+    /// What is wrong, naming the object.
+    pub message: String,
+}
+
+impl ScaleError {
+    fn new(index: u16, sub: u8, message: String) -> Self {
+        Self {
+            object: (index, sub),
+            message,
+        }
+    }
+}
 
 /// A ratio of two UNSIGNED32 sub-indices (sub 1 / sub 2).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -126,25 +149,43 @@ pub struct PositionScale {
 }
 
 /// Derive the scale of 0x6064 (see the module docs), or say which object makes it impossible.
-pub fn derive(o: &PositionObjects) -> Result<PositionScale, String> {
-    let check = |name: &str, r: Ratio| {
+pub fn derive(o: &PositionObjects) -> Result<PositionScale, ScaleError> {
+    let check = |index: u16, name: &str, r: Ratio| {
         if r.num == 0 || r.den == 0 {
-            Err(format!("{name} = {r}: a ratio with a zero term"))
+            Err(ScaleError::new(
+                index,
+                1,
+                format!("0x{index:04X} ({name}) = {r}: a ratio with a zero term"),
+            ))
         } else {
             Ok(r)
         }
     };
-    let res = check("0x608F (position encoder resolution)", o.resolution)?;
+    let res = check(
+        POSITION_ENCODER_RESOLUTION,
+        "position encoder resolution",
+        o.resolution,
+    )?;
     let gear = o
         .gear
-        .map(|g| check("0x6091 (gear ratio)", g))
+        .map(|g| check(GEAR_RATIO, "gear ratio", g))
         .transpose()?;
     let feed = o
         .feed
-        .map(|f| check("0x6092 (feed constant)", f))
+        .map(|f| check(FEED_CONSTANT, "feed constant", f))
         .transpose()?;
     let increments_per_rev = res.value() * gear.map_or(1.0, Ratio::value);
-    let si = o.si_position.map(decode_si_position).transpose()?;
+    let si = o
+        .si_position
+        .map(decode_si_position)
+        .transpose()
+        .map_err(|m| ScaleError::new(SI_UNIT_POSITION, 0, m))?;
+    // The object the scale comes from, to blame if it comes out unusable.
+    let source = match (si, feed) {
+        (Some(SiPosition::Angle { .. }), _) => (SI_UNIT_POSITION, 0),
+        (_, Some(_)) => (FEED_CONSTANT, 1),
+        _ => (POSITION_ENCODER_RESOLUTION, 1),
+    };
     let (counts_per_rev, basis) = match si {
         Some(SiPosition::Angle {
             name,
@@ -152,9 +193,9 @@ pub fn derive(o: &PositionObjects) -> Result<PositionScale, String> {
             exponent,
         }) => {
             if let Some(f) = feed.filter(|f| !f.is_identity()) {
-                return Err(format!(
+                return Err(ScaleError::new(FEED_CONSTANT, 1, format!(
                     "0x60A8 names an angle ({name}) but 0x6092 (feed constant) = {f}: a feed other than 1/1 makes the unit no angle; cannot derive radians (set 0x6092 to 1/1)"
-                ));
+                )));
             }
             (
                 per_rev * 10f64.powi(-i32::from(exponent)),
@@ -170,8 +211,10 @@ pub fn derive(o: &PositionObjects) -> Result<PositionScale, String> {
         },
     };
     if !(counts_per_rev.is_finite() && counts_per_rev > 0.0) {
-        return Err(format!(
-            "the position scale comes out as {counts_per_rev} counts per revolution"
+        return Err(ScaleError::new(
+            source.0,
+            source.1,
+            format!("the position scale comes out as {counts_per_rev} counts per revolution"),
         ));
     }
     Ok(PositionScale {
@@ -240,7 +283,9 @@ mod tests {
         o.feed = Some(Ratio::new(1, 1));
         assert!(derive(&o).is_ok());
         o.feed = Some(Ratio::new(2, 1));
-        assert!(derive(&o).unwrap_err().contains("0x6092"));
+        let e = derive(&o).unwrap_err();
+        assert_eq!(e.object, (FEED_CONSTANT, 1));
+        assert!(e.to_string().contains("0x6092"));
         o.feed = None;
         o.si_position = Some(0x0000_0000);
         assert!(close(derive(&o).unwrap().counts_per_rev, 4096.0));
@@ -250,12 +295,23 @@ mod tests {
     fn refusals_name_the_object() {
         let mut o = objs((4096, 1));
         o.si_position = Some(0xFD01_0000); // mm
-        assert!(derive(&o).unwrap_err().contains("metre"));
+        let e = derive(&o).unwrap_err();
+        assert_eq!(e.object, (SI_UNIT_POSITION, 0));
+        assert!(e.to_string().contains("metre"));
         o.si_position = Some(0x00AC_0000);
-        assert!(derive(&o).unwrap_err().contains("0xAC"));
-        assert!(derive(&objs((0, 1))).unwrap_err().contains("0x608F"));
+        let e = derive(&o).unwrap_err();
+        assert_eq!(e.object, (SI_UNIT_POSITION, 0));
+        assert!(e.to_string().contains("0xAC"));
+        let e = derive(&objs((0, 1))).unwrap_err();
+        assert_eq!(e.object, (POSITION_ENCODER_RESOLUTION, 1));
+        assert!(e.to_string().contains("0x608F"));
         let mut o = objs((4096, 1));
         o.gear = Some(Ratio::new(3, 0));
-        assert!(derive(&o).unwrap_err().contains("0x6091"));
+        let e = derive(&o).unwrap_err();
+        assert_eq!(e.object, (GEAR_RATIO, 1));
+        assert!(e.to_string().contains("0x6091"));
+        let mut o = objs((4096, 1));
+        o.feed = Some(Ratio::new(0, 1));
+        assert_eq!(derive(&o).unwrap_err().object, (FEED_CONSTANT, 1));
     }
 }

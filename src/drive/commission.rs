@@ -234,17 +234,12 @@ impl<B: CanBus> Drive<B> {
                 self.u32_if_present(Step::PositionUnits, (SI_UNIT_POSITION, 0), clock)?;
             si_velocity = self.u32_if_present(Step::PositionUnits, (SI_UNIT_VELOCITY, 0), clock)?;
         }
-        let scale = position_units::derive(&o).map_err(|why| {
-            let object = if why.starts_with("0x608F") {
-                inc_obj
-            } else if why.starts_with("0x6091") {
-                (GEAR_RATIO, 1)
-            } else if why.starts_with("0x6092") || why.contains("0x6092") {
-                (FEED_CONSTANT, 1)
-            } else {
-                (SI_UNIT_POSITION, 0)
-            };
-            err(Step::PositionUnits, Some(object), Cause::BadValue(why))
+        let scale = position_units::derive(&o).map_err(|e| {
+            err(
+                Step::PositionUnits,
+                Some(e.object),
+                Cause::BadValue(e.message),
+            )
         })?;
         let show = |r: Option<Ratio>| r.map_or("absent (1)".to_string(), |r| r.to_string());
         tracing::info!(
