@@ -111,6 +111,7 @@ impl AxesConfig {
             path: path.to_owned(),
             line: None,
             message: format!("cannot read: {e}"),
+            key: None,
         })?;
         Self::parse(&source, path)
     }
@@ -149,6 +150,7 @@ impl AxesConfig {
             path: self.path.clone(),
             line: None,
             message,
+            key: None,
         };
         let index = match name {
             None if self.axes.len() == 1 => 0,
@@ -206,6 +208,7 @@ impl AxesConfig {
             path: self.path.clone(),
             line: None,
             message: e.to_string(),
+            key: None,
         })?;
         Ok(figure)
     }
@@ -215,6 +218,7 @@ impl AxesConfig {
             path: path.to_owned(),
             line: e.span().map(|s| line_of(source, s.start)),
             message: e.message().to_string(),
+            key: None,
         })?;
         let (config, bus) = Config::validate(raw, source, path, None)?;
         Ok(AxesConfig {
@@ -293,6 +297,7 @@ impl<'i> Multi<'i> {
             path: self.path.to_owned(),
             line,
             message,
+            key: None,
         }
     }
 
@@ -462,8 +467,12 @@ impl<'i> Multi<'i> {
 
         // name and node_id
         let mut head = DeTable::new();
+        // Where the values given are: an error inside one is that value's; any other (a key
+        // missing) is the table's, reported at its header.
+        let mut given: Vec<Range<usize>> = Vec::new();
         for key in ["name", "node_id"] {
             if let Some((k, v)) = table.get_key_value(key) {
+                given.push(k.span().start..v.span().end);
                 head.insert(k.clone(), v.clone());
             }
         }
@@ -472,11 +481,11 @@ impl<'i> Multi<'i> {
             head,
         )))
         .map_err(|e| {
-            let line = e.span().map(|s| line_of(self.source, s.start));
-            let line = if e.message().starts_with("missing field") {
-                header
-            } else {
-                line.or(header)
+            let line = match e.span() {
+                Some(s) if given.iter().any(|g| g.start <= s.start && s.end <= g.end) => {
+                    Some(line_of(self.source, s.start))
+                }
+                _ => header,
             };
             self.fail(line, format!("{ordinal}: {}", e.message()))
         })?;
@@ -671,11 +680,10 @@ impl<'i> Multi<'i> {
 
         // An error about a shared value is the file's, not the axis's: no prefix.
         let prefix = |e: ConfigError| {
-            let shared = SHARED_TABLES
-                .iter()
-                .map(|t| format!("[{t}]"))
-                .chain(["[controller].period ".into(), "[drive].interface ".into()])
-                .any(|p| e.message.starts_with(&p));
+            let shared = e.key.as_ref().is_some_and(|k| {
+                SHARED_TABLES.contains(&k.table.as_str())
+                    || SHARED_KEYS.iter().any(|&(t, key)| k.is(t, key))
+            });
             if shared {
                 e
             } else {
@@ -704,7 +712,14 @@ impl<'i> Multi<'i> {
         let (config, bus) =
             Config::validate(raw, self.source, self.path, Some(&lines)).map_err(|e| {
                 let mut e = prefix(e);
-                if !skipped.is_empty() && e.message.contains("is required by law") {
+                // A gain not inherited and not given by the axis is missing: the only error
+                // that can be about such a key is that its law requires it.
+                let about_skipped = e.key.as_ref().is_some_and(|k| {
+                    k.table == "controller"
+                        && skipped.contains(&k.key.as_str())
+                        && !overridden.iter().any(|(t, g)| t == "controller" && *g == k.key)
+                });
+                if about_skipped {
                     e.message.push_str(
                         " (an [axis.controller] that names a law or has an [axis.controller.tune] inherits no gains from [controller])",
                     );

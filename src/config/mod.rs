@@ -56,6 +56,25 @@ pub struct ConfigError {
     pub line: Option<usize>,
     /// What is wrong, naming the key.
     pub message: String,
+    /// The key the error is about, where one is: what a caller tests instead of the text.
+    pub key: Option<ConfigKey>,
+}
+
+/// A key of the configuration: its table (`"controller"`, `"controller.tune"`, `"bus"` …) and
+/// its name within it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ConfigKey {
+    /// The table, as written between brackets (`"drive"`, `"controller.tune"`).
+    pub table: String,
+    /// The key in it.
+    pub key: String,
+}
+
+impl ConfigKey {
+    /// Is this `[table].key`?
+    pub fn is(&self, table: &str, key: &str) -> bool {
+        self.table == table && self.key == key
+    }
 }
 
 /// The validated `[bus]`: the CAN bus that every axis of the file shares.
@@ -363,6 +382,7 @@ impl Config {
             message: format!(
                 "{need} needs a [plant] table (inertia = J kg·m², damping = B N·m·s/rad); this file has none"
             ),
+            key: None,
         })
     }
 
@@ -426,6 +446,7 @@ impl Config {
                 path,
                 line: None,
                 message: "no axis".into(),
+                key: None,
             })
     }
 }

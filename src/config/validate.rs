@@ -72,6 +72,10 @@ impl Check<'_> {
                 None => locate(self.source, section, key),
             },
             message,
+            key: Some(ConfigKey {
+                table: section.to_string(),
+                key: key.to_string(),
+            }),
         }
     }
 
@@ -141,6 +145,7 @@ impl Check<'_> {
                     .position(|l| l.trim_start().starts_with("name"))
                     .map(|i| i + 1),
                 message: format!("name must be one non-empty line of text, got {n:?}"),
+                key: None,
             }),
             Some(n) => Ok(Some(n.trim().to_string())),
         }
@@ -630,6 +635,7 @@ impl Check<'_> {
                     + 1,
             ),
             message,
+            key: None,
         };
         if list.len() > MAX_SDO_WRITES {
             return Err(fail(

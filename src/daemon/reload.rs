@@ -203,6 +203,7 @@ pub fn review_reload(
         path: path.to_owned(),
         line: None,
         message: format!("cannot read: {e}"),
+        key: None,
     })?;
     let axes = crate::config::AxesConfig::parse(&source, path)?;
     let new = match axes.axis(axis) {
@@ -214,6 +215,7 @@ pub fn review_reload(
                 message: format!(
                     "axis {axis:?} is no longer in the file (the axes cannot change while running: restart the service)"
                 ),
+                key: None,
             }))
         }
     };
