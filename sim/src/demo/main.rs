@@ -110,6 +110,8 @@ enum Axis {
 
 struct Run {
     controller: String,
+    /// Axes on the bus in this run (1, or 2 for the two-axis move).
+    axes: usize,
     axis: Axis,
     measured: Metrics,
     /// The as-driven prediction (of the run's own rotor).
@@ -350,6 +352,7 @@ fn two_axis_run(args: &Args, bin_dir: &Path, preset: &Path) -> Res<(Vec<Run>, En
             .map_or(f64::NAN, |p| p.t);
         runs.push(Run {
             controller: format!("2-axis {name}"),
+            axes: 2,
             axis: Axis::Ideal,
             ideal: None,
             outcome: outcome.to_string(),
@@ -592,6 +595,7 @@ fn one_run(
     };
     Ok(Run {
         controller: controller_name,
+        axes: 1,
         axis,
         ideal,
         outcome,
@@ -742,7 +746,7 @@ fn report(args: &Args, runs: &[Run], ends: Option<Ends>) -> Res<bool> {
     }
     let single: Vec<&Run> = runs
         .iter()
-        .filter(|r| r.axis == Axis::Ideal && !r.controller.starts_with("2-axis"))
+        .filter(|r| r.axis == Axis::Ideal && r.axes == 1)
         .collect();
     if !single.is_empty() {
         plot(
@@ -753,7 +757,7 @@ fn report(args: &Args, runs: &[Run], ends: Option<Ends>) -> Res<bool> {
     }
     let two: Vec<&Run> = runs
         .iter()
-        .filter(|r| r.controller.starts_with("2-axis"))
+        .filter(|r| r.axes == 2)
         .collect();
     if !two.is_empty() {
         plot(
@@ -779,7 +783,7 @@ fn report(args: &Args, runs: &[Run], ends: Option<Ends>) -> Res<bool> {
                 let l = &r.loop_report;
                 json!({
                     "controller": r.controller,
-                    "axes": if r.controller.starts_with("2-axis") { 2 } else { 1 },
+                    "axes": r.axes,
                     "plant": match r.axis { Axis::Ideal => "ideal", Axis::RealWorld => "real-world" },
                     "lockstep": r.axis == Axis::Ideal,
                     "outcome": r.outcome,
