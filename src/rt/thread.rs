@@ -3,15 +3,15 @@
 //! [`spawn`] prepares the process and starts one dedicated thread that calls a [`Cycle`] once per
 //! period:
 //!
-//! 1. on the caller's thread: `mlockall(MCL_CURRENT | MCL_FUTURE)` (process-wide, never undone)
+//! 1. on the caller's thread: `mlockall(MCL_CURRENT | MCL_FUTURE)` through nix (process-wide, never undone)
 //!    and, if asked for ([`RtConfig::cpu_dma_latency_us`]), a PM QoS request on
 //!    `/dev/cpu_dma_latency` held until [`RtHandle::join`];
-//! 2. on the new thread, before its first cycle: CPU affinity (`sched_setaffinity`, if
-//!    [`RtConfig::cpu`] is set), `SCHED_FIFO` at [`RtConfig::priority`] through
-//!    `pthread_setschedparam` on itself, timer slack 1 ns (`PR_SET_TIMERSLACK`; the kernel ignores
-//!    slack for RT tasks, it matters on the fallback path), the policy read back with
-//!    `pthread_getschedparam`, the stack pre-faulted by touching [`RtConfig::stack_prefault_bytes`]
-//!    of it, and the histograms and timer built. The result comes back to [`spawn`] through a
+//! 2. on the new thread, before its first cycle: CPU affinity (`sched_setaffinity` through nix, if
+//!    [`RtConfig::cpu`] is set), `SCHED_FIFO` at [`RtConfig::priority`] on itself through the
+//!    `thread-priority` crate (`pthread_setschedparam`), timer slack 1 ns (`PR_SET_TIMERSLACK`
+//!    through nix; the kernel ignores slack for RT tasks, it matters on the fallback path), the
+//!    policy read back (`thread-priority`, `pthread_getschedparam`), the stack pre-faulted by
+//!    touching [`RtConfig::stack_prefault_bytes`] of it, and the histograms and timer built. The result comes back to [`spawn`] through a
 //!    one-shot channel, so a refusal (`require_realtime`) is an `Err` from `spawn` itself.
 //!
 //!    Setting the policy on itself rather than through `pthread_attr_setschedpolicy` gives the same
@@ -40,7 +40,7 @@
 //! instant. The two histograms stay owned by the RT thread (no sharing, no copying during the run)
 //! and are handed back whole in the [`RtReport`] returned by [`RtHandle::join`]. Overruns are also
 //! pushed as [`RtEvent`]s on a bounded lock-free queue ([`RtHandle::events`]) whose drops are counted.
-// Unsafe code here: the scheduling, memory-locking and timer calls of the real-time thread (libc); every block says why it is sound (SAFETY).
+// Unsafe code here: the volatile writes that pre-fault the stack; every block says why it is sound (SAFETY).
 #![allow(unsafe_code)]
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -48,7 +48,14 @@ use std::sync::{mpsc, Arc};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
+use nix::sched::{sched_setaffinity, CpuSet};
+use nix::sys::mman::{mlockall, MlockAllFlags};
+use nix::unistd::Pid;
 use serde::Serialize;
+use thread_priority::{
+    set_thread_priority_and_policy, thread_native_id, thread_schedule_policy_param,
+    RealtimeThreadSchedulePolicy, ThreadPriority, ThreadPriorityValue, ThreadSchedulePolicy,
+};
 
 use super::handoff::{event_queue, EventReceiver, EventSender, RtEvent};
 use super::histogram::LatencyHistogram;
@@ -128,10 +135,10 @@ impl RtConfig {
             }
         }
         if let Some(cpu) = self.cpu {
-            if cpu >= libc::CPU_SETSIZE as usize {
+            if cpu >= CpuSet::count() {
                 return Err(RtError::InvalidConfig(format!(
                     "cpu {cpu} is beyond the largest CPU number {}",
-                    libc::CPU_SETSIZE - 1
+                    CpuSet::count() - 1
                 )));
             }
         }
@@ -203,19 +210,6 @@ pub enum SchedPolicy {
     Idle,
     /// Any other value.
     Unknown(i32),
-}
-
-impl SchedPolicy {
-    fn from_raw(p: i32) -> Self {
-        match p {
-            libc::SCHED_OTHER => Self::Other,
-            libc::SCHED_FIFO => Self::Fifo,
-            libc::SCHED_RR => Self::RoundRobin,
-            libc::SCHED_BATCH => Self::Batch,
-            libc::SCHED_IDLE => Self::Idle,
-            other => Self::Unknown(other),
-        }
-    }
 }
 
 /// A degradation the caller should report loudly; the thread runs on regardless.
@@ -510,71 +504,73 @@ struct LoopResult {
     ended: EndReason,
 }
 
-fn os_error(errno: i32) -> std::io::Error {
-    std::io::Error::from_raw_os_error(errno)
-}
-
 /// Locks all current and future pages of the process.
 fn lock_memory() -> Result<(), std::io::Error> {
-    // SAFETY: plain system call with constant flags.
-    let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
-    if rc == 0 {
-        Ok(())
-    } else {
-        Err(std::io::Error::last_os_error())
-    }
+    mlockall(MlockAllFlags::MCL_CURRENT | MlockAllFlags::MCL_FUTURE)?;
+    Ok(())
 }
 
 /// Pins the calling thread to `cpu`.
 fn pin_to_cpu(cpu: usize) -> Result<(), std::io::Error> {
-    // SAFETY: cpu_set_t is plain data; CPU_ZERO/CPU_SET only write inside it (cpu < CPU_SETSIZE
-    // was validated); pid 0 means the calling thread.
-    unsafe {
-        let mut set: libc::cpu_set_t = std::mem::zeroed();
-        libc::CPU_ZERO(&mut set);
-        libc::CPU_SET(cpu, &mut set);
-        if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
-            return Err(std::io::Error::last_os_error());
-        }
-    }
+    let mut set = CpuSet::new();
+    set.set(cpu)?;
+    // Pid 0: the calling thread.
+    sched_setaffinity(Pid::from_raw(0), &set)?;
     Ok(())
 }
 
-/// Sets `SCHED_FIFO` at `priority` on the calling thread (also the bench's rotor thread).
-pub(crate) fn set_fifo(priority: i32) -> Result<(), std::io::Error> {
-    let param = libc::sched_param {
-        sched_priority: priority,
-    };
-    // SAFETY: pthread_self is always valid for the calling thread; param is a valid struct.
-    let rc = unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) };
-    if rc == 0 {
-        Ok(())
-    } else {
-        Err(os_error(rc))
+/// A `thread-priority` error as an OS error (the errno where there is one).
+fn priority_error(e: thread_priority::Error) -> std::io::Error {
+    match e {
+        thread_priority::Error::OS(errno) => std::io::Error::from_raw_os_error(errno),
+        other => std::io::Error::new(std::io::ErrorKind::InvalidInput, other.to_string()),
     }
+}
+
+/// Sets `SCHED_FIFO` at `priority` (1..=99) on the calling thread (also the bench's rotor
+/// thread).
+pub(crate) fn set_fifo(priority: i32) -> Result<(), std::io::Error> {
+    let value = u8::try_from(priority)
+        .ok()
+        .and_then(|p| ThreadPriorityValue::try_from(p).ok())
+        .ok_or_else(|| {
+            std::io::Error::new(
+                std::io::ErrorKind::InvalidInput,
+                format!("SCHED_FIFO priority {priority} is outside 1..=99"),
+            )
+        })?;
+    set_thread_priority_and_policy(
+        thread_native_id(),
+        ThreadPriority::Crossplatform(value),
+        ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
+    )
+    .map_err(priority_error)
 }
 
 /// Reads back the calling thread's policy and priority.
 fn read_sched() -> (SchedPolicy, i32) {
-    let mut policy = 0;
-    let mut param = libc::sched_param { sched_priority: 0 };
-    // SAFETY: valid out-pointers; pthread_self is the calling thread.
-    let rc = unsafe { libc::pthread_getschedparam(libc::pthread_self(), &mut policy, &mut param) };
-    if rc != 0 {
+    use thread_priority::NormalThreadSchedulePolicy as Normal;
+    use RealtimeThreadSchedulePolicy as Realtime;
+    let Ok((policy, params)) = thread_schedule_policy_param(thread_native_id()) else {
         return (SchedPolicy::Unknown(-1), 0);
-    }
-    (SchedPolicy::from_raw(policy), param.sched_priority)
+    };
+    let policy = match policy {
+        ThreadSchedulePolicy::Normal(Normal::Other) => SchedPolicy::Other,
+        ThreadSchedulePolicy::Normal(Normal::Batch) => SchedPolicy::Batch,
+        ThreadSchedulePolicy::Normal(Normal::Idle) => SchedPolicy::Idle,
+        ThreadSchedulePolicy::Realtime(Realtime::Fifo) => SchedPolicy::Fifo,
+        ThreadSchedulePolicy::Realtime(Realtime::RoundRobin) => SchedPolicy::RoundRobin,
+        ThreadSchedulePolicy::Realtime(Realtime::Deadline) => {
+            SchedPolicy::Unknown(libc::SCHED_DEADLINE)
+        }
+    };
+    (policy, params.sched_priority)
 }
 
 /// Sets the calling thread's timer slack to 1 ns.
 fn set_timer_slack() -> Result<(), std::io::Error> {
-    // SAFETY: PR_SET_TIMERSLACK takes an unsigned long value; the other arguments are unused.
-    let rc = unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) };
-    if rc == 0 {
-        Ok(())
-    } else {
-        Err(std::io::Error::last_os_error())
-    }
+    nix::sys::prctl::set_timerslack(1)?;
+    Ok(())
 }
 
 /// Opens `/dev/cpu_dma_latency` and writes the request (a native-endian `i32`, µs); the request
@@ -1116,13 +1112,12 @@ mod tests {
 
     /// Records the CPU each cycle ran on (a test-only system call in the cycle).
     struct WhereAmI {
-        cpus: Vec<i32>,
+        cpus: Vec<usize>,
     }
 
     impl Cycle for WhereAmI {
         fn run_cycle(&mut self, info: &CycleInfo) -> CycleControl {
-            // SAFETY: sched_getcpu has no preconditions.
-            self.cpus.push(unsafe { libc::sched_getcpu() });
+            self.cpus.push(nix::sched::sched_getcpu().unwrap_or(usize::MAX));
             if info.index + 1 == 20 {
                 CycleControl::Stop
             } else {
