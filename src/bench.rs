@@ -29,7 +29,7 @@ use crate::canopen::NodeId;
 use crate::compose::{self, AxisPlan, LoopPlan};
 use crate::config::Config;
 use crate::drive::{Drive, DriveSettings};
-use crate::rotor::{run_nodes, RotorNode, RotorSettings, RotorStats, Timing};
+use crate::rotor::{run_nodes, FaultInjection, RotorNode, RotorSettings, RotorStats, Timing};
 use crate::rt::{self, Cycle, CycleControl, CycleInfo, RtConfig, RtReport};
 use crate::servo::FaultKind;
 
@@ -66,6 +66,10 @@ pub struct AxisBenchSpec {
     /// pre-operational, which ends the exchange for the rest of the run; the daemon's own
     /// default is three periods.
     pub drive_sync_timeout: Option<Duration>,
+    /// Faults the virtual drive of axis `i` injects (`rotor_faults[i]`; axes beyond the list
+    /// inject none). A SYNC the rotor drops ([`FaultInjection::sync_drop_rate`]) is an exchange
+    /// the cycle must count as missed: tests hold the counting to it.
+    pub rotor_faults: Vec<FaultInjection>,
 }
 
 /// How the virtual rotor's nodes are spread over threads.
@@ -102,6 +106,9 @@ pub struct AxisBenchReport {
     /// Cycles in which at least one axis missed its exchange: the cycle's exchange (one SYNC,
     /// N TPDO1s) was incomplete. With one axis it equals `missed_exchanges`.
     pub cycles_with_miss: u64,
+    /// The missed exchanges as (cycle index, axis), in cycle order (at most
+    /// [`MAX_MISSES_KEPT`] kept).
+    pub missed_cycles: Vec<(u64, u8)>,
     /// Faults, in the order they came, with the cycle index (at most [`MAX_FAULTS_KEPT`] kept).
     pub faults: Vec<(u64, FaultKind)>,
     /// All faults, including those beyond the ones kept.
@@ -120,6 +127,9 @@ pub struct AxisBenchReport {
 
 /// Faults kept by value in [`AxisBenchReport::faults`].
 pub const MAX_FAULTS_KEPT: usize = 32;
+
+/// Missed exchanges kept by value in [`AxisBenchReport::missed_cycles`].
+pub const MAX_MISSES_KEPT: usize = 1024;
 
 /// Why a benchmark could not run.
 #[derive(Debug, Error)]
@@ -300,6 +310,9 @@ where
         let mut rs = RotorSettings::from_config(&c, node, Timing::RealTime)
             .map_err(|e| BenchError::Spec(e.to_string()))?;
         rs.sync_timeout = spec.drive_sync_timeout;
+        if let Some(f) = spec.rotor_faults.get(i) {
+            rs.faults = f.clone();
+        }
         rotors.push(rs);
         let mut settings = DriveSettings::from_config(&c.drive, c.controller.period);
         settings.tpdo_timeout = spec
@@ -351,6 +364,7 @@ where
     let mut missed = 0u64;
     let mut missed_per_axis = vec![0u64; spec.axes];
     let mut cycles_with_miss = 0u64;
+    let mut missed_cycles = Vec::new();
     let mut last_missed_cycle = None;
     let mut targets = vec![t.distance; spec.axes];
     let mut faults = Vec::new();
@@ -378,6 +392,9 @@ where
                 }
                 if let Some(m) = missed_per_axis.get_mut(usize::from(axis)) {
                     *m += 1;
+                }
+                if missed_cycles.len() < MAX_MISSES_KEPT {
+                    missed_cycles.push((k, axis));
                 }
             }
             AxisEvent::Fault(f) => {
@@ -452,6 +469,7 @@ where
         missed_exchanges: missed,
         missed_per_axis,
         cycles_with_miss,
+        missed_cycles,
         faults,
         fault_count,
         moves_completed,

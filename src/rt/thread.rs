@@ -1117,7 +1117,8 @@ mod tests {
 
     impl Cycle for WhereAmI {
         fn run_cycle(&mut self, info: &CycleInfo) -> CycleControl {
-            self.cpus.push(nix::sched::sched_getcpu().unwrap_or(usize::MAX));
+            self.cpus
+                .push(nix::sched::sched_getcpu().unwrap_or(usize::MAX));
             if info.index + 1 == 20 {
                 CycleControl::Stop
             } else {

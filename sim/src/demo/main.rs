@@ -755,10 +755,7 @@ fn report(args: &Args, runs: &[Run], ends: Option<Ends>) -> Res<bool> {
             &single,
         )?;
     }
-    let two: Vec<&Run> = runs
-        .iter()
-        .filter(|r| r.axes == 2)
-        .collect();
+    let two: Vec<&Run> = runs.iter().filter(|r| r.axes == 2).collect();
     if !two.is_empty() {
         plot(
             &args.out.join("two-axis.svg"),

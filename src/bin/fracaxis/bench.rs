@@ -11,6 +11,7 @@
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
+use fracaxis::axis::MAX_AXES;
 use fracaxis::bench::{
     run_axis_bench, run_axis_bench_on, AxisBenchReport, AxisBenchSpec, RotorThreads,
 };
@@ -54,7 +55,7 @@ struct LoopArgs {
     cycles: u64,
     /// Axes on the one bus (`bench cycle`): nodes 1…N, each the configuration's axis, one SYNC
     /// per period for all.
-    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=16))]
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=MAX_AXES as u64))]
     axes: u64,
     /// How the virtual rotor serves the nodes: one thread answering them in turn, or a thread
     /// (and bus endpoint or socket) per node, as each drive has its own processor. On a machine
@@ -203,6 +204,7 @@ fn bench_axis(a: LoopArgs, full: bool) -> CliResult {
         tpdo_timeout: a.tpdo_timeout,
         moves: !a.hold,
         drive_sync_timeout: Some(a.drive_sync_timeout).filter(|d| !d.is_zero()),
+        rotor_faults: Vec::new(),
     };
     let r = match &a.iface {
         None => run_axis_bench(&spec)?,
@@ -229,40 +231,67 @@ fn bench_axis(a: LoopArgs, full: bool) -> CliResult {
         println!("{v}");
         return Ok(());
     }
-    let us = |p: &str| v["latency_us"][p].as_f64().unwrap_or(f64::NAN);
-    println!(
-        "{} cycles of {:?} at SCHED_FIFO {} ({}): wake-up latency p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs; {} overruns",
-        r.rt.cycles,
-        a.period,
-        r.rt.startup.priority,
-        if r.rt.startup.realtime { "real-time" } else { "NOT real-time" },
-        us("p50"),
-        us("p99"),
-        us("p999"),
-        us("max"),
-        r.rt.overruns
-    );
+    print!("{}", report_text(&v, full));
     if full {
-        let cu = |p: &str| v["compute_us"][p].as_f64().unwrap_or(f64::NAN);
-        println!(
-            "exchanges: {} missed (TPDO1 not within {:.0} µs of SYNC) in {} cycles, {} faults, {} moves completed",
-            r.missed_exchanges,
-            r.cycles_with_miss,
-            v["tpdo_timeout_us"].as_f64().unwrap_or(f64::NAN),
-            r.fault_count,
-            r.moves_completed
-        );
-        println!(
-            "cycle time (SYNC → TPDO1 → law → RPDO1): p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs",
-            cu("p50"),
-            cu("p99"),
-            cu("max")
-        );
         for (k, f) in &r.faults {
             println!("  fault at cycle {k}: {}", f.label());
         }
     }
     Ok(())
+}
+
+/// The text report, read from the JSON one by name (so that the two say the same).
+fn report_text(v: &serde_json::Value, full: bool) -> String {
+    let f = |path: &[&str]| {
+        path.iter()
+            .fold(v, |v, k| &v[*k])
+            .as_f64()
+            .unwrap_or(f64::NAN)
+    };
+    let n = |key: &str| v[key].as_u64().unwrap_or(0);
+    let mut out = format!(
+        "{} cycles of {} µs at SCHED_FIFO {} ({}): wake-up latency p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs; {} overruns, {} missed phases\n",
+        n("cycles"),
+        f(&["period_us"]),
+        n("priority"),
+        if v["realtime"].as_bool() == Some(true) { "real-time" } else { "NOT real-time" },
+        f(&["latency_us", "p50"]),
+        f(&["latency_us", "p99"]),
+        f(&["latency_us", "p999"]),
+        f(&["latency_us", "max"]),
+        n("overruns"),
+        n("missed_phases"),
+    );
+    if full {
+        out += &format!(
+            "exchanges: {} missed (TPDO1 not within {:.0} µs of SYNC) in {} of {} cycles",
+            n("missed_exchanges"),
+            f(&["tpdo_timeout_us"]),
+            n("cycles_with_miss"),
+            n("cycles"),
+        );
+        if n("axes") > 1 {
+            out += &format!(", per axis {}", v["missed_per_axis"]);
+        }
+        let enabled = match v["enabled_at_cycle"].as_u64() {
+            Some(k) => format!("enabled at cycle {k}"),
+            None => "never enabled".to_string(),
+        };
+        out += &format!(
+            "; {} faults, {} moves completed, {enabled}, {} telemetry items dropped\n",
+            n("faults"),
+            n("moves_completed"),
+            n("telemetry_dropped"),
+        );
+        out += &format!(
+            "cycle time (SYNC → TPDO1 → law → RPDO1): p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs\n",
+            f(&["compute_us", "p50"]),
+            f(&["compute_us", "p99"]),
+            f(&["compute_us", "p999"]),
+            f(&["compute_us", "max"]),
+        );
+    }
+    out
 }
 
 fn bench_idle(a: &LoopArgs) -> CliResult {
@@ -416,4 +445,37 @@ fn bench_sim(a: SimArgs) -> CliResult {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every figure of the text comes from the JSON key of its name: distinct values in each
+    /// key, read back in their places (the text once printed cycles_with_miss as the TPDO
+    /// timeout and the timeout as the cycle count).
+    #[test]
+    fn the_text_says_what_the_json_says() {
+        let v = serde_json::json!({
+            "period_us": 2000.0, "axes": 3, "priority": 80, "realtime": true,
+            "cycles": 1000, "overruns": 11, "missed_phases": 12,
+            "latency_us": {"p50": 1.5, "p99": 2.5, "p999": 3.5, "max": 4.5},
+            "compute_us": {"p50": 5.5, "p99": 6.5, "p999": 7.5, "max": 8.5},
+            "tpdo_timeout_us": 666.666, "missed_exchanges": 9, "cycles_with_miss": 4,
+            "missed_per_axis": [1, 3, 5], "faults": 2, "moves_completed": 13,
+            "enabled_at_cycle": 6, "telemetry_dropped": 14,
+        });
+        let text = report_text(&v, true);
+        for part in [
+            "1000 cycles of 2000 µs at SCHED_FIFO 80 (real-time)",
+            "p50 1.5 µs, p99 2.5 µs, p99.9 3.5 µs, max 4.5 µs; 11 overruns, 12 missed phases",
+            "exchanges: 9 missed (TPDO1 not within 667 µs of SYNC) in 4 of 1000 cycles, per axis [1,3,5]",
+            "2 faults, 13 moves completed, enabled at cycle 6, 14 telemetry items dropped",
+            "p50 5.5 µs, p99 6.5 µs, p99.9 7.5 µs, max 8.5 µs",
+        ] {
+            assert!(text.contains(part), "{part:?} not in:\n{text}");
+        }
+        // `bench loop` prints the first line only.
+        assert_eq!(report_text(&v, false).lines().count(), 1);
+    }
 }
