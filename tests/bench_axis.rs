@@ -165,8 +165,8 @@ fn three_axes_share_one_sync_and_count_each_axis_misses() {
             "axis {a}: dropped SYNCs at {not_counted:?} not counted"
         );
     }
-    for a in 0..3 {
-        assert_eq!(r.missed_per_axis[a], per_axis[a].len() as u64, "axis {a}");
+    for (a, (&n, set)) in r.missed_per_axis.iter().zip(&per_axis).enumerate() {
+        assert_eq!(n, set.len() as u64, "axis {a}");
     }
     // An incomplete cycle is one in which any axis missed: the union of the axes' sets, at
     // least the union of the injected drops.
