@@ -1,4 +1,4 @@
-//! Loop figures against READING-NOTES.md (checked independently of this code): crossover,
+//! Loop figures against docs/paper.md (computed independently of this code): crossover,
 //! phase margin, closed-loop −3 dB bandwidth for the PID and both PII½DD½ criteria.
 #[path = "support/paper.rs"]
 mod common;
