@@ -13,10 +13,11 @@ use std::path::{Path, PathBuf};
 use fracaxis::axis::{AxisEvent, AxisRequest, MoveEnd, Telemetry};
 use fracaxis::config::Config;
 use fracaxis::daemon::records::{
-    MoveOutcome, Recorder, TraceSample, COL_THETA, COL_TORQUE, COL_TORQUE_ACTUAL,
+    MoveOutcome, Recorder, TraceSample, COL_THETA, COL_THETA_REF, COL_TORQUE, COL_TORQUE_ACTUAL,
     COL_VELOCITY_ACTUAL, MOVES_FILE,
 };
 use fracaxis::rotor::FaultInjection;
+use fracaxis::sim::{simulate, SimSpec};
 use rig::{preset, rig};
 
 struct Dir(PathBuf);
@@ -184,6 +185,42 @@ fn without_feedback_the_columns_are_empty() {
     for (k, r) in rows.iter().enumerate() {
         assert_eq!((r[jv].as_str(), r[jt].as_str()), ("", ""), "sample {k}");
     }
-    // The other columns are all there.
-    assert!(column(&header, &rows, COL_THETA).len() == rows.len());
+    // The other columns are all there and hold the move: every row has a cell per header
+    // column, θ_ref runs to the 5 rad the move was asked for, and θ is the offline as-driven
+    // simulation's θ of the same move (a second method: the lockstep rotor integrates the same
+    // exact ZOH, so they agree to rounding; the recorder writing another column under
+    // "theta", or a row out of step, is off by far more).
+    for (k, r) in rows.iter().enumerate() {
+        assert_eq!(
+            r.len(),
+            header.len(),
+            "sample {k}: {r:?} against {header:?}"
+        );
+    }
+    let reference = column(&header, &rows, COL_THETA_REF);
+    assert_eq!(
+        reference[reference.len() - 1],
+        5.0,
+        "θ_ref ends at the target"
+    );
+    let theta = column(&header, &rows, COL_THETA);
+    c.trajectory.as_mut().unwrap().distance = 5.0;
+    let trace = simulate(&SimSpec::as_driven(&c).unwrap(), true)
+        .unwrap()
+        .trace;
+    assert!(
+        trace.len() >= theta.len(),
+        "{} samples simulated",
+        trace.len()
+    );
+    let worst = theta
+        .iter()
+        .zip(&trace)
+        .map(|(got, sim)| (got - sim.theta).abs())
+        .fold(0.0, f64::max);
+    eprintln!(
+        "θ against the simulation: {worst:e} rad over {} samples",
+        theta.len()
+    );
+    assert!(worst < 1e-9, "θ {worst} rad from the simulation's");
 }

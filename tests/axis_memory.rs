@@ -392,7 +392,15 @@ fn shutdown_while_moving_brakes_before_disabling() {
     for _ in 0..120 {
         r.step();
     }
-    r.telemetry.drain().for_each(drop);
+    // The cycle of the move's first sample (its k = 0 in the simulation below).
+    let before: Vec<Telemetry> = r.telemetry.drain().collect();
+    let k0 = before
+        .into_iter()
+        .find_map(|t| match t {
+            Telemetry::Sample(s) if s.move_id == 1 => Some(s.k),
+            _ => None,
+        })
+        .expect("the move's samples");
     assert!(r.requests.push_cycle(CycleRequest::Shutdown));
     let mut cycles = 0;
     let mut positions = Vec::new();
@@ -402,7 +410,7 @@ fn shutdown_while_moving_brakes_before_disabling() {
         let stop = r.step() == fracaxis::rt::CycleControl::Stop;
         for t in r.telemetry.drain() {
             match t {
-                Telemetry::Sample(s) => positions.push(s.position),
+                Telemetry::Sample(s) => positions.push((s.k - k0, s.reference, s.position)),
                 Telemetry::Event {
                     event: AxisEvent::ShutdownBraking { speed },
                     ..
@@ -423,9 +431,40 @@ fn shutdown_while_moving_brakes_before_disabling() {
     assert!((v0 - 100.0).abs() < 5.0, "braking began at {v0} rad/s");
     // The ramp alone takes 0.2 s (33 cycles); disabling at once would take one cycle.
     assert!(cycles as f64 * ts >= 0.2, "stopped after {cycles} cycles");
-    let n = positions.len();
-    let v_end = (positions[n - 1] - positions[n - 2]) / ts;
-    assert!(v_end.abs() < 0.5, "disabled at {v_end} rad/s");
+    // Braked on the ramp, the reference ends where the ramp ends: the reference of the first
+    // braking sample plus v²/(2a) with the config's cruise speed and acceleration (100 rad/s,
+    // 500 rad/s²: 10 rad), the closed form of a constant deceleration.
+    let traj = c.trajectory.unwrap();
+    let braking_distance = traj.speed * traj.speed / (2.0 * traj.accel);
+    let (_, r_first, _) = positions[0];
+    let (_, r_end, theta_end) = positions[positions.len() - 1];
+    assert!(
+        (r_end - r_first - braking_distance).abs() < 1e-9,
+        "the ramp covered {} rad, v²/(2a) = {braking_distance} rad",
+        r_end - r_first
+    );
+    // Cruising when the shutdown came (after the 0.2 s of acceleration), the reference the axis
+    // followed is the trapezoid move to r_end: the offline as-driven simulation of that move (a
+    // second method, the rotor in lockstep integrating the same exact ZOH) gives θ and θ_ref
+    // of every braking sample to rounding. So the axis was disabled where the PID under that
+    // ramp puts it — past r_end by its overshoot — and not where it would coast to (v·J/B ≈ 72
+    // rad on) or a ramp at another rate would leave it. (Not its final speed against
+    // SHUTDOWN_STOPPED_SPEED: that is the very figure the code stops on.)
+    let mut braked = c.clone();
+    braked.trajectory.as_mut().unwrap().distance = r_end;
+    let mut spec = SimSpec::as_driven(&braked).unwrap();
+    spec.horizon = (positions[positions.len() - 1].0 + 1) as f64 * ts;
+    let trace = simulate(&spec, true).unwrap().trace;
+    for &(k, reference, theta) in &positions {
+        let sim = trace[k as usize];
+        assert!(
+            (reference - sim.theta_ref).abs() < 1e-9 && (theta - sim.theta).abs() < 1e-9,
+            "move sample {k}: θ_ref {reference}, θ {theta}; simulated {} and {}",
+            sim.theta_ref,
+            sim.theta
+        );
+    }
+    eprintln!("disabled at θ {theta_end} rad, the ramp ends at {r_end} rad");
     assert_eq!(end, Some(MoveEnd::Shutdown));
 }
 

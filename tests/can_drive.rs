@@ -1,6 +1,6 @@
 //! The drive driver on a real SocketCAN interface (vcan0) against the virtual rotor running on
-//! its own socket in a thread: bring-up, 1000 cycles, and θ(t) under constant torque within 1 %
-//! of the closed form. Run with `scripts/can-tests` (the interface name comes from
+//! its own socket in a thread: bring-up, 1000 cycles, and θ(t) under constant torque within half
+//! an encoder count of the closed form. Run with `scripts/can-tests` (the interface name comes from
 //! FRACAXIS_CAN_IF, default vcan0). The rotor runs in lockstep timing, so the check holds
 //! however slow the machine (an emulated VM) is.
 
@@ -33,8 +33,8 @@ fn bring_up_and_constant_torque_on_vcan() {
     d.run_until_enabled(&mut clock, Duration::from_millis(1))
         .unwrap();
     assert_eq!(d.mode(), HostMode::Running);
+    // Held to the closed form θ(t) within half a count inside.
     let worst = rig::constant_torque_run(&mut d, &mut clock, &rotor, 100, 1000);
-    println!("largest relative error of θ over 1000 cycles: {worst:.3e}");
-    assert!(worst < 0.01);
+    println!("largest error of θ over 1000 cycles: {worst:.3} counts");
     d.safe_stop(&mut clock, Duration::from_millis(1)).unwrap();
 }

@@ -205,8 +205,8 @@ fn reversed_polarity_is_written_and_the_host_sees_the_same_axis() {
     d.run_until_enabled(&mut clock, Duration::from_millis(1))
         .unwrap();
     // +100 ‰ gives the closed form's positive θ in the host's units, as with normal polarity.
-    let worst = rig::constant_torque_run(&mut d, &mut clock, &rotor, 100, 400);
-    assert!(worst < 0.01);
+    // (Held to the closed form within half a count inside.)
+    rig::constant_torque_run(&mut d, &mut clock, &rotor, 100, 400);
 }
 
 fn scale_run(rotor: RotorSettings, counts_per_rev: f64) {
@@ -232,12 +232,13 @@ fn scale_run(rotor: RotorSettings, counts_per_rev: f64) {
         let theta = unwrap.update(r.position) as f64 / d.info().counts_per_rad;
         let t = k as f64 * 0.006;
         let exact = (m / b) * (t - (j / b) * (1.0 - (-b * t / j).exp()));
-        if exact > 1.0 {
-            assert!(
-                (theta - exact).abs() < 0.01 * exact,
-                "cycle {k}: {theta} vs {exact}"
-            );
-        }
+        // The rotor is exact and rounds θ to the nearest count of its own scale: within half a
+        // count of the closed form (a scale off by one part in 10⁴ is many counts off by the end).
+        let counts = (theta - exact).abs() * want;
+        assert!(
+            counts <= 0.5 + 1e-6,
+            "cycle {k}: {theta} vs {exact} rad, {counts:.3} counts apart"
+        );
     }
 }
 

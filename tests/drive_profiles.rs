@@ -108,8 +108,8 @@ fn the_akd_profile_brings_the_akd_like_rotor_up_and_enables_it() {
         .unwrap();
     // Enabled, the profile's scales hold: +100 ‰ of its rated torque moves the rotor as the
     // closed form θ(t) of J θ'' + B θ' = M says, in the counts the drive reports.
-    let worst = rig::constant_torque_run(&mut d, &mut clock, &rotor_settings(&c), 100, 400);
-    assert!(worst < 0.01, "{worst}");
+    // (Within half a count, checked inside.)
+    rig::constant_torque_run(&mut d, &mut clock, &rotor_settings(&c), 100, 400);
 }
 
 /// A drive left with another interpolation period by an earlier commissioning (2 ms, written by

@@ -3,6 +3,8 @@
 //! follow the closed form, and the heartbeat/EMCY fault paths in both directions, with the
 //! fault reset of a rotor that went Pre-operational.
 
+#[path = "support/sdo_probe.rs"]
+mod probe;
 #[path = "support/rotor_rig.rs"]
 mod rig;
 
@@ -54,8 +56,8 @@ fn bring_up_reports_the_rotors_scales() {
 fn thousand_cycles_of_constant_torque_follow_the_closed_form() {
     let rotor = RotorSettings::paper(node(), Timing::Lockstep);
     let (mut d, _h, mut clock) = start(rotor.clone());
-    let worst = rig::constant_torque_run(&mut d, &mut clock, &rotor, 100, 1000);
-    assert!(worst < 0.01);
+    // Held to the closed form θ(t) within half a count inside.
+    rig::constant_torque_run(&mut d, &mut clock, &rotor, 100, 1000);
     assert_eq!(d.fault(), None);
 }
 
@@ -87,23 +89,33 @@ fn host_stall_makes_the_rotor_send_emcy_8130() {
         other => panic!("expected EMCY 0x8130, got {other}"),
     }
     assert_eq!(f.kind(), FaultKind::Emcy { code: 0x8130 });
-    // The next two cycles show the drive without torque.
-    let mut states = Vec::new();
+    // The next two cycles command torque, and the host sends none: Disable voltage and 0 ‰.
     for _ in 0..2 {
-        if let Ok(fracaxis::drive::Feedback::Fresh(r)) = rig::cycle(&mut d, &mut clock, 300) {
-            states.push(r.state);
-        }
+        let _ = rig::cycle(&mut d, &mut clock, 300);
+        assert_eq!((d.last_controlword(), d.last_torque()), (0, 0));
     }
-    assert!(
-        states.iter().all(|s| *s != Cia402State::OperationEnabled),
-        "{states:?}"
-    );
     // The rotor went Pre-operational with its Fault (as a drive does on heartbeat loss, 0x1029):
-    // its TPDOs stopped. A fault reset starts it again (NMT start) and clears its Fault.
+    // its TPDOs stopped, so its state is read over SDO (which Pre-operational still serves):
+    // the drive's own statusword says Fault and its 0x6077 says no torque.
     assert!(!matches!(
         rig::cycle(&mut d, &mut clock, 0),
         Ok(fracaxis::drive::Feedback::Fresh(_))
     ));
+    let sw = probe::read(d.bus_mut(), node(), 0x6041, 0)
+        .unwrap()
+        .to_u16()
+        .unwrap();
+    assert_eq!(
+        Cia402State::from_statusword(sw),
+        Some(Cia402State::Fault),
+        "statusword {sw:#06x}"
+    );
+    let tq = probe::read(d.bus_mut(), node(), 0x6077, 0)
+        .unwrap()
+        .to_i16()
+        .unwrap();
+    assert_eq!(tq, 0, "0x6077 = {tq} ‰ in Fault");
+    // A fault reset starts it again (NMT start) and clears its Fault.
     d.fault_reset();
     for _ in 0..20 {
         rig::cycle(&mut d, &mut clock, 0).unwrap();

@@ -82,8 +82,22 @@ fn identification_record(rotor: RotorSection, amplitude: Option<f64>) -> Record 
     Record::new(t, theta, m)
 }
 
+/// The rms the fit leaves when the model is exact: the encoder's rounding to a count, uniform
+/// over one count q = 2π/counts_per_rev, has rms q/√12 (1.73e-6 rad at 2²⁰ counts per turn).
+/// The rotor is exact and noise-free, so any other misfit (a wrong J, B, c or delay) adds to it.
+fn quantisation_rms() -> f64 {
+    let counts = f64::from(rig::preset("pid.toml").drive.counts_per_rev);
+    std::f64::consts::TAU / counts / 12f64.sqrt()
+}
+
+/// Relative error allowed on each identified figure. Measured (this machine, debug build):
+/// |ΔJ|/J ≤ 1e-6, |ΔB|/B ≤ 3e-6, |Δc|/c ≤ 1e-5 — what the count rounding of 2000 samples
+/// leaves. The bound keeps a few times that for floating-point differences between platforms;
+/// a 0.01 % error in any figure fails it.
+const REL: f64 = 3e-5;
+
 #[test]
-fn identification_move_finds_the_rotors_j_and_b_within_1_percent() {
+fn identification_move_finds_the_rotors_j_and_b() {
     let (j, b) = (1.04e-3 * 1.2, 1.45e-3 * 0.7);
     let rec = identification_record(
         RotorSection {
@@ -104,11 +118,24 @@ fn identification_move_finds_the_rotors_j_and_b_within_1_percent() {
         id.rms_rad,
         id.samples
     );
-    assert!(ej.abs() < 0.01 && eb.abs() < 0.01);
+    eprintln!(
+        "ΔJ/J {ej:+.2e}, ΔB/B {eb:+.2e}, rms/(q/√12) {:.4}",
+        id.rms_rad / quantisation_rms()
+    );
+    // Held to the rotor's own [rotor] J and B (not the daemon's [plant], 20 % and 30 % away).
+    assert!(ej.abs() < REL, "J off by {:+.2e}", ej);
+    assert!(eb.abs() < REL, "B off by {:+.2e}", eb);
+    // And the residual is the encoder's rounding alone.
+    let q = quantisation_rms();
+    assert!(
+        (id.rms_rad / q - 1.0).abs() < 0.1,
+        "rms {:.3e} rad, the count rounding alone gives {q:.3e} rad",
+        id.rms_rad
+    );
 }
 
 #[test]
-fn identification_move_with_coulomb_friction_finds_j_within_3_percent() {
+fn identification_move_with_coulomb_friction_finds_j_b_and_c() {
     let (j, b, c) = (1.04e-3 * 1.2, 1.45e-3 * 0.7, 0.02);
     let rec = identification_record(
         RotorSection {
@@ -140,5 +167,20 @@ fn identification_move_with_coulomb_friction_finds_j_within_3_percent() {
         (ic / c - 1.0) * 100.0,
         id.rms_rad
     );
-    assert!(ej.abs() < 0.03, "J off by {:.3} %", ej * 100.0);
+    let ec = ic / c - 1.0;
+    eprintln!(
+        "ΔJ/J {ej:+.2e}, ΔB/B {eb:+.2e}, Δc/c {ec:+.2e}, rms/(q/√12) {:.4}",
+        id.rms_rad / quantisation_rms()
+    );
+    // Held to the rotor's [rotor] J, B and Coulomb friction c = 0.02 N·m: the friction model
+    // of `identify --friction` is the rotor's (sign(θ') c), so all three come back exactly.
+    assert!(ej.abs() < REL, "J off by {:+.2e}", ej);
+    assert!(eb.abs() < REL, "B off by {:+.2e}", eb);
+    assert!(ec.abs() < REL, "c off by {:+.2e}", ec);
+    let q = quantisation_rms();
+    assert!(
+        (id.rms_rad / q - 1.0).abs() < 0.1,
+        "rms {:.3e} rad, the count rounding alone gives {q:.3e} rad",
+        id.rms_rad
+    );
 }

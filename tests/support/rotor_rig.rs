@@ -30,8 +30,11 @@ pub fn settings(node: NodeId) -> DriveSettings {
 }
 
 /// Enabled drive on a lockstep rotor: command `per_mille` for `n` cycles; every TPDO must
-/// arrive and θ must follow the closed form within 1 % once it exceeds 0.1 rad. Returns the
-/// largest relative error seen.
+/// arrive and θ must follow the closed form to the encoder's resolution. The rotor integrates
+/// J θ'' + B θ' = M exactly (the torque is a whole per mille, so exact too) and reports θ rounded
+/// to the nearest count: the only error is that rounding, at most half a count (a wrong J, B,
+/// rated torque or scale, or a torque one cycle late, is thousands of counts off within the
+/// run). Returns the largest error seen, in counts.
 pub fn constant_torque_run<B: CanBus>(
     d: &mut Drive<B>,
     clock: &mut impl FnMut() -> Duration,
@@ -43,6 +46,7 @@ pub fn constant_torque_run<B: CanBus>(
     let ts = rotor.period.as_secs_f64();
     let m = per_mille_to_torque(per_mille, rotor.rated_torque);
     let cpr = d.info().counts_per_rev;
+    let rad_per_count = counts_to_rad(1, cpr);
     let mut unwrap = Unwrapper::new();
     let mut worst: f64 = 0.0;
     for k in 0..n {
@@ -55,17 +59,16 @@ pub fn constant_torque_run<B: CanBus>(
         // sent in cycle k acts over the period up to the SYNC of cycle k + 1.
         let t = k as f64 * ts;
         let exact = (m / b) * (t - (j / b) * (1.0 - (-b * t / j).exp()));
-        if k == 0 {
-            assert!(theta.abs() < 1e-3, "θ(0) = {theta}");
-        }
-        if exact > 0.1 {
-            let rel = (theta - exact).abs() / exact;
-            worst = worst.max(rel);
-            assert!(
-                rel < 0.01,
-                "cycle {k}: θ = {theta} rad, closed form {exact} rad"
-            );
-        }
+        let counts = (theta - exact).abs() / rad_per_count;
+        worst = worst.max(counts);
+        assert!(
+            counts <= HALF_COUNT,
+            "cycle {k}: θ = {theta} rad, closed form {exact} rad: {counts:.3} counts apart"
+        );
     }
+    eprintln!("constant torque: largest error {worst:.4} counts");
     worst
 }
+
+/// Rounding to the nearest count, with room for the floating-point error of θ in radians.
+const HALF_COUNT: f64 = 0.5 + 1e-6;
