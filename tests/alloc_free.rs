@@ -49,6 +49,10 @@ fn laws() -> Vec<(Gains, Gains)> {
 // One test function so no other test thread allocates while counting.
 #[test]
 fn step_never_allocates() {
+    // The counter counts on this thread (else every 0 below would pass whatever the law did):
+    // one box is two events, its allocation and its free.
+    let ((), boxed) = counting_alloc::count(|| drop(std::hint::black_box(Box::new(7u64))));
+    assert_eq!(boxed, 2);
     for memory in [6, 4096] {
         for (g, g2) in laws() {
             let mut law = Law::new(g, 0.006, memory, Some(0.4)).unwrap();

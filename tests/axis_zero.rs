@@ -90,7 +90,15 @@ fn zero_is_refused_while_moving_and_moves_count_from_it() {
     assert!((zero - 7.5).abs() < 0.01, "{zero}");
     let (_, after) = r.run_until(20, |_| false);
     let p = last_position(&after);
-    assert!(p.abs() < 0.01, "position after zeroing: {p}");
+    // The axis holds still (settled 800 cycles): the zero is the position read when it was taken
+    // and the host then reads 0, both to the few counts a hold may wander (measured: 0 counts;
+    // a zero taken or applied 0.1 % wrong is over a hundred counts off).
+    let count = 1.0 / r.cycle.drive(0).info().counts_per_rad;
+    assert!(
+        (zero - here).abs() <= 10.0 * count,
+        "zero {zero} rad, held at {here} rad"
+    );
+    assert!(p.abs() <= 10.0 * count, "position after zeroing: {p}");
 
     assert!(r.requests.push(AxisRequest::Move {
         target: -2.0,
@@ -100,7 +108,17 @@ fn zero_is_refused_while_moving_and_moves_count_from_it() {
     let seen = ended(&mut r, 2);
     let homed = last_position(&seen);
     assert!((homed + 2.0).abs() < 0.01, "{homed}");
-    // Independently: the drive's own position is zero − 2 rad (host frame + zero).
-    let drive = homed + zero;
+    // Independently of the host's frame: the drive's own 0x6064 of this cycle (the raw counts
+    // of its TPDO1, which the zero never touches) is 7.5 − 2 = 5.5 rad, where the axis was
+    // zeroed less the move. (Host position + zero would be equal to it by construction.)
+    let Some(fracaxis::drive::Feedback::Fresh(reading)) = r.cycle.drive(0).feedback() else {
+        panic!("no fresh TPDO1 in the last cycle");
+    };
+    let counts_per_rad = r.cycle.drive(0).info().counts_per_rad;
+    let drive = f64::from(reading.position) / counts_per_rad;
+    assert!(
+        (drive - (zero + homed)).abs() <= 1.0 / counts_per_rad + 1e-12,
+        "drive position {drive} rad, the host's {homed} rad + zero {zero} rad"
+    );
     assert!((drive - 5.5).abs() < 0.02, "drive position {drive} rad");
 }

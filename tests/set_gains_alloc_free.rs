@@ -52,6 +52,10 @@ fn kind_change(r: Result<(), LawError>) -> bool {
 
 #[test]
 fn set_gains_never_allocates_across_every_law_change() {
+    // The counter counts on this thread (else every 0 below would pass whatever set_gains did):
+    // one box is two events, its allocation and its free.
+    let ((), boxed) = counting_alloc::count(|| drop(std::hint::black_box(Box::new(7u64))));
+    assert_eq!(boxed, 2);
     for memory in [6, 64, 1029, 4096] {
         let mut laws = [
             Law::new(pid(0.25), 0.006, memory, Some(0.4)).unwrap(),

@@ -1011,14 +1011,23 @@ fn identification_move_identifies_the_rotor_not_the_model() {
             id["rms_rad"],
             id["samples"]
         );
+        // Held to the rotor's own [rotor] J, B and c. The rotor runs in lockstep and the record
+        // keeps every digit, so the fit is as exact as in memory (tests/identify_move.rs: within
+        // 3.2e-6 measured; 3e-5 allowed): the only misfit is the encoder's rounding to a count,
+        // rms q/√12 with q = 2π/2²⁰ rad (config/pid.toml's counts_per_rev).
+        const REL: f64 = 3e-5;
+        assert!(ej.abs() < REL, "J off by {ej:+.2e}");
+        assert!(eb.abs() < REL, "B off by {eb:+.2e}");
         if friction {
-            assert!(ej.abs() < 0.03, "J off by {:+.3} %", ej * 100.0);
             let ic = id["coulomb"].as_f64().unwrap();
-            assert!((ic / coulomb - 1.0).abs() < 0.1, "c = {ic} N·m");
-        } else {
-            assert!(ej.abs() < 0.01, "J off by {:+.3} %", ej * 100.0);
-            assert!(eb.abs() < 0.01, "B off by {:+.3} %", eb * 100.0);
+            assert!((ic / coulomb - 1.0).abs() < REL, "c = {ic} N·m");
         }
+        let q = std::f64::consts::TAU / f64::from(1u32 << 20) / 12f64.sqrt();
+        let rms = id["rms_rad"].as_f64().unwrap();
+        assert!(
+            (rms / q - 1.0).abs() < 0.1,
+            "rms {rms:.3e} rad, the count rounding alone gives {q:.3e} rad"
+        );
         assert!(rig.daemon.alive());
     }
 }

@@ -346,9 +346,12 @@ fn lockstep_constant_torque_matches_the_closed_form_and_frames_are_well_formed()
         let c = i32::from_le_bytes([f.data[2], f.data[3], f.data[4], f.data[5]]);
         let theta = f64::from(c) * rad_per_count;
         let expect = closed_form(j, b, m, f64::from(k) * ts);
+        // The lockstep rotor integrates exactly and rounds θ to the nearest count: within half
+        // a count of the closed form (a J, B or torque off by 0.1 % is several counts off).
+        let counts = (theta - expect).abs() / rad_per_count;
         assert!(
-            (theta - expect).abs() <= 0.01 * expect,
-            "k={k}: θ = {theta} rad, closed form {expect} rad"
+            counts <= 0.5 + 1e-6,
+            "k={k}: θ = {theta} rad, closed form {expect} rad, {counts:.3} counts apart"
         );
     }
     drop(rotor);

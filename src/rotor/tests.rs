@@ -125,6 +125,17 @@ fn counts_to_rad(c: i32) -> f64 {
     f64::from(c) * std::f64::consts::TAU / f64::from(1u32 << 20)
 }
 
+/// |θ − closed form| in counts must not exceed this: the rotor integrates exactly and rounds θ
+/// to the nearest count, so half a count (plus the floating-point error of θ in radians). A
+/// torque, J or B off by 0.1 % is more than that within the runs below.
+fn assert_within_half_a_count(theta: f64, expect: f64, what: &str) {
+    let counts = (theta - expect).abs() / counts_to_rad(1);
+    assert!(
+        counts <= 0.5 + 1e-6,
+        "{what}: θ {theta} vs closed form {expect} rad, {counts:.3} counts apart"
+    );
+}
+
 #[test]
 fn boots_then_heartbeats_at_0x1017() {
     let mut n = RotorNode::new(settings(Timing::Lockstep)).unwrap();
@@ -442,10 +453,7 @@ fn lockstep_constant_torque_follows_the_closed_form() {
         if k == 0 {
             assert_eq!(c, 0);
         } else {
-            assert!(
-                (theta - expect).abs() <= 0.01 * expect,
-                "k={k}: {theta} vs {expect}"
-            );
+            assert_within_half_a_count(theta, expect, &format!("k={k}"));
         }
     }
 }
@@ -471,14 +479,14 @@ fn torque_on_receipt_vs_next_sync() {
                 assert!((acting - m).abs() < 1e-12);
                 let e1 = closed_form(p, m, 0.006);
                 let e2 = closed_form(p, m, 0.012);
-                assert!((th1 - e1).abs() <= 0.01 * e1, "{th1} vs {e1}");
-                assert!((th2 - e2).abs() <= 0.01 * e2, "{th2} vs {e2}");
+                assert_within_half_a_count(th1, e1, "SYNC 1, on receipt");
+                assert_within_half_a_count(th2, e2, "SYNC 2, on receipt");
             }
             TorqueApply::NextSync => {
                 assert_eq!(acting, 0.0);
                 assert_eq!(th1, 0.0);
                 let e2 = closed_form(p, m, 0.006);
-                assert!((th2 - e2).abs() <= 0.01 * e2, "{th2} vs {e2}");
+                assert_within_half_a_count(th2, e2, "SYNC 2, next SYNC");
             }
         }
     }
@@ -494,10 +502,7 @@ fn real_time_integrates_piecewise_between_events() {
     let p = n.settings().plant;
     let theta = counts_to_rad(tpdo1(&out).unwrap().1);
     let expect = closed_form(p, 1.02, 0.4);
-    assert!(
-        (theta - expect).abs() <= 0.01 * expect,
-        "{theta} vs {expect}"
-    );
+    assert_within_half_a_count(theta, expect, "SYNC at 0.5 s");
     // Torque off at 0.5 s: from then on the speed decays, ω(t) = ω0 e^{−B t/J}.
     let w0 = n.plant_state().speed;
     n.on_frame(&rpdo1(0x0007, 300), MS(500));

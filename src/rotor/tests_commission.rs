@@ -19,15 +19,15 @@ fn reversed_polarity_negates_position_velocity_and_torque() {
         let (_, c) = tpdo1(&out).unwrap();
         let t = f64::from(k) * 0.006;
         let expect = closed_form(p, 0.34, t);
-        if k > 10 {
-            let theta = counts_to_rad(c);
-            assert!(
-                (theta - expect).abs() <= 0.01 * expect,
-                "k={k}: reported {theta} vs {expect}"
-            );
-            // The physics turned the other way.
-            assert!(n.plant_state().position < -0.9 * expect, "k={k}");
-        }
+        let theta = counts_to_rad(c);
+        assert_within_half_a_count(theta, expect, &format!("k={k}: reported"));
+        // The physics turned the other way: exactly the closed form, negated.
+        let physics = n.plant_state().position;
+        assert!(
+            (physics + expect).abs() <= 1e-12 + 1e-9 * expect,
+            "k={k}: the rotor is at {physics} rad, −closed form {}",
+            -expect
+        );
     }
     // 0x606C negated with the speed: the physics turn negatively, the report is positive.
     let v = i32::from_le_bytes(
@@ -38,6 +38,15 @@ fn reversed_polarity_negates_position_velocity_and_torque() {
             .to_le_bytes(),
     );
     assert!(n.plant_state().speed < 0.0 && v > 0, "{v}");
+    // … and it is the closed form's ω(t) = (M/B)(1 − e^{−Bt/J}) at the last SYNC, t = 1.2 s,
+    // in counts per second (rounded to one).
+    let t = 200.0 * 0.006;
+    let w = 0.34 / p.damping * (1.0 - (-p.damping * t / p.inertia).exp());
+    let want = w / counts_to_rad(1);
+    assert!(
+        (f64::from(v) - want).abs() <= 0.5 + 1e-6,
+        "0x606C = {v} counts/s, closed form {want}"
+    );
     assert!(n.torque() < 0.0);
 }
 
