@@ -447,7 +447,20 @@ mod tests {
         };
         let p = m.peaks(Some(&pl));
         assert!(p.torque <= pl.inertia * p.accel + pl.damping * p.speed);
-        assert!(p.torque >= pl.inertia * p.accel * 0.9);
+        // Against a search 100 µs apart over the whole reference (θ' and θ'' checked by finite
+        // differences above): the grid's peak torque is below the true one and within 0.2 % of
+        // it, as the excursion's is.
+        let fine = (0..=(m.duration() / 1e-4).ceil() as usize)
+            .map(|k| {
+                let sp = m.sample(k as f64 * 1e-4);
+                (pl.inertia * sp.accel + pl.damping * sp.speed).abs()
+            })
+            .fold(0.0, f64::max);
+        assert!(
+            p.torque <= fine * (1.0 + 1e-12) && p.torque >= fine / 1.002,
+            "grid {} N·m, fine search {fine} N·m",
+            p.torque
+        );
     }
 
     #[test]

@@ -177,10 +177,13 @@ fn stop_brakes_the_reference_at_the_acceleration_limit() {
         }
     });
     let t_stop = stop_k as f64 * 0.006;
+    // The trapezoid's position at t_stop (10 rad of acceleration to 0.2 s, then 100 rad/s) plus
+    // v²/2a: exact, the stop taking the reference of that very cycle (a cycle early or late is
+    // 0.6 rad off, which the 0.6 rad this allowed before did not tell apart).
     let expected = 10.0 + 100.0 * (t_stop - 0.2) + 10.0;
     assert_eq!(servo.state(), ServoState::Holding);
     assert!(
-        (servo.target() - expected).abs() < 0.6,
+        (servo.target() - expected).abs() < 1e-9,
         "{} vs {expected}",
         servo.target()
     );

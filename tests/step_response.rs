@@ -286,14 +286,22 @@ fn a_lightly_damped_half_order_loop_agrees_with_the_gl_simulation() {
     let (h, horizon) = (1e-4, 0.5);
     let coarse = gl_step(&g, &PAPER, h, horizon);
     let fine = gl_step(&g, &PAPER, h / 2.0, horizon);
-    let (mut vs_talbot, mut halving): (f64, f64) = (0.0, 0.0);
+    let (mut vs_talbot, mut halving, mut richardson): (f64, f64, f64) = (0.0, 0.0, 0.0);
     for (k, &yc) in coarse.iter().enumerate().skip(100) {
         let t = k as f64 * h;
-        halving = halving.max((yc - fine[2 * k]).abs());
-        vs_talbot = vs_talbot.max((fine[2 * k] - resp.at(t)).abs());
+        let (yf, yt) = (fine[2 * k], resp.at(t));
+        halving = halving.max((yc - yf).abs());
+        vs_talbot = vs_talbot.max((yf - yt).abs());
+        richardson = richardson.max((2.0 * yf - yc - yt).abs());
     }
     eprintln!(
-        "light piidd: |GL(h/2) − Talbot| = {vs_talbot:.2e}, |GL(h) − GL(h/2)| = {halving:.2e}"
+        "light piidd: |GL(h/2) − Talbot| = {vs_talbot:.2e}, |GL(h) − GL(h/2)| = {halving:.2e}, \
+         Richardson {richardson:.2e}"
     );
-    assert!(halving < 0.01 && vs_talbot < 0.01);
+    // The GL scheme is first order in h: its error at h/2 is the halving difference (measured
+    // 6.8e-4 each; 2e-3 allowed), and the extrapolation 2·GL(h/2) − GL(h) removes it, leaving
+    // Talbot's inverse within 1e-4 (was: 0.01 on both, fifteen times what is achieved, and no
+    // extrapolation: an error in the complex poles' residues of that size would have passed).
+    assert!(richardson < 1e-4, "not first order: {richardson:e}");
+    assert!(halving < 2e-3 && vs_talbot < 2e-3);
 }
