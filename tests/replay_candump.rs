@@ -18,7 +18,9 @@
 //!
 //! This is a replay, not an independent check of the control law: it proves that the host core,
 //! its pump and the composition root still speak to a drive exactly as they did when the log was
-//! recorded — a change of any frame the host sends shows here, naming the frame.
+//! recorded — a change of any frame the host sends shows here, naming the frame. So that the
+//! recording is no mere golden output, a second test holds its commissioning writes to CiA 301,
+//! CiA 402 and the configuration (period, CST, the PDOs' COB-IDs, types and mappings).
 
 use std::collections::VecDeque;
 use std::path::Path;
@@ -170,4 +172,75 @@ fn the_host_sends_every_recorded_frame_from_the_recorded_drive_frames() {
         cycle.drive(0).state(),
         Some(fracaxis::canopen::Cia402State::OperationEnabled)
     );
+}
+
+/// The replay holds the host to the recording; this holds the recording to figures of its own
+/// origin, so that the pair holds the host to them: every expedited SDO download the host made
+/// (the last write of each object) against what CiA 301, CiA 402 and the configuration say for
+/// node 1 at config/piidd-h.toml's 6 ms period — not against anything the host computed.
+#[test]
+fn the_recorded_commissioning_is_what_cia_301_and_402_and_the_config_say() {
+    let frames = parse(LOG);
+    let mut written = std::collections::BTreeMap::new();
+    for f in frames.iter().filter(|f| f.id == 0x601) {
+        let d = f.payload();
+        // Expedited download with the size given: 0x2F, 0x2B, 0x27, 0x23 for 1 … 4 bytes.
+        let bytes = match d[0] {
+            0x2F => 1,
+            0x2B => 2,
+            0x27 => 3,
+            0x23 => 4,
+            _ => continue,
+        };
+        let index = u16::from_le_bytes([d[1], d[2]]);
+        let mut v = [0u8; 4];
+        v[..bytes].copy_from_slice(&d[4..4 + bytes]);
+        written.insert((index, d[3]), u32::from_le_bytes(v));
+    }
+    let config =
+        Config::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("config/piidd-h.toml")).unwrap();
+    let period_us = (config.controller.period * 1e6).round() as u32;
+    assert_eq!(period_us, 6000);
+    for ((index, sub), want, what) in [
+        (
+            (0x1006, 0),
+            period_us,
+            "communication cycle period, µs (CiA 301)",
+        ),
+        ((0x60C2, 1), 6, "interpolation period 6 × 10^−3 s (CiA 402)"),
+        ((0x60C2, 2), (-3i8) as u8 as u32, "its index −3"),
+        (
+            (0x6060, 0),
+            10,
+            "mode of operation: cyclic synchronous torque (CiA 402)",
+        ),
+        (
+            (0x1400, 1),
+            0x201,
+            "RPDO1 COB-ID: 0x200 + node, valid (CiA 301)",
+        ),
+        ((0x1600, 0), 2, "RPDO1: two objects"),
+        ((0x1600, 1), 0x6040_0010, "RPDO1: controlword, 16 bits"),
+        ((0x1600, 2), 0x6071_0010, "RPDO1: target torque, 16 bits"),
+        (
+            (0x1800, 1),
+            0x4000_0181,
+            "TPDO1 COB-ID: 0x180 + node, valid, no RTR",
+        ),
+        ((0x1800, 2), 1, "TPDO1: synchronous, every SYNC"),
+        ((0x1A00, 0), 2, "TPDO1: two objects"),
+        ((0x1A00, 1), 0x6041_0010, "TPDO1: statusword, 16 bits"),
+        (
+            (0x1A00, 2),
+            0x6064_0020,
+            "TPDO1: position actual value, 32 bits",
+        ),
+    ] {
+        assert_eq!(
+            written.get(&(index, sub)),
+            Some(&want),
+            "{index:04X}:{sub:02X} ({what}): the recording wrote {:?}",
+            written.get(&(index, sub)).map(|v| format!("{v:#x}"))
+        );
+    }
 }
