@@ -29,7 +29,8 @@ fn a_reversed_drive_makes_the_papers_move_in_the_hosts_positive_sense() {
     };
     assert!(r.run_until(200, enabled).0, "drive enabled");
     let spec = SimSpec::as_driven(&c).unwrap();
-    let predicted = simulate(&spec, false).unwrap().metrics;
+    let run = simulate(&spec, true).unwrap();
+    let predicted = run.metrics;
     let target = c.trajectory.unwrap().distance;
     assert!(target > 0.0);
     assert!(r.requests.push(AxisRequest::Move {
@@ -67,10 +68,15 @@ fn a_reversed_drive_makes_the_papers_move_in_the_hosts_positive_sense() {
         }
     }
     assert!(ended, "the move did not end");
+    // Where the move left the axis: the simulation's θ at its last sample (normal polarity,
+    // the same exact ZOH in lockstep: to rounding), near the positive target — a mirrored
+    // axis would be at −target.
+    let simulated = run.trace[run.trace.len() - 1].theta;
     assert!(
-        (last_position - target).abs() < 0.05 * target,
-        "θ = {last_position} rad, target {target} rad"
+        (last_position - simulated).abs() < 1e-9,
+        "θ = {last_position} rad, simulated {simulated} rad (target {target} rad)"
     );
+    assert!((last_position - target).abs() < 0.05 * target);
     let m = acc.metrics();
     for (got, want, what) in [
         (m.e_max, predicted.e_max, "e_max"),
