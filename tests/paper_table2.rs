@@ -1,7 +1,7 @@
 //! The paper's Table 2, DTS rows, reproduced by the discrete-time simulation of the three presets.
 //!
-//! Independent figures: the values printed in the paper (Bruzzone et al. 2021, Table 2, read as in
-//! READING-NOTES.md). Tolerances are the issue's: e_max and e_mean within 2 %, M_max and E_c within
+//! Independent figures: the values printed in the paper (Bruzzone et al. 2021, Table 2, DTS rows).
+//! Tolerances are the issue's: e_max and e_mean within 2 %, M_max and E_c within
 //! 12 % (the paper does not describe its Simulink model well enough to pin the torque figures down).
 
 use std::path::Path;
