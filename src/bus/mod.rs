@@ -1,6 +1,7 @@
 //! The CAN bus seen by fracaxis: the [`CanBus`] trait, a SocketCAN implementation
-//! ([`socketcan::SocketCanBus`]) and an in-memory bus for hardware-free tests and benchmarks
-//! ([`memory::MemoryHub`]).
+//! ([`socketcan::SocketCanBus`]), an in-memory bus for hardware-free tests and benchmarks
+//! ([`memory::MemoryHub`]), and a simulated bus and clock for tests whose time must be exact
+//! ([`sim::Sim`]: in-process virtual rotors stepped on a simulated clock, never sleeping).
 //!
 //! Protocol code ([`crate::canopen`]) never sees this module's types beyond
 //! [`CanFrame`]; the drive driver and the virtual rotor own a `CanBus` and shuttle frames
@@ -12,6 +13,7 @@
 
 pub mod load;
 pub mod memory;
+pub mod sim;
 pub mod socketcan;
 
 use std::fmt;
