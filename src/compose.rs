@@ -8,6 +8,12 @@
 //! others were), and builds each axis' law and servo from its configuration and what its drive
 //! reported. [`LoopEnds::handles`] (on [`Assembly`]`::ends`) then gives the services their handles once the RT thread
 //! runs. Not real-time: it blocks, allocates and logs.
+//!
+//! Time is an input: [`bring_up_on`] takes the clock (any [`Clock`]) that the bring-up reads,
+//! that the cycle then reads, and on whose time line the bus waits — [`MonotonicClock`] with a
+//! SocketCAN or memory bus ([`bring_up`]), or a [`crate::bus::sim::SimClock`] with its
+//! simulated bus, where every wait of the bring-up and of the cycle is a step of the simulation.
+//! Nothing here reads another clock or sleeps: a wait is a receive on the bus.
 
 use std::sync::atomic::AtomicU64;
 use std::sync::{Arc, Mutex};
@@ -20,7 +26,7 @@ use crate::config::Config;
 use crate::control::{Gains, Law};
 use crate::drive::{pump, BringUpError, Drive, DriveInfo, DriveSettings, HostCore};
 use crate::limits::{AxisLimits, TorqueLimit, Travel};
-use crate::rt::{self, EventReceiver, MailboxWriter, MonotonicClock, RtStats};
+use crate::rt::{self, Clock, EventReceiver, MailboxWriter, MonotonicClock, RtStats};
 use crate::servo::{Servo, ServoConfig};
 
 /// One axis to bring up: its name, its full configuration (law, plant, limits, drive) and the
@@ -74,9 +80,9 @@ pub enum ComposeError {
 }
 
 /// A loop ready to be handed to the RT thread, and the services' ends of its rings.
-pub struct Assembly<B: CanBus> {
+pub struct Assembly<B: CanBus, C: Clock = MonotonicClock> {
     /// The cycle (give it to [`rt::spawn`]).
-    pub cycle: AxisCycle<B, MonotonicClock>,
+    pub cycle: AxisCycle<B, C>,
     /// The services' ends.
     pub ends: LoopEnds,
 }
@@ -164,19 +170,31 @@ pub fn servo_for(
     Ok((Servo::new(servo, law), limit))
 }
 
-/// Bring up every axis of `plans` on `bus` and build the loop (see the module docs). The drives
-/// are brought up with [`rt::monotonic`], the clock the cycle then reads.
+/// Bring up every axis of `plans` on `bus` and build the loop (see the module docs) on
+/// [`MonotonicClock`], the clock of the daemon and the benchmarks.
 pub fn bring_up<B: CanBus>(
-    mut bus: B,
+    bus: B,
     plans: &[AxisPlan],
     plan: LoopPlan,
 ) -> Result<Assembly<B>, ComposeError> {
+    bring_up_on(bus, MonotonicClock, plans, plan)
+}
+
+/// Bring up every axis of `plans` on `bus` and build the loop (see the module docs), timed by
+/// `clock`: the bring-up reads it, and the cycle it returns owns it.
+pub fn bring_up_on<B: CanBus, C: Clock>(
+    mut bus: B,
+    clock: C,
+    plans: &[AxisPlan],
+    plan: LoopPlan,
+) -> Result<Assembly<B, C>, ComposeError> {
+    let now = || Duration::from_nanos(clock.now_ns());
     if plans.is_empty() {
         return Err(ComposeError::Setup("no axis to bring up".into()));
     }
     let mut cores = Vec::with_capacity(plans.len());
     for p in plans {
-        let drive = Drive::bring_up(&mut bus, p.settings, rt::monotonic).map_err(|source| {
+        let drive = Drive::bring_up(&mut bus, p.settings, now).map_err(|source| {
             ComposeError::BringUp {
                 axis: p.name.clone(),
                 source,
@@ -191,7 +209,7 @@ pub fn bring_up<B: CanBus>(
     bus.set_filters(&host.filters())
         .map_err(|e| ComposeError::Setup(format!("CAN filters: {e}")))?;
     if plans.len() > 1 {
-        fresh_heartbeats(&mut bus, &mut host, plans)?;
+        fresh_heartbeats(&mut bus, &mut host, plans, now)?;
     }
     let drives: Vec<DriveInfo> = host.drives().iter().map(|d| *d.info()).collect();
 
@@ -226,7 +244,7 @@ pub fn bring_up<B: CanBus>(
     let cycle = AxisCycle::new(
         bus,
         host,
-        MonotonicClock,
+        clock,
         parts,
         req_rx,
         tel_tx,
@@ -257,15 +275,16 @@ fn fresh_heartbeats<B: CanBus>(
     bus: &mut B,
     host: &mut HostCore,
     plans: &[AxisPlan],
+    mut clock: impl FnMut() -> Duration,
 ) -> Result<(), ComposeError> {
-    let since = rt::monotonic();
+    let since = clock();
     let wait = plans
         .iter()
         .map(|p| p.settings.boot_timeout)
         .max()
         .unwrap_or(Duration::from_secs(1));
     loop {
-        let now = rt::monotonic();
+        let now = clock();
         pump::drain(bus, host, now);
         let stale: Vec<&str> = host
             .drives()
@@ -283,6 +302,6 @@ fn fresh_heartbeats<B: CanBus>(
                 stale.join(", ")
             )));
         }
-        std::thread::sleep(Duration::from_millis(5));
+        pump::idle_until(bus, host, &mut clock, now + Duration::from_millis(5));
     }
 }

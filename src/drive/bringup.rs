@@ -47,7 +47,7 @@ impl<B: CanBus> Drive<B> {
         // 1b. It is the device meant: nothing is written to a node that is not a CiA 402 drive,
         // or not the configured vendor's product (a wrong node_id must not remap another device).
         let obj = (DEVICE_TYPE, 0);
-        let device_type = d.upload_u32(Step::Identity, obj, &mut clock)?;
+        let device_type = d.first_contact(obj, &mut clock)?;
         if device_type & 0xFFFF != PROFILE_402 {
             return Err(err(
                 Step::Identity,
@@ -250,7 +250,73 @@ impl<B: CanBus> Drive<B> {
                     )),
                 ));
             }
-            std::thread::sleep(Duration::from_millis(1));
+            self.idle(Step::CheckMode, clock, Duration::from_millis(1))?;
+        }
+    }
+
+    /// Bring-up step 1b's first SDO exchange, the upload of `obj` (0x1000): a node that has just
+    /// booted may be slow to answer, and one lost answer must not end the bring-up. An upload the
+    /// host aborts for silence ([`SdoAbort::Timeout`](crate::canopen::SdoAbort::Timeout), after
+    /// `sdo_timeout`) is asked again while `boot_timeout` since the first try has not passed;
+    /// then the bring-up fails with [`Cause::Unanswered`] (how many tries, over how long). Any
+    /// other outcome (an answer, the drive's own abort, a bus failure) ends the retries.
+    fn first_contact<C: FnMut() -> Duration>(
+        &mut self,
+        obj: (u16, u8),
+        clock: &mut C,
+    ) -> Result<u32, BringUpError> {
+        let start = clock();
+        let boot_timeout = self.c().settings.boot_timeout;
+        let mut tries = 0u32;
+        loop {
+            tries += 1;
+            match self.upload(Step::Identity, obj, clock) {
+                Err(BringUpError {
+                    cause:
+                        Cause::Sdo {
+                            abort: crate::canopen::SdoAbort::Timeout,
+                            origin: crate::canopen::AbortOrigin::Client,
+                        },
+                    ..
+                }) => {
+                    let waited = clock() - start;
+                    if waited >= boot_timeout {
+                        return Err(err(
+                            Step::Identity,
+                            Some(obj),
+                            Cause::Unanswered { tries, waited },
+                        ));
+                    }
+                    tracing::warn!(
+                        node = self.c().settings.node_id.get(),
+                        tries,
+                        waited_ms = waited.as_millis() as u64,
+                        "no answer to the first SDO upload (0x{:04X}:{:02X}); asking again",
+                        obj.0,
+                        obj.1
+                    );
+                }
+                Err(e) => return Err(e),
+                Ok(v) => return as_u32(Step::Identity, obj, v),
+            }
+        }
+    }
+
+    /// Wait `d` on the clock by receiving (the heartbeat consumer is fed on the way): the bus is
+    /// the only thing that waits, so a simulated bus advances its clock instead of sleeping.
+    pub(super) fn idle<C: FnMut() -> Duration>(
+        &mut self,
+        step: Step,
+        clock: &mut C,
+        d: Duration,
+    ) -> Result<(), BringUpError> {
+        let until = clock() + d;
+        loop {
+            let now = clock();
+            if now >= until {
+                return Ok(());
+            }
+            self.recv_bringup(step, None, until - now, now)?;
         }
     }
 
@@ -337,7 +403,7 @@ impl<B: CanBus> Drive<B> {
         }
     }
 
-    /// Run cycles of `period` (sleeping between them) with [`Drive::enable`] until the drive
+    /// Run cycles of `period` (waiting on the bus between them, [`pump::idle_until`]) with [`Drive::enable`] until the drive
     /// reports Operation enabled, within `enable_timeout`. Not for the RT thread: use it
     /// before handing the drive over, or in tests.
     pub fn run_until_enabled<C: FnMut() -> Duration>(
@@ -369,7 +435,7 @@ impl<B: CanBus> Drive<B> {
                     waited: self.c().settings.enable_timeout,
                 }));
             }
-            sleep_until(&mut clock, start + period);
+            pump::idle_until(&mut self.bus, &mut self.host, &mut clock, start + period);
         }
     }
 
@@ -414,7 +480,7 @@ impl<B: CanBus> Drive<B> {
                 timed_out = self.c().state == Some(Cia402State::OperationEnabled);
                 break;
             }
-            sleep_until(&mut clock, start + period);
+            pump::idle_until(&mut self.bus, &mut self.host, &mut clock, start + period);
         }
         // Disable voltage and pre-operational in any case.
         self.c().mode = HostMode::Disabled;
@@ -646,11 +712,4 @@ pub(crate) fn per_mille_of(torque: f64, rated: f64) -> Result<u16, String> {
         ));
     }
     Ok(pm as u16)
-}
-
-fn sleep_until<C: FnMut() -> Duration>(clock: &mut C, at: Duration) {
-    let now = clock();
-    if at > now {
-        std::thread::sleep(at - now);
-    }
 }

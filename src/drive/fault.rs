@@ -258,6 +258,15 @@ pub enum BringUpCause {
         /// The timeout.
         waited: Duration,
     },
+    /// A request asked again and again (the first SDO upload of a node that has just booted)
+    /// had no answer: each try ended in the SDO timeout, until the boot timeout had passed.
+    #[error("no answer in {tries} tries over {} ms", waited.as_millis())]
+    Unanswered {
+        /// How many times it was asked.
+        tries: u32,
+        /// From the first try to the end of the last.
+        waited: Duration,
+    },
     /// The drive answered with a value the host cannot use.
     #[error("{0}")]
     BadValue(String),

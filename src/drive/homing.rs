@@ -200,7 +200,7 @@ impl<B: CanBus> Drive<B> {
                     },
                 ));
             }
-            std::thread::sleep(Duration::from_millis(1));
+            self.idle(Step::Homing, clock, Duration::from_millis(1))?;
         }
     }
 }

@@ -64,6 +64,24 @@ pub fn drain<B: CanBus>(bus: &mut B, host: &mut HostCore, now: Duration) {
     }
 }
 
+/// Wait until `clock` reads `at` by receiving, every event handed to the core at the time it
+/// came (between the cycles of a non-RT procedure: enabling, a safe stop). The bus is the only
+/// thing that waits: a simulated bus advances its clock instead of sleeping. Returns early only
+/// when the interface fails (the core latched it).
+pub fn idle_until<B: CanBus, C: FnMut() -> Duration>(
+    bus: &mut B,
+    host: &mut HostCore,
+    clock: &mut C,
+    at: Duration,
+) {
+    loop {
+        let now = clock();
+        if now >= at || deliver(bus, host, at - now, now) == Received::Failed {
+            return;
+        }
+    }
+}
+
 /// One cycle's exchange up to the laws, at `now`: drain what arrived before this SYNC (a TPDO1
 /// among it is stale), begin the cycle and send SYNC, then receive until every drive has its
 /// TPDO1 or its deadline passed (reading `clock`), drain what queued behind, and close the

@@ -1,23 +1,24 @@
-//! A hardware-free axis: the real drive driver and AxisCycle on the in-memory bus, against the
-//! virtual rotor's node in its own thread, in lockstep (one nominal period per SYNC), stepped by
-//! the test instead of the RT thread.
+//! A hardware-free axis: the real drive driver and AxisCycle, brought up through the daemon's
+//! composition root with the daemon's own timeouts, on the simulated bus and clock
+//! (`fracaxis::bus::sim`) against the virtual rotor's node, stepped by the test as the RT thread
+//! would step it: each cycle sleeps on the simulated clock to the next deadline of a
+//! `PeriodicTimer` (the rotor runs up to it meanwhile), then runs. One thread, no wall clock:
+//! every run of a test is the same run, to the nanosecond.
 #![allow(dead_code)]
 
 use std::path::Path;
 use std::time::Duration;
 
 use fracaxis::axis::handle::SharedRequests;
-use fracaxis::axis::{AxisCycle, AxisRequest, CycleRequest, Telemetry};
-use fracaxis::bus::memory::{MemoryEndpoint, MemoryHub};
+use fracaxis::axis::{AxisCycle, AxisRequest, CycleRequest, FaultPolicy, Telemetry};
+use fracaxis::bus::sim::{Sim, SimBus, SimClock};
 use fracaxis::canopen::{Cia402State, NodeId};
-use fracaxis::compose::{self, AxisPlan, LoopPlan};
+use fracaxis::compose::{self, AxisPlan, ComposeError, LoopPlan};
 use fracaxis::config::Config;
 use fracaxis::control::Gains;
 use fracaxis::drive::DriveSettings;
-use fracaxis::rotor::{spawn_on_bus, FaultInjection, RotorHandle, RotorSettings, Timing};
-use fracaxis::rt::{
-    monotonic, CycleControl, CycleInfo, EventReceiver, MailboxWriter, MonotonicClock,
-};
+use fracaxis::rotor::{default_sync_timeout, FaultInjection, RotorSettings, Timing};
+use fracaxis::rt::{CycleControl, CycleInfo, EventReceiver, MailboxWriter, PeriodicTimer};
 
 pub fn preset(name: &str) -> Config {
     Config::load(
@@ -28,13 +29,18 @@ pub fn preset(name: &str) -> Config {
     .unwrap()
 }
 
-/// The rig's end of the request ring: requests to its one axis.
+/// The rig's end of the request ring.
 pub struct Requests(pub SharedRequests);
 
 impl Requests {
-    /// A request to the axis.
+    /// A request to axis 0.
     pub fn push(&mut self, request: AxisRequest) -> bool {
         self.push_cycle(CycleRequest::Axis { axis: 0, request })
+    }
+
+    /// A request to axis `axis`.
+    pub fn push_to(&mut self, axis: u8, request: AxisRequest) -> bool {
+        self.push_cycle(CycleRequest::Axis { axis, request })
     }
 
     /// A request to the cycle.
@@ -44,79 +50,143 @@ impl Requests {
 }
 
 pub struct Rig {
-    pub cycle: AxisCycle<MemoryEndpoint, MonotonicClock>,
+    pub cycle: AxisCycle<SimBus, SimClock>,
     pub requests: Requests,
+    /// Axis 0's gains mailbox.
     pub gains: MailboxWriter<Gains>,
+    /// Every axis' gains mailbox, in order.
+    pub all_gains: Vec<MailboxWriter<Gains>>,
     pub telemetry: EventReceiver<Telemetry>,
-    pub rotor: RotorHandle,
+    /// The simulation: its clock, its rotors (node i is axis i), its wire rules.
+    pub sim: Sim,
+    timer: PeriodicTimer<SimClock>,
+    /// Cycles run (the RT thread's index: skipped phases do not count).
     pub k: u64,
     pub period_ns: u64,
 }
 
-/// Bring up the preset's axis with `faults` injected into the rotor and `following_error_limit`,
-/// through the daemon's composition root.
-pub fn rig(config: &Config, faults: FaultInjection, following_error_limit: f64) -> Rig {
-    let node = NodeId::new(1).unwrap();
-    let (host, drive_side) = MemoryHub::pair(256);
-    let mut rs = RotorSettings::from_config(config, node, Timing::Lockstep).unwrap();
-    rs.faults = faults;
-    let rotor = spawn_on_bus(drive_side, rs).unwrap();
-    let mut config = config.clone();
-    config.safety.following_error_limit = following_error_limit;
-    let settings = DriveSettings {
-        // Generous: the rotor thread shares two loaded cores with the whole test suite.
-        tpdo_timeout: Duration::from_millis(200),
-        ..DriveSettings::from_config(&config.drive, config.controller.period)
-    };
-    let c = &config.controller;
-    let plan = LoopPlan {
-        period: c.period,
-        overrun_limit: config.safety.overrun_limit,
-        policy: Default::default(),
-    };
-    let plans = [AxisPlan {
-        name: "axis".into(),
-        config: config.clone(),
-        settings,
-    }];
-    let compose::Assembly { cycle, mut ends } =
-        compose::bring_up(host, &plans, plan).expect("bring-up against the virtual rotor");
-    let gains = ends.take_gain_writers().remove(0);
-    let telemetry = std::mem::replace(&mut ends.telemetry, fracaxis::rt::event_queue(1).1);
-    Rig {
-        cycle,
-        requests: Requests(ends.requests.clone()),
-        gains,
-        telemetry,
-        rotor,
-        k: 0,
-        period_ns: (c.period * 1e9) as u64,
+/// One axis of a rig: its configuration and what its rotor does.
+#[derive(Clone)]
+pub struct AxisSpec {
+    pub config: Config,
+    pub faults: FaultInjection,
+    pub timing: Timing,
+}
+
+impl AxisSpec {
+    /// The configuration's axis, its rotor in lockstep with `faults`.
+    pub fn new(config: &Config, faults: FaultInjection) -> Self {
+        Self {
+            config: config.clone(),
+            faults,
+            timing: Timing::Lockstep,
+        }
     }
 }
 
-impl Rig {
-    /// Run one cycle as the RT thread would (on time, no missed phases).
-    pub fn step(&mut self) -> CycleControl {
-        let info = CycleInfo::on_time(self.k, monotonic().as_nanos() as u64, self.period_ns);
-        self.k += 1;
-        self.cycle.step(&info)
-    }
+/// The rotor of axis `i` of `spec`: from its configuration, node `i + 1`, with the SYNC watchdog a
+/// real-time drive has (3 nominal periods): time is exact here, nothing needs the lockstep's
+/// 500 ms of room.
+pub fn rotor_settings(spec: &AxisSpec, node: NodeId) -> RotorSettings {
+    let mut rs = RotorSettings::from_config(&spec.config, node, spec.timing).unwrap();
+    rs.faults = spec.faults.clone();
+    rs.sync_timeout = Some(default_sync_timeout(
+        Timing::RealTime,
+        rs.period * rs.slowdown,
+    ));
+    rs
+}
 
-    /// Run one cycle that woke `missed` whole periods late, as the RT thread reports an overrun:
-    /// the cycle index skips the missed phases.
-    pub fn step_late(&mut self, missed: u32) -> CycleControl {
-        let now = monotonic().as_nanos() as u64;
-        self.k += u64::from(missed);
+/// Bring up the preset's axis with `faults` injected into the rotor and `following_error_limit`,
+/// through the daemon's composition root, on a fresh simulation.
+pub fn rig(config: &Config, faults: FaultInjection, following_error_limit: f64) -> Rig {
+    let mut config = config.clone();
+    config.safety.following_error_limit = following_error_limit;
+    rig_on(
+        Sim::new(),
+        &[AxisSpec::new(&config, faults)],
+        FaultPolicy::default(),
+    )
+    .expect("bring-up against the virtual rotor")
+}
+
+/// Bring up one axis per spec (node IDs 1, 2, …, axis names "a0", "a1", …) on `sim` (whose wire
+/// rules the test may have set), through the daemon's composition root with the daemon's own
+/// drive settings: the period, overrun limit and host settings of the first spec.
+pub fn rig_on(sim: Sim, specs: &[AxisSpec], policy: FaultPolicy) -> Result<Rig, ComposeError> {
+    let mut plans = Vec::new();
+    for (i, spec) in specs.iter().enumerate() {
+        let node = NodeId::new(i as u8 + 1).unwrap();
+        sim.add_rotor(rotor_settings(spec, node)).unwrap();
+        let mut config = spec.config.clone();
+        config.drive.node_id = node.get();
+        let settings = DriveSettings::from_config(&config.drive, config.controller.period);
+        plans.push(AxisPlan {
+            name: format!("a{i}"),
+            config,
+            settings,
+        });
+    }
+    let c = &specs[0].config;
+    let plan = LoopPlan {
+        period: c.controller.period,
+        overrun_limit: c.safety.overrun_limit,
+        policy,
+    };
+    let compose::Assembly { cycle, mut ends } =
+        compose::bring_up_on(sim.bus(), sim.clock(), &plans, plan)?;
+    let all_gains = ends.take_gain_writers();
+    let telemetry = std::mem::replace(&mut ends.telemetry, fracaxis::rt::event_queue(1).1);
+    let period = Duration::from_secs_f64(c.controller.period);
+    let timer = PeriodicTimer::with_clock(sim.clock(), period).unwrap();
+    let mut all_gains = all_gains;
+    let gains = all_gains.remove(0);
+    Ok(Rig {
+        cycle,
+        requests: Requests(ends.requests.clone()),
+        gains,
+        all_gains,
+        telemetry,
+        sim,
+        timer,
+        k: 0,
+        period_ns: period.as_nanos() as u64,
+    })
+}
+
+impl Rig {
+    /// Sleep on the simulated clock to the next deadline (the rotors run meanwhile), then run one
+    /// cycle with what the timer found, as the RT thread does.
+    pub fn step(&mut self) -> CycleControl {
+        let wake = self.timer.wait_next().unwrap();
         let info = CycleInfo {
             index: self.k,
-            deadline_ns: now,
-            wake_ns: now,
-            latency_ns: u64::from(missed) * self.period_ns,
-            missed_phases: missed.into(),
+            deadline_ns: wake.deadline_ns,
+            wake_ns: wake.wake_ns,
+            latency_ns: wake.latency_ns,
+            missed_phases: wake.missed_phases,
             period_ns: self.period_ns,
         };
         self.k += 1;
         self.cycle.step(&info)
+    }
+
+    /// The previous cycle computed for `missed` periods and a half more (the rotors run
+    /// meanwhile), so the next wake skips exactly `missed` deadlines; then that cycle.
+    pub fn step_late(&mut self, missed: u32) -> CycleControl {
+        self.sim
+            .advance(Duration::from_nanos(u64::from(missed) * self.period_ns + self.period_ns / 2));
+        self.step()
+    }
+
+    /// The simulated time, ns.
+    pub fn now_ns(&self) -> u64 {
+        self.sim.now_ns()
+    }
+
+    /// The deadline the next [`step`](Self::step) wakes at, ns.
+    pub fn next_deadline_ns(&self) -> u64 {
+        self.timer.next_deadline_ns()
     }
 
     /// Two more cycles, after which the host must have made the drive safe: the last RPDO1 is
@@ -132,15 +202,25 @@ impl Rig {
         );
     }
 
-    /// What the host knows of the drive after the last cycle: the CiA 402 state of the last
+    /// What the host knows of drive 0 after the last cycle: the CiA 402 state of the last
     /// statusword, the controlword and the torque (per mille) of the last RPDO1.
     pub fn host_view(&self) -> (Option<Cia402State>, u16, i16) {
-        let d = self.cycle.drive(0);
+        self.host_view_of(0)
+    }
+
+    /// [`host_view`](Self::host_view) of drive `i`.
+    pub fn host_view_of(&self, i: usize) -> (Option<Cia402State>, u16, i16) {
+        let d = self.cycle.drive(i);
         (
             d.state(),
             d.last_controlword(),
-            self.cycle.last_torque_per_mille(0),
+            self.cycle.last_torque_per_mille(i),
         )
+    }
+
+    /// The rotor of axis `i`'s own CiA 402 state.
+    pub fn rotor_state(&self, i: usize) -> Cia402State {
+        self.sim.node(i, |n| n.drive_state())
     }
 
     /// Step until `pred` holds for a telemetry item, at most `limit` cycles; the items seen.
