@@ -194,12 +194,11 @@ pub fn bring_up_on<B: CanBus, C: Clock>(
     }
     let mut cores = Vec::with_capacity(plans.len());
     for p in plans {
-        let drive = Drive::bring_up(&mut bus, p.settings, now).map_err(|source| {
-            ComposeError::BringUp {
+        let drive =
+            Drive::bring_up(&mut bus, p.settings, now).map_err(|source| ComposeError::BringUp {
                 axis: p.name.clone(),
                 source,
-            }
-        })?;
+            })?;
         drive.warn_if_config_differs(p.config.drive.rated_torque, p.config.drive.counts_per_rev);
         cores.push(drive.into_core().0);
     }

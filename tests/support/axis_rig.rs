@@ -174,8 +174,9 @@ impl Rig {
     /// The previous cycle computed for `missed` periods and a half more (the rotors run
     /// meanwhile), so the next wake skips exactly `missed` deadlines; then that cycle.
     pub fn step_late(&mut self, missed: u32) -> CycleControl {
-        self.sim
-            .advance(Duration::from_nanos(u64::from(missed) * self.period_ns + self.period_ns / 2));
+        self.sim.advance(Duration::from_nanos(
+            u64::from(missed) * self.period_ns + self.period_ns / 2,
+        ));
         self.step()
     }
 

@@ -1,0 +1,431 @@
+//! Timing cases made exact on the simulated bus and clock (`fracaxis::bus::sim`): the daemon's
+//! cycle and bring-up, composed as the daemon composes them with its own default timeouts,
+//! against virtual rotors whose every time is set by the test. Each case states the rule its
+//! figures come from (the TPDO window of `drive::pump`, CiA 301's heartbeat consumer, the SDO
+//! timeout, the rotor's SYNC watchdog) and holds the run to the nanosecond or the cycle; no
+//! assertion reads a wall clock.
+
+#[path = "support/axis_rig.rs"]
+mod rig;
+
+use std::time::Duration;
+
+use fracaxis::axis::{AxisEvent, AxisRequest, CycleRequest, FaultPolicy, MoveEnd, Telemetry};
+use fracaxis::axis::{MoveSet, SetMove};
+use fracaxis::bus::sim::{self, Direction, Sim};
+use fracaxis::canopen::{Cia402State, NodeId};
+use fracaxis::compose::ComposeError;
+use fracaxis::drive::{BringUpCause, BringUpStep};
+use fracaxis::rotor::FaultInjection;
+use fracaxis::servo::FaultKind;
+use rig::{preset, rig, rig_on, AxisSpec, Rig};
+
+const MS: u64 = 1_000_000;
+
+fn enabled(t: &Telemetry) -> bool {
+    matches!(
+        t,
+        Telemetry::Event {
+            event: AxisEvent::Enabled,
+            ..
+        }
+    )
+}
+
+/// Step `n` cycles; every event with its cycle and axis.
+fn events(r: &mut Rig, n: usize) -> Vec<(u64, u8, AxisEvent)> {
+    let mut v = Vec::new();
+    for _ in 0..n {
+        r.step();
+        for t in r.telemetry.drain() {
+            if let Telemetry::Event { axis, k, event } = t {
+                v.push((k, axis, event));
+            }
+        }
+    }
+    v
+}
+
+fn faults_of(ev: &[(u64, u8, AxisEvent)]) -> Vec<(u64, u8, FaultKind)> {
+    ev.iter()
+        .filter_map(|&(k, a, e)| match e {
+            AxisEvent::Fault(f) => Some((k, a, f)),
+            _ => None,
+        })
+        .collect()
+}
+
+fn misses_of(ev: &[(u64, u8, AxisEvent)]) -> Vec<(u64, u32)> {
+    ev.iter()
+        .filter_map(|&(k, _, e)| match e {
+            AxisEvent::TpdoMissed { consecutive } => Some((k, consecutive)),
+            _ => None,
+        })
+        .collect()
+}
+
+/// A TPDO late by a given number of µs after its SYNC, against the default window
+/// (`tpdo_timeout` = Ts/3 = 2 ms at the paper's 6 ms): `drive::pump` closes a window only once
+/// the queue is empty at or after its deadline, so a TPDO at exactly the deadline is on time
+/// and one a microsecond later is missed. On time: the drive enables and holds 300 cycles with
+/// no miss. Missed: every exchange is lost from the first cycle on, the drive never enables, and
+/// the third miss in a row (`tpdo_missing_limit`) is the TPDO-missing fault, in cycle 2.
+#[test]
+fn a_tpdo_late_by_a_given_number_of_microseconds_is_on_time_or_missed_at_the_window() {
+    let c = preset("pid.toml");
+    let window = c.drive.tpdo_timeout;
+    assert_eq!(window, Duration::from_millis(2), "Ts/3 of the preset");
+    let late = |d: Duration| FaultInjection {
+        tpdo_delay: d,
+        ..FaultInjection::default()
+    };
+    for delay in [window - Duration::from_micros(1), window] {
+        let mut r = rig(&c, late(delay), f64::INFINITY);
+        let ev = events(&mut r, 300);
+        assert!(ev.iter().any(|e| e.2 == AxisEvent::Enabled), "{delay:?}");
+        assert_eq!(misses_of(&ev), [], "{delay:?}");
+        assert_eq!(faults_of(&ev), [], "{delay:?}");
+    }
+    let mut r = rig(&c, late(window + Duration::from_micros(1)), f64::INFINITY);
+    let ev = events(&mut r, 10);
+    let limit = c.drive.tpdo_missing_limit;
+    assert_eq!(limit, 3);
+    // Misses while enabling are not reported one by one (the axis never ran); the limit is.
+    assert_eq!(faults_of(&ev), [(2, 0, FaultKind::TpdoMissing)]);
+    assert!(!ev.iter().any(|e| e.2 == AxisEvent::Enabled));
+}
+
+/// TPDO1 lost on the wire for N cycles in a row while the axis holds: N = limit − 1 misses are
+/// counted 1, 2 and ride through (the servo steps on its prediction), N = limit is the fault in
+/// the cycle of the last one. The lost cycles are exactly those the rule names (SYNC count
+/// k + 1 is cycle k).
+#[test]
+fn a_tpdo_missing_for_n_cycles_faults_at_the_limit_and_not_before() {
+    let c = preset("pid.toml");
+    let limit = u64::from(c.drive.tpdo_missing_limit);
+    let tpdo1 = NodeId::new(1).unwrap().tpdo(1).unwrap();
+    for n in [limit - 1, limit] {
+        let sim = Sim::new();
+        let from = 100;
+        sim.drop_where(
+            Direction::ToHost,
+            sim::during_syncs(tpdo1, from + 1..from + 1 + n),
+        );
+        let mut r = rig_on(
+            sim,
+            &[AxisSpec::new(&c, FaultInjection::default())],
+            FaultPolicy::default(),
+        )
+        .unwrap();
+        let ev = events(&mut r, 200);
+        let want: Vec<(u64, u32)> = (0..n).map(|i| (from + i, i as u32 + 1)).collect();
+        assert_eq!(
+            misses_of(&ev)[..n.min(limit - 1) as usize],
+            want[..n.min(limit - 1) as usize]
+        );
+        if n < limit {
+            assert_eq!(misses_of(&ev), want, "N = {n}");
+            assert_eq!(faults_of(&ev), [], "N = {n}");
+            assert_eq!(r.host_view().1, 0x000F, "still Enable operation");
+        } else {
+            assert_eq!(
+                faults_of(&ev),
+                [(from + limit - 1, 0, FaultKind::TpdoMissing)],
+                "N = {n}"
+            );
+        }
+    }
+}
+
+/// The drive's heartbeat stops; the host's consumer (CiA 301: lost when `now` passes the last
+/// heartbeat seen + factor × period = 300 ms) is checked once per cycle, and a heartbeat is seen
+/// at the first cycle at or after it was sent. From the frame log: the last heartbeat's time
+/// t_h, the cycle grid; the fault comes in the first cycle whose deadline is strictly after
+/// (first deadline ≥ t_h) + 300 ms — here 300 ms is 50 whole periods, so the cycle at exactly
+/// the consumer's time passes and the next one faults.
+#[test]
+fn heartbeat_loss_faults_in_the_first_cycle_past_the_consumer_time() {
+    let c = preset("pid.toml");
+    let sim = Sim::new();
+    sim.log_frames(200_000);
+    let stop_at = Duration::from_millis(1500);
+    let faults = FaultInjection {
+        stop_heartbeat_at: Some(stop_at),
+        ..FaultInjection::default()
+    };
+    let mut r = rig_on(
+        sim.clone(),
+        &[AxisSpec::new(&c, faults)],
+        FaultPolicy::default(),
+    )
+    .unwrap();
+    let start = r.now_ns();
+    assert!(
+        start < 1000 * MS,
+        "bring-up took {start} ns of simulated time"
+    );
+    let mut deadlines = Vec::new();
+    let mut fault = None;
+    for _ in 0..400 {
+        deadlines.push(r.next_deadline_ns());
+        r.step();
+        for t in r.telemetry.drain() {
+            if let Telemetry::Event {
+                k,
+                event: AxisEvent::Fault(f),
+                ..
+            } = t
+            {
+                fault.get_or_insert((k, f));
+            }
+        }
+    }
+    let hb = 0x700 + 1;
+    let last_hb = sim
+        .logged()
+        .iter()
+        .filter(|l| l.direction == Direction::ToHost && l.frame.id == hb)
+        .map(|l| l.at_ns)
+        .max()
+        .unwrap();
+    assert!(last_hb < stop_at.as_nanos() as u64 && last_hb + 100 * MS >= stop_at.as_nanos() as u64);
+    let timeout =
+        u64::from(c.drive.heartbeat_ms) * u64::from(c.drive.heartbeat_timeout_factor) * MS;
+    assert_eq!(timeout, 300 * MS);
+    let seen = *deadlines.iter().find(|&&d| d >= last_hb).unwrap();
+    let k_fault = deadlines.iter().position(|&d| d > seen + timeout).unwrap() as u64;
+    assert!(
+        deadlines.contains(&(seen + timeout)),
+        "the consumer's time is a cycle's deadline"
+    );
+    assert_eq!(fault, Some((k_fault, FaultKind::HeartbeatLost)));
+}
+
+/// Stalls of the loop against the drive's SYNC watchdog (3 periods, 18 ms; lost when a SYNC is
+/// later than that): a cycle that computes 2.5 periods skips 2 deadlines, so the SYNCs are
+/// 3 periods apart — exactly the watchdog, which holds; 3.5 periods make a 24 ms gap and the
+/// drive faults (EMCY 0x8130) at 18 ms + its 1 µs resolution, answered in the next cycle.
+#[test]
+fn a_stall_past_the_drives_sync_watchdog_faults_it_and_one_at_it_does_not() {
+    let c = preset("pid.toml");
+    let sim = Sim::new();
+    sim.log_frames(200_000);
+    let mut r = rig_on(
+        sim.clone(),
+        &[AxisSpec::new(&c, FaultInjection::default())],
+        FaultPolicy::ThisAxis,
+    )
+    .unwrap();
+    assert!(r.run_until(200, enabled).0);
+    for _ in 0..10 {
+        r.step();
+    }
+    r.step_late(2);
+    let ev = events(&mut r, 5);
+    assert_eq!(faults_of(&ev), []);
+    assert_eq!(r.rotor_state(0), Cia402State::OperationEnabled);
+    let before = r.now_ns();
+    let k = r.k;
+    r.step_late(3);
+    let ev = events(&mut r, 2);
+    let emcy = sim
+        .logged()
+        .iter()
+        .find(|l| l.frame.id == 0x081 && l.at_ns > before)
+        .map(|l| (l.at_ns, l.frame.data))
+        .unwrap();
+    assert_eq!(emcy.0, before + 18 * MS + 1_000, "at the watchdog + 1 µs");
+    assert_eq!(
+        (emcy.1[0], emcy.1[1], emcy.1[3]),
+        (0x30, 0x81, 2),
+        "0x8130, SYNC loss"
+    );
+    assert_eq!(
+        faults_of(&ev).first().map(|f| (f.0, f.2)),
+        Some((k, FaultKind::Emcy { code: 0x8130 }))
+    );
+}
+
+/// One lost SDO answer at first contact does not end the bring-up: the upload of 0x1000 is
+/// asked again after each 200 ms SDO timeout (the abort is the host's), so with the first k
+/// answers lost the k + 1-th request, exactly k × 200 ms after the first, is answered and the
+/// axis comes up. With every answer lost the bring-up ends after boot_timeout (5 s): 25 tries
+/// over exactly 5000 ms, the figures in the error.
+#[test]
+fn lost_first_answers_are_asked_again_within_the_boot_timeout() {
+    let c = preset("pid.toml");
+    let sdo_tx = NodeId::new(1).unwrap().sdo_tx();
+    let sdo_rx = NodeId::new(1).unwrap().sdo_rx();
+    let asks_1000 = |sim: &Sim| -> Vec<u64> {
+        sim.logged()
+            .iter()
+            .filter(|l| {
+                l.direction == Direction::ToNodes
+                    && l.frame.id == sdo_rx
+                    && l.frame.data[..4] == [0x40, 0x00, 0x10, 0x00]
+            })
+            .map(|l| l.at_ns)
+            .collect()
+    };
+    for k in [1u64, 3] {
+        let sim = Sim::new();
+        sim.log_frames(100_000);
+        sim.drop_where(Direction::ToHost, sim::first(sdo_tx, k));
+        let mut r = rig_on(
+            sim.clone(),
+            &[AxisSpec::new(&c, FaultInjection::default())],
+            FaultPolicy::default(),
+        )
+        .unwrap();
+        let asks = asks_1000(&sim);
+        assert_eq!(asks.len() as u64, k + 1, "k = {k}");
+        for (i, t) in asks.iter().enumerate() {
+            assert_eq!(*t, asks[0] + i as u64 * 200 * MS, "k = {k}, try {i}");
+        }
+        assert!(r.run_until(200, enabled).0, "k = {k}");
+    }
+    let sim = Sim::new();
+    sim.log_frames(100_000);
+    sim.drop_where(Direction::ToHost, sim::first(sdo_tx, u64::MAX));
+    let e = rig_on(
+        sim.clone(),
+        &[AxisSpec::new(&c, FaultInjection::default())],
+        FaultPolicy::default(),
+    )
+    .err()
+    .expect("no answer, no bring-up");
+    let ComposeError::BringUp { source, .. } = e else {
+        panic!("{e}")
+    };
+    assert_eq!(source.step, BringUpStep::Identity);
+    assert_eq!(source.object, Some((0x1000, 0)));
+    match source.cause {
+        BringUpCause::Unanswered { tries, waited } => {
+            assert_eq!((tries, waited), (25, Duration::from_millis(5000)))
+        }
+        other => panic!("{other}"),
+    }
+    assert_eq!(asks_1000(&sim).len(), 25);
+}
+
+/// Two axes on one bus: a move set begins both moves in one cycle (both MoveStarted in the same
+/// cycle); then, while axis 0 still cruises, axis 1's drive faults (EMCY 0x2310 at a set time): axis 1 faults in the first
+/// cycle at or after that time (the EMCY is sent then and drained by that cycle), and by the
+/// default policy axis 0 is braked and then faulted with the peer fault naming axis 1.
+#[test]
+fn two_axes_move_in_the_same_cycle_and_a_peer_fault_stops_the_other() {
+    let c = preset("pid.toml");
+    let sim = Sim::new();
+    let fault_at = Duration::from_millis(2000) + Duration::from_micros(1);
+    let specs = [
+        AxisSpec::new(&c, FaultInjection::default()),
+        AxisSpec::new(
+            &c,
+            FaultInjection {
+                fault_at: Some(fault_at),
+                ..FaultInjection::default()
+            },
+        ),
+    ];
+    let mut r = rig_on(sim, &specs, FaultPolicy::StopAll).unwrap();
+    let ev = events(&mut r, 100);
+    assert_eq!(
+        ev.iter().filter(|e| e.2 == AxisEvent::Enabled).count(),
+        2,
+        "{ev:?}"
+    );
+    let mut moves = MoveSet {
+        moves: [None; fracaxis::axis::MAX_AXES],
+        together: false,
+    };
+    moves.moves[0] = Some(SetMove {
+        target: 300.0,
+        id: 1,
+        record_samples: 0,
+    });
+    moves.moves[1] = Some(SetMove {
+        target: -20.0,
+        id: 2,
+        record_samples: 0,
+    });
+    assert!(r.requests.push_cycle(CycleRequest::Moves(moves)));
+    let mut deadlines = Vec::new();
+    let mut ev = Vec::new();
+    for _ in 0..400 {
+        deadlines.push(r.next_deadline_ns());
+        ev.extend(events(&mut r, 1));
+    }
+    let started: Vec<(u64, u8)> = ev
+        .iter()
+        .filter(|e| matches!(e.2, AxisEvent::MoveStarted { .. }))
+        .map(|e| (e.0, e.1))
+        .collect();
+    assert_eq!(started.len(), 2);
+    assert_eq!(started[0].0, started[1].0, "one cycle: {started:?}");
+    let k_fault = 100
+        + deadlines
+            .iter()
+            .position(|&d| d >= fault_at.as_nanos() as u64)
+            .unwrap() as u64;
+    let f = faults_of(&ev);
+    assert_eq!(f[0], (k_fault, 1, FaultKind::Emcy { code: 0x2310 }));
+    assert_eq!(f[1].1, 0);
+    assert_eq!(f[1].2, FaultKind::PeerFault { axis: 1 });
+    // Braked from cruise (100 rad/s) on the 500 rad/s² ramp: 0.2 s, 33⅓ periods, before the fault.
+    assert!(f[1].0 >= k_fault + 33, "braked first: {f:?}");
+    assert!(ev.iter().any(|e| e.1 == 0
+        && e.2
+            == AxisEvent::MoveEnded {
+                id: 1,
+                end: MoveEnd::Fault(FaultKind::PeerFault { axis: 1 })
+            }));
+    assert_eq!(r.host_view_of(0).1, 0x0000);
+    assert_eq!(r.host_view_of(1).1 & 0x000F, 0x0000);
+}
+
+/// A graceful shutdown (what SIGTERM asks) while the axis cruises: the cycle that takes it
+/// starts braking, and the loop ends only when the host ramp (500 rad/s² from the cruise speed
+/// of the move) has run: at least v/a seconds of cycles, and no fewer whatever the run.
+#[test]
+fn shutdown_brakes_for_the_ramp_time_of_the_cruise_speed() {
+    let c = preset("pid.toml");
+    let tr = c.trajectory.unwrap();
+    let mut r = rig(&c, FaultInjection::default(), f64::INFINITY);
+    assert!(r.run_until(200, enabled).0);
+    assert!(r.requests.push(AxisRequest::Move {
+        target: 300.0,
+        id: 1,
+        record_samples: 0,
+    }));
+    for _ in 0..200 {
+        r.step();
+    }
+    r.telemetry.drain().for_each(drop);
+    assert!(r.requests.push_cycle(CycleRequest::Shutdown));
+    let mut cycles = 0u64;
+    let mut speed = None;
+    while r.step() == fracaxis::rt::CycleControl::Continue {
+        cycles += 1;
+        for t in r.telemetry.drain() {
+            if let Telemetry::Event {
+                event: AxisEvent::ShutdownBraking { speed: v },
+                ..
+            } = t
+            {
+                speed = Some(v);
+            }
+        }
+        assert!(cycles < 5000);
+    }
+    let v = speed.expect("braked");
+    assert!(
+        (v - tr.speed).abs() < 0.05 * tr.speed,
+        "braking from {v} rad/s"
+    );
+    let ramp = tr.speed / tr.accel;
+    assert!(
+        cycles as f64 * c.controller.period >= ramp,
+        "{cycles} cycles for a {ramp} s ramp"
+    );
+    assert_eq!(r.host_view().1, 0x0000);
+}
