@@ -28,7 +28,7 @@ use crate::bus::CanBus;
 use crate::canopen::NodeId;
 use crate::compose::{self, AxisPlan, LoopPlan};
 use crate::config::Config;
-use crate::drive::{Drive, DriveSettings};
+use crate::drive::DriveSettings;
 use crate::rotor::{run_nodes, RotorNode, RotorSettings, RotorStats, Timing};
 use crate::rt::{self, Cycle, CycleControl, CycleInfo, RtConfig, RtReport};
 use crate::servo::FaultKind;
@@ -440,11 +440,8 @@ where
             return Err(BenchError::Rt(e.to_string()));
         }
     };
-    let (mut bus, host) = counted.inner.into_parts();
     // Leave the rotor as the daemon leaves a drive; a failure here does not spoil the figures.
-    for core in host.into_drives() {
-        let _ = Drive::from_core(core, &mut bus).safe_stop(rt::monotonic, spec.period);
-    }
+    let _ = compose::shut_down(counted.inner, spec.period);
     let rotor_realtime = rotor.realtime;
     let rotor_stats = rotor.stop();
     Ok(AxisBenchReport {

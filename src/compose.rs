@@ -266,6 +266,24 @@ pub fn bring_up_on<B: CanBus, C: Clock>(
     })
 }
 
+/// The one teardown of a loop that has ended (the RT thread joined, or a rig done stepping):
+/// take the drives back from `cycle` and stop each safely ([`Drive::safe_stop`]: torque 0 with
+/// Quick stop, Disable voltage, the drive's consumer of the host heartbeat disarmed, NMT
+/// pre-operational), in cycles of `period` on the cycle's own clock. Every drive is stopped even
+/// when one fails; the result of each, in the axes' order.
+pub fn shut_down<B: CanBus, C: Clock + Clone>(
+    cycle: AxisCycle<B, C>,
+    period: Duration,
+) -> Vec<Result<(), BringUpError>> {
+    let clock = cycle.clock().clone();
+    let now = || Duration::from_nanos(clock.now_ns());
+    let (mut bus, host) = cycle.into_parts();
+    host.into_drives()
+        .into_iter()
+        .map(|core| Drive::from_core(core, &mut bus).safe_stop(now, period))
+        .collect()
+}
+
 /// Listen until every drive's heartbeat was heard again (within each one's boot timeout): a
 /// drive brought up early was not listened to while the others were, and its consumer on the
 /// host would otherwise time out at the first cycle. (The host's own heartbeat starts with the

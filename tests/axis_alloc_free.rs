@@ -1,7 +1,8 @@
 //! The RT cycle of the daemon — SYNC, TPDO1, servo, law, RPDO1, telemetry — allocates nothing:
 //! a counting global allocator counts this thread's allocations while the cycle runs the paper's
-//! move and an identification move (and holds, takes requests and new gains) over the in-memory bus against the virtual
-//! rotor's node in its own thread.
+//! move and an identification move (and holds, takes requests and new gains) over the simulated bus against the virtual
+//! rotor's node, stepped in this thread on the simulated clock (`bus::sim`, which allocates
+//! nothing per frame either).
 
 #[path = "support/counting_alloc.rs"]
 mod counting_alloc;

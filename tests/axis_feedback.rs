@@ -1,4 +1,4 @@
-//! `[drive].feedback` end to end, hardware-free: the daemon's cycle over the in-memory bus
+//! `[drive].feedback` end to end, hardware-free: the daemon's cycle over the simulated bus
 //! against the virtual rotor in lockstep, its samples written by the daemon's recorder, and the
 //! move CSV read back by column name. The recorded `torque_actual` must be the torque commanded
 //! the cycle before, quantised as the rotor quantises it (per mille of its 0x6076), and

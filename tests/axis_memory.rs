@@ -1,5 +1,5 @@
-//! The whole cycle — drive driver, servo, law, fault reaction — over the in-memory bus against
-//! the virtual rotor in lockstep: the paper's move matches the offline simulation with the same
+//! The whole cycle — drive driver, servo, law, fault reaction — over the simulated bus and clock
+//! (`bus::sim`, the daemon's default timeouts) against the virtual rotor in lockstep: the paper's move matches the offline simulation with the same
 //! delay and quantisation model, and each fault class ends in torque 0 with the drive disabled
 //! within two cycles.
 
@@ -259,8 +259,8 @@ fn a_dead_drive_heartbeat_is_a_fault() {
     assert_fault_reaction(&mut r, |f| f == FaultKind::HeartbeatLost, 1_000_000);
 }
 
-/// A burst of overruns (forced here by reporting missed phases to the cycle, as the RT thread
-/// does; an emulated VM cannot overrun on demand): `[safety] overrun_limit` consecutive late
+/// A burst of overruns (made here by stalling the simulated clock past the next deadlines, so
+/// the timer reports the missed phases as it does to the RT thread): `[safety] overrun_limit` consecutive late
 /// cycles fault the axis in the last one's own RPDO1, fewer do not.
 #[test]
 fn a_burst_of_overruns_faults_in_the_cycle_that_completes_it() {

@@ -1,5 +1,5 @@
 //! A drive with reversed polarity (`[drive].polarity = "reversed"`, 0x607E = 0xC0) moved by the
-//! daemon's own cycle over the in-memory bus: the virtual rotor turns the other way, reports the
+//! daemon's own cycle over the simulated bus: the virtual rotor turns the other way, reports the
 //! position negated and applies the torque negated, so the host sees the same axis — the paper's
 //! move reaches its positive target and matches the offline simulation as with normal polarity.
 

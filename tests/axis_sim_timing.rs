@@ -429,3 +429,46 @@ fn shutdown_brakes_for_the_ramp_time_of_the_cruise_speed() {
     );
     assert_eq!(r.host_view().1, 0x0000);
 }
+
+/// The one teardown (`compose::shut_down`, as the daemon and the benchmark end): after the loop's
+/// shutdown, every drive is taken back and stopped: out of Operation enabled, its consumer of
+/// the host heartbeat disarmed (0x1016:1 = 0, so that the host's silence does not fault it), in
+/// NMT pre-operational. Then the host is silent for 10 s of simulated time — 33 heartbeat
+/// timeouts of the disarmed consumer — and no drive faults.
+#[test]
+fn shut_down_leaves_every_drive_stopped_and_unwatched() {
+    let c = preset("pid.toml");
+    let specs = [
+        AxisSpec::new(&c, FaultInjection::default()),
+        AxisSpec::new(&c, FaultInjection::default()),
+    ];
+    let mut r = rig_on(Sim::new(), &specs, FaultPolicy::default()).unwrap();
+    let ev = events(&mut r, 100);
+    assert_eq!(ev.iter().filter(|e| e.2 == AxisEvent::Enabled).count(), 2);
+    assert!(r.sim.node(0, |n| n.od().consumer_1016()) != 0, "armed while running");
+    assert!(r.requests.push_cycle(CycleRequest::Shutdown));
+    let mut cycles = 0;
+    while r.step() == fracaxis::rt::CycleControl::Continue {
+        cycles += 1;
+        assert!(cycles < 1000);
+    }
+    let rig::Rig { cycle, sim, .. } = r;
+    let period = Duration::from_secs_f64(c.controller.period);
+    let stopped = fracaxis::compose::shut_down(cycle, period);
+    assert_eq!(stopped.len(), 2);
+    for (i, s) in stopped.iter().enumerate() {
+        assert!(s.is_ok(), "axis {i}: {s:?}");
+    }
+    sim.advance(Duration::from_secs(10));
+    for i in 0..2 {
+        sim.node(i, |n| {
+            assert_eq!(n.nmt_state(), fracaxis::canopen::NmtState::PreOperational, "{i}");
+            assert_eq!(n.od().consumer_1016(), 0, "{i}");
+            assert!(
+                !matches!(n.drive_state(), Cia402State::OperationEnabled | Cia402State::Fault),
+                "{i}: {:?}",
+                n.drive_state()
+            );
+        });
+    }
+}

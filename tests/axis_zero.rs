@@ -1,4 +1,4 @@
-//! `ctl home`'s host-side zero in the RT cycle, hardware-free (in-memory bus, virtual rotor in
+//! `ctl home`'s host-side zero in the RT cycle, hardware-free (simulated bus, virtual rotor in
 //! lockstep): refused while moving, taken while holding without a bump, and moves count from
 //! it — the drive's own position (unwrapped 0x6064) ends at zero + target.
 

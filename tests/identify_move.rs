@@ -1,6 +1,6 @@
 //! The identification move end to end without hardware: `ctl identify`'s plan
 //! ([`fracaxis::axis::excitation::plan`], with the daemon's `[plant]`) run by the real
-//! AxisCycle and drive driver over the in-memory bus against the virtual rotor, whose own J and B
+//! AxisCycle and drive driver over the simulated bus against the virtual rotor, whose own J and B
 //! (`[rotor]`) differ from `[plant]` by +20 % and −30 %; then `fracaxis identify`'s fit
 //! ([`fracaxis::identify::identify`]) on the samples the record would hold. The expected values
 //! are the rotor's settings, never the daemon's output. (The same over vcan with the binaries:

@@ -183,6 +183,11 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
         (self.bus, self.host)
     }
 
+    /// The clock the cycle reads (the one its loop is to sleep on).
+    pub fn clock(&self) -> &C {
+        &self.clock
+    }
+
     /// The bus (tests look at what a recorded bus has left).
     pub fn bus(&self) -> &B {
         &self.bus

@@ -29,7 +29,6 @@ use crate::daemon::control_socket::ControlSocket;
 use crate::daemon::notify::{spawn_watchdog, Notifier};
 use crate::daemon::records::{MoveOutcome, Recorder, TraceSample};
 use crate::daemon::reload::{gain_gate, review_reload};
-use crate::drive::Drive;
 use crate::rt::{self, EventReceiver, MonotonicClock, RtConfig, RtReport};
 use crate::servo::FaultKind;
 
@@ -242,10 +241,8 @@ pub fn run(path: &Path) -> Result<(), RunError> {
         rt_handle.stop();
     }
     let (report, cycle) = rt_handle.join().map_err(|e| RunError::Rt(e.to_string()))?;
-    let (mut bus, host) = cycle.into_parts();
-    for (core, label) in host.into_drives().into_iter().zip(&labels) {
-        let mut drive = Drive::from_core(core, &mut bus);
-        if let Err(e) = drive.safe_stop(rt::monotonic, period) {
+    for (stopped, label) in compose::shut_down(cycle, period).into_iter().zip(&labels) {
+        if let Err(e) = stopped {
             tracing::error!(axis = %label, "safe stop: {e}");
         }
     }
