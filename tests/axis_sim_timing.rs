@@ -445,7 +445,10 @@ fn shut_down_leaves_every_drive_stopped_and_unwatched() {
     let mut r = rig_on(Sim::new(), &specs, FaultPolicy::default()).unwrap();
     let ev = events(&mut r, 100);
     assert_eq!(ev.iter().filter(|e| e.2 == AxisEvent::Enabled).count(), 2);
-    assert!(r.sim.node(0, |n| n.od().consumer_1016()) != 0, "armed while running");
+    assert!(
+        r.sim.node(0, |n| n.od().consumer_1016()) != 0,
+        "armed while running"
+    );
     assert!(r.requests.push_cycle(CycleRequest::Shutdown));
     let mut cycles = 0;
     while r.step() == fracaxis::rt::CycleControl::Continue {
@@ -462,10 +465,17 @@ fn shut_down_leaves_every_drive_stopped_and_unwatched() {
     sim.advance(Duration::from_secs(10));
     for i in 0..2 {
         sim.node(i, |n| {
-            assert_eq!(n.nmt_state(), fracaxis::canopen::NmtState::PreOperational, "{i}");
+            assert_eq!(
+                n.nmt_state(),
+                fracaxis::canopen::NmtState::PreOperational,
+                "{i}"
+            );
             assert_eq!(n.od().consumer_1016(), 0, "{i}");
             assert!(
-                !matches!(n.drive_state(), Cia402State::OperationEnabled | Cia402State::Fault),
+                !matches!(
+                    n.drive_state(),
+                    Cia402State::OperationEnabled | Cia402State::Fault
+                ),
                 "{i}: {:?}",
                 n.drive_state()
             );

@@ -137,7 +137,7 @@ impl World {
         !dropped
     }
 
-    fn to_host(&mut self, f: &CanFrame) {
+    fn deliver_to_host(&mut self, f: &CanFrame) {
         self.stats.from_nodes += 1;
         if !self.wire(f, Direction::ToHost) {
             return;
@@ -155,7 +155,7 @@ impl World {
         }
     }
 
-    fn from_host(&mut self, f: &CanFrame) {
+    fn deliver_from_host(&mut self, f: &CanFrame) {
         self.stats.from_host += 1;
         if f.id == cobid::SYNC && f.len <= 1 {
             self.syncs += 1;
@@ -167,7 +167,7 @@ impl World {
         for i in 0..self.nodes.len() {
             let out = self.nodes[i].on_frame(f, now);
             for g in &out {
-                self.to_host(g);
+                self.deliver_to_host(g);
             }
         }
     }
@@ -178,7 +178,7 @@ impl World {
         for i in 0..self.nodes.len() {
             let out = self.nodes[i].poll(now);
             for g in &out {
-                self.to_host(g);
+                self.deliver_to_host(g);
             }
         }
     }
@@ -444,7 +444,7 @@ impl CanBus for SimBus {
                 "identifier above 0x7FF or more than 8 bytes",
             ));
         }
-        self.sim.lock().from_host(frame);
+        self.sim.lock().deliver_from_host(frame);
         Ok(())
     }
 
