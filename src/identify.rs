@@ -47,7 +47,7 @@ use std::path::Path;
 use thiserror::Error;
 
 use crate::config::TorqueApply;
-use crate::daemon::records::{COL_T, COL_THETA, COL_TORQUE};
+use crate::daemon::records::{COL_T, COL_THETA, COL_TORQUE, CSV_COLUMNS};
 use crate::plant::{Plant, PlantState};
 
 /// A recorded move: one row per control period, the columns identification uses.
@@ -132,7 +132,7 @@ pub struct Identified {
 #[derive(Debug, Error, PartialEq)]
 pub enum IdentifyError {
     /// The CSV lacks columns; names them.
-    #[error("the record has no column {missing} (its header: {header}); a daemon move record has t,theta_ref,theta,e,M,latency_us")]
+    #[error("the record has no column {missing} (its header: {header}); a move record (the daemon's, or `fracaxis sim --out`'s) has {}", CSV_COLUMNS.join(","))]
     MissingColumns {
         /// The missing names, e.g. "`M`".
         missing: String,
@@ -267,13 +267,21 @@ impl Record {
                 self.t[0], self.t[n]
             )));
         }
+        // The reference spacing is the median step, not the mean: one gap moves the mean off
+        // every step and would be reported at the first one.
+        let mut steps: Vec<f64> = self.t.windows(2).map(|w| w[1] - w[0]).collect();
+        steps.sort_by(f64::total_cmp);
+        let median = steps[n / 2];
         for k in 0..n {
             let d = self.t[k + 1] - self.t[k];
-            if (d - h).abs() > 1e-6 * h + 1e-12 * self.t[k + 1].abs() {
+            if (d - median).abs() > 1e-6 * median + 1e-12 * self.t[k + 1].abs() {
                 return Err(IdentifyError::NonUniform(format!(
-                    "the t column is not uniformly spaced: {d} s between t = {} and {} s where the record's mean spacing is {h} s \
+                    "the t column is not uniformly spaced: {d} s between data rows {} and {} (t = {} and {} s) where the record's spacing is {median} s \
                      (missing samples: the daemon's queue was full, see `missing` in moves.jsonl); record the move again",
-                    self.t[k], self.t[k + 1]
+                    k + 1,
+                    k + 2,
+                    self.t[k],
+                    self.t[k + 1],
                 )));
             }
         }

@@ -22,6 +22,10 @@
 // Unsafe code here: the batched simulation's AVX2 build of the lane loop, behind a runtime feature check; every block says why it is sound (SAFETY).
 #![allow(unsafe_code)]
 
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::Path;
+
 use serde::Serialize;
 use thiserror::Error;
 
@@ -30,6 +34,7 @@ use crate::control::gl::scaled_gl_weights;
 use crate::control::law::{Law, LawError};
 use crate::control::rules::{self, Coefs, Terms};
 use crate::control::Gains;
+use crate::daemon::records::{self, CSV_COLUMNS};
 use crate::metrics::{Metrics, MetricsAccumulator};
 use crate::plant::real_world::{AxisModel, AxisState, Noise, RealWorld, RealWorldError};
 use crate::plant::{Plant, PlantState};
@@ -163,6 +168,43 @@ pub struct Sample {
     pub error: f64,
     /// M_k, N·m (as commanded).
     pub torque: f64,
+}
+
+impl Sample {
+    /// This sample as a row of the daemon's move record ([`CSV_COLUMNS`], in their order): the
+    /// columns a simulation does not have (latency, the limit flags, the drive's own feedback)
+    /// are `None`, written as empty cells, as the daemon writes a missing TPDO2.
+    pub fn record_row(&self) -> [Option<f64>; CSV_COLUMNS.len()] {
+        let mut row = [None; CSV_COLUMNS.len()];
+        for (cell, name) in row.iter_mut().zip(CSV_COLUMNS) {
+            *cell = match name {
+                records::COL_T => Some(self.t),
+                records::COL_THETA_REF => Some(self.theta_ref),
+                records::COL_THETA => Some(self.theta),
+                records::COL_ERROR => Some(self.error),
+                records::COL_TORQUE => Some(self.torque),
+                _ => None,
+            };
+        }
+        row
+    }
+}
+
+/// A simulated trace as the daemon's move record (header [`CSV_COLUMNS`], numbers in their
+/// shortest exact form, empty cells where the simulation has no figure), so that every reader
+/// of records — `fracaxis identify` among them — reads a simulation as it reads a measurement.
+pub fn write_record_csv(trace: &[Sample], path: &Path) -> std::io::Result<()> {
+    let mut out = BufWriter::new(File::create(path)?);
+    writeln!(out, "{}", CSV_COLUMNS.join(","))?;
+    for s in trace {
+        let cells: Vec<String> = s
+            .record_row()
+            .iter()
+            .map(|c| c.map_or(String::new(), |v| v.to_string()))
+            .collect();
+        writeln!(out, "{}", cells.join(","))?;
+    }
+    out.flush()
 }
 
 /// The result of a simulated move.

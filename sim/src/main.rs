@@ -10,7 +10,7 @@ use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use clap::Parser;
+use clap::{CommandFactory, FromArgMatches, Parser};
 use fracaxis::bus::socketcan::SocketCanBus;
 use fracaxis::canopen::NodeId;
 use fracaxis::config::{AxesConfig, Config};
@@ -22,7 +22,9 @@ motor is the exact J·θ'' + B·θ' + c·sign θ' = M physics (stiction at rest 
 configuration's [plant] and [rotor] tables — or, where [rotor] says so, a real-world axis (breakaway torque, a first-order current loop, a compliant load, a transport delay, encoder lines and noise) — on a SocketCAN interface. It boots with a boot-up message, follows NMT, produces its heartbeat (0x1017), watches \
 the host's heartbeat (0x1016), answers SDO, takes RPDO1 (0x6040 controlword + 0x6071 target \
 torque, per mille of [drive].rated_torque) and sends TPDO1 (0x6041 statusword + 0x6064 position \
-in counts) on every SYNC while Operational.";
+in counts) and TPDO2 (0x606C velocity actual + 0x6077 torque actual + 0x6061 mode display by \
+default; the host may remap it, as the daemon does with [drive].feedback) on every SYNC while \
+Operational.";
 
 const AFTER: &str = "Timing: by default the physics follows the wall clock, integrated exactly \
 between frames. With --lockstep only SYNCs move time, each by exactly --period: at SYNC k the \
@@ -36,19 +38,35 @@ EMCY 0x0000.
 
 Several nodes: --node-id 1,2,3 serves nodes 1, 2 and 3 from this one process on one interface, \
 each with its own rotor (plant, drive state, object dictionary); every frame received reaches \
-every node, so an NMT broadcast and the SYNC reach all. Give --config once (every node uses that \
-file's [plant], [rotor] and [drive]) or once per node, in the order of --node-id; any other \
-count is refused. The nodes answer one SYNC, so [controller].period must be the same in every \
+every node, so an NMT broadcast and the SYNC reach all. Give --config once or once per node, in the order \
+of --node-id; any other count is refused. One file for all: a file of one axis gives every node \
+its [plant], [rotor] and [drive]; a file with [[axis]] tables gives each node the axis whose \
+node_id it is (virtual-rotor --node-id 1,2 --config config/two-axis.toml). The nodes answer one SYNC, so [controller].period must be the same in every \
 file (unless --period sets it for all). The other options apply to every node, except that \
-the fault-injection options (--drop-rate, --tpdo-delay-us, --stop-heartbeat-at, --fault-at, \
---encoder-noise, --ignore-target-at, --internal-limit) apply only to the nodes of --fault-node when it is given; node k of --node-id \
-(from 0) seeds its generator with --seed + k. Node IDs must differ.
+the fault-injection options ({FAULTS}) apply only to the nodes of --fault-node when it is given; \
+node k of --node-id (from 0) seeds its generator with --seed + k. Node IDs must differ.
 
 Logging: RUST_LOG (default info) on stderr. Exit status: 0 after SIGTERM/SIGINT, 1 on a bus \
 failure, 2 on bad arguments or configuration.";
 
+/// The heading of the options that `--fault-node` restricts: the after-help lists them from it.
+const FAULT_HEADING: &str = "Fault injection";
+
+/// The command line with its after-help, whose list of fault-injection options is read from the
+/// options under [`FAULT_HEADING`], so it cannot drift from them.
+fn command() -> clap::Command {
+    let cmd = Args::command();
+    let faults: Vec<String> = cmd
+        .get_arguments()
+        .filter(|a| a.get_help_heading() == Some(FAULT_HEADING))
+        .filter_map(|a| a.get_long().map(|l| format!("--{l}")))
+        .collect();
+    let after = AFTER.replace("{FAULTS}", &faults.join(", "));
+    cmd.after_help(after)
+}
+
 #[derive(Debug, Parser)]
-#[command(name = "virtual-rotor", version, about = ABOUT, after_help = AFTER)]
+#[command(name = "virtual-rotor", version, about = ABOUT, allow_negative_numbers = true)]
 struct Args {
     /// SocketCAN interface.
     #[arg(long, short = 'i', default_value = "vcan0", value_name = "IF")]
@@ -60,7 +78,7 @@ struct Args {
     node_id: Vec<NodeId>,
     /// Configuration file: [plant], [rotor] (inertia, damping: the rotor's own J and B over
     /// [plant]'s; coulomb, stiction: friction, N·m; current_bandwidth Hz; transport_delay s;
-    /// encoder_resolution lines/rev; encoder_noise σ counts; seed; [rotor.load] inertia,
+    /// encoder_resolution lines/rev; encoder_noise Gaussian σ, counts; seed; [rotor.load] inertia,
     /// stiffness, damping: a compliant load — see config/real-world.toml), [drive]
     /// (rated_torque, counts_per_rev, torque_apply), [rt].slowdown and [controller].period are
     /// used. The daemon reads the same file and ignores [rotor].
@@ -88,11 +106,12 @@ struct Args {
     /// of 3 periods and 500 ms).
     #[arg(long, value_name = "MS")]
     sync_timeout_ms: Option<u64>,
-    /// Restrict the fault-injection options (--drop-rate, --tpdo-delay-us, --stop-heartbeat-at,
-    /// --fault-at, --encoder-noise) to these nodes of --node-id (default: all of them).
+    /// Restrict the fault-injection options (listed under "Fault injection") to these nodes of
+    /// --node-id (default: all of them).
     #[arg(long, value_name = "N[,N...]", value_parser = parse_node, value_delimiter = ',')]
     fault_node: Vec<NodeId>,
     /// Drop this share (0..=1) of received frames, chosen by a generator seeded with --seed.
+    #[arg(help_heading = FAULT_HEADING)]
     #[arg(long, value_name = "P", default_value_t = 0.0, value_parser = parse_share)]
     drop_rate: f64,
     /// Seed of the fault-injection generator (drops, encoder noise); node k of --node-id (from
@@ -100,24 +119,31 @@ struct Args {
     #[arg(long, value_name = "S", default_value_t = 1)]
     seed: u64,
     /// Delay every TPDO by this many µs after its SYNC.
+    #[arg(help_heading = FAULT_HEADING)]
     #[arg(long, value_name = "D", default_value_t = 0)]
     tpdo_delay_us: u64,
     /// Stop sending heartbeats T seconds after start.
+    #[arg(help_heading = FAULT_HEADING)]
     #[arg(long, value_name = "T", value_parser = parse_time)]
     stop_heartbeat_at: Option<f64>,
     /// Raise a drive fault (EMCY 0x2310, over-current) T seconds after start.
+    #[arg(help_heading = FAULT_HEADING)]
     #[arg(long, value_name = "T", value_parser = parse_time)]
     fault_at: Option<f64>,
-    /// Add uniform noise of ±COUNTS to the reported position.
+    /// Add uniform noise of ±COUNTS to the reported position (not [rotor].encoder_noise, the
+    /// Gaussian σ of the real-world axis model).
+    #[arg(help_heading = FAULT_HEADING)]
     #[arg(long, value_name = "COUNTS", default_value_t = 0)]
-    encoder_noise: u32,
+    encoder_jitter: u32,
     /// Ignore the target torque from T seconds after start: apply none and clear statusword
     /// bit 12 (target used) in cyclic synchronous torque.
+    #[arg(help_heading = FAULT_HEADING)]
     #[arg(long, value_name = "T", value_parser = parse_time)]
     ignore_target_at: Option<f64>,
     /// Limit the applied torque inside the drive to PM per mille of the rated torque, below
     /// 0x6072 (as a drive's current limit does), with statusword bit 11 set while the target
     /// exceeds it.
+    #[arg(help_heading = FAULT_HEADING)]
     #[arg(long, value_name = "PM")]
     internal_limit: Option<u16>,
 }
@@ -231,7 +257,7 @@ impl Common {
                 tpdo_delay: Duration::from_micros(args.tpdo_delay_us),
                 stop_heartbeat_at: args.stop_heartbeat_at.map(Duration::from_secs_f64),
                 fault_at: args.fault_at.map(Duration::from_secs_f64),
-                encoder_noise: args.encoder_noise,
+                encoder_noise: args.encoder_jitter,
                 ignore_target_at: args.ignore_target_at.map(Duration::from_secs_f64),
                 internal_limit: args.internal_limit,
             },
@@ -385,7 +411,7 @@ fn settings(args: &Args) -> Result<Vec<RotorSettings>, String> {
 }
 
 fn main() -> ExitCode {
-    let args = Args::parse();
+    let args = Args::from_arg_matches(&command().get_matches()).unwrap_or_else(|e| e.exit());
     if let Err(e) = fracaxis::daemon::logging::init("info") {
         eprintln!("virtual-rotor: {e}");
         return ExitCode::from(2);
@@ -468,6 +494,66 @@ mod tests {
 
     fn ids(v: &[u8]) -> Vec<NodeId> {
         v.iter().map(|&n| NodeId::new(n).unwrap()).collect()
+    }
+
+    /// The options under "Fault injection" are exactly those that set the injected faults
+    /// (what --fault-node restricts), and the after-help lists them all: a new option must be
+    /// given a value here, and lands in the list by its heading.
+    #[test]
+    fn the_fault_heading_holds_the_fault_options() {
+        let value = |long: &str| -> Option<&str> {
+            Some(match long {
+                "interface" => "vcan1",
+                "node-id" => "2",
+                "config" => "b.toml",
+                "host-node-id" => "5",
+                "host-heartbeat-ms" => "300",
+                "heartbeat-ms" => "50",
+                "period" => "0.002",
+                "sync-timeout-ms" => "9",
+                "fault-node" => "1",
+                "drop-rate" => "0.5",
+                "seed" => "7",
+                "tpdo-delay-us" => "10",
+                "stop-heartbeat-at" => "1",
+                "fault-at" => "1",
+                "encoder-jitter" => "3",
+                "ignore-target-at" => "1",
+                "internal-limit" => "500",
+                "lockstep" => return None,
+                other => panic!("--{other}: give it a test value here"),
+            })
+        };
+        let base = ["-n", "1", "-c", "a.toml"];
+        let plain = Common::from_args(&args(&base)).faults;
+        let cmd = command();
+        let after = cmd.get_after_help().unwrap().to_string();
+        let mut faults = 0;
+        for a in cmd.get_arguments() {
+            let Some(long) = a.get_long() else { continue };
+            if matches!(long, "help" | "version") {
+                continue;
+            }
+            let flag = format!("--{long}");
+            let mut line: Vec<&str> = base.to_vec();
+            line.push(&flag);
+            if let Some(v) = value(long) {
+                line.push(v);
+            }
+            let faults_set = Common::from_args(&args(&line)).faults != plain;
+            let under = a.get_help_heading() == Some(FAULT_HEADING);
+            // --seed seeds the generator of every node, faults or not: not a fault to restrict.
+            if long != "seed" {
+                assert_eq!(under, faults_set, "{flag}: heading vs. what it sets");
+            }
+            assert_eq!(
+                under,
+                after.contains(&format!("{flag},")) || after.contains(&format!("{flag})")),
+                "{flag} in the after-help"
+            );
+            faults += usize::from(under);
+        }
+        assert!(faults >= 7, "{faults}");
     }
 
     #[test]

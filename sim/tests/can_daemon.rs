@@ -701,7 +701,7 @@ fn encoder_jump() {
     let mut rig = Rig::spawn(
         "pid.toml",
         &format!("max_speed = {max_speed}\n"),
-        &["--lockstep", "--encoder-noise", "400000"],
+        &["--lockstep", "--encoder-jitter", "400000"],
     );
     // The noise is there from the first sample: the fault comes as the loop closes.
     let st = rig.wait_state("fault", Duration::from_secs(60));

@@ -214,7 +214,7 @@ impl AxesConfig {
         let raw: RawConfig = toml::from_str(source).map_err(|e| ConfigError {
             path: path.to_owned(),
             line: e.span().map(|s| line_of(source, s.start)),
-            message: e.message().to_string(),
+            message: super::raw::name_key(source, e.span(), e.message()),
         })?;
         let (config, bus) = Config::validate(raw, source, path, None)?;
         Ok(AxesConfig {
@@ -690,7 +690,10 @@ impl<'i> Multi<'i> {
                 .map_err(|e| {
                     self.fail(
                         e.span().map(|s| line_of(self.source, s.start)).or(header),
-                        format!("axis \"{name}\": {}", e.message()),
+                        format!(
+                            "axis \"{name}\": {}",
+                            super::raw::name_key(self.source, e.span(), e.message())
+                        ),
                     )
                 })?;
         if raw.drive.host_node_id == node_id {

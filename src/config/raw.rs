@@ -583,3 +583,73 @@ impl Default for RawDaemon {
         }
     }
 }
+
+/// The key written at byte `offset` of the TOML text `source`, as `[table].key` (`key` at the top
+/// level), for a parse error whose own message names no key ("invalid type: …, expected f64",
+/// "duplicate key"). The key is the one whose `key = value` line holds the offset (or, for a
+/// value spread over several lines, the nearest such line before it), its table the nearest
+/// `[table]` / `[[table]]` header before that. `None` on a header line or before any key.
+pub(super) fn key_at(source: &str, offset: usize) -> Option<String> {
+    let mut end = offset.min(source.len());
+    while !source.is_char_boundary(end) {
+        end -= 1;
+    }
+    let before = &source[..end];
+    let line_start = before.rfind('\n').map_or(0, |i| i + 1);
+    let line_end = source[line_start..]
+        .find('\n')
+        .map_or(source.len(), |i| line_start + i);
+    let upto = &source[..line_end];
+    let mut key = None;
+    let mut table = None;
+    for line in upto.lines().rev() {
+        let t = line.trim_start();
+        if t.starts_with('[') {
+            if key.is_none() {
+                return None;
+            }
+            let name = t.trim_start_matches('[');
+            table = name.split(']').next().map(|n| n.trim().to_string());
+            break;
+        }
+        if key.is_none() && !t.starts_with('#') {
+            if let Some((k, _)) = t.split_once('=') {
+                key = Some(k.trim().trim_matches('"').trim_matches('\'').to_string());
+            }
+        }
+    }
+    let key = key?;
+    Some(match table {
+        Some(t) => format!("[{t}].{key}"),
+        None => key,
+    })
+}
+
+#[cfg(test)]
+mod key_at_tests {
+    use super::key_at;
+
+    #[test]
+    fn names_the_key_and_its_table() {
+        let src =
+            "top = 1\n[controller]\nlaw = \"pid\"\nmemory = 2.5\n[[axis]]\nname = [\n  1,\n]\n";
+        let at = |needle: &str| key_at(src, src.find(needle).unwrap());
+        assert_eq!(at("1\n"), Some("top".into()));
+        assert_eq!(at("2.5"), Some("[controller].memory".into()));
+        assert_eq!(at("memory"), Some("[controller].memory".into()));
+        assert_eq!(at("  1,"), Some("[axis].name".into()));
+        assert_eq!(at("[[axis]]"), None);
+    }
+}
+
+/// A TOML parse error's message with the key it is about in front ([`key_at`]).
+pub(super) fn name_key(
+    source: &str,
+    span: Option<std::ops::Range<usize>>,
+    message: &str,
+) -> String {
+    match span.and_then(|s| key_at(source, s.start)) {
+        Some(key) => format!("{key}: {message}"),
+        None => message.to_string(),
+    }
+}

@@ -6,6 +6,9 @@ use std::path::Path;
 use super::axes::KeyLines;
 use super::*;
 
+/// The shortest `[controller].period`, s: the SYNC period (0x1006) counts whole microseconds.
+const MIN_PERIOD: f64 = 1e-6;
+
 impl Config {
     /// Validate raw tables; `source` is used to point at the offending line. `[bus]` is checked
     /// too, though [`Config`] does not keep it ([`AxesConfig`] does).
@@ -239,6 +242,9 @@ impl Check<'_> {
     /// `[controller]` and `[controller.tune]`: the law's gains (derived by the ρ rule where asked).
     fn controller(&self, c: &RawController) -> Result<ControllerConfig, ConfigError> {
         let period = self.positive("controller", "period", c.period)?;
+        if period < MIN_PERIOD {
+            return Err(self.err("controller", "period", format!("[controller].period is in seconds; {period} s is below {MIN_PERIOD} s (1 µs, the unit of the SYNC period 0x1006): not a control period")));
+        }
         if period > 1.0 {
             return Err(self.err("controller", "period", format!("[controller].period is in seconds; {period} s is not a control period (at most 1 s)")));
         }
@@ -424,7 +430,7 @@ impl Check<'_> {
             return Err(self.err(
                 "sim",
                 "horizon",
-                format!("[sim].horizon {horizon} s is more than 10⁹ periods"),
+                format!("[sim].horizon {horizon} s is more than 10⁹ periods of [controller].period = {period} s"),
             ));
         }
         Ok(horizon)

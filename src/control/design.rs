@@ -18,7 +18,9 @@
 //! refined by bisection) whose design is sampled-stable, crosses 0 dB once there, and keeps the
 //! sampled peak sensitivity M_s within the given bound (the gain gate's `[safety].max_sensitivity`)
 //! and, when a ρ is given, leaves the PID's zeros real with ρ < ρ_max so the ρ rule applies (at
-//! high crossovers the phase margin is bought by K_d alone and K_p falls towards 0).
+//! high crossovers the phase margin is bought by K_d alone and K_p falls towards 0) and gives a
+//! C_H and a C_L that the daemon's gain gate ([`super::gate::gate`]) admits with the spec's
+//! memory — so that every design it returns can run.
 //!
 //! Every design is verified by [`SampledLoop::report`]: the reported crossover and phase margin
 //! are those asked for (to the report's own accuracy), or the design is refused.
@@ -30,9 +32,10 @@ use std::f64::consts::PI;
 use num_complex::Complex64;
 use thiserror::Error;
 
-use super::gains::{Gains, PidGains};
+use super::gains::{Criterion, Gains, PidGains, TuneSpec};
+use super::gate::{gate, LoopTiming};
 use super::sampled::{SampledError, SampledLoop, SampledReport};
-use super::tuning::rho_max;
+use super::tuning::{rho_max, tune};
 use crate::plant::Plant;
 
 /// Why no PID could be designed.
@@ -58,8 +61,11 @@ pub struct DesignSpec {
     /// The largest sampled M_s the automatic crossover may give.
     pub max_sensitivity: f64,
     /// The automatic crossover also keeps the ρ rule applicable with this ρ (real PID zeros and
-    /// ρ < ρ_max), so that C_H and C_L can follow.
+    /// ρ < ρ_max), and its C_H and C_L admitted by the gain gate, so that they can follow.
     pub rho: Option<f64>,
+    /// Taps of C_H's and C_L's half-order filters (`[controller].memory`), for the gate's verdict
+    /// on them; used only with `rho`.
+    pub memory: usize,
 }
 
 impl Default for DesignSpec {
@@ -70,6 +76,7 @@ impl Default for DesignSpec {
             corner_ratio: 10.0,
             max_sensitivity: 2.0,
             rho: None,
+            memory: 6,
         }
     }
 }
@@ -198,13 +205,20 @@ pub fn design_pid(
     if let Some(wc) = spec.crossover {
         return verified(plant, period, torque_delay, wc, spec);
     }
+    let timing = LoopTiming {
+        period,
+        memory: spec.memory,
+        torque_delay,
+    };
     let ok = |wc: f64| {
         verified(plant, period, torque_delay, wc, spec)
             .ok()
             .filter(|d| d.report.ms <= spec.max_sensitivity)
             .filter(|d| {
-                spec.rho
-                    .is_none_or(|rho| rho_max(&d.gains).is_ok_and(|m| rho < m))
+                spec.rho.is_none_or(|rho| {
+                    rho_max(&d.gains).is_ok_and(|m| rho < m)
+                        && fractional_admitted(&d.gains, rho, plant, timing, spec.max_sensitivity)
+                })
             })
     };
     let nyquist = PI / period;
@@ -218,7 +232,8 @@ pub fn design_pid(
             spec.phase_margin_deg,
             spec.max_sensitivity,
             spec.rho.map_or(String::new(), |r| format!(
-                " and a ρ rule applicable with ρ = {r}"
+                " and a ρ rule with ρ = {r} whose C_H and C_L the gain gate admits (memory {})",
+                spec.memory
             ))
         )));
     };
@@ -236,6 +251,47 @@ pub fn design_pid(
         }
     }
     Ok(d)
+}
+
+/// Whether the ρ rule's C_H and C_L from `pid` with `rho` both pass the gain gate.
+pub fn fractional_admitted(
+    pid: &PidGains,
+    rho: f64,
+    plant: &Plant,
+    timing: LoopTiming,
+    max_sensitivity: f64,
+) -> bool {
+    [Criterion::High, Criterion::Low]
+        .into_iter()
+        .all(|criterion| {
+            tune(&TuneSpec {
+                pid: *pid,
+                rho,
+                criterion,
+            })
+            .is_ok_and(|g| gate(&Gains::Piidd(g), plant, timing, max_sensitivity).is_ok())
+        })
+}
+
+/// A ρ for `pid` whose C_H and C_L both pass the gain gate: of ρ = 4 (the paper's) and a scan
+/// of (1, ρ_max) the largest admitted, or `None` when none is (or the PID's zeros are complex).
+pub fn admitted_rho(
+    pid: &PidGains,
+    plant: &Plant,
+    timing: LoopTiming,
+    max_sensitivity: f64,
+) -> Option<f64> {
+    let top = rho_max(pid).ok()?;
+    let n = 24;
+    std::iter::once(4.0)
+        .filter(|&r| r < top)
+        .chain((1..n).rev().map(|i| {
+            // Two decimals (rounded down), so the figure printed is the one judged.
+            let r = 1.0 + (top - 1.0) * i as f64 / n as f64;
+            (r * 100.0).floor() / 100.0
+        }))
+        .filter(|&r| r > 1.0 && r < top)
+        .find(|&r| fractional_admitted(pid, r, plant, timing, max_sensitivity))
 }
 
 #[cfg(test)]
@@ -267,6 +323,19 @@ mod tests {
         let spec = DesignSpec::default();
         let d = design_pid(&PAPER, 0.006, 0, &spec).unwrap();
         assert!(d.report.ms <= 2.0, "{:?}", d.report);
+        // With a ρ, the fractional designs the automatic crossover gives pass the gate too.
+        let with_rho = DesignSpec {
+            rho: Some(4.0),
+            corner_ratio: 100.0,
+            ..spec
+        };
+        let t = LoopTiming {
+            period: 0.006,
+            memory: 6,
+            torque_delay: 0,
+        };
+        let d4 = design_pid(&PAPER, 0.006, 0, &with_rho).unwrap();
+        assert!(fractional_admitted(&d4.gains, 4.0, &PAPER, t, 2.0));
         let faster = DesignSpec {
             crossover: Some(d.crossover * 1.01),
             ..spec

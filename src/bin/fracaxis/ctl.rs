@@ -247,6 +247,8 @@ pub fn run(a: Args) -> CliResult {
         },
     };
     let line = exchange(&path, request.clone())?;
+    // The daemon has answered: from here on only stdout is written (`ctl status | head`).
+    crate::output::quiet_on_closed_stdout();
     let reply: Value = serde_json::from_str(&line)
         .map_err(|e| format!("the daemon's reply is not JSON ({e}): {line}"))?;
     if reply["ok"] != Value::Bool(true) {

@@ -2,29 +2,41 @@
 
 use std::path::PathBuf;
 
-use fracaxis::control::design::{design_pid, DesignSpec};
+use fracaxis::control::design::{admitted_rho, design_pid, fractional_admitted, DesignSpec};
 use fracaxis::control::sampled::torque_delay;
-use fracaxis::control::tuning::tune;
-use fracaxis::control::{Criterion, Gains, SampledLoop, SampledReport, TuneSpec};
+use fracaxis::control::tuning::{rho_max, tune};
+use fracaxis::control::{
+    gate, Criterion, Gains, GateRefusal, LoopTiming, SampledLoop, SampledReport, TuneSpec,
+};
 
 use crate::configs::write_with_gains;
 use crate::output::{ensure_dir, gains_json, gains_line, AxisChoice, CliResult};
 
 /// Design a PID for the configuration's `[plant]` on the loop as it runs, then PII½DD½ C_H and
-/// C_L from it by the ρ rule.
+/// C_L from it by the ρ rule, each judged by the daemon's gain gate.
 ///
 /// The rule: the sampled loop L(e^{jωT_s}) — the PID as discretised (integral T_s·Σe, derivative
 /// (e_k − e_{k−1})/T_s), the exact zero-order-hold plant, `[controller].period` and
 /// `[drive].torque_apply` — crosses 0 dB at --crossover with --phase-margin, with the integral
 /// corner K_i/K_p = ω_c/--corner-ratio. K_p and K_d follow exactly from that one complex equation.
 /// Without --crossover: the fastest crossover whose sampled loop is stable with
-/// M_s ≤ `[safety].max_sensitivity` and whose PID the ρ rule accepts (real zeros, ρ < ρ_max). The design is verified by the sampled loop's own margins.
+/// M_s ≤ `[safety].max_sensitivity`, whose PID the ρ rule accepts (real zeros, ρ < ρ_max) and
+/// whose C_H and C_L the gain gate admits. The design is verified by the sampled loop's own
+/// margins.
 ///
-/// With --out DIR: pid.toml, piidd-h.toml, piidd-l.toml (the input's other tables kept), ready
-/// for `fracaxis sim`, `bode`, `stability`.
+/// ρ: --rho if given; otherwise the paper's 4 where its C_H and C_L pass the gate, else the
+/// largest ρ in (1, ρ_max) found whose C_H and C_L do (said so). Every design printed carries the
+/// gate's verdict — `fracaxis run` and a SIGHUP reload admit a gain set only if the continuous
+/// loop is stable, the sampled loop (with `[controller].memory` taps) is stable and its M_s ≤
+/// `[safety].max_sensitivity`.
+///
+/// With --out DIR: pid.toml, piidd-h.toml, piidd-l.toml (the input's other tables kept, the
+/// gate's verdict in each header), ready for `fracaxis sim`, `bode`, `stability`. When the ρ rule
+/// cannot give C_H and C_L, only pid.toml is written, the output says why, and the exit status
+/// is 1.
 #[derive(clap::Args, Debug)]
 #[command(
-    after_help = "Examples:\n  fracaxis design --config config/pid.toml --crossover 60 --phase-margin 50 --out target/design\n  fracaxis design --config config/pid.toml --phase-margin 45"
+    after_help = "Examples:\n  fracaxis design --config config/pid.toml --crossover 35 --phase-margin 60 --out target/design\n  fracaxis design --config config/pid.toml --phase-margin 45"
 )]
 pub struct Args {
     /// Configuration with `[plant]` (its controller gains are ignored).
@@ -38,13 +50,14 @@ pub struct Args {
     /// Phase margin at the crossover, degrees.
     #[arg(long, value_name = "P", default_value_t = 50.0)]
     phase_margin: f64,
-    /// r in K_i = K_p·ω_c/r: the integral corner a factor r below the crossover (30: with r = 10
-    /// the PID's zeros lie less than ρ² = 16 apart at usual margins and the ρ rule cannot follow).
-    #[arg(long, value_name = "R", default_value_t = 30.0)]
+    /// r in K_i = K_p·ω_c/r: the integral corner a factor r below the crossover (100: with
+    /// r = 30 the PID's zeros lie less than ρ² = 16 apart at a 60° margin and ρ = 4 cannot follow).
+    #[arg(long, value_name = "R", default_value_t = 100.0)]
     corner_ratio: f64,
-    /// ρ of the ρ rule for C_H and C_L.
-    #[arg(long, default_value_t = 4.0)]
-    rho: f64,
+    /// ρ of the ρ rule for C_H and C_L (default: 4 where the gate admits its C_H and C_L, else the
+    /// largest ρ found that it does).
+    #[arg(long, value_name = "RHO")]
+    rho: Option<f64>,
     /// Print one JSON object.
     #[arg(long)]
     json: bool,
@@ -52,6 +65,9 @@ pub struct Args {
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
 }
+
+/// The paper's ρ.
+const PAPER_RHO: f64 = 4.0;
 
 fn report_json(r: &SampledReport) -> serde_json::Value {
     serde_json::json!({
@@ -61,106 +77,201 @@ fn report_json(r: &SampledReport) -> serde_json::Value {
     })
 }
 
+/// One design and the gate's verdict on it.
+struct Design {
+    file: &'static str,
+    name: String,
+    gains: Gains,
+    report: SampledReport,
+    /// `None`: admitted; else why the daemon would refuse it.
+    refusal: Option<GateRefusal>,
+}
+
 pub fn run(a: Args) -> CliResult {
     let config = a.axis.load(&a.config)?;
     let plant = config.plant_for("design")?;
     let c = &config.controller;
     let delay = torque_delay(config.drive.torque_apply);
+    let max_ms = config.safety.max_sensitivity;
+    let timing = LoopTiming {
+        period: c.period,
+        memory: c.memory,
+        torque_delay: delay,
+    };
     let spec = DesignSpec {
         crossover: a.crossover,
         phase_margin_deg: a.phase_margin,
         corner_ratio: a.corner_ratio,
-        max_sensitivity: config.safety.max_sensitivity,
-        rho: Some(a.rho),
+        max_sensitivity: max_ms,
+        rho: Some(a.rho.unwrap_or(PAPER_RHO)),
+        memory: c.memory,
     };
     let d = design_pid(&plant, c.period, delay, &spec)?;
-    let mut designs = vec![("pid", "PID (designed)".to_string(), Gains::Pid(d.gains))];
+    // ρ: as asked; else the paper's where the gate admits its designs; else one it admits.
+    let (rho, rho_choice) = match a.rho {
+        Some(r) => (r, None),
+        None if fractional_admitted(&d.gains, PAPER_RHO, &plant, timing, max_ms) => {
+            (PAPER_RHO, None)
+        }
+        None => match admitted_rho(&d.gains, &plant, timing, max_ms) {
+            Some(r) => (
+                r,
+                Some(format!(
+                    "ρ = {r}: the paper's ρ = 4 {} for this PID; ρ = {r} is the largest found in (1, ρ_max) whose C_H and C_L the gain gate admits (give --rho to choose another)",
+                    match rho_max(&d.gains) {
+                        Ok(m) if PAPER_RHO >= m => format!("is outside (1, ρ_max = {m:.3})"),
+                        _ => "gives a C_H or C_L the gain gate refuses".into(),
+                    }
+                )),
+            ),
+            None => (PAPER_RHO, None),
+        },
+    };
+    let judge = |file, name: String, g: Gains| -> Result<Design, Box<dyn std::error::Error>> {
+        let report = SampledLoop::new(&g, &plant, c.period, c.memory, delay)?.report();
+        let refusal = gate(&g, &plant, timing, max_ms).err();
+        Ok(Design {
+            file,
+            name,
+            gains: g,
+            report,
+            refusal,
+        })
+    };
+    let mut designs = vec![judge("pid", "PID (designed)".into(), Gains::Pid(d.gains))?];
     // The ρ rule may not apply to the PID designed (complex zeros, ρ ≥ ρ_max): say why, keep the PID.
-    let mut rho_note = None;
+    let mut rho_error = None;
     for (file, crit, tag) in [
         ("piidd-h", Criterion::High, "C_H"),
         ("piidd-l", Criterion::Low, "C_L"),
     ] {
         match tune(&TuneSpec {
             pid: d.gains,
-            rho: a.rho,
+            rho,
             criterion: crit,
         }) {
-            Ok(g) => designs.push((file, format!("PII½DD½ {tag} (designed)"), Gains::Piidd(g))),
-            Err(e) => rho_note = Some(format!("the ρ rule does not apply to this PID: {e}")),
+            Ok(g) => designs.push(judge(
+                file,
+                format!("PII½DD½ {tag} (designed)"),
+                Gains::Piidd(g),
+            )?),
+            Err(e) => rho_error = Some(e.to_string()),
         }
     }
-    let reports: Vec<SampledReport> = designs
-        .iter()
-        .map(|(_, _, g)| SampledLoop::new(g, &plant, c.period, c.memory, delay).map(|l| l.report()))
-        .collect::<Result<_, _>>()?;
     let rule = format!(
         "sampled loop (T_s = {} s, torque delay {} period(s)) crosses 0 dB at {:.6} rad/s with \
-         {}° phase margin, K_i = K_p·ω_c/{}; ρ rule ρ = {}",
-        c.period, delay, d.crossover, d.phase_margin_deg, a.corner_ratio, a.rho
+         {}° phase margin, K_i = K_p·ω_c/{}; ρ rule ρ = {rho}",
+        c.period, delay, d.crossover, d.phase_margin_deg, a.corner_ratio
     );
+    let verdict = |x: &Design| match &x.refusal {
+        None => format!(
+            "admitted by the gain gate (memory {}, M_s ≤ {max_ms})",
+            c.memory
+        ),
+        Some(r) => format!("REFUSED by the gain gate: {r}"),
+    };
+    let mut written = Vec::new();
     if let Some(dir) = &a.out {
         ensure_dir(dir)?;
-        for (file, name, g) in &designs {
+        for x in &designs {
             let header = vec![
                 format!(
-                    "{name}: written by `fracaxis design` from {}",
+                    "{}: written by `fracaxis design` from {}",
+                    x.name,
                     a.config
                         .file_name()
                         .map(|f| f.to_string_lossy().into_owned())
                         .unwrap_or_default()
                 ),
                 format!("rule: {rule}"),
+                format!("gate: {}", verdict(x)),
             ];
-            write_with_gains(&config, g, name, &header, &dir.join(format!("{file}.toml")))?;
+            let path = dir.join(format!("{}.toml", x.file));
+            write_with_gains(&config, &x.gains, &x.name, &header, &path)?;
+            written.push(path.display().to_string());
         }
     }
+    let missing: Vec<&str> = ["piidd-h", "piidd-l"]
+        .into_iter()
+        .filter(|f| !designs.iter().any(|x| x.file == *f))
+        .collect();
     if a.json {
         let runs: Vec<_> = designs
             .iter()
-            .zip(&reports)
-            .map(|((file, name, g), r)| {
-                serde_json::json!({"config": file, "label": name, "gains": gains_json(g), "sampled": report_json(r)})
+            .map(|x| {
+                serde_json::json!({
+                    "config": x.file, "label": x.name, "gains": gains_json(&x.gains),
+                    "sampled": report_json(&x.report),
+                    "gate": {"admitted": x.refusal.is_none(), "refusal": x.refusal.as_ref().map(|r| r.to_string())},
+                })
             })
             .collect();
         println!(
             "{}",
             serde_json::json!({
                 "crossover": d.crossover, "phase_margin": d.phase_margin_deg,
-                "corner_ratio": a.corner_ratio, "rho": a.rho, "runs": runs,
-                "rho_rule_error": rho_note,
+                "corner_ratio": a.corner_ratio, "rho": rho, "rho_choice": rho_choice,
+                "runs": runs, "rho_rule_error": rho_error, "written": written,
             })
         );
-        return Ok(());
-    }
-    println!("rule: {rule}");
-    println!(
-        "{:<22} {:>10} {:>8} {:>7} {:>7} {:>7}  gains",
-        "controller", "crossover", "PM deg", "GM dB", "M_s", "stable"
-    );
-    let opt = |x: Option<f64>, p: usize| x.map_or("-".into(), |v| format!("{v:.p$}"));
-    for ((_, name, g), r) in designs.iter().zip(&reports) {
+    } else {
+        println!("rule: {rule}");
+        if let Some(note) = &rho_choice {
+            println!("{note}");
+        }
         println!(
-            "{:<22} {:>10} {:>8} {:>7} {:>7.3} {:>7}  {}",
-            name,
-            opt(r.crossover, 3),
-            opt(r.phase_margin_deg, 2),
-            opt(r.gain_margin_db, 1),
-            r.ms,
-            if r.stable { "yes" } else { "NO" },
-            gains_line(g)
+            "{:<22} {:>10} {:>8} {:>7} {:>7} {:>7} {:>8}  gains",
+            "controller", "crossover", "PM deg", "GM dB", "M_s", "stable", "gate"
         );
+        let opt = |x: Option<f64>, p: usize| x.map_or("-".into(), |v| format!("{v:.p$}"));
+        for x in &designs {
+            let r = &x.report;
+            println!(
+                "{:<22} {:>10} {:>8} {:>7} {:>7.3} {:>7} {:>8}  {}",
+                x.name,
+                opt(r.crossover, 3),
+                opt(r.phase_margin_deg, 2),
+                opt(r.gain_margin_db, 1),
+                r.ms,
+                if r.stable { "yes" } else { "NO" },
+                if x.refusal.is_none() {
+                    "admits"
+                } else {
+                    "REFUSES"
+                },
+                gains_line(&x.gains)
+            );
+        }
+        println!(
+            "(the loop as it runs: crossover rad/s, margins and M_s of L(e^{{jωT_s}}); gate: the \
+             daemon's verdict at memory {}, M_s ≤ {max_ms})",
+            c.memory
+        );
+        for x in designs.iter().filter(|x| x.refusal.is_some()) {
+            println!("{}: {}", x.name, verdict(x));
+        }
+        if let Some(e) = &rho_error {
+            println!("the ρ rule does not apply to this PID: {e}");
+        }
+        if !written.is_empty() {
+            println!("wrote {}", written.join(", "));
+        }
     }
-    println!("(the loop as it runs: crossover rad/s, margins and M_s of L(e^{{jωT_s}}))");
-    if let Some(note) = &rho_note {
-        println!("{note}");
-    }
-    if let Some(dir) = &a.out {
-        let files: Vec<String> = designs
+    if let (Some(dir), false) = (&a.out, missing.is_empty()) {
+        let list: Vec<String> = missing
             .iter()
-            .map(|(f, _, _)| format!("{}/{f}.toml", dir.display()))
+            .map(|f| format!("{}/{f}.toml", dir.display()))
             .collect();
-        println!("wrote {}", files.join(", "));
+        return Err(format!(
+            "only pid.toml was written; {} NOT written: the ρ rule with ρ = {rho} does not apply to this PID ({}){}",
+            list.join(" and "),
+            rho_error.unwrap_or_default(),
+            match admitted_rho(&d.gains, &plant, timing, max_ms) {
+                Some(r) => format!("; --rho {r} gives a C_H and a C_L the gain gate admits"),
+                None => "; ask for a larger --corner-ratio or another --crossover".into(),
+            }
+        )
+        .into());
     }
     Ok(())
 }

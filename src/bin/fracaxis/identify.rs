@@ -4,6 +4,7 @@
 use std::path::PathBuf;
 
 use fracaxis::config::TorqueApply;
+use fracaxis::daemon::records::CSV_COLUMNS;
 use fracaxis::identify::{identify, IdentifyOptions, Record};
 
 use crate::output::CliResult;
@@ -29,21 +30,17 @@ use crate::output::CliResult;
 /// residual should be near the encoder's noise (≈ 0.4 count): much more means the model does not
 /// fit (friction not fitted, wrong --torque-apply, a load that changes).
 ///
-/// The record: a CSV with a header naming at least the columns t (s), theta (rad) and M (N·m) —
-/// the daemon's move records (t,theta_ref,theta,e,M,latency_us) are. The t column must be
-/// uniformly spaced (a record with missing samples is refused). A record that does not excite the
-/// plant (axis at rest, too short, torque constant, parameters not determined) is refused with
-/// what move to make: `fracaxis ctl identify`, or a move with acceleration, a cruise of about
-/// the mechanical time constant J/B, and deceleration.
+/// The record: a CSV with a header naming at least the columns t (s), theta (rad) and M (N·m),
+/// found by name; other columns are ignored and may be empty. The daemon's move records and
+/// `fracaxis sim --out`'s CSVs are such records (columns listed below). The t column must be
+/// uniformly spaced (a record with missing samples is refused). A record that does not excite
+/// the plant (axis at rest, too short, torque constant, parameters not determined) is refused
+/// with what move to make: `fracaxis ctl identify`, or a move with acceleration, a cruise of
+/// about the mechanical time constant J/B, and deceleration.
 #[derive(clap::Args, Debug)]
-#[command(after_help = "Examples:
-  fracaxis ctl move 80 --record 2               # or: fracaxis ctl identify
-  fracaxis identify --record /var/lib/fracaxis/records/move-…-2.csv
-  fracaxis identify --record move.csv --friction --torque-apply next-sync --json
-
-The text output ends with a [plant] table to paste into the configuration.")]
+#[command(after_help = AFTER_HELP.as_str())]
 pub struct Args {
-    /// The move record (CSV with columns t, theta, M).
+    /// The move record (a CSV with at least the columns t, theta, M).
     #[arg(long, value_name = "FILE.csv")]
     record: PathBuf,
     /// Sample period, s (default: the t column's spacing).
@@ -63,6 +60,21 @@ pub struct Args {
     #[arg(long)]
     json: bool,
 }
+
+/// The examples, and the record's columns from the one list that writes them.
+static AFTER_HELP: std::sync::LazyLock<String> = std::sync::LazyLock::new(|| {
+    format!(
+        "Examples:
+  fracaxis sim --config config/pid.toml --out target/sim    # offline: a simulated move
+  fracaxis identify --record target/sim/pid.csv             # J, B of config/pid.toml's [plant]
+  fracaxis ctl move 80 --record 2                           # on the axis (or: fracaxis ctl identify)
+  fracaxis identify --record move.csv --friction --torque-apply next-sync --json
+
+A move record's columns (the daemon's, and sim --out's): {}.
+The text output ends with a [plant] table to paste into the configuration.",
+        CSV_COLUMNS.join(",")
+    )
+});
 
 pub fn run(a: Args) -> CliResult {
     let torque_apply = match a.torque_apply.as_str() {

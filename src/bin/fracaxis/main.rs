@@ -3,7 +3,7 @@
 
 use std::process::ExitCode;
 
-use clap::{Parser, Subcommand};
+use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
 
 mod bench;
 mod bode;
@@ -63,8 +63,24 @@ enum Command {
     Compare(compare::Args),
 }
 
+/// The command line as parsed: every subcommand (at every depth) takes negative numbers as values
+/// (`--w-min -1`, `ctl move -5`), set here once rather than on each subcommand by hand.
+fn command() -> clap::Command {
+    fn negative_numbers(c: clap::Command) -> clap::Command {
+        c.allow_negative_numbers(true)
+            .mut_subcommands(negative_numbers)
+    }
+    negative_numbers(Cli::command())
+}
+
 fn main() -> ExitCode {
-    let cli = Cli::parse();
+    let cli = Cli::from_arg_matches(&command().get_matches()).unwrap_or_else(|e| e.exit());
+    // The daemon keeps SIGPIPE ignored (a client that hangs up on its control socket must not end
+    // it) and `ctl` restores it only once the daemon has answered; every other subcommand writes
+    // to stdout only, and ends quietly, as `head` expects, when its reader goes away.
+    if !matches!(cli.command, Command::Run(_) | Command::Ctl(_)) {
+        output::quiet_on_closed_stdout();
+    }
     let result = match cli.command {
         Command::Run(a) => run::run(a),
         Command::Sim(a) => sim::run(a),
@@ -84,5 +100,32 @@ fn main() -> ExitCode {
             eprintln!("fracaxis: error: {e}");
             ExitCode::FAILURE
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every option of every subcommand that takes a number takes a negative one: the setting
+    /// reaches every subcommand, however deep.
+    #[test]
+    fn every_subcommand_takes_negative_numbers() {
+        fn check(c: &clap::Command, path: &str) -> usize {
+            assert!(
+                c.is_allow_negative_numbers_set(),
+                "{path}: negative numbers would be taken as flags"
+            );
+            1 + c
+                .get_subcommands()
+                // clap's own `help` subcommand takes subcommand names only.
+                .filter(|s| s.get_name() != "help")
+                .map(|s| check(s, &format!("{path} {}", s.get_name())))
+                .sum::<usize>()
+        }
+        let mut c = command();
+        c.build();
+        // The nested subcommands (`ctl move`, `bench cycle`, …) were visited too.
+        assert!(check(&c, "fracaxis") > 1 + c.get_subcommands().count());
     }
 }

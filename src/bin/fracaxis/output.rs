@@ -7,6 +7,17 @@ use std::path::{Path, PathBuf};
 use fracaxis::config::Config;
 use fracaxis::control::Gains;
 
+/// Restore SIGPIPE's default action, so that a write to a pipe whose reader has gone (`fracaxis
+/// sim … | head`) ends the process quietly (status 141 in a shell), as for any Unix filter, instead
+/// of the standard library's "failed printing to stdout" panic. Only for a process that writes to
+/// no socket whose peer may hang up: never in the daemon (`fracaxis run`); `ctl` calls it after
+/// its exchange with the daemon.
+pub fn quiet_on_closed_stdout() {
+    use nix::sys::signal::{signal, SigHandler, Signal};
+    // SAFETY: SIG_DFL installs no handler; nothing else in this process relies on SIGPIPE.
+    let _ = unsafe { signal(Signal::SIGPIPE, SigHandler::SigDfl) };
+}
+
 /// A subcommand's failure, shown as `fracaxis: error: …`.
 pub type CliResult = Result<(), Box<dyn std::error::Error>>;
 

@@ -7,11 +7,9 @@ use fracaxis::control::sampled::torque_delay;
 use fracaxis::control::SampledLoop;
 use fracaxis::metrics::Metrics;
 use fracaxis::plot::{Figure, Series};
-use fracaxis::sim::{simulate, SimSpec};
+use fracaxis::sim::{simulate, write_record_csv, SimSpec};
 
-use crate::output::{
-    ensure_dir, gains_json, gains_line, load_all, name_of, write_csv, AxisChoice, CliResult,
-};
+use crate::output::{ensure_dir, gains_json, gains_line, load_all, name_of, AxisChoice, CliResult};
 
 /// Simulate the `[trajectory]` move in discrete time and print the paper's Table 2 figures.
 ///
@@ -21,7 +19,7 @@ use crate::output::{
 /// E_c = Σ M_k² Ts (N²·m²·s). Give several --config files to compare controllers in one figure.
 #[derive(clap::Args, Debug)]
 #[command(
-    after_help = "Example (the paper's Table 2, DTS rows, and Fig. 10):\n  fracaxis sim --config config/pid.toml --config config/piidd-h.toml --config config/piidd-l.toml --out target/sim"
+    after_help = "Examples:\n  fracaxis sim --config config/pid.toml --config config/piidd-h.toml --config config/piidd-l.toml --out target/sim\n      # the paper's Table 2 (DTS rows) and Fig. 10\n  fracaxis identify --record target/sim/pid.csv\n      # config/pid.toml's [plant] found again from its simulated move"
 )]
 pub struct Args {
     /// Configuration file; repeat to compare controllers.
@@ -39,7 +37,8 @@ pub struct Args {
     /// Print JSON: one object for one config, {"runs":[…]} for several.
     #[arg(long)]
     json: bool,
-    /// Write a CSV trace per config and `sim.svg` (θ, e, M) into DIR.
+    /// Write `sim.svg` (θ, e, M) and per config NAME.csv into DIR: the move as a daemon move
+    /// record (t,theta_ref,theta,e,M,… — `fracaxis identify --record` reads it).
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
 }
@@ -49,10 +48,11 @@ pub fn run(a: Args) -> CliResult {
     let mut runs = Vec::new();
     for c in &configs {
         let spec = if a.as_driven {
-            SimSpec::as_driven(c)?
+            SimSpec::as_driven(c)
         } else {
-            SimSpec::ideal(c)?
-        };
+            SimSpec::ideal(c)
+        }
+        .map_err(|e| format!("{}: {e}", c.path.display()))?;
         let run =
             simulate(&spec, a.out.is_some()).map_err(|e| format!("{}: {e}", c.path.display()))?;
         check_divergence(c, &spec, &run.metrics)?;
@@ -63,19 +63,8 @@ pub fn run(a: Args) -> CliResult {
         ensure_dir(dir)?;
         for (c, run) in &runs {
             let path = dir.join(format!("{}.csv", name_of(c)));
-            write_csv(
-                &path,
-                &[
-                    "t_s",
-                    "theta_ref_rad",
-                    "theta_rad",
-                    "error_rad",
-                    "torque_nm",
-                ],
-                run.trace
-                    .iter()
-                    .map(|s| vec![s.t, s.theta_ref, s.theta, s.error, s.torque]),
-            )?;
+            write_record_csv(&run.trace, &path)
+                .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
         }
         let series = |f: fn(&fracaxis::sim::Sample) -> f64| -> Vec<Series> {
             runs.iter()
@@ -166,7 +155,15 @@ pub fn run(a: Args) -> CliResult {
             println!("  {}: {}", c.label(), gains_line(&c.controller.gains));
         }
         if let Some(dir) = &a.out {
-            println!("wrote {}/sim.svg and one CSV per controller", dir.display());
+            let csvs: Vec<String> = runs
+                .iter()
+                .map(|(c, _)| format!("{}/{}.csv", dir.display(), name_of(c)))
+                .collect();
+            println!(
+                "wrote {}/sim.svg and {} (move records: fracaxis identify --record reads them)",
+                dir.display(),
+                csvs.join(", ")
+            );
         }
     }
     Ok(())
