@@ -172,3 +172,30 @@ fn a_gap_in_a_record_is_reported_where_it_is() {
     assert!(err.contains("data rows 99 and 100"), "{err}");
     assert!(err.contains("t = 0.588 and 0.6 s"), "{err}");
 }
+
+#[test]
+fn design_refuses_a_request_by_what_is_wrong_with_it() {
+    let pid = repo("config/pid.toml");
+    let pid = pid.to_str().unwrap();
+    for (args, says) in [
+        (&["--corner-ratio", "0.5"][..], "corner ratio must be > 1"),
+        (
+            &["--phase-margin", "-60"],
+            "phase margin must lie in (0°, 90°)",
+        ),
+        (
+            &["--phase-margin", "95", "--crossover", "35"],
+            "phase margin must lie in (0°, 90°)",
+        ),
+        (&["--rho", "0.5"], "ρ must lie in (1, ρ_max)"),
+        (
+            &["--crossover", "1e6"],
+            "the crossover must lie in (0, π/T_s = 523.5988) rad/s",
+        ),
+    ] {
+        let err = error(&fracaxis(
+            &[&["design", "--config", pid][..], args].concat(),
+        ));
+        assert!(err.contains(says), "{args:?}: {err}");
+    }
+}

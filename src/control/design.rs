@@ -110,16 +110,7 @@ pub fn pid_at(
             "the crossover must lie in (0, π/T_s = {nyquist:.4}) rad/s, got {wc}"
         )));
     }
-    if !(pm_deg.is_finite() && pm_deg > 0.0 && pm_deg < 90.0) {
-        return Err(DesignError::Request(format!(
-            "the phase margin must lie in (0°, 90°), got {pm_deg}°"
-        )));
-    }
-    if !(corner_ratio.is_finite() && corner_ratio > 1.0) {
-        return Err(DesignError::Request(format!(
-            "the integral corner ratio must be > 1, got {corner_ratio}"
-        )));
-    }
+    check_request(pm_deg, corner_ratio, None)?;
     // G(x)·x^d, read off the project's sampled loop with a unit gain.
     let unit = Gains::Pid(PidGains {
         kp: 1.0,
@@ -147,6 +138,27 @@ pub fn pid_at(
         ki: kp * wi,
         kd,
     })
+}
+
+/// The phase margin in (0°, 90°), the corner ratio above 1 and ρ (where given) above 1: what
+/// no crossover can change, refused before any is tried.
+fn check_request(pm_deg: f64, corner_ratio: f64, rho: Option<f64>) -> Result<(), DesignError> {
+    if !(pm_deg.is_finite() && pm_deg > 0.0 && pm_deg < 90.0) {
+        return Err(DesignError::Request(format!(
+            "the phase margin must lie in (0°, 90°), got {pm_deg}°"
+        )));
+    }
+    if !(corner_ratio.is_finite() && corner_ratio > 1.0) {
+        return Err(DesignError::Request(format!(
+            "the integral corner ratio must be > 1, got {corner_ratio}"
+        )));
+    }
+    if let Some(rho) = rho.filter(|r| !(r.is_finite() && *r > 1.0)) {
+        return Err(DesignError::Request(format!(
+            "ρ must lie in (1, ρ_max) for the ρ rule, got {rho}"
+        )));
+    }
+    Ok(())
 }
 
 /// Design at `wc` and verify on the sampled loop's report: stable, and its (smallest-margin)
@@ -202,6 +214,7 @@ pub fn design_pid(
     torque_delay: usize,
     spec: &DesignSpec,
 ) -> Result<Designed, DesignError> {
+    check_request(spec.phase_margin_deg, spec.corner_ratio, spec.rho)?;
     if let Some(wc) = spec.crossover {
         return verified(plant, period, torque_delay, wc, spec);
     }

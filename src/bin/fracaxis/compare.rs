@@ -25,8 +25,9 @@ use crate::output::{ensure_dir, gains_json, gains_line, AxisChoice, CliResult};
 /// m_max=+5%, e_c=+5%, ms = `[safety].max_sensitivity`.
 ///
 /// The search: seeded differential evolution in the logarithms of the gains around a reference
-/// PID (the configuration's PID, or the PID its ρ rule starts from, else the PID of `fracaxis
-/// design`), then a Nelder–Mead polish; constraints by feasibility rules; --restarts independent
+/// PID (the configuration's PID, or the PID its ρ rule starts from, else a PID placed on the
+/// sampled loop by `fracaxis design`'s rule: 50° of phase margin, K_i = K_p·ω_c/10, the fastest
+/// crossover within the M_s limit), then a Nelder–Mead polish; constraints by feasibility rules; --restarts independent
 /// runs per law, the best kept. Same seed, same result.
 ///
 /// With --out DIR: pid.toml, piidd.toml, pilambdadmu.toml (the input's other tables kept) that
@@ -175,7 +176,10 @@ pub fn run(a: Args) -> CliResult {
                     ..DesignSpec::default()
                 },
             )?;
-            (d.gains, "the PID of `fracaxis design`")
+            (
+                d.gains,
+                "a PID placed by `fracaxis design`'s rule (50°, r = 10)",
+            )
         }
     };
     let problem = Problem {

@@ -70,7 +70,7 @@ heartbeat disarmed (0x1016:1 = 0, so the host's exit does not fault it), NMT pre
 records flushed, exit 0.
 
 Faults ({}) set torque 0 and disable the drive in the same cycle (a soft limit or another \
-axis's fault brakes first, as `[daemon].fault_policy` says); the axis then waits for `fracaxis \
+axis's fault under `[daemon].fault_policy = \"stop-all\"` brake first); the axis then waits for `fracaxis \
 ctl fault-reset`.",
         faults.join(", ")
     )
