@@ -605,9 +605,8 @@ pub(super) fn key_at(source: &str, offset: usize) -> Option<String> {
     for line in upto.lines().rev() {
         let t = line.trim_start();
         if t.starts_with('[') {
-            if key.is_none() {
-                return None;
-            }
+            // A header line itself names no key.
+            key.as_ref()?;
             let name = t.trim_start_matches('[');
             table = name.split(']').next().map(|n| n.trim().to_string());
             break;
@@ -625,6 +624,18 @@ pub(super) fn key_at(source: &str, offset: usize) -> Option<String> {
     })
 }
 
+/// A TOML parse error's message with the key it is about in front ([`key_at`]).
+pub(super) fn name_key(
+    source: &str,
+    span: Option<std::ops::Range<usize>>,
+    message: &str,
+) -> String {
+    match span.and_then(|s| key_at(source, s.start)) {
+        Some(key) => format!("{key}: {message}"),
+        None => message.to_string(),
+    }
+}
+
 #[cfg(test)]
 mod key_at_tests {
     use super::key_at;
@@ -639,17 +650,5 @@ mod key_at_tests {
         assert_eq!(at("memory"), Some("[controller].memory".into()));
         assert_eq!(at("  1,"), Some("[axis].name".into()));
         assert_eq!(at("[[axis]]"), None);
-    }
-}
-
-/// A TOML parse error's message with the key it is about in front ([`key_at`]).
-pub(super) fn name_key(
-    source: &str,
-    span: Option<std::ops::Range<usize>>,
-    message: &str,
-) -> String {
-    match span.and_then(|s| key_at(source, s.start)) {
-        Some(key) => format!("{key}: {message}"),
-        None => message.to_string(),
     }
 }
