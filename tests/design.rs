@@ -1,6 +1,7 @@
 //! `fracaxis design`: the PID it writes, checked on a sampled loop computed here from the plant's
 //! zero-order-hold closed form (not the project's `SampledLoop`), and the written configurations
-//! accepted by `sim` and `stability`.
+//! accepted by `sim` and by `stability --check` (the daemon's gain gate); the same check refuses
+//! a written design made unstable and one with too little margin (M_s above the gate's limit).
 
 use std::path::PathBuf;
 use std::process::Command;
@@ -119,8 +120,24 @@ fn the_papers_pid_is_found_again_from_its_own_crossover_and_margin() {
     }
 }
 
+/// `stability --check --json` on `path`: the exit status and the gate's verdict in the JSON.
+fn check(path: &std::path::Path) -> (bool, serde_json::Value, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_fracaxis"))
+        .args(["stability", "--check", "--json", "--config"])
+        .arg(path)
+        .output()
+        .unwrap();
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stderr)));
+    (
+        out.status.success(),
+        v,
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
 #[test]
-fn the_written_configs_run_in_sim_and_stability() {
+fn the_written_configs_run_in_sim_and_pass_the_gate() {
     let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("design-out");
     let _ = std::fs::remove_dir_all(&dir);
     let v = design(&["--out", dir.to_str().unwrap()]);
@@ -129,25 +146,70 @@ fn the_written_configs_run_in_sim_and_stability() {
         .enumerate()
     {
         let path = dir.join(f);
-        for cmd in ["sim", "stability"] {
-            let out = Command::new(env!("CARGO_BIN_EXE_fracaxis"))
-                .args([cmd, "--config", path.to_str().unwrap(), "--json"])
-                .output()
-                .unwrap();
-            assert!(
-                out.status.success(),
-                "{cmd} {f}: {}",
-                String::from_utf8_lossy(&out.stderr)
-            );
-            if cmd == "sim" {
-                let s: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-                assert_eq!(s["gains"], v["runs"][i]["gains"], "{f}");
-                assert!(s["e_max"].as_f64().unwrap().is_finite());
-            }
-        }
+        let out = Command::new(env!("CARGO_BIN_EXE_fracaxis"))
+            .args(["sim", "--config", path.to_str().unwrap(), "--json"])
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "sim {f}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let s: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert_eq!(s["gains"], v["runs"][i]["gains"], "{f}");
+        assert!(s["e_max"].as_f64().unwrap().is_finite());
+        // The gate's verdict, held to the figures it is made of: both loops stable, M_s ≤ 2.
+        let (ok, g, stderr) = check(&path);
+        assert!(ok, "stability --check {f}: {stderr}");
+        assert_eq!(g["gate"]["admitted"], true, "{f}");
+        assert_eq!(g["stable"], true, "{f}");
+        assert_eq!(g["sampled"]["stable"], true, "{f}");
+        assert!(g["sampled"]["ms"].as_f64().unwrap() <= 2.0, "{f}");
         let text = std::fs::read_to_string(&path).unwrap();
         assert!(
             text.contains("[plant]") && text.contains("[trajectory]") && text.contains("[drive]")
         );
     }
+}
+
+#[test]
+fn the_check_refuses_an_unstable_design_and_one_with_too_little_margin() {
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("design-refused");
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    // 20° of phase margin: stable, but M_s ≥ 1/(2 sin(PM/2)) = 2.88 > the gate's 2.
+    let low = dir.join("low-margin");
+    design(&[
+        "--crossover",
+        "35",
+        "--phase-margin",
+        "20",
+        "--out",
+        low.to_str().unwrap(),
+    ]);
+    let (ok, g, stderr) = check(&low.join("pid.toml"));
+    assert!(!ok, "a 20° design passed --check: {g}");
+    assert_eq!(g["sampled"]["stable"], true);
+    let ms = g["sampled"]["ms"].as_f64().unwrap();
+    assert!(ms > 1.0 / (2.0 * 10f64.to_radians().sin()) - 1e-6, "M_s {ms}");
+    assert_eq!(g["gate"]["admitted"], false);
+    assert!(!stderr.is_empty());
+    // The paper-like design with its derivative gain negated: the continuous ideal is unstable.
+    let base = dir.join("base");
+    design(&["--out", base.to_str().unwrap()]);
+    let text = std::fs::read_to_string(base.join("pid.toml")).unwrap();
+    let negated: String = text
+        .lines()
+        .map(|l| match l.trim_start().strip_prefix("kd = ") {
+            Some(rest) => format!("kd = -{rest}\n"),
+            None => format!("{l}\n"),
+        })
+        .collect();
+    assert_ne!(negated, text);
+    let bad = dir.join("negated-kd.toml");
+    std::fs::write(&bad, negated).unwrap();
+    let (ok, g, _) = check(&bad);
+    assert!(!ok);
+    assert_eq!(g["stable"], false);
+    assert_eq!(g["gate"]["admitted"], false);
 }

@@ -59,7 +59,7 @@ fn paper_c_h_sensitivity_with_both_torque_timings() {
     let r = SampledLoop::new(&hot, &PAPER, 0.006, 6, 0)
         .unwrap()
         .report();
-    assert!(!r.stable && r.spectral_radius > 1.0, "{r:?}");
+    assert!(!r.stable && r.spectral_radius.unwrap() > 1.0, "{r:?}");
 }
 
 /// For short memories the poles can be computed directly: the spectral radius by the argument
@@ -214,12 +214,14 @@ fn pole_verdict_agrees_with_the_simulated_impulse_response() {
         let c = random_case(&mut rng);
         let l = SampledLoop::new(&c.gains, &c.plant, c.period, c.memory, c.delay).unwrap();
         let r = l.report();
+        // Reported up to SPECTRAL_RADIUS_MAX_TAPS (every memory drawn here), else bisected.
+        let rho = r.spectral_radius.unwrap_or_else(|| l.spectral_radius());
         let steps = if c.memory > 1024 { 6000 } else { 20_000 };
         let (rate, window) = simulated_rate(&c, steps);
         // Resolution of the envelope estimate over a window of the run (a factor e^{±3} of
         // beat between modes of nearly equal modulus).
         let resolution = 3.0 / window as f64;
-        if (r.spectral_radius - 1.0).abs() > 2.0 * resolution {
+        if (rho - 1.0).abs() > 2.0 * resolution {
             decided += 1;
             assert_eq!(
                 rate < 1.0,
@@ -229,7 +231,7 @@ fn pole_verdict_agrees_with_the_simulated_impulse_response() {
                 c.period,
                 c.memory,
                 c.delay,
-                r.spectral_radius
+                rho
             );
             if r.stable {
                 stable += 1;
@@ -245,9 +247,9 @@ fn pole_verdict_agrees_with_the_simulated_impulse_response() {
         let mut rate_window = (rate, window);
         for attempt in 0..2 {
             let (rate, window) = rate_window;
-            let tol = 3.0 / window as f64 * r.spectral_radius;
-            let close = (rate - r.spectral_radius).abs() < tol
-                || (r.stable && rate < 1.0 && r.spectral_radius > 1.0 - tol);
+            let tol = 3.0 / window as f64 * rho;
+            let close = (rate - rho).abs() < tol
+                || (r.stable && rate < 1.0 && rho > 1.0 - tol);
             if close {
                 break;
             }
@@ -259,7 +261,7 @@ fn pole_verdict_agrees_with_the_simulated_impulse_response() {
                 c.period,
                 c.memory,
                 c.delay,
-                r.spectral_radius
+                rho
             );
             rate_window = simulated_rate(&c, 8 * steps);
         }

@@ -163,8 +163,8 @@ fn verified(
     if !report.stable {
         return Err(DesignError::Request(format!(
             "the PID placed at {wc:.4} rad/s, {}° (kp {:.4e}, ki {:.4e}, kd {:.4e}) gives an \
-             unstable sampled loop (spectral radius {:.6})",
-            spec.phase_margin_deg, gains.kp, gains.ki, gains.kd, report.spectral_radius
+             unstable sampled loop ({})",
+            spec.phase_margin_deg, gains.kp, gains.ki, gains.kd, report.spectral_radius_text()
         )));
     }
     let same = report

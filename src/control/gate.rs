@@ -2,7 +2,8 @@
 //! SIGHUP reload.
 //!
 //! A gain set passes only if
-//! 1. the continuous ideal is stable (Matignon's test, [`super::stability`]),
+//! 1. the continuous ideal is stable ([`super::stability::continuous`]: Matignon's test for
+//!    commensurate orders, the argument principle for any orders),
 //! 2. the loop as it runs is stable: every pole of the sampled loop — exact ZOH plant, the law's
 //!    discretisation and memory, `[controller].period`, `[drive].torque_apply` — strictly inside
 //!    the unit circle ([`super::sampled`]), and
@@ -15,7 +16,7 @@ use thiserror::Error;
 
 use super::gains::Gains;
 use super::sampled::{SampledError, SampledLoop, SampledReport};
-use super::stability::{matignon, StabilityError, StabilityReport};
+use super::stability::{continuous, ContinuousReport, StabilityError};
 use crate::plant::Plant;
 
 /// What the gate looks at: the loop's timing besides its gains and plant.
@@ -32,8 +33,8 @@ pub struct LoopTiming {
 /// Both verdicts on one gain set.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LoopVerdict {
-    /// Matignon's test of the continuous ideal.
-    pub continuous: StabilityReport,
+    /// The continuous ideal (Matignon where it applies, the argument principle always).
+    pub continuous: ContinuousReport,
     /// The sampled loop as it runs.
     pub sampled: SampledReport,
 }
@@ -55,11 +56,22 @@ pub enum GateRefusal {
         /// The stability boundary qπ/2, degrees.
         edge_deg: f64,
     },
+    /// Non-commensurate orders: zeros of the characteristic function in the right half-plane.
+    #[error("continuous loop unstable (argument principle): {zeros} closed-loop pole(s) in the right half-plane")]
+    ContinuousUnstableCount {
+        /// How many.
+        zeros: usize,
+    },
+    /// Non-commensurate orders: a zero of the characteristic function on the imaginary axis.
+    #[error("continuous loop only marginally stable (argument principle): a closed-loop pole on the imaginary axis or at s = 0")]
+    ContinuousMarginalAxis,
     /// A pole of the sampled loop on or outside the unit circle.
-    #[error("sampled loop unstable at T_s = {period} s, memory {memory}, torque delay {delay} period(s): spectral radius {spectral_radius:.6} ≥ 1")]
+    #[error("sampled loop unstable at T_s = {period} s, memory {memory}, torque delay {delay} period(s): {poles} pole(s) on or outside the unit circle, {}", radius_text(*.spectral_radius))]
     SampledUnstable {
-        /// The largest pole modulus.
-        spectral_radius: f64,
+        /// Poles on or outside the unit circle.
+        poles: usize,
+        /// The largest pole modulus, where it was computed (module [`super::sampled`]).
+        spectral_radius: Option<f64>,
         /// T_s, s.
         period: f64,
         /// Taps.
@@ -83,9 +95,16 @@ pub enum GateRefusal {
     Sampled(#[from] SampledError),
 }
 
+fn radius_text(r: Option<f64>) -> String {
+    match r {
+        Some(r) => format!("spectral radius {r:.6} ≥ 1"),
+        None => "spectral radius not computed at this memory".into(),
+    }
+}
+
 /// Both verdicts on `gains` with `plant` run as `timing` says.
 pub fn judge(gains: &Gains, plant: &Plant, timing: LoopTiming) -> Result<LoopVerdict, GateRefusal> {
-    let continuous = matignon(gains, plant)?;
+    let continuous = continuous(gains, plant)?;
     let sampled = SampledLoop::new(
         gains,
         plant,
@@ -103,25 +122,38 @@ pub fn judge(gains: &Gains, plant: &Plant, timing: LoopTiming) -> Result<LoopVer
 impl LoopVerdict {
     /// The gate's rule (module documentation), the first failing criterion named.
     pub fn admit(&self, max_sensitivity: f64) -> Result<(), GateRefusal> {
-        let c = &self.continuous;
-        let edge_deg = c.q * 90.0;
-        if !c.stable && !c.marginal {
-            let worst_arg_deg = c
-                .roots
-                .iter()
-                .map(|r| r.arg_deg.abs())
-                .fold(f64::INFINITY, f64::min);
-            return Err(GateRefusal::ContinuousUnstable {
-                worst_arg_deg,
-                edge_deg,
-            });
-        }
-        if c.marginal {
-            return Err(GateRefusal::ContinuousMarginal { edge_deg });
+        let cont = &self.continuous;
+        match &cont.matignon {
+            Some(c) => {
+                let edge_deg = c.q * 90.0;
+                if !c.stable && !c.marginal {
+                    let worst_arg_deg = c
+                        .roots
+                        .iter()
+                        .map(|r| r.arg_deg.abs())
+                        .fold(f64::INFINITY, f64::min);
+                    return Err(GateRefusal::ContinuousUnstable {
+                        worst_arg_deg,
+                        edge_deg,
+                    });
+                }
+                if c.marginal {
+                    return Err(GateRefusal::ContinuousMarginal { edge_deg });
+                }
+            }
+            None => {
+                if let Some(zeros) = cont.count.right_half_plane_zeros.filter(|&z| z > 0) {
+                    return Err(GateRefusal::ContinuousUnstableCount { zeros });
+                }
+                if !cont.stable {
+                    return Err(GateRefusal::ContinuousMarginalAxis);
+                }
+            }
         }
         let s = &self.sampled;
         if !s.stable {
             return Err(GateRefusal::SampledUnstable {
+                poles: s.unstable_poles.max(1),
                 spectral_radius: s.spectral_radius,
                 period: s.period,
                 memory: s.memory,
@@ -175,7 +207,7 @@ mod tests {
         // The gains: continuous-stable, sampled-unstable at 6 ms.
         let e = gate(&pid(25.0, 0.5, 3.5), &PAPER, T6, 2.0).unwrap_err();
         assert!(
-            matches!(e, GateRefusal::SampledUnstable { spectral_radius, .. } if spectral_radius > 1.0),
+            matches!(e, GateRefusal::SampledUnstable { spectral_radius: Some(r), poles, .. } if r > 1.0 && poles >= 1),
             "{e}"
         );
         assert!(e.to_string().contains("spectral radius"), "{e}");

@@ -240,6 +240,257 @@ pub fn matignon(g: &Gains, p: &Plant) -> Result<StabilityReport, StabilityError>
     })
 }
 
+/// Which test gave the continuous verdict.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ContinuousMethod {
+    /// Matignon's test on the polynomial in σ = s^q (commensurate orders).
+    Matignon,
+    /// The argument principle on the imaginary axis (any orders).
+    ArgumentPrinciple,
+}
+
+/// The argument principle's count for the characteristic function `Δ(s)` ([`characteristic_terms`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ArgumentCount {
+    /// Zeros of Δ with Re s > 0 (principal sheet); `None` when a zero lies on the imaginary
+    /// axis (s ≠ 0) to within rounding, where the count is not defined.
+    pub right_half_plane_zeros: Option<usize>,
+    /// Δ(0) = 0: no position feedback (the σ = 0 root of Matignon's test).
+    pub zero_at_origin: bool,
+}
+
+impl ArgumentCount {
+    /// No zero in the closed right half-plane.
+    pub fn stable(&self) -> bool {
+        self.right_half_plane_zeros == Some(0) && !self.zero_at_origin
+    }
+
+    /// No zero in the open right half-plane, but one on the imaginary axis or at s = 0.
+    pub fn marginal(&self) -> bool {
+        match self.right_half_plane_zeros {
+            None => true,
+            Some(0) => self.zero_at_origin,
+            Some(_) => false,
+        }
+    }
+}
+
+/// The continuous ideal's verdict, for any orders: Matignon's test where the orders are
+/// commensurate (it decides), the argument principle always (the two agree where both apply;
+/// `tests/stability_nyquist.rs`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ContinuousReport {
+    /// Stable.
+    pub stable: bool,
+    /// Not unstable, but a zero on the stability boundary (not stable).
+    pub marginal: bool,
+    /// Which test decided.
+    pub method: ContinuousMethod,
+    /// The argument principle's count.
+    pub count: ArgumentCount,
+    /// Matignon's test, when the orders are commensurate.
+    pub matignon: Option<StabilityReport>,
+}
+
+/// The continuous ideal's verdict for any orders (see [`ContinuousReport`]).
+pub fn continuous(g: &Gains, p: &Plant) -> Result<ContinuousReport, StabilityError> {
+    let count = argument_principle(g, p)?;
+    match matignon(g, p) {
+        Ok(m) => Ok(ContinuousReport {
+            stable: m.stable,
+            marginal: m.marginal,
+            method: ContinuousMethod::Matignon,
+            count,
+            matignon: Some(m),
+        }),
+        Err(StabilityError::NotCommensurate { .. }) => Ok(ContinuousReport {
+            stable: count.stable(),
+            marginal: count.marginal(),
+            method: ContinuousMethod::ArgumentPrinciple,
+            count,
+            matignon: None,
+        }),
+        Err(e) => Err(e),
+    }
+}
+
+/// The characteristic function `Δ(s) = s^α (J s² + B s + C(s))` as terms `(coefficient, power
+/// of s)`, ascending powers, equal powers merged and zero coefficients dropped: `α` is the highest
+/// integrating order present (1 with K_i, else ½ with K_hi, λ with K_fi, else 0), so Δ is finite
+/// at s = 0. Its zeros are the closed loop's poles: `Δ = s^{α+1}(J s + B)(1 + C P)`, and the
+/// factor before `1 + C P` has no zero with Re s > 0. For commensurate orders it is Matignon's
+/// polynomial ([`characteristic`]) in σ = s^q.
+pub fn characteristic_terms(g: &Gains, p: &Plant) -> Result<Vec<(f64, f64)>, StabilityError> {
+    super::loop_input::check(g, p)?;
+    // (coefficient, power of s) of J s² + B s + C(s).
+    let mut t: Vec<(f64, f64)> = vec![(p.inertia, 2.0), (p.damping, 1.0)];
+    let alpha = match *g {
+        Gains::Pid(g) => {
+            t.extend([(g.kp, 0.0), (g.ki, -1.0), (g.kd, 1.0)]);
+            if g.ki != 0.0 {
+                1.0
+            } else {
+                0.0
+            }
+        }
+        Gains::Piidd(g) => {
+            t.extend([
+                (g.kp, 0.0),
+                (g.ki, -1.0),
+                (g.khi, -0.5),
+                (g.kd, 1.0),
+                (g.khd, 0.5),
+            ]);
+            if g.ki != 0.0 {
+                1.0
+            } else if g.khi != 0.0 {
+                0.5
+            } else {
+                0.0
+            }
+        }
+        Gains::PiLambdaDMu(g) => {
+            for (name, value) in [("lambda", g.lambda), ("mu", g.mu)] {
+                if value <= 0.0 {
+                    return Err(StabilityError::Gain { name, value });
+                }
+            }
+            t.extend([(g.kp, 0.0), (g.kfi, -g.lambda), (g.kfd, g.mu)]);
+            if g.kfi != 0.0 {
+                g.lambda
+            } else {
+                0.0
+            }
+        }
+    };
+    let mut out: Vec<(f64, f64)> = Vec::new();
+    t.sort_by(|a, b| a.1.total_cmp(&b.1));
+    for (a, e) in t {
+        if a == 0.0 {
+            continue;
+        }
+        let e = e + alpha;
+        match out.last_mut() {
+            Some(last) if (last.1 - e).abs() <= 1e-12 => last.0 += a,
+            _ => out.push((a, e)),
+        }
+    }
+    out.retain(|&(a, _)| a != 0.0);
+    Ok(out)
+}
+
+/// The number of zeros of the characteristic function in the right half-plane, for any orders,
+/// by the argument principle: Δ's phase along the boundary of `{Re s ≥ 0, ε ≤ |s| ≤ R}`. This is
+/// the Nyquist criterion for `C(s)P(s)` with the integrators' indentation at s = 0: `1 + C P`
+/// and Δ differ by `s^{α+1}(J s + B)`, which has no zero inside that contour.
+///
+/// Every step of the count is certified, none is a guess: ε is small enough that Δ stays within
+/// half of |Δ(0)| of Δ(0) on `|s| ≤ ε` (no zero there, and the small arc turns by the principal
+/// angle); R large enough that the top term is more than twice all the others on `|s| ≥ R`
+/// (no zero beyond, and the large arc turns by `p_top·π` plus a principal angle); on the
+/// imaginary axis `s = j e^u`, between two samples `|Δ(u) − Δ(u_a)| ≤ Σ |a_k| e^{p_k u_a}
+/// (e^{p_k |u − u_a|} − 1)`, and a step whose two half-discs (one around each end) miss the origin
+/// turns by the principal angle between its ends; others are halved. The conjugate symmetry
+/// `Δ(s̄) = conj Δ(s)` gives the lower half of the axis from the upper. A zero at s = 0 (Δ(0) = 0,
+/// no position feedback) is divided out and reported; one on the axis elsewhere (|Δ| within
+/// rounding of 0) makes the count undefined (`None`, marginal).
+pub fn argument_principle(g: &Gains, p: &Plant) -> Result<ArgumentCount, StabilityError> {
+    let mut terms = characteristic_terms(g, p)?;
+    let zero_at_origin = terms.first().is_some_and(|&(_, e)| e > 0.0);
+    if let Some(&(_, e0)) = terms.first() {
+        for t in &mut terms {
+            t.1 -= e0;
+        }
+    }
+    if terms.len() <= 1 {
+        return Ok(ArgumentCount {
+            right_half_plane_zeros: Some(0),
+            zero_at_origin,
+        });
+    }
+    Ok(ArgumentCount {
+        right_half_plane_zeros: count_right_half_plane(&terms),
+        zero_at_origin,
+    })
+}
+
+/// `Σ a_k s^{p_k}` at `s = j e^u`, divided by a positive factor (the largest term's modulus) so
+/// that nothing overflows; the bound `Σ |a_k| e^{p_k u}(e^{p_k |h|} − 1)` on how far it moves
+/// within |h| of u (either way: below u the exact bound `1 − e^{−p_k |h|}` is smaller), divided
+/// by the same factor; and `Σ |a_k| e^{p_k u}`, the size rounding is measured against.
+fn on_axis(terms: &[(f64, f64)], u: f64, h: f64) -> (Complex64, f64, f64) {
+    let top = terms
+        .iter()
+        .map(|&(a, e)| a.abs().ln() + e * u)
+        .fold(f64::NEG_INFINITY, f64::max);
+    let mut v = Complex64::new(0.0, 0.0);
+    let mut reach = 0.0;
+    let mut size = 0.0;
+    for &(a, e) in terms {
+        let m = (a.abs().ln() + e * u - top).exp();
+        v += a.signum() * Complex64::from_polar(m, e * PI / 2.0);
+        reach += m * (e * h.abs()).exp_m1();
+        size += m;
+    }
+    (v, reach, size)
+}
+
+fn count_right_half_plane(terms: &[(f64, f64)]) -> Option<usize> {
+    let k = terms.len() as f64;
+    let (a0, top) = (terms[0], terms[terms.len() - 1]);
+    // ε: each other term below |a_0|/(2k) on |s| ≤ ε; R: each other term below |a_top| R^p/(2k).
+    let ln_eps = terms[1..]
+        .iter()
+        .map(|&(a, e)| (a0.0.abs().ln() - (2.0 * k * a.abs()).ln()) / e)
+        .fold(f64::INFINITY, f64::min)
+        .min(0.0);
+    let ln_r = terms[..terms.len() - 1]
+        .iter()
+        .map(|&(a, e)| ((2.0 * k * a.abs()).ln() - top.0.abs().ln()) / (top.1 - e))
+        .fold(f64::NEG_INFINITY, f64::max)
+        .max(ln_eps + 1.0);
+    // Small arc, from jε through ε to −jε: Δ stays near Δ(0) = a_0 (principal angle).
+    let (at_eps, _, _) = on_axis(terms, ln_eps, 0.0);
+    let small = (at_eps.conj() / at_eps).arg();
+    // Large arc, from −jR through R to jR: Δ = a_top s^p (1 + δ), |δ| < ½.
+    let (at_r, _, _) = on_axis(terms, ln_r, 0.0);
+    let rel = at_r / (top.0.signum() * Complex64::from_polar(1.0, top.1 * PI / 2.0));
+    let large = top.1 * PI + 2.0 * rel.arg();
+    // The axis from jε up to jR (it is traversed downwards, and its mirror image too).
+    let steps = ((ln_r - ln_eps) * 40.0).ceil().max(200.0) as usize;
+    let du = (ln_r - ln_eps) / steps as f64;
+    let mut up = 0.0;
+    for i in 0..steps {
+        let ua = ln_eps + du * i as f64;
+        up += axis_turn(terms, ua, ua + du, 60)?;
+    }
+    let total = large - 2.0 * up + small;
+    let w = total / (2.0 * PI);
+    let n = w.round();
+    ((w - n).abs() < 1e-6 && n >= 0.0).then_some(n as usize)
+}
+
+/// The phase change of Δ(j e^u) from `ua` to `ub`, certified (halved until it is); `None` where
+/// Δ is within rounding of 0.
+fn axis_turn(terms: &[(f64, f64)], ua: f64, ub: f64, depth: u32) -> Option<f64> {
+    let h = 0.5 * (ub - ua);
+    let (fa, ra, sa) = on_axis(terms, ua, h);
+    let (fb, rb, sb) = on_axis(terms, ub, -h);
+    let (na, nb) = (fa.norm(), fb.norm());
+    if na <= 1e-12 * sa || nb <= 1e-12 * sb {
+        return None;
+    }
+    if ra + 1e-13 * sa < na && rb + 1e-13 * sb < nb {
+        return Some((fb / fa).arg());
+    }
+    if depth == 0 {
+        return None;
+    }
+    let um = ua + h;
+    Some(axis_turn(terms, ua, um, depth - 1)? + axis_turn(terms, um, ub, depth - 1)?)
+}
+
 fn region(z: Complex64, q: f64) -> Region {
     if z.re == 0.0 && z.im == 0.0 {
         return Region::Marginal;

@@ -15,12 +15,19 @@ use fracaxis::control::SampledLoop;
 
 use crate::output::{ensure_dir, load_all, name_of, write_csv, AxisChoice, CliResult};
 
-/// Continuous-time frequency response of the controller and of the closed loop with `[plant]`.
+/// Frequency responses of the controller and of the loop with `[plant]`, the continuous ideal
+/// beside the loop as it runs.
 ///
-/// Without `[plant]` only the controller's C(jω) is given (controller.svg, the paper's Figs. 2, 9).
-/// Prints the open loop's gain-crossover frequency (rad/s), its phase margin (degrees) and the
-/// closed loop's −3 dB bandwidth (rad/s). The fractional terms are the exact s^±½ (the
-/// discretised filters of the real loop differ from them near the Nyquist frequency π/Ts).
+/// Continuous ideal: C(jω) with the exact s^±½ (s^−λ, s^μ) and P(jω) = 1/(J (jω)² + B jω):
+/// the open loop's gain crossover (rad/s), its phase margin (degrees) and the closed loop's
+/// −3 dB bandwidth (rad/s). The loop as it runs, for each config with [plant]: L(e^{jωTs}) of
+/// the law as discretised ([controller].period, memory), the zero-order-hold plant and
+/// [drive].torque_apply, on 0 < ω ≤ π/Ts: its crossover, phase margin, gain margin, peak
+/// sensitivity M_s and delay margin in periods — or UNSTABLE with its poles outside the unit
+/// circle, where margins mean nothing. The figures controller.svg (Figs. 2, 9) and
+/// closed-loop.svg (Fig. 6) are the continuous ideal; sampled.svg (--sampled) is the loop as it
+/// runs. Without [plant] only the controller's C(jω) is given. The stability verdicts and the
+/// daemon's gate are `fracaxis stability`'s.
 #[derive(clap::Args, Debug)]
 #[command(
     after_help = "Example (the paper's Figs. 5 and 6):\n  fracaxis bode --config config/pid.toml --config config/piidd-h.toml --config config/piidd-l.toml --out target/bode"
@@ -31,16 +38,20 @@ pub struct Args {
     configs: Vec<PathBuf>,
     #[command(flatten)]
     axis: AxisChoice,
-    /// Print JSON: one object for one config, {"runs":[…]} for several.
+    /// Print JSON: one object {"crossover", "phase_margin", "bandwidth" (continuous ideal),
+    /// "sampled": {…} (the loop as it runs, as in `stability --json`)} for one config,
+    /// {"runs":[…, "config"]} for several.
     #[arg(long)]
     json: bool,
-    /// Write controller.svg, closed-loop.svg and one CSV per config into DIR.
+    /// Write controller.svg, closed-loop.svg (continuous ideal) and one <name>-bode.csv per config
+    /// into DIR.
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
-    /// Lowest frequency of the plots, rad/s.
+    /// Lowest frequency of controller.svg, closed-loop.svg and their CSVs, rad/s (sampled.svg
+    /// always spans π·10⁻⁵/Ts to π/Ts).
     #[arg(long, default_value_t = 1e-4)]
     w_min: f64,
-    /// Highest frequency of the plots, rad/s.
+    /// Highest frequency of controller.svg, closed-loop.svg and their CSVs, rad/s.
     #[arg(long, default_value_t = 1e4)]
     w_max: f64,
     /// With --out: also write sampled.svg, the open loop as it runs, L(e^{jωTs}) for
@@ -271,9 +282,9 @@ pub fn run(a: Args) -> CliResult {
                     opt(s.delay_periods, 2),
                 ),
                 Some(s) => println!(
-                    "{:<16} {cont}   UNSTABLE as sampled (spectral radius {:.4}): its margins mean nothing",
+                    "{:<16} {cont}   UNSTABLE as sampled ({}): its margins mean nothing",
                     c.label(),
-                    s.spectral_radius
+                    s.spectral_radius_text()
                 ),
                 None => println!("{:<16} {cont}", c.label()),
             }

@@ -255,26 +255,27 @@ fn check_divergence(c: &Config, spec: &SimSpec, m: &Metrics) -> Result<(), Strin
     if runaway {
         return Err(if report.stable {
             format!(
-                "{}: the simulated move runs away (e_max = {:.3e} rad) although the sampled loop is stable (spectral radius {:.6}, {timing}): the torque limit or the move drives it out of its linear range",
+                "{}: the simulated move runs away (e_max = {:.3e} rad) although the sampled loop is stable ({}, {timing}): the torque limit or the move drives it out of its linear range",
                 c.path.display(),
                 m.e_max,
-                report.spectral_radius
+                report.spectral_radius_text()
             )
         } else {
             format!(
-                "{}: the simulated move diverges (e_max = {:.3e} rad): the loop as it runs is unstable, spectral radius {:.4} > 1 ({timing}); see fracaxis stability --config {}",
+                "{}: the simulated move diverges (e_max = {:.3e} rad): the loop as it runs is unstable, {} pole(s) on or outside the unit circle, {} ({timing}); see fracaxis stability --config {}",
                 c.path.display(),
                 m.e_max,
-                report.spectral_radius,
+                report.unstable_poles.max(1),
+                report.spectral_radius_text(),
                 c.path.display()
             )
         });
     }
     if !report.stable {
         eprintln!(
-            "fracaxis: warning: {}: the loop as it runs is unstable (spectral radius {:.4}, {timing}); the figures are those of a limit cycle held by the torque limit",
+            "fracaxis: warning: {}: the loop as it runs is unstable ({}, {timing}); the figures are those of a limit cycle held by the torque limit",
             c.path.display(),
-            report.spectral_radius
+            report.spectral_radius_text()
         );
     }
     Ok(())

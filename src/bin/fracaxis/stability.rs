@@ -1,12 +1,15 @@
-//! `fracaxis stability`: Matignon's test of the continuous closed loop with `[plant]` (paper,
-//! Section 5) beside the sampled loop as it runs (period, memory, the drive's torque timing).
+//! `fracaxis stability`: the continuous closed loop with `[plant]` (Matignon's test, paper
+//! Section 5, and the argument principle for any orders) beside the sampled loop as it runs
+//! (period, memory, the drive's torque timing), and the daemon's gate verdict on both (`--check`
+//! turns a refusal into exit 1).
 
 use std::path::PathBuf;
 
 use fracaxis::config::{Config, TorqueApply};
 use fracaxis::control::freq::{log_space, loop_figures, open_loop};
-use fracaxis::control::sampled::{torque_delay, SampledReport};
-use fracaxis::control::stability::matignon;
+use fracaxis::control::gate::judge;
+use fracaxis::control::sampled::{torque_delay, SampledReport, SPECTRAL_RADIUS_MAX_TAPS};
+use fracaxis::control::stability::{ContinuousMethod, ContinuousReport};
 use fracaxis::control::SampledLoop;
 use fracaxis::plant::Plant;
 use serde_json::json;
@@ -15,87 +18,123 @@ use crate::output::{AxisChoice, CliResult};
 
 /// Stability of the closed loop with `[plant]`: the continuous ideal and the loop as it runs.
 ///
-/// Continuous ideal (Matignon): for pid and piidd the characteristic equation is a polynomial in
-/// σ = s^½, J σ⁶ + (B + K_d) σ⁴ + K_hd σ³ + K_p σ² + K_hi σ + K_i = 0 (divided by σ or σ² when
-/// K_i, or K_i and K_hi, are 0). The loop is stable iff every root has |arg σ| > π/4; each root is
-/// placed in the paper's regions (under-, over-, hyper-, ultra-damped). For pilambdadmu the orders
-/// must be commensurate (multiples of 1/n, n ≤ 20) and the test runs in s^q.
+/// Continuous ideal, the law's exact transfer function C(s) with P(s) = 1/(J s² + B s). For
+/// commensurate orders Matignon's test decides: for pid and piidd the characteristic equation is
+/// a polynomial in σ = s^½, J σ⁶ + (B + K_d) σ⁴ + K_hd σ³ + K_p σ² + K_hi σ + K_i = 0 (divided by
+/// σ or σ² when K_i, or K_i and K_hi, are 0), stable iff every root has |arg σ| > π/4, each root
+/// placed in the paper's regions (under-, over-, hyper-, ultra-damped); for pilambdadmu with λ, μ
+/// multiples of 1/n (n ≤ 20) the same test in σ = s^(1/n). For any orders the argument principle
+/// counts the closed-loop poles in the right half-plane (the Nyquist criterion for C(jω)P(jω)
+/// with the integrators' indentation at s = 0, every step certified); where both apply they agree,
+/// and for non-commensurate λ, μ it gives the verdict.
 ///
-/// The loop as it runs: the law as discretised ([controller].period, memory), the exact
-/// zero-order-hold plant and [drive].torque_apply (on receipt, or one period later at the next
-/// SYNC). Its poles' spectral radius (stable iff < 1, counted by the argument principle, exact
-/// for long memories) and its discrete frequency response L(e^{jωTs}) up to π/Ts: phase margin,
-/// gain margin, delay margin in periods, peak sensitivity M_s. Both torque timings are shown; the
-/// configured one is marked. The daemon runs only gains with both verdicts stable and
-/// M_s ≤ [safety].max_sensitivity.
+/// The loop as it runs: the law as discretised ([controller].period, memory: the
+/// Grünwald–Letnikov taps), the exact zero-order-hold plant and [drive].torque_apply (on receipt,
+/// or one period later at the next SYNC), for any orders. Its poles counted by the argument
+/// principle on the unit circle (stable iff none on or outside it; O(n log n), 65 536 taps in well
+/// under a second), the spectral radius (largest pole modulus) up to 1024 taps ("not computed"
+/// above), and its discrete frequency response L(e^{jωTs}) up to π/Ts: phase margin, gain margin,
+/// delay margin in periods, peak sensitivity M_s. Both torque timings are shown; the configured
+/// one is marked.
 ///
-/// Exit code 0 whatever the verdict; the verdict is in the output.
+/// The daemon (fracaxis run, SIGHUP) runs only gains whose continuous ideal and configured sampled
+/// loop are both stable with M_s ≤ [safety].max_sensitivity; the last line says whether it would.
+/// Exit code 0 whatever the verdict, unless --check.
 #[derive(clap::Args, Debug)]
+#[command(
+    after_help = "Examples:\n  fracaxis stability --config config/piidd-h.toml\n  fracaxis stability --config config/piidd-h.toml --check   # exit 1 if the daemon would refuse the gains"
+)]
 pub struct Args {
     /// Configuration file.
     #[arg(long, value_name = "FILE")]
     config: PathBuf,
     #[command(flatten)]
     axis: AxisChoice,
-    /// Print one JSON object {"stable", "marginal", "q", "roots":[{"re","im","arg_deg","region"}],
-    /// "sampled": {"stable", "spectral_radius", "ms", "gain_margin_db", "phase_margin_deg",
-    /// "delay_periods", …}, "sampled_by_torque_apply": {"on-receipt": …, "next-sync": …}}.
+    /// Print one JSON object {"stable", "marginal", "method", "q", "roots":[{"re","im","arg_deg",
+    /// "region"}], "right_half_plane_zeros", "sampled": {"stable", "spectral_radius", "ms",
+    /// "gain_margin_db", "phase_margin_deg", "delay_periods", …}, "sampled_by_torque_apply":
+    /// {"on-receipt": …, "next-sync": …}, "gate": {"admitted", "reason"}}; q and the roots are
+    /// null and [] without a common order, spectral_radius null where not computed.
     #[arg(long)]
     json: bool,
-    /// Write the σ-plane map (the paper's Fig. 3) with the roots: sigma-map.svg and .csv in DIR.
+    /// Write the σ-plane map (the paper's Fig. 3) with the roots of Matignon's test: sigma-map.svg
+    /// and .csv in DIR (commensurate orders only).
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
+    /// Exit 1 when the daemon's gain gate would refuse these gains (continuous ideal or configured
+    /// sampled loop not stable, or M_s > [safety].max_sensitivity), the reason on stderr; the
+    /// report is printed as without it.
+    #[arg(long)]
+    check: bool,
 }
 
 pub fn run(a: Args) -> CliResult {
     let c = a.axis.load(&a.config)?;
     let plant = c.plant_for("fracaxis stability")?;
-    let report = matignon(&c.controller.gains, &plant)?;
+    let in_file = |e: &dyn std::fmt::Display| format!("{}: {e}", c.path.display());
+    // The gate's own judgement of the configured loop (the daemon's call), and the other timing.
+    let verdict = judge(&c.controller.gains, &plant, SampledLoop::timing_of(&c))
+        .map_err(|e| in_file(&e))?;
+    let gate = verdict.admit(c.safety.max_sensitivity);
+    let cont: &ContinuousReport = &verdict.continuous;
     if let Some(dir) = &a.out {
-        crate::figures::sigma_map(
-            &[(c.label(), &report)],
-            &crate::figures::plant_text(&c),
-            dir,
-        )?;
+        let Some(m) = &cont.matignon else {
+            return Err(in_file(
+                &"--out draws the roots of Matignon's test in σ = s^q, and these orders have no common q (the verdict is given without --out)",
+            )
+            .into());
+        };
+        crate::figures::sigma_map(&[(c.label(), m)], &crate::figures::plant_text(&c), dir)?;
     }
     let sampled_with = |t: TorqueApply| -> Result<SampledReport, String> {
+        if t == c.drive.torque_apply {
+            return Ok(verdict.sampled.clone());
+        }
         let cc = &c.controller;
         SampledLoop::new(&cc.gains, &plant, cc.period, cc.memory, torque_delay(t))
             .map(|l| l.report())
-            .map_err(|e| format!("{}: {e}", c.path.display()))
+            .map_err(|e| in_file(&e))
     };
     let on_receipt = sampled_with(TorqueApply::OnReceipt)?;
     let next_sync = sampled_with(TorqueApply::NextSync)?;
-    let configured = match c.drive.torque_apply {
-        TorqueApply::OnReceipt => &on_receipt,
-        TorqueApply::NextSync => &next_sync,
-    };
+    let configured = &verdict.sampled;
+    let refusal = gate.as_ref().err().map(|e| e.to_string());
     if a.json {
-        let mut v = serde_json::to_value(&report)?;
+        let mut v = json!({
+            "stable": cont.stable,
+            "marginal": cont.marginal,
+            "method": cont.method,
+            "q": cont.matignon.as_ref().map(|m| m.q),
+            "roots": cont.matignon.as_ref().map(|m| m.roots.clone()).unwrap_or_default(),
+            "right_half_plane_zeros": cont.count.right_half_plane_zeros,
+            "zero_at_origin": cont.count.zero_at_origin,
+        });
         v["sampled"] = serde_json::to_value(configured)?;
         v["sampled_by_torque_apply"] = json!({
             "on-receipt": on_receipt,
             "next-sync": next_sync,
         });
+        v["gate"] = json!({ "admitted": refusal.is_none(), "reason": refusal });
         println!("{v}");
-        return Ok(());
+        return checked(&a, &c, refusal);
     }
-    let verdict = if report.stable {
-        "stable"
-    } else if report.marginal {
-        "marginally stable (a root on the stability boundary: not stable)"
+    let text = if cont.stable {
+        "stable".to_string()
+    } else if cont.marginal {
+        "marginally stable (a pole on the stability boundary: not stable)".to_string()
     } else {
-        "UNSTABLE"
+        match cont.count.right_half_plane_zeros {
+            Some(n) => format!("UNSTABLE ({n} pole(s) in the right half-plane)"),
+            None => "UNSTABLE".to_string(),
+        }
     };
     let sampled_verdict = |s: &SampledReport| if s.stable { "stable" } else { "UNSTABLE" };
-    println!(
-        "continuous ideal (Matignon, exact s^{}): {verdict}",
-        if report.q == 0.5 {
-            "½".to_string()
-        } else {
-            format!("q, q = {}", report.q)
-        }
-    );
+    let method = match (&cont.method, &cont.matignon) {
+        (ContinuousMethod::Matignon, Some(m)) if m.q == 0.5 => "Matignon, exact s^½".to_string(),
+        (ContinuousMethod::Matignon, Some(m)) => format!("Matignon, exact s^q, q = {}", m.q),
+        _ => "argument principle, orders without a common q".to_string(),
+    };
+    println!("continuous ideal ({method}): {text}");
     println!(
         "loop as it runs (T_s = {} ms, memory {}, torque {}): {}",
         c.controller.period * 1e3,
@@ -127,9 +166,9 @@ pub fn run(a: Args) -> CliResult {
     let row = |name: &str, cont: String, a: String, b: String| {
         println!("{name:<24} {cont:>18} {a:>20} {b:>20}");
     };
-    let cont_verdict = if report.stable {
+    let cont_verdict = if cont.stable {
         "stable"
-    } else if report.marginal {
+    } else if cont.marginal {
         "marginal"
     } else {
         "UNSTABLE"
@@ -143,8 +182,8 @@ pub fn run(a: Args) -> CliResult {
     row(
         "spectral radius",
         "—".into(),
-        format!("{:.6}", on_receipt.spectral_radius),
-        format!("{:.6}", next_sync.spectral_radius),
+        radius(&on_receipt),
+        radius(&next_sync),
     );
     row(
         "M_s (peak sensitivity)",
@@ -180,21 +219,28 @@ pub fn run(a: Args) -> CliResult {
         "(* = [drive].torque_apply; Nyquist π/T_s = {:.1} rad/s; margins of an unstable loop mean nothing)",
         configured.nyquist
     );
-    if !configured.stable || !report.stable {
-        println!("the daemon refuses these gains (fracaxis run, SIGHUP)");
-    } else if configured.ms > c.safety.max_sensitivity {
+    if on_receipt.spectral_radius.is_none() {
         println!(
-            "the daemon refuses these gains: M_s {:.3} > [safety].max_sensitivity = {}",
-            configured.ms, c.safety.max_sensitivity
+            "(spectral radius not computed above {SPECTRAL_RADIUS_MAX_TAPS} taps: the verdict counts the poles outside the unit circle)"
         );
     }
+    match &refusal {
+        None => println!(
+            "the daemon accepts these gains (fracaxis run, SIGHUP): both loops stable, M_s {:.3} ≤ [safety].max_sensitivity = {}",
+            configured.ms, c.safety.max_sensitivity
+        ),
+        Some(why) => println!("the daemon refuses these gains (fracaxis run, SIGHUP): {why}"),
+    }
+    let Some(m) = &cont.matignon else {
+        return checked(&a, &c, refusal);
+    };
     println!();
     println!(
         "roots of the continuous characteristic polynomial in σ = s^{}:",
-        report.q
+        m.q
     );
     println!("{:>14} {:>14} {:>10}  region", "re", "im", "|arg| deg");
-    for r in &report.roots {
+    for r in &m.roots {
         println!(
             "{:>14.6e} {:>14.6e} {:>10.2}  {}",
             r.re,
@@ -203,7 +249,24 @@ pub fn run(a: Args) -> CliResult {
             r.region
         );
     }
-    Ok(())
+    checked(&a, &c, refusal)
+}
+
+/// With --check, the gate's refusal as the command's error (exit 1, stderr).
+fn checked(a: &Args, c: &Config, refusal: Option<String>) -> CliResult {
+    match (a.check, refusal) {
+        (true, Some(why)) => Err(format!(
+            "{}: the gain gate refuses these gains: {why}",
+            c.path.display()
+        )
+        .into()),
+        _ => Ok(()),
+    }
+}
+
+fn radius(s: &SampledReport) -> String {
+    s.spectral_radius
+        .map_or_else(|| "not computed".to_string(), |r| format!("{r:.6}"))
 }
 
 /// `max |1/(1 + L(jω))|` of the continuous ideal on a fine logarithmic grid (display only).
