@@ -248,8 +248,7 @@ fn pole_verdict_agrees_with_the_simulated_impulse_response() {
         for attempt in 0..2 {
             let (rate, window) = rate_window;
             let tol = 3.0 / window as f64 * rho;
-            let close = (rate - rho).abs() < tol
-                || (r.stable && rate < 1.0 && rho > 1.0 - tol);
+            let close = (rate - rho).abs() < tol || (r.stable && rate < 1.0 && rho > 1.0 - tol);
             if close {
                 break;
             }

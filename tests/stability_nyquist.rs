@@ -50,7 +50,10 @@ fn both(g: &Gains) -> (usize, usize) {
         .filter(|r| r.region == Region::Unstable)
         .count();
     let c = argument_principle(g, &PLANT).unwrap();
-    (unstable, c.right_half_plane_zeros.expect("no pole on the axis"))
+    (
+        unstable,
+        c.right_half_plane_zeros.expect("no pole on the axis"),
+    )
 }
 
 #[test]
@@ -72,8 +75,8 @@ fn the_count_equals_matignons_unstable_roots_on_commensurate_loops() {
                 khd: rng.log_uniform(1e-4, 5.0),
             }),
             _ => {
-                let (lambda, mu) = [(0.5, 0.5), (0.3, 0.7), (1.0, 1.0), (0.25, 0.75), (0.5, 1.5)]
-                    [(i / 3) % 5];
+                let (lambda, mu) =
+                    [(0.5, 0.5), (0.3, 0.7), (1.0, 1.0), (0.25, 0.75), (0.5, 1.5)][(i / 3) % 5];
                 fo(
                     rng.log_uniform(1e-3, 50.0),
                     rng.log_uniform(1e-4, 50.0),
@@ -94,7 +97,10 @@ fn the_count_equals_matignons_unstable_roots_on_commensurate_loops() {
             unstable += 1;
         }
     }
-    assert!(stable >= 50 && unstable >= 50, "{stable} stable, {unstable} unstable");
+    assert!(
+        stable >= 50 && unstable >= 50,
+        "{stable} stable, {unstable} unstable"
+    );
 }
 
 #[test]

@@ -164,7 +164,11 @@ fn verified(
         return Err(DesignError::Request(format!(
             "the PID placed at {wc:.4} rad/s, {}° (kp {:.4e}, ki {:.4e}, kd {:.4e}) gives an \
              unstable sampled loop ({})",
-            spec.phase_margin_deg, gains.kp, gains.ki, gains.kd, report.spectral_radius_text()
+            spec.phase_margin_deg,
+            gains.kp,
+            gains.ki,
+            gains.kd,
+            report.spectral_radius_text()
         )));
     }
     let same = report

@@ -28,7 +28,7 @@
 //! radius is found by bisection on r over that count, about 40 counts: it is computed up to
 //! [`SPECTRAL_RADIUS_MAX_TAPS`] and reported as not computed above. `tests/sampled_loop.rs` and
 //! `tests/sampled_fast.rs` check the count against roots found directly (short memories), the
-//! companion-free closed form of a P-only loop, and direct simulations of the loop's impulse
+//! closed form of a P-only loop (Jury), and direct simulations of the loop's impulse
 //! response (memories up to 4096 taps).
 //!
 //! The margins come from `L(e^{jωT_s})` on `0 < ω ≤ π/T_s` (the fractional taps' sum on the
@@ -300,7 +300,8 @@ impl Grid<'_> {
             return Err(OnCircle);
         }
         let h = b.theta - a.theta;
-        let reach = |s: &Sample| s.d.norm_sqr().sqrt() * h / 2.0 + self.m2 * h * h / 8.0 + self.tiny;
+        let reach =
+            |s: &Sample| s.d.norm_sqr().sqrt() * h / 2.0 + self.m2 * h * h / 8.0 + self.tiny;
         if reach(&a) < na && reach(&b) < nb {
             return Ok((b.f / a.f).arg());
         }
@@ -371,7 +372,8 @@ fn quick_turn(
     }
     let tm = 0.5 * (ta + tb);
     let fm = f(tm);
-    Ok(quick_turn(f, ta, fa, tm, fm, tiny, depth - 1)? + quick_turn(f, tm, fm, tb, fb, tiny, depth - 1)?)
+    Ok(quick_turn(f, ta, fa, tm, fm, tiny, depth - 1)?
+        + quick_turn(f, tm, fm, tb, fb, tiny, depth - 1)?)
 }
 
 impl SampledLoop {

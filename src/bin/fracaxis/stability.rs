@@ -38,7 +38,8 @@ use crate::output::{AxisChoice, CliResult};
 /// one is marked.
 ///
 /// The daemon (fracaxis run, SIGHUP) runs only gains whose continuous ideal and configured sampled
-/// loop are both stable with M_s ≤ [safety].max_sensitivity; the last line says whether it would.
+/// loop are both stable with M_s ≤ [safety].max_sensitivity; the line after the table says whether
+/// it would.
 /// Exit code 0 whatever the verdict, unless --check.
 #[derive(clap::Args, Debug)]
 #[command(
@@ -73,8 +74,8 @@ pub fn run(a: Args) -> CliResult {
     let plant = c.plant_for("fracaxis stability")?;
     let in_file = |e: &dyn std::fmt::Display| format!("{}: {e}", c.path.display());
     // The gate's own judgement of the configured loop (the daemon's call), and the other timing.
-    let verdict = judge(&c.controller.gains, &plant, SampledLoop::timing_of(&c))
-        .map_err(|e| in_file(&e))?;
+    let verdict =
+        judge(&c.controller.gains, &plant, SampledLoop::timing_of(&c)).map_err(|e| in_file(&e))?;
     let gate = verdict.admit(c.safety.max_sensitivity);
     let cont: &ContinuousReport = &verdict.continuous;
     if let Some(dir) = &a.out {
