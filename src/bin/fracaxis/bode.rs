@@ -23,10 +23,10 @@ use crate::output::{ensure_dir, load_all, name_of, write_csv, AxisChoice, CliRes
 /// −3 dB bandwidth (rad/s). The loop as it runs, for each config with [plant]: L(e^{jωTs}) of
 /// the law as discretised ([controller].period, memory), the zero-order-hold plant and
 /// [drive].torque_apply, on 0 < ω ≤ π/Ts: its crossover, phase margin, gain margin, peak
-/// sensitivity M_s and delay margin in periods — or UNSTABLE with its poles outside the unit
-/// circle, where margins mean nothing. The figures controller.svg (Figs. 2, 9) and
-/// closed-loop.svg (Fig. 6) are the continuous ideal; sampled.svg (--sampled) is the loop as it
-/// runs. Without [plant] only the controller's C(jω) is given. The stability verdicts and the
+/// sensitivity M_s and delay margin in periods — or UNSTABLE as sampled with its spectral radius
+/// (where computed), where margins mean nothing. The figures controller.svg and closed-loop.svg
+/// (the paper's Figs. 5 and 6; controller.svg alone, Figs. 2 and 9) are the continuous ideal;
+/// sampled.svg (--sampled) is the loop as it runs. Without [plant] only the controller's C(jω) is given. The stability verdicts and the
 /// daemon's gate are `fracaxis stability`'s.
 #[derive(clap::Args, Debug)]
 #[command(
