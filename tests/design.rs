@@ -1,6 +1,7 @@
 //! `fracaxis design`: the PID it writes, checked on a sampled loop computed here from the plant's
 //! zero-order-hold closed form (not the project's `SampledLoop`), and the written configurations
-//! accepted by `sim` and `stability`.
+//! accepted by `sim` and by `stability --check` (the daemon's gain gate); the same check refuses
+//! a written design made unstable and one with too little margin (M_s above the gate's limit).
 
 use std::path::PathBuf;
 use std::process::Command;
@@ -119,8 +120,24 @@ fn the_papers_pid_is_found_again_from_its_own_crossover_and_margin() {
     }
 }
 
+/// `stability --check --json` on `path`: the exit status and the gate's verdict in the JSON.
+fn check(path: &std::path::Path) -> (bool, serde_json::Value, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_fracaxis"))
+        .args(["stability", "--check", "--json", "--config"])
+        .arg(path)
+        .output()
+        .unwrap();
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stderr)));
+    (
+        out.status.success(),
+        v,
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
 #[test]
-fn the_written_configs_run_in_sim_and_stability() {
+fn the_written_configs_run_in_sim_and_the_gate_judges_them_by_their_figures() {
     let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("design-out");
     let _ = std::fs::remove_dir_all(&dir);
     let v = design(&["--out", dir.to_str().unwrap()]);
@@ -129,25 +146,94 @@ fn the_written_configs_run_in_sim_and_stability() {
         .enumerate()
     {
         let path = dir.join(f);
-        for cmd in ["sim", "stability"] {
-            let out = Command::new(env!("CARGO_BIN_EXE_fracaxis"))
-                .args([cmd, "--config", path.to_str().unwrap(), "--json"])
-                .output()
-                .unwrap();
-            assert!(
-                out.status.success(),
-                "{cmd} {f}: {}",
-                String::from_utf8_lossy(&out.stderr)
-            );
-            if cmd == "sim" {
-                let s: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-                assert_eq!(s["gains"], v["runs"][i]["gains"], "{f}");
-                assert!(s["e_max"].as_f64().unwrap().is_finite());
-            }
+        let out = Command::new(env!("CARGO_BIN_EXE_fracaxis"))
+            .args(["sim", "--config", path.to_str().unwrap(), "--json"])
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "sim {f}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let s: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert_eq!(s["gains"], v["runs"][i]["gains"], "{f}");
+        assert!(s["e_max"].as_f64().unwrap().is_finite());
+        // The gate's verdict, held to the figures it is made of: admitted exactly when both
+        // loops are stable and M_s ≤ [safety].max_sensitivity (2), with the M_s that design
+        // itself reported for the file. The designed PID (50°, M_s ≈ 1.26) is admitted; the
+        // C_H and C_L the ρ rule derives from it have M_s ≈ 2.2–2.3 and are refused.
+        let (ok, g, stderr) = check(&path);
+        let ms = g["sampled"]["ms"].as_f64().unwrap();
+        let designed_ms = v["runs"][i]["sampled"]["ms"].as_f64().unwrap();
+        assert!(
+            (ms - designed_ms).abs() < 1e-9 * ms,
+            "{f}: {ms} against {designed_ms}"
+        );
+        let admissible = g["stable"] == true && g["sampled"]["stable"] == true && ms <= 2.0;
+        assert_eq!(ok, admissible, "stability --check {f}: {stderr}");
+        assert_eq!(g["gate"]["admitted"], admissible, "{f}");
+        assert_eq!(stderr.is_empty(), admissible, "{f}: {stderr}");
+        if *f == "pid.toml" {
+            assert!(ok && ms < 1.3, "{f}: M_s {ms}: {stderr}");
         }
         let text = std::fs::read_to_string(&path).unwrap();
         assert!(
             text.contains("[plant]") && text.contains("[trajectory]") && text.contains("[drive]")
         );
     }
+}
+
+#[test]
+fn the_check_refuses_an_unstable_design_and_one_with_too_little_margin() {
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("design-refused");
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    // 20° of phase margin: stable, but M_s ≥ 1/(2 sin(PM/2)) = 2.88 > the gate's 2.
+    let low = dir.join("low-margin");
+    design(&[
+        "--crossover",
+        "35",
+        "--phase-margin",
+        "20",
+        "--out",
+        low.to_str().unwrap(),
+    ]);
+    let (ok, g, stderr) = check(&low.join("pid.toml"));
+    assert!(!ok, "a 20° design passed --check: {g}");
+    assert_eq!(g["sampled"]["stable"], true);
+    let ms = g["sampled"]["ms"].as_f64().unwrap();
+    assert!(
+        ms > 1.0 / (2.0 * 10f64.to_radians().sin()) - 1e-6,
+        "M_s {ms}"
+    );
+    assert_eq!(g["gate"]["admitted"], false);
+    assert!(!stderr.is_empty());
+    // The default design with its gains 200 times higher: stable in the continuous ideal (a PID
+    // on this plant is, for any positive gains with K_p(B + K_d) > J K_i), unstable as sampled at
+    // 6 ms.
+    let base = dir.join("base");
+    design(&["--out", base.to_str().unwrap()]);
+    let text = std::fs::read_to_string(base.join("pid.toml")).unwrap();
+    let hot: String = text
+        .lines()
+        .map(|l| {
+            for key in ["kp", "ki", "kd"] {
+                if let Some(rest) = l.strip_prefix(&format!("{key} = ")) {
+                    let x: f64 = rest.trim().parse().unwrap();
+                    return format!("{key} = {}\n", 200.0 * x);
+                }
+            }
+            format!("{l}\n")
+        })
+        .collect();
+    assert_ne!(hot, text);
+    let bad = dir.join("hot.toml");
+    std::fs::write(&bad, hot).unwrap();
+    let (ok, g, stderr) = check(&bad);
+    assert!(!ok, "{g}");
+    assert_eq!(g["stable"], true);
+    assert_eq!(g["sampled"]["stable"], false);
+    assert!(g["sampled"]["unstable_poles"].as_u64().unwrap() >= 1);
+    assert_eq!(g["gate"]["admitted"], false);
+    assert!(!stderr.is_empty());
 }
