@@ -160,8 +160,8 @@ fn the_written_configs_run_in_sim_and_the_gate_judges_them_by_their_figures() {
         assert!(s["e_max"].as_f64().unwrap().is_finite());
         // The gate's verdict, held to the figures it is made of: admitted exactly when both
         // loops are stable and M_s ≤ [safety].max_sensitivity (2), with the M_s that design
-        // itself reported for the file. The designed PID (50°, M_s ≈ 1.26) is admitted; the
-        // C_H and C_L the ρ rule derives from it have M_s ≈ 2.2–2.3 and are refused.
+        // itself reported for the file. Which of the three the gate admits follows from those
+        // figures alone; the designed PID (50°, M_s ≈ 1.26) must be admitted.
         let (ok, g, stderr) = check(&path);
         let ms = g["sampled"]["ms"].as_f64().unwrap();
         let designed_ms = v["runs"][i]["sampled"]["ms"].as_f64().unwrap();
