@@ -102,6 +102,7 @@ fn ctl_talks_to_the_daemon_and_reports_refusals() {
         move || {
             rt.block_on(socket.serve(
                 std::sync::Arc::new(fracaxis::axis::service::AxisSet::single(axis)),
+                Arc::default(),
                 async move {
                     let _ = rx.await;
                 },

@@ -91,6 +91,9 @@ pub struct AxisSetup {
     pub name: String,
     /// The axis's whole validated configuration; `config.drive.node_id` is the axis's `node_id`.
     pub config: Config,
+    /// The axis's tables as read (its `[[axis]]` tables merged in, defaults filled): what a
+    /// reload compares key by key ([`crate::daemon::reload`]).
+    pub raw: RawConfig,
 }
 
 /// A configuration file as the daemon reads it: one or several axes on one bus.
@@ -216,12 +219,13 @@ impl AxesConfig {
             line: e.span().map(|s| line_of(source, s.start)),
             message: e.message().to_string(),
         })?;
-        let (config, bus) = Config::validate(raw, source, path, None)?;
+        let (config, bus) = Config::validate(raw.clone(), source, path, None)?;
         Ok(AxesConfig {
             path: path.to_owned(),
             axes: vec![AxisSetup {
                 name: SINGLE_AXIS_NAME.into(),
                 config,
+                raw,
             }],
             bus,
         })
@@ -702,7 +706,7 @@ impl<'i> Multi<'i> {
             ));
         }
         let (config, bus) =
-            Config::validate(raw, self.source, self.path, Some(&lines)).map_err(|e| {
+            Config::validate(raw.clone(), self.source, self.path, Some(&lines)).map_err(|e| {
                 let mut e = prefix(e);
                 if !skipped.is_empty() && e.message.contains("is required by law") {
                     e.message.push_str(
@@ -711,6 +715,6 @@ impl<'i> Multi<'i> {
                 }
                 e
             })?;
-        Ok((AxisSetup { name, config }, bus, inherited))
+        Ok((AxisSetup { name, config, raw }, bus, inherited))
     }
 }

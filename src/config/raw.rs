@@ -3,12 +3,12 @@
 
 use std::path::PathBuf;
 
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 use crate::control::Criterion;
 
 /// `[plant]`, the axis model.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawPlant {
     /// J, kg·m².
@@ -19,7 +19,7 @@ pub struct RawPlant {
 
 /// `[rotor]`: the virtual rotor's own physics, read only by `virtual-rotor` (the daemon and the
 /// offline tools ignore it), so the simulated axis can differ from the `[plant]` model.
-#[derive(Debug, Clone, Default, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawRotor {
     /// J, kg·m² (default: `[plant].inertia`).
@@ -53,7 +53,7 @@ fn default_noise_seed() -> u64 {
 }
 
 /// `[rotor.load]` as written.
-#[derive(Debug, Clone, Copy, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawLoad {
     /// J_l, kg·m²: the part of `[rotor].inertia` beyond the shaft.
@@ -66,7 +66,7 @@ pub struct RawLoad {
 }
 
 /// `[controller]` as written.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawController {
     /// "pid" | "pilambdadmu" | "piidd"
@@ -105,7 +105,7 @@ fn default_memory() -> usize {
 }
 
 /// `[controller.tune]` as written.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawTune {
     #[allow(missing_docs)]
@@ -126,7 +126,7 @@ fn default_criterion() -> Criterion {
 }
 
 /// `[trajectory]` as written.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawTrajectory {
     /// Only "trapezoid" for now.
@@ -145,7 +145,7 @@ fn default_kind() -> String {
 }
 
 /// `[sim]` as written.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawSim {
     /// s
@@ -166,7 +166,7 @@ impl Default for RawSim {
 }
 
 /// When the drive applies a received target torque.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum TorqueApply {
     /// As soon as the RPDO arrives (the paper's DTS: M_k acts from instant k).
@@ -176,7 +176,7 @@ pub enum TorqueApply {
 }
 
 /// `[drive]` as written.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawDrive {
     /// N·m (0x6076 holds mN·m).
@@ -268,7 +268,7 @@ fn default_homing_timeout_ms() -> u64 {
 }
 
 /// `[drive].polarity`: the sense of the drive's position and velocity (object 0x607E).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Polarity {
     /// 0x607E = 0.
@@ -279,7 +279,7 @@ pub enum Polarity {
 }
 
 /// One `[[drive.sdo]]` as written; the spans give the lines of errors.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawSdoWrite {
     /// Object index, 0x0000…0xFFFF.
@@ -366,7 +366,7 @@ impl Default for RawDrive {
 }
 
 /// The whole file as written.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawConfig {
     /// The controller's name in legends and tables (a top-level key, before the first table).
@@ -407,7 +407,7 @@ pub const BITRATES: [u32; 8] = [
 ];
 
 /// `[bus]` as written: the CAN bus that all axes share.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawBus {
     /// bit/s, one of [`BITRATES`].
@@ -435,7 +435,7 @@ impl Default for RawBus {
 }
 
 /// `[rt]` as written: the real-time thread.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawRt {
     /// SCHED_FIFO priority, 1…99.
@@ -472,7 +472,7 @@ impl Default for RawRt {
 }
 
 /// `[safety]` as written: the supervision of the loop.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawSafety {
     /// rad
@@ -535,7 +535,7 @@ pub const DEFAULT_STATE: &str = "/var/lib/fracaxis/state";
 pub const LOG_LEVELS: [&str; 6] = ["off", "error", "warn", "info", "debug", "trace"];
 
 /// `[daemon]` as written: the services around the loop.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawDaemon {
     /// The control socket's path.

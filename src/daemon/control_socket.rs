@@ -1,5 +1,6 @@
 //! The control socket: a Unix stream listener that answers [`protocol`] lines
-//! from any number of clients through the [`Axis`](crate::axis::service::Axis).
+//! from any number of clients through the [`Axis`](crate::axis::service::Axis), and says while
+//! a review of the file runs ([`ReloadStatus`]).
 //!
 //! The socket file is created mode 0660 (set explicitly, whatever the umask), a stale file left by
 //! a crashed daemon is removed at start only if nothing answers on it, and the file is removed
@@ -16,6 +17,7 @@ use tokio::net::UnixListener;
 
 use super::protocol::{self, MAX_LINE};
 use crate::axis::service::AxisSet;
+use crate::daemon::reload::ReloadStatus;
 
 /// The mode of the socket file: owner and group may connect.
 pub const SOCKET_MODE: u32 = 0o660;
@@ -86,17 +88,23 @@ impl ControlSocket {
 
     /// Accept clients until `shutdown` completes, each served by its own task; then stop
     /// accepting and remove the socket file (connections already open finish their line).
-    pub async fn serve(self, axes: Arc<AxisSet>, shutdown: impl std::future::Future<Output = ()>) {
+    /// `reload` is reported in the replies that depend on it.
+    pub async fn serve(
+        self,
+        axes: Arc<AxisSet>,
+        reload: Arc<ReloadStatus>,
+        shutdown: impl std::future::Future<Output = ()>,
+    ) {
         tokio::pin!(shutdown);
         loop {
             tokio::select! {
                 _ = &mut shutdown => break,
                 accepted = self.listener.accept() => match accepted {
                     Ok((stream, _)) => {
-                        let axes = axes.clone();
+                        let (axes, reload) = (axes.clone(), reload.clone());
                         tokio::spawn(async move {
                             let (read, write) = stream.into_split();
-                            if let Err(e) = serve_client(axes.as_ref(), read, write).await {
+                            if let Err(e) = serve_client(axes.as_ref(), &reload, read, write).await {
                                 tracing::debug!("control client gone: {e}");
                             }
                         });
@@ -126,6 +134,7 @@ impl Drop for ControlSocket {
 /// Answer the lines of one client until it closes its side.
 pub async fn serve_client(
     axis: &AxisSet,
+    reload: &ReloadStatus,
     read: impl AsyncRead + Unpin,
     mut write: impl AsyncWrite + Unpin,
 ) -> io::Result<()> {
@@ -142,7 +151,7 @@ pub async fn serve_client(
         }
         let reply = if line.last() == Some(&b'\n') {
             line.pop();
-            protocol::answer(axis, &line)
+            protocol::answer(axis, reload, &line)
         } else if line.len() > MAX_LINE {
             // Skip the rest of the overlong line, then answer it.
             let mut rest = Vec::new();
@@ -162,7 +171,7 @@ pub async fn serve_client(
             s
         } else {
             // The client closed without a final newline: answer what it sent.
-            protocol::answer(axis, &line)
+            protocol::answer(axis, reload, &line)
         };
         write.write_all(reply.as_bytes()).await?;
         write.flush().await?;
@@ -210,6 +219,7 @@ mod tests {
         let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
         let server = tokio::spawn(socket.serve(
             Arc::new(AxisSet::single(axis.clone())),
+            Arc::default(),
             async move {
                 let _ = stop_rx.await;
             },
@@ -272,6 +282,7 @@ mod tests {
         let mut out = Vec::new();
         serve_client(
             &axis,
+            &ReloadStatus::default(),
             &b"{\"cmd\":\"gains\"}\n{\"cmd\":\"stop\"}"[..],
             &mut out,
         )

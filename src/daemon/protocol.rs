@@ -13,6 +13,9 @@
 //! "peak_torque","torque_limit","peak_speed"}}` (the plan, see [`crate::axis::excitation`]),
 //! `{"ok":true,"gains":{"law":…,"kp":…,…}}`, or `{"ok":false,"error":"…"}` — also for a line that
 //! is not valid JSON or not a known request, so a client's mistake never costs it the connection.
+//! While a review of the configuration file runs (SIGHUP), the replies to `status` and `gains` —
+//! whose gains may change when it ends — carry `"reload":"in progress"` (see
+//! [`ReloadStatus::describe`]); without a review they have no `reload` key.
 //!
 //! This module is pure: bytes in, bytes out, through an [`AxisSet`]. It does no I/O of its own.
 
@@ -23,6 +26,7 @@ use serde_json::{json, Value};
 
 use crate::axis::excitation::IdentifySpec;
 use crate::axis::service::{AxisCommand, AxisError, AxisSet};
+use crate::daemon::reload::ReloadStatus;
 
 /// The longest request line accepted, bytes (without the newline).
 pub const MAX_LINE: usize = 4096;
@@ -306,10 +310,20 @@ pub fn execute(axes: &AxisSet, request: Request) -> Value {
     }
 }
 
-/// Answer one request line (without its newline): the reply line, newline included.
-pub fn answer(axes: &AxisSet, line: &[u8]) -> String {
+/// Answer one request line (without its newline): the reply line, newline included; `reload`
+/// is reported in the replies that depend on it.
+pub fn answer(axes: &AxisSet, reload: &ReloadStatus, line: &[u8]) -> String {
     let reply = match parse_request(line) {
-        Ok(request) => execute(axes, request),
+        Ok(request) => {
+            let reports = matches!(request, Request::Status { .. } | Request::Gains { .. });
+            let mut reply = execute(axes, request);
+            if let (true, Some(state), Some(object)) =
+                (reports, reload.describe(), reply.as_object_mut())
+            {
+                object.insert("reload".into(), json!(state));
+            }
+            reply
+        }
         Err(message) => error_reply(&message),
     };
     let mut s = reply.to_string();
@@ -329,7 +343,7 @@ mod tests {
     }
 
     fn reply(axis: &Arc<FakeAxis>, line: &str) -> Value {
-        let text = answer(&set(axis), line.as_bytes());
+        let text = answer(&set(axis), &ReloadStatus::default(), line.as_bytes());
         assert!(text.ends_with('\n') && !text[..text.len() - 1].contains('\n'));
         serde_json::from_str(&text).unwrap()
     }
@@ -344,6 +358,24 @@ mod tests {
         assert_eq!(r["status"]["gains"]["law"], "pid");
         assert_eq!(r["status"]["gains"]["kd"], 0.035);
         assert_eq!(r["status"]["latency"]["p99_us"], 40.0);
+    }
+
+    #[test]
+    fn status_and_gains_say_while_a_review_runs() {
+        let axis = Arc::new(FakeAxis::new());
+        let reload = ReloadStatus::default();
+        let ask = |line: &str| -> Value {
+            serde_json::from_str(&answer(&set(&axis), &reload, line.as_bytes())).unwrap()
+        };
+        assert_eq!(ask(r#"{"cmd":"status"}"#).get("reload"), None);
+        reload.set(crate::daemon::reload::REVIEWING);
+        let r = ask(r#"{"cmd":"status"}"#);
+        assert_eq!((&r["reload"], &r["status"]["state"]), (&json!("in progress"), &json!("holding")));
+        assert_eq!(ask(r#"{"cmd":"gains"}"#)["reload"], "in progress");
+        // A command does not depend on it.
+        assert_eq!(ask(r#"{"cmd":"stop"}"#), json!({"ok":true}));
+        reload.set(crate::daemon::reload::IDLE);
+        assert_eq!(ask(r#"{"cmd":"gains"}"#).get("reload"), None);
     }
 
     #[test]
@@ -438,7 +470,7 @@ mod tests {
             let e = r["error"].as_str().unwrap();
             assert!(e.contains(needle), "{line}: {e}");
         }
-        let r = answer(&set(&axis), b"\xff\xfe");
+        let r = answer(&set(&axis), &ReloadStatus::default(), b"\xff\xfe");
         assert!(r.contains("not UTF-8"), "{r}");
         assert!(axis.commands.lock().unwrap().is_empty());
     }
@@ -511,7 +543,7 @@ mod tests {
             Some(group.clone()),
         );
         let ask =
-            |line: &str| -> Value { serde_json::from_str(&answer(&set, line.as_bytes())).unwrap() };
+            |line: &str| -> Value { serde_json::from_str(&answer(&set, &ReloadStatus::default(), line.as_bytes())).unwrap() };
         // Status without a name: every axis, by name.
         let r = ask(r#"{"cmd":"status"}"#);
         assert_eq!(r["axes"]["a"]["state"], "holding", "{r}");

@@ -1,20 +1,34 @@
 //! Live retuning on SIGHUP: decide whether the configuration file now on disk may replace the
-//! gains of the running loop.
+//! gains of the running loop, and run that review off the services thread.
 //!
 //! [`review_reload`] re-reads and fully validates the file (syntax, unknown keys, units, ranges,
-//! the ρ rule's bounds: all by [`Config::parse`]), refuses every change that the running loop
-//! cannot take without a restart, naming the key, and asks a stability check (the gain gate of
-//! [`crate::control::gate()`] in the daemon — continuous and sampled loop, M_s — a stand-in in
-//! tests) for its verdict on the new gains with the file's `[plant]` and timing. Only gains
-//! come out; the caller hands them to the axis, which applies them bumplessly.
+//! the ρ rule's bounds: all by [`AxesConfig::parse`]) and compares, for every running axis, the
+//! tables it was started with and the file's, key by key, as serde reads them ([`RawConfig`],
+//! with the axis's `[[axis]]` tables merged in and every default filled): every key the
+//! configuration types know is compared, none is listed here. Only the gains are live
+//! ([`is_live`]); any other key that changed is refused by `[section].key`, with its running
+//! value, its value in the file and its line. Gains that may be applied go to a stability check
+//! (the gain gate of [`crate::control::gate()`] in the daemon — continuous and sampled loop,
+//! M_s — a stand-in in tests) with the file's `[plant]` and timing. Only gains come out; the
+//! caller hands them to the axis, which applies them bumplessly.
+//!
+//! The gate's cost grows with `[controller].memory` (seconds for thousands of taps), so
+//! [`Reviews`] runs each review on a thread of its own: the services thread goes on pinging the
+//! systemd watchdog and answering the control socket ([`ReloadStatus`] says "in progress" there),
+//! and a SIGHUP during a review asks for one more review after it.
 //!
 //! This module decides; it never touches the axis, and a refusal leaves the running loop as it was.
 
+use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU8, Ordering};
+use std::sync::Arc;
 
+use serde_json::Value;
 use thiserror::Error;
+use toml::de::{DeTable, DeValue};
 
-use crate::config::{locate, Config, ConfigError};
+use crate::config::{AxesConfig, AxisSetup, Config, ConfigError, RawConfig, GAIN_KEYS};
 use crate::control::Gains;
 use crate::plant::Plant;
 
@@ -24,146 +38,202 @@ pub enum ReloadRefusal {
     /// The file does not read, parse or validate.
     #[error("configuration refused: {0}")]
     Invalid(#[from] ConfigError),
+    /// The file's axes are not the running ones (added, removed, renamed or reordered).
+    #[error("{}: the axes changed from {} to {}; they cannot change while running (restart the service)", path.display(), was.join(", "), now.join(", "))]
+    AxesChanged {
+        /// The file.
+        path: PathBuf,
+        /// The running axes.
+        was: Vec<String>,
+        /// The file's.
+        now: Vec<String>,
+    },
     /// A setting changed that the running loop cannot take.
-    #[error("{}{}: {key} changed from {was} to {now}; it cannot be applied while running (restart the service to use it)", path.display(), line.map(|l| format!(":{l}")).unwrap_or_default())]
+    #[error("{}{}: {key} changed from {was} to {now}; it cannot be applied while running (restart the service to use it){}", path.display(), line.map(|l| format!(":{l}")).unwrap_or_default(), if more.is_empty() { String::new() } else { format!("; also changed: {}", more.join(", ")) })]
     NotLive {
         /// The file.
         path: PathBuf,
         /// Its line, where known.
         line: Option<usize>,
-        /// `[section].key`
+        /// `[section].key` (`name` for a top-level key, `[section]` for a whole table).
         key: String,
         /// The running value.
         was: String,
         /// The value in the file.
         now: String,
+        /// The other settings that changed and cannot be applied live, by name, in file order.
+        more: Vec<String>,
     },
     /// The stability check (the gain gate) rejected the new gains.
     #[error("new gains refused by the gain gate: {0}")]
     Unstable(String),
+    /// The review itself could not run to its end.
+    #[error("the review of the file failed: {0}")]
+    Failed(String),
 }
 
-/// One setting that must not change live: section, key, running value, value on disk.
-type Fixed = (&'static str, &'static str, String, String);
+/// One key whose value differs between the running tables and the file's.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Change {
+    /// Its path in the tables: `["controller", "tune", "kp"]`, `["name"]`, `["plant"]`.
+    pub path: Vec<String>,
+    /// The running value (`null`: not set).
+    pub was: Value,
+    /// The file's.
+    pub now: Value,
+}
 
-/// Every setting of `now` that differs from `was` and cannot be applied live.
-fn fixed_settings(was: &Config, now: &Config) -> Vec<Fixed> {
-    let (a, b) = (was, now);
-    let mut keys: Vec<Fixed> = vec![
-        (
-            "plant",
-            "inertia",
-            a.plant.map_or("none".into(), |p| p.inertia.to_string()),
-            b.plant.map_or("none".into(), |p| p.inertia.to_string()),
-        ),
-        (
-            "plant",
-            "damping",
-            a.plant.map_or("none".into(), |p| p.damping.to_string()),
-            b.plant.map_or("none".into(), |p| p.damping.to_string()),
-        ),
-        (
-            "controller",
-            "law",
-            a.controller.gains.law_name().to_string(),
-            b.controller.gains.law_name().to_string(),
-        ),
-        (
-            "controller",
-            "period",
-            a.controller.period.to_string(),
-            b.controller.period.to_string(),
-        ),
-        (
-            "controller",
-            "memory",
-            a.controller.memory.to_string(),
-            b.controller.memory.to_string(),
-        ),
-        (
-            "controller",
-            "torque_limit",
-            format!("{:?}", a.controller.torque_limit),
-            format!("{:?}", b.controller.torque_limit),
-        ),
-        (
-            "drive",
-            "rated_torque",
-            a.drive.rated_torque.to_string(),
-            b.drive.rated_torque.to_string(),
-        ),
-        (
-            "drive",
-            "counts_per_rev",
-            a.drive.counts_per_rev.to_string(),
-            b.drive.counts_per_rev.to_string(),
-        ),
-        (
-            "drive",
-            "torque_apply",
-            format!("{:?}", a.drive.torque_apply),
-            format!("{:?}", b.drive.torque_apply),
-        ),
-        (
-            "daemon",
-            "socket",
-            a.daemon.socket.display().to_string(),
-            b.daemon.socket.display().to_string(),
-        ),
-        (
-            "daemon",
-            "records",
-            a.daemon.records.display().to_string(),
-            b.daemon.records.display().to_string(),
-        ),
-        (
-            "daemon",
-            "log_level",
-            a.daemon.log_level.clone(),
-            b.daemon.log_level.clone(),
-        ),
-    ];
-    // The move profile; `distance` and `[sim]` only serve the offline simulation.
-    let profile = |c: &Config| c.trajectory.map(|t| (t.accel, t.speed));
-    match (profile(a), profile(b)) {
-        (Some((aa, sa)), Some((ab, sb))) => {
-            keys.push(("trajectory", "accel", aa.to_string(), ab.to_string()));
-            keys.push(("trajectory", "speed", sa.to_string(), sb.to_string()));
+impl Change {
+    /// The setting as a reader of the file names it: `[controller.tune].kp`, `name` (a
+    /// top-level key), `[plant]` (a whole table given or removed), `[[drive.sdo]]` (a list of
+    /// tables, compared whole).
+    pub fn name(&self) -> String {
+        let table = |v: &Value| v.is_object();
+        let tables = |v: &Value| v.as_array().is_some_and(|a| a.iter().any(Value::is_object));
+        let whole = self.path.join(".");
+        if tables(&self.was) || tables(&self.now) {
+            format!("[[{whole}]]")
+        } else if table(&self.was) || table(&self.now) {
+            format!("[{whole}]")
+        } else {
+            match self.path.split_last() {
+                Some((key, [])) => key.clone(),
+                Some((key, section)) => format!("[{}].{key}", section.join(".")),
+                None => String::new(),
+            }
         }
-        (x, y) => keys.push((
-            "trajectory",
-            "",
-            if x.is_some() { "present" } else { "absent" }.into(),
-            if y.is_some() { "present" } else { "absent" }.into(),
-        )),
     }
-    // PI^λD^μ orders: new orders mean new weight tables, built (allocated) outside the loop only.
-    if let (Gains::PiLambdaDMu(x), Gains::PiLambdaDMu(y)) = (a.controller.gains, b.controller.gains)
-    {
-        keys.push((
-            "controller",
-            "lambda",
-            x.lambda.to_string(),
-            y.lambda.to_string(),
-        ));
-        keys.push(("controller", "mu", x.mu.to_string(), y.mu.to_string()));
-    }
-    // Every other table the loop was started with.
-    let sections: [(&'static str, String, String); 3] = [
-        ("drive", format!("{:?}", a.drive), format!("{:?}", b.drive)),
-        ("rt", format!("{:?}", a.rt), format!("{:?}", b.rt)),
-        (
-            "safety",
-            format!("{:?}", a.safety),
-            format!("{:?}", b.safety),
-        ),
-    ];
-    for (section, was, now) in sections {
-        keys.push((section, "", was, now));
-    }
-    keys.retain(|(_, _, was, now)| was != now);
-    keys
 }
+
+/// A value as the refusal shows it.
+fn show(v: &Value) -> String {
+    match v {
+        Value::Null => "none (not set)".into(),
+        Value::Object(_) => "a table".into(),
+        Value::Array(a) if a.iter().any(Value::is_object) => format!("{} tables", a.len()),
+        other => other.to_string(),
+    }
+}
+
+/// Every key whose value differs between `was` and `now`, both read by serde from a file (so
+/// every key the types know, defaults filled, is there): tables are compared key by key, a key
+/// missing on one side counts as not set, anything else (values, lists) is compared whole.
+pub fn changes(was: &RawConfig, now: &RawConfig) -> Vec<Change> {
+    fn walk(path: &mut Vec<String>, a: &Value, b: &Value, out: &mut Vec<Change>) {
+        match (a, b) {
+            (Value::Object(x), Value::Object(y)) => {
+                let keys: BTreeSet<&String> = x.keys().chain(y.keys()).collect();
+                for k in keys {
+                    path.push(k.clone());
+                    walk(
+                        path,
+                        x.get(k).unwrap_or(&Value::Null),
+                        y.get(k).unwrap_or(&Value::Null),
+                        out,
+                    );
+                    path.pop();
+                }
+            }
+            _ if a != b => out.push(Change {
+                path: path.clone(),
+                was: a.clone(),
+                now: b.clone(),
+            }),
+            _ => {}
+        }
+    }
+    // The raw types hold numbers, strings, booleans, lists and tables only: they always
+    // serialise.
+    let (a, b) = match (serde_json::to_value(was), serde_json::to_value(now)) {
+        (Ok(a), Ok(b)) => (a, b),
+        _ => return Vec::new(),
+    };
+    let mut out = Vec::new();
+    walk(&mut Vec::new(), &a, &b, &mut out);
+    out
+}
+
+/// Whether a change of the setting at `path` may be handed to the running loop: the gains, and
+/// nothing else. The gains are the `[controller]` keys of [`GAIN_KEYS`] (the ones an
+/// `[axis.controller]` replaces as a group) with all of `[controller.tune]`. Among them the
+/// orders λ and μ of PI^λD^μ size the law's weight tables, built before the loop starts:
+/// [`review_reload`] refuses a change of them on the validated gains.
+pub fn is_live(path: &[String]) -> bool {
+    match path {
+        [section, key, ..] if section == "controller" => GAIN_KEYS.contains(&key.as_str()),
+        _ => false,
+    }
+}
+
+/// The 1-based line of byte `offset` of `source`.
+fn line_at(source: &str, offset: usize) -> usize {
+    source.as_bytes()[..offset.min(source.len())]
+        .iter()
+        .filter(|&&b| b == b'\n')
+        .count()
+        + 1
+}
+
+/// Where the setting at `path` is written for the `axis`-th axis: in its `[[axis]]` table if
+/// set there, else at the top level; failing that the header of the nearest table that is
+/// written, else none.
+pub fn key_line(source: &str, axis: usize, path: &[String]) -> Option<usize> {
+    /// (offset, found the key itself)
+    fn find(t: &DeTable<'_>, path: &[String]) -> Option<(usize, bool)> {
+        let (first, rest) = path.split_first()?;
+        let (k, v) = t.get_key_value(first.as_str())?;
+        if rest.is_empty() {
+            return Some((k.span().start, true));
+        }
+        match v.get_ref().as_table() {
+            Some(inner) => find(inner, rest).or(Some((v.span().start, false))),
+            None => Some((k.span().start, false)),
+        }
+    }
+    let doc = DeTable::parse(source).ok()?;
+    let top = doc.get_ref();
+    let own = top
+        .get("axis")
+        .and_then(|a| match a.get_ref() {
+            DeValue::Array(items) => items.get(axis),
+            _ => None,
+        })
+        .and_then(|item| item.get_ref().as_table())
+        .and_then(|t| {
+            // An axis's drive node ID is its `node_id`.
+            if path == ["drive", "node_id"] {
+                find(t, &path[1..])
+            } else {
+                find(t, path)
+            }
+        });
+    let shared = find(top, path);
+    let best = match (own, shared) {
+        (Some((o, true)), _) => o,
+        (_, Some((s, true))) => s,
+        (Some((o, false)), _) => o,
+        (None, Some((s, false))) => s,
+        (None, None) => return None,
+    };
+    Some(line_at(source, best))
+}
+
+/// A running axis' new gains, as the review passed them, and the tables they came from (the
+/// ones to compare the next reload with).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Reviewed {
+    /// The gains to hand to the loop.
+    pub gains: Gains,
+    /// The axis' tables as now read.
+    pub raw: RawConfig,
+}
+
+/// The verdict of one review: per running axis, in order, its new gains or why not; `Err` when
+/// the file as a whole was refused.
+pub type FileVerdict = Result<Vec<Result<Reviewed, ReloadRefusal>>, ReloadRefusal>;
+
+/// The stability check a review asks of gains that may be applied.
+pub type Gate = Arc<dyn Fn(&Gains, &Plant, &Config) -> Result<(), String> + Send + Sync>;
 
 /// The daemon's stability check, at start and on every reload: the gain gate
 /// ([`crate::control::gate()`]) on `gains` with `plant`, run with `config`'s period, memory and
@@ -189,59 +259,223 @@ pub fn gain_gate(gains: &Gains, plant: &Plant, config: &Config) -> Result<(), St
     }
 }
 
-/// Review the file at `path` as a replacement for the running configuration `current`: the new
-/// gains if they may be applied live, else why not. `check` is the stability test of the gains
-/// with the plant, run as the (unchanged) rest of the file says (`Err` carries its reason).
+/// Review the file at `path` as a replacement for the running axes `current` (the tables each
+/// was started with, or last retuned from): per axis, the new gains if they may be applied
+/// live, else why not. `check` is the stability test of the gains with the plant, run as the
+/// (unchanged) rest of the file says (`Err` carries its reason).
 pub fn review_reload(
-    current: &Config,
-    axis: &str,
+    current: &[AxisSetup],
     path: &Path,
-    check: impl Fn(&Gains, &Plant, &Config) -> Result<(), String>,
-) -> Result<Gains, ReloadRefusal> {
-    // As Config::load, keeping the text to point at the offending line.
+    check: &(dyn Fn(&Gains, &Plant, &Config) -> Result<(), String> + Sync),
+) -> FileVerdict {
+    // As AxesConfig::load, keeping the text to point at the offending line.
     let source = std::fs::read_to_string(path).map_err(|e| ConfigError {
         path: path.to_owned(),
         line: None,
         message: format!("cannot read: {e}"),
     })?;
-    let axes = crate::config::AxesConfig::parse(&source, path)?;
-    let new = match axes.axis(axis) {
-        Some(a) => a.config.clone(),
-        None => {
-            return Err(ReloadRefusal::Invalid(ConfigError {
-                path: path.to_owned(),
-                line: None,
-                message: format!(
-                    "axis {axis:?} is no longer in the file (the axes cannot change while running: restart the service)"
-                ),
-            }))
-        }
-    };
-    let plant = new.plant_for("a reload (the gain gate's check of the new gains)")?;
-    if let Some((section, key, was, now)) = fixed_settings(current, &new).into_iter().next() {
-        let name = if key.is_empty() {
-            format!("[{section}]")
-        } else {
-            format!("[{section}].{key}")
-        };
-        return Err(ReloadRefusal::NotLive {
+    let file = AxesConfig::parse(&source, path)?;
+    let names = |axes: &[AxisSetup]| axes.iter().map(|a| a.name.clone()).collect::<Vec<_>>();
+    if names(current) != names(&file.axes) {
+        return Err(ReloadRefusal::AxesChanged {
             path: path.to_owned(),
-            line: locate(&source, section, if key.is_empty() { section } else { key }),
-            key: name,
-            was,
-            now,
+            was: names(current),
+            now: names(&file.axes),
         });
     }
-    let gains = new.controller.gains;
-    check(&gains, &plant, &new).map_err(ReloadRefusal::Unstable)?;
-    Ok(gains)
+    Ok(current
+        .iter()
+        .zip(&file.axes)
+        .enumerate()
+        .map(|(i, (running, new))| review_axis(running, new, i, &source, path, check))
+        .collect())
+}
+
+/// [`review_reload`] for the `index`-th axis: `running` as it runs, `new` as the file has it.
+fn review_axis(
+    running: &AxisSetup,
+    new: &AxisSetup,
+    index: usize,
+    source: &str,
+    path: &Path,
+    check: &(dyn Fn(&Gains, &Plant, &Config) -> Result<(), String> + Sync),
+) -> Result<Reviewed, ReloadRefusal> {
+    let plant = new
+        .config
+        .plant_for("a reload (the gain gate's check of the new gains)")?;
+    let all = changes(&running.raw, &new.raw);
+    let orders = |g: &Gains| match g {
+        Gains::PiLambdaDMu(x) => Some((x.lambda, x.mu)),
+        _ => None,
+    };
+    let orders_changed = orders(&running.config.controller.gains) != orders(&new.config.controller.gains);
+    let mut fixed: Vec<(Option<usize>, Change)> = all
+        .into_iter()
+        .filter(|c| {
+            !is_live(&c.path)
+                // λ, μ: gain keys, but the law's shape (see is_live).
+                || (orders_changed
+                    && matches!(&c.path[..], [s, k] if s == "controller" && (k == "lambda" || k == "mu")))
+        })
+        .map(|c| (key_line(source, index, &c.path), c))
+        .collect();
+    fixed.sort_by_key(|(line, _)| line.unwrap_or(usize::MAX));
+    if let Some(((line, first), rest)) = fixed.split_first().map(|(f, r)| (f.clone(), r)) {
+        return Err(ReloadRefusal::NotLive {
+            path: path.to_owned(),
+            line,
+            key: first.name(),
+            was: show(&first.was),
+            now: show(&first.now),
+            more: rest.iter().map(|(_, c)| c.name()).collect(),
+        });
+    }
+    let gains = new.config.controller.gains;
+    check(&gains, &plant, &new.config).map_err(ReloadRefusal::Unstable)?;
+    Ok(Reviewed {
+        gains,
+        raw: new.raw.clone(),
+    })
+}
+
+/// Whether a review runs, as the control socket reports it.
+#[derive(Debug, Default)]
+pub struct ReloadStatus(AtomicU8);
+
+pub(crate) const IDLE: u8 = 0;
+pub(crate) const REVIEWING: u8 = 1;
+pub(crate) const QUEUED: u8 = 2;
+
+impl ReloadStatus {
+    /// `None` when no review runs, else what to tell a client: "in progress", and whether
+    /// another review will follow.
+    pub fn describe(&self) -> Option<&'static str> {
+        match self.0.load(Ordering::Acquire) {
+            REVIEWING => Some("in progress"),
+            QUEUED => Some("in progress; one more review follows (SIGHUP during this one)"),
+            _ => None,
+        }
+    }
+
+    pub(crate) fn set(&self, state: u8) {
+        self.0.store(state, Ordering::Release);
+    }
+}
+
+/// What a SIGHUP did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Asked {
+    /// A review began.
+    Started,
+    /// A review runs: one more follows it.
+    Queued,
+    /// A review runs and one more is already due.
+    AlreadyQueued,
+}
+
+/// The reviews of the file, each on a thread of its own, one at a time.
+pub struct Reviews {
+    path: PathBuf,
+    gate: Gate,
+    status: Arc<ReloadStatus>,
+    running: Option<tokio::sync::oneshot::Receiver<FileVerdict>>,
+    queued: bool,
+}
+
+impl Reviews {
+    /// Reviews of the file at `path`, gains checked by `gate`.
+    pub fn new(path: &Path, gate: Gate) -> Self {
+        Self {
+            path: path.to_owned(),
+            gate,
+            status: Arc::default(),
+            running: None,
+            queued: false,
+        }
+    }
+
+    /// What the control socket reports.
+    pub fn status(&self) -> Arc<ReloadStatus> {
+        self.status.clone()
+    }
+
+    /// Whether a review runs (its verdict not yet taken).
+    pub fn busy(&self) -> bool {
+        self.running.is_some()
+    }
+
+    /// A SIGHUP: begin reviewing the file against the running axes `current`, or, while a review
+    /// runs, ask for one more after it.
+    pub fn request(&mut self, current: &[AxisSetup]) -> Asked {
+        if self.busy() {
+            let again = std::mem::replace(&mut self.queued, true);
+            self.status.set(QUEUED);
+            return if again {
+                Asked::AlreadyQueued
+            } else {
+                Asked::Queued
+            };
+        }
+        self.start(current);
+        Asked::Started
+    }
+
+    fn start(&mut self, current: &[AxisSetup]) {
+        let (tx, rx) = tokio::sync::oneshot::channel();
+        let (axes, path, gate) = (current.to_vec(), self.path.clone(), self.gate.clone());
+        let work = move || {
+            let _ = tx.send(review_reload(&axes, &path, gate.as_ref()));
+        };
+        self.status.set(REVIEWING);
+        self.running = Some(rx);
+        // A thread that cannot start drops the sender: the verdict is then `Failed`.
+        if let Err(e) = std::thread::Builder::new()
+            .name("fracaxis-review".into())
+            .spawn(work)
+        {
+            tracing::error!("cannot start the review's thread: {e}");
+        }
+    }
+
+    /// The verdict of the review that runs; never ready when none runs. Cancel-safe: dropped
+    /// before it is ready, the review goes on and a later call gets its verdict.
+    pub async fn verdict(&mut self) -> FileVerdict {
+        let Some(rx) = self.running.as_mut() else {
+            return std::future::pending().await;
+        };
+        let verdict = rx.await.unwrap_or_else(|_| {
+            Err(ReloadRefusal::Failed(
+                "its thread ended without a verdict".into(),
+            ))
+        });
+        self.running = None;
+        verdict
+    }
+
+    /// After a verdict was applied: begin the review a SIGHUP asked for meanwhile, against the
+    /// axes as they now run (true), or report no reload in progress (false).
+    pub fn finish(&mut self, current: &[AxisSetup]) -> bool {
+        if std::mem::take(&mut self.queued) {
+            self.start(current);
+            true
+        } else {
+            self.status.set(IDLE);
+            false
+        }
+    }
+
+    /// Shutdown began: no further review; the one that runs is left to end on its own.
+    pub fn abandon(&mut self) {
+        self.queued = false;
+        self.running = None;
+        self.status.set(IDLE);
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::control::PidGains;
-    use std::cell::RefCell;
 
     const PID: &str = "[plant]
 inertia = 1.04e-3
@@ -275,6 +509,29 @@ kd = 0.035
 rho = 4.0
 ";
 
+    /// Two axes on one bus; b retunes its own kp.
+    const TWO: &str = "[plant]
+inertia = 1.04e-3
+damping = 1.45e-3
+
+[controller]
+law = \"pid\"
+period = 0.006
+kp = 0.25
+ki = 0.005
+kd = 0.035
+
+[[axis]]
+name = \"a\"
+node_id = 1
+
+[[axis]]
+name = \"b\"
+node_id = 2
+[axis.controller]
+kp = 0.3
+";
+
     struct Dir(PathBuf);
     impl Drop for Dir {
         fn drop(&mut self) {
@@ -282,13 +539,13 @@ rho = 4.0
         }
     }
 
-    /// The running config from `running`, and the path of a file holding `on_disk`.
-    fn setup(name: &str, running: &str, on_disk: &str) -> (Dir, Config, PathBuf) {
+    /// The running axes from `running`, and the path of a file holding `on_disk`.
+    fn setup(name: &str, running: &str, on_disk: &str) -> (Dir, Vec<AxisSetup>, PathBuf) {
         let dir =
             std::env::temp_dir().join(format!("fracaxis-reload-{}-{name}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("axis.toml");
-        let current = Config::parse(running, &path).unwrap();
+        let current = AxesConfig::parse(running, &path).unwrap().axes;
         std::fs::write(&path, on_disk).unwrap();
         (Dir(dir), current, path)
     }
@@ -297,12 +554,37 @@ rho = 4.0
         Ok(())
     }
 
+    /// The one axis' verdict.
+    fn one(
+        current: &[AxisSetup],
+        path: &Path,
+        check: &(dyn Fn(&Gains, &Plant, &Config) -> Result<(), String> + Sync),
+    ) -> Result<Gains, ReloadRefusal> {
+        let mut v = review_reload(current, path, check)?;
+        assert_eq!(v.len(), 1);
+        v.remove(0).map(|r| r.gains)
+    }
+
+    fn not_live(e: ReloadRefusal) -> (String, String, String, Option<usize>, Vec<String>) {
+        match e {
+            ReloadRefusal::NotLive {
+                key,
+                was,
+                now,
+                line,
+                more,
+                ..
+            } => (key, was, now, line, more),
+            other => panic!("not a NotLive refusal: {other}"),
+        }
+    }
+
     #[test]
     fn new_gains_are_accepted_and_checked_with_the_plant() {
         let (_d, current, path) = setup("ok", PID, &PID.replace("kp = 0.25", "kp = 0.3"));
-        let seen = RefCell::new(None);
-        let gains = review_reload(&current, "axis", &path, |g, p, _| {
-            *seen.borrow_mut() = Some((*g, *p));
+        let seen = std::sync::Mutex::new(None);
+        let gains = one(&current, &path, &|g, p, _| {
+            *seen.lock().unwrap() = Some((*g, *p));
             Ok(())
         })
         .unwrap();
@@ -312,7 +594,7 @@ rho = 4.0
             kd: 0.035,
         });
         assert_eq!(gains, expected);
-        let (g, p) = seen.into_inner().unwrap();
+        let (g, p) = seen.into_inner().unwrap().unwrap();
         assert_eq!(g, expected);
         assert_eq!((p.inertia, p.damping), (1.04e-3, 1.45e-3));
     }
@@ -323,22 +605,54 @@ rho = 4.0
         let end = start + PID[start..].find("[controller]").unwrap();
         let text = format!("{}{}", &PID[..start], &PID[end..]);
         let (_d, current, path) = setup("noplant", PID, &text);
-        let e = review_reload(&current, "axis", &path, stable).unwrap_err();
+        let e = one(&current, &path, &stable).unwrap_err();
         assert!(matches!(e, ReloadRefusal::Invalid(_)), "{e}");
         assert!(e.to_string().contains("needs a [plant] table"), "{e}");
     }
 
+    /// Nothing but the gains is live: even the keys only the offline simulation reads are
+    /// refused by name rather than taken and left unused.
     #[test]
-    fn distance_and_horizon_may_change_they_serve_only_the_simulation() {
+    fn distance_and_horizon_are_refused_by_name() {
         let text = PID.replace("distance = 80.0", "distance = 40.0") + "\n[sim]\nhorizon = 3.0\n";
         let (_d, current, path) = setup("sim", PID, &text);
-        assert!(review_reload(&current, "axis", &path, stable).is_ok());
+        let (key, was, now, line, more) = not_live(one(&current, &path, &stable).unwrap_err());
+        assert_eq!((key.as_str(), was.as_str(), now.as_str()), ("[trajectory].distance", "80.0", "40.0"));
+        assert_eq!(line, Some(15));
+        // [sim].horizon: the default 2 s before, 3 s now.
+        assert_eq!(more, ["[sim].horizon"]);
+    }
+
+    #[test]
+    fn a_default_written_out_is_no_change() {
+        // memory defaults to 6 taps, [daemon].log_level to "info": writing them is no change.
+        let text = PID.replace("period = 0.006", "period = 0.006\nmemory = 6")
+            + "\n[daemon]\nlog_level = \"info\"\n";
+        let (_d, current, path) = setup("defaults", PID, &text);
+        assert!(one(&current, &path, &stable).is_ok());
+    }
+
+    /// The settings issue 19 found ignored: the state directory and the fault policy.
+    #[test]
+    fn state_and_fault_policy_are_refused_by_name_with_their_line() {
+        for (extra, key, now) in [
+            ("state = \"/tmp/elsewhere\"", "[daemon].state", "\"/tmp/elsewhere\""),
+            ("fault_policy = \"this-axis\"", "[daemon].fault_policy", "\"this-axis\""),
+        ] {
+            let text = format!("{PID}\n[daemon]\n{extra}\n");
+            let (_d, current, path) = setup("daemon", PID, &text);
+            let e = one(&current, &path, &stable).unwrap_err();
+            assert!(e.to_string().contains("restart"), "{e}");
+            let (k, _, n, line, _) = not_live(e);
+            assert_eq!((k.as_str(), n.as_str()), (key, now));
+            assert_eq!(line, Some(18));
+        }
     }
 
     #[test]
     fn broken_file_is_refused_with_its_line() {
         let (_d, current, path) = setup("syntax", PID, &PID.replace("ki = 0.005", "ki = "));
-        let e = review_reload(&current, "axis", &path, stable).unwrap_err();
+        let e = one(&current, &path, &stable).unwrap_err();
         assert!(
             matches!(&e, ReloadRefusal::Invalid(c) if c.line == Some(9)),
             "{e}"
@@ -348,18 +662,14 @@ rho = 4.0
     #[test]
     fn period_in_the_wrong_unit_is_refused() {
         let (_d, current, path) = setup("unit", PID, &PID.replace("period = 0.006", "period = 6"));
-        let e = review_reload(&current, "axis", &path, stable)
-            .unwrap_err()
-            .to_string();
+        let e = one(&current, &path, &stable).unwrap_err().to_string();
         assert!(e.contains("period") && e.contains("seconds"), "{e}");
     }
 
     #[test]
     fn negative_gain_is_refused() {
         let (_d, current, path) = setup("neg", PID, &PID.replace("kd = 0.035", "kd = -0.035"));
-        let e = review_reload(&current, "axis", &path, stable)
-            .unwrap_err()
-            .to_string();
+        let e = one(&current, &path, &stable).unwrap_err().to_string();
         assert!(e.contains("kd") && e.contains("-0.035"), "{e}");
     }
 
@@ -368,14 +678,12 @@ rho = 4.0
         // The PID's corners are ω_c1,c2 = (kp ∓ √(kp² − 4 ki kd)) / (2 kd): 0.0201 and 7.122 rad/s,
         // so ρ_max = (ω_c2/ω_c1)^½ ≈ 18.8 and ρ = 25 is out of range.
         let (_d, current, path) = setup("rho", PIIDD, &PIIDD.replace("rho = 4.0", "rho = 25.0"));
-        let e = review_reload(&current, "axis", &path, stable)
-            .unwrap_err()
-            .to_string();
+        let e = one(&current, &path, &stable).unwrap_err().to_string();
         assert!(e.contains("rho = 25") && e.contains("18.8"), "{e}");
         // And a ρ inside the range is taken.
         let (_d, current, path) = setup("rho2", PIIDD, &PIIDD.replace("rho = 4.0", "rho = 3.0"));
         assert!(matches!(
-            review_reload(&current, "axis", &path, stable),
+            one(&current, &path, &stable),
             Ok(Gains::Piidd(_))
         ));
     }
@@ -387,22 +695,13 @@ rho = 4.0
             PID,
             &PID.replace("period = 0.006", "period = 0.004"),
         );
-        let e = review_reload(&current, "axis", &path, stable).unwrap_err();
-        match &e {
-            ReloadRefusal::NotLive {
-                key,
-                was,
-                now,
-                line,
-                ..
-            } => {
-                assert_eq!(key, "[controller].period");
-                assert_eq!((was.as_str(), now.as_str()), ("0.006", "0.004"));
-                assert_eq!(*line, Some(7));
-            }
-            other => panic!("{other}"),
-        }
+        let e = one(&current, &path, &stable).unwrap_err();
         assert!(e.to_string().contains("restart"), "{e}");
+        let (key, was, now, line, more) = not_live(e);
+        assert_eq!(key, "[controller].period");
+        assert_eq!((was.as_str(), now.as_str()), ("0.006", "0.004"));
+        assert_eq!(line, Some(7));
+        assert!(more.is_empty(), "{more:?}");
     }
 
     #[test]
@@ -418,29 +717,73 @@ rho = 4.0
             let text = PID.replace(from, to);
             assert_ne!(text, PID);
             let (_d, current, path) = setup("fixed", PID, &text);
-            match review_reload(&current, "axis", &path, stable).unwrap_err() {
-                ReloadRefusal::NotLive { key: k, .. } => assert_eq!(k, key),
-                other => panic!("{key}: {other}"),
-            }
+            let (k, ..) = not_live(one(&current, &path, &stable).unwrap_err());
+            assert_eq!(k, key);
         }
         let text = format!("{PID}\n[drive]\ncounts_per_rev = 4096\n");
         let (_d, current, path) = setup("drive", PID, &text);
-        let e = review_reload(&current, "axis", &path, stable)
-            .unwrap_err()
-            .to_string();
+        let e = one(&current, &path, &stable).unwrap_err().to_string();
         assert!(
             e.contains("[drive].counts_per_rev") && e.contains("4096"),
             "{e}"
         );
     }
 
+    /// PI^λD^μ: its gains are live, its orders are not (they size the weight tables).
+    #[test]
+    fn the_orders_of_pilambdadmu_are_refused_its_gains_taken() {
+        let pld = PID
+            .replace("law = \"pid\"", "law = \"pilambdadmu\"")
+            .replace("kd = 0.035", "kd = 0.035\nlambda = 0.5\nmu = 0.5")
+            .replace("ki = 0.005", "ki = 0.005");
+        let (_d, current, path) = setup("pld", &pld, &pld.replace("mu = 0.5", "mu = 0.75"));
+        let (k, was, now, ..) = not_live(one(&current, &path, &stable).unwrap_err());
+        assert_eq!((k.as_str(), was.as_str(), now.as_str()), ("[controller].mu", "0.5", "0.75"));
+        let (_d, current, path) = setup("pld2", &pld, &pld.replace("kp = 0.25", "kp = 0.3"));
+        match one(&current, &path, &stable).unwrap() {
+            Gains::PiLambdaDMu(g) => assert_eq!((g.kp, g.lambda, g.mu), (0.3, 0.5, 0.5)),
+            other => panic!("{other:?}"),
+        }
+    }
+
+    /// A key changed inside one `[[axis]]` table is reviewed for that axis: the other axis'
+    /// new gains are taken, this one's refusal names the key and the line in its own table.
+    #[test]
+    fn a_key_of_one_axis_table_is_reviewed_for_that_axis() {
+        let text = TWO.replace("kp = 0.3\n", "kp = 0.35\n[axis.drive]\nheartbeat_ms = 50\n")
+            .replace("kp = 0.25", "kp = 0.2");
+        let (_d, current, path) = setup("two", TWO, &text);
+        let v = review_reload(&current, &path, &stable).unwrap();
+        assert_eq!(v.len(), 2);
+        assert!(matches!(&v[0], Ok(r) if matches!(r.gains, Gains::Pid(g) if g.kp == 0.2)), "{v:?}");
+        match v.into_iter().nth(1).unwrap() {
+            Err(e) => {
+                let (k, was, now, line, more) = not_live(e);
+                assert_eq!((k.as_str(), was.as_str(), now.as_str()), ("[drive].heartbeat_ms", "100", "50"));
+                assert_eq!(line, Some(22));
+                assert!(more.is_empty());
+            }
+            Ok(r) => panic!("axis b taken: {r:?}"),
+        }
+        // A key of the top-level tables that both inherit is refused for both.
+        let text = TWO.replace("damping = 1.45e-3", "damping = 2e-3");
+        let (_d, current, path) = setup("two-top", TWO, &text);
+        for v in review_reload(&current, &path, &stable).unwrap() {
+            let (k, _, _, line, _) = not_live(v.unwrap_err());
+            assert_eq!((k.as_str(), line), ("[plant].damping", Some(3)));
+        }
+        // An axis added, or renamed, is refused for the file.
+        let text = format!("{TWO}\n[[axis]]\nname = \"c\"\nnode_id = 3\n");
+        let (_d, current, path) = setup("three", TWO, &text);
+        let e = review_reload(&current, &path, &stable).unwrap_err();
+        assert!(matches!(&e, ReloadRefusal::AxesChanged { now, .. } if now.len() == 3), "{e}");
+    }
+
     #[test]
     fn unstable_verdict_is_refused_with_its_reason() {
         let (_d, current, path) = setup("unstable", PID, &PID.replace("kp = 0.25", "kp = 90.0"));
-        let e = review_reload(&current, "axis", &path, |_, _, _| {
-            Err("root at arg 12° < 45°".into())
-        })
-        .unwrap_err();
+        let e = one(&current, &path, &|_, _, _| Err("root at arg 12° < 45°".into()))
+            .unwrap_err();
         assert!(
             matches!(&e, ReloadRefusal::Unstable(r) if r.contains("12°")),
             "{e}"
@@ -457,15 +800,13 @@ rho = 4.0
             .replace("ki = 0.005", "ki = 0.5")
             .replace("kd = 0.035", "kd = 3.5");
         let (_d, current, path) = setup("sampled", PID, &hot);
-        let e = review_reload(&current, "axis", &path, gain_gate)
-            .unwrap_err()
-            .to_string();
+        let e = one(&current, &path, &gain_gate).unwrap_err().to_string();
         assert!(
             e.contains("sampled loop unstable") && e.contains("spectral radius"),
             "{e}"
         );
         let (_d, current, path) = setup("paper", PID, PID);
-        assert!(review_reload(&current, "axis", &path, gain_gate).is_ok());
+        assert!(one(&current, &path, &gain_gate).is_ok());
     }
 
     /// A reloaded file whose `[trajectory]` would exceed `[safety].max_speed` or `max_accel` is
@@ -483,7 +824,7 @@ rho = 4.0
             ),
         ] {
             let (_d, current, path) = setup("safety", PID, &format!("{PID}{extra}"));
-            let e = review_reload(&current, "axis", &path, stable).unwrap_err();
+            let e = one(&current, &path, &stable).unwrap_err();
             assert!(matches!(e, ReloadRefusal::Invalid(_)), "{e}");
             assert!(e.to_string().contains(want), "{e}");
         }
@@ -493,9 +834,43 @@ rho = 4.0
     fn missing_file_is_refused() {
         let (_d, current, path) = setup("missing", PID, PID);
         std::fs::remove_file(&path).unwrap();
-        let e = review_reload(&current, "axis", &path, stable)
-            .unwrap_err()
-            .to_string();
+        let e = one(&current, &path, &stable).unwrap_err().to_string();
         assert!(e.contains("cannot read"), "{e}");
+    }
+
+    /// The review on its thread: a SIGHUP during it asks for exactly one more; the status
+    /// says so until the verdicts are taken.
+    #[test]
+    fn reviews_run_one_at_a_time_and_a_request_meanwhile_queues_one_more() {
+        let (_d, current, path) = setup("worker", PID, &PID.replace("kp = 0.25", "kp = 0.3"));
+        let (go_tx, go_rx) = std::sync::mpsc::channel::<()>();
+        let go_rx = std::sync::Mutex::new(go_rx);
+        let calls = Arc::new(std::sync::atomic::AtomicUsize::new(0));
+        let counted = calls.clone();
+        let mut reviews = Reviews::new(
+            &path,
+            Arc::new(move |_: &Gains, _: &Plant, _: &Config| {
+                counted.fetch_add(1, Ordering::SeqCst);
+                go_rx.lock().unwrap().recv().map_err(|e| e.to_string())
+            }),
+        );
+        let status = reviews.status();
+        assert_eq!(status.describe(), None);
+        assert_eq!(reviews.request(&current), Asked::Started);
+        assert_eq!(status.describe(), Some("in progress"));
+        assert_eq!(reviews.request(&current), Asked::Queued);
+        assert_eq!(reviews.request(&current), Asked::AlreadyQueued);
+        assert!(status.describe().unwrap().contains("one more"));
+        let rt = tokio::runtime::Builder::new_current_thread().build().unwrap();
+        go_tx.send(()).unwrap();
+        let v = rt.block_on(reviews.verdict()).unwrap();
+        assert!(matches!(&v[0], Ok(r) if matches!(r.gains, Gains::Pid(g) if g.kp == 0.3)));
+        assert!(status.describe().is_some(), "in progress until applied");
+        assert!(reviews.finish(&current), "the queued review begins");
+        go_tx.send(()).unwrap();
+        rt.block_on(reviews.verdict()).unwrap();
+        assert!(!reviews.finish(&current));
+        assert_eq!(status.describe(), None);
+        assert_eq!(calls.load(Ordering::SeqCst), 2, "three requests, two reviews");
     }
 }

@@ -5,8 +5,11 @@
 //! 2. Open the CAN interface and bring the drive up (SDO configuration, PDO mapping, NMT start).
 //! 3. Build the law and the servo, start the SCHED_FIFO thread with the [`AxisCycle`].
 //! 4. On one tokio thread: the control socket, the telemetry pump (status, move records, log
-//!    lines of the RT side's events), the systemd notifications and watchdog, and the signals —
-//!    SIGHUP reviews the file (the same gate) and hands valid gains to the loop, SIGTERM/SIGINT shut down.
+//!    lines of the RT side's events), the systemd notifications and watchdog, and the signals
+//!    ([`Supervisor`]) — SIGHUP starts a review of the file (the same gate) on a thread of its
+//!    own, so that this thread keeps pinging the watchdog and answering the socket however long
+//!    the gate takes, and hands valid gains to the loop when the verdict comes; SIGTERM/SIGINT
+//!    shut down.
 //! 5. Shutdown: the loop sends torque 0 with Disable voltage and ends; the drive is put into NMT
 //!    pre-operational; open records are closed; the loop's figures are logged and written.
 //!
@@ -21,14 +24,16 @@ use thiserror::Error;
 use tokio::signal::unix::{signal, SignalKind};
 
 use crate::axis::service::{Axis, AxisSet};
+use crate::config::AxisSetup;
 use crate::axis::{AxisCycle, AxisEvent, AxisHandle, FaultPolicy, MoveEnd, Telemetry};
 use crate::bus::socketcan::SocketCanBus;
 use crate::compose::{self, AxisPlan, ComposeError, LoopPlan};
 use crate::config::{AxesConfig, Config, ConfigError};
 use crate::daemon::control_socket::ControlSocket;
 use crate::daemon::notify::{spawn_watchdog, Notifier};
+use crate::daemon::reload::{Asked, FileVerdict, Reviews};
 use crate::daemon::records::{MoveOutcome, Recorder, TraceSample};
-use crate::daemon::reload::{gain_gate, review_reload};
+use crate::daemon::reload::gain_gate;
 use crate::drive::Drive;
 use crate::rt::{self, EventReceiver, MonotonicClock, RtConfig, RtReport};
 use crate::servo::FaultKind;
@@ -61,33 +66,21 @@ pub enum RunError {
     Io(String),
 }
 
-/// One axis as the daemon runs it: its name and configuration.
-#[derive(Debug, Clone)]
-pub struct RunAxis {
-    /// The axis' name.
-    pub name: String,
-    /// Its configuration (the whole file's, with its `[[axis]]` table merged in).
-    pub config: Config,
-}
+/// One axis as the daemon runs it: its name, its configuration (the whole file's, with its
+/// `[[axis]]` table merged in) and the tables it was read from.
+pub type RunAxis = AxisSetup;
 
 /// The axes of the file at `path` (one, named "axis", without `[[axis]]` tables), refused when
 /// their cyclic traffic would load the bus above `[bus].max_load`.
 fn load_axes(path: &Path) -> Result<Vec<RunAxis>, RunError> {
     let axes = AxesConfig::load(path)?;
     axes.check_bus_load()?;
-    Ok(axes
-        .axes
-        .into_iter()
-        .map(|a| RunAxis {
-            name: a.name,
-            config: a.config,
-        })
-        .collect())
+    Ok(axes.axes)
 }
 
 /// Run the daemon with the configuration at `path` until SIGTERM/SIGINT (Ok) or a failure (Err).
 pub fn run(path: &Path) -> Result<(), RunError> {
-    let mut axes = load_axes(path)?;
+    let axes = load_axes(path)?;
     let shared = axes[0].config.clone();
     if let Err(e) = crate::daemon::logging::init(&shared.daemon.log_level) {
         eprintln!("fracaxis: logging: {e}");
@@ -223,7 +216,7 @@ pub fn run(path: &Path) -> Result<(), RunError> {
         .map_err(|e| RunError::Io(format!("cannot start the services' runtime: {e}")))?;
     let telemetry = std::mem::replace(&mut ends.telemetry, rt::event_queue(1).1);
     let services = runtime.block_on(services(
-        &mut axes,
+        &axes,
         &labels,
         path,
         &handles.axes,
@@ -329,7 +322,7 @@ pub fn records_dir(config: &Config, name: &str, axes: usize) -> PathBuf {
 
 /// The services' event loop; returns the recorders (to close) and how the daemon should end.
 async fn services(
-    axes: &mut [RunAxis],
+    axes: &[RunAxis],
     labels: &[String],
     path: &Path,
     handles: &[Arc<AxisHandle>],
@@ -350,20 +343,25 @@ async fn services(
     }
     let socket =
         ControlSocket::bind(&shared.daemon.socket).map_err(|e| RunError::Io(e.to_string()))?;
+    let mut supervisor = Supervisor {
+        notifier,
+        axes: axes.to_vec(),
+        labels: labels.to_vec(),
+        handles: handles
+            .iter()
+            .map(|h| h.clone() as Arc<dyn Axis>)
+            .collect(),
+        reviews: Reviews::new(path, Arc::new(gain_gate)),
+    };
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let server = tokio::spawn(socket.serve(Arc::new(set), async move {
-        let _ = stop_rx.await;
-    }));
+    let server = tokio::spawn(socket.serve(
+        Arc::new(set),
+        supervisor.reviews.status(),
+        async move {
+            let _ = stop_rx.await;
+        },
+    ));
     let watchdog = spawn_watchdog(notifier, handles[0].clone() as Arc<dyn Axis>);
-    let sig =
-        |k| signal(k).map_err(|e| RunError::Io(format!("cannot install a signal handler: {e}")));
-    let (mut hup, mut term, mut int) = (
-        sig(SignalKind::hangup())?,
-        sig(SignalKind::terminate())?,
-        sig(SignalKind::interrupt())?,
-    );
-    let _ = notifier.ready();
-    let _ = notifier.status("control loop running");
     tracing::info!(socket = %shared.daemon.socket.display(), "ready");
 
     let states: Vec<(String, PathBuf)> = axes
@@ -390,29 +388,25 @@ async fn services(
             }
         }
     };
-    let mut pump = tokio::time::interval(Duration::from_millis(5));
-    let mut stopping = false;
-    let outcome = loop {
-        tokio::select! {
-            _ = pump.tick() => {
+    let outcome = supervisor
+        .run(
+            |stopping| {
                 for t in telemetry.drain() {
                     absorb(&t, &mut recorders);
                 }
                 if rt_handle.is_finished() {
-                    break if stopping { Ok(()) } else {
+                    Some(if stopping {
+                        Ok(())
+                    } else {
                         Err(RunError::Rt("the control loop ended unexpectedly".into()))
-                    };
+                    })
+                } else {
+                    None
                 }
-            }
-            _ = hup.recv() => {
-                let _ = notifier.reloading();
-                reload(axes, labels, path, handles);
-                let _ = notifier.ready();
-            }
-            _ = term.recv(), if !stopping => { stopping = true; begin_stop(&notifier, &handles[0], "SIGTERM"); }
-            _ = int.recv(), if !stopping => { stopping = true; begin_stop(&notifier, &handles[0], "SIGINT"); }
-        }
-    };
+            },
+            |why| begin_stop(&notifier, &handles[0], why),
+        )
+        .await;
     // Drain what the loop said last (its shutdown, a final fault) into the records.
     for t in telemetry.drain() {
         absorb(&t, &mut recorders);
@@ -425,21 +419,128 @@ async fn services(
     Ok((recorders, outcome))
 }
 
-/// SIGHUP: review the file (the gain gate for every axis) and hand each axis' valid new gains to
-/// the loop; a refusal keeps that axis' running gains and says why.
-fn reload(axes: &mut [RunAxis], labels: &[String], path: &Path, handles: &[Arc<AxisHandle>]) {
-    for ((a, label), h) in axes.iter_mut().zip(labels).zip(handles) {
-        let refused = |e: &dyn std::fmt::Display, g: &crate::control::Gains| tracing::error!(axis = %label, reload = "refused", reason = %e, gains = ?g, "reload refused: {e}; the running gains are kept");
-        match review_reload(&a.config, &a.name, path, gain_gate) {
-            Ok(g) if g == a.config.controller.gains => {}
-            Ok(g) => match h.set_gains(g) {
-                Ok(()) => {
-                    a.config.controller.gains = g;
-                    tracing::info!(axis = %label, reload = "applied", gains = ?g, "reload: new gains handed to the loop (bumpless, at the next cycle)");
+/// The services' handling of signals and of the reviews of the file, over the axes as the
+/// control socket sees them ([`Axis`]): what `fracaxis run` does on SIGHUP, SIGTERM and SIGINT,
+/// runnable without a bus (the tests drive it with stand-in axes).
+pub struct Supervisor {
+    /// sd_notify: READY=1 when it starts, RELOADING=1 … READY=1 around each review.
+    pub notifier: Notifier,
+    /// The running axes: what each was started with, its gains as last retuned.
+    pub axes: Vec<AxisSetup>,
+    /// Their names in the log.
+    pub labels: Vec<String>,
+    /// Their handles, in the same order.
+    pub handles: Vec<Arc<dyn Axis>>,
+    /// The reviews of the file, each on a thread of its own.
+    pub reviews: Reviews,
+}
+
+impl Supervisor {
+    /// Install the signal handlers, tell systemd the service is ready, and serve signals and
+    /// verdicts until `tick` (called every 5 ms with whether shutdown has begun) gives the
+    /// outcome. SIGTERM/SIGINT call `stop` once; SIGHUP starts a review off this thread (or
+    /// asks for one more after the one that runs), and its verdict is applied here when it comes.
+    pub async fn run(
+        &mut self,
+        mut tick: impl FnMut(bool) -> Option<Result<(), RunError>>,
+        mut stop: impl FnMut(&str),
+    ) -> Result<(), RunError> {
+        let sig = |k| {
+            signal(k).map_err(|e| RunError::Io(format!("cannot install a signal handler: {e}")))
+        };
+        let (mut hup, mut term, mut int) = (
+            sig(SignalKind::hangup())?,
+            sig(SignalKind::terminate())?,
+            sig(SignalKind::interrupt())?,
+        );
+        let _ = self.notifier.ready();
+        let _ = self.notifier.status("control loop running");
+        let mut pump = tokio::time::interval(Duration::from_millis(5));
+        let mut stopping = false;
+        loop {
+            tokio::select! {
+                _ = pump.tick() => {
+                    if let Some(end) = tick(stopping) {
+                        return end;
+                    }
                 }
-                Err(e) => refused(&e, &a.config.controller.gains),
-            },
-            Err(e) => refused(&e, &a.config.controller.gains),
+                _ = hup.recv() => self.sighup(stopping),
+                verdict = self.reviews.verdict(), if self.reviews.busy() => {
+                    self.apply(verdict);
+                }
+                _ = term.recv(), if !stopping => {
+                    stopping = true;
+                    self.reviews.abandon();
+                    stop("SIGTERM");
+                }
+                _ = int.recv(), if !stopping => {
+                    stopping = true;
+                    self.reviews.abandon();
+                    stop("SIGINT");
+                }
+            }
+        }
+    }
+
+    fn begin_review(&self, why: &str) {
+        let _ = self.notifier.reloading();
+        let _ = self.notifier.status("reviewing the configuration (reload)");
+        tracing::info!("{why}: reviewing the configuration off the services thread; the loop runs on with its gains until the verdict");
+    }
+
+    fn sighup(&mut self, stopping: bool) {
+        if stopping {
+            tracing::info!("SIGHUP during shutdown: the file is not reviewed");
+            return;
+        }
+        match self.reviews.request(&self.axes) {
+            Asked::Started => self.begin_review("SIGHUP"),
+            Asked::Queued => tracing::info!(
+                "SIGHUP during a review: the file will be reviewed once more when this review ends"
+            ),
+            Asked::AlreadyQueued => tracing::info!(
+                "SIGHUP during a review: one more review is already due after this one"
+            ),
+        }
+    }
+
+    /// A review's verdict: each axis' valid new gains to its loop, each refusal logged (that
+    /// axis keeps its running gains); then READY=1, and the review a SIGHUP asked for meanwhile.
+    fn apply(&mut self, verdict: FileVerdict) {
+        let refused = |label: &str, e: &dyn std::fmt::Display, g: &crate::control::Gains| tracing::error!(axis = %label, reload = "refused", reason = %e, gains = ?g, "reload refused: {e}; the running gains are kept");
+        match verdict {
+            Err(e) => {
+                for (a, label) in self.axes.iter().zip(&self.labels) {
+                    refused(label, &e, &a.config.controller.gains);
+                }
+            }
+            Ok(verdicts) => {
+                for (((a, label), h), v) in self
+                    .axes
+                    .iter_mut()
+                    .zip(&self.labels)
+                    .zip(&self.handles)
+                    .zip(verdicts)
+                {
+                    match v {
+                        Ok(r) if r.gains == a.config.controller.gains => a.raw = r.raw,
+                        Ok(r) => match h.set_gains(r.gains) {
+                            Ok(()) => {
+                                a.config.controller.gains = r.gains;
+                                a.raw = r.raw;
+                                tracing::info!(axis = %label, reload = "applied", gains = ?r.gains, "reload: new gains handed to the loop (bumpless, at the next cycle)");
+                            }
+                            Err(e) => refused(label, &e, &a.config.controller.gains),
+                        },
+                        Err(e) => refused(label, &e, &a.config.controller.gains),
+                    }
+                }
+            }
+        }
+        let _ = self.notifier.ready();
+        let _ = self.notifier.status("control loop running");
+        if self.reviews.finish(&self.axes) {
+            self.begin_review("a SIGHUP came during the last review");
         }
     }
 }

@@ -257,6 +257,9 @@ pub fn run(a: Args) -> CliResult {
         println!("{line}");
         return Ok(());
     }
+    // A review of the file runs (SIGHUP): the gains shown may change when it ends.
+    let reload = reply["reload"].as_str().map(str::to_string);
+    let status = matches!(request, Request::Status { .. });
     match request {
         Request::Status { .. } if reply.get("axes").is_some() => {
             let axes = reply["axes"].as_object().cloned().unwrap_or_default();
@@ -314,6 +317,11 @@ pub fn run(a: Args) -> CliResult {
                 p.peak_torque, p.torque_limit, p.peak_speed
             );
         }
+    }
+    match reload {
+        Some(r) if status => println!("reload    {r}"),
+        Some(r) => eprintln!("reload {r}: the gains may change when it ends"),
+        None => {}
     }
     Ok(())
 }
