@@ -118,7 +118,7 @@ fn show(v: &Value) -> String {
 /// Every key whose value differs between `was` and `now`, both read by serde from a file (so
 /// every key the types know, defaults filled, is there): tables are compared key by key, a key
 /// missing on one side counts as not set, anything else (values, lists) is compared whole.
-pub fn changes(was: &RawConfig, now: &RawConfig) -> Vec<Change> {
+pub fn changes(was: &RawConfig, now: &RawConfig) -> Result<Vec<Change>, serde_json::Error> {
     fn walk(path: &mut Vec<String>, a: &Value, b: &Value, out: &mut Vec<Change>) {
         match (a, b) {
             (Value::Object(x), Value::Object(y)) => {
@@ -142,15 +142,10 @@ pub fn changes(was: &RawConfig, now: &RawConfig) -> Vec<Change> {
             _ => {}
         }
     }
-    // The raw types hold numbers, strings, booleans, lists and tables only: they always
-    // serialise.
-    let (a, b) = match (serde_json::to_value(was), serde_json::to_value(now)) {
-        (Ok(a), Ok(b)) => (a, b),
-        _ => return Vec::new(),
-    };
+    let (a, b) = (serde_json::to_value(was)?, serde_json::to_value(now)?);
     let mut out = Vec::new();
     walk(&mut Vec::new(), &a, &b, &mut out);
-    out
+    Ok(out)
 }
 
 /// Whether a change of the setting at `path` may be handed to the running loop: the gains, and
@@ -303,7 +298,8 @@ fn review_axis(
     let plant = new
         .config
         .plant_for("a reload (the gain gate's check of the new gains)")?;
-    let all = changes(&running.raw, &new.raw);
+    let all = changes(&running.raw, &new.raw)
+        .map_err(|e| ReloadRefusal::Failed(format!("cannot compare the settings: {e}")))?;
     let orders = |g: &Gains| match g {
         Gains::PiLambdaDMu(x) => Some((x.lambda, x.mu)),
         _ => None,
@@ -734,8 +730,8 @@ kp = 0.3
     fn the_orders_of_pilambdadmu_are_refused_its_gains_taken() {
         let pld = PID
             .replace("law = \"pid\"", "law = \"pilambdadmu\"")
-            .replace("kd = 0.035", "kd = 0.035\nlambda = 0.5\nmu = 0.5")
-            .replace("ki = 0.005", "ki = 0.005");
+            .replace("kd = 0.035", "kfd = 0.035\nlambda = 0.5\nmu = 0.5")
+            .replace("ki = 0.005", "kfi = 0.005");
         let (_d, current, path) = setup("pld", &pld, &pld.replace("mu = 0.5", "mu = 0.75"));
         let (k, was, now, ..) = not_live(one(&current, &path, &stable).unwrap_err());
         assert_eq!((k.as_str(), was.as_str(), now.as_str()), ("[controller].mu", "0.5", "0.75"));

@@ -1,0 +1,441 @@
+//! A reload never ignores a setting: for every key of every table — enumerated from the
+//! configuration types themselves (the running tables as serde reads them, every default filled,
+//! serialised back), not from a list — a changed value is either applied live (the axis' gains
+//! change) or refused by its `[section].key`, with the line where the file now writes it. The
+//! same for every key written inside one `[[axis]]` table: reviewed for that axis, the other
+//! axis untouched.
+//!
+//! The changed values are found by trial: for each key a few candidates (numbers scaled and
+//! shifted, booleans flipped, the strings the other baselines give that key), the first that the
+//! file's validation accepts. A key none of whose candidates validates is refused as invalid,
+//! naming it. The gain gate is a stand-in that passes everything: stability is not the question.
+
+use std::path::{Path, PathBuf};
+
+use fracaxis::config::{AxesConfig, AxisSetup, Config, AXIS_TABLES, SHARED_KEYS};
+use fracaxis::control::Gains;
+use fracaxis::daemon::reload::{review_reload, ReloadRefusal};
+use fracaxis::plant::Plant;
+use serde_json::{json, Value};
+
+/// PII^½DD^½ from the ρ rule, every optional table given (so that their keys are enumerated).
+const PIIDD: &str = r#"
+[plant]
+inertia = 1.04e-3
+damping = 1.45e-3
+
+[controller]
+law = "piidd"
+period = 0.006
+torque_limit = 2.0
+
+[controller.tune]
+kp = 0.25
+ki = 0.005
+kd = 0.035
+rho = 4.0
+criterion = "H"
+
+[trajectory]
+accel = 500.0
+speed = 100.0
+distance = 80.0
+
+[drive]
+tpdo_timeout_us = 2000
+homing_method = 35
+
+[[drive.sdo]]
+index = 0x2000
+sub = 1
+type = "u8"
+value = 3
+
+[safety]
+max_accel = 1000.0
+min_position = -1000.0
+max_position = 1000.0
+
+[rotor]
+coulomb = 0.01
+
+[rotor.load]
+inertia = 1e-4
+stiffness = 50.0
+"#;
+
+/// The PID with its gains written out, and the other words of the string settings.
+const PID: &str = r#"
+[plant]
+inertia = 1.04e-3
+damping = 1.45e-3
+
+[controller]
+law = "pid"
+period = 0.006
+kp = 0.25
+ki = 0.005
+kd = 0.035
+
+[drive]
+torque_apply = "next-sync"
+polarity = "reversed"
+interface = "vcan1"
+
+[daemon]
+log_level = "debug"
+fault_policy = "this-axis"
+"#;
+
+/// PI^λD^μ, its orders written out.
+const PLD: &str = r#"
+[plant]
+inertia = 1.04e-3
+damping = 1.45e-3
+
+[controller]
+law = "pilambdadmu"
+period = 0.006
+kp = 0.25
+kfi = 0.005
+kfd = 0.035
+lambda = 0.5
+mu = 0.5
+"#;
+
+/// Two axes; axis b's own tables are filled in by the test, one key at a time.
+const TWO: &str = r#"
+[plant]
+inertia = 1.04e-3
+damping = 1.45e-3
+
+[controller]
+law = "pid"
+period = 0.006
+kp = 0.25
+ki = 0.005
+kd = 0.035
+
+[[axis]]
+name = "a"
+node_id = 1
+
+[[axis]]
+name = "b"
+node_id = 2
+"#;
+
+fn stable(_: &Gains, _: &Plant, _: &Config) -> Result<(), String> {
+    Ok(())
+}
+
+fn dir() -> PathBuf {
+    let d = std::env::temp_dir().join(format!("fracaxis-reload-keys-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn axes(text: &str, path: &Path) -> Result<Vec<AxisSetup>, String> {
+    AxesConfig::parse(text, path)
+        .map(|a| a.axes)
+        .map_err(|e| e.to_string())
+}
+
+/// A table as serde reads it, as JSON: every key the types know.
+fn tables(axis: &AxisSetup) -> Value {
+    serde_json::to_value(&axis.raw).unwrap()
+}
+
+/// `v` without its nulls (TOML has none: a key not set is a key not written).
+fn strip(v: &Value) -> Value {
+    match v {
+        Value::Object(m) => Value::Object(
+            m.iter()
+                .filter(|(_, v)| !v.is_null())
+                .map(|(k, v)| (k.clone(), strip(v)))
+                .collect(),
+        ),
+        Value::Array(a) => Value::Array(a.iter().map(strip).collect()),
+        other => other.clone(),
+    }
+}
+
+fn toml_text(v: &Value) -> String {
+    toml::to_string(&strip(v)).unwrap()
+}
+
+/// Every leaf key of `v`: (path, value); a list is one key.
+fn leaves(v: &Value, path: &mut Vec<String>, out: &mut Vec<(Vec<String>, Value)>) {
+    match v {
+        Value::Object(m) => {
+            for (k, x) in m {
+                path.push(k.clone());
+                leaves(x, path, out);
+                path.pop();
+            }
+        }
+        other => out.push((path.clone(), other.clone())),
+    }
+}
+
+fn get<'a>(v: &'a Value, path: &[String]) -> Option<&'a Value> {
+    path.iter().try_fold(v, |v, k| v.get(k))
+}
+
+fn set(v: &mut Value, path: &[String], x: Value) {
+    let (last, parents) = path.split_last().unwrap();
+    let mut at = v;
+    for p in parents {
+        at = at
+            .as_object_mut()
+            .unwrap()
+            .entry(p.clone())
+            .or_insert_with(|| json!({}));
+        if at.is_null() {
+            *at = json!({});
+        }
+    }
+    at.as_object_mut().unwrap().insert(last.clone(), x);
+}
+
+/// Other values to try for a key now `v`; `others` are the values other baselines give it.
+fn candidates(v: &Value, others: &[Value]) -> Vec<Value> {
+    let mut c: Vec<Value> = others.iter().filter(|o| *o != v).cloned().collect();
+    match v {
+        Value::Null => c.extend([
+            json!(0.5),
+            json!(1),
+            json!(2),
+            json!(35),
+            json!(1000),
+            json!(-1000),
+            json!(5000),
+        ]),
+        Value::Bool(b) => c.push(json!(!b)),
+        Value::Number(n) if n.is_u64() || n.is_i64() => {
+            let n = n.as_i64().unwrap();
+            c.extend([n + 1, n - 1, n * 2, n / 2].map(|x| json!(x)));
+        }
+        Value::Number(n) => {
+            let x = n.as_f64().unwrap();
+            c.extend([x * 1.1, x * 0.9, x * 2.0, x * 0.5, x + 1.0, x - 1.0].map(|x| json!(x)));
+        }
+        Value::String(s) => c.push(json!(format!("{s}2"))),
+        Value::Array(a) if !a.is_empty() => c.push(json!([])),
+        _ => {}
+    }
+    c
+}
+
+/// The line where `text` writes `key` in table `table` ("" for the top level), else that
+/// table's header: a plain reading of the lines, independent of the daemon's.
+fn line_of(text: &str, table: &str, key: &str) -> Option<usize> {
+    let mut current = String::new();
+    let mut header = None;
+    for (i, l) in text.lines().enumerate() {
+        let t = l.trim();
+        if let Some(h) = t.strip_prefix("[[").and_then(|r| r.strip_suffix("]]")) {
+            current = h.trim().to_string();
+            if current == format!("{table}.{key}") {
+                return Some(i + 1);
+            }
+        } else if let Some(h) = t.strip_prefix('[').and_then(|r| r.strip_suffix(']')) {
+            current = h.trim().to_string();
+            if current == table && header.is_none() {
+                header = Some(i + 1);
+            }
+        } else if current == table && t.split('=').next().map(str::trim) == Some(key) {
+            return Some(i + 1);
+        }
+    }
+    header
+}
+
+/// The name a reader gives the key: `[controller.tune].kp`, `name`, `[[drive.sdo]]`.
+fn expected_name(path: &[String], was: &Value, now: &Value) -> String {
+    let (key, table) = path.split_last().unwrap();
+    let tables = |v: &Value| v.as_array().is_some_and(|a| a.iter().any(Value::is_object));
+    if tables(was) || tables(now) {
+        format!("[[{}]]", path.join("."))
+    } else if table.is_empty() {
+        key.clone()
+    } else {
+        format!("[{}].{key}", table.join("."))
+    }
+}
+
+#[derive(Default)]
+struct Tally {
+    live: Vec<String>,
+    refused: Vec<String>,
+    invalid: Vec<String>,
+}
+
+#[test]
+fn every_key_of_every_table_is_applied_live_or_refused_by_name() {
+    let d = dir();
+    let path = d.join("axis.toml");
+    // PII^½DD^½ also by the other criterion, C_L.
+    let piidd_l = PIIDD.replace("criterion = \"H\"", "criterion = \"L\"");
+    let baselines: Vec<Value> = [PIIDD, PID, PLD, piidd_l.as_str()]
+        .iter()
+        .map(|t| tables(&axes(t, &path).unwrap()[0]))
+        .collect();
+    let mut tally = Tally::default();
+    let mut keys_seen = std::collections::BTreeSet::new();
+    for base in &baselines {
+        let running_text = toml_text(base);
+        let running = axes(&running_text, &path).unwrap();
+        let mut all = Vec::new();
+        leaves(base, &mut Vec::new(), &mut all);
+        for (key, value) in all {
+            keys_seen.insert(key.join("."));
+            let others: Vec<Value> = baselines
+                .iter()
+                .filter_map(|b| get(b, &key).cloned())
+                .filter(|o| !o.is_null())
+                .collect();
+            let mut first_error = None;
+            let mut changed = None;
+            for now in candidates(&value, &others) {
+                let mut v = base.clone();
+                set(&mut v, &key, now.clone());
+                let text = toml_text(&v);
+                match axes(&text, &path) {
+                    Ok(_) => {
+                        changed = Some((now, text));
+                        break;
+                    }
+                    Err(e) => {
+                        first_error.get_or_insert(e);
+                    }
+                }
+            }
+            let name = key.join(".");
+            let Some((now, text)) = changed else {
+                // No other value validates: such a file is refused as invalid, naming the key.
+                let e = first_error.unwrap_or_default();
+                assert!(
+                    e.contains(key.last().unwrap().as_str()),
+                    "{name}: no valid change, and the refusal does not name it: {e}"
+                );
+                tally.invalid.push(name);
+                continue;
+            };
+            std::fs::write(&path, &text).unwrap();
+            let verdict = review_reload(&running, &path, &stable)
+                .unwrap_or_else(|e| panic!("{name} = {now}: the file was refused: {e}"))
+                .remove(0);
+            match verdict {
+                Ok(r) => {
+                    assert_ne!(
+                        r.gains, running[0].config.controller.gains,
+                        "{name} {value} → {now}: passed review but the gains did not change: ignored"
+                    );
+                    tally.live.push(name);
+                }
+                Err(ReloadRefusal::NotLive { key: k, line, .. }) => {
+                    assert_eq!(k, expected_name(&key, &value, &now), "{name} → {now}");
+                    let (leaf, table) = key.split_last().unwrap();
+                    assert_eq!(
+                        line,
+                        line_of(&text, &table.join("."), leaf),
+                        "{name}: the line\n{text}"
+                    );
+                    tally.refused.push(name);
+                }
+                Err(other) => panic!("{name} → {now}: {other}"),
+            }
+        }
+    }
+    // The gains are live, everything else refused; the issue's instances among the refused.
+    for live in ["controller.kp", "controller.tune.rho", "controller.kfd"] {
+        assert!(tally.live.iter().any(|k| k == live), "{live}: {:?}", tally.live);
+    }
+    for fixed in ["daemon.state", "daemon.fault_policy", "controller.mu", "drive.sdo", "name"] {
+        assert!(tally.refused.iter().any(|k| k == fixed), "{fixed}: {:?}", tally.refused);
+    }
+    // Every key was changed and reviewed, but for the few that take one value only.
+    assert!(
+        tally.invalid.len() * 10 < keys_seen.len(),
+        "too many keys could not be changed: {:?}",
+        tally.invalid
+    );
+    eprintln!(
+        "{} keys: {} changes applied live, {} refused by name, {} with no other valid value ({:?})",
+        keys_seen.len(),
+        tally.live.len(),
+        tally.refused.len(),
+        tally.invalid.len(),
+        tally.invalid
+    );
+
+    // [[axis]]: every key an axis table may hold, written in axis b's own table.
+    let two: toml::Table = toml::from_str(TWO).unwrap();
+    let running_text = toml::to_string(&two).unwrap();
+    let running = axes(&running_text, &path).unwrap();
+    let b = tables(&running[1]);
+    let mut axis_keys = 0;
+    for table in AXIS_TABLES {
+        let mut all = Vec::new();
+        leaves(
+            b.get(table).unwrap_or(&Value::Null),
+            &mut vec![table.to_string()],
+            &mut all,
+        );
+        for (key, value) in all {
+            let (t, k) = (key[0].as_str(), key[1].as_str());
+            if SHARED_KEYS.contains(&(t, k)) || (t, k) == ("drive", "node_id") {
+                continue; // set once for the bus / as the axis' node_id: refused per axis
+            }
+            let others: Vec<Value> = baselines
+                .iter()
+                .filter_map(|x| get(x, &key).cloned())
+                .filter(|o| !o.is_null())
+                .collect();
+            let name = key.join(".");
+            let found = candidates(&value, &others).into_iter().find_map(|now| {
+                let mut doc = two.clone();
+                let axis = doc["axis"].as_array_mut().unwrap()[1]
+                    .as_table_mut()
+                    .unwrap();
+                let mut inner = json!({});
+                set(&mut inner, &key[1..], now.clone());
+                let sub: toml::Table = toml::Table::try_from(strip(&inner)).ok()?;
+                axis.insert(t.to_string(), toml::Value::Table(sub));
+                let text = toml::to_string(&doc).unwrap();
+                axes(&text, &path).ok().map(|_| (now, text))
+            });
+            let Some((now, text)) = found else {
+                continue;
+            };
+            axis_keys += 1;
+            std::fs::write(&path, &text).unwrap();
+            let mut v = review_reload(&running, &path, &stable)
+                .unwrap_or_else(|e| panic!("[axis.{t}].{k} = {now}: {e}"));
+            let vb = v.remove(1);
+            let va = v.remove(0);
+            assert!(
+                matches!(&va, Ok(r) if r.gains == running[0].config.controller.gains),
+                "[axis.{t}].{k} of axis b changed axis a: {va:?}"
+            );
+            match vb {
+                Ok(r) => assert_ne!(
+                    r.gains, running[1].config.controller.gains,
+                    "[axis.{t}].{k} → {now}: passed review, gains unchanged: ignored"
+                ),
+                Err(ReloadRefusal::NotLive { key: name_b, line, .. }) => {
+                    assert_eq!(name_b, expected_name(&key, &value, &now), "{name}");
+                    assert_eq!(
+                        line,
+                        line_of(&text, &format!("axis.{t}"), key.last().unwrap()),
+                        "[axis.{t}].{k}: the line\n{text}"
+                    );
+                }
+                Err(other) => panic!("[axis.{t}].{k} → {now}: {other}"),
+            }
+        }
+    }
+    assert!(axis_keys > 40, "only {axis_keys} keys of [[axis]] tables exercised");
+    let _ = std::fs::remove_dir_all(&d);
+}
