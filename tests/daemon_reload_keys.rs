@@ -210,6 +210,7 @@ fn candidates(v: &Value, others: &[Value]) -> Vec<Value> {
             json!(1000),
             json!(-1000),
             json!(5000),
+            json!("x"),
         ]),
         Value::Bool(b) => c.push(json!(!b)),
         Value::Number(n) if n.is_u64() || n.is_i64() => {
@@ -224,6 +225,9 @@ fn candidates(v: &Value, others: &[Value]) -> Vec<Value> {
         Value::Array(a) if !a.is_empty() => c.push(json!([])),
         _ => {}
     }
+    // A candidate equal to the value (0 × 1.1, 2 as 2.0) is no change.
+    let same = |x: &Value| x == v || (x.as_f64().is_some() && x.as_f64() == v.as_f64());
+    c.retain(|x| !same(x));
     c
 }
 
@@ -232,15 +236,23 @@ fn candidates(v: &Value, others: &[Value]) -> Vec<Value> {
 fn line_of(text: &str, table: &str, key: &str) -> Option<usize> {
     let mut current = String::new();
     let mut header = None;
+    let whole = if table.is_empty() {
+        key.to_string()
+    } else {
+        format!("{table}.{key}")
+    };
     for (i, l) in text.lines().enumerate() {
         let t = l.trim();
         if let Some(h) = t.strip_prefix("[[").and_then(|r| r.strip_suffix("]]")) {
             current = h.trim().to_string();
-            if current == format!("{table}.{key}") {
+            if current == whole {
                 return Some(i + 1);
             }
         } else if let Some(h) = t.strip_prefix('[').and_then(|r| r.strip_suffix(']')) {
             current = h.trim().to_string();
+            if current == whole {
+                return Some(i + 1);
+            }
             if current == table && header.is_none() {
                 header = Some(i + 1);
             }
@@ -251,12 +263,14 @@ fn line_of(text: &str, table: &str, key: &str) -> Option<usize> {
     header
 }
 
-/// The name a reader gives the key: `[controller.tune].kp`, `name`, `[[drive.sdo]]`.
+/// The name a reader gives the key: `[controller.tune].kp`, `name`, `[rotor.load]`, `[[drive.sdo]]`.
 fn expected_name(path: &[String], was: &Value, now: &Value) -> String {
     let (key, table) = path.split_last().unwrap();
     let tables = |v: &Value| v.as_array().is_some_and(|a| a.iter().any(Value::is_object));
     if tables(was) || tables(now) {
         format!("[[{}]]", path.join("."))
+    } else if was.is_object() || now.is_object() {
+        format!("[{}]", path.join("."))
     } else if table.is_empty() {
         key.clone()
     } else {
@@ -334,7 +348,8 @@ fn every_key_of_every_table_is_applied_live_or_refused_by_name() {
                     );
                     tally.live.push(name);
                 }
-                Err(ReloadRefusal::NotLive { key: k, line, .. }) => {
+                Err(ReloadRefusal::NotLive(n)) => {
+                    let (k, line) = (n.key, n.line);
                     assert_eq!(k, expected_name(&key, &value, &now), "{name} → {now}");
                     let (leaf, table) = key.split_last().unwrap();
                     assert_eq!(
@@ -350,12 +365,32 @@ fn every_key_of_every_table_is_applied_live_or_refused_by_name() {
     }
     // The gains are live, everything else refused; the instances among the refused.
     for live in ["controller.kp", "controller.tune.rho", "controller.kfd"] {
-        assert!(tally.live.iter().any(|k| k == live), "{live}: {:?}", tally.live);
+        assert!(
+            tally.live.iter().any(|k| k == live),
+            "{live}: {:?}",
+            tally.live
+        );
     }
-    for fixed in ["daemon.state", "daemon.fault_policy", "controller.mu", "drive.sdo", "name"] {
-        assert!(tally.refused.iter().any(|k| k == fixed), "{fixed}: {:?}", tally.refused);
+    for fixed in [
+        "daemon.state",
+        "daemon.fault_policy",
+        "controller.mu",
+        "drive.sdo",
+        "name",
+    ] {
+        assert!(
+            tally.refused.iter().any(|k| k == fixed),
+            "{fixed}: {:?}",
+            tally.refused
+        );
     }
-    // Every key was changed and reviewed, but for the few that take one value only.
+    // Every key was changed and reviewed in some baseline (a gain of another law cannot be set
+    // in this one), but for the few that take no other value a single change can give.
+    let reviewed: std::collections::BTreeSet<&String> =
+        tally.live.iter().chain(&tally.refused).collect();
+    tally.invalid.retain(|k| !reviewed.contains(k));
+    tally.invalid.sort();
+    tally.invalid.dedup();
     assert!(
         tally.invalid.len() * 10 < keys_seen.len(),
         "too many keys could not be changed: {:?}",
@@ -377,13 +412,18 @@ fn every_key_of_every_table_is_applied_live_or_refused_by_name() {
     let b = tables(&running[1]);
     let mut axis_keys = 0;
     for table in AXIS_TABLES {
+        // The table's keys as axis b has them, or (a table b has not) as a baseline has them.
+        let source = std::iter::once(&b)
+            .chain(&baselines)
+            .filter_map(|x| x.get(table))
+            .find(|x| x.is_object())
+            .unwrap_or(&Value::Null);
         let mut all = Vec::new();
-        leaves(
-            b.get(table).unwrap_or(&Value::Null),
-            &mut vec![table.to_string()],
-            &mut all,
-        );
+        leaves(source, &mut vec![table.to_string()], &mut all);
         for (key, value) in all {
+            if key.len() < 2 {
+                continue;
+            }
             let (t, k) = (key[0].as_str(), key[1].as_str());
             if SHARED_KEYS.contains(&(t, k)) || (t, k) == ("drive", "node_id") {
                 continue; // set once for the bus / as the axis' node_id: refused per axis
@@ -424,7 +464,8 @@ fn every_key_of_every_table_is_applied_live_or_refused_by_name() {
                     r.gains, running[1].config.controller.gains,
                     "[axis.{t}].{k} → {now}: passed review, gains unchanged: ignored"
                 ),
-                Err(ReloadRefusal::NotLive { key: name_b, line, .. }) => {
+                Err(ReloadRefusal::NotLive(n)) => {
+                    let (name_b, line) = (n.key, n.line);
                     assert_eq!(name_b, expected_name(&key, &value, &now), "{name}");
                     assert_eq!(
                         line,
@@ -436,6 +477,9 @@ fn every_key_of_every_table_is_applied_live_or_refused_by_name() {
             }
         }
     }
-    assert!(axis_keys > 40, "only {axis_keys} keys of [[axis]] tables exercised");
+    assert!(
+        axis_keys > 40,
+        "only {axis_keys} keys of [[axis]] tables exercised"
+    );
     let _ = std::fs::remove_dir_all(&d);
 }

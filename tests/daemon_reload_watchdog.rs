@@ -121,7 +121,10 @@ async fn next(sock: &UnixDatagram) -> (String, Instant) {
         .await
         .expect("a notification within 60 s")
         .unwrap();
-    (String::from_utf8(buf[..n].to_vec()).unwrap(), Instant::now())
+    (
+        String::from_utf8(buf[..n].to_vec()).unwrap(),
+        Instant::now(),
+    )
 }
 
 /// The next notification that is neither a watchdog ping nor a status text.
@@ -165,7 +168,9 @@ fn a_slow_review_keeps_the_watchdog_fed_and_its_verdict_is_applied_after() {
     );
     std::fs::write(&file, config(0.25, &socket)).unwrap();
     let axes = AxesConfig::load(&file).unwrap().axes;
-    let new_gains = AxesConfig::parse(&config(0.30, &socket), &file).unwrap().axes[0]
+    let new_gains = AxesConfig::parse(&config(0.30, &socket), &file)
+        .unwrap()
+        .axes[0]
         .config
         .controller
         .gains;
@@ -267,19 +272,19 @@ fn a_slow_review_keeps_the_watchdog_fed_and_its_verdict_is_applied_after() {
                 assert!(status.contains("state     holding"), "{status}");
                 // A SIGHUP now: one more review after this one.
                 raise(Signal::SIGHUP).unwrap();
-                until("the second SIGHUP reported", || {
-                    let text = std::process::Command::new(env!("CARGO_BIN_EXE_fracaxis"))
-                        .arg("ctl")
-                        .arg("--socket")
-                        .arg(&socket2)
-                        .args(["status", "--json"])
-                        .output()
-                        .map(|o| String::from_utf8_lossy(&o.stdout).into_owned())
-                        .unwrap_or_default();
-                    text.contains("one more review follows")
-                })
-                .await;
-                assert!(rig2.handed.lock().unwrap().is_empty(), "no verdict before the gate's");
+                // (ctl runs off this thread: the socket is served by this one.)
+                let give_up = Instant::now() + Duration::from_secs(120);
+                while !ctl(&socket2, &["status", "--json"])
+                    .await
+                    .contains("one more review follows")
+                {
+                    assert!(Instant::now() < give_up, "the second SIGHUP not reported");
+                    tokio::time::sleep(Duration::from_millis(5)).await;
+                }
+                assert!(
+                    rig2.handed.lock().unwrap().is_empty(),
+                    "no verdict before the gate's"
+                );
                 release.send(()).unwrap();
                 // The verdict is applied, then READY=1; then the queued review.
                 assert_eq!(next_state(&notify_sock).await, "READY=1\n");
@@ -328,7 +333,10 @@ fn a_slow_review_keeps_the_watchdog_fed_and_its_verdict_is_applied_after() {
     // A gap as long as WATCHDOG_USEC is what systemd kills for.
     let limit = Duration::from_micros(WATCHDOG_USEC);
     eprintln!("gaps between watchdog pings while the gate was held: {gaps:?}");
-    assert!(gaps.iter().all(|g| *g < limit), "{gaps:?} against {limit:?}");
+    assert!(
+        gaps.iter().all(|g| *g < limit),
+        "{gaps:?} against {limit:?}"
+    );
     let text = String::from_utf8_lossy(&log.0.lock().unwrap()).into_owned();
     for line in [
         "SIGHUP: reviewing the configuration off the services thread",
@@ -336,7 +344,11 @@ fn a_slow_review_keeps_the_watchdog_fed_and_its_verdict_is_applied_after() {
         "a SIGHUP came during the last review: reviewing the configuration",
         "reload: new gains handed to the loop",
     ] {
-        assert_eq!(text.matches(line).count(), 1, "{line:?} once in the log:\n{text}");
+        assert_eq!(
+            text.matches(line).count(),
+            1,
+            "{line:?} once in the log:\n{text}"
+        );
     }
     assert!(!text.contains("made no progress"), "{text}");
     let _ = std::fs::remove_dir_all(&dir);

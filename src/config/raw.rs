@@ -19,7 +19,7 @@ pub struct RawPlant {
 
 /// `[rotor]`: the virtual rotor's own physics, read only by `virtual-rotor` (the daemon and the
 /// offline tools ignore it), so the simulated axis can differ from the `[plant]` model.
-#[derive(Debug, Clone, Default, PartialEq, Deserialize, Serialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawRotor {
     /// J, kg·m² (default: `[plant].inertia`).
@@ -50,6 +50,24 @@ pub struct RawRotor {
 
 fn default_noise_seed() -> u64 {
     1
+}
+
+/// No `[rotor]` table: the same values as an empty one (seed 1, not 0).
+impl Default for RawRotor {
+    fn default() -> Self {
+        Self {
+            inertia: None,
+            damping: None,
+            coulomb: 0.0,
+            stiction: None,
+            current_bandwidth: None,
+            transport_delay: 0.0,
+            encoder_resolution: None,
+            encoder_noise: 0.0,
+            seed: default_noise_seed(),
+            load: None,
+        }
+    }
 }
 
 /// `[rotor.load]` as written.

@@ -370,7 +370,10 @@ mod tests {
         assert_eq!(ask(r#"{"cmd":"status"}"#).get("reload"), None);
         reload.set(crate::daemon::reload::REVIEWING);
         let r = ask(r#"{"cmd":"status"}"#);
-        assert_eq!((&r["reload"], &r["status"]["state"]), (&json!("in progress"), &json!("holding")));
+        assert_eq!(
+            (&r["reload"], &r["status"]["state"]),
+            (&json!("in progress"), &json!("holding"))
+        );
         assert_eq!(ask(r#"{"cmd":"gains"}"#)["reload"], "in progress");
         // A command does not depend on it.
         assert_eq!(ask(r#"{"cmd":"stop"}"#), json!({"ok":true}));
@@ -542,8 +545,9 @@ mod tests {
             ],
             Some(group.clone()),
         );
-        let ask =
-            |line: &str| -> Value { serde_json::from_str(&answer(&set, &ReloadStatus::default(), line.as_bytes())).unwrap() };
+        let ask = |line: &str| -> Value {
+            serde_json::from_str(&answer(&set, &ReloadStatus::default(), line.as_bytes())).unwrap()
+        };
         // Status without a name: every axis, by name.
         let r = ask(r#"{"cmd":"status"}"#);
         assert_eq!(r["axes"]["a"]["state"], "holding", "{r}");

@@ -49,27 +49,32 @@ pub enum ReloadRefusal {
         now: Vec<String>,
     },
     /// A setting changed that the running loop cannot take.
-    #[error("{}{}: {key} changed from {was} to {now}; it cannot be applied while running (restart the service to use it){}", path.display(), line.map(|l| format!(":{l}")).unwrap_or_default(), if more.is_empty() { String::new() } else { format!("; also changed: {}", more.join(", ")) })]
-    NotLive {
-        /// The file.
-        path: PathBuf,
-        /// Its line, where known.
-        line: Option<usize>,
-        /// `[section].key` (`name` for a top-level key, `[section]` for a whole table).
-        key: String,
-        /// The running value.
-        was: String,
-        /// The value in the file.
-        now: String,
-        /// The other settings that changed and cannot be applied live, by name, in file order.
-        more: Vec<String>,
-    },
+    #[error("{0}")]
+    NotLive(Box<NotLive>),
     /// The stability check (the gain gate) rejected the new gains.
     #[error("new gains refused by the gain gate: {0}")]
     Unstable(String),
     /// The review itself could not run to its end.
     #[error("the review of the file failed: {0}")]
     Failed(String),
+}
+
+/// A setting that changed and cannot be applied while the loop runs.
+#[derive(Debug, Error)]
+#[error("{}{}: {key} changed from {was} to {now}; it cannot be applied while running (restart the service to use it){}", path.display(), line.map(|l| format!(":{l}")).unwrap_or_default(), if more.is_empty() { String::new() } else { format!("; also changed: {}", more.join(", ")) })]
+pub struct NotLive {
+    /// The file.
+    pub path: PathBuf,
+    /// Its line, where known.
+    pub line: Option<usize>,
+    /// `[section].key` (`name` for a top-level key, `[section]` for a whole table).
+    pub key: String,
+    /// The running value.
+    pub was: String,
+    /// The value in the file.
+    pub now: String,
+    /// The other settings that changed and cannot be applied live, by name, in file order.
+    pub more: Vec<String>,
 }
 
 /// One key whose value differs between the running tables and the file's.
@@ -304,7 +309,8 @@ fn review_axis(
         Gains::PiLambdaDMu(x) => Some((x.lambda, x.mu)),
         _ => None,
     };
-    let orders_changed = orders(&running.config.controller.gains) != orders(&new.config.controller.gains);
+    let orders_changed =
+        orders(&running.config.controller.gains) != orders(&new.config.controller.gains);
     let mut fixed: Vec<(Option<usize>, Change)> = all
         .into_iter()
         .filter(|c| {
@@ -317,14 +323,14 @@ fn review_axis(
         .collect();
     fixed.sort_by_key(|(line, _)| line.unwrap_or(usize::MAX));
     if let Some(((line, first), rest)) = fixed.split_first().map(|(f, r)| (f.clone(), r)) {
-        return Err(ReloadRefusal::NotLive {
+        return Err(ReloadRefusal::NotLive(Box::new(NotLive {
             path: path.to_owned(),
             line,
             key: first.name(),
             was: show(&first.was),
             now: show(&first.now),
             more: rest.iter().map(|(_, c)| c.name()).collect(),
-        });
+        })));
     }
     let gains = new.config.controller.gains;
     check(&gains, &plant, &new.config).map_err(ReloadRefusal::Unstable)?;
@@ -563,14 +569,7 @@ kp = 0.3
 
     fn not_live(e: ReloadRefusal) -> (String, String, String, Option<usize>, Vec<String>) {
         match e {
-            ReloadRefusal::NotLive {
-                key,
-                was,
-                now,
-                line,
-                more,
-                ..
-            } => (key, was, now, line, more),
+            ReloadRefusal::NotLive(n) => (n.key, n.was, n.now, n.line, n.more),
             other => panic!("not a NotLive refusal: {other}"),
         }
     }
@@ -613,7 +612,10 @@ kp = 0.3
         let text = PID.replace("distance = 80.0", "distance = 40.0") + "\n[sim]\nhorizon = 3.0\n";
         let (_d, current, path) = setup("sim", PID, &text);
         let (key, was, now, line, more) = not_live(one(&current, &path, &stable).unwrap_err());
-        assert_eq!((key.as_str(), was.as_str(), now.as_str()), ("[trajectory].distance", "80.0", "40.0"));
+        assert_eq!(
+            (key.as_str(), was.as_str(), now.as_str()),
+            ("[trajectory].distance", "80.0", "40.0")
+        );
         assert_eq!(line, Some(15));
         // [sim].horizon: the default 2 s before, 3 s now.
         assert_eq!(more, ["[sim].horizon"]);
@@ -632,8 +634,16 @@ kp = 0.3
     #[test]
     fn state_and_fault_policy_are_refused_by_name_with_their_line() {
         for (extra, key, now) in [
-            ("state = \"/tmp/elsewhere\"", "[daemon].state", "\"/tmp/elsewhere\""),
-            ("fault_policy = \"this-axis\"", "[daemon].fault_policy", "\"this-axis\""),
+            (
+                "state = \"/tmp/elsewhere\"",
+                "[daemon].state",
+                "\"/tmp/elsewhere\"",
+            ),
+            (
+                "fault_policy = \"this-axis\"",
+                "[daemon].fault_policy",
+                "\"this-axis\"",
+            ),
         ] {
             let text = format!("{PID}\n[daemon]\n{extra}\n");
             let (_d, current, path) = setup("daemon", PID, &text);
@@ -678,10 +688,7 @@ kp = 0.3
         assert!(e.contains("rho = 25") && e.contains("18.8"), "{e}");
         // And a ρ inside the range is taken.
         let (_d, current, path) = setup("rho2", PIIDD, &PIIDD.replace("rho = 4.0", "rho = 3.0"));
-        assert!(matches!(
-            one(&current, &path, &stable),
-            Ok(Gains::Piidd(_))
-        ));
+        assert!(matches!(one(&current, &path, &stable), Ok(Gains::Piidd(_))));
     }
 
     #[test]
@@ -734,7 +741,10 @@ kp = 0.3
             .replace("ki = 0.005", "kfi = 0.005");
         let (_d, current, path) = setup("pld", &pld, &pld.replace("mu = 0.5", "mu = 0.75"));
         let (k, was, now, ..) = not_live(one(&current, &path, &stable).unwrap_err());
-        assert_eq!((k.as_str(), was.as_str(), now.as_str()), ("[controller].mu", "0.5", "0.75"));
+        assert_eq!(
+            (k.as_str(), was.as_str(), now.as_str()),
+            ("[controller].mu", "0.5", "0.75")
+        );
         let (_d, current, path) = setup("pld2", &pld, &pld.replace("kp = 0.25", "kp = 0.3"));
         match one(&current, &path, &stable).unwrap() {
             Gains::PiLambdaDMu(g) => assert_eq!((g.kp, g.lambda, g.mu), (0.3, 0.5, 0.5)),
@@ -746,16 +756,23 @@ kp = 0.3
     /// new gains are taken, this one's refusal names the key and the line in its own table.
     #[test]
     fn a_key_of_one_axis_table_is_reviewed_for_that_axis() {
-        let text = TWO.replace("kp = 0.3\n", "kp = 0.35\n[axis.drive]\nheartbeat_ms = 50\n")
+        let text = TWO
+            .replace("kp = 0.3\n", "kp = 0.35\n[axis.drive]\nheartbeat_ms = 50\n")
             .replace("kp = 0.25", "kp = 0.2");
         let (_d, current, path) = setup("two", TWO, &text);
         let v = review_reload(&current, &path, &stable).unwrap();
         assert_eq!(v.len(), 2);
-        assert!(matches!(&v[0], Ok(r) if matches!(r.gains, Gains::Pid(g) if g.kp == 0.2)), "{v:?}");
+        assert!(
+            matches!(&v[0], Ok(r) if matches!(r.gains, Gains::Pid(g) if g.kp == 0.2)),
+            "{v:?}"
+        );
         match v.into_iter().nth(1).unwrap() {
             Err(e) => {
                 let (k, was, now, line, more) = not_live(e);
-                assert_eq!((k.as_str(), was.as_str(), now.as_str()), ("[drive].heartbeat_ms", "100", "50"));
+                assert_eq!(
+                    (k.as_str(), was.as_str(), now.as_str()),
+                    ("[drive].heartbeat_ms", "100", "50")
+                );
                 assert_eq!(line, Some(22));
                 assert!(more.is_empty());
             }
@@ -772,14 +789,19 @@ kp = 0.3
         let text = format!("{TWO}\n[[axis]]\nname = \"c\"\nnode_id = 3\n");
         let (_d, current, path) = setup("three", TWO, &text);
         let e = review_reload(&current, &path, &stable).unwrap_err();
-        assert!(matches!(&e, ReloadRefusal::AxesChanged { now, .. } if now.len() == 3), "{e}");
+        assert!(
+            matches!(&e, ReloadRefusal::AxesChanged { now, .. } if now.len() == 3),
+            "{e}"
+        );
     }
 
     #[test]
     fn unstable_verdict_is_refused_with_its_reason() {
         let (_d, current, path) = setup("unstable", PID, &PID.replace("kp = 0.25", "kp = 90.0"));
-        let e = one(&current, &path, &|_, _, _| Err("root at arg 12° < 45°".into()))
-            .unwrap_err();
+        let e = one(&current, &path, &|_, _, _| {
+            Err("root at arg 12° < 45°".into())
+        })
+        .unwrap_err();
         assert!(
             matches!(&e, ReloadRefusal::Unstable(r) if r.contains("12°")),
             "{e}"
@@ -857,7 +879,9 @@ kp = 0.3
         assert_eq!(reviews.request(&current), Asked::Queued);
         assert_eq!(reviews.request(&current), Asked::AlreadyQueued);
         assert!(status.describe().unwrap().contains("one more"));
-        let rt = tokio::runtime::Builder::new_current_thread().build().unwrap();
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .build()
+            .unwrap();
         go_tx.send(()).unwrap();
         let v = rt.block_on(reviews.verdict()).unwrap();
         assert!(matches!(&v[0], Ok(r) if matches!(r.gains, Gains::Pid(g) if g.kp == 0.3)));
@@ -867,6 +891,10 @@ kp = 0.3
         rt.block_on(reviews.verdict()).unwrap();
         assert!(!reviews.finish(&current));
         assert_eq!(status.describe(), None);
-        assert_eq!(calls.load(Ordering::SeqCst), 2, "three requests, two reviews");
+        assert_eq!(
+            calls.load(Ordering::SeqCst),
+            2,
+            "three requests, two reviews"
+        );
     }
 }

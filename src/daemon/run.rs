@@ -24,16 +24,16 @@ use thiserror::Error;
 use tokio::signal::unix::{signal, SignalKind};
 
 use crate::axis::service::{Axis, AxisSet};
-use crate::config::AxisSetup;
 use crate::axis::{AxisCycle, AxisEvent, AxisHandle, FaultPolicy, MoveEnd, Telemetry};
 use crate::bus::socketcan::SocketCanBus;
 use crate::compose::{self, AxisPlan, ComposeError, LoopPlan};
+use crate::config::AxisSetup;
 use crate::config::{AxesConfig, Config, ConfigError};
 use crate::daemon::control_socket::ControlSocket;
 use crate::daemon::notify::{spawn_watchdog, Notifier};
-use crate::daemon::reload::{Asked, FileVerdict, Reviews};
 use crate::daemon::records::{MoveOutcome, Recorder, TraceSample};
 use crate::daemon::reload::gain_gate;
+use crate::daemon::reload::{Asked, FileVerdict, Reviews};
 use crate::drive::Drive;
 use crate::rt::{self, EventReceiver, MonotonicClock, RtConfig, RtReport};
 use crate::servo::FaultKind;
@@ -347,20 +347,16 @@ async fn services(
         notifier,
         axes: axes.to_vec(),
         labels: labels.to_vec(),
-        handles: handles
-            .iter()
-            .map(|h| h.clone() as Arc<dyn Axis>)
-            .collect(),
+        handles: handles.iter().map(|h| h.clone() as Arc<dyn Axis>).collect(),
         reviews: Reviews::new(path, Arc::new(gain_gate)),
     };
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let server = tokio::spawn(socket.serve(
-        Arc::new(set),
-        supervisor.reviews.status(),
-        async move {
-            let _ = stop_rx.await;
-        },
-    ));
+    let server =
+        tokio::spawn(
+            socket.serve(Arc::new(set), supervisor.reviews.status(), async move {
+                let _ = stop_rx.await;
+            }),
+        );
     let watchdog = spawn_watchdog(notifier, handles[0].clone() as Arc<dyn Axis>);
     tracing::info!(socket = %shared.daemon.socket.display(), "ready");
 
