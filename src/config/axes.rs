@@ -91,6 +91,9 @@ pub struct AxisSetup {
     pub name: String,
     /// The axis's whole validated configuration; `config.drive.node_id` is the axis's `node_id`.
     pub config: Config,
+    /// The axis's tables as read (its `[[axis]]` tables merged in, defaults filled): what a
+    /// reload compares key by key ([`crate::daemon::reload`]).
+    pub raw: RawConfig,
 }
 
 /// A configuration file as the daemon reads it: one or several axes on one bus.
@@ -220,12 +223,13 @@ impl AxesConfig {
             message: super::raw::name_key(source, e.span(), e.message()),
             key: None,
         })?;
-        let (config, bus) = Config::validate(raw, source, path, None)?;
+        let (config, bus) = Config::validate(raw.clone(), source, path, None)?;
         Ok(AxesConfig {
             path: path.to_owned(),
             axes: vec![AxisSetup {
                 name: SINGLE_AXIS_NAME.into(),
                 config,
+                raw,
             }],
             bus,
         })
@@ -713,7 +717,7 @@ impl<'i> Multi<'i> {
             ));
         }
         let (config, bus) =
-            Config::validate(raw, self.source, self.path, Some(&lines)).map_err(|e| {
+            Config::validate(raw.clone(), self.source, self.path, Some(&lines)).map_err(|e| {
                 let mut e = prefix(e);
                 // A gain not inherited and not given by the axis is missing: the only error
                 // that can be about such a key is that its law requires it.
@@ -729,6 +733,6 @@ impl<'i> Multi<'i> {
                 }
                 e
             })?;
-        Ok((AxisSetup { name, config }, bus, inherited))
+        Ok((AxisSetup { name, config, raw }, bus, inherited))
     }
 }
