@@ -308,7 +308,7 @@ fn stability_out_writes_the_sigma_map_with_the_roots() {
     let csv = std::fs::read_to_string(dir.join("sigma-map.csv")).unwrap();
     let rows: Vec<&str> = csv.lines().skip(1).collect();
     assert_eq!(rows.len(), 6);
-    // READING-NOTES: one pair at |arg σ| = 70.2°, four roots on the negative real axis.
+    // docs/paper.md (Matignon): one pair at |arg σ| = 70.2°, four roots on the negative real axis.
     assert_eq!(
         rows.iter().filter(|r| r.ends_with(",under-damped")).count(),
         2
@@ -360,11 +360,11 @@ fn tune_out_writes_fig_4_with_the_corners_of_the_reading_notes() {
         .skip(1)
         .map(|l| l.split(',').nth(1).unwrap().parse().unwrap())
         .collect();
-    // READING-NOTES: ω_c1 = 0.02006, ω_c2 = 7.123; the paper: ω'_c = 5·10⁻³, 8.04·10⁻², 1.78, 28.5.
+    // docs/paper.md: ω_c1 = 0.02006, ω_c2 = 7.123; the paper: ω'_c = 5·10⁻³, 8.04·10⁻², 1.78, 28.5.
     for (g, want) in got.iter().zip([0.02006, 7.123, 5e-3, 8.04e-2, 1.78, 28.5]) {
         assert!((g - want).abs() <= 0.01 * want, "{g} vs {want}");
     }
-    // Between the PID's corners its asymptote is flat at K_i/ω_c1 = K_d·ω_c2 (READING-NOTES' ω_c2).
+    // Between the PID's corners its asymptote is flat at K_i/ω_c1 = K_d·ω_c2 (docs/paper.md's ω_c2).
     let csv = std::fs::read_to_string(dir.join("rho-rule.csv")).unwrap();
     let mid = csv
         .lines()
