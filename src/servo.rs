@@ -292,6 +292,11 @@ pub enum ServoRefusal {
     },
 }
 
+/// The most deadlines a cycle may find skipped and still rebuild the periods between its two
+/// readings ([`Servo::skipped_phases`]); more fault the axis. 64 periods is 384 ms at the
+/// paper's 6 ms (a drive's own SYNC watchdog, typically a few periods, trips long before).
+pub const MAX_SKIPPED_PHASES: u64 = 64;
+
 /// The servo cycle of one axis.
 #[derive(Debug)]
 pub struct Servo {
@@ -304,6 +309,9 @@ pub struct Servo {
     position: Option<f64>,
     /// The last change of position per period, rad: the rule for a missed exchange repeats it.
     last_step: f64,
+    /// Deadlines the loop skipped since the last cycle stepped (the thread was kept from
+    /// running): the next reading then spans 1 + this many periods.
+    skipped_phases: u64,
     /// The reference while Holding; the start of the move or stop otherwise.
     hold: f64,
     profile: Option<Profile>,
@@ -331,6 +339,7 @@ impl Servo {
             state: ServoState::Holding,
             position: None,
             last_step: 0.0,
+            skipped_phases: 0,
             hold: 0.0,
             profile: None,
             stop_speed: 0.0,
@@ -575,6 +584,19 @@ impl Servo {
         }
     }
 
+    /// The loop skipped `phases` deadlines before this cycle (`CycleInfo::missed_phases`): the
+    /// drive went on under the last torque, and the next step's position lies 1 + `phases`
+    /// periods after the last one. That step first advances the reference and the law through
+    /// the skipped periods, on positions interpolated linearly between the two readings (their
+    /// torques are not sent: the drive held the last one), so the trajectory keeps wall time and
+    /// the law's histories one sample per period. The encoder-jump check allows
+    /// `[safety].max_speed` over the whole span, and the per-period change (the speed, the
+    /// prediction of a missed exchange) divides by it. More than [`MAX_SKIPPED_PHASES`] at once
+    /// faults the axis ([`FaultKind::Overruns`]): the loop lost hold of it.
+    pub fn skipped_phases(&mut self, phases: u64) {
+        self.skipped_phases = self.skipped_phases.saturating_add(phases);
+    }
+
     /// One cycle: the drive's position register in, the torque command out.
     pub fn step(&mut self, raw_position: i32) -> ServoOutput {
         self.step_limited(raw_position, false)
@@ -593,11 +615,15 @@ impl Servo {
     /// reference and the law advance one period as in any cycle, on a position predicted by a
     /// stated rule — the last measured change per period repeated (constant speed):
     /// `θ̂_k = θ_{k−1} + (θ_{k−1} − θ_{k−2})`, and again from θ̂ for consecutive misses. The law's
-    /// histories thus hold one sample per period, and the derivative spans one period. Before any
-    /// reading (nothing to predict from) the torque is 0.
+    /// histories thus hold one sample per period, and the derivative spans one period. After
+    /// skipped deadlines the change is repeated over all the periods that passed
+    /// ([`Servo::skipped_phases`]). Before any reading (nothing to predict from) the torque is 0.
     pub fn step_missed(&mut self) -> ServoOutput {
         match self.position {
-            Some(last) => self.step_at(last + self.last_step, false),
+            Some(last) => {
+                let span = 1.0 + self.skipped_phases as f64;
+                self.step_at(last + self.last_step * span, false)
+            }
             None => ServoOutput {
                 torque_per_mille: 0,
                 torque: 0.0,
@@ -614,8 +640,10 @@ impl Servo {
 
     /// The cycle on position `position` (rad), read or predicted.
     fn step_at(&mut self, position: f64, drive_limit: bool) -> ServoOutput {
+        let skipped = std::mem::take(&mut self.skipped_phases);
+        let span = 1.0 + skipped as f64;
         let previous = self.position.replace(position);
-        self.last_step = previous.map_or(0.0, |p| position - p);
+        self.last_step = previous.map_or(0.0, |p| (position - p) / span);
         // At start and after a fault reset the previous reading may be long stale: take this
         // one as the reference and as the base of the jump check.
         let rehome = std::mem::take(&mut self.hold_next_reading);
@@ -625,21 +653,26 @@ impl Servo {
         if rehome && matches!(self.state, ServoState::Holding) {
             self.hold = position;
         }
+        let live = !matches!(self.state, ServoState::Fault { .. });
         let mut fault = None;
-        if let (Some(prev), false) = (previous, rehome) {
-            let jump_limit = self.config.max_speed * self.config.period;
-            if (position - prev).abs() > jump_limit
-                && !matches!(self.state, ServoState::Fault { .. })
-            {
+        if let (Some(prev), false, true) = (previous, rehome, live) {
+            let jump_limit = self.config.max_speed * self.config.period * span;
+            if (position - prev).abs() > jump_limit {
                 fault = Some(FaultKind::EncoderJump);
+            } else if skipped > MAX_SKIPPED_PHASES {
+                fault = Some(FaultKind::Overruns);
+            } else {
+                // The skipped periods, on the interpolated positions (see `skipped_phases`).
+                for j in 1..=skipped {
+                    let at = prev + (position - prev) * (j as f64 / span);
+                    let error = self.reference() - at;
+                    self.law.step_limited(error, drive_limit);
+                }
             }
         }
         let reference = self.reference();
         let error = reference - position;
-        if fault.is_none()
-            && error.abs() > self.config.following_error_limit
-            && !matches!(self.state, ServoState::Fault { .. })
-        {
+        if fault.is_none() && error.abs() > self.config.following_error_limit && live {
             fault = Some(FaultKind::FollowingError);
         }
         if let Some(f) = fault {

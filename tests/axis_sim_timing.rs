@@ -16,7 +16,7 @@ use fracaxis::bus::sim::{self, Direction, Sim};
 use fracaxis::canopen::{Cia402State, NodeId};
 use fracaxis::compose::ComposeError;
 use fracaxis::drive::{BringUpCause, BringUpStep};
-use fracaxis::rotor::FaultInjection;
+use fracaxis::rotor::{FaultInjection, Timing};
 use fracaxis::servo::FaultKind;
 use rig::{preset, rig, rig_on, AxisSpec, Rig};
 
@@ -481,4 +481,69 @@ fn shut_down_leaves_every_drive_stopped_and_unwatched() {
             );
         });
     }
+}
+
+/// A stall of the loop while the axis cruises, against a rotor in real time (it moves on while
+/// the host sleeps): with max_speed 150 rad/s and the 100 rad/s cruise, one period allows
+/// 0.9 rad and the cruise makes 0.6 rad a period; a cycle late by 2.5 periods skips 2
+/// deadlines, and its reading lies 1.8 rad on — over one period's limit, within the 3 periods'
+/// 2.7 rad that have passed. No encoder jump is reported. The reference keeps wall time: after
+/// the stall the servo's reference is where the trajectory is 3 periods on (it moved 1.8 rad
+/// across the stalled cycle, not one period's 0.6), and the record's sample times count the
+/// skipped periods.
+#[test]
+fn a_stall_while_cruising_is_no_encoder_jump() {
+    let mut c = preset("pid.toml");
+    c.safety.max_speed = 150.0;
+    c.safety.following_error_limit = f64::INFINITY;
+    let mut spec = AxisSpec::new(&c, FaultInjection::default());
+    spec.timing = Timing::RealTime;
+    let mut r = rig_on(Sim::new(), &[spec], FaultPolicy::ThisAxis).unwrap();
+    assert!(r.run_until(200, enabled).0);
+    assert!(r.requests.push(AxisRequest::Move {
+        target: 80.0,
+        id: 1,
+        record_samples: 0,
+    }));
+    // 0.2 s accelerating, then cruising: stall in the cruise.
+    let ev = events(&mut r, 60);
+    assert_eq!(faults_of(&ev), []);
+    r.telemetry.drain().for_each(drop);
+    let before = r.cycle.servo(0).position().unwrap();
+    r.step();
+    let s0 = last_sample(&mut r);
+    r.step_late(2);
+    let s1 = last_sample(&mut r);
+    let after = r.cycle.servo(0).position().unwrap();
+    let moved = after - before;
+    assert!(
+        moved > 1.5 * 0.9 && moved < 2.7,
+        "moved {moved} rad over the stall"
+    );
+    let period = c.controller.period;
+    let cruise = c.trajectory.unwrap().speed;
+    assert_eq!(s1.k, s0.k + 1);
+    assert!(
+        ((s1.t - s0.t) - 3.0 * period).abs() < 1e-12,
+        "{s0:?} {s1:?}"
+    );
+    let advanced = s1.reference - s0.reference;
+    assert!(
+        (advanced - 3.0 * period * cruise).abs() < 1e-9,
+        "the reference advanced {advanced} rad"
+    );
+    let ev = events(&mut r, 20);
+    assert_eq!(faults_of(&ev), []);
+}
+
+/// The last sample of the last cycle's telemetry.
+fn last_sample(r: &mut Rig) -> fracaxis::axis::CycleSample {
+    r.telemetry
+        .drain()
+        .filter_map(|t| match t {
+            Telemetry::Sample(s) => Some(s),
+            _ => None,
+        })
+        .last()
+        .expect("a sample")
 }

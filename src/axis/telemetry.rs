@@ -190,9 +190,10 @@ impl Telemetry {
 pub struct CycleSample {
     /// The axis (its index in the configuration's order).
     pub axis: u8,
-    /// Cycle index.
+    /// Cycle index (cycles run; deadlines the loop skipped do not count).
     pub k: u64,
-    /// k·Ts, s.
+    /// Time since the loop's first cycle, s: (k + deadlines skipped so far)·Ts, so a record
+    /// keeps wall time across a stall.
     pub t: f64,
     /// θ_ref, rad.
     pub reference: f64,
