@@ -212,6 +212,10 @@ fn eight_axes_with_the_defaults_move_on_the_memory_bus() {
     s.axes = 8;
     s.rotor_threads = RotorThreads::One;
     assert!(s.config.drive.feedback, "feedback is the default");
+    // One ordinary thread serves the 8 virtual drives beside the whole test suite: a stall of it
+    // for a few periods is a loaded machine, not a fault of the axes under test (the counting of
+    // missed exchanges and its fault are held exactly in tests/axis_sim_timing.rs).
+    s.config.drive.tpdo_missing_limit = 100;
     let t_move = move_seconds(&s.config);
     assert!((t_move - 1.0).abs() < 1e-12);
     // 2.6 moves' time after enabling: every axis completes 2 of them, the bench's thread

@@ -7,8 +7,9 @@
 //!
 //! `L(e^{jω_cT_s}) = C · G · x^d = e^{j(P − 180°)}`.
 //!
-//! The integral corner is tied to the crossover by a stated ratio, `K_i = K_p · ω_c / r` (r = 10
-//! by default: the integral's phase lag at ω_c stays small). Then `C = K_p A + K_d B` with
+//! The integral corner is tied to the crossover by a stated ratio, `K_i = K_p · ω_c / r` (r = 100
+//! by default: the integral's phase lag at ω_c stays small, and the PID's zeros far enough apart
+//! for the ρ rule). Then `C = K_p A + K_d B` with
 //! `A = 1 + (ω_c/r) T_s/(1 − x)` and `B = (1 − x)/T_s`, linear in the two real unknowns
 //! K_p, K_d: one complex equation, two real ones, solved exactly. A request that needs
 //! K_p ≤ 0 or K_d < 0 (too much phase asked at that frequency, or a crossover beyond what a PID
@@ -56,7 +57,8 @@ pub struct DesignSpec {
     pub crossover: Option<f64>,
     /// The phase margin at that crossover, degrees.
     pub phase_margin_deg: f64,
-    /// r in `K_i = K_p ω_c / r`.
+    /// r in `K_i = K_p ω_c / r` (default 100: with r = 30 the PID's zeros lie less than
+    /// ρ² = 16 apart at a 60° margin, and ρ = 4 cannot follow).
     pub corner_ratio: f64,
     /// The largest sampled M_s the automatic crossover may give.
     pub max_sensitivity: f64,
@@ -73,7 +75,7 @@ impl Default for DesignSpec {
         Self {
             crossover: None,
             phase_margin_deg: 50.0,
-            corner_ratio: 10.0,
+            corner_ratio: 100.0,
             max_sensitivity: 2.0,
             rho: None,
             memory: 6,
@@ -331,7 +333,7 @@ mod tests {
             let got = design_pid(&PAPER, 0.006, d, &spec).unwrap();
             assert!((got.report.crossover.unwrap() - wc).abs() < 1e-6 * wc);
             assert!((got.report.phase_margin_deg.unwrap() - pm).abs() < 1e-3);
-            assert!((got.gains.ki - got.gains.kp * wc / 10.0).abs() < 1e-12);
+            assert!((got.gains.ki - got.gains.kp * wc / spec.corner_ratio).abs() < 1e-12);
         }
     }
 

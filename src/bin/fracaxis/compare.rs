@@ -164,21 +164,20 @@ pub fn run(a: Args) -> CliResult {
         _ => Objective::EMax,
     };
     let (scale, scale_from) = match (&c.gains, &c.tune) {
-        (Gains::Pid(g), _) => (*g, "the configuration's PID"),
-        (_, Some(t)) => (t.pid, "the PID of the configuration's ρ rule"),
+        (Gains::Pid(g), _) => (*g, "the configuration's PID".to_string()),
+        (_, Some(t)) => (t.pid, "the PID of the configuration's ρ rule".to_string()),
         _ => {
-            let d = design_pid(
-                &plant,
-                c.period,
-                delay,
-                &DesignSpec {
-                    max_sensitivity: limits.ms,
-                    ..DesignSpec::default()
-                },
-            )?;
+            let spec = DesignSpec {
+                max_sensitivity: limits.ms,
+                ..DesignSpec::default()
+            };
+            let d = design_pid(&plant, c.period, delay, &spec)?;
             (
                 d.gains,
-                "a PID placed by `fracaxis design`'s rule (50°, r = 10)",
+                format!(
+                    "a PID placed by `fracaxis design`'s rule ({}°, r = {})",
+                    spec.phase_margin_deg, spec.corner_ratio
+                ),
             )
         }
     };

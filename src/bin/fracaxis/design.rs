@@ -48,11 +48,11 @@ pub struct Args {
     #[arg(long, value_name = "W")]
     crossover: Option<f64>,
     /// Phase margin at the crossover, degrees.
-    #[arg(long, value_name = "P", default_value_t = 50.0)]
+    #[arg(long, value_name = "P", default_value_t = DesignSpec::default().phase_margin_deg)]
     phase_margin: f64,
     /// r in K_i = K_p·ω_c/r: the integral corner a factor r below the crossover (100: with
     /// r = 30 the PID's zeros lie less than ρ² = 16 apart at a 60° margin and ρ = 4 cannot follow).
-    #[arg(long, value_name = "R", default_value_t = 100.0)]
+    #[arg(long, value_name = "R", default_value_t = DesignSpec::default().corner_ratio)]
     corner_ratio: f64,
     /// ρ of the ρ rule for C_H and C_L (default: 4 where the gate admits its C_H and C_L, else the
     /// largest ρ found that it does).
