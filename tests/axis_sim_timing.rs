@@ -7,6 +7,8 @@
 
 #[path = "support/axis_rig.rs"]
 mod rig;
+#[path = "support/splitmix.rs"]
+mod splitmix;
 
 use std::time::Duration;
 
@@ -546,4 +548,83 @@ fn last_sample(r: &mut Rig) -> fracaxis::axis::CycleSample {
         })
         .last()
         .expect("a sample")
+}
+
+/// SYNCs the drive drops at a rate (CiA 301 gives no answer to a SYNC not received): each is an
+/// exchange the cycle misses in that very cycle, and no other cycle misses. The drops are
+/// replayed from the rotor's seed (`splitmix`), the axis enabled and held; 3 drops in a row
+/// would be the TPDO-missing fault, so the limit is raised to see every drop counted.
+#[test]
+fn syncs_dropped_at_a_rate_are_missed_in_exactly_their_cycles() {
+    let mut c = preset("pid.toml");
+    c.drive.tpdo_missing_limit = 1000;
+    let (seed, rate, cycles) = (7, 0.1, 600u64);
+    let faults = FaultInjection {
+        sync_drop_rate: rate,
+        seed,
+        ..FaultInjection::default()
+    };
+    let mut r = rig_on(
+        Sim::new(),
+        &[AxisSpec::new(&c, faults)],
+        FaultPolicy::ThisAxis,
+    )
+    .unwrap();
+    let mut enabled_at = None;
+    let mut missed = std::collections::BTreeSet::new();
+    for _ in 0..cycles {
+        r.step();
+        for t in r.telemetry.drain() {
+            if let Telemetry::Event { k, event, .. } = t {
+                match event {
+                    AxisEvent::Enabled => enabled_at = enabled_at.or(Some(k)),
+                    AxisEvent::TpdoMissed { .. } => {
+                        missed.insert(k);
+                    }
+                    AxisEvent::Fault(f) => panic!("fault {f:?} at cycle {k}"),
+                    _ => {}
+                }
+            }
+        }
+    }
+    let at = enabled_at.expect("enabled");
+    let want = splitmix::dropped_syncs(seed, rate, cycles, at + 1);
+    assert!(want.len() > 40, "{} drops", want.len());
+    assert_eq!(missed, want, "enabled at cycle {at}");
+}
+
+/// Overruns (a cycle that finds deadlines skipped): `[safety].overrun_limit` (5) such cycles in a
+/// row fault the axis in the 5th, and 4 in a row followed by a cycle on time do not. Each late
+/// cycle skips one deadline (a SYNC gap of 2 periods, inside the drive's 3-period watchdog).
+#[test]
+fn overruns_fault_at_the_limit_in_a_row_and_not_before() {
+    let c = preset("pid.toml");
+    let limit = c.safety.overrun_limit;
+    assert_eq!(limit, 5);
+    let mut r = rig(&c, FaultInjection::default(), f64::INFINITY);
+    assert!(r.run_until(200, enabled).0);
+    r.telemetry.drain().for_each(drop);
+    for _ in 0..limit - 1 {
+        r.step_late(1);
+    }
+    let ev = events(&mut r, 3);
+    assert_eq!(faults_of(&ev), []);
+    let mut late = Vec::new();
+    for _ in 0..limit {
+        late.push(r.k);
+        r.step_late(1);
+    }
+    let ev: Vec<_> = r
+        .telemetry
+        .drain()
+        .filter_map(|t| match t {
+            Telemetry::Event {
+                k,
+                event: AxisEvent::Fault(f),
+                ..
+            } => Some((k, f)),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(ev, [(late[limit as usize - 1], FaultKind::Overruns)]);
 }

@@ -16,6 +16,10 @@ use fracaxis::bench::{run_axis_bench, AxisBenchSpec, RotorThreads};
 use fracaxis::config::Config;
 use fracaxis::rotor::FaultInjection;
 
+#[path = "support/splitmix.rs"]
+mod splitmix;
+use splitmix::dropped_syncs;
+
 fn spec(cycles: u64, moves: bool) -> AxisBenchSpec {
     let config =
         Config::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("config/piidd-h.toml")).unwrap();
@@ -36,31 +40,19 @@ fn spec(cycles: u64, moves: bool) -> AxisBenchSpec {
     }
 }
 
-/// SplitMix64 (Steele, Lea and Flood 2014; Vigna's reference constants), uniform in [0, 1) from
-/// the top 53 bits: the draws a virtual drive seeded with `seed` makes, one per SYNC received
-/// when only SYNCs are dropped.
-struct SplitMix64(u64);
-
-impl SplitMix64 {
-    fn unit(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^= z >> 31;
-        (z >> 11) as f64 / (1u64 << 53) as f64
-    }
-}
-
-/// The cycles (0-based; the virtual drive's first SYNC is the cycle's first: bring-up sends
-/// none) whose SYNC a drive seeded with `seed` drops at `rate`, among the first `cycles`, from
-/// cycle `from` on. The cycle counts an axis's missed exchanges once it runs its law, after
-/// the drive reached Operation enabled (a drop while enabling only delays it).
-fn dropped_syncs(seed: u64, rate: f64, cycles: u64, from: u64) -> BTreeSet<u64> {
-    let mut g = SplitMix64(seed);
-    (0..cycles)
-        .filter(|_| g.unit() < rate)
-        .filter(|&k| k >= from)
+/// The dropped SYNCs not counted as missed, leaving out those the wall clock explains: a TPDO
+/// of cycle k − 1 that came too late for its own window (k − 1 missed) is taken in cycle k (a
+/// TPDO carries no cycle number), so a drop at k right after a miss may go uncounted. On the
+/// simulated bus, where no TPDO is late, every drop is counted in its own cycle
+/// (tests/axis_sim_timing.rs).
+fn not_counted(dropped: &BTreeSet<u64>, missed: &BTreeSet<u64>) -> Vec<u64> {
+    dropped
+        .iter()
+        .copied()
+        .filter(|&k| {
+            let late_before = k.checked_sub(1).is_some_and(|j| missed.contains(&j));
+            !missed.contains(&k) && !late_before
+        })
         .collect()
 }
 
@@ -112,7 +104,7 @@ fn runs_the_asked_cycles_and_counts_the_exchanges_the_drive_drops() {
         dropped.len()
     );
     let missed = missed_of(&r, 0);
-    let not_counted: Vec<_> = dropped.difference(&missed).collect();
+    let not_counted = not_counted(&dropped, &missed);
     assert!(
         not_counted.is_empty(),
         "SYNCs dropped by the drive at cycles {not_counted:?} were not counted as missed \
@@ -159,7 +151,7 @@ fn three_axes_share_one_sync_and_count_each_axis_misses() {
     assert!(!d1.is_empty() && !d2.is_empty() && d1 != d2);
     let per_axis: Vec<BTreeSet<u64>> = (0..3).map(|a| missed_of(&r, a)).collect();
     for (a, d) in [(1, &d1), (2, &d2)] {
-        let not_counted: Vec<_> = d.difference(&per_axis[a]).collect();
+        let not_counted = not_counted(d, &per_axis[a]);
         assert!(
             not_counted.is_empty(),
             "axis {a}: dropped SYNCs at {not_counted:?} not counted"
@@ -172,7 +164,10 @@ fn three_axes_share_one_sync_and_count_each_axis_misses() {
     // least the union of the injected drops.
     let union: BTreeSet<u64> = per_axis.iter().flatten().copied().collect();
     assert_eq!(r.cycles_with_miss, union.len() as u64);
-    assert!(union.len() >= d1.union(&d2).count());
+    let counted = |d: &BTreeSet<u64>, a: usize| -> BTreeSet<u64> {
+        d.intersection(&per_axis[a]).copied().collect()
+    };
+    assert!(union.len() >= counted(&d1, 1).union(&counted(&d2, 2)).count());
     assert!(r.enabled_at.is_some_and(|k| k < 60), "{:?}", r.enabled_at);
 }
 
