@@ -14,7 +14,7 @@ use std::path::{Path, PathBuf};
 
 use fracaxis::config::{AxesConfig, AxisSetup, Config, AXIS_TABLES, SHARED_KEYS};
 use fracaxis::control::Gains;
-use fracaxis::daemon::reload::{review_reload, ReloadRefusal};
+use fracaxis::daemon::reload::{review_reload, GateMargins, GateResult, ReloadRefusal};
 use fracaxis::plant::Plant;
 use serde_json::{json, Value};
 
@@ -125,8 +125,8 @@ name = "b"
 node_id = 2
 "#;
 
-fn stable(_: &Gains, _: &Plant, _: &Config) -> Result<(), String> {
-    Ok(())
+fn stable(_: &Gains, _: &Plant, _: &Config) -> GateResult {
+    Ok(GateMargins::default())
 }
 
 fn dir() -> PathBuf {

@@ -15,13 +15,14 @@
 //! The environment and the signal handlers are process-wide, so this binary holds one test.
 
 use std::io::Write;
-use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{mpsc, Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use fracaxis::axis::service::{
-    Axis, AxisCommand, AxisError, AxisState, AxisStatus, LatencySummary,
-};
+#[path = "support/stand_in_axis.rs"]
+mod stand_in;
+
+use fracaxis::axis::service::Axis;
 use fracaxis::config::{AxesConfig, Config};
 use fracaxis::control::Gains;
 use fracaxis::daemon::control_socket::ControlSocket;
@@ -30,75 +31,11 @@ use fracaxis::daemon::reload::{gain_gate, Reviews};
 use fracaxis::daemon::run::Supervisor;
 use fracaxis::plant::Plant;
 use nix::sys::signal::{raise, Signal};
+use stand_in::{config, ctl, StandIn};
 use tokio::net::UnixDatagram;
 
 /// The watchdog interval systemd would ask for: pings every half of it.
 const WATCHDOG_USEC: u64 = 1_000_000;
-
-/// The paper's PII^½DD^½ (ρ rule, C_H) with a long memory.
-fn config(kp: f64, socket: &std::path::Path) -> String {
-    format!(
-        "[plant]
-inertia = 1.04e-3
-damping = 1.45e-3
-
-[controller]
-law = \"piidd\"
-period = 0.006
-memory = 256
-
-[controller.tune]
-kp = {kp}
-ki = 0.005
-kd = 0.035
-rho = 4.0
-
-[daemon]
-socket = \"{}\"
-",
-        socket.display()
-    )
-}
-
-/// An axis whose loop runs on a thread of its own (its counter advances every millisecond) and
-/// which keeps the gains handed to it.
-struct Rig {
-    cycles: AtomicU64,
-    gains: Mutex<Gains>,
-    handed: Mutex<Vec<Gains>>,
-    stop: AtomicBool,
-}
-
-impl Axis for Rig {
-    fn status(&self) -> AxisStatus {
-        AxisStatus {
-            state: AxisState::Holding,
-            position: 0.0,
-            target: None,
-            gains: *self.gains.lock().unwrap(),
-            cycles: self.cycles.load(Ordering::SeqCst),
-            faults: 0,
-            missed: 0,
-            feedback_missed: 0,
-            zero: 0.0,
-            latency: LatencySummary::default(),
-            torque_limit: None,
-            saturated_cycles: 0,
-            drive_limit_cycles: 0,
-        }
-    }
-    fn command(&self, _: AxisCommand) -> Result<(), AxisError> {
-        Ok(())
-    }
-    fn set_gains(&self, gains: Gains) -> Result<(), AxisError> {
-        self.handed.lock().unwrap().push(gains);
-        *self.gains.lock().unwrap() = gains;
-        Ok(())
-    }
-    fn progressed(&self) -> u64 {
-        self.cycles.load(Ordering::SeqCst)
-    }
-}
 
 /// The log lines, shared with the subscriber.
 #[derive(Clone, Default)]
@@ -137,17 +74,6 @@ async fn next_state(sock: &UnixDatagram) -> String {
     }
 }
 
-/// `fracaxis ctl --socket SOCKET ARGS…`, run off this thread: its standard output.
-async fn ctl(socket: &std::path::Path, args: &[&str]) -> String {
-    let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_fracaxis"));
-    cmd.arg("ctl").arg("--socket").arg(socket).args(args);
-    let out = tokio::task::spawn_blocking(move || cmd.output().unwrap())
-        .await
-        .unwrap();
-    assert!(out.status.success(), "ctl {args:?}: {out:?}");
-    String::from_utf8(out.stdout).unwrap()
-}
-
 async fn until(what: &str, cond: impl Fn() -> bool) {
     let give_up = Instant::now() + Duration::from_secs(120);
     while !cond() {
@@ -176,21 +102,7 @@ fn a_slow_review_keeps_the_watchdog_fed_and_its_verdict_is_applied_after() {
         .gains;
     assert_ne!(new_gains, axes[0].config.controller.gains);
 
-    let rig = Arc::new(Rig {
-        cycles: AtomicU64::new(0),
-        gains: Mutex::new(axes[0].config.controller.gains),
-        handed: Mutex::new(Vec::new()),
-        stop: AtomicBool::new(false),
-    });
-    let rt_loop = {
-        let rig = rig.clone();
-        std::thread::spawn(move || {
-            while !rig.stop.load(Ordering::SeqCst) {
-                rig.cycles.fetch_add(1, Ordering::SeqCst);
-                std::thread::sleep(Duration::from_millis(1));
-            }
-        })
-    };
+    let (rig, rt_loop) = StandIn::start(axes[0].config.controller.gains);
 
     // The gate: the daemon's, then held until released.
     let entered = Arc::new(AtomicUsize::new(0));
@@ -327,8 +239,7 @@ fn a_slow_review_keeps_the_watchdog_fed_and_its_verdict_is_applied_after() {
             );
         })
     });
-    rig.stop.store(true, Ordering::SeqCst);
-    rt_loop.join().unwrap();
+    rig.end(rt_loop);
 
     // A gap as long as WATCHDOG_USEC is what systemd kills for.
     let limit = Duration::from_micros(WATCHDOG_USEC);

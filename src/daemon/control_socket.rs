@@ -131,6 +131,20 @@ impl Drop for ControlSocket {
     }
 }
 
+/// `ctl reload`: ask the services for a review and wait for its verdict (this client only; the
+/// others and the loop go on).
+async fn reload_reply(reload: &ReloadStatus) -> String {
+    let reply = match reload.ask() {
+        Some(rx) => rx.await.unwrap_or_else(|_| {
+            protocol::error_reply("the review ended without a verdict (the daemon is stopping)")
+        }),
+        None => protocol::error_reply("reload: no daemon reviews its file here"),
+    };
+    let mut s = reply.to_string();
+    s.push('\n');
+    s
+}
+
 /// Answer the lines of one client until it closes its side.
 pub async fn serve_client(
     axis: &AxisSet,
@@ -151,7 +165,11 @@ pub async fn serve_client(
         }
         let reply = if line.last() == Some(&b'\n') {
             line.pop();
-            protocol::answer(axis, reload, &line)
+            if let Ok(protocol::Request::Reload {}) = protocol::parse_request(&line) {
+                reload_reply(reload).await
+            } else {
+                protocol::answer(axis, reload, &line)
+            }
         } else if line.len() > MAX_LINE {
             // Skip the rest of the overlong line, then answer it.
             let mut rest = Vec::new();

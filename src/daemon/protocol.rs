@@ -2,8 +2,10 @@
 //!
 //! Requests: `{"cmd":"status"}`, `{"cmd":"move","target":RAD}`, `{"cmd":"stop"}`,
 //! `{"cmd":"fault-reset"}`, `{"cmd":"gains"}`,
-//! `{"cmd":"identify","amplitude":RAD,"duration":S,"record":S}` (all three optional). Each takes
-//! an optional `"axis":"NAME"`; with several axes, `status` without one answers for all
+//! `{"cmd":"identify","amplitude":RAD,"duration":S,"record":S}` (all three optional),
+//! `{"cmd":"reload"}` (the whole file, as SIGHUP; answered when the review ends:
+//! `{"ok":true,"reload":{"applied":…,"axes":[{"axis","verdict","reason","gains","margins"}]}}`).
+//! Each but `reload` takes an optional `"axis":"NAME"`; with several axes, `status` without one answers for all
 //! (`{"ok":true,"axes":{"a":{…},"b":{…}}}`), `stop` and `fault-reset` without one act on all,
 //! and the others need one. Moves of several axes begun in one cycle:
 //! `{"cmd":"move","targets":{"a":10,"b":20},"together":true,"record":S}` (with `together` each
@@ -100,6 +102,9 @@ pub enum Request {
         #[serde(default, skip_serializing_if = "Option::is_none")]
         axis: Option<String>,
     },
+    /// Review the configuration file as SIGHUP does, answered with the verdict when the review
+    /// ends ([`crate::daemon::reload::verdict_reply`]); always the whole file, every axis.
+    Reload {},
 }
 
 impl Request {
@@ -116,7 +121,7 @@ pub fn error_reply(message: &str) -> Value {
     json!({ "ok": false, "error": message })
 }
 
-const COMMANDS: &str = "status, move, stop, fault-reset, gains, identify";
+const COMMANDS: &str = "status, move, stop, fault-reset, gains, identify, reload";
 
 fn check_record(r: Option<f64>) -> Result<(), String> {
     match r {
@@ -146,6 +151,7 @@ pub fn parse_request(line: &[u8]) -> Result<Request, String> {
         let allowed: &[&str] = match cmd.as_str() {
             "move" => &["cmd", "target", "targets", "together", "record", "axis"],
             "identify" => &["cmd", "amplitude", "duration", "record", "axis"],
+            "reload" => &["cmd"],
             _ => &["cmd", "axis"],
         };
         if let Some(extra) = object.keys().find(|k| !allowed.contains(&k.as_str())) {
@@ -307,6 +313,8 @@ pub fn execute(axes: &AxisSet, request: Request) -> Value {
             Ok(plan) => json!({ "ok": true, "identify": plan }),
             Err(e) => error_reply(&e.to_string()),
         },
+        // Reviews run in the daemon's services (the control socket hands the request there).
+        Request::Reload {} => error_reply("reload: no daemon reviews its file here"),
     }
 }
 

@@ -17,15 +17,21 @@
 //! systemd watchdog and answering the control socket ([`ReloadStatus`] says "in progress" there),
 //! and a SIGHUP during a review asks for one more review after it.
 //!
+//! `fracaxis ctl reload` asks for the same review over the control socket and waits for its
+//! verdict: [`ReloadStatus`] carries the ask to the services ([`Reviews::next_ask`]), and the
+//! answer ([`verdict_reply`]) goes back to every client that asked for that review.
+//!
 //! This module decides; it never touches the axis, and a refusal leaves the running loop as it was.
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU8, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 
-use serde_json::Value;
+use serde::Serialize;
+use serde_json::{json, Value};
 use thiserror::Error;
+use tokio::sync::{mpsc, oneshot};
 use toml::de::{DeTable, DeValue};
 
 use crate::config::{AxesConfig, AxisSetup, Config, ConfigError, RawConfig, GAIN_KEYS};
@@ -226,6 +232,24 @@ pub struct Reviewed {
     pub gains: Gains,
     /// The axis' tables as now read.
     pub raw: RawConfig,
+    /// The sampled loop's figures the gate found for them.
+    pub margins: GateMargins,
+}
+
+/// The sampled loop's figures with gains the gate passed (`None`: not defined for that loop,
+/// e.g. no gain crossover; [`GateMargins::default`] from a stand-in gate).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct GateMargins {
+    /// Peak sensitivity M_s.
+    pub ms: Option<f64>,
+    /// Phase margin, degrees.
+    pub pm_deg: Option<f64>,
+    /// Gain margin, dB.
+    pub gm_db: Option<f64>,
+    /// Gain crossover, rad/s.
+    pub crossover: Option<f64>,
+    /// Delay margin, periods.
+    pub delay_periods: Option<f64>,
 }
 
 /// The verdict of one review: per running axis, in order, its new gains or why not; `Err` when
@@ -233,12 +257,15 @@ pub struct Reviewed {
 pub type FileVerdict = Result<Vec<Result<Reviewed, ReloadRefusal>>, ReloadRefusal>;
 
 /// The stability check a review asks of gains that may be applied.
-pub type Gate = Arc<dyn Fn(&Gains, &Plant, &Config) -> Result<(), String> + Send + Sync>;
+pub type Gate = Arc<dyn Fn(&Gains, &Plant, &Config) -> GateResult + Send + Sync>;
+
+/// What the stability check says: the loop's figures, or why the gains are refused.
+pub type GateResult = Result<GateMargins, String>;
 
 /// The daemon's stability check, at start and on every reload: the gain gate
 /// ([`crate::control::gate()`]) on `gains` with `plant`, run with `config`'s period, memory and
 /// torque timing, against its `[safety].max_sensitivity`. `Err` names the failing criterion.
-pub fn gain_gate(gains: &Gains, plant: &Plant, config: &Config) -> Result<(), String> {
+pub fn gain_gate(gains: &Gains, plant: &Plant, config: &Config) -> GateResult {
     let timing = crate::control::SampledLoop::timing_of(config);
     match crate::control::gate(gains, plant, timing, config.safety.max_sensitivity) {
         Ok(v) => {
@@ -253,7 +280,13 @@ pub fn gain_gate(gains: &Gains, plant: &Plant, config: &Config) -> Result<(), St
                 s.ms,
                 config.safety.max_sensitivity
             );
-            Ok(())
+            Ok(GateMargins {
+                ms: Some(s.ms),
+                pm_deg: s.phase_margin_deg,
+                gm_db: s.gain_margin_db,
+                crossover: s.crossover,
+                delay_periods: s.delay_periods,
+            })
         }
         Err(e) => Err(e.to_string()),
     }
@@ -266,7 +299,7 @@ pub fn gain_gate(gains: &Gains, plant: &Plant, config: &Config) -> Result<(), St
 pub fn review_reload(
     current: &[AxisSetup],
     path: &Path,
-    check: &(dyn Fn(&Gains, &Plant, &Config) -> Result<(), String> + Sync),
+    check: &(dyn Fn(&Gains, &Plant, &Config) -> GateResult + Sync),
 ) -> FileVerdict {
     // As AxesConfig::load, keeping the text to point at the offending line.
     let source = std::fs::read_to_string(path).map_err(|e| ConfigError {
@@ -299,7 +332,7 @@ fn review_axis(
     index: usize,
     source: &str,
     path: &Path,
-    check: &(dyn Fn(&Gains, &Plant, &Config) -> Result<(), String> + Sync),
+    check: &(dyn Fn(&Gains, &Plant, &Config) -> GateResult + Sync),
 ) -> Result<Reviewed, ReloadRefusal> {
     let plant = new
         .config
@@ -334,16 +367,38 @@ fn review_axis(
         })));
     }
     let gains = new.config.controller.gains;
-    check(&gains, &plant, &new.config).map_err(ReloadRefusal::Unstable)?;
+    let margins = check(&gains, &plant, &new.config).map_err(ReloadRefusal::Unstable)?;
     Ok(Reviewed {
         gains,
         raw: new.raw.clone(),
+        margins,
     })
 }
 
 /// Whether a review runs, as the control socket reports it.
 #[derive(Debug, Default)]
-pub struct ReloadStatus(AtomicU8);
+pub struct ReloadStatus {
+    state: AtomicU8,
+    /// Where `ctl reload` asks go: to the [`Reviews`] that made this status.
+    asks: OnceLock<mpsc::UnboundedSender<ReloadAsk>>,
+}
+
+/// A `ctl reload` waiting for its review's verdict: the reply goes back through it.
+pub type ReloadAsk = oneshot::Sender<Value>;
+
+/// The `ctl reload` asks as they come ([`Reviews::take_asks`]).
+#[derive(Debug)]
+pub struct ReloadAsks(mpsc::UnboundedReceiver<ReloadAsk>);
+
+impl ReloadAsks {
+    /// The next ask; never ready when none comes. Cancel-safe.
+    pub async fn next(&mut self) -> ReloadAsk {
+        match self.0.recv().await {
+            Some(ask) => ask,
+            None => std::future::pending().await,
+        }
+    }
+}
 
 pub(crate) const IDLE: u8 = 0;
 pub(crate) const REVIEWING: u8 = 1;
@@ -353,7 +408,7 @@ impl ReloadStatus {
     /// `None` when no review runs, else what to tell a client: "in progress", and whether
     /// another review will follow.
     pub fn describe(&self) -> Option<&'static str> {
-        match self.0.load(Ordering::Acquire) {
+        match self.state.load(Ordering::Acquire) {
             REVIEWING => Some("in progress"),
             QUEUED => Some("in progress; one more review follows (SIGHUP during this one)"),
             _ => None,
@@ -361,7 +416,16 @@ impl ReloadStatus {
     }
 
     pub(crate) fn set(&self, state: u8) {
-        self.0.store(state, Ordering::Release);
+        self.state.store(state, Ordering::Release);
+    }
+
+    /// Ask the services for a review of the file, as SIGHUP does; the receiver gets the reply
+    /// for the client ([`verdict_reply`]) when it ends. `None` where no daemon reviews (a stand-in
+    /// without [`Reviews`]) or the services are gone.
+    pub fn ask(&self) -> Option<oneshot::Receiver<Value>> {
+        let (tx, rx) = oneshot::channel();
+        self.asks.get()?.send(tx).ok()?;
+        Some(rx)
     }
 }
 
@@ -383,17 +447,89 @@ pub struct Reviews {
     status: Arc<ReloadStatus>,
     running: Option<tokio::sync::oneshot::Receiver<FileVerdict>>,
     queued: bool,
+    asks: Option<mpsc::UnboundedReceiver<ReloadAsk>>,
+    /// `ctl reload`s waiting for the review that runs, and for the one queued after it.
+    waiting: Vec<ReloadAsk>,
+    waiting_next: Vec<ReloadAsk>,
+}
+
+/// What one review did for one axis, as `ctl reload` reports it.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct AxisReload {
+    /// The axis' name.
+    pub axis: String,
+    /// "applied" (new gains handed to the loop), "unchanged" (the file's gains are the running
+    /// ones) or "refused" (the running gains are kept).
+    pub verdict: &'static str,
+    /// Why it was refused.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub reason: Option<String>,
+    /// The gains in force after the review.
+    pub gains: Gains,
+    /// The sampled loop's figures for the file's gains, where the gate passed them.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub margins: Option<GateMargins>,
+}
+
+/// The reply to `ctl reload`: `{"ok":true,"reload":{"applied":…,"axes":[…]}}`, `applied` false
+/// if any axis was refused; a file refused as a whole has `"refused":"<why>"` and every axis
+/// refused with that reason.
+pub fn verdict_reply(axes: &[AxisReload], file_refused: Option<&str>) -> Value {
+    let applied = axes.iter().all(|a| a.verdict != "refused") && file_refused.is_none();
+    let mut reload = json!({ "applied": applied, "axes": axes });
+    if let (Some(why), Some(o)) = (file_refused, reload.as_object_mut()) {
+        o.insert("refused".into(), json!(why));
+    }
+    json!({ "ok": true, "reload": reload })
 }
 
 impl Reviews {
     /// Reviews of the file at `path`, gains checked by `gate`.
     pub fn new(path: &Path, gate: Gate) -> Self {
+        let (tx, asks) = mpsc::unbounded_channel();
+        let status = Arc::new(ReloadStatus::default());
+        let _ = status.asks.set(tx);
         Self {
             path: path.to_owned(),
             gate,
-            status: Arc::default(),
+            status,
             running: None,
             queued: false,
+            asks: Some(asks),
+            waiting: Vec::new(),
+            waiting_next: Vec::new(),
+        }
+    }
+
+    /// The `ctl reload` asks from the control socket, for the loop that serves them (once:
+    /// `None` after the first call). Each goes to [`request_for`](Self::request_for).
+    pub fn take_asks(&mut self) -> Option<ReloadAsks> {
+        self.asks.take().map(ReloadAsks)
+    }
+
+    /// A `ctl reload`: [`request`](Self::request), its reply due when the review that will
+    /// read the file as it is now ends (the one begun, or the one queued after a running one).
+    pub fn request_for(&mut self, current: &[AxisSetup], ask: ReloadAsk) -> Asked {
+        let asked = self.request(current);
+        match asked {
+            Asked::Started => self.waiting.push(ask),
+            Asked::Queued | Asked::AlreadyQueued => self.waiting_next.push(ask),
+        }
+        asked
+    }
+
+    /// Send `reply` to every `ctl reload` waiting for the review that just ended.
+    pub fn answer(&mut self, reply: &Value) {
+        for ask in self.waiting.drain(..) {
+            let _ = ask.send(reply.clone());
+        }
+    }
+
+    /// Answer every waiting `ctl reload` with an error (the daemon is stopping).
+    fn turn_away(&mut self, why: &str) {
+        let reply = json!({ "ok": false, "error": why });
+        for ask in self.waiting.drain(..).chain(self.waiting_next.drain(..)) {
+            let _ = ask.send(reply.clone());
         }
     }
 
@@ -459,6 +595,7 @@ impl Reviews {
     /// axes as they now run (true), or report no reload in progress (false).
     pub fn finish(&mut self, current: &[AxisSetup]) -> bool {
         if std::mem::take(&mut self.queued) {
+            self.waiting = std::mem::take(&mut self.waiting_next);
             self.start(current);
             true
         } else {
@@ -469,6 +606,7 @@ impl Reviews {
 
     /// Shutdown began: no further review; the one that runs is left to end on its own.
     pub fn abandon(&mut self) {
+        self.turn_away("the daemon is stopping: the file is not reviewed");
         self.queued = false;
         self.running = None;
         self.status.set(IDLE);
@@ -553,15 +691,15 @@ kp = 0.3
         (Dir(dir), current, path)
     }
 
-    fn stable(_: &Gains, _: &Plant, _: &Config) -> Result<(), String> {
-        Ok(())
+    fn stable(_: &Gains, _: &Plant, _: &Config) -> GateResult {
+        Ok(GateMargins::default())
     }
 
     /// The one axis' verdict.
     fn one(
         current: &[AxisSetup],
         path: &Path,
-        check: &(dyn Fn(&Gains, &Plant, &Config) -> Result<(), String> + Sync),
+        check: &(dyn Fn(&Gains, &Plant, &Config) -> GateResult + Sync),
     ) -> Result<Gains, ReloadRefusal> {
         let mut v = review_reload(current, path, check)?;
         assert_eq!(v.len(), 1);
@@ -581,7 +719,7 @@ kp = 0.3
         let seen = std::sync::Mutex::new(None);
         let gains = one(&current, &path, &|g, p, _| {
             *seen.lock().unwrap() = Some((*g, *p));
-            Ok(())
+            Ok(GateMargins::default())
         })
         .unwrap();
         let expected = Gains::Pid(PidGains {
@@ -870,7 +1008,8 @@ kp = 0.3
             &path,
             Arc::new(move |_: &Gains, _: &Plant, _: &Config| {
                 counted.fetch_add(1, Ordering::SeqCst);
-                go_rx.lock().unwrap().recv().map_err(|e| e.to_string())
+                go_rx.lock().unwrap().recv().map_err(|e| e.to_string())?;
+                Ok(GateMargins::default())
             }),
         );
         let status = reviews.status();

@@ -33,7 +33,9 @@ use crate::daemon::control_socket::ControlSocket;
 use crate::daemon::notify::{spawn_watchdog, Notifier};
 use crate::daemon::records::{MoveOutcome, Recorder, TraceSample};
 use crate::daemon::reload::gain_gate;
-use crate::daemon::reload::{Asked, FileVerdict, Reviews};
+use crate::daemon::reload::{
+    verdict_reply, Asked, AxisReload, FileVerdict, ReloadAsk, ReloadAsks, Reviews,
+};
 use crate::rt::{self, EventReceiver, MonotonicClock, RtConfig, RtReport};
 use crate::servo::FaultKind;
 
@@ -450,6 +452,7 @@ impl Supervisor {
         let _ = self.notifier.status("control loop running");
         let mut pump = tokio::time::interval(Duration::from_millis(5));
         let mut stopping = false;
+        let mut asks = self.reviews.take_asks();
         loop {
             tokio::select! {
                 _ = pump.tick() => {
@@ -458,6 +461,7 @@ impl Supervisor {
                     }
                 }
                 _ = hup.recv() => self.sighup(stopping),
+                Some(ask) = next_ask(&mut asks) => self.reload_asked(ask, stopping),
                 verdict = self.reviews.verdict(), if self.reviews.busy() => {
                     self.apply(verdict);
                 }
@@ -497,15 +501,42 @@ impl Supervisor {
         }
     }
 
+    /// `ctl reload`: a review as for SIGHUP, its verdict sent back to the client when it ends.
+    fn reload_asked(&mut self, ask: ReloadAsk, stopping: bool) {
+        if stopping {
+            let _ = ask.send(crate::daemon::protocol::error_reply(
+                "the daemon is stopping: the file is not reviewed",
+            ));
+            return;
+        }
+        match self.reviews.request_for(&self.axes, ask) {
+            Asked::Started => self.begin_review("ctl reload"),
+            Asked::Queued | Asked::AlreadyQueued => tracing::info!(
+                "ctl reload during a review: its verdict comes from the review after this one"
+            ),
+        }
+    }
+
     /// A review's verdict: each axis' valid new gains to its loop, each refusal logged (that
-    /// axis keeps its running gains); then READY=1, and the review a SIGHUP asked for meanwhile.
+    /// axis keeps its running gains), the verdict to the `ctl reload`s that wait for it; then
+    /// READY=1, and the review a SIGHUP or `ctl reload` asked for meanwhile.
     fn apply(&mut self, verdict: FileVerdict) {
         let refused = |label: &str, e: &dyn std::fmt::Display, g: &crate::control::Gains| tracing::error!(axis = %label, reload = "refused", reason = %e, gains = ?g, "reload refused: {e}; the running gains are kept");
-        match verdict {
+        let outcome = |a: &AxisSetup, verdict, reason: Option<String>, margins| AxisReload {
+            axis: a.name.clone(),
+            verdict,
+            reason,
+            gains: a.config.controller.gains,
+            margins,
+        };
+        let mut report = Vec::with_capacity(self.axes.len());
+        let file_refused = match verdict {
             Err(e) => {
                 for (a, label) in self.axes.iter().zip(&self.labels) {
                     refused(label, &e, &a.config.controller.gains);
+                    report.push(outcome(a, "refused", Some(e.to_string()), None));
                 }
+                Some(e.to_string())
             }
             Ok(verdicts) => {
                 for (((a, label), h), v) in self
@@ -516,25 +547,46 @@ impl Supervisor {
                     .zip(verdicts)
                 {
                     match v {
-                        Ok(r) if r.gains == a.config.controller.gains => a.raw = r.raw,
+                        Ok(r) if r.gains == a.config.controller.gains => {
+                            a.raw = r.raw;
+                            report.push(outcome(a, "unchanged", None, Some(r.margins)));
+                        }
                         Ok(r) => match h.set_gains(r.gains) {
                             Ok(()) => {
                                 a.config.controller.gains = r.gains;
                                 a.raw = r.raw;
                                 tracing::info!(axis = %label, reload = "applied", gains = ?r.gains, "reload: new gains handed to the loop (bumpless, at the next cycle)");
+                                report.push(outcome(a, "applied", None, Some(r.margins)));
                             }
-                            Err(e) => refused(label, &e, &a.config.controller.gains),
+                            Err(e) => {
+                                refused(label, &e, &a.config.controller.gains);
+                                report.push(outcome(a, "refused", Some(e.to_string()), None));
+                            }
                         },
-                        Err(e) => refused(label, &e, &a.config.controller.gains),
+                        Err(e) => {
+                            refused(label, &e, &a.config.controller.gains);
+                            report.push(outcome(a, "refused", Some(e.to_string()), None));
+                        }
                     }
                 }
+                None
             }
-        }
+        };
+        self.reviews
+            .answer(&verdict_reply(&report, file_refused.as_deref()));
         let _ = self.notifier.ready();
         let _ = self.notifier.status("control loop running");
         if self.reviews.finish(&self.axes) {
             self.begin_review("a SIGHUP came during the last review");
         }
+    }
+}
+
+/// The next `ctl reload`, if this loop serves them; never ready otherwise.
+async fn next_ask(asks: &mut Option<ReloadAsks>) -> Option<ReloadAsk> {
+    match asks {
+        Some(a) => Some(a.next().await),
+        None => std::future::pending().await,
     }
 }
 

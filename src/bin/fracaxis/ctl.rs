@@ -20,7 +20,7 @@ use crate::output::{gains_line, CliResult};
 /// /run/fracaxis/fracaxis.sock. It is mode 0660: run as root or as a member of its group.
 #[derive(clap::Args, Debug)]
 #[command(
-    after_help = "Examples:\n  fracaxis ctl status\n  fracaxis ctl --config /etc/fracaxis/fracaxis.toml move 80\n  fracaxis ctl stop --json\n  fracaxis ctl identify --amplitude 1 --duration 12\n\nSeveral axes ([[axis]] tables): name one with --axis NAME; status, stop and fault-reset without\n--axis act on every axis. Moves of several axes begin on the same cycle:\n  fracaxis ctl move a=10 b=20             each at its own pace\n  fracaxis ctl move a=10 b=20 --together  slowed in time so that all end together"
+    after_help = "Examples:\n  fracaxis ctl status\n  fracaxis ctl --config /etc/fracaxis/fracaxis.toml move 80\n  fracaxis ctl stop --json\n  fracaxis ctl identify --amplitude 1 --duration 12\n  fracaxis ctl reload          review the edited file, wait for the verdict\n\nSeveral axes ([[axis]] tables): name one with --axis NAME; status, stop and fault-reset without\n--axis act on every axis. Moves of several axes begin on the same cycle:\n  fracaxis ctl move a=10 b=20             each at its own pace\n  fracaxis ctl move a=10 b=20 --together  slowed in time so that all end together"
 )]
 pub struct Args {
     /// The control socket.
@@ -70,6 +70,13 @@ enum Action {
     FaultReset,
     /// The gains in force.
     Gains,
+    /// Review the configuration file as SIGHUP does (`systemctl reload fracaxis`) and wait for
+    /// the verdict: per axis "applied" (new gains handed to the loop, bumplessly), "unchanged"
+    /// or "refused" with the reason (the running gains are kept), and the new gains' sampled
+    /// margins from the gain gate (PM, GM, M_s, crossover). Exits 1 if any axis was refused.
+    /// Always the whole file: every axis is reviewed. SIGHUP returns at once and leaves the
+    /// verdict to the journal; use this when a person or a script needs the answer.
+    Reload,
     /// An identification move: a multisine position reference around the current position
     /// under the running law, recorded like a move (for `fracaxis identify --record`).
     ///
@@ -116,10 +123,13 @@ fn connect(path: &Path) -> Result<UnixStream, String> {
     })
 }
 
-/// Send one request, return the reply line.
-fn exchange(path: &Path, request: Request) -> Result<String, String> {
+/// How long `ctl reload` waits for the review's verdict.
+const RELOAD_WAIT: Duration = Duration::from_secs(120);
+
+/// Send one request, return the reply line (waiting at most `wait` for it).
+fn exchange(path: &Path, request: Request, wait: Duration) -> Result<String, String> {
     let stream = connect(path)?;
-    let timeout = Some(Duration::from_secs(5));
+    let timeout = Some(wait);
     let io = |e: std::io::Error| format!("talking to the daemon on {}: {e}", path.display());
     stream.set_read_timeout(timeout).map_err(io)?;
     stream.set_write_timeout(timeout).map_err(io)?;
@@ -167,6 +177,34 @@ fn print_status(s: &AxisStatus) {
         "latency   p50 {:.1} µs   p99 {:.1} µs   max {:.1} µs",
         s.latency.p50_us, s.latency.p99_us, s.latency.max_us
     );
+}
+
+/// A review's verdict, an axis a line: its verdict, the gains in force, the margins or why not.
+fn print_reload(r: &Value) {
+    let fig = |v: &Value, unit: &str| {
+        v.as_f64()
+            .map_or("—".to_string(), |x| format!("{x:.3}{unit}"))
+    };
+    for a in r["axes"].as_array().into_iter().flatten() {
+        let name = a["axis"].as_str().unwrap_or("?");
+        let verdict = a["verdict"].as_str().unwrap_or("?");
+        let gains = serde_json::from_value::<Gains>(a["gains"].clone())
+            .map_or_else(|_| a["gains"].to_string(), |g| gains_line(&g));
+        println!("axis {name}: {verdict}   {gains}");
+        if let Some(why) = a["reason"].as_str() {
+            println!("  refused: {why}");
+        }
+        let m = &a["margins"];
+        if m.is_object() {
+            println!(
+                "  sampled loop: PM {}   GM {}   M_s {}   crossover {}",
+                fig(&m["pm_deg"], "°"),
+                fig(&m["gm_db"], " dB"),
+                fig(&m["ms"], ""),
+                fig(&m["crossover"], " rad/s")
+            );
+        }
+    }
 }
 
 /// `move 80` (one axis) or `move a=10 b=20` (several, on the same cycle).
@@ -235,6 +273,10 @@ pub fn run(a: Args) -> CliResult {
         Action::Home => Request::Home { axis },
         Action::FaultReset => Request::FaultReset { axis },
         Action::Gains => Request::Gains { axis },
+        Action::Reload if axis.is_some() => {
+            return Err("reload reviews the whole file, every axis: leave out --axis".into())
+        }
+        Action::Reload => Request::Reload {},
         Action::Identify {
             amplitude,
             duration,
@@ -246,7 +288,13 @@ pub fn run(a: Args) -> CliResult {
             axis,
         },
     };
-    let line = exchange(&path, request.clone())?;
+    // A review's gate takes well under a second, longer on a slow machine or with a long memory.
+    let wait = if matches!(request, Request::Reload {}) {
+        RELOAD_WAIT
+    } else {
+        Duration::from_secs(5)
+    };
+    let line = exchange(&path, request.clone(), wait)?;
     // The daemon has answered: from here on only stdout is written (`ctl status | head`).
     crate::output::quiet_on_closed_stdout();
     let reply: Value = serde_json::from_str(&line)
@@ -255,9 +303,14 @@ pub fn run(a: Args) -> CliResult {
         let why = reply["error"].as_str().unwrap_or("no reason given");
         return Err(format!("the daemon refused: {why}").into());
     }
+    let refused = reply["reload"]["applied"] == Value::Bool(false);
     if a.json {
         println!("{line}");
-        return Ok(());
+        return if refused {
+            Err("the reload was refused (see the reply)".into())
+        } else {
+            Ok(())
+        };
     }
     // A review of the file runs (SIGHUP): the gains shown may change when it ends.
     let reload = reply["reload"].as_str().map(str::to_string);
@@ -306,6 +359,12 @@ pub fn run(a: Args) -> CliResult {
         }
         Request::Move { .. } => {}
         Request::Stop { .. } => println!("stopping"),
+        Request::Reload {} => {
+            print_reload(&reply["reload"]);
+            if refused {
+                return Err("the reload was refused: the running gains are kept".into());
+            }
+        }
         Request::FaultReset { .. } => println!("fault reset sent"),
         Request::Identify { .. } => {
             let p: IdentifyPlan = serde_json::from_value(reply["identify"].clone())
