@@ -71,6 +71,8 @@
 //!   logging, the axes' zeros.
 //! - [`rotor`] — the virtual rotor's node (a sans-I/O CiA 402 drive with the exact plant).
 //! - [`bench`](mod@bench) — the hardware-free loop of `fracaxis bench`.
+//! - [`doctor`] — `fracaxis doctor`: the machine's fitness for the configured loop, read from
+//!   `/proc` and `/sys` (and `ip`), with a short measurement of the loop's timer.
 #![deny(missing_docs)]
 // Unsafe code is allowed only in the modules that say why (the rt thread, the SocketCAN bus, the
 // wait-free hand-offs and the SIMD dot products): each opts in with `#![allow(unsafe_code)]`.
@@ -85,6 +87,7 @@ pub mod compose;
 pub mod config;
 pub mod control;
 pub mod daemon;
+pub mod doctor;
 pub mod drive;
 pub mod identify;
 pub mod limits;

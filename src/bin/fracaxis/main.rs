@@ -11,6 +11,7 @@ mod compare;
 mod configs;
 mod ctl;
 mod design;
+mod doctor;
 mod figures;
 mod identify;
 mod output;
@@ -61,6 +62,7 @@ enum Command {
     Identify(identify::Args),
     Design(design::Args),
     Compare(compare::Args),
+    Doctor(doctor::Args),
 }
 
 /// The command line as parsed: every subcommand (at every depth) takes negative numbers as values
@@ -93,6 +95,10 @@ fn main() -> ExitCode {
         Command::Identify(a) => identify::run(a),
         Command::Design(a) => design::run(a),
         Command::Compare(a) => compare::run(a),
+        Command::Doctor(a) => match doctor::run(a) {
+            Ok(code) => return code,
+            Err(e) => Err(e),
+        },
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
