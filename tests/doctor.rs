@@ -59,7 +59,9 @@ fn status(cap_eff: &str) -> String {
 /// A `/proc/PID/stat` line whose comm holds a space and whose rt_priority (field 40) is `prio`.
 fn stat(pid: u32, comm: &str, prio: u32) -> String {
     // Fields 3 … 39 (37 of them), then 40 rt_priority, 41 policy (1 = SCHED_FIFO).
-    let middle: Vec<String> = (3..40).map(|i| if i == 3 { "S".into() } else { "0".into() }).collect();
+    let middle: Vec<String> = (3..40)
+        .map(|i| if i == 3 { "S".into() } else { "0".into() })
+        .collect();
     format!("{pid} ({comm}) {} {prio} 1 0 0 0\n", middle.join(" "))
 }
 
@@ -150,7 +152,11 @@ fn seen<'a>(r: &'a Report, check: &str) -> &'a str {
 #[test]
 fn a_fit_machine_passes_every_check() {
     let t = fit_machine();
-    let r = run(t.root(), &needs("can0"), Some(can_json(1_000_000, 100, "ERROR-ACTIVE")));
+    let r = run(
+        t.root(),
+        &needs("can0"),
+        Some(can_json(1_000_000, 100, "ERROR-ACTIVE")),
+    );
     for f in &r.findings {
         assert_eq!(f.verdict, Verdict::Pass, "{r}");
     }
@@ -160,7 +166,11 @@ fn a_fit_machine_passes_every_check() {
     assert!(seen(&r, "privileges.memlock").contains("RLIMIT_MEMLOCK unlimited"));
     assert!(seen(&r, "cpu.isolation").contains("isolcpus 3, nohz_full 3, rcu_nocbs 3; online 0-3"));
     // The unit's CPUAffinity= advice: the housekeeping CPUs, the loop's own excluded.
-    assert!(r.get("cpu.isolation").unwrap().advice.contains("CPUAffinity=0-2"));
+    assert!(r
+        .get("cpu.isolation")
+        .unwrap()
+        .advice
+        .contains("CPUAffinity=0-2"));
     assert!(seen(&r, "cpu.governor").contains("cpu3 performance"));
     // The disabled 133 µs state is not the deepest enabled one: C1 at 2 µs is.
     assert!(seen(&r, "cpu.idle_states").contains("state1 (C1), exit latency 2 µs"));
@@ -174,9 +184,19 @@ fn a_fit_machine_passes_every_check() {
 fn a_stock_kernel_warns_and_does_not_fail() {
     let t = fit_machine();
     std::fs::remove_file(t.0.join("sys/kernel/realtime")).unwrap();
-    t.put("/proc/sys/kernel/version", "#1 SMP PREEMPT_DYNAMIC Debian 6.1.153-1\n")
-        .put("/sys/devices/system/clocksource/clocksource0/current_clocksource", "hpet\n");
-    let r = run(t.root(), &needs("can0"), Some(can_json(1_000_000, 100, "ERROR-ACTIVE")));
+    t.put(
+        "/proc/sys/kernel/version",
+        "#1 SMP PREEMPT_DYNAMIC Debian 6.1.153-1\n",
+    )
+    .put(
+        "/sys/devices/system/clocksource/clocksource0/current_clocksource",
+        "hpet\n",
+    );
+    let r = run(
+        t.root(),
+        &needs("can0"),
+        Some(can_json(1_000_000, 100, "ERROR-ACTIVE")),
+    );
     assert_eq!(verdict(&r, "kernel.preempt_rt"), Verdict::Warn);
     assert!(seen(&r, "kernel.preempt_rt").contains("PREEMPT_DYNAMIC"));
     assert_eq!(verdict(&r, "kernel.clocksource"), Verdict::Warn);
@@ -190,7 +210,11 @@ fn a_stock_kernel_warns_and_does_not_fail() {
 fn preempt_rt_in_uname_alone_is_recognised() {
     let t = fit_machine();
     std::fs::remove_file(t.0.join("sys/kernel/realtime")).unwrap();
-    let r = run(t.root(), &needs("can0"), Some(can_json(1_000_000, 100, "ERROR-ACTIVE")));
+    let r = run(
+        t.root(),
+        &needs("can0"),
+        Some(can_json(1_000_000, 100, "ERROR-ACTIVE")),
+    );
     assert_eq!(verdict(&r, "kernel.preempt_rt"), Verdict::Pass);
 }
 
@@ -199,7 +223,11 @@ fn missing_privileges_warn_unless_realtime_is_required() {
     let t = fit_machine();
     t.put("/proc/self/limits", &limits("50", "8388608"))
         .put("/proc/self/status", &status("0000000000000000"));
-    let r = run(t.root(), &needs("can0"), Some(can_json(1_000_000, 100, "ERROR-ACTIVE")));
+    let r = run(
+        t.root(),
+        &needs("can0"),
+        Some(can_json(1_000_000, 100, "ERROR-ACTIVE")),
+    );
     assert_eq!(verdict(&r, "privileges.rtprio"), Verdict::Warn);
     assert!(seen(&r, "privileges.rtprio").contains("RLIMIT_RTPRIO 50, CAP_SYS_NICE not held"));
     assert!(seen(&r, "privileges.rtprio").contains("uid 998"));
@@ -209,12 +237,23 @@ fn missing_privileges_warn_unless_realtime_is_required() {
         require_realtime: true,
         ..needs("can0")
     };
-    let r = run(t.root(), &strict, Some(can_json(1_000_000, 100, "ERROR-ACTIVE")));
+    let r = run(
+        t.root(),
+        &strict,
+        Some(can_json(1_000_000, 100, "ERROR-ACTIVE")),
+    );
     assert_eq!(verdict(&r, "privileges.rtprio"), Verdict::Fail);
     assert_eq!(verdict(&r, "privileges.memlock"), Verdict::Fail);
     // The capabilities stand in for the limits: bits 23 (CAP_SYS_NICE) and 14 (CAP_IPC_LOCK).
-    t.put("/proc/self/status", &status(&format!("{:016x}", (1u64 << 23) | (1u64 << 14))));
-    let r = run(t.root(), &strict, Some(can_json(1_000_000, 100, "ERROR-ACTIVE")));
+    t.put(
+        "/proc/self/status",
+        &status(&format!("{:016x}", (1u64 << 23) | (1u64 << 14))),
+    );
+    let r = run(
+        t.root(),
+        &strict,
+        Some(can_json(1_000_000, 100, "ERROR-ACTIVE")),
+    );
     assert_eq!(verdict(&r, "privileges.rtprio"), Verdict::Pass);
     assert_eq!(verdict(&r, "privileges.memlock"), Verdict::Pass);
 }
@@ -223,28 +262,47 @@ fn missing_privileges_warn_unless_realtime_is_required() {
 fn rt_throttling_at_the_default_warns_with_its_share() {
     let t = fit_machine();
     t.put("/proc/sys/kernel/sched_rt_runtime_us", "950000\n");
-    let r = run(t.root(), &needs("can0"), Some(can_json(1_000_000, 100, "ERROR-ACTIVE")));
+    let r = run(
+        t.root(),
+        &needs("can0"),
+        Some(can_json(1_000_000, 100, "ERROR-ACTIVE")),
+    );
     assert_eq!(verdict(&r, "privileges.rt_throttling"), Verdict::Warn);
     assert!(seen(&r, "privileges.rt_throttling").contains("95 %"));
     // 1 s − 0.95 s of each period: 50 ms stopped.
-    assert!(r.get("privileges.rt_throttling").unwrap().advice.contains("50 ms"));
+    assert!(r
+        .get("privileges.rt_throttling")
+        .unwrap()
+        .advice
+        .contains("50 ms"));
 }
 
 #[test]
 fn isolation_advice_follows_the_command_line_and_rt_cpu() {
     let t = fit_machine();
     t.put("/proc/cmdline", "root=/dev/sda1 quiet\n");
-    let r = run(t.root(), &needs("can0"), Some(can_json(1_000_000, 100, "ERROR-ACTIVE")));
+    let r = run(
+        t.root(),
+        &needs("can0"),
+        Some(can_json(1_000_000, 100, "ERROR-ACTIVE")),
+    );
     assert_eq!(verdict(&r, "cpu.isolation"), Verdict::Warn);
     let advice = &r.get("cpu.isolation").unwrap().advice;
-    assert!(advice.contains("isolcpus=3 nohz_full=3 rcu_nocbs=3"), "{advice}");
+    assert!(
+        advice.contains("isolcpus=3 nohz_full=3 rcu_nocbs=3"),
+        "{advice}"
+    );
     // [rt].cpu not set, CPU 2 isolated: the advice names it.
     t.put("/proc/cmdline", "isolcpus=2 nohz_full=2 rcu_nocbs=2\n");
     let unpinned = Needs {
         cpu: None,
         ..needs("can0")
     };
-    let r = run(t.root(), &unpinned, Some(can_json(1_000_000, 100, "ERROR-ACTIVE")));
+    let r = run(
+        t.root(),
+        &unpinned,
+        Some(can_json(1_000_000, 100, "ERROR-ACTIVE")),
+    );
     assert_eq!(verdict(&r, "cpu.isolation"), Verdict::Warn);
     let advice = &r.get("cpu.isolation").unwrap().advice;
     assert!(advice.contains("`cpu = 2` to [rt];"), "{advice}");
@@ -254,7 +312,11 @@ fn isolation_advice_follows_the_command_line_and_rt_cpu() {
         cpu: Some(7),
         ..needs("can0")
     };
-    let r = run(t.root(), &offline, Some(can_json(1_000_000, 100, "ERROR-ACTIVE")));
+    let r = run(
+        t.root(),
+        &offline,
+        Some(can_json(1_000_000, 100, "ERROR-ACTIVE")),
+    );
     assert_eq!(verdict(&r, "cpu.isolation"), Verdict::Fail);
 }
 
@@ -262,9 +324,19 @@ fn isolation_advice_follows_the_command_line_and_rt_cpu() {
 fn deep_idle_states_governor_and_thp_always_warn() {
     let t = fit_machine();
     t.put("/sys/devices/system/cpu/cpu3/cpuidle/state2/disable", "0\n")
-        .put("/sys/devices/system/cpu/cpu3/cpufreq/scaling_governor", "powersave\n")
-        .put("/sys/kernel/mm/transparent_hugepage/enabled", "[always] madvise never\n");
-    let r = run(t.root(), &needs("can0"), Some(can_json(1_000_000, 100, "ERROR-ACTIVE")));
+        .put(
+            "/sys/devices/system/cpu/cpu3/cpufreq/scaling_governor",
+            "powersave\n",
+        )
+        .put(
+            "/sys/kernel/mm/transparent_hugepage/enabled",
+            "[always] madvise never\n",
+        );
+    let r = run(
+        t.root(),
+        &needs("can0"),
+        Some(can_json(1_000_000, 100, "ERROR-ACTIVE")),
+    );
     assert_eq!(verdict(&r, "cpu.idle_states"), Verdict::Warn);
     assert!(seen(&r, "cpu.idle_states").contains("state2 (C6), exit latency 133 µs"));
     let advice = &r.get("cpu.idle_states").unwrap().advice;
@@ -278,19 +350,31 @@ fn deep_idle_states_governor_and_thp_always_warn() {
 #[test]
 fn a_bus_off_interface_fails_and_no_restart_ms_warns() {
     let t = fit_machine();
-    let r = run(t.root(), &needs("can0"), Some(can_json(1_000_000, 0, "BUS-OFF")));
+    let r = run(
+        t.root(),
+        &needs("can0"),
+        Some(can_json(1_000_000, 0, "BUS-OFF")),
+    );
     assert_eq!(verdict(&r, "can.state"), Verdict::Fail);
     assert!(seen(&r, "can.state").contains("BUS-OFF"));
     assert_eq!(verdict(&r, "can.restart_ms"), Verdict::Warn);
     assert_eq!(r.worst(), Verdict::Fail);
-    let r = run(t.root(), &needs("can0"), Some(can_json(1_000_000, 100, "ERROR-PASSIVE")));
+    let r = run(
+        t.root(),
+        &needs("can0"),
+        Some(can_json(1_000_000, 100, "ERROR-PASSIVE")),
+    );
     assert_eq!(verdict(&r, "can.state"), Verdict::Warn);
 }
 
 #[test]
 fn a_bit_rate_other_than_the_configurations_fails() {
     let t = fit_machine();
-    let r = run(t.root(), &needs("can0"), Some(can_json(500_000, 100, "ERROR-ACTIVE")));
+    let r = run(
+        t.root(),
+        &needs("can0"),
+        Some(can_json(500_000, 100, "ERROR-ACTIVE")),
+    );
     assert_eq!(verdict(&r, "can.bitrate"), Verdict::Fail);
     assert!(seen(&r, "can.bitrate").contains("500000 bit/s; [bus].bitrate 1000000"));
 }
@@ -299,10 +383,18 @@ fn a_bit_rate_other_than_the_configurations_fails() {
 fn the_irq_thread_below_the_loop_warns() {
     let t = fit_machine();
     t.put("/proc/417/stat", &stat(417, "irq/45-can0", 50));
-    let r = run(t.root(), &needs("can0"), Some(can_json(1_000_000, 100, "ERROR-ACTIVE")));
+    let r = run(
+        t.root(),
+        &needs("can0"),
+        Some(can_json(1_000_000, 100, "ERROR-ACTIVE")),
+    );
     assert_eq!(verdict(&r, "can.irq_thread"), Verdict::Warn);
     assert!(seen(&r, "can.irq_thread").contains("priority 50; [rt].priority 80"));
-    assert!(r.get("can.irq_thread").unwrap().advice.contains("chrt -f -p 81 417"));
+    assert!(r
+        .get("can.irq_thread")
+        .unwrap()
+        .advice
+        .contains("chrt -f -p 81 417"));
 }
 
 #[test]
@@ -313,7 +405,11 @@ fn a_missing_down_or_foreign_interface_fails() {
     assert!(seen(&r, "can.interface").contains("can1: no such interface"));
     // Down: IFF_UP (bit 0) clear.
     t.put("/sys/class/net/can0/flags", "0x80\n");
-    let r = run(t.root(), &needs("can0"), Some(can_json(1_000_000, 100, "STOPPED")));
+    let r = run(
+        t.root(),
+        &needs("can0"),
+        Some(can_json(1_000_000, 100, "STOPPED")),
+    );
     assert_eq!(verdict(&r, "can.interface"), Verdict::Fail);
     assert!(seen(&r, "can.interface").contains("down"));
     // Ethernet (ARPHRD_ETHER = 1) is no CAN interface.
@@ -347,16 +443,29 @@ fn a_short_tx_queue_warns() {
         axes: 8,
         ..needs("can0")
     };
-    let r = run(t.root(), &many, Some(can_json(1_000_000, 100, "ERROR-ACTIVE")));
+    let r = run(
+        t.root(),
+        &many,
+        Some(can_json(1_000_000, 100, "ERROR-ACTIVE")),
+    );
     assert_eq!(verdict(&r, "can.txqueuelen"), Verdict::Warn);
-    assert!(r.get("can.txqueuelen").unwrap().advice.contains("txqueuelen 20"));
+    assert!(r
+        .get("can.txqueuelen")
+        .unwrap()
+        .advice
+        .contains("txqueuelen 20"));
 }
 
 #[test]
 fn an_empty_tree_warns_that_it_cannot_read_rather_than_guessing() {
     let t = Tree::new();
     let r = run(t.root(), &needs("can0"), None);
-    for check in ["kernel.preempt_rt", "kernel.clocksource", "privileges.rtprio", "cpu.isolation"] {
+    for check in [
+        "kernel.preempt_rt",
+        "kernel.clocksource",
+        "privileges.rtprio",
+        "cpu.isolation",
+    ] {
         assert_eq!(verdict(&r, check), Verdict::Warn, "{check}");
         assert!(seen(&r, check).contains("cannot be read"), "{check}");
     }
@@ -365,7 +474,11 @@ fn an_empty_tree_warns_that_it_cannot_read_rather_than_guessing() {
 #[test]
 fn the_json_has_the_documented_shape() {
     let t = fit_machine();
-    let r = run(t.root(), &needs("can0"), Some(can_json(1_000_000, 0, "BUS-OFF")));
+    let r = run(
+        t.root(),
+        &needs("can0"),
+        Some(can_json(1_000_000, 0, "BUS-OFF")),
+    );
     let v: serde_json::Value = serde_json::to_value(&r).unwrap();
     let findings = v["findings"].as_array().unwrap();
     assert_eq!(findings.len(), r.findings.len());
@@ -375,4 +488,3 @@ fn the_json_has_the_documented_shape() {
     assert!(!state["advice"].as_str().unwrap().is_empty());
     assert!(v["measurement"].is_null());
 }
-

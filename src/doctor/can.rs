@@ -44,7 +44,9 @@ pub fn parse_ip_details(json: &str) -> Option<CanLink> {
             .and_then(|d| d.get("state"))
             .and_then(Value::as_str)
             .map(str::to_string),
-        restart_ms: data.and_then(|d| d.get("restart_ms")).and_then(Value::as_u64),
+        restart_ms: data
+            .and_then(|d| d.get("restart_ms"))
+            .and_then(Value::as_u64),
         bitrate: data
             .and_then(|d| d.get("bittiming"))
             .and_then(|b| b.get("bitrate"))
@@ -131,7 +133,9 @@ fn interface_checks(
         )];
     }
     let mut out = Vec::new();
-    let ty: Option<u32> = root.read(&format!("{dir}/type")).and_then(|t| t.parse().ok());
+    let ty: Option<u32> = root
+        .read(&format!("{dir}/type"))
+        .and_then(|t| t.parse().ok());
     if ty != Some(ARPHRD_CAN) {
         out.push(Finding::new(
             "can.interface",

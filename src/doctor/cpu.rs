@@ -60,9 +60,7 @@ fn isolation(root: &Root, needs: &Needs, online: Option<&[usize]>) -> Finding {
         list(&nohz),
         list(&rcu),
         online.map_or("unknown".into(), list),
-        needs
-            .cpu
-            .map_or("not set".to_string(), |c| c.to_string())
+        needs.cpu.map_or("not set".to_string(), |c| c.to_string())
     );
     let housekeeping = |loop_cpu: usize| -> String {
         let others: Vec<usize> = online
@@ -104,18 +102,19 @@ fn isolation(root: &Root, needs: &Needs, online: Option<&[usize]>) -> Finding {
         );
     }
     match needs.cpu {
-        Some(c) if isol.contains(&c) && nohz.contains(&c) && rcu.contains(&c) => Finding::new(
-            CHECK,
-            Verdict::Pass,
-            seen,
-            housekeeping(c),
-        ),
+        Some(c) if isol.contains(&c) && nohz.contains(&c) && rcu.contains(&c) => {
+            Finding::new(CHECK, Verdict::Pass, seen, housekeeping(c))
+        }
         Some(c) => {
-            let missing: Vec<String> = [("isolcpus", &isol), ("nohz_full", &nohz), ("rcu_nocbs", &rcu)]
-                .iter()
-                .filter(|(_, l)| !l.contains(&c))
-                .map(|(n, _)| format!("{n}={c}"))
-                .collect();
+            let missing: Vec<String> = [
+                ("isolcpus", &isol),
+                ("nohz_full", &nohz),
+                ("rcu_nocbs", &rcu),
+            ]
+            .iter()
+            .filter(|(_, l)| !l.contains(&c))
+            .map(|(n, _)| format!("{n}={c}"))
+            .collect();
             Finding::new(
                 CHECK,
                 Verdict::Warn,
@@ -216,7 +215,11 @@ fn idle_states(root: &Root, cpus: &[usize]) -> Finding {
     let mut deepest: Option<IdleState> = None;
     for &cpu in cpus {
         let dir = format!("/sys/devices/system/cpu/cpu{cpu}/cpuidle");
-        for state in root.list(&dir).into_iter().filter(|s| s.starts_with("state")) {
+        for state in root
+            .list(&dir)
+            .into_iter()
+            .filter(|s| s.starts_with("state"))
+        {
             let base = format!("{dir}/{state}");
             if root.read(&format!("{base}/disable")).as_deref() == Some("1") {
                 continue;
@@ -238,7 +241,10 @@ fn idle_states(root: &Root, cpus: &[usize]) -> Finding {
         }
     }
     let Some(d) = deepest else {
-        return Finding::pass(CHECK, "no cpuidle states enabled: the CPUs idle in one state");
+        return Finding::pass(
+            CHECK,
+            "no cpuidle states enabled: the CPUs idle in one state",
+        );
     };
     let seen = format!(
         "deepest enabled idle state: cpu{} {} ({}), exit latency {} µs",

@@ -88,7 +88,12 @@ pub fn measure(needs: &Needs, duration: Duration) -> Measurement {
                 SchedPolicy::Fifo => format!("SCHED_FIFO {}", report.startup.priority),
                 other => format!("{other:?} (not SCHED_FIFO)"),
             };
-            m.warnings = report.startup.warnings.iter().map(|w| w.to_string()).collect();
+            m.warnings = report
+                .startup
+                .warnings
+                .iter()
+                .map(|w| w.to_string())
+                .collect();
             m.missed_phases = report.missed_phases;
         }
         Err(e) => m.error = Some(e.to_string()),
@@ -130,7 +135,10 @@ pub fn parse_cyclictest_histogram(text: &str) -> Option<Latency> {
     let mut overflows = 0u64;
     for line in text.lines() {
         if let Some(v) = line.strip_prefix("# Max Latencies:") {
-            max = v.split_whitespace().next().and_then(|x| x.parse::<u64>().ok());
+            max = v
+                .split_whitespace()
+                .next()
+                .and_then(|x| x.parse::<u64>().ok());
         } else if let Some(v) = line.strip_prefix("# Histogram Overflows:") {
             overflows = v
                 .split_whitespace()

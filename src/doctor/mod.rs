@@ -314,13 +314,7 @@ impl fmt::Display for Report {
             .max()
             .unwrap_or(0);
         for x in &self.findings {
-            writeln!(
-                f,
-                "{}  {:width$}  {}",
-                x.verdict.label(),
-                x.check,
-                x.seen
-            )?;
+            writeln!(f, "{}  {:width$}  {}", x.verdict.label(), x.check, x.seen)?;
             if !x.advice.is_empty() {
                 writeln!(f, "      {:width$}  → {}", "", x.advice)?;
             }
@@ -410,7 +404,10 @@ mod tests {
 
     #[test]
     fn cpu_lists_round_trip() {
-        assert_eq!(parse_cpu_list("0-3,8,10-11"), Some(vec![0, 1, 2, 3, 8, 10, 11]));
+        assert_eq!(
+            parse_cpu_list("0-3,8,10-11"),
+            Some(vec![0, 1, 2, 3, 8, 10, 11])
+        );
         assert_eq!(parse_cpu_list("managed_irq,domain,2-3"), Some(vec![2, 3]));
         assert_eq!(parse_cpu_list(""), Some(vec![]));
         assert_eq!(parse_cpu_list("3-1"), None);

@@ -96,7 +96,11 @@ pub fn check(root: &Root, needs: &Needs) -> Vec<Finding> {
             };
             let seen = format!(
                 "RLIMIT_RTPRIO {limit}, CAP_SYS_NICE {}{who}; [rt].priority {}",
-                if has(CAP_SYS_NICE) { "held" } else { "not held" },
+                if has(CAP_SYS_NICE) {
+                    "held"
+                } else {
+                    "not held"
+                },
                 needs.priority
             );
             out.push(if enough || has(CAP_SYS_NICE) {
@@ -127,8 +131,16 @@ pub fn check(root: &Root, needs: &Needs) -> Vec<Finding> {
         Some(limit) => {
             let seen = format!(
                 "RLIMIT_MEMLOCK {limit}{}, CAP_IPC_LOCK {}{who}",
-                if limit == Limit::Unlimited { "" } else { " bytes" },
-                if has(CAP_IPC_LOCK) { "held" } else { "not held" }
+                if limit == Limit::Unlimited {
+                    ""
+                } else {
+                    " bytes"
+                },
+                if has(CAP_IPC_LOCK) {
+                    "held"
+                } else {
+                    "not held"
+                }
             );
             out.push(if limit == Limit::Unlimited || has(CAP_IPC_LOCK) {
                 Finding::pass(MEMLOCK, seen)
@@ -161,10 +173,8 @@ pub fn check(root: &Root, needs: &Needs) -> Vec<Finding> {
         )),
         Some(Ok(-1)) => out.push(Finding::pass(
             THROTTLE,
-            format!(
-                "sched_rt_runtime_us -1: real-time threads are never throttled (a runaway \
-                 SCHED_FIFO thread can starve its CPU)"
-            ),
+            "sched_rt_runtime_us -1: real-time threads are never throttled (a runaway \
+             SCHED_FIFO thread can starve its CPU)",
         )),
         Some(Ok(runtime)) => {
             let share = runtime as f64 / period as f64 * 100.0;
