@@ -70,6 +70,23 @@ enum Action {
     FaultReset,
     /// The gains in force.
     Gains,
+    /// A live view in the terminal: per axis θ_ref and θ, e, and M (commanded, and the drive's
+    /// torque actual where mapped) over the last --window seconds, beside the state, law and
+    /// gains, the gains' margins (when the daemon reports them), latency p50/p99/max, missed
+    /// exchanges, cycles at the torque limits and dropped samples; every axis side by side, or
+    /// only --axis NAME.
+    ///
+    /// Keys: q quit · m move (type a target in rad, enter) · s stop · h home · tab or ←/→
+    /// pick the axis the keys act on. Needs a terminal: for scripts use `ctl status --json`,
+    /// for a capture `ctl scope`.
+    #[command(
+        after_help = "Examples:\n  fracaxis ctl watch\n  fracaxis ctl --config /etc/fracaxis/fracaxis.toml watch --axis a --window 10"
+    )]
+    Watch {
+        /// Seconds of history shown.
+        #[arg(long, value_name = "S", default_value_t = 5.0)]
+        window: f64,
+    },
     /// An identification move: a multisine position reference around the current position
     /// under the running law, recorded like a move (for `fracaxis identify --record`).
     ///
@@ -235,6 +252,15 @@ pub fn run(a: Args) -> CliResult {
         Action::Home => Request::Home { axis },
         Action::FaultReset => Request::FaultReset { axis },
         Action::Gains => Request::Gains { axis },
+        Action::Watch { window } => {
+            if a.json {
+                return Err(
+                    "ctl watch draws a live view: it has no --json (see `ctl status --json`)"
+                        .into(),
+                );
+            }
+            return Ok(crate::watch::run(&path, || connect(&path), axis, window)?);
+        }
         Action::Identify {
             amplitude,
             duration,

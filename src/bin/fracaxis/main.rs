@@ -19,6 +19,7 @@ mod sim;
 mod stability;
 mod step;
 mod tune;
+mod watch;
 
 /// Fractional-order position control of a servo axis over CANopen.
 ///
