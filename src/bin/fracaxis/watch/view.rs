@@ -144,7 +144,7 @@ fn chart<'a>(
                 .labels([format!("-{} s", short(window)), "now".to_string()]),
         )
         .y_axis(Axis::default().bounds(y).labels([short(y[0]), short(y[1])]))
-        .hidden_legend_constraints((Constraint::Ratio(1, 1), Constraint::Ratio(1, 1)))
+        .legend_position(None)
 }
 
 fn series(a: &AxisView, f: impl Fn(&super::sample::WireSample) -> Option<f64>) -> Vec<(f64, f64)> {
@@ -186,7 +186,7 @@ fn render_axis(frame: &mut Frame, a: &AxisView, areas: &AxisAreas, selected: boo
     let actual = series(a, |s| s.torque_actual);
     frame.render_widget(
         chart(
-            "θ_ref, θ (rad)",
+            "θ_ref (grey), θ (cyan), rad",
             vec![
                 dataset("θ_ref", Color::DarkGray, &reference),
                 dataset("θ", Color::Cyan, &theta),
@@ -212,7 +212,13 @@ fn render_axis(frame: &mut Frame, a: &AxisView, areas: &AxisAreas, selected: boo
         torque.push(dataset("actual", Color::Magenta, &actual));
     }
     frame.render_widget(
-        chart("M, actual (N·m)", torque, &[&m, &actual], x, window),
+        chart(
+            "M (green), actual (magenta), N·m",
+            torque,
+            &[&m, &actual],
+            x,
+            window,
+        ),
         areas.torque,
     );
     frame.render_widget(Paragraph::new(side_lines(a)), areas.side);
