@@ -264,10 +264,20 @@ fn several_axes_are_drawn_side_by_side() {
     let (a0, _) = watched_move();
     let mut a1 = a0.clone();
     a1.name = "a1".into();
-    let buffer = draw(&WatchState::new(vec![a0, a1], WINDOW), 160, 30);
-    let top = &rows(&buffer, buffer.area)[0];
-    let (l, r) = (top.find("axis a0"), top.find("axis a1"));
-    assert!(matches!((l, r), (Some(l), Some(r)) if l < r), "{top}");
+    // a1 with margins as a daemon's `gains` reply would carry them (for the gains in force).
+    let reply = r#"{"pm_deg":47.25,"gm_db":null,"ms":1.375,"crossover":31.5}"#;
+    a1.margins = Some(serde_json::from_str(reply).unwrap());
+    a1.margins_of = a1.status.as_ref().map(|s| s.gains);
+    let buffer = draw(&WatchState::new(vec![a0, a1], WINDOW), 170, 36);
+    let all = rows(&buffer, buffer.area);
+    let (l, r) = (all[0].find("axis a0"), all[0].find("axis a1"));
+    assert!(matches!((l, r), (Some(l), Some(r)) if l < r), "{}", all[0]);
+    let (areas, _) = view::layout(buffer.area, 2);
+    let side = |i: usize| rows(&buffer, areas[i].side).join("\n");
+    assert!(side(0).contains("— (see --config)"), "{}", side(0));
+    for figure in ["47.2°", "none", "1.375", "31.50 rad/s"] {
+        assert!(side(1).contains(figure), "{figure} in\n{}", side(1));
+    }
 }
 
 const REPLY: &str = r#"{"ok":true,"samples":[
@@ -322,4 +332,27 @@ fn the_client_refuses_unknown_keys_and_reports_a_refusal() {
         parse_reply(r#"{"ok":false,"error":"no axis \"z\""}"#),
         Err(SamplesError::Refused("no axis \"z\"".into()))
     );
+}
+
+#[test]
+fn watch_refuses_without_a_terminal_before_connecting() {
+    // stdout is a pipe here; the socket does not exist: the terminal is what is refused.
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_fracaxis"))
+        .args(["ctl", "--socket", "/nonexistent/fracaxis.sock", "watch"])
+        .stdin(std::process::Stdio::null())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(out.stdout.is_empty(), "nothing drawn on a pipe");
+    assert!(
+        err.contains("needs a terminal") && err.contains("ctl status --json"),
+        "{err}"
+    );
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_fracaxis"))
+        .args(["ctl", "watch", "--window", "-1"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--window"));
 }

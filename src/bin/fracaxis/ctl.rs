@@ -72,9 +72,9 @@ enum Action {
     Gains,
     /// A live view in the terminal: per axis θ_ref and θ, e, and M (commanded, and the drive's
     /// torque actual where mapped) over the last --window seconds, beside the state, law and
-    /// gains, the gains' margins (when the daemon reports them), latency p50/p99/max, missed
-    /// exchanges, cycles at the torque limits and dropped samples; every axis side by side, or
-    /// only --axis NAME.
+    /// gains, their sampled margins (PM, GM, M_s: the daemon's when it reports them, else those of
+    /// --config FILE's [plant] and timing), latency p50/p99/max, missed exchanges, cycles at
+    /// the torque limits and dropped samples; every axis side by side, or only --axis NAME.
     ///
     /// Keys: q quit · m move (type a target in rad, enter) · s stop · h home · tab or ←/→
     /// pick the axis the keys act on. Needs a terminal: for scripts use `ctl status --json`,
@@ -259,7 +259,13 @@ pub fn run(a: Args) -> CliResult {
                         .into(),
                 );
             }
-            return Ok(crate::watch::run(&path, || connect(&path), axis, window)?);
+            return Ok(crate::watch::run(
+                &path,
+                || connect(&path),
+                a.config.as_deref(),
+                axis,
+                window,
+            )?);
         }
         Action::Identify {
             amplitude,

@@ -26,7 +26,11 @@ use ratatui::backend::CrosstermBackend;
 use ratatui::Terminal;
 use serde_json::Value;
 
-use state::{AxisView, Margins, Prompt, WatchState};
+use fracaxis::config::{AxesConfig, AxisSetup};
+use fracaxis::control::gate::judge;
+use fracaxis::control::sampled::SampledLoop;
+use fracaxis::control::Gains;
+use state::{AxisView, Margins, MarginsFrom, Prompt, WatchState};
 
 /// How often samples are asked for.
 const SAMPLES_EVERY: Duration = Duration::from_millis(100);
@@ -134,8 +138,13 @@ fn poll_samples(client: &mut Client, state: &mut WatchState) -> Result<(), Strin
     Ok(())
 }
 
-/// Ask for each axis' status, and its gains' margins when its gains changed.
-fn poll_status(client: &mut Client, state: &mut WatchState) -> Result<(), String> {
+/// Ask for each axis' status, and its gains' margins when its gains changed: from the `gains`
+/// reply if the daemon reports them, else computed from `setups` (the `--config` file's axes).
+fn poll_status(
+    client: &mut Client,
+    state: &mut WatchState,
+    setups: &[AxisSetup],
+) -> Result<(), String> {
     for a in &mut state.axes {
         let axis = name_of(a);
         match client.request(&Request::Status { axis: axis.clone() })? {
@@ -143,16 +152,39 @@ fn poll_status(client: &mut Client, state: &mut WatchState) -> Result<(), String
             Err(why) => state.message = Some(format!("status of {}: {why}", a.name)),
         }
         let gains = a.status.as_ref().map(|s| s.gains);
-        if gains.is_some() && gains != a.margins_of {
-            if let Ok(v) = client.request(&Request::Gains { axis })? {
-                a.margins = v
+        if let (Some(g), true) = (gains, gains != a.margins_of) {
+            a.margins = match client.request(&Request::Gains { axis })? {
+                Ok(v) => v
                     .get("margins")
-                    .and_then(|m| serde_json::from_value::<Margins>(m.clone()).ok());
+                    .and_then(|m| serde_json::from_value::<Margins>(m.clone()).ok()),
+                Err(_) => None,
             }
+            .or_else(|| local_margins(setups, &a.name, &g));
             a.margins_of = gains;
         }
     }
     Ok(())
+}
+
+/// The sampled margins of `gains` on axis `name` of the `--config` file, as the daemon's gate
+/// judges them (the file's `[plant]`, period, memory and torque timing); None without a file, a
+/// `[plant]`, that axis, or with gains the judge refuses.
+fn local_margins(setups: &[AxisSetup], name: &str, gains: &Gains) -> Option<Margins> {
+    let setup = match setups {
+        [one] => one,
+        many => many.iter().find(|s| s.name == name)?,
+    };
+    let c = &setup.config;
+    let plant = c.plant?;
+    let v = judge(gains, &plant, SampledLoop::timing_of(c)).ok()?;
+    let s = v.sampled;
+    Some(Margins {
+        pm_deg: s.phase_margin_deg,
+        gm_db: s.gain_margin_db,
+        ms: s.ms,
+        crossover: s.crossover,
+        from: MarginsFrom::Config,
+    })
 }
 
 /// Send a command of the selected axis and say how it went on the bottom line.
@@ -281,10 +313,12 @@ fn install_handlers() -> Result<(), String> {
 }
 
 /// Run the view until `q`, a signal or an error.
-/// `connect` opens the control socket (after the arguments and the terminal are checked).
+/// `connect` opens the control socket (after the arguments and the terminal are checked);
+/// `config` is the `--config` file, for the margins when the daemon does not report them.
 pub fn run(
     socket: &Path,
     connect: impl FnOnce() -> Result<UnixStream, String>,
+    config: Option<&Path>,
     axis: Option<String>,
     window: f64,
 ) -> Result<(), String> {
@@ -296,10 +330,16 @@ pub fn run(
     if !std::io::stdout().is_terminal() {
         return Err("ctl watch draws a live view and needs a terminal on stdout; for scripts and pipes use `fracaxis ctl status --json` (numbers) or `fracaxis ctl scope` (a triggered capture)".into());
     }
+    let setups = match config {
+        Some(p) => AxesConfig::load(p).map_err(|e| e.to_string())?.axes,
+        None => Vec::new(),
+    };
     let mut client = Client::new(connect()?)?;
     let axes =
         discover(&mut client, axis).map_err(|e| format!("{e} (daemon on {})", socket.display()))?;
     let mut state = WatchState::new(axes, window);
+    // The margins of the gains in force before the first frame.
+    poll_status(&mut client, &mut state, &setups)?;
     install_handlers()?;
     let _screen = Screen::enter()?;
     let mut term = Terminal::new(CrosstermBackend::new(std::io::stdout()))
@@ -312,7 +352,7 @@ pub fn run(
             next_samples = now + SAMPLES_EVERY;
         }
         if now >= next_status {
-            poll_status(&mut client, &mut state)?;
+            poll_status(&mut client, &mut state, &setups)?;
             next_status = now + STATUS_EVERY;
         }
         term.draw(|f| view::render(f, &state))

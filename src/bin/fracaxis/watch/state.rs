@@ -11,18 +11,32 @@ use serde::Deserialize;
 
 use super::sample::{SamplesReply, WireSample};
 
-/// The running gains' sampled margins, as the reload gate computed them (the `gains` reply's
-/// optional `"margins"` object).
+/// Where the margins shown come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum MarginsFrom {
+    /// The daemon's `gains` reply (its reload gate).
+    #[default]
+    Daemon,
+    /// Computed here: the sampled loop of the gains in force with `[plant]` and the timing of
+    /// the file given with `--config`.
+    Config,
+}
+
+/// The running gains' sampled margins (the `gains` reply's optional `"margins"` object, or the
+/// same figures computed from `--config`).
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
 pub struct Margins {
-    /// Phase margin, degrees.
-    pub pm_deg: f64,
-    /// Gain margin, dB.
-    pub gm_db: f64,
+    /// Phase margin, degrees (none without a gain crossover).
+    pub pm_deg: Option<f64>,
+    /// Gain margin, dB (none without a phase crossover).
+    pub gm_db: Option<f64>,
     /// Peak sensitivity M_s.
     pub ms: f64,
     /// Gain crossover, rad/s.
-    pub crossover: f64,
+    pub crossover: Option<f64>,
+    /// Where they come from.
+    #[serde(skip)]
+    pub from: MarginsFrom,
 }
 
 /// Latency over the window, µs.

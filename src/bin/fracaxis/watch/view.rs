@@ -15,7 +15,7 @@ use ratatui::text::{Line, Span};
 use ratatui::widgets::{Axis, Block, Borders, Chart, Dataset, GraphType, Paragraph};
 use ratatui::Frame;
 
-use super::state::{AxisView, Prompt, WatchState};
+use super::state::{AxisView, MarginsFrom, Prompt, WatchState};
 
 /// Width of the column of figures beside the charts.
 pub const SIDE_WIDTH: u16 = 34;
@@ -264,12 +264,23 @@ fn side_lines(a: &AxisView) -> Vec<Line<'static>> {
     let margins_current = a.status.as_ref().map(|s| s.gains) == a.margins_of;
     match a.margins.filter(|_| margins_current) {
         Some(m) => {
-            out.push(row("PM", format!("{:.1}°", m.pm_deg)));
-            out.push(row("GM", format!("{:.1} dB", m.gm_db)));
-            out.push(row("M_s", format!("{:.3}", m.ms)));
-            out.push(row("ω_c", format!("{:.2} rad/s", m.crossover)));
+            let or_none = |v: Option<f64>, f: &dyn Fn(f64) -> String| v.map_or("none".into(), f);
+            out.push(row(
+                "margins",
+                match m.from {
+                    MarginsFrom::Daemon => "(the daemon's gate)".into(),
+                    MarginsFrom::Config => "(from --config)".into(),
+                },
+            ));
+            out.push(row("  PM", or_none(m.pm_deg, &|v| format!("{v:.1}°"))));
+            out.push(row("  GM", or_none(m.gm_db, &|v| format!("{v:.1} dB"))));
+            out.push(row("  M_s", format!("{:.3}", m.ms)));
+            out.push(row(
+                "  ω_c",
+                or_none(m.crossover, &|v| format!("{v:.2} rad/s")),
+            ));
         }
-        None => out.push(row("margins", "— (not reported)".into())),
+        None => out.push(row("margins", "— (see --config)".into())),
     }
     out.push(Line::from(Span::styled(
         format!("over the last {} samples", a.samples.len()),
