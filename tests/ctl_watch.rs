@@ -26,6 +26,7 @@ use std::time::Duration;
 use fracaxis::axis::handle::AxisHandle;
 use fracaxis::axis::service::Axis;
 use fracaxis::axis::{AxisEvent, AxisRequest, CycleSample, Telemetry};
+use fracaxis::control::{judge, SampledLoop};
 use fracaxis::rotor::FaultInjection;
 use fracaxis::rt::handoff::mailbox;
 use fracaxis::rt::{CycleInfo, RtStats};
@@ -36,7 +37,7 @@ use ratatui::layout::Rect;
 use ratatui::Terminal;
 use rig::{preset, rig};
 use sample::{parse_reply, SamplesError, WireSample, WireState};
-use state::{AxisView, WatchState};
+use state::{AxisView, Margins, MarginsFrom, WatchState};
 
 /// The client's sample of a daemon cycle. CycleSample carries the torque after the limits only,
 /// so `m_law` repeats it; `missed` is the loop's own TpdoMissed event for that cycle.
@@ -182,7 +183,21 @@ fn is_dot(s: &str) -> bool {
 
 #[test]
 fn the_view_draws_a_real_move() {
-    let (axis, wires) = watched_move();
+    let (mut axis, wires) = watched_move();
+    // The margins as `ctl watch --config config/pid.toml` computes them: the daemon's judge of
+    // the gains in force with the file's [plant] and timing.
+    let c = preset("pid.toml");
+    let gains = axis.status.as_ref().unwrap().gains;
+    assert_eq!(gains, c.controller.gains);
+    let v = judge(&gains, &c.plant.unwrap(), SampledLoop::timing_of(&c)).unwrap();
+    axis.margins = Some(Margins {
+        pm_deg: v.sampled.phase_margin_deg,
+        gm_db: v.sampled.gain_margin_db,
+        ms: v.sampled.ms,
+        crossover: v.sampled.crossover,
+        from: MarginsFrom::Config,
+    });
+    axis.margins_of = Some(gains);
     let state = WatchState::new(vec![axis], WINDOW);
     let (w, h) = (120, 34);
     let buffer = draw(&state, w, h);
@@ -204,6 +219,10 @@ fn the_view_draws_a_real_move() {
             .clone()
     };
     assert!(line("state").contains("moving"), "{}", side.join("\n"));
+
+    assert!(line("margins").contains("from --config"));
+    let pm = v.sampled.phase_margin_deg.unwrap();
+    assert!(line("PM").contains(&format!("{pm:.1}°")), "{}", line("PM"));
 
     // A gain, as config/pid.toml writes it: kp = 0.25.
     assert!(line("law").contains("pid"));

@@ -50,6 +50,7 @@ pub fn layout(area: Rect, n: usize) -> (Vec<AxisAreas>, Rect) {
             let inner = Block::default().borders(Borders::ALL).inner(panel);
             let [charts, side] =
                 Layout::horizontal([Constraint::Min(10), Constraint::Length(SIDE_WIDTH)])
+                    .spacing(1)
                     .areas(inner);
             let [position, error, torque] = Layout::vertical([
                 Constraint::Percentage(50),
@@ -141,7 +142,7 @@ fn chart<'a>(
         .x_axis(
             Axis::default()
                 .bounds(x)
-                .labels([format!("-{} s", short(window)), "now".to_string()]),
+                .labels([format!("-{window} s"), "now".to_string()]),
         )
         .y_axis(Axis::default().bounds(y).labels([short(y[0]), short(y[1])]))
         .legend_position(None)
@@ -246,7 +247,12 @@ fn side_lines(a: &AxisView) -> Vec<Line<'static>> {
     }
     if let Some(s) = a.samples.back() {
         out.push(row("θ", format!("{:.6} rad", s.theta)));
-        out.push(row("e", format!("{:.3e} rad", s.e)));
+        let e = if (1e-3..1e3).contains(&s.e.abs()) {
+            format!("{:.5} rad", s.e)
+        } else {
+            format!("{:.3e} rad", s.e)
+        };
+        out.push(row("e", e));
         out.push(row("M", format!("{:.4} N·m", s.m)));
     }
     if let Some(t) = a.status.as_ref().and_then(|s| s.target) {
