@@ -146,7 +146,7 @@ pub enum Prompt {
 /// The whole view.
 #[derive(Debug, Clone)]
 pub struct WatchState {
-    /// The axes, in the daemon's order.
+    /// The axes, in the order of the daemon's status reply.
     pub axes: Vec<AxisView>,
     /// The axis the keys act on.
     pub selected: usize,
