@@ -77,6 +77,23 @@ enum Action {
     /// Always the whole file: every axis is reviewed. SIGHUP returns at once and leaves the
     /// verdict to the journal; use this when a person or a script needs the answer.
     Reload,
+    /// A live view in the terminal: per axis θ_ref and θ, e, and M (commanded, and the drive's
+    /// torque actual where mapped) over the last --window seconds, beside the state, law and
+    /// gains, their sampled margins (PM, GM, M_s: the daemon's when it reports them, else those of
+    /// --config FILE's [plant] and timing), latency p50/p99/max, missed exchanges, cycles at
+    /// the torque limits and dropped samples; every axis side by side, or only --axis NAME.
+    ///
+    /// Keys: q quit · m move (type a target in rad, enter) · s stop · h home · tab or ←/→
+    /// pick the axis the keys act on. Needs a terminal: for scripts use `ctl status --json`,
+    /// for a capture `ctl scope`.
+    #[command(
+        after_help = "Examples:\n  fracaxis ctl watch\n  fracaxis ctl --config /etc/fracaxis/fracaxis.toml watch --axis a --window 10"
+    )]
+    Watch {
+        /// Seconds of history shown.
+        #[arg(long, value_name = "S", default_value_t = 5.0)]
+        window: f64,
+    },
     /// An identification move: a multisine position reference around the current position
     /// under the running law, recorded like a move (for `fracaxis identify --record`).
     ///
@@ -277,6 +294,21 @@ pub fn run(a: Args) -> CliResult {
             return Err("reload reviews the whole file, every axis: leave out --axis".into())
         }
         Action::Reload => Request::Reload {},
+        Action::Watch { window } => {
+            if a.json {
+                return Err(
+                    "ctl watch draws a live view: it has no --json (see `ctl status --json`)"
+                        .into(),
+                );
+            }
+            return Ok(crate::watch::run(
+                &path,
+                || connect(&path),
+                a.config.as_deref(),
+                axis,
+                window,
+            )?);
+        }
         Action::Identify {
             amplitude,
             duration,
