@@ -222,6 +222,9 @@ pub struct ServoOutput {
     pub torque_per_mille: i16,
     /// The same in N·m, after the limit and the rounding (what the drive will apply).
     pub torque: f64,
+    /// The torque the law asked for before any limit (its own and the per-mille range), N·m
+    /// (0 in Fault).
+    pub torque_law: f64,
     /// θ, rad (unwrapped).
     pub position: f64,
     /// θ_ref, rad.
@@ -627,6 +630,7 @@ impl Servo {
             None => ServoOutput {
                 torque_per_mille: 0,
                 torque: 0.0,
+                torque_law: 0.0,
                 position: 0.0,
                 reference: self.hold,
                 error: 0.0,
@@ -691,8 +695,8 @@ impl Servo {
             }
             Some(_) => {}
         }
-        let (torque_per_mille, torque) = if faulted {
-            (0, 0.0)
+        let (torque_per_mille, torque, torque_law) = if faulted {
+            (0, 0.0, 0.0)
         } else {
             let m = self.law.step_limited(error, drive_limit);
             let pm = units::torque_to_per_mille(
@@ -700,11 +704,16 @@ impl Servo {
                 self.config.rated_torque,
                 self.config.max_torque_per_mille,
             );
-            (pm, units::per_mille_to_torque(pm, self.config.rated_torque))
+            (
+                pm,
+                units::per_mille_to_torque(pm, self.config.rated_torque),
+                self.law.demand(),
+            )
         };
         ServoOutput {
             torque_per_mille,
             torque,
+            torque_law,
             position,
             reference,
             error,

@@ -251,6 +251,7 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
         out: &ServoOutput,
         torque: f64,
         actual: (f64, f64),
+        missed: bool,
     ) {
         let sample = CycleSample {
             axis: i as u8,
@@ -260,6 +261,7 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
             position: out.position,
             error: out.error,
             torque,
+            torque_law: out.torque_law,
             velocity_actual: actual.0,
             torque_actual: actual.1,
             latency_ns: info.latency_ns,
@@ -267,6 +269,7 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
             move_id: self.slots[i].move_id,
             saturated: out.saturated,
             drive_limit: out.drive_limit,
+            missed,
         };
         self.telemetry.push(Telemetry::Sample(sample));
     }
@@ -530,7 +533,7 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
         if let (Phase::Faulted, Some(Feedback::Fresh(reading))) = (self.slots[i].phase, feedback) {
             // Torque stays 0; stepping the servo keeps its position (and the status) current.
             let out = self.slots[i].servo.step(reading.position);
-            self.push_sample(i, info, &out, 0.0, actual);
+            self.push_sample(i, info, &out, 0.0, actual, false);
             return 0;
         }
         if self.slots[i].phase != Phase::Running {
@@ -539,6 +542,7 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
         // A missed exchange still advances the reference and the law one period, on the
         // position the servo's stated rule predicts (`Servo::step_missed`): time never slips.
         let before = self.slots[i].servo.state();
+        let missed = matches!(feedback, Some(Feedback::Missed { .. }));
         let out = match feedback {
             Some(Feedback::Fresh(reading)) => {
                 if reading.actual.is_none() && self.host.drive(i).settings().feedback {
@@ -557,11 +561,11 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
         if let Some(f) = out.fault {
             // The faulting cycle's sample (the |e| or the jump that faulted) belongs to the
             // move: hand it over before the move ends; its RPDO carries 0.
-            self.push_sample(i, info, &out, 0.0, actual);
+            self.push_sample(i, info, &out, 0.0, actual, missed);
             self.enter_fault(i, f);
             return 0;
         }
-        self.push_sample(i, info, &out, out.torque, actual);
+        self.push_sample(i, info, &out, out.torque, actual, missed);
         if let Some((limit, position)) = out.travel_crossed {
             // Braked on the host-side ramp under the law (the servo already stops its
             // reference), then faulted below once it holds.

@@ -4,16 +4,18 @@
 //! request ring (behind a lock the RT side never sees).
 //!
 //! It keeps a view of the axis (state, position, target, gains, fault count, a latency histogram)
-//! built from the RT side's telemetry by [`AxisHandle::absorb`], and turns the socket's commands
+//! built from the RT side's telemetry by [`AxisHandle::absorb`], and a [`SampleRing`] of the last
+//! cycles' samples (for `samples`, the scope and the flight recorder), and turns the socket's commands
 //! into [`AxisRequest`]s. Its locks are taken only by service threads; the RT side never sees them:
 //! it only reads the request ring and the gains mailbox, which are wait-free.
 
+use std::collections::VecDeque;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 
 use crate::axis::excitation::{self, IdentifyLimits, IdentifyPlan, IdentifySpec};
 use crate::axis::service::{
-    Axis, AxisCommand, AxisError, AxisGroup, AxisState, AxisStatus, LatencySummary,
+    Axis, AxisCommand, AxisError, AxisGroup, AxisState, AxisStatus, LatencySummary, SampleWindow,
 };
 use crate::control::Gains;
 use crate::limits::AxisLimits;
@@ -23,8 +25,90 @@ use crate::rt::RtStats;
 use crate::servo::{FaultKind, ServoRefusal, ServoState};
 
 use super::telemetry::{
-    AxisEvent, AxisRequest, CycleRequest, MoveEnd, MoveSet, SetMove, Telemetry, MAX_AXES,
+    AxisEvent, AxisRequest, CycleRequest, CycleSample, MoveEnd, MoveSet, SetMove, Telemetry,
+    MAX_AXES,
 };
+
+/// The last `capacity` samples of one axis, oldest first, in the order of their cycle index `k`
+/// (which only grows). Filled on the services' side from the drained telemetry: the RT side
+/// never sees it. Its memory is taken once, at [`SampleRing::new`].
+#[derive(Debug, Clone)]
+pub struct SampleRing {
+    buf: VecDeque<CycleSample>,
+    capacity: usize,
+}
+
+impl SampleRing {
+    /// A ring of `capacity` samples (at least 1).
+    pub fn new(capacity: usize) -> Self {
+        let capacity = capacity.max(1);
+        Self {
+            buf: VecDeque::with_capacity(capacity),
+            capacity,
+        }
+    }
+
+    /// A ring holding `seconds` of samples at `period` s.
+    pub fn spanning(seconds: f64, period: f64) -> Self {
+        Self::new((seconds / period).ceil() as usize)
+    }
+
+    /// How many samples it holds at most.
+    pub fn capacity(&self) -> usize {
+        self.capacity
+    }
+
+    /// Keep `s`, forgetting the oldest when full. A sample whose `k` is not past the newest's
+    /// (which the loop never sends) is ignored, so the ring stays in order.
+    pub fn push(&mut self, s: CycleSample) {
+        if self.buf.back().is_some_and(|b| b.k >= s.k) {
+            return;
+        }
+        if self.buf.len() == self.capacity {
+            self.buf.pop_front();
+        }
+        self.buf.push_back(s);
+    }
+
+    /// The oldest sample's `k`.
+    pub fn oldest(&self) -> Option<u64> {
+        self.buf.front().map(|s| s.k)
+    }
+
+    /// The newest sample's `k`.
+    pub fn newest(&self) -> Option<u64> {
+        self.buf.back().map(|s| s.k)
+    }
+
+    /// The samples with `from <= k <= to`, oldest first.
+    pub fn range(&self, from: u64, to: u64) -> Vec<CycleSample> {
+        let start = self.buf.partition_point(|s| s.k < from);
+        self.buf
+            .range(start..)
+            .take_while(|s| s.k <= to)
+            .copied()
+            .collect()
+    }
+
+    /// The answer to `samples` from `since`, at most `max`, with the queue's `dropped` count
+    /// and the loop's `period` (see [`SampleWindow`]).
+    pub fn window(&self, since: u64, max: usize, dropped: u64, period: f64) -> SampleWindow {
+        let start = self.buf.partition_point(|s| s.k < since);
+        let samples: Vec<CycleSample> = self.buf.range(start..).take(max).copied().collect();
+        let next = match (samples.last(), self.newest()) {
+            (Some(last), _) => last.k + 1,
+            (None, Some(newest)) => since.min(newest + 1),
+            (None, None) => since,
+        };
+        SampleWindow {
+            samples,
+            next,
+            dropped,
+            oldest: self.oldest().unwrap_or(next),
+            period,
+        }
+    }
+}
 
 /// The loop's one request ring, shared by every handle of the loop.
 pub type SharedRequests = Arc<Mutex<EventSender<CycleRequest>>>;
@@ -62,7 +146,16 @@ pub struct AxisHandle {
     /// Every axis' name, by index: a fault that names another axis names it so.
     names: Arc<[String]>,
     limits: Mutex<Option<AxisLimits>>,
+    ring: Mutex<SampleRing>,
+    /// Telemetry the RT side's queue dropped, as the services last read it.
+    dropped: AtomicU64,
+    flight: Mutex<Option<String>>,
 }
+
+/// Seconds of samples a handle keeps until [`AxisHandle::set_ring_span`] says otherwise:
+/// `[daemon]`'s default flight recorder span and 10 s more.
+pub const DEFAULT_RING_SECONDS: f64 =
+    crate::config::DEFAULT_FLIGHT_PRE + crate::config::DEFAULT_FLIGHT_POST + 10.0;
 
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     // A panic while holding one of these leaves plain data behind; keep serving.
@@ -108,7 +201,40 @@ impl AxisHandle {
             identify: Mutex::new(None),
             names: Arc::from(Vec::new()),
             limits: Mutex::new(None),
+            ring: Mutex::new(SampleRing::spanning(DEFAULT_RING_SECONDS, period)),
+            dropped: AtomicU64::new(0),
+            flight: Mutex::new(None),
         }
+    }
+
+    /// Keep `seconds` of samples in the ring (its samples so far are forgotten).
+    pub fn set_ring_span(&self, seconds: f64) {
+        *lock(&self.ring) = SampleRing::spanning(seconds, self.period);
+    }
+
+    /// The ring's samples with `from <= k <= to`.
+    pub fn ring_range(&self, from: u64, to: u64) -> Vec<CycleSample> {
+        lock(&self.ring).range(from, to)
+    }
+
+    /// The newest sample's `k` in the ring.
+    pub fn ring_newest(&self) -> Option<u64> {
+        lock(&self.ring).newest()
+    }
+
+    /// The RT side's queue has dropped `dropped` items of telemetry since start.
+    pub fn note_dropped(&self, dropped: u64) {
+        self.dropped.store(dropped, Ordering::Relaxed);
+    }
+
+    /// The last fault's flight record was written as `file` (its name in the records directory).
+    pub fn note_flight(&self, file: String) {
+        *lock(&self.flight) = Some(file);
+    }
+
+    /// The loop's period, s.
+    pub fn period(&self) -> f64 {
+        self.period
     }
 
     /// The names of the loop's axes, by index, for the faults that name another axis (without
@@ -177,6 +303,7 @@ impl AxisHandle {
         let mut v = lock(&self.view);
         match *t {
             Telemetry::Sample(s) => {
+                lock(&self.ring).push(s);
                 if !(v.resetting && matches!(s.state, ServoState::Fault { .. })) {
                     v.state = s.state;
                 }
@@ -425,6 +552,19 @@ impl Axis for AxisHandle {
         self.stats.snapshot().cycles
     }
 
+    fn samples(&self, since: u64, max: usize) -> Result<SampleWindow, AxisError> {
+        Ok(lock(&self.ring).window(
+            since,
+            max,
+            self.dropped.load(Ordering::Relaxed),
+            self.period,
+        ))
+    }
+
+    fn flight_record(&self) -> Option<String> {
+        lock(&self.flight).clone()
+    }
+
     fn identify(&self, spec: IdentifySpec) -> Result<IdentifyPlan, AxisError> {
         let Some(limits) = *lock(&self.identify) else {
             return Err(AxisError::Unavailable(
@@ -464,8 +604,59 @@ impl Axis for AxisHandle {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
+
+    /// A sample of cycle `k` at Ts = 6 ms with e = k·1e-3 rad.
+    pub(crate) fn sample(k: u64) -> CycleSample {
+        CycleSample {
+            axis: 0,
+            k,
+            t: k as f64 * 0.006,
+            reference: 1.0,
+            position: 1.0 - k as f64 * 1e-3,
+            error: k as f64 * 1e-3,
+            torque: 0.5,
+            torque_law: 0.75,
+            velocity_actual: f64::NAN,
+            torque_actual: 0.25,
+            latency_ns: 12_500,
+            state: ServoState::Moving,
+            move_id: 0,
+            saturated: true,
+            drive_limit: false,
+            missed: false,
+        }
+    }
+
+    #[test]
+    fn the_ring_keeps_the_last_capacity_samples_in_order() {
+        // 12.5 s at 6 ms: 2083.3 → 2084 samples.
+        assert_eq!(SampleRing::spanning(12.5, 0.006).capacity(), 2084);
+        let mut r = SampleRing::new(5);
+        for k in 10..20 {
+            r.push(sample(k));
+        }
+        // An old k is not taken (the ring stays ordered).
+        r.push(sample(3));
+        assert_eq!((r.oldest(), r.newest()), (Some(15), Some(19)));
+        let w = r.window(0, 1000, 7, 0.006);
+        let ks: Vec<u64> = w.samples.iter().map(|s| s.k).collect();
+        assert_eq!(ks, [15, 16, 17, 18, 19]);
+        assert_eq!((w.next, w.oldest, w.dropped), (20, 15, 7));
+        let w = r.window(17, 2, 0, 0.006);
+        let ks: Vec<u64> = w.samples.iter().map(|s| s.k).collect();
+        assert_eq!((ks, w.next), (vec![17, 18], 19));
+        // Caught up: nothing new, ask for the same again.
+        let w = r.window(20, 10, 0, 0.006);
+        assert_eq!((w.samples.len(), w.next), (0, 20));
+        // Beyond the newest (a client of an earlier run): back to one past the newest.
+        assert_eq!(r.window(500, 10, 0, 0.006).next, 20);
+        let ks: Vec<u64> = r.range(16, 18).iter().map(|s| s.k).collect();
+        assert_eq!(ks, [16, 17, 18]);
+        let empty = SampleRing::new(4).window(3, 10, 0, 0.006);
+        assert_eq!((empty.next, empty.oldest), (3, 3));
+    }
 
     #[test]
     fn a_peer_fault_names_the_other_axis_by_its_name() {

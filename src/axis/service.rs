@@ -11,6 +11,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::axis::excitation::{IdentifyPlan, IdentifySpec};
+use crate::axis::telemetry::CycleSample;
 use crate::control::Gains;
 use crate::limits::TorqueLimit;
 
@@ -97,6 +98,23 @@ pub struct AxisStatus {
     pub drive_limit_cycles: u64,
 }
 
+/// Samples from the services' ring of an axis' last cycles ([`Axis::samples`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SampleWindow {
+    /// The ring's samples with `k >= since`, oldest first, at most as many as asked.
+    pub samples: Vec<CycleSample>,
+    /// The `k` to ask for next: one past the last sample given; with none given, `since` (or
+    /// one past the newest held, when `since` is beyond it).
+    pub next: u64,
+    /// Telemetry items the RT side's queue dropped since start (a full queue drops and counts;
+    /// the loop never waits for a reader).
+    pub dropped: u64,
+    /// The oldest `k` the ring holds (`next` when it is empty).
+    pub oldest: u64,
+    /// The loop's period Ts, s.
+    pub period: f64,
+}
+
 /// A request to the axis.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "cmd", rename_all = "kebab-case")]
@@ -158,6 +176,19 @@ pub trait Axis: Send + Sync {
     }
     /// The cycle counter: it advances while the loop runs (the watchdog's evidence of life).
     fn progressed(&self) -> u64;
+    /// The flight record (`fault-<unix ms>-<axis>.csv`, in the axis' records directory) of its
+    /// last fault, once written (`ctl status` shows it as `flight_record`). By default: none.
+    fn flight_record(&self) -> Option<String> {
+        None
+    }
+    /// The last cycles' samples kept on the services' side, from cycle `since` on, at most
+    /// `max`. By default: not available.
+    fn samples(&self, since: u64, max: usize) -> Result<SampleWindow, AxisError> {
+        let _ = (since, max);
+        Err(AxisError::Unavailable(
+            "this axis keeps no samples of its cycles".into(),
+        ))
+    }
 }
 
 /// Several axes begun on one cycle: implemented by the loop's group of handles.
@@ -262,6 +293,7 @@ pub(crate) mod fake {
     use std::sync::Mutex;
 
     use super::*;
+    use crate::axis::handle::SampleRing;
     use crate::control::PidGains;
 
     /// Records commands; refuses moves while in fault and non-finite targets.
@@ -269,6 +301,8 @@ pub(crate) mod fake {
         pub status: Mutex<AxisStatus>,
         pub commands: Mutex<Vec<AxisCommand>>,
         pub cycles: AtomicU64,
+        /// What `samples` answers from (period 6 ms); tests push into it.
+        pub ring: Mutex<SampleRing>,
     }
 
     impl FakeAxis {
@@ -299,6 +333,7 @@ pub(crate) mod fake {
                 }),
                 commands: Mutex::new(Vec::new()),
                 cycles: AtomicU64::new(0),
+                ring: Mutex::new(SampleRing::new(64)),
             }
         }
     }
@@ -343,6 +378,9 @@ pub(crate) mod fake {
         }
         fn progressed(&self) -> u64 {
             self.cycles.load(Ordering::Relaxed)
+        }
+        fn samples(&self, since: u64, max: usize) -> Result<SampleWindow, AxisError> {
+            Ok(self.ring.lock().unwrap().window(since, max, 0, 0.006))
         }
     }
 }

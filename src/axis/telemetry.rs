@@ -201,8 +201,11 @@ pub struct CycleSample {
     pub position: f64,
     /// e, rad.
     pub error: f64,
-    /// M, N·m, as commanded.
+    /// M, N·m, as commanded (after the limits; 0 in a faulting or faulted cycle).
     pub torque: f64,
+    /// The torque the law asked for before the limits, N·m (0 where the cycle commands 0 for a
+    /// fault).
+    pub torque_law: f64,
     /// The drive's velocity actual 0x606C of this cycle's TPDO2, rad/s (the position's scale
     /// and polarity); NaN with `[drive].feedback = false` or when TPDO2 did not come.
     pub velocity_actual: f64,
@@ -219,6 +222,9 @@ pub struct CycleSample {
     pub saturated: bool,
     /// The drive reported its internal limit active (statusword bit 11) this cycle.
     pub drive_limit: bool,
+    /// The cycle's TPDO1 did not come in time: θ is the servo's prediction
+    /// (`Servo::step_missed`), the drive's actuals are unknown.
+    pub missed: bool,
 }
 
 /// Everything the RT side reports, in order.

@@ -140,7 +140,7 @@ pub struct RotorSection {
 
 /// The validated `[daemon]`. Relative paths are taken relative to the configuration file's
 /// directory, so the daemon and `fracaxis ctl --config` agree wherever they are started.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct DaemonConfig {
     /// The control socket's path.
     pub socket: PathBuf,
@@ -153,6 +153,10 @@ pub struct DaemonConfig {
     /// `fault_policy = "stop-all"` (the default): a fault on any axis stops every axis (the
     /// others braked under their laws, then disabled); `"this-axis"`: only the faulted one.
     pub stop_all_on_fault: bool,
+    /// The flight recorder's span before each fault, s.
+    pub flight_pre: f64,
+    /// … and after it, s.
+    pub flight_post: f64,
 }
 
 /// The validated controller settings.

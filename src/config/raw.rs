@@ -571,6 +571,27 @@ pub struct RawDaemon {
     /// What a fault of one axis does to the others: "stop-all" (default) or "this-axis".
     #[serde(default = "default_fault_policy")]
     pub fault_policy: String,
+    /// The flight recorder keeps this many seconds before each fault.
+    #[serde(default = "default_flight_pre")]
+    pub flight_pre: f64,
+    /// … and this many after it.
+    #[serde(default = "default_flight_post")]
+    pub flight_post: f64,
+}
+
+/// `[daemon].flight_pre` when not given, s.
+pub const DEFAULT_FLIGHT_PRE: f64 = 2.0;
+/// `[daemon].flight_post` when not given, s.
+pub const DEFAULT_FLIGHT_POST: f64 = 0.5;
+/// The longest `[daemon].flight_pre` or `flight_post`, s (the services keep this much and more of
+/// every axis' samples in memory).
+pub const MAX_FLIGHT_SPAN: f64 = 60.0;
+
+fn default_flight_pre() -> f64 {
+    DEFAULT_FLIGHT_PRE
+}
+fn default_flight_post() -> f64 {
+    DEFAULT_FLIGHT_POST
 }
 
 fn default_fault_policy() -> String {
@@ -598,6 +619,8 @@ impl Default for RawDaemon {
             state: default_state(),
             log_level: default_log_level(),
             fault_policy: default_fault_policy(),
+            flight_pre: default_flight_pre(),
+            flight_post: default_flight_post(),
         }
     }
 }

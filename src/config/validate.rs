@@ -711,6 +711,19 @@ impl Check<'_> {
         Ok(out)
     }
 
+    /// `[daemon].flight_pre` or `flight_post`: 0 … [`MAX_FLIGHT_SPAN`] s.
+    fn flight_span(&self, key: &str, s: f64) -> Result<f64, ConfigError> {
+        if s.is_finite() && (0.0..=MAX_FLIGHT_SPAN).contains(&s) {
+            Ok(s)
+        } else {
+            Err(self.err(
+                "daemon",
+                key,
+                format!("[daemon].{key} must be 0 … {MAX_FLIGHT_SPAN} s, got {s}"),
+            ))
+        }
+    }
+
     /// `[daemon]`: relative paths are taken from the configuration file's directory.
     fn daemon(&self, dm: &RawDaemon) -> Result<DaemonConfig, ConfigError> {
         let base = self.path.parent().unwrap_or(Path::new(""));
@@ -751,6 +764,8 @@ impl Check<'_> {
                     ))
                 }
             },
+            flight_pre: self.flight_span("flight_pre", dm.flight_pre)?,
+            flight_post: self.flight_span("flight_post", dm.flight_post)?,
         };
         Ok(daemon)
     }

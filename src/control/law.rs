@@ -140,6 +140,8 @@ pub struct Law {
     /// D^{½} or D^{μ}.
     frac_der: Option<Differintegrator>,
     saturated: bool,
+    /// The last step's torque before the limit (`u`), N·m.
+    demand: f64,
     /// Gains to install at the next step.
     pending: Option<Gains>,
 }
@@ -184,6 +186,7 @@ impl Law {
             int_lag: 0,
             frac_der,
             saturated: false,
+            demand: 0.0,
             pending: None,
         })
     }
@@ -242,6 +245,7 @@ impl Law {
         }
         self.e_prev = e;
         self.saturated = o.torque != o.u;
+        self.demand = o.u;
         o.torque
     }
 
@@ -298,6 +302,7 @@ impl Law {
         self.frac_int_out = 0.0;
         self.int_lag = 0;
         self.saturated = false;
+        self.demand = 0.0;
         for d in [&mut self.frac_int, &mut self.frac_der]
             .into_iter()
             .flatten()
@@ -310,6 +315,12 @@ impl Law {
     /// effect at the next step).
     pub fn gains(&self) -> Gains {
         self.pending.unwrap_or(self.gains)
+    }
+
+    /// The last step's torque before the law's limit, N·m (what the terms asked for; equal to
+    /// the returned torque unless [`Law::saturated`]).
+    pub fn demand(&self) -> f64 {
+        self.demand
     }
 
     /// Whether the last step's torque was clipped by the limit.

@@ -2,7 +2,9 @@
 //!
 //! Requests: `{"cmd":"status"}`, `{"cmd":"move","target":RAD}`, `{"cmd":"stop"}`,
 //! `{"cmd":"fault-reset"}`, `{"cmd":"gains"}`,
-//! `{"cmd":"identify","amplitude":RAD,"duration":S,"record":S}` (all three optional). Each takes
+//! `{"cmd":"identify","amplitude":RAD,"duration":S,"record":S}` (all three optional),
+//! `{"cmd":"samples","since":K,"max":N}` (the services' ring of the axis' last cycles, see
+//! [`WireSample`]; `since` default 0, `max` default 1000, at most 5000). Each takes
 //! an optional `"axis":"NAME"`; with several axes, `status` without one answers for all
 //! (`{"ok":true,"axes":{"a":{…},"b":{…}}}`), `stop` and `fault-reset` without one act on all,
 //! and the others need one. Moves of several axes begun in one cycle:
@@ -11,7 +13,10 @@
 //! fault-reset), `{"ok":true,"status":{…}}`,
 //! `{"ok":true,"identify":{"amplitude","duration","fade","band","components","crossover",
 //! "peak_torque","torque_limit","peak_speed"}}` (the plan, see [`crate::axis::excitation`]),
-//! `{"ok":true,"gains":{"law":…,"kp":…,…}}`, or `{"ok":false,"error":"…"}` — also for a line that
+//! `{"ok":true,"gains":{"law":…,"kp":…,…}}`,
+//! `{"ok":true,"samples":[S…],"next":K2,"dropped":D,"oldest":K0}` (the samples with `k >= since`,
+//! oldest first; `next` the `k` to ask for next; `dropped` the telemetry the RT side's queue
+//! dropped since start; `oldest` the oldest `k` the ring holds), or `{"ok":false,"error":"…"}` — also for a line that
 //! is not valid JSON or not a known request, so a client's mistake never costs it the connection.
 //! While a review of the configuration file runs (SIGHUP), the replies to `status` and `gains` —
 //! whose gains may change when it ends — carry `"reload":"in progress"` (see
@@ -25,8 +30,10 @@ use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 
 use crate::axis::excitation::IdentifySpec;
-use crate::axis::service::{AxisCommand, AxisError, AxisSet};
+use crate::axis::service::{AxisCommand, AxisError, AxisSet, SampleWindow};
+use crate::axis::CycleSample;
 use crate::daemon::reload::ReloadStatus;
+use crate::servo::ServoState;
 
 /// The longest request line accepted, bytes (without the newline).
 pub const MAX_LINE: usize = 4096;
@@ -85,6 +92,18 @@ pub enum Request {
         #[serde(default, skip_serializing_if = "Option::is_none")]
         axis: Option<String>,
     },
+    /// The services' ring of the axis' last cycles, from `since` on.
+    Samples {
+        /// The first cycle index wanted (default 0: the oldest held).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        since: Option<u64>,
+        /// At most this many (default [`SAMPLES_DEFAULT`], at most [`SAMPLES_MAX`]).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        max: Option<usize>,
+        /// The axis, by name.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        axis: Option<String>,
+    },
     /// An identification move around the current position (see [`crate::axis::excitation`]).
     Identify {
         /// Peak excursion, rad (default: chosen from the torque limit).
@@ -102,6 +121,104 @@ pub enum Request {
     },
 }
 
+/// `samples` without `max`.
+pub const SAMPLES_DEFAULT: usize = 1000;
+/// The most samples one `samples` request may ask for.
+pub const SAMPLES_MAX: usize = 5000;
+
+/// The servo's state as a sample carries it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum WireState {
+    /// Holding position.
+    Holding,
+    /// Following a move.
+    Moving,
+    /// Braking to a stop.
+    Stopping,
+    /// In fault: torque 0.
+    Fault,
+}
+
+impl From<ServoState> for WireState {
+    fn from(s: ServoState) -> Self {
+        match s {
+            ServoState::Holding => WireState::Holding,
+            ServoState::Moving => WireState::Moving,
+            ServoState::Stopping => WireState::Stopping,
+            ServoState::Fault { .. } => WireState::Fault,
+        }
+    }
+}
+
+/// One cycle's sample as `samples` (and `scope`) send it, SI units.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WireSample {
+    /// Cycle index.
+    pub k: u64,
+    /// Time since the loop's first cycle, s (deadlines the loop skipped count).
+    pub t: f64,
+    /// θ_ref, rad.
+    pub theta_ref: f64,
+    /// θ, rad.
+    pub theta: f64,
+    /// e = θ_ref − θ, rad.
+    pub e: f64,
+    /// M commanded, after the limits, N·m.
+    pub m: f64,
+    /// M the law asked for, before the limits, N·m.
+    pub m_law: f64,
+    /// The drive's torque actual 0x6077, N·m; null when not mapped or missed.
+    pub torque_actual: Option<f64>,
+    /// The drive's velocity actual 0x606C, rad/s; null when not mapped or missed.
+    pub velocity_actual: Option<f64>,
+    /// Wake-up latency, µs.
+    pub latency_us: f64,
+    /// The law was at the host torque limit.
+    pub saturated: bool,
+    /// The drive reported its internal limit (statusword bit 11).
+    pub drive_limit: bool,
+    /// The cycle's exchange was missed (θ predicted).
+    pub missed: bool,
+    /// The servo's state after the cycle.
+    pub state: WireState,
+}
+
+impl From<&CycleSample> for WireSample {
+    fn from(s: &CycleSample) -> Self {
+        let known = |x: f64| (!x.is_nan()).then_some(x);
+        Self {
+            k: s.k,
+            t: s.t,
+            theta_ref: s.reference,
+            theta: s.position,
+            e: s.error,
+            m: s.torque,
+            m_law: s.torque_law,
+            torque_actual: known(s.torque_actual),
+            velocity_actual: known(s.velocity_actual),
+            latency_us: s.latency_ns as f64 / 1e3,
+            saturated: s.saturated,
+            drive_limit: s.drive_limit,
+            missed: s.missed,
+            state: s.state.into(),
+        }
+    }
+}
+
+/// The reply to `samples`.
+pub fn samples_reply(w: &SampleWindow) -> Value {
+    let samples: Vec<WireSample> = w.samples.iter().map(WireSample::from).collect();
+    json!({
+        "ok": true,
+        "samples": samples,
+        "next": w.next,
+        "dropped": w.dropped,
+        "oldest": w.oldest,
+    })
+}
+
 impl Request {
     /// The request as one line of JSON, newline included.
     pub fn to_line(&self) -> String {
@@ -116,7 +233,7 @@ pub fn error_reply(message: &str) -> Value {
     json!({ "ok": false, "error": message })
 }
 
-const COMMANDS: &str = "status, move, stop, fault-reset, gains, identify";
+const COMMANDS: &str = "status, move, stop, home, fault-reset, gains, identify, samples";
 
 fn check_record(r: Option<f64>) -> Result<(), String> {
     match r {
@@ -146,6 +263,7 @@ pub fn parse_request(line: &[u8]) -> Result<Request, String> {
         let allowed: &[&str] = match cmd.as_str() {
             "move" => &["cmd", "target", "targets", "together", "record", "axis"],
             "identify" => &["cmd", "amplitude", "duration", "record", "axis"],
+            "samples" => &["cmd", "since", "max", "axis"],
             _ => &["cmd", "axis"],
         };
         if let Some(extra) = object.keys().find(|k| !allowed.contains(&k.as_str())) {
@@ -159,6 +277,13 @@ pub fn parse_request(line: &[u8]) -> Result<Request, String> {
             format!("unknown cmd \"{cmd}\" ({COMMANDS})")
         }
     })?;
+    if let Request::Samples { max: Some(m), .. } = &request {
+        if !(1..=SAMPLES_MAX).contains(m) {
+            return Err(format!(
+                "\"max\" of a samples request must be 1 … {SAMPLES_MAX}, got {m}"
+            ));
+        }
+    }
     if let Request::Move {
         target,
         targets,
@@ -221,18 +346,28 @@ fn each(axes: &AxisSet, axis: Option<&str>, cmd: AxisCommand) -> Value {
     }
 }
 
+/// An axis' status as `status` answers it: the snapshot, and the last fault's flight record
+/// (`flight_record`) once there is one.
+fn status_of(a: &dyn crate::axis::service::Axis) -> Value {
+    let mut v = json!(a.status());
+    if let (Some(file), Some(o)) = (a.flight_record(), v.as_object_mut()) {
+        o.insert("flight_record".into(), json!(file));
+    }
+    v
+}
+
 /// Carry out one request on the axes and build its reply.
 pub fn execute(axes: &AxisSet, request: Request) -> Value {
     match request {
         Request::Status { axis: None } if axes.len() > 1 => {
             let all: serde_json::Map<String, Value> = axes
                 .iter()
-                .map(|(n, a)| (n.to_string(), json!(a.status())))
+                .map(|(n, a)| (n.to_string(), status_of(a)))
                 .collect();
             json!({ "ok": true, "axes": all })
         }
         Request::Status { axis } => match axes.pick(axis.as_deref()) {
-            Ok(a) => json!({ "ok": true, "status": a.status() }),
+            Ok(a) => json!({ "ok": true, "status": status_of(a) }),
             Err(e) => error_reply(&e.to_string()),
         },
         Request::Gains { axis } => match axes.pick(axis.as_deref()) {
@@ -292,6 +427,13 @@ pub fn execute(axes: &AxisSet, request: Request) -> Value {
             }
             each(axes, axis.as_deref(), AxisCommand::FaultReset)
         }
+        Request::Samples { since, max, axis } => match axes
+            .pick(axis.as_deref())
+            .and_then(|a| a.samples(since.unwrap_or(0), max.unwrap_or(SAMPLES_DEFAULT)))
+        {
+            Ok(w) => samples_reply(&w),
+            Err(e) => error_reply(&e.to_string()),
+        },
         Request::Identify {
             amplitude,
             duration,
@@ -336,6 +478,7 @@ mod tests {
     use super::*;
     use crate::axis::service::fake::FakeAxis;
     use crate::axis::service::{Axis, AxisState};
+    use crate::servo::ServoState;
     use std::sync::Arc;
 
     fn set(axis: &Arc<FakeAxis>) -> AxisSet {
@@ -396,6 +539,58 @@ mod tests {
             }]
         );
         assert_eq!(axis.status().state, AxisState::Moving);
+    }
+
+    #[test]
+    fn samples_come_from_the_ring_in_the_wire_shape() {
+        let axis = Arc::new(FakeAxis::new());
+        for k in 100..110 {
+            let mut s = crate::axis::handle::tests::sample(k);
+            s.missed = k == 105;
+            s.state = if k < 108 {
+                ServoState::Moving
+            } else {
+                ServoState::Fault {
+                    fault: crate::servo::FaultKind::Emcy { code: 0x2310 },
+                }
+            };
+            axis.ring.lock().unwrap().push(s);
+        }
+        let r = reply(&axis, r#"{"cmd":"samples","since":104,"max":3}"#);
+        assert_eq!(
+            (&r["ok"], &r["next"], &r["oldest"], &r["dropped"]),
+            (&json!(true), &json!(107), &json!(100), &json!(0))
+        );
+        let s: Vec<WireSample> = serde_json::from_value(r["samples"].clone()).unwrap();
+        assert_eq!(s.iter().map(|s| s.k).collect::<Vec<_>>(), [104, 105, 106]);
+        // Exactly the keys of the protocol, each from its own field of the sample.
+        assert_eq!(
+            r["samples"][0],
+            json!({"k":104,"t":104.0*0.006,"theta_ref":1.0,"theta":1.0-0.104,"e":0.104,
+                   "m":0.5,"m_law":0.75,"torque_actual":0.25,"velocity_actual":null,
+                   "latency_us":12.5,"saturated":true,"drive_limit":false,"missed":false,
+                   "state":"moving"})
+        );
+        assert_eq!(r["samples"][1]["missed"], true);
+        let r = reply(&axis, r#"{"cmd":"samples","since":108}"#);
+        assert_eq!(r["samples"][0]["state"], "fault");
+        assert_eq!(r["next"], 110);
+        // Defaults: from the oldest, up to 1000.
+        let r = reply(&axis, r#"{"cmd":"samples"}"#);
+        assert_eq!(r["samples"].as_array().unwrap().len(), 10);
+        for (line, needle) in [
+            (r#"{"cmd":"samples","max":5001}"#, "1 … 5000"),
+            (r#"{"cmd":"samples","max":0}"#, "1 … 5000"),
+            (r#"{"cmd":"samples","since":-1}"#, "bad \"samples\""),
+            (r#"{"cmd":"samples","from":3}"#, "unknown key \"from\""),
+        ] {
+            let r = reply(&axis, line);
+            assert!(r["error"].as_str().unwrap().contains(needle), "{line}: {r}");
+        }
+        // An unknown key in a sample is refused by its reader.
+        let mut extra = serde_json::to_value(&s[0]).unwrap();
+        extra["x"] = json!(1);
+        assert!(serde_json::from_value::<WireSample>(extra).is_err());
     }
 
     #[test]

@@ -196,6 +196,7 @@ pub fn run(path: &Path) -> Result<(), RunError> {
     for ((a, label), h) in axes.iter().zip(&labels).zip(&handles.axes) {
         tracing::info!(axis = %label, gains = ?a.config.controller.gains, realtime = startup.realtime, policy = ?startup.policy, priority = startup.priority, memory_locked = startup.memory_locked, "control loop running");
         h.note_zero(zeros[h.index() as usize]);
+        h.set_ring_span(ring_seconds(&a.config.daemon));
         h.set_identify_limits(identify_limits(
             &a.config,
             &ends.drives[h.index() as usize],
@@ -250,6 +251,12 @@ pub fn run(path: &Path) -> Result<(), RunError> {
     write_loop_report(&shared.daemon.records, &report, missed);
     tracing::info!("fracaxis stopped");
     outcome
+}
+
+/// Seconds of samples the services keep of each axis: the flight recorder's span and 10 s more
+/// (the scope's captures come from the same ring).
+pub fn ring_seconds(daemon: &crate::config::DaemonConfig) -> f64 {
+    daemon.flight_pre + daemon.flight_post + 10.0
 }
 
 /// The limits an identification move of this axis is planned within: the host torque limit in
@@ -386,6 +393,9 @@ async fn services(
             |stopping| {
                 for t in telemetry.drain() {
                     absorb(&t, &mut recorders);
+                }
+                for h in handles {
+                    h.note_dropped(telemetry.dropped());
                 }
                 if rt_handle.is_finished() {
                     Some(if stopping {

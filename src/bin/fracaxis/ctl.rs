@@ -305,6 +305,8 @@ pub fn run(a: Args) -> CliResult {
             )
         }
         Request::Move { .. } => {}
+        // Not one of ctl's actions (clients such as `ctl watch` ask for it themselves).
+        Request::Samples { .. } => {}
         Request::Stop { .. } => println!("stopping"),
         Request::FaultReset { .. } => println!("fault reset sent"),
         Request::Identify { .. } => {
