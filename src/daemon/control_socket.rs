@@ -151,7 +151,7 @@ pub async fn serve_client(
         }
         let reply = if line.last() == Some(&b'\n') {
             line.pop();
-            protocol::answer(axis, reload, &line)
+            protocol::reply(axis, reload, &line).await
         } else if line.len() > MAX_LINE {
             // Skip the rest of the overlong line, then answer it.
             let mut rest = Vec::new();
@@ -171,7 +171,7 @@ pub async fn serve_client(
             s
         } else {
             // The client closed without a final newline: answer what it sent.
-            protocol::answer(axis, reload, &line)
+            protocol::reply(axis, reload, &line).await
         };
         write.write_all(reply.as_bytes()).await?;
         write.flush().await?;

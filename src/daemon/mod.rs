@@ -7,10 +7,12 @@
 //! services time, never the loop.
 
 pub mod control_socket;
+pub mod flight;
 pub mod logging;
 pub mod notify;
 pub mod protocol;
 pub mod records;
 pub mod reload;
 pub mod run;
+pub mod scope;
 pub mod zero;

@@ -33,6 +33,7 @@ use crate::axis::excitation::IdentifySpec;
 use crate::axis::service::{AxisCommand, AxisError, AxisSet, SampleWindow};
 use crate::axis::CycleSample;
 use crate::daemon::reload::ReloadStatus;
+use crate::daemon::scope::{ScopeSpec, Trigger};
 use crate::servo::ServoState;
 
 /// The longest request line accepted, bytes (without the newline).
@@ -100,6 +101,23 @@ pub enum Request {
         /// At most this many (default [`SAMPLES_DEFAULT`], at most [`SAMPLES_MAX`]).
         #[serde(default, skip_serializing_if = "Option::is_none")]
         max: Option<usize>,
+        /// The axis, by name.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        axis: Option<String>,
+    },
+    /// A triggered capture from the ring ([`crate::daemon::scope`]): answered when complete.
+    Scope {
+        /// What starts it.
+        trigger: Trigger,
+        /// Seconds before the trigger.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        pre: Option<f64>,
+        /// Seconds after it.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        post: Option<f64>,
+        /// Give up after this many seconds without a trigger.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        timeout: Option<f64>,
         /// The axis, by name.
         #[serde(default, skip_serializing_if = "Option::is_none")]
         axis: Option<String>,
@@ -220,6 +238,25 @@ pub fn samples_reply(w: &SampleWindow) -> Value {
 }
 
 impl Request {
+    /// A `scope` request's capture.
+    pub fn scope(&self) -> Option<ScopeSpec> {
+        match *self {
+            Request::Scope {
+                trigger,
+                pre,
+                post,
+                timeout,
+                ..
+            } => Some(ScopeSpec {
+                trigger,
+                pre,
+                post,
+                timeout,
+            }),
+            _ => None,
+        }
+    }
+
     /// The request as one line of JSON, newline included.
     pub fn to_line(&self) -> String {
         let mut s = serde_json::to_string(self).expect("a request always serialises");
@@ -233,7 +270,7 @@ pub fn error_reply(message: &str) -> Value {
     json!({ "ok": false, "error": message })
 }
 
-const COMMANDS: &str = "status, move, stop, home, fault-reset, gains, identify, samples";
+const COMMANDS: &str = "status, move, stop, home, fault-reset, gains, identify, samples, scope";
 
 fn check_record(r: Option<f64>) -> Result<(), String> {
     match r {
@@ -264,6 +301,7 @@ pub fn parse_request(line: &[u8]) -> Result<Request, String> {
             "move" => &["cmd", "target", "targets", "together", "record", "axis"],
             "identify" => &["cmd", "amplitude", "duration", "record", "axis"],
             "samples" => &["cmd", "since", "max", "axis"],
+            "scope" => &["cmd", "trigger", "pre", "post", "timeout", "axis"],
             _ => &["cmd", "axis"],
         };
         if let Some(extra) = object.keys().find(|k| !allowed.contains(&k.as_str())) {
@@ -277,6 +315,9 @@ pub fn parse_request(line: &[u8]) -> Result<Request, String> {
             format!("unknown cmd \"{cmd}\" ({COMMANDS})")
         }
     })?;
+    if let Some(spec) = request.scope() {
+        spec.spans()?;
+    }
     if let Request::Samples { max: Some(m), .. } = &request {
         if !(1..=SAMPLES_MAX).contains(m) {
             return Err(format!(
@@ -434,6 +475,10 @@ pub fn execute(axes: &AxisSet, request: Request) -> Value {
             Ok(w) => samples_reply(&w),
             Err(e) => error_reply(&e.to_string()),
         },
+        // It waits for its trigger: the control socket answers it ([`reply`]).
+        Request::Scope { .. } => error_reply(
+            "a scope request is answered by the control socket once its capture is complete",
+        ),
         Request::Identify {
             amplitude,
             duration,
@@ -449,6 +494,33 @@ pub fn execute(axes: &AxisSet, request: Request) -> Value {
             Ok(plan) => json!({ "ok": true, "identify": plan }),
             Err(e) => error_reply(&e.to_string()),
         },
+    }
+}
+
+/// Answer one request line as [`answer`] does, and a `scope` request once its capture is
+/// complete ([`crate::daemon::scope::capture`]: it waits without blocking the thread).
+pub async fn reply(axes: &AxisSet, reload: &ReloadStatus, line: &[u8]) -> String {
+    match parse_request(line) {
+        Ok(Request::Scope {
+            trigger,
+            pre,
+            post,
+            timeout,
+            axis,
+        }) => {
+            let spec = ScopeSpec {
+                trigger,
+                pre,
+                post,
+                timeout,
+            };
+            let mut s = crate::daemon::scope::capture(axes, axis.as_deref(), &spec)
+                .await
+                .to_string();
+            s.push('\n');
+            s
+        }
+        _ => answer(axes, reload, line),
     }
 }
 

@@ -17,7 +17,8 @@
 //! after the cycle, so `torque_actual` of a cycle reports the `M` of the cycle before,
 //! quantised to per mille of the rated torque (and within the drive's limit). JSON line: `{"move","csv","start",
 //! "end","started_unix","outcome","samples","missing","e_max","e_mean","m_max","e_c",
-//! "saturated_cycles","drive_limit_cycles"}`, figures as [`MetricsAccumulator`] makes them over
+//! "saturated_cycles","drive_limit_cycles"}` and, for a move ended by a fault, `"flight"`: the
+//! fault's flight record ([`crate::daemon::flight`]); figures as [`MetricsAccumulator`] makes them over
 //! the samples received, and the samples with each flag set.
 
 use std::fs::{File, OpenOptions};
@@ -192,6 +193,29 @@ impl std::fmt::Display for Cell {
     }
 }
 
+/// The CSV header line ([`CSV_COLUMNS`]).
+pub fn write_csv_header(w: &mut impl Write) -> io::Result<()> {
+    writeln!(w, "{}", CSV_COLUMNS.join(","))
+}
+
+/// One sample as its CSV line, in the order of [`CSV_COLUMNS`].
+pub fn write_csv_row(w: &mut impl Write, s: &TraceSample) -> io::Result<()> {
+    writeln!(
+        w,
+        "{},{},{},{},{},{},{},{},{},{}",
+        s.t,
+        s.theta_ref,
+        s.theta,
+        s.error,
+        s.torque,
+        s.latency_us,
+        u8::from(s.saturated),
+        u8::from(s.drive_limit),
+        Cell(s.velocity_actual),
+        Cell(s.torque_actual)
+    )
+}
+
 /// The queue from the RT thread to the recorder.
 pub type TraceQueue = ArrayQueue<TraceSample>;
 
@@ -229,6 +253,8 @@ pub struct Recorder {
     open: Option<OpenMove>,
     /// A move whose record failed: its remaining samples are skipped.
     failed: Option<u64>,
+    /// The flight record of the fault that ends the open move ([`Recorder::set_flight`]).
+    flight: Option<String>,
 }
 
 impl Recorder {
@@ -242,7 +268,14 @@ impl Recorder {
             period,
             open: None,
             failed: None,
+            flight: None,
         })
+    }
+
+    /// The fault about to end the open move has the flight record `file`
+    /// ([`crate::daemon::flight`]): the move's line in `moves.jsonl` names it as `"flight"`.
+    pub fn set_flight(&mut self, file: String) {
+        self.flight = Some(file);
     }
 
     /// Whether a move's record is open.
@@ -269,6 +302,7 @@ impl Recorder {
                     self.close(s.t, &text)?;
                 }
                 self.failed = None;
+                self.flight = None;
                 self.open = Some(self.begin(s)?);
             }
             Mark::Sample => {
@@ -288,20 +322,7 @@ impl Recorder {
                 m.metrics.add(s.error, s.torque);
                 m.saturated += u64::from(s.saturated);
                 m.drive_limit += u64::from(s.drive_limit);
-                writeln!(
-                    m.csv,
-                    "{},{},{},{},{},{},{},{},{},{}",
-                    s.t,
-                    s.theta_ref,
-                    s.theta,
-                    s.error,
-                    s.torque,
-                    s.latency_us,
-                    u8::from(s.saturated),
-                    u8::from(s.drive_limit),
-                    Cell(s.velocity_actual),
-                    Cell(s.torque_actual)
-                )?;
+                write_csv_row(&mut m.csv, &s)?;
             }
             Mark::End(outcome) => {
                 if let Some(m) = self.open.as_ref().filter(|m| m.id == s.move_id) {
@@ -329,7 +350,7 @@ impl Recorder {
             io::Error::new(e.kind(), format!("cannot create {}: {e}", path.display()))
         })?;
         let mut csv = BufWriter::new(file);
-        writeln!(csv, "{}", CSV_COLUMNS.join(","))?;
+        write_csv_header(&mut csv)?;
         Ok(OpenMove {
             id: s.move_id,
             csv_name,
@@ -355,7 +376,7 @@ impl Recorder {
         file.flush()?;
         drop(file);
         let f = m.metrics.metrics();
-        let line = json!({
+        let mut line = json!({
             "move": m.id,
             "csv": m.csv_name,
             "start": m.start,
@@ -371,6 +392,9 @@ impl Recorder {
             "saturated_cycles": m.saturated,
             "drive_limit_cycles": m.drive_limit,
         });
+        if let (Some(flight), Some(o)) = (self.flight.take(), line.as_object_mut()) {
+            o.insert("flight".into(), json!(flight));
+        }
         let path = self.dir.join(MOVES_FILE);
         let mut log = OpenOptions::new()
             .create(true)

@@ -30,6 +30,7 @@ use crate::compose::{self, AxisPlan, ComposeError, LoopPlan};
 use crate::config::AxisSetup;
 use crate::config::{AxesConfig, Config, ConfigError};
 use crate::daemon::control_socket::ControlSocket;
+use crate::daemon::flight::FlightRecorder;
 use crate::daemon::notify::{spawn_watchdog, Notifier};
 use crate::daemon::records::{MoveOutcome, Recorder, TraceSample};
 use crate::daemon::reload::gain_gate;
@@ -368,12 +369,24 @@ async fn services(
         .iter()
         .map(|a| (a.name.clone(), a.config.daemon.state.clone()))
         .collect();
-    let absorb = |t: &Telemetry, recorders: &mut [Recorder]| {
+    let mut flights: Vec<FlightRecorder> = axes
+        .iter()
+        .map(|a| {
+            let d = &a.config.daemon;
+            let dir = records_dir(&a.config, &a.name, axes.len());
+            FlightRecorder::new(&dir, &a.name, d.flight_pre, d.flight_post, period)
+        })
+        .collect();
+    let absorb = |t: &Telemetry, recorders: &mut [Recorder], flights: &mut [FlightRecorder]| {
         let i = usize::from(t.axis());
-        if let (Some(h), Some(r), Some(label)) =
-            (handles.get(i), recorders.get_mut(i), labels.get(i))
-        {
+        if let (Some(h), Some(r), Some(f), Some(label)) = (
+            handles.get(i),
+            recorders.get_mut(i),
+            flights.get_mut(i),
+            labels.get(i),
+        ) {
             h.absorb(t);
+            arm_flight(f, r, label, t);
             record(r, t, period);
             log_event(label, labels, t);
             if let (
@@ -392,10 +405,11 @@ async fn services(
         .run(
             |stopping| {
                 for t in telemetry.drain() {
-                    absorb(&t, &mut recorders);
+                    absorb(&t, &mut recorders, &mut flights);
                 }
-                for h in handles {
+                for (h, (f, label)) in handles.iter().zip(flights.iter_mut().zip(labels)) {
                     h.note_dropped(telemetry.dropped());
+                    write_flights(f, h, label, false);
                 }
                 if rt_handle.is_finished() {
                     Some(if stopping {
@@ -412,7 +426,10 @@ async fn services(
         .await;
     // Drain what the loop said last (its shutdown, a final fault) into the records.
     for t in telemetry.drain() {
-        absorb(&t, &mut recorders);
+        absorb(&t, &mut recorders, &mut flights);
+    }
+    for (h, (f, label)) in handles.iter().zip(flights.iter_mut().zip(labels)) {
+        write_flights(f, h, label, true);
     }
     let _ = stop_tx.send(());
     let _ = server.await;
@@ -563,6 +580,50 @@ fn keep_zero(label: &str, dir: &Path, name: &str, zero: f64) {
         }
         Err(e) => {
             tracing::error!(axis = %label, zero, "cannot keep the zero in {}: {e}; it applies until the daemon stops, and a restart will not find it", dir.display())
+        }
+    }
+}
+
+/// A fault (or the end of a move by a fault, which comes first in the same cycle) arms the
+/// axis' flight recorder, whose file's name the move's record and the log name at once.
+fn arm_flight(f: &mut FlightRecorder, r: &mut Recorder, label: &str, t: &Telemetry) {
+    match *t {
+        Telemetry::Event {
+            k,
+            event:
+                AxisEvent::MoveEnded {
+                    end: MoveEnd::Fault(fault),
+                    ..
+                },
+            ..
+        } => r.set_flight(f.arm(k, &fault.to_string())),
+        Telemetry::Event {
+            k,
+            event: AxisEvent::Fault(fault),
+            ..
+        } => {
+            let file = f.arm(k, &fault.to_string());
+            let (pre, post) = f.counts();
+            tracing::info!(axis = %label, cycle = k, flight_record = %file, "the fault's flight record ({pre} samples before it, its own, {post} after) is written to {file} once they have come");
+        }
+        _ => {}
+    }
+}
+
+/// Write the axis' flight records whose samples have come (all of them with `finish`).
+fn write_flights(f: &mut FlightRecorder, h: &AxisHandle, label: &str, finish: bool) {
+    for w in f.poll(h.ring_newest(), finish, |a, b| h.ring_range(a, b)) {
+        match w {
+            Ok(w) => {
+                let file = w
+                    .csv
+                    .file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_default();
+                tracing::info!(axis = %label, cycle = w.k, samples = w.samples, csv = %w.csv.display(), svg = %w.svg.display(), "flight record written");
+                h.note_flight(file);
+            }
+            Err(e) => tracing::error!(axis = %label, "flight record lost: {e}"),
         }
     }
 }

@@ -306,7 +306,7 @@ pub fn run(a: Args) -> CliResult {
         }
         Request::Move { .. } => {}
         // Not one of ctl's actions (clients such as `ctl watch` ask for it themselves).
-        Request::Samples { .. } => {}
+        Request::Samples { .. } | Request::Scope { .. } => {}
         Request::Stop { .. } => println!("stopping"),
         Request::FaultReset { .. } => println!("fault reset sent"),
         Request::Identify { .. } => {
