@@ -20,7 +20,7 @@ use crate::output::{gains_line, CliResult};
 /// /run/fracaxis/fracaxis.sock. It is mode 0660: run as root or as a member of its group.
 #[derive(clap::Args, Debug)]
 #[command(
-    after_help = "Examples:\n  fracaxis ctl status\n  fracaxis ctl --config /etc/fracaxis/fracaxis.toml move 80\n  fracaxis ctl stop --json\n  fracaxis ctl identify --amplitude 1 --duration 12\n\nSeveral axes ([[axis]] tables): name one with --axis NAME; status, stop and fault-reset without\n--axis act on every axis. Moves of several axes begin on the same cycle:\n  fracaxis ctl move a=10 b=20             each at its own pace\n  fracaxis ctl move a=10 b=20 --together  slowed in time so that all end together"
+    after_help = "Examples:\n  fracaxis ctl status\n  fracaxis ctl --config /etc/fracaxis/fracaxis.toml move 80\n  fracaxis ctl stop --json\n  fracaxis ctl identify --amplitude 1 --duration 12\n\nSeveral axes ([[axis]] tables): name one with --axis NAME; status, stop and fault-reset without\n--axis act on every axis. Moves of several axes begin on the same cycle:\n  fracaxis ctl move a=10 b=20             each at its own pace\n  fracaxis ctl move a=10 b=20 --together  slowed in time so that all end together\n\nA triggered capture of the last cycles (CSV and SVG):\n  fracaxis ctl scope --trigger move --pre 0.5 --post 3 --out scope-move"
 )]
 pub struct Args {
     /// The control socket.
@@ -88,6 +88,9 @@ enum Action {
         #[arg(long, value_name = "SECONDS")]
         record: Option<f64>,
     },
+    /// A triggered capture of the axis' last cycles (move, fault, error-above=X,
+    /// position-cross=X), with pre-trigger: DIR/scope.csv and DIR/scope.svg.
+    Scope(crate::ctl_scope::ScopeArgs),
 }
 
 fn socket_path(a: &Args) -> Result<PathBuf, Box<dyn std::error::Error>> {
@@ -98,7 +101,7 @@ fn socket_path(a: &Args) -> Result<PathBuf, Box<dyn std::error::Error>> {
     })
 }
 
-fn connect(path: &Path) -> Result<UnixStream, String> {
+pub(crate) fn connect(path: &Path) -> Result<UnixStream, String> {
     UnixStream::connect(path).map_err(|e| {
         let p = path.display();
         match e.kind() {
@@ -169,6 +172,13 @@ fn print_status(s: &AxisStatus) {
     );
 }
 
+/// The last fault's flight record, where the status has one.
+fn print_flight(status: &Value) {
+    if let Some(f) = status["flight_record"].as_str() {
+        println!("flight    {f} (the last fault's record, in the records directory)");
+    }
+}
+
 /// `move 80` (one axis) or `move a=10 b=20` (several, on the same cycle).
 fn move_request(
     targets: &[String],
@@ -235,6 +245,7 @@ pub fn run(a: Args) -> CliResult {
         Action::Home => Request::Home { axis },
         Action::FaultReset => Request::FaultReset { axis },
         Action::Gains => Request::Gains { axis },
+        Action::Scope(s) => return crate::ctl_scope::run(&path, axis, a.json, &s),
         Action::Identify {
             amplitude,
             duration,
@@ -273,12 +284,14 @@ pub fn run(a: Args) -> CliResult {
                 }
                 println!("axis      {name}");
                 print_status(&s);
+                print_flight(v);
             }
         }
         Request::Status { .. } => {
             let s: AxisStatus = serde_json::from_value(reply["status"].clone())
                 .map_err(|e| format!("unexpected status from the daemon ({e}): {line}"))?;
             print_status(&s);
+            print_flight(&reply["status"]);
         }
         Request::Home { .. } => println!(
             "zero requested: the loop takes the current position as zero if the axis holds (see `ctl status`)"
