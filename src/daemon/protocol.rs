@@ -638,7 +638,7 @@ mod tests {
         // Exactly the keys of the protocol, each from its own field of the sample.
         assert_eq!(
             r["samples"][0],
-            json!({"k":104,"t":104.0*0.006,"theta_ref":1.0,"theta":1.0-0.104,"e":0.104,
+            json!({"k":104,"t":104.0*0.006,"theta_ref":1.0,"theta":1.0-104.0*1e-3,"e":104.0*1e-3,
                    "m":0.5,"m_law":0.75,"torque_actual":0.25,"velocity_actual":null,
                    "latency_us":12.5,"saturated":true,"drive_limit":false,"missed":false,
                    "state":"moving"})
