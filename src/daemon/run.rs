@@ -30,6 +30,7 @@ use crate::compose::{self, AxisPlan, ComposeError, LoopPlan};
 use crate::config::AxisSetup;
 use crate::config::{AxesConfig, Config, ConfigError};
 use crate::daemon::control_socket::ControlSocket;
+use crate::daemon::flight::FlightRecorder;
 use crate::daemon::notify::{spawn_watchdog, Notifier};
 use crate::daemon::records::{MoveOutcome, Recorder, TraceSample};
 use crate::daemon::reload::gain_gate;
@@ -198,6 +199,7 @@ pub fn run(path: &Path) -> Result<(), RunError> {
     for ((a, label), h) in axes.iter().zip(&labels).zip(&handles.axes) {
         tracing::info!(axis = %label, gains = ?a.config.controller.gains, realtime = startup.realtime, policy = ?startup.policy, priority = startup.priority, memory_locked = startup.memory_locked, "control loop running");
         h.note_zero(zeros[h.index() as usize]);
+        h.set_ring_span(ring_seconds(&a.config.daemon));
         h.set_identify_limits(identify_limits(
             &a.config,
             &ends.drives[h.index() as usize],
@@ -252,6 +254,12 @@ pub fn run(path: &Path) -> Result<(), RunError> {
     write_loop_report(&shared.daemon.records, &report, missed);
     tracing::info!("fracaxis stopped");
     outcome
+}
+
+/// Seconds of samples the services keep of each axis: the flight recorder's span and 10 s more
+/// (the scope's captures come from the same ring).
+pub fn ring_seconds(daemon: &crate::config::DaemonConfig) -> f64 {
+    daemon.flight_pre + daemon.flight_post + 10.0
 }
 
 /// The limits an identification move of this axis is planned within: the host torque limit in
@@ -363,12 +371,24 @@ async fn services(
         .iter()
         .map(|a| (a.name.clone(), a.config.daemon.state.clone()))
         .collect();
-    let absorb = |t: &Telemetry, recorders: &mut [Recorder]| {
+    let mut flights: Vec<FlightRecorder> = axes
+        .iter()
+        .map(|a| {
+            let d = &a.config.daemon;
+            let dir = records_dir(&a.config, &a.name, axes.len());
+            FlightRecorder::new(&dir, &a.name, d.flight_pre, d.flight_post, period)
+        })
+        .collect();
+    let absorb = |t: &Telemetry, recorders: &mut [Recorder], flights: &mut [FlightRecorder]| {
         let i = usize::from(t.axis());
-        if let (Some(h), Some(r), Some(label)) =
-            (handles.get(i), recorders.get_mut(i), labels.get(i))
-        {
+        if let (Some(h), Some(r), Some(f), Some(label)) = (
+            handles.get(i),
+            recorders.get_mut(i),
+            flights.get_mut(i),
+            labels.get(i),
+        ) {
             h.absorb(t);
+            arm_flight(f, r, label, t);
             record(r, t, period);
             log_event(label, labels, t);
             if let (
@@ -387,7 +407,11 @@ async fn services(
         .run(
             |stopping| {
                 for t in telemetry.drain() {
-                    absorb(&t, &mut recorders);
+                    absorb(&t, &mut recorders, &mut flights);
+                }
+                for (h, (f, label)) in handles.iter().zip(flights.iter_mut().zip(labels)) {
+                    h.note_dropped(telemetry.dropped());
+                    write_flights(f, h, label, false);
                 }
                 if rt_handle.is_finished() {
                     Some(if stopping {
@@ -404,7 +428,10 @@ async fn services(
         .await;
     // Drain what the loop said last (its shutdown, a final fault) into the records.
     for t in telemetry.drain() {
-        absorb(&t, &mut recorders);
+        absorb(&t, &mut recorders, &mut flights);
+    }
+    for (h, (f, label)) in handles.iter().zip(flights.iter_mut().zip(labels)) {
+        write_flights(f, h, label, true);
     }
     let _ = stop_tx.send(());
     let _ = server.await;
@@ -605,6 +632,50 @@ fn keep_zero(label: &str, dir: &Path, name: &str, zero: f64) {
         }
         Err(e) => {
             tracing::error!(axis = %label, zero, "cannot keep the zero in {}: {e}; it applies until the daemon stops, and a restart will not find it", dir.display())
+        }
+    }
+}
+
+/// A fault (or the end of a move by a fault, which comes first in the same cycle) arms the
+/// axis' flight recorder, whose file's name the move's record and the log name at once.
+fn arm_flight(f: &mut FlightRecorder, r: &mut Recorder, label: &str, t: &Telemetry) {
+    match *t {
+        Telemetry::Event {
+            k,
+            event:
+                AxisEvent::MoveEnded {
+                    end: MoveEnd::Fault(fault),
+                    ..
+                },
+            ..
+        } => r.set_flight(f.arm(k, &fault.to_string())),
+        Telemetry::Event {
+            k,
+            event: AxisEvent::Fault(fault),
+            ..
+        } => {
+            let file = f.arm(k, &fault.to_string());
+            let (pre, post) = f.counts();
+            tracing::info!(axis = %label, cycle = k, flight_record = %file, "the fault's flight record ({pre} samples before it, its own, {post} after) is written to {file} once they have come");
+        }
+        _ => {}
+    }
+}
+
+/// Write the axis' flight records whose samples have come (all of them with `finish`).
+fn write_flights(f: &mut FlightRecorder, h: &AxisHandle, label: &str, finish: bool) {
+    for w in f.poll(h.ring_newest(), finish, |a, b| h.ring_range(a, b)) {
+        match w {
+            Ok(w) => {
+                let file = w
+                    .csv
+                    .file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_default();
+                tracing::info!(axis = %label, cycle = w.k, samples = w.samples, csv = %w.csv.display(), svg = %w.svg.display(), "flight record written");
+                h.note_flight(file);
+            }
+            Err(e) => tracing::error!(axis = %label, "flight record lost: {e}"),
         }
     }
 }
