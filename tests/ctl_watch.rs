@@ -27,44 +27,17 @@ use fracaxis::axis::handle::AxisHandle;
 use fracaxis::axis::service::Axis;
 use fracaxis::axis::{AxisEvent, AxisRequest, CycleSample, Telemetry};
 use fracaxis::control::{judge, SampledLoop};
+use fracaxis::daemon::protocol::WireState;
 use fracaxis::rotor::FaultInjection;
 use fracaxis::rt::handoff::mailbox;
 use fracaxis::rt::{CycleInfo, RtStats};
-use fracaxis::servo::ServoState;
 use ratatui::backend::TestBackend;
 use ratatui::buffer::Buffer;
 use ratatui::layout::Rect;
 use ratatui::Terminal;
 use rig::{preset, rig};
-use sample::{parse_reply, SamplesError, WireSample, WireState};
+use sample::{parse_reply, SamplesError, WireSample};
 use state::{AxisView, Margins, MarginsFrom, WatchState};
-
-/// The client's sample of a daemon cycle. CycleSample carries the torque after the limits only,
-/// so `m_law` repeats it; `missed` is the loop's own TpdoMissed event for that cycle.
-fn wire(s: &CycleSample, missed: bool) -> WireSample {
-    let some = |v: f64| v.is_finite().then_some(v);
-    WireSample {
-        k: s.k,
-        t: s.t,
-        theta_ref: s.reference,
-        theta: s.position,
-        e: s.error,
-        m: s.torque,
-        m_law: s.torque,
-        torque_actual: some(s.torque_actual),
-        velocity_actual: some(s.velocity_actual),
-        latency_us: s.latency_ns as f64 / 1e3,
-        saturated: s.saturated,
-        drive_limit: s.drive_limit,
-        missed,
-        state: match s.state {
-            ServoState::Holding => WireState::Holding,
-            ServoState::Moving => WireState::Moving,
-            ServoState::Stopping => WireState::Stopping,
-            ServoState::Fault { .. } => WireState::Fault,
-        },
-    }
-}
 
 /// The axis of config/pid.toml enabled, then 60 cycles into a move to 40 rad, each of them woken
 /// late by a varying 0 … 1.5 ms (as on a loaded host), so that the latencies differ. The view of
@@ -147,7 +120,13 @@ fn watched_move() -> (AxisView, Vec<WireSample>) {
     }
     let wires: Vec<WireSample> = samples
         .iter()
-        .map(|s| wire(s, missed_at.contains(&s.k)))
+        .map(|s| {
+            // The daemon's own conversion (what the `samples` reply sends); its missed flag is
+            // the loop's TpdoMissed event of that cycle.
+            let w = WireSample::from(s);
+            assert_eq!(w.missed, missed_at.contains(&s.k), "cycle {}", s.k);
+            w
+        })
         .collect();
     let mut view = AxisView::new("a0", true);
     view.push(wires.iter().copied(), WINDOW);
@@ -329,9 +308,13 @@ fn the_client_parses_the_documented_reply() {
         (122, 7, 1, 1)
     );
 
+    // The request, as JSON (key order is the serialiser's).
+    let line = sample::request_line(Some("a"), 122, 50);
+    assert!(line.ends_with('\n'));
+    let v: serde_json::Value = serde_json::from_str(&line).unwrap();
     assert_eq!(
-        sample::request_line(Some("a"), 122, 50),
-        "{\"axis\":\"a\",\"cmd\":\"samples\",\"max\":50,\"since\":122}\n"
+        v,
+        serde_json::json!({"cmd": "samples", "axis": "a", "since": 122, "max": 50})
     );
 }
 

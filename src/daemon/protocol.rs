@@ -163,6 +163,18 @@ pub enum WireState {
     Fault,
 }
 
+impl WireState {
+    /// The word sent for it (as `ctl status` names the state).
+    pub fn word(self) -> &'static str {
+        match self {
+            WireState::Holding => "holding",
+            WireState::Moving => "moving",
+            WireState::Stopping => "stopping",
+            WireState::Fault => "fault",
+        }
+    }
+}
+
 impl From<ServoState> for WireState {
     fn from(s: ServoState) -> Self {
         match s {
@@ -175,7 +187,7 @@ impl From<ServoState> for WireState {
 }
 
 /// One cycle's sample as `samples` (and `scope`) send it, SI units.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct WireSample {
     /// Cycle index.
@@ -681,7 +693,7 @@ mod tests {
             assert!(r["error"].as_str().unwrap().contains(needle), "{line}: {r}");
         }
         // An unknown key in a sample is refused by its reader.
-        let mut extra = serde_json::to_value(&s[0]).unwrap();
+        let mut extra = serde_json::to_value(s[0]).unwrap();
         extra["x"] = json!(1);
         assert!(serde_json::from_value::<WireSample>(extra).is_err());
     }

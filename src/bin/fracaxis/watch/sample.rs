@@ -7,67 +7,10 @@
 //! This module only parses; it does no I/O.
 
 use serde::Deserialize;
-use serde_json::{json, Value};
+use serde_json::Value;
 
-/// What the servo was doing in a sample's cycle.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum WireState {
-    /// Holding a constant reference.
-    Holding,
-    /// Following a planned move.
-    Moving,
-    /// Braking the reference to a stop.
-    Stopping,
-    /// Torque off until a fault reset.
-    Fault,
-}
-
-impl WireState {
-    /// The word the daemon sends.
-    pub fn word(self) -> &'static str {
-        match self {
-            WireState::Holding => "holding",
-            WireState::Moving => "moving",
-            WireState::Stopping => "stopping",
-            WireState::Fault => "fault",
-        }
-    }
-}
-
-/// One control cycle as the daemon reports it (the daemon's `WireSample`, key for key).
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct WireSample {
-    /// Cycle index.
-    pub k: u64,
-    /// Time since the loop's first cycle, s.
-    pub t: f64,
-    /// θ_ref, rad.
-    pub theta_ref: f64,
-    /// θ, rad.
-    pub theta: f64,
-    /// e = θ_ref − θ, rad.
-    pub e: f64,
-    /// M commanded after the limits, N·m.
-    pub m: f64,
-    /// M as the law computed it, before the limits, N·m.
-    pub m_law: f64,
-    /// The drive's torque actual (0x6077), N·m, where mapped.
-    pub torque_actual: Option<f64>,
-    /// The drive's velocity actual (0x606C), rad/s, where mapped.
-    pub velocity_actual: Option<f64>,
-    /// How late the cycle woke against its deadline, µs.
-    pub latency_us: f64,
-    /// The law was at the host torque limit.
-    pub saturated: bool,
-    /// The drive reported its internal limit (statusword bit 11).
-    pub drive_limit: bool,
-    /// The cycle's TPDO did not arrive in time (a missed exchange).
-    pub missed: bool,
-    /// The servo's state after the cycle.
-    pub state: WireState,
-}
+/// The daemon's sample and state types, as the `samples` reply carries them.
+pub use fracaxis::daemon::protocol::WireSample;
 
 /// The reply to `samples`.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -99,13 +42,12 @@ pub enum SamplesError {
 /// The request line (newline included): samples of `axis` (None with one axis) from cycle
 /// `since` on, at most `max`.
 pub fn request_line(axis: Option<&str>, since: u64, max: usize) -> String {
-    let mut v = json!({ "cmd": "samples", "since": since, "max": max });
-    if let Some(a) = axis {
-        v["axis"] = json!(a);
+    fracaxis::daemon::protocol::Request::Samples {
+        since: Some(since),
+        max: Some(max),
+        axis: axis.map(str::to_string),
     }
-    let mut s = v.to_string();
-    s.push('\n');
-    s
+    .to_line()
 }
 
 /// Parse one reply line.
