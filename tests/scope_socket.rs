@@ -13,9 +13,7 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use fracaxis::axis::handle::SampleRing;
-use fracaxis::axis::service::{
-    Axis, AxisCommand, AxisError, AxisSet, AxisState, AxisStatus, LatencySummary, SampleWindow,
-};
+use fracaxis::axis::service::{Axis, AxisCommand, AxisError, AxisSet, AxisStatus, SampleWindow};
 use fracaxis::axis::CycleSample;
 use fracaxis::control::{Gains, PidGains};
 use fracaxis::daemon::control_socket::ControlSocket;
@@ -52,25 +50,14 @@ fn sample(k: u64) -> CycleSample {
 
 impl Axis for Looping {
     fn status(&self) -> AxisStatus {
-        AxisStatus {
-            state: AxisState::Holding,
-            position: 0.0,
-            target: None,
-            gains: Gains::Pid(PidGains {
+        AxisStatus::holding(
+            Gains::Pid(PidGains {
                 kp: 0.25,
                 ki: 0.005,
                 kd: 0.035,
             }),
-            cycles: self.cycles.load(Ordering::Relaxed),
-            faults: 0,
-            missed: 0,
-            feedback_missed: 0,
-            zero: 0.0,
-            latency: LatencySummary::default(),
-            torque_limit: None,
-            saturated_cycles: 0,
-            drive_limit_cycles: 0,
-        }
+            self.cycles.load(Ordering::Relaxed),
+        )
     }
     fn command(&self, _: AxisCommand) -> Result<(), AxisError> {
         Ok(())

@@ -98,6 +98,28 @@ pub struct AxisStatus {
     pub drive_limit_cycles: u64,
 }
 
+impl AxisStatus {
+    /// An axis holding at 0 with `gains` after `cycles` cycles, nothing else seen: no fault, no
+    /// miss, no limit, no latency (what stand-in axes report).
+    pub fn holding(gains: Gains, cycles: u64) -> Self {
+        Self {
+            state: AxisState::Holding,
+            position: 0.0,
+            target: None,
+            gains,
+            cycles,
+            faults: 0,
+            missed: 0,
+            feedback_missed: 0,
+            zero: 0.0,
+            latency: LatencySummary::default(),
+            torque_limit: None,
+            saturated_cycles: 0,
+            drive_limit_cycles: 0,
+        }
+    }
+}
+
 /// Samples from the services' ring of an axis' last cycles ([`Axis::samples`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct SampleWindow {

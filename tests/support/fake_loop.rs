@@ -3,9 +3,7 @@
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
-use fracaxis::axis::service::{
-    Axis, AxisCommand, AxisError, AxisState, AxisStatus, LatencySummary,
-};
+use fracaxis::axis::service::{Axis, AxisCommand, AxisError, AxisStatus};
 use fracaxis::control::{Gains, PidGains};
 
 /// A loop whose counter advances on each look while `running`, and counts the looks.
@@ -17,25 +15,14 @@ pub struct Loop {
 
 impl Axis for Loop {
     fn status(&self) -> AxisStatus {
-        AxisStatus {
-            state: AxisState::Holding,
-            position: 0.0,
-            target: None,
-            gains: Gains::Pid(PidGains {
+        AxisStatus::holding(
+            Gains::Pid(PidGains {
                 kp: 0.25,
                 ki: 0.005,
                 kd: 0.035,
             }),
-            cycles: self.cycles.load(Ordering::SeqCst),
-            faults: 0,
-            missed: 0,
-            feedback_missed: 0,
-            zero: 0.0,
-            latency: LatencySummary::default(),
-            torque_limit: None,
-            saturated_cycles: 0,
-            drive_limit_cycles: 0,
-        }
+            self.cycles.load(Ordering::SeqCst),
+        )
     }
     fn command(&self, _: AxisCommand) -> Result<(), AxisError> {
         Ok(())

@@ -13,9 +13,7 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-use fracaxis::axis::service::{
-    Axis, AxisCommand, AxisError, AxisState, AxisStatus, LatencySummary,
-};
+use fracaxis::axis::service::{Axis, AxisCommand, AxisError, AxisStatus};
 use fracaxis::control::Gains;
 
 /// The paper's PII^½DD^½ (ρ rule, C_H) with a 256-tap memory, its PID's K_p = `kp`, the control
@@ -81,21 +79,10 @@ impl StandIn {
 
 impl Axis for StandIn {
     fn status(&self) -> AxisStatus {
-        AxisStatus {
-            state: AxisState::Holding,
-            position: 0.0,
-            target: None,
-            gains: *self.gains.lock().unwrap(),
-            cycles: self.cycles.load(Ordering::SeqCst),
-            faults: 0,
-            missed: 0,
-            feedback_missed: 0,
-            zero: 0.0,
-            latency: LatencySummary::default(),
-            torque_limit: None,
-            saturated_cycles: 0,
-            drive_limit_cycles: 0,
-        }
+        AxisStatus::holding(
+            *self.gains.lock().unwrap(),
+            self.cycles.load(Ordering::SeqCst),
+        )
     }
     fn command(&self, _: AxisCommand) -> Result<(), AxisError> {
         Ok(())

@@ -147,7 +147,7 @@ pub(crate) fn connect(path: &Path) -> Result<UnixStream, String> {
 const RELOAD_WAIT: Duration = Duration::from_secs(120);
 
 /// Send one request, return the reply line (waiting at most `wait` for it).
-fn exchange(path: &Path, request: Request, wait: Duration) -> Result<String, String> {
+pub(crate) fn exchange(path: &Path, request: Request, wait: Duration) -> Result<String, String> {
     let stream = connect(path)?;
     let timeout = Some(wait);
     let io = |e: std::io::Error| format!("talking to the daemon on {}: {e}", path.display());

@@ -2,7 +2,6 @@
 //! written as a CSV (a column per channel, units in the header) and an SVG (stacked panels
 //! sharing t, the trigger marked).
 
-use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -211,19 +210,11 @@ pub fn run(socket: &Path, axis: Option<String>, json_out: bool, a: &ScopeArgs) -
     };
     // The daemon answers once the capture is complete: wait as long as it may take.
     let wait = a.timeout.unwrap_or(DEFAULT_TIMEOUT) + a.post.unwrap_or(DEFAULT_POST) + 10.0;
-    let stream = crate::ctl::connect(socket)?;
-    let io = |e: std::io::Error| format!("talking to the daemon on {}: {e}", socket.display());
-    stream
-        .set_read_timeout(Some(Duration::from_secs_f64(wait.clamp(1.0, 1e6))))
-        .map_err(io)?;
-    (&stream)
-        .write_all(request.to_line().as_bytes())
-        .map_err(io)?;
-    let mut line = String::new();
-    BufReader::new(&stream).read_line(&mut line).map_err(io)?;
-    if line.is_empty() {
-        return Err("the daemon closed the connection without a reply".into());
-    }
+    let line = crate::ctl::exchange(
+        socket,
+        request,
+        Duration::from_secs_f64(wait.clamp(1.0, 1e6)),
+    )?;
     crate::output::quiet_on_closed_stdout();
     let reply: Value = serde_json::from_str(&line)
         .map_err(|e| format!("the daemon's reply is not JSON ({e}): {line}"))?;
