@@ -3,8 +3,8 @@
 //! or CAP_IPC_LOCK), and the kernel's RT throttling.
 //!
 //! The limits and capabilities are this process's (`/proc/self/limits`, `/proc/self/status`):
-//! run as the daemon's user, or as the unit's `ExecStartPre` (which has the unit's `LimitRTPRIO=`
-//! and `AmbientCapabilities=`), they are the daemon's. Reads only.
+//! run as the daemon's user they are the daemon's, but for what its unit adds (`LimitRTPRIO=`,
+//! `AmbientCapabilities=`). Reads only.
 
 use super::{Finding, Needs, Root, Verdict};
 

@@ -35,7 +35,7 @@ configuration could not be read.",
     after_help = "Examples:
   fracaxis doctor --config config/piidd-h.toml
   fracaxis doctor --config config/piidd-h.toml --json
-  fracaxis doctor --config config/piidd-h.toml --quick    # no measurement: what the unit's ExecStartPre runs"
+  fracaxis doctor --config config/piidd-h.toml --quick    # no measurement, well under a second"
 )]
 pub struct Args {
     /// The daemon's configuration file: its [rt], [controller].period, [drive].interface and
