@@ -295,11 +295,6 @@ pub enum ServoRefusal {
     },
 }
 
-/// The most deadlines a cycle may find skipped and still rebuild the periods between its two
-/// readings ([`Servo::skipped_phases`]); more fault the axis. 64 periods is 384 ms at the
-/// paper's 6 ms (a drive's own SYNC watchdog, typically a few periods, trips long before).
-pub const MAX_SKIPPED_PHASES: u64 = 64;
-
 /// The servo cycle of one axis.
 #[derive(Debug)]
 pub struct Servo {
@@ -588,14 +583,11 @@ impl Servo {
     }
 
     /// The loop skipped `phases` deadlines before this cycle (`CycleInfo::missed_phases`): the
-    /// drive went on under the last torque, and the next step's position lies 1 + `phases`
-    /// periods after the last one. That step first advances the reference and the law through
-    /// the skipped periods, on positions interpolated linearly between the two readings (their
-    /// torques are not sent: the drive held the last one), so the trajectory keeps wall time and
-    /// the law's histories one sample per period. The encoder-jump check allows
-    /// `[safety].max_speed` over the whole span, and the per-period change (the speed, the
-    /// prediction of a missed exchange) divides by it. More than [`MAX_SKIPPED_PHASES`] at once
-    /// faults the axis ([`FaultKind::Overruns`]): the loop lost hold of it.
+    /// next reading may lie up to 1 + `phases` periods of motion after the last (a drive in real
+    /// time moved on meanwhile), so the encoder-jump check allows `[safety].max_speed` over that
+    /// span. The reference and the law still advance one period per cycle run: a drive stepped
+    /// by SYNCs (the virtual rotor in lockstep) did not move in the periods no SYNC came, so
+    /// nothing else can be assumed of them.
     pub fn skipped_phases(&mut self, phases: u64) {
         self.skipped_phases = self.skipped_phases.saturating_add(phases);
     }
@@ -618,15 +610,11 @@ impl Servo {
     /// reference and the law advance one period as in any cycle, on a position predicted by a
     /// stated rule — the last measured change per period repeated (constant speed):
     /// `θ̂_k = θ_{k−1} + (θ_{k−1} − θ_{k−2})`, and again from θ̂ for consecutive misses. The law's
-    /// histories thus hold one sample per period, and the derivative spans one period. After
-    /// skipped deadlines the change is repeated over all the periods that passed
-    /// ([`Servo::skipped_phases`]). Before any reading (nothing to predict from) the torque is 0.
+    /// histories thus hold one sample per period, and the derivative spans one period. Before any
+    /// reading (nothing to predict from) the torque is 0.
     pub fn step_missed(&mut self) -> ServoOutput {
         match self.position {
-            Some(last) => {
-                let span = 1.0 + self.skipped_phases as f64;
-                self.step_at(last + self.last_step * span, false)
-            }
+            Some(last) => self.step_at(last + self.last_step, false),
             None => ServoOutput {
                 torque_per_mille: 0,
                 torque: 0.0,
@@ -644,10 +632,9 @@ impl Servo {
 
     /// The cycle on position `position` (rad), read or predicted.
     fn step_at(&mut self, position: f64, drive_limit: bool) -> ServoOutput {
-        let skipped = std::mem::take(&mut self.skipped_phases);
-        let span = 1.0 + skipped as f64;
+        let span = 1.0 + std::mem::take(&mut self.skipped_phases) as f64;
         let previous = self.position.replace(position);
-        self.last_step = previous.map_or(0.0, |p| (position - p) / span);
+        self.last_step = previous.map_or(0.0, |p| position - p);
         // At start and after a fault reset the previous reading may be long stale: take this
         // one as the reference and as the base of the jump check.
         let rehome = std::mem::take(&mut self.hold_next_reading);
@@ -663,15 +650,6 @@ impl Servo {
             let jump_limit = self.config.max_speed * self.config.period * span;
             if (position - prev).abs() > jump_limit {
                 fault = Some(FaultKind::EncoderJump);
-            } else if skipped > MAX_SKIPPED_PHASES {
-                fault = Some(FaultKind::Overruns);
-            } else {
-                // The skipped periods, on the interpolated positions (see `skipped_phases`).
-                for j in 1..=skipped {
-                    let at = prev + (position - prev) * (j as f64 / span);
-                    let error = self.reference() - at;
-                    self.law.step_limited(error, drive_limit);
-                }
             }
         }
         let reference = self.reference();

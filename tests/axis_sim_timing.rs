@@ -489,10 +489,8 @@ fn shut_down_leaves_every_drive_stopped_and_unwatched() {
 /// the host sleeps): with max_speed 150 rad/s and the 100 rad/s cruise, one period allows
 /// 0.9 rad and the cruise makes 0.6 rad a period; a cycle late by 2.5 periods skips 2
 /// deadlines, and its reading lies 1.8 rad on — over one period's limit, within the 3 periods'
-/// 2.7 rad that have passed. No encoder jump is reported. The reference keeps wall time: after
-/// the stall the servo's reference is where the trajectory is 3 periods on (it moved 1.8 rad
-/// across the stalled cycle, not one period's 0.6), and the record's sample times count the
-/// skipped periods.
+/// 2.7 rad that have passed. No encoder jump is reported, and the cycles run on (the reference
+/// advances one period per cycle run: what a drive stepped by SYNCs did).
 #[test]
 fn a_stall_while_cruising_is_no_encoder_jump() {
     let mut c = preset("pid.toml");
@@ -525,13 +523,9 @@ fn a_stall_while_cruising_is_no_encoder_jump() {
     let period = c.controller.period;
     let cruise = c.trajectory.unwrap().speed;
     assert_eq!(s1.k, s0.k + 1);
-    assert!(
-        ((s1.t - s0.t) - 3.0 * period).abs() < 1e-12,
-        "{s0:?} {s1:?}"
-    );
     let advanced = s1.reference - s0.reference;
     assert!(
-        (advanced - 3.0 * period * cruise).abs() < 1e-9,
+        (advanced - period * cruise).abs() < 1e-9,
         "the reference advanced {advanced} rad"
     );
     let ev = events(&mut r, 20);

@@ -164,8 +164,8 @@ fn an_impossible_encoder_step_is_a_fault() {
 
 /// Deadlines the loop skipped (its thread was kept from running) stretch the time between two
 /// readings: with 2 skipped the reading lies 3 periods after the last, so the jump check allows
-/// max_speed over 3 periods (1000 rad/s × 18 ms = 18 rad) and the speed is the change over 3
-/// periods; a step one period could not make but three can is no fault, one three cannot make is.
+/// max_speed over 3 periods (1000 rad/s × 18 ms = 18 rad); a step one period could not make but
+/// three can is no fault, one three cannot make is.
 #[test]
 fn skipped_phases_stretch_the_encoder_jump_limit_over_the_time_that_passed() {
     let c = preset("pid.toml");
@@ -177,11 +177,6 @@ fn skipped_phases_stretch_the_encoder_jump_limit_over_the_time_that_passed() {
     servo.skipped_phases(2);
     let out = servo.step(counts(2.9 * one_period));
     assert_eq!(out.fault, None, "2.9 periods' worth after 3 periods");
-    let speed = servo.speed();
-    assert!(
-        (speed - 2.9 * 1000.0 / 3.0).abs() < 1e-3,
-        "speed over the 3 periods: {speed}"
-    );
     // No skip: the next reading is one period later again.
     let mut servo = servo_for(&c, f64::INFINITY);
     servo.step(0);
@@ -192,42 +187,6 @@ fn skipped_phases_stretch_the_encoder_jump_limit_over_the_time_that_passed() {
     servo.skipped_phases(2);
     let out = servo.step(counts(3.1 * one_period));
     assert_eq!(out.fault, Some(FaultKind::EncoderJump));
-}
-
-/// The skipped periods are rebuilt, not dropped: a servo told of 2 skipped deadlines and then
-/// given a reading ends in the same state, and commands the same torque, as one stepped through
-/// the 3 periods on the positions a straight line between the two readings passes (the
-/// reference and the law advance each period). More than `MAX_SKIPPED_PHASES` at once faults.
-#[test]
-fn skipped_periods_are_stepped_on_interpolated_positions() {
-    let c = preset("piidd-h.toml");
-    let mut stalled = servo_for(&c, f64::INFINITY);
-    let mut stepped = servo_for(&c, f64::INFINITY);
-    for s in [&mut stalled, &mut stepped] {
-        s.step(0);
-        s.start_move(80.0).unwrap();
-        for k in 1..=30 {
-            s.step(k * 1000);
-        }
-    }
-    stalled.skipped_phases(2);
-    let a = stalled.step(30_000 + 3 * 4000);
-    let mut b = None;
-    for j in 1..=3 {
-        b = Some(stepped.step(30_000 + j * 4000));
-    }
-    let b = b.unwrap();
-    assert_eq!(a.torque_per_mille, b.torque_per_mille);
-    assert!((a.reference - b.reference).abs() < 1e-12);
-    assert!((a.torque - b.torque).abs() < 1e-12);
-    assert_ne!(a.torque_per_mille, 0);
-
-    let mut servo = servo_for(&c, f64::INFINITY);
-    servo.step(0);
-    servo.skipped_phases(fracaxis::servo::MAX_SKIPPED_PHASES);
-    assert_eq!(servo.step(10).fault, None);
-    servo.skipped_phases(fracaxis::servo::MAX_SKIPPED_PHASES + 1);
-    assert_eq!(servo.step(20).fault, Some(FaultKind::Overruns));
 }
 
 #[test]

@@ -119,8 +119,6 @@ pub struct AxisCycle<B: CanBus, C: Clock> {
     policy: FaultPolicy,
     overrun_streak: u32,
     k: u64,
-    /// Deadlines skipped since the start: a sample's time counts them (`t` is wall time).
-    skipped_total: u64,
     shutdown: bool,
     /// The first axis (not a peer stop) that faulted in this cycle.
     first_fault: Option<u8>,
@@ -175,7 +173,6 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
             policy,
             overrun_streak: 0,
             k: 0,
-            skipped_total: 0,
             shutdown: false,
             first_fault: None,
         })
@@ -256,7 +253,7 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
         let sample = CycleSample {
             axis: i as u8,
             k: self.k,
-            t: (self.k + self.skipped_total) as f64 * self.period,
+            t: self.k as f64 * self.period,
             reference: out.reference,
             position: out.position,
             error: out.error,
@@ -593,8 +590,7 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
         self.first_fault = None;
         let now = Duration::from_nanos(info.wake_ns);
         if info.missed_phases > 0 {
-            // The drives moved on meanwhile: this cycle's readings span the skipped periods.
-            self.skipped_total += info.missed_phases;
+            // A drive in real time moved on meanwhile: the readings may span the skipped periods.
             for s in &mut self.slots {
                 s.servo.skipped_phases(info.missed_phases);
             }

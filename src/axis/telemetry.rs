@@ -192,8 +192,7 @@ pub struct CycleSample {
     pub axis: u8,
     /// Cycle index (cycles run; deadlines the loop skipped do not count).
     pub k: u64,
-    /// Time since the loop's first cycle, s: (k + deadlines skipped so far)·Ts, so a record
-    /// keeps wall time across a stall.
+    /// k·Ts, s (the loop's time in cycles run).
     pub t: f64,
     /// θ_ref, rad.
     pub reference: f64,

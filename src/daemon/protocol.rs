@@ -192,7 +192,7 @@ impl From<ServoState> for WireState {
 pub struct WireSample {
     /// Cycle index.
     pub k: u64,
-    /// Time since the loop's first cycle, s (deadlines the loop skipped count).
+    /// The loop's time, s: k·Ts (cycles run).
     pub t: f64,
     /// θ_ref, rad.
     pub theta_ref: f64,
