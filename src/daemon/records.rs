@@ -234,10 +234,7 @@ struct OpenMove {
     csv_name: String,
     csv: BufWriter<File>,
     metrics: MetricsAccumulator,
-    /// The move's start, s of loop time: its first sample's (the start marker's k·Ts until then).
     start: f64,
-    /// The cycle the move started in.
-    start_k: u64,
     last_t: f64,
     started_unix: f64,
     next_k: Option<u64>,
@@ -309,13 +306,8 @@ impl Recorder {
                 let Some(m) = self.open.as_mut().filter(|m| m.id == s.move_id) else {
                     return Ok(()); // outside a move, or of a move whose record failed
                 };
-                match m.next_k {
-                    Some(next) => m.missing += s.k.saturating_sub(next),
-                    // The samples' t is the loop's time, which counts deadlines the loop skipped
-                    // (the markers know only k): the move starts at its first sample's time.
-                    None => {
-                        m.start = s.t - s.k.saturating_sub(m.start_k) as f64 * self.period;
-                    }
+                if let Some(next) = m.next_k {
+                    m.missing += s.k.saturating_sub(next);
                 }
                 m.next_k = Some(s.k + 1);
                 m.last_t = s.t;
@@ -325,15 +317,8 @@ impl Recorder {
                 write_csv_row(&mut m.csv, &s)?;
             }
             Mark::End(outcome) => {
-                if let Some(m) = self.open.as_ref().filter(|m| m.id == s.move_id) {
-                    // From the last sample's time, as the start (see above).
-                    let end = match m.next_k {
-                        Some(next) => {
-                            m.last_t + (s.k + 1).saturating_sub(next) as f64 * self.period
-                        }
-                        None => s.t,
-                    };
-                    self.close(end, &outcome.text())?;
+                if self.open.as_ref().is_some_and(|m| m.id == s.move_id) {
+                    self.close(s.t, &outcome.text())?;
                 }
             }
         }
@@ -357,7 +342,6 @@ impl Recorder {
             csv,
             metrics: MetricsAccumulator::new(self.period),
             start: s.t,
-            start_k: s.k,
             last_t: s.t,
             started_unix: now.as_secs_f64(),
             next_k: None,
