@@ -100,3 +100,20 @@ fn receive_times_out() {
     assert!(t0.elapsed() >= Duration::from_millis(50));
     assert_eq!(a.recv(Duration::ZERO).unwrap(), None);
 }
+
+#[test]
+#[ignore = "needs vcan0: run through scripts/with-vcan"]
+fn a_frame_queued_before_set_filters_is_not_delivered() {
+    // A socket accepts everything until its filters are set; what it queued meanwhile must not
+    // slip past them (the kernel filters only what arrives after the call).
+    let mut tx = open();
+    let mut rx = open();
+    let (kept, other) = (0x70B, 0x70C);
+    tx.send(&frame(other, &[1])).unwrap();
+    tx.send(&frame(kept, &[2])).unwrap();
+    // Both are in rx's queue now (vcan delivers on send); the filter then admits only `kept`.
+    rx.set_filters(&[IdFilter::exact(kept)]).unwrap();
+    assert_eq!(recv_frame(&mut rx), Some(frame(kept, &[2])));
+    tx.send(&frame(other, &[3])).unwrap();
+    assert_eq!(rx.recv(Duration::from_millis(100)).unwrap(), None);
+}

@@ -174,7 +174,9 @@ pub trait CanBus {
     /// timeout polls.
     fn recv(&mut self, timeout: Duration) -> Result<Option<BusEvent>, BusIoError>;
 
-    /// Replace the acceptance filters for data frames (error events always pass).
+    /// Replace the acceptance filters for data frames (error events always pass). From the
+    /// call on, `recv` delivers only frames the new filters pass, including frames that arrived
+    /// before the call and were still waiting.
     fn set_filters(&mut self, filters: &[IdFilter]) -> Result<(), BusIoError>;
 }
 

@@ -2,7 +2,11 @@
 //!
 //! [`SocketCanBus::open`] opens a raw socket on an interface (`can0`, `vcan0`), enables every
 //! class of error frame, and accepts all identifiers until [`CanBus::set_filters`] narrows
-//! them. Error frames are decoded by [`decode_error_frame`] into [`BusError`] events.
+//! them. The filters are applied twice: by the kernel (so that unwanted traffic is not queued) and
+//! again on each frame read, because the kernel's filter does not reach frames the socket had
+//! already queued under the earlier filter — without the second check, a frame received between
+//! `open` and `set_filters` would still be delivered, as the in-memory bus never does.
+//! Error frames are decoded by [`decode_error_frame`] into [`BusError`] events.
 //! Receiving waits with `ppoll` (through nix; nanosecond timeout resolution), then reads one frame. Remote
 //! and extended-identifier frames are skipped: CANopen here uses neither.
 //!
@@ -82,6 +86,8 @@ pub fn probe_kernel_support() -> Result<(), BusIoError> {
 pub struct SocketCanBus {
     sock: CanSocket,
     iface: String,
+    /// `None`: no `set_filters` call yet, everything passes (as in the kernel).
+    filters: Option<Vec<IdFilter>>,
 }
 
 impl SocketCanBus {
@@ -96,12 +102,22 @@ impl SocketCanBus {
         Ok(Self {
             sock,
             iface: iface.to_string(),
+            filters: None,
         })
     }
 
     /// The interface name.
     pub fn iface(&self) -> &str {
         &self.iface
+    }
+
+    /// Do the filters in force pass `id`? (The kernel's check, repeated for frames it queued
+    /// before the last `set_filters`.)
+    fn passes(&self, id: u16) -> bool {
+        match &self.filters {
+            None => true,
+            Some(list) => list.iter().any(|f| f.matches(id)),
+        }
     }
 
     /// Wait until readable or `timeout`; `Ok(false)` on timeout or signal.
@@ -137,7 +153,9 @@ impl CanBus for SocketCanBus {
             if id & libc::CAN_ERR_FLAG != 0 {
                 return Ok(Some(BusEvent::Error(decode_error_frame(id, &raw.data))));
             }
-            if id & (libc::CAN_RTR_FLAG | libc::CAN_EFF_FLAG) != 0 {
+            if id & (libc::CAN_RTR_FLAG | libc::CAN_EFF_FLAG) != 0
+                || !self.passes((id & 0x7FF) as u16)
+            {
                 if Instant::now() >= deadline {
                     return Ok(None);
                 }
@@ -164,15 +182,19 @@ impl CanBus for SocketCanBus {
         }
         if filters.is_empty() {
             self.sock.set_filter_drop_all()?;
-            return Ok(());
+        } else {
+            // Match standard data frames only: compare the EFF and RTR flags too.
+            let flags = libc::CAN_EFF_FLAG | libc::CAN_RTR_FLAG;
+            let f: Vec<CanFilter> = filters
+                .iter()
+                .map(|x| CanFilter::new(u32::from(x.id & 0x7FF), u32::from(x.mask & 0x7FF) | flags))
+                .collect();
+            self.sock.set_filters(&f)?;
         }
-        // Match standard data frames only: compare the EFF and RTR flags too.
-        let flags = libc::CAN_EFF_FLAG | libc::CAN_RTR_FLAG;
-        let f: Vec<CanFilter> = filters
-            .iter()
-            .map(|x| CanFilter::new(u32::from(x.id & 0x7FF), u32::from(x.mask & 0x7FF) | flags))
-            .collect();
-        self.sock.set_filters(&f)?;
+        // A set-up call: it may allocate (once, when the list grows).
+        let kept = self.filters.get_or_insert_with(Vec::new);
+        kept.clear();
+        kept.extend_from_slice(filters);
         Ok(())
     }
 }
