@@ -101,7 +101,16 @@ pub struct RtSection {
     /// timing errors shrink by that factor. 1 (the default) for every real axis: a real
     /// drive's physics do not slow down. 1…100.
     pub slowdown: u32,
+    /// While the loop runs, hold a PM QoS request on `/dev/cpu_dma_latency` of this many µs
+    /// (0 keeps every CPU out of idle states that take longer to leave, as `cyclictest` does);
+    /// default none: the system's setting stands. At most [`MAX_CPU_DMA_LATENCY_US`]. The
+    /// device missing or closed to the service is a warning, not a refusal.
+    pub cpu_dma_latency_us: Option<u32>,
 }
+
+/// The largest `[rt].cpu_dma_latency_us`: 1 s. The kernel takes any `i32`, but a request
+/// above a second leaves every idle state allowed — it would hold nothing.
+pub const MAX_CPU_DMA_LATENCY_US: u32 = 1_000_000;
 
 /// The validated `[safety]`.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -468,6 +468,9 @@ pub struct RawRt {
     /// run as many times slower (simulations only; default 1).
     #[serde(default = "default_slowdown")]
     pub slowdown: u32,
+    /// Hold a `/dev/cpu_dma_latency` request of this many µs while the loop runs (0: keep the
+    /// CPUs out of deep idle states, as cyclictest does); default none.
+    pub cpu_dma_latency_us: Option<u32>,
 }
 
 fn default_slowdown() -> u32 {
@@ -485,6 +488,7 @@ impl Default for RawRt {
             cpu: None,
             require_realtime: false,
             slowdown: default_slowdown(),
+            cpu_dma_latency_us: None,
         }
     }
 }

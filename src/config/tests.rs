@@ -34,7 +34,17 @@ fn rt_and_safety_defaults_and_ranges() {
             cpu: None,
             require_realtime: false,
             slowdown: 1,
+            cpu_dma_latency_us: None,
         }
+    );
+    let c = parse(&format!("{PID}\n[rt]\ncpu_dma_latency_us = 0\n")).unwrap();
+    assert_eq!(c.rt.cpu_dma_latency_us, Some(0));
+    let e = parse(&format!("{PID}\n[rt]\ncpu_dma_latency_us = 1000001\n")).unwrap_err();
+    assert!(
+        e.message
+            .contains("[rt].cpu_dma_latency_us must be 0 … 1000000 µs"),
+        "{}",
+        e.message
     );
     assert_eq!(c.safety.overrun_limit, 5);
     let e = parse(&format!("{PID}\n[rt]\nslowdown = 0\n")).unwrap_err();

@@ -796,6 +796,16 @@ impl Check<'_> {
                     format!("[rt].slowdown must be 1 … 100, got {}", r.slowdown),
                 ));
             },
+            cpu_dma_latency_us: match r.cpu_dma_latency_us {
+                Some(us) if us > MAX_CPU_DMA_LATENCY_US => return Err(self.err(
+                    "rt",
+                    "cpu_dma_latency_us",
+                    format!(
+                        "[rt].cpu_dma_latency_us must be 0 … {MAX_CPU_DMA_LATENCY_US} µs, got {us}"
+                    ),
+                )),
+                v => v,
+            },
         };
         Ok(rt)
     }

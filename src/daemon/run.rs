@@ -188,6 +188,7 @@ pub fn run(path: &Path) -> Result<(), RunError> {
         cpu: shared.rt.cpu,
         require_realtime: shared.rt.require_realtime,
         period: period * slowdown,
+        cpu_dma_latency_us: shared.rt.cpu_dma_latency_us,
         ..RtConfig::default()
     };
     let rt_handle = rt::spawn(rt_config, cycle).map_err(|e| RunError::Rt(e.to_string()))?;

@@ -259,9 +259,9 @@ fn idle_states(root: &Root, cpus: &[usize]) -> Finding {
         seen,
         format!(
             "a loop that wakes from {name} is late by up to {l} µs. Keep the CPUs out of it while \
-             the loop runs: a process holding /dev/cpu_dma_latency open with 0 written, as \
-             cyclictest does (the real-time thread can: RtConfig::cpu_dma_latency_us; `fracaxis \
-             run` does not yet), or disable the state \
+             the loop runs: [rt].cpu_dma_latency_us = 0 makes `fracaxis run` hold \
+             /dev/cpu_dma_latency open with 0 written while the loop runs, as cyclictest does; \
+             or disable the state \
              (`echo 1 > /sys/devices/system/cpu/cpu{cpu}/cpuidle/{state}/disable`, every deep \
              state of the loop's CPU), or boot with processor.max_cstate=1 intel_idle.max_cstate=0. \
              Under the unit, PrivateDevices=yes hides /dev/cpu_dma_latency: its holder needs \
