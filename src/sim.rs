@@ -59,6 +59,9 @@ pub enum SimError {
     /// Real-world options that cannot work on this plant and period.
     #[error("[rotor]: {0}")]
     RealWorld(#[from] RealWorldError),
+    /// A simulation from a given state asked of an axis with real-world options.
+    #[error("a move from a given state is simulated on the rigid plant only ([rotor]'s real-world options are the virtual rotor's, not the daemon's model)")]
+    RealWorldFromState,
     /// Encoder noise without the quantisation that gives its counts.
     #[error(
         "encoder noise is in counts of 0x6064: it needs the drive's quantisation (--as-driven)"
@@ -236,40 +239,92 @@ pub fn simulate(spec: &SimSpec, record: bool) -> Result<SimRun, SimError> {
     }
     let run = Run {
         law,
-        profile,
+        reference: |k: usize| profile.sample(k as f64 * ts).position,
         zoh: spec.plant.zoh(ts),
         ts,
         n: spec.samples(),
-        q: spec.quantisation.unwrap_or(Quantisation {
-            counts_per_rev: 1,
-            rated_torque: 1.0,
-            max_per_mille: i16::MAX as u16,
-        }),
+        q: spec.quantisation.unwrap_or(UNQUANTISED),
+        start: Start::default(),
     };
-    Ok(match (spec.quantisation.is_some(), next_sync, record) {
-        (false, false, false) => run.go::<false, false, false>(),
-        (false, false, true) => run.go::<false, false, true>(),
-        (false, true, false) => run.go::<false, true, false>(),
-        (false, true, true) => run.go::<false, true, true>(),
-        (true, false, false) => run.go::<true, false, false>(),
-        (true, false, true) => run.go::<true, false, true>(),
-        (true, true, false) => run.go::<true, true, false>(),
-        (true, true, true) => run.go::<true, true, true>(),
-    })
+    Ok(run.dispatch(spec.quantisation.is_some(), next_sync, record))
 }
 
-/// One move ready to run.
-struct Run {
+/// No quantisation: what [`Run`] carries when it does not quantise (unused then).
+const UNQUANTISED: Quantisation = Quantisation {
+    counts_per_rev: 1,
+    rated_torque: 1.0,
+    max_per_mille: i16::MAX as u16,
+};
+
+/// Where a move simulated by [`simulate_from`] begins: the plant's state and the torque the
+/// drive has yet to apply.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Start {
+    /// θ and ω at sample 0.
+    pub state: PlantState,
+    /// With `[drive].torque_apply = "next-sync"`: the torque commanded the cycle before sample
+    /// 0, which the drive applies over the first period (ignored on receipt).
+    pub pending: f64,
+}
+
+/// Simulate a move that follows `reference` (θ_ref of sample k = 0, 1, …: one sample each) from
+/// `start`, under `law` as it stands (a law already stepped over the errors before the move
+/// carries their memory), with `spec`'s plant, torque timing and quantisation; `spec`'s
+/// trajectory and horizon are not used. The same loop as [`simulate`]'s; the trace's t is
+/// k·Ts from sample 0. Only the rigid plant: a `spec` with real-world options is refused.
+pub fn simulate_from(
+    spec: &SimSpec,
     law: Law,
-    profile: Trapezoid,
+    start: Start,
+    reference: &[f64],
+    record: bool,
+) -> Result<SimRun, SimError> {
+    if !spec.real_world.is_ideal() {
+        return Err(SimError::RealWorldFromState);
+    }
+    let run = Run {
+        law,
+        reference: |k: usize| reference[k],
+        zoh: spec.plant.zoh(spec.controller.period),
+        ts: spec.controller.period,
+        n: reference.len(),
+        q: spec.quantisation.unwrap_or(UNQUANTISED),
+        start,
+    };
+    Ok(run.dispatch(
+        spec.quantisation.is_some(),
+        spec.torque_apply == TorqueApply::NextSync,
+        record,
+    ))
+}
+
+/// One move ready to run: θ_ref of sample k is `reference(k)`.
+struct Run<R: Fn(usize) -> f64> {
+    law: Law,
+    reference: R,
     zoh: crate::plant::ZohStep,
     ts: f64,
     n: usize,
     /// Used only when quantising.
     q: Quantisation,
+    start: Start,
 }
 
-impl Run {
+impl<R: Fn(usize) -> f64> Run<R> {
+    /// [`Run::go`] monomorphised over the options.
+    fn dispatch(self, quantise: bool, next_sync: bool, record: bool) -> SimRun {
+        match (quantise, next_sync, record) {
+            (false, false, false) => self.go::<false, false, false>(),
+            (false, false, true) => self.go::<false, false, true>(),
+            (false, true, false) => self.go::<false, true, false>(),
+            (false, true, true) => self.go::<false, true, true>(),
+            (true, false, false) => self.go::<true, false, false>(),
+            (true, false, true) => self.go::<true, false, true>(),
+            (true, true, false) => self.go::<true, true, false>(),
+            (true, true, true) => self.go::<true, true, true>(),
+        }
+    }
+
     /// The loop: `QUANT` quantises at the CANopen boundary, `NEXT_SYNC` delays the torque one
     /// period, `RECORD` keeps the trace.
     #[inline(never)]
@@ -280,8 +335,8 @@ impl Run {
         let rad_per_count = units::rad_per_count(q.counts_per_rev);
         let mut trace = Vec::with_capacity(if RECORD { n } else { 0 });
         let mut acc = MetricsAccumulator::new(ts);
-        let mut state = PlantState::default();
-        let mut pending = 0.0; // the torque the drive applies next, for NextSync
+        let mut state = self.start.state;
+        let mut pending = self.start.pending; // the torque the drive applies next, for NextSync
         for k in 0..n {
             let t = k as f64 * ts;
             let theta = if QUANT {
@@ -290,7 +345,7 @@ impl Run {
             } else {
                 state.position
             };
-            let theta_ref = self.profile.sample(t).position;
+            let theta_ref = (self.reference)(k);
             let error = theta_ref - theta;
             let mut torque = self.law.step(error);
             if QUANT {

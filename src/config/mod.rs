@@ -157,6 +157,9 @@ pub struct DaemonConfig {
     pub flight_pre: f64,
     /// … and after it, s.
     pub flight_post: f64,
+    /// The deviation of a move from its prediction beyond which, three moves in a row, the
+    /// daemon warns that the axis left its model, % (> 0).
+    pub model_drift_pct: f64,
 }
 
 /// The validated controller settings.

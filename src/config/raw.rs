@@ -577,12 +577,18 @@ pub struct RawDaemon {
     /// … and this many after it.
     #[serde(default = "default_flight_post")]
     pub flight_post: f64,
+    /// A move deviating from its prediction by more than this, %, three moves in a row, is
+    /// warned of ([`crate::daemon::prediction`]).
+    #[serde(default = "default_model_drift_pct")]
+    pub model_drift_pct: f64,
 }
 
 /// `[daemon].flight_pre` when not given, s.
 pub const DEFAULT_FLIGHT_PRE: f64 = 2.0;
 /// `[daemon].flight_post` when not given, s.
 pub const DEFAULT_FLIGHT_POST: f64 = 0.5;
+/// `[daemon].model_drift_pct` when not given, %.
+pub const DEFAULT_MODEL_DRIFT_PCT: f64 = 20.0;
 /// The longest `[daemon].flight_pre` or `flight_post`, s (the services keep this much and more of
 /// every axis' samples in memory).
 pub const MAX_FLIGHT_SPAN: f64 = 60.0;
@@ -592,6 +598,9 @@ fn default_flight_pre() -> f64 {
 }
 fn default_flight_post() -> f64 {
     DEFAULT_FLIGHT_POST
+}
+fn default_model_drift_pct() -> f64 {
+    DEFAULT_MODEL_DRIFT_PCT
 }
 
 fn default_fault_policy() -> String {
@@ -621,6 +630,7 @@ impl Default for RawDaemon {
             fault_policy: default_fault_policy(),
             flight_pre: default_flight_pre(),
             flight_post: default_flight_post(),
+            model_drift_pct: default_model_drift_pct(),
         }
     }
 }

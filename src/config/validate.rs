@@ -766,6 +766,18 @@ impl Check<'_> {
             },
             flight_pre: self.flight_span("flight_pre", dm.flight_pre)?,
             flight_post: self.flight_span("flight_post", dm.flight_post)?,
+            model_drift_pct: if dm.model_drift_pct.is_finite() && dm.model_drift_pct > 0.0 {
+                dm.model_drift_pct
+            } else {
+                return Err(self.err(
+                    "daemon",
+                    "model_drift_pct",
+                    format!(
+                        "[daemon].model_drift_pct is a deviation from the model's prediction in %, > 0, got {}",
+                        dm.model_drift_pct
+                    ),
+                ));
+            },
         };
         Ok(daemon)
     }

@@ -10,6 +10,7 @@ pub mod control_socket;
 pub mod flight;
 pub mod logging;
 pub mod notify;
+pub mod prediction;
 pub mod protocol;
 pub mod records;
 pub mod reload;

@@ -20,6 +20,18 @@
 //! "saturated_cycles","drive_limit_cycles"}` and, for a move ended by a fault, `"flight"`: the
 //! fault's flight record ([`crate::daemon::flight`]); figures as [`MetricsAccumulator`] makes them over
 //! the samples received, and the samples with each flag set.
+//!
+//! Each move beside its prediction ([`crate::daemon::prediction`], which says what it covers):
+//! with a [`Predictor`] ([`Recorder::with_prediction`]) fed every cycle ([`Recorder::absorb`]),
+//! the line also has `"predicted": {"e_max","e_mean","m_max","e_c","theta0","omega0",
+//! "omega_from","memory_exact"}` (the figures the model predicts for the same cycles, and the
+//! state it started from) and `"deviation_pct"`; and when the move ends its CSV is rewritten
+//! with two more columns, [`PREDICTED_COLUMNS`]: `theta_pred,M_pred` (rad, N·m), the
+//! prediction's θ and M of each cycle (while the move runs the file has the measured columns
+//! only). A move that cannot be predicted (no samples, the simulation refused) has
+//! `"predicted": null` and says why in the log. [`DriftWatch`] turns three such moves in a row
+//! beyond `[daemon].model_drift_pct` into a WARN line and a [`DriftEvent`]
+//! ([`Recorder::take_drift_events`]).
 
 use std::fs::{File, OpenOptions};
 use std::io::{self, BufWriter, Write};
@@ -30,6 +42,8 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 use crossbeam_queue::ArrayQueue;
 use serde_json::json;
 
+use crate::axis::{AxisEvent, MoveEnd, Telemetry};
+use crate::daemon::prediction::{DriftEvent, DriftWatch, Figure, MoveStart, Predictor};
 use crate::metrics::MetricsAccumulator;
 
 /// The CSV column of t, s.
@@ -66,6 +80,13 @@ pub const CSV_COLUMNS: [&str; 10] = [
     COL_VELOCITY_ACTUAL,
     COL_TORQUE_ACTUAL,
 ];
+
+/// The prediction's θ, rad, in a move's CSV once the move has ended.
+pub const COL_THETA_PRED: &str = "theta_pred";
+/// The prediction's M, N·m, likewise.
+pub const COL_TORQUE_PRED: &str = "M_pred";
+/// The columns a move's CSV has after [`CSV_COLUMNS`] once its prediction is in.
+pub const PREDICTED_COLUMNS: [&str; 2] = [COL_THETA_PRED, COL_TORQUE_PRED];
 
 /// How a move ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -241,6 +262,16 @@ struct OpenMove {
     missing: u64,
     saturated: u64,
     drive_limit: u64,
+    /// The state the move began in, taken at its first cycle ([`Recorder::absorb`]).
+    prediction_start: Option<MoveStart>,
+    /// The cycle index of the first sample.
+    first_k: Option<u64>,
+    /// θ_ref of each cycle from the first (a lost cycle repeats the one before).
+    reference: Vec<f64>,
+    /// Whether each cycle's sample came.
+    measured: Vec<bool>,
+    /// The samples, for the CSV with the prediction (only with a predictor).
+    rows: Vec<TraceSample>,
 }
 
 /// Writes move records into a directory.
@@ -252,6 +283,10 @@ pub struct Recorder {
     failed: Option<u64>,
     /// The flight record of the fault that ends the open move ([`Recorder::set_flight`]).
     flight: Option<String>,
+    /// Predicts each move, if there is a model.
+    predictor: Option<Predictor>,
+    drift: DriftWatch,
+    drift_events: Vec<DriftEvent>,
 }
 
 impl Recorder {
@@ -266,7 +301,76 @@ impl Recorder {
             open: None,
             failed: None,
             flight: None,
+            predictor: None,
+            drift: DriftWatch::new(crate::config::DEFAULT_MODEL_DRIFT_PCT),
+            drift_events: Vec::new(),
         })
+    }
+
+    /// Predict each move with `predictor` and warn when [`crate::daemon::prediction::DRIFT_MOVES`]
+    /// moves in a row deviate beyond `drift_pct` % ([`crate::daemon::prediction`]).
+    pub fn with_prediction(mut self, predictor: Predictor, drift_pct: f64) -> Self {
+        self.predictor = Some(predictor);
+        self.drift = DriftWatch::new(drift_pct);
+        self
+    }
+
+    /// The drift warnings raised since the last call, oldest first (each was also logged).
+    pub fn take_drift_events(&mut self) -> Vec<DriftEvent> {
+        std::mem::take(&mut self.drift_events)
+    }
+
+    /// What the loop reported, as the daemon's services hand it on: every cycle feeds the
+    /// predictor's shadow law, a move's cycles and its start and end markers the record,
+    /// installed gains the predictor. Errors are logged (a record that fails is abandoned).
+    pub fn absorb(&mut self, t: &Telemetry) {
+        let sample = match *t {
+            Telemetry::Sample(s) => {
+                if let (Some(p), Some(open)) = (&self.predictor, self.open.as_mut()) {
+                    if s.move_id == open.id && open.first_k.is_none() {
+                        open.prediction_start = Some(p.start_of(&s));
+                    }
+                }
+                if let Some(p) = self.predictor.as_mut() {
+                    p.observe(&s);
+                }
+                if s.move_id == 0 {
+                    return;
+                }
+                TraceSample::of_cycle(&s)
+            }
+            Telemetry::Event {
+                event: AxisEvent::GainsApplied(g),
+                ..
+            } => {
+                if let Some(p) = self.predictor.as_mut() {
+                    p.gains_applied(g);
+                }
+                return;
+            }
+            Telemetry::Event {
+                k,
+                event: AxisEvent::MoveStarted { id, .. },
+                ..
+            } => TraceSample::start(id, k, k as f64 * self.period),
+            Telemetry::Event {
+                k,
+                event: AxisEvent::MoveEnded { id, end },
+                ..
+            } => {
+                let outcome = match end {
+                    MoveEnd::Completed => MoveOutcome::Completed,
+                    MoveEnd::Stopped => MoveOutcome::Stopped,
+                    MoveEnd::Fault(f) => MoveOutcome::Fault(f.label()),
+                    MoveEnd::Shutdown => MoveOutcome::Fault("daemon shutdown"),
+                };
+                TraceSample::end(id, k, k as f64 * self.period, outcome)
+            }
+            _ => return,
+        };
+        if let Err(e) = self.record(sample) {
+            tracing::error!("move record: {e}");
+        }
     }
 
     /// The fault about to end the open move has the flight record `file`
@@ -296,7 +400,7 @@ impl Recorder {
                     let text = format!("interrupted: move {} started", s.move_id);
                     let id = open.id;
                     tracing::warn!(move_id = id, "move had no end marker");
-                    self.close(s.t, &text)?;
+                    self.close(s.t, &text, false)?;
                 }
                 self.failed = None;
                 self.flight = None;
@@ -310,6 +414,22 @@ impl Recorder {
                     m.missing += s.k.saturating_sub(next);
                 }
                 m.next_k = Some(s.k + 1);
+                if self.predictor.is_some() {
+                    let first = *m.first_k.get_or_insert(s.k);
+                    let i = s.k.saturating_sub(first) as usize;
+                    while m.reference.len() < i {
+                        let last = m.reference.last().copied().unwrap_or(s.theta_ref);
+                        m.reference.push(last);
+                        m.measured.push(false);
+                    }
+                    if m.reference.len() == i {
+                        m.reference.push(s.theta_ref);
+                        m.measured.push(true);
+                        m.rows.push(s);
+                    }
+                } else {
+                    m.first_k.get_or_insert(s.k);
+                }
                 m.last_t = s.t;
                 m.metrics.add(s.error, s.torque);
                 m.saturated += u64::from(s.saturated);
@@ -318,7 +438,8 @@ impl Recorder {
             }
             Mark::End(outcome) => {
                 if self.open.as_ref().is_some_and(|m| m.id == s.move_id) {
-                    self.close(s.t, &outcome.text())?;
+                    let counts = matches!(outcome, MoveOutcome::Completed | MoveOutcome::Stopped);
+                    self.close(s.t, &outcome.text(), counts)?;
                 }
             }
         }
@@ -348,11 +469,18 @@ impl Recorder {
             missing: 0,
             saturated: 0,
             drive_limit: 0,
+            prediction_start: None,
+            first_k: None,
+            reference: Vec::new(),
+            measured: Vec::new(),
+            rows: Vec::new(),
         })
     }
 
-    /// Flush and close the open move's CSV and append its metrics line.
-    fn close(&mut self, end: f64, outcome: &str) -> io::Result<()> {
+    /// Flush and close the open move's CSV and append its metrics line; `counts`: the move
+    /// ended as the model can predict (completed or stopped), so it counts toward the drift
+    /// warning.
+    fn close(&mut self, end: f64, outcome: &str, counts: bool) -> io::Result<()> {
         let Some(m) = self.open.take() else {
             return Ok(());
         };
@@ -360,6 +488,39 @@ impl Recorder {
         file.flush()?;
         drop(file);
         let f = m.metrics.metrics();
+        let mut predicted = serde_json::Value::Null;
+        let mut deviation = serde_json::Value::Null;
+        if let (Some(p), Some(start)) = (&self.predictor, &m.prediction_start) {
+            match p.predict(start, &m.reference, &m.measured) {
+                Ok(pred) if m.metrics.samples() > 0 => {
+                    let pf = pred.metrics;
+                    let dev = p.deviation_pct(&f, &pf);
+                    predicted = json!({
+                        "e_max": pf.e_max,
+                        "e_mean": pf.e_mean,
+                        "m_max": pf.m_max,
+                        "e_c": pf.e_c,
+                        "theta0": start.theta,
+                        "omega0": start.omega,
+                        "omega_from": start.omega_from.text(),
+                        "memory_exact": start.memory_exact,
+                    });
+                    deviation = json!(dev);
+                    let path = self.dir.join(&m.csv_name);
+                    if let Err(e) = write_predicted_csv(&path, &m.rows, m.first_k, &pred) {
+                        tracing::warn!(move_id = m.id, "the move's CSV lacks its prediction: {e}");
+                    }
+                    if counts {
+                        if let Some(event) = self.drift.observe(m.id, dev, Figure::all(&f, &pf)) {
+                            tracing::warn!(move_id = m.id, "{event}");
+                            self.drift_events.push(event);
+                        }
+                    }
+                }
+                Ok(_) => {}
+                Err(e) => tracing::warn!(move_id = m.id, "no prediction of the move: {e}"),
+            }
+        }
         let mut line = json!({
             "move": m.id,
             "csv": m.csv_name,
@@ -376,6 +537,10 @@ impl Recorder {
             "saturated_cycles": m.saturated,
             "drive_limit_cycles": m.drive_limit,
         });
+        if let (Some(o), true) = (line.as_object_mut(), self.predictor.is_some()) {
+            o.insert("predicted".into(), predicted);
+            o.insert("deviation_pct".into(), deviation);
+        }
         if let (Some(flight), Some(o)) = (self.flight.take(), line.as_object_mut()) {
             o.insert("flight".into(), json!(flight));
         }
@@ -415,8 +580,45 @@ impl Recorder {
             Some(m) => m.last_t,
             None => return Ok(()),
         };
-        self.close(end, &format!("interrupted: {why}"))
+        self.close(end, &format!("interrupted: {why}"), false)
     }
+}
+
+/// Rewrite a move's CSV at `path` with the prediction's columns ([`PREDICTED_COLUMNS`]): each
+/// sample's row, then θ and M predicted for its cycle. Written beside and renamed over, so the
+/// file is whole at every instant.
+fn write_predicted_csv(
+    path: &Path,
+    rows: &[TraceSample],
+    first_k: Option<u64>,
+    pred: &crate::daemon::prediction::Prediction,
+) -> io::Result<()> {
+    let Some(first) = first_k else {
+        return Ok(());
+    };
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = PathBuf::from(tmp);
+    let mut w = BufWriter::new(File::create(&tmp)?);
+    writeln!(
+        w,
+        "{},{}",
+        CSV_COLUMNS.join(","),
+        PREDICTED_COLUMNS.join(",")
+    )?;
+    for s in rows {
+        let mut line = Vec::with_capacity(128);
+        write_csv_row(&mut line, s)?;
+        line.pop(); // its newline
+        w.write_all(&line)?;
+        let i = s.k.saturating_sub(first) as usize;
+        match (pred.theta.get(i), pred.torque.get(i)) {
+            (Some(th), Some(m)) => writeln!(w, ",{th},{m}")?,
+            _ => writeln!(w, ",,")?,
+        }
+    }
+    w.into_inner().map_err(|e| e.into_error())?.sync_all()?;
+    std::fs::rename(&tmp, path)
 }
 
 /// Drain `queue` into `recorder` every `poll` until `shutdown`, then drain what is left and close

@@ -32,7 +32,8 @@ use crate::config::{AxesConfig, Config, ConfigError};
 use crate::daemon::control_socket::ControlSocket;
 use crate::daemon::flight::FlightRecorder;
 use crate::daemon::notify::{spawn_watchdog, Notifier};
-use crate::daemon::records::{MoveOutcome, Recorder, TraceSample};
+use crate::daemon::prediction::Predictor;
+use crate::daemon::records::Recorder;
 use crate::daemon::reload::gain_gate;
 use crate::daemon::reload::{
     verdict_reply, Asked, AxisReload, FileVerdict, ReloadAsk, ReloadAsks, Reviews,
@@ -343,10 +344,15 @@ async fn services(
     let mut recorders = Vec::with_capacity(axes.len());
     for a in axes.iter() {
         let dir = records_dir(&a.config, &a.name, axes.len());
-        recorders.push(
-            Recorder::new(&dir, period)
-                .map_err(|e| RunError::Io(format!("records directory {}: {e}", dir.display())))?,
-        );
+        let recorder = Recorder::new(&dir, period)
+            .map_err(|e| RunError::Io(format!("records directory {}: {e}", dir.display())))?;
+        recorders.push(match Predictor::of_config(&a.config) {
+            Ok(p) => recorder.with_prediction(p, a.config.daemon.model_drift_pct),
+            Err(e) => {
+                tracing::warn!(axis = %a.name, "moves are recorded without their prediction: {e}");
+                recorder
+            }
+        });
     }
     let socket =
         ControlSocket::bind(&shared.daemon.socket).map_err(|e| RunError::Io(e.to_string()))?;
@@ -389,7 +395,7 @@ async fn services(
         ) {
             h.absorb(t);
             arm_flight(f, r, label, t);
-            record(r, t, period);
+            r.absorb(t);
             log_event(label, labels, t);
             if let (
                 Telemetry::Event {
@@ -677,34 +683,6 @@ fn write_flights(f: &mut FlightRecorder, h: &AxisHandle, label: &str, finish: bo
             }
             Err(e) => tracing::error!(axis = %label, "flight record lost: {e}"),
         }
-    }
-}
-
-fn record(recorder: &mut Recorder, t: &Telemetry, period: f64) {
-    let sample = match *t {
-        Telemetry::Sample(s) if s.move_id != 0 => TraceSample::of_cycle(&s),
-        Telemetry::Event {
-            k,
-            event: AxisEvent::MoveStarted { id, .. },
-            ..
-        } => TraceSample::start(id, k, k as f64 * period),
-        Telemetry::Event {
-            k,
-            event: AxisEvent::MoveEnded { id, end },
-            ..
-        } => {
-            let outcome = match end {
-                MoveEnd::Completed => MoveOutcome::Completed,
-                MoveEnd::Stopped => MoveOutcome::Stopped,
-                MoveEnd::Fault(f) => MoveOutcome::Fault(f.label()),
-                MoveEnd::Shutdown => MoveOutcome::Fault("daemon shutdown"),
-            };
-            TraceSample::end(id, k, k as f64 * period, outcome)
-        }
-        _ => return,
-    };
-    if let Err(e) = recorder.record(sample) {
-        tracing::error!("move record: {e}");
     }
 }
 
