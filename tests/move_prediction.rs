@@ -205,6 +205,10 @@ fn with_the_rotor_equal_to_plant_each_move_matches_its_prediction() {
             n += 1;
         }
         assert_eq!(Some(n), line["samples"].as_u64());
+        // Its SVG draws measured solid and predicted dashed.
+        let svg = std::fs::read_to_string(b.dir.0.join(line["svg"].as_str().unwrap())).unwrap();
+        assert!(svg.contains("θ predicted") && svg.contains("M measured"));
+        assert!(svg.contains("stroke-dasharray"));
     }
     assert!(b.recorder.take_drift_events().is_empty());
 }

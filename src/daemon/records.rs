@@ -28,7 +28,8 @@
 //! state it started from) and `"deviation_pct"`; and when the move ends its CSV is rewritten
 //! with two more columns, [`PREDICTED_COLUMNS`]: `theta_pred,M_pred` (rad, N·m), the
 //! prediction's θ and M of each cycle (while the move runs the file has the measured columns
-//! only). A move that cannot be predicted (no samples, the simulation refused) has
+//! only), and an SVG of the same name is written beside it (θ_ref and θ, e, M over t: measured
+//! solid, predicted dashed), named in the line as `"svg"`. A move that cannot be predicted (no samples, the simulation refused) has
 //! `"predicted": null` and says why in the log. [`DriftWatch`] turns three such moves in a row
 //! beyond `[daemon].model_drift_pct` into a WARN line and a [`DriftEvent`]
 //! ([`Recorder::take_drift_events`]).
@@ -489,6 +490,7 @@ impl Recorder {
         drop(file);
         let f = m.metrics.metrics();
         let mut predicted = serde_json::Value::Null;
+        let mut svg_name = None;
         let mut deviation = serde_json::Value::Null;
         if let (Some(p), Some(start)) = (&self.predictor, &m.prediction_start) {
             match p.predict(start, &m.reference, &m.measured) {
@@ -509,6 +511,17 @@ impl Recorder {
                     let path = self.dir.join(&m.csv_name);
                     if let Err(e) = write_predicted_csv(&path, &m.rows, m.first_k, &pred) {
                         tracing::warn!(move_id = m.id, "the move's CSV lacks its prediction: {e}");
+                    }
+                    let svg = path.with_extension("svg");
+                    let title = format!(
+                        "move {} ({outcome}): measured solid, predicted dashed",
+                        m.id
+                    );
+                    match move_figure(&title, &m.rows, m.first_k, &pred).write_svg(&svg) {
+                        Ok(()) => {
+                            svg_name = svg.file_name().map(|n| n.to_string_lossy().into_owned())
+                        }
+                        Err(e) => tracing::warn!(move_id = m.id, "the move's SVG is lost: {e}"),
                     }
                     if counts {
                         if let Some(event) = self.drift.observe(m.id, dev, Figure::all(&f, &pf)) {
@@ -540,6 +553,9 @@ impl Recorder {
         if let (Some(o), true) = (line.as_object_mut(), self.predictor.is_some()) {
             o.insert("predicted".into(), predicted);
             o.insert("deviation_pct".into(), deviation);
+            if let Some(svg) = svg_name {
+                o.insert("svg".into(), json!(svg));
+            }
         }
         if let (Some(flight), Some(o)) = (self.flight.take(), line.as_object_mut()) {
             o.insert("flight".into(), json!(flight));
@@ -582,6 +598,44 @@ impl Recorder {
         };
         self.close(end, &format!("interrupted: {why}"), false)
     }
+}
+
+/// A move's figure: θ_ref and θ, e, M over t, measured solid and predicted dashed.
+fn move_figure(
+    title: &str,
+    rows: &[TraceSample],
+    first_k: Option<u64>,
+    pred: &crate::daemon::prediction::Prediction,
+) -> crate::plot::Figure {
+    use crate::plot::{Figure, Series};
+    let first = first_k.unwrap_or(0);
+    let at = |s: &TraceSample| s.k.saturating_sub(first) as usize;
+    let series =
+        |label: &str, color: usize, dashed: bool, y: &dyn Fn(&TraceSample) -> Option<f64>| Series {
+            label: label.into(),
+            points: rows.iter().filter_map(|s| y(s).map(|v| (s.t, v))).collect(),
+            color,
+            dashed,
+        };
+    let theta_pred = |s: &TraceSample| pred.theta.get(at(s)).copied();
+    Figure::time_history(
+        title,
+        vec![
+            series("θ_ref", 2, false, &|s| Some(s.theta_ref)),
+            series("θ measured", 0, false, &|s| Some(s.theta)),
+            series("θ predicted", 1, true, &theta_pred),
+        ],
+        vec![
+            series("e measured", 0, false, &|s| Some(s.error)),
+            series("e predicted", 1, true, &|s| {
+                theta_pred(s).map(|t| s.theta_ref - t)
+            }),
+        ],
+        vec![
+            series("M measured", 0, false, &|s| Some(s.torque)),
+            series("M predicted", 1, true, &|s| pred.torque.get(at(s)).copied()),
+        ],
+    )
 }
 
 /// Rewrite a move's CSV at `path` with the prediction's columns ([`PREDICTED_COLUMNS`]): each
