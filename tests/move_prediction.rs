@@ -182,6 +182,7 @@ fn with_the_rotor_equal_to_plant_each_move_matches_its_prediction() {
             line["predicted"]["omega_from"],
             line["predicted"]["omega0"]
         );
+        eprintln!("{line}");
         assert_eq!(line["outcome"], "completed");
         assert!((d - deviation(&p, &line)).abs() < 1e-9);
         assert!(d < MATCHED_PCT, "move {id}: {d} %");

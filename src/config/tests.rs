@@ -118,6 +118,22 @@ fn daemon_section_defaults_and_relative_paths() {
 }
 
 #[test]
+fn model_drift_pct_defaults_to_20_and_must_be_positive() {
+    assert_eq!(parse(PID).unwrap().daemon.model_drift_pct, 20.0);
+    let c = parse(&format!("{PID}\n[daemon]\nmodel_drift_pct = 35.5\n")).unwrap();
+    assert_eq!(c.daemon.model_drift_pct, 35.5);
+    for bad in ["0.0", "-5.0", "nan", "inf"] {
+        let e = parse(&format!("{PID}\n[daemon]\nmodel_drift_pct = {bad}\n")).unwrap_err();
+        assert_eq!(e.line, Some(PID.lines().count() + 3), "{bad}: {e}");
+        assert_eq!(
+            e.key.as_ref().map(|k| (k.table.as_str(), k.key.as_str())),
+            Some(("daemon", "model_drift_pct")),
+            "{bad}: {e}"
+        );
+    }
+}
+
+#[test]
 fn bad_log_level_and_unknown_daemon_key_are_named() {
     let text = format!("{PID}\n[daemon]\nlog_level = \"loud\"\n");
     let e = parse(&text).unwrap_err();
