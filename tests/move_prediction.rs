@@ -6,15 +6,15 @@
 //! - With the rotor equal to `[plant]` the prediction matches by construction: the same
 //!   reference, the same start state, the same law with the same memory, on the same plant. What
 //!   this proves is the plumbing. The deviation is not 0 because the start speed is estimated
-//!   from two encoder readings: each is rounded to a count (2π/2²⁰ rad), so ω0 is off by up to
-//!   about a count per period (1e-3 rad/s; the third test measures 2e-4 rad/s against the
-//!   rotor's own speed). That moves the model's θ by a fraction of a count, enough that some
-//!   cycle rounds to the neighbouring count, the law's torque then differs by a per-mille step
-//!   of the rated torque, and the traces part by a few counts. A move from complete rest has
-//!   ω0 = 0 exactly and deviates by 0.000 %; the moves from the not quite settled hold after
-//!   another move measured 0.003 % and 0.005 % (2026-12-21, this 2-CPU machine, debug build).
-//!   The bound, [`MATCHED_PCT`], is ten times that: far below a model error (a J 50 % off
-//!   gives about 40 %), far above what rounding gives.
+//!   from two encoder readings, each rounded to a count (2π/2²⁰ rad): ω0 is off by up to about
+//!   a count per period, 1e-3 rad/s (the last test measures 2e-4 rad/s against the rotor's own
+//!   speed). The predicted θ carries that error as a drift of a few counts over the move's
+//!   quarter second; the torques stay the same per-mille steps (E_c agrees to every digit), so
+//!   e_max alone moves. A move from complete rest has ω0 = 0 exactly and deviates by 0.000 %;
+//!   the moves from the not quite settled hold after another one measured 0.001 … 0.006 %
+//!   (PID, PII½DD½, torque applied on receipt and at the next SYNC; 2026-12-21, this 2-CPU
+//!   machine, debug build). The bound, [`MATCHED_PCT`], is about ten times that: far below a
+//!   model error (a J 50 % off gives about 40 %), far above what rounding gives.
 //! - With the rotor's J 50 % above `[plant]`'s the deviation is far beyond 20 %, and the
 //!   third such move in a row, not the second, raises the drift event and its WARN.
 //! - A move that supersedes one under way starts at speed: it is predicted from that speed (ω
@@ -165,14 +165,33 @@ fn moves() -> [(f64, u64); 3] {
 
 #[test]
 fn with_the_rotor_equal_to_plant_each_move_matches_its_prediction() {
-    let c = rig::preset("pid.toml");
-    let mut b = Bench::new(&c, "matched");
-    let p = Predictor::of_config(&c).unwrap();
+    matched(&rig::preset("pid.toml"), "matched-pid");
+}
+
+/// The fractional law: the shadow law's GL memory is the loop's.
+#[test]
+fn the_fractional_law_matches_its_prediction_too() {
+    matched(&rig::preset("piidd-h.toml"), "matched-piidd");
+}
+
+/// The drive applying each torque at the next SYNC: the torque pending at the move's start is
+/// part of the state it starts from.
+#[test]
+fn a_drive_applying_torque_at_the_next_sync_matches_its_prediction() {
+    let mut c = rig::preset("pid.toml");
+    c.drive.torque_apply = fracaxis::config::TorqueApply::NextSync;
+    matched(&c, "matched-next-sync");
+}
+
+/// Three moves of `c` on a rotor that is its `[plant]`, each within [`MATCHED_PCT`].
+fn matched(c: &Config, name: &str) {
+    let mut b = Bench::new(c, name);
+    let p = Predictor::of_config(c).unwrap();
     for (target, id) in moves() {
         let line = b.move_to(target, id);
         let d = line["deviation_pct"].as_f64().unwrap();
         eprintln!(
-            "move {id}: deviation {d:.3} %, e_max {} vs {}, m_max {} vs {}, e_c {} vs {}, from {} ω0 {}",
+            "{name} move {id}: deviation {d:.3} %, e_max {} vs {}, m_max {} vs {}, e_c {} vs {}, from {} ω0 {}",
             line["e_max"],
             line["predicted"]["e_max"],
             line["m_max"],

@@ -55,8 +55,9 @@
 //!
 //! Services side only: it allocates (the trace of one move) and is never called from the RT
 //! thread. The shadow law costs what the loop's law costs per cycle; a prediction costs one law
-//! step and one plant step per cycle of the move, once, when the move ends: a fraction of a
-//! millisecond per second of move at 6 ms (the loop does the same work in real time).
+//! step and one plant step per cycle of the move, once, when the move ends. The loop does that
+//! law work within every period in real time, so a prediction takes a small fraction of the
+//! move's own duration: bounded by the move, never by anything else.
 
 use std::collections::VecDeque;
 
