@@ -89,6 +89,7 @@ pub mod control;
 pub mod daemon;
 pub mod doctor;
 pub mod drive;
+pub mod frf;
 pub mod identify;
 pub mod limits;
 pub mod metrics;

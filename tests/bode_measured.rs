@@ -1,0 +1,397 @@
+//! The measured frequency response (`fracaxis bode --record`, [`fracaxis::frf`]) held to
+//! independent figures.
+//!
+//! **The discrete plant as the loop sees it.** The cycle computes M_k from θ_k; the drive holds it
+//! (zero-order hold) for one period once it applies it, d whole periods after the cycle that
+//! computed it; θ is sampled at the cycle. With a = B/J and φ = e^{−aT_s}, the exact step of
+//! J θ'' + B θ' = M over one period from (θ, ω) with M held is θ⁺ = θ + α ω + γ_θ M,
+//! ω⁺ = φ ω + γ_ω M, where α = (1 − φ)/a, γ_ω = (1 − φ)/B, γ_θ = (T_s − α)/B. Hence, with
+//! x = e^{−jωT_s},
+//!
+//! `P(ω) = x^{1+d} (γ_θ + (α γ_ω − φ γ_θ) x) / ((1 − x)(1 − φ x))`
+//!
+//! — the one period of the hold itself (x¹) and d more. On the rig (the real AxisCycle and drive
+//! driver, the virtual rotor in lockstep, the preset's `[drive].torque_apply`), d is measured by
+//! `rig_delay_is_whole_periods`: of the forms with d = 0, 1, 2 (each a further ωT_s of phase
+//! from the last) the measured phase fits one within 1° at every frequency: **d = 0** — the
+//! torque the cycle at k sends acts over (k, k+1] and the θ the cycle at k+1 reads is the
+//! rotor's position at k+1: the rig adds no whole period beyond the hold.
+//!
+//! The expected plant is always the rotor's own `[rotor]` J and B (+20 % and −30 % from the
+//! daemon's `[plant]`), computed here from the closed form above, never from the code's output.
+
+#[path = "support/axis_rig.rs"]
+mod rig;
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+use fracaxis::axis::excitation::{plan, IdentifyLimits, IdentifySpec};
+use fracaxis::axis::{AxisEvent, AxisRequest, MoveEnd, Telemetry};
+use fracaxis::config::{Config, RotorSection};
+use fracaxis::control::Law;
+use fracaxis::daemon::records::CSV_COLUMNS;
+use fracaxis::frf::{measure, Excitation, MeasuredBode, COHERENCE_MIN};
+use fracaxis::plant::real_world::RealWorld;
+use fracaxis::plant::{Plant, PlantState};
+use fracaxis::rotor::FaultInjection;
+use num_complex::Complex64;
+
+/// The rotor's J and B: +20 % and −30 % from pid.toml's `[plant]`.
+const ROTOR: (f64, f64) = (1.04e-3 * 1.2, 1.45e-3 * 0.7);
+
+/// The closed form of the module doc: the plant J, B as a loop of period `ts` sees it with `d`
+/// whole periods of delay after the hold.
+fn discrete_plant(j: f64, b: f64, ts: f64, d: u32, w: f64) -> Complex64 {
+    let a = b / j;
+    let phi = (-a * ts).exp();
+    let alpha = (1.0 - phi) / a;
+    let g_w = (1.0 - phi) / b;
+    let g_th = (ts - alpha) / b;
+    let x = Complex64::from_polar(1.0, -w * ts);
+    x.powu(1 + d) * (g_th + (alpha * g_w - phi * g_th) * x) / ((1.0 - x) * (1.0 - phi * x))
+}
+
+fn identify_plan(c: &Config) -> fracaxis::trajectory::Multisine {
+    let limits = IdentifyLimits {
+        plant: c.plant.unwrap(),
+        period: c.controller.period,
+        torque_limit: c.drive.rated_torque,
+        max_speed: c.safety.max_speed,
+    };
+    plan(&c.controller.gains, &limits, &IdentifySpec::default())
+        .unwrap()
+        .0
+}
+
+/// `ctl identify`'s move on the rig against a rotor with `[rotor]` = `rotor`: the record's
+/// t, θ_ref, θ, M as the daemon writes them.
+fn rig_record(c: &Config, rotor: RotorSection) -> Excitation {
+    let mut c = c.clone();
+    c.rotor = rotor;
+    let mut r = rig::rig(&c, FaultInjection::default(), f64::INFINITY);
+    let enabled = |t: &Telemetry| {
+        matches!(
+            t,
+            Telemetry::Event {
+                event: AxisEvent::Enabled,
+                ..
+            }
+        )
+    };
+    assert!(r.run_until(200, enabled).0);
+    for _ in 0..20 {
+        r.step();
+    }
+    let reference = identify_plan(&c);
+    assert!(r.requests.push(AxisRequest::Identify {
+        reference,
+        id: 7,
+        record_samples: 0,
+    }));
+    let mut rec = Excitation::default();
+    let mut done = false;
+    for _ in 0..((reference.duration() / c.controller.period) as usize + 100) {
+        r.step();
+        for tel in r.telemetry.drain() {
+            match tel {
+                Telemetry::Sample(s) if s.move_id == 7 => {
+                    rec.t.push(s.t);
+                    rec.reference.push(s.reference);
+                    rec.theta.push(s.position);
+                    rec.torque.push(s.torque);
+                }
+                Telemetry::Event {
+                    event:
+                        AxisEvent::MoveEnded {
+                            id: 7,
+                            end: MoveEnd::Completed,
+                        },
+                    ..
+                } => done = true,
+                _ => {}
+            }
+        }
+        if done {
+            break;
+        }
+    }
+    assert!(done, "the identification move did not complete");
+    rec
+}
+
+fn rotor(j: f64, b: f64) -> RotorSection {
+    RotorSection {
+        inertia: Some(j),
+        damping: Some(b),
+        real_world: RealWorld::default(),
+    }
+}
+
+/// |ΔdB| and |Δdeg| of a measured P against `want` (the phase difference wrapped).
+fn misfit(p_db: f64, p_deg: f64, want: Complex64) -> (f64, f64) {
+    let ddb = p_db - 20.0 * want.norm().log10();
+    let mut dp = p_deg - want.arg().to_degrees();
+    dp -= 360.0 * ((dp + 180.0) / 360.0).floor();
+    (ddb, dp)
+}
+
+/// The points with coherence ≥ 0.95 (asserting there are enough to mean something).
+fn coherent(m: &MeasuredBode) -> Vec<&fracaxis::frf::MeasuredPoint> {
+    let good: Vec<_> = m
+        .points
+        .iter()
+        .filter(|p| p.coherence >= COHERENCE_MIN)
+        .collect();
+    assert!(good.len() >= 8, "only {} coherent points", good.len());
+    good
+}
+
+#[test]
+fn rig_delay_is_whole_periods() {
+    // The misfit of the measured phase against each whole delay d: one fits, the others are off
+    // by d·ωT_s.
+    let c = rig::preset("pid.toml");
+    let rec = rig_record(&c, rotor(ROTOR.0, ROTOR.1));
+    let m = measure(&c, &rec).unwrap();
+    let ts = c.controller.period;
+    let good = coherent(&m);
+    let worst: Vec<f64> = (0..3)
+        .map(|d| {
+            good.iter()
+                .map(|p| {
+                    let want = discrete_plant(ROTOR.0, ROTOR.1, ts, d, p.w);
+                    misfit(p.p_db, p.p_deg, want).1.abs()
+                })
+                .fold(0.0, f64::max)
+        })
+        .collect();
+    eprintln!("worst phase misfit for d = 0, 1, 2: {worst:?} degrees");
+    assert!(worst[0] < 1.0, "{worst:?}");
+    // The highest coherent point is above 40 rad/s: one period there is over 13°.
+    assert!(worst[1] > 10.0 && worst[2] > 20.0, "{worst:?}");
+}
+
+#[test]
+fn rig_measures_the_rotors_plant_within_half_a_db_and_three_degrees() {
+    let c = rig::preset("pid.toml");
+    let rec = rig_record(&c, rotor(ROTOR.0, ROTOR.1));
+    let m = measure(&c, &rec).unwrap();
+    let ts = c.controller.period;
+    let (mut worst_db, mut worst_deg) = (0f64, 0f64);
+    for p in coherent(&m) {
+        let want = discrete_plant(ROTOR.0, ROTOR.1, ts, 0, p.w);
+        let (ddb, dp) = misfit(p.p_db, p.p_deg, want);
+        eprintln!(
+            "ω {:8.3}  γ² {:.6}  ΔdB {ddb:+.2e}  Δdeg {dp:+.2e}",
+            p.w, p.coherence
+        );
+        worst_db = worst_db.max(ddb.abs());
+        worst_deg = worst_deg.max(dp.abs());
+        assert!(ddb.abs() < 0.5, "{ddb} dB at {}", p.w);
+        assert!(dp.abs() < 3.0, "{dp}° at {}", p.w);
+    }
+    eprintln!("worst {worst_db:.2e} dB, {worst_deg:.2e}°");
+    // The daemon's own [plant] is 20 % and 30 % away: the estimate must not be it.
+    let plant = c.plant.unwrap();
+    let off = m.points.iter().any(|p| {
+        let want = discrete_plant(plant.inertia, plant.damping, ts, 0, p.w);
+        misfit(p.p_db, p.p_deg, want).0.abs() > 0.5
+    });
+    assert!(off, "the estimate matches [plant], not the rotor");
+}
+
+/// A loop simulated here, outside the project's simulator: the config's law stepped on the exact
+/// ZOH plant `plant` with `delay` whole periods of delay after the hold, the identify plan's
+/// reference, θ sampled at each cycle.
+fn simulated_record(c: &Config, plant: Plant, delay: usize) -> Excitation {
+    let ts = c.controller.period;
+    let reference = identify_plan(c);
+    let mut law = Law::new(c.controller.gains, ts, c.controller.memory, None).unwrap();
+    let zoh = plant.zoh(ts);
+    let mut state = PlantState::default();
+    let mut pending = vec![0.0; delay];
+    let mut rec = Excitation::default();
+    let n = (reference.duration() / ts).round() as usize;
+    for k in 0..n {
+        let t = k as f64 * ts;
+        let r = reference.sample(t).position;
+        let m = law.step(r - state.position);
+        rec.t.push(t);
+        rec.reference.push(r);
+        rec.theta.push(state.position);
+        rec.torque.push(m);
+        pending.push(m);
+        let applied = pending.remove(0);
+        state = zoh.apply(state, applied);
+    }
+    rec
+}
+
+/// Measured (this machine, debug build): within 0.025 dB and 0.36° at every point, the largest
+/// at the bottom of the band, where what the fade-in's slow transient (the fractional terms'
+/// long memory) leaves beside the quadratic trend weighs most; the bounds keep twice that.
+#[test]
+fn a_simulated_loop_gives_its_closed_form_plant() {
+    let c = rig::preset("piidd-h.toml");
+    let (j, b) = (2.5e-3, 4.0e-3);
+    for delay in [0usize, 1] {
+        let rec = simulated_record(
+            &c,
+            Plant {
+                inertia: j,
+                damping: b,
+            },
+            delay,
+        );
+        let m = measure(&c, &rec).unwrap();
+        let ts = c.controller.period;
+        for p in coherent(&m) {
+            let want = discrete_plant(j, b, ts, delay as u32, p.w);
+            let (ddb, dp) = misfit(p.p_db, p.p_deg, want);
+            eprintln!("d {delay} ω {:8.3}  γ² {:.8}  ΔdB {ddb:+.2e}  Δdeg {dp:+.2e}", p.w, p.coherence);
+            assert!(ddb.abs() < 0.05, "{ddb} dB at {}", p.w);
+            assert!(dp.abs() < 0.5, "{dp}° at {}", p.w);
+        }
+    }
+}
+
+/// With the rotor equal to `[plant]` the measured margins agree with the model's. This matches
+/// by construction of the plant (the rotor is the model): it proves the L = C·P, S and margin
+/// arithmetic across the measured points, not the plant estimate (the tests above do that).
+#[test]
+fn rig_margins_match_the_models_when_the_rotor_is_the_plant() {
+    let c = rig::preset("pid.toml");
+    let plant = c.plant.unwrap();
+    let rec = rig_record(&c, rotor(plant.inertia, plant.damping));
+    let m = measure(&c, &rec).unwrap();
+    eprintln!("band {:?}\nmeasured {:?}\nmodel {:?}", m.band, m.measured, m.model);
+    let (mc, wc) = (m.measured.crossover.unwrap(), m.model.crossover.unwrap());
+    assert!((mc / wc - 1.0).abs() < 0.02, "crossover {mc} vs {wc}");
+    let (mp, wp) = (m.measured.pm_deg.unwrap(), m.model.pm_deg.unwrap());
+    assert!((mp - wp).abs() < 1.0, "PM {mp} vs {wp}");
+}
+
+fn fracaxis(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_fracaxis"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn repo(p: &str) -> String {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join(p)
+        .display()
+        .to_string()
+}
+
+/// Write `rec` as the daemon's move record (all its columns, the extra ones constant).
+fn write_record(rec: &Excitation, name: &str) -> PathBuf {
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("bode-measured");
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut text = CSV_COLUMNS.join(",");
+    text.push('\n');
+    for k in 0..rec.len() {
+        text.push_str(&format!(
+            "{},{},{},{},{},0,0,0,,\n",
+            rec.t[k],
+            rec.reference[k],
+            rec.theta[k],
+            rec.reference[k] - rec.theta[k],
+            rec.torque[k]
+        ));
+    }
+    let path = dir.join(name);
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+#[test]
+fn cli_text_json_and_no_excitation() {
+    let c = rig::preset("pid.toml");
+    let rec = simulated_record(&c, c.plant.unwrap(), 1);
+    let path = write_record(&rec, "identify.csv");
+    let (record, config) = (path.display().to_string(), repo("config/pid.toml"));
+
+    let out = fracaxis(&["bode", "--record", &record, "--config", &config]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(text.contains("coherence"), "{text}");
+    assert!(text.contains("crossover"), "{text}");
+    // One row per sine of the plan.
+    let rows = text
+        .lines()
+        .filter(|l| l.trim_start().starts_with(|ch: char| ch.is_ascii_digit()))
+        .count();
+    assert_eq!(rows, fracaxis::axis::excitation::COMPONENTS, "{text}");
+
+    let out = fracaxis(&["bode", "--record", &record, "--config", &config, "--json"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let keys = |v: &serde_json::Value| {
+        let mut k: Vec<String> = v.as_object().unwrap().keys().cloned().collect();
+        k.sort();
+        k
+    };
+    assert_eq!(keys(&v), ["band", "measured", "model", "points"]);
+    assert_eq!(v["band"].as_array().unwrap().len(), 2);
+    let points = v["points"].as_array().unwrap();
+    assert_eq!(points.len(), fracaxis::axis::excitation::COMPONENTS);
+    assert_eq!(
+        keys(&points[0]),
+        ["coherence", "l_db", "l_deg", "p_db", "p_deg", "w"]
+    );
+    for part in ["measured", "model"] {
+        assert_eq!(keys(&v[part]), ["crossover", "gm_db", "ms", "pm_deg"]);
+    }
+    // The rotor is the plant here: the measured crossover is the model's (see the test above).
+    let (mc, wc) = (
+        v["measured"]["crossover"].as_f64().unwrap(),
+        v["model"]["crossover"].as_f64().unwrap(),
+    );
+    assert!((mc / wc - 1.0).abs() < 0.02, "{mc} vs {wc}");
+
+    // --out: the points' CSV and the figure.
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("bode-measured-out");
+    let _ = std::fs::remove_dir_all(&dir);
+    let out = fracaxis(&[
+        "bode",
+        "--record",
+        &record,
+        "--config",
+        &config,
+        "--out",
+        &dir.display().to_string(),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let csv = std::fs::read_to_string(dir.join("measured.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + fracaxis::axis::excitation::COMPONENTS);
+    let svg = std::fs::read_to_string(dir.join("measured.svg")).unwrap();
+    assert!(svg.starts_with("<svg") || svg.starts_with("<?xml"));
+
+    // A record whose reference holds still: no excitation, a clear error, no panic.
+    let mut still = rec.clone();
+    still.reference.iter_mut().for_each(|r| *r = 0.0);
+    let path = write_record(&still, "still.csv");
+    let out = fracaxis(&[
+        "bode",
+        "--record",
+        &path.display().to_string(),
+        "--config",
+        &config,
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    assert!(err.contains("no excitation found"), "{err}");
+
+    // Columns missing.
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("bode-measured");
+    let bad = dir.join("bad.csv");
+    std::fs::write(&bad, "t,theta,M\n0,0,0\n").unwrap();
+    let out = fracaxis(&["bode", "--record", &bad.display().to_string(), "--config", &config]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(err.contains("`theta_ref`"), "{err}");
+}
