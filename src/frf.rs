@@ -261,7 +261,10 @@ fn least_squares(a: &[f64], rows: usize, cols: usize, rhs: &[&[f64]]) -> Option<
     let mut diag = vec![0.0; cols];
     let scale: f64 = q.iter().fold(0.0, |m, v| m.max(v.abs()));
     for k in 0..cols {
-        let norm = (k..rows).map(|i| q[i * cols + k].powi(2)).sum::<f64>().sqrt();
+        let norm = (k..rows)
+            .map(|i| q[i * cols + k].powi(2))
+            .sum::<f64>()
+            .sqrt();
         if norm <= 1e-12 * scale * (rows as f64).sqrt() {
             return None;
         }
@@ -532,7 +535,8 @@ pub fn margins_across(w: &[f64], l_db: &[f64], l_deg: &[f64], s_abs: &[f64]) -> 
         // A crossing of −180° + k·360°.
         let k = ((l_deg[i] + 180.0) / 360.0).floor();
         let level = -180.0 + 360.0 * k;
-        let crosses = |lv: f64| (l_deg[i] - lv) * (l_deg[i + 1] - lv) <= 0.0 && l_deg[i] != l_deg[i + 1];
+        let crosses =
+            |lv: f64| (l_deg[i] - lv) * (l_deg[i + 1] - lv) <= 0.0 && l_deg[i] != l_deg[i + 1];
         for lv in [level, level + 360.0] {
             if crosses(lv) {
                 let t = (l_deg[i] - lv) / (l_deg[i] - l_deg[i + 1]);
@@ -543,11 +547,7 @@ pub fn margins_across(w: &[f64], l_db: &[f64], l_deg: &[f64], s_abs: &[f64]) -> 
             }
         }
     }
-    if let Some((imax, _)) = s_abs
-        .iter()
-        .enumerate()
-        .max_by(|a, b| a.1.total_cmp(b.1))
-    {
+    if let Some((imax, _)) = s_abs.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)) {
         if imax > 0 && imax + 1 < n {
             // A parabola through the three points in ln ω.
             let (xa, xb, xc) = (w[imax - 1].ln(), w[imax].ln(), w[imax + 1].ln());
@@ -634,12 +634,7 @@ pub fn assemble(sampled: &SampledLoop, est: &[FrfPoint]) -> MeasuredBode {
         .collect();
     let col = |f: fn(&MeasuredPoint) -> f64| -> Vec<f64> { good.iter().map(|p| f(p)).collect() };
     let s_abs: Vec<f64> = col(|p| 10f64.powf(p.s_db / 20.0));
-    let measured = margins_across(
-        &col(|p| p.w),
-        &col(|p| p.l_db),
-        &col(|p| p.l_deg),
-        &s_abs,
-    );
+    let measured = margins_across(&col(|p| p.w), &col(|p| p.l_db), &col(|p| p.l_deg), &s_abs);
     let r = sampled.report();
     let model = LoopMargins {
         crossover: r.crossover,

@@ -249,7 +249,10 @@ fn a_simulated_loop_gives_its_closed_form_plant() {
         for p in coherent(&m) {
             let want = discrete_plant(j, b, ts, delay as u32, p.w);
             let (ddb, dp) = misfit(p.p_db, p.p_deg, want);
-            eprintln!("d {delay} ω {:8.3}  γ² {:.8}  ΔdB {ddb:+.2e}  Δdeg {dp:+.2e}", p.w, p.coherence);
+            eprintln!(
+                "d {delay} ω {:8.3}  γ² {:.8}  ΔdB {ddb:+.2e}  Δdeg {dp:+.2e}",
+                p.w, p.coherence
+            );
             assert!(ddb.abs() < 0.05, "{ddb} dB at {}", p.w);
             assert!(dp.abs() < 0.5, "{dp}° at {}", p.w);
         }
@@ -265,7 +268,10 @@ fn rig_margins_match_the_models_when_the_rotor_is_the_plant() {
     let plant = c.plant.unwrap();
     let rec = rig_record(&c, rotor(plant.inertia, plant.damping));
     let m = measure(&c, &rec).unwrap();
-    eprintln!("band {:?}\nmeasured {:?}\nmodel {:?}", m.band, m.measured, m.model);
+    eprintln!(
+        "band {:?}\nmeasured {:?}\nmodel {:?}",
+        m.band, m.measured, m.model
+    );
     let (mc, wc) = (m.measured.crossover.unwrap(), m.model.crossover.unwrap());
     assert!((mc / wc - 1.0).abs() < 0.02, "crossover {mc} vs {wc}");
     let (mp, wp) = (m.measured.pm_deg.unwrap(), m.model.pm_deg.unwrap());
@@ -310,13 +316,17 @@ fn write_record(rec: &Excitation, name: &str) -> PathBuf {
 #[test]
 fn cli_text_json_and_no_excitation() {
     let c = rig::preset("pid.toml");
-    let rec = simulated_record(&c, c.plant.unwrap(), 1);
+    let rec = simulated_record(&c, c.plant.unwrap(), 0);
     let path = write_record(&rec, "identify.csv");
     let (record, config) = (path.display().to_string(), repo("config/pid.toml"));
 
     let out = fracaxis(&["bode", "--record", &record, "--config", &config]);
     let text = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     assert!(text.contains("coherence"), "{text}");
     assert!(text.contains("crossover"), "{text}");
     // One row per sine of the plan.
@@ -327,7 +337,11 @@ fn cli_text_json_and_no_excitation() {
     assert_eq!(rows, fracaxis::axis::excitation::COMPONENTS, "{text}");
 
     let out = fracaxis(&["bode", "--record", &record, "--config", &config, "--json"]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let keys = |v: &serde_json::Value| {
         let mut k: Vec<String> = v.as_object().unwrap().keys().cloned().collect();
@@ -364,9 +378,16 @@ fn cli_text_json_and_no_excitation() {
         "--out",
         &dir.display().to_string(),
     ]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let csv = std::fs::read_to_string(dir.join("measured.csv")).unwrap();
-    assert_eq!(csv.lines().count(), 1 + fracaxis::axis::excitation::COMPONENTS);
+    assert_eq!(
+        csv.lines().count(),
+        1 + fracaxis::axis::excitation::COMPONENTS
+    );
     let svg = std::fs::read_to_string(dir.join("measured.svg")).unwrap();
     assert!(svg.starts_with("<svg") || svg.starts_with("<?xml"));
 
@@ -390,7 +411,13 @@ fn cli_text_json_and_no_excitation() {
     let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("bode-measured");
     let bad = dir.join("bad.csv");
     std::fs::write(&bad, "t,theta,M\n0,0,0\n").unwrap();
-    let out = fracaxis(&["bode", "--record", &bad.display().to_string(), "--config", &config]);
+    let out = fracaxis(&[
+        "bode",
+        "--record",
+        &bad.display().to_string(),
+        "--config",
+        &config,
+    ]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "{err}");
     assert!(err.contains("`theta_ref`"), "{err}");

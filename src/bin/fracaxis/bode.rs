@@ -15,6 +15,9 @@ use fracaxis::control::SampledLoop;
 
 use crate::output::{ensure_dir, load_all, name_of, write_csv, AxisChoice, CliResult};
 
+#[path = "bode_record.rs"]
+mod record;
+
 /// Frequency responses of the controller and of the loop with `[plant]`, the continuous ideal
 /// beside the loop as it runs.
 ///
@@ -28,9 +31,16 @@ use crate::output::{ensure_dir, load_all, name_of, write_csv, AxisChoice, CliRes
 /// (the paper's Figs. 5 and 6; controller.svg alone, Figs. 2 and 9) are the continuous ideal;
 /// sampled.svg (--sampled) is the loop as it runs. Without [plant] only the controller's C(jω) is given. The stability verdicts and the
 /// daemon's gate are `fracaxis stability`'s.
+///
+/// Measured (--record CSV, one --config: the configuration the move ran with): from the move
+/// record of `fracaxis ctl identify` (its multisine reference, the frequencies its plan gives for
+/// the config's law, [plant] and period), the plant P = Θ/M as the loop sees it by the indirect
+/// closed-loop method, with a coherence per frequency; L = C·P with the law's discrete response,
+/// S and T; the measured crossover, PM, GM and M_s beside the model's (not measured where the
+/// crossing lies outside the measured band). --out DIR writes measured.csv and measured.svg.
 #[derive(clap::Args, Debug)]
 #[command(
-    after_help = "Example (the paper's Figs. 5 and 6):\n  fracaxis bode --config config/pid.toml --config config/piidd-h.toml --config config/piidd-l.toml --out target/bode"
+    after_help = "Examples:\n  fracaxis bode --config config/pid.toml --config config/piidd-h.toml --config config/piidd-l.toml --out target/bode\n      (the paper's Figs. 5 and 6)\n  fracaxis ctl identify\n      (on the axis: the identification move, recorded as a move CSV)\n  fracaxis bode --record move.csv --config axis.toml --out target/measured\n      (its measured response under axis.toml's law, the configuration the move ran with)"
 )]
 pub struct Args {
     /// Configuration file; repeat to compare controllers in one figure.
@@ -59,6 +69,13 @@ pub struct Args {
     /// beside the continuous ideal, and one <name>-sampled.csv per config.
     #[arg(long)]
     sampled: bool,
+    /// A move record (the daemon's CSV) of a `ctl identify` move: print the measured frequency
+    /// response under the one --config's law instead. With --json: {"band", "points": [{"w",
+    /// "p_db", "p_deg", "l_db", "l_deg", "coherence"}], "measured": {"crossover", "pm_deg",
+    /// "gm_db", "ms"}, "model": {…}} (null where not measurable); with --out DIR: measured.csv
+    /// and measured.svg.
+    #[arg(long, value_name = "CSV")]
+    record: Option<PathBuf>,
 }
 
 /// What a configuration without `[plant]` gets instead of the loop's figures.
@@ -96,6 +113,15 @@ pub fn run(a: Args) -> CliResult {
         .into());
     }
     let configs: Vec<Config> = load_all(&a.configs, &a.axis)?;
+    if let Some(rec) = &a.record {
+        if configs.len() != 1 || a.sampled {
+            return Err(
+                "--record reads one move under one law: give exactly one --config, no --sampled"
+                    .into(),
+            );
+        }
+        return record::run(rec, &configs[0], a.json, a.out.as_deref());
+    }
     let mut figures = Vec::new();
     // A configuration without [plant] gives the controller's response only.
     for c in &configs {
