@@ -569,7 +569,9 @@ pub fn margins_across(w: &[f64], l_db: &[f64], l_deg: &[f64], s_abs: &[f64]) -> 
 }
 
 /// The measured response of `rec` under `config`'s law (module doc): the record is taken as one
-/// move from its first sample, as long as the record (samples × period).
+/// move from its first sample to the last whose reference differs from the record's final
+/// value (samples kept after the move, `ctl identify --record`, hold it still), the move's
+/// duration that many samples × the period.
 pub fn measure(config: &Config, rec: &Excitation) -> Result<MeasuredBode, FrfError> {
     let ts = config.controller.period;
     let sampled = SampledLoop::of_config(config)?;
@@ -581,7 +583,13 @@ pub fn measure(config: &Config, rec: &Excitation) -> Result<MeasuredBode, FrfErr
             needed: 2,
         });
     }
-    let duration = rec.len() as f64 * ts;
+    let last = rec.reference[rec.len() - 1];
+    let moving = rec
+        .reference
+        .iter()
+        .rposition(|&r| r != last)
+        .map_or(rec.len(), |k| k + 1);
+    let duration = moving as f64 * ts;
     let (freqs, fade) = identify_frequencies(config, duration)?;
     let start = rec.t[0];
     let from = start + fade + 2.0 * ts;

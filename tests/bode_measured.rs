@@ -22,6 +22,9 @@
 
 #[path = "support/axis_rig.rs"]
 mod rig;
+#[allow(dead_code)]
+#[path = "support/splitmix.rs"]
+mod splitmix;
 
 use std::path::PathBuf;
 use std::process::{Command, Output};
@@ -31,7 +34,7 @@ use fracaxis::axis::{AxisEvent, AxisRequest, MoveEnd, Telemetry};
 use fracaxis::config::{Config, RotorSection};
 use fracaxis::control::Law;
 use fracaxis::daemon::records::CSV_COLUMNS;
-use fracaxis::frf::{measure, Excitation, MeasuredBode, COHERENCE_MIN};
+use fracaxis::frf::{estimate, measure, Excitation, MeasuredBode, COHERENCE_MIN};
 use fracaxis::plant::real_world::RealWorld;
 use fracaxis::plant::{Plant, PlantState};
 use fracaxis::rotor::FaultInjection;
@@ -276,6 +279,66 @@ fn rig_margins_match_the_models_when_the_rotor_is_the_plant() {
     assert!((mc / wc - 1.0).abs() < 0.02, "crossover {mc} vs {wc}");
     let (mp, wp) = (m.measured.pm_deg.unwrap(), m.model.pm_deg.unwrap());
     assert!((mp - wp).abs() < 1.0, "PM {mp} vs {wp}");
+}
+
+/// The coherence against its closed form for a deterministic excitation with white noise: θ the
+/// sum of known responses H_i to the sines of r plus uniform noise of variance σ² = h²/3, M
+/// without noise. Over N samples the noise's power at one frequency, on the amplitudes' scale
+/// (2/N) Σ e_k e^{−jωt_k}, is 4σ²/N, so γ²(r→Θ) = |Θ_i|²/(|Θ_i|² + 4σ²/N) and γ²(r→M) = 1.
+/// The estimate reads the noise off four neighbouring frequencies (8 degrees of freedom): each
+/// point's 1 − γ² is within a factor [0.15, 4] of the closed form's (χ²₈/8 outside that with
+/// probability < 10⁻³), their mean within [0.6, 1.5] (96 degrees of freedom); Θ/R is within
+/// 4 standard deviations of H_i.
+#[test]
+fn coherence_follows_the_noise_closed_form() {
+    let ts = 0.006;
+    let n = 1667;
+    let freqs: Vec<f64> = (0..12).map(|i| 2.0 * 25f64.powf(i as f64 / 11.0)).collect();
+    let h = |w: f64| 1.0 / Complex64::new(1.0, w / 10.0);
+    let g = Complex64::from_polar(2.0, -0.3);
+    let half = 0.14;
+    let sigma2 = half * half / 3.0;
+    let mut noise = splitmix::SplitMix64(20261221);
+    let mut rec = Excitation::default();
+    for k in 0..n {
+        let t = k as f64 * ts;
+        let (mut r, mut th, mut m) = (0.0, 0.0, 0.0);
+        for (i, &w) in freqs.iter().enumerate() {
+            let a = 1.0 / w;
+            let phase = -std::f64::consts::PI * (i * (i + 1)) as f64 / 12.0;
+            let unit = Complex64::from_polar(a, w * t + phase);
+            r += unit.im;
+            th += (unit * h(w)).im;
+            m += (unit * g).im;
+        }
+        rec.t.push(t);
+        rec.reference.push(r);
+        rec.theta.push(th + half * (2.0 * noise.unit() - 1.0));
+        rec.torque.push(m);
+    }
+    let pts = estimate(&rec, &freqs, 0.0, 10.0, 10.0).unwrap();
+    let noise_power = 4.0 * sigma2 / n as f64;
+    let mut ratios = Vec::new();
+    for p in &pts {
+        let a = 1.0 / p.w;
+        let want = (a * h(p.w).norm()).powi(2);
+        let gamma = want / (want + noise_power);
+        let ratio = (1.0 - p.coherence_theta) / (1.0 - gamma);
+        eprintln!(
+            "ω {:7.3}  γ² {:.5} (closed form {gamma:.5}), ratio of 1 − γ² {ratio:.3}",
+            p.w, p.coherence_theta
+        );
+        assert!((0.15..4.0).contains(&ratio), "{ratio} at {}", p.w);
+        ratios.push(ratio);
+        let dtheta = (p.theta - h(p.w)).norm() * a;
+        assert!(dtheta < 4.0 * noise_power.sqrt(), "{dtheta} at {}", p.w);
+        assert!((p.torque - g).norm() < 1e-9, "{} at {}", p.torque, p.w);
+        assert!(p.coherence_torque > 1.0 - 1e-12, "{}", p.coherence_torque);
+    }
+    let mean = ratios.iter().sum::<f64>() / ratios.len() as f64;
+    assert!((0.6..1.5).contains(&mean), "mean ratio {mean}");
+    // The noise is large enough that the top of the band falls below the threshold.
+    assert!(pts.iter().any(|p| p.coherence() < COHERENCE_MIN));
 }
 
 fn fracaxis(args: &[&str]) -> Output {
