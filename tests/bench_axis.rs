@@ -41,17 +41,28 @@ fn spec(cycles: u64, moves: bool) -> AxisBenchSpec {
 }
 
 /// The dropped SYNCs not counted as missed, leaving out those the wall clock explains: a TPDO
-/// of cycle k − 1 that came too late for its own window (k − 1 missed) is taken in cycle k (a
-/// TPDO carries no cycle number), so a drop at k right after a miss may go uncounted. On the
-/// simulated bus, where no TPDO is late, every drop is counted in its own cycle
+/// of cycle j that came too late for its own window (j missed) is taken in cycle j + 1 (a TPDO
+/// carries no cycle number), whose own TPDO is then taken in j + 2, and so on: the lag lasts
+/// until a cycle has no TPDO of its own — a dropped SYNC — which takes the one before and so goes
+/// uncounted. So each miss may hide the first drop after it, no more (a drop in between took
+/// the lag). On the simulated bus, where no TPDO is late, every drop is counted in its own cycle
 /// (tests/axis_sim_timing.rs).
 fn not_counted(dropped: &BTreeSet<u64>, missed: &BTreeSet<u64>) -> Vec<u64> {
     dropped
         .iter()
         .copied()
         .filter(|&k| {
-            let late_before = k.checked_sub(1).is_some_and(|j| missed.contains(&j));
-            !missed.contains(&k) && !late_before
+            if missed.contains(&k) {
+                return false;
+            }
+            // The last late TPDO before k (a miss with no drop in its cycle), and whether a
+            // drop between took its lag.
+            let lag_hides_it = missed
+                .range(..k)
+                .rev()
+                .find(|j| !dropped.contains(j))
+                .is_some_and(|&j| dropped.range(j + 1..k).next().is_none());
+            !lag_hides_it
         })
         .collect()
 }

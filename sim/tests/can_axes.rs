@@ -98,7 +98,10 @@ impl Rig {
                 .expect("start virtual-rotor"),
             OnDrop::Terminate(Duration::from_secs(10)),
         );
-        std::thread::sleep(Duration::from_millis(300));
+        // The rotor up before the daemon looks for its nodes' boot-ups or heartbeats.
+        for a in axes {
+            procs::await_heard(a.1);
+        }
         let daemon = Proc::new(
             Command::new(fracaxis_bin())
                 .args(["run", "--config"])
@@ -117,7 +120,7 @@ impl Rig {
             _rotor: rotor,
         };
         let names: Vec<&str> = axes.iter().map(|a| a.0).collect();
-        rig.wait_states(&names, "holding", Duration::from_secs(90));
+        rig.wait_states(&names, "holding", procs::PROCESS_START);
         rig
     }
 

@@ -36,6 +36,7 @@ impl Rotor {
             .stderr(Stdio::inherit())
             .spawn()
             .expect("start virtual-rotor");
+        procs::await_heard(node);
         Self(child)
     }
 }

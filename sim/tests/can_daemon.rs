@@ -150,7 +150,7 @@ impl Rig {
     /// the daemon reports holding.
     fn start(base: &str, extra: &str, rotor_args: &[&str]) -> Self {
         let mut rig = Self::spawn(base, extra, rotor_args);
-        rig.wait_state("holding", Duration::from_secs(60));
+        rig.wait_state("holding", procs::PROCESS_START);
         eprintln!(
             "daemon holding {:.1} s after the rotor started",
             rig.rotor_started.elapsed().as_secs_f64()
@@ -201,8 +201,8 @@ impl Rig {
                 .expect("start virtual-rotor"),
             OnDrop::Terminate(Duration::from_secs(5)),
         );
-        // Let the rotor open the bus before the daemon looks for its boot-up or heartbeat.
-        std::thread::sleep(Duration::from_millis(300));
+        // The rotor up before the daemon looks for its boot-up or heartbeat.
+        procs::await_heard(1);
         let log = dir.join("daemon.log");
         let daemon = Proc::new(
             Command::new(fracaxis_bin())
@@ -1048,7 +1048,7 @@ fn max_torque_limits_every_rpdo_and_saturation_is_reported() {
         "following_error_limit = 1000.0\n",
         &["--lockstep"],
     );
-    rig.wait_state("holding", Duration::from_secs(60));
+    rig.wait_state("holding", procs::PROCESS_START);
     rig.command(r#"{"cmd":"move","target":80.0,"record":2.0}"#);
     let rec = rig.wait_record("completed", Duration::from_secs(120));
     let flags = rig.csv_flags(&rec);
@@ -1157,7 +1157,7 @@ fn kept_zero_ctl_home_and_drive_homing() {
     let _g = serial();
     let rig = Rig::spawn_prepared("pid.toml", "", "", &["--lockstep"], |d| leave_zero(d, 0.5));
     let mut rig = rig;
-    let st = rig.wait_state("holding", Duration::from_secs(60));
+    let st = rig.wait_state("holding", procs::PROCESS_START);
     assert_eq!(st.zero, 0.5, "{st:?}");
     assert!((st.position + 0.5).abs() < 1e-3, "{st:?}");
     rig.command(r#"{"cmd":"home"}"#);
@@ -1186,7 +1186,7 @@ fn kept_zero_ctl_home_and_drive_homing() {
         |d| leave_zero(d, 0.5),
     );
     let mut rig = rig;
-    let st = rig.wait_state("holding", Duration::from_secs(60));
+    let st = rig.wait_state("holding", procs::PROCESS_START);
     assert_eq!(st.zero, 0.0, "cleared after the drive's homing: {st:?}");
     assert!(st.position.abs() < 1e-3, "{st:?}");
     assert_eq!(kept_zero(&rig.dir), 0.0, "the file is cleared too");

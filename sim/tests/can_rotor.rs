@@ -143,7 +143,7 @@ fn boots_and_serves_sdo_then_exits_on_sigterm() {
     let node = NodeId::new(11).unwrap();
     let mut bus = open();
     let mut rotor = Rotor::start(11, &[]);
-    let boot = wait_for(&mut bus, node.heartbeat(), Duration::from_secs(20)).expect("boot-up");
+    let boot = wait_for(&mut bus, node.heartbeat(), procs::PROCESS_START).expect("boot-up");
     assert_eq!(boot, frame(0x70B, &[0x00]));
     assert_eq!(
         read(&mut bus, node, 0x1000, 0),
@@ -176,7 +176,7 @@ fn emcy_on_host_heartbeat_loss() {
     let node = NodeId::new(12).unwrap();
     let mut bus = open();
     let _rotor = Rotor::start(12, &["--host-node-id", "1", "--host-heartbeat-ms", "300"]);
-    wait_for(&mut bus, node.heartbeat(), Duration::from_secs(20)).expect("boot-up");
+    wait_for(&mut bus, node.heartbeat(), procs::PROCESS_START).expect("boot-up");
     for _ in 0..3 {
         bus.send(&frame(0x701, &[0x05])).unwrap();
         std::thread::sleep(Duration::from_millis(100));
@@ -202,7 +202,7 @@ fn two_nodes_from_one_process_boot_serve_sdo_and_fault_alone() {
     let mut rotor = Rotor::start_nodes("14,15", &["--fault-node", "15", "--fault-at", "1"]);
     let mut boots = [false; 2];
     let t0 = Instant::now();
-    while boots != [true, true] && t0.elapsed() < Duration::from_secs(20) {
+    while boots != [true, true] && t0.elapsed() < procs::PROCESS_START {
         if let Some(BusEvent::Frame(f)) = bus.recv(Duration::from_millis(50)).unwrap() {
             for (k, n) in [a, b].into_iter().enumerate() {
                 boots[k] |= f == frame(n.heartbeat(), &[0x00]);
@@ -312,7 +312,7 @@ fn lockstep_constant_torque_matches_the_closed_form_and_frames_are_well_formed()
     });
     let mut bus = open();
     let rotor = Rotor::start(13, &["--lockstep"]);
-    wait_for(&mut bus, node.heartbeat(), Duration::from_secs(20)).expect("boot-up");
+    wait_for(&mut bus, node.heartbeat(), procs::PROCESS_START).expect("boot-up");
     bus.send(&NmtCommand::Start.encode(Some(node))).unwrap();
     let tpdo = node.tpdo(1).unwrap();
     let rpdo = node.rpdo(1).unwrap();

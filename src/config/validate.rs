@@ -797,13 +797,15 @@ impl Check<'_> {
                 ));
             },
             cpu_dma_latency_us: match r.cpu_dma_latency_us {
-                Some(us) if us > MAX_CPU_DMA_LATENCY_US => return Err(self.err(
-                    "rt",
-                    "cpu_dma_latency_us",
-                    format!(
+                Some(us) if us > MAX_CPU_DMA_LATENCY_US => {
+                    return Err(self.err(
+                        "rt",
+                        "cpu_dma_latency_us",
+                        format!(
                         "[rt].cpu_dma_latency_us must be 0 … {MAX_CPU_DMA_LATENCY_US} µs, got {us}"
                     ),
-                )),
+                    ))
+                }
                 v => v,
             },
         };

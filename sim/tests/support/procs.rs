@@ -1,6 +1,6 @@
 //! What the daemon-and-rotor CAN tests share beside the bus: the interface's name, the lock that
-//! runs them one at a time, where `fracaxis` is, where a rig's control socket goes, and child
-//! processes that are stopped and reaped on drop. Tests only: panics on what a test cannot go on
+//! runs them one at a time, where `fracaxis` is, where a rig's control socket goes, child
+//! processes that are stopped and reaped on drop, and the wait for a started rotor to be heard. Tests only: panics on what a test cannot go on
 //! without.
 #![allow(dead_code)]
 
@@ -8,6 +8,33 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, ExitStatus};
 use std::sync::{Mutex, MutexGuard};
 use std::time::{Duration, Instant};
+
+use fracaxis::bus::socketcan::SocketCanBus;
+use fracaxis::bus::{BusEvent, CanBus, IdFilter};
+
+/// The longest a test waits for a process it started to show itself. Starting a 100 MB debug
+/// binary in the emulated VM takes seconds; on the PREEMPT_RT kernel, with several tests
+/// starting theirs at once, it was seen to take over 20 s (a rotor's first system call 10 s after
+/// the test had opened its socket, under strace). A guess of how long a start takes made the
+/// drive bring-up's own timeout fail for the wrong reason; the wait ends at the first sign of
+/// life, so this bound costs nothing when all is well.
+pub const PROCESS_START: Duration = Duration::from_secs(180);
+
+/// Wait until node `node` is heard on the bus: its boot-up or a heartbeat (COB-ID 0x700 +
+/// node; the rotor's heartbeat producer runs from boot, every 100 ms by default), so that a
+/// bring-up after it sees the drive within its own timeout. Panics after [`PROCESS_START`].
+pub fn await_heard(node: u8) {
+    let mut bus = SocketCanBus::open(&iface()).unwrap_or_else(|e| panic!("open {}: {e}", iface()));
+    bus.set_filters(&[IdFilter::exact(0x700 + u16::from(node))])
+        .expect("filter");
+    let t0 = Instant::now();
+    while t0.elapsed() < PROCESS_START {
+        if let Some(BusEvent::Frame(_)) = bus.recv(Duration::from_millis(100)).expect("recv") {
+            return;
+        }
+    }
+    panic!("node {node} was not heard within {PROCESS_START:?} of starting its process");
+}
 
 /// The CAN interface under test: `FRACAXIS_CAN_IF`, else vcan0.
 pub fn iface() -> String {
