@@ -183,7 +183,9 @@ impl Rig {
         let mut last = Value::Null;
         while t0.elapsed() < timeout {
             if let Some(st) = self.daemon.exited() {
-                self.fail(&format!("the daemon exited ({st}) while waiting for {word}"));
+                self.fail(&format!(
+                    "the daemon exited ({st}) while waiting for {word}"
+                ));
             }
             if UnixStream::connect(&self.socket).is_ok() {
                 let st = self.status();
@@ -213,11 +215,11 @@ impl Rig {
     fn wait_record(&self, prefix: &str, timeout: Duration) -> Value {
         let t0 = Instant::now();
         while t0.elapsed() < timeout {
-            if let Some(v) = self.moves().into_iter().find(|v| {
-                v["outcome"]
-                    .as_str()
-                    .is_some_and(|o| o.starts_with(prefix))
-            }) {
+            if let Some(v) = self
+                .moves()
+                .into_iter()
+                .find(|v| v["outcome"].as_str().is_some_and(|o| o.starts_with(prefix)))
+            {
                 return v;
             }
             std::thread::sleep(Duration::from_millis(50));
@@ -246,8 +248,7 @@ impl Rig {
 
 /// A CSV as its header's cells and its rows' cells, as written.
 fn read_csv(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {
-    let text =
-        std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let mut lines = text.lines();
     let split = |l: &str| l.split(',').map(str::to_string).collect::<Vec<_>>();
     let header = split(lines.next().expect("a header"));
@@ -312,7 +313,9 @@ fn scope_on_move_holds_pre_trigger_and_matches_the_move_record() {
         std::thread::sleep(Duration::from_secs(3));
         let closed = rig.moves().len();
         target = if target == 0.0 { 80.0 } else { 0.0 };
-        rig.command(&format!(r#"{{"cmd":"move","target":{target},"record":2.0}}"#));
+        rig.command(&format!(
+            r#"{{"cmd":"move","target":{target},"record":2.0}}"#
+        ));
         // The move (80 rad, ~1 s) and its 2 s record take a few s of cycles; the VM may be
         // slower. Its record closed, the scope has had its post samples: it answers if armed.
         let t_move = Instant::now();
@@ -355,7 +358,13 @@ fn scope_on_move_holds_pre_trigger_and_matches_the_move_record() {
     let (header, rows) = read_csv(&csv);
     assert_eq!(
         header,
-        ["t [s]", "theta_ref [rad]", "theta [rad]", "e [rad]", "m [N·m]"],
+        [
+            "t [s]",
+            "theta_ref [rad]",
+            "theta [rad]",
+            "e [rad]",
+            "m [N·m]"
+        ],
         "the scope's default channels"
     );
     assert_eq!(rows.len() as u64, reply["samples"].as_u64().unwrap());
@@ -415,7 +424,10 @@ fn scope_on_move_holds_pre_trigger_and_matches_the_move_record() {
     eprintln!("move record: {record}");
     // Sample for sample over the overlap: every scope row from the trigger on is in the record
     // at its position, with the same t, θ_ref, θ, e and M as written.
-    let first = ts.iter().position(|&t| t == t_trigger).expect("the trigger's row");
+    let first = ts
+        .iter()
+        .position(|&t| t == t_trigger)
+        .expect("the trigger's row");
     let overlap = (rows.len() - first).min(rec_rows.len());
     assert!(
         overlap > periods(post),
@@ -513,7 +525,10 @@ fn flight_record_after_emcy_holds_the_seconds_before_it() {
         .unwrap();
     assert!(out.status.success(), "ctl status: {out:?}");
     let text = String::from_utf8_lossy(&out.stdout);
-    assert!(text.contains(&file), "ctl status does not name {file}: {text}");
+    assert!(
+        text.contains(&file),
+        "ctl status does not name {file}: {text}"
+    );
 
     let path = rig.records.join(&file);
     let (header, rows) = read_csv(&path);
@@ -542,7 +557,10 @@ fn flight_record_after_emcy_holds_the_seconds_before_it() {
     );
     // One sample a period, the fault's own among them: the record is contiguous.
     assert_eq!(gaps(&ts), [], "gaps in the flight record");
-    assert!(ts.contains(&t_fault), "the fault's own sample at {t_fault} s");
+    assert!(
+        ts.contains(&t_fault),
+        "the fault's own sample at {t_fault} s"
+    );
     // Before the fault the axis was moving (the cruise, 100 rad/s); from two cycles after it the
     // loop commands torque 0 (the fault reaction, can_daemon.rs checks it on the wire).
     let i_fault = ts.iter().position(|&t| t == t_fault).unwrap();
