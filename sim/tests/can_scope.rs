@@ -110,7 +110,8 @@ impl Rig {
                 .expect("start virtual-rotor"),
             OnDrop::Terminate(Duration::from_secs(5)),
         );
-        std::thread::sleep(Duration::from_millis(300));
+        // The rotor up before the daemon looks for its boot-up or heartbeat.
+        procs::await_heard(1);
         let log = dir.join("daemon.log");
         let daemon = Proc::new(
             Command::new(fracaxis_bin())
@@ -134,7 +135,7 @@ impl Rig {
             daemon,
             _rotor: rotor,
         };
-        rig.wait_state("holding", Duration::from_secs(60));
+        rig.wait_state("holding", procs::PROCESS_START);
         rig
     }
 
