@@ -105,3 +105,64 @@ fn the_counter_sees_allocations() {
     assert_eq!(v.len(), 10);
     assert!(n >= 1);
 }
+
+#[test]
+fn a_stalled_telemetry_reader_costs_the_cycle_nothing() {
+    // The services side stops draining (a stalled reader of the samples): the telemetry queue
+    // fills, and every sample after that is dropped and counted — without an allocation, a wait
+    // or a fault in the cycle. A move runs throughout, so every cycle offers a sample.
+    let c = rig::preset("pid.toml");
+    let mut r = rig::rig(&c, FaultInjection::default(), f64::INFINITY);
+    let enabled = |t: &Telemetry| {
+        matches!(
+            t,
+            Telemetry::Event {
+                event: AxisEvent::Enabled,
+                ..
+            }
+        )
+    };
+    assert!(r.run_until(200, enabled).0);
+    r.telemetry.drain().for_each(drop);
+    let capacity = r.telemetry.capacity();
+    let dropped_before = r.telemetry.dropped();
+    // Back and forth between two targets: a sample every cycle, events now and then.
+    let cycles = capacity as u32 + 2000;
+    let mut events = 0;
+    for k in 0..cycles {
+        if k % 500 == 0 {
+            let target = if (k / 500) % 2 == 0 { 40.0 } else { 0.0 };
+            assert!(r.requests.push(AxisRequest::Move {
+                target,
+                id: u64::from(k),
+                record_samples: 0,
+            }));
+        }
+        let (_, n) = counting_alloc::count(|| r.step());
+        events += n;
+    }
+    assert_eq!(
+        events, 0,
+        "allocations, reallocations or frees in the RT cycle"
+    );
+    assert_eq!(r.telemetry.len(), capacity, "the queue is full, not grown");
+    let dropped = r.telemetry.dropped() - dropped_before;
+    assert!(
+        dropped >= 2000,
+        "at least a sample per cycle beyond the capacity is dropped and counted: {dropped}"
+    );
+    // No fault: the drive is still enabled (a Fault event could itself have been dropped, so the
+    // drive's own state is the witness). The reader comes back and the queue drains.
+    assert_eq!(
+        r.rotor_state(0),
+        fracaxis::canopen::cia402::Cia402State::OperationEnabled,
+        "the stall faulted the axis"
+    );
+    r.telemetry.drain().for_each(drop);
+    r.step();
+    assert_eq!(
+        r.telemetry.len(),
+        1,
+        "the next cycle's sample is queued again"
+    );
+}
