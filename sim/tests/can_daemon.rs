@@ -319,7 +319,8 @@ impl Rig {
     /// The CSV of a record: rows of t, θ_ref, θ, e, M, latency (the 0/1 columns `saturated`
     /// and `drive_limit` after them are read by [`Rig::csv_flags`]; `velocity_actual` and
     /// `torque_actual`, the TPDO2 of `[drive].feedback`, on by default, must be in nearly every
-    /// row: a cell is empty only in a cycle whose TPDO2 missed).
+    /// row: a cell is empty only in a cycle whose TPDO2 missed; then the move's prediction from
+    /// `[plant]`, `theta_pred` and `M_pred`, which every preset here has).
     fn csv(&self, record: &Value) -> Vec<[f64; 6]> {
         let name = record["csv"].as_str().expect("csv field");
         let p = self.records.join(name);
@@ -328,14 +329,17 @@ impl Rig {
         let mut lines = text.lines();
         assert_eq!(
             lines.next(),
-            Some("t,theta_ref,theta,e,M,latency_us,saturated,drive_limit,velocity_actual,torque_actual")
+            Some(
+                "t,theta_ref,theta,e,M,latency_us,saturated,drive_limit,velocity_actual,torque_actual,\
+                 theta_pred,M_pred"
+            )
         );
         let mut with_feedback = 0;
         let rows: Vec<[f64; 6]> = lines
             .map(|l| {
                 let cells: Vec<&str> = l.split(',').collect();
-                assert_eq!(cells.len(), 10, "{l}");
-                if cells[8..].iter().all(|c| c.parse::<f64>().is_ok()) {
+                assert_eq!(cells.len(), 12, "{l}");
+                if cells[8..10].iter().all(|c| c.parse::<f64>().is_ok()) {
                     with_feedback += 1;
                 }
                 let v: Vec<f64> = cells[..6].iter().map(|x| x.parse().unwrap()).collect();
