@@ -113,16 +113,7 @@ fn a_stalled_telemetry_reader_costs_the_cycle_nothing() {
     // or a fault in the cycle. A move runs throughout, so every cycle offers a sample.
     let c = rig::preset("pid.toml");
     let mut r = rig::rig(&c, FaultInjection::default(), f64::INFINITY);
-    let enabled = |t: &Telemetry| {
-        matches!(
-            t,
-            Telemetry::Event {
-                event: AxisEvent::Enabled,
-                ..
-            }
-        )
-    };
-    assert!(r.run_until(200, enabled).0);
+    assert!(r.run_until(200, rig::is_enabled).0);
     r.telemetry.drain().for_each(drop);
     let capacity = r.telemetry.capacity();
     let dropped_before = r.telemetry.dropped();

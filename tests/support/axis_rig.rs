@@ -10,7 +10,7 @@ use std::path::Path;
 use std::time::Duration;
 
 use fracaxis::axis::handle::SharedRequests;
-use fracaxis::axis::{AxisCycle, AxisRequest, CycleRequest, FaultPolicy, Telemetry};
+use fracaxis::axis::{AxisCycle, AxisEvent, AxisRequest, CycleRequest, FaultPolicy, Telemetry};
 use fracaxis::bus::sim::{Sim, SimBus, SimClock};
 use fracaxis::canopen::{Cia402State, NodeId};
 use fracaxis::compose::{self, AxisPlan, ComposeError, LoopPlan};
@@ -19,6 +19,17 @@ use fracaxis::control::Gains;
 use fracaxis::drive::DriveSettings;
 use fracaxis::rotor::{default_sync_timeout, FaultInjection, RotorSettings, Timing};
 use fracaxis::rt::{CycleControl, CycleInfo, EventReceiver, MailboxWriter, PeriodicTimer};
+
+/// Is this the event of an axis reaching Operation enabled? (For `Rig::run_until`.)
+pub fn is_enabled(t: &Telemetry) -> bool {
+    matches!(
+        t,
+        Telemetry::Event {
+            event: AxisEvent::Enabled,
+            ..
+        }
+    )
+}
 
 pub fn preset(name: &str) -> Config {
     Config::load(
