@@ -32,6 +32,7 @@ use crate::plant::Plant;
 mod axes;
 mod raw;
 mod sdo;
+pub mod schema;
 #[cfg(test)]
 mod tests;
 #[cfg(test)]
