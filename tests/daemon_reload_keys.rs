@@ -9,10 +9,18 @@
 //! shifted, booleans flipped, the strings the other baselines give that key), the first that the
 //! file's validation accepts. A key none of whose candidates validates is refused as invalid,
 //! naming it. The gain gate is a stand-in that passes everything: stability is not the question.
+//!
+//! That the enumeration reaches every key is checked against the types' own field names
+//! ([`fracaxis::config::schema::keys`]): a key none of the baselines reaches (an optional table
+//! none of them gives, say) fails the test by name, so a key added to the configuration types is
+//! tried here without an edit, or the test says which baseline must give it.
 
 use std::path::{Path, PathBuf};
 
-use fracaxis::config::{AxesConfig, AxisSetup, Config, AXIS_TABLES, SHARED_KEYS};
+use std::collections::BTreeSet;
+
+use fracaxis::config::schema::keys;
+use fracaxis::config::{AxesConfig, AxisSetup, Config, RawConfig, AXIS_TABLES, SHARED_KEYS};
 use fracaxis::control::Gains;
 use fracaxis::daemon::reload::{review_reload, GateMargins, GateResult, ReloadRefusal};
 use fracaxis::plant::Plant;
@@ -103,6 +111,22 @@ lambda = 0.5
 mu = 0.5
 "#;
 
+/// PII^½DD^½ with its five gains written out (not derived by the ρ rule): `khi`, `khd`.
+const PIIDD_GAINS: &str = r#"
+[plant]
+inertia = 1.04e-3
+damping = 1.45e-3
+
+[controller]
+law = "piidd"
+period = 0.006
+kp = 0.25
+ki = 0.005
+khi = 0.01
+kd = 0.035
+khd = 0.02
+"#;
+
 /// Two axes; axis b's own tables are filled in by the test, one key at a time.
 const TWO: &str = r#"
 [plant]
@@ -178,6 +202,22 @@ fn leaves(v: &Value, path: &mut Vec<String>, out: &mut Vec<(Vec<String>, Value)>
     }
 }
 
+/// The tables `into` lacks (absent or null) taken from `from`, at every depth.
+fn fill(into: &mut Value, from: &Value) {
+    if into.is_null() && from.is_object() {
+        *into = from.clone();
+        return;
+    }
+    if let (Value::Object(a), Value::Object(b)) = (into, from) {
+        for (k, v) in b {
+            let mine = a.entry(k.clone()).or_insert(Value::Null);
+            if mine.is_null() && v.is_object() || mine.is_object() {
+                fill(mine, v);
+            }
+        }
+    }
+}
+
 fn get<'a>(v: &'a Value, path: &[String]) -> Option<&'a Value> {
     path.iter().try_fold(v, |v, k| v.get(k))
 }
@@ -219,7 +259,19 @@ fn candidates(v: &Value, others: &[Value]) -> Vec<Value> {
         }
         Value::Number(n) => {
             let x = n.as_f64().unwrap();
-            c.extend([x * 1.1, x * 0.9, x * 2.0, x * 0.5, x + 1.0, x - 1.0].map(|x| json!(x)));
+            // x + 1e-3: a change of a key that is 0 and must stay below a period.
+            c.extend(
+                [
+                    x * 1.1,
+                    x * 0.9,
+                    x * 2.0,
+                    x * 0.5,
+                    x + 1.0,
+                    x - 1.0,
+                    x + 1e-3,
+                ]
+                .map(|x| json!(x)),
+            );
         }
         Value::String(s) => c.push(json!(format!("{s}2"))),
         Value::Array(a) if !a.is_empty() => c.push(json!([])),
@@ -291,7 +343,7 @@ fn every_key_of_every_table_is_applied_live_or_refused_by_name() {
     let path = d.join("axis.toml");
     // PII^½DD^½ also by the other criterion, C_L.
     let piidd_l = PIIDD.replace("criterion = \"H\"", "criterion = \"L\"");
-    let baselines: Vec<Value> = [PIIDD, PID, PLD, piidd_l.as_str()]
+    let baselines: Vec<Value> = [PIIDD, PID, PLD, piidd_l.as_str(), PIIDD_GAINS]
         .iter()
         .map(|t| tables(&axes(t, &path).unwrap()[0]))
         .collect();
@@ -391,6 +443,38 @@ fn every_key_of_every_table_is_applied_live_or_refused_by_name() {
     tally.invalid.retain(|k| !reviewed.contains(k));
     tally.invalid.sort();
     tally.invalid.dedup();
+    // Every key the configuration types know was reached, and nothing else was.
+    let schema = keys::<RawConfig>().unwrap();
+    let known: BTreeSet<String> = schema.iter().map(|k| k.dotted()).collect();
+    let reached: BTreeSet<String> = reviewed
+        .iter()
+        .map(|k| k.to_string())
+        .chain(tally.invalid.iter().cloned())
+        .collect();
+    let missed: Vec<String> = schema
+        .iter()
+        .filter(|k| k.is_leaf() && !reached.contains(&k.dotted()))
+        .map(|k| k.dotted())
+        .collect();
+    assert!(
+        missed.is_empty(),
+        "keys of the configuration types no baseline reached (give them in one): {missed:?}"
+    );
+    // Only these keys take no other value that a single change can give: the law (another law
+    // needs other gains) and the trajectory's kind (there is one). A table left out in one
+    // baseline is no leaf: its keys are reached where another gives it.
+    let only_invalid: Vec<&String> = tally
+        .invalid
+        .iter()
+        .filter(|k| schema.iter().any(|s| s.dotted() == **k && s.is_leaf()))
+        .collect();
+    assert_eq!(
+        only_invalid,
+        ["controller.law", "trajectory.kind"],
+        "keys no change of which was reviewed"
+    );
+    let strange: Vec<&String> = keys_seen.difference(&known).collect();
+    assert!(strange.is_empty(), "not keys of the types: {strange:?}");
     assert!(
         tally.invalid.len() * 10 < keys_seen.len(),
         "too many keys could not be changed: {:?}",
@@ -411,15 +495,20 @@ fn every_key_of_every_table_is_applied_live_or_refused_by_name() {
     let running = axes(&running_text, &path).unwrap();
     let b = tables(&running[1]);
     let mut axis_keys = 0;
+    let mut axis_seen = BTreeSet::new();
+    let mut axis_unchanged = Vec::new();
     for table in AXIS_TABLES {
         // The table's keys as axis b has them, or (a table b has not) as a baseline has them.
-        let source = std::iter::once(&b)
-            .chain(&baselines)
-            .filter_map(|x| x.get(table))
-            .find(|x| x.is_object())
-            .unwrap_or(&Value::Null);
+        // Nested tables b has not (`[axis.controller.tune]`, `[axis.rotor.load]`) are filled
+        // from a baseline that gives them, so that their keys are tried too.
+        let mut source = b.get(table).cloned().unwrap_or(Value::Null);
+        for base in &baselines {
+            if let Some(t) = base.get(table) {
+                fill(&mut source, t);
+            }
+        }
         let mut all = Vec::new();
-        leaves(source, &mut vec![table.to_string()], &mut all);
+        leaves(&source, &mut vec![table.to_string()], &mut all);
         for (key, value) in all {
             if key.len() < 2 {
                 continue;
@@ -434,6 +523,7 @@ fn every_key_of_every_table_is_applied_live_or_refused_by_name() {
                 .filter(|o| !o.is_null())
                 .collect();
             let name = key.join(".");
+            axis_seen.insert(name.clone());
             let found = candidates(&value, &others).into_iter().find_map(|now| {
                 let mut doc = two.clone();
                 let axis = doc["axis"].as_array_mut().unwrap()[1]
@@ -447,6 +537,7 @@ fn every_key_of_every_table_is_applied_live_or_refused_by_name() {
                 axes(&text, &path).ok().map(|_| (now, text))
             });
             let Some((now, text)) = found else {
+                axis_unchanged.push(name);
                 continue;
             };
             axis_keys += 1;
@@ -477,6 +568,24 @@ fn every_key_of_every_table_is_applied_live_or_refused_by_name() {
             }
         }
     }
+    // Every key of every per-axis table was tried in axis b's own table (but the shared ones).
+    let per_axis_missed: Vec<String> = schema
+        .iter()
+        .filter(|k| k.is_leaf() && AXIS_TABLES.contains(&k.path[0]) && k.path.len() >= 2)
+        .filter(|k| {
+            !SHARED_KEYS.contains(&(k.path[0], k.path[1])) && k.path[..] != ["drive", "node_id"]
+        })
+        .map(|k| k.dotted())
+        .filter(|k| !axis_seen.contains(k))
+        .collect();
+    assert!(
+        per_axis_missed.is_empty(),
+        "keys of [[axis]] tables never tried: {per_axis_missed:?}"
+    );
+    eprintln!(
+        "[[axis]]: {axis_keys} keys changed and reviewed, {} with no other value valid for axis b ({axis_unchanged:?})",
+        axis_unchanged.len()
+    );
     assert!(
         axis_keys > 40,
         "only {axis_keys} keys of [[axis]] tables exercised"

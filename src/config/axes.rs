@@ -736,3 +736,150 @@ impl<'i> Multi<'i> {
         Ok((AxisSetup { name, config, raw }, bus, inherited))
     }
 }
+
+/// The lists above are held to the types they name: a table or key added to the raw types, or a
+/// gain to a law, without its place here fails these.
+#[cfg(test)]
+mod lists {
+    use std::collections::BTreeSet;
+
+    use super::*;
+    use crate::config::schema::{keys, KeyKind};
+    use crate::control::{Gains, PiLambdaDMuGains, PidGains, PiiddGains};
+
+    #[test]
+    fn the_axis_and_the_shared_tables_are_every_table_of_the_file_each_once() {
+        let all = keys::<RawConfig>().unwrap();
+        let tables: BTreeSet<&str> = all
+            .iter()
+            .filter(|k| k.path.len() == 1 && k.kind == KeyKind::Table)
+            .map(|k| k.path[0])
+            .collect();
+        let axis: BTreeSet<&str> = AXIS_TABLES.into_iter().collect();
+        let shared: BTreeSet<&str> = SHARED_TABLES.into_iter().collect();
+        assert_eq!(
+            axis.len(),
+            AXIS_TABLES.len(),
+            "a table twice in AXIS_TABLES"
+        );
+        assert_eq!(
+            shared.len(),
+            SHARED_TABLES.len(),
+            "a table twice in SHARED_TABLES"
+        );
+        assert!(
+            axis.is_disjoint(&shared),
+            "{:?}",
+            axis.intersection(&shared)
+        );
+        assert_eq!(&axis | &shared, tables);
+        // The shared keys are keys (not tables) of the per-axis tables.
+        for (t, k) in SHARED_KEYS {
+            assert!(AXIS_TABLES.contains(&t), "{t}");
+            assert!(
+                all.iter().any(|x| x.path == [t, k] && x.is_leaf()),
+                "[{t}].{k} is no key of the file"
+            );
+        }
+    }
+
+    /// One gain set of every law.
+    fn every_law() -> [Gains; 3] {
+        let every = [
+            Gains::Pid(PidGains {
+                kp: 1.0,
+                ki: 2.0,
+                kd: 3.0,
+            }),
+            Gains::PiLambdaDMu(PiLambdaDMuGains {
+                kp: 1.0,
+                kfi: 2.0,
+                kfd: 3.0,
+                lambda: 0.5,
+                mu: 0.25,
+            }),
+            Gains::Piidd(PiiddGains {
+                kp: 1.0,
+                ki: 2.0,
+                khi: 3.0,
+                kd: 4.0,
+                khd: 5.0,
+            }),
+        ];
+        // A law added to `Gains` stops this match compiling: add one of its gain sets above.
+        for g in &every {
+            match g {
+                Gains::Pid(_) | Gains::PiLambdaDMu(_) | Gains::Piidd(_) => {}
+            }
+        }
+        every
+    }
+
+    #[test]
+    fn the_gain_keys_are_the_keys_of_every_law_and_the_tune_table() {
+        let every = every_law();
+        let mut used: BTreeSet<&str> = every
+            .iter()
+            .flat_map(|g| g.named().map(|(k, _)| k))
+            .collect();
+        // `[controller.tune]`: the table the ρ rule derives the gains from.
+        let controller = keys::<RawController>().unwrap();
+        assert!(controller
+            .iter()
+            .any(|k| k.path == ["tune"] && k.kind == KeyKind::Table));
+        used.insert("tune");
+        let listed: BTreeSet<&str> = GAIN_KEYS.into_iter().collect();
+        assert_eq!(listed.len(), GAIN_KEYS.len(), "a key twice in GAIN_KEYS");
+        assert_eq!(listed, used);
+        // Each a key of [controller] as the file writes it.
+        for g in GAIN_KEYS {
+            assert!(controller.iter().any(|k| k.path == [g]), "{g}");
+        }
+    }
+
+    /// `[controller]` as the validation reads it agrees with the laws' own names: each law
+    /// takes exactly the gains [`Gains::named`] gives it (one more is refused by its key, one
+    /// fewer is missing by its key), and the refusal of an unknown law names every law.
+    #[test]
+    fn each_law_takes_exactly_the_gains_it_names() {
+        let path = Path::new("gains.toml");
+        let file = |law: &str, gains: &[(&str, f64)]| {
+            let mut s = format!("[controller]\nlaw = \"{law}\"\nperiod = 0.006\n");
+            for (k, v) in gains {
+                s.push_str(&format!("{k} = {v:?}\n"));
+            }
+            s
+        };
+        let refused_by = |text: String, key: &str| {
+            let e = Config::parse(&text, path).unwrap_err();
+            assert!(
+                e.key.as_ref().is_some_and(|k| k.is("controller", key)),
+                "{e}\n{text}"
+            );
+        };
+        for g in every_law() {
+            let law = g.law_name();
+            let named: Vec<(&str, f64)> = g.named().collect();
+            let read = Config::parse(&file(law, &named), path).unwrap();
+            assert_eq!(read.controller.gains, g);
+            for key in GAIN_KEYS.into_iter().filter(|k| *k != "tune") {
+                if named.iter().any(|(n, _)| *n == key) {
+                    let fewer: Vec<_> = named.iter().filter(|(n, _)| *n != key).copied().collect();
+                    refused_by(file(law, &fewer), key);
+                } else {
+                    let mut more = named.clone();
+                    more.push((key, 0.5));
+                    refused_by(file(law, &more), key);
+                }
+            }
+        }
+        let e = Config::parse(&file("nope", &[]), path).unwrap_err();
+        assert!(
+            e.key.as_ref().is_some_and(|k| k.is("controller", "law")),
+            "{e}"
+        );
+        for g in every_law() {
+            assert!(e.message.contains(&format!("\"{}\"", g.law_name())), "{e}");
+        }
+    }
+}

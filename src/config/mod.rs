@@ -31,8 +31,8 @@ use crate::plant::Plant;
 
 mod axes;
 mod raw;
-mod sdo;
 pub mod schema;
+mod sdo;
 #[cfg(test)]
 mod tests;
 #[cfg(test)]

@@ -354,9 +354,7 @@ impl<'de> de::MapAccess<'de> for Fields<'_> {
         seed: K,
     ) -> Result<Option<K::Value>, Stop> {
         match self.fields.get(self.next) {
-            Some(&f) => seed
-                .deserialize(BorrowedStrDeserializer::new(f))
-                .map(Some),
+            Some(&f) => seed.deserialize(BorrowedStrDeserializer::new(f)).map(Some),
             None => Ok(None),
         }
     }
@@ -443,10 +441,7 @@ mod tests {
     #[test]
     fn the_variants_of_an_enum_as_written() {
         assert_eq!(variants::<Word>(""), Some(&["first-one", "second"][..]));
-        assert_eq!(
-            variants::<Tagged>("cmd"),
-            Some(&["go", "fault-reset"][..])
-        );
+        assert_eq!(variants::<Tagged>("cmd"), Some(&["go", "fault-reset"][..]));
         assert_eq!(variants::<Inner>(""), None);
     }
 }

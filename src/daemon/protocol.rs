@@ -43,7 +43,8 @@ pub const MAX_LINE: usize = 4096;
 
 /// A request as a client sends it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "cmd", rename_all = "kebab-case")]
+/// Its variants' names are the commands ([`commands`]); each refuses a key it does not have.
+#[serde(tag = "cmd", rename_all = "kebab-case", deny_unknown_fields)]
 pub enum Request {
     /// The axis snapshot (all axes' without `axis`, when there are several).
     Status {
@@ -287,8 +288,16 @@ pub fn error_reply(message: &str) -> Value {
     json!({ "ok": false, "error": message })
 }
 
-const COMMANDS: &str =
-    "status, move, stop, home, fault-reset, gains, identify, samples, scope, reload";
+/// The request names, `"status"`, `"move"` …: the variants of [`Request`] as serde names them
+/// (read from the type, not listed here).
+pub fn commands() -> &'static [&'static str] {
+    crate::config::schema::variants::<Request>("cmd").unwrap_or(&[])
+}
+
+/// [`commands`] for an error text: `status, move, …`.
+fn command_list() -> String {
+    commands().join(", ")
+}
 
 fn check_record(r: Option<f64>) -> Result<(), String> {
     match r {
@@ -312,26 +321,14 @@ pub fn parse_request(line: &[u8]) -> Result<Request, String> {
         serde_json::from_str(text).map_err(|e| format!("request is not valid JSON: {e}"))?;
     let cmd = value
         .get("cmd")
-        .ok_or(format!("request has no \"cmd\" ({COMMANDS})"))?;
+        .ok_or_else(|| format!("request has no \"cmd\" ({})", command_list()))?;
     let cmd = cmd.as_str().ok_or("\"cmd\" must be a string")?.to_string();
-    if let Some(object) = value.as_object() {
-        let allowed: &[&str] = match cmd.as_str() {
-            "move" => &["cmd", "target", "targets", "together", "record", "axis"],
-            "identify" => &["cmd", "amplitude", "duration", "record", "axis"],
-            "reload" => &["cmd"],
-            "samples" => &["cmd", "since", "max", "axis"],
-            "scope" => &["cmd", "trigger", "pre", "post", "timeout", "axis"],
-            _ => &["cmd", "axis"],
-        };
-        if let Some(extra) = object.keys().find(|k| !allowed.contains(&k.as_str())) {
-            return Err(format!("unknown key \"{extra}\" in a \"{cmd}\" request"));
-        }
-    }
+    // Unknown keys are refused by serde, naming the request's keys.
     let request: Request = serde_json::from_value(value).map_err(|e| {
-        if COMMANDS.split(", ").any(|c| c == cmd) {
+        if commands().contains(&cmd.as_str()) {
             format!("bad \"{cmd}\" request: {e}")
         } else {
-            format!("unknown cmd \"{cmd}\" ({COMMANDS})")
+            format!("unknown cmd \"{cmd}\" ({})", command_list())
         }
     })?;
     if let Some(spec) = request.scope() {
@@ -687,7 +684,10 @@ mod tests {
             (r#"{"cmd":"samples","max":5001}"#, "1 … 5000"),
             (r#"{"cmd":"samples","max":0}"#, "1 … 5000"),
             (r#"{"cmd":"samples","since":-1}"#, "bad \"samples\""),
-            (r#"{"cmd":"samples","from":3}"#, "unknown key \"from\""),
+            (
+                r#"{"cmd":"samples","from":3}"#,
+                "bad \"samples\" request: unknown field `from`, expected one of `since`, `max`, `axis`",
+            ),
         ] {
             let r = reply(&axis, line);
             assert!(r["error"].as_str().unwrap().contains(needle), "{line}: {r}");
@@ -758,11 +758,21 @@ mod tests {
             ("", "empty request"),
             (r#"{"target":1}"#, "no \"cmd\""),
             (r#"{"cmd":3}"#, "must be a string"),
-            (r#"{"cmd":"jump"}"#, "unknown cmd \"jump\""),
+            (
+                r#"{"cmd":"jump"}"#,
+                "unknown cmd \"jump\" (status, move, stop, home, fault-reset, gains, samples, scope, identify, reload)",
+            ),
             (r#"{"cmd":"move"}"#, "a move needs \"target\""),
             (r#"{"cmd":"move","target":"far"}"#, "bad \"move\" request"),
-            (r#"{"cmd":"stop","force":true}"#, "force"),
-            (r#"{"cmd":"identify","target":1}"#, "target"),
+            (
+                r#"{"cmd":"stop","force":true}"#,
+                "unknown field `force`, expected `axis`",
+            ),
+            (r#"{"cmd":"reload","axis":"a"}"#, "unknown field `axis`"),
+            (
+                r#"{"cmd":"identify","target":1}"#,
+                "unknown field `target`, expected one of `amplitude`, `duration`, `record`, `axis`",
+            ),
             (
                 r#"{"cmd":"identify","amplitude":"big"}"#,
                 "bad \"identify\"",
@@ -780,7 +790,22 @@ mod tests {
 
     #[test]
     fn requests_round_trip_through_their_line_form() {
+        let mut seen = std::collections::BTreeSet::new();
         for r in [
+            Request::Home { axis: None },
+            Request::Samples {
+                since: Some(3),
+                max: Some(10),
+                axis: None,
+            },
+            Request::Scope {
+                trigger: crate::daemon::scope::Trigger::Move,
+                pre: Some(0.1),
+                post: Some(0.2),
+                timeout: None,
+                axis: None,
+            },
+            Request::Reload {},
             Request::Status { axis: None },
             Request::Status {
                 axis: Some("b".into()),
@@ -810,8 +835,18 @@ mod tests {
             },
         ] {
             let line = r.to_line();
+            let v: Value = serde_json::from_str(&line).unwrap();
+            seen.insert(v["cmd"].as_str().unwrap().to_string());
             assert_eq!(parse_request(line.trim_end().as_bytes()), Ok(r));
         }
+        // The names of the commands, read from the type, are those the examples' lines carry.
+        assert_eq!(
+            commands()
+                .iter()
+                .map(|c| c.to_string())
+                .collect::<std::collections::BTreeSet<_>>(),
+            seen
+        );
         assert_eq!(
             Request::FaultReset { axis: None }.to_line(),
             "{\"cmd\":\"fault-reset\"}\n"

@@ -3,13 +3,8 @@
 
 use std::path::Path;
 
-use fracaxis::config::Config;
+use fracaxis::config::{Config, GAIN_KEYS};
 use fracaxis::control::Gains;
-
-/// Every gain key any law uses, and the ρ-rule table: removed before the new law's are written.
-const GAIN_KEYS: [&str; 10] = [
-    "kp", "ki", "kd", "khi", "khd", "kfi", "kfd", "lambda", "mu", "tune",
-];
 
 /// `source`'s configuration with `[controller]` set to `gains` and the top-level `name`, headed
 /// by the comment lines `header`, as TOML text.
@@ -27,6 +22,7 @@ pub fn with_gains(
     let toml::Value::Table(c) = controller else {
         return Err("[controller] is not a table".into());
     };
+    // Every gain key any law uses, and the ρ-rule table: removed before the new law's are written.
     for k in GAIN_KEYS {
         c.remove(k);
     }
