@@ -360,7 +360,9 @@ impl<'a> Evaluator<'a> {
             let mut sampled = None;
             if violation == 0.0 {
                 self.analysed += 1;
-                match SampledLoop::new(&g, &p.spec.plant, c.period, c.memory, delay) {
+                match SampledLoop::new(&g, &p.spec.plant, c.period, c.memory, delay)
+                    .and_then(|l| l.with_filter(&c.filter))
+                {
                     Ok(lp) => {
                         let (stable, ms) = lp.stable_and_ms();
                         sampled = Some((stable, ms));

@@ -165,7 +165,7 @@ pub fn servo_for(
         info.counts_per_rad,
         limit.value,
     )?;
-    let law = Law::new(c.gains, period, c.memory, Some(limit.value))
+    let law = Law::of_controller(c, period, Some(limit.value))
         .map_err(|e| format!("control law: {e}"))?;
     Ok((Servo::new(servo, law), limit))
 }

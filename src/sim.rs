@@ -12,6 +12,10 @@
 //! virtual rotor integrates and with its lockstep timing: the torque M_k, applied at k·Ts (or one
 //! period later), reaches the motor `transport_delay` later.
 //!
+//! The law is built from the configuration's `[controller]` as the daemon builds it
+//! ([`Law::of_controller`]), torque filter (`[controller.filter]`) included: the simulation runs
+//! the filter code the loop runs.
+//!
 //! [`simulate_batch`] runs many moves that differ only in their gains (a sweep of ρ, say) side by
 //! side, [`LANES`] at a time, sharing the reference and the Grünwald–Letnikov weights; each lane
 //! applies the rules [`Law::step`] applies, the same functions (`control::rules`: difference, sum of
@@ -226,7 +230,7 @@ pub struct SimRun {
 pub fn simulate(spec: &SimSpec, record: bool) -> Result<SimRun, SimError> {
     let ts = spec.controller.period;
     let c = &spec.controller;
-    let law = Law::new(c.gains, ts, c.memory, c.torque_limit)?;
+    let law = Law::of_controller(c, ts, c.torque_limit)?;
     let profile = Trapezoid::new(
         0.0,
         spec.trajectory.distance,
@@ -463,6 +467,10 @@ fn batchable(a: &SimSpec, b: &SimSpec) -> bool {
         && a.controller.period == b.controller.period
         && a.controller.memory == b.controller.memory
         && a.controller.torque_limit == b.controller.torque_limit
+        // The lanes run the law's rules without a torque filter: a filtered move runs alone,
+        // through the law itself.
+        && a.controller.filter.is_none()
+        && b.controller.filter.is_none()
         && std::mem::discriminant(&a.controller.gains)
             == std::mem::discriminant(&b.controller.gains)
         && rules::orders(&a.controller.gains) == rules::orders(&b.controller.gains)

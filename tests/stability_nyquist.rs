@@ -209,6 +209,7 @@ fn the_gate_judges_non_commensurate_gains_on_their_merits() {
         period: 0.006,
         memory: 64,
         torque_delay: 0,
+        filter: fracaxis::control::FilterSpec::NONE,
     };
     let ok = fo(0.25, 0.02, 0.035, 0.25, 0.98);
     let v = gate(&ok, &PLANT, timing, 2.0).unwrap();

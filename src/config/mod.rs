@@ -184,6 +184,9 @@ pub struct ControllerConfig {
     pub torque_limit: Option<f64>,
     /// The ρ-rule request the gains came from, if they did.
     pub tune: Option<TuneSpec>,
+    /// `[controller.filter]`: notches and a low-pass between the law and its torque limit
+    /// (checked against `period`; [`crate::control::filter::FilterSpec::NONE`] when absent).
+    pub filter: crate::control::filter::FilterSpec,
 }
 
 /// The validated `[trajectory]`.

@@ -116,6 +116,33 @@ pub struct RawController {
     pub mu: Option<f64>,
     /// `[controller.tune]`
     pub tune: Option<RawTune>,
+    /// `[controller.filter]`
+    pub filter: Option<RawFilter>,
+}
+
+/// `[controller.filter]` as written: torque filters after the law.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawFilter {
+    /// `notch = [{ frequency, depth, width | q }, …]`
+    #[serde(default)]
+    pub notch: Vec<RawNotch>,
+    /// A first-order low-pass's corner, Hz.
+    pub lowpass: Option<f64>,
+}
+
+/// One notch of `[controller.filter].notch` as written.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawNotch {
+    /// The centre frequency, Hz.
+    pub frequency: f64,
+    /// The gain at the centre, dB (< 0).
+    pub depth: f64,
+    /// The width between the half-depth points, Hz (or `q`).
+    pub width: Option<f64>,
+    /// The quality factor frequency/width (or `width`).
+    pub q: Option<f64>,
 }
 
 fn default_memory() -> usize {

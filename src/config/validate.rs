@@ -5,6 +5,7 @@ use std::path::Path;
 
 use super::axes::KeyLines;
 use super::*;
+use crate::control::filter::{FilterSpec, Notch, Width};
 
 /// The shortest `[controller].period`, s: the SYNC period (0x1006) counts whole microseconds.
 const MIN_PERIOD: f64 = 1e-6;
@@ -382,13 +383,57 @@ impl Check<'_> {
                 Gains::PiLambdaDMu(g)
             }
         };
+        let filter = match &c.filter {
+            Some(f) => self.filter(f, period)?,
+            None => FilterSpec::NONE,
+        };
         Ok(ControllerConfig {
             gains,
             period,
             memory: c.memory,
             torque_limit,
             tune,
+            filter,
         })
+    }
+
+    /// `[controller.filter]`: every notch and the low-pass below the Nyquist frequency of
+    /// `period`, positive widths, depths below 0 dB, at most
+    /// [`crate::control::filter::MAX_NOTCHES`] notches.
+    fn filter(&self, f: &RawFilter, period: f64) -> Result<FilterSpec, ConfigError> {
+        const T: &str = "controller.filter";
+        let mut notches = Vec::with_capacity(f.notch.len());
+        for (i, n) in f.notch.iter().enumerate() {
+            let at = format!("[controller.filter].notch[{i}]");
+            let width = match (n.width, n.q) {
+                (Some(w), None) => Width::Hz(w),
+                (None, Some(q)) => {
+                    if !(q.is_finite() && q > 0.0) {
+                        return Err(self.err(T, "notch", format!("{at}.q must be positive and finite, got {q}")));
+                    }
+                    Width::Q(q)
+                }
+                _ => {
+                    return Err(self.err(T, "notch", format!("{at} needs exactly one of width (Hz) and q (frequency/width)")))
+                }
+            };
+            let notch = Notch {
+                frequency: n.frequency,
+                depth_db: n.depth,
+                width,
+            };
+            FilterSpec::new(&[notch], None)
+                .and_then(|s| s.check(period))
+                .map_err(|e| self.err(T, "notch", format!("{at}: {e}")))?;
+            notches.push(notch);
+        }
+        if let Some(fc) = f.lowpass {
+            FilterSpec::new(&[], Some(fc))
+                .and_then(|s| s.check(period))
+                .map_err(|e| self.err(T, "lowpass", format!("[controller.filter].{e}")))?;
+        }
+        FilterSpec::new(&notches, f.lowpass)
+            .map_err(|e| self.err(T, "notch", format!("[controller.filter].notch: {e}")))
     }
 
     /// `[trajectory]`, if given.

@@ -228,6 +228,7 @@ pub fn design_pid(
         period,
         memory: spec.memory,
         torque_delay,
+        filter: crate::control::FilterSpec::NONE,
     };
     let ok = |wc: f64| {
         verified(plant, period, torque_delay, wc, spec)
@@ -352,6 +353,7 @@ mod tests {
             period: 0.006,
             memory: 6,
             torque_delay: 0,
+            filter: crate::control::FilterSpec::NONE,
         };
         let d4 = design_pid(&PAPER, 0.006, 0, &with_rho).unwrap();
         assert!(fractional_admitted(&d4.gains, 4.0, &PAPER, t, 2.0));

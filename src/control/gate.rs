@@ -6,7 +6,8 @@
 //!    commensurate orders, the argument principle for any orders),
 //! 2. the loop as it runs is stable: every pole of the sampled loop — exact ZOH plant, the law's
 //!    discretisation and memory, `[controller].period`, `[drive].torque_apply` — strictly inside
-//!    the unit circle ([`super::sampled`]), and
+//!    the unit circle ([`super::sampled`]; the torque filter after the law, `[controller.filter]`,
+//!    is part of that loop's controller), and
 //! 3. that loop's peak sensitivity `M_s` is at most `[safety].max_sensitivity`.
 //!
 //! A refusal names the criterion that failed and its figure. Pure computation, offline only
@@ -14,6 +15,7 @@
 
 use thiserror::Error;
 
+use super::filter::FilterSpec;
 use super::gains::Gains;
 use super::sampled::{SampledError, SampledLoop, SampledReport};
 use super::stability::{continuous, ContinuousReport, StabilityError};
@@ -28,6 +30,8 @@ pub struct LoopTiming {
     pub memory: usize,
     /// Periods before the drive applies a torque (0 on receipt, 1 at the next SYNC).
     pub torque_delay: usize,
+    /// The torque filter after the law (`[controller.filter]`; [`FilterSpec::NONE`] for none).
+    pub filter: FilterSpec,
 }
 
 /// Both verdicts on one gain set.
@@ -112,6 +116,7 @@ pub fn judge(gains: &Gains, plant: &Plant, timing: LoopTiming) -> Result<LoopVer
         timing.memory,
         timing.torque_delay,
     )?
+    .with_filter(&timing.filter)?
     .report();
     Ok(LoopVerdict {
         continuous,
@@ -195,6 +200,7 @@ mod tests {
         period: 0.006,
         memory: 6,
         torque_delay: 0,
+        filter: FilterSpec::NONE,
     };
 
     fn pid(kp: f64, ki: f64, kd: f64) -> Gains {

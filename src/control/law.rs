@@ -44,6 +44,16 @@
 //! Changing the kind of law (say PID → PII^½DD^½) is refused with [`LawError::KindChange`]:
 //! the fractional histories a new kind would need do not exist; build a new [`Law`] instead.
 //!
+//! # The torque filter
+//!
+//! [`Law::with_filter`] puts `[controller.filter]`'s notches and low-pass ([`super::filter`])
+//! between the sum of the terms `u` and the limit: the limit clips the filtered torque, and the
+//! conditional integration above judges the filtered torque — the filter's output this step is
+//! affine in `u`, `v = g·u + c`, so the hold rule reads `|v| > L` and `g·Δ·v > 0`, and the filter
+//! then takes the `u` chosen (`u` or `u − Δ`). A gain change re-seeds `Q` on `u`, before the
+//! filter, so the filter's input stays continuous too. Without a filter `(g, c) = (1, 0)` and
+//! every rule above is unchanged to the bit.
+//!
 //! # What a step must never do
 //!
 //! Allocate, lock, log, block or panic. Only [`Law::new`] allocates: it makes every table any
@@ -57,6 +67,7 @@
 
 use thiserror::Error;
 
+use super::filter::{Filter, FilterError, FilterSpec};
 use super::gains::Gains;
 use super::gl::{Differintegrator, GlError};
 use super::rules::{self, orders, Coefs, Terms};
@@ -83,6 +94,9 @@ pub enum LawError {
     /// The torque limit is not positive and finite.
     #[error("the torque limit must be positive and finite, got {0} N·m")]
     TorqueLimit(f64),
+    /// The torque filter cannot be built at the law's period.
+    #[error("[controller.filter]: {0}")]
+    Filter(#[from] FilterError),
     /// `set_gains` was asked to change the kind of law.
     #[error("cannot change the law from {from} to {to} while running: build a new law instead")]
     KindChange {
@@ -144,6 +158,9 @@ pub struct Law {
     demand: f64,
     /// Gains to install at the next step.
     pending: Option<Gains>,
+    /// The torque filter between the terms and the limit (the identity unless
+    /// [`Law::with_filter`]).
+    filter: Filter,
 }
 
 impl Law {
@@ -188,7 +205,26 @@ impl Law {
             saturated: false,
             demand: 0.0,
             pending: None,
+            filter: Filter::identity(),
         })
+    }
+
+    /// This law with the torque filter `spec` (`[controller.filter]`) between its terms and its
+    /// limit, discretised at the law's period ([`super::filter`]). Allocates nothing: the
+    /// filter's sections are fixed arrays.
+    pub fn with_filter(mut self, spec: &FilterSpec) -> Result<Law, LawError> {
+        self.filter = Filter::new(spec, self.period)?;
+        Ok(self)
+    }
+
+    /// The law of a validated `[controller]`: its gains, memory and filter, at sampling period
+    /// `period` with torque limit `torque_limit`.
+    pub fn of_controller(
+        c: &crate::config::ControllerConfig,
+        period: f64,
+        torque_limit: Option<f64>,
+    ) -> Result<Law, LawError> {
+        Law::new(c.gains, period, c.memory, torque_limit)?.with_filter(&c.filter)
     }
 
     /// Take the error `e_k` (rad) and return the torque `M_k` (N·m), after the limit.
@@ -220,7 +256,14 @@ impl Law {
             fi_out: self.frac_int_out,
             fi_next,
         };
-        let o = rules::step_limited(&self.coefs, self.limit, external_limit, &t);
+        let (o, filtered) = rules::step_through(
+            &self.coefs,
+            self.limit,
+            external_limit,
+            &t,
+            self.filter.peek(),
+        );
+        self.filter.step(o.u);
         if o.take {
             if let Some(d) = &mut self.frac_int {
                 d.push(e);
@@ -244,8 +287,8 @@ impl Law {
             self.integral = rules::reseed(&self.coefs, o.u, &t);
         }
         self.e_prev = e;
-        self.saturated = o.torque != o.u;
-        self.demand = o.u;
+        self.saturated = o.torque != filtered;
+        self.demand = filtered;
         o.torque
     }
 
@@ -303,6 +346,7 @@ impl Law {
         self.int_lag = 0;
         self.saturated = false;
         self.demand = 0.0;
+        self.filter.reset();
         for d in [&mut self.frac_int, &mut self.frac_der]
             .into_iter()
             .flatten()
@@ -317,8 +361,8 @@ impl Law {
         self.pending.unwrap_or(self.gains)
     }
 
-    /// The last step's torque before the law's limit, N·m (what the terms asked for; equal to
-    /// the returned torque unless [`Law::saturated`]).
+    /// The last step's torque before the law's limit, N·m (what the terms asked for, through the
+    /// torque filter if there is one; equal to the returned torque unless [`Law::saturated`]).
     pub fn demand(&self) -> f64 {
         self.demand
     }
@@ -341,5 +385,10 @@ impl Law {
     /// The torque limit, N·m, if any.
     pub fn torque_limit(&self) -> Option<f64> {
         self.limit
+    }
+
+    /// The torque filter between the terms and the limit.
+    pub fn filter(&self) -> &Filter {
+        &self.filter
     }
 }

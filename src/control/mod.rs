@@ -5,6 +5,7 @@
 //! built, never in its step, so the real-time loop can call it.
 
 pub mod design;
+pub mod filter;
 pub mod freq;
 pub mod gains;
 pub mod gate;
@@ -23,6 +24,7 @@ pub use freq::{
     closed_loop, closed_loop_at, controller_at, controller_response, log_space, loop_figures,
     open_loop, plant_response, FreqError, LoopFigures,
 };
+pub use filter::{Filter, FilterError, FilterSpec};
 pub use gains::{Criterion, Gains, PiLambdaDMuGains, PidGains, PiiddGains, TuneSpec};
 pub use gate::{gate, judge, GateRefusal, LoopTiming, LoopVerdict};
 pub use gl::{gl_weights, scaled_gl_weights, Differintegrator, GlError};

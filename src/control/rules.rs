@@ -149,6 +149,40 @@ pub(crate) fn step_limited(c: &Coefs, limit: Option<f64>, external: bool, t: &Te
     }
 }
 
+/// [`step_limited`] with a filter between the terms and the limit whose output this step is
+/// `g·u + c` ([`super::filter::Filter::peek`]): the hold is judged on the filtered torque (beyond
+/// the limit, and integrating pushes it further: `g·Δ·v > 0`), and the limit clips the filtered
+/// torque. `Outcome::u` is the law's torque before the filter (what the filter must take);
+/// the second value returned is the filtered torque before the limit. With `(g, c) = (1, 0)`
+/// it is [`step_limited`] to the bit.
+#[inline(always)]
+pub(crate) fn step_through(
+    c: &Coefs,
+    limit: Option<f64>,
+    external: bool,
+    t: &Terms,
+    (g, off): (f64, f64),
+) -> (Outcome, f64) {
+    let increment = c.ki_ts * t.e;
+    let held = held(c, t);
+    let delta = increment + c.kfi * (t.fi_next - t.fi_out);
+    let tentative = held + delta;
+    let v = g * tentative + off;
+    let take = !must_hold(limit, external, v, g * delta);
+    let u = if take { tentative } else { held };
+    let filtered = if take { v } else { g * held + off };
+    (
+        Outcome {
+            u,
+            torque: clip(limit, filtered),
+            take,
+            q: if take { t.q + increment } else { t.q },
+            fi_out: if take { t.fi_next } else { t.fi_out },
+        },
+        filtered,
+    )
+}
+
 /// The `Q` with which the coefficients `c` give the pre-limit torque `u` from the state `t`
 /// (its `q` ignored): a bumpless change of gains.
 #[inline(always)]

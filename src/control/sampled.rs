@@ -8,6 +8,8 @@
 //!   w_j^{(μ)}` are the fractional terms' Grünwald–Letnikov taps (none for a PID);
 //! - the plant's exact ZOH step ([`crate::plant::ZohStep`]): `G(x) = x (g₁ + g₂ x) / ((1 − x)(1 − φ x))`
 //!   with `φ = e^{−B T_s/J}`;
+//! - the torque filter after the law (`[controller.filter]`, [`super::filter`]): `F(x) = N_F/D_F`,
+//!   a product of biquads, so the controller is `C(x)·F(x)`;
 //! - `[drive].torque_apply`: on receipt (the torque computed at instant k acts from k) or at the
 //!   next SYNC (`x^1`, one more period).
 //!
@@ -52,6 +54,7 @@ use thiserror::Error;
 use super::loop_input::LoopInputError;
 use super::numeric::{bisect, golden_argmax};
 
+use super::filter::{Filter, FilterError, FilterSpec};
 use super::gains::Gains;
 use super::gl::gl_weights;
 use crate::config::TorqueApply;
@@ -71,6 +74,9 @@ pub enum SampledError {
         /// taps
         memory: usize,
     },
+    /// The torque filter cannot be built at the loop's period.
+    #[error("[controller.filter]: {0}")]
+    Filter(#[from] FilterError),
     /// The configuration has no `[plant]`.
     #[error(
         "the sampled loop needs a [plant] table (inertia, damping); this configuration has none"
@@ -134,6 +140,10 @@ impl SampledReport {
 /// The sampled closed loop of one law, plant, period, memory and torque timing.
 #[derive(Debug, Clone)]
 pub struct SampledLoop {
+    gains: Gains,
+    plant: Plant,
+    /// The torque filter after the law (`[controller.filter]`; the identity without one).
+    filter: Filter,
     period: f64,
     memory: usize,
     delay: usize,
@@ -386,6 +396,36 @@ impl SampledLoop {
         memory: usize,
         torque_delay: usize,
     ) -> Result<Self, SampledError> {
+        Self::build(gains, plant, period, memory, torque_delay, Filter::identity())
+    }
+
+    /// This loop with the torque filter `spec` after the law (module documentation): the
+    /// controller becomes `C(x)·F(x)`, its numerator and denominator multiplied by the filter's.
+    pub fn with_filter(self, spec: &FilterSpec) -> Result<Self, SampledError> {
+        let filter = Filter::new(spec, self.period)?;
+        Self::build(
+            &self.gains,
+            &self.plant,
+            self.period,
+            self.memory,
+            self.delay,
+            filter,
+        )
+    }
+
+    /// The torque filter after the law.
+    pub fn filter(&self) -> &Filter {
+        &self.filter
+    }
+
+    fn build(
+        gains: &Gains,
+        plant: &Plant,
+        period: f64,
+        memory: usize,
+        torque_delay: usize,
+        filter: Filter,
+    ) -> Result<Self, SampledError> {
         super::loop_input::check(gains, plant)?;
         let ts = period;
         let (kp, ki, kd, frac) = match *gains {
@@ -426,6 +466,8 @@ impl SampledLoop {
         } else {
             (poly_a, vec![1.0])
         };
+        let (nf, df) = filter.polynomials();
+        let (nc, dc) = (mul(&nc, &nf), mul(&dc, &df));
         let dg = [1.0, -(1.0 + phi), phi];
         let mut ng = vec![0.0; 1 + torque_delay];
         ng.extend([g1, g2]);
@@ -435,6 +477,9 @@ impl SampledLoop {
             q.pop();
         }
         Ok(Self {
+            gains: *gains,
+            plant: *plant,
+            filter,
             period,
             memory,
             delay: torque_delay,
@@ -456,6 +501,7 @@ impl SampledLoop {
             period: config.controller.period,
             memory: config.controller.memory,
             torque_delay: torque_delay(config.drive.torque_apply),
+            filter: config.controller.filter,
         }
     }
 
@@ -469,7 +515,8 @@ impl SampledLoop {
             c.period,
             c.memory,
             torque_delay(config.drive.torque_apply),
-        )
+        )?
+        .with_filter(&c.filter)
     }
 
     /// `Q(x)`, ascending powers of `x = z⁻¹` (module documentation): `Q(0) = 1`.
@@ -495,7 +542,7 @@ impl SampledLoop {
         if self.ki != 0.0 {
             c += self.ki * ts / (1.0 - x);
         }
-        c
+        c * self.filter.at(x)
     }
 
     /// The open loop `L(e^{jωT_s})` (controller, ZOH plant, torque delay).

@@ -195,7 +195,7 @@ impl Predictor {
         spec.plant = config.plant.ok_or(SimError::NoPlant)?;
         spec.real_world = RealWorld::default();
         let c = &spec.controller;
-        let shadow = Law::new(c.gains, c.period, c.memory, c.torque_limit)?;
+        let shadow = Law::of_controller(c, c.period, c.torque_limit)?;
         Ok(Self {
             shadow,
             exact: true,

@@ -25,11 +25,13 @@ mod record;
 /// the open loop's gain crossover (rad/s), its phase margin (degrees) and the closed loop's
 /// −3 dB bandwidth (rad/s). The loop as it runs, for each config with [plant]: L(e^{jωTs}) of
 /// the law as discretised ([controller].period, memory), the zero-order-hold plant and
-/// [drive].torque_apply, on 0 < ω ≤ π/Ts: its crossover, phase margin, gain margin, peak
+/// [drive].torque_apply, and the torque filter [controller.filter] (notches, low-pass) after the
+/// law, on 0 < ω ≤ π/Ts: its crossover, phase margin, gain margin, peak
 /// sensitivity M_s and delay margin in periods — or UNSTABLE as sampled with its spectral radius
 /// (where computed), where margins mean nothing. The figures controller.svg and closed-loop.svg
 /// (the paper's Figs. 5 and 6; controller.svg alone, Figs. 2 and 9) are the continuous ideal;
-/// sampled.svg (--sampled) is the loop as it runs. Without [plant] only the controller's C(jω) is given. The stability verdicts and the
+/// sampled.svg (--sampled) is the loop as it runs, filter included (the continuous ideal is
+/// the law alone). Without [plant] only the controller's C(jω) is given. The stability verdicts and the
 /// daemon's gate are `fracaxis stability`'s.
 ///
 /// Measured (--record CSV, one --config: the configuration the move ran with): from the move

@@ -133,7 +133,9 @@ pub fn run(a: Args) -> CliResult {
     let c = &config.controller;
     let delay = torque_delay(config.drive.torque_apply);
     let own = simulate(&spec, false)?.metrics;
-    let own_report = SampledLoop::new(&c.gains, &plant, c.period, c.memory, delay)?.report();
+    let own_report = SampledLoop::new(&c.gains, &plant, c.period, c.memory, delay)?
+        .with_filter(&c.filter)?
+        .report();
 
     let mut given: Vec<(String, Bound)> = vec![
         ("m_max".into(), Bound::Relative(5.0)),
@@ -197,7 +199,9 @@ pub fn run(a: Args) -> CliResult {
     for law in LawKind::ALL {
         let outcome = optimise(&problem, law, &search)?;
         let report =
-            SampledLoop::new(&outcome.best.gains, &plant, c.period, c.memory, delay)?.report();
+            SampledLoop::new(&outcome.best.gains, &plant, c.period, c.memory, delay)?
+                .with_filter(&c.filter)?
+                .report();
         let gate = gate_verdict(&config, &outcome.best.gains);
         rows.push(Row {
             outcome,

@@ -97,6 +97,7 @@ pub fn run(a: Args) -> CliResult {
         period: c.period,
         memory: c.memory,
         torque_delay: delay,
+        filter: c.filter,
     };
     let spec = DesignSpec {
         crossover: a.crossover,
@@ -128,7 +129,9 @@ pub fn run(a: Args) -> CliResult {
         },
     };
     let judge = |file, name: String, g: Gains| -> Result<Design, Box<dyn std::error::Error>> {
-        let report = SampledLoop::new(&g, &plant, c.period, c.memory, delay)?.report();
+        let report = SampledLoop::new(&g, &plant, c.period, c.memory, delay)?
+            .with_filter(&c.filter)?
+            .report();
         let refusal = gate(&g, &plant, timing, max_ms).err();
         Ok(Design {
             file,

@@ -241,6 +241,7 @@ fn check_divergence(c: &Config, spec: &SimSpec, m: &Metrics) -> Result<(), Strin
     let cc = &spec.controller;
     let delay = torque_delay(spec.torque_apply);
     let report = SampledLoop::new(&cc.gains, &plant, cc.period, cc.memory, delay)
+        .and_then(|l| l.with_filter(&cc.filter))
         .map_err(|e| format!("{}: {e}", c.path.display()))?
         .report();
     let timing = format!(
