@@ -44,7 +44,11 @@ fn a_filtered_law_never_allocates() {
         let mut sink = 0.0;
         let ((), events) = counting_alloc::count(|| {
             for k in 0..20_000 {
-                let e = if k < 5_000 { 2.0 } else { (k as f64 * 0.01).sin() };
+                let e = if k < 5_000 {
+                    2.0
+                } else {
+                    (k as f64 * 0.01).sin()
+                };
                 sink += law.step(e);
                 if k == 10_000 {
                     law.set_gains(Gains::Piidd(g.scaled(0.46))).unwrap();

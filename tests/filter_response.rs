@@ -92,7 +92,10 @@ fn the_lowpass_is_the_first_order_lag_through_the_bilinear_map() {
             let omega = k * (w * TS / 2.0).tan();
             let want = 1.0 / num_complex::Complex64::new(1.0, omega / wc);
             let got = f.response(w, TS);
-            assert!((got - want).norm() < 1e-12, "fc {fc}, {hz} Hz: {got} vs {want}");
+            assert!(
+                (got - want).norm() < 1e-12,
+                "fc {fc}, {hz} Hz: {got} vs {want}"
+            );
         }
         // −3 dB exactly at the corner (prewarped there).
         assert!((gain(&f, fc) - 0.5f64.sqrt()).abs() < 1e-12);
@@ -313,15 +316,19 @@ fn the_configuration_takes_notches_and_a_lowpass_and_names_the_key_it_refuses() 
     ] {
         let e = parse(text).unwrap_err();
         assert!(
-            e.key.as_ref().is_some_and(|k| k.is("controller.filter", key)),
+            e.key
+                .as_ref()
+                .is_some_and(|k| k.is("controller.filter", key)),
             "{text}: {e}"
         );
         assert!(e.line.is_some(), "{text}: {e}");
     }
-    let many = vec!["{ frequency = 40.0, depth = -20.0, width = 10.0 }"; MAX_NOTCHES + 1].join(", ");
+    let many = ["{ frequency = 40.0, depth = -20.0, width = 10.0 }"; MAX_NOTCHES + 1].join(", ");
     let e = parse(&format!("notch = [{many}]")).unwrap_err();
     assert!(
-        e.key.as_ref().is_some_and(|k| k.is("controller.filter", "notch")),
+        e.key
+            .as_ref()
+            .is_some_and(|k| k.is("controller.filter", "notch")),
         "{e}"
     );
     // An unknown key is refused.

@@ -409,12 +409,20 @@ impl Check<'_> {
                 (Some(w), None) => Width::Hz(w),
                 (None, Some(q)) => {
                     if !(q.is_finite() && q > 0.0) {
-                        return Err(self.err(T, "notch", format!("{at}.q must be positive and finite, got {q}")));
+                        return Err(self.err(
+                            T,
+                            "notch",
+                            format!("{at}.q must be positive and finite, got {q}"),
+                        ));
                     }
                     Width::Q(q)
                 }
                 _ => {
-                    return Err(self.err(T, "notch", format!("{at} needs exactly one of width (Hz) and q (frequency/width)")))
+                    return Err(self.err(
+                        T,
+                        "notch",
+                        format!("{at} needs exactly one of width (Hz) and q (frequency/width)"),
+                    ))
                 }
             };
             let notch = Notch {

@@ -26,6 +26,10 @@
 //! Every design is verified by [`SampledLoop::report`]: the reported crossover and phase margin
 //! are those asked for (to the report's own accuracy), or the design is refused.
 //!
+//! A torque filter after the law (`[controller.filter]`, [`DesignSpec::filter`]) is part of the
+//! loop placed: `L = C·F·G·x^d`, so the crossover and margin asked for are the filtered loop's.
+//! The rule does not propose a notch (a resonance to notch needs a two-mass plant).
+//!
 //! Pure computation, offline.
 
 use std::f64::consts::PI;
@@ -33,6 +37,7 @@ use std::f64::consts::PI;
 use num_complex::Complex64;
 use thiserror::Error;
 
+use super::filter::FilterSpec;
 use super::gains::{Criterion, Gains, PidGains, TuneSpec};
 use super::gate::{gate, LoopTiming};
 use super::sampled::{SampledError, SampledLoop, SampledReport};
@@ -68,6 +73,9 @@ pub struct DesignSpec {
     /// Taps of C_H's and C_L's half-order filters (`[controller].memory`), for the gate's verdict
     /// on them; used only with `rho`.
     pub memory: usize,
+    /// The torque filter after the law (`[controller.filter]`): part of the loop the PID is
+    /// placed on, so the margin asked for is the filtered loop's.
+    pub filter: FilterSpec,
 }
 
 impl Default for DesignSpec {
@@ -79,6 +87,7 @@ impl Default for DesignSpec {
             max_sensitivity: 2.0,
             rho: None,
             memory: 6,
+            filter: FilterSpec::NONE,
         }
     }
 }
@@ -106,6 +115,27 @@ pub fn pid_at(
     pm_deg: f64,
     corner_ratio: f64,
 ) -> Result<PidGains, DesignError> {
+    pid_at_filtered(
+        plant,
+        period,
+        torque_delay,
+        wc,
+        pm_deg,
+        corner_ratio,
+        &FilterSpec::NONE,
+    )
+}
+
+/// [`pid_at`] on the loop with the torque filter `filter` after the law: `L = C·F·G·x^d`.
+pub fn pid_at_filtered(
+    plant: &Plant,
+    period: f64,
+    torque_delay: usize,
+    wc: f64,
+    pm_deg: f64,
+    corner_ratio: f64,
+    filter: &FilterSpec,
+) -> Result<PidGains, DesignError> {
     let nyquist = PI / period;
     if !(wc.is_finite() && wc > 0.0 && wc < nyquist) {
         return Err(DesignError::Request(format!(
@@ -113,13 +143,15 @@ pub fn pid_at(
         )));
     }
     check_request(pm_deg, corner_ratio, None)?;
-    // G(x)·x^d, read off the project's sampled loop with a unit gain.
+    // F(x)·G(x)·x^d, read off the project's sampled loop with a unit gain.
     let unit = Gains::Pid(PidGains {
         kp: 1.0,
         ki: 0.0,
         kd: 0.0,
     });
-    let g = SampledLoop::new(&unit, plant, period, 1, torque_delay)?.open_loop(wc);
+    let g = SampledLoop::new(&unit, plant, period, 1, torque_delay)?
+        .with_filter(filter)?
+        .open_loop(wc);
     let target = Complex64::from_polar(1.0, (pm_deg - 180.0).to_radians()) / g;
     let x = Complex64::from_polar(1.0, -wc * period);
     let wi = wc / corner_ratio;
@@ -172,15 +204,18 @@ fn verified(
     wc: f64,
     spec: &DesignSpec,
 ) -> Result<Designed, DesignError> {
-    let gains = pid_at(
+    let gains = pid_at_filtered(
         plant,
         period,
         torque_delay,
         wc,
         spec.phase_margin_deg,
         spec.corner_ratio,
+        &spec.filter,
     )?;
-    let report = SampledLoop::new(&Gains::Pid(gains), plant, period, 1, torque_delay)?.report();
+    let report = SampledLoop::new(&Gains::Pid(gains), plant, period, 1, torque_delay)?
+        .with_filter(&spec.filter)?
+        .report();
     if !report.stable {
         return Err(DesignError::Request(format!(
             "the PID placed at {wc:.4} rad/s, {}° (kp {:.4e}, ki {:.4e}, kd {:.4e}) gives an \
@@ -228,7 +263,7 @@ pub fn design_pid(
         period,
         memory: spec.memory,
         torque_delay,
-        filter: crate::control::FilterSpec::NONE,
+        filter: spec.filter,
     };
     let ok = |wc: f64| {
         verified(plant, period, torque_delay, wc, spec)

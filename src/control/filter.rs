@@ -113,7 +113,9 @@ pub enum FilterError {
         nyquist: f64,
     },
     /// A notch's width not in (0, Nyquist).
-    #[error("notch width = {value} Hz must be above 0 and below the Nyquist frequency {nyquist} Hz")]
+    #[error(
+        "notch width = {value} Hz must be above 0 and below the Nyquist frequency {nyquist} Hz"
+    )]
     Width {
         /// Hz
         value: f64,
@@ -121,7 +123,9 @@ pub enum FilterError {
         nyquist: f64,
     },
     /// A notch's depth not below 0 dB.
-    #[error("notch depth = {0} dB must be below 0 dB (a gain < 1 at the centre; -inf for a full notch)")]
+    #[error(
+        "notch depth = {0} dB must be below 0 dB (a gain < 1 at the centre; -inf for a full notch)"
+    )]
     Depth(f64),
     /// The sampling period is not positive and finite.
     #[error("the filter's period must be positive and finite, got {0} s")]
@@ -204,7 +208,7 @@ fn notch_section(n: &Notch, period: f64, nyquist: f64) -> Result<Section, Filter
             nyquist,
         });
     }
-    if !(n.depth_db < 0.0) {
+    if n.depth_db.is_nan() || n.depth_db >= 0.0 {
         return Err(FilterError::Depth(n.depth_db));
     }
     let width = n.width_hz();

@@ -20,11 +20,11 @@ pub mod stability;
 pub mod step_response;
 pub mod tuning;
 
+pub use filter::{Filter, FilterError, FilterSpec};
 pub use freq::{
     closed_loop, closed_loop_at, controller_at, controller_response, log_space, loop_figures,
     open_loop, plant_response, FreqError, LoopFigures,
 };
-pub use filter::{Filter, FilterError, FilterSpec};
 pub use gains::{Criterion, Gains, PiLambdaDMuGains, PidGains, PiiddGains, TuneSpec};
 pub use gate::{gate, judge, GateRefusal, LoopTiming, LoopVerdict};
 pub use gl::{gl_weights, scaled_gl_weights, Differintegrator, GlError};

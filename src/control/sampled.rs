@@ -396,7 +396,14 @@ impl SampledLoop {
         memory: usize,
         torque_delay: usize,
     ) -> Result<Self, SampledError> {
-        Self::build(gains, plant, period, memory, torque_delay, Filter::identity())
+        Self::build(
+            gains,
+            plant,
+            period,
+            memory,
+            torque_delay,
+            Filter::identity(),
+        )
     }
 
     /// This loop with the torque filter `spec` after the law (module documentation): the

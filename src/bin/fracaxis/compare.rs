@@ -171,6 +171,7 @@ pub fn run(a: Args) -> CliResult {
         _ => {
             let spec = DesignSpec {
                 max_sensitivity: limits.ms,
+                filter: c.filter,
                 ..DesignSpec::default()
             };
             let d = design_pid(&plant, c.period, delay, &spec)?;
@@ -198,10 +199,9 @@ pub fn run(a: Args) -> CliResult {
     let mut rows = Vec::new();
     for law in LawKind::ALL {
         let outcome = optimise(&problem, law, &search)?;
-        let report =
-            SampledLoop::new(&outcome.best.gains, &plant, c.period, c.memory, delay)?
-                .with_filter(&c.filter)?
-                .report();
+        let report = SampledLoop::new(&outcome.best.gains, &plant, c.period, c.memory, delay)?
+            .with_filter(&c.filter)?
+            .report();
         let gate = gate_verdict(&config, &outcome.best.gains);
         rows.push(Row {
             outcome,

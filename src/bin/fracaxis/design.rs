@@ -106,6 +106,7 @@ pub fn run(a: Args) -> CliResult {
         max_sensitivity: max_ms,
         rho: Some(a.rho.unwrap_or(PAPER_RHO)),
         memory: c.memory,
+        filter: c.filter,
     };
     let d = design_pid(&plant, c.period, delay, &spec)?;
     // ρ: as asked; else the paper's where the gate admits its designs; else one it admits.
