@@ -5,6 +5,7 @@
 //! built, never in its step, so the real-time loop can call it.
 
 pub mod design;
+pub mod filter;
 pub mod freq;
 pub mod gains;
 pub mod gate;
@@ -19,6 +20,7 @@ pub mod stability;
 pub mod step_response;
 pub mod tuning;
 
+pub use filter::{Filter, FilterError, FilterSpec};
 pub use freq::{
     closed_loop, closed_loop_at, controller_at, controller_response, log_space, loop_figures,
     open_loop, plant_response, FreqError, LoopFigures,

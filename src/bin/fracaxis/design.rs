@@ -97,6 +97,7 @@ pub fn run(a: Args) -> CliResult {
         period: c.period,
         memory: c.memory,
         torque_delay: delay,
+        filter: c.filter,
     };
     let spec = DesignSpec {
         crossover: a.crossover,
@@ -105,6 +106,7 @@ pub fn run(a: Args) -> CliResult {
         max_sensitivity: max_ms,
         rho: Some(a.rho.unwrap_or(PAPER_RHO)),
         memory: c.memory,
+        filter: c.filter,
     };
     let d = design_pid(&plant, c.period, delay, &spec)?;
     // ρ: as asked; else the paper's where the gate admits its designs; else one it admits.
@@ -128,7 +130,9 @@ pub fn run(a: Args) -> CliResult {
         },
     };
     let judge = |file, name: String, g: Gains| -> Result<Design, Box<dyn std::error::Error>> {
-        let report = SampledLoop::new(&g, &plant, c.period, c.memory, delay)?.report();
+        let report = SampledLoop::new(&g, &plant, c.period, c.memory, delay)?
+            .with_filter(&c.filter)?
+            .report();
         let refusal = gate(&g, &plant, timing, max_ms).err();
         Ok(Design {
             file,
