@@ -15,12 +15,8 @@
 //! The rotor runs in lockstep (`[drive].lockstep`): the emulated VM's stalls cost time, not
 //! exchanges. The tests share the interface, so they run one at a time.
 
-use std::fs::File;
-use std::io::{BufRead, BufReader, Write};
 use std::os::unix::net::UnixStream;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
-use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
@@ -29,27 +25,19 @@ use serde_json::Value;
 mod procs;
 #[path = "support/raw_can.rs"]
 mod raw_can;
+#[path = "support/rig.rs"]
+mod rig;
 
-use procs::{fracaxis_bin, iface, serial, socket_path, OnDrop, Proc};
+use procs::{iface, serial, socket_path};
 use raw_can::{Capture, Frame};
+use rig::Rig;
 
 const SYNC: u32 = 0x080;
 /// When the rotor's injected fault fires, s after it starts: well after bring-up on a slow VM.
 const FAULT_AT: f64 = 40.0;
 
-static N: AtomicU32 = AtomicU32::new(0);
-
-/// The daemon and the rotor on a configuration of `axes` (name, node, J, B), in a fresh
-/// directory.
-struct Rig {
-    dir: PathBuf,
-    socket: PathBuf,
-    // Drop order: the daemon first (the SYNC producer), then the rotor.
-    daemon: Proc,
-    _rotor: Proc,
-}
-
-fn config_text(dir: &Path, socket: &Path, policy: &str, axes: &[(&str, u8, f64, f64)]) -> String {
+/// A configuration of `axes` (name, node, J, B) with its files in `dir`.
+fn config_text(dir: &Path, policy: &str, axes: &[(&str, u8, f64, f64)]) -> String {
     let mut s = format!(
         "[controller]\nlaw = \"piidd\"\nperiod = 0.006\nmemory = 6\n\n\
          [controller.tune]\nkp = 0.25\nki = 0.005\nkd = 0.035\nrho = 4.0\ncriterion = \"H\"\n\n\
@@ -61,7 +49,7 @@ fn config_text(dir: &Path, socket: &Path, policy: &str, axes: &[(&str, u8, f64, 
          [daemon]\nsocket = {:?}\nrecords = {:?}\nlog_level = \"info\"\nfault_policy = {policy:?}\n\n\
          [safety]\noverrun_limit = 1000\n",
         iface(),
-        socket.display().to_string(),
+        socket_path(dir).display().to_string(),
         dir.join("records").display().to_string(),
     );
     for (name, node, j, b) in axes {
@@ -73,74 +61,19 @@ fn config_text(dir: &Path, socket: &Path, policy: &str, axes: &[(&str, u8, f64, 
 }
 
 impl Rig {
+    /// The daemon and one rotor process serving every node of `axes` (name, node, J, B), in a
+    /// fresh directory; wait until every axis holds.
     fn start(policy: &str, axes: &[(&str, u8, f64, f64)], rotor_args: &[&str]) -> Self {
-        let dir = std::env::temp_dir().join(format!(
-            "can-axes-{}-{}",
-            std::process::id(),
-            N.fetch_add(1, Ordering::Relaxed)
-        ));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(dir.join("records")).unwrap();
-        let socket = socket_path(&dir);
-        let config = dir.join("fracaxis.toml");
-        std::fs::write(&config, config_text(&dir, &socket, policy, axes)).unwrap();
-        let nodes: Vec<String> = axes.iter().map(|a| a.1.to_string()).collect();
-        let rotor = Proc::new(
-            Command::new(env!("CARGO_BIN_EXE_virtual-rotor"))
-                .args(["--interface", &iface(), "--lockstep", "--node-id"])
-                .arg(nodes.join(","))
-                .arg("--config")
-                .arg(&config)
-                .args(rotor_args)
-                .stdout(Stdio::null())
-                .stderr(Stdio::from(File::create(dir.join("rotor.log")).unwrap()))
-                .spawn()
-                .expect("start virtual-rotor"),
-            OnDrop::Terminate(Duration::from_secs(10)),
-        );
-        // The rotor up before the daemon looks for its nodes' boot-ups or heartbeats.
-        for a in axes {
-            procs::await_heard(a.1);
-        }
-        let daemon = Proc::new(
-            Command::new(fracaxis_bin())
-                .args(["run", "--config"])
-                .arg(&config)
-                .env("RUST_LOG", "info")
-                .stdout(Stdio::null())
-                .stderr(Stdio::from(File::create(dir.join("daemon.log")).unwrap()))
-                .spawn()
-                .expect("start fracaxis run"),
-            OnDrop::Terminate(Duration::from_secs(10)),
-        );
-        let mut rig = Rig {
-            dir,
-            socket,
-            daemon,
-            _rotor: rotor,
-        };
+        let dir = rig::fresh_dir();
+        let config = config_text(&dir, policy, axes);
+        let nodes: Vec<u8> = axes.iter().map(|a| a.1).collect();
+        let args: Vec<&str> = std::iter::once("--lockstep")
+            .chain(rotor_args.iter().copied())
+            .collect();
+        let mut rig = Rig::spawn(dir, &config, &nodes, &args);
         let names: Vec<&str> = axes.iter().map(|a| a.0).collect();
         rig.wait_states(&names, "holding", procs::PROCESS_START);
         rig
-    }
-
-    fn fail(&self, what: &str) -> ! {
-        let read = |f: &str| std::fs::read_to_string(self.dir.join(f)).unwrap_or_default();
-        panic!(
-            "{what}\n--- daemon log ---\n{}\n--- rotor log ---\n{}",
-            read("daemon.log"),
-            read("rotor.log")
-        );
-    }
-
-    fn request(&self, line: &str) -> Value {
-        let s = UnixStream::connect(&self.socket)
-            .unwrap_or_else(|e| self.fail(&format!("connect: {e}")));
-        s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
-        (&s).write_all(format!("{line}\n").as_bytes()).unwrap();
-        let mut reply = String::new();
-        BufReader::new(&s).read_line(&mut reply).unwrap();
-        serde_json::from_str(&reply).unwrap_or_else(|e| self.fail(&format!("{reply:?}: {e}")))
     }
 
     /// The state word of each axis (`ctl status` of all).

@@ -6,7 +6,8 @@
 //! `BaseNode402.homing()` (a master not written here, `pycanopen_homing.py`), each making 0x6064
 //! read the 0x607C written. Run through `scripts/can-tests`. Each test has its own node ID.
 
-use std::process::{Child, Command, Stdio};
+use std::path::Path;
+use std::process::{Command, Stdio};
 use std::time::Duration;
 
 use fracaxis::bus::socketcan::SocketCanBus;
@@ -19,33 +20,25 @@ use fracaxis::drive::{BringUpCause, Drive, DriveFault, DriveSettings, Feedback, 
 mod probe;
 #[path = "support/procs.rs"]
 mod procs;
+#[path = "support/rig.rs"]
+mod rig;
 
-use procs::iface;
+use procs::{iface, OnDrop, Proc};
 
-/// A lockstep rotor process on `node` with config/pid.toml (period 6 ms); killed on drop.
-struct Rotor(Child);
-
-impl Rotor {
-    fn start(node: u8) -> Self {
-        let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/pid.toml");
-        let child = Command::new(env!("CARGO_BIN_EXE_virtual-rotor"))
-            .args(["--interface", &iface(), "--lockstep", "--node-id"])
-            .arg(node.to_string())
-            .args(["--config", config])
-            .stdout(Stdio::null())
+/// A lockstep rotor process on `node` with config/pid.toml (period 6 ms), heard on the bus;
+/// killed on drop.
+fn start_rotor(node: u8) -> Proc {
+    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/pid.toml");
+    let rotor = Proc::new(
+        rig::rotor_command(&[node], Path::new(config))
+            .arg("--lockstep")
             .stderr(Stdio::inherit())
             .spawn()
-            .expect("start virtual-rotor");
-        procs::await_heard(node);
-        Self(child)
-    }
-}
-
-impl Drop for Rotor {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
+            .expect("start virtual-rotor"),
+        OnDrop::Kill,
+    );
+    procs::await_heard(node);
+    rotor
 }
 
 /// Generous timeouts: the VM's emulated CPU is slow.
@@ -76,7 +69,7 @@ fn bring_up(node: NodeId, period: f64) -> Drive<SocketCanBus> {
 #[ignore = "needs vcan0: run through scripts/with-vcan"]
 fn commissioning_objects_are_written_and_the_rotor_enables() {
     let node = NodeId::new(21).unwrap();
-    let _rotor = Rotor::start(21);
+    let _rotor = start_rotor(21);
     let mut d = bring_up(node, 0.006);
     let bus = d.bus_mut();
     // CiA 301 0x1006 in µs; CiA 402 0x60C2 = 6·10⁻³ s; 0x607E = 0xC0 (reversed).
@@ -97,7 +90,7 @@ fn commissioning_objects_are_written_and_the_rotor_enables() {
 #[ignore = "needs vcan0: run through scripts/with-vcan"]
 fn a_rotor_whose_period_differs_from_0x60c2_refuses_with_emcy_6320() {
     let node = NodeId::new(22).unwrap();
-    let _rotor = Rotor::start(22);
+    let _rotor = start_rotor(22);
     // The host writes 2 ms; the rotor's configuration says 6 ms.
     let mut d = bring_up(node, 0.002);
     assert_eq!(
@@ -118,7 +111,7 @@ fn a_rotor_whose_period_differs_from_0x60c2_refuses_with_emcy_6320() {
 #[ignore = "needs vcan0: run through scripts/with-vcan"]
 fn homing_37_at_bring_up_makes_0x6064_read_the_home_offset() {
     let node = NodeId::new(23).unwrap();
-    let _rotor = Rotor::start(23);
+    let _rotor = start_rotor(23);
     let mut sdo = SdoWrites::default();
     assert!(sdo.push(SdoWrite::new(0x607C, 0, SdoType::I32, -123_456, "home offset", 1).unwrap()));
     let s = DriveSettings {
@@ -169,7 +162,7 @@ fn homing_37_at_bring_up_makes_0x6064_read_the_home_offset() {
 #[test]
 #[ignore = "needs vcan0: run through scripts/with-vcan"]
 fn python_canopen_base_node_402_homes_the_rotor() {
-    let _rotor = Rotor::start(24);
+    let _rotor = start_rotor(24);
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/pycanopen_homing.py");
     let eds = concat!(env!("CARGO_MANIFEST_DIR"), "/virtual-rotor.eds");
     let out = Command::new("python3")

@@ -10,27 +10,29 @@
 //! daemon's earlier output. All tests share vcan0 and node 1, and the rotor in lockstep advances
 //! on every SYNC on the wire, so they run one at a time (a process-wide lock).
 
-use std::fs::File;
-use std::io::{BufRead, BufReader, Write};
 use std::os::unix::net::UnixStream;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
-use std::sync::atomic::{AtomicU32, Ordering};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use fracaxis::axis::service::{AxisState, AxisStatus};
 use fracaxis::bus::socketcan::SocketCanBus;
-use fracaxis::bus::{BusEvent, CanBus};
-use fracaxis::canopen::{NodeId, SdoClient, SdoOutcome};
+use fracaxis::canopen::cia402::SW_TARGET_USED;
+use fracaxis::canopen::{Cia402State, NodeId};
 use serde_json::Value;
 
+#[path = "../../tests/support/sdo_probe.rs"]
+mod probe;
 #[path = "support/procs.rs"]
 mod procs;
 #[path = "support/raw_can.rs"]
 mod raw_can;
+#[path = "support/rig.rs"]
+mod rig;
 
-use procs::{fracaxis_bin, iface, serial, socket_path, OnDrop, Proc};
+use procs::{fracaxis_bin, iface, serial};
 use raw_can::{Capture, Frame};
+use rig::{Rig, HB_FACTOR, HB_MS, TPDO_LIMIT};
 
 const RPDO1: u32 = 0x201;
 const TPDO1: u32 = 0x181;
@@ -43,23 +45,9 @@ const SYNC: u32 = 0x080;
 const CPR: f64 = 1_048_576.0;
 /// Ts of the presets, s.
 const TS: f64 = 0.006;
-/// The tests' heartbeat period (both ways), ms, and the periods until one is lost.
-const HB_MS: u32 = 250;
-const HB_FACTOR: u32 = 8;
-/// The tests' consecutive missing TPDO1s before the fault.
-const TPDO_LIMIT: usize = 3;
-/// The tests' TPDO window after SYNC, µs. The rotor runs in lockstep and the daemon is told so
-/// (`[drive].lockstep`): it may wait past the period, so the emulated VM's stalls cost time, not
-/// exchanges; a missing TPDO then means the rotor really did not answer.
-const TPDO_TIMEOUT_US: u32 = 100_000;
 /// When the fixed-time injections (--fault-at, --stop-heartbeat-at) fire, s after the rotor starts:
 /// well after bring-up even on a slow VM.
 const INJECT_AT: f64 = 40.0;
-
-fn preset(name: &str) -> String {
-    let p = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/").to_string() + name;
-    std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("read {p}: {e}"))
-}
 
 /// The calling thread at SCHED_FIFO `priority` while this lives (best effort: without the
 /// privilege it stays where it was and says so), back to SCHED_OTHER when dropped.
@@ -92,64 +80,16 @@ impl Drop for FifoPriority {
     }
 }
 
-/// The rotor, the daemon, their files.
-struct Rig {
-    dir: PathBuf,
-    config: PathBuf,
-    socket: PathBuf,
-    records: PathBuf,
-    log: PathBuf,
-    rotor_started: Instant,
-    // Drop order: the daemon first (it is the SYNC producer), then the rotor.
-    daemon: Proc,
-    rotor: Proc,
-}
-
-static RIG_N: AtomicU32 = AtomicU32::new(0);
-
-/// The preset `base` (whose last table is `[drive]`) with the test's `[drive]` additions, a
-/// `[daemon]` table pointing into a fresh directory, and a `[safety]` table ending in `extra`
-/// (lines of `[safety]` keys).
-fn write_config(dir: &Path, base: &str, drive_extra: &str, extra: &str) -> PathBuf {
-    let text = config_text_with(dir, base, drive_extra, extra);
-    let path = dir.join("fracaxis.toml");
-    std::fs::write(&path, text).unwrap();
-    path
-}
-
+/// The rig's configuration on the preset `base` with `extra` lines of `[safety]` keys.
 fn config_text(dir: &Path, base: &str, extra: &str) -> String {
-    config_text_with(dir, base, "", extra)
-}
-
-/// [`config_text`] with `drive_extra` (lines of `[drive]` keys) added to the preset's `[drive]`.
-fn config_text_with(dir: &Path, base: &str, drive_extra: &str, extra: &str) -> String {
-    let base = preset(base) + drive_extra;
-    assert!(
-        base.rfind("[drive]") > base.rfind("[sim]"),
-        "the preset must end with [drive]"
-    );
-    format!(
-        "{base}interface = {:?}\n# The VM's CPU is emulated: lockstep, and the TPDO may take its time.\n\
-         lockstep = true\ntpdo_timeout_us = {TPDO_TIMEOUT_US}\n\
-         # A cold VM loads the rotor's binary slowly: wait for its boot-up.\nboot_timeout_ms = 30000\n\
-         # Its scheduling stalls reach 0.3 s: supervision with room ({HB_MS} ms × {HB_FACTOR}, \
-         {TPDO_LIMIT} TPDOs).\nheartbeat_ms = {HB_MS}\nhost_heartbeat_ms = {HB_MS}\n\
-         heartbeat_timeout_factor = {HB_FACTOR}\ntpdo_missing_limit = {TPDO_LIMIT}\n\n\
-         [daemon]\nsocket = {:?}\nrecords = {:?}\nstate = {:?}\nlog_level = \"info\"\n\n\
-         # The VM's loop overruns often; only the tests' own faults may end it.\n\
-         [safety]\noverrun_limit = 1000\n{extra}",
-        iface(),
-        socket_path(dir).display().to_string(),
-        dir.join("records").display().to_string(),
-        dir.join("state").display().to_string(),
-    )
+    rig::config_text(dir, base, "", "", extra)
 }
 
 impl Rig {
     /// Start the rotor (node 1, with `rotor_args`) and the daemon on `base` + `extra`; wait until
     /// the daemon reports holding.
     fn start(base: &str, extra: &str, rotor_args: &[&str]) -> Self {
-        let mut rig = Self::spawn(base, extra, rotor_args);
+        let mut rig = Self::spawn_on(base, extra, rotor_args);
         rig.wait_state("holding", procs::PROCESS_START);
         eprintln!(
             "daemon holding {:.1} s after the rotor started",
@@ -159,11 +99,11 @@ impl Rig {
     }
 
     /// Start the rotor and the daemon; do not wait.
-    fn spawn(base: &str, extra: &str, rotor_args: &[&str]) -> Self {
+    fn spawn_on(base: &str, extra: &str, rotor_args: &[&str]) -> Self {
         Self::spawn_with(base, "", extra, rotor_args)
     }
 
-    /// [`Rig::spawn`] with `drive_extra` lines in the preset's `[drive]`.
+    /// [`Rig::spawn_on`] with `drive_extra` lines in the preset's `[drive]`.
     fn spawn_with(base: &str, drive_extra: &str, extra: &str, rotor_args: &[&str]) -> Self {
         Self::spawn_prepared(base, drive_extra, extra, rotor_args, |_| {})
     }
@@ -177,143 +117,17 @@ impl Rig {
         rotor_args: &[&str],
         prepare: impl FnOnce(&Path),
     ) -> Self {
-        let dir = std::env::temp_dir().join(format!(
-            "can-daemon-{}-{}",
-            std::process::id(),
-            RIG_N.fetch_add(1, Ordering::Relaxed)
-        ));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(dir.join("records")).unwrap();
+        let dir = rig::fresh_dir();
         prepare(&dir);
-        let config = write_config(&dir, base, drive_extra, extra);
-        let rotor_started = Instant::now();
-        let rotor = Proc::new(
-            Command::new(env!("CARGO_BIN_EXE_virtual-rotor"))
-                .args(["--interface", &iface(), "--node-id", "1", "--config"])
-                .arg(&config)
-                // The SYNC watchdog as long as the heartbeats' (HB_MS × HB_FACTOR = 2 s): the
-                // lockstep default, 500 ms, is within reach of the emulated CPU's stalls.
-                .args(["--sync-timeout-ms", &(HB_MS * HB_FACTOR).to_string()])
-                .args(rotor_args)
-                .stdout(Stdio::null())
-                .stderr(Stdio::from(File::create(dir.join("rotor.log")).unwrap()))
-                .spawn()
-                .expect("start virtual-rotor"),
-            OnDrop::Terminate(Duration::from_secs(5)),
-        );
-        // The rotor up before the daemon looks for its boot-up or heartbeat.
-        procs::await_heard(1);
-        let log = dir.join("daemon.log");
-        let daemon = Proc::new(
-            Command::new(fracaxis_bin())
-                .args(["run", "--config"])
-                .arg(&config)
-                .env("RUST_LOG", "info")
-                .stdout(Stdio::null())
-                .stderr(Stdio::from(File::create(&log).unwrap()))
-                .spawn()
-                .expect("start fracaxis run"),
-            OnDrop::Kill,
-        );
-        Rig {
-            socket: socket_path(&dir),
-            records: dir.join("records"),
-            dir,
-            config,
-            log,
-            rotor_started,
-            daemon,
-            rotor,
-        }
-    }
-
-    fn log_text(&self) -> String {
-        std::fs::read_to_string(&self.log).unwrap_or_default()
-    }
-
-    fn fail(&self, what: &str) -> ! {
-        let rotor = std::fs::read_to_string(self.dir.join("rotor.log")).unwrap_or_default();
-        panic!(
-            "{what}\n--- daemon log ---\n{}\n--- rotor log ---\n{rotor}",
-            self.log_text()
-        );
-    }
-
-    /// One request on the control socket, its reply.
-    fn request(&self, line: &str) -> Value {
-        let s = UnixStream::connect(&self.socket)
-            .unwrap_or_else(|e| self.fail(&format!("connect {}: {e}", self.socket.display())));
-        s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
-        (&s).write_all(format!("{line}\n").as_bytes()).unwrap();
-        let mut reply = String::new();
-        BufReader::new(&s).read_line(&mut reply).unwrap();
-        serde_json::from_str(&reply).unwrap_or_else(|e| self.fail(&format!("reply {reply:?}: {e}")))
-    }
-
-    fn status(&self) -> AxisStatus {
-        let r = self.request(r#"{"cmd":"status"}"#);
-        assert_eq!(r["ok"], true, "{r}");
-        serde_json::from_value(r["status"].clone()).unwrap()
-    }
-
-    /// Wait until the daemon reports state `word`; the status then.
-    fn wait_state(&mut self, word: &str, timeout: Duration) -> AxisStatus {
-        let t0 = Instant::now();
-        let mut last = None;
-        while t0.elapsed() < timeout {
-            if let Some(st) = self.daemon.exited() {
-                self.fail(&format!(
-                    "the daemon exited ({st}) while waiting for {word}"
-                ));
-            }
-            if self.socket.exists() {
-                if let Ok(s) = UnixStream::connect(&self.socket) {
-                    drop(s);
-                    let st = self.status();
-                    if st.state.word() == word {
-                        return st;
-                    }
-                    if st.state.word() == "fault" {
-                        self.fail(&format!("fault while waiting for {word}: {st:?}"));
-                    }
-                    last = Some(st);
-                }
-            }
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        self.fail(&format!(
-            "no state {word} within {timeout:?}; last {last:?}"
-        ))
-    }
-
-    fn command(&self, line: &str) {
-        let r = self.request(line);
-        if r["ok"] != true {
-            self.fail(&format!("{line}: {r}"));
-        }
-    }
-
-    /// The `moves.jsonl` line of a move whose outcome begins with `prefix`, within `timeout`.
-    fn wait_record(&self, prefix: &str, timeout: Duration) -> Value {
-        let t0 = Instant::now();
-        let path = self.records.join("moves.jsonl");
-        while t0.elapsed() < timeout {
-            for line in std::fs::read_to_string(&path).unwrap_or_default().lines() {
-                // The recorder may be writing the last line right now: skip it until whole.
-                let Ok(v) = serde_json::from_str::<Value>(line) else {
-                    continue;
-                };
-                if v["outcome"].as_str().is_some_and(|o| o.starts_with(prefix)) {
-                    return v;
-                }
-            }
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        self.fail(&format!(
-            "no move record with outcome {prefix:?} in {}: {:?}",
-            path.display(),
-            std::fs::read_to_string(&path).unwrap_or_default()
-        ))
+        let config = rig::config_text(&dir, base, drive_extra, "", extra);
+        // The SYNC watchdog as long as the heartbeats' (HB_MS × HB_FACTOR = 2 s): the rotor's
+        // default is within reach of the emulated CPU's stalls.
+        let sync_timeout = (HB_MS * HB_FACTOR).to_string();
+        let args: Vec<&str> = ["--sync-timeout-ms", sync_timeout.as_str()]
+            .into_iter()
+            .chain(rotor_args.iter().copied())
+            .collect();
+        Rig::spawn(dir, &config, &[1], &args)
     }
 
     /// The CSV of a record: rows of t, θ_ref, θ, e, M, latency (the 0/1 columns `saturated`
@@ -322,9 +136,7 @@ impl Rig {
     /// row: a cell is empty only in a cycle whose TPDO2 missed; then the move's prediction from
     /// `[plant]`, `theta_pred` and `M_pred`, which every preset here has).
     fn csv(&self, record: &Value) -> Vec<[f64; 6]> {
-        let name = record["csv"].as_str().expect("csv field");
-        let p = self.records.join(name);
-        let p = if p.exists() { p } else { PathBuf::from(name) };
+        let p = self.record_csv(record);
         let text = std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
         let mut lines = text.lines();
         assert_eq!(
@@ -356,9 +168,7 @@ impl Rig {
 
     /// The `saturated` and `drive_limit` columns of a record's CSV.
     fn csv_flags(&self, record: &Value) -> Vec<[bool; 2]> {
-        let name = record["csv"].as_str().expect("csv field");
-        let p = self.records.join(name);
-        let p = if p.exists() { p } else { PathBuf::from(name) };
+        let p = self.record_csv(record);
         let text = std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
         text.lines()
             .skip(1)
@@ -367,27 +177,6 @@ impl Rig {
                 [v[6] == "1", v[7] == "1"]
             })
             .collect()
-    }
-
-    /// Lines of the daemon's log containing `needle`.
-    fn log_lines(&self, needle: &str) -> Vec<String> {
-        self.log_text()
-            .lines()
-            .filter(|l| l.contains(needle))
-            .map(str::to_string)
-            .collect()
-    }
-
-    fn wait_log(&self, needle: &str, count: usize, timeout: Duration) -> Vec<String> {
-        let t0 = Instant::now();
-        while t0.elapsed() < timeout {
-            let l = self.log_lines(needle);
-            if l.len() >= count {
-                return l;
-            }
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        self.fail(&format!("{count} log lines with {needle:?} not seen"))
     }
 
     /// Wait until the rotor has run for `t` s.
@@ -404,6 +193,11 @@ impl Rig {
         self.command(r#"{"cmd":"fault-reset"}"#);
         self.wait_state("holding", Duration::from_secs(20));
     }
+}
+
+/// Is the statusword `sw` Operation enabled (the library's CiA 402 decoder)?
+fn enabled(sw: u16) -> bool {
+    Cia402State::from_statusword(sw) == Some(Cia402State::OperationEnabled)
 }
 
 /// Active RPDO1s (anything but Disable voltage with torque 0) after frame `from`, before the
@@ -702,7 +496,7 @@ fn encoder_jump() {
     // ±400000 counts of noise (±2.4 rad) per sample; 100 rad/s (the preset's move speed, which
     // [safety].max_speed must not be below) allows 0.6 rad per period.
     let max_speed = 100.0;
-    let mut rig = Rig::spawn(
+    let mut rig = Rig::spawn_on(
         "pid.toml",
         &format!("max_speed = {max_speed}\n"),
         &["--lockstep", "--encoder-jitter", "400000"],
@@ -716,7 +510,7 @@ fn encoder_jump() {
     // allows in one period.
     let allowed = max_speed * TS * CPR / std::f64::consts::TAU;
     let tp: Vec<usize> = (0..frames.len())
-        .filter(|&i| frames[i].id == TPDO1 && frames[i].u16_at(0) & 0x006F == 0x0027)
+        .filter(|&i| frames[i].id == TPDO1 && enabled(frames[i].u16_at(0)))
         .collect();
     let jump = tp
         .windows(2)
@@ -772,29 +566,6 @@ fn graceful(sig: libc::c_int, name: &str) {
     assert!(!rig.socket.exists() || UnixStream::connect(&rig.socket).is_err());
 }
 
-fn sdo_read(bus: &mut SocketCanBus, node: NodeId, index: u16, sub: u8) -> Vec<u8> {
-    let mut c = SdoClient::new(node, Duration::from_secs(5));
-    let first = c.start_upload(index, sub, Duration::ZERO).unwrap();
-    let tx = c.node().sdo_tx();
-    bus.send(&first).unwrap();
-    let t0 = Instant::now();
-    loop {
-        let now = t0.elapsed();
-        let step = match bus.recv(Duration::from_millis(50)).unwrap() {
-            Some(BusEvent::Frame(f)) if f.id == tx => c.on_frame(&f, now),
-            _ => c.poll(now),
-        };
-        if let Some(s) = step.send {
-            bus.send(&s).unwrap();
-        }
-        match step.outcome {
-            Some(SdoOutcome::Uploaded { data, .. }) => return data.as_slice().to_vec(),
-            Some(o) => panic!("SDO upload {index:#06x}: {o:?}"),
-            None => {}
-        }
-    }
-}
-
 #[test]
 #[ignore = "needs vcan0: run through scripts/with-vcan"]
 fn sigkill_rotor_stops_itself() {
@@ -811,9 +582,14 @@ fn sigkill_rotor_stops_itself() {
     })
     .unwrap_or_else(|| rig.fail("no EMCY 0x8130 after SIGKILL"));
     let mut bus = SocketCanBus::open(&iface()).unwrap();
-    let sw = sdo_read(&mut bus, NodeId::new(1).unwrap(), 0x6041, 0);
-    let sw = u16::from_le_bytes([sw[0], sw[1]]);
-    assert_eq!(sw & 0x004F, 0x0008, "statusword {sw:#06x} is not Fault");
+    let sw = probe::read(&mut bus, NodeId::new(1).unwrap(), 0x6041, 0)
+        .and_then(|d| d.to_u16())
+        .expect("0x6041");
+    assert_eq!(
+        Cia402State::from_statusword(sw),
+        Some(Cia402State::Fault),
+        "statusword {sw:#06x}"
+    );
     assert!(rig.rotor.alive());
     drop(cap);
 }
@@ -946,9 +722,7 @@ impl Rig {
 
 /// `fracaxis identify --record CSV [--friction] --json` on a record of the rig; its JSON.
 fn identify_record(rig: &Rig, record: &Value, friction: bool) -> Value {
-    let name = record["csv"].as_str().expect("csv field");
-    let p = rig.records.join(name);
-    let p = if p.exists() { p } else { PathBuf::from(name) };
+    let p = rig.record_csv(record);
     let mut cmd = Command::new(fracaxis_bin());
     cmd.args(["identify", "--record"]).arg(&p).arg("--json");
     if friction {
@@ -1244,7 +1018,7 @@ fn target_ignored_bit_12_faults() {
     // The first TPDO1 in Operation enabled with bit 12 clear, then the reaction.
     let first = frames
         .iter()
-        .position(|f| f.id == TPDO1 && f.u16_at(0) & 0x006F == 0x0027 && f.u16_at(0) & 0x1000 == 0)
+        .position(|f| f.id == TPDO1 && enabled(f.u16_at(0)) && f.u16_at(0) & SW_TARGET_USED == 0)
         .expect("a TPDO1 in Operation enabled with bit 12 clear");
     let n = frames[first..]
         .iter()

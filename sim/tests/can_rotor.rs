@@ -7,69 +7,41 @@
 //! response to a constant torque, never from the rotor's earlier output.
 
 use std::os::unix::process::ExitStatusExt;
-use std::process::{Child, Command, Stdio};
+use std::path::Path;
+use std::process::Stdio;
 use std::time::{Duration, Instant};
 
 use fracaxis::bus::socketcan::SocketCanBus;
 use fracaxis::bus::{BusEvent, CanBus};
-use fracaxis::canopen::{CanFrame, Emcy, NmtCommand, NodeId, SdoAbort, SdoClient, SdoOutcome};
+use fracaxis::canopen::{CanFrame, Emcy, NmtCommand, NodeId, SdoAbort};
 
+#[path = "../../tests/support/sdo_probe.rs"]
+mod probe;
 #[path = "support/procs.rs"]
 mod procs;
 #[path = "support/raw_can.rs"]
 mod raw_can;
+#[path = "support/rig.rs"]
+mod rig;
 
-use procs::iface;
-fn config() -> String {
-    concat!(env!("CARGO_MANIFEST_DIR"), "/../config/pid.toml").to_string()
-}
+use procs::{iface, OnDrop, Proc};
 
-/// The rotor process; SIGTERM and reap on drop.
-struct Rotor(Child);
-
-impl Rotor {
-    fn start(node: u8, extra: &[&str]) -> Self {
-        Self::start_nodes(&node.to_string(), extra)
-    }
-
-    /// A rotor process serving the comma-separated node IDs `nodes`.
-    fn start_nodes(nodes: &str, extra: &[&str]) -> Self {
-        let child = Command::new(env!("CARGO_BIN_EXE_virtual-rotor"))
-            .args(["--interface", &iface(), "--node-id", nodes])
-            .args(["--config", &config()])
+/// A rotor process serving `nodes` with config/pid.toml and `extra` options, its log on the
+/// test's stderr; SIGTERM and reap on drop.
+fn start_rotor(nodes: &[u8], extra: &[&str]) -> Proc {
+    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/pid.toml");
+    Proc::new(
+        rig::rotor_command(nodes, Path::new(config))
             .args(extra)
-            .stdout(Stdio::null())
             .stderr(Stdio::inherit())
             .spawn()
-            .expect("start virtual-rotor");
-        Self(child)
-    }
-
-    /// SIGTERM, then the exit status (waits up to 10 s).
-    fn terminate(&mut self) -> std::process::ExitStatus {
-        // SAFETY: kill(2) on our own child's pid.
-        unsafe { libc::kill(self.0.id() as libc::pid_t, libc::SIGTERM) };
-        let t0 = Instant::now();
-        loop {
-            if let Some(st) = self.0.try_wait().expect("wait") {
-                return st;
-            }
-            if t0.elapsed() > Duration::from_secs(10) {
-                let _ = self.0.kill();
-                panic!("virtual-rotor did not exit on SIGTERM");
-            }
-            std::thread::sleep(Duration::from_millis(10));
-        }
-    }
+            .expect("start virtual-rotor"),
+        OnDrop::Terminate(Duration::from_secs(10)),
+    )
 }
 
-impl Drop for Rotor {
-    fn drop(&mut self) {
-        if self.0.try_wait().ok().flatten().is_none() {
-            self.terminate();
-        }
-    }
-}
+/// How long a rotor may take to exit on SIGTERM.
+const EXIT: Duration = Duration::from_secs(10);
 
 fn open() -> SocketCanBus {
     SocketCanBus::open(&iface()).unwrap_or_else(|e| panic!("open {}: {e}", iface()))
@@ -92,49 +64,9 @@ fn wait_for(bus: &mut SocketCanBus, id: u16, timeout: Duration) -> Option<CanFra
     None
 }
 
-fn sdo(bus: &mut SocketCanBus, client: &mut SdoClient, first: CanFrame) -> SdoOutcome {
-    let tx = client.node().sdo_tx();
-    bus.send(&first).unwrap();
-    let t0 = Instant::now();
-    loop {
-        let now = t0.elapsed();
-        let step = match bus.recv(Duration::from_millis(50)).unwrap() {
-            Some(BusEvent::Frame(f)) if f.id == tx => client.on_frame(&f, now),
-            _ => client.poll(now),
-        };
-        if let Some(s) = step.send {
-            bus.send(&s).unwrap();
-        }
-        if let Some(o) = step.outcome {
-            return o;
-        }
-    }
-}
-
+/// Upload `index:sub` from `node`, its bytes.
 fn read(bus: &mut SocketCanBus, node: NodeId, index: u16, sub: u8) -> Result<Vec<u8>, SdoAbort> {
-    let mut c = SdoClient::new(node, Duration::from_secs(5));
-    let f = c.start_upload(index, sub, Duration::ZERO).unwrap();
-    match sdo(bus, &mut c, f) {
-        SdoOutcome::Uploaded { data, .. } => Ok(data.as_slice().to_vec()),
-        SdoOutcome::Aborted { abort, .. } => Err(abort),
-        o => panic!("unexpected {o:?}"),
-    }
-}
-
-fn write(
-    bus: &mut SocketCanBus,
-    node: NodeId,
-    index: u16,
-    sub: u8,
-    d: &[u8],
-) -> Result<(), SdoAbort> {
-    let mut c = SdoClient::new(node, Duration::from_secs(5));
-    let f = c.start_download(index, sub, d, Duration::ZERO).unwrap();
-    match sdo(bus, &mut c, f) {
-        SdoOutcome::Downloaded { .. } => Ok(()),
-        SdoOutcome::Aborted { abort, .. } => Err(abort),
-        o => panic!("unexpected {o:?}"),
-    }
+    probe::read(bus, node, index, sub).map(|d| d.as_slice().to_vec())
 }
 
 #[test]
@@ -142,7 +74,7 @@ fn write(
 fn boots_and_serves_sdo_then_exits_on_sigterm() {
     let node = NodeId::new(11).unwrap();
     let mut bus = open();
-    let mut rotor = Rotor::start(11, &[]);
+    let mut rotor = start_rotor(&[11], &[]);
     let boot = wait_for(&mut bus, node.heartbeat(), procs::PROCESS_START).expect("boot-up");
     assert_eq!(boot, frame(0x70B, &[0x00]));
     assert_eq!(
@@ -153,7 +85,7 @@ fn boots_and_serves_sdo_then_exits_on_sigterm() {
         read(&mut bus, node, 0x1008, 0),
         Ok(b"fracaxis virtual rotor".to_vec())
     );
-    write(&mut bus, node, 0x6072, 0, &500u16.to_le_bytes()).unwrap();
+    probe::write(&mut bus, node, 0x6072, 0, &500u16.to_le_bytes()).unwrap();
     assert_eq!(
         read(&mut bus, node, 0x6072, 0),
         Ok(500u16.to_le_bytes().to_vec())
@@ -163,10 +95,10 @@ fn boots_and_serves_sdo_then_exits_on_sigterm() {
         Err(SdoAbort::ObjectDoesNotExist)
     );
     assert_eq!(
-        write(&mut bus, node, 0x1000, 0, &[0; 4]),
+        probe::write(&mut bus, node, 0x1000, 0, &[0; 4]),
         Err(SdoAbort::ReadOnly)
     );
-    let st = rotor.terminate();
+    let st = rotor.terminate(EXIT);
     assert!(st.success(), "exit {st:?} (signal {:?})", st.signal());
 }
 
@@ -175,7 +107,10 @@ fn boots_and_serves_sdo_then_exits_on_sigterm() {
 fn emcy_on_host_heartbeat_loss() {
     let node = NodeId::new(12).unwrap();
     let mut bus = open();
-    let _rotor = Rotor::start(12, &["--host-node-id", "1", "--host-heartbeat-ms", "300"]);
+    let _rotor = start_rotor(
+        &[12],
+        &["--host-node-id", "1", "--host-heartbeat-ms", "300"],
+    );
     wait_for(&mut bus, node.heartbeat(), procs::PROCESS_START).expect("boot-up");
     for _ in 0..3 {
         bus.send(&frame(0x701, &[0x05])).unwrap();
@@ -199,7 +134,7 @@ fn two_nodes_from_one_process_boot_serve_sdo_and_fault_alone() {
     let (a, b) = (NodeId::new(14).unwrap(), NodeId::new(15).unwrap());
     let mut bus = open();
     let started = Instant::now();
-    let mut rotor = Rotor::start_nodes("14,15", &["--fault-node", "15", "--fault-at", "1"]);
+    let mut rotor = start_rotor(&[14, 15], &["--fault-node", "15", "--fault-at", "1"]);
     let mut boots = [false; 2];
     let t0 = Instant::now();
     while boots != [true, true] && t0.elapsed() < procs::PROCESS_START {
@@ -252,7 +187,7 @@ fn two_nodes_from_one_process_boot_serve_sdo_and_fault_alone() {
     assert_eq!(statusword(&mut bus, b) & 0x004F, 0x0008);
     assert_eq!(error_code(&mut bus, a), 0x0000);
     assert_eq!(statusword(&mut bus, a) & 0x004F, 0x0040);
-    let st = rotor.terminate();
+    let st = rotor.terminate(EXIT);
     assert!(st.success(), "exit {st:?} (signal {:?})", st.signal());
 }
 
@@ -311,7 +246,7 @@ fn lockstep_constant_torque_matches_the_closed_form_and_frames_are_well_formed()
         seen
     });
     let mut bus = open();
-    let rotor = Rotor::start(13, &["--lockstep"]);
+    let rotor = start_rotor(&[13], &["--lockstep"]);
     wait_for(&mut bus, node.heartbeat(), procs::PROCESS_START).expect("boot-up");
     bus.send(&NmtCommand::Start.encode(Some(node))).unwrap();
     let tpdo = node.tpdo(1).unwrap();

@@ -17,234 +17,39 @@
 //! VM with vcan where the kernel has no CAN. Both tests share vcan0 and node 1 (a lockstep rotor
 //! advances on every SYNC on the wire): they run one at a time (a process-wide lock).
 
-use std::fs::File;
-use std::io::{BufRead, BufReader, Write};
-use std::os::unix::net::UnixStream;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
-use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
 #[path = "support/procs.rs"]
 mod procs;
+#[path = "support/rig.rs"]
+mod rig;
 
-use procs::{fracaxis_bin, iface, serial, socket_path, OnDrop, Proc};
+use procs::{fracaxis_bin, serial};
+use rig::{Rig, HB_FACTOR, HB_MS};
 
 /// Ts of the presets, s.
 const TS: f64 = 0.006;
-/// The rig's heartbeat period (both ways), ms, and the periods until one is lost: room for the
-/// emulated VM's stalls, as in can_daemon.rs.
-const HB_MS: u32 = 250;
-const HB_FACTOR: u32 = 8;
 /// When the rotor sends its EMCY (`--fault-at`), s after it starts: well after bring-up even on
 /// a slow VM.
 const INJECT_AT: f64 = 40.0;
 
-fn preset(name: &str) -> String {
-    let p = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/").to_string() + name;
-    std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("read {p}: {e}"))
-}
-
-/// The preset `base` (ending with `[drive]`) with the VM's lockstep settings, and a `[daemon]`
-/// table pointing into `dir`; `daemon_extra` and `safety_extra` are more lines of those tables.
-fn config_text(dir: &Path, base: &str, daemon_extra: &str, safety_extra: &str) -> String {
-    let base = preset(base);
-    assert!(
-        base.rfind("[drive]") > base.rfind("[sim]"),
-        "the preset must end with [drive]"
-    );
-    format!(
-        "{base}interface = {:?}\nlockstep = true\ntpdo_timeout_us = 100000\nboot_timeout_ms = 30000\n\
-         heartbeat_ms = {HB_MS}\nhost_heartbeat_ms = {HB_MS}\nheartbeat_timeout_factor = {HB_FACTOR}\n\
-         tpdo_missing_limit = 3\n\n\
-         [daemon]\nsocket = {:?}\nrecords = {:?}\nstate = {:?}\nlog_level = \"info\"\n{daemon_extra}\n\
-         [safety]\noverrun_limit = 1000\n{safety_extra}",
-        iface(),
-        socket_path(dir).display().to_string(),
-        dir.join("records").display().to_string(),
-        dir.join("state").display().to_string(),
-    )
-}
-
-/// The rotor, the daemon and their files.
-struct Rig {
-    dir: PathBuf,
-    config: PathBuf,
-    socket: PathBuf,
-    records: PathBuf,
-    log: PathBuf,
-    rotor_started: Instant,
-    // Drop order: the daemon first (it sends the SYNCs), then the rotor.
-    daemon: Proc,
-    _rotor: Proc,
-}
-
-static RIG_N: AtomicU32 = AtomicU32::new(0);
-
-impl Rig {
-    /// Start the rotor (node 1, lockstep, with `rotor_args`) and the daemon on `base` with
-    /// `daemon_extra` lines in `[daemon]`; wait until the daemon holds.
-    fn start(base: &str, daemon_extra: &str, rotor_args: &[&str]) -> Self {
-        let dir = std::env::temp_dir().join(format!(
-            "can-scope-{}-{}",
-            std::process::id(),
-            RIG_N.fetch_add(1, Ordering::Relaxed)
-        ));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(dir.join("records")).unwrap();
-        let config = dir.join("fracaxis.toml");
-        std::fs::write(&config, config_text(&dir, base, daemon_extra, "")).unwrap();
-        let rotor_started = Instant::now();
-        let rotor = Proc::new(
-            Command::new(env!("CARGO_BIN_EXE_virtual-rotor"))
-                .args(["--interface", &iface(), "--node-id", "1", "--config"])
-                .arg(&config)
-                .args(["--lockstep", "--sync-timeout-ms"])
-                .arg((HB_MS * HB_FACTOR).to_string())
-                .args(rotor_args)
-                .stdout(Stdio::null())
-                .stderr(Stdio::from(File::create(dir.join("rotor.log")).unwrap()))
-                .spawn()
-                .expect("start virtual-rotor"),
-            OnDrop::Terminate(Duration::from_secs(5)),
-        );
-        // The rotor up before the daemon looks for its boot-up or heartbeat.
-        procs::await_heard(1);
-        let log = dir.join("daemon.log");
-        let daemon = Proc::new(
-            Command::new(fracaxis_bin())
-                .args(["run", "--config"])
-                .arg(&config)
-                .env("RUST_LOG", "info")
-                .env("NO_COLOR", "1")
-                .stdout(Stdio::null())
-                .stderr(Stdio::from(File::create(&log).unwrap()))
-                .spawn()
-                .expect("start fracaxis run"),
-            OnDrop::Kill,
-        );
-        let mut rig = Rig {
-            socket: socket_path(&dir),
-            records: dir.join("records"),
-            dir,
-            config,
-            log,
-            rotor_started,
-            daemon,
-            _rotor: rotor,
-        };
-        rig.wait_state("holding", procs::PROCESS_START);
-        rig
-    }
-
-    fn log_text(&self) -> String {
-        std::fs::read_to_string(&self.log).unwrap_or_default()
-    }
-
-    fn fail(&self, what: &str) -> ! {
-        let rotor = std::fs::read_to_string(self.dir.join("rotor.log")).unwrap_or_default();
-        panic!(
-            "{what}\n--- daemon log ---\n{}\n--- rotor log ---\n{rotor}",
-            self.log_text()
-        );
-    }
-
-    /// One request on the control socket, its reply.
-    fn request(&self, line: &str) -> Value {
-        let s = UnixStream::connect(&self.socket)
-            .unwrap_or_else(|e| self.fail(&format!("connect {}: {e}", self.socket.display())));
-        s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
-        (&s).write_all(format!("{line}\n").as_bytes()).unwrap();
-        let mut reply = String::new();
-        BufReader::new(&s).read_line(&mut reply).unwrap();
-        serde_json::from_str(&reply).unwrap_or_else(|e| self.fail(&format!("reply {reply:?}: {e}")))
-    }
-
-    /// `status`'s `status` object.
-    fn status(&self) -> Value {
-        let r = self.request(r#"{"cmd":"status"}"#);
-        if r["ok"] != true {
-            self.fail(&format!("status: {r}"));
-        }
-        r["status"].clone()
-    }
-
-    fn command(&self, line: &str) {
-        let r = self.request(line);
-        if r["ok"] != true {
-            self.fail(&format!("{line}: {r}"));
-        }
-    }
-
-    /// Wait until the daemon reports state `word` (a fault counts only when asked for).
-    fn wait_state(&mut self, word: &str, timeout: Duration) -> Value {
-        let t0 = Instant::now();
-        let mut last = Value::Null;
-        while t0.elapsed() < timeout {
-            if let Some(st) = self.daemon.exited() {
-                self.fail(&format!(
-                    "the daemon exited ({st}) while waiting for {word}"
-                ));
-            }
-            if UnixStream::connect(&self.socket).is_ok() {
-                let st = self.status();
-                if st["state"] == word {
-                    return st;
-                }
-                if st["state"] == "fault" {
-                    self.fail(&format!("fault while waiting for {word}: {st}"));
-                }
-                last = st;
-            }
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        self.fail(&format!("no state {word} within {timeout:?}; last {last}"))
-    }
-
-    /// Every whole line of moves.jsonl so far.
-    fn moves(&self) -> Vec<Value> {
-        std::fs::read_to_string(self.records.join("moves.jsonl"))
-            .unwrap_or_default()
-            .lines()
-            .filter_map(|l| serde_json::from_str(l).ok())
-            .collect()
-    }
-
-    /// The moves.jsonl line of a move whose outcome begins with `prefix`.
-    fn wait_record(&self, prefix: &str, timeout: Duration) -> Value {
-        let t0 = Instant::now();
-        while t0.elapsed() < timeout {
-            if let Some(v) = self
-                .moves()
-                .into_iter()
-                .find(|v| v["outcome"].as_str().is_some_and(|o| o.starts_with(prefix)))
-            {
-                return v;
-            }
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        self.fail(&format!("no move record with outcome {prefix:?}"))
-    }
-
-    /// The daemon's log lines containing `needle`, once there are `count`.
-    fn wait_log(&self, needle: &str, count: usize, timeout: Duration) -> Vec<String> {
-        let t0 = Instant::now();
-        while t0.elapsed() < timeout {
-            let l: Vec<String> = self
-                .log_text()
-                .lines()
-                .filter(|l| l.contains(needle))
-                .map(str::to_string)
-                .collect();
-            if l.len() >= count {
-                return l;
-            }
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        self.fail(&format!("{count} log lines with {needle:?} not seen"))
-    }
+/// Start the rotor (node 1, lockstep, with `rotor_args`) and the daemon on `base` with
+/// `daemon_extra` lines in `[daemon]`; wait until the daemon holds.
+fn start(base: &str, daemon_extra: &str, rotor_args: &[&str]) -> Rig {
+    let dir = rig::fresh_dir();
+    let config = rig::config_text(&dir, base, "", daemon_extra, "");
+    let sync_timeout = (HB_MS * HB_FACTOR).to_string();
+    let args: Vec<&str> = ["--lockstep", "--sync-timeout-ms", sync_timeout.as_str()]
+        .into_iter()
+        .chain(rotor_args.iter().copied())
+        .collect();
+    let mut rig = Rig::spawn(dir, &config, &[1], &args);
+    rig.wait_state("holding", procs::PROCESS_START);
+    rig
 }
 
 /// A CSV as its header's cells and its rows' cells, as written.
@@ -285,10 +90,10 @@ fn gaps(ts: &[f64]) -> Vec<(f64, f64)> {
 fn scope_on_move_holds_pre_trigger_and_matches_the_move_record() {
     let _g = serial();
     let (pre, post) = (0.5, 1.0);
-    let mut rig = Rig::start("pid.toml", "", &[]);
+    let mut rig = start("pid.toml", "", &[]);
     // The ring must hold the pre-trigger span before the move: wait for its cycles.
     let t0 = Instant::now();
-    while rig.status()["cycles"].as_u64().unwrap_or(0) < 2 * periods(pre) as u64 {
+    while rig.status_json()["cycles"].as_u64().unwrap_or(0) < 2 * periods(pre) as u64 {
         if t0.elapsed() > Duration::from_secs(60) {
             rig.fail("the loop did not run 2·pre s of cycles within 60 s");
         }
@@ -461,7 +266,7 @@ fn scope_on_move_holds_pre_trigger_and_matches_the_move_record() {
 #[ignore = "needs vcan0: run through scripts/with-vcan"]
 fn flight_record_after_emcy_holds_the_seconds_before_it() {
     let _g = serial();
-    let mut rig = Rig::start("pid.toml", "", &["--fault-at", &INJECT_AT.to_string()]);
+    let mut rig = start("pid.toml", "", &["--fault-at", &INJECT_AT.to_string()]);
     let config = fracaxis::config::Config::parse(
         &std::fs::read_to_string(&rig.config).unwrap(),
         &rig.config,
@@ -484,7 +289,7 @@ fn flight_record_after_emcy_holds_the_seconds_before_it() {
     rig.wait_state("moving", Duration::from_secs(10));
     let t0 = Instant::now();
     let st = loop {
-        let st = rig.status();
+        let st = rig.status_json();
         if st["state"] == "fault" {
             break st;
         }
@@ -516,7 +321,7 @@ fn flight_record_after_emcy_holds_the_seconds_before_it() {
     // Written once the post-fault samples have come; then `ctl status` names it too.
     let written = rig.wait_log("flight record written", 1, Duration::from_secs(60));
     assert!(written[0].contains(&file), "{}", written[0]);
-    let st = rig.status();
+    let st = rig.status_json();
     assert_eq!(st["flight_record"], file.as_str(), "{st}");
     let out = Command::new(fracaxis_bin())
         .args(["ctl", "--config"])

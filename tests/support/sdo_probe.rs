@@ -46,3 +46,18 @@ pub fn read<B: CanBus>(
         .expect("idle client");
     transfer(bus, &mut c, first)
 }
+
+/// Download `data` to `index:sub` of `node` (expedited up to 4 bytes, else segmented).
+pub fn write<B: CanBus>(
+    bus: &mut B,
+    node: NodeId,
+    index: u16,
+    sub: u8,
+    data: &[u8],
+) -> Result<(), SdoAbort> {
+    let mut c = SdoClient::new(node, Duration::from_secs(1));
+    let first = c
+        .start_download(index, sub, data, Duration::ZERO)
+        .expect("idle client");
+    transfer(bus, &mut c, first).map(|_| ())
+}

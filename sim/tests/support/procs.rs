@@ -106,6 +106,22 @@ impl Proc {
         self.exited().is_none()
     }
 
+    /// SIGTERM, then the exit status within `grace`; panics (after a SIGKILL) if it has not
+    /// exited by then.
+    pub fn terminate(&mut self, grace: Duration) -> ExitStatus {
+        self.signal(libc::SIGTERM);
+        match self.wait(grace) {
+            Some(st) => st,
+            None => {
+                let _ = self.child.kill();
+                panic!(
+                    "process {} did not exit within {grace:?} of SIGTERM",
+                    self.child.id()
+                )
+            }
+        }
+    }
+
     /// The exit status within `timeout`.
     pub fn wait(&mut self, timeout: Duration) -> Option<ExitStatus> {
         let t0 = Instant::now();
