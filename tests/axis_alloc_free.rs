@@ -17,16 +17,7 @@ use fracaxis::rotor::FaultInjection;
 fn the_axis_cycle_allocates_nothing() {
     let c = rig::preset("piidd-h.toml");
     let mut r = rig::rig(&c, FaultInjection::default(), f64::INFINITY);
-    let enabled = |t: &Telemetry| {
-        matches!(
-            t,
-            Telemetry::Event {
-                event: AxisEvent::Enabled,
-                ..
-            }
-        )
-    };
-    assert!(r.run_until(200, enabled).0);
+    assert!(r.run_until(200, rig::is_enabled).0);
     let new_gains = Gains::Piidd(
         fracaxis::control::tuning::tune(&TuneSpec {
             rho: 6.0,

@@ -37,16 +37,7 @@ fn dir(name: &str) -> Dir {
 /// rows (cells as text).
 fn recorded_move(c: &Config, target: f64, records: &Path) -> (Vec<String>, Vec<Vec<String>>) {
     let mut r = rig(c, FaultInjection::default(), f64::INFINITY);
-    let enabled = |t: &Telemetry| {
-        matches!(
-            t,
-            Telemetry::Event {
-                event: AxisEvent::Enabled,
-                ..
-            }
-        )
-    };
-    assert!(r.run_until(200, enabled).0, "drive enabled");
+    assert!(r.run_until(200, rig::is_enabled).0, "drive enabled");
     let period = c.controller.period;
     let mut rec = Recorder::new(records, period).unwrap();
     assert!(r.requests.push(AxisRequest::Move {

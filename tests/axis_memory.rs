@@ -14,22 +14,12 @@ use fracaxis::servo::FaultKind;
 use fracaxis::sim::{simulate, SimSpec};
 use rig::{preset, rig};
 
-fn enabled(t: &Telemetry) -> bool {
-    matches!(
-        t,
-        Telemetry::Event {
-            event: AxisEvent::Enabled,
-            ..
-        }
-    )
-}
-
 #[test]
 fn the_papers_move_over_the_bus_matches_the_simulation() {
     for name in ["pid.toml", "piidd-h.toml"] {
         let c = preset(name);
         let mut r = rig(&c, FaultInjection::default(), f64::INFINITY);
-        assert!(r.run_until(200, enabled).0, "{name}: drive enabled");
+        assert!(r.run_until(200, rig::is_enabled).0, "{name}: drive enabled");
         let spec = SimSpec::as_driven(&c).unwrap();
         let predicted = simulate(&spec, false).unwrap().metrics;
         // Record the move over the simulation's horizon: the samples of move 1 are then exactly
@@ -106,7 +96,7 @@ fn a_real_world_rotor_in_lockstep_matches_the_as_driven_simulation() {
            [rotor.load]\ninertia = 0.74e-3\nstiffness = 190.0\ndamping = 0.02\n";
     c = fracaxis::config::Config::parse(&text, &c.path).unwrap();
     let mut r = rig(&c, FaultInjection::default(), f64::INFINITY);
-    assert!(r.run_until(200, enabled).0, "drive enabled");
+    assert!(r.run_until(200, rig::is_enabled).0, "drive enabled");
     let spec = SimSpec::as_driven(&c).unwrap();
     assert!(!spec.real_world.is_ideal());
     let ideal = simulate(&SimSpec::as_driven(&preset("piidd-l.toml")).unwrap(), false)
@@ -199,7 +189,7 @@ fn assert_fault_reaction(r: &mut rig::Rig, want: impl Fn(FaultKind) -> bool, lim
 fn following_error_faults_disable_the_drive() {
     let c = preset("pid.toml");
     let mut r = rig(&c, FaultInjection::default(), 0.5);
-    assert!(r.run_until(200, enabled).0);
+    assert!(r.run_until(200, rig::is_enabled).0);
     r.requests.push(AxisRequest::Move {
         target: 80.0,
         id: 7,
@@ -236,7 +226,7 @@ fn a_drive_fault_with_emcy_is_answered_within_two_cycles_and_reset_recovers() {
         ..Default::default()
     };
     let mut r = rig(&c, faults, f64::INFINITY);
-    assert!(r.run_until(200, enabled).0);
+    assert!(r.run_until(200, rig::is_enabled).0);
     assert_fault_reaction(
         &mut r,
         |f| matches!(f, FaultKind::Emcy { .. } | FaultKind::DriveFault),
@@ -244,7 +234,10 @@ fn a_drive_fault_with_emcy_is_answered_within_two_cycles_and_reset_recovers() {
     );
     // fault-reset: the drive comes back to Operation enabled and the loop holds again.
     r.requests.push(AxisRequest::FaultReset);
-    assert!(r.run_until(500, enabled).0, "re-enabled after fault-reset");
+    assert!(
+        r.run_until(500, rig::is_enabled).0,
+        "re-enabled after fault-reset"
+    );
 }
 
 #[test]
@@ -255,7 +248,7 @@ fn a_dead_drive_heartbeat_is_a_fault() {
         ..Default::default()
     };
     let mut r = rig(&c, faults, f64::INFINITY);
-    assert!(r.run_until(200, enabled).0);
+    assert!(r.run_until(200, rig::is_enabled).0);
     assert_fault_reaction(&mut r, |f| f == FaultKind::HeartbeatLost, 1_000_000);
 }
 
@@ -268,7 +261,7 @@ fn a_burst_of_overruns_faults_in_the_cycle_that_completes_it() {
     let limit = c.safety.overrun_limit;
     assert!(limit >= 2, "the preset's overrun_limit is {limit}");
     let mut r = rig(&c, FaultInjection::default(), f64::INFINITY);
-    assert!(r.run_until(200, enabled).0);
+    assert!(r.run_until(200, rig::is_enabled).0);
     let faulted = |r: &mut rig::Rig| {
         r.telemetry.drain().into_iter().find_map(|t| match t {
             Telemetry::Event {
@@ -303,7 +296,10 @@ fn a_burst_of_overruns_faults_in_the_cycle_that_completes_it() {
         "{state:?}"
     );
     r.requests.push(AxisRequest::FaultReset);
-    assert!(r.run_until(500, enabled).0, "re-enabled after fault-reset");
+    assert!(
+        r.run_until(500, rig::is_enabled).0,
+        "re-enabled after fault-reset"
+    );
 }
 
 /// Time never slips: with a tenth of the SYNCs lost before the rotor (so their TPDOs never come),
@@ -321,7 +317,7 @@ fn missed_exchanges_do_not_delay_the_move() {
             ..FaultInjection::default()
         };
         let mut r = rig(&c, faults, f64::INFINITY);
-        assert!(r.run_until(400, enabled).0, "drive enabled");
+        assert!(r.run_until(400, rig::is_enabled).0, "drive enabled");
         assert!(r.requests.push(AxisRequest::Move {
             target: c.trajectory.unwrap().distance,
             id: 1,
@@ -383,7 +379,7 @@ fn shutdown_while_moving_brakes_before_disabling() {
     let c = preset("pid.toml");
     let ts = c.controller.period;
     let mut r = rig(&c, FaultInjection::default(), f64::INFINITY);
-    assert!(r.run_until(200, enabled).0, "drive enabled");
+    assert!(r.run_until(200, rig::is_enabled).0, "drive enabled");
     assert!(r.requests.push(AxisRequest::Move {
         target: 300.0,
         id: 1,
@@ -490,7 +486,7 @@ fn crossing_a_soft_limit_brakes_and_faults_naming_limit_and_position() {
     c.safety.min_position = Some(-1.0);
 
     let mut r = rig(&c, FaultInjection::default(), f64::INFINITY);
-    assert!(r.run_until(200, enabled).0);
+    assert!(r.run_until(200, rig::is_enabled).0);
     r.requests.push(AxisRequest::Move {
         target: limit + 1.0,
         id: 1,
@@ -583,7 +579,7 @@ fn the_drives_max_torque_limits_the_host_and_saturation_is_counted() {
     // Written (100 ‰) and read back at bring-up.
     let max = r.cycle.drive(0).info().max_torque.unwrap();
     assert!((max - 0.34).abs() < 1e-12, "{max}");
-    assert!(r.run_until(200, enabled).0);
+    assert!(r.run_until(200, rig::is_enabled).0);
     r.requests.push(AxisRequest::Move {
         target: 80.0,
         id: 3,

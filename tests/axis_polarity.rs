@@ -18,16 +18,7 @@ fn a_reversed_drive_makes_the_papers_move_in_the_hosts_positive_sense() {
     let mut c = preset("piidd-h.toml");
     c.drive.polarity = Polarity::Reversed;
     let mut r = rig(&c, FaultInjection::default(), f64::INFINITY);
-    let enabled = |t: &Telemetry| {
-        matches!(
-            t,
-            Telemetry::Event {
-                event: AxisEvent::Enabled,
-                ..
-            }
-        )
-    };
-    assert!(r.run_until(200, enabled).0, "drive enabled");
+    assert!(r.run_until(200, rig::is_enabled).0, "drive enabled");
     let spec = SimSpec::as_driven(&c).unwrap();
     let run = simulate(&spec, true).unwrap();
     let predicted = run.metrics;

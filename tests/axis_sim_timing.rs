@@ -24,16 +24,6 @@ use rig::{preset, rig, rig_on, AxisSpec, Rig};
 
 const MS: u64 = 1_000_000;
 
-fn enabled(t: &Telemetry) -> bool {
-    matches!(
-        t,
-        Telemetry::Event {
-            event: AxisEvent::Enabled,
-            ..
-        }
-    )
-}
-
 /// Step `n` cycles; every event with its cycle and axis.
 fn events(r: &mut Rig, n: usize) -> Vec<(u64, u8, AxisEvent)> {
     let mut v = Vec::new();
@@ -218,7 +208,7 @@ fn a_stall_past_the_drives_sync_watchdog_faults_it_and_one_at_it_does_not() {
         FaultPolicy::ThisAxis,
     )
     .unwrap();
-    assert!(r.run_until(200, enabled).0);
+    assert!(r.run_until(200, rig::is_enabled).0);
     for _ in 0..10 {
         r.step();
     }
@@ -284,7 +274,7 @@ fn lost_first_answers_are_asked_again_within_the_boot_timeout() {
         for (i, t) in asks.iter().enumerate() {
             assert_eq!(*t, asks[0] + i as u64 * 200 * MS, "k = {k}, try {i}");
         }
-        assert!(r.run_until(200, enabled).0, "k = {k}");
+        assert!(r.run_until(200, rig::is_enabled).0, "k = {k}");
     }
     let sim = Sim::new();
     sim.log_frames(100_000);
@@ -393,7 +383,7 @@ fn shutdown_brakes_for_the_ramp_time_of_the_cruise_speed() {
     let c = preset("pid.toml");
     let tr = c.trajectory.unwrap();
     let mut r = rig(&c, FaultInjection::default(), f64::INFINITY);
-    assert!(r.run_until(200, enabled).0);
+    assert!(r.run_until(200, rig::is_enabled).0);
     assert!(r.requests.push(AxisRequest::Move {
         target: 300.0,
         id: 1,
@@ -499,7 +489,7 @@ fn a_stall_while_cruising_is_no_encoder_jump() {
     let mut spec = AxisSpec::new(&c, FaultInjection::default());
     spec.timing = Timing::RealTime;
     let mut r = rig_on(Sim::new(), &[spec], FaultPolicy::ThisAxis).unwrap();
-    assert!(r.run_until(200, enabled).0);
+    assert!(r.run_until(200, rig::is_enabled).0);
     assert!(r.requests.push(AxisRequest::Move {
         target: 80.0,
         id: 1,
@@ -596,7 +586,7 @@ fn overruns_fault_at_the_limit_in_a_row_and_not_before() {
     let limit = c.safety.overrun_limit;
     assert_eq!(limit, 5);
     let mut r = rig(&c, FaultInjection::default(), f64::INFINITY);
-    assert!(r.run_until(200, enabled).0);
+    assert!(r.run_until(200, rig::is_enabled).0);
     r.telemetry.drain().for_each(drop);
     for _ in 0..limit - 1 {
         r.step_late(1);

@@ -39,16 +39,7 @@ fn last_position(seen: &[Telemetry]) -> f64 {
 fn zero_is_refused_while_moving_and_moves_count_from_it() {
     let c = preset("piidd-h.toml");
     let mut r = rig(&c, FaultInjection::default(), f64::INFINITY);
-    let enabled = |t: &Telemetry| {
-        matches!(
-            t,
-            Telemetry::Event {
-                event: AxisEvent::Enabled,
-                ..
-            }
-        )
-    };
-    assert!(r.run_until(200, enabled).0);
+    assert!(r.run_until(200, rig::is_enabled).0);
     assert!(r.requests.push(AxisRequest::Move {
         target: 7.5,
         id: 1,

@@ -73,16 +73,7 @@ fn rig_record(c: &Config, rotor: RotorSection) -> Excitation {
     let mut c = c.clone();
     c.rotor = rotor;
     let mut r = rig::rig(&c, FaultInjection::default(), f64::INFINITY);
-    let enabled = |t: &Telemetry| {
-        matches!(
-            t,
-            Telemetry::Event {
-                event: AxisEvent::Enabled,
-                ..
-            }
-        )
-    };
-    assert!(r.run_until(200, enabled).0);
+    assert!(r.run_until(200, rig::is_enabled).0);
     for _ in 0..20 {
         r.step();
     }

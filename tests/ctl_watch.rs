@@ -78,15 +78,7 @@ fn watched_move() -> (AxisView, Vec<WireSample>) {
     for _ in 0..300 {
         r.step();
         let tel: Vec<Telemetry> = r.telemetry.drain().collect();
-        enabled |= tel.iter().any(|t| {
-            matches!(
-                t,
-                Telemetry::Event {
-                    event: AxisEvent::Enabled,
-                    ..
-                }
-            )
-        });
+        enabled |= tel.iter().any(rig::is_enabled);
         take(tel, &mut samples);
         if enabled && samples.len() >= 40 {
             break;

@@ -22,16 +22,7 @@ fn identification_record(rotor: RotorSection, amplitude: Option<f64>) -> Record 
     c.rotor = rotor;
     let plant = c.plant.unwrap();
     let mut r = rig::rig(&c, FaultInjection::default(), f64::INFINITY);
-    let enabled = |t: &Telemetry| {
-        matches!(
-            t,
-            Telemetry::Event {
-                event: AxisEvent::Enabled,
-                ..
-            }
-        )
-    };
-    assert!(r.run_until(200, enabled).0);
+    assert!(r.run_until(200, rig::is_enabled).0);
     for _ in 0..20 {
         r.step();
     }

@@ -71,15 +71,7 @@ impl Bench {
         };
         let mut enabled = false;
         for _ in 0..200 {
-            enabled |= b.step().iter().any(|t| {
-                matches!(
-                    t,
-                    Telemetry::Event {
-                        event: AxisEvent::Enabled,
-                        ..
-                    }
-                )
-            });
+            enabled |= b.step().iter().any(rig::is_enabled);
             if enabled {
                 break;
             }

@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 
 use fracaxis::bus::memory::{MemoryEndpoint, MemoryHub};
 use fracaxis::bus::{BusEvent, CanBus};
-use fracaxis::canopen::{CanFrame, Emcy, NmtCommand, NodeId};
+use fracaxis::canopen::{CanFrame, Cia402State, Emcy, NmtCommand, NodeId};
 use fracaxis::plant::Plant;
 use fracaxis::rotor::{
     check_nodes, spawn_many_on_bus, RotorSettings, RotorsHandle, RunError, Timing,
@@ -140,14 +140,9 @@ fn counts_to_rad(c: i32) -> f64 {
     f64::from(c) * std::f64::consts::TAU / f64::from(1u32 << 20)
 }
 
-/// Statusword in Operation enabled (bits 0..3, 5, 6 = 0b010_0111).
-fn op_enabled(sw: u16) -> bool {
-    sw & 0x6F == 0x27
-}
-
-/// Statusword in Fault (bits 0..3, 6 = 0b000_1000).
-fn faulted(sw: u16) -> bool {
-    sw & 0x4F == 0x08
+/// The state a statusword reports, by the library's CiA 402 decoder.
+fn state(sw: u16) -> Option<Cia402State> {
+    Cia402State::from_statusword(sw)
 }
 
 #[test]
@@ -247,7 +242,11 @@ fn equal_torque_moves_each_node_as_its_own_plant() {
         let answers = sync(&mut host, &[A, B]);
         let t = f64::from(k) * period;
         for (j, (sw, c)) in answers.into_iter().enumerate() {
-            assert!(op_enabled(sw), "node {j} SYNC {k}: statusword {sw:#06x}");
+            assert_eq!(
+                state(sw),
+                Some(Cia402State::OperationEnabled),
+                "node {j} SYNC {k}: statusword {sw:#06x}"
+            );
             let theta = counts_to_rad(c);
             let expect = closed_form(plants[j], m, t);
             let err = (theta - expect).abs();
@@ -280,7 +279,7 @@ fn a_fault_injected_on_one_node_faults_only_that_node() {
     enable(&mut host, B, 50);
     let first = sync(&mut host, &[A, B]);
     assert!(
-        op_enabled(first[0].0) && op_enabled(first[1].0),
+        [state(first[0].0), state(first[1].0)] == [Some(Cia402State::OperationEnabled); 2],
         "{first:?}"
     );
     let mut emcy_from_b = 0;
@@ -298,8 +297,12 @@ fn a_fault_injected_on_one_node_faults_only_that_node() {
     let [(sw_a, _), (sw_b, _)] = sync(&mut host, &[A, B])[..] else {
         unreachable!()
     };
-    assert!(faulted(sw_a), "A: {sw_a:#06x}");
-    assert!(op_enabled(sw_b), "B: {sw_b:#06x}");
+    assert_eq!(state(sw_a), Some(Cia402State::Fault), "A: {sw_a:#06x}");
+    assert_eq!(
+        state(sw_b),
+        Some(Cia402State::OperationEnabled),
+        "B: {sw_b:#06x}"
+    );
     let later = gather(&mut host, Duration::from_millis(100));
     emcy_from_b += later.iter().filter(|f| f.id == 0x80 + u16::from(B)).count();
     assert_eq!(emcy_from_b, 0);
