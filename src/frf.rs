@@ -490,14 +490,28 @@ fn db(z: Complex64) -> f64 {
     20.0 * z.norm().log10()
 }
 
-/// Phases (degrees) unwrapped along the sequence, the first in (−360°, 0].
-pub fn unwrap_deg(values: impl IntoIterator<Item = Complex64>) -> Vec<f64> {
+/// Which branch [`unwrap_deg`] puts the first phase on; the others follow it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FirstPhase {
+    /// In (−180°, 180°], the principal value: for a response that may lead or sit near 0° at
+    /// its first point (a controller, a closed loop).
+    Principal,
+    /// In (−360°, 0]: for a response that lags from its first point on (a plant with an
+    /// integrator, an open loop), whose −180° must not come out as +180°.
+    Lagging,
+}
+
+/// Phases (degrees) of `values` unwrapped along the sequence: no step between neighbours is
+/// over 180°, the first on the branch `first` says. A sequence fine enough that the true phase
+/// moves less than 180° from one value to the next comes out continuous, over any number of
+/// turns.
+pub fn unwrap_deg(values: impl IntoIterator<Item = Complex64>, first: FirstPhase) -> Vec<f64> {
     let mut out: Vec<f64> = Vec::new();
     for z in values {
         let mut p = z.arg().to_degrees();
         match out.last() {
             None => {
-                if p > 0.0 {
+                if first == FirstPhase::Lagging && p > 0.0 {
                     p -= 360.0;
                 }
             }
@@ -610,8 +624,9 @@ pub fn assemble(sampled: &SampledLoop, est: &[FrfPoint]) -> MeasuredBode {
         .iter()
         .map(|e| sampled.open_loop(e.w) / sampled.controller(e.w))
         .collect();
-    let (p_deg, l_deg) = (unwrap_deg(p.iter().copied()), unwrap_deg(l.iter().copied()));
-    let mp_deg = unwrap_deg(model_p.iter().copied());
+    let lagging = |zs: &[Complex64]| unwrap_deg(zs.iter().copied(), FirstPhase::Lagging);
+    let (p_deg, l_deg) = (lagging(&p), lagging(&l));
+    let mp_deg = lagging(&model_p);
     let points: Vec<MeasuredPoint> = (0..est.len())
         .map(|i| {
             // The model's phase on the measured phase's branch.
@@ -682,6 +697,42 @@ mod tests {
         for (got, want) in x[0].iter().zip([2.0, -3.0, 0.5, -0.25]) {
             assert!((got - want).abs() < 1e-12, "{got} vs {want}");
         }
+    }
+
+    /// ∠ e^{−jωT}/(jω(Jjω + B)) = −90° − atan(ωJ/B) − ωT over about four turns, and the
+    /// lead (1 + jω/a)·e^{−jωT}, ∠ = atan(ω/a) − ωT, which starts above 0°: their closed forms.
+    #[test]
+    fn unwrapped_phases_follow_closed_forms_over_several_turns() {
+        let (j, b, t, a) = (0.01, 0.1, 0.5, 0.5);
+        let w: Vec<f64> = (1..=5000).map(|k| f64::from(k) * 0.01).collect();
+        let i = Complex64::i();
+        let lag: Vec<Complex64> = w
+            .iter()
+            .map(|&w| (-i * w * t).exp() / (i * w * (i * w * j + b)))
+            .collect();
+        let got = unwrap_deg(lag.iter().copied(), FirstPhase::Lagging);
+        for (k, &w) in w.iter().enumerate() {
+            let want = -90.0 - (w * j / b).atan().to_degrees() - (w * t).to_degrees();
+            assert!((got[k] - want).abs() < 1e-9, "ω {w}: {} vs {want}", got[k]);
+        }
+        assert!(
+            got[w.len() - 1] < -4.0 * 360.0,
+            "{} turns",
+            got[w.len() - 1] / 360.0
+        );
+        let lead: Vec<Complex64> = w
+            .iter()
+            .map(|&w| (1.0 + i * w / a) * (-i * w * t).exp())
+            .collect();
+        let got = unwrap_deg(lead.iter().copied(), FirstPhase::Principal);
+        for (k, &w) in w.iter().enumerate() {
+            let want = (w / a).atan().to_degrees() - (w * t).to_degrees();
+            assert!((got[k] - want).abs() < 1e-9, "ω {w}: {} vs {want}", got[k]);
+        }
+        // The same lead taken as lagging starts a turn down: its first phase is above 0°.
+        assert!(got[0] > 0.0, "{}", got[0]);
+        let shifted = unwrap_deg(lead.iter().copied(), FirstPhase::Lagging);
+        assert!((shifted[0] - (got[0] - 360.0)).abs() < 1e-9);
     }
 
     #[test]

@@ -7,6 +7,7 @@ use fracaxis::config::Config;
 use fracaxis::control::freq::{
     closed_loop, controller_response, log_space, loop_figures, open_loop,
 };
+use fracaxis::frf::{unwrap_deg, FirstPhase};
 use fracaxis::plot::{Figure, Series};
 use num_complex::Complex64;
 
@@ -86,24 +87,6 @@ fn db(z: Complex64) -> f64 {
     20.0 * z.norm().log10()
 }
 
-/// Phase in degrees, unwrapped along the frequency axis.
-fn unwrapped_phase(values: &[Complex64]) -> Vec<f64> {
-    let mut out: Vec<f64> = Vec::with_capacity(values.len());
-    for z in values {
-        let mut p = z.arg().to_degrees();
-        if let Some(&prev) = out.last() {
-            while p - prev > 180.0 {
-                p -= 360.0;
-            }
-            while p - prev < -180.0 {
-                p += 360.0;
-            }
-        }
-        out.push(p);
-    }
-    out
-}
-
 pub fn run(a: Args) -> CliResult {
     if !(a.w_min > 0.0 && a.w_max > a.w_min) {
         return Err(format!(
@@ -163,7 +146,7 @@ pub fn run(a: Args) -> CliResult {
         for (i, c) in configs.iter().enumerate() {
             let g = &c.controller.gains;
             let ctrl: Vec<Complex64> = w.iter().map(|&w| controller_response(g, w)).collect();
-            let p_ctrl = unwrapped_phase(&ctrl);
+            let p_ctrl = unwrap_deg(ctrl.iter().copied(), FirstPhase::Principal);
             let series = |ys: Vec<f64>| Series {
                 label: c.label(),
                 points: w.iter().copied().zip(ys).collect(),
@@ -183,7 +166,8 @@ pub fn run(a: Args) -> CliResult {
             };
             let ol: Vec<Complex64> = w.iter().map(|&w| open_loop(g, &plant, w)).collect();
             let cl: Vec<Complex64> = w.iter().map(|&w| closed_loop(g, &plant, w)).collect();
-            let (p_ol, p_cl) = (unwrapped_phase(&ol), unwrapped_phase(&cl));
+            let p_ol = unwrap_deg(ol.iter().copied(), FirstPhase::Lagging);
+            let p_cl = unwrap_deg(cl.iter().copied(), FirstPhase::Principal);
             write_csv(
                 &csv,
                 &[
@@ -356,7 +340,8 @@ fn write_sampled(
             .iter()
             .map(|&w| open_loop(&c.controller.gains, &plant, w))
             .collect();
-        let (ps, pc) = (unwrapped_phase(&ls), unwrapped_phase(&lc));
+        let ps = unwrap_deg(ls.iter().copied(), FirstPhase::Lagging);
+        let pc = unwrap_deg(lc.iter().copied(), FirstPhase::Lagging);
         write_csv(
             &dir.join(format!("{}-sampled.csv", name_of(c))),
             &[
