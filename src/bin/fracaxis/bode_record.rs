@@ -6,7 +6,10 @@ use std::path::Path;
 use fracaxis::config::Config;
 use fracaxis::control::freq::log_space;
 use fracaxis::control::SampledLoop;
-use fracaxis::frf::{measure, unwrap_deg, Excitation, LoopMargins, MeasuredBode, COHERENCE_MIN};
+use fracaxis::frf::{
+    measure, unwrap_deg, Excitation, FirstPhase, LoopMargins, MeasuredBode, MeasuredPoint,
+    COHERENCE_MIN,
+};
 use fracaxis::plot::{Decor, Figure, PointMark, Series, SeriesStyle, Side};
 
 use crate::output::{ensure_dir, write_csv, CliResult};
@@ -140,8 +143,16 @@ fn write_outputs(config: &Config, m: &MeasuredBode, dir: &Path) -> CliResult {
         ph.into_iter().map(|p| p + shift).collect()
     };
     let first = &m.points[0];
-    let mp = branch(unwrap_deg(model_p.iter().copied()), first.w, first.p_deg);
-    let ml = branch(unwrap_deg(model_l.iter().copied()), first.w, first.l_deg);
+    let mp = branch(
+        unwrap_deg(model_p.iter().copied(), FirstPhase::Lagging),
+        first.w,
+        first.p_deg,
+    );
+    let ml = branch(
+        unwrap_deg(model_l.iter().copied(), FirstPhase::Lagging),
+        first.w,
+        first.l_deg,
+    );
     let curve = |label: &str, ys: Vec<f64>, color: usize, dashed: bool| Series {
         label: label.into(),
         points: w.iter().copied().zip(ys).collect(),
@@ -153,53 +164,44 @@ fn write_outputs(config: &Config, m: &MeasuredBode, dir: &Path) -> CliResult {
         .iter()
         .filter(|p| p.coherence >= COHERENCE_MIN)
         .collect();
-    let pts =
-        |label: &str, f: &dyn Fn(&fracaxis::frf::MeasuredPoint) -> f64, all: bool, color| Series {
-            label: label.into(),
-            points: if all {
-                m.points.iter().map(|p| (p.w, f(p))).collect()
-            } else {
-                good.iter().map(|p| (p.w, f(p))).collect()
-            },
-            color,
-            dashed: false,
-        };
-    let mag = vec![
-        curve("model P", model_p.iter().map(db).collect(), 0, true),
-        curve("model L", model_l.iter().map(db).collect(), 1, true),
-        pts("measured P, every point", &|p| p.p_db, true, 0),
-        pts("measured L, every point", &|p| p.l_db, true, 1),
-        pts(
-            &format!("measured P, γ² ≥ {COHERENCE_MIN}"),
-            &|p| p.p_db,
-            false,
-            0,
-        ),
-        pts(
-            &format!("measured L, γ² ≥ {COHERENCE_MIN}"),
-            &|p| p.l_db,
-            false,
-            1,
-        ),
-    ];
-    let ph = vec![
-        curve("model P", mp, 0, true),
-        curve("model L", ml, 1, true),
-        pts("measured P, every point", &|p| p.p_deg, true, 0),
-        pts("measured L, every point", &|p| p.l_deg, true, 1),
-        pts(
-            &format!("measured P, γ² ≥ {COHERENCE_MIN}"),
-            &|p| p.p_deg,
-            false,
-            0,
-        ),
-        pts(
-            &format!("measured L, γ² ≥ {COHERENCE_MIN}"),
-            &|p| p.l_deg,
-            false,
-            1,
-        ),
-    ];
+    let pts = |label: &str, f: &dyn Fn(&MeasuredPoint) -> f64, all: bool, color| Series {
+        label: label.into(),
+        points: if all {
+            m.points.iter().map(|p| (p.w, f(p))).collect()
+        } else {
+            good.iter().map(|p| (p.w, f(p))).collect()
+        },
+        color,
+        dashed: false,
+    };
+    // One panel: the model's P and L, then the measured P and L at every point and at the
+    // coherent ones; `of` picks a point's (P, L) value of the panel.
+    let panel = |model_p: Vec<f64>, model_l: Vec<f64>, of: &dyn Fn(&MeasuredPoint) -> [f64; 2]| {
+        let mut v = vec![
+            curve("model P", model_p, 0, true),
+            curve("model L", model_l, 1, true),
+        ];
+        for (all, which) in [
+            (true, "every point".to_string()),
+            (false, format!("γ² ≥ {COHERENCE_MIN}")),
+        ] {
+            for (k, name) in ["P", "L"].into_iter().enumerate() {
+                v.push(pts(
+                    &format!("measured {name}, {which}"),
+                    &|p| of(p)[k],
+                    all,
+                    k,
+                ));
+            }
+        }
+        v
+    };
+    let mag = panel(
+        model_p.iter().map(db).collect(),
+        model_l.iter().map(db).collect(),
+        &|p| [p.p_db, p.l_db],
+    );
+    let ph = panel(mp, ml, &|p| [p.p_deg, p.l_deg]);
     // Every measured point faded, the coherent ones drawn over them with a dot at each.
     let mut decor = Decor::default();
     for p in &good {
