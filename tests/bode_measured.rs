@@ -30,7 +30,7 @@ use std::path::PathBuf;
 use std::process::{Command, Output};
 
 use fracaxis::axis::excitation::{plan, IdentifyLimits, IdentifySpec};
-use fracaxis::axis::{AxisEvent, AxisRequest, MoveEnd, Telemetry};
+use fracaxis::axis::AxisRequest;
 use fracaxis::config::{Config, RotorSection};
 use fracaxis::control::Law;
 use fracaxis::daemon::records::CSV_COLUMNS;
@@ -84,33 +84,13 @@ fn rig_record(c: &Config, rotor: RotorSection) -> Excitation {
         record_samples: 0,
     }));
     let mut rec = Excitation::default();
-    let mut done = false;
-    for _ in 0..((reference.duration() / c.controller.period) as usize + 100) {
-        r.step();
-        for tel in r.telemetry.drain() {
-            match tel {
-                Telemetry::Sample(s) if s.move_id == 7 => {
-                    rec.t.push(s.t);
-                    rec.reference.push(s.reference);
-                    rec.theta.push(s.position);
-                    rec.torque.push(s.torque);
-                }
-                Telemetry::Event {
-                    event:
-                        AxisEvent::MoveEnded {
-                            id: 7,
-                            end: MoveEnd::Completed,
-                        },
-                    ..
-                } => done = true,
-                _ => {}
-            }
-        }
-        if done {
-            break;
-        }
+    let limit = (reference.duration() / c.controller.period) as usize + 100;
+    for s in r.samples_of_move(7, limit) {
+        rec.t.push(s.t);
+        rec.reference.push(s.reference);
+        rec.theta.push(s.position);
+        rec.torque.push(s.torque);
     }
-    assert!(done, "the identification move did not complete");
     rec
 }
 

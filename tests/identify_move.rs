@@ -10,7 +10,7 @@
 mod rig;
 
 use fracaxis::axis::excitation::{plan, IdentifyLimits, IdentifySpec};
-use fracaxis::axis::{AxisEvent, AxisRequest, MoveEnd, Telemetry};
+use fracaxis::axis::AxisRequest;
 use fracaxis::config::RotorSection;
 use fracaxis::identify::{identify, IdentifyOptions, Record};
 use fracaxis::plant::real_world::RealWorld;
@@ -43,33 +43,10 @@ fn identification_record(rotor: RotorSection, amplitude: Option<f64>) -> Record 
         id: 7,
         record_samples: 0,
     }));
-    let (mut t, mut theta, mut m) = (vec![], vec![], vec![]);
-    let mut done = false;
-    for _ in 0..((p.duration / c.controller.period) as usize + 100) {
-        r.step();
-        for tel in r.telemetry.drain() {
-            match tel {
-                Telemetry::Sample(s) if s.move_id == 7 => {
-                    t.push(s.t);
-                    theta.push(s.position);
-                    m.push(s.torque);
-                }
-                Telemetry::Event {
-                    event:
-                        AxisEvent::MoveEnded {
-                            id: 7,
-                            end: MoveEnd::Completed,
-                        },
-                    ..
-                } => done = true,
-                _ => {}
-            }
-        }
-        if done {
-            break;
-        }
-    }
-    assert!(done, "the identification move did not complete");
+    let samples = r.samples_of_move(7, (p.duration / c.controller.period) as usize + 100);
+    let t = samples.iter().map(|s| s.t).collect();
+    let theta = samples.iter().map(|s| s.position).collect();
+    let m = samples.iter().map(|s| s.torque).collect();
     Record::new(t, theta, m)
 }
 

@@ -10,7 +10,9 @@ use std::path::Path;
 use std::time::Duration;
 
 use fracaxis::axis::handle::SharedRequests;
-use fracaxis::axis::{AxisCycle, AxisEvent, AxisRequest, CycleRequest, FaultPolicy, Telemetry};
+use fracaxis::axis::{
+    AxisCycle, AxisEvent, AxisRequest, CycleRequest, CycleSample, FaultPolicy, MoveEnd, Telemetry,
+};
 use fracaxis::bus::sim::{Sim, SimBus, SimClock};
 use fracaxis::canopen::{Cia402State, NodeId};
 use fracaxis::compose::{self, AxisPlan, ComposeError, LoopPlan};
@@ -254,5 +256,29 @@ impl Rig {
             }
         }
         (false, seen)
+    }
+
+    /// Step until move `id` completes, within `limit` cycles; its samples. Panics if it does
+    /// not complete.
+    pub fn samples_of_move(&mut self, id: u64, limit: usize) -> Vec<CycleSample> {
+        let (done, seen) = self.run_until(limit, |t| {
+            matches!(
+                t,
+                Telemetry::Event {
+                    event: AxisEvent::MoveEnded {
+                        id: i,
+                        end: MoveEnd::Completed,
+                    },
+                    ..
+                } if *i == id
+            )
+        });
+        assert!(done, "move {id} did not complete within {limit} cycles");
+        seen.into_iter()
+            .filter_map(|t| match t {
+                Telemetry::Sample(s) if s.move_id == id => Some(s),
+                _ => None,
+            })
+            .collect()
     }
 }
