@@ -44,6 +44,10 @@ kd = 0.035
 rho = 4.0
 criterion = "H"
 
+[controller.filter]
+notch = [{ frequency = 40.0, depth = -20.0, width = 10.0 }]
+lowpass = 70.0
+
 [trajectory]
 accel = 500.0
 speed = 100.0
@@ -557,12 +561,26 @@ fn every_key_of_every_table_is_applied_live_or_refused_by_name() {
                 ),
                 Err(ReloadRefusal::NotLive(n)) => {
                     let (name_b, line) = (n.key, n.line);
-                    assert_eq!(name_b, expected_name(&key, &value, &now), "{name}");
-                    assert_eq!(
-                        line,
-                        line_of(&text, &format!("axis.{t}"), key.last().unwrap()),
-                        "[axis.{t}].{k}: the line\n{text}"
-                    );
+                    // A key of a sub-table axis b runs without (filled from a baseline): the
+                    // change is that table appearing, refused by the table's name and header.
+                    let absent = (2..key.len())
+                        .map(|n| &key[..n])
+                        .find(|p| get(&b, p).is_none_or(Value::is_null));
+                    let (want_name, want_line) = match absent {
+                        Some(p) => {
+                            let (last, parent) = p.split_last().unwrap();
+                            (
+                                format!("[{}]", p.join(".")),
+                                line_of(&text, &format!("axis.{}", parent.join(".")), last),
+                            )
+                        }
+                        None => (
+                            expected_name(&key, &value, &now),
+                            line_of(&text, &format!("axis.{t}"), key.last().unwrap()),
+                        ),
+                    };
+                    assert_eq!(name_b, want_name, "{name}");
+                    assert_eq!(line, want_line, "[axis.{t}].{k}: the line\n{text}");
                 }
                 Err(other) => panic!("[axis.{t}].{k} → {now}: {other}"),
             }
