@@ -11,7 +11,7 @@ use std::time::Duration;
 
 use fracaxis::bus::socketcan::SocketCanBus;
 use fracaxis::canopen::{ModeOfOperation, NodeId};
-use fracaxis::drive::{Drive, HostMode};
+use fracaxis::drive::{Drive, DriveSettings, HostMode};
 use fracaxis::rotor::{spawn_on_bus, RotorSettings, Timing};
 
 fn iface() -> String {
@@ -26,7 +26,14 @@ fn bring_up_and_constant_torque_on_vcan() {
     let _h = spawn_on_bus(SocketCanBus::open(&iface()).unwrap(), rotor.clone()).unwrap();
     let mut clock = fracaxis::rt::monotonic;
     let host = SocketCanBus::open(&iface()).unwrap();
-    let mut d = Drive::bring_up(host, rig::settings(node), &mut clock).unwrap();
+    // The TPDO window is wall time: the emulated VM can stall the rotor's thread for tens of
+    // milliseconds (seen: one TPDO past 50 ms on the PREEMPT_RT guest beside a build). In lockstep
+    // θ does not depend on when the answer comes, so the window only guards against a hang.
+    let settings = DriveSettings {
+        tpdo_timeout: Duration::from_millis(500),
+        ..rig::settings(node)
+    };
+    let mut d = Drive::bring_up(host, settings, &mut clock).unwrap();
     assert!((d.info().rated_torque - 3.4).abs() < 1e-12);
     assert_eq!(d.info().counts_per_rev, 1 << 20);
     assert_eq!(d.info().mode, ModeOfOperation::CyclicSyncTorque);
