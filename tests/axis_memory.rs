@@ -222,7 +222,7 @@ fn following_error_faults_disable_the_drive() {
 fn a_drive_fault_with_emcy_is_answered_within_two_cycles_and_reset_recovers() {
     let c = preset("piidd-h.toml");
     let faults = FaultInjection {
-        fault_at: Some(std::time::Duration::from_millis(600)),
+        fault_at: Some(std::time::Duration::from_millis(600).into()),
         ..Default::default()
     };
     let mut r = rig(&c, faults, f64::INFINITY);
@@ -244,7 +244,7 @@ fn a_drive_fault_with_emcy_is_answered_within_two_cycles_and_reset_recovers() {
 fn a_dead_drive_heartbeat_is_a_fault() {
     let c = preset("pid.toml");
     let faults = FaultInjection {
-        stop_heartbeat_at: Some(std::time::Duration::from_millis(300)),
+        stop_heartbeat_at: Some(std::time::Duration::from_millis(300).into()),
         ..Default::default()
     };
     let mut r = rig(&c, faults, f64::INFINITY);

@@ -44,7 +44,7 @@ fn one_run() -> Run {
         sync_drop_rate: 0.1,
         seed: 7,
         tpdo_delay: Duration::from_micros(1500),
-        stop_heartbeat_at: Some(Duration::from_millis(3000)),
+        stop_heartbeat_at: Some(Duration::from_millis(3000).into()),
         ..FaultInjection::default()
     };
     let mut spec = AxisSpec::new(&c, faults);

@@ -142,7 +142,7 @@ fn heartbeat_loss_faults_in_the_first_cycle_past_the_consumer_time() {
     sim.log_frames(200_000);
     let stop_at = Duration::from_millis(1500);
     let faults = FaultInjection {
-        stop_heartbeat_at: Some(stop_at),
+        stop_heartbeat_at: Some(stop_at.into()),
         ..FaultInjection::default()
     };
     let mut r = rig_on(
@@ -301,20 +301,20 @@ fn lost_first_answers_are_asked_again_within_the_boot_timeout() {
 }
 
 /// Two axes on one bus: a move set begins both moves in one cycle (both MoveStarted in the same
-/// cycle); then, while axis 0 still cruises, axis 1's drive faults (EMCY 0x2310 at a set time): axis 1 faults in the first
-/// cycle at or after that time (the EMCY is sent then and drained by that cycle), and by the
+/// cycle); then, while axis 0 still cruises, axis 1's drive faults (EMCY 0x2310 at SYNC 251):
+/// axis 1 faults in cycle 250, the one that sent that SYNC (cycle k sends SYNC k + 1), and by the
 /// default policy axis 0 is braked and then faulted with the peer fault naming axis 1.
 #[test]
 fn two_axes_move_in_the_same_cycle_and_a_peer_fault_stops_the_other() {
     let c = preset("pid.toml");
     let sim = Sim::new();
-    let fault_at = Duration::from_millis(2000) + Duration::from_micros(1);
+    let fault_sync = 251u64;
     let specs = [
         AxisSpec::new(&c, FaultInjection::default()),
         AxisSpec::new(
             &c,
             FaultInjection {
-                fault_at: Some(fault_at),
+                fault_at: Some(fracaxis::rotor::Trigger::Sync(fault_sync)),
                 ..FaultInjection::default()
             },
         ),
@@ -341,12 +341,7 @@ fn two_axes_move_in_the_same_cycle_and_a_peer_fault_stops_the_other() {
         record_samples: 0,
     });
     assert!(r.requests.push_cycle(CycleRequest::Moves(moves)));
-    let mut deadlines = Vec::new();
-    let mut ev = Vec::new();
-    for _ in 0..400 {
-        deadlines.push(r.next_deadline_ns());
-        ev.extend(events(&mut r, 1));
-    }
+    let ev = events(&mut r, 400);
     let started: Vec<(u64, u8)> = ev
         .iter()
         .filter(|e| matches!(e.2, AxisEvent::MoveStarted { .. }))
@@ -354,11 +349,7 @@ fn two_axes_move_in_the_same_cycle_and_a_peer_fault_stops_the_other() {
         .collect();
     assert_eq!(started.len(), 2);
     assert_eq!(started[0].0, started[1].0, "one cycle: {started:?}");
-    let k_fault = 100
-        + deadlines
-            .iter()
-            .position(|&d| d >= fault_at.as_nanos() as u64)
-            .unwrap() as u64;
+    let k_fault = fault_sync - 1;
     let f = faults_of(&ev);
     assert_eq!(f[0], (k_fault, 1, FaultKind::Emcy { code: 0x2310 }));
     assert_eq!(f[1].1, 0);
@@ -611,4 +602,198 @@ fn overruns_fault_at_the_limit_in_a_row_and_not_before() {
         })
         .collect();
     assert_eq!(ev, [(late[limit as usize - 1], FaultKind::Overruns)]);
+}
+
+/// The frames the rotor answered SYNC `n` (1 = the first) with, from the frame log: those sent
+/// toward the host after it and before SYNC n + 1; and the index of SYNC n in the log.
+fn answers_to_sync(log: &[sim::Logged], n: u64) -> (usize, Vec<sim::Logged>) {
+    let syncs: Vec<usize> = (0..log.len())
+        .filter(|&i| log[i].direction == Direction::ToNodes && log[i].frame.id == 0x080)
+        .collect();
+    let at = syncs[n as usize - 1];
+    let end = syncs.get(n as usize).copied().unwrap_or(log.len());
+    let answers = log[at + 1..end]
+        .iter()
+        .filter(|l| l.direction == Direction::ToHost)
+        .copied()
+        .collect();
+    (at, answers)
+}
+
+/// Faults injected at a SYNC count (`Trigger::Sync`) come as that SYNC is handled and not a
+/// cycle before, with the rotor in lockstep and in real time. The daemon's cycle k sends SYNC
+/// k + 1, so a fault at SYNC N is the host's in cycle N − 1. From the frame log:
+/// - `fault_at`: the rotor's first answer to SYNC N is its EMCY 0x2310, and the TPDO1 after it
+///   already reports Fault; no EMCY before; the axis faults (EMCY 0x2310) in cycle N − 1;
+/// - `ignore_target_at`: the TPDO1 answering SYNC N − 1 has statusword bit 12 (target used),
+///   the one answering SYNC N has not; the axis faults `TargetIgnored` in cycle
+///   N − 1 + tpdo_missing_limit − 1 (that many such TPDO1s in a row);
+/// - `stop_heartbeat_at`: the rotor's last heartbeat comes before SYNC N and less than one
+///   heartbeat period (100 ms) before its time — none was left out before it — and none after.
+#[test]
+fn faults_at_a_sync_count_come_with_that_sync_and_not_before() {
+    use fracaxis::canopen::cia402::SW_TARGET_USED;
+    use fracaxis::rotor::Trigger;
+    let c = preset("pid.toml");
+    let n = 200u64;
+    let tpdo1 = NodeId::new(1).unwrap().tpdo(1).unwrap();
+    let limit = u64::from(c.drive.tpdo_missing_limit);
+    for timing in [Timing::Lockstep, Timing::RealTime] {
+        let run = |faults: FaultInjection| {
+            let sim = Sim::new();
+            sim.log_frames(100_000);
+            let mut spec = AxisSpec::new(&c, faults);
+            spec.timing = timing;
+            let mut r = rig_on(sim.clone(), &[spec], FaultPolicy::default()).unwrap();
+            let ev = events(&mut r, n as usize + 50);
+            let enabled = ev.iter().find(|e| e.2 == AxisEvent::Enabled).unwrap().0;
+            assert!(enabled + 10 < n, "{timing:?}: enabled in cycle {enabled}");
+            (faults_of(&ev), sim.logged())
+        };
+        // The drive's fault.
+        let (f, log) = run(FaultInjection {
+            fault_at: Some(Trigger::Sync(n)),
+            ..FaultInjection::default()
+        });
+        let (at, answers) = answers_to_sync(&log, n);
+        assert!(
+            !log[..at].iter().any(|l| l.frame.id == 0x081),
+            "{timing:?}: an EMCY before SYNC {n}"
+        );
+        assert_eq!(answers[0].frame.id, 0x081, "{timing:?}: {answers:?}");
+        assert_eq!(
+            u16::from_le_bytes([answers[0].frame.data[0], answers[0].frame.data[1]]),
+            0x2310
+        );
+        let sw = |l: &sim::Logged| u16::from_le_bytes([l.frame.data[0], l.frame.data[1]]);
+        let t1 = answers.iter().find(|l| l.frame.id == tpdo1).unwrap();
+        assert_eq!(
+            Cia402State::from_statusword(sw(t1)),
+            Some(Cia402State::Fault),
+            "{timing:?}"
+        );
+        let (_, before) = answers_to_sync(&log, n - 1);
+        let t0 = before.iter().find(|l| l.frame.id == tpdo1).unwrap();
+        assert_eq!(
+            Cia402State::from_statusword(sw(t0)),
+            Some(Cia402State::OperationEnabled),
+            "{timing:?}"
+        );
+        assert_eq!(
+            f.first(),
+            Some(&(n - 1, 0, FaultKind::Emcy { code: 0x2310 })),
+            "{timing:?}"
+        );
+        // The target ignored.
+        let (f, log) = run(FaultInjection {
+            ignore_target_at: Some(Trigger::Sync(n)),
+            ..FaultInjection::default()
+        });
+        let used = |k: u64| {
+            let (_, a) = answers_to_sync(&log, k);
+            sw(a.iter().find(|l| l.frame.id == tpdo1).unwrap()) & SW_TARGET_USED != 0
+        };
+        assert!(used(n - 1) && !used(n), "{timing:?}");
+        assert!(
+            matches!(
+                f.first(),
+                Some(&(k, 0, FaultKind::TargetIgnored { .. })) if k == n - 1 + limit - 1
+            ),
+            "{timing:?}: {f:?}"
+        );
+        // The heartbeat.
+        let (_, log) = run(FaultInjection {
+            stop_heartbeat_at: Some(Trigger::Sync(n)),
+            ..FaultInjection::default()
+        });
+        let (at, _) = answers_to_sync(&log, n);
+        let hb = 0x701;
+        let last = log.iter().rposition(|l| l.frame.id == hb).unwrap();
+        assert!(last < at, "{timing:?}: a heartbeat after SYNC {n}");
+        assert!(
+            log[last].at_ns + 100 * MS > log[at].at_ns,
+            "{timing:?}: the last heartbeat {} ns before SYNC {n}",
+            log[at].at_ns - log[last].at_ns
+        );
+    }
+}
+
+/// Homing at bring-up (`[drive].homing_method = 35`) against a drive whose homing completes late
+/// by a set amount (`FaultInjection::homing`). The host starts it (controlword 0x001F, bit 4
+/// rising) and reads the statusword at once, then every 1 ms, until homing attained (bits 12
+/// and 10) or `[drive].homing_timeout` (2 s by default) since the start; a read comes before
+/// the time is looked at. So a completion at exactly the timeout is seen by the read at the
+/// timeout and the axis comes up and enables; one 1 µs later, or never, is the timeout, at
+/// exactly start + 2 s (2001 reads, the last at the timeout, none after): the bring-up fails
+/// naming the homing step, 0x6041 and the 2000 ms waited.
+#[test]
+fn homing_that_does_not_complete_times_out_at_exactly_the_homing_timeout() {
+    use fracaxis::config::HomingMethod;
+    use fracaxis::rotor::HomingCompletion;
+    let mut c = preset("pid.toml");
+    c.drive.homing_method = Some(HomingMethod::CurrentPosition35);
+    let timeout = c.drive.homing_timeout;
+    assert_eq!(timeout, Duration::from_secs(2), "the default");
+    let sdo_rx = NodeId::new(1).unwrap().sdo_rx();
+    let run = |homing: HomingCompletion| {
+        let sim = Sim::new();
+        sim.log_frames(100_000);
+        let faults = FaultInjection {
+            homing,
+            ..FaultInjection::default()
+        };
+        let r = rig_on(
+            sim.clone(),
+            &[AxisSpec::new(&c, faults)],
+            FaultPolicy::default(),
+        );
+        let log = sim.logged();
+        let asks = |l: &&sim::Logged| l.direction == Direction::ToNodes && l.frame.id == sdo_rx;
+        let i = log
+            .iter()
+            .position(|l| asks(&l) && l.frame.data[..6] == [0x2B, 0x40, 0x60, 0x00, 0x1F, 0x00])
+            .expect("homing operation start");
+        let start = log[i].at_ns;
+        // The statusword reads after the start, before the bit 4 low that ends the procedure.
+        let reads: Vec<u64> = log[i + 1..]
+            .iter()
+            .filter(asks)
+            .take_while(|l| l.frame.data[..4] != [0x2B, 0x40, 0x60, 0x00])
+            .filter(|l| l.frame.data[..4] == [0x40, 0x41, 0x60, 0x00])
+            .map(|l| l.at_ns)
+            .collect();
+        (r, start, reads)
+    };
+    let t = timeout.as_nanos() as u64;
+    // On time: the last read, at the timeout, sees it; the axis comes up and enables.
+    let (r, start, reads) = run(HomingCompletion::After(timeout));
+    let mut r = r.expect("homed at the timeout");
+    assert!(reads.contains(&(start + t)), "a read at the timeout");
+    assert!(r.run_until(200, rig::is_enabled).0);
+    // Late by 1 µs, and never: the timeout, at exactly start + timeout.
+    for homing in [
+        HomingCompletion::After(timeout + Duration::from_micros(1)),
+        HomingCompletion::Never,
+    ] {
+        let (r, start, reads) = run(homing);
+        let e = r.err().expect("no homing, no bring-up");
+        let text = e.to_string();
+        let ComposeError::BringUp { source, .. } = e else {
+            panic!("{text}")
+        };
+        assert_eq!(source.step, BringUpStep::Homing, "{homing:?}");
+        assert_eq!(source.object, Some((0x6041, 0)), "{homing:?}");
+        match source.cause {
+            BringUpCause::Timeout { awaited, waited } => {
+                assert_eq!(waited, timeout, "{homing:?}");
+                assert!(awaited.contains("homing attained"), "{awaited}");
+            }
+            other => panic!("{homing:?}: {other}"),
+        }
+        assert!(text.contains("within 2000 ms"), "{text}");
+        assert_eq!(reads.len() as u64, t / MS + 1, "{homing:?}");
+        for (i, at) in reads.iter().enumerate() {
+            assert_eq!(*at, start + i as u64 * MS, "{homing:?}: read {i}");
+        }
+    }
 }

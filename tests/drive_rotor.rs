@@ -64,7 +64,7 @@ fn thousand_cycles_of_constant_torque_follow_the_closed_form() {
 #[test]
 fn rotor_heartbeat_stop_is_heartbeat_lost() {
     let mut rotor = RotorSettings::paper(node(), Timing::Lockstep);
-    rotor.faults.stop_heartbeat_at = Some(Duration::from_millis(600));
+    rotor.faults.stop_heartbeat_at = Some(Duration::from_millis(600).into());
     let (mut d, _h, mut clock) = start(rotor);
     let f = until_fault(&mut d, &mut clock);
     assert_eq!(f.kind(), FaultKind::HeartbeatLost);
@@ -134,7 +134,7 @@ fn host_stall_makes_the_rotor_send_emcy_8130() {
 #[test]
 fn rotor_fault_is_emcy_2310() {
     let mut rotor = RotorSettings::paper(node(), Timing::Lockstep);
-    rotor.faults.fault_at = Some(Duration::from_millis(700));
+    rotor.faults.fault_at = Some(Duration::from_millis(700).into());
     let (mut d, _h, mut clock) = start(rotor);
     let f = until_fault(&mut d, &mut clock);
     assert_eq!(f.kind(), FaultKind::Emcy { code: 0x2310 });

@@ -272,7 +272,7 @@ fn equal_torque_moves_each_node_as_its_own_plant() {
 fn a_fault_injected_on_one_node_faults_only_that_node() {
     let mut sa = settings(A, 1.04e-3);
     let sb = settings(B, 2.5e-3);
-    sa.faults.fault_at = Some(Duration::from_secs(1));
+    sa.faults.fault_at = Some(Duration::from_secs(1).into());
     let (mut host, h) = start(vec![sa, sb]);
     send(&mut host, NmtCommand::Start.encode(None));
     enable(&mut host, A, 50);

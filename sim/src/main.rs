@@ -15,7 +15,8 @@ use fracaxis::bus::socketcan::SocketCanBus;
 use fracaxis::canopen::NodeId;
 use fracaxis::config::{AxesConfig, Config};
 use fracaxis::rotor::{
-    check_nodes, default_sync_timeout, run_nodes, FaultInjection, RotorNode, RotorSettings, Timing,
+    check_nodes, default_sync_timeout, run_nodes, FaultInjection, HomingCompletion, RotorNode,
+    RotorSettings, Timing, Trigger,
 };
 const ABOUT: &str = "The virtual rotor: a CiA 402 servo drive (cyclic synchronous torque) whose \
 motor is the exact J·θ'' + B·θ' + c·sign θ' = M physics (stiction at rest while |M| ≤ c) of the \
@@ -35,6 +36,13 @@ Faults: a host heartbeat timeout, or no SYNC for longer than the SYNC timeout on
 seen in Operation enabled, sends EMCY 0x8130 and puts the drive in Fault (torque off); \
 --fault-at raises EMCY 0x2310. A fault reset (controlword bit 7 rising) clears it and sends \
 EMCY 0x0000.
+
+When a fault comes (--stop-heartbeat-at, --fault-at, --ignore-target-at): T seconds after the \
+rotor starts (40 or 40s), or at the N-th SYNC it receives (300sync: SYNC 1 is the first; counted \
+whatever the NMT state and before --drop-rate drops it). A SYNC count is in the host's cycles \
+(the daemon's cycle k sends SYNC k + 1), so a test that injects after the move has run k \
+cycles does not depend on how long bring-up took on a loaded machine; the fault is raised as \
+that SYNC is handled, before the TPDOs that answer it, which already report it.
 
 Several nodes: --node-id 1,2,3 serves nodes 1, 2 and 3 from this one process on one interface, \
 each with its own rotor (plant, drive state, object dictionary); every frame received reaches \
@@ -122,24 +130,27 @@ struct Args {
     #[arg(help_heading = FAULT_HEADING)]
     #[arg(long, value_name = "D", default_value_t = 0)]
     tpdo_delay_us: u64,
-    /// Stop sending heartbeats T seconds after start.
+    /// Stop sending heartbeats T seconds after start, or from the N-th SYNC received (Nsync,
+    /// e.g. 300sync).
     #[arg(help_heading = FAULT_HEADING)]
-    #[arg(long, value_name = "T", value_parser = parse_time)]
-    stop_heartbeat_at: Option<f64>,
-    /// Raise a drive fault (EMCY 0x2310, over-current) T seconds after start.
+    #[arg(long, value_name = "T|Nsync", value_parser = parse_trigger)]
+    stop_heartbeat_at: Option<Trigger>,
+    /// Raise a drive fault (EMCY 0x2310, over-current) T seconds after start, or at the N-th
+    /// SYNC received (Nsync, e.g. 300sync).
     #[arg(help_heading = FAULT_HEADING)]
-    #[arg(long, value_name = "T", value_parser = parse_time)]
-    fault_at: Option<f64>,
+    #[arg(long, value_name = "T|Nsync", value_parser = parse_trigger)]
+    fault_at: Option<Trigger>,
     /// Add uniform noise of ±COUNTS to the reported position (not [rotor].encoder_noise, the
     /// Gaussian σ of the real-world axis model).
     #[arg(help_heading = FAULT_HEADING)]
     #[arg(long, value_name = "COUNTS", default_value_t = 0)]
     encoder_jitter: u32,
-    /// Ignore the target torque from T seconds after start: apply none and clear statusword
-    /// bit 12 (target used) in cyclic synchronous torque.
+    /// Ignore the target torque from T seconds after start, or from the N-th SYNC received
+    /// (Nsync): apply none and clear statusword bit 12 (target used) in cyclic synchronous
+    /// torque.
     #[arg(help_heading = FAULT_HEADING)]
-    #[arg(long, value_name = "T", value_parser = parse_time)]
-    ignore_target_at: Option<f64>,
+    #[arg(long, value_name = "T|Nsync", value_parser = parse_trigger)]
+    ignore_target_at: Option<Trigger>,
     /// Limit the applied torque inside the drive to PM per mille of the rated torque, below
     /// 0x6072 (as a drive's current limit does), with statusword bit 11 set while the target
     /// exceeds it.
@@ -180,6 +191,27 @@ fn parse_time(s: &str) -> Result<f64, String> {
     } else {
         Err(format!("{v} is not within 0..=1e6 seconds"))
     }
+}
+
+/// When a fault comes: `T` or `Ts` seconds after the start, or `Nsync`, the N-th SYNC (N ≥ 1).
+fn parse_trigger(s: &str) -> Result<Trigger, String> {
+    let t = s.trim();
+    let lower = t.to_ascii_lowercase();
+    if let Some(n) = lower.strip_suffix("sync") {
+        let n: u64 = n.trim().parse().map_err(|_| {
+            format!("{s:?}: a SYNC count is a whole number before \"sync\" (300sync)")
+        })?;
+        if n == 0 {
+            return Err(format!(
+                "{s:?}: SYNC counts start at 1 (1sync is the first SYNC received)"
+            ));
+        }
+        return Ok(Trigger::Sync(n));
+    }
+    let secs = lower.strip_suffix('s').unwrap_or(&lower).trim();
+    parse_time(secs)
+        .map(|v| Trigger::At(Duration::from_secs_f64(v)))
+        .map_err(|e| format!("{e} (give seconds, 40 or 40s, or a SYNC count, 300sync)"))
 }
 
 fn parse_share(s: &str) -> Result<f64, String> {
@@ -255,11 +287,12 @@ impl Common {
                 sync_drop_rate: 0.0,
                 seed: args.seed,
                 tpdo_delay: Duration::from_micros(args.tpdo_delay_us),
-                stop_heartbeat_at: args.stop_heartbeat_at.map(Duration::from_secs_f64),
-                fault_at: args.fault_at.map(Duration::from_secs_f64),
+                stop_heartbeat_at: args.stop_heartbeat_at,
+                fault_at: args.fault_at,
                 encoder_noise: args.encoder_jitter,
-                ignore_target_at: args.ignore_target_at.map(Duration::from_secs_f64),
+                ignore_target_at: args.ignore_target_at,
                 internal_limit: args.internal_limit,
+                homing: HomingCompletion::default(),
             },
             fault_nodes: args.fault_node.clone(),
         }
@@ -556,6 +589,36 @@ mod tests {
         assert!(faults >= 7, "{faults}");
     }
 
+    /// The fault triggers: seconds (bare or with `s`), or a SYNC count with `sync`; a count
+    /// of 0, a fraction of a SYNC and a negative time are refused with the forms to give.
+    #[test]
+    fn fault_triggers_are_seconds_or_a_sync_count() {
+        let ms = |m| Trigger::At(Duration::from_millis(m));
+        assert_eq!(parse_trigger("40"), Ok(ms(40_000)));
+        assert_eq!(parse_trigger("2.5s"), Ok(ms(2_500)));
+        assert_eq!(parse_trigger("0"), Ok(ms(0)));
+        assert_eq!(parse_trigger("300sync"), Ok(Trigger::Sync(300)));
+        assert_eq!(parse_trigger("1SYNC"), Ok(Trigger::Sync(1)));
+        let e = parse_trigger("0sync").unwrap_err();
+        assert!(e.contains("start at 1"), "{e}");
+        let e = parse_trigger("2.5sync").unwrap_err();
+        assert!(e.contains("whole number"), "{e}");
+        let e = parse_trigger("-1").unwrap_err();
+        assert!(e.contains("300sync") && e.contains("40s"), "{e}");
+        let e = parse_trigger("soon").unwrap_err();
+        assert!(e.contains("300sync"), "{e}");
+        let a = args(&["-n", "1", "-c", "a.toml", "--fault-at", "300sync"]);
+        assert_eq!(
+            Common::from_args(&a).faults.fault_at,
+            Some(Trigger::Sync(300))
+        );
+        let a = args(&["-n", "1", "-c", "a.toml", "--stop-heartbeat-at", "40"]);
+        assert_eq!(
+            Common::from_args(&a).faults.stop_heartbeat_at,
+            Some(ms(40_000))
+        );
+    }
+
     #[test]
     fn node_ids_are_one_or_a_comma_separated_list() {
         assert_eq!(args(&["-n", "4", "-c", "a.toml"]).node_id, ids(&[4]));
@@ -601,7 +664,7 @@ mod tests {
         ];
         let nodes = node_sources(&ids(&[1, 2]), &configs);
         let mut common = Common::from_args(&args(&["-n", "1,2", "-c", "a", "-c", "b"]));
-        common.faults.fault_at = Some(Duration::from_secs(2));
+        common.faults.fault_at = Some(Trigger::Sync(300));
         common.faults.drop_rate = 0.1;
         common.fault_nodes = ids(&[2]);
         let s = rotor_settings(&nodes, &common).unwrap();
@@ -610,7 +673,7 @@ mod tests {
         assert_eq!((s[0].plant.inertia, s[1].plant.inertia), (1.0e-3, 3.0e-3));
         assert_eq!(s[0].faults.fault_at, None);
         assert_eq!(s[0].faults.drop_rate, 0.0);
-        assert_eq!(s[1].faults.fault_at, Some(Duration::from_secs(2)));
+        assert_eq!(s[1].faults.fault_at, Some(Trigger::Sync(300)));
         assert_eq!(s[1].faults.drop_rate, 0.1);
         assert_eq!((s[0].faults.seed, s[1].faults.seed), (1, 2));
         // Without --fault-node the faults reach every node.
@@ -618,7 +681,7 @@ mod tests {
         let s = rotor_settings(&nodes, &common).unwrap();
         assert!(s
             .iter()
-            .all(|s| s.faults.fault_at == Some(Duration::from_secs(2))));
+            .all(|s| s.faults.fault_at == Some(Trigger::Sync(300))));
         // One file for all: the same plant, own node IDs.
         let one = [config(2.0e-3, 0.006, "a.toml")];
         let s = rotor_settings(&node_sources(&ids(&[5, 6, 7]), &one), &common).unwrap();

@@ -4,7 +4,9 @@
 //! [`RotorNode`] is sans-I/O, like [`crate::canopen`]: received frames and the current time go
 //! in ([`RotorNode::on_frame`], [`RotorNode::poll`]), frames to send come out in a fixed
 //! [`Outbox`]. `now` is a [`Duration`] since the runner's origin (its start); the
-//! fault-injection times of [`FaultInjection`] are on that clock. The node never reads a clock,
+//! fault-injection triggers of [`FaultInjection`] are on that clock ([`Trigger::At`]) or at a
+//! count of the SYNCs the node received ([`Trigger::Sync`]: the host's cycles, the same however
+//! long a loaded machine took to bring the axis up). The node never reads a clock,
 //! does I/O, sleeps, logs or allocates after construction. [`run`] holds the event loop over a
 //! [`crate::bus::CanBus`] for one node or several on one bus ([`run::run_loop`],
 //! [`run::run_nodes`]) and thread helpers ([`run::spawn_on_bus`], [`run::spawn_many_on_bus`])
@@ -54,7 +56,8 @@
 //! - Short RPDOs are dropped with EMCY 0x8210 (PDO not processed due to length error).
 //! - Homing (0x6060 = 6): methods 35 and 37 (0x6098) on the rising edge of controlword bit 4 in
 //!   Operation enabled make the current position read 0x607C; no torque in mode 6; statusword
-//!   bits 13, 12, 10 as CiA 402's homing table (`sim/virtual-rotor-od.md`).
+//!   bits 13, 12, 10 as CiA 402's homing table (`sim/virtual-rotor-od.md`). The procedure ends
+//!   at once unless [`FaultInjection::homing`] makes it late or endless (in progress, `0 0 0`).
 
 pub mod actuator;
 pub use crate::plant::friction;
@@ -126,20 +129,78 @@ pub struct FaultInjection {
     pub seed: u64,
     /// Delay of every TPDO after its SYNC.
     pub tpdo_delay: Duration,
-    /// Stop producing heartbeats from this time on.
-    pub stop_heartbeat_at: Option<Duration>,
-    /// Raise a drive fault (EMCY 0x2310, over-current) at this time.
-    pub fault_at: Option<Duration>,
+    /// Stop producing heartbeats from this trigger on (a heartbeat due at the trigger's instant
+    /// or later is not sent).
+    pub stop_heartbeat_at: Option<Trigger>,
+    /// Raise a drive fault (EMCY 0x2310, over-current) at this trigger.
+    pub fault_at: Option<Trigger>,
     /// Uniform noise of ±this many counts on the reported position.
     pub encoder_noise: u32,
-    /// From this time on, ignore the target torque: apply none and clear statusword bit 12
+    /// From this trigger on, ignore the target torque: apply none and clear statusword bit 12
     /// (target used) in cyclic synchronous torque, as a drive whose torque input is taken
     /// elsewhere does.
-    pub ignore_target_at: Option<Duration>,
+    pub ignore_target_at: Option<Trigger>,
+    /// How long a homing start (methods 35 and 37) takes to complete: at once by default, as
+    /// homing on the current position does on a drive; a later or no completion stands for a
+    /// drive whose homing stalls (statusword bits 13, 12, 10 read `0 0 0`, in progress, until
+    /// then).
+    pub homing: HomingCompletion,
     /// A limit inside the drive below 0x6072, per mille of the rated torque (as a current limit
     /// such as the AKD's 0x6073 is): the applied torque is clamped to it, and statusword bit 11
     /// is set while |0x6071| exceeds it. `None`: 0x6072 alone limits.
     pub internal_limit: Option<u16>,
+}
+
+/// When an injected fault begins ([`FaultInjection`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Trigger {
+    /// At this time on the node's clock (`now`, since its runner started): the first
+    /// [`RotorNode::poll`] at or after it.
+    At(Duration),
+    /// At the N-th SYNC the node is handed (N ≥ 1), counted from its start whatever its NMT
+    /// state, NMT resets included, and before the injected drops ([`FaultInjection::drop_rate`],
+    /// [`FaultInjection::sync_drop_rate`]): a count of the host's cycles, which the host (or the
+    /// test) owns, not of the time a loaded machine takes to bring the axis up. The fault is
+    /// raised as that SYNC is handled: after the physics step it ends (lockstep), before the
+    /// sample and the TPDOs it answers, so those already report it.
+    Sync(u64),
+}
+
+impl From<Duration> for Trigger {
+    fn from(t: Duration) -> Self {
+        Trigger::At(t)
+    }
+}
+
+impl std::fmt::Display for Trigger {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Trigger::At(t) => write!(f, "{} s after the start", t.as_secs_f64()),
+            Trigger::Sync(n) => write!(f, "SYNC {n}"),
+        }
+    }
+}
+
+impl Trigger {
+    /// The time, for a time trigger.
+    fn time(self) -> Option<Duration> {
+        match self {
+            Trigger::At(t) => Some(t),
+            Trigger::Sync(_) => None,
+        }
+    }
+}
+
+/// When a homing start completes ([`FaultInjection::homing`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum HomingCompletion {
+    /// As it starts (the default: homing on the current position does not move the axis).
+    #[default]
+    AtOnce,
+    /// This long after the start (the controlword's bit 4 rising edge).
+    After(Duration),
+    /// Never: the procedure stays in progress until the mode is left.
+    Never,
 }
 
 /// Everything a [`RotorNode`] needs.
@@ -216,6 +277,9 @@ pub enum SettingsError {
     /// A slowdown of 0.
     #[error("the slowdown must be ≥ 1")]
     Slowdown,
+    /// A fault injected at SYNC 0 (the count starts at 1, the first SYNC).
+    #[error("a fault injected at a SYNC count needs a count ≥ 1 (1 is the first SYNC received)")]
+    SyncCount,
     /// Drop rate outside 0..=1.
     #[error("drop rate must be within 0..=1, got {0}")]
     DropRate(f64),
@@ -303,6 +367,12 @@ impl RotorSettings {
         }
         if self.period.is_zero() {
             return Err(SettingsError::Period);
+        }
+        let f = &self.faults;
+        for t in [f.stop_heartbeat_at, f.fault_at, f.ignore_target_at] {
+            if t == Some(Trigger::Sync(0)) {
+                return Err(SettingsError::SyncCount);
+            }
         }
         for p in [self.faults.drop_rate, self.faults.sync_drop_rate] {
             if !(0.0..=1.0).contains(&p) {
@@ -507,6 +577,10 @@ pub struct RotorNode {
     fault_done: bool,
     /// `ignore_target_at` has come: no torque, bit 12 clear.
     ignoring: bool,
+    /// `stop_heartbeat_at` has come: no heartbeat from now on.
+    hb_stopped: bool,
+    /// SYNCs handed to the node since it started (the count of [`Trigger::Sync`]).
+    syncs_seen: u64,
     rng: Rng,
     delayed: DelayQueue,
     event_due: [Option<Duration>; 2],
@@ -524,6 +598,8 @@ pub struct RotorNode {
 enum Homing {
     /// Not started, or the mode was left: `0 0 1`.
     NotStarted,
+    /// Started, to complete at this time (`None`: never): `0 0 0`.
+    InProgress(Option<Duration>),
     /// Completed: `0 1 1`.
     Attained,
     /// Failed with the axis at rest: `1 0 1`.
@@ -558,6 +634,8 @@ impl RotorNode {
             last_sync: None,
             fault_done: false,
             ignoring: false,
+            hb_stopped: false,
+            syncs_seen: 0,
             rng: Rng(s.faults.seed),
             delayed: DelayQueue::new(),
             event_due: [None; 2],
@@ -654,11 +732,13 @@ impl RotorNode {
                 d = Some(d.map_or(t, |x| x.min(t)));
             }
         };
-        let hb_on = self
-            .s
-            .faults
-            .stop_heartbeat_at
-            .is_none_or(|t| self.hb_due.is_none_or(|due| due < t));
+        let hb_on = !self.hb_stopped
+            && self
+                .s
+                .faults
+                .stop_heartbeat_at
+                .and_then(Trigger::time)
+                .is_none_or(|t| self.hb_due.is_none_or(|due| due < t));
         if hb_on && self.hb.period_ms() > 0 {
             take(Some(self.hb_due.unwrap_or(Duration::ZERO)));
         }
@@ -670,10 +750,13 @@ impl RotorNode {
             take(Some(t + to + tiny));
         }
         if !self.fault_done {
-            take(self.s.faults.fault_at);
+            take(self.s.faults.fault_at.and_then(Trigger::time));
         }
         if !self.ignoring {
-            take(self.s.faults.ignore_target_at);
+            take(self.s.faults.ignore_target_at.and_then(Trigger::time));
+        }
+        if let Homing::InProgress(due) = self.homing {
+            take(due);
         }
         take(self.delayed.front_due());
         for d in self.event_due {
@@ -714,14 +797,23 @@ impl RotorNode {
             return out;
         }
         let is_sync = frame.id == self.od.sync_id() && frame.len <= 1;
-        if is_sync
+        if is_sync {
+            self.syncs_seen = self.syncs_seen.saturating_add(1);
+        }
+        let dropped = is_sync
             && self.s.faults.sync_drop_rate > 0.0
-            && self.rng.unit() < self.s.faults.sync_drop_rate
-        {
+            && self.rng.unit() < self.s.faults.sync_drop_rate;
+        if dropped {
             self.stats.dropped += 1;
+        }
+        if is_sync && (dropped || st == NmtState::Stopped) {
+            // Not handled as a SYNC, still counted: the triggers at this count fire.
+            if self.sync_triggers(&mut out) {
+                self.bookkeeping(now, &mut out);
+            }
             return out;
         }
-        if st != NmtState::Stopped && is_sync {
+        if is_sync {
             self.sync_count = self.sync_count.wrapping_add(1);
             self.on_sync(now, &mut out);
             self.bookkeeping(now, &mut out);
@@ -784,12 +876,21 @@ impl RotorNode {
             self.push(&mut out, f);
         }
         self.advance_to(now);
-        if !self.fault_done && self.s.faults.fault_at.is_some_and(|t| now >= t) {
+        let due = |t: Option<Trigger>| t.and_then(Trigger::time).is_some_and(|t| now >= t);
+        if !self.fault_done && due(self.s.faults.fault_at) {
             self.fault_done = true;
             self.fault(&mut out, emcy::CODE_OVERCURRENT, emcy::REG_CURRENT, 0);
         }
-        if !self.ignoring && self.s.faults.ignore_target_at.is_some_and(|t| now >= t) {
+        if !self.ignoring && due(self.s.faults.ignore_target_at) {
             self.ignoring = true;
+        }
+        if due(self.s.faults.stop_heartbeat_at) {
+            self.hb_stopped = true;
+        }
+        if let Homing::InProgress(Some(t)) = self.homing {
+            if now >= t {
+                self.homing = Homing::Attained;
+            }
         }
         if let Some(HeartbeatEvent::Timeout(_)) = self.consumer.poll(now) {
             self.host_seen = None;
@@ -807,8 +908,7 @@ impl RotorNode {
                 self.comm_fault(now, &mut out, CODE_RPDO_TIMEOUT, i as u8 + 1);
             }
         }
-        let hb_stopped = self.s.faults.stop_heartbeat_at.is_some_and(|t| now >= t);
-        if !hb_stopped && self.hb.period_ms() > 0 && self.hb_due.is_none_or(|d| now >= d) {
+        if !self.hb_stopped && self.hb.period_ms() > 0 && self.hb_due.is_none_or(|d| now >= d) {
             if let Some(f) = self.hb.poll(now, self.nmt.state()) {
                 self.push(&mut out, f);
             }
@@ -932,16 +1032,50 @@ impl RotorNode {
 
     /// A homing start (mode 6): methods 35 and 37 make the current position the home, where
     /// 0x6064 reads 0x607C from now on; any other method (0) fails.
-    fn home(&mut self) {
+    ///
+    /// With [`FaultInjection::homing`] later than at once, the procedure is in progress until
+    /// its completion (the home is the position at the start: the axis does not move).
+    fn home(&mut self, now: Duration) {
         self.homing = match self.od.homing_method() {
             35 | 37 => {
                 let here = self.encoder_counts().round() as i64;
                 self.home_shift = i64::from(self.od.home_offset()) - here;
                 self.measure();
-                Homing::Attained
+                match self.s.faults.homing {
+                    HomingCompletion::AtOnce => Homing::Attained,
+                    HomingCompletion::After(d) => Homing::InProgress(now.checked_add(d)),
+                    HomingCompletion::Never => Homing::InProgress(None),
+                }
             }
             _ => Homing::Failed,
         };
+    }
+
+    /// The triggers at this SYNC count ([`Trigger::Sync`]); true if one fired.
+    fn sync_triggers(&mut self, out: &mut Outbox) -> bool {
+        let n = self.syncs_seen;
+        let hit = |t: Option<Trigger>| matches!(t, Some(Trigger::Sync(k)) if n >= k);
+        let f = self.s.faults.clone();
+        let mut fired = false;
+        if !self.fault_done && hit(f.fault_at) {
+            self.fault_done = true;
+            self.fault(out, emcy::CODE_OVERCURRENT, emcy::REG_CURRENT, 0);
+            fired = true;
+        }
+        if !self.ignoring && hit(f.ignore_target_at) {
+            self.ignoring = true;
+            // Bit 12 clear at once, so that the TPDOs answering this SYNC report it (the
+            // bookkeeping after them would be too late; in mode 6 bit 12 is homing attained).
+            if self.od.device().mode_of_operation_display() != ModeOfOperation::Homing.code() {
+                self.od.device_mut().set_flag(SW_TARGET_USED, false);
+            }
+            fired = true;
+        }
+        if !self.hb_stopped && hit(f.stop_heartbeat_at) {
+            self.hb_stopped = true;
+            fired = true;
+        }
+        fired
     }
 
     /// Update 0x6064, 0x606C and 0x6077 from the rotor's state.
@@ -989,6 +1123,7 @@ impl RotorNode {
             }
             self.in_force = command;
         }
+        self.sync_triggers(out);
         self.measure();
         if self.od.device().torque_enabled() {
             self.last_sync = Some(now);
@@ -1181,7 +1316,7 @@ impl RotorNode {
         if !homing_mode {
             self.homing = Homing::NotStarted;
         } else if self.od.take_homing_start() {
-            self.home();
+            self.home(now);
         }
         let used = cst && self.od.device().torque_enabled() && !self.ignoring;
         let attained = homing_mode && self.homing == Homing::Attained;
@@ -1191,10 +1326,11 @@ impl RotorNode {
             .set_flag(SW_TARGET_USED, used || attained);
         let failed = homing_mode && self.homing == Homing::Failed;
         self.od.device_mut().set_flag(SW_HOMING_ERROR, failed);
-        // Bit 10 in mode 6: no procedure is in progress (this rotor's end at once).
+        // Bit 10 in mode 6: no procedure is in progress.
+        let in_progress = matches!(self.homing, Homing::InProgress(_));
         self.od
             .device_mut()
-            .set_flag(SW_TARGET_REACHED, homing_mode);
+            .set_flag(SW_TARGET_REACHED, homing_mode && !in_progress);
         self.command_changed(now);
     }
 }

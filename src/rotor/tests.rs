@@ -543,7 +543,7 @@ fn host_heartbeat_timeout_faults_with_emcy_0x8130() {
 #[test]
 fn fault_reset_sends_the_error_reset_emcy() {
     let mut s = settings(Timing::Lockstep);
-    s.faults.fault_at = Some(MS(50));
+    s.faults.fault_at = Some(MS(50).into());
     let mut n = booted(s);
     enable(&mut n, 100, MS(1));
     assert!(emcys(&n.poll(MS(49))).is_empty());
@@ -641,7 +641,7 @@ fn fault_injection_drops_delays_noise_and_silence() {
 
     // Heartbeat silence from T on.
     let mut s = settings(Timing::Lockstep);
-    s.faults.stop_heartbeat_at = Some(MS(250));
+    s.faults.stop_heartbeat_at = Some(MS(250).into());
     let mut n = booted(s);
     assert_eq!(n.poll(MS(200)).len(), 1);
     assert!(n.poll(MS(300)).is_empty());
