@@ -8,13 +8,23 @@
 //! frames (SYNCs with no RPDO1 between them, though the daemon sent one every cycle), and a
 //! lossy capture cannot be replayed frame for frame.
 //!
-//! The replay bus hands the host the drive's recorded frames in their recorded order, each only
+//! The replay runs on a clock of its own set from the recording's time stamps (`candump -L`
+//! gives them, µs; time 0 is the first frame's): the replay bus hands the host the drive's
+//! recorded frames in their recorded order, each at its recorded time (a receive that waits
+//! moves the clock to it; one whose timeout ends first moves the clock by the timeout) and only
 //! once every host frame recorded before it has been sent, and checks every frame the host sends
 //! against the next recorded host frame, byte for byte. The host is the daemon's own loop, built
-//! by the composition root (`compose::bring_up`) and stepped cycle by cycle: so the SDO sequence,
-//! the controlwords, and the torques its law computes from the recorded positions must be those
-//! of the recording. (The host's heartbeat is the one frame left out: it follows the wall clock,
-//! which a replay does not.)
+//! by the composition root (`compose::bring_up_on`, over that clock) and stepped cycle by cycle,
+//! each cycle waking at the recorded time of its SYNC: so the SDO sequence, the controlwords, and
+//! the torques its law computes from the recorded positions must be those of the recording. The
+//! host's heartbeat (node 127, 0x77F), which follows the clock, is checked against its recorded
+//! times: on the replay's clock the producer keeps its cadence exactly (every 100 ms from the
+//! first, in the first cycle waking at or after it is due), and each recorded heartbeat is
+//! replayed from one cycle before to two cycles after its own. That is the tolerance one cycle
+//! gives: the recorded daemon read its clock for a cycle after the previous cycle's SYNC went out
+//! and before its own did, while the replay's cycle reads its SYNC's time stamp — up to one
+//! interval between SYNCs later, both for the first cycle, from which every due time counts
+//! (later), and for the cycle that compares (sooner).
 //!
 //! This is a replay, not an independent check of the control law: it proves that the host core,
 //! its pump and the composition root still speak to a drive exactly as they did when the log was
@@ -24,45 +34,93 @@
 
 use std::collections::VecDeque;
 use std::path::Path;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
 use std::time::Duration;
 
 use fracaxis::bus::{BusEvent, BusIoError, CanBus, CanFrame, IdFilter};
 use fracaxis::compose::{self, AxisPlan, LoopPlan};
 use fracaxis::config::Config;
 use fracaxis::drive::DriveSettings;
-use fracaxis::rt::{monotonic, CycleControl, CycleInfo};
+use fracaxis::rt::timing::Clock;
+use fracaxis::rt::{CycleControl, CycleInfo};
 
 const LOG: &str = include_str!("data/piidd-h-vcan0.candump");
-/// The host's own heartbeat (node 127): on the wall clock, left out of the comparison.
+/// The host's own heartbeat (node 127): checked against its recorded times, not in order.
 const HOST_HEARTBEAT: u16 = 0x77F;
+const SYNC: u16 = 0x080;
 
 /// Frames the host sends (the drive is node 1).
 fn from_host(id: u16) -> bool {
     matches!(id, 0x000 | 0x080 | 0x201 | 0x601 | HOST_HEARTBEAT)
 }
 
-fn parse(log: &str) -> Vec<CanFrame> {
+/// The recording: each frame with its time stamp, ns after the first frame's.
+fn parse_timed(log: &str) -> Vec<(u64, CanFrame)> {
+    let mut t0 = None;
     log.lines()
         .filter(|l| !l.trim().is_empty())
         .map(|l| {
             // (1765000000.123456) vcan0 181#3706000000000000
-            let frame = l.split_whitespace().nth(2).expect("candump -L line");
+            let mut cells = l.split_whitespace();
+            let stamp = cells.next().expect("candump -L line");
+            let stamp = stamp.trim_start_matches('(').trim_end_matches(')');
+            let (s, us) = stamp.split_once('.').expect("seconds.microseconds");
+            assert_eq!(us.len(), 6, "{stamp}: candump -L gives µs");
+            let ns = s.parse::<u64>().unwrap() * 1_000_000_000 + us.parse::<u64>().unwrap() * 1000;
+            let t = ns - *t0.get_or_insert(ns);
+            let frame = cells.nth(1).expect("candump -L line");
             let (id, data) = frame.split_once('#').expect("ID#DATA");
             let id = u16::from_str_radix(id, 16).expect("a standard ID");
             let bytes: Vec<u8> = (0..data.len() / 2)
                 .map(|i| u8::from_str_radix(&data[2 * i..2 * i + 2], 16).expect("hex"))
                 .collect();
-            CanFrame::new(id, &bytes).expect("a CAN frame")
+            (t, CanFrame::new(id, &bytes).expect("a CAN frame"))
         })
+        .collect()
+}
+
+/// The recording's frames in order, the host heartbeat left out (for the commissioning test).
+fn parse(log: &str) -> Vec<CanFrame> {
+    parse_timed(log)
+        .into_iter()
+        .map(|(_, f)| f)
         .filter(|f| f.id != HOST_HEARTBEAT)
         .collect()
 }
 
+/// The replay's clock: a nanosecond count the bus and the test move; sleeping moves it to the
+/// deadline.
+#[derive(Clone, Default)]
+struct ReplayClock(Arc<AtomicU64>);
+
+impl ReplayClock {
+    fn advance_to(&self, t: u64) {
+        self.0.fetch_max(t, Ordering::Relaxed);
+    }
+}
+
+impl Clock for ReplayClock {
+    fn now_ns(&self) -> u64 {
+        self.0.load(Ordering::Relaxed)
+    }
+
+    fn sleep_until_ns(&self, deadline_ns: u64) -> Result<(), i32> {
+        self.advance_to(deadline_ns);
+        Ok(())
+    }
+}
+
 struct ReplayBus {
-    log: VecDeque<CanFrame>,
+    /// The recording less its host heartbeats, in order.
+    log: VecDeque<(u64, CanFrame)>,
+    clock: ReplayClock,
     sent: usize,
     /// Frames sent after the recording's last host frame.
     past_end: usize,
+    /// The host heartbeats sent: (time, SYNCs sent before it).
+    heartbeats: Vec<(u64, usize)>,
+    syncs: usize,
 }
 
 impl ReplayBus {
@@ -75,17 +133,21 @@ impl ReplayBus {
 impl CanBus for ReplayBus {
     fn send(&mut self, frame: &CanFrame) -> Result<(), BusIoError> {
         if frame.id == HOST_HEARTBEAT {
+            self.heartbeats.push((self.clock.now_ns(), self.syncs));
             return Ok(());
+        }
+        if frame.id == SYNC {
+            self.syncs += 1;
         }
         // Drive frames before the next host frame were due before it: the host did not wait
         // for them (a frame a real drive would have sent by now), which is fine; skip to it.
-        let next = self.log.iter().position(|f| from_host(f.id));
+        let next = self.log.iter().position(|(_, f)| from_host(f.id));
         let Some(i) = next else {
             // The recording ends here; what the host sends now is past it.
             self.past_end += 1;
             return Ok(());
         };
-        let want = self.log[i];
+        let want = self.log[i].1;
         assert_eq!(
             (frame.id, frame.payload()),
             (want.id, want.payload()),
@@ -100,10 +162,19 @@ impl CanBus for ReplayBus {
         Ok(())
     }
 
-    fn recv(&mut self, _timeout: Duration) -> Result<Option<BusEvent>, BusIoError> {
+    fn recv(&mut self, timeout: Duration) -> Result<Option<BusEvent>, BusIoError> {
+        let now = self.clock.now_ns();
+        let end = now.saturating_add(timeout.as_nanos() as u64);
         match self.log.front() {
-            Some(f) if !from_host(f.id) => Ok(self.log.pop_front().map(BusEvent::Frame)),
-            _ => Ok(None),
+            Some(&(t, f)) if !from_host(f.id) && t <= end => {
+                self.clock.advance_to(t);
+                self.log.pop_front();
+                Ok(Some(BusEvent::Frame(f)))
+            }
+            _ => {
+                self.clock.advance_to(end);
+                Ok(None)
+            }
         }
     }
 
@@ -113,13 +184,33 @@ impl CanBus for ReplayBus {
 }
 
 #[test]
-fn the_host_sends_every_recorded_frame_from_the_recorded_drive_frames() {
-    let frames = parse(LOG);
+fn the_host_sends_every_recorded_frame_from_the_recorded_drive_frames_at_their_times() {
+    let timed = parse_timed(LOG);
+    let recorded_hb: Vec<(u64, usize)> = timed
+        .iter()
+        .enumerate()
+        .filter(|(_, (_, f))| f.id == HOST_HEARTBEAT)
+        .map(|(i, &(t, _))| (t, timed[..i].iter().filter(|(_, f)| f.id == SYNC).count()))
+        .collect();
+    let sync_times: Vec<u64> = timed
+        .iter()
+        .filter(|(_, f)| f.id == SYNC)
+        .map(|&(t, _)| t)
+        .collect();
+    let frames: VecDeque<(u64, CanFrame)> = timed
+        .into_iter()
+        .filter(|(_, f)| f.id != HOST_HEARTBEAT)
+        .collect();
     // The recording's loop: the SYNCs after NMT start of the drive, up to the safe stop's.
-    let host_frames = frames.iter().filter(|f| from_host(f.id)).count();
+    let host_frames = frames.iter().filter(|(_, f)| from_host(f.id)).count();
     assert!(
         host_frames > 100,
         "{host_frames} host frames in the recording"
+    );
+    assert!(
+        recorded_hb.len() > 20,
+        "{} host heartbeats",
+        recorded_hb.len()
     );
     let config =
         Config::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("config/piidd-h.toml")).unwrap();
@@ -135,10 +226,19 @@ fn the_host_sends_every_recorded_frame_from_the_recorded_drive_frames() {
         config: config.clone(),
         settings,
     }];
+    // The daemon started after the rotor (the recording begins with the rotor's boot-up and 11 s
+    // of its heartbeats): the replay's clock starts at the host's first frame, the drive's
+    // frames before it are there at once.
+    let first_host = frames.iter().find(|(_, f)| from_host(f.id)).unwrap().0;
+    let clock = ReplayClock::default();
+    clock.advance_to(first_host);
     let bus = ReplayBus {
-        log: frames.into(),
+        log: frames,
+        clock: clock.clone(),
         sent: 0,
         past_end: 0,
+        heartbeats: Vec::new(),
+        syncs: 0,
     };
     let plan = LoopPlan {
         period,
@@ -146,11 +246,18 @@ fn the_host_sends_every_recorded_frame_from_the_recorded_drive_frames() {
         policy: Default::default(),
     };
     let compose::Assembly { mut cycle, .. } =
-        compose::bring_up(bus, &plans, plan).expect("bring-up from the recording");
-    // Step the daemon's cycle until the recording's host frames are all sent.
+        compose::bring_up_on(bus, clock.clone(), &plans, plan)
+            .expect("bring-up from the recording");
+    // Step the daemon's cycle, each waking at its SYNC's recorded time, until the recording's
+    // host frames are all sent.
     let mut k = 0;
     while cycle.bus().past_end == 0 {
-        let now = monotonic().as_nanos() as u64;
+        let wake = sync_times
+            .get(k as usize)
+            .copied()
+            .unwrap_or(clock.now_ns());
+        clock.advance_to(wake);
+        let now = clock.now_ns();
         let info = CycleInfo::on_time(k, now, (period * 1e9) as u64);
         assert_eq!(cycle.step(&info), CycleControl::Continue, "cycle {k}");
         assert!(
@@ -161,7 +268,7 @@ fn the_host_sends_every_recorded_frame_from_the_recorded_drive_frames() {
         k += 1;
         assert!(k < 10_000, "the recording never ends");
     }
-    let syncs = LOG.matches(" 080#").count() as u64;
+    let syncs = sync_times.len() as u64;
     // The last cycle's SYNC was the recording's last host frame, or the one just past it.
     assert!(
         (syncs..=syncs + 1).contains(&k),
@@ -172,6 +279,63 @@ fn the_host_sends_every_recorded_frame_from_the_recorded_drive_frames() {
         cycle.drive(0).state(),
         Some(fracaxis::canopen::Cia402State::OperationEnabled)
     );
+    // The host heartbeats, on the replay's clock: the producer's fixed cadence (CiA 301, every
+    // host_heartbeat_ms from the first, sent by the first cycle that wakes at or after it is
+    // due; no interval of this recording is as long as a period, so it never resynchronises),
+    // exactly.
+    let p = u64::from(config.drive.host_heartbeat_ms) * 1_000_000;
+    assert_eq!(p, 100_000_000);
+    assert!(
+        sync_times.windows(2).all(|w| w[1] - w[0] < p),
+        "an interval between SYNCs of a heartbeat period or more"
+    );
+    let replayed: Vec<(u64, usize)> = cycle
+        .bus()
+        .heartbeats
+        .iter()
+        .copied()
+        .filter(|&(_, s)| s <= sync_times.len())
+        .collect();
+    let t0 = replayed[0].0;
+    assert_eq!(
+        replayed[0],
+        (sync_times[0], 1),
+        "the first with the first SYNC"
+    );
+    for (j, &(t, c)) in replayed.iter().enumerate() {
+        let due = t0 + j as u64 * p;
+        let k = sync_times.iter().position(|&s| s >= due).unwrap();
+        assert_eq!(
+            (t, c),
+            (sync_times[k], k + 1),
+            "replayed heartbeat {j}, due at {due} ns"
+        );
+    }
+    // Against the recording (the module docs): the recorded daemon read its clock for cycle k
+    // after SYNC k − 1 went out and before SYNC k did; the replay reads the time stamp of SYNC
+    // k, up to one interval later. The anchor (the first cycle's reading) can be later by one
+    // interval, which delays every due time, and the sending cycle's reading later by one, which
+    // may send it a cycle sooner: so each recorded heartbeat is replayed from one cycle before
+    // to two after its own, and all but a last one the replay's end cuts off are replayed.
+    let cycles = sync_times.len();
+    let recorded_in: Vec<&(u64, usize)> =
+        recorded_hb.iter().filter(|h| h.1 + 2 <= cycles).collect();
+    assert!(
+        replayed.len() >= recorded_in.len() && replayed.len() <= recorded_hb.len(),
+        "host heartbeats replayed {replayed:?}, recorded {recorded_hb:?}"
+    );
+    for (j, (&(t_rep, c_rep), &&(t_rec, c_rec))) in replayed.iter().zip(&recorded_in).enumerate() {
+        assert!(
+            c_rep + 1 >= c_rec && c_rep <= c_rec + 2,
+            "heartbeat {j}: replayed after SYNC {c_rep}, recorded after SYNC {c_rec}"
+        );
+        let lo = sync_times[c_rec.saturating_sub(2)];
+        let hi = sync_times[(c_rec + 2).min(cycles) - 1];
+        assert!(
+            t_rep.abs_diff(t_rec) <= hi - lo,
+            "heartbeat {j}: replayed at {t_rep} ns, recorded at {t_rec} ns"
+        );
+    }
 }
 
 /// The replay holds the host to the recording; this holds the recording to figures of its own

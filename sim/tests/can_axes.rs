@@ -33,8 +33,10 @@ use raw_can::{Capture, Frame};
 use rig::Rig;
 
 const SYNC: u32 = 0x080;
-/// When the rotor's injected fault fires, s after it starts: well after bring-up on a slow VM.
-const FAULT_AT: f64 = 40.0;
+/// The SYNC at which the rotor's injected fault fires (`--fault-at 1000sync`): the daemon's cycle
+/// 999, 6 s of cycles after its loop starts however long the bring-up of the axes took (the
+/// SYNCs begin with the loop); the tests look for it once every axis holds.
+const FAULT_SYNC: u64 = 1000;
 
 /// A configuration of `axes` (name, node, J, B) with its files in `dir`.
 fn config_text(dir: &Path, policy: &str, axes: &[(&str, u8, f64, f64)]) -> String {
@@ -227,7 +229,7 @@ fn two_axes_one_sync_per_period_and_moves_begun_together_end_together() {
 #[ignore = "needs vcan0: run through scripts/with-vcan"]
 fn a_fault_on_one_of_three_axes_stops_all_by_default() {
     let _g = serial();
-    let at = FAULT_AT.to_string();
+    let at = format!("{FAULT_SYNC}sync");
     let mut rig = Rig::start(
         "stop-all",
         &[
@@ -271,7 +273,7 @@ fn a_fault_on_one_of_three_axes_stops_all_by_default() {
 #[ignore = "needs vcan0: run through scripts/with-vcan"]
 fn with_policy_this_axis_the_other_axis_runs_on() {
     let _g = serial();
-    let at = FAULT_AT.to_string();
+    let at = format!("{FAULT_SYNC}sync");
     let mut rig = Rig::start(
         "this-axis",
         &[("a", 1, 1.04e-3, 1.45e-3), ("b", 2, 2.08e-3, 2.90e-3)],

@@ -45,9 +45,14 @@ const SYNC: u32 = 0x080;
 const CPR: f64 = 1_048_576.0;
 /// Ts of the presets, s.
 const TS: f64 = 0.006;
-/// When the fixed-time injections (--fault-at, --stop-heartbeat-at) fire, s after the rotor starts:
-/// well after bring-up even on a slow VM.
-const INJECT_AT: f64 = 40.0;
+/// The SYNC at which the injections (--fault-at, --stop-heartbeat-at, --ignore-target-at) fire:
+/// the daemon's cycle 1999 sends it, 12 s of 6 ms cycles after its loop starts, however long the
+/// bring-up took (the SYNCs begin with the loop). The tests begin their move as soon as the
+/// daemon holds, a few hundred cycles at most, and the move (6000 rad, 60 s) runs through it.
+const INJECT_SYNC: u64 = 2000;
+/// How many SYNCs the rotor may lag behind the wire under load (its answer to SYNC N may come
+/// after SYNC N + 1 was sent), for the checks by count of the SYNCs on the wire.
+const LAG_SYNCS: usize = 5;
 
 /// The calling thread at SCHED_FIFO `priority` while this lives (best effort: without the
 /// privilege it stays where it was and says so), back to SCHED_OTHER when dropped.
@@ -179,16 +184,6 @@ impl Rig {
             .collect()
     }
 
-    /// Wait until the rotor has run for `t` s.
-    fn until_rotor_time(&self, t: f64) {
-        let el = self.rotor_started.elapsed().as_secs_f64();
-        if el + 1.0 > t {
-            self.fail(&format!(
-                "bring-up took {el:.1} s: too long for a fault injected at {t} s"
-            ));
-        }
-    }
-
     fn fault_reset_to_holding(&mut self) {
         self.command(r#"{"cmd":"fault-reset"}"#);
         self.wait_state("holding", Duration::from_secs(20));
@@ -248,10 +243,29 @@ fn assert_fault_state(st: &AxisStatus, reason: &str) {
     }
 }
 
-/// Start a long move (the presets cruise at 100 rad/s: 6000 rad is 60 s, past INJECT_AT).
+/// Start a long move (the presets cruise at 100 rad/s: 6000 rad is 60 s, 10000 cycles, past
+/// INJECT_SYNC).
 fn long_move(rig: &mut Rig) {
     rig.command(r#"{"cmd":"move","target":6000.0}"#);
     rig.wait_state("moving", Duration::from_secs(10));
+}
+
+/// SYNCs on the wire before frame `i`.
+fn syncs_before(frames: &[Frame], i: usize) -> usize {
+    frames[..i].iter().filter(|f| f.id == SYNC).count()
+}
+
+/// The injection came at SYNC `n`: the rotor's frame `i` (its EMCY, its last heartbeat) follows
+/// at least `n − early` SYNCs on the wire (the rotor cannot act on a SYNC not yet sent) and at
+/// most `n + LAG_SYNCS`.
+fn assert_at_sync(frames: &[Frame], i: usize, n: u64, early: usize, what: &str) {
+    let k = syncs_before(frames, i);
+    let n = n as usize;
+    assert!(
+        k + early >= n && k <= n + LAG_SYNCS,
+        "{what} after {k} SYNCs on the wire, injected at SYNC {n}"
+    );
+    eprintln!("{what} after {k} SYNCs on the wire (injected at SYNC {n})");
 }
 
 #[test]
@@ -259,21 +273,26 @@ fn long_move(rig: &mut Rig) {
 fn drive_heartbeat_lost() {
     let _g = serial();
     let cap = Capture::start(&iface());
-    let t_stop = INJECT_AT;
-    let mut rig = Rig::start(
-        "pid.toml",
-        "",
-        &["--lockstep", "--stop-heartbeat-at", &t_stop.to_string()],
-    );
-    rig.until_rotor_time(t_stop);
+    let at = format!("{INJECT_SYNC}sync");
+    let mut rig = Rig::start("pid.toml", "", &["--lockstep", "--stop-heartbeat-at", &at]);
     long_move(&mut rig);
-    let st = rig.wait_state("fault", Duration::from_secs_f64(t_stop + 20.0));
+    let st = rig.wait_state("fault", Duration::from_secs(90));
     assert_fault_state(&st, "heartbeat");
     let rec = rig.wait_record("fault: drive heartbeat lost", Duration::from_secs(10));
     assert!(rec["samples"].as_u64().unwrap() > 10, "{rec}");
     let frames = cap.finish();
     // The condition exists from the last heartbeat + the host's consumer timeout.
     let last_hb = frames.iter().rposition(|f| f.id == HEARTBEAT).unwrap();
+    // The last heartbeat: before SYNC N was handled, within one heartbeat period (HB_MS, 42
+    // cycles) of it.
+    let hb_syncs = (HB_MS as f64 / 1e3 / TS).ceil() as usize;
+    assert_at_sync(
+        &frames,
+        last_hb,
+        INJECT_SYNC,
+        hb_syncs + 1,
+        "the last heartbeat",
+    );
     let deadline = frames[last_hb].ts + f64::from(HB_MS * HB_FACTOR) / 1e3;
     let from = frames
         .iter()
@@ -346,20 +365,16 @@ fn tpdo_missing_then_fault_reset() {
 fn emcy_then_fault_reset() {
     let _g = serial();
     let cap = Capture::start(&iface());
-    let t_fault = INJECT_AT;
-    let mut rig = Rig::start(
-        "piidd-h.toml",
-        "",
-        &["--lockstep", "--fault-at", &t_fault.to_string()],
-    );
-    rig.until_rotor_time(t_fault);
+    let at = format!("{INJECT_SYNC}sync");
+    let mut rig = Rig::start("piidd-h.toml", "", &["--lockstep", "--fault-at", &at]);
     long_move(&mut rig);
-    let st = rig.wait_state("fault", Duration::from_secs_f64(t_fault + 20.0));
+    let st = rig.wait_state("fault", Duration::from_secs(90));
     rig.expect_fault(&st, "EMCY 0x2310");
     rig.wait_record("fault: EMCY from the drive", Duration::from_secs(10));
     rig.fault_reset_to_holding();
     let frames = cap.finish();
     let e = emcy_index(&frames, 0x2310).expect("EMCY 0x2310 on the wire");
+    assert_at_sync(&frames, e, INJECT_SYNC, 0, "EMCY 0x2310");
     assert_reaction(&frames, e, "EMCY");
     // The rotor acknowledged the reset with EMCY 0x0000.
     assert!(emcy_index(&frames, 0x0000).is_some_and(|i| i > e));
@@ -997,7 +1012,7 @@ fn drive_internal_limit_bit_11_is_recorded() {
     assert!(rig.status().drive_limit_cycles >= limited as u64);
 }
 
-/// Statusword bit 12 over the bus: from INJECT_AT on, the rotor ignores the target torque and
+/// Statusword bit 12 over the bus: from SYNC INJECT_SYNC on, the rotor ignores the target torque and
 /// clears bit 12 in cyclic synchronous torque; after `tpdo_missing_limit` such TPDO1s the daemon
 /// faults, naming it, and disables the drive.
 #[test]
@@ -1008,10 +1023,14 @@ fn target_ignored_bit_12_faults() {
     let mut rig = Rig::start(
         "pid.toml",
         "",
-        &["--lockstep", "--ignore-target-at", &INJECT_AT.to_string()],
+        &[
+            "--lockstep",
+            "--ignore-target-at",
+            &format!("{INJECT_SYNC}sync"),
+        ],
     );
     long_move(&mut rig);
-    let st = rig.wait_state("fault", Duration::from_secs(120));
+    let st = rig.wait_state("fault", Duration::from_secs(90));
     assert_fault_state(&st, "drive ignores the target torque");
     drop(rig);
     let frames = cap.finish();
@@ -1020,6 +1039,13 @@ fn target_ignored_bit_12_faults() {
         .iter()
         .position(|f| f.id == TPDO1 && enabled(f.u16_at(0)) && f.u16_at(0) & SW_TARGET_USED == 0)
         .expect("a TPDO1 in Operation enabled with bit 12 clear");
+    assert_at_sync(
+        &frames,
+        first,
+        INJECT_SYNC,
+        0,
+        "the first TPDO1 without bit 12",
+    );
     let n = frames[first..]
         .iter()
         .take_while(|f| f.id != RPDO1 || f.active_rpdo())

@@ -1,7 +1,9 @@
 //! The `virtual-rotor` binary on a real SocketCAN interface (vcan0; name from
 //! `FRACAXIS_CAN_IF`). Every test needs the interface: run them with `scripts/can-tests`, which
 //! boots a VM with vcan where the kernel has no CAN. Each test starts its own rotor on its own
-//! node ID, so the tests may run in parallel on one interface.
+//! node ID, so the tests may run in parallel on one interface — except the two that send SYNCs
+//! (every node counts them: the lockstep rotor advances on them, a fault injected at a SYNC count
+//! fires on them), which take [`SYNC_LOCK`].
 //!
 //! Expected values come from `sim/virtual-rotor-od.md` and the closed form of the rotor's
 //! response to a constant torque, never from the rotor's earlier output.
@@ -38,6 +40,13 @@ fn start_rotor(nodes: &[u8], extra: &[&str]) -> Proc {
             .expect("start virtual-rotor"),
         OnDrop::Terminate(Duration::from_secs(10)),
     )
+}
+
+/// Held by the tests that send SYNCs, one at a time (see the module docs).
+static SYNC_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn sync_lock() -> std::sync::MutexGuard<'static, ()> {
+    SYNC_LOCK.lock().unwrap_or_else(|p| p.into_inner())
 }
 
 /// How long a rotor may take to exit on SIGTERM.
@@ -130,11 +139,12 @@ fn emcy_on_host_heartbeat_loss() {
 #[test]
 #[ignore = "needs vcan0: run through scripts/with-vcan"]
 fn two_nodes_from_one_process_boot_serve_sdo_and_fault_alone() {
-    // No SYNC and no NMT broadcast here: the other tests' rotors share the interface.
+    // No NMT broadcast here: the other tests' rotors share the interface. The SYNCs this test
+    // sends are its own while it holds the lock.
+    let _sync = sync_lock();
     let (a, b) = (NodeId::new(14).unwrap(), NodeId::new(15).unwrap());
     let mut bus = open();
-    let started = Instant::now();
-    let mut rotor = start_rotor(&[14, 15], &["--fault-node", "15", "--fault-at", "1"]);
+    let mut rotor = start_rotor(&[14, 15], &["--fault-node", "15", "--fault-at", "3sync"]);
     let mut boots = [false; 2];
     let t0 = Instant::now();
     while boots != [true, true] && t0.elapsed() < procs::PROCESS_START {
@@ -166,19 +176,22 @@ fn two_nodes_from_one_process_boot_serve_sdo_and_fault_alone() {
     assert_eq!(hb(&mut bus, b), 0x7F);
     bus.send(&NmtCommand::EnterPreOperational.encode(Some(a)))
         .unwrap();
-    // --fault-at 1 --fault-node 15: 1 s after the rotor starts node 15 is in Fault with 0x603F =
-    // 0x2310; 14 is not. The rotor's clock starts when its process does, which on a loaded,
-    // emulated VM can be seconds after `started`: wait for the fault (at most 20 s), not a fixed
-    // time.
-    std::thread::sleep(Duration::from_secs(3).saturating_sub(started.elapsed()));
+    // --fault-at 3sync --fault-node 15: after two SYNCs neither node is faulted; the third puts
+    // node 15 in Fault (its EMCY 0x2310, 0x603F = 0x2310) and not 14. The SYNC count is the
+    // test's, whenever the rotor's process got going on a loaded, emulated VM.
     let error_code = |bus: &mut SocketCanBus, n: NodeId| {
         let v = read(bus, n, 0x603F, 0).unwrap();
         u16::from_le_bytes([v[0], v[1]])
     };
-    let t_fault = Instant::now();
-    while error_code(&mut bus, b) != 0x2310 && t_fault.elapsed() < Duration::from_secs(20) {
-        std::thread::sleep(Duration::from_millis(200));
+    let sync = frame(0x080, &[]);
+    for _ in 0..2 {
+        bus.send(&sync).unwrap();
     }
+    assert_eq!((error_code(&mut bus, a), error_code(&mut bus, b)), (0, 0));
+    bus.send(&sync).unwrap();
+    let f = wait_for(&mut bus, b.emcy(), Duration::from_secs(10)).expect("node 15's EMCY");
+    let (_, e) = Emcy::decode(&f).unwrap();
+    assert_eq!(e.code, 0x2310);
     let statusword = |bus: &mut SocketCanBus, n: NodeId| {
         let v = read(bus, n, 0x6041, 0).unwrap();
         u16::from_le_bytes([v[0], v[1]])
@@ -230,6 +243,7 @@ fn closed_form(j: f64, b: f64, m: f64, t: f64) -> f64 {
 #[test]
 #[ignore = "needs vcan0: run through scripts/with-vcan"]
 fn lockstep_constant_torque_matches_the_closed_form_and_frames_are_well_formed() {
+    let _sync = sync_lock();
     let node = NodeId::new(13).unwrap();
     let raw = RawListener::open(&iface());
     let listener = std::thread::spawn(move || {

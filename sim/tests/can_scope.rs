@@ -6,7 +6,8 @@
 //!   sample for sample over their overlap: the same t, θ_ref, θ, e and M, character for character
 //!   (both are written from the same cycle samples, the scope's through the control socket's
 //!   JSON; any difference is a defect of one path).
-//! - After an EMCY the rotor sends on its own (`--fault-at`), the fault's flight record holds the
+//! - After an EMCY the rotor sends on its own (`--fault-at` a SYNC count), the fault's flight
+//!   record is of the cycle that sent that SYNC and holds the
 //!   `[daemon].flight_pre` seconds before the fault's cycle and `flight_post` after it, one
 //!   sample per period without a gap, with the drive's torque 0 after the reaction; the fault's
 //!   log line, `ctl status` and the move's line in moves.jsonl all name that file.
@@ -33,9 +34,11 @@ use rig::{Rig, HB_FACTOR, HB_MS};
 
 /// Ts of the presets, s.
 const TS: f64 = 0.006;
-/// When the rotor sends its EMCY (`--fault-at`), s after it starts: well after bring-up even on
-/// a slow VM.
-const INJECT_AT: f64 = 40.0;
+/// The SYNC at which the rotor sends its EMCY (`--fault-at 2000sync`): the daemon's cycle 1999
+/// sends it (cycle k sends SYNC k + 1), 12 s of cycles after its loop starts however long the
+/// bring-up took; the move begins as soon as the daemon holds, so it cruises well over
+/// `flight_pre` before it.
+const INJECT_SYNC: u64 = 2000;
 
 /// Start the rotor (node 1, lockstep, with `rotor_args`) and the daemon on `base` with
 /// `daemon_extra` lines in `[daemon]`; wait until the daemon holds.
@@ -266,7 +269,11 @@ fn scope_on_move_holds_pre_trigger_and_matches_the_move_record() {
 #[ignore = "needs vcan0: run through scripts/with-vcan"]
 fn flight_record_after_emcy_holds_the_seconds_before_it() {
     let _g = serial();
-    let mut rig = start("pid.toml", "", &["--fault-at", &INJECT_AT.to_string()]);
+    let mut rig = start(
+        "pid.toml",
+        "",
+        &["--fault-at", &format!("{INJECT_SYNC}sync")],
+    );
     let config = fracaxis::config::Config::parse(
         &std::fs::read_to_string(&rig.config).unwrap(),
         &rig.config,
@@ -278,12 +285,6 @@ fn flight_record_after_emcy_holds_the_seconds_before_it() {
         (2.0, 0.5),
         "[daemon]'s defaults, as issue 21 asks"
     );
-    let el = rig.rotor_started.elapsed().as_secs_f64();
-    if el + pre + 1.0 > INJECT_AT {
-        rig.fail(&format!(
-            "bring-up took {el:.1} s: too long for a fault at {INJECT_AT} s"
-        ));
-    }
     // A long move (6000 rad cruise at 100 rad/s): the fault comes in it.
     rig.command(r#"{"cmd":"move","target":6000.0}"#);
     rig.wait_state("moving", Duration::from_secs(10));
@@ -293,7 +294,7 @@ fn flight_record_after_emcy_holds_the_seconds_before_it() {
         if st["state"] == "fault" {
             break st;
         }
-        if t0.elapsed() > Duration::from_secs_f64(INJECT_AT + 60.0) {
+        if t0.elapsed() > Duration::from_secs(90) {
             rig.fail(&format!("no fault: {st}"));
         }
         std::thread::sleep(Duration::from_millis(50));
@@ -314,6 +315,9 @@ fn flight_record_after_emcy_holds_the_seconds_before_it() {
         file.starts_with("fault-") && file.ends_with("-axis.csv"),
         "{file}"
     );
+    // The cycle that sent SYNC INJECT_SYNC: the rotor's EMCY comes before its TPDO1 answering
+    // that SYNC, which the cycle waits for.
+    assert_eq!(k, INJECT_SYNC - 1, "the fault's cycle");
     let t_fault = k as f64 * TS;
     // moves.jsonl names it for the move the fault ended.
     let rec = rig.wait_record("fault: EMCY from the drive", Duration::from_secs(10));
