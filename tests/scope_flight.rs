@@ -12,7 +12,6 @@
 mod rig;
 
 use std::path::PathBuf;
-use std::time::Duration;
 
 use fracaxis::axis::handle::SampleRing;
 use fracaxis::axis::{AxisEvent, AxisRequest, MoveEnd, Telemetry};
@@ -37,7 +36,8 @@ fn a_fault_leaves_the_two_seconds_before_it_and_its_own_sample() {
     let dir = Dir(std::env::temp_dir().join(format!("fracaxis-flight-{}", std::process::id())));
     let _ = std::fs::remove_dir_all(&dir.0);
     let faults = FaultInjection {
-        fault_at: Some(Duration::from_secs(3) + Duration::from_micros(1)),
+        // SYNC 501: the host's cycle 500 (cycle k sends SYNC k + 1), 3 s of cycles.
+        fault_at: Some(fracaxis::rotor::Trigger::Sync(501)),
         ..FaultInjection::default()
     };
     let mut r = rig(&c, faults, f64::INFINITY);
@@ -112,11 +112,10 @@ fn a_fault_leaves_the_two_seconds_before_it_and_its_own_sample() {
         .map(|l| l.split(',').next().unwrap().parse().unwrap())
         .collect();
     let t_fault = ring.range(k_fault, k_fault)[0].t;
-    // The cycle that took the fault ran within a few periods after the rotor raised it.
-    let seen = fault_seen_ns as f64 * 1e-9;
-    assert!(
-        (3.0..3.0 + 4.0 * period).contains(&seen),
-        "fault taken at {seen} s of simulated time"
+    // The cycle that sent the rotor's SYNC 501 took the fault.
+    assert_eq!(
+        k_fault, 500,
+        "fault taken at {fault_seen_ns} ns of simulated time"
     );
     let before = t.iter().filter(|&&x| x < t_fault).count();
     let after = t.iter().filter(|&&x| x > t_fault).count();

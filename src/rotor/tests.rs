@@ -559,6 +559,38 @@ fn fault_reset_sends_the_error_reset_emcy() {
     assert!(e[0].is_reset());
 }
 
+/// A fault at a SYNC count (`Trigger::Sync`) counts every SYNC the node is handed: those the
+/// injected drops lose and those it gets while NMT Stopped too (the host's cycles, not the
+/// node's answers). With every SYNC dropped, the fault at SYNC 3 comes with the third and not
+/// the second; with the node Stopped, likewise; time alone never raises it. SYNC 0 is refused.
+#[test]
+fn a_fault_at_a_sync_count_counts_dropped_syncs_and_those_while_stopped() {
+    for stopped in [false, true] {
+        let mut s = settings(Timing::Lockstep);
+        s.faults.fault_at = Some(Trigger::Sync(3));
+        if !stopped {
+            s.faults.sync_drop_rate = 1.0;
+        }
+        let mut n = booted(s);
+        enable(&mut n, 100, MS(1));
+        if stopped {
+            n.on_frame(&NmtCommand::Stop.encode(None), MS(2));
+            assert_eq!(n.nmt_state(), NmtState::Stopped);
+        }
+        assert!(emcys(&n.poll(Duration::from_secs(3600))).is_empty());
+        for k in 1..=2u64 {
+            let out = n.on_frame(&sync_frame(), MS(10 * k));
+            assert!(emcys(&out).is_empty(), "SYNC {k}");
+            assert!(tpdo1(&out).is_none(), "SYNC {k}: no answer");
+        }
+        n.on_frame(&sync_frame(), MS(30));
+        assert_eq!(n.drive_state(), Cia402State::Fault, "stopped: {stopped}");
+    }
+    let mut s = settings(Timing::Lockstep);
+    s.faults.stop_heartbeat_at = Some(Trigger::Sync(0));
+    assert_eq!(RotorNode::new(s).err(), Some(SettingsError::SyncCount));
+}
+
 #[test]
 fn sync_loss_faults_in_real_time() {
     let mut n = booted(settings(Timing::RealTime));

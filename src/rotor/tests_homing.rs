@@ -127,3 +127,44 @@ fn homing_methods_that_move_the_axis_are_refused() {
         Err(SdoAbort::LengthMismatch)
     );
 }
+
+/// `FaultInjection::homing`: a start that completes late is in progress (`0 0 0`, CiA 402's
+/// "homing procedure is in progress") until exactly its time, which the node names as a
+/// deadline, then attained (`0 1 1`); one that never completes stays in progress, and leaving
+/// mode 6 clears it (`0 0 1` when back).
+#[test]
+fn a_late_or_endless_homing_is_in_progress_until_its_time() {
+    for (homing, done) in [
+        (HomingCompletion::After(MS(50)), Some(MS(50))),
+        (HomingCompletion::Never, None),
+    ] {
+        let mut s = settings(Timing::Lockstep);
+        s.faults.homing = homing;
+        let mut n = booted(s);
+        write(&mut n, 0x6060, 0, &[6]).unwrap();
+        write(&mut n, 0x6098, 0, &[35]).unwrap();
+        for c in [0x0006, 0x0007, 0x000F, 0x001F] {
+            cw(&mut n, c);
+        }
+        assert_eq!(sw(&mut n) & SW_HOMING, 0, "{homing:?}: in progress");
+        assert_eq!(n.next_deadline().filter(|&d| d == MS(50)), done);
+        n.poll(MS(50) - Duration::from_micros(1));
+        assert_eq!(sw(&mut n) & SW_HOMING, 0, "{homing:?}: 1 µs before");
+        n.poll(MS(50));
+        let want = if done.is_some() {
+            SW_HOMING_ATTAINED | SW_TARGET_REACHED
+        } else {
+            0
+        };
+        assert_eq!(sw(&mut n) & SW_HOMING, want, "{homing:?}: at 50 ms");
+        n.poll(Duration::from_secs(3600));
+        assert_eq!(sw(&mut n) & SW_HOMING, want, "{homing:?}: an hour on");
+        write(&mut n, 0x6060, 0, &[10]).unwrap();
+        write(&mut n, 0x6060, 0, &[6]).unwrap();
+        assert_eq!(
+            sw(&mut n) & SW_HOMING,
+            SW_TARGET_REACHED,
+            "{homing:?}: left"
+        );
+    }
+}
