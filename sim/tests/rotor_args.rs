@@ -1,7 +1,7 @@
 //! The `virtual-rotor` command line refuses what cannot work before it touches a bus: wrong
-//! --config counts, duplicate node IDs, --fault-node outside --node-id, and configurations of
-//! different periods for nodes that answer one SYNC (exit status 2, the reason on stderr). No
-//! CAN interface is needed.
+//! --config counts, duplicate node IDs, --fault-node outside --node-id, configurations of
+//! different periods for nodes that answer one SYNC, and fault triggers that are neither seconds
+//! nor a SYNC count (exit status 2, the reason on stderr). No CAN interface is needed.
 
 use std::path::PathBuf;
 use std::process::{Command, Output};
@@ -130,6 +130,23 @@ fn good_multi_node_arguments_get_as_far_as_the_bus() {
     }
 }
 
+/// `--fault-at`, `--stop-heartbeat-at`, `--ignore-target-at` take seconds (`40`, `40s`) or a
+/// SYNC count (`300sync`); SYNC 0, a fraction of a SYNC and words are refused naming the forms.
+#[test]
+fn fault_triggers_are_seconds_or_a_sync_count() {
+    let c = pid_toml();
+    for flag in ["--fault-at", "--stop-heartbeat-at", "--ignore-target-at"] {
+        for good in ["40", "2.5s", "300sync"] {
+            let out = rotor(&["--node-id", "1", "--config", &c, flag, good]);
+            let err = String::from_utf8_lossy(&out.stderr);
+            assert_eq!(out.status.code(), Some(1), "{flag} {good}: {err}");
+        }
+        refused(&["-n", "1", "-c", &c, flag, "0sync"], &["start at 1"]);
+        refused(&["-n", "1", "-c", &c, flag, "1.5sync"], &["whole number"]);
+        refused(&["-n", "1", "-c", &c, flag, "soon"], &["300sync", "40s"]);
+    }
+}
+
 #[test]
 fn help_explains_the_multi_node_mode() {
     let out = Command::new(env!("CARGO_BIN_EXE_virtual-rotor"))
@@ -140,6 +157,7 @@ fn help_explains_the_multi_node_mode() {
     let text = String::from_utf8_lossy(&out.stdout);
     for s in [
         "--fault-node",
+        "300sync",
         "Several nodes",
         "once per node",
         "[controller].period",
