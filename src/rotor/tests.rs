@@ -543,7 +543,7 @@ fn host_heartbeat_timeout_faults_with_emcy_0x8130() {
 #[test]
 fn fault_reset_sends_the_error_reset_emcy() {
     let mut s = settings(Timing::Lockstep);
-    s.faults.fault_at = Some(MS(50));
+    s.faults.fault_at = Some(MS(50).into());
     let mut n = booted(s);
     enable(&mut n, 100, MS(1));
     assert!(emcys(&n.poll(MS(49))).is_empty());
@@ -557,6 +557,38 @@ fn fault_reset_sends_the_error_reset_emcy() {
     let e = emcys(&out);
     assert_eq!(e.len(), 1);
     assert!(e[0].is_reset());
+}
+
+/// A fault at a SYNC count (`Trigger::Sync`) counts every SYNC the node is handed: those the
+/// injected drops lose and those it gets while NMT Stopped too (the host's cycles, not the
+/// node's answers). With every SYNC dropped, the fault at SYNC 3 comes with the third and not
+/// the second; with the node Stopped, likewise; time alone never raises it. SYNC 0 is refused.
+#[test]
+fn a_fault_at_a_sync_count_counts_dropped_syncs_and_those_while_stopped() {
+    for stopped in [false, true] {
+        let mut s = settings(Timing::Lockstep);
+        s.faults.fault_at = Some(Trigger::Sync(3));
+        if !stopped {
+            s.faults.sync_drop_rate = 1.0;
+        }
+        let mut n = booted(s);
+        enable(&mut n, 100, MS(1));
+        if stopped {
+            n.on_frame(&NmtCommand::Stop.encode(None), MS(2));
+            assert_eq!(n.nmt_state(), NmtState::Stopped);
+        }
+        assert!(emcys(&n.poll(Duration::from_secs(3600))).is_empty());
+        for k in 1..=2u64 {
+            let out = n.on_frame(&sync_frame(), MS(10 * k));
+            assert!(emcys(&out).is_empty(), "SYNC {k}");
+            assert!(tpdo1(&out).is_none(), "SYNC {k}: no answer");
+        }
+        n.on_frame(&sync_frame(), MS(30));
+        assert_eq!(n.drive_state(), Cia402State::Fault, "stopped: {stopped}");
+    }
+    let mut s = settings(Timing::Lockstep);
+    s.faults.stop_heartbeat_at = Some(Trigger::Sync(0));
+    assert_eq!(RotorNode::new(s).err(), Some(SettingsError::SyncCount));
 }
 
 #[test]
@@ -641,7 +673,7 @@ fn fault_injection_drops_delays_noise_and_silence() {
 
     // Heartbeat silence from T on.
     let mut s = settings(Timing::Lockstep);
-    s.faults.stop_heartbeat_at = Some(MS(250));
+    s.faults.stop_heartbeat_at = Some(MS(250).into());
     let mut n = booted(s);
     assert_eq!(n.poll(MS(200)).len(), 1);
     assert!(n.poll(MS(300)).is_empty());
