@@ -54,7 +54,11 @@ fn crossover(kp: f64, ki: f64, kd: f64) -> (f64, f64) {
 }
 
 fn design(args: &[&str]) -> serde_json::Value {
-    let cfg = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("config/pid.toml");
+    design_on("config/pid.toml", args)
+}
+
+fn design_on(config: &str, args: &[&str]) -> serde_json::Value {
+    let cfg = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(config);
     let out = Command::new(env!("CARGO_BIN_EXE_fracaxis"))
         .args(["design", "--config", cfg.to_str().unwrap(), "--json"])
         .args(args)
@@ -118,6 +122,41 @@ fn the_papers_pid_is_found_again_from_its_own_crossover_and_margin() {
     for (got, want) in [(kp, 0.25), (ki, 0.005), (kd, 0.035)] {
         assert!((got - want).abs() < 1e-6 * want, "{got} vs {want}");
     }
+}
+
+/// The automatic crossover judges a crossover as the explicit path does: where ρ = 4 is refused
+/// it falls back to the largest admitted ρ. On config/pid-notch.toml (notch and low-pass lag)
+/// ρ = 4 is refused at every useful crossover; the explicit path at 20 rad/s designs three
+/// admitted controllers (with a smaller ρ), so "the fastest admissible" must lie at 20 rad/s or
+/// above — the scan that kept ρ = 4 fixed landed at 1.35 rad/s, 15 times below the fallback's.
+#[test]
+fn the_automatic_crossover_falls_back_to_a_smaller_rho_as_the_explicit_path_does() {
+    let admitted = |v: &serde_json::Value| {
+        let runs = v["runs"].as_array().unwrap();
+        runs.len() == 3 && runs.iter().all(|r| r["gate"]["admitted"] == true)
+    };
+    let explicit = design_on("config/pid-notch.toml", &["--crossover", "20"]);
+    assert!(admitted(&explicit), "{explicit}");
+    assert!(explicit["rho"].as_f64().unwrap() < 4.0, "{explicit}");
+    let auto = design_on("config/pid-notch.toml", &[]);
+    let wc = auto["crossover"].as_f64().unwrap();
+    assert!(
+        wc >= 20.0,
+        "automatic crossover {wc} rad/s below an admissible 20 rad/s: {auto}"
+    );
+    assert!(admitted(&auto), "{auto}");
+    // The explicit path at the automatic crossover gives the same PID and ρ.
+    let again = design_on("config/pid-notch.toml", &["--crossover", &wc.to_string()]);
+    assert!(admitted(&again), "{again}");
+    assert_eq!(again["rho"], auto["rho"]);
+    let (kp, _, kd) = pid_of(&auto);
+    let (kp2, _, kd2) = pid_of(&again);
+    assert!((kp - kp2).abs() < 1e-9 * kp && (kd - kd2).abs() < 1e-9 * kd.max(1e-12));
+    // Where ρ = 4 costs less than a factor 2 of crossover it is kept: the paper's plant without
+    // a filter (docs/tuning.md's example) keeps ρ = 4 though ρ = 1.15 would cross faster.
+    let paper = design(&["--phase-margin", "60"]);
+    assert_eq!(paper["rho"].as_f64(), Some(4.0), "{paper}");
+    assert!(paper["rho_choice"].is_null(), "{paper}");
 }
 
 /// `stability --check --json` on `path`: the exit status and the gate's verdict in the JSON.

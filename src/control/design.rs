@@ -21,7 +21,12 @@
 //! and, when a ρ is given, leaves the PID's zeros real with ρ < ρ_max so the ρ rule applies (at
 //! high crossovers the phase margin is bought by K_d alone and K_p falls towards 0) and gives a
 //! C_H and a C_L that the daemon's gain gate ([`super::gate::gate`]) admits with the spec's
-//! memory — so that every design it returns can run.
+//! memory — so that every design it returns can run. With [`DesignSpec::rho_fallback`] a
+//! crossover also passes when another ρ gives an admitted pair ([`admitted_rho`]), as
+//! `fracaxis design` falls back at an explicit crossover; the ρ given is kept unless the
+//! fallback buys more than [`FALLBACK_GAIN`] times its crossover (a fallback ρ near 1 makes
+//! C_H and C_L hardly fractional). Without it a torque filter whose lag has ρ = 4 refused at
+//! every useful crossover drove the scan down to ≈ 1 rad/s (config/pid-notch.toml).
 //!
 //! Every design is verified by [`SampledLoop::report`]: the reported crossover and phase margin
 //! are those asked for (to the report's own accuracy), or the design is refused.
@@ -73,6 +78,11 @@ pub struct DesignSpec {
     /// Taps of C_H's and C_L's half-order filters (`[controller].memory`), for the gate's verdict
     /// on them; used only with `rho`.
     pub memory: usize,
+    /// With `rho`: the automatic crossover also accepts a design whose C_H and C_L the gate
+    /// refuses at `rho` when another ρ in (1, ρ_max) gives an admitted pair ([`admitted_rho`]) —
+    /// the fallback `fracaxis design` makes at an explicit crossover when no `--rho` is given —
+    /// and takes it when it is more than [`FALLBACK_GAIN`] times faster than with `rho`.
+    pub rho_fallback: bool,
     /// The torque filter after the law (`[controller.filter]`): part of the loop the PID is
     /// placed on, so the margin asked for is the filtered loop's.
     pub filter: FilterSpec,
@@ -87,6 +97,7 @@ impl Default for DesignSpec {
             max_sensitivity: 2.0,
             rho: None,
             memory: 6,
+            rho_fallback: false,
             filter: FilterSpec::NONE,
         }
     }
@@ -259,6 +270,31 @@ pub fn design_pid(
     if let Some(wc) = spec.crossover {
         return verified(plant, period, torque_delay, wc, spec);
     }
+    if !spec.rho_fallback {
+        return fastest(plant, period, torque_delay, spec, false);
+    }
+    // ρ as given where that costs at most a factor FALLBACK_GAIN of crossover; else the
+    // fastest crossover with the ρ it falls back to.
+    let loose = fastest(plant, period, torque_delay, spec, true)?;
+    match fastest(plant, period, torque_delay, spec, false) {
+        Ok(strict) if strict.crossover * FALLBACK_GAIN >= loose.crossover => Ok(strict),
+        _ => Ok(loose),
+    }
+}
+
+/// With [`DesignSpec::rho_fallback`], the automatic crossover keeps the ρ given unless another
+/// ρ admits a crossover more than this factor faster.
+pub const FALLBACK_GAIN: f64 = 2.0;
+
+/// The fastest admissible crossover (module documentation); `fallback`: a crossover also
+/// passes when [`admitted_rho`] finds a ρ for it.
+fn fastest(
+    plant: &Plant,
+    period: f64,
+    torque_delay: usize,
+    spec: &DesignSpec,
+    fallback: bool,
+) -> Result<Designed, DesignError> {
     let timing = LoopTiming {
         period,
         memory: spec.memory,
@@ -271,8 +307,11 @@ pub fn design_pid(
             .filter(|d| d.report.ms <= spec.max_sensitivity)
             .filter(|d| {
                 spec.rho.is_none_or(|rho| {
-                    rho_max(&d.gains).is_ok_and(|m| rho < m)
-                        && fractional_admitted(&d.gains, rho, plant, timing, spec.max_sensitivity)
+                    (rho_max(&d.gains).is_ok_and(|m| rho < m)
+                        && fractional_admitted(&d.gains, rho, plant, timing, spec.max_sensitivity))
+                        || (fallback
+                            && admitted_rho(&d.gains, plant, timing, spec.max_sensitivity)
+                                .is_some())
                 })
             })
     };

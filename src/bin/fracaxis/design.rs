@@ -21,8 +21,9 @@ use crate::output::{ensure_dir, gains_json, gains_line, AxisChoice, CliResult};
 /// corner K_i/K_p = ω_c/--corner-ratio. K_p and K_d follow exactly from that one complex equation.
 /// Without --crossover: the fastest crossover whose sampled loop is stable with
 /// M_s ≤ `[safety].max_sensitivity`, whose PID the ρ rule accepts (real zeros, ρ < ρ_max) and
-/// whose C_H and C_L the gain gate admits. The design is verified by the sampled loop's own
-/// margins.
+/// whose C_H and C_L the gain gate admits — at --rho if given; without it at 4, unless the ρ it
+/// falls back to (below, as at an explicit --crossover) admits a crossover more than twice as
+/// fast. The design is verified by the sampled loop's own margins.
 ///
 /// ρ: --rho if given; otherwise the paper's 4 where its C_H and C_L pass the gate, else the
 /// largest ρ in (1, ρ_max) found whose C_H and C_L do (said so). Every design printed carries the
@@ -106,6 +107,8 @@ pub fn run(a: Args) -> CliResult {
         max_sensitivity: max_ms,
         rho: Some(a.rho.unwrap_or(PAPER_RHO)),
         memory: c.memory,
+        // Without --rho the ρ falls back below (admitted_rho); the scan judges crossovers alike.
+        rho_fallback: a.rho.is_none(),
         filter: c.filter,
     };
     let d = design_pid(&plant, c.period, delay, &spec)?;
