@@ -362,6 +362,7 @@ impl<'a> Evaluator<'a> {
                 self.analysed += 1;
                 match SampledLoop::new(&g, &p.spec.plant, c.period, c.memory, delay)
                     .and_then(|l| l.with_filter(&c.filter))
+                    .and_then(|l| l.with_dynamics(&p.spec.plant_dynamics()))
                 {
                     Ok(lp) => {
                         let (stable, ms) = lp.stable_and_ms();

@@ -7,8 +7,11 @@
 //! computation: no I/O, no allocation.
 //!
 //! [`friction`] adds Coulomb friction with stiction, exactly; [`real_world`] what else a real
-//! axis adds (current loop, compliant load, transport delay, encoder resolution and noise).
+//! axis adds (current loop, compliant load, transport delay, encoder resolution and noise);
+//! [`dynamics`] the delay and compliant load `[plant]` may name, and the exact discrete transfer
+//! function of that plant for the sampled-loop analysis.
 
+pub mod dynamics;
 pub mod friction;
 pub mod real_world;
 

@@ -129,8 +129,23 @@ impl SimSpec {
             horizon: config.horizon,
             torque_apply: TorqueApply::OnReceipt,
             quantisation: None,
-            real_world: RealWorld::default(),
+            // `[plant]`'s transport delay and compliant load, integrated as the virtual rotor
+            // integrates `[rotor]`'s (none: the paper's exact ZOH, byte for byte).
+            real_world: RealWorld {
+                transport_delay: config.plant_dynamics.transport_delay,
+                load: config.plant_dynamics.load,
+                ..RealWorld::default()
+            },
         })
+    }
+
+    /// The delay and compliant load of [`Self::real_world`], for the sampled-loop analysis of
+    /// the simulated axis (its other real-world options are not part of that linear loop).
+    pub fn plant_dynamics(&self) -> crate::plant::dynamics::PlantDynamics {
+        crate::plant::dynamics::PlantDynamics {
+            transport_delay: self.real_world.transport_delay,
+            load: self.real_world.load,
+        }
     }
 
     /// What the daemon should measure over CAN with this configuration's `[drive]` against the

@@ -31,6 +31,12 @@ const PIIDD: &str = r#"
 [plant]
 inertia = 1.04e-3
 damping = 1.45e-3
+transport_delay = 0.0005
+
+[plant.load]
+inertia = 0.74e-3
+stiffness = 190.0
+damping = 0.02
 
 [controller]
 law = "piidd"

@@ -210,6 +210,7 @@ fn the_gate_judges_non_commensurate_gains_on_their_merits() {
         memory: 64,
         torque_delay: 0,
         filter: fracaxis::control::FilterSpec::NONE,
+        dynamics: fracaxis::plant::dynamics::PlantDynamics::RIGID,
     };
     let ok = fo(0.25, 0.02, 0.035, 0.25, 0.98);
     let v = gate(&ok, &PLANT, timing, 2.0).unwrap();

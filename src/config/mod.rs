@@ -27,6 +27,7 @@ use std::path::{Path, PathBuf};
 use thiserror::Error;
 
 use crate::control::{Gains, PiLambdaDMuGains, PidGains, PiiddGains, TuneSpec};
+use crate::plant::dynamics::PlantDynamics;
 use crate::plant::Plant;
 
 mod axes;
@@ -342,6 +343,10 @@ pub struct Config {
     pub name: Option<String>,
     /// `[plant]`, if given; [`Config::plant_for`] gives it to the commands that need it.
     pub plant: Option<Plant>,
+    /// `[plant].transport_delay` and `[plant.load]` ([`PlantDynamics::RIGID`] when absent):
+    /// part of the sampled loop of `stability`, `bode`, `design`, `compare` and the gain gate,
+    /// and of `sim`'s plant.
+    pub plant_dynamics: PlantDynamics,
     /// `[controller]`
     pub controller: ControllerConfig,
     /// `[trajectory]`, if given.

@@ -15,6 +15,11 @@ pub struct RawPlant {
     pub inertia: f64,
     /// B, N·m·s/rad.
     pub damping: f64,
+    /// δ, s: the torque's transport delay, for the offline analysis and `sim` (default 0; below
+    /// `[controller].period`).
+    pub transport_delay: Option<f64>,
+    /// `[plant.load]`: a load behind a compliant shaft (default: a rigid axis).
+    pub load: Option<RawLoad>,
 }
 
 /// `[rotor]`: the virtual rotor's own physics, read only by `virtual-rotor` (the daemon and the
@@ -70,11 +75,11 @@ impl Default for RawRotor {
     }
 }
 
-/// `[rotor.load]` as written.
+/// `[rotor.load]` or `[plant.load]` as written.
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawLoad {
-    /// J_l, kg·m²: the part of `[rotor].inertia` beyond the shaft.
+    /// J_l, kg·m²: the part of the axis's inertia (`[rotor]`'s or `[plant]`'s) beyond the shaft.
     pub inertia: f64,
     /// k, N·m/rad.
     pub stiffness: f64,

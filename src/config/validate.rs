@@ -37,6 +37,10 @@ impl Config {
         };
         let controller = check.controller(&raw.controller)?;
         let period = controller.period;
+        let plant_dynamics = match (&raw.plant, plant) {
+            (Some(raw), Some(p)) => check.plant_dynamics(raw, &p, period)?,
+            _ => crate::plant::dynamics::PlantDynamics::RIGID,
+        };
         let rt = check.rt(&raw.rt)?;
         // The loop's period of wall time (the control period unless slowed down).
         let wall_period = period * f64::from(rt.slowdown);
@@ -44,6 +48,7 @@ impl Config {
             path: path.to_owned(),
             name,
             plant,
+            plant_dynamics,
             controller,
             trajectory: check.trajectory(raw.trajectory.as_ref())?,
             horizon: check.horizon(&raw.sim, period)?,
@@ -243,6 +248,51 @@ impl Check<'_> {
             damping: self.non_negative("plant", "damping", p.damping)?,
         };
         Ok(plant)
+    }
+
+    /// `[plant].transport_delay` and `[plant.load]`.
+    fn plant_dynamics(
+        &self,
+        p: &RawPlant,
+        plant: &Plant,
+        period: f64,
+    ) -> Result<crate::plant::dynamics::PlantDynamics, ConfigError> {
+        use crate::plant::real_world::CompliantLoad;
+        let delay = match p.transport_delay {
+            None => 0.0,
+            Some(d) => self.non_negative("plant", "transport_delay", d)?,
+        };
+        if delay >= period {
+            return Err(self.err(
+                "plant",
+                "transport_delay",
+                format!(
+                    "[plant].transport_delay must be below [controller].period ({period} s), got {delay} s (a longer delay is whole periods of [drive].torque_apply plus the rest)"
+                ),
+            ));
+        }
+        let load = match p.load {
+            None => None,
+            Some(l) => {
+                let jl = self.positive("plant.load", "inertia", l.inertia)?;
+                if jl >= plant.inertia {
+                    return Err(self.err(
+                        "plant.load",
+                        "inertia",
+                        format!("[plant.load].inertia ({jl} kg·m²) must be below [plant].inertia ({} kg·m²), the whole axis, motor and load", plant.inertia),
+                    ));
+                }
+                Some(CompliantLoad {
+                    inertia: jl,
+                    stiffness: self.positive("plant.load", "stiffness", l.stiffness)?,
+                    damping: self.non_negative("plant.load", "damping", l.damping)?,
+                })
+            }
+        };
+        Ok(crate::plant::dynamics::PlantDynamics {
+            transport_delay: delay,
+            load,
+        })
     }
 
     /// `[controller]` and `[controller.tune]`: the law's gains (derived by the ρ rule where asked).

@@ -33,7 +33,8 @@
 //!
 //! A torque filter after the law (`[controller.filter]`, [`DesignSpec::filter`]) is part of the
 //! loop placed: `L = C·F·G·x^d`, so the crossover and margin asked for are the filtered loop's.
-//! The rule does not propose a notch (a resonance to notch needs a two-mass plant).
+//! So is `[plant]`'s transport delay and compliant load ([`DesignSpec::dynamics`]). The rule
+//! does not yet propose a notch for the load's resonance.
 //!
 //! Pure computation, offline.
 
@@ -47,6 +48,7 @@ use super::gains::{Criterion, Gains, PidGains, TuneSpec};
 use super::gate::{gate, LoopTiming};
 use super::sampled::{SampledError, SampledLoop, SampledReport};
 use super::tuning::{rho_max, tune};
+use crate::plant::dynamics::PlantDynamics;
 use crate::plant::Plant;
 
 /// Why no PID could be designed.
@@ -83,6 +85,8 @@ pub struct DesignSpec {
     /// the fallback `fracaxis design` makes at an explicit crossover when no `--rho` is given —
     /// and takes it when it is more than [`FALLBACK_GAIN`] times faster than with `rho`.
     pub rho_fallback: bool,
+    /// `[plant]`'s transport delay and compliant load: part of the loop the PID is placed on.
+    pub dynamics: PlantDynamics,
     /// The torque filter after the law (`[controller.filter]`): part of the loop the PID is
     /// placed on, so the margin asked for is the filtered loop's.
     pub filter: FilterSpec,
@@ -98,6 +102,7 @@ impl Default for DesignSpec {
             rho: None,
             memory: 6,
             rho_fallback: false,
+            dynamics: PlantDynamics::RIGID,
             filter: FilterSpec::NONE,
         }
     }
@@ -134,10 +139,13 @@ pub fn pid_at(
         pm_deg,
         corner_ratio,
         &FilterSpec::NONE,
+        &PlantDynamics::RIGID,
     )
 }
 
-/// [`pid_at`] on the loop with the torque filter `filter` after the law: `L = C·F·G·x^d`.
+/// [`pid_at`] on the loop with the torque filter `filter` after the law and `[plant]`'s
+/// `dynamics` (transport delay, compliant load) in `G`: `L = C·F·G·x^d`.
+#[allow(clippy::too_many_arguments)] // the loop's parts, each named as the module doc names it
 pub fn pid_at_filtered(
     plant: &Plant,
     period: f64,
@@ -146,6 +154,7 @@ pub fn pid_at_filtered(
     pm_deg: f64,
     corner_ratio: f64,
     filter: &FilterSpec,
+    dynamics: &PlantDynamics,
 ) -> Result<PidGains, DesignError> {
     let nyquist = PI / period;
     if !(wc.is_finite() && wc > 0.0 && wc < nyquist) {
@@ -162,6 +171,7 @@ pub fn pid_at_filtered(
     });
     let g = SampledLoop::new(&unit, plant, period, 1, torque_delay)?
         .with_filter(filter)?
+        .with_dynamics(dynamics)?
         .open_loop(wc);
     let target = Complex64::from_polar(1.0, (pm_deg - 180.0).to_radians()) / g;
     let x = Complex64::from_polar(1.0, -wc * period);
@@ -223,9 +233,11 @@ fn verified(
         spec.phase_margin_deg,
         spec.corner_ratio,
         &spec.filter,
+        &spec.dynamics,
     )?;
     let report = SampledLoop::new(&Gains::Pid(gains), plant, period, 1, torque_delay)?
         .with_filter(&spec.filter)?
+        .with_dynamics(&spec.dynamics)?
         .report();
     if !report.stable {
         return Err(DesignError::Request(format!(
@@ -300,6 +312,7 @@ fn fastest(
         memory: spec.memory,
         torque_delay,
         filter: spec.filter,
+        dynamics: spec.dynamics,
     };
     let ok = |wc: f64| {
         verified(plant, period, torque_delay, wc, spec)
@@ -428,6 +441,7 @@ mod tests {
             memory: 6,
             torque_delay: 0,
             filter: crate::control::FilterSpec::NONE,
+            dynamics: PlantDynamics::RIGID,
         };
         let d4 = design_pid(&PAPER, 0.006, 0, &with_rho).unwrap();
         assert!(fractional_admitted(&d4.gains, 4.0, &PAPER, t, 2.0));

@@ -19,6 +19,7 @@ use super::filter::FilterSpec;
 use super::gains::Gains;
 use super::sampled::{SampledError, SampledLoop, SampledReport};
 use super::stability::{continuous, ContinuousReport, StabilityError};
+use crate::plant::dynamics::PlantDynamics;
 use crate::plant::Plant;
 
 /// What the gate looks at: the loop's timing besides its gains and plant.
@@ -32,6 +33,9 @@ pub struct LoopTiming {
     pub torque_delay: usize,
     /// The torque filter after the law (`[controller.filter]`; [`FilterSpec::NONE`] for none).
     pub filter: FilterSpec,
+    /// `[plant]`'s transport delay and compliant load, part of the sampled loop
+    /// ([`PlantDynamics::RIGID`] for none; the continuous ideal stays the rigid `J, B` plant).
+    pub dynamics: PlantDynamics,
 }
 
 /// Both verdicts on one gain set.
@@ -117,6 +121,7 @@ pub fn judge(gains: &Gains, plant: &Plant, timing: LoopTiming) -> Result<LoopVer
         timing.torque_delay,
     )?
     .with_filter(&timing.filter)?
+    .with_dynamics(&timing.dynamics)?
     .report();
     Ok(LoopVerdict {
         continuous,
@@ -201,6 +206,7 @@ mod tests {
         memory: 6,
         torque_delay: 0,
         filter: FilterSpec::NONE,
+        dynamics: PlantDynamics::RIGID,
     };
 
     fn pid(kp: f64, ki: f64, kd: f64) -> Gains {

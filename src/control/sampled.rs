@@ -7,7 +7,9 @@
 //!   Σ_{j<memory} f_j x^j + K_i T_s/(1 − x)`, where `f_j = K_fi T_s^λ w_j^{(−λ)} + K_fd T_s^{−μ}
 //!   w_j^{(μ)}` are the fractional terms' Grünwald–Letnikov taps (none for a PID);
 //! - the plant's exact ZOH step ([`crate::plant::ZohStep`]): `G(x) = x (g₁ + g₂ x) / ((1 − x)(1 − φ x))`
-//!   with `φ = e^{−B T_s/J}`;
+//!   with `φ = e^{−B T_s/J}`; with `[plant]`'s transport delay or compliant load
+//!   ([`SampledLoop::with_dynamics`]) the exact ZOH transfer function `N_G/D_G` of
+//!   [`crate::plant::dynamics::DiscretePlant`] instead (the rigid loop's figures unchanged);
 //! - the torque filter after the law (`[controller.filter]`, [`super::filter`]): `F(x) = N_F/D_F`,
 //!   a product of biquads, so the controller is `C(x)·F(x)`;
 //! - `[drive].torque_apply`: on receipt (the torque computed at instant k acts from k) or at the
@@ -58,6 +60,7 @@ use super::filter::{Filter, FilterError, FilterSpec};
 use super::gains::Gains;
 use super::gl::gl_weights;
 use crate::config::TorqueApply;
+use crate::plant::dynamics::{DiscretePlant, PlantDynamics};
 use crate::plant::{Plant, PlantState};
 
 /// Why the sampled loop cannot be analysed.
@@ -82,6 +85,14 @@ pub enum SampledError {
         "the sampled loop needs a [plant] table (inertia, damping); this configuration has none"
     )]
     NoPlant,
+    /// The plant's transport delay is not in `[0, T_s)`.
+    #[error("the plant's transport delay must lie in [0, T_s = {period} s), got {delay} s")]
+    Delay {
+        /// δ, s.
+        delay: f64,
+        /// T_s, s.
+        period: f64,
+    },
 }
 
 /// The longest memory (taps per fractional term) for which [`SampledLoop::report`] computes the
@@ -144,6 +155,10 @@ pub struct SampledLoop {
     plant: Plant,
     /// The torque filter after the law (`[controller.filter]`; the identity without one).
     filter: Filter,
+    /// `[plant]`'s transport delay and compliant load ([`PlantDynamics::RIGID`]: none).
+    dynamics: PlantDynamics,
+    /// With dynamics: the plant's `N_G/D_G` ([`DiscretePlant`]); `None`: the rigid closed form.
+    plant_tf: Option<DiscretePlant>,
     period: f64,
     memory: usize,
     delay: usize,
@@ -403,6 +418,7 @@ impl SampledLoop {
             memory,
             torque_delay,
             Filter::identity(),
+            PlantDynamics::RIGID,
         )
     }
 
@@ -417,7 +433,28 @@ impl SampledLoop {
             self.memory,
             self.delay,
             filter,
+            self.dynamics,
         )
+    }
+
+    /// This loop on the plant with `[plant]`'s transport delay and compliant load: `G(x)` becomes
+    /// the exact ZOH transfer function of [`DiscretePlant`] (the rigid closed form when
+    /// `dynamics` is [`PlantDynamics::RIGID`]).
+    pub fn with_dynamics(self, dynamics: &PlantDynamics) -> Result<Self, SampledError> {
+        Self::build(
+            &self.gains,
+            &self.plant,
+            self.period,
+            self.memory,
+            self.delay,
+            self.filter,
+            *dynamics,
+        )
+    }
+
+    /// The plant's delay and load in this loop.
+    pub fn dynamics(&self) -> &PlantDynamics {
+        &self.dynamics
     }
 
     /// The torque filter after the law.
@@ -432,8 +469,15 @@ impl SampledLoop {
         memory: usize,
         torque_delay: usize,
         filter: Filter,
+        dynamics: PlantDynamics,
     ) -> Result<Self, SampledError> {
         super::loop_input::check(gains, plant)?;
+        if !(dynamics.transport_delay >= 0.0 && dynamics.transport_delay < period) {
+            return Err(SampledError::Delay {
+                delay: dynamics.transport_delay,
+                period,
+            });
+        }
         let ts = period;
         let (kp, ki, kd, frac) = match *gains {
             Gains::Pid(g) => (g.kp, g.ki, g.kd, None),
@@ -475,9 +519,19 @@ impl SampledLoop {
         };
         let (nf, df) = filter.polynomials();
         let (nc, dc) = (mul(&nc, &nf), mul(&dc, &df));
-        let dg = [1.0, -(1.0 + phi), phi];
-        let mut ng = vec![0.0; 1 + torque_delay];
-        ng.extend([g1, g2]);
+        let plant_tf = (!dynamics.is_rigid()).then(|| DiscretePlant::new(plant, &dynamics, ts));
+        let (dg, ng) = match &plant_tf {
+            None => {
+                let mut ng = vec![0.0; 1 + torque_delay];
+                ng.extend([g1, g2]);
+                (vec![1.0, -(1.0 + phi), phi], ng)
+            }
+            Some(tf) => {
+                let mut ng = vec![0.0; torque_delay];
+                ng.extend(&tf.numerator);
+                (tf.denominator.clone(), ng)
+            }
+        };
         let mut q = mul(&dc, &dg);
         add_into(&mut q, &mul(&ng, &nc));
         while q.len() > 1 && q.last() == Some(&0.0) {
@@ -487,6 +541,8 @@ impl SampledLoop {
             gains: *gains,
             plant: *plant,
             filter,
+            dynamics,
+            plant_tf,
             period,
             memory,
             delay: torque_delay,
@@ -509,6 +565,7 @@ impl SampledLoop {
             memory: config.controller.memory,
             torque_delay: torque_delay(config.drive.torque_apply),
             filter: config.controller.filter,
+            dynamics: config.plant_dynamics,
         }
     }
 
@@ -523,7 +580,8 @@ impl SampledLoop {
             c.memory,
             torque_delay(config.drive.torque_apply),
         )?
-        .with_filter(&c.filter)
+        .with_filter(&c.filter)?
+        .with_dynamics(&config.plant_dynamics)
     }
 
     /// `Q(x)`, ascending powers of `x = z⁻¹` (module documentation): `Q(0) = 1`.
@@ -560,7 +618,10 @@ impl SampledLoop {
 
     /// The open loop at `x = z⁻¹` with the fractional taps' sum `fir` given.
     fn open_loop_with(&self, x: Complex64, fir: Complex64) -> Complex64 {
-        let g = x * (self.g1 + self.g2 * x) / ((1.0 - x) * (1.0 - self.phi * x));
+        let g = match &self.plant_tf {
+            None => x * (self.g1 + self.g2 * x) / ((1.0 - x) * (1.0 - self.phi * x)),
+            Some(tf) => horner(&tf.numerator, x) / horner(&tf.denominator, x),
+        };
         self.controller_with(x, fir) * g * x.powu(self.delay as u32)
     }
 

@@ -135,6 +135,7 @@ pub fn run(a: Args) -> CliResult {
     let own = simulate(&spec, false)?.metrics;
     let own_report = SampledLoop::new(&c.gains, &plant, c.period, c.memory, delay)?
         .with_filter(&c.filter)?
+        .with_dynamics(&config.plant_dynamics)?
         .report();
 
     let mut given: Vec<(String, Bound)> = vec![
@@ -172,6 +173,7 @@ pub fn run(a: Args) -> CliResult {
             let spec = DesignSpec {
                 max_sensitivity: limits.ms,
                 filter: c.filter,
+                dynamics: config.plant_dynamics,
                 ..DesignSpec::default()
             };
             let d = design_pid(&plant, c.period, delay, &spec)?;
@@ -201,6 +203,7 @@ pub fn run(a: Args) -> CliResult {
         let outcome = optimise(&problem, law, &search)?;
         let report = SampledLoop::new(&outcome.best.gains, &plant, c.period, c.memory, delay)?
             .with_filter(&c.filter)?
+            .with_dynamics(&config.plant_dynamics)?
             .report();
         let gate = gate_verdict(&config, &outcome.best.gains);
         rows.push(Row {

@@ -99,6 +99,7 @@ pub fn run(a: Args) -> CliResult {
         memory: c.memory,
         torque_delay: delay,
         filter: c.filter,
+        dynamics: config.plant_dynamics,
     };
     let spec = DesignSpec {
         crossover: a.crossover,
@@ -109,6 +110,7 @@ pub fn run(a: Args) -> CliResult {
         memory: c.memory,
         // Without --rho the ρ falls back below (admitted_rho); the scan judges crossovers alike.
         rho_fallback: a.rho.is_none(),
+        dynamics: config.plant_dynamics,
         filter: c.filter,
     };
     let d = design_pid(&plant, c.period, delay, &spec)?;
@@ -135,6 +137,7 @@ pub fn run(a: Args) -> CliResult {
     let judge = |file, name: String, g: Gains| -> Result<Design, Box<dyn std::error::Error>> {
         let report = SampledLoop::new(&g, &plant, c.period, c.memory, delay)?
             .with_filter(&c.filter)?
+            .with_dynamics(&config.plant_dynamics)?
             .report();
         let refusal = gate(&g, &plant, timing, max_ms).err();
         Ok(Design {

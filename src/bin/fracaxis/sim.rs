@@ -242,6 +242,7 @@ fn check_divergence(c: &Config, spec: &SimSpec, m: &Metrics) -> Result<(), Strin
     let delay = torque_delay(spec.torque_apply);
     let report = SampledLoop::new(&cc.gains, &plant, cc.period, cc.memory, delay)
         .and_then(|l| l.with_filter(&cc.filter))
+        .and_then(|l| l.with_dynamics(&spec.plant_dynamics()))
         .map_err(|e| format!("{}: {e}", c.path.display()))?
         .report();
     let timing = format!(

@@ -94,6 +94,7 @@ pub fn run(a: Args) -> CliResult {
         let cc = &c.controller;
         SampledLoop::new(&cc.gains, &plant, cc.period, cc.memory, torque_delay(t))
             .and_then(|l| l.with_filter(&cc.filter))
+            .and_then(|l| l.with_dynamics(&c.plant_dynamics))
             .map(|l| l.report())
             .map_err(|e| in_file(&e))
     };
