@@ -25,7 +25,8 @@ mod record;
 /// Continuous ideal: C(jω) with the exact s^±½ (s^−λ, s^μ) and P(jω) = 1/(J (jω)² + B jω):
 /// the open loop's gain crossover (rad/s), its phase margin (degrees) and the closed loop's
 /// −3 dB bandwidth (rad/s). The loop as it runs, for each config with [plant]: L(e^{jωTs}) of
-/// the law as discretised ([controller].period, memory), the zero-order-hold plant and
+/// the law as discretised ([controller].period, memory), the zero-order-hold plant (with
+/// [plant].transport_delay and [plant.load]'s shaft where given) and
 /// [drive].torque_apply, and the torque filter [controller.filter] (notches, low-pass) after the
 /// law, on 0 < ω ≤ π/Ts: its crossover, phase margin, gain margin, peak
 /// sensitivity M_s and delay margin in periods — or UNSTABLE as sampled with its spectral radius

@@ -16,7 +16,8 @@ use crate::output::{ensure_dir, gains_json, gains_line, AxisChoice, CliResult};
 /// C_L from it by the ρ rule, each judged by the daemon's gain gate.
 ///
 /// The rule: the sampled loop L(e^{jωT_s}) — the PID as discretised (integral T_s·Σe, derivative
-/// (e_k − e_{k−1})/T_s), the exact zero-order-hold plant, `[controller].period` and
+/// (e_k − e_{k−1})/T_s), the exact zero-order-hold plant (with `[plant].transport_delay` and
+/// `[plant.load]` where given), `[controller].period` and
 /// `[drive].torque_apply` — crosses 0 dB at --crossover with --phase-margin, with the integral
 /// corner K_i/K_p = ω_c/--corner-ratio. K_p and K_d follow exactly from that one complex equation.
 /// Without --crossover: the fastest crossover whose sampled loop is stable with

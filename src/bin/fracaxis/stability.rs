@@ -29,8 +29,9 @@ use crate::output::{AxisChoice, CliResult};
 /// and for non-commensurate λ, μ it gives the verdict.
 ///
 /// The loop as it runs: the law as discretised ([controller].period, memory: the
-/// Grünwald–Letnikov taps), the exact zero-order-hold plant and [drive].torque_apply (on receipt,
-/// or one period later at the next SYNC), for any orders. Its poles counted by the argument
+/// Grünwald–Letnikov taps), the exact zero-order-hold plant ([plant].transport_delay and
+/// [plant.load]'s compliant shaft included where given; the continuous ideal is J and B only) and
+/// [drive].torque_apply (on receipt, or one period later at the next SYNC), for any orders. Its poles counted by the argument
 /// principle on the unit circle (stable iff none on or outside it; O(n log n), 65 536 taps in well
 /// under a second), the spectral radius (largest pole modulus) up to 1024 taps ("not computed"
 /// above), and its discrete frequency response L(e^{jωTs}) up to π/Ts: phase margin, gain margin,
