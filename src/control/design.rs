@@ -21,14 +21,20 @@
 //! and, when a ρ is given, leaves the PID's zeros real with ρ < ρ_max so the ρ rule applies (at
 //! high crossovers the phase margin is bought by K_d alone and K_p falls towards 0) and gives a
 //! C_H and a C_L that the daemon's gain gate ([`super::gate::gate`]) admits with the spec's
-//! memory — so that every design it returns can run.
+//! memory — so that every design it returns can run. With [`DesignSpec::rho_fallback`] a
+//! crossover also passes when another ρ gives an admitted pair ([`admitted_rho`]), as
+//! `fracaxis design` falls back at an explicit crossover; the ρ given is kept unless the
+//! fallback buys more than [`FALLBACK_GAIN`] times its crossover (a fallback ρ near 1 makes
+//! C_H and C_L hardly fractional). Without it a torque filter whose lag has ρ = 4 refused at
+//! every useful crossover drove the scan down to ≈ 1 rad/s (config/pid-notch.toml).
 //!
 //! Every design is verified by [`SampledLoop::report`]: the reported crossover and phase margin
 //! are those asked for (to the report's own accuracy), or the design is refused.
 //!
 //! A torque filter after the law (`[controller.filter]`, [`DesignSpec::filter`]) is part of the
 //! loop placed: `L = C·F·G·x^d`, so the crossover and margin asked for are the filtered loop's.
-//! The rule does not propose a notch (a resonance to notch needs a two-mass plant).
+//! So is `[plant]`'s transport delay and compliant load ([`DesignSpec::dynamics`]). The rule
+//! does not yet propose a notch for the load's resonance.
 //!
 //! Pure computation, offline.
 
@@ -42,6 +48,7 @@ use super::gains::{Criterion, Gains, PidGains, TuneSpec};
 use super::gate::{gate, LoopTiming};
 use super::sampled::{SampledError, SampledLoop, SampledReport};
 use super::tuning::{rho_max, tune};
+use crate::plant::dynamics::PlantDynamics;
 use crate::plant::Plant;
 
 /// Why no PID could be designed.
@@ -73,6 +80,13 @@ pub struct DesignSpec {
     /// Taps of C_H's and C_L's half-order filters (`[controller].memory`), for the gate's verdict
     /// on them; used only with `rho`.
     pub memory: usize,
+    /// With `rho`: the automatic crossover also accepts a design whose C_H and C_L the gate
+    /// refuses at `rho` when another ρ in (1, ρ_max) gives an admitted pair ([`admitted_rho`]) —
+    /// the fallback `fracaxis design` makes at an explicit crossover when no `--rho` is given —
+    /// and takes it when it is more than [`FALLBACK_GAIN`] times faster than with `rho`.
+    pub rho_fallback: bool,
+    /// `[plant]`'s transport delay and compliant load: part of the loop the PID is placed on.
+    pub dynamics: PlantDynamics,
     /// The torque filter after the law (`[controller.filter]`): part of the loop the PID is
     /// placed on, so the margin asked for is the filtered loop's.
     pub filter: FilterSpec,
@@ -87,6 +101,8 @@ impl Default for DesignSpec {
             max_sensitivity: 2.0,
             rho: None,
             memory: 6,
+            rho_fallback: false,
+            dynamics: PlantDynamics::RIGID,
             filter: FilterSpec::NONE,
         }
     }
@@ -123,10 +139,13 @@ pub fn pid_at(
         pm_deg,
         corner_ratio,
         &FilterSpec::NONE,
+        &PlantDynamics::RIGID,
     )
 }
 
-/// [`pid_at`] on the loop with the torque filter `filter` after the law: `L = C·F·G·x^d`.
+/// [`pid_at`] on the loop with the torque filter `filter` after the law and `[plant]`'s
+/// `dynamics` (transport delay, compliant load) in `G`: `L = C·F·G·x^d`.
+#[allow(clippy::too_many_arguments)] // the loop's parts, each named as the module doc names it
 pub fn pid_at_filtered(
     plant: &Plant,
     period: f64,
@@ -135,6 +154,7 @@ pub fn pid_at_filtered(
     pm_deg: f64,
     corner_ratio: f64,
     filter: &FilterSpec,
+    dynamics: &PlantDynamics,
 ) -> Result<PidGains, DesignError> {
     let nyquist = PI / period;
     if !(wc.is_finite() && wc > 0.0 && wc < nyquist) {
@@ -151,6 +171,7 @@ pub fn pid_at_filtered(
     });
     let g = SampledLoop::new(&unit, plant, period, 1, torque_delay)?
         .with_filter(filter)?
+        .with_dynamics(dynamics)?
         .open_loop(wc);
     let target = Complex64::from_polar(1.0, (pm_deg - 180.0).to_radians()) / g;
     let x = Complex64::from_polar(1.0, -wc * period);
@@ -212,9 +233,11 @@ fn verified(
         spec.phase_margin_deg,
         spec.corner_ratio,
         &spec.filter,
+        &spec.dynamics,
     )?;
     let report = SampledLoop::new(&Gains::Pid(gains), plant, period, 1, torque_delay)?
         .with_filter(&spec.filter)?
+        .with_dynamics(&spec.dynamics)?
         .report();
     if !report.stable {
         return Err(DesignError::Request(format!(
@@ -259,11 +282,37 @@ pub fn design_pid(
     if let Some(wc) = spec.crossover {
         return verified(plant, period, torque_delay, wc, spec);
     }
+    if !spec.rho_fallback {
+        return fastest(plant, period, torque_delay, spec, false);
+    }
+    // ρ as given where that costs at most a factor FALLBACK_GAIN of crossover; else the
+    // fastest crossover with the ρ it falls back to.
+    let loose = fastest(plant, period, torque_delay, spec, true)?;
+    match fastest(plant, period, torque_delay, spec, false) {
+        Ok(strict) if strict.crossover * FALLBACK_GAIN >= loose.crossover => Ok(strict),
+        _ => Ok(loose),
+    }
+}
+
+/// With [`DesignSpec::rho_fallback`], the automatic crossover keeps the ρ given unless another
+/// ρ admits a crossover more than this factor faster.
+pub const FALLBACK_GAIN: f64 = 2.0;
+
+/// The fastest admissible crossover (module documentation); `fallback`: a crossover also
+/// passes when [`admitted_rho`] finds a ρ for it.
+fn fastest(
+    plant: &Plant,
+    period: f64,
+    torque_delay: usize,
+    spec: &DesignSpec,
+    fallback: bool,
+) -> Result<Designed, DesignError> {
     let timing = LoopTiming {
         period,
         memory: spec.memory,
         torque_delay,
         filter: spec.filter,
+        dynamics: spec.dynamics,
     };
     let ok = |wc: f64| {
         verified(plant, period, torque_delay, wc, spec)
@@ -271,8 +320,11 @@ pub fn design_pid(
             .filter(|d| d.report.ms <= spec.max_sensitivity)
             .filter(|d| {
                 spec.rho.is_none_or(|rho| {
-                    rho_max(&d.gains).is_ok_and(|m| rho < m)
-                        && fractional_admitted(&d.gains, rho, plant, timing, spec.max_sensitivity)
+                    (rho_max(&d.gains).is_ok_and(|m| rho < m)
+                        && fractional_admitted(&d.gains, rho, plant, timing, spec.max_sensitivity))
+                        || (fallback
+                            && admitted_rho(&d.gains, plant, timing, spec.max_sensitivity)
+                                .is_some())
                 })
             })
     };
@@ -389,6 +441,7 @@ mod tests {
             memory: 6,
             torque_delay: 0,
             filter: crate::control::FilterSpec::NONE,
+            dynamics: PlantDynamics::RIGID,
         };
         let d4 = design_pid(&PAPER, 0.006, 0, &with_rho).unwrap();
         assert!(fractional_admitted(&d4.gains, 4.0, &PAPER, t, 2.0));

@@ -16,13 +16,15 @@ use crate::output::{ensure_dir, gains_json, gains_line, AxisChoice, CliResult};
 /// C_L from it by the ρ rule, each judged by the daemon's gain gate.
 ///
 /// The rule: the sampled loop L(e^{jωT_s}) — the PID as discretised (integral T_s·Σe, derivative
-/// (e_k − e_{k−1})/T_s), the exact zero-order-hold plant, `[controller].period` and
+/// (e_k − e_{k−1})/T_s), the exact zero-order-hold plant (with `[plant].transport_delay` and
+/// `[plant.load]` where given), `[controller].period` and
 /// `[drive].torque_apply` — crosses 0 dB at --crossover with --phase-margin, with the integral
 /// corner K_i/K_p = ω_c/--corner-ratio. K_p and K_d follow exactly from that one complex equation.
 /// Without --crossover: the fastest crossover whose sampled loop is stable with
 /// M_s ≤ `[safety].max_sensitivity`, whose PID the ρ rule accepts (real zeros, ρ < ρ_max) and
-/// whose C_H and C_L the gain gate admits. The design is verified by the sampled loop's own
-/// margins.
+/// whose C_H and C_L the gain gate admits — at --rho if given; without it at 4, unless the ρ it
+/// falls back to (below, as at an explicit --crossover) admits a crossover more than twice as
+/// fast. The design is verified by the sampled loop's own margins.
 ///
 /// ρ: --rho if given; otherwise the paper's 4 where its C_H and C_L pass the gate, else the
 /// largest ρ in (1, ρ_max) found whose C_H and C_L do (said so). Every design printed carries the
@@ -98,6 +100,7 @@ pub fn run(a: Args) -> CliResult {
         memory: c.memory,
         torque_delay: delay,
         filter: c.filter,
+        dynamics: config.plant_dynamics,
     };
     let spec = DesignSpec {
         crossover: a.crossover,
@@ -106,6 +109,9 @@ pub fn run(a: Args) -> CliResult {
         max_sensitivity: max_ms,
         rho: Some(a.rho.unwrap_or(PAPER_RHO)),
         memory: c.memory,
+        // Without --rho the ρ falls back below (admitted_rho); the scan judges crossovers alike.
+        rho_fallback: a.rho.is_none(),
+        dynamics: config.plant_dynamics,
         filter: c.filter,
     };
     let d = design_pid(&plant, c.period, delay, &spec)?;
@@ -132,6 +138,7 @@ pub fn run(a: Args) -> CliResult {
     let judge = |file, name: String, g: Gains| -> Result<Design, Box<dyn std::error::Error>> {
         let report = SampledLoop::new(&g, &plant, c.period, c.memory, delay)?
             .with_filter(&c.filter)?
+            .with_dynamics(&config.plant_dynamics)?
             .report();
         let refusal = gate(&g, &plant, timing, max_ms).err();
         Ok(Design {
