@@ -23,6 +23,14 @@
 //! transient. The fit of r checks the record: a reference the multisine does not explain
 //! ([`FrfError::NoExcitation`]) is refused.
 //!
+//! **A torque excitation** (`fracaxis ctl bode --excite torque`): the multisine is added to the
+//! torque command after the law, the reference held ([`crate::servo`]). The commanded M — the
+//! torque that reached the drive, after the host limit and the per-mille rounding, the record's
+//! `M` — then holds the lines (M = S·d), θ answers M through the plant alone, and the plant is
+//! directly `P(ω_i) = Θ(ω_i)/M(ω_i)` from the same joint fit of θ and M. The record is checked
+//! the other way round: its reference must not move ([`FrfError::NoExcitation`] otherwise), and
+//! M's sines must carry more than what the fit leaves of it.
+//!
 //! **Coherence** per point is that of a deterministic excitation with noise: γ² = |Y|²/(|Y|² +
 //! N), where Y is the fitted amplitude at ω_i and N the power of what the fit leaves (noise,
 //! quantisation, nonlinear distortion) in the same resolution width, the mean of the residual's
@@ -51,7 +59,7 @@ use num_complex::Complex64;
 use serde::Serialize;
 use thiserror::Error;
 
-use crate::axis::excitation::{plan, IdentifyLimits, IdentifySpec};
+use crate::axis::excitation::{plan_any, Excite, IdentifyLimits, IdentifySpec};
 use crate::config::Config;
 use crate::control::sampled::SampledError;
 use crate::control::SampledLoop;
@@ -65,6 +73,9 @@ const SAMPLES_PER_COEFFICIENT: usize = 4;
 
 /// The reference's fit must leave less than this share of its sinusoidal part's rms.
 const REFERENCE_MISFIT: f64 = 1e-2;
+
+/// A torque excitation's reference may move this much over the steady part, rad (it is held).
+const REFERENCE_HELD: f64 = 1e-9;
 
 /// Why a record gives no frequency response.
 #[derive(Debug, Error, Clone, PartialEq)]
@@ -198,10 +209,29 @@ impl Excitation {
     }
 }
 
+/// How a record was excited: what `ctl identify` / `ctl bode` asked for (the amplitude does
+/// not matter to the estimate).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Reading {
+    /// The reference or the torque.
+    pub excite: Excite,
+    /// The band given with `--band`, rad/s (`None`: the plan's rule).
+    pub band: Option<[f64; 2]>,
+}
+
 /// The multisine's frequencies (rad/s, ascending) and fade (s) that `ctl identify` plans for
 /// `config` (its law, `[plant]`, period) over a move of `duration` s. The amplitude the plan
 /// would choose does not matter here.
 pub fn identify_frequencies(config: &Config, duration: f64) -> Result<(Vec<f64>, f64), FrfError> {
+    excitation_frequencies(config, duration, &Reading::default())
+}
+
+/// [`identify_frequencies`] of either excitation, with the band `reading` gives.
+pub fn excitation_frequencies(
+    config: &Config,
+    duration: f64,
+    reading: &Reading,
+) -> Result<(Vec<f64>, f64), FrfError> {
     let plant = config.plant.ok_or(SampledError::NoPlant)?;
     let limits = IdentifyLimits {
         plant,
@@ -216,9 +246,11 @@ pub fn identify_frequencies(config: &Config, duration: f64) -> Result<(Vec<f64>,
     };
     let spec = IdentifySpec {
         duration: Some(duration),
+        excite: Some(reading.excite),
+        band: reading.band,
         ..Default::default()
     };
-    let (m, _) = plan(&config.controller.gains, &limits, &spec).map_err(FrfError::Plan)?;
+    let (m, _) = plan_any(&config.controller.gains, &limits, &spec).map_err(FrfError::Plan)?;
     let mut w: Vec<f64> = m.components().map(|(_, w, _)| w).collect();
     w.sort_by(f64::total_cmp);
     Ok((w, m.fade()))
@@ -229,15 +261,16 @@ pub fn identify_frequencies(config: &Config, duration: f64) -> Result<(Vec<f64>,
 pub struct FrfPoint {
     /// ω, rad/s.
     pub w: f64,
-    /// The reference's fitted amplitude R (complex, the fit's time origin).
+    /// The input's fitted amplitude R (complex, the fit's time origin): the reference's, or
+    /// with a torque excitation the commanded torque's.
     pub r: Complex64,
     /// Θ/R.
     pub theta: Complex64,
-    /// M/R.
+    /// M/R (1 with a torque excitation).
     pub torque: Complex64,
-    /// γ² of r→Θ.
+    /// γ² of Θ's fit.
     pub coherence_theta: f64,
-    /// γ² of r→M.
+    /// γ² of M's fit.
     pub coherence_torque: f64,
 }
 
@@ -323,6 +356,20 @@ pub fn estimate(
     to: f64,
     duration: f64,
 ) -> Result<Vec<FrfPoint>, FrfError> {
+    estimate_excited(rec, frequencies, from, to, duration, Excite::Reference)
+}
+
+/// [`estimate`] of a record excited by `excite`: with [`Excite::Torque`] the reference must be
+/// held, the commanded torque M is the input (the module doc's torque excitation) and each
+/// point's Θ/M is the plant directly.
+pub fn estimate_excited(
+    rec: &Excitation,
+    frequencies: &[f64],
+    from: f64,
+    to: f64,
+    duration: f64,
+    excite: Excite,
+) -> Result<Vec<FrfPoint>, FrfError> {
     let keep: Vec<usize> = (0..rec.len())
         .filter(|&k| rec.t[k] >= from && rec.t[k] <= to)
         .collect();
@@ -377,23 +424,55 @@ pub fn estimate(
             .collect()
     };
     let rms = |v: &[f64]| (v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64).sqrt();
-    let res_r = residual(&r, &fits[0]);
-    // The sinusoidal part's rms: √(Σ|R_i|²/2).
-    let r_amps: Vec<f64> = (0..n).map(|i| amp(&fits[0], i).norm()).collect();
-    let sine_rms = (r_amps.iter().map(|x| x * x).sum::<f64>() / 2.0).sqrt();
-    let misfit = rms(&res_r);
-    if !(sine_rms > 0.0 && misfit <= REFERENCE_MISFIT * sine_rms) {
-        return Err(no_excitation(format!(
-            "the sines' rms is {sine_rms:.3e} rad, the fit leaves {misfit:.3e} rad rms"
-        )));
-    }
-    let weakest = r_amps.iter().copied().fold(f64::INFINITY, f64::min);
-    let strongest = r_amps.iter().copied().fold(0.0, f64::max);
-    if weakest < 1e-3 * strongest {
-        return Err(no_excitation(format!(
-            "a component has {:.2e} of the strongest's amplitude",
-            weakest / strongest
-        )));
+    let input = match excite {
+        Excite::Reference => 0,
+        Excite::Torque => 2,
+    };
+    let sines_rms = |x: &[f64]| {
+        ((0..n).map(|i| amp(x, i).norm_sqr()).sum::<f64>() / 2.0).sqrt()
+    };
+    match excite {
+        Excite::Reference => {
+            let res_r = residual(&r, &fits[0]);
+            // The sinusoidal part's rms: √(Σ|R_i|²/2).
+            let r_amps: Vec<f64> = (0..n).map(|i| amp(&fits[0], i).norm()).collect();
+            let sine_rms = sines_rms(&fits[0]);
+            let misfit = rms(&res_r);
+            if !(sine_rms > 0.0 && misfit <= REFERENCE_MISFIT * sine_rms) {
+                return Err(no_excitation(format!(
+                    "the sines' rms is {sine_rms:.3e} rad, the fit leaves {misfit:.3e} rad rms"
+                )));
+            }
+            let weakest = r_amps.iter().copied().fold(f64::INFINITY, f64::min);
+            let strongest = r_amps.iter().copied().fold(0.0, f64::max);
+            if weakest < 1e-3 * strongest {
+                return Err(no_excitation(format!(
+                    "a component has {:.2e} of the strongest's amplitude",
+                    weakest / strongest
+                )));
+            }
+        }
+        Excite::Torque => {
+            let (lo, hi) = r
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+                    (a.min(x), b.max(x))
+                });
+            if hi - lo > REFERENCE_HELD {
+                return Err(no_excitation(format!(
+                    "a torque excitation holds the reference, but it moves over {:.3e} rad",
+                    hi - lo
+                )));
+            }
+            let sine_rms = sines_rms(&fits[2]);
+            let misfit = rms(&residual(&m, &fits[2]));
+            if !(sine_rms > misfit) {
+                return Err(no_excitation(format!(
+                    "the torque's sines have {sine_rms:.3e} N·m rms, less than the {misfit:.3e} N·m \
+                     rms the fit leaves"
+                )));
+            }
+        }
     }
     let res_th = residual(&th, &fits[1]);
     let res_m = residual(&m, &fits[2]);
@@ -418,7 +497,7 @@ pub fn estimate(
         .iter()
         .enumerate()
         .map(|(i, &w)| {
-            let (ri, ti, mi) = (amp(&fits[0], i), amp(&fits[1], i), amp(&fits[2], i));
+            let (ri, ti, mi) = (amp(&fits[input], i), amp(&fits[1], i), amp(&fits[2], i));
             FrfPoint {
                 w,
                 r: ri,
@@ -587,6 +666,17 @@ pub fn margins_across(w: &[f64], l_db: &[f64], l_deg: &[f64], s_abs: &[f64]) -> 
 /// value (samples kept after the move, `ctl identify --record`, hold it still), the move's
 /// duration that many samples × the period.
 pub fn measure(config: &Config, rec: &Excitation) -> Result<MeasuredBode, FrfError> {
+    measure_reading(config, rec, &Reading::default())
+}
+
+/// [`measure`] of a record excited as `reading` says. A torque excitation's record holds its
+/// reference still, so it is taken as one excitation from its first sample to its last (the
+/// record of that move alone: `ctl bode` writes it so).
+pub fn measure_reading(
+    config: &Config,
+    rec: &Excitation,
+    reading: &Reading,
+) -> Result<MeasuredBode, FrfError> {
     let ts = config.controller.period;
     let sampled = SampledLoop::of_config(config)?;
     if rec.len() < 2 {
@@ -598,17 +688,20 @@ pub fn measure(config: &Config, rec: &Excitation) -> Result<MeasuredBode, FrfErr
         });
     }
     let last = rec.reference[rec.len() - 1];
-    let moving = rec
-        .reference
-        .iter()
-        .rposition(|&r| r != last)
-        .map_or(rec.len(), |k| k + 1);
+    let moving = match reading.excite {
+        Excite::Reference => rec
+            .reference
+            .iter()
+            .rposition(|&r| r != last)
+            .map_or(rec.len(), |k| k + 1),
+        Excite::Torque => rec.len(),
+    };
     let duration = moving as f64 * ts;
-    let (freqs, fade) = identify_frequencies(config, duration)?;
+    let (freqs, fade) = excitation_frequencies(config, duration, reading)?;
     let start = rec.t[0];
     let from = start + fade + 2.0 * ts;
     let to = start + duration - fade - 2.0 * ts;
-    let est = estimate(rec, &freqs, from, to, duration)?;
+    let est = estimate_excited(rec, &freqs, from, to, duration, reading.excite)?;
     Ok(assemble(&sampled, &est))
 }
 

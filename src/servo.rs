@@ -8,6 +8,15 @@
 //! current reference) → Holding, with Stopping (braking the reference at the acceleration limit) in
 //! between when asked, and Fault, where the torque is 0 until a fault reset.
 //!
+//! A torque excitation (`fracaxis ctl bode --excite torque`, [`Servo::start_torque_excitation`])
+//! is a move whose reference dwells where it is while a planned multisine torque d(t) is added
+//! to the law's output: after the law (its terms, `[controller.filter]` and its own limit) and
+//! before the host torque limit and the per-mille rounding, so the commanded M — what the drive
+//! applies, and what the record's `M` column holds — is the torque that reached the plant, and
+//! Θ/M is the plant whatever the law did. The law does not see d (its anti-windup judges its own
+//! output); the excitation ends with its move (completed, stopped, faulted, or replaced by
+//! another move).
+//!
 //! This module decides nothing about CAN and reads no clock: the real-time thread feeds it the
 //! reading of each cycle and sends what it returns. Its step allocates nothing, locks nothing and
 //! logs nothing; moves are planned in it without allocation too.
@@ -325,6 +334,9 @@ pub struct Servo {
     /// The host-side zero: the drive's position (0x6064 unwrapped, in rad) that counts as 0.
     /// Every position, reference, move target and soft limit is relative to it.
     zero: f64,
+    /// The torque multisine (N·m, around 0) added to the law's output while the current move
+    /// (a dwell) runs: [`Servo::start_torque_excitation`].
+    injection: Option<Multisine>,
 }
 
 impl Servo {
@@ -343,6 +355,7 @@ impl Servo {
             stop_speed: 0.0,
             elapsed_cycles: 0,
             hold_next_reading: true,
+            injection: None,
             travel_armed: false,
             zero: 0.0,
         }
@@ -534,7 +547,43 @@ impl Servo {
         Ok(from)
     }
 
+    /// Start a torque excitation: the reference dwells at the current reference for the
+    /// multisine's duration while `torque` (N·m, planned around 0) is added to the law's output
+    /// (module doc); returns where it dwells, rad.
+    pub fn start_torque_excitation(&mut self, torque: Multisine) -> Result<f64, ServoRefusal> {
+        if let ServoState::Fault { fault } = self.state {
+            return Err(ServoRefusal::InFault(fault));
+        }
+        let from = self.current_reference();
+        self.begin(
+            from,
+            Profile::Dwell {
+                at: from,
+                duration: torque.duration(),
+            },
+        );
+        self.injection = Some(torque.around(0.0));
+        Ok(from)
+    }
+
+    /// The torque excitation's sample of this cycle, N·m (0 without one); called after
+    /// [`Servo::reference`], which advanced the move's clock. The excitation ends when the
+    /// move does.
+    fn injected(&mut self) -> f64 {
+        match (self.state, self.injection) {
+            (ServoState::Moving, Some(m)) => {
+                let t = self.elapsed_cycles.saturating_sub(1) as f64 * self.config.period;
+                m.sample(t).position
+            }
+            _ => {
+                self.injection = None;
+                0.0
+            }
+        }
+    }
+
     fn begin(&mut self, from: f64, profile: Profile) {
+        self.injection = None;
         self.hold = from;
         self.profile = Some(profile);
         self.elapsed_cycles = 0;
@@ -653,6 +702,7 @@ impl Servo {
             }
         }
         let reference = self.reference();
+        let injected = self.injected();
         let error = reference - position;
         if fault.is_none() && error.abs() > self.config.following_error_limit && live {
             fault = Some(FaultKind::FollowingError);
@@ -676,7 +726,7 @@ impl Servo {
         let (torque_per_mille, torque, torque_law) = if faulted {
             (0, 0.0, 0.0)
         } else {
-            let m = self.law.step_limited(error, drive_limit);
+            let m = self.law.step_limited(error, drive_limit) + injected;
             let pm = units::torque_to_per_mille(
                 m,
                 self.config.rated_torque,

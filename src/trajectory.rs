@@ -1,7 +1,9 @@
 //! Position references: the trapezoid of the paper (constant acceleration, constant speed,
 //! constant deceleration), a triangle when the distance is too short to reach the speed limit;
 //! and the multisine of an identification move ([`Multisine`]: a sum of sines around a centre,
-//! faded in and out, which starts and ends at rest where it began). [`Profile`] is either.
+//! faded in and out, which starts and ends at rest where it began); and a dwell, the reference
+//! held still for a given time (the move of a torque excitation, `fracaxis ctl bode --excite
+//! torque`, whose multisine is added to the torque instead). [`Profile`] is any of them.
 //!
 //! A profile is planned once (outside the real-time loop) and then sampled at any time with no
 //! allocation — it is `Copy`, its components in fixed arrays — so the RT cycle can evaluate
@@ -344,6 +346,13 @@ pub enum Profile {
     Trapezoid(Trapezoid),
     /// An identification move.
     Multisine(Multisine),
+    /// The reference held at `at` rad for `duration` s (a torque excitation's move).
+    Dwell {
+        /// rad
+        at: f64,
+        /// s
+        duration: f64,
+    },
 }
 
 impl Profile {
@@ -353,6 +362,11 @@ impl Profile {
         match self {
             Profile::Trapezoid(p) => p.sample(t),
             Profile::Multisine(m) => m.sample(t),
+            Profile::Dwell { at, .. } => Setpoint {
+                position: *at,
+                speed: 0.0,
+                accel: 0.0,
+            },
         }
     }
 
@@ -361,6 +375,7 @@ impl Profile {
         match self {
             Profile::Trapezoid(p) => p.duration(),
             Profile::Multisine(m) => m.duration(),
+            Profile::Dwell { duration, .. } => *duration,
         }
     }
 
@@ -369,6 +384,7 @@ impl Profile {
         match self {
             Profile::Trapezoid(p) => p.target(),
             Profile::Multisine(m) => m.center(),
+            Profile::Dwell { at, .. } => *at,
         }
     }
 }

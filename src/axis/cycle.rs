@@ -359,6 +359,17 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
                 };
                 self.started(i, r, id, record_samples);
             }
+            AxisRequest::ExciteTorque {
+                torque,
+                id,
+                record_samples,
+            } => {
+                let r = match self.cannot_move(i) {
+                    Some(why) => Err(why),
+                    None => self.slots[i].servo.start_torque_excitation(torque),
+                };
+                self.started(i, r, id, record_samples);
+            }
             AxisRequest::Stop => self.slots[i].servo.stop(),
             AxisRequest::Zero => {
                 let r = match self.cannot_move(i) {

@@ -21,11 +21,25 @@
 //!   peak excursion is the amplitude), at most [`MAX_AMPLITUDE`] rad; its peak speed must stay
 //!   within half of `[safety].max_speed`.
 //!
+//! - **A given band** (`--band W1:W2`): 0 < W1 < W2 ≤ [`BAND_TOP_SHARE`]·π/T_s, W1 at least
+//!   two periods in the steady part (4π/(T − 2 t_f)); otherwise refused with the figures.
+//!
+//! **Torque excitation** ([`plan_torque`], `fracaxis ctl bode --excite torque`): the same band,
+//! duration, fades and components, the multisine in N·m added to the torque command after the
+//! law (before the host torque limit: [`crate::servo`]) while the reference is held. Its peak
+//! (the amplitude) must stay within [`MAX_TORQUE_SHARE`] of the torque limit (default
+//! [`DEFAULT_TORQUE_SHARE`]); the speed it drives, bounded by the sum over the components of
+//! a_i ω_i |P·S|(jω_i) (P the `[plant]` model, S = 1/(1 + C·P) with the gains in force: the
+//! loop answers a torque at the plant's input with P·S), must stay within half of
+//! `[safety].max_speed` — the default amplitude is lowered to meet it, an explicit one over it
+//! is refused with the largest that passes. The excursion bound Σ a_i |P·S| is in the plan
+//! (the soft travel limits are checked with it).
+//!
 //! Pure computation outside the RT thread; the plan is `Copy` and crosses the request ring.
 
 use serde::{Deserialize, Serialize};
 
-use crate::control::freq::loop_figures;
+use crate::control::freq::{controller_response, loop_figures, plant_response};
 use crate::control::Gains;
 use crate::plant::Plant;
 use crate::trajectory::{Multisine, Peaks};
@@ -44,6 +58,8 @@ pub const DEFAULT_MAX_AMPLITUDE: f64 = 2.0;
 pub const MAX_AMPLITUDE: f64 = 50.0;
 /// Duration bounds, s.
 pub const DURATION_RANGE: (f64, f64) = (2.0, 600.0);
+/// A band given (`--band`) tops out at this share of the Nyquist frequency π/T_s.
+pub const BAND_TOP_SHARE: f64 = 0.5;
 
 /// What the axis allows, from the configuration and the drive.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -70,6 +86,12 @@ pub struct IdentifySpec {
     /// Keep recording at least this long from the start, s (default: the duration).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub record: Option<f64>,
+    /// The excitation (default: the reference).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub excite: Option<Excite>,
+    /// The band `[W1, W2]`, rad/s, instead of the rule's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub band: Option<[f64; 2]>,
 }
 
 /// The plan, as the socket reports it.
@@ -91,29 +113,65 @@ pub struct IdentifyPlan {
     pub peak_torque: f64,
     /// The torque limit it is checked against, N·m.
     pub torque_limit: f64,
-    /// max |θ_ref'|, rad/s.
+    /// max |θ_ref'|, rad/s (a torque excitation: the bound of θ' by [plant] and the loop).
     pub peak_speed: f64,
+    /// Which excitation (absent in a reply of an older daemon: the reference).
+    #[serde(default)]
+    pub excite: Excite,
+    /// The largest excursion around the starting position, rad: the amplitude for the
+    /// reference; for a torque excitation the bound Σ a_i |P·S|(ω_i) by [plant] and the loop.
+    #[serde(default)]
+    pub excursion: f64,
 }
 
-/// Plan the identification move for `gains` within `limits`; `Err` says why not, with figures.
-pub fn plan(
+/// Where the multisine goes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Excite {
+    /// The position reference (`ctl identify`), amplitude in rad.
+    #[default]
+    Reference,
+    /// The torque command, after the law and before the host torque limit, the reference
+    /// held; amplitude in N·m.
+    Torque,
+}
+
+impl std::str::FromStr for Excite {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "reference" => Ok(Excite::Reference),
+            "torque" => Ok(Excite::Torque),
+            other => Err(format!(
+                "the excitation is `reference` or `torque`, not {other:?}"
+            )),
+        }
+    }
+}
+
+impl Excite {
+    /// Its word on the command line and the wire.
+    pub fn word(self) -> &'static str {
+        match self {
+            Excite::Reference => "reference",
+            Excite::Torque => "torque",
+        }
+    }
+}
+
+/// The duration, fade, crossover and band of a plan (shared by both excitations): the rule of
+/// the module doc, or `spec.band` checked.
+fn timing(
     gains: &Gains,
     limits: &IdentifyLimits,
     spec: &IdentifySpec,
-) -> Result<(Multisine, IdentifyPlan), String> {
+) -> Result<(f64, f64, f64, f64, f64), String> {
     let duration = spec.duration.unwrap_or(DEFAULT_DURATION);
     let (d_lo, d_hi) = DURATION_RANGE;
     if !(duration.is_finite() && (d_lo..=d_hi).contains(&duration)) {
         return Err(format!(
             "identify duration must be {d_lo} … {d_hi} s, got {duration}"
         ));
-    }
-    if let Some(a) = spec.amplitude {
-        if !(a.is_finite() && a > 0.0 && a <= MAX_AMPLITUDE) {
-            return Err(format!(
-                "identify amplitude must be > 0 and at most {MAX_AMPLITUDE} rad, got {a}"
-            ));
-        }
     }
     if let Some(r) = spec.record {
         if !(r.is_finite() && (0.0..=3600.0).contains(&r)) {
@@ -124,14 +182,73 @@ pub fn plan(
         .map_err(|e| format!("no crossover of the loop to place the band around: {e}"))?
         .crossover;
     let fade = (duration / 8.0).min(1.0);
-    let w_hi = (1.5 * crossover).min(std::f64::consts::PI / (10.0 * limits.period));
-    let w_lo = (crossover / 20.0).max(4.0 * std::f64::consts::PI / (duration - 2.0 * fade));
-    if w_lo >= w_hi {
-        return Err(format!(
-            "a {duration} s move cannot hold two periods of its slowest sine below the band's top \
-             ({w_hi:.3} rad/s, crossover {crossover:.3} rad/s): make it longer"
-        ));
+    let slowest = 4.0 * std::f64::consts::PI / (duration - 2.0 * fade);
+    let (w_lo, w_hi) = match spec.band {
+        None => {
+            let w_hi = (1.5 * crossover).min(std::f64::consts::PI / (10.0 * limits.period));
+            let w_lo = (crossover / 20.0).max(slowest);
+            if w_lo >= w_hi {
+                return Err(format!(
+                    "a {duration} s move cannot hold two periods of its slowest sine below the band's top \
+                     ({w_hi:.3} rad/s, crossover {crossover:.3} rad/s): make it longer"
+                ));
+            }
+            (w_lo, w_hi)
+        }
+        Some([lo, hi]) => {
+            let top = BAND_TOP_SHARE * std::f64::consts::PI / limits.period;
+            if !(lo.is_finite() && hi.is_finite() && lo > 0.0 && lo < hi) {
+                return Err(format!(
+                    "a band W1:W2 needs 0 < W1 < W2 rad/s, got {lo}:{hi}"
+                ));
+            }
+            if hi > top {
+                return Err(format!(
+                    "the band's top {hi} rad/s is over {:.0} % of the Nyquist frequency π/T_s \
+                     ({top:.3} rad/s at T_s = {} s)",
+                    BAND_TOP_SHARE * 100.0,
+                    limits.period
+                ));
+            }
+            if lo < slowest * (1.0 - 1e-12) {
+                return Err(format!(
+                    "the band's bottom {lo} rad/s is below {slowest:.4} rad/s: a {duration} s move \
+                     holds two periods of it only from there (make it longer, or raise W1)"
+                ));
+            }
+            (lo, hi)
+        }
+    };
+    Ok((duration, fade, crossover, w_lo, w_hi))
+}
+
+/// Plan either excitation: [`plan`] for [`Excite::Reference`], [`plan_torque`] for
+/// [`Excite::Torque`]; the multisine and the plan.
+pub fn plan_any(
+    gains: &Gains,
+    limits: &IdentifyLimits,
+    spec: &IdentifySpec,
+) -> Result<(Multisine, IdentifyPlan), String> {
+    match spec.excite.unwrap_or_default() {
+        Excite::Reference => plan(gains, limits, spec),
+        Excite::Torque => plan_torque(gains, limits, spec),
     }
+}
+
+/// Plan the identification move for `gains` within `limits`; `Err` says why not, with figures.
+pub fn plan(
+    gains: &Gains,
+    limits: &IdentifyLimits,
+    spec: &IdentifySpec,
+) -> Result<(Multisine, IdentifyPlan), String> {
+    if let Some(a) = spec.amplitude {
+        if !(a.is_finite() && a > 0.0 && a <= MAX_AMPLITUDE) {
+            return Err(format!(
+                "identify amplitude must be > 0 and at most {MAX_AMPLITUDE} rad, got {a}"
+            ));
+        }
+    }
+    let (duration, fade, crossover, w_lo, w_hi) = timing(gains, limits, spec)?;
     let unit =
         Multisine::new(1.0, duration, w_lo, w_hi, COMPONENTS, fade).map_err(|e| e.to_string())?;
     let p1: Peaks = unit.peaks(Some(&limits.plant));
@@ -177,6 +294,84 @@ pub fn plan(
             peak_torque: amplitude * p1.torque,
             torque_limit: limit,
             peak_speed: amplitude * p1.speed,
+            excite: Excite::Reference,
+            excursion: amplitude,
+        },
+    ))
+}
+
+/// The loop's response to a unit torque added at the plant's input, with `[plant]` and the
+/// gains (continuous model): Θ/D = P·S = P/(1 + C·P).
+fn torque_to_position(gains: &Gains, plant: &Plant, w: f64) -> num_complex::Complex64 {
+    let p = plant_response(plant, w);
+    p / (1.0 + controller_response(gains, w) * p)
+}
+
+/// Plan a torque excitation (`fracaxis ctl bode --excite torque`, rule in the module doc):
+/// the multisine is in N·m, added to the law's output while the reference is held.
+pub fn plan_torque(
+    gains: &Gains,
+    limits: &IdentifyLimits,
+    spec: &IdentifySpec,
+) -> Result<(Multisine, IdentifyPlan), String> {
+    let limit = limits.torque_limit;
+    if let Some(a) = spec.amplitude {
+        if !(a.is_finite() && a > 0.0) {
+            return Err(format!(
+                "a torque excitation's amplitude must be > 0 N·m, got {a}"
+            ));
+        }
+    }
+    let (duration, fade, crossover, w_lo, w_hi) = timing(gains, limits, spec)?;
+    let unit =
+        Multisine::new(1.0, duration, w_lo, w_hi, COMPONENTS, fade).map_err(|e| e.to_string())?;
+    // Bounds of the steady response per N·m of peak torque: the sum of the components'
+    // amplitudes through Θ/D = P·S (and jω·P·S for the speed).
+    let (mut x1, mut v1) = (0.0, 0.0);
+    for (a, w, _) in unit.components() {
+        let g = torque_to_position(gains, &limits.plant, w).norm();
+        x1 += a.abs() * g;
+        v1 += a.abs() * w * g;
+    }
+    let by_speed = 0.5 * limits.max_speed / v1;
+    let amplitude = match spec.amplitude {
+        Some(a) => a,
+        None => (DEFAULT_TORQUE_SHARE * limit).min(by_speed),
+    };
+    if amplitude > MAX_TORQUE_SHARE * limit {
+        return Err(format!(
+            "a torque excitation of {amplitude} N·m is over {:.0} % of the torque limit {limit} N·m \
+             ({:.4} N·m): at most {:.4} N·m",
+            MAX_TORQUE_SHARE * 100.0,
+            MAX_TORQUE_SHARE * limit,
+            (MAX_TORQUE_SHARE * limit).min(by_speed)
+        ));
+    }
+    if amplitude * v1 > 0.5 * limits.max_speed {
+        return Err(format!(
+            "a torque excitation of {amplitude} N·m over {w_lo:.3} … {w_hi:.3} rad/s would reach up \
+             to {:.3} rad/s by [plant] and the loop, over half of [safety].max_speed {} rad/s: at \
+             most {by_speed:.4} N·m",
+            amplitude * v1,
+            limits.max_speed
+        ));
+    }
+    let torque = Multisine::new(amplitude, duration, w_lo, w_hi, COMPONENTS, fade)
+        .map_err(|e| e.to_string())?;
+    Ok((
+        torque,
+        IdentifyPlan {
+            amplitude,
+            duration,
+            fade,
+            band: [w_lo, w_hi],
+            components: COMPONENTS,
+            crossover,
+            peak_torque: amplitude,
+            torque_limit: limit,
+            peak_speed: amplitude * v1,
+            excite: Excite::Torque,
+            excursion: amplitude * x1,
         },
     ))
 }

@@ -13,7 +13,7 @@ use std::collections::VecDeque;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 
-use crate::axis::excitation::{self, IdentifyLimits, IdentifyPlan, IdentifySpec};
+use crate::axis::excitation::{self, Excite, IdentifyLimits, IdentifyPlan, IdentifySpec};
 use crate::axis::service::{
     Axis, AxisCommand, AxisError, AxisGroup, AxisState, AxisStatus, LatencySummary, SampleWindow,
 };
@@ -581,23 +581,30 @@ impl Axis for AxisHandle {
                 detail: "an identification move starts from holding (stop the move, reset the fault or wait for the drive)".into(),
             });
         }
-        let (reference, plan) = excitation::plan(&gains, &limits, &spec)
+        let (multisine, plan) = excitation::plan_any(&gains, &limits, &spec)
             .map_err(|e| AxisError::Invalid(format!("identification move refused: {e}")))?;
         if let Some(l) = *lock(&self.limits) {
-            let (lo, hi) = (position - plan.amplitude, position + plan.amplitude);
+            let (lo, hi) = (position - plan.excursion, position + plan.excursion);
             if !(l.travel.contains(lo) && l.travel.contains(hi)) {
                 return Err(AxisError::Invalid(format!(
                     "identification move refused: it would sweep {lo} … {hi} rad (±{} rad around {position} rad), outside the soft travel limits [{}, {}] rad",
-                    plan.amplitude, l.travel.min, l.travel.max
+                    plan.excursion, l.travel.min, l.travel.max
                 )));
             }
         }
         let record_samples = self.record_samples(spec.record)?;
         let id = self.next_move.fetch_add(1, Ordering::Relaxed);
-        self.send(AxisRequest::Identify {
-            reference,
-            id,
-            record_samples,
+        self.send(match plan.excite {
+            Excite::Reference => AxisRequest::Identify {
+                reference: multisine,
+                id,
+                record_samples,
+            },
+            Excite::Torque => AxisRequest::ExciteTorque {
+                torque: multisine,
+                id,
+                record_samples,
+            },
         })?;
         Ok(plan)
     }

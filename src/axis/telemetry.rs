@@ -33,6 +33,17 @@ pub enum AxisRequest {
         /// As for [`AxisRequest::Move`].
         record_samples: u64,
     },
+    /// A torque excitation: hold the current reference while `torque` (N·m, planned around 0)
+    /// is added to the law's output ([`crate::servo::Servo::start_torque_excitation`]);
+    /// recorded like a move.
+    ExciteTorque {
+        /// The torque multisine, planned by [`crate::axis::excitation::plan_torque`].
+        torque: Multisine,
+        /// The move's record id.
+        id: u64,
+        /// As for [`AxisRequest::Move`].
+        record_samples: u64,
+    },
     /// Brake to a stop.
     Stop,
     /// "Current position is zero" ([`crate::servo::Servo::set_zero_here`]): refused unless the

@@ -2,7 +2,9 @@
 //!
 //! Requests: `{"cmd":"status"}`, `{"cmd":"move","target":RAD}`, `{"cmd":"stop"}`,
 //! `{"cmd":"fault-reset"}`, `{"cmd":"gains"}`,
-//! `{"cmd":"identify","amplitude":RAD,"duration":S,"record":S}` (all three optional),
+//! `{"cmd":"identify","amplitude":RAD,"duration":S,"record":S,"excite":"reference"|"torque",
+//! "band":[W1,W2]}` (all optional; with `"excite":"torque"` the amplitude is in N·m, added to
+//! the torque command while the reference holds — `ctl bode --excite torque`),
 //! `{"cmd":"samples","since":K,"max":N}` (the services' ring of the axis' last cycles, see
 //! [`WireSample`]; `since` default 0, `max` default 1000, at most 5000),
 //! `{"cmd":"reload"}` (the whole file, as SIGHUP; answered when the review ends:
@@ -14,7 +16,7 @@
 //! is slowed to end with the longest). Each is answered by one line: `{"ok":true}` (move, stop,
 //! fault-reset), `{"ok":true,"status":{…}}`,
 //! `{"ok":true,"identify":{"amplitude","duration","fade","band","components","crossover",
-//! "peak_torque","torque_limit","peak_speed"}}` (the plan, see [`crate::axis::excitation`]),
+//! "peak_torque","torque_limit","peak_speed","excite","excursion"}}` (the plan, see [`crate::axis::excitation`]),
 //! `{"ok":true,"gains":{"law":…,"kp":…,…}}`,
 //! `{"ok":true,"samples":[S…],"next":K2,"dropped":D,"oldest":K0}` (the samples with `k >= since`,
 //! oldest first; `next` the `k` to ask for next; `dropped` the telemetry the RT side's queue
@@ -31,7 +33,7 @@ use std::collections::BTreeMap;
 use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 
-use crate::axis::excitation::IdentifySpec;
+use crate::axis::excitation::{Excite, IdentifySpec};
 use crate::axis::service::{AxisCommand, AxisError, AxisSet, SampleWindow};
 use crate::axis::CycleSample;
 use crate::daemon::reload::ReloadStatus;
@@ -136,6 +138,13 @@ pub enum Request {
         /// Keep recording at least this long from the start, s.
         #[serde(default, skip_serializing_if = "Option::is_none")]
         record: Option<f64>,
+        /// `"reference"` (default) or `"torque"` (`ctl bode --excite torque`: the amplitude in
+        /// N·m, added to the torque command, the reference held).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        excite: Option<Excite>,
+        /// `[W1, W2]`, rad/s, instead of the plan's band.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        band: Option<[f64; 2]>,
         /// The axis, by name.
         #[serde(default, skip_serializing_if = "Option::is_none")]
         axis: Option<String>,
@@ -499,12 +508,16 @@ pub fn execute(axes: &AxisSet, request: Request) -> Value {
             amplitude,
             duration,
             record,
+            excite,
+            band,
             axis,
         } => match axes.pick(axis.as_deref()).and_then(|a| {
             a.identify(IdentifySpec {
                 amplitude,
                 duration,
                 record,
+                excite,
+                band,
             })
         }) {
             Ok(plan) => json!({ "ok": true, "identify": plan }),

@@ -17,7 +17,7 @@ use fracaxis::control::SampledLoop;
 use crate::output::{ensure_dir, load_all, name_of, write_csv, AxisChoice, CliResult};
 
 #[path = "bode_record.rs"]
-mod record;
+pub(crate) mod record;
 
 /// Frequency responses of the controller and of the loop with `[plant]`, the continuous ideal
 /// beside the loop as it runs.
@@ -79,6 +79,15 @@ pub struct Args {
     /// and measured.svg.
     #[arg(long, value_name = "CSV")]
     record: Option<PathBuf>,
+    /// With --record: how the move was excited — `reference` (`ctl identify`, `ctl bode`'s
+    /// default) or `torque` (`ctl bode --excite torque`: the reference held, the record that
+    /// excitation alone, as `ctl bode` writes DIR/record.csv).
+    #[arg(long, value_name = "HOW", default_value = "reference", requires = "record")]
+    excite: fracaxis::axis::excitation::Excite,
+    /// With --record: the band W1:W2 (rad/s) the move was excited over, when `ctl bode --band`
+    /// gave one (default: the plan's rule for the config).
+    #[arg(long, value_name = "W1:W2", value_parser = record::parse_band, requires = "record")]
+    band: Option<[f64; 2]>,
 }
 
 /// What a configuration without `[plant]` gets instead of the loop's figures.
@@ -105,7 +114,17 @@ pub fn run(a: Args) -> CliResult {
                     .into(),
             );
         }
-        return record::run(rec, &configs[0], a.json, a.out.as_deref());
+        let reading = fracaxis::frf::Reading {
+            excite: a.excite,
+            band: a.band,
+        };
+        return record::run(
+            rec,
+            &configs[0],
+            &reading,
+            a.json,
+            a.out.as_deref().map(|d| (d, "measured")),
+        );
     }
     let mut figures = Vec::new();
     // A configuration without [plant] gives the controller's response only.

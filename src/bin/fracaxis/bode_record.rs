@@ -1,35 +1,55 @@
-//! `fracaxis bode --record`: the measured frequency response of a recorded identification move
-//! ([`fracaxis::frf`] estimates; this reads the record, prints and writes).
+//! `fracaxis bode --record` and `fracaxis ctl bode`: the measured frequency response of a
+//! recorded excitation ([`fracaxis::frf`] estimates; this reads the record, prints and writes).
+//! One path for both: `ctl bode` writes the live run's record as a move CSV and reads it here.
 
 use std::path::Path;
 
 use fracaxis::config::Config;
 use fracaxis::control::freq::log_space;
 use fracaxis::control::SampledLoop;
+use fracaxis::axis::excitation::Excite;
 use fracaxis::frf::{
-    measure, unwrap_deg, Excitation, FirstPhase, LoopMargins, MeasuredBode, MeasuredPoint,
-    COHERENCE_MIN,
+    measure_reading, unwrap_deg, Excitation, FirstPhase, LoopMargins, MeasuredBode,
+    MeasuredPoint, Reading, COHERENCE_MIN,
 };
 use fracaxis::plot::{Decor, Figure, PointMark, Series, SeriesStyle, Side};
 
 use crate::output::{ensure_dir, write_csv, CliResult};
 
-/// Run the measured mode on `record` under `config`'s law.
-pub fn run(record: &Path, config: &Config, json: bool, out: Option<&Path>) -> CliResult {
+/// `W1:W2` (rad/s) as `--band` takes it.
+pub fn parse_band(s: &str) -> Result<[f64; 2], String> {
+    let bad = || format!("a band is W1:W2 in rad/s (say 2:60), not {s:?}");
+    let (a, b) = s.split_once(':').ok_or_else(bad)?;
+    let a: f64 = a.trim().parse().map_err(|_| bad())?;
+    let b: f64 = b.trim().parse().map_err(|_| bad())?;
+    Ok([a, b])
+}
+
+/// Run the measured mode on `record` under `config`'s law, the record excited as `reading`
+/// says; with `out`, DIR/`stem`.csv and DIR/`stem`.svg.
+pub fn run(
+    record: &Path,
+    config: &Config,
+    reading: &Reading,
+    json: bool,
+    out: Option<(&Path, &str)>,
+) -> CliResult {
     let text = std::fs::read_to_string(record)
         .map_err(|e| format!("cannot read {}: {e}", record.display()))?;
     let rec = Excitation::from_csv(&text).map_err(|e| format!("{}: {e}", record.display()))?;
-    let m = measure(config, &rec).map_err(|e| format!("{}: {e}", record.display()))?;
-    if let Some(dir) = out {
-        write_outputs(config, &m, dir)?;
+    let m =
+        measure_reading(config, &rec, reading).map_err(|e| format!("{}: {e}", record.display()))?;
+    if let Some((dir, stem)) = out {
+        write_outputs(config, &m, dir, stem, reading.excite)?;
     }
     if json {
         println!("{}", serde_json::to_string(&m)?);
         return Ok(());
     }
     println!(
-        "measured from {} under {} ({} sines over {:.4} … {:.4} rad/s; P = Θ/M as the loop sees it)",
+        "measured from {} ({} excitation) under {} ({} sines over {:.4} … {:.4} rad/s; P = Θ/M as the loop sees it)",
         record.display(),
+        reading.excite.word(),
         config.label(),
         m.points.len(),
         m.band[0],
@@ -89,17 +109,23 @@ pub fn run(record: &Path, config: &Config, json: bool, out: Option<&Path>) -> Cl
          or the peak of |S|, is not inside the measured band; model: [plant] with the loop as it \
          runs, up to π/T_s)"
     );
-    if let Some(dir) = out {
-        println!("wrote {}/measured.csv and measured.svg", dir.display());
+    if let Some((dir, stem)) = out {
+        println!("wrote {}/{stem}.csv and {stem}.svg", dir.display());
     }
     Ok(())
 }
 
-/// measured.csv (the points) and measured.svg (measured P and L over the model's curves).
-fn write_outputs(config: &Config, m: &MeasuredBode, dir: &Path) -> CliResult {
+/// `stem`.csv (the points) and `stem`.svg (measured P and L over the model's curves).
+fn write_outputs(
+    config: &Config,
+    m: &MeasuredBode,
+    dir: &Path,
+    stem: &str,
+    excite: Excite,
+) -> CliResult {
     ensure_dir(dir)?;
     write_csv(
-        &dir.join("measured.csv"),
+        &dir.join(format!("{stem}.csv")),
         &[
             "w_rad_s",
             "p_db",
@@ -261,12 +287,13 @@ fn write_outputs(config: &Config, m: &MeasuredBode, dir: &Path) -> CliResult {
     ));
     Figure::bode(
         format!(
-            "Measured P = Θ/M and L = C·P of {} (faded: every point; solid: γ² ≥ {COHERENCE_MIN}) over the model's, dashed",
-            config.label()
+            "Measured P = Θ/M and L = C·P of {} ({} excitation; faded: every point; solid: γ² ≥ {COHERENCE_MIN}) over the model's, dashed",
+            config.label(),
+            excite.word()
         ),
         mag,
         ph,
     )
-    .write_svg_decorated(&dir.join("measured.svg"), &decor)?;
+    .write_svg_decorated(&dir.join(format!("{stem}.svg")), &decor)?;
     Ok(())
 }

@@ -20,7 +20,7 @@ use crate::output::{gains_line, CliResult};
 /// /run/fracaxis/fracaxis.sock. It is mode 0660: run as root or as a member of its group.
 #[derive(clap::Args, Debug)]
 #[command(
-    after_help = "Examples:\n  fracaxis ctl status\n  fracaxis ctl --config /etc/fracaxis/fracaxis.toml move 80\n  fracaxis ctl stop --json\n  fracaxis ctl identify --amplitude 1 --duration 12\n  fracaxis ctl reload          review the edited file, wait for the verdict\n\nSeveral axes ([[axis]] tables): name one with --axis NAME; status, stop and fault-reset without\n--axis act on every axis. Moves of several axes begin on the same cycle:\n  fracaxis ctl move a=10 b=20             each at its own pace\n  fracaxis ctl move a=10 b=20 --together  slowed in time so that all end together\n\nA triggered capture of the last cycles (CSV and SVG):\n  fracaxis ctl scope --trigger move --pre 0.5 --post 3 --out scope-move"
+    after_help = "Examples:\n  fracaxis ctl status\n  fracaxis ctl --config /etc/fracaxis/fracaxis.toml move 80\n  fracaxis ctl stop --json\n  fracaxis ctl identify --amplitude 1 --duration 12\n  fracaxis ctl --config /etc/fracaxis/fracaxis.toml bode --excite torque --out bode\n  fracaxis ctl reload          review the edited file, wait for the verdict\n\nSeveral axes ([[axis]] tables): name one with --axis NAME; status, stop and fault-reset without\n--axis act on every axis. Moves of several axes begin on the same cycle:\n  fracaxis ctl move a=10 b=20             each at its own pace\n  fracaxis ctl move a=10 b=20 --together  slowed in time so that all end together\n\nA triggered capture of the last cycles (CSV and SVG):\n  fracaxis ctl scope --trigger move --pre 0.5 --post 3 --out scope-move"
 )]
 pub struct Args {
     /// The control socket.
@@ -115,6 +115,10 @@ enum Action {
     /// A triggered capture of the axis' last cycles (move, fault, error-above=X,
     /// position-cross=X), with pre-trigger: DIR/scope.csv and DIR/scope.svg.
     Scope(crate::ctl_scope::ScopeArgs),
+    /// The axis' frequency response measured live (needs --config): a multisine added to the
+    /// reference or to the torque under the running law; the measured plant P = Θ/M, L = C·P,
+    /// margins and M_s beside the model's: DIR/record.csv, DIR/bode.csv, DIR/bode.svg.
+    Bode(crate::ctl_bode::BodeArgs),
 }
 
 fn socket_path(a: &Args) -> Result<PathBuf, Box<dyn std::error::Error>> {
@@ -320,6 +324,9 @@ pub fn run(a: Args) -> CliResult {
             )?);
         }
         Action::Scope(s) => return crate::ctl_scope::run(&path, axis, a.json, &s),
+        Action::Bode(b) => {
+            return crate::ctl_bode::run(&path, a.config.as_deref(), axis, a.json, &b)
+        }
         Action::Identify {
             amplitude,
             duration,
@@ -328,6 +335,8 @@ pub fn run(a: Args) -> CliResult {
             amplitude,
             duration,
             record,
+            excite: None,
+            band: None,
             axis,
         },
     };
