@@ -428,9 +428,7 @@ pub fn estimate_excited(
         Excite::Reference => 0,
         Excite::Torque => 2,
     };
-    let sines_rms = |x: &[f64]| {
-        ((0..n).map(|i| amp(x, i).norm_sqr()).sum::<f64>() / 2.0).sqrt()
-    };
+    let sines_rms = |x: &[f64]| ((0..n).map(|i| amp(x, i).norm_sqr()).sum::<f64>() / 2.0).sqrt();
     match excite {
         Excite::Reference => {
             let res_r = residual(&r, &fits[0]);

@@ -192,6 +192,32 @@ impl Multisine {
         components: usize,
         fade: f64,
     ) -> Result<Self, TrajectoryError> {
+        Self::weighted(amplitude, duration, w_lo, w_hi, components, fade, -1.0)
+    }
+
+    /// [`Multisine::new`] with every component of the same amplitude (a_i ∝ ω_i⁰): the torque of
+    /// a torque excitation, which the plant's 1/(Jω²) already tilts towards the low lines.
+    pub fn flat(
+        amplitude: f64,
+        duration: f64,
+        w_lo: f64,
+        w_hi: f64,
+        components: usize,
+        fade: f64,
+    ) -> Result<Self, TrajectoryError> {
+        Self::weighted(amplitude, duration, w_lo, w_hi, components, fade, 0.0)
+    }
+
+    /// a_i ∝ ω_i^`tilt` before the scaling to `amplitude`.
+    fn weighted(
+        amplitude: f64,
+        duration: f64,
+        w_lo: f64,
+        w_hi: f64,
+        components: usize,
+        fade: f64,
+        tilt: f64,
+    ) -> Result<Self, TrajectoryError> {
         for (name, value) in [
             ("amplitude", amplitude),
             ("duration", duration),
@@ -230,7 +256,8 @@ impl Multisine {
             };
             let w = w_lo * (w_hi / w_lo).powf(x);
             m.freq[i] = w;
-            m.amp[i] = 1.0 / w;
+            // 1/ω exactly for the speed-flat reference (its plans unchanged to the bit).
+            m.amp[i] = if tilt == -1.0 { 1.0 / w } else { w.powf(tilt) };
             let k = i as f64;
             m.phase[i] = -std::f64::consts::PI * k * (k + 1.0) / nf;
         }

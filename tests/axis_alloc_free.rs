@@ -29,11 +29,16 @@ fn the_axis_cycle_allocates_nothing() {
     // Planned outside the loop, as the services do: 4 s, ±0.5 rad, 12 sines over 2…50 rad/s.
     let identify = fracaxis::trajectory::Multisine::new(0.5, 4.0, 2.0, 50.0, 12, 0.5).unwrap();
     let mut identified = (false, false);
+    // A torque excitation after it: 4 s, 0.2 N·m, 12 equal sines over 2…50 rad/s, the
+    // reference held (the servo adds its sample to the law's output every cycle).
+    let torque = fracaxis::trajectory::Multisine::flat(0.2, 4.0, 2.0, 50.0, 12, 0.5).unwrap();
+    let mut excited = (false, false);
+    let mut torque_moved = 0.0f64;
 
     // Count only the cycles: the test's own draining of telemetry is outside the window.
     let mut events = 0;
     let mut cycles = 0;
-    for k in 0..2400u32 {
+    for k in 0..3000u32 {
         match k {
             10 => assert!(r.requests.push(AxisRequest::Move {
                 target: 80.0,
@@ -50,6 +55,11 @@ fn the_axis_cycle_allocates_nothing() {
             1500 => assert!(r.requests.push(AxisRequest::Identify {
                 reference: identify,
                 id: 3,
+                record_samples: 0,
+            })),
+            2200 => assert!(r.requests.push(AxisRequest::ExciteTorque {
+                torque,
+                id: 4,
                 record_samples: 0,
             })),
             _ => {}
@@ -74,11 +84,33 @@ fn the_axis_cycle_allocates_nothing() {
                         },
                     ..
                 } => identified.1 = true,
+                Telemetry::Event {
+                    event: AxisEvent::MoveStarted { id: 4, .. },
+                    ..
+                } => excited.0 = true,
+                Telemetry::Event {
+                    event:
+                        AxisEvent::MoveEnded {
+                            id: 4,
+                            end: fracaxis::axis::MoveEnd::Completed,
+                        },
+                    ..
+                } => excited.1 = true,
+                Telemetry::Sample(s) if s.move_id == 4 => {
+                    torque_moved = torque_moved.max((s.torque - s.torque_law).abs());
+                }
                 _ => {}
             }
         }
     }
-    assert_eq!(cycles, 2400);
+    assert_eq!(cycles, 3000);
+    assert_eq!(
+        excited,
+        (true, true),
+        "the torque excitation ran to its end"
+    );
+    // The commanded torque left the law's: the excitation reached it (0.2 N·m peak).
+    assert!(torque_moved > 0.1, "{torque_moved} N·m");
     assert_eq!(
         identified,
         (true, true),

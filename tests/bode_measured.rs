@@ -29,12 +29,14 @@ mod splitmix;
 use std::path::PathBuf;
 use std::process::{Command, Output};
 
-use fracaxis::axis::excitation::{plan, IdentifyLimits, IdentifySpec};
+use fracaxis::axis::excitation::{plan, plan_torque, Excite, IdentifyLimits, IdentifySpec};
 use fracaxis::axis::AxisRequest;
 use fracaxis::config::{Config, RotorSection};
 use fracaxis::control::Law;
 use fracaxis::daemon::records::CSV_COLUMNS;
-use fracaxis::frf::{estimate, measure, Excitation, MeasuredBode, COHERENCE_MIN};
+use fracaxis::frf::{
+    estimate, measure, measure_reading, Excitation, MeasuredBode, Reading, COHERENCE_MIN,
+};
 use fracaxis::plant::real_world::RealWorld;
 use fracaxis::plant::{Plant, PlantState};
 use fracaxis::rotor::FaultInjection;
@@ -455,4 +457,140 @@ fn cli_text_json_and_no_excitation() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "{err}");
     assert!(err.contains("`theta_ref`"), "{err}");
+}
+
+/// The torque excitation's plan for `c` (`ctl bode --excite torque`'s default amplitude).
+fn torque_plan(c: &Config) -> fracaxis::trajectory::Multisine {
+    let limits = IdentifyLimits {
+        plant: c.plant.unwrap(),
+        period: c.controller.period,
+        torque_limit: c.drive.rated_torque,
+        max_speed: c.safety.max_speed,
+    };
+    let spec = IdentifySpec {
+        excite: Some(Excite::Torque),
+        ..Default::default()
+    };
+    plan_torque(&c.controller.gains, &limits, &spec).unwrap().0
+}
+
+const TORQUE: Reading = Reading {
+    excite: Excite::Torque,
+    band: None,
+};
+
+/// `ctl bode --excite torque` on the rig (the real AxisCycle, the servo's injection after the
+/// law, the virtual rotor in lockstep) against a rotor with `[rotor]` = `rotor`.
+fn rig_torque_record(c: &Config, rotor: RotorSection) -> Excitation {
+    let mut c = c.clone();
+    c.rotor = rotor;
+    let mut r = rig::rig(&c, FaultInjection::default(), f64::INFINITY);
+    assert!(r.run_until(200, rig::is_enabled).0);
+    for _ in 0..20 {
+        r.step();
+    }
+    let torque = torque_plan(&c);
+    assert!(r.requests.push(AxisRequest::ExciteTorque {
+        torque,
+        id: 9,
+        record_samples: 0,
+    }));
+    let mut rec = Excitation::default();
+    let limit = (torque.duration() / c.controller.period) as usize + 100;
+    for s in r.samples_of_move(9, limit) {
+        rec.t.push(s.t);
+        rec.reference.push(s.reference);
+        rec.theta.push(s.position);
+        rec.torque.push(s.torque);
+    }
+    // One sample per cycle of the excitation and the holding one that ends the move, as the
+    // daemon's record has them; the reference held throughout.
+    let n = (torque.duration() / c.controller.period).round() as usize;
+    assert_eq!(rec.len(), n + 1);
+    assert!(rec.reference.iter().all(|&x| x == rec.reference[0]));
+    rec
+}
+
+/// Torque excitation, in-process: P within 0.5 dB and 3° of the rotor's own J, B (the closed
+/// form of the module doc, d = 0 as `rig_delay_is_whole_periods` measured) wherever γ² ≥ 0.95,
+/// and not the daemon's `[plant]`. Measured: within 0.15 dB and 1.1° (the encoder's count and the
+/// per-mille torque rounding at the lowest lines, where M = S·d is smallest).
+#[test]
+fn rig_torque_excitation_measures_the_rotors_plant() {
+    let c = rig::preset("pid.toml");
+    let rec = rig_torque_record(&c, rotor(ROTOR.0, ROTOR.1));
+    let m = measure_reading(&c, &rec, &TORQUE).unwrap();
+    let ts = c.controller.period;
+    let (mut worst_db, mut worst_deg) = (0f64, 0f64);
+    for p in coherent(&m) {
+        let want = discrete_plant(ROTOR.0, ROTOR.1, ts, 0, p.w);
+        let (ddb, dp) = misfit(p.p_db, p.p_deg, want);
+        eprintln!(
+            "torque: ω {:8.3}  γ² {:.6}  ΔdB {ddb:+.2e}  Δdeg {dp:+.2e}",
+            p.w, p.coherence
+        );
+        worst_db = worst_db.max(ddb.abs());
+        worst_deg = worst_deg.max(dp.abs());
+        assert!(ddb.abs() < 0.5, "{ddb} dB at {}", p.w);
+        assert!(dp.abs() < 3.0, "{dp}° at {}", p.w);
+    }
+    eprintln!("torque excitation: worst {worst_db:.2e} dB, {worst_deg:.2e}°");
+    let plant = c.plant.unwrap();
+    let off = m.points.iter().any(|p| {
+        let want = discrete_plant(plant.inertia, plant.damping, ts, 0, p.w);
+        misfit(p.p_db, p.p_deg, want).0.abs() > 0.5
+    });
+    assert!(off, "the estimate matches [plant], not the rotor");
+    // Read as a reference excitation, the held reference is refused: no multisine in it.
+    assert!(matches!(
+        measure(&c, &rec),
+        Err(fracaxis::frf::FrfError::NoExcitation { .. }) | Err(fracaxis::frf::FrfError::Plan(_))
+    ));
+}
+
+/// A torque-excited loop simulated here, outside the project's simulator and servo: the law on
+/// the exact ZOH plant, d(t) of the torque plan added to its output (no limit), `delay` whole
+/// periods after the hold, the reference held at 0. The estimate gives the closed-form plant.
+/// Measured (2026-12-24, debug build): within 0.082 dB and 0.61°, the largest at the lowest
+/// line, where M = S·d is smallest beside the fade's transient; the bounds keep twice that.
+#[test]
+fn a_simulated_torque_excited_loop_gives_its_closed_form_plant() {
+    let c = rig::preset("piidd-h.toml");
+    let (j, b) = (2.5e-3, 4.0e-3);
+    let ts = c.controller.period;
+    let torque = torque_plan(&c);
+    for delay in [0usize, 1] {
+        let mut law = Law::new(c.controller.gains, ts, c.controller.memory, None).unwrap();
+        let zoh = Plant {
+            inertia: j,
+            damping: b,
+        }
+        .zoh(ts);
+        let mut state = PlantState::default();
+        let mut pending = vec![0.0; delay];
+        let mut rec = Excitation::default();
+        let n = (torque.duration() / ts).round() as usize;
+        for k in 0..n {
+            let t = k as f64 * ts;
+            let m = law.step(-state.position) + torque.sample(t).position;
+            rec.t.push(t);
+            rec.reference.push(0.0);
+            rec.theta.push(state.position);
+            rec.torque.push(m);
+            pending.push(m);
+            let applied = pending.remove(0);
+            state = zoh.apply(state, applied);
+        }
+        let m = measure_reading(&c, &rec, &TORQUE).unwrap();
+        for p in coherent(&m) {
+            let want = discrete_plant(j, b, ts, delay as u32, p.w);
+            let (ddb, dp) = misfit(p.p_db, p.p_deg, want);
+            eprintln!(
+                "torque d {delay} ω {:8.3}  γ² {:.8}  ΔdB {ddb:+.2e}  Δdeg {dp:+.2e}",
+                p.w, p.coherence
+            );
+            assert!(ddb.abs() < 0.2, "{ddb} dB at {}", p.w);
+            assert!(dp.abs() < 1.5, "{dp}° at {}", p.w);
+        }
+    }
 }

@@ -25,7 +25,8 @@
 //!   two periods in the steady part (4π/(T − 2 t_f)); otherwise refused with the figures.
 //!
 //! **Torque excitation** ([`plan_torque`], `fracaxis ctl bode --excite torque`): the same band,
-//! duration, fades and components, the multisine in N·m added to the torque command after the
+//! duration, fades, components and phases, every component of the same torque amplitude
+//! ([`Multisine::flat`]: the plant's 1/(Jω²) already favours the low lines), the multisine in N·m added to the torque command after the
 //! law (before the host torque limit: [`crate::servo`]) while the reference is held. Its peak
 //! (the amplitude) must stay within [`MAX_TORQUE_SHARE`] of the torque limit (default
 //! [`DEFAULT_TORQUE_SHARE`]); the speed it drives, bounded by the sum over the components of
@@ -324,7 +325,7 @@ pub fn plan_torque(
     }
     let (duration, fade, crossover, w_lo, w_hi) = timing(gains, limits, spec)?;
     let unit =
-        Multisine::new(1.0, duration, w_lo, w_hi, COMPONENTS, fade).map_err(|e| e.to_string())?;
+        Multisine::flat(1.0, duration, w_lo, w_hi, COMPONENTS, fade).map_err(|e| e.to_string())?;
     // Bounds of the steady response per N·m of peak torque: the sum of the components'
     // amplitudes through Θ/D = P·S (and jω·P·S for the speed).
     let (mut x1, mut v1) = (0.0, 0.0);
@@ -356,7 +357,7 @@ pub fn plan_torque(
             limits.max_speed
         ));
     }
-    let torque = Multisine::new(amplitude, duration, w_lo, w_hi, COMPONENTS, fade)
+    let torque = Multisine::flat(amplitude, duration, w_lo, w_hi, COMPONENTS, fade)
         .map_err(|e| e.to_string())?;
     Ok((
         torque,

@@ -82,7 +82,12 @@ pub struct Args {
     /// With --record: how the move was excited — `reference` (`ctl identify`, `ctl bode`'s
     /// default) or `torque` (`ctl bode --excite torque`: the reference held, the record that
     /// excitation alone, as `ctl bode` writes DIR/record.csv).
-    #[arg(long, value_name = "HOW", default_value = "reference", requires = "record")]
+    #[arg(
+        long,
+        value_name = "HOW",
+        default_value = "reference",
+        requires = "record"
+    )]
     excite: fracaxis::axis::excitation::Excite,
     /// With --record: the band W1:W2 (rad/s) the move was excited over, when `ctl bode --band`
     /// gave one (default: the plan's rule for the config).

@@ -4,13 +4,13 @@
 
 use std::path::Path;
 
+use fracaxis::axis::excitation::Excite;
 use fracaxis::config::Config;
 use fracaxis::control::freq::log_space;
 use fracaxis::control::SampledLoop;
-use fracaxis::axis::excitation::Excite;
 use fracaxis::frf::{
-    measure_reading, unwrap_deg, Excitation, FirstPhase, LoopMargins, MeasuredBode,
-    MeasuredPoint, Reading, COHERENCE_MIN,
+    measure_reading, unwrap_deg, Excitation, FirstPhase, LoopMargins, MeasuredBode, MeasuredPoint,
+    Reading, COHERENCE_MIN,
 };
 use fracaxis::plot::{Decor, Figure, PointMark, Series, SeriesStyle, Side};
 

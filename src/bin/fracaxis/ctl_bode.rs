@@ -91,19 +91,15 @@ pub fn run(
     a: &BodeArgs,
 ) -> CliResult {
     let Some(config_path) = config else {
-        return Err("ctl bode needs --config FILE, the file the daemon runs: its [controller] is \
+        return Err(
+            "ctl bode needs --config FILE, the file the daemon runs: its [controller] is \
                     the C of L = C·P and its [plant] the model drawn beside the measurement"
-            .into());
+                .into(),
+        );
     };
     let mut config = Config::load_axis(config_path, axis.as_deref())?;
     let gains: Gains = serde_json::from_value(
-        ask(
-            socket,
-            Request::Gains {
-                axis: axis.clone(),
-            },
-        )?["gains"]
-            .clone(),
+        ask(socket, Request::Gains { axis: axis.clone() })?["gains"].clone(),
     )
     .map_err(|e| format!("unexpected gains from the daemon: {e}"))?;
     if std::mem::discriminant(&gains) != std::mem::discriminant(&config.controller.gains) {
