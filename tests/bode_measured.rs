@@ -29,7 +29,9 @@ mod splitmix;
 use std::path::PathBuf;
 use std::process::{Command, Output};
 
-use fracaxis::axis::excitation::{plan, plan_torque, Excite, IdentifyLimits, IdentifySpec};
+use fracaxis::axis::excitation::{
+    plan, plan_torque, Excite, IdentifyLimits, IdentifyPlan, IdentifySpec,
+};
 use fracaxis::axis::AxisRequest;
 use fracaxis::config::{Config, RotorSection};
 use fracaxis::control::Law;
@@ -460,7 +462,7 @@ fn cli_text_json_and_no_excitation() {
 }
 
 /// The torque excitation's plan for `c` (`ctl bode --excite torque`'s default amplitude).
-fn torque_plan(c: &Config) -> fracaxis::trajectory::Multisine {
+fn torque_plan(c: &Config) -> (fracaxis::trajectory::Multisine, IdentifyPlan) {
     let limits = IdentifyLimits {
         plant: c.plant.unwrap(),
         period: c.controller.period,
@@ -471,7 +473,7 @@ fn torque_plan(c: &Config) -> fracaxis::trajectory::Multisine {
         excite: Some(Excite::Torque),
         ..Default::default()
     };
-    plan_torque(&c.controller.gains, &limits, &spec).unwrap().0
+    plan_torque(&c.controller.gains, &limits, &spec).unwrap()
 }
 
 const TORQUE: Reading = Reading {
@@ -489,7 +491,7 @@ fn rig_torque_record(c: &Config, rotor: RotorSection) -> Excitation {
     for _ in 0..20 {
         r.step();
     }
-    let torque = torque_plan(&c);
+    let (torque, plan) = torque_plan(&c);
     assert!(r.requests.push(AxisRequest::ExciteTorque {
         torque,
         id: 9,
@@ -508,6 +510,24 @@ fn rig_torque_record(c: &Config, rotor: RotorSection) -> Excitation {
     let n = (torque.duration() / c.controller.period).round() as usize;
     assert_eq!(rec.len(), n + 1);
     assert!(rec.reference.iter().all(|&x| x == rec.reference[0]));
+    // The plan's bounds of the speed and the excursion (by [plant]; the rotor differs by tens
+    // of percent, so with a margin of 1.5) hold on the axis.
+    let ts = c.controller.period;
+    let speed = rec
+        .theta
+        .windows(2)
+        .map(|p| ((p[1] - p[0]) / ts).abs())
+        .fold(0.0, f64::max);
+    let excursion = rec
+        .theta
+        .iter()
+        .map(|&x| (x - rec.reference[0]).abs())
+        .fold(0.0, f64::max);
+    eprintln!(
+        "torque excitation: peak speed {speed:.4} rad/s (bound {:.4}), excursion {excursion:.4} rad (bound {:.4})",
+        plan.peak_speed, plan.excursion
+    );
+    assert!(speed <= 1.5 * plan.peak_speed && excursion <= 1.5 * plan.excursion);
     rec
 }
 
@@ -558,7 +578,7 @@ fn a_simulated_torque_excited_loop_gives_its_closed_form_plant() {
     let c = rig::preset("piidd-h.toml");
     let (j, b) = (2.5e-3, 4.0e-3);
     let ts = c.controller.period;
-    let torque = torque_plan(&c);
+    let (torque, _) = torque_plan(&c);
     for delay in [0usize, 1] {
         let mut law = Law::new(c.controller.gains, ts, c.controller.memory, None).unwrap();
         let zoh = Plant {

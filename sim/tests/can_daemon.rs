@@ -1030,3 +1030,106 @@ fn target_ignored_bit_12_faults() {
         "{n} TPDO1s before the drive was disabled (limit {TPDO_LIMIT})"
     );
 }
+
+/// `fracaxis ctl bode` against the real daemon over vcan0, both excitations: the rotor's own
+/// `[rotor]` J +20 % and B −30 % from the daemon's `[plant]`; every coherent point (γ² ≥ 0.95)
+/// of the measured P within 0.5 dB and 3° of that rotor's discrete plant as the loop sees it
+/// (the closed form of tests/bode_measured.rs: the ZOH of J θ'' + B θ' = M, no whole period of
+/// delay in lockstep), and not the `[plant]` the daemon was given.
+#[test]
+#[ignore = "needs vcan0: run through scripts/with-vcan"]
+fn ctl_bode_measures_the_rotors_plant_by_either_excitation() {
+    let _g = serial();
+    let (j, b) = (1.04e-3 * 1.2, 1.45e-3 * 0.7);
+    // (re, im) arithmetic: this crate's tests have no complex type.
+    let mul = |a: (f64, f64), b: (f64, f64)| (a.0 * b.0 - a.1 * b.1, a.0 * b.1 + a.1 * b.0);
+    let div = |a: (f64, f64), b: (f64, f64)| {
+        let n = b.0 * b.0 + b.1 * b.1;
+        ((a.0 * b.0 + a.1 * b.1) / n, (a.1 * b.0 - a.0 * b.1) / n)
+    };
+    // |P| in dB and ∠P in degrees.
+    let plant = |j: f64, b: f64, w: f64| {
+        let a = b / j;
+        let phi = (-a * TS).exp();
+        let alpha = (1.0 - phi) / a;
+        let g_w = (1.0 - phi) / b;
+        let g_th = (TS - alpha) / b;
+        let x = ((w * TS).cos(), -(w * TS).sin());
+        let c = alpha * g_w - phi * g_th;
+        let num = mul(x, (g_th + c * x.0, c * x.1));
+        let den = mul((1.0 - x.0, -x.1), (1.0 - phi * x.0, -phi * x.1));
+        let p = div(num, den);
+        (
+            10.0 * (p.0 * p.0 + p.1 * p.1).log10(),
+            p.1.atan2(p.0).to_degrees(),
+        )
+    };
+    let extra = format!("\n[rotor]\ninertia = {j:e}\ndamping = {b:e}\n");
+    let mut rig = Rig::start("pid.toml", &extra, &["--lockstep"]);
+    for excite in ["reference", "torque"] {
+        rig.wait_state("holding", Duration::from_secs(60));
+        let out_dir = rig.dir.join(format!("bode-{excite}"));
+        let out = Command::new(fracaxis_bin())
+            .args(["ctl", "--config"])
+            .arg(&rig.config)
+            .args(["bode", "--excite", excite, "--json", "--out"])
+            .arg(&out_dir)
+            .output()
+            .unwrap();
+        if !out.status.success() {
+            rig.fail(&format!("ctl bode --excite {excite}: {out:?}"));
+        }
+        let m: Value = serde_json::from_slice(&out.stdout)
+            .unwrap_or_else(|e| rig.fail(&format!("ctl bode's JSON: {e}: {out:?}")));
+        for f in ["record.csv", "bode.csv", "bode.svg"] {
+            assert!(out_dir.join(f).is_file(), "{excite}: no {f}");
+        }
+        let points = m["points"].as_array().unwrap();
+        let (mut good, mut off_model) = (0, false);
+        for p in points {
+            let (w, db, deg, coh) = (
+                p["w"].as_f64().unwrap(),
+                p["p_db"].as_f64().unwrap(),
+                p["p_deg"].as_f64().unwrap(),
+                p["coherence"].as_f64().unwrap(),
+            );
+            off_model |= (db - plant(1.04e-3, 1.45e-3, w).0).abs() > 0.5;
+            if coh < 0.95 {
+                continue;
+            }
+            good += 1;
+            let (want_db, want_deg) = plant(j, b, w);
+            let ddb = db - want_db;
+            let mut dp = deg - want_deg;
+            dp -= 360.0 * ((dp + 180.0) / 360.0).floor();
+            eprintln!("{excite}: ω {w:8.3}  γ² {coh:.6}  ΔdB {ddb:+.2e}  Δdeg {dp:+.2e}");
+            assert!(
+                ddb.abs() < 0.5 && dp.abs() < 3.0,
+                "{excite}: {ddb} dB, {dp}° at {w}"
+            );
+        }
+        assert!(
+            good >= 8,
+            "{excite}: {good} coherent points of {}",
+            points.len()
+        );
+        assert!(
+            off_model,
+            "{excite}: the measurement matches [plant], not the rotor"
+        );
+        assert!(m["measured"]["crossover"].as_f64().is_some(), "{m}");
+    }
+    // The daemon recorded each run as a move too.
+    let t0 = Instant::now();
+    let completed = || {
+        rig.moves()
+            .iter()
+            .filter(|v| v["outcome"].as_str() == Some("completed"))
+            .count()
+    };
+    while completed() < 2 && t0.elapsed() < Duration::from_secs(60) {
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert_eq!(completed(), 2, "{:?}", rig.moves());
+    assert!(rig.daemon.alive());
+}

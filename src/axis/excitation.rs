@@ -469,4 +469,76 @@ mod tests {
             assert!(e.contains(needle), "{e}");
         }
     }
+
+    #[test]
+    fn a_torque_plan_keeps_the_guards_and_bounds_its_speed_by_the_loop() {
+        let torque = |amplitude: Option<f64>, max_speed: f64| {
+            let l = IdentifyLimits {
+                max_speed,
+                ..limits()
+            };
+            let spec = IdentifySpec {
+                amplitude,
+                excite: Some(Excite::Torque),
+                ..Default::default()
+            };
+            plan_any(&PID, &l, &spec)
+        };
+        let (m, p) = torque(None, 1000.0).unwrap();
+        assert_eq!(p.excite, Excite::Torque);
+        // The default: 25 % of the torque limit, the multisine's own peak.
+        assert!((p.amplitude - 0.25 * 3.4).abs() < 1e-12, "{p:?}");
+        let peak = m.peaks(None).excursion;
+        assert!((peak / p.amplitude - 1.0).abs() < 0.01, "{peak}");
+        // Equal torque amplitudes.
+        let a: Vec<f64> = m.components().map(|c| c.0).collect();
+        assert!(a.iter().all(|x| (x / a[0] - 1.0).abs() < 1e-12), "{a:?}");
+        // The speed bound is Σ a_i ω_i |P S|, recomputed here from P = 1/(s(Js + B)) and the
+        // PID C = kp + ki/s + kd s.
+        let pl = limits().plant;
+        let bound: f64 = m
+            .components()
+            .map(|(a, w, _)| {
+                let s = num_complex::Complex64::new(0.0, w);
+                let p = 1.0 / (s * (pl.inertia * s + pl.damping));
+                let c = 0.25 + 0.005 / s + 0.035 * s;
+                a * w * (p / (1.0 + c * p)).norm()
+            })
+            .sum();
+        assert!(
+            (p.peak_speed / bound - 1.0).abs() < 1e-9,
+            "{} vs {bound}",
+            p.peak_speed
+        );
+        // Over 50 % of the limit: refused, naming the most that passes.
+        let e = torque(Some(2.0), 1000.0).unwrap_err();
+        assert!(e.contains("over 50 % of the torque limit 3.4 N·m"), "{e}");
+        // A low max_speed lowers the default and refuses a larger explicit amplitude.
+        let slow = 0.5 * p.peak_speed;
+        let (_, q) = torque(None, slow).unwrap();
+        assert!(q.peak_speed <= 0.5 * slow * (1.0 + 1e-9), "{q:?}");
+        let e = torque(Some(p.amplitude), slow).unwrap_err();
+        assert!(e.contains("over half of [safety].max_speed"), "{e}");
+    }
+
+    #[test]
+    fn a_given_band_is_used_or_refused_with_the_figures() {
+        let spec = |band| IdentifySpec {
+            band: Some(band),
+            ..Default::default()
+        };
+        let (m, p) = plan(&PID, &limits(), &spec([3.0, 40.0])).unwrap();
+        assert_eq!(p.band, [3.0, 40.0]);
+        let w: Vec<f64> = m.components().map(|c| c.1).collect();
+        assert!((w[0] - 3.0).abs() < 1e-12 && (w[COMPONENTS - 1] - 40.0).abs() < 1e-9);
+        // Nyquist at 6 ms is 523.6 rad/s: the top may be up to half of it.
+        for (band, needle) in [
+            ([3.0, 300.0], "Nyquist"),
+            ([0.5, 40.0], "below"),
+            ([40.0, 3.0], "0 < W1 < W2"),
+        ] {
+            let e = plan(&PID, &limits(), &spec(band)).unwrap_err();
+            assert!(e.contains(needle), "{band:?}: {e}");
+        }
+    }
 }

@@ -743,9 +743,24 @@ mod tests {
                 amplitude: None,
                 duration: None,
                 record: None,
+                excite: None,
+                band: None,
                 axis: None
             })
         );
+        // `ctl bode`'s request: the torque excitation over a given band.
+        assert_eq!(
+            parse_request(br#"{"cmd":"identify","excite":"torque","band":[2,60],"amplitude":0.3}"#),
+            Ok(Request::Identify {
+                amplitude: Some(0.3),
+                duration: None,
+                record: None,
+                excite: Some(Excite::Torque),
+                band: Some([2.0, 60.0]),
+                axis: None
+            })
+        );
+        assert!(parse_request(br#"{"cmd":"identify","excite":"speed"}"#).is_err());
     }
 
     #[test]
@@ -784,7 +799,7 @@ mod tests {
             (r#"{"cmd":"reload","axis":"a"}"#, "unknown field `axis`"),
             (
                 r#"{"cmd":"identify","target":1}"#,
-                "unknown field `target`, expected one of `amplitude`, `duration`, `record`, `axis`",
+                "unknown field `target`, expected one of `amplitude`, `duration`, `record`, `excite`, `band`, `axis`",
             ),
             (
                 r#"{"cmd":"identify","amplitude":"big"}"#,
@@ -844,6 +859,8 @@ mod tests {
                 amplitude: Some(0.5),
                 duration: None,
                 record: Some(14.0),
+                excite: Some(Excite::Reference),
+                band: Some([1.5, 40.0]),
                 axis: Some("a".into()),
             },
         ] {

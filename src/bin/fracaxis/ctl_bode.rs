@@ -24,6 +24,10 @@ use crate::watch::sample::{parse_reply, request_line};
 const STALL: Duration = Duration::from_secs(20);
 /// Pause between two `samples` requests.
 const POLL: Duration = Duration::from_millis(100);
+/// The longest wait for one reply (a slow machine serialising a window of samples).
+const REPLY: Duration = Duration::from_secs(30);
+/// Samples asked for per request.
+const PER_REQUEST: usize = 1000;
 
 /// Measure the axis' frequency response live: a multisine added to the position reference
 /// (default, the identification move of `ctl identify`) or to the torque command, under the
@@ -72,7 +76,9 @@ pub struct BodeArgs {
 
 /// One request and its reply line on a connection of its own.
 fn ask(path: &Path, request: Request) -> Result<Value, String> {
-    let line = crate::ctl::exchange(path, request, Duration::from_secs(5))?;
+    let what = request.to_line();
+    let line = crate::ctl::exchange(path, request, REPLY)
+        .map_err(|e| format!("{e} (asking {})", what.trim_end()))?;
     let v: Value = serde_json::from_str(&line)
         .map_err(|e| format!("the daemon's reply is not JSON ({e}): {line}"))?;
     if v["ok"] != Value::Bool(true) {
@@ -169,10 +175,14 @@ pub fn run(
 /// One raw request line and its reply line.
 fn exchange_line(path: &Path, line: &str) -> Result<String, String> {
     let stream = crate::ctl::connect(path)?;
-    let io = |e: std::io::Error| format!("talking to the daemon on {}: {e}", path.display());
-    stream
-        .set_read_timeout(Some(Duration::from_secs(5)))
-        .map_err(io)?;
+    let io = |e: std::io::Error| {
+        format!(
+            "talking to the daemon on {} (asking {}): {e}",
+            path.display(),
+            line.trim_end()
+        )
+    };
+    stream.set_read_timeout(Some(REPLY)).map_err(io)?;
     (&stream).write_all(line.as_bytes()).map_err(io)?;
     let mut reply = String::new();
     BufReader::new(&stream).read_line(&mut reply).map_err(io)?;
@@ -190,7 +200,7 @@ fn capture(
     let mut out: Vec<WireSample> = Vec::with_capacity(n);
     let mut last_new = Instant::now();
     while out.len() < n {
-        let r = parse_reply(&exchange_line(socket, &request_line(axis, since, 5000))?)
+        let r = parse_reply(&exchange_line(socket, &request_line(axis, since, PER_REQUEST))?)
             .map_err(|e| e.to_string())?;
         if r.oldest > since && since > 0 {
             return Err(format!(
@@ -199,7 +209,8 @@ fn capture(
                 r.oldest
             ));
         }
-        if !r.samples.is_empty() {
+        let got = r.samples.len();
+        if got > 0 {
             last_new = Instant::now();
         }
         for s in r.samples {
@@ -234,7 +245,8 @@ fn capture(
                 out.len()
             ));
         }
-        if out.len() < n {
+        // A full window: more are waiting, ask again at once.
+        if out.len() < n && got < PER_REQUEST {
             std::thread::sleep(POLL);
         }
     }
