@@ -464,7 +464,7 @@ pub fn estimate_excited(
             }
             let sine_rms = sines_rms(&fits[2]);
             let misfit = rms(&residual(&m, &fits[2]));
-            if !(sine_rms > misfit) {
+            if sine_rms.partial_cmp(&misfit) != Some(std::cmp::Ordering::Greater) {
                 return Err(no_excitation(format!(
                     "the torque's sines have {sine_rms:.3e} N·m rms, less than the {misfit:.3e} N·m \
                      rms the fit leaves"

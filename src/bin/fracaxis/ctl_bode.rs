@@ -200,8 +200,11 @@ fn capture(
     let mut out: Vec<WireSample> = Vec::with_capacity(n);
     let mut last_new = Instant::now();
     while out.len() < n {
-        let r = parse_reply(&exchange_line(socket, &request_line(axis, since, PER_REQUEST))?)
-            .map_err(|e| e.to_string())?;
+        let r = parse_reply(&exchange_line(
+            socket,
+            &request_line(axis, since, PER_REQUEST),
+        )?)
+        .map_err(|e| e.to_string())?;
         if r.oldest > since && since > 0 {
             return Err(format!(
                 "the daemon's ring no longer holds cycle {since} (its oldest is {}): this client \
