@@ -566,6 +566,49 @@ fn rig_torque_excitation_measures_the_rotors_plant() {
         measure(&c, &rec),
         Err(fracaxis::frf::FrfError::NoExcitation { .. }) | Err(fracaxis::frf::FrfError::Plan(_))
     ));
+    // The command line reads the same record the same way (`ctl bode` writes DIR/record.csv
+    // and takes this path): its points are the library's, and its files are written.
+    let csv = write_record(&rec, "torque.csv");
+    let out_dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("bode-measured-torque");
+    let config = repo("config/pid.toml");
+    let args = |excite: &str| {
+        let mut v = vec![
+            "bode",
+            "--record",
+            csv.to_str().unwrap(),
+            "--config",
+            &config,
+        ];
+        v.extend([
+            "--excite",
+            excite,
+            "--json",
+            "--out",
+            out_dir.to_str().unwrap(),
+        ]);
+        v.into_iter().map(String::from).collect::<Vec<_>>()
+    };
+    let run = |excite: &str| fracaxis(&args(excite).iter().map(String::as_str).collect::<Vec<_>>());
+    let o = run("torque");
+    assert!(o.status.success(), "{o:?}");
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let pts = j["points"].as_array().unwrap();
+    assert_eq!(pts.len(), m.points.len());
+    for (a, b) in pts.iter().zip(&m.points) {
+        assert!(
+            (a["p_db"].as_f64().unwrap() - b.p_db).abs() < 1e-9,
+            "{a} vs {b:?}"
+        );
+    }
+    for f in ["measured.csv", "measured.svg"] {
+        assert!(out_dir.join(f).is_file(), "{f}");
+    }
+    let o = run("reference");
+    assert!(!o.status.success());
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("no excitation found"),
+        "{o:?}"
+    );
 }
 
 /// A torque-excited loop simulated here, outside the project's simulator and servo: the law on
