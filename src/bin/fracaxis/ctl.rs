@@ -115,9 +115,7 @@ enum Action {
     /// A triggered capture of the axis' last cycles (move, fault, error-above=X,
     /// position-cross=X), with pre-trigger: DIR/scope.csv and DIR/scope.svg.
     Scope(crate::ctl_scope::ScopeArgs),
-    /// The axis' frequency response measured live (needs --config): a multisine added to the
-    /// reference or to the torque under the running law; the measured plant P = Θ/M, L = C·P,
-    /// margins and M_s beside the model's: DIR/record.csv, DIR/bode.csv, DIR/bode.svg.
+    // Its help is the doc of `BodeArgs`.
     Bode(crate::ctl_bode::BodeArgs),
 }
 

@@ -29,10 +29,13 @@ const REPLY: Duration = Duration::from_secs(30);
 /// Samples asked for per request.
 const PER_REQUEST: usize = 1000;
 
-/// Measure the axis' frequency response live: a multisine added to the position reference
-/// (default, the identification move of `ctl identify`) or to the torque command, under the
-/// running law; from the record the plant P = Θ/M, L = C·P, S, T with a coherence per line,
-/// and the measured crossover, PM, GM and M_s beside the model's.
+/// The axis' frequency response measured live (needs --config): measured P, L and margins
+/// beside the model's.
+///
+/// A multisine added to the position reference (default, the identification move of `ctl
+/// identify`) or to the torque command, under the running law; from the record the plant
+/// P = Θ/M, L = C·P, S, T with a coherence per line, and the measured crossover, PM, GM and M_s
+/// beside the model's.
 ///
 /// --excite reference: the identification multisine around the current position (amplitude in
 /// rad, the same guards as `ctl identify`: the model torque J θ'' + B θ' within 50 % of the
