@@ -1,7 +1,9 @@
 //! Position references: the trapezoid of the paper (constant acceleration, constant speed,
 //! constant deceleration), a triangle when the distance is too short to reach the speed limit;
 //! and the multisine of an identification move ([`Multisine`]: a sum of sines around a centre,
-//! faded in and out, which starts and ends at rest where it began). [`Profile`] is either.
+//! faded in and out, which starts and ends at rest where it began); and a dwell, the reference
+//! held still for a given time (the move of a torque excitation, `fracaxis ctl bode --excite
+//! torque`, whose multisine is added to the torque instead). [`Profile`] is any of them.
 //!
 //! A profile is planned once (outside the real-time loop) and then sampled at any time with no
 //! allocation — it is `Copy`, its components in fixed arrays — so the RT cycle can evaluate
@@ -190,6 +192,32 @@ impl Multisine {
         components: usize,
         fade: f64,
     ) -> Result<Self, TrajectoryError> {
+        Self::weighted(amplitude, duration, w_lo, w_hi, components, fade, -1.0)
+    }
+
+    /// [`Multisine::new`] with every component of the same amplitude (a_i ∝ ω_i⁰): the torque of
+    /// a torque excitation, which the plant's 1/(Jω²) already tilts towards the low lines.
+    pub fn flat(
+        amplitude: f64,
+        duration: f64,
+        w_lo: f64,
+        w_hi: f64,
+        components: usize,
+        fade: f64,
+    ) -> Result<Self, TrajectoryError> {
+        Self::weighted(amplitude, duration, w_lo, w_hi, components, fade, 0.0)
+    }
+
+    /// a_i ∝ ω_i^`tilt` before the scaling to `amplitude`.
+    fn weighted(
+        amplitude: f64,
+        duration: f64,
+        w_lo: f64,
+        w_hi: f64,
+        components: usize,
+        fade: f64,
+        tilt: f64,
+    ) -> Result<Self, TrajectoryError> {
         for (name, value) in [
             ("amplitude", amplitude),
             ("duration", duration),
@@ -228,7 +256,8 @@ impl Multisine {
             };
             let w = w_lo * (w_hi / w_lo).powf(x);
             m.freq[i] = w;
-            m.amp[i] = 1.0 / w;
+            // 1/ω exactly for the speed-flat reference (its plans unchanged to the bit).
+            m.amp[i] = if tilt == -1.0 { 1.0 / w } else { w.powf(tilt) };
             let k = i as f64;
             m.phase[i] = -std::f64::consts::PI * k * (k + 1.0) / nf;
         }
@@ -344,6 +373,13 @@ pub enum Profile {
     Trapezoid(Trapezoid),
     /// An identification move.
     Multisine(Multisine),
+    /// The reference held at `at` rad for `duration` s (a torque excitation's move).
+    Dwell {
+        /// rad
+        at: f64,
+        /// s
+        duration: f64,
+    },
 }
 
 impl Profile {
@@ -353,6 +389,11 @@ impl Profile {
         match self {
             Profile::Trapezoid(p) => p.sample(t),
             Profile::Multisine(m) => m.sample(t),
+            Profile::Dwell { at, .. } => Setpoint {
+                position: *at,
+                speed: 0.0,
+                accel: 0.0,
+            },
         }
     }
 
@@ -361,6 +402,7 @@ impl Profile {
         match self {
             Profile::Trapezoid(p) => p.duration(),
             Profile::Multisine(m) => m.duration(),
+            Profile::Dwell { duration, .. } => *duration,
         }
     }
 
@@ -369,6 +411,7 @@ impl Profile {
         match self {
             Profile::Trapezoid(p) => p.target(),
             Profile::Multisine(m) => m.center(),
+            Profile::Dwell { at, .. } => *at,
         }
     }
 }
