@@ -4,7 +4,10 @@
 //! gains, shutdown).
 //!
 //! [`AxisCycle`] implements [`crate::rt::Cycle`]; the RT thread calls it once per period. It owns
-//! the bus, the [`HostCore`] of the drives and a [`Servo`] per axis; requests arrive through one
+//! the bus, the [`HostCore`] of the drives and a [`Servo`] per axis, and keeps of each axis one
+//! state (`super::life::Life`: enabling, running with its recorded move, braking and why,
+//! faulted with its first fault, resetting) whose transitions are written in one place, beside
+//! the drive's own state (its core) and the reference's (its servo); requests arrive through one
 //! wait-free ring, gains through a wait-free mailbox per axis, and every cycle's measurements and
 //! every event leave through another ring, each item naming its axis. The time comes from the
 //! thread (`CycleInfo::wake_ns` starts the cycle) and from the one clock the cycle is handed (the
@@ -30,22 +33,10 @@ use crate::rt::timing::Clock;
 use crate::rt::{Cycle, CycleControl, CycleInfo};
 use crate::servo::{FaultKind, Servo, ServoOutput, ServoRefusal, ServoState};
 
+use super::life::{Cause, Event, Life};
 use super::telemetry::{
     AxisEvent, AxisRequest, CycleRequest, CycleSample, MoveEnd, MoveSet, Telemetry,
 };
-
-/// Where an axis is in its life.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Phase {
-    /// Stepping the drive to Operation enabled.
-    Enabling,
-    /// Closing the loop.
-    Running,
-    /// In Fault: torque 0, drive disabled, until a fault reset.
-    Faulted,
-    /// Fault reset edges until the drive leaves Fault.
-    Resetting,
-}
 
 /// What a fault of one axis does to the others.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -58,18 +49,6 @@ pub enum FaultPolicy {
     ThisAxis,
 }
 
-/// Why an axis is being braked before it is disabled.
-#[derive(Debug, Clone, Copy, PartialEq)]
-enum Brake {
-    /// The loop shuts down.
-    Shutdown,
-    /// Axis `0` faulted and the policy stops every axis.
-    Peer(u8),
-    /// The axis crossed a soft travel limit: braked, then faulted with
-    /// [`FaultKind::SoftLimit`] (limit, position where it was found beyond it), rad.
-    Travel { limit: f64, position: f64 },
-}
-
 /// Longest a shutdown (or a peer's fault) brakes a moving axis before it disables the drive
 /// anyway, s.
 pub const SHUTDOWN_BRAKE_LIMIT_S: f64 = 5.0;
@@ -80,14 +59,10 @@ pub const SHUTDOWN_STOPPED_SPEED: f64 = 0.5;
 struct Slot {
     servo: Servo,
     gains: MailboxReader<Gains>,
-    phase: Phase,
+    /// Where the axis is in its life (enabling, running with its recorded move, braking and
+    /// why, faulted with its first fault, resetting): the one state the cycle keeps of it.
+    life: Life,
     last_torque: i16,
-    move_id: u64,
-    /// Samples of the current move so far, and how many its record wants.
-    move_samples: u64,
-    record_samples: u64,
-    /// Braked before disabling: why, and the cycles spent so far.
-    braking: Option<(Brake, u64)>,
 }
 
 impl Slot {
@@ -120,7 +95,8 @@ pub struct AxisCycle<B: CanBus, C: Clock> {
     overrun_streak: u32,
     k: u64,
     shutdown: bool,
-    /// The first axis (not a peer stop) that faulted in this cycle.
+    /// The first axis (not a peer stop) that faulted in this cycle: scratch of one cycle (cleared
+    /// as it begins), which the fault policy reads.
     first_fault: Option<u8>,
 }
 
@@ -153,12 +129,8 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
             .map(|a| Slot {
                 servo: a.servo,
                 gains: a.gains,
-                phase: Phase::Enabling,
+                life: Life::Enabling,
                 last_torque: 0,
-                move_id: 0,
-                move_samples: 0,
-                record_samples: 0,
-                braking: None,
             })
             .collect();
         Ok(Self {
@@ -263,7 +235,7 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
             torque_actual: actual.1,
             latency_ns: info.latency_ns,
             state: self.slots[i].servo.state(),
-            move_id: self.slots[i].move_id,
+            move_id: self.slots[i].life.move_id(),
             saturated: out.saturated,
             drive_limit: out.drive_limit,
             missed,
@@ -271,28 +243,33 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
         self.telemetry.push(Telemetry::Sample(sample));
     }
 
-    fn end_move(&mut self, i: usize, end: MoveEnd) {
-        if self.slots[i].move_id != 0 {
-            let id = std::mem::take(&mut self.slots[i].move_id);
-            self.emit(i, AxisEvent::MoveEnded { id, end });
+    /// Axis `i`'s life after `event`; the recorded move the transition ended is reported
+    /// ended by `end`.
+    fn transition(&mut self, i: usize, event: Event, end: MoveEnd) {
+        let (life, ended) = self.slots[i].life.next(event);
+        self.slots[i].life = life;
+        if let Some(r) = ended {
+            self.emit(i, AxisEvent::MoveEnded { id: r.id, end });
         }
+    }
+
+    fn end_move(&mut self, i: usize, end: MoveEnd) {
+        self.transition(i, Event::MoveEnded, end);
     }
 
     /// Enter Fault from any source: axis `i`'s torque goes to 0 and its drive to Disable voltage
     /// in this cycle's RPDO1.
     fn enter_fault(&mut self, i: usize, fault: FaultKind) {
-        if self.slots[i].phase == Phase::Faulted {
+        if matches!(self.slots[i].life, Life::Faulted { .. }) {
             return;
         }
         let s = &mut self.slots[i];
         s.servo.fault(fault);
-        s.phase = Phase::Faulted;
         s.last_torque = 0;
-        s.braking = None;
         if self.host.drive(i).fault().is_none() {
             self.host.drive_mut(i).disable();
         }
-        self.end_move(i, MoveEnd::Fault(fault));
+        self.transition(i, Event::Fault(fault), MoveEnd::Fault(fault));
         self.emit(i, AxisEvent::Fault(fault));
         if !matches!(fault, FaultKind::PeerFault { .. }) && self.first_fault.is_none() {
             self.first_fault = Some(i as u8);
@@ -301,34 +278,15 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
 
     /// Why axis `i` cannot start a move now, if it cannot.
     fn cannot_move(&self, i: usize) -> Option<ServoRefusal> {
-        let s = &self.slots[i];
-        if let ServoState::Fault { fault } = s.servo.state() {
-            return Some(ServoRefusal::InFault(fault));
-        }
-        match s.braking {
-            Some((Brake::Peer(a), _)) => {
-                Some(ServoRefusal::InFault(FaultKind::PeerFault { axis: a }))
-            }
-            Some((Brake::Travel { limit, position }, _)) => {
-                Some(ServoRefusal::InFault(FaultKind::SoftLimit {
-                    limit,
-                    position,
-                }))
-            }
-            _ if self.shutdown || s.phase != Phase::Running => Some(ServoRefusal::NotRunning),
-            _ => None,
-        }
+        self.slots[i].life.refusal(self.shutdown)
     }
 
     /// A move (or identification move) axis `i`'s servo began towards `target`, or refused.
     fn started(&mut self, i: usize, r: Result<f64, ServoRefusal>, id: u64, record_samples: u64) {
         match r {
             Ok(target) => {
-                self.end_move(i, MoveEnd::Stopped);
-                let s = &mut self.slots[i];
-                s.move_id = id;
-                s.move_samples = 0;
-                s.record_samples = record_samples;
+                let wanted = record_samples;
+                self.transition(i, Event::MoveBegun { id, wanted }, MoveEnd::Stopped);
                 self.emit(i, AxisEvent::MoveStarted { id, target });
             }
             Err(e) => self.emit(i, AxisEvent::Refused(e)),
@@ -371,10 +329,10 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
                 }
             }
             AxisRequest::FaultReset => {
-                if self.slots[i].phase == Phase::Faulted {
+                if matches!(self.slots[i].life, Life::Faulted { .. }) {
                     self.host.drive_mut(i).fault_reset();
                     let _ = self.slots[i].servo.fault_reset();
-                    self.slots[i].phase = Phase::Resetting;
+                    self.slots[i].life = self.slots[i].life.next(Event::FaultReset).0;
                 }
             }
         }
@@ -440,26 +398,29 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
     }
 
     /// Begin braking axis `i` for `why` (if it runs and is not braking yet).
-    fn brake(&mut self, i: usize, why: Brake) {
+    fn brake(&mut self, i: usize, why: Cause) {
         let s = &mut self.slots[i];
-        if s.phase != Phase::Running || s.braking.is_some() {
+        if !matches!(s.life, Life::Running { .. }) {
             return;
         }
         s.servo.stop();
-        s.braking = Some((why, 0));
         match why {
-            Brake::Shutdown => {
+            Cause::Shutdown => {
+                self.transition(i, Event::Brake(why), MoveEnd::Shutdown);
+                let s = &self.slots[i];
                 let speed = s.servo.speed();
                 if s.moving() {
                     self.emit(i, AxisEvent::ShutdownBraking { speed });
                 }
             }
-            Brake::Peer(a) => {
-                self.end_move(i, MoveEnd::Fault(FaultKind::PeerFault { axis: a }));
+            Cause::Peer(a) => {
+                let fault = FaultKind::PeerFault { axis: a };
+                self.transition(i, Event::Brake(why), MoveEnd::Fault(fault));
                 self.emit(i, AxisEvent::PeerStopping { axis: a });
             }
-            Brake::Travel { limit, position } => {
-                self.end_move(i, MoveEnd::Fault(FaultKind::SoftLimit { limit, position }));
+            Cause::Travel { limit, position } => {
+                let fault = FaultKind::SoftLimit { limit, position };
+                self.transition(i, Event::Brake(why), MoveEnd::Fault(fault));
                 self.emit(i, AxisEvent::TravelStopping { limit, position });
             }
         }
@@ -470,12 +431,10 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
         let limit = (SHUTDOWN_BRAKE_LIMIT_S / self.period).ceil() as u64;
         let s = &mut self.slots[i];
         let moving = s.moving();
-        match &mut s.braking {
-            Some((_, cycles)) => {
-                *cycles += 1;
-                !moving || *cycles > limit
-            }
-            None => true,
+        s.life = s.life.next(Event::BrakeCycle).0;
+        match s.life {
+            Life::Braking { cycles, .. } => !moving || cycles > limit,
+            _ => true,
         }
     }
 
@@ -501,25 +460,25 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
         if let Some(f) = self.host.take_new_fault(i) {
             self.enter_fault(i, f.kind());
         }
-        match self.slots[i].phase {
-            Phase::Enabling => {
+        match self.slots[i].life {
+            Life::Enabling => {
                 if self.host.drive(i).mode() == HostMode::Running {
-                    self.slots[i].phase = Phase::Running;
+                    self.slots[i].life = self.slots[i].life.next(Event::DriveEnabled).0;
                     self.emit(i, AxisEvent::Enabled);
                 } else if let Err(f) = self.host.drive_mut(i).enable() {
                     self.enter_fault(i, f.kind());
                 }
             }
-            Phase::Resetting => {
+            Life::Resetting => {
                 let d = self.host.drive(i);
                 if d.mode() == HostMode::Disabled && d.fault().is_none() {
                     match self.host.drive_mut(i).enable() {
-                        Ok(()) => self.slots[i].phase = Phase::Enabling,
+                        Ok(()) => self.slots[i].life = self.slots[i].life.next(Event::DriveReset).0,
                         Err(f) => self.enter_fault(i, f.kind()),
                     }
                 }
             }
-            Phase::Running | Phase::Faulted => {}
+            Life::Running { .. } | Life::Braking { .. } | Life::Faulted { .. } => {}
         }
         let feedback = self.host.drive(i).feedback();
         let fresh = match &feedback {
@@ -527,13 +486,15 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
             _ => None,
         };
         let actual = self.actual(i, fresh);
-        if let (Phase::Faulted, Some(Feedback::Fresh(reading))) = (self.slots[i].phase, feedback) {
+        if let (Life::Faulted { .. }, Some(Feedback::Fresh(reading))) =
+            (self.slots[i].life, feedback)
+        {
             // Torque stays 0; stepping the servo keeps its position (and the status) current.
             let out = self.slots[i].servo.step(reading.position);
             self.push_sample(i, info, &out, 0.0, actual, false);
             return 0;
         }
-        if self.slots[i].phase != Phase::Running {
+        if !self.slots[i].life.closed_loop() {
             return 0;
         }
         // A missed exchange still advances the reference and the law one period, on the
@@ -566,18 +527,19 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
         if let Some((limit, position)) = out.travel_crossed {
             // Braked on the host-side ramp under the law (the servo already stops its
             // reference), then faulted below once it holds.
-            self.brake(i, Brake::Travel { limit, position });
+            self.brake(i, Cause::Travel { limit, position });
         }
         // A move ends with its stop, with its profile, or once its record has the samples asked
         // for — after this cycle's sample, which belongs to it. (While a shutdown brakes the
         // axis the move goes on; the shutdown ends it.)
-        let s = &mut self.slots[i];
-        if s.move_id != 0 && !self.shutdown {
-            s.move_samples += 1;
+        if self.slots[i].life.recording().is_some() && !self.shutdown {
+            let s = &mut self.slots[i];
+            s.life = s.life.next(Event::MoveSample).0;
             let holding = s.servo.state() == ServoState::Holding;
+            let recorded = s.life.recording().is_some_and(|r| r.samples >= r.wanted);
             if before == ServoState::Stopping && holding {
                 self.end_move(i, MoveEnd::Stopped);
-            } else if holding && s.move_samples >= s.record_samples {
+            } else if holding && recorded {
                 self.end_move(i, MoveEnd::Completed);
             }
         }
@@ -613,8 +575,8 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
         if self.shutdown {
             let mut all_braked = true;
             for i in 0..self.slots.len() {
-                if self.slots[i].phase == Phase::Running {
-                    self.brake(i, Brake::Shutdown);
+                if self.slots[i].life.closed_loop() {
+                    self.brake(i, Cause::Shutdown);
                     all_braked &= self.braked(i);
                 }
             }
@@ -629,7 +591,7 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
         });
         for i in 0..self.slots.len() {
             let torque = self.step_axis(i, info);
-            let torque = if self.slots[i].phase == Phase::Running {
+            let torque = if self.slots[i].life.closed_loop() {
                 torque
             } else {
                 0
@@ -639,30 +601,26 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
         // The fault policy, and the end of a peer's braking.
         if let (Some(a), FaultPolicy::StopAll) = (self.first_fault, self.policy) {
             for i in 0..self.slots.len() {
-                match self.slots[i].phase {
-                    Phase::Running => self.brake(i, Brake::Peer(a)),
-                    Phase::Enabling | Phase::Resetting => {
+                match self.slots[i].life {
+                    Life::Running { .. } | Life::Braking { .. } => self.brake(i, Cause::Peer(a)),
+                    Life::Enabling | Life::Resetting => {
                         self.enter_fault(i, FaultKind::PeerFault { axis: a })
                     }
-                    Phase::Faulted => {}
+                    Life::Faulted { .. } => {}
                 }
             }
         }
         for i in 0..self.slots.len() {
-            let fault = match self.slots[i].braking {
-                Some((Brake::Peer(a), _)) => FaultKind::PeerFault { axis: a },
-                Some((Brake::Travel { limit, position }, _)) => {
-                    FaultKind::SoftLimit { limit, position }
-                }
-                _ => continue,
+            let Life::Braking { brake, .. } = self.slots[i].life else {
+                continue;
             };
+            let Some(fault) = brake.fault() else { continue };
             if self.braked(i) {
+                // A crossing is this axis' own fault: enter_fault records it as this cycle's
+                // first, after this cycle's policy ran above (and the next cycle begins with
+                // none): the policy is not applied to a crossing's fault here.
                 self.enter_fault(i, fault);
                 self.slots[i].last_torque = 0;
-                if let (FaultKind::SoftLimit { .. }, None) = (fault, self.first_fault) {
-                    // A crossing is this axis' own fault: the policy applies to the others.
-                    self.first_fault = Some(i as u8);
-                }
             }
         }
         for i in 0..self.slots.len() {

@@ -1,4 +1,5 @@
-//! The axes under closed-loop control: the real-time cycle of all of them ([`cycle`]), the
+//! The axes under closed-loop control: the real-time cycle of all of them ([`cycle`], each axis'
+//! state and its transitions in `life`), the
 //! services' handle on each ([`handle`]), joined by the wait-free rings of [`crate::rt::handoff`]
 //! carrying the types of [`telemetry`]; the seam the services see ([`service`]: the [`Axis`]
 //! trait, [`AxisSet`] of named axes) and the planning of identification moves ([`excitation`]).
@@ -13,6 +14,7 @@
 pub mod cycle;
 pub mod excitation;
 pub mod handle;
+mod life;
 pub mod service;
 pub mod telemetry;
 
