@@ -22,7 +22,7 @@ use std::time::Duration;
 
 use thiserror::Error;
 
-use crate::axis::{AxisEvent, AxisRequest, CycleRequest, MoveEnd, Telemetry};
+use crate::axis::{AxisCycle, AxisEvent, AxisRequest, CycleRequest, MoveEnd, Telemetry};
 use crate::bus::memory::MemoryHub;
 use crate::bus::CanBus;
 use crate::canopen::NodeId;
@@ -30,7 +30,7 @@ use crate::compose::{self, AxisPlan, LoopPlan};
 use crate::config::Config;
 use crate::drive::DriveSettings;
 use crate::rotor::{run_nodes, FaultInjection, RotorNode, RotorSettings, RotorStats, Timing};
-use crate::rt::{self, Cycle, CycleControl, CycleInfo, RtConfig, RtReport};
+use crate::rt::{Clock, Cycle, CycleControl, CycleInfo, RtConfig, RtReport};
 use crate::servo::FaultKind;
 
 /// What to run.
@@ -152,6 +152,12 @@ pub enum BenchError {
 struct Counted<C> {
     inner: C,
     cycles: u64,
+}
+
+impl<B: CanBus, K: Clock> From<Counted<AxisCycle<B, K>>> for AxisCycle<B, K> {
+    fn from(c: Counted<AxisCycle<B, K>>) -> Self {
+        c.inner
+    }
 }
 
 impl<C: Cycle> Cycle for Counted<C> {
@@ -330,15 +336,14 @@ where
         overrun_limit: config.safety.overrun_limit,
         policy: Default::default(),
     };
-    let compose::Assembly { cycle, mut ends } = match compose::bring_up(host, &plans, loop_plan) {
+    let assembly = match compose::bring_up(host, &plans, loop_plan) {
         Ok(a) => a,
         Err(e) => {
             rotor.stop();
             return Err(BenchError::BringUp(e.to_string()));
         }
     };
-    let tel_rx = &mut ends.telemetry;
-    let requests = ends.requests.clone();
+    let requests = assembly.ends.requests.clone();
     let rt_config = RtConfig {
         priority: spec.priority,
         cpu: spec.cpu,
@@ -347,13 +352,8 @@ where
         cpu_dma_latency_us: Some(0),
         ..RtConfig::default()
     };
-    let handle = match rt::spawn(
-        rt_config,
-        Counted {
-            inner: cycle,
-            cycles: spec.cycles,
-        },
-    ) {
+    let cycles = spec.cycles;
+    let mut handle = match assembly.start_as(rt_config, |inner| Counted { inner, cycles }) {
         Ok(h) => h,
         Err(e) => {
             rotor.stop();
@@ -441,24 +441,23 @@ where
     };
     while !handle.is_finished() {
         std::thread::sleep(Duration::from_millis(2));
-        for tel in tel_rx.drain() {
+        for tel in handle.ends.telemetry.drain() {
             absorb(tel);
         }
     }
-    let joined = handle.join();
-    for tel in tel_rx.drain() {
-        absorb(tel);
-    }
-    let telemetry_dropped = tel_rx.dropped();
-    let (report, counted) = match joined {
+    let (report, stopped, mut ends) = match handle.join() {
         Ok(r) => r,
         Err(e) => {
             rotor.stop();
             return Err(BenchError::Rt(e.to_string()));
         }
     };
+    for tel in ends.telemetry.drain() {
+        absorb(tel);
+    }
+    let telemetry_dropped = ends.telemetry.dropped();
     // Leave the rotor as the daemon leaves a drive; a failure here does not spoil the figures.
-    let _ = compose::shut_down(counted.inner, spec.period);
+    let _ = stopped.shut_down(spec.period);
     let rotor_realtime = rotor.realtime;
     let rotor_stats = rotor.stop();
     Ok(AxisBenchReport {

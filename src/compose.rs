@@ -6,8 +6,17 @@
 //! joins their cores in one [`HostCore`] with the bus' filters for all of them, waits for a
 //! fresh heartbeat of every drive (the drives brought up first were not listened to while the
 //! others were), and builds each axis' law and servo from its configuration and what its drive
-//! reported. [`LoopEnds::handles`] (on [`Assembly`]`::ends`) then gives the services their handles once the RT thread
-//! runs. Not real-time: it blocks, allocates and logs.
+//! reported. Not real-time: it blocks, allocates and logs.
+//!
+//! The assembly's life is in its types, brought up → operational → stopped:
+//! - [`Assembly`] — brought up: the drives NMT Operational, not yet enabled; the cycle not yet
+//!   run (its zeros may still be set). [`Assembly::start`] hands the cycle to the RT thread.
+//! - [`Operational`] — the RT thread runs the cycle; [`Operational::handles`] gives the services
+//!   their handles. Nothing can step the cycle or touch the bus from here: the thread owns them.
+//!   [`Operational::join`] waits for the loop's end.
+//! - [`Stopped`] — the loop has ended (the thread joined, or a caller that stepped the cycle
+//!   itself is done: [`Stopped::stepped`]); it cannot be stepped. [`Stopped::shut_down`], the
+//!   one teardown, takes the drives back and stops each safely.
 //!
 //! Time is an input: [`bring_up_on`] takes the clock (any [`Clock`]) that the bring-up reads,
 //! that the cycle then reads, and on whose time line the bus waits — [`MonotonicClock`] with a
@@ -26,7 +35,10 @@ use crate::config::Config;
 use crate::control::{Gains, Law};
 use crate::drive::{pump, BringUpError, Drive, DriveInfo, DriveSettings, HostCore};
 use crate::limits::{AxisLimits, TorqueLimit, Travel};
-use crate::rt::{self, Clock, EventReceiver, MailboxWriter, MonotonicClock, RtStats};
+use crate::rt::{
+    self, Clock, Cycle, EventReceiver, MailboxWriter, MonotonicClock, RtConfig, RtError, RtHandle,
+    RtReport, RtStartup, RtStats,
+};
 use crate::servo::{Servo, ServoConfig};
 
 /// One axis to bring up: its name, its full configuration (law, plant, limits, drive) and the
@@ -79,12 +91,120 @@ pub enum ComposeError {
     Setup(String),
 }
 
-/// A loop ready to be handed to the RT thread, and the services' ends of its rings.
+/// A loop brought up, ready to be started ([`Assembly::start`]), and the services' ends of its
+/// rings. A caller that steps the cycle itself (the hardware-free rig, a replay) takes the
+/// fields apart and ends with [`Stopped::stepped`].
 pub struct Assembly<B: CanBus, C: Clock = MonotonicClock> {
-    /// The cycle (give it to [`rt::spawn`]).
+    /// The cycle, not yet run.
     pub cycle: AxisCycle<B, C>,
     /// The services' ends.
     pub ends: LoopEnds,
+}
+
+impl<B: CanBus + Send + 'static, C: Clock + Send + 'static> Assembly<B, C> {
+    /// Start the RT thread ([`rt::spawn`] with `config`) on the cycle: the loop is operational.
+    pub fn start(self, config: RtConfig) -> Result<Operational<B, C>, RtError> {
+        self.start_as(config, |cycle| cycle)
+    }
+
+    /// [`Assembly::start`] with the cycle inside `wrap` (a benchmark's count of cycles), which
+    /// gives it back when the loop ends.
+    pub fn start_as<W>(
+        self,
+        config: RtConfig,
+        wrap: impl FnOnce(AxisCycle<B, C>) -> W,
+    ) -> Result<Operational<B, C, W>, RtError>
+    where
+        W: Cycle + Send + 'static,
+        AxisCycle<B, C>: From<W>,
+    {
+        Ok(Operational {
+            rt: rt::spawn(config, wrap(self.cycle))?,
+            ends: self.ends,
+            cycle: std::marker::PhantomData,
+        })
+    }
+}
+
+/// A loop running on its RT thread (as `W`, the cycle or a wrapper of it), and the services'
+/// ends of its rings.
+pub struct Operational<B: CanBus, C: Clock = MonotonicClock, W = AxisCycle<B, C>> {
+    rt: RtHandle<W>,
+    /// The services' ends.
+    pub ends: LoopEnds,
+    cycle: std::marker::PhantomData<fn() -> AxisCycle<B, C>>,
+}
+
+impl<B: CanBus, C: Clock, W> Operational<B, C, W>
+where
+    AxisCycle<B, C>: From<W>,
+{
+    /// How the RT thread was set up, with the warnings to report.
+    pub fn startup(&self) -> &RtStartup {
+        self.rt.startup()
+    }
+
+    /// The RT thread's live statistics.
+    pub fn stats(&self) -> &Arc<RtStats> {
+        self.rt.stats()
+    }
+
+    /// The services' handles on the running loop ([`LoopEnds::handles`]). Call once: the gains
+    /// mailboxes' writers move into the handles.
+    pub fn handles(&mut self) -> Handles {
+        let stats = self.rt.stats().clone();
+        self.ends.handles(&stats)
+    }
+
+    /// Has the loop ended (its cycle returned [`rt::CycleControl::Stop`], or it failed)?
+    pub fn is_finished(&self) -> bool {
+        self.rt.is_finished()
+    }
+
+    /// Ask the loop to end after its current cycle (without the cycle's graceful shutdown:
+    /// that is a [`CycleRequest::Shutdown`]).
+    pub fn stop(&self) {
+        self.rt.stop()
+    }
+
+    /// Wait for the loop to end: its report, the stopped loop (to shut down) and the services'
+    /// ends (the telemetry still to drain).
+    pub fn join(self) -> Result<(RtReport, Stopped<B, C>, LoopEnds), RtError> {
+        let (report, cycle) = self.rt.join()?;
+        Ok((
+            report,
+            Stopped {
+                cycle: cycle.into(),
+            },
+            self.ends,
+        ))
+    }
+}
+
+/// A loop that has ended: it cannot be stepped; [`Stopped::shut_down`] takes the drives back.
+pub struct Stopped<B: CanBus, C: Clock = MonotonicClock> {
+    cycle: AxisCycle<B, C>,
+}
+
+impl<B: CanBus, C: Clock + Clone> Stopped<B, C> {
+    /// The loop of a caller that stepped `cycle` itself (no RT thread), once it is done with it.
+    pub fn stepped(cycle: AxisCycle<B, C>) -> Self {
+        Self { cycle }
+    }
+
+    /// The one teardown: take the drives back and stop each safely ([`Drive::safe_stop`]:
+    /// torque 0 with Quick stop, Disable voltage, the drive's consumer of the host heartbeat
+    /// disarmed, NMT pre-operational), in cycles of `period` on the cycle's own clock. Every
+    /// drive is stopped even when one fails; the result of each, in the axes' order.
+    pub fn shut_down(self, period: Duration) -> Vec<Result<(), BringUpError>> {
+        let clock = self.cycle.clock().clone();
+        let now = || Duration::from_nanos(clock.now_ns());
+        let (mut bus, host) = self.cycle.into_parts();
+        host.into_drives()
+            .into_iter()
+            .map(|core| Drive::from_core(core, &mut bus).safe_stop(now, period))
+            .collect()
+    }
 }
 
 /// The services' ends of an assembled loop.
@@ -264,24 +384,6 @@ pub fn bring_up_on<B: CanBus, C: Clock>(
             names: plans.iter().map(|p| p.name.clone()).collect(),
         },
     })
-}
-
-/// The one teardown of a loop that has ended (the RT thread joined, or a rig done stepping):
-/// take the drives back from `cycle` and stop each safely ([`Drive::safe_stop`]: torque 0 with
-/// Quick stop, Disable voltage, the drive's consumer of the host heartbeat disarmed, NMT
-/// pre-operational), in cycles of `period` on the cycle's own clock. Every drive is stopped even
-/// when one fails; the result of each, in the axes' order.
-pub fn shut_down<B: CanBus, C: Clock + Clone>(
-    cycle: AxisCycle<B, C>,
-    period: Duration,
-) -> Vec<Result<(), BringUpError>> {
-    let clock = cycle.clock().clone();
-    let now = || Duration::from_nanos(clock.now_ns());
-    let (mut bus, host) = cycle.into_parts();
-    host.into_drives()
-        .into_iter()
-        .map(|core| Drive::from_core(core, &mut bus).safe_stop(now, period))
-        .collect()
 }
 
 /// Listen until every drive's heartbeat was heard again (within each one's boot timeout): a

@@ -422,8 +422,8 @@ fn shutdown_brakes_for_the_ramp_time_of_the_cruise_speed() {
     assert_eq!(r.host_view().1, 0x0000);
 }
 
-/// The one teardown (`compose::shut_down`, as the daemon and the benchmark end): after the loop's
-/// shutdown, every drive is taken back and stopped: out of Operation enabled, its consumer of
+/// The one teardown (`compose::Stopped::shut_down`, as the daemon and the benchmark end): after
+/// the loop's shutdown, every drive is taken back and stopped: out of Operation enabled, its consumer of
 /// the host heartbeat disarmed (0x1016:1 = 0, so that the host's silence does not fault it), in
 /// NMT pre-operational. Then the host is silent for 10 s of simulated time — 33 heartbeat
 /// timeouts of the disarmed consumer — and no drive faults.
@@ -449,7 +449,7 @@ fn shut_down_leaves_every_drive_stopped_and_unwatched() {
     }
     let rig::Rig { cycle, sim, .. } = r;
     let period = Duration::from_secs_f64(c.controller.period);
-    let stopped = fracaxis::compose::shut_down(cycle, period);
+    let stopped = fracaxis::compose::Stopped::stepped(cycle).shut_down(period);
     assert_eq!(stopped.len(), 2);
     for (i, s) in stopped.iter().enumerate() {
         assert!(s.is_ok(), "axis {i}: {s:?}");

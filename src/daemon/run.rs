@@ -3,15 +3,19 @@
 //! 1. Load and validate the configuration; set up logging; the gains must pass the gain gate
 //!    (continuous and sampled loop stable, M_s within `[safety].max_sensitivity`).
 //! 2. Open the CAN interface and bring the drive up (SDO configuration, PDO mapping, NMT start).
-//! 3. Build the law and the servo, start the SCHED_FIFO thread with the [`AxisCycle`].
+//! 3. Build the law and the servo ([`compose::bring_up`]: the loop brought up), start the
+//!    SCHED_FIFO thread with the [`crate::axis::AxisCycle`] ([`compose::Assembly::start`]: the
+//!    loop operational).
 //! 4. On one tokio thread: the control socket, the telemetry pump (status, move records, log
 //!    lines of the RT side's events), the systemd notifications and watchdog, and the signals
 //!    ([`Supervisor`]) — SIGHUP starts a review of the file (the same gate) on a thread of its
 //!    own, so that this thread keeps pinging the watchdog and answering the socket however long
 //!    the gate takes, and hands valid gains to the loop when the verdict comes; SIGTERM/SIGINT
 //!    shut down.
-//! 5. Shutdown: the loop sends torque 0 with Disable voltage and ends; the drive is put into NMT
-//!    pre-operational; open records are closed; the loop's figures are logged and written.
+//! 5. Shutdown: the loop sends torque 0 with Disable voltage and ends
+//!    ([`compose::Operational::join`]: the loop stopped); the drive is put into NMT
+//!    pre-operational ([`compose::Stopped::shut_down`]); open records are closed; the loop's
+//!    figures are logged and written.
 //!
 //! Everything here runs outside the real-time thread; it never touches the bus while the loop
 //! runs.
@@ -24,7 +28,7 @@ use thiserror::Error;
 use tokio::signal::unix::{signal, SignalKind};
 
 use crate::axis::service::{Axis, AxisSet};
-use crate::axis::{AxisCycle, AxisEvent, AxisHandle, FaultPolicy, MoveEnd, Telemetry};
+use crate::axis::{AxisEvent, AxisHandle, FaultPolicy, MoveEnd, Telemetry};
 use crate::bus::socketcan::SocketCanBus;
 use crate::compose::{self, AxisPlan, ComposeError, LoopPlan};
 use crate::config::AxisSetup;
@@ -38,7 +42,7 @@ use crate::daemon::reload::gain_gate;
 use crate::daemon::reload::{
     verdict_reply, Asked, AxisReload, FileVerdict, ReloadAsk, ReloadAsks, Reviews,
 };
-use crate::rt::{self, EventReceiver, MonotonicClock, RtConfig, RtReport};
+use crate::rt::{self, EventReceiver, RtConfig, RtReport};
 use crate::servo::FaultKind;
 
 /// Why the daemon could not start or ended badly.
@@ -170,12 +174,9 @@ pub fn run(path: &Path) -> Result<(), RunError> {
             }
         }
     }
-    let compose::Assembly {
-        mut cycle,
-        mut ends,
-    } = assembly;
+    let mut assembly = assembly;
     for (i, (&zero, label)) in zeros.iter().zip(&labels).enumerate() {
-        cycle.keep_zero(i, zero);
+        assembly.cycle.keep_zero(i, zero);
         if zero != 0.0 {
             tracing::info!(axis = %label, zero, "zero kept from an earlier `ctl home`: the drive's position {zero} rad counts as 0");
         }
@@ -192,19 +193,21 @@ pub fn run(path: &Path) -> Result<(), RunError> {
         cpu_dma_latency_us: shared.rt.cpu_dma_latency_us,
         ..RtConfig::default()
     };
-    let rt_handle = rt::spawn(rt_config, cycle).map_err(|e| RunError::Rt(e.to_string()))?;
-    let startup = rt_handle.startup();
+    let mut operational = assembly
+        .start(rt_config)
+        .map_err(|e| RunError::Rt(e.to_string()))?;
+    let handles = operational.handles();
+    let startup = operational.startup();
     for w in &startup.warnings {
         tracing::warn!("REAL-TIME NOT GUARANTEED: {w}");
     }
-    let handles = ends.handles(rt_handle.stats());
     for ((a, label), h) in axes.iter().zip(&labels).zip(&handles.axes) {
         tracing::info!(axis = %label, gains = ?a.config.controller.gains, realtime = startup.realtime, policy = ?startup.policy, priority = startup.priority, memory_locked = startup.memory_locked, "control loop running");
         h.note_zero(zeros[h.index() as usize]);
         h.set_ring_span(ring_seconds(&a.config.daemon));
         h.set_identify_limits(identify_limits(
             &a.config,
-            &ends.drives[h.index() as usize],
+            &operational.ends.drives[h.index() as usize],
         )?);
     }
     let set = AxisSet::new(
@@ -219,7 +222,7 @@ pub fn run(path: &Path) -> Result<(), RunError> {
         .enable_all()
         .build()
         .map_err(|e| RunError::Io(format!("cannot start the services' runtime: {e}")))?;
-    let telemetry = std::mem::replace(&mut ends.telemetry, rt::event_queue(1).1);
+    let telemetry = std::mem::replace(&mut operational.ends.telemetry, rt::event_queue(1).1);
     let services = runtime.block_on(services(
         &axes,
         &labels,
@@ -227,20 +230,22 @@ pub fn run(path: &Path) -> Result<(), RunError> {
         &handles.axes,
         set,
         telemetry,
-        &rt_handle,
+        &operational,
     ));
     // Whatever ended the services, end the loop (brake, torque 0, disable) and take the drives
     // back.
-    if !rt_handle.is_finished() {
+    if !operational.is_finished() {
         handles.axes[0].request_shutdown();
         let give_up = rt::monotonic() + Duration::from_secs(6);
-        while !rt_handle.is_finished() && rt::monotonic() < give_up {
+        while !operational.is_finished() && rt::monotonic() < give_up {
             std::thread::sleep(Duration::from_millis(5));
         }
-        rt_handle.stop();
+        operational.stop();
     }
-    let (report, cycle) = rt_handle.join().map_err(|e| RunError::Rt(e.to_string()))?;
-    for (stopped, label) in compose::shut_down(cycle, period).into_iter().zip(&labels) {
+    let (report, stopped, _) = operational
+        .join()
+        .map_err(|e| RunError::Rt(e.to_string()))?;
+    for (stopped, label) in stopped.shut_down(period).into_iter().zip(&labels) {
         if let Err(e) = stopped {
             tracing::error!(axis = %label, "safe stop: {e}");
         }
@@ -337,7 +342,7 @@ async fn services(
     handles: &[Arc<AxisHandle>],
     set: AxisSet,
     mut telemetry: EventReceiver<Telemetry>,
-    rt_handle: &rt::RtHandle<AxisCycle<SocketCanBus, MonotonicClock>>,
+    operational: &compose::Operational<SocketCanBus>,
 ) -> Result<ServicesEnd, RunError> {
     let notifier = Notifier::from_env();
     let shared = axes[0].config.clone();
@@ -420,7 +425,7 @@ async fn services(
                     h.note_dropped(telemetry.dropped());
                     write_flights(f, h, label, false);
                 }
-                if rt_handle.is_finished() {
+                if operational.is_finished() {
                     Some(if stopping {
                         Ok(())
                     } else {
