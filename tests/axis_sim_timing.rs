@@ -797,3 +797,83 @@ fn homing_that_does_not_complete_times_out_at_exactly_the_homing_timeout() {
         }
     }
 }
+
+/// Two axes, axis 1 with a soft travel limit its move overshoots (the PID's overshoot of a 10 rad
+/// move, from the sampled simulation of the same axis: the limit halfway into it). Axis 1 brakes
+/// at the crossing and then faults with `SoftLimit`; a soft-limit fault is a fault like any
+/// other, so by the default policy axis 0, still cruising to 300 rad, is braked and faulted with
+/// the peer fault naming axis 1 — and with `this-axis` it runs on and completes its move.
+#[test]
+fn a_soft_limit_fault_on_one_axis_stops_the_other_by_default() {
+    use fracaxis::sim::{simulate, SimSpec};
+    let c = preset("pid.toml");
+    let target = 10.0;
+    let mut limited = c.clone();
+    limited.trajectory.as_mut().unwrap().distance = target;
+    let trace = simulate(&SimSpec::as_driven(&limited).unwrap(), true)
+        .unwrap()
+        .trace;
+    let peak = trace.iter().map(|s| s.theta).fold(f64::MIN, f64::max);
+    assert!(
+        peak > target + 0.05,
+        "the PID overshoots {target} rad: {peak}"
+    );
+    limited.safety.max_position = Some(target + 0.5 * (peak - target));
+    limited.safety.min_position = Some(-1.0);
+    for policy in [FaultPolicy::StopAll, FaultPolicy::ThisAxis] {
+        let specs = [
+            AxisSpec::new(&c, FaultInjection::default()),
+            AxisSpec::new(&limited, FaultInjection::default()),
+        ];
+        let mut r = rig_on(Sim::new(), &specs, policy).unwrap();
+        let ev = events(&mut r, 100);
+        assert_eq!(ev.iter().filter(|e| e.2 == AxisEvent::Enabled).count(), 2);
+        let mut moves = MoveSet {
+            moves: [None; fracaxis::axis::MAX_AXES],
+            together: false,
+        };
+        moves.moves[0] = Some(SetMove {
+            target: 300.0,
+            id: 1,
+            record_samples: 0,
+        });
+        moves.moves[1] = Some(SetMove {
+            target,
+            id: 2,
+            record_samples: 0,
+        });
+        assert!(r.requests.push_cycle(CycleRequest::Moves(moves)));
+        let ev = events(&mut r, 600);
+        let f = faults_of(&ev);
+        let crossing = ev
+            .iter()
+            .find(|e| e.1 == 1 && matches!(e.2, AxisEvent::TravelStopping { .. }))
+            .unwrap_or_else(|| panic!("axis 1 crosses its limit: {ev:?}"));
+        assert!(
+            matches!(f[0], (k, 1, FaultKind::SoftLimit { .. }) if k >= crossing.0),
+            "{policy:?}: {f:?}"
+        );
+        let end_0 = ev.iter().find_map(|e| match e.2 {
+            AxisEvent::MoveEnded { id: 1, end } if e.1 == 0 => Some(end),
+            _ => None,
+        });
+        match policy {
+            FaultPolicy::StopAll => {
+                assert!(
+                    ev.iter()
+                        .any(|e| e.1 == 0 && e.2 == AxisEvent::PeerStopping { axis: 1 }),
+                    "axis 0 brakes: {ev:?}"
+                );
+                assert_eq!(f.len(), 2, "{f:?}");
+                assert_eq!((f[1].1, f[1].2), (0, FaultKind::PeerFault { axis: 1 }));
+                assert!(f[1].0 > f[0].0, "braked first: {f:?}");
+                let peer = FaultKind::PeerFault { axis: 1 };
+                assert_eq!(end_0, Some(MoveEnd::Fault(peer)));
+            }
+            FaultPolicy::ThisAxis => {
+                assert_eq!(f.len(), 1, "{f:?}");
+                assert_eq!(end_0, Some(MoveEnd::Completed), "axis 0 runs on: {ev:?}");
+            }
+        }
+    }
+}

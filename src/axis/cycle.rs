@@ -276,6 +276,24 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
         }
     }
 
+    /// `[daemon].fault_policy` for this cycle's first fault, if any: with stop-all every axis
+    /// that runs begins braking (to fault with the peer fault when it has), one that is not yet
+    /// running faults at once. Idempotent: an axis braking or faulted already is left as it is.
+    fn apply_fault_policy(&mut self) {
+        let (Some(a), FaultPolicy::StopAll) = (self.first_fault, self.policy) else {
+            return;
+        };
+        for i in 0..self.slots.len() {
+            match self.slots[i].life {
+                Life::Running { .. } | Life::Braking { .. } => self.brake(i, Cause::Peer(a)),
+                Life::Enabling | Life::Resetting => {
+                    self.enter_fault(i, FaultKind::PeerFault { axis: a })
+                }
+                Life::Faulted { .. } => {}
+            }
+        }
+    }
+
     /// Why axis `i` cannot start a move now, if it cannot.
     fn cannot_move(&self, i: usize) -> Option<ServoRefusal> {
         self.slots[i].life.refusal(self.shutdown)
@@ -610,30 +628,23 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
             self.slots[i].last_torque = torque;
         }
         // The fault policy, and the end of a peer's braking.
-        if let (Some(a), FaultPolicy::StopAll) = (self.first_fault, self.policy) {
-            for i in 0..self.slots.len() {
-                match self.slots[i].life {
-                    Life::Running { .. } | Life::Braking { .. } => self.brake(i, Cause::Peer(a)),
-                    Life::Enabling | Life::Resetting => {
-                        self.enter_fault(i, FaultKind::PeerFault { axis: a })
-                    }
-                    Life::Faulted { .. } => {}
-                }
-            }
-        }
+        self.apply_fault_policy();
         for i in 0..self.slots.len() {
             let Life::Braking { brake, .. } = self.slots[i].life else {
                 continue;
             };
             let Some(fault) = brake.fault() else { continue };
             if self.braked(i) {
-                // A crossing is this axis' own fault: enter_fault records it as this cycle's
-                // first, after this cycle's policy ran above (and the next cycle begins with
-                // none): the policy is not applied to a crossing's fault here.
+                // A crossing's brake has ended: its fault is this axis' own, recorded as this
+                // cycle's first fault if none was (a peer's braking end is a peer fault, which
+                // is not).
                 self.enter_fault(i, fault);
                 self.slots[i].last_torque = 0;
             }
         }
+        // A crossing's fault entered just now is a fault like any other: the policy applies to
+        // it in this cycle (the others begin braking; their braking is counted from the next).
+        self.apply_fault_policy();
         for i in 0..self.slots.len() {
             self.host.command(i, self.slots[i].last_torque);
         }
