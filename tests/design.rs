@@ -276,3 +276,74 @@ fn the_check_refuses_an_unstable_design_and_one_with_too_little_margin() {
     assert_eq!(g["gate"]["admitted"], false);
     assert!(!stderr.is_empty());
 }
+
+/// config/two-mass.toml's resonance from its own numbers, by hand: √(k(1/J_m + 1/J_l))/2π with
+/// J_m = J − J_l (the file's values, not the code's).
+fn two_mass_resonance_hz() -> f64 {
+    let (j, jl, k): (f64, f64, f64) = (1.04e-3, 0.74e-3, 190.0);
+    (k * (1.0 / (j - jl) + 1.0 / jl)).sqrt() / (2.0 * std::f64::consts::PI)
+}
+
+#[test]
+fn design_adds_a_notch_at_the_two_mass_resonance_that_lowers_ms_and_the_gate_admits() {
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("design-notch");
+    let _ = std::fs::remove_dir_all(&dir);
+    let v = design_on(
+        "config/two-mass.toml",
+        &["--crossover", "35", "--out", dir.to_str().unwrap()],
+    );
+    let n = &v["notch"];
+    assert_eq!(n["added"], true, "{v}");
+    let fr = two_mass_resonance_hz();
+    let f = n["frequency"].as_f64().unwrap();
+    assert!(
+        (f - fr).abs() < 0.01 * fr,
+        "notch {f} Hz, resonance {fr} Hz"
+    );
+    let depth = n["depth"].as_f64().unwrap();
+    assert!((-40.0..=-3.0).contains(&depth), "depth {depth} dB");
+    // The PID designed with the notch: its M_s lower with the notch than without, on the same gains.
+    let pid = &v["runs"][0];
+    assert_eq!(pid["config"], "pid");
+    let with = pid["sampled"]["ms"].as_f64().unwrap();
+    let without = pid["sampled_without_notch"]["ms"].as_f64().unwrap();
+    assert!(
+        with < without,
+        "M_s {with} with the notch, {without} without"
+    );
+    // The written config carries the notch, and the daemon's gate admits it.
+    let written = dir.join("pid.toml");
+    let text = std::fs::read_to_string(&written).unwrap();
+    let table: toml::Table = toml::from_str(&text).unwrap();
+    let notch = &table["controller"]["filter"]["notch"][0];
+    assert!(
+        (notch["frequency"].as_float().unwrap() - fr).abs() < 0.01 * fr,
+        "{text}"
+    );
+    let (ok, report, err) = check(&written);
+    assert!(ok, "gate refused {}: {err} {report}", written.display());
+    // Without the notch written, the same gains give the gate a larger M_s (the gate's own figure).
+    let mut bare = table.clone();
+    bare["controller"]
+        .as_table_mut()
+        .unwrap()
+        .remove("filter")
+        .unwrap();
+    let bare_path = dir.join("pid-without-notch.toml");
+    std::fs::write(&bare_path, toml::to_string(&bare).unwrap()).unwrap();
+    let (_, bare_report, _) = check(&bare_path);
+    let ms = |r: &serde_json::Value| -> f64 {
+        r.pointer("/sampled/ms")
+            .and_then(|x| x.as_f64())
+            .unwrap_or_else(|| panic!("no sampled M_s in {r}"))
+    };
+    assert!(ms(&report) < ms(&bare_report), "{report} vs {bare_report}");
+}
+
+#[test]
+fn design_adds_no_notch_on_a_rigid_plant() {
+    let v = design(&["--crossover", "35"]);
+    assert_eq!(v["notch"]["added"], false, "{v}");
+    assert!(v["notch"]["why"].as_str().unwrap().contains("rigid"), "{v}");
+    assert!(v["runs"][0]["sampled_without_notch"].is_null(), "{v}");
+}

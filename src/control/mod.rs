@@ -13,6 +13,7 @@ pub mod gl;
 mod gl_tail;
 pub mod law;
 pub mod loop_input;
+pub mod notch_rule;
 mod numeric;
 pub(crate) mod rules;
 pub mod sampled;

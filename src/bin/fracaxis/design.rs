@@ -3,13 +3,15 @@
 use std::path::PathBuf;
 
 use fracaxis::control::design::{admitted_rho, design_pid, fractional_admitted, DesignSpec};
+use fracaxis::control::filter::{FilterSpec, Notch, MAX_NOTCHES};
+use fracaxis::control::notch_rule::{propose_notch, NotchProposal};
 use fracaxis::control::sampled::torque_delay;
 use fracaxis::control::tuning::{rho_max, tune};
 use fracaxis::control::{
     gate, Criterion, Gains, GateRefusal, LoopTiming, SampledLoop, SampledReport, TuneSpec,
 };
 
-use crate::configs::write_with_gains;
+use crate::configs::write_with_gains_and_filter;
 use crate::output::{ensure_dir, gains_json, gains_line, AxisChoice, CliResult};
 
 /// Design a PID for the configuration's `[plant]` on the loop as it runs, then PII½DD½ C_H and
@@ -31,6 +33,15 @@ use crate::output::{ensure_dir, gains_json, gains_line, AxisChoice, CliResult};
 /// gate's verdict — `fracaxis run` and a SIGHUP reload admit a gain set only if the continuous
 /// loop is stable, the sampled loop (with `[controller].memory` taps) is stable and its M_s ≤
 /// `[safety].max_sensitivity`.
+///
+/// A notch for the load's resonance: when `[plant.load]` puts a resonance below 0.9 × Nyquist
+/// that lifts the plant more than 3 dB above the rigid one, design adds a `[controller.filter]`
+/// notch at f_r = √(k(1/J_m + 1/J_l))/2π, as deep as that lift (so |L| at the resonance is no
+/// higher than the rigid loop's; within −40…−3 dB) and twice the mode's half-power band wide
+/// (4ζ_r f_r, at least f_r/10), and designs the gains with it in the loop; it prints the notch
+/// and each design's margins and M_s without it. A filter already in the config is kept: if one
+/// of its notches covers f_r nothing is added, else the notch is added to it (said so either
+/// way). --no-notch designs with the config's filter as it is.
 ///
 /// With --out DIR: pid.toml, piidd-h.toml, piidd-l.toml (the input's other tables kept, the
 /// gate's verdict in each header), ready for `fracaxis sim`, `bode`, `stability`. When the ρ rule
@@ -60,6 +71,9 @@ pub struct Args {
     /// largest ρ found that it does).
     #[arg(long, value_name = "RHO")]
     rho: Option<f64>,
+    /// Do not add a notch for `[plant.load]`'s resonance (the config's filter is used as it is).
+    #[arg(long)]
+    no_notch: bool,
     /// Print one JSON object.
     #[arg(long)]
     json: bool,
@@ -87,6 +101,81 @@ struct Design {
     report: SampledReport,
     /// `None`: admitted; else why the daemon would refuse it.
     refusal: Option<GateRefusal>,
+    /// The same gains on the loop without the notch added (`None`: no notch added).
+    without: Option<SampledReport>,
+}
+
+/// What design did about a notch for the resonance.
+enum NotchChoice {
+    /// Added to the config's filter (possibly empty).
+    Added(NotchProposal),
+    /// Not added, and why.
+    NotAdded(String),
+}
+
+fn notch_line(n: &Notch) -> String {
+    format!(
+        "notch {:.3} Hz, depth {:.2} dB, width {:.3} Hz",
+        n.frequency,
+        n.depth_db,
+        n.width_hz()
+    )
+}
+
+fn filter_line(f: &FilterSpec) -> String {
+    let mut parts: Vec<String> = f.notches().map(notch_line).collect();
+    if let Some(lp) = f.lowpass() {
+        parts.push(format!("low-pass {lp} Hz"));
+    }
+    if parts.is_empty() {
+        "none".into()
+    } else {
+        parts.join("; ")
+    }
+}
+
+/// The filter to design with: the config's, plus the proposed notch where the rule gives one
+/// and the config's filter does not already cover the resonance.
+fn choose_filter(
+    config: &fracaxis::config::Config,
+    plant: &fracaxis::plant::Plant,
+    no_notch: bool,
+) -> Result<(FilterSpec, NotchChoice), Box<dyn std::error::Error>> {
+    let c = &config.controller;
+    let existing = c.filter;
+    if no_notch {
+        return Ok((existing, NotchChoice::NotAdded("--no-notch".into())));
+    }
+    let p = match propose_notch(plant, &config.plant_dynamics, c.period) {
+        Ok(p) => p,
+        Err(why) => return Ok((existing, NotchChoice::NotAdded(why.to_string()))),
+    };
+    let fr = p.notch.frequency;
+    if let Some(n) = existing
+        .notches()
+        .find(|n| (n.frequency - fr).abs() <= 0.5 * n.width_hz())
+    {
+        return Ok((
+            existing,
+            NotchChoice::NotAdded(format!(
+                "the config's {} covers the resonance at {fr:.3} Hz: kept as it is, none added",
+                notch_line(n)
+            )),
+        ));
+    }
+    let mut notches: Vec<Notch> = existing.notches().copied().collect();
+    if notches.len() >= MAX_NOTCHES {
+        return Ok((
+            existing,
+            NotchChoice::NotAdded(format!(
+                "the config's filter already has {MAX_NOTCHES} notches (the most): none added for the resonance at {fr:.3} Hz"
+            )),
+        ));
+    }
+    notches.push(p.notch);
+    let filter = FilterSpec::new(&notches, existing.lowpass())?;
+    filter.check(c.period)?;
+    Ok((filter, NotchChoice::Added(p)))
 }
 
 pub fn run(a: Args) -> CliResult {
@@ -95,11 +184,12 @@ pub fn run(a: Args) -> CliResult {
     let c = &config.controller;
     let delay = torque_delay(config.drive.torque_apply);
     let max_ms = config.safety.max_sensitivity;
+    let (filter, notch) = choose_filter(&config, &plant, a.no_notch)?;
     let timing = LoopTiming {
         period: c.period,
         memory: c.memory,
         torque_delay: delay,
-        filter: c.filter,
+        filter,
         dynamics: config.plant_dynamics,
     };
     let spec = DesignSpec {
@@ -112,9 +202,28 @@ pub fn run(a: Args) -> CliResult {
         // Without --rho the ρ falls back below (admitted_rho); the scan judges crossovers alike.
         rho_fallback: a.rho.is_none(),
         dynamics: config.plant_dynamics,
-        filter: c.filter,
+        filter,
     };
-    let d = design_pid(&plant, c.period, delay, &spec)?;
+    let notch_text = match &notch {
+        NotchChoice::Added(p) => format!(
+            "notch added for the load's resonance (ω_r = {:.2} rad/s, ζ_r = {:.4}, {:.2} dB above the rigid plant there): {}; the filter designed with: {}{}",
+            p.resonance,
+            p.damping_ratio,
+            p.peak_db,
+            notch_line(&p.notch),
+            filter_line(&filter),
+            if c.filter.is_none() {
+                String::new()
+            } else {
+                format!(" (the config's {} kept)", filter_line(&c.filter))
+            }
+        ),
+        NotchChoice::NotAdded(why) => {
+            format!("no notch added: {why}; filter: {}", filter_line(&filter))
+        }
+    };
+    let d =
+        design_pid(&plant, c.period, delay, &spec).map_err(|e| format!("{e} ({notch_text})"))?;
     // ρ: as asked; else the paper's where the gate admits its designs; else one it admits.
     let (rho, rho_choice) = match a.rho {
         Some(r) => (r, None),
@@ -135,11 +244,19 @@ pub fn run(a: Args) -> CliResult {
             None => (PAPER_RHO, None),
         },
     };
+    let sampled =
+        |g: &Gains, f: &FilterSpec| -> Result<SampledReport, Box<dyn std::error::Error>> {
+            Ok(SampledLoop::new(g, &plant, c.period, c.memory, delay)?
+                .with_filter(f)?
+                .with_dynamics(&config.plant_dynamics)?
+                .report())
+        };
     let judge = |file, name: String, g: Gains| -> Result<Design, Box<dyn std::error::Error>> {
-        let report = SampledLoop::new(&g, &plant, c.period, c.memory, delay)?
-            .with_filter(&c.filter)?
-            .with_dynamics(&config.plant_dynamics)?
-            .report();
+        let report = sampled(&g, &filter)?;
+        let without = match notch {
+            NotchChoice::Added(_) => Some(sampled(&g, &c.filter)?),
+            NotchChoice::NotAdded(_) => None,
+        };
         let refusal = gate(&g, &plant, timing, max_ms).err();
         Ok(Design {
             file,
@@ -147,6 +264,7 @@ pub fn run(a: Args) -> CliResult {
             gains: g,
             report,
             refusal,
+            without,
         })
     };
     let mut designs = vec![judge("pid", "PID (designed)".into(), Gains::Pid(d.gains))?];
@@ -197,8 +315,14 @@ pub fn run(a: Args) -> CliResult {
                 format!("rule: {rule}"),
                 format!("gate: {}", verdict(x)),
             ];
+            let mut header = header;
+            header.push(format!("filter: {notch_text}"));
             let path = dir.join(format!("{}.toml", x.file));
-            write_with_gains(&config, &x.gains, &x.name, &header, &path)?;
+            let f = match notch {
+                NotchChoice::Added(_) => Some(&filter),
+                NotchChoice::NotAdded(_) => None,
+            };
+            write_with_gains_and_filter(&config, &x.gains, f, &x.name, &header, &path)?;
             written.push(path.display().to_string());
         }
     }
@@ -213,6 +337,7 @@ pub fn run(a: Args) -> CliResult {
                 serde_json::json!({
                     "config": x.file, "label": x.name, "gains": gains_json(&x.gains),
                     "sampled": report_json(&x.report),
+                    "sampled_without_notch": x.without.as_ref().map(report_json),
                     "gate": {"admitted": x.refusal.is_none(), "refusal": x.refusal.as_ref().map(|r| r.to_string())},
                 })
             })
@@ -223,10 +348,19 @@ pub fn run(a: Args) -> CliResult {
                 "crossover": d.crossover, "phase_margin": d.phase_margin_deg,
                 "corner_ratio": a.corner_ratio, "rho": rho, "rho_choice": rho_choice,
                 "runs": runs, "rho_rule_error": rho_error, "written": written,
+                "notch": match &notch {
+                    NotchChoice::Added(p) => serde_json::json!({
+                        "added": true, "frequency": p.notch.frequency, "depth": p.notch.depth_db,
+                        "width": p.notch.width_hz(), "resonance": p.resonance,
+                        "damping_ratio": p.damping_ratio, "peak_db": p.peak_db,
+                    }),
+                    NotchChoice::NotAdded(why) => serde_json::json!({"added": false, "why": why}),
+                },
             })
         );
     } else {
         println!("rule: {rule}");
+        println!("{notch_text}");
         if let Some(note) = &rho_choice {
             println!("{note}");
         }
@@ -252,6 +386,17 @@ pub fn run(a: Args) -> CliResult {
                 },
                 gains_line(&x.gains)
             );
+            if let Some(r) = &x.without {
+                println!(
+                    "{:<22} {:>10} {:>8} {:>7} {:>7.3} {:>7}",
+                    "  without the notch",
+                    opt(r.crossover, 3),
+                    opt(r.phase_margin_deg, 2),
+                    opt(r.gain_margin_db, 1),
+                    r.ms,
+                    if r.stable { "yes" } else { "NO" },
+                );
+            }
         }
         println!(
             "(the loop as it runs: crossover rad/s, margins and M_s of L(e^{{jωT_s}}); gate: the \
