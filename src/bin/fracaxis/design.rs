@@ -49,7 +49,7 @@ use crate::output::{ensure_dir, gains_json, gains_line, AxisChoice, CliResult};
 /// is 1.
 #[derive(clap::Args, Debug)]
 #[command(
-    after_help = "Examples:\n  fracaxis design --config config/pid.toml --crossover 35 --phase-margin 60 --out target/design\n  fracaxis design --config config/pid.toml --phase-margin 45"
+    after_help = "Examples:\n  fracaxis design --config config/pid.toml --crossover 35 --phase-margin 60 --out target/design\n  fracaxis design --config config/pid.toml --phase-margin 45\n  fracaxis design --config config/two-mass.toml --crossover 35 --out target/design-two-mass   (a notch for the shaft's resonance)"
 )]
 pub struct Args {
     /// Configuration with `[plant]` (its controller gains are ignored).
