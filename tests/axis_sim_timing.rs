@@ -300,6 +300,23 @@ fn lost_first_answers_are_asked_again_within_the_boot_timeout() {
     assert_eq!(asks_1000(&sim).len(), 25);
 }
 
+/// One move set: axis 0 to `t0` (move id 1), axis 1 to `t1` (id 2), begun in the same cycle.
+fn move_both(r: &mut Rig, t0: f64, t1: f64) {
+    let mut moves = MoveSet {
+        moves: [None; fracaxis::axis::MAX_AXES],
+        together: false,
+    };
+    for (i, target) in [t0, t1].into_iter().enumerate() {
+        let id = i as u64 + 1;
+        moves.moves[i] = Some(SetMove {
+            target,
+            id,
+            record_samples: 0,
+        });
+    }
+    assert!(r.requests.push_cycle(CycleRequest::Moves(moves)));
+}
+
 /// Two axes on one bus: a move set begins both moves in one cycle (both MoveStarted in the same
 /// cycle); then, while axis 0 still cruises, axis 1's drive faults (EMCY 0x2310 at SYNC 251):
 /// axis 1 faults in cycle 250, the one that sent that SYNC (cycle k sends SYNC k + 1), and by the
@@ -326,21 +343,7 @@ fn two_axes_move_in_the_same_cycle_and_a_peer_fault_stops_the_other() {
         2,
         "{ev:?}"
     );
-    let mut moves = MoveSet {
-        moves: [None; fracaxis::axis::MAX_AXES],
-        together: false,
-    };
-    moves.moves[0] = Some(SetMove {
-        target: 300.0,
-        id: 1,
-        record_samples: 0,
-    });
-    moves.moves[1] = Some(SetMove {
-        target: -20.0,
-        id: 2,
-        record_samples: 0,
-    });
-    assert!(r.requests.push_cycle(CycleRequest::Moves(moves)));
+    move_both(&mut r, 300.0, -20.0);
     let ev = events(&mut r, 400);
     let started: Vec<(u64, u8)> = ev
         .iter()
@@ -828,21 +831,7 @@ fn a_soft_limit_fault_on_one_axis_stops_the_other_by_default() {
         let mut r = rig_on(Sim::new(), &specs, policy).unwrap();
         let ev = events(&mut r, 100);
         assert_eq!(ev.iter().filter(|e| e.2 == AxisEvent::Enabled).count(), 2);
-        let mut moves = MoveSet {
-            moves: [None; fracaxis::axis::MAX_AXES],
-            together: false,
-        };
-        moves.moves[0] = Some(SetMove {
-            target: 300.0,
-            id: 1,
-            record_samples: 0,
-        });
-        moves.moves[1] = Some(SetMove {
-            target,
-            id: 2,
-            record_samples: 0,
-        });
-        assert!(r.requests.push_cycle(CycleRequest::Moves(moves)));
+        move_both(&mut r, 300.0, target);
         let ev = events(&mut r, 600);
         let f = faults_of(&ev);
         let crossing = ev

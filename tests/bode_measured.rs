@@ -155,28 +155,36 @@ fn rig_measures_the_rotors_plant_within_half_a_db_and_three_degrees() {
     let c = rig::preset("pid.toml");
     let rec = rig_record(&c, rotor(ROTOR.0, ROTOR.1));
     let m = measure(&c, &rec).unwrap();
+    assert_the_rotors_plant(&c, &m, "reference");
+}
+
+/// Every coherent point of `m` within 0.5 dB and 3° of the rotor's closed-form ZOH plant, and
+/// the estimate not the daemon's own `[plant]` (20 % and 30 % away from the rotor).
+fn assert_the_rotors_plant(c: &Config, m: &MeasuredBode, excitation: &str) {
     let ts = c.controller.period;
     let (mut worst_db, mut worst_deg) = (0f64, 0f64);
-    for p in coherent(&m) {
+    for p in coherent(m) {
         let want = discrete_plant(ROTOR.0, ROTOR.1, ts, 0, p.w);
         let (ddb, dp) = misfit(p.p_db, p.p_deg, want);
         eprintln!(
-            "ω {:8.3}  γ² {:.6}  ΔdB {ddb:+.2e}  Δdeg {dp:+.2e}",
+            "{excitation}: ω {:8.3}  γ² {:.6}  ΔdB {ddb:+.2e}  Δdeg {dp:+.2e}",
             p.w, p.coherence
         );
         worst_db = worst_db.max(ddb.abs());
         worst_deg = worst_deg.max(dp.abs());
-        assert!(ddb.abs() < 0.5, "{ddb} dB at {}", p.w);
-        assert!(dp.abs() < 3.0, "{dp}° at {}", p.w);
+        assert!(ddb.abs() < 0.5, "{excitation}: {ddb} dB at {}", p.w);
+        assert!(dp.abs() < 3.0, "{excitation}: {dp}° at {}", p.w);
     }
-    eprintln!("worst {worst_db:.2e} dB, {worst_deg:.2e}°");
-    // The daemon's own [plant] is 20 % and 30 % away: the estimate must not be it.
+    eprintln!("{excitation} excitation: worst {worst_db:.2e} dB, {worst_deg:.2e}°");
     let plant = c.plant.unwrap();
     let off = m.points.iter().any(|p| {
         let want = discrete_plant(plant.inertia, plant.damping, ts, 0, p.w);
         misfit(p.p_db, p.p_deg, want).0.abs() > 0.5
     });
-    assert!(off, "the estimate matches [plant], not the rotor");
+    assert!(
+        off,
+        "{excitation}: the estimate matches [plant], not the rotor"
+    );
 }
 
 /// A loop simulated here, outside the project's simulator: the config's law stepped on the exact
@@ -540,27 +548,7 @@ fn rig_torque_excitation_measures_the_rotors_plant() {
     let c = rig::preset("pid.toml");
     let rec = rig_torque_record(&c, rotor(ROTOR.0, ROTOR.1));
     let m = measure_reading(&c, &rec, &TORQUE).unwrap();
-    let ts = c.controller.period;
-    let (mut worst_db, mut worst_deg) = (0f64, 0f64);
-    for p in coherent(&m) {
-        let want = discrete_plant(ROTOR.0, ROTOR.1, ts, 0, p.w);
-        let (ddb, dp) = misfit(p.p_db, p.p_deg, want);
-        eprintln!(
-            "torque: ω {:8.3}  γ² {:.6}  ΔdB {ddb:+.2e}  Δdeg {dp:+.2e}",
-            p.w, p.coherence
-        );
-        worst_db = worst_db.max(ddb.abs());
-        worst_deg = worst_deg.max(dp.abs());
-        assert!(ddb.abs() < 0.5, "{ddb} dB at {}", p.w);
-        assert!(dp.abs() < 3.0, "{dp}° at {}", p.w);
-    }
-    eprintln!("torque excitation: worst {worst_db:.2e} dB, {worst_deg:.2e}°");
-    let plant = c.plant.unwrap();
-    let off = m.points.iter().any(|p| {
-        let want = discrete_plant(plant.inertia, plant.damping, ts, 0, p.w);
-        misfit(p.p_db, p.p_deg, want).0.abs() > 0.5
-    });
-    assert!(off, "the estimate matches [plant], not the rotor");
+    assert_the_rotors_plant(&c, &m, "torque");
     // Read as a reference excitation, the held reference is refused: no multisine in it.
     assert!(matches!(
         measure(&c, &rec),
