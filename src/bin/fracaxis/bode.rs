@@ -344,6 +344,36 @@ pub fn run(a: Args) -> CliResult {
     Ok(())
 }
 
+/// How far below the lowest point of the continuous curves sampled.svg draws |L|, dB.
+const SAMPLED_FLOOR_BELOW_DB: f64 = 40.0;
+
+/// Draw the sampled magnitudes no lower than [`SAMPLED_FLOOR_BELOW_DB`] under the continuous
+/// curves' lowest point (the dashed series): a filter's zero on the unit circle (a low-pass's
+/// bilinear zero at π/T_s) sends |L| towards −∞ dB there, which would squash every other curve
+/// into the top of the panel. Returns the floor if any point was raised to it.
+fn clip_magnitudes(mag: &mut [Series]) -> Option<f64> {
+    let lowest = mag
+        .iter()
+        .filter(|s| s.dashed)
+        .flat_map(|s| s.points.iter().map(|p| p.1))
+        .filter(|y| y.is_finite())
+        .fold(f64::INFINITY, f64::min);
+    if !lowest.is_finite() {
+        return None;
+    }
+    let floor = lowest - SAMPLED_FLOOR_BELOW_DB;
+    let mut clipped = false;
+    for s in mag.iter_mut() {
+        for p in &mut s.points {
+            if p.1.is_nan() || p.1 < floor {
+                p.1 = floor;
+                clipped = true;
+            }
+        }
+    }
+    clipped.then_some(floor)
+}
+
 /// sampled.svg and one CSV per config: |L| and ∠L of the loop as it runs on 0 < ω ≤ π/T_s, with
 /// the continuous ideal dashed over the same range.
 fn write_sampled(
@@ -402,14 +432,49 @@ fn write_sampled(
     if mag.is_empty() {
         return Err("--sampled needs a config with [plant]".into());
     }
+    let clipped = clip_magnitudes(&mut mag);
     let ts = if periods.iter().all(|p| *p == periods[0]) {
         format!("T_s = {} ms", periods[0] * 1e3)
     } else {
         "each config's T_s".into()
     };
+    let clip_note = clipped.map_or(String::new(), |floor| {
+        format!("; |L| drawn down to {floor:.0} dB (the CSVs hold every value)")
+    });
     Figure::bode(format!(
-            "Open loop L(e^jωTs) as it runs ({ts}, ZOH plant, GL memory, torque_apply) up to π/T_s; continuous ideal dashed"
+            "Open loop L(e^jωTs) as it runs ({ts}, ZOH plant, GL memory, torque_apply) up to π/T_s; continuous ideal dashed{clip_note}"
         ), mag, ph)
     .write_svg(&dir.join("sampled.svg"))?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn series(ys: &[f64], dashed: bool) -> Series {
+        Series {
+            label: String::new(),
+            points: ys.iter().enumerate().map(|(i, &y)| (i as f64, y)).collect(),
+            color: 0,
+            dashed,
+        }
+    }
+
+    #[test]
+    fn sampled_magnitudes_are_drawn_down_to_forty_db_under_the_continuous_curves() {
+        let mut mag = [
+            series(&[10.0, -20.0, -400.0, f64::NEG_INFINITY], false),
+            series(&[10.0, -20.0, -25.0, -30.0], true),
+        ];
+        assert_eq!(clip_magnitudes(&mut mag), Some(-70.0));
+        let ys: Vec<f64> = mag[0].points.iter().map(|p| p.1).collect();
+        assert_eq!(ys, [10.0, -20.0, -70.0, -70.0]);
+        let ys: Vec<f64> = mag[1].points.iter().map(|p| p.1).collect();
+        assert_eq!(ys, [10.0, -20.0, -25.0, -30.0]);
+        // Nothing under the floor: nothing changes, and no note.
+        let mut mag = [series(&[0.0, -60.0], false), series(&[0.0, -30.0], true)];
+        assert_eq!(clip_magnitudes(&mut mag), None);
+        assert_eq!(mag[0].points[1].1, -60.0);
+    }
 }
