@@ -15,7 +15,8 @@
 //! (late TPDOs, heartbeat stop, EMCY faults, SYNC drops …). The wire adds its own, between the
 //! host and the nodes: [`Sim::drop_where`] loses the frames a rule picks, in either direction
 //! ([`first`] and [`during_syncs`] build the common rules: the first k answers of an SDO server,
-//! a TPDO missing for N cycles).
+//! a TPDO missing for N cycles), and [`Sim::rewrite_where`] changes frames on their way (a frame
+//! forged from a real one: a TPDO1 whose statusword says Fault where the drive has none).
 //!
 //! Like the memory bus, a node does not receive its own frames nor those of the other nodes (no
 //! rotor object consumes another drive's frames), the host's receive queue has a fixed capacity
@@ -84,6 +85,7 @@ pub struct SimStats {
 }
 
 type Rule = Box<dyn FnMut(&CanFrame, &Wire) -> bool + Send>;
+type Rewrite = Box<dyn FnMut(&mut CanFrame, &Wire) + Send>;
 
 struct World {
     now_ns: u64,
@@ -94,6 +96,7 @@ struct World {
     error: Option<BusError>,
     filters: Option<Vec<IdFilter>>,
     rules: Vec<(Direction, Rule)>,
+    rewrites: Vec<(Direction, Rewrite)>,
     syncs: u64,
     log: Option<(Vec<Logged>, usize)>,
     stats: SimStats,
@@ -108,13 +111,20 @@ fn ns(d: Duration) -> u64 {
 }
 
 impl World {
-    /// Apply the rules of `direction`; log; true if the frame goes on.
-    fn wire(&mut self, f: &CanFrame, direction: Direction) -> bool {
+    /// Apply the rewrites, then the rules of `direction`; log (the frame as rewritten); true if
+    /// the frame goes on.
+    fn wire(&mut self, f: &mut CanFrame, direction: Direction) -> bool {
         let w = Wire {
             now_ns: self.now_ns,
             direction,
             syncs: self.syncs,
         };
+        for (d, rewrite) in &mut self.rewrites {
+            if *d == direction {
+                rewrite(f, &w);
+            }
+        }
+        let f = &*f;
         let mut dropped = false;
         for (d, rule) in &mut self.rules {
             if *d == direction && rule(f, &w) {
@@ -139,7 +149,8 @@ impl World {
 
     fn deliver_to_host(&mut self, f: &CanFrame) {
         self.stats.from_nodes += 1;
-        if !self.wire(f, Direction::ToHost) {
+        let mut f = *f;
+        if !self.wire(&mut f, Direction::ToHost) {
             return;
         }
         if let Some(filters) = &self.filters {
@@ -151,7 +162,7 @@ impl World {
             self.overflowed = true;
             self.stats.overflowed += 1;
         } else {
-            self.inbox.push_back(*f);
+            self.inbox.push_back(f);
         }
     }
 
@@ -160,12 +171,13 @@ impl World {
         if f.id == cobid::SYNC && f.len <= 1 {
             self.syncs += 1;
         }
-        if !self.wire(f, Direction::ToNodes) {
+        let mut f = *f;
+        if !self.wire(&mut f, Direction::ToNodes) {
             return;
         }
         let now = at(self.now_ns);
         for i in 0..self.nodes.len() {
-            let out = self.nodes[i].on_frame(f, now);
+            let out = self.nodes[i].on_frame(&f, now);
             for g in &out {
                 self.deliver_to_host(g);
             }
@@ -267,6 +279,7 @@ impl Sim {
                 error: None,
                 filters: None,
                 rules: Vec::new(),
+                rewrites: Vec::new(),
                 syncs: 0,
                 log: None,
                 stats: SimStats::default(),
@@ -342,6 +355,17 @@ impl Sim {
         rule: impl FnMut(&CanFrame, &Wire) -> bool + Send + 'static,
     ) {
         self.lock().rules.push((direction, Box::new(rule)));
+    }
+
+    /// Change the frames travelling `direction` as `rewrite` says, before the rules of
+    /// [`drop_where`](Self::drop_where) see them (several rewrites: in the order they were added).
+    /// The log shows a frame as rewritten; a node or the host sees only that.
+    pub fn rewrite_where(
+        &self,
+        direction: Direction,
+        rewrite: impl FnMut(&mut CanFrame, &Wire) + Send + 'static,
+    ) {
+        self.lock().rewrites.push((direction, Box::new(rewrite)));
     }
 
     /// Deliver a bus error event to the host (bus-off, error passive …).
@@ -559,5 +583,41 @@ mod tests {
             bus.recv(Duration::ZERO).unwrap(),
             Some(BusEvent::Frame(_))
         ));
+    }
+
+    /// A rewrite changes what the host receives and the log shows the rewritten frame: the
+    /// heartbeats' NMT state byte forced to Operational (0x05) from 150 ms on, the earlier ones
+    /// as the rotor sent them (Pre-operational, 0x7F).
+    #[test]
+    fn a_rewrite_changes_the_frame_the_host_receives_and_the_log() {
+        let sim = Sim::new();
+        sim.add_rotor(rotor()).unwrap();
+        sim.log_frames(16);
+        sim.rewrite_where(Direction::ToHost, |f, w| {
+            if f.id == 0x701 && w.now_ns >= 150_000_000 {
+                f.data[0] = 0x05;
+            }
+        });
+        let mut bus = sim.bus();
+        let mut seen = Vec::new();
+        while sim.now_ns() < 250_000_000 {
+            if let Some(BusEvent::Frame(f)) = bus.recv(Duration::from_secs(1)).unwrap() {
+                seen.push((sim.now_ns(), f.data[0]));
+            }
+        }
+        let want = [
+            (0, 0x00),
+            (0, 0x7F),
+            (100_000_000, 0x7F),
+            (200_000_000, 0x05),
+            (300_000_000, 0x05),
+        ];
+        assert_eq!(seen, want);
+        let logged: Vec<(u64, u8)> = sim
+            .logged()
+            .iter()
+            .map(|l| (l.at_ns, l.frame.data[0]))
+            .collect();
+        assert_eq!(logged, want);
     }
 }

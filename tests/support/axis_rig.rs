@@ -75,6 +75,9 @@ pub struct Rig {
     timer: PeriodicTimer<SimClock>,
     /// Cycles run (the RT thread's index: skipped phases do not count).
     pub k: u64,
+    /// Each axis' limits as the composition root decided them at bring-up (what the daemon's
+    /// handles are given: the status' torque limit, the refusal of moves beyond the travel).
+    pub limits: Vec<fracaxis::limits::AxisLimits>,
     pub period_ns: u64,
 }
 
@@ -149,6 +152,7 @@ pub fn rig_on(sim: Sim, specs: &[AxisSpec], policy: FaultPolicy) -> Result<Rig, 
     let compose::Assembly { cycle, mut ends } =
         compose::bring_up_on(sim.bus(), sim.clock(), &plans, plan)?;
     let all_gains = ends.take_gain_writers();
+    let limits = ends.limits.clone();
     let telemetry = std::mem::replace(&mut ends.telemetry, fracaxis::rt::event_queue(1).1);
     let period = Duration::from_secs_f64(c.controller.period);
     let timer = PeriodicTimer::with_clock(sim.clock(), period).unwrap();
@@ -163,6 +167,7 @@ pub fn rig_on(sim: Sim, specs: &[AxisSpec], policy: FaultPolicy) -> Result<Rig, 
         sim,
         timer,
         k: 0,
+        limits,
         period_ns: period.as_nanos() as u64,
     })
 }
