@@ -87,6 +87,18 @@ fn from_node(log: &[Logged], id: u16) -> impl Iterator<Item = (usize, &Logged)> 
         .filter(move |(_, l)| l.direction == Direction::ToHost && l.frame.id == id)
 }
 
+/// Every row of a record carries the drive's velocity and torque actual (`[drive].feedback`, on
+/// in the presets: on simulated time no TPDO2 misses) and the move's prediction.
+fn assert_full_rows(d: &Daemon, rec: &serde_json::Value) {
+    for col in ["velocity_actual", "torque_actual", "theta_pred", "M_pred"] {
+        let v = d.column(rec, col);
+        assert!(
+            !v.is_empty() && v.iter().all(|x| x.is_finite()),
+            "{col}: {v:?}"
+        );
+    }
+}
+
 /// The first fault event: its cycle and kind.
 fn first_fault(d: &Daemon) -> (u64, FaultKind) {
     d.seen
@@ -334,6 +346,7 @@ fn following_error_over_the_limit_then_fault_reset() {
             "samples after |e| first exceeded the limit"
         );
         let theta = d.column(&rec, "theta")[over];
+        assert_full_rows(&d, &rec);
         d.fault_reset_to_holding(500);
         let log = d.frames();
         let counts = (theta * CPR / std::f64::consts::TAU).round() as i32;
@@ -419,6 +432,7 @@ fn max_torque_limits_every_rpdo_and_saturation_is_reported() {
             .filter(|&&x| x == 1.0)
             .count() as u64;
         assert!(saturated > 10, "saturated cycles {saturated}");
+        assert_full_rows(&d, &rec);
         assert_eq!(rec["saturated_cycles"].as_u64(), Some(saturated));
         let m_max = rec["m_max"].as_f64().unwrap();
         assert!((m_max - 0.34).abs() < 1e-9, "M_max {m_max}");

@@ -142,7 +142,6 @@ impl Rig {
         );
         rows
     }
-
 }
 
 /// Start a long move (the presets cruise at 100 rad/s: 6000 rad is 60 s, 10000 cycles).
