@@ -198,6 +198,29 @@ fn drive_heartbeat_lost_faults_at_the_consumer_time_and_is_recorded() {
 /// start to node 1) and then clear its Fault (controlword bit 7) before the axis holds again.
 #[test]
 fn tpdo_missing_then_fault_reset_restarts_and_resets_the_drive() {
+    tpdo_missing_then_fault_reset(ResetAt::HeartbeatBack);
+}
+
+/// The same cut, the fault reset sent in the first cycle after the cut ends, before the rotor's
+/// next heartbeat: the host's consumer timed out while it was cut off, so it knows no NMT state
+/// of the drive, and the reset must send NMT start all the same (it leaves an Operational node
+/// as it is) — waiting for a heartbeat that says Pre-operational would let the missing TPDOs
+/// fault the reset first. One reset brings the axis back to holding.
+#[test]
+fn a_fault_reset_before_the_drives_heartbeat_is_back_restarts_it_too() {
+    tpdo_missing_then_fault_reset(ResetAt::CutEnd);
+}
+
+/// When [`tpdo_missing_then_fault_reset`] sends its fault reset.
+#[derive(Clone, Copy, PartialEq)]
+enum ResetAt {
+    /// Once the rotor's first heartbeat after the cut is on the wire.
+    HeartbeatBack,
+    /// In the first cycle after the cut, before that heartbeat.
+    CutEnd,
+}
+
+fn tpdo_missing_then_fault_reset(reset_at: ResetAt) {
     repeat("TPDO missing", || {
         let c = preset("pid.toml");
         let sim = Sim::new();
@@ -214,20 +237,28 @@ fn tpdo_missing_then_fault_reset_restarts_and_resets_the_drive() {
         let limit = u64::from(c.drive.tpdo_missing_limit);
         assert_eq!((k, f), (N - 1 + limit - 1, FaultKind::TpdoMissing));
         d.record("fault: TPDO missing");
-        while d.rig.sim.syncs() < cut.end + 5 {
-            d.step();
-        }
-        // The reset once the rotor's heartbeat has come back (the host's consumer timed out
-        // while it was cut off and forgot its NMT state; the first heartbeat after says
-        // Pre-operational, and so the reset knows to send NMT start).
         let back = |d: &Daemon| {
             let log = d.frames();
             let end = sync_index(&log, cut.end);
             let b = from_node(&log, 0x701).any(|(i, l)| i > end && !l.dropped);
             b
         };
-        while !back(&d) {
-            d.step();
+        match reset_at {
+            // The rotor's first heartbeat after the cut says Pre-operational.
+            ResetAt::HeartbeatBack => {
+                while d.rig.sim.syncs() < cut.end + 5 {
+                    d.step();
+                }
+                while !back(&d) {
+                    d.step();
+                }
+            }
+            ResetAt::CutEnd => {
+                while d.rig.sim.syncs() <= cut.end {
+                    d.step();
+                }
+                assert!(!back(&d), "the reset goes out before the rotor's heartbeat");
+            }
         }
         let st = d.fault_reset_to_holding(500);
         assert_eq!(st.state.word(), "holding");

@@ -566,8 +566,11 @@ impl DriveCore {
     /// Clear the latched fault and send fault-reset edges until the drive leaves Fault; the mode
     /// then becomes [`HostMode::Disabled`]. A drive whose last heartbeat reported
     /// Pre-operational or Stopped (where a drive that lost the host's heartbeat goes, CiA 301
-    /// 0x1029) is sent NMT start with the next cycle, so its PDOs run again; a drive that
-    /// rebooted (boot-up seen) has lost its mapping: the next cycle latches
+    /// 0x1029) is sent NMT start with the next cycle, so its PDOs run again; so is a drive whose
+    /// NMT state is unknown (its heartbeat timed out and none came since, or it sends none):
+    /// NMT start leaves an Operational node as it is (CiA 301), and waiting for a heartbeat
+    /// that says Pre-operational would let the missing TPDOs fault the reset first. A drive
+    /// that rebooted (boot-up seen) has lost its mapping: the next cycle latches
     /// [`DriveFault::NmtLeftOperational`] again.
     pub fn fault_reset(&mut self) {
         self.fault = None;
@@ -579,7 +582,7 @@ impl DriveCore {
         self.nmt_start_pending = !self.rebooted
             && matches!(
                 self.drive_hb.last_state(),
-                Some(NmtState::PreOperational | NmtState::Stopped)
+                None | Some(NmtState::PreOperational | NmtState::Stopped)
             );
     }
 
