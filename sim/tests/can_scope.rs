@@ -372,7 +372,7 @@ fn flight_record_after_emcy_holds_the_seconds_before_it() {
         "the fault's own sample at {t_fault} s"
     );
     // Before the fault the axis was moving (the cruise, 100 rad/s); from two cycles after it the
-    // loop commands torque 0 (the fault reaction, can_daemon.rs checks it on the wire).
+    // loop commands torque 0 (the fault reaction, checked on the wire in tests/axis_sim_faults.rs).
     let i_fault = ts.iter().position(|&t| t == t_fault).unwrap();
     let speed = (num(&rows[i_fault - 1][1]) - num(&rows[0][1])) / (ts[i_fault - 1] - first);
     assert!(
