@@ -46,6 +46,8 @@ use std::path::Path;
 
 use thiserror::Error;
 
+pub mod frequency;
+
 use crate::config::TorqueApply;
 use crate::daemon::records::{COL_T, COL_THETA, COL_TORQUE, CSV_COLUMNS};
 use crate::plant::{Plant, PlantState};

@@ -59,7 +59,7 @@ impl PlantDynamics {
     }
 }
 
-type Mat = Vec<Vec<f64>>;
+pub(crate) type Mat = Vec<Vec<f64>>;
 
 fn mat_mul(a: &Mat, b: &Mat) -> Mat {
     let n = a.len();
@@ -80,7 +80,7 @@ fn mat_mul(a: &Mat, b: &Mat) -> Mat {
 }
 
 /// `e^{M}` by scaling and squaring with a Taylor series (the matrices here are at most 5×5).
-fn expm(m: &Mat) -> Mat {
+pub(crate) fn expm(m: &Mat) -> Mat {
     let n = m.len();
     let norm = m
         .iter()
