@@ -34,9 +34,11 @@
 //! the principal value: no unwrapping), weighted by `√(γ²/(1 − γ²))` — the inverse standard
 //! deviation of a log-FRF estimate of coherence γ² (1 − γ² floored at 10⁻⁶). Points below
 //! [`FrfOptions::min_coherence`] are left out. Levenberg–Marquardt with central-difference
-//! sensitivities, in ln J, B, τ, ln ω_a, ln ω_r, ln ζ_r, started from several places (the delay
-//! at fractions of the period; for two-mass a grid of ω_r across the measured band and of ω_a/ω_r) — the best fit wins. Standard errors `σ² (AᵀA)⁻¹` as in [`super::identify`]
-//! (`σ² = Σ r²/(N − P)`), carried to J_l, k, d by their gradients.
+//! sensitivities, in ln J, B, τ, ln ω_a, ln ω_r, ln ζ_r, in stages: J and τ of the rigid plant
+//! from delays at fractions of the period; for two-mass, from a grid of ω_r across the measured
+//! band and of ω_a/ω_r, the best fit refined; B held throughout, freed at the end only if its
+//! standard error there says the response determines it. Standard errors `σ² (AᵀA)⁻¹` as in
+//! [`super::identify`] (`σ² = Σ r²/(N − P)`), carried to J_l, k, d by their gradients.
 //!
 //! # What a response determines
 //!
@@ -322,11 +324,11 @@ pub struct FrfFit {
     pub points: usize,
     /// The measured band of the points used, rad/s.
     pub band: [f64; 2],
-    /// rms of the weighted residuals' magnitude part… unweighted: dB and degrees.
+    /// rms magnitude misfit over the points used (unweighted), dB.
     pub rms_db: f64,
     /// rms phase misfit, degrees.
     pub rms_deg: f64,
-    /// LM iterations of the winning start.
+    /// Levenberg–Marquardt iterations of the last refinement (after the starts).
     pub iterations: usize,
 }
 
@@ -759,6 +761,12 @@ pub fn fit_frf(data: &FrfData, opts: &FrfOptions) -> Result<FrfFit, IdentifyErro
                 "the damping held must be ≥ 0, got {b} N·m·s/rad"
             )));
         }
+    }
+    if !(0.0..1.0).contains(&opts.min_coherence) {
+        return Err(IdentifyError::Options(format!(
+            "the least coherence of a point used must be 0 … 1 (excluded), got {}",
+            opts.min_coherence
+        )));
     }
     let nyquist = PI / ts;
     let keep: Vec<usize> = (0..data.len())
