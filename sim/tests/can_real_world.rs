@@ -5,7 +5,8 @@
 //! frequency, 1571 rad/s), then `fracaxis identify --model two-mass --frf DIR/bode.csv`: issue
 //! 22's "must show" — the resonance within 5 % of the rotor's closed form
 //! √(k(1/J_m + 1/J_l))/2π, the delay within 20 % (of the transport delay with the current loop
-//! modelled, of the effective delay 0.5 ms + 1/(2π·1 kHz) without). Run through
+//! modelled; the fit without it, against the effective delay 0.5 ms + 1/(2π·1 kHz), is
+//! tests/identify_frf.rs's, in process: each fit takes minutes of the emulated CPU). Run through
 //! `scripts/can-tests`, which builds both binaries and boots a VM with vcan where the kernel has
 //! no CAN.
 //!
@@ -137,6 +138,7 @@ fn ctl_bode_and_identify_find_the_real_world_rotors_shaft_and_delay() {
     }
     let bode = out_dir.join("bode.csv");
     eprintln!("ctl bode took {:.1} s", t0.elapsed().as_secs_f64());
+    assert!(rig.daemon.alive());
 
     // The current loop modelled: the transport delay.
     let v = identify(
@@ -161,24 +163,5 @@ fn ctl_bode_and_identify_find_the_real_world_rotors_shaft_and_delay() {
         "{got_delay} vs {DELAY}"
     );
 
-    // Not modelled: the effective delay, the current loop's 1/(2π f_c) in it.
-    let v = identify(&rig, &bode, &[]);
-    eprintln!(
-        "identify, no current loop ({:.1} s after holding): {v}",
-        t0.elapsed().as_secs_f64()
-    );
-    let effective = DELAY + 1.0 / (TAU * CURRENT_HZ);
-    let got_fr = v["resonance_hz"].as_f64().unwrap();
-    let got_delay = v["transport_delay"].as_f64().unwrap();
-    eprintln!(
-        "f_r {got_fr:.3} Hz, τ {:.4} ms (effective {:.4} ms)",
-        1e3 * got_delay,
-        1e3 * effective
-    );
-    assert!((got_fr / fr - 1.0).abs() < 0.05, "{got_fr} vs {fr}");
-    assert!(
-        (got_delay / effective - 1.0).abs() < 0.2,
-        "{got_delay} vs {effective}"
-    );
     assert!(rig.daemon.alive());
 }
