@@ -149,10 +149,26 @@ pub async fn serve_client(
         if n == 0 {
             return Ok(());
         }
-        let reply = if line.last() == Some(&b'\n') {
+        let complete = line.last() == Some(&b'\n');
+        if complete {
             line.pop();
+        }
+        let overlong = !complete && line.len() > MAX_LINE;
+        // A trial holds the connection and writes its own two lines.
+        if !overlong {
+            if let Some((spec, name)) = protocol::parse_request(&line)
+                .ok()
+                .as_ref()
+                .and_then(protocol::Request::trial)
+            {
+                crate::daemon::trial::serve(axis, reload, spec, name, &mut reader, &mut write)
+                    .await?;
+                continue;
+            }
+        }
+        let reply = if complete {
             protocol::reply(axis, reload, &line).await
-        } else if line.len() > MAX_LINE {
+        } else if overlong {
             // Skip the rest of the overlong line, then answer it.
             let mut rest = Vec::new();
             loop {

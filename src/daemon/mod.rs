@@ -16,4 +16,5 @@ pub mod records;
 pub mod reload;
 pub mod run;
 pub mod scope;
+pub mod trial;
 pub mod zero;

@@ -8,7 +8,9 @@
 //! `{"cmd":"samples","since":K,"max":N}` (the services' ring of the axis' last cycles, see
 //! [`WireSample`]; `since` default 0, `max` default 1000, at most 5000),
 //! `{"cmd":"reload"}` (the whole file, as SIGHUP; answered when the review ends:
-//! `{"ok":true,"reload":{"applied":…,"axes":[{"axis","verdict","reason","gains","margins"}]}}`).
+//! `{"ok":true,"reload":{"applied":…,"axes":[{"axis","verdict","reason","gains","margins"}]}}`),
+//! `{"cmd":"trial","gains":{"law":…,…},"excite","amplitude","duration","band"}` (proposed gains
+//! for one excitation, then the running ones again; two reply lines: [`crate::daemon::trial`]).
 //! Each but `reload` takes an optional `"axis":"NAME"`; with several axes, `status` without one answers for all
 //! (`{"ok":true,"axes":{"a":{…},"b":{…}}}`), `stop` and `fault-reset` without one act on all,
 //! and the others need one. Moves of several axes begun in one cycle:
@@ -36,6 +38,8 @@ use serde_json::{json, Value};
 use crate::axis::excitation::{Excite, IdentifySpec};
 use crate::axis::service::{AxisCommand, AxisError, AxisSet, SampleWindow};
 use crate::axis::CycleSample;
+use crate::control::Gains;
+use crate::daemon::trial::TrialSpec;
 use crate::daemon::reload::ReloadStatus;
 use crate::daemon::scope::{ScopeSpec, Trigger};
 use crate::servo::ServoState;
@@ -152,6 +156,28 @@ pub enum Request {
     /// Review the configuration file as SIGHUP does, answered with the verdict when the review
     /// ends ([`crate::daemon::reload::verdict_reply`]); always the whole file, every axis.
     Reload {},
+    /// Run `gains` for one excitation (the keys of `identify` but `record`), then the running
+    /// gains again ([`crate::daemon::trial`]): gated as a reload; answered with two lines, when
+    /// the excitation begins and when it has ended and the running gains are back.
+    Trial {
+        /// The gains to try (the running law; `{"law":"pid","kp":…,…}`).
+        gains: Gains,
+        /// Peak amplitude (rad for the reference, N·m for the torque).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        amplitude: Option<f64>,
+        /// Duration, s.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        duration: Option<f64>,
+        /// `"reference"` (default) or `"torque"`.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        excite: Option<Excite>,
+        /// `[W1, W2]`, rad/s, instead of the plan's band.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        band: Option<[f64; 2]>,
+        /// The axis, by name.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        axis: Option<String>,
+    },
 }
 
 /// `samples` without `max`.
@@ -280,6 +306,33 @@ impl Request {
                 post,
                 timeout,
             }),
+            _ => None,
+        }
+    }
+
+    /// A `trial` request's gains and excitation, and its axis.
+    pub fn trial(&self) -> Option<(TrialSpec, Option<&str>)> {
+        match self {
+            Request::Trial {
+                gains,
+                amplitude,
+                duration,
+                excite,
+                band,
+                axis,
+            } => Some((
+                TrialSpec {
+                    gains: *gains,
+                    excitation: IdentifySpec {
+                        amplitude: *amplitude,
+                        duration: *duration,
+                        record: None,
+                        excite: *excite,
+                        band: *band,
+                    },
+                },
+                axis.as_deref(),
+            )),
             _ => None,
         }
     }
@@ -525,6 +578,10 @@ pub fn execute(axes: &AxisSet, request: Request) -> Value {
         },
         // Reviews run in the daemon's services (the control socket hands the request there).
         Request::Reload {} => error_reply("reload: no daemon reviews its file here"),
+        // It holds its connection for the excitation: the control socket serves it.
+        Request::Trial { .. } => error_reply(
+            "a trial is served by the control socket on its own connection (two reply lines)",
+        ),
     }
 }
 
@@ -788,7 +845,7 @@ mod tests {
             (r#"{"cmd":3}"#, "must be a string"),
             (
                 r#"{"cmd":"jump"}"#,
-                "unknown cmd \"jump\" (status, move, stop, home, fault-reset, gains, samples, scope, identify, reload)",
+                "unknown cmd \"jump\" (status, move, stop, home, fault-reset, gains, samples, scope, identify, reload, trial)",
             ),
             (r#"{"cmd":"move"}"#, "a move needs \"target\""),
             (r#"{"cmd":"move","target":"far"}"#, "bad \"move\" request"),
@@ -804,6 +861,15 @@ mod tests {
             (
                 r#"{"cmd":"identify","amplitude":"big"}"#,
                 "bad \"identify\"",
+            ),
+            (r#"{"cmd":"trial"}"#, "missing field `gains`"),
+            (
+                r#"{"cmd":"trial","gains":{"law":"pid","kp":1,"ki":0,"kd":0},"record":3}"#,
+                "unknown field `record`",
+            ),
+            (
+                r#"{"cmd":"trial","gains":{"law":"pid","kp":1,"ki":0,"kd":0}}"#,
+                "served by the control socket",
             ),
         ] {
             let r = reply(&axis, line);
@@ -862,6 +928,18 @@ mod tests {
                 excite: Some(Excite::Reference),
                 band: Some([1.5, 40.0]),
                 axis: Some("a".into()),
+            },
+            Request::Trial {
+                gains: Gains::Pid(crate::control::PidGains {
+                    kp: 0.3,
+                    ki: 0.006,
+                    kd: 0.04,
+                }),
+                amplitude: None,
+                duration: Some(6.0),
+                excite: Some(Excite::Torque),
+                band: None,
+                axis: None,
             },
         ] {
             let line = r.to_line();

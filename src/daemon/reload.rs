@@ -381,6 +381,8 @@ pub struct ReloadStatus {
     state: AtomicU8,
     /// Where `ctl reload` asks go: to the [`Reviews`] that made this status.
     asks: OnceLock<mpsc::UnboundedSender<ReloadAsk>>,
+    /// The trials of gains ([`crate::daemon::trial`]) where the daemon serves them.
+    trials: OnceLock<Arc<crate::daemon::trial::Trials>>,
 }
 
 /// A `ctl reload` waiting for its review's verdict: the reply goes back through it.
@@ -413,6 +415,17 @@ impl ReloadStatus {
             QUEUED => Some("in progress; one more review follows (SIGHUP during this one)"),
             _ => None,
         }
+    }
+
+    /// Serve trials of gains ([`crate::daemon::trial`]) with `trials` (once; later calls are
+    /// refused with `false`).
+    pub fn set_trials(&self, trials: Arc<crate::daemon::trial::Trials>) -> bool {
+        self.trials.set(trials).is_ok()
+    }
+
+    /// The trials of gains, where this daemon serves them.
+    pub fn trials(&self) -> Option<&Arc<crate::daemon::trial::Trials>> {
+        self.trials.get()
     }
 
     pub(crate) fn set(&self, state: u8) {

@@ -369,6 +369,14 @@ async fn services(
         handles: handles.iter().map(|h| h.clone() as Arc<dyn Axis>).collect(),
         reviews: Reviews::new(path, Arc::new(gain_gate)),
     };
+    // `ctl autotune`'s trials of gains: the running files' plants and timing, the same gate.
+    supervisor
+        .reviews
+        .status()
+        .set_trials(Arc::new(crate::daemon::trial::Trials::new(
+            axes.iter().map(|a| a.config.clone()).collect(),
+            Arc::new(gain_gate),
+        )));
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     let server =
         tokio::spawn(
@@ -578,17 +586,26 @@ impl Supervisor {
                 Some(e.to_string())
             }
             Ok(verdicts) => {
-                for (((a, label), h), v) in self
+                let status = self.reviews.status();
+                let trials = status.trials();
+                for (i, (((a, label), h), v)) in self
                     .axes
                     .iter_mut()
                     .zip(&self.labels)
                     .zip(&self.handles)
                     .zip(verdicts)
+                    .enumerate()
                 {
                     match v {
                         Ok(r) if r.gains == a.config.controller.gains => {
                             a.raw = r.raw;
                             report.push(outcome(a, "unchanged", None, Some(r.margins)));
+                        }
+                        // A trial's restore must not undo a reload: the file is reviewed again later.
+                        Ok(_) if trials.is_some_and(|t| t.is_active(i)) => {
+                            let e = "a trial of gains (ctl autotune) runs on this axis: reload again when it ends";
+                            refused(label, &e, &a.config.controller.gains);
+                            report.push(outcome(a, "refused", Some(e.into()), None));
                         }
                         Ok(r) => match h.set_gains(r.gains) {
                             Ok(()) => {
