@@ -70,12 +70,12 @@ pub struct Args {
 
 /// A limit as given: absolute, or relative (percent) to the configuration's own figure.
 #[derive(Debug, Clone, Copy, PartialEq)]
-enum Bound {
+pub(crate) enum Bound {
     Absolute(f64),
     Relative(f64),
 }
 
-fn parse_limit(s: &str) -> Result<(String, Bound), String> {
+pub(crate) fn parse_limit(s: &str) -> Result<(String, Bound), String> {
     let (name, value) = s
         .split_once('=')
         .ok_or_else(|| format!("--limit {s}: expected NAME=VALUE, e.g. m_max=+5% or ms=1.6"))?;

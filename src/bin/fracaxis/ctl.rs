@@ -20,7 +20,7 @@ use crate::output::{gains_line, CliResult};
 /// /run/fracaxis/fracaxis.sock. It is mode 0660: run as root or as a member of its group.
 #[derive(clap::Args, Debug)]
 #[command(
-    after_help = "Examples:\n  fracaxis ctl status\n  fracaxis ctl --config /etc/fracaxis/fracaxis.toml move 80\n  fracaxis ctl stop --json\n  fracaxis ctl identify --amplitude 1 --duration 12\n  fracaxis ctl --config /etc/fracaxis/fracaxis.toml bode --excite torque --out bode\n  fracaxis ctl reload          review the edited file, wait for the verdict\n\nSeveral axes ([[axis]] tables): name one with --axis NAME; status, stop and fault-reset without\n--axis act on every axis. Moves of several axes begin on the same cycle:\n  fracaxis ctl move a=10 b=20             each at its own pace\n  fracaxis ctl move a=10 b=20 --together  slowed in time so that all end together\n\nA triggered capture of the last cycles (CSV and SVG):\n  fracaxis ctl scope --trigger move --pre 0.5 --post 3 --out scope-move"
+    after_help = "Examples:\n  fracaxis ctl status\n  fracaxis ctl --config /etc/fracaxis/fracaxis.toml move 80\n  fracaxis ctl stop --json\n  fracaxis ctl identify --amplitude 1 --duration 12\n  fracaxis ctl --config /etc/fracaxis/fracaxis.toml bode --excite torque --out bode\n  fracaxis ctl --config /etc/fracaxis/fracaxis.toml autotune   identify, fit, design, gate, measure, write\n  fracaxis ctl reload          review the edited file, wait for the verdict\n\nSeveral axes ([[axis]] tables): name one with --axis NAME; status, stop and fault-reset without\n--axis act on every axis. Moves of several axes begin on the same cycle:\n  fracaxis ctl move a=10 b=20             each at its own pace\n  fracaxis ctl move a=10 b=20 --together  slowed in time so that all end together\n\nA triggered capture of the last cycles (CSV and SVG):\n  fracaxis ctl scope --trigger move --pre 0.5 --post 3 --out scope-move"
 )]
 pub struct Args {
     /// The control socket.
@@ -117,6 +117,8 @@ enum Action {
     Scope(crate::ctl_scope::ScopeArgs),
     // Its help is the doc of `BodeArgs`.
     Bode(crate::ctl_bode::BodeArgs),
+    // Its help is the doc of `AutotuneArgs`.
+    Autotune(crate::ctl_autotune::AutotuneArgs),
 }
 
 fn socket_path(a: &Args) -> Result<PathBuf, Box<dyn std::error::Error>> {
@@ -325,6 +327,9 @@ pub fn run(a: Args) -> CliResult {
         Action::Bode(b) => {
             return crate::ctl_bode::run(&path, a.config.as_deref(), axis, a.json, &b)
         }
+        Action::Autotune(t) => {
+            return crate::ctl_autotune::run(&path, a.config.as_deref(), axis, a.json, &t)
+        }
         Action::Identify {
             amplitude,
             duration,
@@ -411,7 +416,7 @@ pub fn run(a: Args) -> CliResult {
         }
         Request::Move { .. } => {}
         // Not one of ctl's actions (clients such as `ctl watch` ask for it themselves).
-        Request::Samples { .. } | Request::Scope { .. } => {}
+        Request::Samples { .. } | Request::Scope { .. } | Request::Trial { .. } => {}
         Request::Stop { .. } => println!("stopping"),
         Request::Reload {} => {
             print_reload(&reply["reload"]);

@@ -176,7 +176,7 @@ pub fn run(
 }
 
 /// One raw request line and its reply line.
-fn exchange_line(path: &Path, line: &str) -> Result<String, String> {
+pub(crate) fn exchange_line(path: &Path, line: &str) -> Result<String, String> {
     let stream = crate::ctl::connect(path)?;
     let io = |e: std::io::Error| {
         format!(
@@ -194,7 +194,7 @@ fn exchange_line(path: &Path, line: &str) -> Result<String, String> {
 
 /// The `n` cycles of the move that starts after cycle `since`: from its first sample in
 /// `moving`, consecutive, every one of them moving.
-fn capture(
+pub(crate) fn capture(
     socket: &Path,
     axis: Option<&str>,
     mut since: u64,
@@ -260,7 +260,7 @@ fn capture(
 }
 
 /// The samples as a move record (the daemon's columns, t from the move's first cycle).
-fn write_record(path: &Path, samples: &[WireSample]) -> CliResult {
+pub(crate) fn write_record(path: &Path, samples: &[WireSample]) -> CliResult {
     let t0 = samples.first().map_or(0.0, |s| s.t);
     let opt = |x: Option<f64>| x.map_or(String::new(), |v| v.to_string());
     let mut text = CSV_COLUMNS.join(",");

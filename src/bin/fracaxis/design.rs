@@ -8,8 +8,10 @@ use fracaxis::control::notch_rule::{propose_notch, NotchProposal};
 use fracaxis::control::sampled::torque_delay;
 use fracaxis::control::tuning::{rho_max, tune};
 use fracaxis::control::{
-    gate, Criterion, Gains, GateRefusal, LoopTiming, SampledLoop, SampledReport, TuneSpec,
+    gate, Criterion, Gains, GateRefusal, LoopTiming, PidGains, SampledLoop, SampledReport,
+    TuneSpec,
 };
+use fracaxis::plant::Plant;
 
 use crate::configs::write_with_gains_and_filter;
 use crate::output::{ensure_dir, gains_json, gains_line, AxisChoice, CliResult};
@@ -83,7 +85,7 @@ pub struct Args {
 }
 
 /// The paper's ρ.
-const PAPER_RHO: f64 = 4.0;
+pub(crate) const PAPER_RHO: f64 = 4.0;
 
 fn report_json(r: &SampledReport) -> serde_json::Value {
     serde_json::json!({
@@ -91,6 +93,37 @@ fn report_json(r: &SampledReport) -> serde_json::Value {
         "crossover": r.crossover, "gain_margin_db": r.gain_margin_db,
         "spectral_radius": r.spectral_radius,
     })
+}
+
+/// ρ for the ρ rule from `pid`: `asked` if given; else the paper's 4 where the gate admits its
+/// C_H and C_L; else the largest ρ in (1, ρ_max) whose C_H and C_L it admits (with the note
+/// saying so); else 4 (the rule's error is reported by the caller). Shared with `ctl autotune`.
+pub(crate) fn choose_rho(
+    pid: &PidGains,
+    asked: Option<f64>,
+    plant: &Plant,
+    timing: LoopTiming,
+    max_ms: f64,
+) -> (f64, Option<String>) {
+    match asked {
+        Some(r) => (r, None),
+        None if fractional_admitted(pid, PAPER_RHO, plant, timing, max_ms) => {
+            (PAPER_RHO, None)
+        }
+        None => match admitted_rho(pid, plant, timing, max_ms) {
+            Some(r) => (
+                r,
+                Some(format!(
+                    "ρ = {r}: the paper's ρ = 4 {} for this PID; ρ = {r} is the largest found in (1, ρ_max) whose C_H and C_L the gain gate admits (give --rho to choose another)",
+                    match rho_max(pid) {
+                        Ok(m) if PAPER_RHO >= m => format!("is outside (1, ρ_max = {m:.3})"),
+                        _ => "gives a C_H or C_L the gain gate refuses".into(),
+                    }
+                )),
+            ),
+            None => (PAPER_RHO, None),
+        },
+    }
 }
 
 /// One design and the gate's verdict on it.
@@ -224,26 +257,7 @@ pub fn run(a: Args) -> CliResult {
     };
     let d =
         design_pid(&plant, c.period, delay, &spec).map_err(|e| format!("{e} ({notch_text})"))?;
-    // ρ: as asked; else the paper's where the gate admits its designs; else one it admits.
-    let (rho, rho_choice) = match a.rho {
-        Some(r) => (r, None),
-        None if fractional_admitted(&d.gains, PAPER_RHO, &plant, timing, max_ms) => {
-            (PAPER_RHO, None)
-        }
-        None => match admitted_rho(&d.gains, &plant, timing, max_ms) {
-            Some(r) => (
-                r,
-                Some(format!(
-                    "ρ = {r}: the paper's ρ = 4 {} for this PID; ρ = {r} is the largest found in (1, ρ_max) whose C_H and C_L the gain gate admits (give --rho to choose another)",
-                    match rho_max(&d.gains) {
-                        Ok(m) if PAPER_RHO >= m => format!("is outside (1, ρ_max = {m:.3})"),
-                        _ => "gives a C_H or C_L the gain gate refuses".into(),
-                    }
-                )),
-            ),
-            None => (PAPER_RHO, None),
-        },
-    };
+    let (rho, rho_choice) = choose_rho(&d.gains, a.rho, &plant, timing, max_ms);
     let sampled =
         |g: &Gains, f: &FilterSpec| -> Result<SampledReport, Box<dyn std::error::Error>> {
             Ok(SampledLoop::new(g, &plant, c.period, c.memory, delay)?

@@ -10,6 +10,7 @@ mod bode;
 mod compare;
 mod configs;
 mod ctl;
+mod ctl_autotune;
 mod ctl_bode;
 mod ctl_scope;
 mod design;
