@@ -313,4 +313,60 @@ mod tests {
         assert_eq!(lines[0]["gains"]["kp"], 0.25);
         assert_eq!(lines[1]["ok"], true);
     }
+
+    /// A trial line goes to the trial's own server on the connection (not the one-line
+    /// protocol): here the axis takes the gains but runs no excitation, so the trial is refused
+    /// and the running gains are back, and the connection answers the next request as usual.
+    #[tokio::test]
+    async fn a_trial_line_is_served_on_its_connection_and_the_gains_come_back() {
+        use crate::control::{Gains, PidGains};
+        let fake = Arc::new(FakeAxis::new());
+        let axis = AxisSet::single(fake.clone());
+        let running = fake.status.lock().unwrap().gains;
+        let reload = ReloadStatus::default();
+        let config = crate::config::Config::parse(
+            "[plant]\ninertia = 1.04e-3\ndamping = 1.45e-3\n[controller]\nlaw = \"pid\"\nkp = 0.25\nki = 0.005\nkd = 0.035\nperiod = 0.006\n",
+            Path::new("t.toml"),
+        )
+        .unwrap();
+        reload.set_trials(Arc::new(crate::daemon::trial::Trials::new(
+            vec![config],
+            Arc::new(crate::daemon::reload::gain_gate),
+        )));
+        let tried = Gains::Pid(PidGains {
+            kp: 0.3,
+            ki: 0.006,
+            kd: 0.04,
+        });
+        let line = format!(
+            "{}{{\"cmd\":\"gains\"}}\n",
+            protocol::Request::Trial {
+                gains: tried,
+                amplitude: None,
+                duration: None,
+                excite: None,
+                band: None,
+                axis: None,
+            }
+            .to_line()
+        );
+        let mut out = Vec::new();
+        serve_client(&axis, &reload, line.as_bytes(), &mut out)
+            .await
+            .unwrap();
+        let lines: Vec<Value> = String::from_utf8(out)
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        assert_eq!(lines.len(), 2, "{lines:?}");
+        assert_eq!(lines[0]["ok"], false);
+        let e = lines[0]["error"].as_str().unwrap();
+        assert!(
+            e.contains("excitation was refused") && e.contains("back in force"),
+            "{e}"
+        );
+        assert_eq!(fake.status.lock().unwrap().gains, running);
+        assert_eq!(lines[1]["gains"]["kp"], 0.25);
+    }
 }

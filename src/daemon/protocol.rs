@@ -39,9 +39,9 @@ use crate::axis::excitation::{Excite, IdentifySpec};
 use crate::axis::service::{AxisCommand, AxisError, AxisSet, SampleWindow};
 use crate::axis::CycleSample;
 use crate::control::Gains;
-use crate::daemon::trial::TrialSpec;
 use crate::daemon::reload::ReloadStatus;
 use crate::daemon::scope::{ScopeSpec, Trigger};
+use crate::daemon::trial::TrialSpec;
 use crate::servo::ServoState;
 
 /// The longest request line accepted, bytes (without the newline).

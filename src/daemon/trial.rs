@@ -90,7 +90,9 @@ impl Trials {
 
     /// Whether a trial runs on axis `i` (a reload must not hand it gains meanwhile).
     pub fn is_active(&self, i: usize) -> bool {
-        self.active.get(i).is_some_and(|a| a.load(Ordering::Acquire))
+        self.active
+            .get(i)
+            .is_some_and(|a| a.load(Ordering::Acquire))
     }
 
     fn claim(&self, i: usize) -> Option<Claim<'_>> {
@@ -239,8 +241,12 @@ pub async fn serve(
     let end = json!({"ended": ended.word(), "detail": ended.detail(), "restored": running});
     let reply = match (&ended, back) {
         (Ended::Completed, true) => json!({"ok": true, "trial_end": end}),
-        (_, true) => json!({"ok": false, "error": format!("trial ended early: {}; the running gains are back in force", ended.detail()), "trial_end": end}),
-        (_, false) => json!({"ok": false, "error": format!("trial: {}; the running gains were handed back but the loop did not confirm them within {} s (see `fracaxis ctl status`)", ended.detail(), confirm_wait(period).as_secs_f64()), "trial_end": end}),
+        (_, true) => {
+            json!({"ok": false, "error": format!("trial ended early: {}; the running gains are back in force", ended.detail()), "trial_end": end})
+        }
+        (_, false) => {
+            json!({"ok": false, "error": format!("trial: {}; the running gains were handed back but the loop did not confirm them within {} s (see `fracaxis ctl status`)", ended.detail(), confirm_wait(period).as_secs_f64()), "trial_end": end})
+        }
     };
     send(write, &reply).await
 }
@@ -596,7 +602,10 @@ mod tests {
         assert_eq!(*axis.stops.lock().unwrap(), 1);
         assert_eq!(axis.handed.lock().unwrap()[..], [TRIED, RUNNING]);
         assert_eq!(String::from_utf8(out).unwrap().lines().count(), 1);
-        assert!(!reload.trials().unwrap().is_active(0), "the claim is released");
+        assert!(
+            !reload.trials().unwrap().is_active(0),
+            "the claim is released"
+        );
     }
 
     #[tokio::test]
@@ -621,7 +630,10 @@ mod tests {
         });
         let lines = run(&axis, &status_with(passes()), spec(other)).await;
         let e = lines[0]["error"].as_str().unwrap();
-        assert!(e.contains("runs the pid law") && e.contains("restart"), "{e}");
+        assert!(
+            e.contains("runs the pid law") && e.contains("restart"),
+            "{e}"
+        );
 
         // Not holding.
         axis.status.lock().unwrap().state = AxisState::Moving;

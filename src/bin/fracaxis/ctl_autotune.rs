@@ -18,7 +18,7 @@ use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use fracaxis::axis::excitation::{Excite, IdentifyPlan};
+use fracaxis::axis::excitation::{Excite, IdentifyPlan, BAND_TOP_SHARE, DEFAULT_DURATION};
 use fracaxis::compare::{optimise, LawKind, Limits, Objective, Problem, Search};
 use fracaxis::config::{Config, GAIN_KEYS};
 use fracaxis::control::design::{design_pid, DesignSpec};
@@ -54,13 +54,14 @@ const RELOAD_WAIT: Duration = Duration::from_secs(120);
 ///    file's [plant].transport_delay and [plant.load], if any, are kept);
 /// 3. design: with --law pid or piidd, `fracaxis design`'s rule on the fitted plant (the fastest
 ///    crossover with 50° of phase margin whose M_s ≤ the ms limit, default
-///    [safety].max_sensitivity; piidd: the ρ rule's C_H from it); with best, `fracaxis compare`'s
+///    [safety].max_sensitivity; piidd: the one whose ρ rule's C_H the gate admits, and that C_H); with best, `fracaxis compare`'s
 ///    search for the running law under --limit (m_max, e_c, ms; defaults +5 %, +5 %,
 ///    [safety].max_sensitivity), objective e_max;
 /// 4. gate: the daemon's gain gate on the proposed gains with the fitted plant: its sampled PM
 ///    and M_s are the prediction;
-/// 5. measure: the daemon runs the proposed gains for one `ctl bode` excitation (reference) and
-///    then its running gains again (DIR/bode/record.csv, bode.csv, bode.svg); the measured PM and
+/// 5. measure: the daemon runs the proposed gains for one `ctl bode` excitation (reference, 12 s,
+///    over half the predicted crossover … twice the predicted peak of |S|) and then its running
+///    gains again (DIR/bode/record.csv, bode.csv, bode.svg); the measured PM and
 ///    M_s must lie within 10 % of the prediction, else autotune stops with both figures;
 /// 6. write: FILE (--out; default NAME.autotune.toml beside the running NAME.toml): the running
 ///    file with the fitted [plant] and the proposed gains, the figures in its header;
@@ -236,11 +237,14 @@ pub fn propose(
     match method {
         Method::DesignPid | Method::DesignPiidd => {
             let ms = design_ms(limits, config.safety.max_sensitivity)?;
+            // The PID alone needs no ρ rule after it; the PII½DD½ keeps it applicable, as
+            // `design` does for its C_H and C_L.
+            let piidd = method == Method::DesignPiidd;
             let spec = DesignSpec {
                 max_sensitivity: ms,
-                rho: Some(crate::design::PAPER_RHO),
+                rho: piidd.then_some(crate::design::PAPER_RHO),
                 memory: c.memory,
-                rho_fallback: true,
+                rho_fallback: piidd,
                 dynamics: config.plant_dynamics,
                 filter: c.filter,
                 ..DesignSpec::default()
@@ -449,6 +453,34 @@ pub fn rewrite(
     Ok(text)
 }
 
+/// The measured step's band, rad/s: from half the predicted crossover `wc` (at least what a
+/// `duration` s excitation resolves) to twice the frequency of the predicted peak of |S| (at
+/// most the excitation's top, half the Nyquist frequency), so that both figures confirmed — the
+/// phase margin at the crossover, M_s at the peak — lie inside the measured points. (The rule of
+/// `ctl bode` stops at 1.5 ω_c, often below the peak.)
+pub fn trial_band(config: &Config, wc: f64, duration: f64) -> Result<[f64; 2], String> {
+    let sampled = SampledLoop::of_config(config).map_err(|e| e.to_string())?;
+    let ts = config.controller.period;
+    let top = BAND_TOP_SHARE * std::f64::consts::PI / ts;
+    let fade = (duration / 8.0).min(1.0);
+    let slowest = 4.0 * std::f64::consts::PI / (duration - 2.0 * fade);
+    // |S| on a grid of 2000 points per decade from wc/10 to the Nyquist frequency.
+    let (lo, hi) = (wc / 10.0, std::f64::consts::PI / ts);
+    let n = (2000.0 * (hi / lo).log10()).ceil().max(2.0) as usize;
+    let peak = (0..=n)
+        .map(|i| lo * (hi / lo).powf(i as f64 / n as f64))
+        .map(|w| (w, 1.0 / (1.0 + sampled.open_loop(w)).norm()))
+        .max_by(|a, b| a.1.total_cmp(&b.1))
+        .map_or(wc, |(w, _)| w);
+    let band = [(0.5 * wc).max(slowest), (2.0 * peak).min(top)];
+    if band[0] >= band[1] || peak >= top || wc <= slowest {
+        return Err(format!(
+            "the predicted crossover {wc:.3} rad/s and peak of |S| at {peak:.3} rad/s do not both              lie inside what a {duration} s excitation at T_s = {ts} s can measure ({slowest:.3} …              {top:.3} rad/s)"
+        ));
+    }
+    Ok(band)
+}
+
 /// Write `text` to `path` atomically: a temporary file beside it, synced, renamed over it.
 pub fn write_atomic(path: &Path, text: &str) -> Result<(), String> {
     let name = path
@@ -537,9 +569,11 @@ pub fn run(
     a: &AutotuneArgs,
 ) -> CliResult {
     let Some(config_path) = config else {
-        return Err("ctl autotune needs --config FILE, the file the daemon runs: its [controller] \
+        return Err(
+            "ctl autotune needs --config FILE, the file the daemon runs: its [controller] \
                     is the law measured and its other tables are kept in the file written"
-            .into());
+                .into(),
+        );
     };
     let source = std::fs::read_to_string(config_path)
         .map_err(|e| format!("cannot read {}: {e}", config_path.display()))?;
@@ -569,7 +603,11 @@ pub fn run(
 
     // 0. The running law and the method, before the axis moves.
     let running: Gains = serde_json::from_value(
-        ask(socket, Request::Gains { axis: axis.clone() }, Duration::from_secs(5))?["gains"]
+        ask(
+            socket,
+            Request::Gains { axis: axis.clone() },
+            Duration::from_secs(5),
+        )?["gains"]
             .clone(),
     )
     .map_err(|e| format!("unexpected gains from the daemon: {e}"))?;
@@ -659,6 +697,10 @@ pub fn run(
 
     // 5. The proposed gains measured live.
     model_config.controller.gains = proposal.gains;
+    let wc = predicted
+        .crossover
+        .ok_or("4 gate: the proposed loop has no gain crossover to measure its margin at")?;
+    let band = trial_band(&model_config, wc, DEFAULT_DURATION)?;
     let bode_dir = dir.join("bode");
     ensure_dir(&bode_dir)?;
     let since = ring_next(socket, axis.as_deref())?;
@@ -668,9 +710,9 @@ pub fn run(
     let request = Request::Trial {
         gains: proposal.gains,
         amplitude: None,
-        duration: None,
+        duration: Some(DEFAULT_DURATION),
         excite: Some(Excite::Reference),
-        band: None,
+        band: Some(band),
         axis: axis.clone(),
     };
     (&stream)
@@ -698,7 +740,7 @@ pub fn run(
     ));
     let reading = Reading {
         excite: plan.excite,
-        band: None,
+        band: Some(band),
     };
     let exc = Excitation::from_csv(&csv).map_err(|e| format!("{}: {e}", record.display()))?;
     let measured = measure_reading(&model_config, &exc, &reading)
@@ -953,6 +995,33 @@ mod tests {
             .contains("[[axis]]"));
     }
 
+    /// The band holds the crossover and the peak of |S| of the loop, each found here on its
+    /// own: the crossover from the gate, the peak by a coarse scan of |1 + L|.
+    #[test]
+    fn the_trial_band_holds_the_crossover_and_the_peak_of_s() {
+        let c = Config::load(Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/config/pid.toml"
+        )))
+        .unwrap();
+        let m = gain_gate(&c.controller.gains, &c.plant.unwrap(), &c).unwrap();
+        let wc = m.crossover.unwrap();
+        let band = trial_band(&c, wc, 12.0).unwrap();
+        let s = SampledLoop::of_config(&c).unwrap();
+        let (w_peak, ms) = (1..400)
+            .map(|i| 1.0 * 1.02f64.powi(i))
+            .map(|w| (w, 1.0 / (1.0 + s.open_loop(w)).norm()))
+            .max_by(|a, b| a.1.total_cmp(&b.1))
+            .unwrap();
+        assert!((ms - m.ms.unwrap()).abs() < 0.01 * ms, "{ms} vs {:?}", m.ms);
+        assert!(band[0] < wc && wc < band[1], "{band:?} {wc}");
+        assert!(
+            band[0] < w_peak / 1.02 && w_peak * 1.02 < band[1],
+            "{band:?} {w_peak}"
+        );
+        assert!(band[1] <= 0.5 * std::f64::consts::PI / c.controller.period);
+    }
+
     #[test]
     fn atomic_writes_replace_and_leave_no_temporary() {
         let dir = std::env::temp_dir().join(format!("fracaxis-autotune-{}", std::process::id()));
@@ -980,9 +1049,7 @@ mod tests {
         let plant = c.plant.unwrap();
         let spec = DesignSpec {
             max_sensitivity: c.safety.max_sensitivity,
-            rho: Some(4.0),
             memory: c.controller.memory,
-            rho_fallback: true,
             dynamics: c.plant_dynamics,
             filter: c.controller.filter,
             ..DesignSpec::default()

@@ -8,8 +8,7 @@ use fracaxis::control::notch_rule::{propose_notch, NotchProposal};
 use fracaxis::control::sampled::torque_delay;
 use fracaxis::control::tuning::{rho_max, tune};
 use fracaxis::control::{
-    gate, Criterion, Gains, GateRefusal, LoopTiming, PidGains, SampledLoop, SampledReport,
-    TuneSpec,
+    gate, Criterion, Gains, GateRefusal, LoopTiming, PidGains, SampledLoop, SampledReport, TuneSpec,
 };
 use fracaxis::plant::Plant;
 
