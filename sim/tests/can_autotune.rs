@@ -4,8 +4,8 @@
 //!
 //! One run with `--apply` (the VM's time is dear), checked against figures from elsewhere:
 //! - the fit finds the preset's J and B (within 1 %: the rotor is the model);
-//! - the measured PM and M_s, read from autotune's JSON, lie within 10 % of the gate's
-//!   prediction (computed here from the figures, not taken from autotune's verdict);
+//! - the measured PM and M_s, read from the header of the file autotune writes, lie within 10 %
+//!   of the gate's prediction (computed here from the figures, not taken from its verdict);
 //! - the file written is admitted by `fracaxis stability --check` (the daemon's gate as another
 //!   command runs it) and carries the proposed gains and the fitted plant;
 //! - the trial gave the running gains back (the daemon's log says so) and `--apply` reloaded
@@ -19,7 +19,6 @@ use std::time::Duration;
 
 use fracaxis::config::Config;
 use fracaxis::control::Gains;
-use serde_json::Value;
 
 #[path = "support/procs.rs"]
 mod procs;
@@ -67,34 +66,47 @@ fn autotune_on_the_ideal_rotor_confirms_its_prediction_writes_and_applies() {
     let before = rig.status().gains;
     let source = std::fs::read_to_string(&rig.config).unwrap();
     let out_file = rig.dir.join("tuned.toml");
+    // Text output, for people (printed: the transcript of docs/tuning.md); its figures are
+    // checked from the file it writes, whose header carries them.
     let out = Command::new(fracaxis_bin())
         .args(["ctl", "--config"])
         .arg(&rig.config)
-        .args(["--json", "autotune", "--apply", "--out"])
+        .args(["autotune", "--apply", "--out"])
         .arg(&out_file)
         .output()
         .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
+    eprintln!("--- ctl autotune --apply ---\n{text}---");
     if !out.status.success() {
         rig.fail(&format!("ctl autotune --apply: {out:?}"));
     }
-    let v: Value = serde_json::from_slice(&out.stdout)
-        .unwrap_or_else(|e| rig.fail(&format!("autotune's JSON: {e}: {out:?}")));
-    eprintln!("{v:#}");
-
-    let fit = &v["fit"];
-    let (j, b) = (
-        fit["inertia"].as_f64().unwrap(),
-        fit["damping"].as_f64().unwrap(),
+    assert!(
+        text.contains("confirmed: PM and M_s within ±10 %"),
+        "{text}"
     );
-    assert!(within(j, J, 0.01) && within(b, B, 0.01), "fit J {j}, B {b}");
-
-    let f = |o: &Value, k: &str| {
-        o[k].as_f64()
-            .unwrap_or_else(|| panic!("no {k} in {o} ({v})"))
+    assert!(text.contains("7 applied"), "{text}");
+    let header = std::fs::read_to_string(&out_file).unwrap();
+    // "# gate: admitted, predicted PM 50.00°, M_s 1.3000; measured PM 49.80°, M_s 1.3100 (…)"
+    let after_word = |line: &str, word: &str| -> f64 {
+        let rest = &line[line
+            .find(word)
+            .unwrap_or_else(|| panic!("{word} in {line}"))
+            + word.len()..];
+        let num: String = rest
+            .trim_start()
+            .chars()
+            .take_while(|c| c.is_ascii_digit() || *c == '.' || *c == '-')
+            .collect();
+        num.parse()
+            .unwrap_or_else(|e| panic!("{num:?} after {word} in {line}: {e}"))
     };
-    let (p, m) = (&v["predicted"], &v["measured"]);
-    let (pm_p, pm_m) = (f(p, "pm_deg"), f(m, "pm_deg"));
-    let (ms_p, ms_m) = (f(p, "ms"), f(m, "ms"));
+    let gate = header
+        .lines()
+        .find(|l| l.starts_with("# gate: admitted"))
+        .unwrap_or_else(|| panic!("no gate line in {header}"));
+    let (predicted, measured) = gate.split_once("; measured").unwrap();
+    let (pm_p, ms_p) = (after_word(predicted, "PM"), after_word(predicted, "M_s"));
+    let (pm_m, ms_m) = (after_word(measured, "PM"), after_word(measured, "M_s"));
     assert!(
         within(pm_m, pm_p, 0.10),
         "PM measured {pm_m}, predicted {pm_p}"
@@ -104,23 +116,23 @@ fn autotune_on_the_ideal_rotor_confirms_its_prediction_writes_and_applies() {
         "M_s measured {ms_m}, predicted {ms_p}"
     );
 
-    let proposed: Gains = serde_json::from_value(v["design"]["gains"].clone()).unwrap();
+    let written = Config::load(&out_file).unwrap();
+    let plant = written.plant.unwrap();
+    let (j, b) = (plant.inertia, plant.damping);
+    assert!(within(j, J, 0.01) && within(b, B, 0.01), "fit J {j}, B {b}");
+    let proposed = written.controller.gains;
     assert!(
         !gains_close(&proposed, &before),
         "autotune proposed the running gains"
     );
 
-    // The file written: the gate admits it (another command's run of it), with the fitted plant.
+    // The file written: the gate admits it (another command's run of it).
     let check = Command::new(fracaxis_bin())
         .args(["stability", "--check", "--config"])
         .arg(&out_file)
         .output()
         .unwrap();
     assert!(check.status.success(), "stability --check: {check:?}");
-    let written = Config::load(&out_file).unwrap();
-    assert!(gains_close(&written.controller.gains, &proposed));
-    let plant = written.plant.unwrap();
-    assert_eq!((plant.inertia, plant.damping), (j, b));
 
     // The trial handed the running gains back before --apply reloaded the new ones.
     let back = rig.wait_log(
@@ -131,7 +143,6 @@ fn autotune_on_the_ideal_rotor_confirms_its_prediction_writes_and_applies() {
     assert!(back[0].contains("running gains handed back"), "{back:?}");
     let after = rig.status().gains;
     assert!(gains_close(&after, &proposed), "{after:?} vs {proposed:?}");
-    assert!(v["applied"]["applied"] == Value::Bool(true), "{v}");
     let kept = rig.config.with_file_name("fracaxis.toml.before-autotune");
     assert_eq!(std::fs::read_to_string(kept).unwrap(), source);
     let running = Config::load(&rig.config).unwrap();
