@@ -48,23 +48,30 @@ const RELOAD_WAIT: Duration = Duration::from_secs(120);
 ///
 /// Steps, each printing its figures; any that fails stops autotune with the reason, the axis
 /// holding under its running gains:
+///
 /// 1. identify: `ctl identify`'s multisine around the current position under the running gains
 ///    (DIR/identify.csv);
+///
 /// 2. fit: J and B of J θ'' + B θ' = M from it (`fracaxis identify`'s output-error fit; the
 ///    file's [plant].transport_delay and [plant.load], if any, are kept);
+///
 /// 3. design: with --law pid or piidd, `fracaxis design`'s rule on the fitted plant (the fastest
 ///    crossover with 50° of phase margin whose M_s ≤ the ms limit, default
 ///    [safety].max_sensitivity; piidd: the one whose ρ rule's C_H the gate admits, and that C_H); with best, `fracaxis compare`'s
 ///    search for the running law under --limit (m_max, e_c, ms; defaults +5 %, +5 %,
 ///    [safety].max_sensitivity), objective e_max;
+///
 /// 4. gate: the daemon's gain gate on the proposed gains with the fitted plant: its sampled PM
 ///    and M_s are the prediction;
+///
 /// 5. measure: the daemon runs the proposed gains for one `ctl bode` excitation (reference, 12 s,
 ///    over half the predicted crossover … twice the predicted peak of |S|) and then its running
 ///    gains again (DIR/bode/record.csv, bode.csv, bode.svg); the measured PM and
 ///    M_s must lie within 10 % of the prediction, else autotune stops with both figures;
+///
 /// 6. write: FILE (--out; default NAME.autotune.toml beside the running NAME.toml): the running
 ///    file with the fitted [plant] and the proposed gains, the figures in its header;
+///
 /// 7. with --apply: the running file's gains (nothing else: [plant] is not live) replaced by the
 ///    proposed ones atomically, the old file kept as NAME.toml.before-autotune, and the daemon
 ///    reloaded; a refused reload puts the old file back.
@@ -286,7 +293,7 @@ pub fn propose(
                 .with_dynamics(&config.plant_dynamics)?
                 .report()
                 .ms;
-            let mut given = vec![
+            let mut given = [
                 ("m_max".to_string(), Bound::Relative(5.0)),
                 ("e_c".to_string(), Bound::Relative(5.0)),
                 (
