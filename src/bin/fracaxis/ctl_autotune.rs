@@ -57,7 +57,8 @@ const RELOAD_WAIT: Duration = Duration::from_secs(120);
 ///
 /// 3. design: with --law pid or piidd, `fracaxis design`'s rule on the fitted plant (the fastest
 ///    crossover with 50° of phase margin whose M_s ≤ the ms limit, default
-///    [safety].max_sensitivity; piidd: the one whose ρ rule's C_H the gate admits, and that C_H); with best, `fracaxis compare`'s
+///    [safety].max_sensitivity, and whose C_H and C_L the gate admits: `design`'s PID; piidd:
+///    the ρ rule's C_H from it); with best, `fracaxis compare`'s
 ///    search for the running law under --limit (m_max, e_c, ms; defaults +5 %, +5 %,
 ///    [safety].max_sensitivity), objective e_max;
 ///
@@ -244,14 +245,13 @@ pub fn propose(
     match method {
         Method::DesignPid | Method::DesignPiidd => {
             let ms = design_ms(limits, config.safety.max_sensitivity)?;
-            // The PID alone needs no ρ rule after it; the PII½DD½ keeps it applicable, as
-            // `design` does for its C_H and C_L.
-            let piidd = method == Method::DesignPiidd;
+            // `design`'s spec: the crossover keeps the ρ rule applicable (without it the fastest
+            // crossover within M_s is a near-pure D law, K_p ≈ 0: no position stiffness).
             let spec = DesignSpec {
                 max_sensitivity: ms,
-                rho: piidd.then_some(crate::design::PAPER_RHO),
+                rho: Some(crate::design::PAPER_RHO),
                 memory: c.memory,
-                rho_fallback: piidd,
+                rho_fallback: true,
                 dynamics: config.plant_dynamics,
                 filter: c.filter,
                 ..DesignSpec::default()
@@ -1056,6 +1056,8 @@ mod tests {
         let plant = c.plant.unwrap();
         let spec = DesignSpec {
             max_sensitivity: c.safety.max_sensitivity,
+            rho: Some(4.0),
+            rho_fallback: true,
             memory: c.controller.memory,
             dynamics: c.plant_dynamics,
             filter: c.controller.filter,
