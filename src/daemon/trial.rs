@@ -208,6 +208,10 @@ pub async fn serve(
     read: &mut (impl AsyncRead + Unpin),
     write: &mut (impl AsyncWrite + Unpin),
 ) -> std::io::Result<()> {
+    let axis = match axes.pick(axis_name) {
+        Ok(a) => a,
+        Err(e) => return send(write, &error_reply(&e.to_string())).await,
+    };
     let started = match begin(axes, reload, &spec, axis_name).await {
         Ok(s) => s,
         Err(e) => return send(write, &error_reply(&e)).await,
@@ -220,7 +224,6 @@ pub async fn serve(
         deadline,
         period,
     } = started;
-    let axis = axes.pick(axis_name).expect("picked in begin");
     if let Err(e) = send(write, &first).await {
         // Nobody to measure for: end it now.
         let _ = axis.command(AxisCommand::Stop);
