@@ -161,7 +161,10 @@ impl Ended {
             Ended::Fault(r) => format!("the axis faulted during the trial: {r}"),
             Ended::Stopped => "the excitation was stopped before its end (ctl stop)".into(),
             Ended::NotStarted => "the loop did not begin the excitation".into(),
-            Ended::Overran => "the excitation ran past its planned duration; it was stopped".into(),
+            Ended::Overran => {
+                "the excitation ran past its planned cycles (or the loop stalled); it was stopped"
+                    .into()
+            }
             Ended::ClientGone => "the client disconnected; the excitation was stopped".into(),
         }
     }
@@ -259,9 +262,19 @@ struct Started<'a> {
     claim: Claim<'a>,
     running: Gains,
     first: Value,
-    deadline: Instant,
+    deadline: Deadline,
     period: f64,
 }
+
+/// The excitation's allowance in the loop's cycles ([`Axis::progressed`]) from `start`.
+#[derive(Debug, Clone, Copy)]
+struct Deadline {
+    start: u64,
+    cycles: u64,
+}
+
+/// Wall time without a single cycle after which the loop is taken as stalled.
+const STALL: Duration = Duration::from_secs(10);
 
 /// The checks, the gains handed and confirmed, the excitation handed: the first reply line.
 async fn begin<'a>(
@@ -338,8 +351,13 @@ async fn begin<'a>(
             ));
         }
     };
-    let slack = Duration::from_secs_f64(10.0 + 200.0 * period);
-    let deadline = Instant::now() + Duration::from_secs_f64(plan.duration) + slack;
+    // In the loop's cycles, not wall time: a lockstep rotor on a slow machine runs the loop's
+    // 12 s in more than 12 s of wall time.
+    let planned = (plan.duration / period).ceil() as u64;
+    let deadline = Deadline {
+        start: axis.progressed(),
+        cycles: planned + planned / 10 + 200,
+    };
     let first = json!({
         "ok": true,
         "trial": {
@@ -364,10 +382,11 @@ async fn begin<'a>(
 async fn watch(
     axis: &dyn Axis,
     read: &mut (impl AsyncRead + Unpin),
-    deadline: Instant,
+    deadline: Deadline,
     period: f64,
 ) -> Ended {
     let begin_by = Instant::now() + confirm_wait(period);
+    let (mut last_cycle, mut last_progress) = (axis.progressed(), Instant::now());
     let (mut seen_moving, mut seen_stopping) = (false, false);
     let mut buf = [0u8; 256];
     loop {
@@ -388,7 +407,13 @@ async fn watch(
                     AxisState::Holding if Instant::now() > begin_by => return Ended::NotStarted,
                     AxisState::Holding => {}
                 }
-                if Instant::now() > deadline {
+                let cycle = axis.progressed();
+                if cycle != last_cycle {
+                    (last_cycle, last_progress) = (cycle, Instant::now());
+                }
+                if cycle.saturating_sub(deadline.start) > deadline.cycles
+                    || last_progress.elapsed() > STALL
+                {
                     return Ended::Overran;
                 }
             }
