@@ -32,7 +32,8 @@
 //! Each point's residual is the complex logarithm of model over measurement, `ln(P_model/P_meas)`
 //! (its real part the magnitude's error in nepers, its imaginary part the phase's in radians,
 //! the principal value: no unwrapping), weighted by `√(γ²/(1 − γ²))` — the inverse standard
-//! deviation of a log-FRF estimate of coherence γ² (1 − γ² floored at 10⁻⁶). Points below
+//! deviation of a log-FRF estimate of coherence γ² (1 − γ² floored at 10⁻⁴: no point is trusted
+//! beyond 1 %, see `COHERENCE_FLOOR`). Points below
 //! [`FrfOptions::min_coherence`] are left out. Levenberg–Marquardt with central-difference
 //! sensitivities, in ln J, B, τ, ln ω_a, ln ω_r, ln ζ_r, in stages: J and τ of the rigid plant
 //! from delays at fractions of the period; for two-mass, from a grid of ω_r across the measured
@@ -77,8 +78,13 @@ pub const MAX_RELATIVE_STDERR_ZETA: f64 = 0.5;
 /// The two-mass fit's starting damping ratios.
 const ZETA_STARTS: [f64; 1] = [0.05];
 
-/// The floor of 1 − γ² in a point's weight.
-const COHERENCE_FLOOR: f64 = 1e-6;
+/// The floor of 1 − γ² in a point's weight: at most √(1/10⁻⁴) = 100, a point trusted to 1 % in
+/// magnitude (0.09 dB) and 0.57° in phase. Above that the coherence estimate speaks of the
+/// measurement noise alone, while the model's own error (quantisation, friction, what the drive
+/// does beyond the model) is about that large; with a floor of 10⁻⁶ the weights of points of
+/// γ² = 0.99974 and 0.9999998 differed 16-fold and a vcan0 measurement whose figures differed
+/// from the simulated rig's by hundredths of a dB fitted a two-mass J of ± 35 %.
+const COHERENCE_FLOOR: f64 = 1e-4;
 
 /// The plant model fitted.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
