@@ -21,8 +21,13 @@ mod splitmix;
 use splitmix::dropped_syncs;
 
 fn spec(cycles: u64, moves: bool) -> AxisBenchSpec {
-    let config =
+    let mut config =
         Config::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("config/piidd-h.toml")).unwrap();
+    // This runs on wall time beside the whole test suite: a loaded machine's late wake-ups are
+    // not a fault of the cycle under test. The overrun fault itself is held exactly, on
+    // simulated time, by tests/axis_sim_timing.rs (`overruns_fault_at_the_limit_in_a_row_and_not_before`);
+    // here a fault of eight axes at cycle 544, all "overruns", failed a clean-clone CI run.
+    config.safety.overrun_limit = u32::MAX;
     AxisBenchSpec {
         config,
         // Long periods and a generous TPDO wait: this runs beside the whole test suite.
