@@ -127,7 +127,28 @@ struct Run {
 }
 
 fn main() -> ExitCode {
-    let args = Args::parse();
+    let mut args = Args::parse();
+    // The daemons run in their own directories under --out: a relative path (the defaults are)
+    // would name another place for them — their records were written under
+    // target/demo/pid/target/demo/pid/ while the demo waited for them under target/demo/pid/.
+    for p in [&mut args.out, &mut args.presets] {
+        match std::path::absolute(&*p) {
+            Ok(a) => *p = a,
+            Err(e) => {
+                eprintln!("fracaxis-demo: error: {}: {e}", p.display());
+                return ExitCode::from(2);
+            }
+        }
+    }
+    if let Some(d) = &mut args.bin_dir {
+        match std::path::absolute(&*d) {
+            Ok(a) => *d = a,
+            Err(e) => {
+                eprintln!("fracaxis-demo: error: {}: {e}", d.display());
+                return ExitCode::from(2);
+            }
+        }
+    }
     match demo(&args) {
         Ok(true) => ExitCode::SUCCESS,
         Ok(false) => ExitCode::from(1),
