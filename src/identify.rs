@@ -216,27 +216,7 @@ impl Record {
         let idx: Vec<usize> = wanted.iter().map(|w| find(w).unwrap_or(0)).collect();
         let mut r = Record::default();
         for (i, line) in lines {
-            let cells: Vec<&str> = line.split(',').map(str::trim).collect();
-            let mut v = [0.0; 3];
-            for (slot, (&j, name)) in v.iter_mut().zip(idx.iter().zip(wanted)) {
-                let cell = cells.get(j).ok_or_else(|| {
-                    IdentifyError::Parse(format!(
-                        "line {}: {} cells, no column `{name}`",
-                        i + 1,
-                        cells.len()
-                    ))
-                })?;
-                *slot = cell
-                    .parse::<f64>()
-                    .ok()
-                    .filter(|x| x.is_finite())
-                    .ok_or_else(|| {
-                        IdentifyError::Parse(format!(
-                            "line {}: column `{name}` is not a number: {cell:?}",
-                            i + 1
-                        ))
-                    })?;
-            }
+            let v: [f64; 3] = numeric_row(i, line, &idx, &wanted)?;
             r.t.push(v[0]);
             r.theta.push(v[1]);
             r.torque.push(v[2]);
@@ -887,6 +867,38 @@ pub fn identify(record: &Record, opts: &IdentifyOptions) -> Result<Identified, I
             opts.friction.then_some(c0),
         ),
     })
+}
+
+/// The cells `idx` of CSV line `i` (0-based, the header being line 0) as finite numbers, named
+/// `wanted` in the errors: a move record's rows and a measured response's alike.
+pub(crate) fn numeric_row<const N: usize>(
+    i: usize,
+    line: &str,
+    idx: &[usize],
+    wanted: &[&str; N],
+) -> Result<[f64; N], IdentifyError> {
+    let cells: Vec<&str> = line.split(',').map(str::trim).collect();
+    let mut v = [0.0; N];
+    for (slot, (&j, name)) in v.iter_mut().zip(idx.iter().zip(wanted)) {
+        let cell = cells.get(j).ok_or_else(|| {
+            IdentifyError::Parse(format!(
+                "line {}: {} cells, no column `{name}`",
+                i + 1,
+                cells.len()
+            ))
+        })?;
+        *slot = cell
+            .parse::<f64>()
+            .ok()
+            .filter(|x| x.is_finite())
+            .ok_or_else(|| {
+                IdentifyError::Parse(format!(
+                    "line {}: column `{name}` is not a number: {cell:?}",
+                    i + 1
+                ))
+            })?;
+    }
+    Ok(v)
 }
 
 #[cfg(test)]

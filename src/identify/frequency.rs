@@ -65,8 +65,8 @@ use std::f64::consts::{LN_10, PI, TAU};
 
 use num_complex::Complex64;
 
-use super::{IdentifyError, MAX_RELATIVE_STDERR};
-use crate::plant::dynamics::{expm, Mat, PlantDynamics};
+use super::{numeric_row, IdentifyError, MAX_RELATIVE_STDERR};
+use crate::plant::dynamics::{continuous as rigid_or_two_mass, zoh, Mat, PlantDynamics};
 use crate::plant::real_world::CompliantLoad;
 use crate::plant::Plant;
 
@@ -186,27 +186,7 @@ impl FrfData {
         let idx: Vec<usize> = cols.iter().map(|c| c.unwrap_or(0)).collect();
         let mut d = FrfData::default();
         for (i, line) in lines {
-            let cells: Vec<&str> = line.split(',').map(str::trim).collect();
-            let mut v = [0.0; 4];
-            for (slot, (&j, name)) in v.iter_mut().zip(idx.iter().zip(wanted)) {
-                let cell = cells.get(j).ok_or_else(|| {
-                    IdentifyError::Parse(format!(
-                        "line {}: {} cells, no column `{name}`",
-                        i + 1,
-                        cells.len()
-                    ))
-                })?;
-                *slot = cell
-                    .parse::<f64>()
-                    .ok()
-                    .filter(|x| x.is_finite())
-                    .ok_or_else(|| {
-                        IdentifyError::Parse(format!(
-                            "line {}: column `{name}` is not a number: {cell:?}",
-                            i + 1
-                        ))
-                    })?;
-            }
+            let v: [f64; 4] = numeric_row(i, line, &idx, &wanted)?;
             if v[0] <= 0.0 {
                 return Err(IdentifyError::Parse(format!(
                     "line {}: ω must be > 0 rad/s, got {}",
@@ -390,23 +370,8 @@ fn continuous(
     load: Option<CompliantLoad>,
     current_hz: Option<f64>,
 ) -> (Mat, Vec<f64>) {
-    let (j, b) = (plant.inertia, plant.damping);
-    let (mut a, mut input): (Mat, Vec<f64>) = match load {
-        None => (vec![vec![0.0, 1.0], vec![0.0, -b / j]], vec![0.0, 1.0 / j]),
-        Some(l) => {
-            let jm = j - l.inertia;
-            let (k, d, jl) = (l.stiffness, l.damping, l.inertia);
-            (
-                vec![
-                    vec![0.0, 1.0, 0.0, 0.0],
-                    vec![0.0, -(b + d) / jm, -k / jm, d / jm],
-                    vec![0.0, 1.0, 0.0, -1.0],
-                    vec![0.0, d / jl, k / jl, -d / jl],
-                ],
-                vec![0.0, 1.0 / jm, 0.0, 0.0],
-            )
-        }
-    };
+    // The plant's own (plant::dynamics), the current loop's state appended.
+    let (mut a, mut input) = rigid_or_two_mass(plant, load);
     if let Some(f) = current_hz {
         // i' = ω_c (u − i); the motor's torque is i.
         let wc = TAU * f;
@@ -421,23 +386,6 @@ fn continuous(
         input[n] = wc;
     }
     (a, input)
-}
-
-/// `Φ(h)`, `Γ(h)` from the exponential of the augmented matrix.
-fn zoh(a: &Mat, b: &[f64], h: f64) -> (Mat, Vec<f64>) {
-    let n = a.len();
-    let mut m = vec![vec![0.0; n + 1]; n + 1];
-    for i in 0..n {
-        for j in 0..n {
-            m[i][j] = a[i][j] * h;
-        }
-        m[i][n] = b[i] * h;
-    }
-    let e = expm(&m);
-    (
-        e[..n].iter().map(|r| r[..n].to_vec()).collect(),
-        e[..n].iter().map(|r| r[n]).collect(),
-    )
 }
 
 impl Discrete {

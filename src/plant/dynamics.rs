@@ -120,7 +120,7 @@ pub(crate) fn expm(m: &Mat) -> Mat {
 }
 
 /// The continuous state matrix and input vector in the states of the module documentation.
-fn continuous(plant: &Plant, load: Option<CompliantLoad>) -> (Mat, Vec<f64>) {
+pub(crate) fn continuous(plant: &Plant, load: Option<CompliantLoad>) -> (Mat, Vec<f64>) {
     let (j, b) = (plant.inertia, plant.damping);
     match load {
         None => (vec![vec![0.0, 1.0], vec![0.0, -b / j]], vec![0.0, 1.0 / j]),
@@ -142,7 +142,7 @@ fn continuous(plant: &Plant, load: Option<CompliantLoad>) -> (Mat, Vec<f64>) {
 }
 
 /// `Φ(h)` and `Γ(h) = ∫₀ʰ e^{As} ds b` from the exponential of the augmented matrix.
-fn zoh(a: &Mat, b: &[f64], h: f64) -> (Mat, Vec<f64>) {
+pub(crate) fn zoh(a: &Mat, b: &[f64], h: f64) -> (Mat, Vec<f64>) {
     let n = a.len();
     let mut m = vec![vec![0.0; n + 1]; n + 1];
     for i in 0..n {
