@@ -7,6 +7,28 @@ use fracaxis::config::{Config, GAIN_KEYS};
 use fracaxis::control::filter::Width;
 use fracaxis::control::{FilterSpec, Gains};
 
+/// `table`'s `[controller]` (made if absent) with its law and gains replaced by `gains`: every
+/// gain key any law uses, and the ρ-rule table, removed before the new law's are written.
+pub fn set_gains<'t>(
+    table: &'t mut toml::Table,
+    gains: &Gains,
+) -> Result<&'t mut toml::Table, Box<dyn std::error::Error>> {
+    let controller = table
+        .entry("controller")
+        .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+    let toml::Value::Table(c) = controller else {
+        return Err("[controller] is not a table".into());
+    };
+    for k in GAIN_KEYS {
+        c.remove(k);
+    }
+    c.insert("law".into(), toml::Value::String(gains.law_name().into()));
+    for (k, v) in gains.named() {
+        c.insert(k.into(), toml::Value::Float(v));
+    }
+    Ok(c)
+}
+
 /// `source`'s configuration with `[controller]` set to `gains` and the top-level `name`, headed
 /// by the comment lines `header`, as TOML text; with `filter` given, `[controller.filter]`
 /// replaced by it (each notch's centre, depth and width in Hz or q as configured, the low-pass).
@@ -19,20 +41,7 @@ pub fn with_gains_and_filter(
 ) -> Result<String, Box<dyn std::error::Error>> {
     let mut table: toml::Table = toml::from_str(source)?;
     table.insert("name".into(), toml::Value::String(name.into()));
-    let controller = table
-        .entry("controller")
-        .or_insert_with(|| toml::Value::Table(toml::Table::new()));
-    let toml::Value::Table(c) = controller else {
-        return Err("[controller] is not a table".into());
-    };
-    // Every gain key any law uses, and the ρ-rule table: removed before the new law's are written.
-    for k in GAIN_KEYS {
-        c.remove(k);
-    }
-    c.insert("law".into(), toml::Value::String(gains.law_name().into()));
-    for (k, v) in gains.named() {
-        c.insert(k.into(), toml::Value::Float(v));
-    }
+    let c = set_gains(&mut table, gains)?;
     if let Some(f) = filter {
         c.remove("filter");
         if !f.is_none() {

@@ -20,7 +20,7 @@ use std::time::Duration;
 
 use fracaxis::axis::excitation::{Excite, IdentifyPlan, BAND_TOP_SHARE, DEFAULT_DURATION};
 use fracaxis::compare::{optimise, LawKind, Limits, Objective, Problem, Search};
-use fracaxis::config::{Config, GAIN_KEYS};
+use fracaxis::config::Config;
 use fracaxis::control::design::{design_pid, DesignSpec};
 use fracaxis::control::sampled::torque_delay;
 use fracaxis::control::tuning::tune;
@@ -426,19 +426,7 @@ pub fn rewrite(
     if table.contains_key("axis") {
         return Err("autotune writes files of one axis; this one has [[axis]] tables".into());
     }
-    let c = table
-        .entry("controller")
-        .or_insert_with(|| toml::Value::Table(toml::Table::new()));
-    let toml::Value::Table(c) = c else {
-        return Err("[controller] is not a table".into());
-    };
-    for k in GAIN_KEYS {
-        c.remove(k);
-    }
-    c.insert("law".into(), toml::Value::String(gains.law_name().into()));
-    for (k, v) in gains.named() {
-        c.insert(k.into(), toml::Value::Float(v));
-    }
+    crate::configs::set_gains(&mut table, gains)?;
     if let Some(p) = plant {
         let t = table
             .entry("plant")
