@@ -38,10 +38,19 @@ fn config() -> PathBuf {
     path
 }
 
+/// `fracaxis`: from `FRACAXIS_BIN_DIR` when it is set (scripts/can-tests sets it to the release
+/// build, the binary a user runs), else the one cargo built for this test.
+fn fracaxis_bin() -> PathBuf {
+    match std::env::var_os("FRACAXIS_BIN_DIR") {
+        Some(d) if !d.is_empty() => PathBuf::from(d).join("fracaxis"),
+        _ => PathBuf::from(env!("CARGO_BIN_EXE_fracaxis")),
+    }
+}
+
 /// Runs `fracaxis doctor --config … --json ARGS`, writes its report to the log (past libtest's
 /// capture, so that CI's log shows it), and returns the report and the exit code.
 fn doctor(args: &[&str]) -> (Value, i32) {
-    let out = Command::new(env!("CARGO_BIN_EXE_fracaxis"))
+    let out = Command::new(fracaxis_bin())
         .arg("doctor")
         .arg("--config")
         .arg(config())

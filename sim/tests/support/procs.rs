@@ -12,12 +12,12 @@ use std::time::{Duration, Instant};
 use fracaxis::bus::socketcan::SocketCanBus;
 use fracaxis::bus::{BusEvent, CanBus, IdFilter};
 
-/// The longest a test waits for a process it started to show itself. Starting a 100 MB debug
-/// binary in the emulated VM takes seconds; on the PREEMPT_RT kernel, with several tests
-/// starting theirs at once, it was seen to take over 20 s (a rotor's first system call 10 s after
-/// the test had opened its socket, under strace). A guess of how long a start takes made the
-/// drive bring-up's own timeout fail for the wrong reason; the wait ends at the first sign of
-/// life, so this bound costs nothing when all is well.
+/// The longest a test waits for a process it started to show itself. Starting a binary in the
+/// emulated VM takes seconds (a 100 MB debug build longer than the release one); on the
+/// PREEMPT_RT kernel, with several tests starting theirs at once, it was seen to take over 20 s
+/// (a rotor's first system call 10 s after the test had opened its socket, under strace). A
+/// guess of how long a start takes made the drive bring-up's own timeout fail for the wrong
+/// reason; the wait ends at the first sign of life, so this bound costs nothing when all is well.
 pub const PROCESS_START: Duration = Duration::from_secs(180);
 
 /// Wait until node `node` is heard on the bus: its boot-up or a heartbeat (COB-ID 0x700 +
@@ -48,16 +48,34 @@ pub fn serial() -> MutexGuard<'static, ()> {
     LOCK.lock().unwrap_or_else(|p| p.into_inner())
 }
 
-/// `fracaxis`, built beside `virtual-rotor` in the same target directory.
-pub fn fracaxis_bin() -> PathBuf {
-    let rotor = Path::new(env!("CARGO_BIN_EXE_virtual-rotor"));
-    let p = rotor.parent().unwrap().join("fracaxis");
+/// Where the workspace's binaries the tests start are: `FRACAXIS_BIN_DIR` when it is set
+/// (scripts/can-tests sets it to the release build's directory: the binaries a user runs, and
+/// in the emulated VM an optimized daemon is many times faster than a debug one), else the
+/// directory cargo built this test's `virtual-rotor` in.
+pub fn bin_dir() -> PathBuf {
+    match std::env::var_os("FRACAXIS_BIN_DIR") {
+        Some(d) if !d.is_empty() => PathBuf::from(d),
+        _ => Path::new(env!("CARGO_BIN_EXE_virtual-rotor"))
+            .parent()
+            .unwrap()
+            .to_path_buf(),
+    }
+}
+
+/// The workspace's binary `name` (`fracaxis`, `virtual-rotor`) in [`bin_dir`].
+pub fn workspace_bin(name: &str) -> PathBuf {
+    let p = bin_dir().join(name);
     assert!(
         p.is_file(),
         "{} is missing: build the workspace's binaries (scripts/can-tests does)",
         p.display()
     );
     p
+}
+
+/// `fracaxis`, from [`bin_dir`].
+pub fn fracaxis_bin() -> PathBuf {
+    workspace_bin("fracaxis")
 }
 
 /// The control socket of a rig whose files are in `dir`. Inside with-vcan's VM, `$TMPDIR` is a

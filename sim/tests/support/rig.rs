@@ -87,7 +87,7 @@ pub fn config_text(
 /// its stdout discarded. The caller adds its options and where stderr goes.
 pub fn rotor_command(nodes: &[u8], config: &Path) -> Command {
     let nodes: Vec<String> = nodes.iter().map(u8::to_string).collect();
-    let mut c = Command::new(env!("CARGO_BIN_EXE_virtual-rotor"));
+    let mut c = Command::new(procs::workspace_bin("virtual-rotor"));
     c.args(["--interface", &iface(), "--node-id", &nodes.join(",")])
         .arg("--config")
         .arg(config)
