@@ -144,6 +144,15 @@ fn holding_then_long_move(d: &mut Daemon) {
     d.until_state("moving", 2);
 }
 
+/// [`holding_then_long_move`], then the fault within 1000 cycles: the status names `reason`;
+/// the first fault's cycle and kind.
+fn fault_in_a_long_move(d: &mut Daemon, reason: &str) -> (u64, FaultKind) {
+    holding_then_long_move(d);
+    let st = d.until_state("fault", 1000);
+    assert_fault(&st, reason);
+    first_fault(d)
+}
+
 /// Was can_daemon's `drive_heartbeat_lost`. The rotor's heartbeat stops at SYNC N: its last one
 /// comes before SYNC N and less than one heartbeat period (100 ms) before it; the host's consumer
 /// (100 ms × 3) is checked once per cycle, a heartbeat seen at the first cycle at or after it was
@@ -159,10 +168,7 @@ fn drive_heartbeat_lost_faults_at_the_consumer_time_and_is_recorded() {
             ..FaultInjection::default()
         };
         let mut d = Daemon::on(Sim::new(), &c, faults, "heartbeat");
-        holding_then_long_move(&mut d);
-        let st = d.until_state("fault", 1000);
-        assert_fault(&st, "drive heartbeat lost");
-        let (k, f) = first_fault(&d);
+        let (k, f) = fault_in_a_long_move(&mut d, "drive heartbeat lost");
         assert_eq!(f, FaultKind::HeartbeatLost);
         let log = d.frames();
         let (last_hb, hb) = from_node(&log, 0x701).last().unwrap();
@@ -230,10 +236,7 @@ fn tpdo_missing_then_fault_reset(reset_at: ResetAt) {
             sim.drop_where(dir, move |_, w| cut.contains(&w.syncs));
         }
         let mut d = Daemon::on(sim, &c, FaultInjection::default(), "tpdo-missing");
-        holding_then_long_move(&mut d);
-        let st = d.until_state("fault", 1000);
-        assert_fault(&st, "TPDO missing");
-        let (k, f) = first_fault(&d);
+        let (k, f) = fault_in_a_long_move(&mut d, "TPDO missing");
         let limit = u64::from(c.drive.tpdo_missing_limit);
         assert_eq!((k, f), (N - 1 + limit - 1, FaultKind::TpdoMissing));
         d.record("fault: TPDO missing");
@@ -293,10 +296,7 @@ fn emcy_then_fault_reset() {
             ..FaultInjection::default()
         };
         let mut d = Daemon::on(Sim::new(), &c, faults, "emcy");
-        holding_then_long_move(&mut d);
-        let st = d.until_state("fault", 1000);
-        assert_fault(&st, "EMCY 0x2310");
-        let (k, f) = first_fault(&d);
+        let (k, f) = fault_in_a_long_move(&mut d, "EMCY 0x2310");
         assert_eq!((k, f), (N - 1, FaultKind::Emcy { code: 0x2310 }));
         d.record("fault: EMCY from the drive");
         d.fault_reset_to_holding(500);
@@ -327,10 +327,7 @@ fn statusword_fault_without_emcy() {
             }
         });
         let mut d = Daemon::on(sim, &c, FaultInjection::default(), "statusword");
-        holding_then_long_move(&mut d);
-        let st = d.until_state("fault", 1000);
-        assert_fault(&st, "drive reports Fault");
-        let (k, f) = first_fault(&d);
+        let (k, f) = fault_in_a_long_move(&mut d, "drive reports Fault");
         assert_eq!((k, f), (N - 1, FaultKind::DriveFault));
         d.record("fault: drive reports Fault");
         d.fault_reset_to_holding(500);
@@ -602,10 +599,7 @@ fn target_ignored_bit_12_faults() {
             ..FaultInjection::default()
         };
         let mut d = Daemon::on(Sim::new(), &c, faults, "bit-12");
-        holding_then_long_move(&mut d);
-        let st = d.until_state("fault", 1000);
-        assert_fault(&st, "drive ignores the target torque");
-        let (k, f) = first_fault(&d);
+        let (k, f) = fault_in_a_long_move(&mut d, "drive ignores the target torque");
         let limit = u64::from(c.drive.tpdo_missing_limit);
         assert!(matches!(f, FaultKind::TargetIgnored { .. }), "{f:?}");
         assert_eq!(k, N - 1 + limit - 1);
