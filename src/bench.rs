@@ -12,11 +12,18 @@
 //! cycle reports: missed exchanges (`AxisEvent::TpdoMissed`, one per cycle whose TPDO1 did not
 //! arrive within the TPDO timeout), faults by kind, and completed moves. The RT thread's own
 //! figures (wake-up latency and compute histograms, overruns) come back in the [`RtReport`].
+//! Beside the events, the wrapper that counts the cycles records, for every cycle from the first
+//! (enabling included), which axes' exchange brought no TPDO1 ([`AxisBenchReport::unanswered`]):
+//! one bit per cycle and axis in memory set aside before the loop starts, so that a test can
+//! hold the run to what must be true on any timing — an answer comes after its SYNC and stands
+//! for one cycle at most, so the cycles without one are at least the SYNCs the drive dropped, in
+//! every prefix of the run — where a late answer (which carries no cycle number) may stand in
+//! for the one a dropped SYNC did not get.
 //!
 //! It measures; it never asserts a time, and it is never part of the daemon. Set-up allocates;
 //! the cycle itself is the daemon's, allocation-free.
 
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -28,7 +35,7 @@ use crate::bus::CanBus;
 use crate::canopen::NodeId;
 use crate::compose::{self, AxisPlan, LoopPlan};
 use crate::config::Config;
-use crate::drive::DriveSettings;
+use crate::drive::{DriveSettings, Feedback};
 use crate::rotor::{run_nodes, FaultInjection, RotorNode, RotorSettings, RotorStats, Timing};
 use crate::rt::{Clock, Cycle, CycleControl, CycleInfo, RtConfig, RtReport};
 use crate::servo::FaultKind;
@@ -109,6 +116,11 @@ pub struct AxisBenchReport {
     /// The missed exchanges as (cycle index, axis), in cycle order (at most
     /// [`MAX_MISSES_KEPT`] kept).
     pub missed_cycles: Vec<(u64, u8)>,
+    /// Per axis, the cycles whose exchange brought that axis no TPDO1 (missed, or no feedback
+    /// at all), counted from the first cycle whatever the axis was doing — enabling, running,
+    /// faulted — among the first [`MAX_CYCLES_RECORDED`] cycles. While an axis runs its law
+    /// these are its missed exchanges; before, they are the misses enabling rides through.
+    pub unanswered: Vec<Vec<u64>>,
     /// Faults, in the order they came, with the cycle index (at most [`MAX_FAULTS_KEPT`] kept).
     pub faults: Vec<(u64, FaultKind)>,
     /// All faults, including those beyond the ones kept.
@@ -131,6 +143,10 @@ pub const MAX_FAULTS_KEPT: usize = 32;
 /// Missed exchanges kept by value in [`AxisBenchReport::missed_cycles`].
 pub const MAX_MISSES_KEPT: usize = 1024;
 
+/// Cycles whose unanswered exchanges are recorded in [`AxisBenchReport::unanswered`] (one bit
+/// per cycle and axis: 128 KiB for 16 axes).
+pub const MAX_CYCLES_RECORDED: u64 = 1 << 16;
+
 /// Why a benchmark could not run.
 #[derive(Debug, Error)]
 pub enum BenchError {
@@ -148,21 +164,69 @@ pub enum BenchError {
     Rt(String),
 }
 
-/// The daemon's cycle, stopped after a fixed number of cycles.
-struct Counted<C> {
-    inner: C,
+/// One bit per (cycle, axis) of the first [`MAX_CYCLES_RECORDED`] cycles: set when that cycle's
+/// exchange brought the axis no TPDO1. Allocated before the loop; the RT thread only sets bits
+/// (a relaxed `fetch_or`: no allocation, no lock, no system call), and the caller reads them once
+/// the thread has been joined.
+struct Unanswered {
+    axes: usize,
     cycles: u64,
+    bits: Box<[AtomicU64]>,
 }
 
-impl<B: CanBus, K: Clock> From<Counted<AxisCycle<B, K>>> for AxisCycle<B, K> {
-    fn from(c: Counted<AxisCycle<B, K>>) -> Self {
+impl Unanswered {
+    fn new(axes: usize, cycles: u64) -> Self {
+        let cycles = cycles.min(MAX_CYCLES_RECORDED);
+        let words = (cycles as usize * axes).div_ceil(64);
+        Self {
+            axes,
+            cycles,
+            bits: (0..words).map(|_| AtomicU64::new(0)).collect(),
+        }
+    }
+
+    fn set(&self, k: u64, axis: usize) {
+        if k < self.cycles && axis < self.axes {
+            let bit = k as usize * self.axes + axis;
+            self.bits[bit / 64].fetch_or(1 << (bit % 64), Ordering::Relaxed);
+        }
+    }
+
+    fn is_set(&self, k: u64, axis: usize) -> bool {
+        let bit = k as usize * self.axes + axis;
+        self.bits[bit / 64].load(Ordering::Relaxed) & (1 << (bit % 64)) != 0
+    }
+
+    /// Per axis, the cycles recorded.
+    fn lists(&self) -> Vec<Vec<u64>> {
+        (0..self.axes)
+            .map(|a| (0..self.cycles).filter(|&k| self.is_set(k, a)).collect())
+            .collect()
+    }
+}
+
+/// The daemon's cycle, stopped after a fixed number of cycles, each cycle's unanswered
+/// exchanges recorded.
+struct Counted<B: CanBus, K: Clock> {
+    inner: AxisCycle<B, K>,
+    cycles: u64,
+    unanswered: Arc<Unanswered>,
+}
+
+impl<B: CanBus, K: Clock> From<Counted<B, K>> for AxisCycle<B, K> {
+    fn from(c: Counted<B, K>) -> Self {
         c.inner
     }
 }
 
-impl<C: Cycle> Cycle for Counted<C> {
+impl<B: CanBus, K: Clock> Cycle for Counted<B, K> {
     fn run_cycle(&mut self, info: &CycleInfo) -> CycleControl {
         let c = self.inner.run_cycle(info);
+        for i in 0..self.inner.axes() {
+            if !matches!(self.inner.drive(i).feedback(), Some(Feedback::Fresh(_))) {
+                self.unanswered.set(info.index, i);
+            }
+        }
         if info.index + 1 >= self.cycles {
             CycleControl::Stop
         } else {
@@ -353,7 +417,13 @@ where
         ..RtConfig::default()
     };
     let cycles = spec.cycles;
-    let mut handle = match assembly.start_as(rt_config, |inner| Counted { inner, cycles }) {
+    let unanswered = Arc::new(Unanswered::new(spec.axes, cycles));
+    let record = Arc::clone(&unanswered);
+    let mut handle = match assembly.start_as(rt_config, |inner| Counted {
+        inner,
+        cycles,
+        unanswered: record,
+    }) {
         Ok(h) => h,
         Err(e) => {
             rotor.stop();
@@ -466,6 +536,7 @@ where
         missed_per_axis,
         cycles_with_miss,
         missed_cycles,
+        unanswered: unanswered.lists(),
         faults,
         fault_count,
         moves_completed,
