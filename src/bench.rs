@@ -75,7 +75,10 @@ pub struct AxisBenchSpec {
     pub drive_sync_timeout: Option<Duration>,
     /// Faults the virtual drive of axis `i` injects (`rotor_faults[i]`; axes beyond the list
     /// inject none). A SYNC the rotor drops ([`FaultInjection::sync_drop_rate`]) is an exchange
-    /// the cycle must count as missed: tests hold the counting to it.
+    /// without TPDO1 — unless a late answer to an earlier SYNC stands in for it, which on wall
+    /// time nothing rules out (a TPDO carries no cycle number): tests/bench_axis.rs holds the
+    /// run to what any timing allows, tests/axis_sim_bench.rs the same axis, seeds and moves
+    /// exactly on simulated time.
     pub rotor_faults: Vec<FaultInjection>,
 }
 

@@ -110,6 +110,16 @@ fn check_drops(r: &AxisBenchReport, axis: usize, seed: u64, rate: f64, cycles: u
     );
     let dropped = dropped_syncs(seed, rate, cycles, 0);
     let unanswered = &r.unanswered[axis];
+    let set: BTreeSet<u64> = unanswered.iter().copied().collect();
+    // What timing did to this run (printed, not asserted): drops whose cycle took a late
+    // answer, and cycles without TPDO1 whose SYNC was not dropped.
+    println!(
+        "axis {axis}: {} drops; answered late in their cycle: {:?}; cycles without TPDO1 beyond \
+         the drops: {:?}",
+        dropped.len(),
+        dropped.difference(&set).collect::<Vec<_>>(),
+        set.difference(&dropped).collect::<Vec<_>>()
+    );
     for k in 0..cycles {
         let u = unanswered.iter().take_while(|&&c| c <= k).count();
         let d = dropped.range(..=k).count();
