@@ -304,9 +304,8 @@ fn three_axes_on_one_sync_each_miss_exactly_their_own_drops() {
     // The first drops (cycle 6) come after enabling: all three in cycle 3.
     assert_eq!(f.enabled, [Some(3); 3]);
     let mut union = BTreeSet::new();
-    for a in 0..3 {
-        let at = f.enabled[a].expect("enabled");
-        let want: BTreeSet<u64> = all[a].range(at + 1..).copied().collect();
+    for (a, drops) in all.iter().enumerate() {
+        let want: BTreeSet<u64> = drops.range(3 + 1..).copied().collect();
         assert_eq!(f.missed[a], want, "axis {a}");
         union.extend(want);
     }
