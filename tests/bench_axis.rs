@@ -172,6 +172,28 @@ fn runs_the_asked_cycles_and_counts_the_exchanges_the_drive_drops() {
     check_drops(&r, 0, seed, rate, cycles);
 }
 
+/// The first case with the drive's answers forced late by two periods and 1 ms (each TPDO 9 ms
+/// after its SYNC, in the window of the SYNC two cycles on, as a rotor kept off the CPU for a
+/// while answers): a dropped SYNC's cycle takes the answer of two cycles before, and the cycle
+/// two on goes without (tests/axis_sim_bench.rs holds those cycles exactly). The checks of the
+/// first case hold here too. The rule they replace (each miss may hide the first drop after
+/// it, no more) reported the drops of cycles 26 and 44 here as not counted, as a loaded run
+/// reported cycle 31's.
+#[test]
+fn answers_two_periods_late_still_leave_at_least_the_drops_unanswered() {
+    let cycles = 200;
+    let (seed, rate) = (7, 0.1);
+    let mut s = spec(cycles, false);
+    let mut faults = sync_drops(seed, rate);
+    faults.tpdo_delay = 2 * s.period + Duration::from_millis(1);
+    s.rotor_faults = vec![faults];
+    let r = run_axis_bench(&s).unwrap();
+    assert_eq!(r.rt.cycles, cycles);
+    assert!(r.enabled_at.is_some(), "enabled on answers two cycles old");
+    check_accounting(&r, 1);
+    check_drops(&r, 0, seed, rate, cycles);
+}
+
 #[test]
 fn three_axes_share_one_sync_and_count_each_axis_misses() {
     let cycles = 200;
