@@ -109,7 +109,10 @@ pub fn begin<B: CanBus>(bus: &mut B, host: &mut HostCore, now: Duration) {
 /// A window expires only once the queue is empty at or after its deadline: a TPDO1 already
 /// received when the host looks (late, say, because it was preempted while it waited) counts
 /// as on time. It was sent after this cycle's SYNC — what came before the SYNC was drained in
-/// [`begin`] — so it answers this SYNC, whatever the host's own delay.
+/// [`begin`] — so it is taken as this SYNC's answer, whatever the host's own delay. A TPDO1
+/// carries no cycle number: a drive that answers a period or more late has its answer taken
+/// for a later cycle's, and a cycle whose own SYNC the drive dropped can then look answered
+/// (tests/axis_sim_bench.rs holds the misses on late answers exactly).
 pub fn await_feedback<B: CanBus, C: FnMut() -> Duration>(
     bus: &mut B,
     host: &mut HostCore,
