@@ -8,8 +8,8 @@
 
 use std::mem::MaybeUninit;
 
-use crate::pad::CachePadded;
 use crate::sync::{Arc, AtomicU64, AtomicUsize, Ordering, UnsafeCell};
+use crossbeam_utils::CachePadded;
 
 /// The shared state of an [`event_queue`]: a ring of `capacity` slots; `head` is written only by
 /// the consumer, `tail` only by the producer (both count up forever; the slot is `count % cap`).

@@ -18,9 +18,9 @@
 //! What this crate must not do: lock, allocate after construction, log, or make a system call;
 //! nor name `std::sync` or `std::cell` outside its `sync` shim, which gives the standard library's
 //! atomics, `Arc` and `UnsafeCell`, or loom's model-checked ones under `--cfg fracaxis_loom`, so
-//! that `scripts/loom` checks these very hand-offs (the `loom_tests` of each module). It has no
-//! dependency (loom only under that cfg): the flag, passed to every crate through RUSTFLAGS, then
-//! rebuilds this crate and loom alone. What the events mean (`fracaxis::rt::RtEvent`) is the
+//! that `scripts/loom` checks these very hand-offs (the `loom_tests` of each module). Its one
+//! dependency is crossbeam-utils (`CachePadded`; loom too under that cfg): the flag, passed to
+//! every crate through RUSTFLAGS, then rebuilds this crate, it and loom alone. What the events mean (`fracaxis::rt::RtEvent`) is the
 //! daemon's, not this crate's.
 #![deny(missing_docs)]
 // Unsafe code is allowed only in the two channels, whose slots are written by one thread and read
@@ -29,7 +29,6 @@
 
 mod event_queue;
 mod mailbox;
-mod pad;
 mod sync;
 
 pub use event_queue::{event_queue, EventReceiver, EventSender};

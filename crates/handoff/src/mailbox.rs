@@ -6,8 +6,8 @@
 // the atomic swap on `middle` handed it over; every block says why it is sound (SAFETY).
 #![allow(unsafe_code)]
 
-use crate::pad::CachePadded;
 use crate::sync::{Arc, AtomicU8, Ordering, UnsafeCell};
+use crossbeam_utils::CachePadded;
 
 /// Marks the middle slot as written since the reader last took it.
 const FRESH: u8 = 0b100;
