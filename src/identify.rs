@@ -46,6 +46,7 @@ use std::path::Path;
 
 use thiserror::Error;
 
+pub mod autotune;
 pub mod frequency;
 
 use crate::config::TorqueApply;

@@ -24,13 +24,19 @@ use std::f64::consts::TAU;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use fracaxis::axis::excitation::{plan_torque, Excite, IdentifyLimits, IdentifySpec};
+use fracaxis::axis::excitation::{plan_any, plan_torque, Excite, IdentifyLimits, IdentifySpec};
 use fracaxis::axis::AxisRequest;
 use fracaxis::config::Config;
+use fracaxis::control::design::{design_pid, DesignSpec};
 use fracaxis::control::filter::FilterSpec;
 use fracaxis::control::notch_rule::propose_notch;
+use fracaxis::control::{Gains, PidGains};
 use fracaxis::daemon::records::CSV_COLUMNS;
+use fracaxis::daemon::reload::gain_gate;
 use fracaxis::frf::{measure_reading, Excitation, MeasuredBode, Reading, COHERENCE_MIN};
+use fracaxis::identify::autotune::{
+    confirm, fit_move, fit_plant, plant_band, trial_bands, trial_margins,
+};
 use fracaxis::identify::frequency::{fit_frf, FrfData, FrfFit, FrfOptions, Model};
 use fracaxis::rotor::FaultInjection;
 use num_complex::Complex64;
@@ -323,4 +329,181 @@ fn the_real_world_rotors_resonance_delay_and_notch() {
         &["identify", "--model", "two-mass", "--record", rs],
         &["needs a measured response", "ctl bode --excite torque"],
     );
+}
+
+/// The length of each of autotune's excitations in the run below, s (as sim/tests/can_autotune.rs
+/// passes `--duration`).
+const AUTOTUNE_DURATION: f64 = 4.0;
+
+/// One excitation of `excite` planned for `gains` (within the running file's limits, as the
+/// daemon plans it) on a rig of `c`, recorded as the daemon records it.
+fn excited_record(c: &Config, excite: Excite, band: Option<[f64; 2]>) -> Excitation {
+    let mut r = rig::rig(c, FaultInjection::default(), f64::INFINITY);
+    assert!(r.run_until(200, rig::is_enabled).0);
+    for _ in 0..20 {
+        r.step();
+    }
+    let limits = IdentifyLimits {
+        plant: c.plant.unwrap(),
+        period: c.controller.period,
+        torque_limit: c.drive.rated_torque,
+        max_speed: c.safety.max_speed,
+    };
+    let spec = IdentifySpec {
+        excite: Some(excite),
+        band,
+        duration: Some(AUTOTUNE_DURATION),
+        ..Default::default()
+    };
+    let (multisine, plan) = plan_any(&c.controller.gains, &limits, &spec).unwrap();
+    eprintln!(
+        "{excite:?}: {:.4} peak over {:.2} … {:.2} rad/s, {} s",
+        plan.amplitude, plan.band[0], plan.band[1], plan.duration
+    );
+    let request = match excite {
+        Excite::Reference => AxisRequest::Identify {
+            reference: multisine,
+            id: 21,
+            record_samples: 0,
+        },
+        Excite::Torque => AxisRequest::ExciteTorque {
+            torque: multisine,
+            id: 21,
+            record_samples: 0,
+        },
+    };
+    assert!(r.requests.push(request));
+    let mut rec = Excitation::default();
+    let limit = (multisine.duration() / c.controller.period) as usize + 100;
+    for s in r.samples_of_move(21, limit) {
+        rec.t.push(s.t);
+        rec.reference.push(s.reference);
+        rec.theta.push(s.position);
+        rec.torque.push(s.torque);
+    }
+    rec
+}
+
+/// `ctl autotune --model two-mass`'s computational steps on config/real-world.toml's rotor at
+/// 1 ms, in process on simulated time (deterministic), each excitation on the rig as the daemon
+/// runs it: the identification move under the running gains → J, B; the torque excitation over
+/// [`plant_band`] → the response → the two-mass fit (B held at the move's) → the design on the
+/// fitted plant (`design`'s PID with 50° of phase margin, the ρ rule's C_H from it: the running
+/// law is PII½DD½) → the gate on the fitted plant: the prediction → the proposed gains run on
+/// the rig under a reference excitation over [`trial_band`] → the measured PM and M_s within 10 %
+/// of the prediction.
+///
+/// Off-model: the rotor is not the fitted model (friction, stiction, encoder lines and noise,
+/// a first-order current loop the model carries only as extra delay), so the 10 % is a real
+/// check of the fit and the gate, not an identity. The fit is also held to the rotor's own
+/// figures: f_r within 5 % of √(k(1/J_m + 1/J_l))/2π, the effective delay (transport plus the
+/// current loop's lag) within 20 %, J within 5 % of `[plant]`'s.
+#[test]
+fn autotunes_steps_on_the_real_world_rotor_confirm_the_prediction_of_the_fitted_plant() {
+    let mut c = real_world_1ms();
+    c.controller.gains = Gains::Pid(PidGains {
+        kp: 0.25,
+        ki: 0.005,
+        kd: 0.035,
+    });
+    c.controller.tune = None;
+    let (fr, delay, fc) = rotor_truth(&c);
+    let ts = c.controller.period;
+
+    // 1. Identification move under the running gains; J, B.
+    let mv = excited_record(&c, Excite::Reference, None);
+    let record = fracaxis::identify::Record {
+        t: mv.t.clone(),
+        theta: mv.theta.clone(),
+        torque: mv.torque.clone(),
+    };
+    let move_fit = fit_move(&record, &c).unwrap();
+    eprintln!("move fit: {:?}", move_fit);
+
+    // 1b. The response under a torque excitation over the plant band.
+    let band = plant_band(ts);
+    let tq = excited_record(&c, Excite::Torque, Some(band));
+    let reading = Reading {
+        excite: Excite::Torque,
+        band: Some(band),
+    };
+    let response = frf_of(&measure_reading(&c, &tq, &reading).unwrap());
+
+    // 2. The fit.
+    let fitted = fit_plant(Model::TwoMass, move_fit, Some(&response), &c).unwrap();
+    assert_eq!(fitted.model, Model::TwoMass, "{:?}", fitted.fallback);
+    let r = fitted.response.as_ref().unwrap().resonance.unwrap();
+    let effective = delay + 1.0 / (TAU * fc);
+    eprintln!(
+        "fit: J {:.5e}, B {:.5e}, f_r {:.3} Hz (rotor {fr:.3}), τ {:.4} ms (effective {:.4} ms)",
+        fitted.plant.inertia,
+        fitted.plant.damping,
+        r.resonance_hz,
+        1e3 * fitted.dynamics.transport_delay,
+        1e3 * effective
+    );
+    assert!(
+        (r.resonance_hz / fr - 1.0).abs() < 0.05,
+        "{}",
+        r.resonance_hz
+    );
+    let tau = fitted.dynamics.transport_delay;
+    assert!((tau / effective - 1.0).abs() < 0.2, "{tau} vs {effective}");
+    let j = c.plant.unwrap().inertia;
+    assert!(
+        (fitted.plant.inertia / j - 1.0).abs() < 0.05,
+        "{}",
+        fitted.plant.inertia
+    );
+    let model_config = fitted.into_config(&c);
+
+    // 3. Design on the fitted plant.
+    let spec = DesignSpec {
+        max_sensitivity: c.safety.max_sensitivity,
+        memory: c.controller.memory,
+        dynamics: model_config.plant_dynamics,
+        filter: c.controller.filter,
+        ..DesignSpec::default()
+    };
+    let d = design_pid(&fitted.plant, ts, 0, &spec).unwrap();
+    let gains = Gains::Pid(d.gains);
+    eprintln!("design: {:?} → {gains:?}", d.gains);
+
+    // 4. The gate on the fitted plant: the prediction.
+    let predicted = gain_gate(&gains, &fitted.plant, &model_config).unwrap();
+    eprintln!("predicted: {predicted:?}");
+
+    // 5. The proposed gains on the rotor (its own [plant] for the plan, as the daemon's), under
+    // a torque excitation over each trial band; measured with the fitted plant's loop.
+    let mut trial = c.clone();
+    trial.controller.gains = gains;
+    let mut proposed = model_config.clone();
+    proposed.controller.gains = gains;
+    let bands = trial_bands(&proposed, predicted.crossover.unwrap(), AUTOTUNE_DURATION).unwrap();
+    eprintln!("trial bands {bands:?}");
+    let parts: Vec<_> = bands
+        .iter()
+        .map(|&b| {
+            let rec = excited_record(&trial, Excite::Torque, Some(b));
+            let m = measure_reading(
+                &proposed,
+                &rec,
+                &Reading {
+                    excite: Excite::Torque,
+                    band: Some(b),
+                },
+            )
+            .unwrap();
+            for p in &m.points {
+                eprintln!(
+                    "  ω {:8.2} |L| {:7.3} dB ∠L {:8.2}° |S| {:6.3} dB γ² {:.4}",
+                    p.w, p.l_db, p.l_deg, p.s_db, p.coherence
+                );
+            }
+            m.measured
+        })
+        .collect();
+    let m = trial_margins(&parts);
+    eprintln!("measured: {m:?}");
+    confirm(&predicted, &m).unwrap();
 }

@@ -1,21 +1,35 @@
-//! `fracaxis ctl autotune` over a real SocketCAN interface (vcan0; name from `FRACAXIS_CAN_IF`),
-//! the daemon (`fracaxis run`) against the virtual rotor in lockstep on config/pid.toml, whose
-//! rotor is its `[plant]` exactly (J = 1.04e-3 kg·m², B = 1.45e-3 N·m·s/rad).
-//!
-//! One run with `--apply` (the VM's time is dear), checked against figures from elsewhere:
-//! - the fit finds the preset's J and B (within 1 %: the rotor is the model);
-//! - the measured PM and M_s, read from the header of the file autotune writes, lie within 10 %
-//!   of the gate's prediction (computed here from the figures, not taken from its verdict);
+//! `fracaxis ctl autotune` over a real SocketCAN interface (vcan0; name from `FRACAXIS_CAN_IF`) on
+//! config/real-world.toml's rotor at a 1 ms period (Nyquist 500 Hz): the daemon (`fracaxis run`)
+//! under the paper's PID against the virtual rotor with its 150 Hz shaft, 0.5 ms transport delay,
+//! 1 kHz current loop, friction and encoder noise — a rotor that is not the daemon's `[plant]`
+//! (rigid J, B) and not the model autotune fits either. Issue 22's "must show", in one daemon
+//! run with `--apply` (the VM's time is dear), checked against figures from elsewhere:
+//! - the fitted resonance, computed here from the written `[plant]` and `[plant.load]` (J, J_l,
+//!   k), within 5 % of the rotor's closed form √(k(1/J_m + 1/J_l))/2π; the fitted delay (written
+//!   `[plant].transport_delay`: the effective one, no current loop modelled) within 20 % of
+//!   0.5 ms + 1/(2π·1 kHz) = 0.659 ms, the transport delay plus the current loop's lag;
+//! - the measured PM and M_s, read from the header of the file autotune writes, within 10 % of
+//!   the gate's prediction *on the fitted model* (computed here from the figures, not taken from
+//!   its verdict): off-model, since the rotor is not the model — the 10 % holds the fit and the
+//!   gate to the axis, not the code to itself;
 //! - the file written is admitted by `fracaxis stability --check` (the daemon's gate as another
 //!   command runs it) and carries the proposed gains and the fitted plant;
-//! - the trial gave the running gains back (the daemon's log says so) and `--apply` reloaded
-//!   the proposed ones: `ctl status` shows them; the old file is kept beside the running one.
+//! - the trial gave the running gains back (the daemon's log says so) and `--apply` reloaded the
+//!   proposed ones: `ctl status` shows them; the old file is kept beside the running one.
+//!
+//! The emulated VM cannot hold a 1 ms loop: the rotor runs in lockstep (its physics advance one
+//! period per SYNC, so the wall clock's stalls cost time, not physics) and `[rt].slowdown = 6`
+//! runs the loop every 6 ms of wall time. `--duration 4`: each of autotune's four excitations
+//! (the move, the response, two trials) lasts 4 s of the loop's time. The in-process twin of
+//! these steps, deterministic on simulated time, is tests/identify_frf.rs's.
 //!
 //! Run through `scripts/can-tests`, which builds the binaries and boots a VM with vcan where the
 //! kernel has no CAN.
 
+use std::f64::consts::TAU;
+use std::path::Path;
 use std::process::Command;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use fracaxis::config::Config;
 use fracaxis::control::Gains;
@@ -25,26 +39,53 @@ mod procs;
 #[path = "support/rig.rs"]
 mod rig;
 
-use procs::{fracaxis_bin, serial};
-use rig::{Rig, HB_FACTOR, HB_MS};
+use procs::{fracaxis_bin, iface, serial, socket_path};
+use rig::{Rig, HB_FACTOR, HB_MS, TPDO_LIMIT, TPDO_TIMEOUT_US};
 
-/// The rotor of config/pid.toml.
+/// The rotor's figures from config/real-world.toml's `[plant]` and `[rotor]`.
 const J: f64 = 1.04e-3;
-const B: f64 = 1.45e-3;
+const J_L: f64 = 0.74e-3;
+const K: f64 = 190.0;
+const DELAY: f64 = 0.5e-3;
+const CURRENT_HZ: f64 = 1000.0;
 
-/// The rotor (node 1, lockstep) and the daemon on the preset `base`; wait until it holds.
-fn start(base: &str) -> Rig {
-    let dir = rig::fresh_dir();
-    let config = rig::config_text(&dir, base, "", "", "");
-    let sync_timeout = (HB_MS * HB_FACTOR).to_string();
-    let mut rig = Rig::spawn(
-        dir,
-        &config,
-        &[1],
-        &["--lockstep", "--sync-timeout-ms", sync_timeout.as_str()],
+/// config/real-world.toml at 1 ms under the paper's PID (its `[controller.tune]`'s PID as the
+/// law: PII½DD½'s ρ rule with 6 taps admits no design on this rotor at 1 ms), with the rig's
+/// `[drive]`, `[daemon]`, `[safety]` settings (those of `rig::config_text`, whose presets end
+/// with `[drive]`; this one ends with `[rotor.load]`) and `[rt].slowdown`.
+fn config(dir: &Path) -> String {
+    let text = rig::preset("real-world.toml");
+    let fast = text.replace("period = 0.006 ", "period = 0.001 ");
+    assert_ne!(fast, text, "real-world.toml's period line");
+    let pid = fast.replace("law = \"piidd\"", "law = \"pid\"");
+    assert_ne!(pid, fast, "real-world.toml's law line");
+    let pid: String = pid
+        .lines()
+        .filter(|l| {
+            !(l.starts_with("[controller.tune]")
+                || l.starts_with("rho =")
+                || l.starts_with("criterion ="))
+        })
+        .map(|l| format!("{l}\n"))
+        .collect();
+    let at = pid.find("\n[rotor]").expect("real-world.toml's [rotor]");
+    let (head, rotor) = pid.split_at(at);
+    assert!(
+        head.rfind("[drive]") > head.rfind("[sim]"),
+        "[drive] before [rotor]"
     );
-    rig.wait_state("holding", procs::PROCESS_START);
-    rig
+    format!(
+        "{head}\ninterface = {:?}\nlockstep = true\ntpdo_timeout_us = {TPDO_TIMEOUT_US}\n\
+         boot_timeout_ms = 30000\nheartbeat_ms = {HB_MS}\nhost_heartbeat_ms = {HB_MS}\n\
+         heartbeat_timeout_factor = {HB_FACTOR}\ntpdo_missing_limit = {TPDO_LIMIT}\n\n\
+         [daemon]\nsocket = {:?}\nrecords = {:?}\nstate = {:?}\nlog_level = \"info\"\n\n\
+         [safety]\noverrun_limit = 1000\n\n\
+         # The emulated VM cannot hold 1 ms: the loop every 6 ms of wall time.\n[rt]\nslowdown = 6\n{rotor}",
+        iface(),
+        socket_path(dir).display().to_string(),
+        dir.join("records").display().to_string(),
+        dir.join("state").display().to_string(),
+    )
 }
 
 fn within(x: f64, want: f64, share: f64) -> bool {
@@ -58,25 +99,60 @@ fn gains_close(a: &Gains, b: &Gains) -> bool {
             .all(|((_, x), (_, y))| within(x, y, 1e-12))
 }
 
+/// The number after `word` in `line`.
+fn after_word(line: &str, word: &str) -> f64 {
+    let rest = &line[line
+        .find(word)
+        .unwrap_or_else(|| panic!("{word} in {line}"))
+        + word.len()..];
+    let num: String = rest
+        .trim_start()
+        .chars()
+        .take_while(|c| c.is_ascii_digit() || *c == '.' || *c == '-')
+        .collect();
+    num.parse()
+        .unwrap_or_else(|e| panic!("{num:?} after {word} in {line}: {e}"))
+}
+
 #[test]
 #[ignore = "needs vcan0: run through scripts/with-vcan"]
-fn autotune_on_the_ideal_rotor_confirms_its_prediction_writes_and_applies() {
+fn autotune_on_the_real_world_rotor_at_1ms_fits_the_shaft_confirms_writes_and_applies() {
     let _g = serial();
-    let mut rig = start("pid.toml");
+    let jm = J - J_L;
+    let fr = (K * (1.0 / jm + 1.0 / J_L)).sqrt() / TAU;
+    let effective = DELAY + 1.0 / (TAU * CURRENT_HZ);
+    let dir = rig::fresh_dir();
+    let text = config(&dir);
+    let sync_timeout = (HB_MS * HB_FACTOR).to_string();
+    let mut rig = Rig::spawn(
+        dir,
+        &text,
+        &[1],
+        &["--sync-timeout-ms", &sync_timeout, "--lockstep"],
+    );
+    rig.wait_state("holding", procs::PROCESS_START);
+    eprintln!(
+        "holding {:.1} s after the rotor started",
+        rig.rotor_started.elapsed().as_secs_f64()
+    );
     let before = rig.status().gains;
     let source = std::fs::read_to_string(&rig.config).unwrap();
     let out_file = rig.dir.join("tuned.toml");
     // Text output, for people (printed: the transcript of docs/tuning.md); its figures are
-    // checked from the file it writes, whose header carries them.
+    // checked from the file it writes, whose header and tables carry them.
+    let t0 = Instant::now();
     let out = Command::new(fracaxis_bin())
         .args(["ctl", "--config"])
         .arg(&rig.config)
-        .args(["autotune", "--apply", "--out"])
+        .args(["autotune", "--duration", "4", "--apply", "--out"])
         .arg(&out_file)
         .output()
         .unwrap();
     let text = String::from_utf8_lossy(&out.stdout).into_owned();
-    eprintln!("--- ctl autotune --apply ---\n{text}---");
+    eprintln!(
+        "--- ctl autotune --duration 4 --apply ({:.1} s) ---\n{text}---",
+        t0.elapsed().as_secs_f64()
+    );
     if !out.status.success() {
         rig.fail(&format!("ctl autotune --apply: {out:?}"));
     }
@@ -84,22 +160,32 @@ fn autotune_on_the_ideal_rotor_confirms_its_prediction_writes_and_applies() {
         text.contains("confirmed: PM and M_s within ±10 %"),
         "{text}"
     );
-    assert!(text.contains("7 applied"), "{text}");
-    let header = std::fs::read_to_string(&out_file).unwrap();
-    // "# gate: admitted, predicted PM 50.00°, M_s 1.3000; measured PM 49.80°, M_s 1.3100 (…)"
-    let after_word = |line: &str, word: &str| -> f64 {
-        let rest = &line[line
-            .find(word)
-            .unwrap_or_else(|| panic!("{word} in {line}"))
-            + word.len()..];
-        let num: String = rest
-            .trim_start()
-            .chars()
-            .take_while(|c| c.is_ascii_digit() || *c == '.' || *c == '-')
-            .collect();
-        num.parse()
-            .unwrap_or_else(|e| panic!("{num:?} after {word} in {line}: {e}"))
-    };
+    assert!(text.contains("8 applied"), "{text}");
+
+    // The fit, from the file written: the shaft and the delay against the rotor's own figures.
+    let written = Config::load(&out_file).unwrap();
+    let plant = written.plant.unwrap();
+    let load = written
+        .plant_dynamics
+        .load
+        .unwrap_or_else(|| panic!("no [plant.load] in {}", written_text(&out_file)));
+    let got_fr =
+        (load.stiffness * (1.0 / (plant.inertia - load.inertia) + 1.0 / load.inertia)).sqrt() / TAU;
+    let got_delay = written.plant_dynamics.transport_delay;
+    eprintln!(
+        "fitted f_r {got_fr:.3} Hz (rotor {fr:.3} Hz), τ {:.4} ms (effective {:.4} ms), J {:.4e} (rotor {J:.4e})",
+        1e3 * got_delay,
+        1e3 * effective,
+        plant.inertia
+    );
+    assert!(within(got_fr, fr, 0.05), "f_r {got_fr} vs {fr}");
+    assert!(
+        within(got_delay, effective, 0.20),
+        "τ {got_delay} vs {effective}"
+    );
+
+    // The prediction (on the fitted model) against the measurement.
+    let header = written_text(&out_file);
     let gate = header
         .lines()
         .find(|l| l.starts_with("# gate: admitted"))
@@ -115,11 +201,6 @@ fn autotune_on_the_ideal_rotor_confirms_its_prediction_writes_and_applies() {
         within(ms_m, ms_p, 0.10),
         "M_s measured {ms_m}, predicted {ms_p}"
     );
-
-    let written = Config::load(&out_file).unwrap();
-    let plant = written.plant.unwrap();
-    let (j, b) = (plant.inertia, plant.damping);
-    assert!(within(j, J, 0.01) && within(b, B, 0.01), "fit J {j}, B {b}");
     let proposed = written.controller.gains;
     assert!(
         !gains_close(&proposed, &before),
@@ -134,13 +215,16 @@ fn autotune_on_the_ideal_rotor_confirms_its_prediction_writes_and_applies() {
         .unwrap();
     assert!(check.status.success(), "stability --check: {check:?}");
 
-    // The trial handed the running gains back before --apply reloaded the new ones.
+    // The trials handed the running gains back before --apply reloaded the new ones.
     let back = rig.wait_log(
         "trial: the excitation ran to its end",
         1,
         Duration::from_secs(10),
     );
-    assert!(back[0].contains("running gains handed back"), "{back:?}");
+    assert!(
+        back.iter().all(|l| l.contains("running gains handed back")),
+        "{back:?}"
+    );
     let after = rig.status().gains;
     assert!(gains_close(&after, &proposed), "{after:?} vs {proposed:?}");
     let kept = rig.config.with_file_name("fracaxis.toml.before-autotune");
@@ -148,4 +232,8 @@ fn autotune_on_the_ideal_rotor_confirms_its_prediction_writes_and_applies() {
     let running = Config::load(&rig.config).unwrap();
     assert!(gains_close(&running.controller.gains, &proposed));
     assert!(rig.daemon.alive());
+}
+
+fn written_text(p: &Path) -> String {
+    std::fs::read_to_string(p).unwrap()
 }

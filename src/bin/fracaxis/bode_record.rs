@@ -116,7 +116,7 @@ pub fn run(
 }
 
 /// `stem`.csv (the points) and `stem`.svg (measured P and L over the model's curves).
-fn write_outputs(
+pub(crate) fn write_outputs(
     config: &Config,
     m: &MeasuredBode,
     dir: &Path,

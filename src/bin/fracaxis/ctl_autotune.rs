@@ -1,11 +1,13 @@
 //! `fracaxis ctl autotune`: the axis tuned from a measurement of itself, confirmed by another.
 //!
 //! Identification move under the running gains (`ctl identify`'s excitation, captured as `ctl
-//! bode` captures) → fit of the plant ([`FitModel`]: J, B by [`fracaxis::identify::identify`])
-//! → design (`design`'s rule, [`crate::design::choose_rho`]) or, with `best`, `compare`'s search
+//! bode` captures) → for `--model rigid-delay|two-mass` the plant's response under a torque
+//! excitation → fit of the plant ([`fracaxis::identify::autotune`]: J, B from the move; J, the
+//! delay and the shaft's resonance from the response) → design (`design`'s rule, [`crate::design::choose_rho`]) or, with `best`, `compare`'s search
 //! for the running law under the limits → the daemon's gain gate on the proposed gains with the
-//! fitted plant → a measured Bode run with the proposed gains (`{"cmd":"trial"}`: the daemon runs
-//! them for one excitation and restores the running ones, [`fracaxis::daemon::trial`]) whose
+//! fitted plant → measured Bode runs with the proposed gains (`{"cmd":"trial"}`: the daemon runs
+//! them for one torque excitation and restores the running ones, [`fracaxis::daemon::trial`];
+//! one around the crossover, one around the peak of |S| when it lies elsewhere) whose
 //! measured PM and M_s must lie within 10 % of the gate's prediction → the configuration written
 //! beside the running one; with `--apply` the running file's gains replaced atomically and the
 //! daemon reloaded. Any step that fails stops it with its reason; the daemon's gains are the
@@ -18,17 +20,25 @@ use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use fracaxis::axis::excitation::{Excite, IdentifyPlan, BAND_TOP_SHARE, DEFAULT_DURATION};
+use fracaxis::axis::excitation::{Excite, IdentifyPlan, DEFAULT_DURATION};
 use fracaxis::compare::{optimise, LawKind, Limits, Objective, Problem, Search};
 use fracaxis::config::Config;
 use fracaxis::control::design::{design_pid, DesignSpec};
+use fracaxis::control::filter::Notch;
+use fracaxis::control::notch_rule::propose_notch;
 use fracaxis::control::sampled::torque_delay;
 use fracaxis::control::tuning::tune;
 use fracaxis::control::{Criterion, Gains, LoopTiming, SampledLoop, TuneSpec};
 use fracaxis::daemon::protocol::Request;
-use fracaxis::daemon::reload::{gain_gate, GateMargins};
-use fracaxis::frf::{measure_reading, Excitation, LoopMargins, Reading};
-use fracaxis::identify::{identify, IdentifyOptions, Record};
+use fracaxis::daemon::reload::gain_gate;
+use fracaxis::frf::{measure_reading, Excitation, Reading};
+use fracaxis::identify::autotune::{
+    confirm, fit_move, fit_plant, plant_band, trial_bands, trial_margins, FittedPlant,
+    CONFIRM_TOLERANCE,
+};
+use fracaxis::identify::frequency::{FrfData, Model};
+use fracaxis::identify::Record;
+use fracaxis::plant::dynamics::PlantDynamics;
 use fracaxis::plant::Plant;
 use fracaxis::sim::{simulate, SimSpec};
 use serde_json::{json, Value};
@@ -36,8 +46,6 @@ use serde_json::{json, Value};
 use crate::compare::{parse_limit, Bound};
 use crate::output::{ensure_dir, gains_json, gains_line, CliResult};
 
-/// The measured PM and M_s must lie within this fraction of the prediction.
-pub const CONFIRM_TOLERANCE: f64 = 0.10;
 /// The longest wait for the trial's first line (the gate runs first; long memories take seconds).
 const TRIAL_BEGIN: Duration = Duration::from_secs(120);
 /// How long `--apply` waits for the reload's verdict.
@@ -49,40 +57,60 @@ const RELOAD_WAIT: Duration = Duration::from_secs(120);
 /// Steps, each printing its figures; any that fails stops autotune with the reason, the axis
 /// holding under its running gains:
 ///
-/// 1. identify: `ctl identify`'s multisine around the current position under the running gains
-///    (DIR/identify.csv);
+/// 1. identify: `ctl identify`'s multisine of the reference around the current position under
+///    the running gains, --duration s (DIR/identify.csv);
 ///
-/// 2. fit: J and B of J θ'' + B θ' = M from it (`fracaxis identify`'s output-error fit; the
-///    file's [plant].transport_delay and [plant.load], if any, are kept);
+/// 2. response (rigid-delay, two-mass): the plant's frequency response under a torque excitation
+///    of --duration s over --band (default: a sixth of half the Nyquist frequency to half of it,
+///    262 … 1571 rad/s at 1 ms: where a shaft's resonance and the delay show), as `ctl bode
+///    --excite torque` measures it (DIR/response/record.csv, bode.csv, bode.svg);
 ///
-/// 3. design: with --law pid or piidd, `fracaxis design`'s rule on the fitted plant (the fastest
+/// 3. fit: J and B of J θ'' + B θ' = M from the move (`fracaxis identify`'s output-error fit);
+///    with --model rigid-delay or two-mass, J, the delay and the shaft's resonance from the
+///    response (`identify --frf`'s fit, B held at the move's; the delay is the effective one, the
+///    transport delay and the current loop's lag: [plant] has no current loop). A two-mass fit the
+///    response refuses (no resonance inside the band) falls back to rigid-delay, saying why.
+///    rigid keeps the file's [plant].transport_delay and [plant.load], if any;
+///
+/// 4. design: with --law pid or piidd, `fracaxis design`'s rule on the fitted plant (the fastest
 ///    crossover with 50° of phase margin whose M_s ≤ the ms limit, default
 ///    [safety].max_sensitivity, and whose C_H and C_L the gate admits: `design`'s PID; piidd:
-///    the ρ rule's C_H from it); with best, `fracaxis compare`'s
-///    search for the running law under --limit (m_max, e_c, ms; defaults +5 %, +5 %,
-///    [safety].max_sensitivity), objective e_max;
+///    the ρ rule's C_H from it); with best, `fracaxis compare`'s search for the running law
+///    under --limit (m_max, e_c, ms; defaults +5 %, +5 %, [safety].max_sensitivity), objective
+///    e_max. The running [controller.filter] is part of the loop designed. For a fitted
+///    resonance `design`'s notch rule gives a notch: printed and noted in FILE's header, not put
+///    in [controller.filter] — the daemon changes its filter only by a restart, so the gains
+///    with it could not be measured; add it, restart the daemon, and autotune again;
 ///
-/// 4. gate: the daemon's gain gate on the proposed gains with the fitted plant: its sampled PM
+/// 5. gate: the daemon's gain gate on the proposed gains with the fitted plant: its sampled PM
 ///    and M_s are the prediction;
 ///
-/// 5. measure: the daemon runs the proposed gains for one `ctl bode` excitation (reference, 12 s,
-///    over half the predicted crossover … twice the predicted peak of |S|) and then its running
-///    gains again (DIR/bode/record.csv, bode.csv, bode.svg); the measured PM and
-///    M_s must lie within 10 % of the prediction, else autotune stops with both figures;
+/// 6. measure: the daemon runs the proposed gains for a torque excitation of --duration s over
+///    half … twice the predicted crossover, and (when the predicted peak of |S| lies elsewhere,
+///    at a resonance say) for another over peak/1.2 … peak·1.2, the running gains back after each
+///    (DIR/bode/record-N.csv, bode-N.csv, bode-N.svg); the measured PM (from the first) and M_s
+///    (the larger) must lie within 10 % of the prediction, else autotune stops with both figures;
 ///
-/// 6. write: FILE (--out; default NAME.autotune.toml beside the running NAME.toml): the running
-///    file with the fitted [plant] and the proposed gains, the figures in its header;
+/// 7. write: FILE (--out; default NAME.autotune.toml beside the running NAME.toml): the running
+///    file with the fitted [plant] (with rigid-delay and two-mass its transport_delay and
+///    [plant.load] too) and the proposed gains, the figures in its header;
 ///
-/// 7. with --apply: the running file's gains (nothing else: [plant] is not live) replaced by the
+/// 8. with --apply: the running file's gains (nothing else: [plant] is not live) replaced by the
 ///    proposed ones atomically, the old file kept as NAME.toml.before-autotune, and the daemon
 ///    reloaded; a refused reload puts the old file back.
+///
+/// The default model is two-mass: a real axis has a delay and, often, a shaft's resonance, and
+/// only a measured response shows them (a rigid fit designs as if neither were there, and its
+/// prediction fails wherever they matter); it costs the one torque excitation of step 2, and
+/// falls back to rigid-delay where no resonance shows. --model rigid skips step 2 (the paper's
+/// rigid axis, or a period too long for the response to show anything).
 ///
 /// The daemon changes laws only by a restart (and PI^λD^μ's orders likewise), and what cannot
 /// run cannot be measured: --law must be the running law (pid or piidd); best searches the
 /// running law only. Files with [[axis]] tables are refused (their gains live in the axis tables).
 #[derive(clap::Args, Debug)]
 #[command(
-    after_help = "Examples:\n  fracaxis ctl --config /etc/fracaxis/fracaxis.toml autotune\n  fracaxis ctl --config /etc/fracaxis/fracaxis.toml autotune --limit ms=1.4 --out tuned.toml\n  fracaxis ctl --config /etc/fracaxis/fracaxis.toml autotune --law best --limit m_max=+5% --apply"
+    after_help = "Examples:\n  fracaxis ctl --config /etc/fracaxis/fracaxis.toml autotune\n  fracaxis ctl --config /etc/fracaxis/fracaxis.toml autotune --limit ms=1.4 --out tuned.toml\n  fracaxis ctl --config /etc/fracaxis/fracaxis.toml autotune --law best --limit m_max=+5% --apply\n  fracaxis ctl --config /etc/fracaxis/fracaxis.toml autotune --model rigid   (no response measured: J and B only)\n  fracaxis ctl --config axis-1ms.toml autotune --duration 4 --band 250:1500"
 )]
 pub struct AutotuneArgs {
     /// pid, piidd (the design rule), best (compare's search), or pilambdadmu (refused: see
@@ -102,6 +130,18 @@ pub struct AutotuneArgs {
     /// Where the records and the Bode files go (default: FILE's name with .d instead of .toml).
     #[arg(long, value_name = "DIR")]
     dir: Option<PathBuf>,
+    /// The plant fitted: rigid (J, B from the move), rigid-delay (and the delay from the
+    /// response), two-mass (and the shaft's resonance; falls back to rigid-delay where none
+    /// shows). Default two-mass (see above).
+    #[arg(long, value_name = "MODEL", value_parser = ["rigid", "rigid-delay", "two-mass"], default_value = "two-mass")]
+    model: String,
+    /// Each excitation's length, s (2 … 600; default 12).
+    #[arg(long, value_name = "S", default_value_t = DEFAULT_DURATION)]
+    duration: f64,
+    /// The torque excitation's band of step 2, rad/s (default: a sixth of half the Nyquist
+    /// frequency … half of it).
+    #[arg(long, value_name = "W1:W2", value_parser = crate::bode::record::parse_band)]
+    band: Option<[f64; 2]>,
 }
 
 /// The law autotune proposes, settled before the axis moves.
@@ -143,54 +183,6 @@ pub fn method_for(law: Option<&str>, running: &Gains) -> Result<Method, String> 
         (_, Gains::Pid(_)) => Method::Compare(LawKind::Pid),
         _ => Method::Compare(LawKind::Piidd),
     })
-}
-
-/// The plant model the fit step fits. Only the rigid J θ'' + B θ' = M today; a richer model of
-/// `identify --model` is one more variant here, its fit and its [plant] keys.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum FitModel {
-    /// J and B.
-    Rigid,
-}
-
-/// A fitted plant and how well.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Fitted {
-    /// J, B.
-    pub plant: Plant,
-    /// Standard errors of J and B.
-    pub stderr: (f64, f64),
-    /// RMS of θ_sim − θ_rec, rad.
-    pub rms_rad: f64,
-}
-
-impl FitModel {
-    /// Fit the record's text (move-record CSV) with `config`'s period and torque timing.
-    pub fn fit(self, csv: &str, config: &Config) -> Result<Fitted, String> {
-        let rec = Record::from_csv(csv).map_err(|e| e.to_string())?;
-        let opts = IdentifyOptions {
-            period: Some(config.controller.period),
-            torque_apply: config.drive.torque_apply,
-            ..IdentifyOptions::default()
-        };
-        match self {
-            FitModel::Rigid => {
-                let id = identify(&rec, &opts).map_err(|e| e.to_string())?;
-                Ok(Fitted {
-                    plant: id.plant,
-                    stderr: (id.stderr.inertia, id.stderr.damping),
-                    rms_rad: id.rms_rad,
-                })
-            }
-        }
-    }
-
-    /// `config` with the fitted plant in place of its J and B (the rest of [plant] kept).
-    pub fn into_config(self, fitted: &Fitted, config: &Config) -> Config {
-        let mut c = config.clone();
-        c.plant = Some(fitted.plant);
-        c
-    }
 }
 
 /// The ms limit of the design rule: `--limit ms=X` (absolute), else `default`.
@@ -256,11 +248,25 @@ pub fn propose(
                 filter: c.filter,
                 ..DesignSpec::default()
             };
-            let d = design_pid(&plant, c.period, delay, &spec)?;
+            // A PID needs no ρ rule: where none keeps it applicable (a delay and a shaft at 6
+            // taps, say) the PID is designed without that bound, and says so.
+            let (d, unbound) = match design_pid(&plant, c.period, delay, &spec) {
+                Ok(d) => (d, None),
+                Err(e) if method == Method::DesignPid => {
+                    let free = DesignSpec { rho: None, ..spec };
+                    (design_pid(&plant, c.period, delay, &free)?, Some(e))
+                }
+                Err(e) => return Err(e.into()),
+            };
             let placed = format!(
                 "design's rule: the sampled loop crosses 0 dB at {:.4} rad/s with {}° phase \
-                 margin, K_i = K_p·ω_c/{}, M_s ≤ {ms}",
-                d.crossover, d.phase_margin_deg, spec.corner_ratio
+                 margin, K_i = K_p·ω_c/{}, M_s ≤ {ms}{}",
+                d.crossover,
+                d.phase_margin_deg,
+                spec.corner_ratio,
+                unbound.map_or(String::new(), |e| format!(
+                    "; without the bound that keeps the ρ rule applicable ({e})"
+                ))
             );
             if method == Method::DesignPid {
                 return Ok(Proposal {
@@ -373,39 +379,6 @@ pub fn propose(
     }
 }
 
-/// The measured figures against the predicted: both within [`CONFIRM_TOLERANCE`] of the
-/// prediction, or why not (with both figures).
-pub fn confirm(predicted: &GateMargins, measured: &LoopMargins) -> Result<(), String> {
-    let mut wrong = Vec::new();
-    for (name, p, m) in [
-        ("PM", predicted.pm_deg, measured.pm_deg),
-        ("M_s", predicted.ms, measured.ms),
-    ] {
-        match (p, m) {
-            (Some(p), Some(m)) if (m - p).abs() <= CONFIRM_TOLERANCE * p.abs() => {}
-            (Some(p), Some(m)) => wrong.push(format!(
-                "{name} measured {m:.4}, predicted {p:.4} ({:+.1} %, beyond ±{:.0} %)",
-                100.0 * (m - p) / p,
-                100.0 * CONFIRM_TOLERANCE
-            )),
-            (Some(p), None) => wrong.push(format!(
-                "{name} predicted {p:.4}, not measured (its crossing or peak is outside the \
-                 measured band, or the coherence too low)"
-            )),
-            (None, _) => wrong.push(format!("{name}: the gate predicts none")),
-        }
-    }
-    if wrong.is_empty() {
-        Ok(())
-    } else {
-        Err(format!(
-            "the measurement does not confirm the prediction: {}; nothing written, the running \
-             gains are in force",
-            wrong.join("; ")
-        ))
-    }
-}
-
 /// The default --out: NAME.autotune.toml beside the running NAME.toml.
 pub fn default_out(running: &Path) -> PathBuf {
     let stem = running
@@ -415,11 +388,14 @@ pub fn default_out(running: &Path) -> PathBuf {
 }
 
 /// `source` (a one-axis file) with `[controller]`'s law and gains replaced by `gains` and,
-/// with `plant`, `[plant]`'s inertia and damping by its J and B; headed by `header` comments.
+/// with `plant`, `[plant]`'s inertia and damping by its J and B; with `dynamics` too,
+/// `[plant].transport_delay` and `[plant.load]` by its delay and load (a delay of 0 and no load
+/// remove them); headed by `header` comments.
 pub fn rewrite(
     source: &str,
     gains: &Gains,
     plant: Option<&Plant>,
+    dynamics: Option<&PlantDynamics>,
     header: &[String],
 ) -> Result<String, Box<dyn std::error::Error>> {
     let mut table: toml::Table = toml::from_str(source)?;
@@ -436,6 +412,23 @@ pub fn rewrite(
         };
         t.insert("inertia".into(), toml::Value::Float(p.inertia));
         t.insert("damping".into(), toml::Value::Float(p.damping));
+        if let Some(d) = dynamics {
+            t.remove("transport_delay");
+            t.remove("load");
+            if d.transport_delay > 0.0 {
+                t.insert(
+                    "transport_delay".into(),
+                    toml::Value::Float(d.transport_delay),
+                );
+            }
+            if let Some(l) = d.load {
+                let mut load = toml::Table::new();
+                load.insert("inertia".into(), toml::Value::Float(l.inertia));
+                load.insert("stiffness".into(), toml::Value::Float(l.stiffness));
+                load.insert("damping".into(), toml::Value::Float(l.damping));
+                t.insert("load".into(), toml::Value::Table(load));
+            }
+        }
     }
     let mut text: String = header.iter().map(|l| format!("# {l}\n")).collect();
     text.push('\n');
@@ -446,34 +439,6 @@ pub fn rewrite(
     text.push('\n');
     text.push_str(&toml::to_string(&tables)?);
     Ok(text)
-}
-
-/// The measured step's band, rad/s: from half the predicted crossover `wc` (at least what a
-/// `duration` s excitation resolves) to twice the frequency of the predicted peak of |S| (at
-/// most the excitation's top, half the Nyquist frequency), so that both figures confirmed — the
-/// phase margin at the crossover, M_s at the peak — lie inside the measured points. (The rule of
-/// `ctl bode` stops at 1.5 ω_c, often below the peak.)
-pub fn trial_band(config: &Config, wc: f64, duration: f64) -> Result<[f64; 2], String> {
-    let sampled = SampledLoop::of_config(config).map_err(|e| e.to_string())?;
-    let ts = config.controller.period;
-    let top = BAND_TOP_SHARE * std::f64::consts::PI / ts;
-    let fade = (duration / 8.0).min(1.0);
-    let slowest = 4.0 * std::f64::consts::PI / (duration - 2.0 * fade);
-    // |S| on a grid of 2000 points per decade from wc/10 to the Nyquist frequency.
-    let (lo, hi) = (wc / 10.0, std::f64::consts::PI / ts);
-    let n = (2000.0 * (hi / lo).log10()).ceil().max(2.0) as usize;
-    let peak = (0..=n)
-        .map(|i| lo * (hi / lo).powf(i as f64 / n as f64))
-        .map(|w| (w, 1.0 / (1.0 + sampled.open_loop(w)).norm()))
-        .max_by(|a, b| a.1.total_cmp(&b.1))
-        .map_or(wc, |(w, _)| w);
-    let band = [(0.5 * wc).max(slowest), (2.0 * peak).min(top)];
-    if band[0] >= band[1] || peak >= top || wc <= slowest {
-        return Err(format!(
-            "the predicted crossover {wc:.3} rad/s and peak of |S| at {peak:.3} rad/s do not both              lie inside what a {duration} s excitation at T_s = {ts} s can measure ({slowest:.3} …              {top:.3} rad/s)"
-        ));
-    }
-    Ok(band)
 }
 
 /// Write `text` to `path` atomically: a temporary file beside it, synced, renamed over it.
@@ -635,7 +600,7 @@ pub fn run(
         socket,
         Request::Identify {
             amplitude: None,
-            duration: None,
+            duration: Some(a.duration),
             record: None,
             excite: None,
             band: None,
@@ -654,102 +619,165 @@ pub fn run(
     let id_path = dir.join("identify.csv");
     let id_csv = capture_to(socket, axis.as_deref(), since, &id_plan, period, &id_path)?;
 
-    // 2. Fit.
-    let model = FitModel::Rigid;
-    let fitted = model
-        .fit(&id_csv, &live)
-        .map_err(|e| format!("fit of {}: {e}", id_path.display()))?;
+    let model = Model::parse(&a.model).map_err(|e| e.to_string())?;
+
+    // 2. The plant's response under a torque excitation (rigid-delay, two-mass).
+    let mut response = None;
+    if model == Model::Rigid {
+        say("2 response: none measured (--model rigid)".into());
+    } else {
+        let band = a.band.unwrap_or_else(|| plant_band(period));
+        let resp_dir = dir.join("response");
+        ensure_dir(&resp_dir)?;
+        let since = ring_next(socket, axis.as_deref())?;
+        let reply = ask(
+            socket,
+            Request::Identify {
+                amplitude: None,
+                duration: Some(a.duration),
+                record: None,
+                excite: Some(Excite::Torque),
+                band: Some(band),
+                axis: axis.clone(),
+            },
+            Duration::from_secs(5),
+        )?;
+        let plan: IdentifyPlan = serde_json::from_value(reply["identify"].clone())
+            .map_err(|e| format!("unexpected plan from the daemon ({e}): {reply}"))?;
+        say(format!(
+            "2 response: {} under the running gains",
+            plan_line(&plan)
+        ));
+        let path = resp_dir.join("record.csv");
+        let csv = capture_to(socket, axis.as_deref(), since, &plan, period, &path)?;
+        let reading = Reading {
+            excite: Excite::Torque,
+            band: Some(band),
+        };
+        let exc = Excitation::from_csv(&csv).map_err(|e| format!("{}: {e}", path.display()))?;
+        let m = measure_reading(&live, &exc, &reading)
+            .map_err(|e| format!("{}: {e}", path.display()))?;
+        crate::bode::record::write_outputs(&live, &m, &resp_dir, "bode", Excite::Torque)?;
+        let mut d = FrfData::default();
+        for p in &m.points {
+            d.push(p.w, p.p_db, p.p_deg, p.coherence);
+        }
+        say(format!(
+            "  {} points over {:.2} … {:.2} rad/s, least coherence {:.4} ({})",
+            m.points.len(),
+            m.band[0],
+            m.band[1],
+            m.points.iter().map(|p| p.coherence).fold(1.0, f64::min),
+            resp_dir.join("bode.csv").display()
+        ));
+        response = Some(d);
+    }
+
+    // 3. Fit.
+    let rec = Record::from_csv(&id_csv).map_err(|e| format!("{}: {e}", id_path.display()))?;
+    let move_fit =
+        fit_move(&rec, &live).map_err(|e| format!("fit of {}: {e}", id_path.display()))?;
     say(format!(
-        "2 fit: J = {:.6e} kg·m² ± {:.2e}, B = {:.6e} N·m·s/rad ± {:.2e}, rms {:.3e} rad (the file's [plant]: J = {}, B = {})",
-        fitted.plant.inertia,
-        fitted.stderr.0,
-        fitted.plant.damping,
-        fitted.stderr.1,
-        fitted.rms_rad,
+        "3 fit: the move: J = {:.6e} kg·m² ± {:.2e}, B = {:.6e} N·m·s/rad ± {:.2e}, rms {:.3e} rad (the file's [plant]: J = {}, B = {})",
+        move_fit.plant.inertia,
+        move_fit.stderr.0,
+        move_fit.plant.damping,
+        move_fit.stderr.1,
+        move_fit.rms_rad,
         fig(running_config.plant.map(|p| p.inertia), 6),
         fig(running_config.plant.map(|p| p.damping), 6),
     ));
-    let mut model_config = model.into_config(&fitted, &live);
+    let fitted =
+        fit_plant(model, move_fit, response.as_ref(), &live).map_err(|e| format!("3 fit: {e}"))?;
+    if let Some(why) = &fitted.fallback {
+        say(format!("  {why}: rigid-delay fitted instead"));
+    }
+    for line in fit_lines(&fitted) {
+        say(format!("  {line}"));
+    }
+    let mut model_config = fitted.into_config(&live);
+    let notch = notch_note(&fitted, period);
+    if let Some((_, line)) = &notch {
+        say(format!("  {line}"));
+    }
 
-    // 3. Design or compare.
+    // 4. Design or compare.
     let proposal = propose(method, &model_config, &running, &a.limits)?;
     say(format!(
-        "3 design: {}  ({})",
+        "4 design: {}  ({})",
         gains_line(&proposal.gains),
         proposal.how
     ));
 
-    // 4. The gate, with the fitted plant.
+    // 5. The gate, with the fitted plant.
     let predicted = gain_gate(&proposal.gains, &fitted.plant, &model_config)
-        .map_err(|e| format!("4 gate: the proposed gains are refused by the gain gate: {e}"))?;
+        .map_err(|e| format!("5 gate: the proposed gains are refused by the gain gate: {e}"))?;
     say(format!(
-        "4 gate: admitted; predicted PM {}°, M_s {}, GM {} dB, crossover {} rad/s",
+        "5 gate: admitted; predicted PM {}°, M_s {}, GM {} dB, crossover {} rad/s (on the fitted plant)",
         fig(predicted.pm_deg, 2),
         fig(predicted.ms, 4),
         fig(predicted.gm_db, 2),
         fig(predicted.crossover, 3)
     ));
 
-    // 5. The proposed gains measured live.
+    // 6. The proposed gains measured live, one torque excitation per band.
     model_config.controller.gains = proposal.gains;
     let wc = predicted
         .crossover
-        .ok_or("4 gate: the proposed loop has no gain crossover to measure its margin at")?;
-    let band = trial_band(&model_config, wc, DEFAULT_DURATION)?;
+        .ok_or("5 gate: the proposed loop has no gain crossover to measure its margin at")?;
+    let bands =
+        trial_bands(&model_config, wc, a.duration).map_err(|e| format!("6 measure: {e}"))?;
     let bode_dir = dir.join("bode");
     ensure_dir(&bode_dir)?;
-    let since = ring_next(socket, axis.as_deref())?;
-    let stream = crate::ctl::connect(socket)?;
-    let io = |e: std::io::Error| format!("talking to the daemon on {}: {e}", socket.display());
-    stream.set_read_timeout(Some(TRIAL_BEGIN)).map_err(io)?;
-    let request = Request::Trial {
-        gains: proposal.gains,
-        amplitude: None,
-        duration: Some(DEFAULT_DURATION),
-        excite: Some(Excite::Reference),
-        band: Some(band),
-        axis: axis.clone(),
-    };
-    (&stream)
-        .write_all(request.to_line().as_bytes())
-        .map_err(io)?;
-    let mut reader = BufReader::new(&stream);
-    let first = read_reply(&mut reader, socket)?;
-    let plan: IdentifyPlan = serde_json::from_value(first["trial"]["plan"].clone())
-        .map_err(|e| format!("unexpected trial plan from the daemon ({e}): {first}"))?;
-    say(format!(
-        "5 measure: the proposed gains in force for one excitation: {}",
-        plan_line(&plan)
-    ));
-    let record = bode_dir.join("record.csv");
-    let captured = capture_to(socket, axis.as_deref(), since, &plan, period, &record);
-    stream
-        .set_read_timeout(Some(Duration::from_secs_f64(plan.duration + 60.0)))
-        .map_err(io)?;
-    let end = read_reply(&mut reader, socket)?;
-    let csv = captured?;
-    say(format!(
-        "  the excitation {}; the running gains are back: {}",
-        end["trial_end"]["ended"].as_str().unwrap_or("ended"),
-        gains_line(&running)
-    ));
-    let reading = Reading {
-        excite: plan.excite,
-        band: Some(band),
-    };
-    let exc = Excitation::from_csv(&csv).map_err(|e| format!("{}: {e}", record.display()))?;
-    let measured = measure_reading(&model_config, &exc, &reading)
-        .map_err(|e| format!("{}: {e}", record.display()))?;
-    if !json {
-        crate::bode::record::run(
-            &record,
-            &model_config,
-            &reading,
-            false,
-            Some((&bode_dir, "bode")),
+    let mut parts = Vec::new();
+    let mut records = Vec::new();
+    for (i, band) in bands.iter().enumerate() {
+        let n = i + 1;
+        let (m, record) = trial(
+            socket,
+            axis.as_deref(),
+            &proposal.gains,
+            *band,
+            a.duration,
+            period,
+            &bode_dir.join(format!("record-{n}.csv")),
+            &|plan| {
+                say(format!(
+                    "6 measure ({n}/{}): the proposed gains in force for one excitation: {}",
+                    bands.len(),
+                    plan_line(plan)
+                ))
+            },
         )?;
+        let mb = measure_reading(
+            &model_config,
+            &m,
+            &Reading {
+                excite: Excite::Torque,
+                band: Some(*band),
+            },
+        )
+        .map_err(|e| format!("{}: {e}", record.display()))?;
+        crate::bode::record::write_outputs(
+            &model_config,
+            &mb,
+            &bode_dir,
+            &format!("bode-{n}"),
+            Excite::Torque,
+        )?;
+        say(format!(
+            "  the running gains are back: {}; measured PM {}°, M_s {}, crossover {} rad/s over {:.2} … {:.2} rad/s",
+            gains_line(&running),
+            fig(mb.measured.pm_deg, 2),
+            fig(mb.measured.ms, 4),
+            fig(mb.measured.crossover, 3),
+            band[0],
+            band[1]
+        ));
+        parts.push(mb.measured);
+        records.push(record);
     }
-    let m = measured.measured;
+    let m = trial_margins(&parts);
     say(format!(
         "  measured PM {}° (predicted {}), M_s {} (predicted {}), crossover {} rad/s (predicted {})",
         fig(m.pm_deg, 2),
@@ -765,8 +793,8 @@ pub fn run(
         100.0 * CONFIRM_TOLERANCE
     ));
 
-    // 6. Write.
-    let header = vec![
+    // 7. Write.
+    let mut header = vec![
         format!(
             "written by `fracaxis ctl autotune` from {}: {}",
             config_path
@@ -775,32 +803,57 @@ pub fn run(
             proposal.how
         ),
         format!(
-            "fit: J = {:e} kg·m², B = {:e} N·m·s/rad (record {})",
+            "fit ({}): J = {:e} kg·m², B = {:e} N·m·s/rad (record {})",
+            fitted.model.word(),
             fitted.plant.inertia,
             fitted.plant.damping,
             id_path.display()
         ),
-        format!(
-            "gate: admitted, predicted PM {}°, M_s {}; measured PM {}°, M_s {} ({})",
-            fig(predicted.pm_deg, 2),
-            fig(predicted.ms, 4),
-            fig(m.pm_deg, 2),
-            fig(m.ms, 4),
-            record.display()
-        ),
     ];
-    let text = rewrite(&source, &proposal.gains, Some(&fitted.plant), &header)?;
+    header.extend(fit_lines(&fitted).into_iter().skip(1));
+    if let Some((_, line)) = &notch {
+        header.push(line.clone());
+    }
+    header.push(format!(
+        "gate: admitted, predicted PM {}°, M_s {}; measured PM {}°, M_s {} ({})",
+        fig(predicted.pm_deg, 2),
+        fig(predicted.ms, 4),
+        fig(m.pm_deg, 2),
+        fig(m.ms, 4),
+        records
+            .iter()
+            .map(|r| r.display().to_string())
+            .collect::<Vec<_>>()
+            .join(", ")
+    ));
+    let dynamics = (fitted.model != Model::Rigid).then_some(&fitted.dynamics);
+    let text = rewrite(
+        &source,
+        &proposal.gains,
+        Some(&fitted.plant),
+        dynamics,
+        &header,
+    )?;
     write_atomic(&out, &text)?;
     let written = Config::load(&out)?;
     let plant = written.plant_for("the written file's gate")?;
-    gain_gate(&written.controller.gains, &plant, &written)
+    let again = gain_gate(&written.controller.gains, &plant, &written)
         .map_err(|e| format!("{}: the gate refuses the file written: {e}", out.display()))?;
+    if written.plant_dynamics != fitted.dynamics || again.ms != predicted.ms {
+        return Err(format!(
+            "{}: the file as read back is not the plant and loop predicted (M_s {} against {})",
+            out.display(),
+            fig(again.ms, 4),
+            fig(predicted.ms, 4)
+        )
+        .into());
+    }
     say(format!(
-        "6 wrote {} (the gate admits it as read back)",
+        "7 wrote {} (the gate admits it as read back)",
         out.display()
     ));
 
-    // 7. Apply.
+    // 8. Apply.
     let mut applied = None;
     if a.apply {
         let backup = config_path.with_file_name(format!(
@@ -816,7 +869,7 @@ pub fn run(
             out.display(),
             backup.display()
         )];
-        let live_text = rewrite(&source, &proposal.gains, None, &header)?;
+        let live_text = rewrite(&source, &proposal.gains, None, None, &header)?;
         write_atomic(config_path, &live_text)?;
         let verdict = ask(socket, Request::Reload {}, RELOAD_WAIT).and_then(|v| {
             let r = &v["reload"];
@@ -829,7 +882,7 @@ pub fn run(
         match verdict {
             Ok(r) => {
                 say(format!(
-                    "7 applied: {} replaced (the old one is {}), the daemon reloaded: {}",
+                    "8 applied: {} replaced (the old one is {}), the daemon reloaded: {}",
                     config_path.display(),
                     backup.display(),
                     r["axes"][0]["verdict"].as_str().unwrap_or("?")
@@ -839,7 +892,7 @@ pub fn run(
             Err(e) => {
                 write_atomic(config_path, &source)?;
                 return Err(format!(
-                    "7 apply: {e}; {} is put back as it was, the running gains are in force",
+                    "8 apply: {e}; {} is put back as it was, the running gains are in force",
                     config_path.display()
                 )
                 .into());
@@ -851,8 +904,9 @@ pub fn run(
             "{}",
             json!({
                 "identify": id_plan,
-                "fit": {"model": "rigid", "inertia": fitted.plant.inertia, "damping": fitted.plant.damping,
-                        "stderr": {"inertia": fitted.stderr.0, "damping": fitted.stderr.1}, "rms_rad": fitted.rms_rad},
+                "fit": fit_json(&fitted),
+                "notch_proposed": notch.map(|(n, _)| json!({"frequency": n.frequency, "depth_db": n.depth_db, "width_hz": n.width_hz()})),
+                "bands": bands,
                 "design": {"law": proposal.gains.law_name(), "gains": gains_json(&proposal.gains), "how": proposal.how},
                 "predicted": predicted,
                 "measured": m,
@@ -864,6 +918,133 @@ pub fn run(
         );
     }
     Ok(())
+}
+
+/// The fit's figures, one line each: the model and J, B; the delay; the resonance.
+fn fit_lines(f: &FittedPlant) -> Vec<String> {
+    let mut out = vec![format!(
+        "the plant ({}): J = {:.6e} kg·m², B = {:.6e} N·m·s/rad{}",
+        f.model.word(),
+        f.plant.inertia,
+        f.plant.damping,
+        if f.model == Model::Rigid {
+            String::new()
+        } else {
+            " (B held at the move's)".into()
+        }
+    )];
+    if let Some(r) = &f.response {
+        out.push(format!(
+            "delay τ = {:.4} ms ± {:.4} (effective: transport and the current loop's lag), over {} points {:.2} … {:.2} rad/s, rms {:.3} dB {:.2}°",
+            1e3 * r.delay,
+            1e3 * r.stderr.delay.unwrap_or(f64::NAN),
+            r.points,
+            r.band[0],
+            r.band[1],
+            r.rms_db,
+            r.rms_deg
+        ));
+        if let Some(z) = &r.resonance {
+            out.push(format!(
+                "resonance f_r = {:.3} Hz ± {:.3}, anti-resonance f_a = {:.3} Hz, ζ_r = {:.4}; [plant.load] J_l = {:.4e} kg·m², k = {:.4} N·m/rad, d = {:.4e} N·m·s/rad",
+                z.resonance_hz,
+                r.stderr.resonance_hz.unwrap_or(f64::NAN),
+                z.anti_hz,
+                z.zeta,
+                z.load.inertia,
+                z.load.stiffness,
+                z.load.damping
+            ));
+        }
+    }
+    out
+}
+
+fn fit_json(f: &FittedPlant) -> Value {
+    let r = f.response.as_ref();
+    let z = r.and_then(|r| r.resonance);
+    json!({
+        "model": f.model.word(),
+        "asked": f.asked.word(),
+        "fallback": f.fallback,
+        "inertia": f.plant.inertia,
+        "damping": f.plant.damping,
+        "move": {"inertia": f.move_fit.plant.inertia, "damping": f.move_fit.plant.damping,
+                 "stderr": {"inertia": f.move_fit.stderr.0, "damping": f.move_fit.stderr.1},
+                 "rms_rad": f.move_fit.rms_rad},
+        "transport_delay": f.dynamics.transport_delay,
+        "resonance_hz": z.map(|z| z.resonance_hz),
+        "anti_resonance_hz": z.map(|z| z.anti_hz),
+        "zeta": z.map(|z| z.zeta),
+        "load": f.dynamics.load.map(|l| json!({"inertia": l.inertia, "stiffness": l.stiffness, "damping": l.damping})),
+        "stderr": r.map(|r| json!({"inertia": r.stderr.inertia, "delay": r.stderr.delay, "resonance_hz": r.stderr.resonance_hz})),
+        "rms_db": r.map(|r| r.rms_db),
+        "rms_deg": r.map(|r| r.rms_deg),
+    })
+}
+
+/// The notch `design`'s rule gives the fitted resonance, and the line saying why it is not
+/// applied (`None`: rigid, or no notch by the rule).
+fn notch_note(f: &FittedPlant, period: f64) -> Option<(Notch, String)> {
+    f.dynamics.load?;
+    match propose_notch(&f.plant, &f.dynamics, period) {
+        Ok(p) => Some((
+            p.notch,
+            format!(
+                "design's notch rule for it: [[controller.filter.notch]] frequency = {:.3}, depth_db = {:.2}, width_hz = {:.3} — not applied: the daemon changes its filter only by a restart, so gains with it cannot be measured now (add it, restart the daemon, autotune again)",
+                p.notch.frequency,
+                p.notch.depth_db,
+                p.notch.width_hz()
+            ),
+        )),
+        Err(_) => None,
+    }
+}
+
+/// One trial: the proposed `gains` for a torque excitation over `band`, captured to `path`;
+/// `begun` is told the plan. The record and its path once the running gains are back.
+#[allow(clippy::too_many_arguments)]
+fn trial(
+    socket: &Path,
+    axis: Option<&str>,
+    gains: &Gains,
+    band: [f64; 2],
+    duration: f64,
+    period: f64,
+    path: &Path,
+    begun: &dyn Fn(&IdentifyPlan),
+) -> Result<(Excitation, PathBuf), Box<dyn std::error::Error>> {
+    let since = ring_next(socket, axis)?;
+    let stream = crate::ctl::connect(socket)?;
+    let io = |e: std::io::Error| format!("talking to the daemon on {}: {e}", socket.display());
+    stream.set_read_timeout(Some(TRIAL_BEGIN)).map_err(io)?;
+    let request = Request::Trial {
+        gains: *gains,
+        amplitude: None,
+        duration: Some(duration),
+        excite: Some(Excite::Torque),
+        band: Some(band),
+        axis: axis.map(str::to_string),
+    };
+    (&stream)
+        .write_all(request.to_line().as_bytes())
+        .map_err(io)?;
+    let mut reader = BufReader::new(&stream);
+    let first = read_reply(&mut reader, socket)?;
+    let plan: IdentifyPlan = serde_json::from_value(first["trial"]["plan"].clone())
+        .map_err(|e| format!("unexpected trial plan from the daemon ({e}): {first}"))?;
+    begun(&plan);
+    let captured = capture_to(socket, axis, since, &plan, period, path);
+    stream
+        .set_read_timeout(Some(Duration::from_secs_f64(plan.duration + 60.0)))
+        .map_err(io)?;
+    let end = read_reply(&mut reader, socket)?;
+    let csv = captured?;
+    if end["trial_end"]["ended"].as_str() != Some("completed") {
+        return Err(format!("the trial did not complete: {end}").into());
+    }
+    let exc = Excitation::from_csv(&csv).map_err(|e| format!("{}: {e}", path.display()))?;
+    Ok((exc, path.to_path_buf()))
 }
 
 /// One reply line of the trial connection: ok, else the daemon's reason as the error.
@@ -922,31 +1103,6 @@ mod tests {
     }
 
     #[test]
-    fn ten_percent_confirms_and_beyond_stops_with_both_figures() {
-        let p = GateMargins {
-            pm_deg: Some(60.0),
-            ms: Some(1.30),
-            ..GateMargins::default()
-        };
-        let m = |pm, ms| LoopMargins {
-            pm_deg: pm,
-            ms,
-            ..LoopMargins::default()
-        };
-        assert!(confirm(&p, &m(Some(54.1), Some(1.43))).is_ok());
-        assert!(confirm(&p, &m(Some(65.9), Some(1.17 + 1e-9))).is_ok());
-        let e = confirm(&p, &m(Some(53.0), Some(1.30))).unwrap_err();
-        assert!(
-            e.contains("PM measured 53.0000, predicted 60.0000") && e.contains("-11.7 %"),
-            "{e}"
-        );
-        let e = confirm(&p, &m(Some(60.0), Some(1.5))).unwrap_err();
-        assert!(e.contains("M_s measured 1.5000"), "{e}");
-        let e = confirm(&p, &m(None, Some(1.3))).unwrap_err();
-        assert!(e.contains("not measured"), "{e}");
-    }
-
-    #[test]
     fn limits_of_the_design_rule() {
         assert_eq!(design_ms(&[], 1.6), Ok(1.6));
         assert_eq!(design_ms(&["ms=1.4".into()], 1.6), Ok(1.4));
@@ -965,7 +1121,7 @@ mod tests {
             inertia: 1.04e-3,
             damping: 1.45e-3,
         };
-        let text = rewrite(source, &PID, Some(&plant), &["a header".into()]).unwrap();
+        let text = rewrite(source, &PID, Some(&plant), None, &["a header".into()]).unwrap();
         assert!(text.starts_with("# a header\n"), "{text}");
         let c = Config::parse(&text, Path::new("w.toml")).unwrap();
         assert_eq!(c.controller.gains, PID);
@@ -975,7 +1131,7 @@ mod tests {
         assert_eq!(c.plant_dynamics.transport_delay, 0.001);
         assert!(c.controller.tune.is_none());
         // Without the plant: only the gains change (what --apply writes).
-        let live = rewrite(source, &PID, None, &[]).unwrap();
+        let live = rewrite(source, &PID, None, None, &[]).unwrap();
         let c = Config::parse(&live, Path::new("w.toml")).unwrap();
         assert_eq!(
             c.plant,
@@ -984,37 +1140,25 @@ mod tests {
                 damping: 1.0e-3
             })
         );
-        assert!(rewrite("[[axis]]\nname = \"a\"\n", &PID, None, &[])
+        // With the fitted dynamics: the delay and the load written, read back as given.
+        let dynamics = PlantDynamics {
+            transport_delay: 6.5e-4,
+            load: Some(fracaxis::plant::real_world::CompliantLoad {
+                inertia: 0.7e-3,
+                stiffness: 190.0,
+                damping: 0.02,
+            }),
+        };
+        let text = rewrite(source, &PID, Some(&plant), Some(&dynamics), &[]).unwrap();
+        let c = Config::parse(&text, Path::new("w.toml")).unwrap();
+        assert_eq!(c.plant_dynamics, dynamics);
+        let rigid = rewrite(&text, &PID, Some(&plant), Some(&PlantDynamics::RIGID), &[]).unwrap();
+        let c = Config::parse(&rigid, Path::new("w.toml")).unwrap();
+        assert_eq!(c.plant_dynamics, PlantDynamics::RIGID);
+        assert!(rewrite("[[axis]]\nname = \"a\"\n", &PID, None, None, &[])
             .unwrap_err()
             .to_string()
             .contains("[[axis]]"));
-    }
-
-    /// The band holds the crossover and the peak of |S| of the loop, each found here on its
-    /// own: the crossover from the gate, the peak by a coarse scan of |1 + L|.
-    #[test]
-    fn the_trial_band_holds_the_crossover_and_the_peak_of_s() {
-        let c = Config::load(Path::new(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/config/pid.toml"
-        )))
-        .unwrap();
-        let m = gain_gate(&c.controller.gains, &c.plant.unwrap(), &c).unwrap();
-        let wc = m.crossover.unwrap();
-        let band = trial_band(&c, wc, 12.0).unwrap();
-        let s = SampledLoop::of_config(&c).unwrap();
-        let (w_peak, ms) = (1..400)
-            .map(|i| 1.0 * 1.02f64.powi(i))
-            .map(|w| (w, 1.0 / (1.0 + s.open_loop(w)).norm()))
-            .max_by(|a, b| a.1.total_cmp(&b.1))
-            .unwrap();
-        assert!((ms - m.ms.unwrap()).abs() < 0.01 * ms, "{ms} vs {:?}", m.ms);
-        assert!(band[0] < wc && wc < band[1], "{band:?} {wc}");
-        assert!(
-            band[0] < w_peak / 1.02 && w_peak * 1.02 < band[1],
-            "{band:?} {w_peak}"
-        );
-        assert!(band[1] <= 0.5 * std::f64::consts::PI / c.controller.period);
     }
 
     #[test]
