@@ -48,6 +48,9 @@ use crate::output::{ensure_dir, gains_json, gains_line, CliResult};
 
 /// The longest wait for the trial's first line (the gate runs first; long memories take seconds).
 const TRIAL_BEGIN: Duration = Duration::from_secs(120);
+/// How long a plain request waits for its reply (as `ctl bode`'s: a loaded machine's daemon
+/// answers in seconds, not milliseconds).
+const REPLY: Duration = Duration::from_secs(30);
 /// How long `--apply` waits for the reload's verdict.
 const RELOAD_WAIT: Duration = Duration::from_secs(120);
 
@@ -563,12 +566,7 @@ pub fn run(
 
     // 0. The running law and the method, before the axis moves.
     let running: Gains = serde_json::from_value(
-        ask(
-            socket,
-            Request::Gains { axis: axis.clone() },
-            Duration::from_secs(5),
-        )?["gains"]
-            .clone(),
+        ask(socket, Request::Gains { axis: axis.clone() }, REPLY)?["gains"].clone(),
     )
     .map_err(|e| format!("unexpected gains from the daemon: {e}"))?;
     if std::mem::discriminant(&running) != std::mem::discriminant(&running_config.controller.gains)
@@ -606,7 +604,7 @@ pub fn run(
             band: None,
             axis: axis.clone(),
         },
-        Duration::from_secs(5),
+        REPLY,
     )?;
     let id_plan: IdentifyPlan = serde_json::from_value(reply["identify"].clone())
         .map_err(|e| format!("unexpected plan from the daemon ({e}): {reply}"))?;
@@ -640,7 +638,7 @@ pub fn run(
                 band: Some(band),
                 axis: axis.clone(),
             },
-            Duration::from_secs(5),
+            REPLY,
         )?;
         let plan: IdentifyPlan = serde_json::from_value(reply["identify"].clone())
             .map_err(|e| format!("unexpected plan from the daemon ({e}): {reply}"))?;
