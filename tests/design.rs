@@ -258,7 +258,8 @@ fn the_check_refuses_an_unstable_design_and_one_with_too_little_margin() {
         .map(|l| {
             for key in ["kp", "ki", "kd"] {
                 if let Some(rest) = l.strip_prefix(&format!("{key} = ")) {
-                    let x: f64 = rest.trim().parse().unwrap();
+                    // The value, before the unit comment the preset's line carries on.
+                    let x: f64 = rest.split('#').next().unwrap().trim().parse().unwrap();
                     return format!("{key} = {}\n", 200.0 * x);
                 }
             }

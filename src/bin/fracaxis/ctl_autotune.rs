@@ -393,7 +393,8 @@ pub fn default_out(running: &Path) -> PathBuf {
 /// `source` (a one-axis file) with `[controller]`'s law and gains replaced by `gains` and,
 /// with `plant`, `[plant]`'s inertia and damping by its J and B; with `dynamics` too,
 /// `[plant].transport_delay` and `[plant.load]` by its delay and load (a delay of 0 and no load
-/// remove them); headed by `header` comments.
+/// remove them); headed by `header` comments. Everything else, the user's comments and layout
+/// among it, is kept as written (what `--apply` writes over the running file).
 pub fn rewrite(
     source: &str,
     gains: &Gains,
@@ -401,47 +402,36 @@ pub fn rewrite(
     dynamics: Option<&PlantDynamics>,
     header: &[String],
 ) -> Result<String, Box<dyn std::error::Error>> {
-    let mut table: toml::Table = toml::from_str(source)?;
-    if table.contains_key("axis") {
+    let mut doc: toml_edit::DocumentMut = source.parse()?;
+    if doc.contains_key("axis") {
         return Err("autotune writes files of one axis; this one has [[axis]] tables".into());
     }
-    crate::configs::set_gains(&mut table, gains)?;
+    crate::configs::set_gains(&mut doc, gains)?;
     if let Some(p) = plant {
-        let t = table
-            .entry("plant")
-            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
-        let toml::Value::Table(t) = t else {
-            return Err("[plant] is not a table".into());
-        };
-        t.insert("inertia".into(), toml::Value::Float(p.inertia));
-        t.insert("damping".into(), toml::Value::Float(p.damping));
+        use crate::configs::set_value;
+        let t = crate::configs::table_mut(doc.as_table_mut(), "plant")?;
+        set_value(t, "inertia", p.inertia);
+        set_value(t, "damping", p.damping);
         if let Some(d) = dynamics {
-            t.remove("transport_delay");
-            t.remove("load");
             if d.transport_delay > 0.0 {
-                t.insert(
-                    "transport_delay".into(),
-                    toml::Value::Float(d.transport_delay),
-                );
+                set_value(t, "transport_delay", d.transport_delay);
+            } else {
+                t.remove("transport_delay");
             }
-            if let Some(l) = d.load {
-                let mut load = toml::Table::new();
-                load.insert("inertia".into(), toml::Value::Float(l.inertia));
-                load.insert("stiffness".into(), toml::Value::Float(l.stiffness));
-                load.insert("damping".into(), toml::Value::Float(l.damping));
-                t.insert("load".into(), toml::Value::Table(load));
+            match d.load {
+                Some(l) => {
+                    let load = crate::configs::table_mut(t, "load")?;
+                    set_value(load, "inertia", l.inertia);
+                    set_value(load, "stiffness", l.stiffness);
+                    set_value(load, "damping", l.damping);
+                }
+                None => {
+                    t.remove("load");
+                }
             }
         }
     }
-    let mut text: String = header.iter().map(|l| format!("# {l}\n")).collect();
-    text.push('\n');
-    let (plain, tables): (toml::Table, toml::Table) = table
-        .into_iter()
-        .partition(|(_, v)| !matches!(v, toml::Value::Table(_)));
-    text.push_str(&toml::to_string(&plain)?);
-    text.push('\n');
-    text.push_str(&toml::to_string(&tables)?);
-    Ok(text)
+    Ok(crate::configs::headed(header, &doc))
 }
 
 /// Write `text` to `path` atomically: a temporary file beside it, synced, renamed over it.
@@ -1157,6 +1147,44 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains("[[axis]]"));
+    }
+
+    /// What `--apply` writes over a user's file: every comment and every line that is not a
+    /// gain as the user wrote it; the gain lines' own comments kept; the old law's other gains gone.
+    #[test]
+    fn the_running_files_comments_and_layout_are_kept() {
+        let source = "# axis 1 of the test bench, tuned by hand on 2026-12-01\n\
+                      [plant]\n\
+                      inertia = 1.04e-3   # from the motor's datasheet\n\
+                      damping = 1.45e-3\n\n\
+                      # the law\n\
+                      [controller]\n\
+                      law = \"piidd\"\n\
+                      period = 0.006 # s\n\
+                      # proportional gain, N·m/rad\n\
+                      kp = 0.25\n\
+                      khi = 0.1\n\
+                      ki = 0.005\n\
+                      khd = 0.2\n\
+                      kd = 0.035\n\n\
+                      [safety]\n\
+                      max_sensitivity = 1.7 # kept\n";
+        let text = rewrite(source, &PID, None, None, &[]).unwrap();
+        let c = Config::parse(&text, Path::new("w.toml")).unwrap();
+        assert_eq!(c.controller.gains, PID);
+        let gain_line = |l: &str| {
+            ["law", "kp", "ki", "kd", "khi", "khd"]
+                .iter()
+                .any(|k| l.starts_with(&format!("{k} ")))
+        };
+        let kept: Vec<&str> = source.lines().filter(|l| !gain_line(l)).collect();
+        let now: Vec<&str> = text.lines().filter(|l| !gain_line(l)).collect();
+        assert_eq!(now, kept, "{text}");
+        assert!(
+            text.contains("# proportional gain, N·m/rad\nkp = "),
+            "{text}"
+        );
+        assert!(!text.contains("khi") && !text.contains("khd"), "{text}");
     }
 
     #[test]
