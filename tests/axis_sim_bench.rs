@@ -24,54 +24,27 @@
 
 #[path = "support/axis_rig.rs"]
 mod rig;
+#[path = "support/sim_runs.rs"]
+mod sim_runs;
 #[path = "support/splitmix.rs"]
 mod splitmix;
 
-use std::collections::hash_map::DefaultHasher;
 use std::collections::BTreeSet;
-use std::hash::{Hash, Hasher};
 use std::time::Duration;
 
 use fracaxis::axis::{AxisEvent, AxisRequest, FaultPolicy, MoveEnd, Telemetry};
-use fracaxis::bus::sim::{Direction, Logged, Sim};
+use fracaxis::bus::sim::Sim;
 use fracaxis::config::Config;
 use fracaxis::drive::Feedback;
 use fracaxis::rotor::FaultInjection;
 use fracaxis::servo::FaultKind;
 use rig::{preset, rig_on, AxisSpec, Requests};
+use sim_runs::{fingerprint, repeat};
 use splitmix::dropped_syncs;
 
 /// The bench's period and TPDO window (`tests/bench_axis.rs`'s `spec`).
 const PERIOD: Duration = Duration::from_millis(4);
 const WINDOW: Duration = Duration::from_millis(3);
-
-fn runs() -> usize {
-    std::env::var("SIM_RUNS")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(2)
-}
-
-/// Run `case` [`runs`] times; every run's figures must equal the first's.
-fn repeat<F: std::fmt::Debug + PartialEq>(name: &str, case: impl Fn() -> F) -> F {
-    let first = case();
-    let n = runs();
-    for i in 1..n {
-        assert_eq!(case(), first, "{name}: run {i} differs from run 0");
-    }
-    println!("{name}: {n} runs identical: {first:?}");
-    first
-}
-
-/// A hash of every frame of the log: time, direction, lost or not, identifier and data.
-fn fingerprint(log: &[Logged]) -> u64 {
-    let mut h = DefaultHasher::new();
-    for l in log {
-        (l.at_ns, l.direction == Direction::ToHost, l.dropped).hash(&mut h);
-        (l.frame.id, l.frame.len, l.frame.data).hash(&mut h);
-    }
-    h.finish()
-}
 
 /// The bench's axis: `config/piidd-h.toml` at the bench's period and window.
 fn bench_config() -> Config {

@@ -19,9 +19,8 @@
 mod daemon;
 #[path = "support/axis_rig.rs"]
 mod rig;
-
-use std::collections::hash_map::DefaultHasher;
-use std::hash::{Hash, Hasher};
+#[path = "support/sim_runs.rs"]
+mod sim_runs;
 
 use daemon::{assert_fault, reaction_after, sent, sync_index, syncs_before, Daemon};
 use fracaxis::axis::service::{AxisCommand, AxisError};
@@ -33,6 +32,7 @@ use fracaxis::limits::TorqueLimitSource;
 use fracaxis::rotor::{FaultInjection, Trigger};
 use fracaxis::servo::FaultKind;
 use rig::preset;
+use sim_runs::{fingerprint, repeat};
 
 const MS: u64 = 1_000_000;
 /// The SYNC at which the rotor's injections fire: cycle 299, well into the long move begun as
@@ -44,33 +44,6 @@ const CPR: f64 = 1_048_576.0;
 const TS: f64 = 0.006;
 const TPDO1: u16 = 0x181;
 const EMCY: u16 = 0x081;
-
-fn runs() -> usize {
-    std::env::var("SIM_RUNS")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(2)
-}
-
-/// Run `case` [`runs`] times; every run's figures must equal the first's.
-fn repeat<F: std::fmt::Debug + PartialEq>(name: &str, case: impl Fn() -> F) {
-    let first = case();
-    let n = runs();
-    for i in 1..n {
-        assert_eq!(case(), first, "{name}: run {i} differs from run 0");
-    }
-    println!("{name}: {n} runs identical: {first:?}");
-}
-
-/// A hash of every frame of the log: time, direction, lost or not, identifier and data.
-fn fingerprint(log: &[Logged]) -> u64 {
-    let mut h = DefaultHasher::new();
-    for l in log {
-        (l.at_ns, l.direction == Direction::ToHost, l.dropped).hash(&mut h);
-        (l.frame.id, l.frame.len, l.frame.data).hash(&mut h);
-    }
-    h.finish()
-}
 
 fn u16_at(l: &Logged, i: usize) -> u16 {
     u16::from_le_bytes([l.frame.data[i], l.frame.data[i + 1]])
