@@ -6,7 +6,8 @@
 //! # The plant autotune designs on
 //!
 //! - **rigid**: J and B of `J θ'' + B θ' = M`, by the time-domain fit of [`super::identify`] on
-//!   the identification move (a multisine of the reference around the running crossover);
+//!   the identification move (a multisine of the reference around the running crossover); the
+//!   file's `[plant].transport_delay` and `[plant.load]`, which nothing then measures, kept;
 //! - **rigid-delay**, **two-mass**: then the plant's frequency response measured under a torque
 //!   excitation over [`plant_band`] (`ctl bode --excite torque`'s), fitted by
 //!   [`super::frequency::fit_frf`] with B held at the move's (a band above the crossover does
@@ -109,17 +110,18 @@ pub fn fit_plant(
     response: Option<&FrfData>,
     config: &Config,
 ) -> Result<FittedPlant, String> {
-    let rigid = FittedPlant {
-        asked: model,
-        model: Model::Rigid,
-        plant: move_fit.plant,
-        dynamics: PlantDynamics::RIGID,
-        move_fit: move_fit.clone(),
-        response: None,
-        fallback: None,
-    };
     if model == Model::Rigid {
-        return Ok(rigid);
+        // J and B from the move; the file's delay and load, which nothing here measures, kept
+        // (as the file autotune writes keeps them: the prediction is of that file's loop).
+        return Ok(FittedPlant {
+            asked: model,
+            model: Model::Rigid,
+            plant: move_fit.plant,
+            dynamics: config.plant_dynamics,
+            move_fit,
+            response: None,
+            fallback: None,
+        });
     }
     let data = response.ok_or_else(|| {
         format!(
@@ -384,8 +386,19 @@ mod tests {
         };
         let e = fit_plant(Model::TwoMass, mv.clone(), None, &c).unwrap_err();
         assert!(e.contains("measured response"), "{e}");
-        let r = fit_plant(Model::Rigid, mv, None, &c).unwrap();
+        let r = fit_plant(Model::Rigid, mv.clone(), None, &c).unwrap();
         assert_eq!(r.dynamics, PlantDynamics::RIGID);
         assert_eq!(r.model, Model::Rigid);
+        // A file with a delay and a shaft: rigid fits J and B and keeps them, as the file
+        // autotune writes for it keeps them (its read-back check compares the two).
+        let shaft = Config::load(std::path::Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/config/two-mass.toml"
+        )))
+        .unwrap();
+        assert_ne!(shaft.plant_dynamics, PlantDynamics::RIGID);
+        let r = fit_plant(Model::Rigid, mv, None, &shaft).unwrap();
+        assert_eq!(r.dynamics, shaft.plant_dynamics);
+        assert_eq!(r.plant, c.plant.unwrap());
     }
 }
