@@ -243,6 +243,7 @@ pub fn excitation_frequencies(
                 l.min(config.drive.rated_torque)
             }),
         max_speed: config.safety.max_speed,
+        following_error_limit: config.safety.following_error_limit,
     };
     let spec = IdentifySpec {
         duration: Some(duration),

@@ -65,6 +65,7 @@ fn identify_plan(c: &Config) -> fracaxis::trajectory::Multisine {
         period: c.controller.period,
         torque_limit: c.drive.rated_torque,
         max_speed: c.safety.max_speed,
+        following_error_limit: c.safety.following_error_limit,
     };
     plan(&c.controller.gains, &limits, &IdentifySpec::default())
         .unwrap()
@@ -476,6 +477,7 @@ fn torque_plan(c: &Config) -> (fracaxis::trajectory::Multisine, IdentifyPlan) {
         period: c.controller.period,
         torque_limit: c.drive.rated_torque,
         max_speed: c.safety.max_speed,
+        following_error_limit: c.safety.following_error_limit,
     };
     let spec = IdentifySpec {
         excite: Some(Excite::Torque),

@@ -79,6 +79,7 @@ fn rig_torque_record(c: &Config) -> Excitation {
         period: c.controller.period,
         torque_limit: c.drive.rated_torque,
         max_speed: c.safety.max_speed,
+        following_error_limit: c.safety.following_error_limit,
     };
     let spec = IdentifySpec {
         excite: Some(Excite::Torque),
@@ -348,6 +349,7 @@ fn excited_record(c: &Config, excite: Excite, band: Option<[f64; 2]>) -> Excitat
         period: c.controller.period,
         torque_limit: c.drive.rated_torque,
         max_speed: c.safety.max_speed,
+        following_error_limit: c.safety.following_error_limit,
     };
     let spec = IdentifySpec {
         excite: Some(excite),

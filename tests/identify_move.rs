@@ -31,6 +31,7 @@ fn identification_record(rotor: RotorSection, amplitude: Option<f64>) -> Record 
         period: c.controller.period,
         torque_limit: c.drive.rated_torque,
         max_speed: c.safety.max_speed,
+        following_error_limit: c.safety.following_error_limit,
     };
     let spec = IdentifySpec {
         amplitude,

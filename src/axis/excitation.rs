@@ -32,9 +32,11 @@
 //! [`DEFAULT_TORQUE_SHARE`]); the speed it drives, bounded by the sum over the components of
 //! a_i ω_i |P·S|(jω_i) (P the `[plant]` model, S = 1/(1 + C·P) with the gains in force: the
 //! loop answers a torque at the plant's input with P·S), must stay within half of
-//! `[safety].max_speed` — the default amplitude is lowered to meet it, an explicit one over it
-//! is refused with the largest that passes. The excursion bound Σ a_i |P·S| is in the plan
-//! (the soft travel limits are checked with it).
+//! `[safety].max_speed`, and the excursion it drives off the held reference, bounded by Σ a_i
+//! |P·S| — the axis' following error — within half of `[safety].following_error_limit` (so the
+//! measurement does not end in a following-error fault): the default amplitude is lowered to
+//! meet both, an explicit one over either is refused with the largest that passes. The
+//! excursion bound is in the plan (the soft travel limits are checked with it).
 //!
 //! Pure computation outside the RT thread; the plan is `Copy` and crosses the request ring.
 
@@ -73,6 +75,9 @@ pub struct IdentifyLimits {
     pub torque_limit: f64,
     /// `[safety].max_speed`, rad/s.
     pub max_speed: f64,
+    /// `[safety].following_error_limit`, rad (a torque excitation moves the axis off its held
+    /// reference: that excursion is its following error).
+    pub following_error_limit: f64,
 }
 
 /// What the operator asks for (all optional).
@@ -335,26 +340,36 @@ pub fn plan_torque(
         v1 += a.abs() * w * g;
     }
     let by_speed = 0.5 * limits.max_speed / v1;
+    let by_error = 0.5 * limits.following_error_limit / x1;
+    let most = (MAX_TORQUE_SHARE * limit).min(by_speed).min(by_error);
     let amplitude = match spec.amplitude {
         Some(a) => a,
-        None => (DEFAULT_TORQUE_SHARE * limit).min(by_speed),
+        None => (DEFAULT_TORQUE_SHARE * limit).min(by_speed).min(by_error),
     };
     if amplitude > MAX_TORQUE_SHARE * limit {
         return Err(format!(
             "a torque excitation of {amplitude} N·m is over {:.0} % of the torque limit {limit} N·m \
-             ({:.4} N·m): at most {:.4} N·m",
+             ({:.4} N·m): at most {most:.4} N·m",
             MAX_TORQUE_SHARE * 100.0,
             MAX_TORQUE_SHARE * limit,
-            (MAX_TORQUE_SHARE * limit).min(by_speed)
         ));
     }
     if amplitude * v1 > 0.5 * limits.max_speed {
         return Err(format!(
             "a torque excitation of {amplitude} N·m over {w_lo:.3} … {w_hi:.3} rad/s would reach up \
              to {:.3} rad/s by [plant] and the loop, over half of [safety].max_speed {} rad/s: at \
-             most {by_speed:.4} N·m",
+             most {most:.4} N·m",
             amplitude * v1,
             limits.max_speed
+        ));
+    }
+    if amplitude * x1 > 0.5 * limits.following_error_limit {
+        return Err(format!(
+            "a torque excitation of {amplitude} N·m over {w_lo:.3} … {w_hi:.3} rad/s would move the \
+             axis up to {:.4} rad off its held reference by [plant] and the loop, over half of \
+             [safety].following_error_limit {} rad: at most {most:.4} N·m",
+            amplitude * x1,
+            limits.following_error_limit
         ));
     }
     let torque = Multisine::flat(amplitude, duration, w_lo, w_hi, COMPONENTS, fade)
@@ -397,6 +412,7 @@ mod tests {
             period: 0.006,
             torque_limit: 3.4,
             max_speed: 1000.0,
+            following_error_limit: std::f64::consts::TAU,
         }
     }
 
@@ -519,6 +535,44 @@ mod tests {
         assert!(q.peak_speed <= 0.5 * slow * (1.0 + 1e-9), "{q:?}");
         let e = torque(Some(p.amplitude), slow).unwrap_err();
         assert!(e.contains("over half of [safety].max_speed"), "{e}");
+        // The excursion bound is Σ a_i |P S| (the same P and C): a following-error limit under
+        // twice the default's excursion lowers the default to half of it and refuses more.
+        let excursion: f64 = m
+            .components()
+            .map(|(a, w, _)| {
+                let s = num_complex::Complex64::new(0.0, w);
+                let p = 1.0 / (s * (pl.inertia * s + pl.damping));
+                let c = 0.25 + 0.005 / s + 0.035 * s;
+                a * (p / (1.0 + c * p)).norm()
+            })
+            .sum();
+        assert!((p.excursion / excursion - 1.0).abs() < 1e-9, "{p:?}");
+        let tight = |amplitude: Option<f64>| {
+            let l = IdentifyLimits {
+                following_error_limit: p.excursion,
+                ..limits()
+            };
+            let spec = IdentifySpec {
+                amplitude,
+                excite: Some(Excite::Torque),
+                ..Default::default()
+            };
+            plan_any(&PID, &l, &spec)
+        };
+        let (_, q) = tight(None).unwrap();
+        assert!(
+            (q.excursion / (0.5 * p.excursion) - 1.0).abs() < 1e-9,
+            "{q:?}"
+        );
+        assert!(
+            (q.amplitude / (0.5 * p.amplitude) - 1.0).abs() < 1e-9,
+            "{q:?}"
+        );
+        let e = tight(Some(p.amplitude)).unwrap_err();
+        assert!(
+            e.contains("over half of [safety].following_error_limit"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -271,7 +271,7 @@ pub fn ring_seconds(daemon: &crate::config::DaemonConfig) -> f64 {
 
 /// The limits an identification move of this axis is planned within: the host torque limit in
 /// force (min of [controller].torque_limit, the drive's 0x6072, else its rated torque; see
-/// [`crate::limits`]) and [safety].max_speed.
+/// [`crate::limits`]), [safety].max_speed and [safety].following_error_limit.
 fn identify_limits(
     config: &Config,
     info: &crate::drive::DriveInfo,
@@ -281,6 +281,7 @@ fn identify_limits(
         period: config.controller.period,
         torque_limit: crate::limits::TorqueLimit::at_bring_up(config, info).value,
         max_speed: config.safety.max_speed,
+        following_error_limit: config.safety.following_error_limit,
     })
 }
 

@@ -44,7 +44,8 @@ const PER_REQUEST: usize = 1000;
 /// law (after [controller.filter] and the law's own limit, before the host torque limit, so the
 /// recorded M is what the drive applies); amplitude in N·m, at most 50 % of the torque limit
 /// (default 25 %), the speed it drives by [plant] and the loop within half of
-/// [safety].max_speed. Either: the band around the loop's crossover unless --band W1:W2
+/// [safety].max_speed, the excursion off the held reference (its following error) within half
+/// of [safety].following_error_limit. Either: the band around the loop's crossover unless --band W1:W2
 /// (rad/s, up to half the Nyquist frequency), 12 sines, 12 s by default; the axis must hold.
 ///
 /// Needs --config FILE, the file the daemon runs (its [controller] gives C, its [plant] the
