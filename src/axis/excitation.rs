@@ -488,17 +488,22 @@ mod tests {
 
     #[test]
     fn a_torque_plan_keeps_the_guards_and_bounds_its_speed_by_the_loop() {
-        let torque = |amplitude: Option<f64>, max_speed: f64| {
-            let l = IdentifyLimits {
-                max_speed,
-                ..limits()
-            };
+        let torque_within = |amplitude: Option<f64>, l: IdentifyLimits| {
             let spec = IdentifySpec {
                 amplitude,
                 excite: Some(Excite::Torque),
                 ..Default::default()
             };
             plan_any(&PID, &l, &spec)
+        };
+        let torque = |amplitude: Option<f64>, max_speed: f64| {
+            torque_within(
+                amplitude,
+                IdentifyLimits {
+                    max_speed,
+                    ..limits()
+                },
+            )
         };
         let (m, p) = torque(None, 1000.0).unwrap();
         assert_eq!(p.excite, Excite::Torque);
@@ -512,15 +517,13 @@ mod tests {
         // The speed bound is Σ a_i ω_i |P S|, recomputed here from P = 1/(s(Js + B)) and the
         // PID C = kp + ki/s + kd s.
         let pl = limits().plant;
-        let bound: f64 = m
-            .components()
-            .map(|(a, w, _)| {
-                let s = num_complex::Complex64::new(0.0, w);
-                let p = 1.0 / (s * (pl.inertia * s + pl.damping));
-                let c = 0.25 + 0.005 / s + 0.035 * s;
-                a * w * (p / (1.0 + c * p)).norm()
-            })
-            .sum();
+        let ps = |w: f64| {
+            let s = num_complex::Complex64::new(0.0, w);
+            let p = 1.0 / (s * (pl.inertia * s + pl.damping));
+            let c = 0.25 + 0.005 / s + 0.035 * s;
+            (p / (1.0 + c * p)).norm()
+        };
+        let bound: f64 = m.components().map(|(a, w, _)| a * w * ps(w)).sum();
         assert!(
             (p.peak_speed / bound - 1.0).abs() < 1e-9,
             "{} vs {bound}",
@@ -537,27 +540,16 @@ mod tests {
         assert!(e.contains("over half of [safety].max_speed"), "{e}");
         // The excursion bound is Σ a_i |P S| (the same P and C): a following-error limit under
         // twice the default's excursion lowers the default to half of it and refuses more.
-        let excursion: f64 = m
-            .components()
-            .map(|(a, w, _)| {
-                let s = num_complex::Complex64::new(0.0, w);
-                let p = 1.0 / (s * (pl.inertia * s + pl.damping));
-                let c = 0.25 + 0.005 / s + 0.035 * s;
-                a * (p / (1.0 + c * p)).norm()
-            })
-            .sum();
+        let excursion: f64 = m.components().map(|(a, w, _)| a * ps(w)).sum();
         assert!((p.excursion / excursion - 1.0).abs() < 1e-9, "{p:?}");
         let tight = |amplitude: Option<f64>| {
-            let l = IdentifyLimits {
-                following_error_limit: p.excursion,
-                ..limits()
-            };
-            let spec = IdentifySpec {
+            torque_within(
                 amplitude,
-                excite: Some(Excite::Torque),
-                ..Default::default()
-            };
-            plan_any(&PID, &l, &spec)
+                IdentifyLimits {
+                    following_error_limit: p.excursion,
+                    ..limits()
+                },
+            )
         };
         let (_, q) = tight(None).unwrap();
         assert!(
