@@ -476,6 +476,33 @@ fn ring_next(socket: &Path, axis: Option<&str>) -> Result<u64, String> {
         .next)
 }
 
+/// Start the daemon's identification excitation of `duration` s (`excite`, `band`: as `ctl
+/// identify`'s and `ctl bode`'s): the ring's next sample index before it, and the daemon's plan.
+fn start_excitation(
+    socket: &Path,
+    axis: Option<&str>,
+    duration: f64,
+    excite: Option<Excite>,
+    band: Option<[f64; 2]>,
+) -> Result<(u64, IdentifyPlan), String> {
+    let since = ring_next(socket, axis)?;
+    let reply = ask(
+        socket,
+        Request::Identify {
+            amplitude: None,
+            duration: Some(duration),
+            record: None,
+            excite,
+            band,
+            axis: axis.map(str::to_owned),
+        },
+        REPLY,
+    )?;
+    let plan = serde_json::from_value(reply["identify"].clone())
+        .map_err(|e| format!("unexpected plan from the daemon ({e}): {reply}"))?;
+    Ok((since, plan))
+}
+
 /// Capture the `plan`'s cycles after `since` into `path` (move-record CSV); its text.
 fn capture_to(
     socket: &Path,
@@ -583,21 +610,7 @@ pub fn run(
     ensure_dir(&dir)?;
 
     // 1. Identification move under the running gains.
-    let since = ring_next(socket, axis.as_deref())?;
-    let reply = ask(
-        socket,
-        Request::Identify {
-            amplitude: None,
-            duration: Some(a.duration),
-            record: None,
-            excite: None,
-            band: None,
-            axis: axis.clone(),
-        },
-        REPLY,
-    )?;
-    let id_plan: IdentifyPlan = serde_json::from_value(reply["identify"].clone())
-        .map_err(|e| format!("unexpected plan from the daemon ({e}): {reply}"))?;
+    let (since, id_plan) = start_excitation(socket, axis.as_deref(), a.duration, None, None)?;
     crate::output::quiet_on_closed_stdout();
     say(format!(
         "1 identify: {} under the running {}",
@@ -617,21 +630,13 @@ pub fn run(
         let band = a.band.unwrap_or_else(|| plant_band(period));
         let resp_dir = dir.join("response");
         ensure_dir(&resp_dir)?;
-        let since = ring_next(socket, axis.as_deref())?;
-        let reply = ask(
+        let (since, plan) = start_excitation(
             socket,
-            Request::Identify {
-                amplitude: None,
-                duration: Some(a.duration),
-                record: None,
-                excite: Some(Excite::Torque),
-                band: Some(band),
-                axis: axis.clone(),
-            },
-            REPLY,
+            axis.as_deref(),
+            a.duration,
+            Some(Excite::Torque),
+            Some(band),
         )?;
-        let plan: IdentifyPlan = serde_json::from_value(reply["identify"].clone())
-            .map_err(|e| format!("unexpected plan from the daemon ({e}): {reply}"))?;
         say(format!(
             "2 response: {} under the running gains",
             plan_line(&plan)
