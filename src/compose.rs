@@ -29,10 +29,10 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use crate::axis::handle::{LoopGroup, SharedRequests};
-use crate::axis::{AxisCycle, AxisHandle, AxisParts, CycleRequest, FaultPolicy, Telemetry};
+use crate::axis::{AxisCycle, AxisHandle, AxisParts, CycleRequest, FaultPolicy, Retune, Telemetry};
 use crate::bus::CanBus;
 use crate::config::Config;
-use crate::control::{Gains, Law};
+use crate::control::{Law, LiveTuning};
 use crate::drive::{pump, BringUpError, Drive, DriveInfo, DriveSettings, HostCore};
 use crate::limits::{AxisLimits, TorqueLimit, Travel};
 use crate::rt::{
@@ -149,7 +149,7 @@ where
         self.rt.stats()
     }
 
-    /// The services' handles on the running loop ([`LoopEnds::handles`]). Call once: the gains
+    /// The services' handles on the running loop ([`LoopEnds::handles`]). Call once: the tuning
     /// mailboxes' writers move into the handles.
     pub fn handles(&mut self) -> Handles {
         let stats = self.rt.stats().clone();
@@ -217,7 +217,7 @@ pub struct LoopEnds {
     pub telemetry: EventReceiver<Telemetry>,
     /// The request ring into the cycle.
     pub requests: SharedRequests,
-    gains: Vec<(MailboxWriter<Gains>, Gains)>,
+    tunings: Vec<(MailboxWriter<Retune>, LiveTuning)>,
     period: f64,
     names: Arc<[String]>,
 }
@@ -231,29 +231,29 @@ pub struct Handles {
 }
 
 impl LoopEnds {
-    /// The gains mailboxes' writers, in the axes' order, for a caller that steps the cycle
+    /// The tuning mailboxes' writers, in the axes' order, for a caller that steps the cycle
     /// itself (the test rig) instead of running [`LoopEnds::handles`].
-    pub fn take_gain_writers(&mut self) -> Vec<MailboxWriter<Gains>> {
-        std::mem::take(&mut self.gains)
+    pub fn take_tuning_writers(&mut self) -> Vec<MailboxWriter<Retune>> {
+        std::mem::take(&mut self.tunings)
             .into_iter()
             .map(|(w, _)| w)
             .collect()
     }
 
-    /// The handles on the running loop (`stats` of its RT thread). Call once: the gains
+    /// The handles on the running loop (`stats` of its RT thread). Call once: the tuning
     /// mailboxes' writers move into the handles.
     pub fn handles(&mut self, stats: &Arc<RtStats>) -> Handles {
         let ids = Arc::new(AtomicU64::new(1));
-        let axes: Vec<Arc<AxisHandle>> = std::mem::take(&mut self.gains)
+        let axes: Vec<Arc<AxisHandle>> = std::mem::take(&mut self.tunings)
             .into_iter()
             .enumerate()
-            .map(|(i, (writer, gains))| {
+            .map(|(i, (writer, tuning))| {
                 let h = AxisHandle::new(
                     i as u8,
                     self.requests.clone(),
                     writer,
                     stats.clone(),
-                    gains,
+                    tuning,
                     self.period,
                     ids.clone(),
                 );
@@ -335,7 +335,7 @@ pub fn bring_up_on<B: CanBus, C: Clock>(
     let (req_tx, req_rx) = rt::event_queue::<CycleRequest>(64);
     let (tel_tx, tel_rx) = rt::event_queue(1 << 15);
     let mut parts = Vec::with_capacity(plans.len());
-    let mut gains = Vec::with_capacity(plans.len());
+    let mut tunings = Vec::with_capacity(plans.len());
     let mut limits = Vec::with_capacity(plans.len());
     for (p, info) in plans.iter().zip(&drives) {
         let (servo, torque) = servo_for(&p.config, plan.period, info)
@@ -352,13 +352,16 @@ pub fn bring_up_on<B: CanBus, C: Clock>(
             torque,
             travel: Travel::of(&p.config),
         });
-        let g = p.config.controller.gains;
-        let (writer, reader) = rt::mailbox(g);
+        let tuning = LiveTuning {
+            gains: p.config.controller.gains,
+            filter: p.config.controller.filter,
+        };
+        let (writer, reader) = rt::mailbox(Retune { seq: 0, tuning });
         parts.push(AxisParts {
             servo,
-            gains: reader,
+            tuning: reader,
         });
-        gains.push((writer, g));
+        tunings.push((writer, tuning));
     }
     let cycle = AxisCycle::new(
         bus,
@@ -379,7 +382,7 @@ pub fn bring_up_on<B: CanBus, C: Clock>(
             limits,
             telemetry: tel_rx,
             requests: Arc::new(Mutex::new(req_tx)),
-            gains,
+            tunings,
             period: plan.period,
             names: plans.iter().map(|p| p.name.clone()).collect(),
         },

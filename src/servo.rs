@@ -24,7 +24,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::control::law::{Law, LawError};
-use crate::control::Gains;
+use crate::control::{Gains, LiveTuning};
 use crate::limits::{TorqueLimit, Travel};
 use crate::trajectory::{Multisine, Profile, Trapezoid};
 use crate::units::{self, Unwrapper};
@@ -439,6 +439,12 @@ impl Servo {
     /// Change the gains bumplessly at this cycle boundary.
     pub fn set_gains(&mut self, gains: Gains) -> Result<(), LawError> {
         self.law.set_gains(gains)
+    }
+
+    /// Change the gains and the torque filter bumplessly at this cycle boundary, both or
+    /// neither ([`Law::retune`]).
+    pub fn retune(&mut self, t: &LiveTuning) -> Result<(), LawError> {
+        self.law.retune(t.gains, &t.filter)
     }
 
     /// The reference at this cycle, rad, advancing the move's clock.

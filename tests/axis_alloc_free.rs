@@ -1,6 +1,7 @@
 //! The RT cycle of the daemon — SYNC, TPDO1, servo, law, RPDO1, telemetry — allocates nothing:
 //! a counting global allocator counts this thread's allocations while the cycle runs the paper's
-//! move and an identification move (and holds, takes requests and new gains) over the simulated bus against the virtual
+//! move and an identification move (and holds, takes requests, new gains and a new torque filter
+//! — two notches and a low-pass computed in the loop) over the simulated bus against the virtual
 //! rotor's node, stepped in this thread on the simulated clock (`bus::sim`, which allocates
 //! nothing per frame either).
 
@@ -9,8 +10,9 @@ mod counting_alloc;
 #[path = "support/axis_rig.rs"]
 mod rig;
 
-use fracaxis::axis::{AxisEvent, AxisRequest, Telemetry};
-use fracaxis::control::{Gains, TuneSpec};
+use fracaxis::axis::{AxisEvent, AxisRequest, Retune, Telemetry};
+use fracaxis::control::filter::{Notch, Width};
+use fracaxis::control::{FilterSpec, Gains, LiveTuning, TuneSpec};
 use fracaxis::rotor::FaultInjection;
 
 #[test]
@@ -25,6 +27,27 @@ fn the_axis_cycle_allocates_nothing() {
         })
         .unwrap(),
     );
+    let notch = |frequency, depth_db, width| Notch {
+        frequency,
+        depth_db,
+        width,
+    };
+    let new_filter = FilterSpec::new(
+        &[
+            notch(30.0, -20.0, Width::Hz(6.0)),
+            notch(55.0, f64::NEG_INFINITY, Width::Q(4.0)),
+        ],
+        Some(70.0),
+    )
+    .unwrap();
+    let retune = Retune {
+        seq: 1,
+        tuning: LiveTuning {
+            gains: new_gains,
+            filter: new_filter,
+        },
+    };
+    let mut retuned = false;
 
     // Planned outside the loop, as the services do: 4 s, ±0.5 rad, 12 sines over 2…50 rad/s.
     let identify = fracaxis::trajectory::Multisine::new(0.5, 4.0, 2.0, 50.0, 12, 0.5).unwrap();
@@ -45,7 +68,7 @@ fn the_axis_cycle_allocates_nothing() {
                 id: 1,
                 record_samples: 0,
             })),
-            400 => r.gains.publish(new_gains),
+            400 => r.gains.publish(retune),
             700 => assert!(r.requests.push(AxisRequest::Stop)),
             800 => assert!(r.requests.push(AxisRequest::Move {
                 target: -20.0,
@@ -96,6 +119,10 @@ fn the_axis_cycle_allocates_nothing() {
                         },
                     ..
                 } => excited.1 = true,
+                Telemetry::Event {
+                    event: AxisEvent::TuningApplied { gains, seq: 1 },
+                    ..
+                } => retuned = gains == new_gains,
                 Telemetry::Sample(s) if s.move_id == 4 => {
                     torque_moved = torque_moved.max((s.torque - s.torque_law).abs());
                 }
@@ -104,6 +131,7 @@ fn the_axis_cycle_allocates_nothing() {
         }
     }
     assert_eq!(cycles, 3000);
+    assert!(retuned, "the loop took the new gains and filter");
     assert_eq!(
         excited,
         (true, true),

@@ -25,8 +25,8 @@ use std::time::Duration;
 
 use fracaxis::axis::handle::AxisHandle;
 use fracaxis::axis::service::Axis;
-use fracaxis::axis::{AxisEvent, AxisRequest, CycleSample, Telemetry};
-use fracaxis::control::{judge, SampledLoop};
+use fracaxis::axis::{AxisEvent, AxisRequest, CycleSample, Retune, Telemetry};
+use fracaxis::control::{judge, LiveTuning, SampledLoop};
 use fracaxis::daemon::protocol::WireState;
 use fracaxis::rotor::FaultInjection;
 use fracaxis::rt::handoff::mailbox;
@@ -48,9 +48,19 @@ fn watched_move() -> (AxisView, Vec<WireSample>) {
     let handle = AxisHandle::new(
         0,
         r.requests.0.clone(),
-        mailbox(c.controller.gains).0,
+        mailbox(Retune {
+            seq: 0,
+            tuning: LiveTuning {
+                gains: c.controller.gains,
+                filter: c.controller.filter,
+            },
+        })
+        .0,
         Arc::new(RtStats::default()),
-        c.controller.gains,
+        LiveTuning {
+            gains: c.controller.gains,
+            filter: c.controller.filter,
+        },
         c.controller.period,
         Arc::new(AtomicU64::new(1)),
     );

@@ -6,7 +6,7 @@ use std::sync::{Arc, Mutex};
 use fracaxis::axis::service::{
     Axis, AxisCommand, AxisError, AxisState, AxisStatus, LatencySummary,
 };
-use fracaxis::control::{Gains, PiiddGains};
+use fracaxis::control::{Gains, LiveTuning, PiiddGains};
 use fracaxis::daemon::control_socket::ControlSocket;
 
 struct Fake {
@@ -28,6 +28,7 @@ impl Axis for Fake {
                 kd: 0.035,
                 khd: 0.2,
             }),
+            filter: fracaxis::control::FilterSpec::NONE,
             cycles: 1234,
             faults: 1,
             missed: 0,
@@ -56,7 +57,7 @@ impl Axis for Fake {
         self.commands.lock().unwrap().push(cmd);
         Ok(())
     }
-    fn set_gains(&self, _: Gains) -> Result<(), AxisError> {
+    fn retune(&self, _: LiveTuning) -> Result<(), AxisError> {
         Ok(())
     }
     fn progressed(&self) -> u64 {

@@ -1,7 +1,7 @@
 //! A reload never ignores a setting: for every key of every table — enumerated from the
 //! configuration types themselves (the running tables as serde reads them, every default filled,
 //! serialised back), not from a list — a changed value is either applied live (the axis' gains
-//! change) or refused by its `[section].key`, with the line where the file now writes it. The
+//! or its torque filter change) or refused by its `[section].key`, with the line where the file now writes it. The
 //! same for every key written inside one `[[axis]]` table: reviewed for that axis, the other
 //! axis untouched.
 //!
@@ -404,9 +404,11 @@ fn every_key_of_every_table_is_applied_live_or_refused_by_name() {
                 .remove(0);
             match verdict {
                 Ok(r) => {
+                    let c = &running[0].config.controller;
                     assert_ne!(
-                        r.gains, running[0].config.controller.gains,
-                        "{name} {value} → {now}: passed review but the gains did not change: ignored"
+                        (r.gains, r.filter),
+                        (c.gains, c.filter),
+                        "{name} {value} → {now}: passed review but neither the gains nor the filter changed: ignored"
                     );
                     tally.live.push(name);
                 }
@@ -425,8 +427,14 @@ fn every_key_of_every_table_is_applied_live_or_refused_by_name() {
             }
         }
     }
-    // The gains are live, everything else refused; the instances among the refused.
-    for live in ["controller.kp", "controller.tune.rho", "controller.kfd"] {
+    // The gains and the filter are live, everything else refused; the instances among
+    // the refused.
+    for live in [
+        "controller.kp",
+        "controller.tune.rho",
+        "controller.kfd",
+        "controller.filter.lowpass",
+    ] {
         assert!(
             tally.live.iter().any(|k| k == live),
             "{live}: {:?}",
@@ -556,14 +564,23 @@ fn every_key_of_every_table_is_applied_live_or_refused_by_name() {
                 .unwrap_or_else(|e| panic!("[axis.{t}].{k} = {now}: {e}"));
             let vb = v.remove(1);
             let va = v.remove(0);
+            let (ca, cb) = (&running[0].config.controller, &running[1].config.controller);
             assert!(
-                matches!(&va, Ok(r) if r.gains == running[0].config.controller.gains),
+                matches!(&va, Ok(r) if (r.gains, r.filter) == (ca.gains, ca.filter)),
                 "[axis.{t}].{k} of axis b changed axis a: {va:?}"
             );
             match vb {
+                // A filter written as the one axis b runs (an empty notch list for none) is
+                // no change: what is handed must be the file's filter.
+                Ok(r) if key.iter().any(|k| k == "filter") => assert_eq!(
+                    r.filter,
+                    axes(&text, &path).unwrap()[1].config.controller.filter,
+                    "[axis.{t}].{k} → {now}: the filter handed is not the file's"
+                ),
                 Ok(r) => assert_ne!(
-                    r.gains, running[1].config.controller.gains,
-                    "[axis.{t}].{k} → {now}: passed review, gains unchanged: ignored"
+                    (r.gains, r.filter),
+                    (cb.gains, cb.filter),
+                    "[axis.{t}].{k} → {now}: passed review, gains and filter unchanged: ignored"
                 ),
                 Err(ReloadRefusal::NotLive(n)) => {
                     let (name_b, line) = (n.key, n.line);

@@ -1,12 +1,13 @@
 //! `{"cmd":"trial"}` (`ctl autotune`'s measured step) through the daemon's own services — the
 //! [`Supervisor`], the real control socket, the daemon's gain gate — over a stand-in axis whose
 //! excitation lasts 1.5 s:
-//! - the first line comes once the trial gains are in force, with the gate's margins for them
-//!   (the figures the gate computes for those gains, computed again here: plumbing);
+//! - the first line comes once the trial gains and the trial's notch are in force, with the
+//!   gate's margins for them (the figures the gate computes for those gains with that filter,
+//!   computed again here: plumbing);
 //! - a `ctl reload` with new gains while the trial runs is refused, naming the trial, and hands
 //!   nothing to the axis (so the trial's restore cannot undo it);
 //! - the second line comes when the excitation has ended, the running gains back in force: the
-//!   axis was handed exactly [trial gains, running gains];
+//!   axis was handed exactly [trial gains and notch, running gains and no filter];
 //! - the same reload once the trial is over is applied.
 //!
 //! The signal handlers are process-wide, so this binary holds one test.
@@ -20,7 +21,8 @@ use std::time::{Duration, Instant};
 use fracaxis::axis::excitation::{Excite, IdentifyPlan, IdentifySpec};
 use fracaxis::axis::service::{Axis, AxisCommand, AxisError, AxisSet, AxisState, AxisStatus};
 use fracaxis::config::AxesConfig;
-use fracaxis::control::Gains;
+use fracaxis::control::filter::{Notch, Width};
+use fracaxis::control::{FilterSpec, Gains, LiveTuning};
 use fracaxis::daemon::control_socket::ControlSocket;
 use fracaxis::daemon::notify::Notifier;
 use fracaxis::daemon::protocol::Request;
@@ -35,13 +37,15 @@ use tokio::io::{AsyncBufReadExt, AsyncWriteExt, BufReader};
 /// Holding, or moving until its excitation's end.
 struct Exciting {
     gains: Mutex<Gains>,
-    handed: Mutex<Vec<Gains>>,
+    filter: Mutex<FilterSpec>,
+    handed: Mutex<Vec<LiveTuning>>,
     moving_until: Mutex<Option<Instant>>,
 }
 
 impl Axis for Exciting {
     fn status(&self) -> AxisStatus {
         let mut s = AxisStatus::holding(*self.gains.lock().unwrap(), 0);
+        s.filter = *self.filter.lock().unwrap();
         if self
             .moving_until
             .lock()
@@ -55,9 +59,10 @@ impl Axis for Exciting {
     fn command(&self, _: AxisCommand) -> Result<(), AxisError> {
         Ok(())
     }
-    fn set_gains(&self, gains: Gains) -> Result<(), AxisError> {
-        self.handed.lock().unwrap().push(gains);
-        *self.gains.lock().unwrap() = gains;
+    fn retune(&self, t: LiveTuning) -> Result<(), AxisError> {
+        self.handed.lock().unwrap().push(t);
+        *self.gains.lock().unwrap() = t.gains;
+        *self.filter.lock().unwrap() = t.filter;
         Ok(())
     }
     fn identify(&self, spec: IdentifySpec) -> Result<IdentifyPlan, AxisError> {
@@ -98,10 +103,29 @@ fn a_trial_runs_its_gains_for_one_excitation_and_a_reload_waits_for_it() {
     };
     let (tried, reloaded) = (gains_at(0.30), gains_at(0.35));
     let plant = axes[0].config.plant.unwrap();
-    let want = gain_gate(&tried, &plant, &axes[0].config).unwrap();
+    let notch = FilterSpec::new(
+        &[Notch {
+            frequency: 40.0,
+            depth_db: -20.0,
+            width: Width::Hz(8.0),
+        }],
+        None,
+    )
+    .unwrap();
+    let mut with_notch = axes[0].config.clone();
+    with_notch.controller.filter = notch;
+    let want = gain_gate(&tried, &plant, &with_notch).unwrap();
+    assert_ne!(
+        Some(want.ms),
+        Some(gain_gate(&tried, &plant, &axes[0].config).unwrap().ms),
+        "the notch changes the loop the gate judges"
+    );
+    let tune = |gains, filter| LiveTuning { gains, filter };
+    let (trial, back) = (tune(tried, notch), tune(running, FilterSpec::NONE));
 
     let axis = Arc::new(Exciting {
         gains: Mutex::new(running),
+        filter: Mutex::new(FilterSpec::NONE),
         handed: Mutex::new(Vec::new()),
         moving_until: Mutex::new(None),
     });
@@ -140,6 +164,7 @@ fn a_trial_runs_its_gains_for_one_excitation_and_a_reload_waits_for_it() {
             let mut lines = BufReader::new(read).lines();
             let request = Request::Trial {
                 gains: tried,
+                filter: Some(notch),
                 amplitude: None,
                 duration: None,
                 excite: None,
@@ -153,6 +178,11 @@ fn a_trial_runs_its_gains_for_one_excitation_and_a_reload_waits_for_it() {
             assert_eq!(first["trial"]["margins"]["ms"].as_f64(), want.ms, "{first}");
             assert_eq!(first["trial"]["plan"]["band"][1], 80.0, "{first}");
             assert_eq!(axis2.status().gains, tried);
+            assert_eq!(axis2.status().filter, notch);
+            assert_eq!(
+                first["trial"]["filter"],
+                serde_json::to_value(notch).unwrap()
+            );
 
             // A reload meanwhile: refused for the axis, nothing handed.
             std::fs::write(&file2, config(0.35, &socket2)).unwrap();
@@ -163,7 +193,7 @@ fn a_trial_runs_its_gains_for_one_excitation_and_a_reload_waits_for_it() {
                 stdout.contains("refused") && stdout.contains("a trial of gains"),
                 "{stdout}"
             );
-            assert_eq!(axis2.handed.lock().unwrap()[..], [tried]);
+            assert_eq!(axis2.handed.lock().unwrap()[..], [trial]);
 
             let end: Value =
                 serde_json::from_str(&lines.next_line().await.unwrap().unwrap()).unwrap();
@@ -172,12 +202,17 @@ fn a_trial_runs_its_gains_for_one_excitation_and_a_reload_waits_for_it() {
             let restored: Gains =
                 serde_json::from_value(end["trial_end"]["restored"].clone()).unwrap();
             assert_eq!(restored, running);
-            assert_eq!(axis2.handed.lock().unwrap()[..], [tried, running]);
+            assert!(end["trial_end"]["restored_filter"]["notch"]
+                .as_array()
+                .is_some_and(Vec::is_empty));
+            assert_eq!(axis2.handed.lock().unwrap()[..], [trial, back]);
+            assert!(axis2.status().filter.is_none());
 
             // The trial over, the same file is applied.
             let out = ctl_output(&socket2, &["reload"]).await;
             assert!(out.status.success(), "{out:?}");
-            assert_eq!(axis2.handed.lock().unwrap()[..], [tried, running, reloaded]);
+            let reloaded = tune(reloaded, FilterSpec::NONE);
+            assert_eq!(axis2.handed.lock().unwrap()[..], [trial, back, reloaded]);
             raise(Signal::SIGTERM).unwrap();
         });
         let outcome = supervisor

@@ -1,5 +1,6 @@
-//! A law with two notches and a low-pass (`[controller.filter]`) steps, changes its gains and
-//! resets without allocating: a counting global allocator watches it at 6 and 4096 taps,
+//! A law with two notches and a low-pass (`[controller.filter]`) steps, changes its gains, its
+//! filter (built in place: to one notch, to none, back to all three sections) and resets without
+//! allocating: a counting global allocator watches it at 6 and 4096 taps,
 //! saturation included.
 
 #[path = "support/counting_alloc.rs"]
@@ -29,6 +30,8 @@ fn a_filtered_law_never_allocates() {
         Some(70.0),
     )
     .unwrap();
+    let one = FilterSpec::new(&spec.notches().copied().take(1).collect::<Vec<_>>(), None).unwrap();
+    let too_high = FilterSpec::new(&[], Some(90.0)).unwrap();
     let g = PiiddGains {
         kp: 0.33,
         ki: 0.005,
@@ -52,6 +55,17 @@ fn a_filtered_law_never_allocates() {
                 sink += law.step(e);
                 if k == 10_000 {
                     law.set_gains(Gains::Piidd(g.scaled(0.46))).unwrap();
+                }
+                if k == 11_000 {
+                    law.set_filter(&one).unwrap();
+                }
+                if k == 12_000 {
+                    law.retune(Gains::Piidd(g), &FilterSpec::NONE).unwrap();
+                }
+                if k == 13_000 {
+                    law.set_filter(&spec).unwrap();
+                    // Refused (beyond Nyquist), nothing changed, nothing allocated.
+                    assert!(law.set_filter(&too_high).is_err());
                 }
                 if k == 15_000 {
                     law.reset();

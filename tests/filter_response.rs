@@ -126,22 +126,7 @@ fn steady(f: &mut Filter, w: f64) -> num_complex::Complex64 {
 
 #[test]
 fn the_running_filter_steady_sine_response_is_its_frequency_response() {
-    let spec = FilterSpec::new(
-        &[
-            Notch {
-                frequency: 150.0,
-                depth_db: -20.0,
-                width: Width::Hz(30.0),
-            },
-            Notch {
-                frequency: 320.0,
-                depth_db: -10.0,
-                width: Width::Q(4.0),
-            },
-        ],
-        Some(100.0),
-    )
-    .unwrap();
+    let spec = two_notches_and_a_lowpass(-10.0);
     // Frequencies with a whole number of samples per period: 1000/p Hz.
     for p in [100usize, 20, 8, 5, 4, 3] {
         let hz = 1.0 / (p as f64 * TS);
@@ -195,6 +180,129 @@ fn a_filtered_law_is_the_law_then_the_filter() {
         assert!(m.abs() <= 0.01);
         assert_eq!(limited.saturated(), limited.demand().abs() > 0.01);
     }
+}
+
+/// A filter changed while the law runs (`Law::set_filter`): the step after the change still
+/// gives the old filter's torque; from the next one the new filter runs, started at rest at the
+/// last torque `v`, so its first output is exactly `v + g·(u − v)` (g = the product of its
+/// sections' b₀, the `g` of `Filter::peek`), and from there it is the new filter stepped on the
+/// law's unfiltered torque from that state. Checked against the law and the filters stepped
+/// apart (a second method), for a change of the filter and for one from none.
+#[test]
+fn a_filter_changed_live_takes_over_at_the_last_torque() {
+    let g = Gains::Pid(PidGains {
+        kp: 0.25,
+        ki: 0.005,
+        kd: 0.035,
+    });
+    let old = notch(60.0, -20.0, Width::Hz(15.0));
+    let new = FilterSpec::new(
+        &[Notch {
+            frequency: 40.0,
+            depth_db: -30.0,
+            width: Width::Q(3.0),
+        }],
+        Some(70.0),
+    )
+    .unwrap();
+    let error = |k: usize| (0.05 * k as f64).sin() + if k % 7 == 0 { 0.3 } else { 0.0 };
+    for from in [old, FilterSpec::NONE] {
+        let mut law = Law::new(g, 0.006, 6, None)
+            .unwrap()
+            .with_filter(&from)
+            .unwrap();
+        let mut plain = Law::new(g, 0.006, 6, None).unwrap();
+        let mut f_old = Filter::new(&from, 0.006).unwrap();
+        let mut f_new = Filter::new(&new, 0.006).unwrap();
+        let mut v = 0.0;
+        for k in 0..300 {
+            if k == 150 {
+                law.set_filter(&new).unwrap();
+            }
+            let u = plain.step(error(k));
+            let want = if k <= 150 {
+                f_old.step(u)
+            } else {
+                if k == 151 {
+                    f_new.settle(v);
+                    let (gain, offset) = f_new.peek();
+                    // At rest at v: the affine map is v + g(u − v) exactly.
+                    assert!((offset - (1.0 - gain) * v).abs() < 1e-15 * v.abs().max(1.0));
+                }
+                f_new.step(u)
+            };
+            let got = law.step(error(k));
+            assert!((got - want).abs() < 1e-12, "step {k}: {got} vs {want}");
+            if k == 151 {
+                let first = v + Filter::new(&new, 0.006).unwrap().peek().0 * (u - v);
+                assert!((got - first).abs() < 1e-12, "first output {got} vs {first}");
+            }
+            v = got;
+        }
+    }
+}
+
+/// A notch of −20 dB by its width at 150 Hz, one of `second_depth_db` by its Q at 320 Hz, and a
+/// 100 Hz low-pass.
+fn two_notches_and_a_lowpass(second_depth_db: f64) -> FilterSpec {
+    FilterSpec::new(
+        &[
+            Notch {
+                frequency: 150.0,
+                depth_db: -20.0,
+                width: Width::Hz(30.0),
+            },
+            Notch {
+                frequency: 320.0,
+                depth_db: second_depth_db,
+                width: Width::Q(4.0),
+            },
+        ],
+        Some(100.0),
+    )
+    .unwrap()
+}
+
+/// `Filter::settle(x)` leaves every section at rest at `x`: a constant input `x` then gives `x`
+/// at once and for ever (notches and the low-pass pass DC unchanged), as a filter that had run
+/// on `x` for a long time does.
+#[test]
+fn a_settled_filter_is_a_filter_long_at_rest() {
+    let spec = two_notches_and_a_lowpass(f64::NEG_INFINITY);
+    let mut settled = Filter::new(&spec, TS).unwrap();
+    settled.settle(0.37);
+    let mut long = Filter::new(&spec, TS).unwrap();
+    for _ in 0..100_000 {
+        long.step(0.37);
+    }
+    for k in 0..50 {
+        let (a, b) = (settled.step(0.37), long.step(0.37));
+        assert!((a - 0.37).abs() < 1e-14, "step {k}: {a}");
+        assert!((a - b).abs() < 1e-12, "step {k}: {a} vs {b}");
+    }
+}
+
+/// The filter as JSON (`ctl status`, a trial's request) reads back as it was, a full notch's
+/// −∞ depth as `null`; a notch with both width and q, or more than 4 notches, is refused.
+#[test]
+fn the_filter_as_json_reads_back_as_it_was() {
+    let spec = two_notches_and_a_lowpass(f64::NEG_INFINITY);
+    let text = serde_json::to_string(&spec).unwrap();
+    assert_eq!(
+        text,
+        r#"{"notch":[{"frequency":150.0,"depth":-20.0,"width":30.0},{"frequency":320.0,"depth":null,"q":4.0}],"lowpass":100.0}"#
+    );
+    assert_eq!(serde_json::from_str::<FilterSpec>(&text).unwrap(), spec);
+    assert_eq!(
+        serde_json::from_str::<FilterSpec>("{}").unwrap(),
+        FilterSpec::NONE
+    );
+    let both = r#"{"notch":[{"frequency":150.0,"depth":-20.0,"width":30.0,"q":5.0}]}"#;
+    assert!(serde_json::from_str::<FilterSpec>(both).is_err());
+    let n = r#"{"frequency":50.0,"depth":-6.0,"width":5.0}"#;
+    let five = format!(r#"{{"notch":[{n},{n},{n},{n},{n}]}}"#);
+    let e = serde_json::from_str::<FilterSpec>(&five).unwrap_err();
+    assert!(e.to_string().contains("at most 4 notches"), "{e}");
 }
 
 const PAPER: Plant = Plant {

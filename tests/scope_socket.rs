@@ -15,7 +15,7 @@ use std::time::Duration;
 use fracaxis::axis::handle::SampleRing;
 use fracaxis::axis::service::{Axis, AxisCommand, AxisError, AxisSet, AxisStatus, SampleWindow};
 use fracaxis::axis::CycleSample;
-use fracaxis::control::{Gains, PidGains};
+use fracaxis::control::{Gains, LiveTuning, PidGains};
 use fracaxis::daemon::control_socket::ControlSocket;
 use fracaxis::servo::ServoState;
 
@@ -62,7 +62,7 @@ impl Axis for Looping {
     fn command(&self, _: AxisCommand) -> Result<(), AxisError> {
         Ok(())
     }
-    fn set_gains(&self, _: Gains) -> Result<(), AxisError> {
+    fn retune(&self, _: LiveTuning) -> Result<(), AxisError> {
         Ok(())
     }
     fn progressed(&self) -> u64 {

@@ -14,8 +14,12 @@
 //!   gate to the axis, not the code to itself;
 //! - the file written is admitted by `fracaxis stability --check` (the daemon's gate as another
 //!   command runs it) and carries the proposed gains and the fitted plant;
-//! - the trial gave the running gains back (the daemon's log says so) and `--apply` reloaded the
-//!   proposed ones: `ctl status` shows them; the old file is kept beside the running one.
+//! - the notch `design`'s rule gives for the fitted resonance is in the file's
+//!   `[controller.filter]`, centred within 5 % of the rotor's closed-form f_r, and the gains were
+//!   designed, gated and measured with it (the trials hand the filter to the loop with the gains);
+//! - the trial gave the running gains and filter back (the daemon's log says so) and `--apply`
+//!   reloaded the proposed ones, notch included: `ctl status` shows them; the old file is kept
+//!   beside the running one.
 //!
 //! The emulated VM cannot hold a 1 ms loop: the rotor runs in lockstep (its physics advance one
 //! period per SYNC, so the wall clock's stalls cost time, not physics) and `[rt].slowdown = 6`
@@ -135,7 +139,13 @@ fn autotune_on_the_real_world_rotor_at_1ms_fits_the_shaft_confirms_writes_and_ap
         "holding {:.1} s after the rotor started",
         rig.rotor_started.elapsed().as_secs_f64()
     );
-    let before = rig.status().gains;
+    let held = rig.status();
+    let before = held.gains;
+    assert_eq!(
+        held.filter.notches().count(),
+        0,
+        "real-world.toml runs no notch"
+    );
     let source = std::fs::read_to_string(&rig.config).unwrap();
     let out_file = rig.dir.join("tuned.toml");
     // Text output, for people (printed: the transcript of docs/tuning.md); its figures are
@@ -184,6 +194,21 @@ fn autotune_on_the_real_world_rotor_at_1ms_fits_the_shaft_confirms_writes_and_ap
         "τ {got_delay} vs {effective}"
     );
 
+    // The notch for it, in the file written: the filter the proposal was designed and measured with.
+    let notches: Vec<_> = written.controller.filter.notches().copied().collect();
+    assert_eq!(notches.len(), 1, "{}", written_text(&out_file));
+    eprintln!(
+        "notch {:.3} Hz, {:.2} dB, {:.3} Hz wide",
+        notches[0].frequency,
+        notches[0].depth_db,
+        notches[0].width_hz()
+    );
+    assert!(
+        within(notches[0].frequency, fr, 0.05),
+        "notch at {} Hz vs the rotor's {fr} Hz",
+        notches[0].frequency
+    );
+
     // The prediction (on the fitted model) against the measurement.
     let header = written_text(&out_file);
     let gate = header
@@ -222,15 +247,22 @@ fn autotune_on_the_real_world_rotor_at_1ms_fits_the_shaft_confirms_writes_and_ap
         Duration::from_secs(10),
     );
     assert!(
-        back.iter().all(|l| l.contains("running gains handed back")),
+        back.iter()
+            .all(|l| l.contains("running gains handed back, with their filter")),
         "{back:?}"
     );
-    let after = rig.status().gains;
+    let in_force = rig.status();
+    let after = in_force.gains;
     assert!(gains_close(&after, &proposed), "{after:?} vs {proposed:?}");
+    assert_eq!(
+        in_force.filter, written.controller.filter,
+        "the filter in force after --apply"
+    );
     let kept = rig.config.with_file_name("fracaxis.toml.before-autotune");
     assert_eq!(std::fs::read_to_string(kept).unwrap(), source);
     let running = Config::load(&rig.config).unwrap();
     assert!(gains_close(&running.controller.gains, &proposed));
+    assert_eq!(running.controller.filter, written.controller.filter);
     assert!(rig.daemon.alive());
 }
 

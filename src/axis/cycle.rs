@@ -1,14 +1,14 @@
 //! The real-time cycle of N axes on one bus: one SYNC → N TPDO1 (and TPDO2, the drive's velocity
 //! and torque actual, where `[drive].feedback` maps it) → N servos (reference, law,
 //! supervision) → N RPDO1, plus the policy the services hand in (moves, stops, fault resets,
-//! gains, shutdown).
+//! gains and torque filters, shutdown).
 //!
 //! [`AxisCycle`] implements [`crate::rt::Cycle`]; the RT thread calls it once per period. It owns
 //! the bus, the [`HostCore`] of the drives and a [`Servo`] per axis, and keeps of each axis one
 //! state (`super::life::Life`: enabling, running with its recorded move, braking and why,
 //! faulted with its first fault, resetting) whose transitions are written in one place, beside
 //! the drive's own state (its core) and the reference's (its servo); requests arrive through one
-//! wait-free ring, gains through a wait-free mailbox per axis, and every cycle's measurements and
+//! wait-free ring, gains and torque filters through a wait-free mailbox per axis, and every cycle's measurements and
 //! every event leave through another ring, each item naming its axis. The time comes from the
 //! thread (`CycleInfo::wake_ns` starts the cycle) and from the one clock the cycle is handed (the
 //! TPDO waits); the cycle reads no other. A cycle allocates nothing, takes no lock, logs nothing,
@@ -26,7 +26,6 @@ use std::time::Duration;
 
 use crate::bus::CanBus;
 use crate::canopen::cia402::SW_INTERNAL_LIMIT;
-use crate::control::Gains;
 use crate::drive::{pump, DriveCore, Feedback, HostCore, HostMode, Reading};
 use crate::rt::handoff::{EventReceiver, EventSender, MailboxReader};
 use crate::rt::timing::Clock;
@@ -35,7 +34,7 @@ use crate::servo::{FaultKind, Servo, ServoOutput, ServoRefusal, ServoState};
 
 use super::life::{Cause, Event, Life};
 use super::telemetry::{
-    AxisEvent, AxisRequest, CycleRequest, CycleSample, MoveEnd, MoveSet, Telemetry,
+    AxisEvent, AxisRequest, CycleRequest, CycleSample, MoveEnd, MoveSet, Retune, Telemetry,
 };
 
 /// What a fault of one axis does to the others.
@@ -58,7 +57,7 @@ pub const SHUTDOWN_STOPPED_SPEED: f64 = 0.5;
 /// One axis of the cycle.
 struct Slot {
     servo: Servo,
-    gains: MailboxReader<Gains>,
+    tuning: MailboxReader<Retune>,
     /// Where the axis is in its life (enabling, running with its recorded move, braking and
     /// why, faulted with its first fault, resetting): the one state the cycle keeps of it.
     life: Life,
@@ -77,8 +76,8 @@ impl Slot {
 pub struct AxisParts {
     /// The servo with its law.
     pub servo: Servo,
-    /// Where its new gains arrive.
-    pub gains: MailboxReader<Gains>,
+    /// Where its new gains and filter arrive.
+    pub tuning: MailboxReader<Retune>,
 }
 
 /// The RT cycle of the axes on bus `B`, timed by clock `C`.
@@ -128,7 +127,7 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
             .into_iter()
             .map(|a| Slot {
                 servo: a.servo,
-                gains: a.gains,
+                tuning: a.tuning,
                 life: Life::Enabling,
                 last_torque: 0,
             })
@@ -417,10 +416,17 @@ impl<B: CanBus, C: Clock> AxisCycle<B, C> {
             }
         }
         for i in 0..self.slots.len() {
-            if let Some(g) = self.slots[i].gains.poll() {
-                match self.slots[i].servo.set_gains(g) {
-                    Ok(()) => self.emit(i, AxisEvent::GainsApplied(g)),
-                    Err(_) => self.emit(i, AxisEvent::GainsRefused),
+            if let Some(r) = self.slots[i].tuning.poll() {
+                let seq = r.seq;
+                match self.slots[i].servo.retune(&r.tuning) {
+                    Ok(()) => self.emit(
+                        i,
+                        AxisEvent::TuningApplied {
+                            gains: r.tuning.gains,
+                            seq,
+                        },
+                    ),
+                    Err(_) => self.emit(i, AxisEvent::TuningRefused { seq }),
                 }
             }
         }

@@ -3,11 +3,15 @@
 //! axes in one cycle ([`crate::axis::service::AxisGroup`]). All handles of a loop share its one
 //! request ring (behind a lock the RT side never sees).
 //!
-//! It keeps a view of the axis (state, position, target, gains, fault count, a latency histogram)
+//! It keeps a view of the axis (state, position, target, gains and torque filter, fault count, a
+//! latency histogram)
 //! built from the RT side's telemetry by [`AxisHandle::absorb`], and a [`SampleRing`] of the last
 //! cycles' samples (for `samples`, the scope and the flight recorder), and turns the socket's commands
 //! into [`AxisRequest`]s. Its locks are taken only by service threads; the RT side never sees them:
-//! it only reads the request ring and the gains mailbox, which are wait-free.
+//! it only reads the request ring and the tuning mailbox, which are wait-free. The tunings it
+//! hands the loop are numbered ([`Retune`]); it keeps the last [`TUNINGS_KEPT`] of them, so the
+//! loop's report of one in force ([`AxisEvent::TuningApplied`], gains and number) tells it the
+//! filter too ([`AxisHandle::tuning_of`]).
 
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -17,7 +21,7 @@ use crate::axis::excitation::{self, Excite, IdentifyLimits, IdentifyPlan, Identi
 use crate::axis::service::{
     Axis, AxisCommand, AxisError, AxisGroup, AxisState, AxisStatus, LatencySummary, SampleWindow,
 };
-use crate::control::Gains;
+use crate::control::{FilterSpec, Gains, LiveTuning};
 use crate::limits::AxisLimits;
 use crate::rt::handoff::{EventSender, MailboxWriter};
 use crate::rt::histogram::LatencyHistogram;
@@ -25,8 +29,8 @@ use crate::rt::RtStats;
 use crate::servo::{FaultKind, ServoRefusal, ServoState};
 
 use super::telemetry::{
-    AxisEvent, AxisRequest, CycleRequest, CycleSample, MoveEnd, MoveSet, SetMove, Telemetry,
-    MAX_AXES,
+    AxisEvent, AxisRequest, CycleRequest, CycleSample, MoveEnd, MoveSet, Retune, SetMove,
+    Telemetry, MAX_AXES,
 };
 
 /// The last `capacity` samples of one axis, oldest first, in the order of their cycle index `k`
@@ -122,6 +126,8 @@ struct View {
     position: f64,
     target: Option<f64>,
     gains: Gains,
+    /// The torque filter of the tuning the loop last reported in force.
+    filter: FilterSpec,
     faults: u64,
     missed: u64,
     feedback_missed: u64,
@@ -137,7 +143,7 @@ struct View {
 pub struct AxisHandle {
     axis: u8,
     requests: SharedRequests,
-    gains: Mutex<MailboxWriter<Gains>>,
+    tuning: Mutex<Tunings>,
     view: Mutex<View>,
     stats: Arc<RtStats>,
     next_move: Arc<AtomicU64>,
@@ -157,6 +163,18 @@ pub struct AxisHandle {
 pub const DEFAULT_RING_SECONDS: f64 =
     crate::config::DEFAULT_FLIGHT_PRE + crate::config::DEFAULT_FLIGHT_POST + 10.0;
 
+/// How many of the tunings it handed the loop a handle remembers (to name the filter of the one
+/// the loop reports in force). The loop takes the latest from its mailbox each cycle and the
+/// services read its report within milliseconds, so the one reported is always among the last
+/// few handed.
+pub const TUNINGS_KEPT: usize = 16;
+
+/// The tuning mailbox's writer and the tunings last handed through it, newest last.
+struct Tunings {
+    writer: MailboxWriter<Retune>,
+    handed: VecDeque<Retune>,
+}
+
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     // A panic while holding one of these leaves plain data behind; keep serving.
     m.lock().unwrap_or_else(|p| p.into_inner())
@@ -164,29 +182,33 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
 
 impl AxisHandle {
     /// A handle on axis `axis` (its index in the cycle) over the loop's request ring, the
-    /// axis' gains mailbox and the RT thread's live statistics; `gains` are those the cycle
-    /// starts with, `period` its Ts in seconds; `move_ids` numbers the moves of all axes (one
+    /// axis' tuning mailbox and the RT thread's live statistics; `tuning` is what the cycle
+    /// starts with (its [`Retune`] number 0), `period` its Ts in seconds; `move_ids` numbers the moves of all axes (one
     /// counter per loop, so record ids never repeat across axes).
     pub fn new(
         axis: u8,
         requests: SharedRequests,
-        gains_writer: MailboxWriter<Gains>,
+        tuning_writer: MailboxWriter<Retune>,
         stats: Arc<RtStats>,
-        gains: Gains,
+        tuning: LiveTuning,
         period: f64,
         move_ids: Arc<AtomicU64>,
     ) -> Self {
         Self {
             axis,
             requests,
-            gains: Mutex::new(gains_writer),
+            tuning: Mutex::new(Tunings {
+                writer: tuning_writer,
+                handed: VecDeque::from([Retune { seq: 0, tuning }]),
+            }),
             view: Mutex::new(View {
                 state: ServoState::Holding,
                 enabled: false,
                 resetting: false,
                 position: 0.0,
                 target: None,
-                gains,
+                gains: tuning.gains,
+                filter: tuning.filter,
                 faults: 0,
                 missed: 0,
                 feedback_missed: 0,
@@ -337,11 +359,30 @@ impl AxisHandle {
                     v.target = v.target.map(|t| t - (zero - v.zero));
                     v.zero = zero;
                 }
-                // The loop confirmed them: only now are they the gains in force.
-                AxisEvent::GainsApplied(g) => v.gains = g,
+                // The loop confirmed them: only now are they the gains and filter in force.
+                AxisEvent::TuningApplied { gains, seq } => {
+                    v.gains = gains;
+                    match self.tuning_of(seq) {
+                        Some(t) => v.filter = t.filter,
+                        None => tracing::warn!(
+                            axis = self.axis,
+                            seq,
+                            "the loop reports tuning {seq} in force, older than the {TUNINGS_KEPT} last handed: its filter is not known here"
+                        ),
+                    }
+                }
                 _ => {}
             },
         }
+    }
+
+    /// Tuning number `seq` as handed to the loop, if it is among the last [`TUNINGS_KEPT`].
+    pub fn tuning_of(&self, seq: u64) -> Option<LiveTuning> {
+        lock(&self.tuning)
+            .handed
+            .iter()
+            .find(|r| r.seq == seq)
+            .map(|r| r.tuning)
     }
 
     /// The zero the loop was started with (kept from an earlier run), for the status.
@@ -484,6 +525,7 @@ impl Axis for AxisHandle {
             position: v.position,
             target: v.target,
             gains: v.gains,
+            filter: v.filter,
             cycles: self.stats.snapshot().cycles,
             faults: v.faults,
             missed: v.missed,
@@ -534,17 +576,28 @@ impl Axis for AxisHandle {
         }
     }
 
-    fn set_gains(&self, gains: Gains) -> Result<(), AxisError> {
+    fn retune(&self, tuning: LiveTuning) -> Result<(), AxisError> {
         let v = lock(&self.view);
-        if std::mem::discriminant(&gains) != std::mem::discriminant(&v.gains) {
+        if std::mem::discriminant(&tuning.gains) != std::mem::discriminant(&v.gains) {
             return Err(AxisError::Gains(format!(
                 "the running law is {}; a {} gain set needs a restart",
                 v.gains.law_name(),
-                gains.law_name()
+                tuning.gains.law_name()
             )));
         }
-        // `v.gains` changes when the loop reports the gains in effect (`absorb`), not here.
-        lock(&self.gains).publish(gains);
+        tuning
+            .filter
+            .check(self.period)
+            .map_err(|e| AxisError::Gains(format!("[controller.filter]: {e}")))?;
+        // The view changes when the loop reports the tuning in effect (`absorb`), not here.
+        let mut t = lock(&self.tuning);
+        let seq = t.handed.back().map_or(0, |r| r.seq) + 1;
+        let r = Retune { seq, tuning };
+        if t.handed.len() == TUNINGS_KEPT {
+            t.handed.pop_front();
+        }
+        t.handed.push_back(r);
+        t.writer.publish(r);
         Ok(())
     }
 
@@ -663,6 +716,78 @@ pub(crate) mod tests {
         assert_eq!(ks, [16, 17, 18]);
         let empty = SampleRing::new(4).window(3, 10, 0, 0.006);
         assert_eq!((empty.next, empty.oldest), (3, 3));
+    }
+
+    /// Tunings are numbered as handed; the loop's report of one (gains and number) puts its
+    /// filter in the status, an older report the older filter; one the handle never handed (or
+    /// forgot) leaves the filter as it was. A filter the period cannot take is refused here,
+    /// before the mailbox.
+    #[test]
+    fn the_loops_report_of_a_tuning_names_its_filter() {
+        use crate::control::filter::{Notch, Width};
+        use crate::control::PidGains;
+        let (writer, mut reader) = crate::rt::handoff::mailbox(Retune {
+            seq: 0,
+            tuning: LiveTuning {
+                gains: Gains::Pid(PidGains {
+                    kp: 0.25,
+                    ki: 0.005,
+                    kd: 0.035,
+                }),
+                filter: FilterSpec::NONE,
+            },
+        });
+        let (tx, _rx) = crate::rt::event_queue(4);
+        let h = AxisHandle::new(
+            0,
+            Arc::new(Mutex::new(tx)),
+            writer,
+            Arc::new(RtStats::default()),
+            reader.latest().tuning,
+            0.006,
+            Arc::new(AtomicU64::new(1)),
+        );
+        let gains = h.status().gains;
+        let notch = |hz| {
+            FilterSpec::new(
+                &[Notch {
+                    frequency: hz,
+                    depth_db: -20.0,
+                    width: Width::Hz(5.0),
+                }],
+                None,
+            )
+            .unwrap()
+        };
+        let (a, b) = (notch(30.0), notch(45.0));
+        h.retune(LiveTuning { gains, filter: a }).unwrap();
+        h.retune(LiveTuning { gains, filter: b }).unwrap();
+        // The loop sees only the latest.
+        let r = reader.poll().unwrap();
+        assert_eq!((r.seq, r.tuning.filter), (2, b));
+        let applied = |seq| Telemetry::Event {
+            axis: 0,
+            k: 1,
+            event: AxisEvent::TuningApplied { gains, seq },
+        };
+        assert!(
+            h.status().filter.is_none(),
+            "not in force before the loop says so"
+        );
+        h.absorb(&applied(1));
+        assert_eq!(h.status().filter, a);
+        h.absorb(&applied(2));
+        assert_eq!(h.status().filter, b);
+        h.absorb(&applied(99));
+        assert_eq!(h.status().filter, b);
+        assert_eq!(h.tuning_of(0).unwrap().filter, FilterSpec::NONE);
+        // 100 Hz is beyond Nyquist at 6 ms: refused, nothing handed.
+        let e = h.retune(LiveTuning {
+            gains,
+            filter: FilterSpec::new(&[], Some(100.0)).unwrap(),
+        });
+        assert!(e.unwrap_err().to_string().contains("[controller.filter]"));
+        assert!(reader.poll().is_none());
     }
 
     #[test]

@@ -21,6 +21,6 @@ pub mod telemetry;
 pub use cycle::{AxisCycle, AxisParts, FaultPolicy};
 pub use handle::AxisHandle;
 pub use telemetry::{
-    AxisEvent, AxisRequest, CycleRequest, CycleSample, MoveEnd, MoveSet, SetMove, Telemetry,
-    MAX_AXES,
+    AxisEvent, AxisRequest, CycleRequest, CycleSample, MoveEnd, MoveSet, Retune, SetMove,
+    Telemetry, MAX_AXES,
 };

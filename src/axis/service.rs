@@ -12,7 +12,7 @@ use thiserror::Error;
 
 use crate::axis::excitation::{IdentifyPlan, IdentifySpec};
 use crate::axis::telemetry::CycleSample;
-use crate::control::Gains;
+use crate::control::{FilterSpec, Gains, LiveTuning};
 use crate::limits::TorqueLimit;
 
 /// What the axis is doing.
@@ -70,6 +70,9 @@ pub struct AxisStatus {
     pub target: Option<f64>,
     /// The gains in force.
     pub gains: Gains,
+    /// The torque filter in force (`[controller.filter]` or as last retuned).
+    #[serde(default)]
+    pub filter: FilterSpec,
     /// Control cycles run since start.
     pub cycles: u64,
     /// Faults seen since start.
@@ -107,6 +110,7 @@ impl AxisStatus {
             position: 0.0,
             target: None,
             gains,
+            filter: FilterSpec::NONE,
             cycles,
             faults: 0,
             missed: 0,
@@ -186,8 +190,9 @@ pub trait Axis: Send + Sync {
     fn status(&self) -> AxisStatus;
     /// Hand a command to the loop; `Ok` means it was accepted, not that it is done.
     fn command(&self, cmd: AxisCommand) -> Result<(), AxisError>;
-    /// Hand new gains to the loop, applied bumplessly at a cycle boundary.
-    fn set_gains(&self, gains: Gains) -> Result<(), AxisError>;
+    /// Hand new gains and torque filter to the loop, applied together and bumplessly at a cycle
+    /// boundary.
+    fn retune(&self, tuning: LiveTuning) -> Result<(), AxisError>;
     /// Plan an identification move ([`crate::axis::excitation`]) and hand it to the loop;
     /// `Ok` gives the plan (accepted, not done). By default: not available.
     fn identify(&self, spec: IdentifySpec) -> Result<IdentifyPlan, AxisError> {
@@ -339,6 +344,7 @@ pub(crate) mod fake {
                         ki: 0.005,
                         kd: 0.035,
                     }),
+                    filter: FilterSpec::NONE,
                     cycles: 0,
                     faults: 0,
                     missed: 0,
@@ -390,12 +396,13 @@ pub(crate) mod fake {
             self.commands.lock().unwrap().push(cmd);
             Ok(())
         }
-        fn set_gains(&self, gains: Gains) -> Result<(), AxisError> {
+        fn retune(&self, t: LiveTuning) -> Result<(), AxisError> {
             let mut s = self.status.lock().unwrap();
-            if gains.law_name() != s.gains.law_name() {
+            if t.gains.law_name() != s.gains.law_name() {
                 return Err(AxisError::Gains("another law".into()));
             }
-            s.gains = gains;
+            s.gains = t.gains;
+            s.filter = t.filter;
             Ok(())
         }
         fn progressed(&self) -> u64 {

@@ -3,9 +3,21 @@
 //! Every type here is `Copy` and heap-free, so it travels through the wait-free rings of
 //! [`crate::rt::handoff`] without the RT side ever allocating or locking.
 
-use crate::control::Gains;
+use crate::control::{Gains, LiveTuning};
 use crate::servo::{FaultKind, ServoRefusal, ServoState};
 use crate::trajectory::Multisine;
+
+/// New gains and torque filter for one axis' loop, through its tuning mailbox; `seq` numbers
+/// them (per axis, from 1; 0 is the tuning the loop starts with) so the services can tell which
+/// one the loop reports in force ([`AxisEvent::TuningApplied`] carries the gains and `seq`, not
+/// the filter, to keep every telemetry item small).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Retune {
+    /// Its number.
+    pub seq: u64,
+    /// The gains and the filter.
+    pub tuning: LiveTuning,
+}
 
 /// A request from the services to the RT cycle.
 // Inline, not boxed: requests are Copy through the wait-free ring, and a Box would be freed on
@@ -123,10 +135,19 @@ pub enum AxisEvent {
         /// The axis' speed when braking began, rad/s.
         speed: f64,
     },
-    /// New gains took effect at this cycle (the law took them: these are the gains in force).
-    GainsApplied(Gains),
-    /// New gains could not be installed (the law refused them).
-    GainsRefused,
+    /// A new tuning took effect at this cycle (the law took it: these are the gains in force,
+    /// with the filter of [`Retune`] `seq`).
+    TuningApplied {
+        /// The gains now in force.
+        gains: Gains,
+        /// The [`Retune`] they came with.
+        seq: u64,
+    },
+    /// A new tuning could not be installed (the law refused it); the running one stays.
+    TuningRefused {
+        /// The [`Retune`] refused.
+        seq: u64,
+    },
     /// One TPDO did not arrive in time: the cycle stepped the servo on the position its rule
     /// predicts (`Servo::step_missed`); `consecutive` so far.
     TpdoMissed {

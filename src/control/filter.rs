@@ -33,12 +33,14 @@
 //!
 //! Allocate, lock, log or panic: a [`Filter`] holds at most [`MAX_SECTIONS`] second-order
 //! sections in fixed arrays ([`MAX_NOTCHES`] notches and the low-pass), made by
-//! [`Filter::new`]; [`Filter::step`], [`Filter::peek`] and [`Filter::reset`] only read and write
-//! them. [`Filter::response`] and [`Filter::polynomials`] are for the offline analyses.
+//! [`Filter::new`] (arithmetic only, so the loop itself may build one when it is retuned);
+//! [`Filter::step`], [`Filter::peek`], [`Filter::settle`] and [`Filter::reset`] only read and
+//! write them. [`Filter::response`] and [`Filter::polynomials`] are for the offline analyses.
 
 use std::f64::consts::PI;
 
 use num_complex::Complex64;
+use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 /// The most notches a filter takes.
@@ -83,8 +85,12 @@ impl Notch {
 }
 
 /// A filter as configured: up to [`MAX_NOTCHES`] notches and an optional low-pass. `Copy`, no
-/// heap: it travels inside the configuration and the gate's timing.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+/// heap: it travels inside the configuration, the gate's timing and the loop's tuning mailbox.
+/// In JSON (`ctl status`, a trial's request) it reads and writes as `[controller.filter]` is
+/// written: `{"notch": [{"frequency", "depth", "width" | "q"}], "lowpass"}`, Hz and dB, a full
+/// notch's depth (−∞, which JSON cannot hold) as `null`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(into = "FilterJson", try_from = "FilterJson")]
 pub struct FilterSpec {
     notches: [Option<Notch>; MAX_NOTCHES],
     /// The low-pass's corner, Hz.
@@ -179,6 +185,75 @@ impl FilterSpec {
     }
 }
 
+/// [`FilterSpec`] as JSON carries it (its documentation).
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FilterJson {
+    #[serde(default)]
+    notch: Vec<NotchJson>,
+    #[serde(default)]
+    lowpass: Option<f64>,
+}
+
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct NotchJson {
+    frequency: f64,
+    /// dB; `None` (JSON `null`) for −∞.
+    depth: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    width: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    q: Option<f64>,
+}
+
+impl From<FilterSpec> for FilterJson {
+    fn from(f: FilterSpec) -> Self {
+        let notch = f
+            .notches()
+            .map(|n| {
+                let (width, q) = match n.width {
+                    Width::Hz(w) => (Some(w), None),
+                    Width::Q(q) => (None, Some(q)),
+                };
+                NotchJson {
+                    frequency: n.frequency,
+                    depth: Some(n.depth_db).filter(|d| d.is_finite()),
+                    width,
+                    q,
+                }
+            })
+            .collect();
+        FilterJson {
+            notch,
+            lowpass: f.lowpass,
+        }
+    }
+}
+
+impl TryFrom<FilterJson> for FilterSpec {
+    type Error = String;
+    fn try_from(f: FilterJson) -> Result<Self, String> {
+        let notches = f
+            .notch
+            .iter()
+            .map(|n| {
+                let width = match (n.width, n.q) {
+                    (Some(w), None) => Width::Hz(w),
+                    (None, Some(q)) => Width::Q(q),
+                    _ => return Err("a notch needs exactly one of width (Hz) and q".to_string()),
+                };
+                Ok(Notch {
+                    frequency: n.frequency,
+                    depth_db: n.depth.unwrap_or(f64::NEG_INFINITY),
+                    width,
+                })
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        FilterSpec::new(&notches, f.lowpass).map_err(|e| e.to_string())
+    }
+}
+
 /// One second-order section in `x = z⁻¹`, `a₀ = 1`: `(b₀ + b₁x + b₂x²)/(1 + a₁x + a₂x²)`.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 struct Section {
@@ -191,6 +266,11 @@ impl Section {
         b: [1.0, 0.0, 0.0],
         a: [0.0, 0.0],
     };
+
+    /// The gain at DC, `H(1)`.
+    fn dc(&self) -> f64 {
+        (self.b[0] + self.b[1] + self.b[2]) / (1.0 + self.a[0] + self.a[1])
+    }
 
     fn at(&self, x: Complex64) -> Complex64 {
         let n = self.b[0] + x * (self.b[1] + x * self.b[2]);
@@ -318,6 +398,24 @@ impl Filter {
             v = y;
         }
         v
+    }
+
+    /// Put the state where a constant input `x` held for ever would have left it: each section
+    /// at rest, its output its DC gain times its input. The next output for input `x` is then
+    /// `H(1)·x` — `x` itself for notches and the low-pass, whose DC gain is exactly 1. This is
+    /// how a new filter takes over from a running one without a jump ([`super::Law`]: it is
+    /// settled at the torque the old filter last gave). Only reads and writes the state.
+    pub fn settle(&mut self, x: f64) {
+        let mut v = x;
+        for (s, st) in self.sections[..self.count]
+            .iter()
+            .zip(self.state.iter_mut())
+        {
+            let y = s.dc() * v;
+            st[1] = s.b[2] * v - s.a[1] * y;
+            st[0] = s.b[1] * v - s.a[0] * y + st[1];
+            v = y;
+        }
     }
 
     /// Forget the state, as newly built.

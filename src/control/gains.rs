@@ -46,6 +46,16 @@ pub struct PiiddGains {
     pub khd: f64,
 }
 
+/// What a running loop may be retuned with, all at one cycle: its gains and its torque filter
+/// (`[controller]`'s gains and `[controller.filter]`; [`super::Law::retune`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LiveTuning {
+    /// The law's gains.
+    pub gains: Gains,
+    /// The torque filter after the law.
+    pub filter: super::FilterSpec,
+}
+
 /// One of the three laws with its gains.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "law", rename_all = "lowercase")]

@@ -54,13 +54,23 @@
 //! filter, so the filter's input stays continuous too. Without a filter `(g, c) = (1, 0)` and
 //! every rule above is unchanged to the bit.
 //!
+//! [`Law::set_filter`] changes the filter live, as a gain change does: the next step's torque is
+//! the old filter's, and at its end the new filter takes over settled at the torque the old one
+//! last gave (its state that of a constant input held there for ever,
+//! [`super::filter::Filter::settle`]). Notches and the low-pass pass DC unchanged, so the new
+//! filter's first output is exactly `v + g·(u − v)`, where `v` is that torque, `u` the step's
+//! unfiltered torque and `g` the product of the sections' first coefficients (the `g` above):
+//! `u − v`, what the old filter was holding back, is all that steps, scaled by `g` (close to 1
+//! for narrow notches, small for a low-pass).
+//!
 //! # What a step must never do
 //!
 //! Allocate, lock, log, block or panic. Only [`Law::new`] allocates: it makes every table any
 //! gain set of the law's kind can need at its memory (the weight tables are rewritten in place
-//! when an order changes). [`Law::set_gains`] only validates and stores the gains, so it cannot
-//! allocate either; `step`, `set_gains` and `reset` read and write buffers made by `new`
-//! (`tests/alloc_free.rs` and `tests/set_gains_alloc_free.rs` count allocations).
+//! when an order changes). [`Law::set_gains`] only validates and stores the gains, and
+//! [`Law::set_filter`] computes a filter's coefficients into fixed arrays, so they cannot
+//! allocate either; `step`, `set_gains`, `set_filter` and `reset` read and write buffers made by
+//! `new` (`tests/alloc_free.rs` and `tests/set_gains_alloc_free.rs` count allocations).
 //!
 //! The rules of a step (difference, sum of the terms, conditional integration, limit, re-seeding)
 //! are in the private module `control::rules`, shared with the batched simulation.
@@ -158,6 +168,8 @@ pub struct Law {
     demand: f64,
     /// Gains to install at the next step.
     pending: Option<Gains>,
+    /// A torque filter to install at the next step ([`Law::set_filter`]).
+    pending_filter: Option<Filter>,
     /// The torque filter between the terms and the limit (the identity unless
     /// [`Law::with_filter`]).
     filter: Filter,
@@ -205,6 +217,7 @@ impl Law {
             saturated: false,
             demand: 0.0,
             pending: None,
+            pending_filter: None,
             filter: Filter::identity(),
         })
     }
@@ -286,6 +299,10 @@ impl Law {
             };
             self.integral = rules::reseed(&self.coefs, o.u, &t);
         }
+        if let Some(mut f) = self.pending_filter.take() {
+            f.settle(filtered);
+            self.filter = f;
+        }
         self.e_prev = e;
         self.saturated = o.torque != filtered;
         self.demand = filtered;
@@ -334,11 +351,32 @@ impl Law {
         Ok(())
     }
 
+    /// Change the torque filter bumplessly (module documentation): `spec` discretised at the
+    /// law's period, in force from the step after the next, the next step's torque being what
+    /// the old filter gives. Builds the filter's fixed arrays in place (arithmetic only): never
+    /// allocates or frees, so the real-time loop may call it.
+    pub fn set_filter(&mut self, spec: &FilterSpec) -> Result<(), LawError> {
+        self.pending_filter = Some(Filter::new(spec, self.period)?);
+        Ok(())
+    }
+
+    /// [`Law::set_gains`] and [`Law::set_filter`] together, both or neither: a refused filter
+    /// leaves the gains as they were, and refused gains the filter.
+    pub fn retune(&mut self, gains: Gains, filter: &FilterSpec) -> Result<(), LawError> {
+        let f = Filter::new(filter, self.period)?;
+        self.set_gains(gains)?;
+        self.pending_filter = Some(f);
+        Ok(())
+    }
+
     /// Forget all history (errors, integrals, transfer offset) as if newly built with the latest
-    /// gains given. Never allocates or frees.
+    /// gains and filter given. Never allocates or frees.
     pub fn reset(&mut self) {
         if let Some(new) = self.pending.take() {
             self.install(new);
+        }
+        if let Some(f) = self.pending_filter.take() {
+            self.filter = f;
         }
         self.e_prev = 0.0;
         self.integral = 0.0;

@@ -26,7 +26,7 @@ pub use freq::{
     closed_loop, closed_loop_at, controller_at, controller_response, log_space, loop_figures,
     open_loop, plant_response, FreqError, LoopFigures,
 };
-pub use gains::{Criterion, Gains, PiLambdaDMuGains, PidGains, PiiddGains, TuneSpec};
+pub use gains::{Criterion, Gains, LiveTuning, PiLambdaDMuGains, PidGains, PiiddGains, TuneSpec};
 pub use gate::{gate, judge, GateRefusal, LoopTiming, LoopVerdict};
 pub use gl::{gl_weights, scaled_gl_weights, Differintegrator, GlError};
 pub use law::{Law, LawError};

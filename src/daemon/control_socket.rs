@@ -342,6 +342,7 @@ mod tests {
             "{}{{\"cmd\":\"gains\"}}\n",
             protocol::Request::Trial {
                 gains: tried,
+                filter: None,
                 amplitude: None,
                 duration: None,
                 excite: None,

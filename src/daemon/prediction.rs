@@ -63,7 +63,7 @@ use std::collections::VecDeque;
 
 use crate::axis::CycleSample;
 use crate::config::{Config, TorqueApply};
-use crate::control::{Gains, Law};
+use crate::control::{Law, LiveTuning};
 use crate::metrics::{Metrics, MetricsAccumulator};
 use crate::plant::real_world::RealWorld;
 use crate::plant::PlantState;
@@ -212,12 +212,13 @@ impl Predictor {
         &self.spec
     }
 
-    /// The loop installed `gains` (its `GainsApplied`): the shadow law takes them as the loop's
+    /// The loop installed `tuning` (its `TuningApplied`): the shadow law takes it as the loop's
     /// did, at its next step.
-    pub fn gains_applied(&mut self, gains: Gains) {
+    pub fn tuning_applied(&mut self, tuning: LiveTuning) {
         // The loop's law accepted them; the same check cannot refuse them here.
-        let _ = self.shadow.set_gains(gains);
-        self.spec.controller.gains = gains;
+        let _ = self.shadow.retune(tuning.gains, &tuning.filter);
+        self.spec.controller.gains = tuning.gains;
+        self.spec.controller.filter = tuning.filter;
     }
 
     /// One cycle of the loop, in order (every cycle, in a move or not): the shadow law steps

@@ -38,7 +38,7 @@ use serde_json::{json, Value};
 use crate::axis::excitation::{Excite, IdentifySpec};
 use crate::axis::service::{AxisCommand, AxisError, AxisSet, SampleWindow};
 use crate::axis::CycleSample;
-use crate::control::Gains;
+use crate::control::{FilterSpec, Gains};
 use crate::daemon::reload::ReloadStatus;
 use crate::daemon::scope::{ScopeSpec, Trigger};
 use crate::daemon::trial::TrialSpec;
@@ -96,7 +96,7 @@ pub enum Request {
         #[serde(default, skip_serializing_if = "Option::is_none")]
         axis: Option<String>,
     },
-    /// The gains in force.
+    /// The gains in force, and the torque filter (`{"ok":true,"gains":{…},"filter":{…}}`).
     Gains {
         /// The axis, by name.
         #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -162,6 +162,10 @@ pub enum Request {
     Trial {
         /// The gains to try (the running law; `{"law":"pid","kp":…,…}`).
         gains: Gains,
+        /// The torque filter to try with them, as `[controller.filter]` is written
+        /// (`{"notch":[{"frequency","depth","width"}],"lowpass"}`); the running one when absent.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        filter: Option<FilterSpec>,
         /// Peak amplitude (rad for the reference, N·m for the torque).
         #[serde(default, skip_serializing_if = "Option::is_none")]
         amplitude: Option<f64>,
@@ -315,6 +319,7 @@ impl Request {
         match self {
             Request::Trial {
                 gains,
+                filter,
                 amplitude,
                 duration,
                 excite,
@@ -323,6 +328,7 @@ impl Request {
             } => Some((
                 TrialSpec {
                     gains: *gains,
+                    filter: *filter,
                     excitation: IdentifySpec {
                         amplitude: *amplitude,
                         duration: *duration,
@@ -490,7 +496,10 @@ pub fn execute(axes: &AxisSet, request: Request) -> Value {
             Err(e) => error_reply(&e.to_string()),
         },
         Request::Gains { axis } => match axes.pick(axis.as_deref()) {
-            Ok(a) => json!({ "ok": true, "gains": a.status().gains }),
+            Ok(a) => {
+                let s = a.status();
+                json!({ "ok": true, "gains": s.gains, "filter": s.filter })
+            }
             Err(e) => error_reply(&e.to_string()),
         },
         Request::Move {
@@ -780,7 +789,8 @@ mod tests {
         let g = reply(&axis, r#"{"cmd":"gains"}"#);
         assert_eq!(
             g,
-            json!({"ok":true,"gains":{"law":"pid","kp":0.25,"ki":0.005,"kd":0.035}})
+            json!({"ok":true,"gains":{"law":"pid","kp":0.25,"ki":0.005,"kd":0.035},
+                   "filter":{"notch":[],"lowpass":null}})
         );
     }
 
@@ -935,6 +945,17 @@ mod tests {
                     ki: 0.006,
                     kd: 0.04,
                 }),
+                filter: Some(
+                    FilterSpec::new(
+                        &[crate::control::filter::Notch {
+                            frequency: 150.0,
+                            depth_db: -20.0,
+                            width: crate::control::filter::Width::Hz(30.0),
+                        }],
+                        None,
+                    )
+                    .unwrap(),
+                ),
                 amplitude: None,
                 duration: Some(6.0),
                 excite: Some(Excite::Torque),

@@ -44,6 +44,7 @@ use crossbeam_queue::ArrayQueue;
 use serde_json::json;
 
 use crate::axis::{AxisEvent, MoveEnd, Telemetry};
+use crate::control::LiveTuning;
 use crate::daemon::prediction::{DriftEvent, DriftWatch, Figure, MoveStart, Predictor};
 use crate::metrics::MetricsAccumulator;
 
@@ -321,9 +322,18 @@ impl Recorder {
         std::mem::take(&mut self.drift_events)
     }
 
+    /// The loop installed `tuning` (its [`AxisEvent::TuningApplied`], the filter found by the
+    /// tuning's number): the predictor's shadow law takes it as the loop's did.
+    pub fn tuning_applied(&mut self, tuning: LiveTuning) {
+        if let Some(p) = self.predictor.as_mut() {
+            p.tuning_applied(tuning);
+        }
+    }
+
     /// What the loop reported, as the daemon's services hand it on: every cycle feeds the
-    /// predictor's shadow law, a move's cycles and its start and end markers the record,
-    /// installed gains the predictor. Errors are logged (a record that fails is abandoned).
+    /// predictor's shadow law, a move's cycles and its start and end markers the record.
+    /// Installed tunings reach the predictor through [`Recorder::tuning_applied`] (the event
+    /// names its filter by number only). Errors are logged (a record that fails is abandoned).
     pub fn absorb(&mut self, t: &Telemetry) {
         let sample = match *t {
             Telemetry::Sample(s) => {
@@ -339,15 +349,6 @@ impl Recorder {
                     return;
                 }
                 TraceSample::of_cycle(&s)
-            }
-            Telemetry::Event {
-                event: AxisEvent::GainsApplied(g),
-                ..
-            } => {
-                if let Some(p) = self.predictor.as_mut() {
-                    p.gains_applied(g);
-                }
-                return;
             }
             Telemetry::Event {
                 k,

@@ -5,12 +5,13 @@
 //! the ρ rule's bounds: all by [`AxesConfig::parse`]) and compares, for every running axis, the
 //! tables it was started with and the file's, key by key, as serde reads them ([`RawConfig`],
 //! with the axis's `[[axis]]` tables merged in and every default filled): every key the
-//! configuration types know is compared, none is listed here. Only the gains are live
-//! ([`is_live`]); any other key that changed is refused by `[section].key`, with its running
-//! value, its value in the file and its line. Gains that may be applied go to a stability check
-//! (the gain gate of [`crate::control::gate()`] in the daemon — continuous and sampled loop,
-//! M_s — a stand-in in tests) with the file's `[plant]` and timing. Only gains come out; the
-//! caller hands them to the axis, which applies them bumplessly.
+//! configuration types know is compared, none is listed here. Only the gains and the torque
+//! filter `[controller.filter]` are live ([`is_live`]); any other key that changed is refused by
+//! `[section].key`, with its running value, its value in the file and its line. Gains and filter
+//! that may be applied go to a stability check (the gain gate of [`crate::control::gate()`] in
+//! the daemon — continuous and sampled loop, filter included, M_s — a stand-in in tests) with the
+//! file's `[plant]` and timing. Only gains and filter come out; the caller hands them to the
+//! axis, which applies them together and bumplessly.
 //!
 //! The gate's cost grows with `[controller].memory` (seconds for thousands of taps), so
 //! [`Reviews`] runs each review on a thread of its own: the services thread goes on pinging the
@@ -35,7 +36,7 @@ use tokio::sync::{mpsc, oneshot};
 use toml::de::{DeTable, DeValue};
 
 use crate::config::{AxesConfig, AxisSetup, Config, ConfigError, RawConfig, GAIN_KEYS};
-use crate::control::Gains;
+use crate::control::{FilterSpec, Gains};
 use crate::plant::Plant;
 
 /// Why a reload was refused; the running gains stay in force.
@@ -159,14 +160,18 @@ pub fn changes(was: &RawConfig, now: &RawConfig) -> Result<Vec<Change>, serde_js
     Ok(out)
 }
 
-/// Whether a change of the setting at `path` may be handed to the running loop: the gains, and
-/// nothing else. The gains are the `[controller]` keys of [`GAIN_KEYS`] (the ones an
-/// `[axis.controller]` replaces as a group) with all of `[controller.tune]`. Among them the
-/// orders λ and μ of PI^λD^μ size the law's weight tables, built before the loop starts:
+/// Whether a change of the setting at `path` may be handed to the running loop: the gains and
+/// the torque filter, and nothing else. The gains are the `[controller]` keys of [`GAIN_KEYS`]
+/// (the ones an `[axis.controller]` replaces as a group) with all of `[controller.tune]`; the
+/// filter is all of `[controller.filter]` (its notches and low-pass, a fixed number of sections
+/// the loop computes in place: [`crate::control::Law::set_filter`]). Among the gains the orders
+/// λ and μ of PI^λD^μ size the law's weight tables, built before the loop starts:
 /// [`review_reload`] refuses a change of them on the validated gains.
 pub fn is_live(path: &[String]) -> bool {
     match path {
-        [section, key, ..] if section == "controller" => GAIN_KEYS.contains(&key.as_str()),
+        [section, key, ..] if section == "controller" => {
+            GAIN_KEYS.contains(&key.as_str()) || key == "filter"
+        }
         _ => false,
     }
 }
@@ -230,6 +235,8 @@ pub fn key_line(source: &str, axis: usize, path: &[String]) -> Option<usize> {
 pub struct Reviewed {
     /// The gains to hand to the loop.
     pub gains: Gains,
+    /// The torque filter to hand to the loop with them.
+    pub filter: FilterSpec,
     /// The axis' tables as now read.
     pub raw: RawConfig,
     /// The sampled loop's figures the gate found for them.
@@ -370,6 +377,7 @@ fn review_axis(
     let margins = check(&gains, &plant, &new.config).map_err(ReloadRefusal::Unstable)?;
     Ok(Reviewed {
         gains,
+        filter: new.config.controller.filter,
         raw: new.raw.clone(),
         margins,
     })
@@ -479,6 +487,8 @@ pub struct AxisReload {
     pub reason: Option<String>,
     /// The gains in force after the review.
     pub gains: Gains,
+    /// The torque filter in force after the review.
+    pub filter: FilterSpec,
     /// The sampled loop's figures for the file's gains, where the gate passed them.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub margins: Option<GateMargins>,
@@ -744,6 +754,38 @@ kp = 0.3
         let (g, p) = seen.into_inner().unwrap().unwrap();
         assert_eq!(g, expected);
         assert_eq!((p.inertia, p.damping), (1.04e-3, 1.45e-3));
+    }
+
+    /// `[controller.filter]` is live: a notch added (and then changed) is handed out with the
+    /// gains, and the gate sees the loop with it.
+    #[test]
+    fn a_new_torque_filter_is_accepted_and_gated_with_it() {
+        let notch = "\n[[controller.filter.notch]]\nfrequency = 40.0\ndepth = -20.0\nwidth = 8.0\n";
+        let with = format!("{PID}{notch}");
+        let (_d, current, path) = setup("filter", PID, &with);
+        let seen = std::sync::Mutex::new(None);
+        let mut v = review_reload(&current, &path, &|_, _, c| {
+            *seen.lock().unwrap() = Some(c.controller.filter);
+            Ok(GateMargins::default())
+        })
+        .unwrap();
+        let r = v.remove(0).unwrap();
+        let n: Vec<_> = r.filter.notches().copied().collect();
+        assert_eq!(n.len(), 1);
+        assert_eq!(
+            (n[0].frequency, n[0].depth_db, n[0].width_hz()),
+            (40.0, -20.0, 8.0)
+        );
+        assert_eq!(seen.into_inner().unwrap(), Some(r.filter));
+        // The gains are the running ones: only the filter changed.
+        assert_eq!(r.gains, current[0].config.controller.gains);
+        // Removing it again is a change too, to no filter.
+        let (_d2, current2, path2) = setup("filter-off", &with, PID);
+        let r = review_reload(&current2, &path2, &stable)
+            .unwrap()
+            .remove(0)
+            .unwrap();
+        assert!(r.filter.is_none());
     }
 
     #[test]

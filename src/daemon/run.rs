@@ -33,6 +33,7 @@ use crate::bus::socketcan::SocketCanBus;
 use crate::compose::{self, AxisPlan, ComposeError, LoopPlan};
 use crate::config::AxisSetup;
 use crate::config::{AxesConfig, Config, ConfigError};
+use crate::control::LiveTuning;
 use crate::daemon::control_socket::ControlSocket;
 use crate::daemon::flight::FlightRecorder;
 use crate::daemon::notify::{spawn_watchdog, Notifier};
@@ -411,6 +412,16 @@ async fn services(
             h.absorb(t);
             arm_flight(f, r, label, t);
             r.absorb(t);
+            if let Telemetry::Event {
+                event: AxisEvent::TuningApplied { seq, .. },
+                ..
+            } = t
+            {
+                // The event names its filter by number; the handle that handed it knows it.
+                if let Some(tuning) = h.tuning_of(*seq) {
+                    r.tuning_applied(tuning);
+                }
+            }
             log_event(label, labels, t);
             if let (
                 Telemetry::Event {
@@ -575,6 +586,7 @@ impl Supervisor {
             verdict,
             reason,
             gains: a.config.controller.gains,
+            filter: a.config.controller.filter,
             margins,
         };
         let mut report = Vec::with_capacity(self.axes.len());
@@ -598,7 +610,10 @@ impl Supervisor {
                     .enumerate()
                 {
                     match v {
-                        Ok(r) if r.gains == a.config.controller.gains => {
+                        Ok(r)
+                            if r.gains == a.config.controller.gains
+                                && r.filter == a.config.controller.filter =>
+                        {
                             a.raw = r.raw;
                             report.push(outcome(a, "unchanged", None, Some(r.margins)));
                         }
@@ -608,11 +623,15 @@ impl Supervisor {
                             refused(label, &e, &a.config.controller.gains);
                             report.push(outcome(a, "refused", Some(e.into()), None));
                         }
-                        Ok(r) => match h.set_gains(r.gains) {
+                        Ok(r) => match h.retune(LiveTuning {
+                            gains: r.gains,
+                            filter: r.filter,
+                        }) {
                             Ok(()) => {
                                 a.config.controller.gains = r.gains;
+                                a.config.controller.filter = r.filter;
                                 a.raw = r.raw;
-                                tracing::info!(axis = %label, reload = "applied", gains = ?r.gains, "reload: new gains handed to the loop (bumpless, at the next cycle)");
+                                tracing::info!(axis = %label, reload = "applied", gains = ?r.gains, filter = ?r.filter, "reload: new gains handed to the loop, with [controller.filter] (bumpless, at the next cycle)");
                                 report.push(outcome(a, "applied", None, Some(r.margins)));
                             }
                             Err(e) => {
@@ -751,11 +770,12 @@ fn log_event(axis: &str, labels: &[String], t: &Telemetry) {
             "FAULT: {f}: torque 0, drive disabled; send fault-reset to resume"
         ),
         AxisEvent::Refused(r) => tracing::warn!(axis, cycle = k, "request refused: {r}"),
-        AxisEvent::GainsApplied(g) => tracing::info!(axis, cycle = k, gains = ?g, "new gains in effect"),
-        AxisEvent::GainsRefused => tracing::error!(
+        AxisEvent::TuningApplied { gains, seq } => tracing::info!(axis, cycle = k, gains = ?gains, tuning = seq, "new gains in effect, with the filter handed with them"),
+        AxisEvent::TuningRefused { seq } => tracing::error!(
             axis,
             cycle = k,
-            "the law refused the new gains; the old ones are kept"
+            tuning = seq,
+            "the law refused the new gains and filter; the old ones are kept"
         ),
         AxisEvent::Zeroed { zero } => tracing::info!(
             axis,

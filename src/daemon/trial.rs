@@ -1,22 +1,25 @@
-//! Trial gains: proposed gains run for the length of one excitation, then the running gains
-//! back — what `fracaxis ctl autotune` measures before it writes anything.
+//! Trial gains: proposed gains (and torque filter) run for the length of one excitation, then
+//! the running ones back — what `fracaxis ctl autotune` measures before it writes anything.
 //!
-//! `{"cmd":"trial","gains":{…},"excite","amplitude","duration","band","axis"}` (the keys of
-//! `identify` but `record`) holds its connection for the whole trial and answers two lines:
+//! `{"cmd":"trial","gains":{…},"filter":{…},"excite","amplitude","duration","band","axis"}` (the
+//! keys of `identify` but `record`; `filter` as `[controller.filter]` is written, optional: the
+//! running filter when absent) holds its connection for the whole trial and answers two lines:
 //! 1. when the trial gains are in force and the excitation has been handed to the loop:
-//!    `{"ok":true,"trial":{"gains","running","margins":{"ms","pm_deg","gm_db","crossover",
-//!    "delay_periods"},"plan":{…the identify plan…}}}` (or `{"ok":false,"error"}`, nothing
-//!    changed);
-//! 2. when it ends and the running gains are back in force:
-//!    `{"ok":true,"trial_end":{"ended":"completed","restored":{…}}}`, or `{"ok":false,"error",
-//!    "trial_end":{"ended":"fault"|"stopped"|"not-started"|"overran","detail","restored"}}`.
+//!    `{"ok":true,"trial":{"gains","filter","running","running_filter","margins":{"ms",
+//!    "pm_deg","gm_db","crossover","delay_periods"},"plan":{…the identify plan…}}}` (or
+//!    `{"ok":false,"error"}`, nothing changed);
+//! 2. when it ends and the running gains and filter are back in force:
+//!    `{"ok":true,"trial_end":{"ended":"completed","restored":{…gains},"restored_filter"}}`, or
+//!    `{"ok":false,"error","trial_end":{"ended":"fault"|"stopped"|"not-started"|"overran",
+//!    "detail","restored","restored_filter"}}`.
 //!
 //! The rules, each a refusal before anything changes: the axis holds still; no review of the file
 //! runs and no other trial runs on the axis; the law is the running one and PI^λD^μ keeps its
 //! orders (the daemon changes neither live: a reload refuses them likewise); the gains pass the
 //! daemon's gain gate with the running file's plant, period, memory, torque timing and
-//! `[safety].max_sensitivity` — the very check of start and reload. The gains change through the
-//! axis' gains mailbox, bumplessly, as a reload's do; the RT side gets nothing new. The running
+//! `[safety].max_sensitivity`, the trial's filter in the loop — the very check of start and
+//! reload. Gains and filter change through the axis' tuning mailbox, together and bumplessly, as
+//! a reload's do; the RT side gets nothing new. The running
 //! gains come back when the excitation ends, when the axis faults, when the client disconnects
 //! (the excitation is stopped first) or when the excitation overruns its plan. While a trial
 //! runs, a reload's new gains for that axis are refused (the review names the trial), so the
@@ -34,7 +37,7 @@ use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
 use crate::axis::excitation::IdentifySpec;
 use crate::axis::service::{Axis, AxisCommand, AxisSet, AxisState};
 use crate::config::Config;
-use crate::control::Gains;
+use crate::control::{FilterSpec, Gains, LiveTuning};
 use crate::daemon::protocol::error_reply;
 use crate::daemon::reload::{Gate, GateMargins, ReloadStatus};
 
@@ -46,6 +49,8 @@ const POLL: Duration = Duration::from_millis(10);
 pub struct TrialSpec {
     /// The gains to try.
     pub gains: Gains,
+    /// The torque filter to try with them (`None`: the running one).
+    pub filter: Option<FilterSpec>,
     /// The excitation, as `identify` takes it (`record` unused: the client reads the samples).
     pub excitation: IdentifySpec,
 }
@@ -175,11 +180,12 @@ fn confirm_wait(period: f64) -> Duration {
     Duration::from_secs_f64((200.0 * period).max(2.0))
 }
 
-/// Wait until the axis reports `gains` in force (the loop's confirmation), at most `wait`.
-async fn confirmed(axis: &dyn Axis, gains: &Gains, wait: Duration) -> bool {
+/// Wait until the axis reports `tuning` in force (the loop's confirmation), at most `wait`.
+async fn confirmed(axis: &dyn Axis, tuning: &LiveTuning, wait: Duration) -> bool {
     let start = Instant::now();
     loop {
-        if axis.status().gains == *gains {
+        let s = axis.status();
+        if s.gains == tuning.gains && s.filter == tuning.filter {
             return true;
         }
         if start.elapsed() > wait {
@@ -240,11 +246,11 @@ pub async fn serve(
     }
     let back = restore(axis, &running, period).await;
     drop(claim);
-    tracing::info!(axis = index, ended = ended.word(), restored = back, gains = ?running, "trial: {}; the running gains handed back", ended.detail());
+    tracing::info!(axis = index, ended = ended.word(), restored = back, gains = ?running.gains, filter = ?running.filter, "trial: {}; the running gains handed back, with their filter", ended.detail());
     if ended == Ended::ClientGone {
         return Ok(());
     }
-    let end = json!({"ended": ended.word(), "detail": ended.detail(), "restored": running});
+    let end = json!({"ended": ended.word(), "detail": ended.detail(), "restored": running.gains, "restored_filter": running.filter});
     let reply = match (&ended, back) {
         (Ended::Completed, true) => json!({"ok": true, "trial_end": end}),
         (_, true) => {
@@ -260,7 +266,7 @@ pub async fn serve(
 struct Started<'a> {
     index: usize,
     claim: Claim<'a>,
-    running: Gains,
+    running: LiveTuning,
     first: Value,
     deadline: Deadline,
     period: f64,
@@ -310,22 +316,34 @@ async fn begin<'a>(
             status.state.word()
         ));
     }
-    let running = status.gains;
-    if let Some(why) = law_refusal(&running, &spec.gains) {
+    let running = LiveTuning {
+        gains: status.gains,
+        filter: status.filter,
+    };
+    if let Some(why) = law_refusal(&running.gains, &spec.gains) {
         return Err(format!("trial refused: {why}"));
     }
+    let trial = LiveTuning {
+        gains: spec.gains,
+        filter: spec.filter.unwrap_or(running.filter),
+    };
+    let period = config.controller.period;
+    trial
+        .filter
+        .check(period)
+        .map_err(|e| format!("trial refused: the filter: [controller.filter]: {e}"))?;
     let plant = config.plant.ok_or(
         "trial refused: the running file has no [plant], which the gain gate needs".to_string(),
     )?;
-    let (gate, gains, cfg) = (trials.gate.clone(), spec.gains, config.clone());
+    let (gate, gains, mut cfg) = (trials.gate.clone(), spec.gains, config.clone());
+    cfg.controller.filter = trial.filter;
     let margins = tokio::task::spawn_blocking(move || gate(&gains, &plant, &cfg))
         .await
         .map_err(|e| format!("trial: the gain gate did not finish: {e}"))?
         .map_err(|e| format!("trial refused: new gains refused by the gain gate: {e}"))?;
-    let period = config.controller.period;
-    axis.set_gains(spec.gains)
+    axis.retune(trial)
         .map_err(|e| format!("trial refused: {e}"))?;
-    if !confirmed(axis, &spec.gains, confirm_wait(period)).await {
+    if !confirmed(axis, &trial, confirm_wait(period)).await {
         let back = restore(axis, &running, period).await;
         return Err(format!(
             "trial: the loop did not confirm the trial gains within {} s; the running gains {}",
@@ -337,7 +355,7 @@ async fn begin<'a>(
             }
         ));
     }
-    tracing::info!(axis = index, gains = ?spec.gains, ms = margins.ms, pm_deg = margins.pm_deg, "trial: gains in force for one excitation (bumpless), the running ones restored when it ends");
+    tracing::info!(axis = index, gains = ?spec.gains, filter = ?trial.filter, ms = margins.ms, pm_deg = margins.pm_deg, "trial: gains in force for one excitation (bumpless), the running ones restored when it ends");
     let excitation = IdentifySpec {
         record: None,
         ..spec.excitation
@@ -361,8 +379,10 @@ async fn begin<'a>(
     let first = json!({
         "ok": true,
         "trial": {
-            "gains": spec.gains,
-            "running": running,
+            "gains": trial.gains,
+            "filter": trial.filter,
+            "running": running.gains,
+            "running_filter": running.filter,
             "margins": margins_json(&margins),
             "plan": plan,
         }
@@ -421,9 +441,10 @@ async fn watch(
     }
 }
 
-/// The running gains back, confirmed by the loop (false: handed, not confirmed in time).
-async fn restore(axis: &dyn Axis, running: &Gains, period: f64) -> bool {
-    if let Err(e) = axis.set_gains(*running) {
+/// The running gains and filter back, confirmed by the loop (false: handed, not confirmed in
+/// time).
+async fn restore(axis: &dyn Axis, running: &LiveTuning, period: f64) -> bool {
+    if let Err(e) = axis.retune(*running) {
         tracing::error!("trial: the running gains could not be handed back: {e}");
         return false;
     }
@@ -504,9 +525,11 @@ mod tests {
             }
             Ok(())
         }
-        fn set_gains(&self, gains: Gains) -> Result<(), AxisError> {
-            self.handed.lock().unwrap().push(gains);
-            self.status.lock().unwrap().gains = gains;
+        fn retune(&self, t: LiveTuning) -> Result<(), AxisError> {
+            self.handed.lock().unwrap().push(t.gains);
+            let mut s = self.status.lock().unwrap();
+            s.gains = t.gains;
+            s.filter = t.filter;
             Ok(())
         }
         fn identify(&self, spec: IdentifySpec) -> Result<IdentifyPlan, AxisError> {
@@ -559,6 +582,7 @@ mod tests {
     fn spec(gains: Gains) -> TrialSpec {
         TrialSpec {
             gains,
+            filter: None,
             excitation: IdentifySpec::default(),
         }
     }

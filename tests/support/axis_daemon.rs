@@ -17,9 +17,10 @@ use std::sync::Arc;
 
 use fracaxis::axis::handle::AxisHandle;
 use fracaxis::axis::service::{Axis, AxisCommand, AxisError, AxisState, AxisStatus};
-use fracaxis::axis::{FaultPolicy, Telemetry};
+use fracaxis::axis::{AxisEvent, FaultPolicy, Retune, Telemetry};
 use fracaxis::bus::sim::{Direction, Logged, Sim};
 use fracaxis::config::Config;
+use fracaxis::control::LiveTuning;
 use fracaxis::daemon::prediction::Predictor;
 use fracaxis::daemon::records::{Recorder, MOVES_FILE};
 use fracaxis::rotor::FaultInjection;
@@ -72,14 +73,18 @@ impl Daemon {
         sim.log_frames(LOG_FRAMES);
         let c = spec.config.clone();
         let rig = rig_on(sim, &[spec], FaultPolicy::default()).expect("bring-up");
+        let tuning = LiveTuning {
+            gains: c.controller.gains,
+            filter: c.controller.filter,
+        };
         let handle = AxisHandle::new(
             0,
             rig.requests.0.clone(),
-            // The rig's cycle reads the gains mailbox the rig keeps (`Rig::gains`): gains set
-            // through this handle do not reach it (no case here retunes).
-            mailbox(c.controller.gains).0,
+            // The rig's cycle reads the tuning mailbox the rig keeps (`Rig::gains`): tunings
+            // set through this handle do not reach it (no case here retunes).
+            mailbox(Retune { seq: 0, tuning }).0,
             Arc::new(RtStats::default()),
-            c.controller.gains,
+            tuning,
             c.controller.period,
             Arc::new(AtomicU64::new(1)),
         )
@@ -104,6 +109,15 @@ impl Daemon {
         for t in self.rig.telemetry.drain() {
             self.handle.absorb(&t);
             self.recorder.absorb(&t);
+            if let Telemetry::Event {
+                event: AxisEvent::TuningApplied { seq, .. },
+                ..
+            } = t
+            {
+                if let Some(tuning) = self.handle.tuning_of(seq) {
+                    self.recorder.tuning_applied(tuning);
+                }
+            }
             self.seen.push(t);
         }
         c

@@ -10,6 +10,7 @@ use std::path::Path;
 use std::time::Duration;
 
 use fracaxis::axis::handle::SharedRequests;
+use fracaxis::axis::Retune;
 use fracaxis::axis::{
     AxisCycle, AxisEvent, AxisRequest, CycleRequest, CycleSample, FaultPolicy, MoveEnd, Telemetry,
 };
@@ -17,7 +18,6 @@ use fracaxis::bus::sim::{Sim, SimBus, SimClock};
 use fracaxis::canopen::{Cia402State, NodeId};
 use fracaxis::compose::{self, AxisPlan, ComposeError, LoopPlan};
 use fracaxis::config::Config;
-use fracaxis::control::Gains;
 use fracaxis::drive::DriveSettings;
 use fracaxis::rotor::{default_sync_timeout, FaultInjection, RotorSettings, Timing};
 use fracaxis::rt::{CycleControl, CycleInfo, EventReceiver, MailboxWriter, PeriodicTimer};
@@ -65,10 +65,10 @@ impl Requests {
 pub struct Rig {
     pub cycle: AxisCycle<SimBus, SimClock>,
     pub requests: Requests,
-    /// Axis 0's gains mailbox.
-    pub gains: MailboxWriter<Gains>,
-    /// Every axis' gains mailbox, in order.
-    pub all_gains: Vec<MailboxWriter<Gains>>,
+    /// Axis 0's tuning mailbox.
+    pub gains: MailboxWriter<Retune>,
+    /// Every axis' tuning mailbox, in order.
+    pub all_gains: Vec<MailboxWriter<Retune>>,
     pub telemetry: EventReceiver<Telemetry>,
     /// The simulation: its clock, its rotors (node i is axis i), its wire rules.
     pub sim: Sim,
@@ -151,7 +151,7 @@ pub fn rig_on(sim: Sim, specs: &[AxisSpec], policy: FaultPolicy) -> Result<Rig, 
     };
     let compose::Assembly { cycle, mut ends } =
         compose::bring_up_on(sim.bus(), sim.clock(), &plans, plan)?;
-    let all_gains = ends.take_gain_writers();
+    let all_gains = ends.take_tuning_writers();
     let limits = ends.limits.clone();
     let telemetry = std::mem::replace(&mut ends.telemetry, fracaxis::rt::event_queue(1).1);
     let period = Duration::from_secs_f64(c.controller.period);

@@ -4,7 +4,7 @@
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 use fracaxis::axis::service::{Axis, AxisCommand, AxisError, AxisStatus};
-use fracaxis::control::{Gains, PidGains};
+use fracaxis::control::{Gains, LiveTuning, PidGains};
 
 /// A loop whose counter advances on each look while `running`, and counts the looks.
 pub struct Loop {
@@ -27,7 +27,7 @@ impl Axis for Loop {
     fn command(&self, _: AxisCommand) -> Result<(), AxisError> {
         Ok(())
     }
-    fn set_gains(&self, _: Gains) -> Result<(), AxisError> {
+    fn retune(&self, _: LiveTuning) -> Result<(), AxisError> {
         Ok(())
     }
     fn progressed(&self) -> u64 {

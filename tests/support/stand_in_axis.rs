@@ -14,7 +14,7 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 
 use fracaxis::axis::service::{Axis, AxisCommand, AxisError, AxisStatus};
-use fracaxis::control::Gains;
+use fracaxis::control::{FilterSpec, Gains, LiveTuning};
 
 /// The paper's PII^½DD^½ (ρ rule, C_H) with a 256-tap memory, its PID's K_p = `kp`, the control
 /// socket at `socket`.
@@ -46,6 +46,8 @@ socket = \"{}\"
 pub struct StandIn {
     pub cycles: AtomicU64,
     pub gains: Mutex<Gains>,
+    /// The filter it reports in force (the last handed).
+    pub filter: Mutex<FilterSpec>,
     /// Every gain set handed over, in order.
     pub handed: Mutex<Vec<Gains>>,
     pub stop: AtomicBool,
@@ -57,6 +59,7 @@ impl StandIn {
         let axis = Arc::new(Self {
             cycles: AtomicU64::new(0),
             gains: Mutex::new(gains),
+            filter: Mutex::new(FilterSpec::NONE),
             handed: Mutex::new(Vec::new()),
             stop: AtomicBool::new(false),
         });
@@ -79,17 +82,21 @@ impl StandIn {
 
 impl Axis for StandIn {
     fn status(&self) -> AxisStatus {
-        AxisStatus::holding(
-            *self.gains.lock().unwrap(),
-            self.cycles.load(Ordering::SeqCst),
-        )
+        AxisStatus {
+            filter: *self.filter.lock().unwrap(),
+            ..AxisStatus::holding(
+                *self.gains.lock().unwrap(),
+                self.cycles.load(Ordering::SeqCst),
+            )
+        }
     }
     fn command(&self, _: AxisCommand) -> Result<(), AxisError> {
         Ok(())
     }
-    fn set_gains(&self, gains: Gains) -> Result<(), AxisError> {
-        self.handed.lock().unwrap().push(gains);
-        *self.gains.lock().unwrap() = gains;
+    fn retune(&self, t: LiveTuning) -> Result<(), AxisError> {
+        self.handed.lock().unwrap().push(t.gains);
+        *self.gains.lock().unwrap() = t.gains;
+        *self.filter.lock().unwrap() = t.filter;
         Ok(())
     }
     fn progressed(&self) -> u64 {

@@ -79,34 +79,41 @@ pub fn with_gains_and_filter(
     set_value(doc.as_table_mut(), "name", name);
     let c = set_gains(&mut doc, gains)?;
     if let Some(f) = filter {
-        c.remove("filter");
-        if !f.is_none() {
-            let mut t = toml_edit::Table::new();
-            let mut notches = toml_edit::ArrayOfTables::new();
-            for n in f.notches() {
-                let mut e = toml_edit::Table::new();
-                e.insert("frequency", toml_edit::value(n.frequency));
-                e.insert("depth", toml_edit::value(n.depth_db));
-                match n.width {
-                    Width::Hz(w) => e.insert("width", toml_edit::value(w)),
-                    Width::Q(q) => e.insert("q", toml_edit::value(q)),
-                };
-                notches.push(e);
-            }
-            if !notches.is_empty() {
-                t.insert("notch", toml_edit::Item::ArrayOfTables(notches));
-            }
-            match f.lowpass() {
-                Some(lp) => {
-                    t.insert("lowpass", toml_edit::value(lp));
-                }
-                // Only [[controller.filter.notch]] tables: no empty [controller.filter] header.
-                None => t.set_implicit(true),
-            }
-            c.insert("filter", toml_edit::Item::Table(t));
-        }
+        set_filter(c, f);
     }
     Ok(headed(header, &doc))
+}
+
+/// `[controller]` table `c` with its `filter` replaced by `f` (each notch's centre, depth and
+/// width in Hz or q as configured, the low-pass; no table for no filter).
+pub fn set_filter(c: &mut toml_edit::Table, f: &FilterSpec) {
+    c.remove("filter");
+    if f.is_none() {
+        return;
+    }
+    let mut t = toml_edit::Table::new();
+    let mut notches = toml_edit::ArrayOfTables::new();
+    for n in f.notches() {
+        let mut e = toml_edit::Table::new();
+        e.insert("frequency", toml_edit::value(n.frequency));
+        e.insert("depth", toml_edit::value(n.depth_db));
+        match n.width {
+            Width::Hz(w) => e.insert("width", toml_edit::value(w)),
+            Width::Q(q) => e.insert("q", toml_edit::value(q)),
+        };
+        notches.push(e);
+    }
+    if !notches.is_empty() {
+        t.insert("notch", toml_edit::Item::ArrayOfTables(notches));
+    }
+    match f.lowpass() {
+        Some(lp) => {
+            t.insert("lowpass", toml_edit::value(lp));
+        }
+        // Only [[controller.filter.notch]] tables: no empty [controller.filter] header.
+        None => t.set_implicit(true),
+    }
+    c.insert("filter", toml_edit::Item::Table(t));
 }
 
 /// Write `config`'s file with `gains` to `path` and read it back as `sim` would.

@@ -24,8 +24,7 @@ use fracaxis::axis::excitation::{Excite, IdentifyPlan, DEFAULT_DURATION};
 use fracaxis::compare::{optimise, LawKind, Limits, Objective, Problem, Search};
 use fracaxis::config::Config;
 use fracaxis::control::design::{design_pid, DesignSpec};
-use fracaxis::control::filter::Notch;
-use fracaxis::control::notch_rule::propose_notch;
+use fracaxis::control::filter::FilterSpec;
 use fracaxis::control::sampled::torque_delay;
 use fracaxis::control::tuning::tune;
 use fracaxis::control::{Criterion, Gains, LoopTiming, SampledLoop, TuneSpec};
@@ -44,6 +43,7 @@ use fracaxis::sim::{simulate, SimSpec};
 use serde_json::{json, Value};
 
 use crate::compare::{parse_limit, Bound};
+use crate::design::{choose_filter, filter_line, notch_line, NotchChoice};
 use crate::output::{ensure_dir, gains_json, gains_line, CliResult};
 
 /// The longest wait for the trial's first line (the gate runs first; long memories take seconds).
@@ -80,26 +80,27 @@ const RELOAD_WAIT: Duration = Duration::from_secs(120);
 ///    [safety].max_sensitivity, and whose C_H and C_L the gate admits: `design`'s PID; piidd:
 ///    the ρ rule's C_H from it); with best, `fracaxis compare`'s search for the running law
 ///    under --limit (m_max, e_c, ms; defaults +5 %, +5 %, [safety].max_sensitivity), objective
-///    e_max. The running [controller.filter] is part of the loop designed. For a fitted
-///    resonance `design`'s notch rule gives a notch: printed and noted in FILE's header, not put
-///    in [controller.filter] — the daemon changes its filter only by a restart, so the gains
-///    with it could not be measured; add it, restart the daemon, and autotune again;
+///    e_max. The filter designed with is the running [controller.filter] and, for a fitted
+///    resonance, `design`'s notch for it (centre f_r, as deep as the resonance lifts the plant,
+///    4ζ_r f_r wide; none where the running filter already covers f_r or holds 4 notches, or
+///    with --no-notch): the gains, the gate, the measurement and FILE all have it;
 ///
 /// 5. gate: the daemon's gain gate on the proposed gains with the fitted plant: its sampled PM
 ///    and M_s are the prediction;
 ///
-/// 6. measure: the daemon runs the proposed gains for a torque excitation of --duration s over
-///    half … twice the predicted crossover, and (when the predicted peak of |S| lies elsewhere,
-///    at a resonance say) for another over peak/1.2 … peak·1.2, the running gains back after each
+/// 6. measure: the daemon runs the proposed gains and filter for a torque excitation of
+///    --duration s over half … twice the predicted crossover, and (when the predicted peak of |S|
+///    lies elsewhere, at a resonance say) for another over peak/1.2 … peak·1.2, the running gains
+///    and filter back after each
 ///    (DIR/bode/record-N.csv, bode-N.csv, bode-N.svg); the measured PM (from the first) and M_s
 ///    (the larger) must lie within 10 % of the prediction, else autotune stops with both figures;
 ///
 /// 7. write: FILE (--out; default NAME.autotune.toml beside the running NAME.toml): the running
 ///    file with the fitted [plant] (with rigid-delay and two-mass its transport_delay and
-///    [plant.load] too) and the proposed gains, the figures in its header;
+///    [plant.load] too), the proposed gains and filter, the figures in its header;
 ///
-/// 8. with --apply: the running file's gains (nothing else: [plant] is not live) replaced by the
-///    proposed ones atomically, the old file kept as NAME.toml.before-autotune, and the daemon
+/// 8. with --apply: the running file's gains and filter (nothing else: [plant] is not live)
+///    replaced by the proposed ones atomically, the old file kept as NAME.toml.before-autotune, and the daemon
 ///    reloaded; a refused reload puts the old file back.
 ///
 /// The default model is two-mass: a real axis has a delay and, often, a shaft's resonance, and
@@ -127,9 +128,14 @@ pub struct AutotuneArgs {
     /// The configuration written (default: NAME.autotune.toml beside the running NAME.toml).
     #[arg(long, value_name = "FILE")]
     out: Option<PathBuf>,
-    /// Replace the running file's gains and reload the daemon.
+    /// Replace the running file's gains (and [controller.filter], where a notch was added) and
+    /// reload the daemon.
     #[arg(long)]
     apply: bool,
+    /// Add no notch for a fitted resonance: design, measure and write with the running
+    /// [controller.filter] as it is.
+    #[arg(long)]
+    no_notch: bool,
     /// Where the records and the Bode files go (default: FILE's name with .d instead of .toml).
     #[arg(long, value_name = "DIR")]
     dir: Option<PathBuf>,
@@ -398,6 +404,7 @@ pub fn default_out(running: &Path) -> PathBuf {
 pub fn rewrite(
     source: &str,
     gains: &Gains,
+    filter: Option<&FilterSpec>,
     plant: Option<&Plant>,
     dynamics: Option<&PlantDynamics>,
     header: &[String],
@@ -406,7 +413,10 @@ pub fn rewrite(
     if doc.contains_key("axis") {
         return Err("autotune writes files of one axis; this one has [[axis]] tables".into());
     }
-    crate::configs::set_gains(&mut doc, gains)?;
+    let c = crate::configs::set_gains(&mut doc, gains)?;
+    if let Some(f) = filter {
+        crate::configs::set_filter(c, f);
+    }
     if let Some(p) = plant {
         use crate::configs::set_value;
         let t = crate::configs::table_mut(doc.as_table_mut(), "plant")?;
@@ -581,11 +591,12 @@ pub fn run(
         }
     };
 
-    // 0. The running law and the method, before the axis moves.
-    let running: Gains = serde_json::from_value(
-        ask(socket, Request::Gains { axis: axis.clone() }, REPLY)?["gains"].clone(),
-    )
-    .map_err(|e| format!("unexpected gains from the daemon: {e}"))?;
+    // 0. The running law and filter and the method, before the axis moves.
+    let in_force = ask(socket, Request::Gains { axis: axis.clone() }, REPLY)?;
+    let running: Gains = serde_json::from_value(in_force["gains"].clone())
+        .map_err(|e| format!("unexpected gains from the daemon: {e}"))?;
+    let running_filter: FilterSpec = serde_json::from_value(in_force["filter"].clone())
+        .map_err(|e| format!("unexpected filter from the daemon: {e}"))?;
     if std::mem::discriminant(&running) != std::mem::discriminant(&running_config.controller.gains)
     {
         return Err(format!(
@@ -606,6 +617,7 @@ pub fn run(
     }
     let mut live = running_config.clone();
     live.controller.gains = running;
+    live.controller.filter = running_filter;
     let period = live.controller.period;
     ensure_dir(&dir)?;
 
@@ -689,10 +701,12 @@ pub fn run(
         say(format!("  {line}"));
     }
     let mut model_config = fitted.into_config(&live);
-    let notch = notch_note(&fitted, period);
-    if let Some((_, line)) = &notch {
-        say(format!("  {line}"));
-    }
+    // The filter designed with: the running one, plus design's notch for a fitted resonance.
+    let (filter, notch) = choose_filter(&model_config, &fitted.plant, a.no_notch)?;
+    let notch_said = notch_text(&notch, &filter);
+    say(format!("  {notch_said}"));
+    model_config.controller.filter = filter;
+    let new_filter = (filter != running_filter).then_some(&filter);
 
     // 4. Design or compare.
     let proposal = propose(method, &model_config, &running, &a.limits)?;
@@ -730,13 +744,14 @@ pub fn run(
             socket,
             axis.as_deref(),
             &proposal.gains,
+            &filter,
             *band,
             a.duration,
             period,
             &bode_dir.join(format!("record-{n}.csv")),
             &|plan| {
                 say(format!(
-                    "6 measure ({n}/{}): the proposed gains in force for one excitation: {}",
+                    "6 measure ({n}/{}): the proposed gains (and filter) in force for one excitation: {}",
                     bands.len(),
                     plan_line(plan)
                 ))
@@ -759,7 +774,7 @@ pub fn run(
             Excite::Torque,
         )?;
         say(format!(
-            "  the running gains are back: {}; measured PM {}°, M_s {}, crossover {} rad/s over {:.2} … {:.2} rad/s",
+            "  the running gains and filter are back: {}; measured PM {}°, M_s {}, crossover {} rad/s over {:.2} … {:.2} rad/s",
             gains_line(&running),
             fig(mb.measured.pm_deg, 2),
             fig(mb.measured.ms, 4),
@@ -804,9 +819,7 @@ pub fn run(
         ),
     ];
     header.extend(fit_lines(&fitted).into_iter().skip(1));
-    if let Some((_, line)) = &notch {
-        header.push(line.clone());
-    }
+    header.push(notch_said.clone());
     header.push(format!(
         "gate: admitted, predicted PM {}°, M_s {}; measured PM {}°, M_s {} ({})",
         fig(predicted.pm_deg, 2),
@@ -823,6 +836,7 @@ pub fn run(
     let text = rewrite(
         &source,
         &proposal.gains,
+        new_filter,
         Some(&fitted.plant),
         dynamics,
         &header,
@@ -862,7 +876,7 @@ pub fn run(
             out.display(),
             backup.display()
         )];
-        let live_text = rewrite(&source, &proposal.gains, None, None, &header)?;
+        let live_text = rewrite(&source, &proposal.gains, new_filter, None, None, &header)?;
         write_atomic(config_path, &live_text)?;
         let verdict = ask(socket, Request::Reload {}, RELOAD_WAIT).and_then(|v| {
             let r = &v["reload"];
@@ -898,7 +912,11 @@ pub fn run(
             json!({
                 "identify": id_plan,
                 "fit": fit_json(&fitted),
-                "notch_proposed": notch.map(|(n, _)| json!({"frequency": n.frequency, "depth_db": n.depth_db, "width_hz": n.width_hz()})),
+                "notch": match &notch {
+                    NotchChoice::Added(p) => json!({"added": true, "frequency": p.notch.frequency, "depth_db": p.notch.depth_db, "width_hz": p.notch.width_hz()}),
+                    NotchChoice::NotAdded(why) => json!({"added": false, "why": why}),
+                },
+                "filter": filter,
                 "bands": bands,
                 "design": {"law": proposal.gains.law_name(), "gains": gains_json(&proposal.gains), "how": proposal.how},
                 "predicted": predicted,
@@ -976,31 +994,31 @@ fn fit_json(f: &FittedPlant) -> Value {
     })
 }
 
-/// The notch `design`'s rule gives the fitted resonance, and the line saying why it is not
-/// applied (`None`: rigid, or no notch by the rule).
-fn notch_note(f: &FittedPlant, period: f64) -> Option<(Notch, String)> {
-    f.dynamics.load?;
-    match propose_notch(&f.plant, &f.dynamics, period) {
-        Ok(p) => Some((
-            p.notch,
-            format!(
-                "design's notch rule for it: [[controller.filter.notch]] frequency = {:.3}, depth_db = {:.2}, width_hz = {:.3} — not applied: the daemon changes its filter only by a restart, so gains with it cannot be measured now (add it, restart the daemon, autotune again)",
-                p.notch.frequency,
-                p.notch.depth_db,
-                p.notch.width_hz()
-            ),
-        )),
-        Err(_) => None,
+/// What autotune says of the notch `design`'s rule gave (or not) and the filter designed with.
+fn notch_text(choice: &NotchChoice, filter: &FilterSpec) -> String {
+    match choice {
+        NotchChoice::Added(p) => format!(
+            "notch for the fitted resonance (design's rule: ω_r = {:.2} rad/s, {:.2} dB above the rigid plant): {}; [controller.filter] designed, measured and written with it: {}",
+            p.resonance,
+            p.peak_db,
+            notch_line(&p.notch),
+            filter_line(filter)
+        ),
+        NotchChoice::NotAdded(why) => format!(
+            "no notch added ({why}); [controller.filter]: {}",
+            filter_line(filter)
+        ),
     }
 }
 
-/// One trial: the proposed `gains` for a torque excitation over `band`, captured to `path`;
-/// `begun` is told the plan. The record and its path once the running gains are back.
+/// One trial: the proposed `gains` and `filter` for a torque excitation over `band`, captured
+/// to `path`; `begun` is told the plan. The record and its path once the running ones are back.
 #[allow(clippy::too_many_arguments)]
 fn trial(
     socket: &Path,
     axis: Option<&str>,
     gains: &Gains,
+    filter: &FilterSpec,
     band: [f64; 2],
     duration: f64,
     period: f64,
@@ -1013,6 +1031,7 @@ fn trial(
     stream.set_read_timeout(Some(TRIAL_BEGIN)).map_err(io)?;
     let request = Request::Trial {
         gains: *gains,
+        filter: Some(*filter),
         amplitude: None,
         duration: Some(duration),
         excite: Some(Excite::Torque),
@@ -1114,7 +1133,7 @@ mod tests {
             inertia: 1.04e-3,
             damping: 1.45e-3,
         };
-        let text = rewrite(source, &PID, Some(&plant), None, &["a header".into()]).unwrap();
+        let text = rewrite(source, &PID, None, Some(&plant), None, &["a header".into()]).unwrap();
         assert!(text.starts_with("# a header\n"), "{text}");
         let c = Config::parse(&text, Path::new("w.toml")).unwrap();
         assert_eq!(c.controller.gains, PID);
@@ -1124,7 +1143,7 @@ mod tests {
         assert_eq!(c.plant_dynamics.transport_delay, 0.001);
         assert!(c.controller.tune.is_none());
         // Without the plant: only the gains change (what --apply writes).
-        let live = rewrite(source, &PID, None, None, &[]).unwrap();
+        let live = rewrite(source, &PID, None, None, None, &[]).unwrap();
         let c = Config::parse(&live, Path::new("w.toml")).unwrap();
         assert_eq!(
             c.plant,
@@ -1142,16 +1161,26 @@ mod tests {
                 damping: 0.02,
             }),
         };
-        let text = rewrite(source, &PID, Some(&plant), Some(&dynamics), &[]).unwrap();
+        let text = rewrite(source, &PID, None, Some(&plant), Some(&dynamics), &[]).unwrap();
         let c = Config::parse(&text, Path::new("w.toml")).unwrap();
         assert_eq!(c.plant_dynamics, dynamics);
-        let rigid = rewrite(&text, &PID, Some(&plant), Some(&PlantDynamics::RIGID), &[]).unwrap();
+        let rigid = rewrite(
+            &text,
+            &PID,
+            None,
+            Some(&plant),
+            Some(&PlantDynamics::RIGID),
+            &[],
+        )
+        .unwrap();
         let c = Config::parse(&rigid, Path::new("w.toml")).unwrap();
         assert_eq!(c.plant_dynamics, PlantDynamics::RIGID);
-        assert!(rewrite("[[axis]]\nname = \"a\"\n", &PID, None, None, &[])
-            .unwrap_err()
-            .to_string()
-            .contains("[[axis]]"));
+        assert!(
+            rewrite("[[axis]]\nname = \"a\"\n", &PID, None, None, None, &[])
+                .unwrap_err()
+                .to_string()
+                .contains("[[axis]]")
+        );
     }
 
     /// What `--apply` writes over a user's file: every comment and every line that is not a
@@ -1174,7 +1203,7 @@ mod tests {
                       kd = 0.035\n\n\
                       [safety]\n\
                       max_sensitivity = 1.7 # kept\n";
-        let text = rewrite(source, &PID, None, None, &[]).unwrap();
+        let text = rewrite(source, &PID, None, None, None, &[]).unwrap();
         let c = Config::parse(&text, Path::new("w.toml")).unwrap();
         assert_eq!(c.controller.gains, PID);
         let gain_line = |l: &str| {

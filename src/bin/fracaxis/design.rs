@@ -138,14 +138,14 @@ struct Design {
 }
 
 /// What design did about a notch for the resonance.
-enum NotchChoice {
+pub enum NotchChoice {
     /// Added to the config's filter (possibly empty).
     Added(NotchProposal),
     /// Not added, and why.
     NotAdded(String),
 }
 
-fn notch_line(n: &Notch) -> String {
+pub fn notch_line(n: &Notch) -> String {
     format!(
         "notch {:.3} Hz, depth {:.2} dB, width {:.3} Hz",
         n.frequency,
@@ -154,7 +154,7 @@ fn notch_line(n: &Notch) -> String {
     )
 }
 
-fn filter_line(f: &FilterSpec) -> String {
+pub fn filter_line(f: &FilterSpec) -> String {
     let mut parts: Vec<String> = f.notches().map(notch_line).collect();
     if let Some(lp) = f.lowpass() {
         parts.push(format!("low-pass {lp} Hz"));
@@ -168,7 +168,7 @@ fn filter_line(f: &FilterSpec) -> String {
 
 /// The filter to design with: the config's, plus the proposed notch where the rule gives one
 /// and the config's filter does not already cover the resonance.
-fn choose_filter(
+pub fn choose_filter(
     config: &fracaxis::config::Config,
     plant: &fracaxis::plant::Plant,
     no_notch: bool,
