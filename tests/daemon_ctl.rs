@@ -28,7 +28,15 @@ impl Axis for Fake {
                 kd: 0.035,
                 khd: 0.2,
             }),
-            filter: fracaxis::control::FilterSpec::NONE,
+            filter: fracaxis::control::FilterSpec::new(
+                &[fracaxis::control::filter::Notch {
+                    frequency: 150.0,
+                    depth_db: -20.0,
+                    width: fracaxis::control::filter::Width::Hz(30.0),
+                }],
+                None,
+            )
+            .unwrap(),
             cycles: 1234,
             faults: 1,
             missed: 0,
@@ -127,10 +135,22 @@ fn ctl_talks_to_the_daemon_and_reports_refusals() {
         "{out}"
     );
 
+    assert!(
+        out.contains("filter    notch 150.000 Hz, depth -20.00 dB, width 30.000 Hz"),
+        "{out}"
+    );
+
     let (ok, out, _) = ctl(&path, &["gains", "--json"]);
     assert!(ok);
     let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
     assert_eq!(v["gains"]["khi"], 0.1);
+    assert_eq!(v["filter"]["notch"][0]["frequency"], 150.0);
+    let (ok, out, _) = ctl(&path, &["gains"]);
+    assert!(ok);
+    assert!(
+        out.contains("khd=2.0000e-1") && out.contains("filter: notch 150.000 Hz, depth -20.00 dB"),
+        "{out}"
+    );
 
     let (ok, _, err) = ctl(&path, &["move", "-3.5"]);
     assert!(!ok && err.contains("reset the fault first"), "{err}");

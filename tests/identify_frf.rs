@@ -387,13 +387,13 @@ fn excited_record(c: &Config, excite: Excite, band: Option<[f64; 2]>) -> Excitat
 }
 
 /// `ctl autotune --model two-mass`'s computational steps on config/real-world.toml's rotor at
-/// 1 ms, in process on simulated time (deterministic), each excitation on the rig as the daemon
-/// runs it: the identification move under the running gains → J, B; the torque excitation over
-/// [`plant_band`] → the response → the two-mass fit (B held at the move's) → the design on the
-/// fitted plant (`design`'s PID with 50° of phase margin, the ρ rule's C_H from it: the running
-/// law is PII½DD½) → the gate on the fitted plant: the prediction → the proposed gains run on
-/// the rig under a reference excitation over [`trial_band`] → the measured PM and M_s within 10 %
-/// of the prediction.
+/// 1 ms under the paper's PID, in process on simulated time (deterministic), each excitation on
+/// the rig as the daemon runs it: the identification move under the running gains → J, B; the
+/// torque excitation over [`plant_band`] → the response → the two-mass fit (B held at the
+/// move's) → `design`'s notch for the fitted resonance → the design on the fitted plant with it
+/// (`design`'s PID with 50° of phase margin) → the gate on the fitted plant: the prediction → the
+/// proposed gains and filter run on the rig under a torque excitation over each of
+/// [`trial_bands`] → the measured PM and M_s within 10 % of the prediction.
 ///
 /// Off-model: the rotor is not the fitted model (friction, stiction, encoder lines and noise,
 /// a first-order current loop the model carries only as extra delay), so the 10 % is a real
@@ -457,14 +457,24 @@ fn autotunes_steps_on_the_real_world_rotor_confirm_the_prediction_of_the_fitted_
         "{}",
         fitted.plant.inertia
     );
-    let model_config = fitted.into_config(&c);
+    let mut model_config = fitted.into_config(&c);
 
-    // 3. Design on the fitted plant.
+    // 2b. The notch `design`'s rule gives for the fitted resonance, in the loop from here on (as
+    // autotune adds it to the running filter, which is none here).
+    let notch = propose_notch(&fitted.plant, &model_config.plant_dynamics, ts)
+        .unwrap()
+        .notch;
+    eprintln!("notch: {notch:?}");
+    assert!((notch.frequency / fr - 1.0).abs() < 0.05, "{notch:?}");
+    let filter = FilterSpec::new(&[notch], c.controller.filter.lowpass()).unwrap();
+    model_config.controller.filter = filter;
+
+    // 3. Design on the fitted plant, with the notch.
     let spec = DesignSpec {
         max_sensitivity: c.safety.max_sensitivity,
         memory: c.controller.memory,
         dynamics: model_config.plant_dynamics,
-        filter: c.controller.filter,
+        filter,
         ..DesignSpec::default()
     };
     let d = design_pid(&fitted.plant, ts, 0, &spec).unwrap();
@@ -479,6 +489,7 @@ fn autotunes_steps_on_the_real_world_rotor_confirm_the_prediction_of_the_fitted_
     // a torque excitation over each trial band; measured with the fitted plant's loop.
     let mut trial = c.clone();
     trial.controller.gains = gains;
+    trial.controller.filter = filter;
     let mut proposed = model_config.clone();
     proposed.controller.gains = gains;
     let bands = trial_bands(&proposed, predicted.crossover.unwrap(), AUTOTUNE_DURATION).unwrap();

@@ -8,10 +8,11 @@ use std::time::Duration;
 use fracaxis::axis::excitation::IdentifyPlan;
 use fracaxis::axis::service::{AxisState, AxisStatus};
 use fracaxis::config::{Config, DEFAULT_SOCKET};
-use fracaxis::control::Gains;
+use fracaxis::control::{FilterSpec, Gains};
 use fracaxis::daemon::protocol::Request;
 use serde_json::Value;
 
+use crate::design::filter_line;
 use crate::output::{gains_line, CliResult};
 
 /// Query and command the running daemon (`fracaxis run`) through its control socket.
@@ -182,6 +183,7 @@ fn print_status(s: &AxisStatus) {
         None => println!("target    none"),
     }
     println!("gains     {}", gains_line(&s.gains));
+    println!("filter    {}", filter_line(&s.filter));
     println!(
         "zero      {:.6} rad of the drive's position (ctl home)",
         s.zero
@@ -397,6 +399,9 @@ pub fn run(a: Args) -> CliResult {
             let g: Gains = serde_json::from_value(reply["gains"].clone())
                 .map_err(|e| format!("unexpected gains from the daemon ({e}): {line}"))?;
             println!("{}", gains_line(&g));
+            let f: FilterSpec = serde_json::from_value(reply["filter"].clone())
+                .map_err(|e| format!("unexpected filter from the daemon ({e}): {line}"))?;
+            println!("filter: {}", filter_line(&f));
         }
         Request::Move {
             target: Some(target),

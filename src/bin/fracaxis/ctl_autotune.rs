@@ -547,7 +547,12 @@ fn plan_line(p: &IdentifyPlan) -> String {
 }
 
 fn fig(x: Option<f64>, d: usize) -> String {
-    x.map_or("—".into(), |v| format!("{v:.d$}"))
+    fig_in(x, d, "")
+}
+
+/// `x` to `d` decimals followed by its unit, or "—" (no unit) where there is none.
+fn fig_in(x: Option<f64>, d: usize, unit: &str) -> String {
+    x.map_or("—".into(), |v| format!("{v:.d$}{unit}"))
 }
 
 /// Run `ctl autotune` against the daemon on `socket`.
@@ -720,11 +725,11 @@ pub fn run(
     let predicted = gain_gate(&proposal.gains, &fitted.plant, &model_config)
         .map_err(|e| format!("5 gate: the proposed gains are refused by the gain gate: {e}"))?;
     say(format!(
-        "5 gate: admitted; predicted PM {}°, M_s {}, GM {} dB, crossover {} rad/s (on the fitted plant)",
-        fig(predicted.pm_deg, 2),
+        "5 gate: admitted; predicted PM {}, M_s {}, GM {}, crossover {} (on the fitted plant)",
+        fig_in(predicted.pm_deg, 2, "°"),
         fig(predicted.ms, 4),
-        fig(predicted.gm_db, 2),
-        fig(predicted.crossover, 3)
+        fig_in(predicted.gm_db, 2, " dB"),
+        fig_in(predicted.crossover, 3, " rad/s")
     ));
 
     // 6. The proposed gains measured live, one torque excitation per band.
@@ -774,11 +779,11 @@ pub fn run(
             Excite::Torque,
         )?;
         say(format!(
-            "  the running gains and filter are back: {}; measured PM {}°, M_s {}, crossover {} rad/s over {:.2} … {:.2} rad/s",
+            "  the running gains and filter are back: {}; measured PM {}, M_s {}, crossover {} over {:.2} … {:.2} rad/s",
             gains_line(&running),
-            fig(mb.measured.pm_deg, 2),
+            fig_in(mb.measured.pm_deg, 2, "°"),
             fig(mb.measured.ms, 4),
-            fig(mb.measured.crossover, 3),
+            fig_in(mb.measured.crossover, 3, " rad/s"),
             band[0],
             band[1]
         ));
@@ -787,13 +792,13 @@ pub fn run(
     }
     let m = trial_margins(&parts);
     say(format!(
-        "  measured PM {}° (predicted {}), M_s {} (predicted {}), crossover {} rad/s (predicted {})",
-        fig(m.pm_deg, 2),
-        fig(predicted.pm_deg, 2),
+        "  measured PM {} (predicted {}), M_s {} (predicted {}), crossover {} (predicted {})",
+        fig_in(m.pm_deg, 2, "°"),
+        fig_in(predicted.pm_deg, 2, "°"),
         fig(m.ms, 4),
         fig(predicted.ms, 4),
-        fig(m.crossover, 3),
-        fig(predicted.crossover, 3)
+        fig_in(m.crossover, 3, " rad/s"),
+        fig_in(predicted.crossover, 3, " rad/s")
     ));
     confirm(&predicted, &m)?;
     say(format!(
@@ -821,10 +826,10 @@ pub fn run(
     header.extend(fit_lines(&fitted).into_iter().skip(1));
     header.push(notch_said.clone());
     header.push(format!(
-        "gate: admitted, predicted PM {}°, M_s {}; measured PM {}°, M_s {} ({})",
-        fig(predicted.pm_deg, 2),
+        "gate: admitted, predicted PM {}, M_s {}; measured PM {}, M_s {} ({})",
+        fig_in(predicted.pm_deg, 2, "°"),
         fig(predicted.ms, 4),
-        fig(m.pm_deg, 2),
+        fig_in(m.pm_deg, 2, "°"),
         fig(m.ms, 4),
         records
             .iter()
@@ -997,13 +1002,20 @@ fn fit_json(f: &FittedPlant) -> Value {
 /// What autotune says of the notch `design`'s rule gave (or not) and the filter designed with.
 fn notch_text(choice: &NotchChoice, filter: &FilterSpec) -> String {
     match choice {
-        NotchChoice::Added(p) => format!(
-            "notch for the fitted resonance (design's rule: ω_r = {:.2} rad/s, {:.2} dB above the rigid plant): {}; [controller.filter] designed, measured and written with it: {}",
-            p.resonance,
-            p.peak_db,
-            notch_line(&p.notch),
-            filter_line(filter)
-        ),
+        NotchChoice::Added(p) => {
+            let only = filter.notches().count() == 1 && filter.lowpass().is_none();
+            let with = if only {
+                "it alone".to_string()
+            } else {
+                format!("the running filter and it: {}", filter_line(filter))
+            };
+            format!(
+                "notch for the fitted resonance (design's rule: ω_r = {:.2} rad/s, {:.2} dB above the rigid plant): {}; [controller.filter] designed, measured and written with {with}",
+                p.resonance,
+                p.peak_db,
+                notch_line(&p.notch),
+            )
+        }
         NotchChoice::NotAdded(why) => format!(
             "no notch added ({why}); [controller.filter]: {}",
             filter_line(filter)
