@@ -19,13 +19,20 @@
 //!   designed, gated and measured with it (the trials hand the filter to the loop with the gains);
 //! - the trial gave the running gains and filter back (the daemon's log says so) and `--apply`
 //!   reloaded the proposed ones, notch included: `ctl status` shows them; the old file is kept
-//!   beside the running one.
+//!   beside the running one;
+//! - the notch lowers the measured M_s under the paper's gains: the first file again with the
+//!   notch added, reloaded live (`ctl reload`, the review a SIGHUP runs: the paper's gains and
+//!   the notch in force together), and `ctl bode --excite torque` over autotune's plant band gives a lower
+//!   peak of |S| = |1/(1 + C·P)| over its coherent points than autotune's own response under the
+//!   same gains without it (step 2, `DIR/response/bode.csv`) — two closed-loop measurements of
+//!   the rotor, C the running law and filter each time.
 //!
 //! The emulated VM cannot hold a 1 ms loop: the rotor runs in lockstep (its physics advance one
 //! period per SYNC, so the wall clock's stalls cost time, not physics) and `[rt].slowdown = 6`
 //! runs the loop every 6 ms of wall time. `--duration 4`: each of autotune's four excitations
-//! (the move, the response, two trials) lasts 4 s of the loop's time. The in-process twin of
-//! these steps, deterministic on simulated time, is tests/identify_frf.rs's.
+//! (the move, the response, two trials), and the `ctl bode` after, lasts 4 s of the loop's
+//! time. The in-process twin of these steps, deterministic on simulated time, is
+//! tests/identify_frf.rs's.
 //!
 //! Run through `scripts/can-tests`, which builds the binaries and boots a VM with vcan where the
 //! kernel has no CAN.
@@ -37,6 +44,7 @@ use std::time::{Duration, Instant};
 
 use fracaxis::config::Config;
 use fracaxis::control::Gains;
+use fracaxis::identify::autotune::plant_band;
 
 #[path = "support/procs.rs"]
 mod procs;
@@ -120,7 +128,7 @@ fn after_word(line: &str, word: &str) -> f64 {
 
 #[test]
 #[ignore = "needs vcan0: run through scripts/with-vcan"]
-fn autotune_on_the_real_world_rotor_at_1ms_fits_the_shaft_confirms_writes_and_applies() {
+fn autotune_on_the_real_world_rotor_at_1ms_fits_the_shaft_notches_it_confirms_writes_and_applies() {
     let _g = serial();
     let jm = J - J_L;
     let fr = (K * (1.0 / jm + 1.0 / J_L)).sqrt() / TAU;
@@ -263,7 +271,94 @@ fn autotune_on_the_real_world_rotor_at_1ms_fits_the_shaft_confirms_writes_and_ap
     let running = Config::load(&rig.config).unwrap();
     assert!(gains_close(&running.controller.gains, &proposed));
     assert_eq!(running.controller.filter, written.controller.filter);
+
+    // The notch alone: the paper's gains back with it, live, and the plant band measured again.
+    let without = peak_sensitivity_csv(&rig.dir.join("tuned.d/response/bode.csv"));
+    let n = notches[0];
+    std::fs::write(
+        &rig.config,
+        format!(
+            "{source}\n[controller.filter]\nnotch = [{{ frequency = {}, depth = {}, width = {} }}]\n",
+            n.frequency,
+            n.depth_db,
+            n.width_hz()
+        ),
+    )
+    .unwrap();
+    let reload = Command::new(fracaxis_bin())
+        .args(["ctl", "--config"])
+        .arg(&rig.config)
+        .arg("reload")
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&reload.stdout).into_owned();
+    if !reload.status.success() || !said.contains("applied") {
+        rig.fail(&format!(
+            "ctl reload of the paper's gains with the notch: {reload:?}"
+        ));
+    }
+    let t0 = Instant::now();
+    let in_force = loop {
+        let st = rig.status();
+        if gains_close(&st.gains, &before) || t0.elapsed() > Duration::from_secs(10) {
+            break st;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    assert!(
+        gains_close(&in_force.gains, &before),
+        "{:?}",
+        in_force.gains
+    );
+    assert_eq!(in_force.filter, written.controller.filter);
+    let [lo, hi] = plant_band(0.001);
+    let bode_dir = rig.dir.join("notched");
+    let out = Command::new(fracaxis_bin())
+        .args(["ctl", "--config"])
+        .arg(&rig.config)
+        .args(["bode", "--excite", "torque", "--duration", "4", "--band"])
+        .arg(format!("{lo}:{hi}"))
+        .arg("--out")
+        .arg(&bode_dir)
+        .output()
+        .unwrap();
+    if !out.status.success() {
+        rig.fail(&format!("ctl bode with the notch: {out:?}"));
+    }
+    let with = peak_sensitivity_csv(&bode_dir.join("bode.csv"));
+    eprintln!(
+        "measured peak |S| over {lo:.2} … {hi:.2} rad/s under the paper's gains: {without:.4} without the notch, {with:.4} with it"
+    );
+    assert!(
+        with < without,
+        "the notch did not lower the measured M_s: {with} against {without}"
+    );
     assert!(rig.daemon.alive());
+}
+
+/// The largest measured |S| over the points of a bode.csv (`ctl bode`'s, `bode --record`'s)
+/// whose coherence is at least 0.95.
+fn peak_sensitivity_csv(path: &Path) -> f64 {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut lines = text.lines();
+    let head: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| {
+        head.iter()
+            .position(|h| *h == name)
+            .unwrap_or_else(|| panic!("no {name} in {}", path.display()))
+    };
+    let (s_db, coherence) = (col("s_db"), col("coherence"));
+    let peak = lines
+        .map(|l| {
+            l.split(',')
+                .map(|x| x.parse::<f64>().unwrap_or(f64::NAN))
+                .collect::<Vec<_>>()
+        })
+        .filter(|r| r[coherence] >= 0.95)
+        .map(|r| 10f64.powf(r[s_db] / 20.0))
+        .fold(f64::NAN, f64::max);
+    assert!(peak.is_finite(), "no coherent point in {}", path.display());
+    peak
 }
 
 fn written_text(p: &Path) -> String {
