@@ -14,7 +14,9 @@
 //!   gain gate on the continuous ideal) accepts.
 //!
 //! Each logarithm ranges over ±ln 10³ (the integral terms' over ±ln 10⁴), λ and μ over
-//! [0.05, 1.95].
+//! [0.05, 1.95]. [`optimise_at_orders`] holds PI^λD^μ's orders where they are given (a running
+//! loop's, which cannot change live) and searches its three gains only, by the same
+//! normalisation, the orders as given (not rounded).
 //!
 //! **The search.** Differential evolution, current-to-pbest/1/bin (p = 10 %, F dithered in
 //! [0.5, 0.8] per generation, CR = 0.9, bounce-back at the bounds), from a population seeded by a
@@ -131,16 +133,22 @@ impl LawKind {
                 // Orders on multiples of 1/20, so that Matignon's test (which the gain gate runs
                 // on the continuous ideal) applies: it needs a commensurate order 1/n, n ≤ 20.
                 let (lambda, mu) = ((x[3] * 20.0).round() / 20.0, (x[4] * 20.0).round() / 20.0);
-                Gains::PiLambdaDMu(PiLambdaDMuGains {
-                    kp: s.kp * x[0].exp(),
-                    kfi: s.kp * (s.ki / s.kp).powf(lambda) * x[1].exp(),
-                    kfd: s.kp * (s.kd / s.kp).powf(mu) * x[2].exp(),
-                    lambda,
-                    mu,
-                })
+                pilambdadmu_at(s, x, lambda, mu)
             }
         }
     }
+}
+
+/// PI^λD^μ's gains at the first three search variables `x` around the reference PID `s`, at the
+/// orders `lambda`, `mu` (module documentation: the normalisation).
+pub fn pilambdadmu_at(s: &PidGains, x: &[f64], lambda: f64, mu: f64) -> Gains {
+    Gains::PiLambdaDMu(PiLambdaDMuGains {
+        kp: s.kp * x[0].exp(),
+        kfi: s.kp * (s.ki / s.kp).powf(lambda) * x[1].exp(),
+        kfd: s.kp * (s.kd / s.kp).powf(mu) * x[2].exp(),
+        lambda,
+        mu,
+    })
 }
 
 /// What is minimised.
@@ -276,7 +284,7 @@ pub struct Outcome {
     pub law: LawKind,
     /// The best candidate found.
     pub best: Candidate,
-    /// Its search point.
+    /// Its search point (three variables where PI^λD^μ's orders were held).
     pub x: Vec<f64>,
     /// Candidates evaluated (cache hits not counted).
     pub evaluations: usize,
@@ -419,8 +427,65 @@ impl Rng {
     }
 }
 
+/// Where one search runs: a law's variables, their box and the gains at a point.
+#[derive(Debug, Clone, Copy)]
+struct Space {
+    law: LawKind,
+    /// PI^λD^μ's orders held at (λ, μ): only the three gains are searched.
+    orders: Option<(f64, f64)>,
+}
+
+impl Space {
+    fn dim(self) -> usize {
+        match self.orders {
+            Some(_) => 3,
+            None => self.law.dim(),
+        }
+    }
+
+    fn bounds(self) -> Vec<(f64, f64)> {
+        let mut b = self.law.bounds();
+        b.truncate(self.dim());
+        b
+    }
+
+    fn gains(self, s: &PidGains, x: &[f64]) -> Gains {
+        match self.orders {
+            Some((lambda, mu)) => pilambdadmu_at(s, x, lambda, mu),
+            None => self.law.gains(s, x),
+        }
+    }
+}
+
 /// The optimum of one law (module documentation).
 pub fn optimise(problem: &Problem, law: LawKind, search: &Search) -> Result<Outcome, CompareError> {
+    optimise_in(problem, Space { law, orders: None }, search)
+}
+
+/// PI^λD^μ's optimum with its orders held at `lambda` and `mu` (module documentation): what a
+/// running loop can take live.
+pub fn optimise_at_orders(
+    problem: &Problem,
+    lambda: f64,
+    mu: f64,
+    search: &Search,
+) -> Result<Outcome, CompareError> {
+    for (name, v) in [("λ", lambda), ("μ", mu)] {
+        if !(v.is_finite() && v > 0.0 && v < 2.0) {
+            return Err(CompareError::Problem(format!(
+                "PI^λD^μ's order {name} must lie in (0, 2), got {v}"
+            )));
+        }
+    }
+    let space = Space {
+        law: LawKind::PiLambdaDMu,
+        orders: Some((lambda, mu)),
+    };
+    optimise_in(problem, space, search)
+}
+
+fn optimise_in(problem: &Problem, space: Space, search: &Search) -> Result<Outcome, CompareError> {
+    let law = space.law;
     for (name, v) in [
         ("kp", problem.scale.kp),
         ("ki", problem.scale.ki),
@@ -443,7 +508,7 @@ pub fn optimise(problem: &Problem, law: LawKind, search: &Search) -> Result<Outc
     for r in 0..search.restarts {
         // Restart 0 is the seed itself; the others are spread by a golden-ratio multiple.
         let seed = search.seed ^ (r as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
-        let (x, c) = evolve_and_polish(&mut ev, law, search, seed)?;
+        let (x, c) = evolve_and_polish(&mut ev, space, search, seed)?;
         restarts.push(c.feasible().then_some(c.value));
         if best.as_ref().is_none_or(|(_, b)| c.better_than(b)) {
             best = Some((x, c));
@@ -463,20 +528,21 @@ pub fn optimise(problem: &Problem, law: LawKind, search: &Search) -> Result<Outc
 /// One run of differential evolution from `seed`, then its polish: the best point and candidate.
 fn evolve_and_polish(
     ev: &mut Evaluator,
-    law: LawKind,
+    space: Space,
     search: &Search,
     seed: u64,
 ) -> Result<(Vec<f64>, Candidate), CompareError> {
     let problem = ev.problem;
-    let bounds = law.bounds();
-    let dim = law.dim();
+    let bounds = space.bounds();
+    let dim = space.dim();
     let np = (search.population_per_dim * dim).max(8);
-    let mut rng = Rng(seed ^ (law as u64).wrapping_mul(0xA076_1D64_78BD_642F));
+    let mut rng = Rng(seed ^ (space.law as u64).wrapping_mul(0xA076_1D64_78BD_642F));
     let s = problem.scale;
     let to_gains =
-        |xs: &[Vec<f64>]| -> Vec<Gains> { xs.iter().map(|x| law.gains(&s, x)).collect() };
+        |xs: &[Vec<f64>]| -> Vec<Gains> { xs.iter().map(|x| space.gains(&s, x)).collect() };
 
-    // The reference point (λ = μ = 1 for PI^λD^μ: the reference PID) and uniform draws.
+    // The reference point (λ = μ = 1 for PI^λD^μ: the reference PID; with its orders held, the
+    // reference PID's gains carried to them) and uniform draws.
     let mut pop: Vec<Vec<f64>> = Vec::with_capacity(np);
     pop.push(
         bounds
@@ -556,7 +622,7 @@ fn evolve_and_polish(
 
     // Polish: Nelder–Mead, then once more from where it stopped with a smaller simplex.
     for step in [0.05, 0.01] {
-        let (nx, nc) = nelder_mead(ev, law, &bounds, &x, step, search.polish_evals)?;
+        let (nx, nc) = nelder_mead(ev, space, &bounds, &x, step, search.polish_evals)?;
         if nc.better_than(&best) {
             x = nx;
             best = nc;
@@ -568,7 +634,7 @@ fn evolve_and_polish(
 /// Nelder–Mead (standard coefficients) on the extreme-barrier rank, inside the box.
 fn nelder_mead(
     ev: &mut Evaluator,
-    law: LawKind,
+    space: Space,
     bounds: &[(f64, f64)],
     x0: &[f64],
     step: f64,
@@ -585,7 +651,7 @@ fn nelder_mead(
     let evals = std::cell::Cell::new(0usize);
     let eval = |ev: &mut Evaluator, x: &[f64]| -> Result<Candidate, CompareError> {
         evals.set(evals.get() + 1);
-        Ok(ev.evaluate(&[law.gains(&s, x)])?.remove(0))
+        Ok(ev.evaluate(&[space.gains(&s, x)])?.remove(0))
     };
     let mut simplex: Vec<(Vec<f64>, Candidate)> = Vec::with_capacity(dim + 1);
     let c0 = eval(ev, x0)?;

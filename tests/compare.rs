@@ -1,12 +1,16 @@
-//! `fracaxis compare` on the paper's axis: the search's PID optimum against an exhaustive grid of
-//! the PID's three gains, and the written configurations re-simulated by `fracaxis sim`.
+//! `fracaxis compare` on the paper's axis: the search's PID optimum, and its PI^λD^μ optimum at
+//! held orders (`ctl autotune` on a PI^λD^μ axis), each against an exhaustive grid of the three
+//! gains, and the written configurations re-simulated by `fracaxis sim`.
 
 use std::path::PathBuf;
 use std::process::Command;
 
-use fracaxis::compare::{optimise, Evaluator, LawKind, Limits, Objective, Problem, Search};
+use fracaxis::compare::{
+    optimise, optimise_at_orders, pilambdadmu_at, Evaluator, LawKind, Limits, Objective, Problem,
+    Search,
+};
 use fracaxis::config::Config;
-use fracaxis::control::{Gains, PidGains, SampledLoop};
+use fracaxis::control::{Gains, SampledLoop};
 use fracaxis::sim::{simulate, SimSpec};
 
 fn preset(name: &str) -> PathBuf {
@@ -39,16 +43,30 @@ fn paper_problem() -> (Problem, f64) {
     (problem, own.e_max)
 }
 
-/// An exhaustive grid of the PID's log-gains (21 values each) over a box around the paper's PID
-/// — K_p/K_p⁰ in [1, 40], K_i/K_i⁰ in [1, 3000], K_d/K_d⁰ in [0.3, 8] — then finer grids (7
-/// values over the best point's two neighbouring cells, each level a third of the last) around
-/// its best point. Returns the optimum, its gains, the points evaluated and whether the first
-/// grid's best lay inside its box (not on an edge).
-fn grid_optimum(problem: &Problem) -> (f64, PidGains, usize, bool) {
+/// The box of [`grid_optimum`] for the PID: K_p/K_p⁰ in [1, 40], K_i/K_i⁰ in [1, 3000],
+/// K_d/K_d⁰ in [0.3, 8], as logarithms.
+fn pid_box() -> [(f64, f64); 3] {
+    [
+        (0.0, 40f64.ln()),
+        (0.0, 3000f64.ln()),
+        (0.3f64.ln(), 8f64.ln()),
+    ]
+}
+
+/// An exhaustive grid of three log-gains (21 values each over `start`; `gains_at` makes a law's
+/// gains of them), then finer grids (7 values over the best point's two neighbouring cells, each
+/// level a third of the last) around its best point, within the search's box. Returns the
+/// optimum, its gains, the points evaluated and whether the first grid's best lay inside
+/// `start` (not on an edge).
+fn grid_optimum(
+    problem: &Problem,
+    start: [(f64, f64); 3],
+    gains_at: &dyn Fn(&[f64]) -> Gains,
+) -> (f64, Gains, usize, bool) {
     let mut ev = Evaluator::new(problem);
     let bounds = LawKind::Pid.bounds();
-    let mut lo: Vec<f64> = vec![0.0, 0.0, 0.3f64.ln()];
-    let mut hi: Vec<f64> = vec![40f64.ln(), 3000f64.ln(), 8f64.ln()];
+    let mut lo: Vec<f64> = start.iter().map(|b| b.0).collect();
+    let mut hi: Vec<f64> = start.iter().map(|b| b.1).collect();
     let mut n = 21;
     let mut best: Option<(f64, Vec<f64>)> = None;
     let mut points = 0;
@@ -69,10 +87,7 @@ fn grid_optimum(problem: &Problem) -> (f64, PidGains, usize, bool) {
             }
         }
         points += xs.len();
-        let gains: Vec<Gains> = xs
-            .iter()
-            .map(|x| LawKind::Pid.gains(&problem.scale, x))
-            .collect();
+        let gains: Vec<Gains> = xs.iter().map(|x| gains_at(x)).collect();
         for (x, c) in xs.iter().zip(ev.evaluate(&gains).unwrap()) {
             if c.feasible() && best.as_ref().is_none_or(|(v, _)| c.value < *v) {
                 best = Some((c.value, x.clone()));
@@ -90,17 +105,16 @@ fn grid_optimum(problem: &Problem) -> (f64, PidGains, usize, bool) {
         n = 7;
     }
     let (v, x) = best.unwrap();
-    let Gains::Pid(g) = LawKind::Pid.gains(&problem.scale, &x) else {
-        unreachable!()
-    };
-    (v, g, points, interior)
+    (v, gains_at(&x), points, interior)
 }
 
 #[test]
 fn the_searched_pid_comes_within_1_percent_of_the_grid_optimum_and_beats_the_issues_figure() {
     let (problem, paper_e_max) = paper_problem();
     let found = optimise(&problem, LawKind::Pid, &Search::default()).unwrap();
-    let (grid, grid_gains, points, interior) = grid_optimum(&problem);
+    let (grid, grid_gains, points, interior) = grid_optimum(&problem, pid_box(), &|x| {
+        LawKind::Pid.gains(&problem.scale, x)
+    });
     assert!(
         interior,
         "the grid's box must hold its optimum: {grid_gains:?}"
@@ -137,6 +151,55 @@ fn the_searched_pid_comes_within_1_percent_of_the_grid_optimum_and_beats_the_iss
         .report();
     assert!(report.stable && report.ms <= 1.6 + 1e-12, "{report:?}");
     assert!(b.metrics.m_max <= problem.limits.m_max && b.metrics.e_c <= problem.limits.e_c);
+}
+
+/// PI^λD^μ with its orders held (λ = 0.8, μ = 0.9): the search over the three gains keeps the
+/// orders exactly and is not beaten by more than 1 % by an exhaustive grid over the search's
+/// whole box of those gains at those orders (a grid around the paper's PID ends in a worse
+/// local optimum: this law's best K_p lies at the box's floor).
+#[test]
+fn the_search_at_held_orders_keeps_them_and_is_not_beaten_by_a_grid_of_its_box() {
+    let (problem, _) = paper_problem();
+    let (lambda, mu) = (0.8, 0.9);
+    let found = optimise_at_orders(&problem, lambda, mu, &Search::default()).unwrap();
+    let b = &found.best;
+    let Gains::PiLambdaDMu(g) = b.gains else {
+        panic!("{:?}", b.gains)
+    };
+    assert_eq!((g.lambda, g.mu), (lambda, mu));
+    assert_eq!(found.x.len(), 3);
+    assert!(b.feasible());
+    let at = |x: &[f64]| pilambdadmu_at(&problem.scale, x, lambda, mu);
+    let whole = LawKind::PiLambdaDMu.bounds();
+    let (grid, grid_gains, points, _) = grid_optimum(&problem, [whole[0], whole[1], whole[2]], &at);
+    eprintln!(
+        "search: e_max {:.6} {:?}; grid: {grid:.6} {grid_gains:?} ({points} points)",
+        b.value, b.gains
+    );
+    assert!(b.value <= 1.01 * grid, "search {} grid {grid}", b.value);
+    // Its figures, re-simulated and re-analysed outside the search's evaluator.
+    let mut spec = problem.spec.clone();
+    spec.controller.gains = b.gains;
+    let m = simulate(&spec, false).unwrap().metrics;
+    // (The search simulates in batches: the same arithmetic in another order.)
+    assert!(
+        (m.e_max - b.value).abs() <= 1e-9 * b.value,
+        "{} vs {}",
+        m.e_max,
+        b.value
+    );
+    // On a limit, as the optimum is: within rounding of it.
+    let l = problem.limits;
+    assert!(
+        m.m_max <= l.m_max * (1.0 + 1e-9) && m.e_c <= l.e_c * (1.0 + 1e-9),
+        "{m:?} against {l:?}"
+    );
+    let c = &problem.spec.controller;
+    let report = SampledLoop::new(&b.gains, &problem.spec.plant, c.period, c.memory, 0)
+        .unwrap()
+        .report();
+    assert!(report.stable && report.ms <= 1.6 + 1e-12, "{report:?}");
+    assert!(optimise_at_orders(&problem, 2.0, mu, &Search::default()).is_err());
 }
 
 #[test]

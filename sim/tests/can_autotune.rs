@@ -34,6 +34,9 @@
 //! time. The in-process twin of these steps, deterministic on simulated time, is
 //! tests/identify_frf.rs's.
 //!
+//! A second test tunes a PI^λD^μ axis at its running orders (λ and μ change only by a restart):
+//! plumbing on the ideal rotor, said in its doc.
+//!
 //! Run through `scripts/can-tests`, which builds the binaries and boots a VM with vcan where the
 //! kernel has no CAN.
 
@@ -135,14 +138,7 @@ fn autotune_on_the_real_world_rotor_at_1ms_fits_the_shaft_notches_it_confirms_wr
     let effective = DELAY + 1.0 / (TAU * CURRENT_HZ);
     let dir = rig::fresh_dir();
     let text = config(&dir);
-    let sync_timeout = (HB_MS * HB_FACTOR).to_string();
-    let mut rig = Rig::spawn(
-        dir,
-        &text,
-        &[1],
-        &["--sync-timeout-ms", &sync_timeout, "--lockstep"],
-    );
-    rig.wait_state("holding", procs::PROCESS_START);
+    let mut rig = holding(dir, &text);
     eprintln!(
         "holding {:.1} s after the rotor started",
         rig.rotor_started.elapsed().as_secs_f64()
@@ -158,26 +154,7 @@ fn autotune_on_the_real_world_rotor_at_1ms_fits_the_shaft_notches_it_confirms_wr
     let out_file = rig.dir.join("tuned.toml");
     // Text output, for people (printed: the transcript of docs/tuning.md); its figures are
     // checked from the file it writes, whose header and tables carry them.
-    let t0 = Instant::now();
-    let out = Command::new(fracaxis_bin())
-        .args(["ctl", "--config"])
-        .arg(&rig.config)
-        .args(["autotune", "--duration", "4", "--apply", "--out"])
-        .arg(&out_file)
-        .output()
-        .unwrap();
-    let text = String::from_utf8_lossy(&out.stdout).into_owned();
-    eprintln!(
-        "--- ctl autotune --duration 4 --apply ({:.1} s) ---\n{text}---",
-        t0.elapsed().as_secs_f64()
-    );
-    if !out.status.success() {
-        rig.fail(&format!("ctl autotune --apply: {out:?}"));
-    }
-    assert!(
-        text.contains("confirmed: PM and M_s within ±10 %"),
-        "{text}"
-    );
+    let text = autotune(&rig, &["--duration", "4", "--apply"], &out_file);
     assert!(text.contains("8 applied"), "{text}");
 
     // The fit, from the file written: the shaft and the delay against the rotor's own figures.
@@ -334,6 +311,101 @@ fn autotune_on_the_real_world_rotor_at_1ms_fits_the_shaft_notches_it_confirms_wr
         "the notch did not lower the measured M_s: {with} against {without}"
     );
     assert!(rig.daemon.alive());
+}
+
+/// `ctl autotune` on a PI^λD^μ axis: config/pid.toml's ideal rotor at 6 ms with the law
+/// PI^λD^μ at λ = 0.8, μ = 0.9 (the paper's PID carried to those orders), `--model rigid`:
+/// compare's search over K_p, K_fi, K_fd at the running orders (they change only by a restart),
+/// the proposed gains trialled at them, confirmed and written with them. On the ideal rotor the
+/// model is the rotor, so the confirmation is plumbing — a fractional law's gains searched,
+/// trialled and written at held orders — not a check of control.
+#[test]
+#[ignore = "needs vcan0: run through scripts/with-vcan"]
+fn autotune_of_a_pilambdadmu_axis_searches_at_its_running_orders() {
+    let _g = serial();
+    let dir = rig::fresh_dir();
+    let pid = rig::config_text(&dir, "pid.toml", "", "", "");
+    let text: String = pid
+        .lines()
+        .map(|l| {
+            if l.starts_with("law = \"pid\"") {
+                "law = \"pilambdadmu\"".to_string()
+            } else if l.starts_with("ki = ") {
+                "kfi = 0.0109\nlambda = 0.8".to_string()
+            } else if l.starts_with("kd = ") {
+                "kfd = 0.0427\nmu = 0.9".to_string()
+            } else {
+                l.to_string()
+            }
+        })
+        .map(|l| format!("{l}\n"))
+        .collect();
+    assert_ne!(text, pid, "pid.toml's [controller] lines");
+    let mut rig = holding(dir, &text);
+    let before = rig.status().gains;
+    assert_eq!(before.law_name(), "pilambdadmu");
+    let out_file = rig.dir.join("tuned.toml");
+    let said = autotune(&rig, &["--model", "rigid", "--duration", "4"], &out_file);
+    assert!(
+        said.contains("at the running orders λ = 0.8, μ = 0.9"),
+        "{said}"
+    );
+    let written = Config::load(&out_file).unwrap();
+    let Gains::PiLambdaDMu(g) = written.controller.gains else {
+        panic!("{:?}", written.controller.gains)
+    };
+    assert_eq!((g.lambda, g.mu), (0.8, 0.9));
+    assert!(
+        !gains_close(&written.controller.gains, &before),
+        "autotune proposed the running gains"
+    );
+    // Nothing applied: the running gains are still the file's.
+    assert!(gains_close(&rig.status().gains, &before));
+    assert!(rig.daemon.alive());
+}
+
+/// The lockstep rotor (node 1) and the daemon on `text` in `dir`, once the daemon holds.
+fn holding(dir: std::path::PathBuf, text: &str) -> Rig {
+    let sync_timeout = (HB_MS * HB_FACTOR).to_string();
+    let mut rig = Rig::spawn(
+        dir,
+        text,
+        &[1],
+        &["--sync-timeout-ms", &sync_timeout, "--lockstep"],
+    );
+    rig.wait_state("holding", procs::PROCESS_START);
+    rig
+}
+
+/// `fracaxis ctl --config RUNNING autotune ARGS --out OUT` against the rig's daemon: its text
+/// output, printed; the rig fails unless it succeeds and says the prediction was confirmed.
+fn autotune(rig: &Rig, args: &[&str], out_file: &Path) -> String {
+    let t0 = Instant::now();
+    let out = Command::new(fracaxis_bin())
+        .args(["ctl", "--config"])
+        .arg(&rig.config)
+        .arg("autotune")
+        .args(args)
+        .arg("--out")
+        .arg(out_file)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
+    eprintln!(
+        "--- ctl autotune {} ({:.1} s) ---\n{text}---",
+        args.join(" "),
+        t0.elapsed().as_secs_f64()
+    );
+    if !out.status.success() {
+        rig.fail(&format!("ctl autotune {}: {out:?}", args.join(" ")));
+    }
+    if !text.contains("confirmed: PM and M_s within ±10 %") {
+        rig.fail(&format!(
+            "ctl autotune {}: not confirmed:\n{text}",
+            args.join(" ")
+        ));
+    }
+    text
 }
 
 /// The largest measured |S| over the points of a bode.csv (`ctl bode`'s, `bode --record`'s)

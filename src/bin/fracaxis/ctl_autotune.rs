@@ -21,13 +21,15 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use fracaxis::axis::excitation::{Excite, IdentifyPlan, DEFAULT_DURATION};
-use fracaxis::compare::{optimise, LawKind, Limits, Objective, Problem, Search};
+use fracaxis::compare::{
+    optimise, optimise_at_orders, LawKind, Limits, Objective, Problem, Search,
+};
 use fracaxis::config::Config;
 use fracaxis::control::design::{design_pid, DesignSpec};
 use fracaxis::control::filter::FilterSpec;
 use fracaxis::control::sampled::torque_delay;
 use fracaxis::control::tuning::tune;
-use fracaxis::control::{Criterion, Gains, LoopTiming, SampledLoop, TuneSpec};
+use fracaxis::control::{Criterion, Gains, LoopTiming, PidGains, SampledLoop, TuneSpec};
 use fracaxis::daemon::protocol::Request;
 use fracaxis::daemon::reload::gain_gate;
 use fracaxis::frf::{measure_reading, Excitation, Reading};
@@ -80,7 +82,8 @@ const RELOAD_WAIT: Duration = Duration::from_secs(120);
 ///    [safety].max_sensitivity, and whose C_H and C_L the gate admits: `design`'s PID; piidd:
 ///    the ρ rule's C_H from it); with best, `fracaxis compare`'s search for the running law
 ///    under --limit (m_max, e_c, ms; defaults +5 %, +5 %, [safety].max_sensitivity), objective
-///    e_max. The filter designed with is the running [controller.filter] and, for a fitted
+///    e_max; with pilambdadmu (or best on a PI^λD^μ axis) that search over K_p, K_fi, K_fd, λ
+///    and μ held at the running orders, from the running gains. The filter designed with is the running [controller.filter] and, for a fitted
 ///    resonance, `design`'s notch for it (centre f_r, as deep as the resonance lifts the plant,
 ///    4ζ_r f_r wide; none where the running filter already covers f_r or holds 4 notches, or
 ///    with --no-notch): the gains, the gate, the measurement and FILE all have it;
@@ -110,15 +113,16 @@ const RELOAD_WAIT: Duration = Duration::from_secs(120);
 /// rigid axis, or a period too long for the response to show anything).
 ///
 /// The daemon changes laws only by a restart (and PI^λD^μ's orders likewise), and what cannot
-/// run cannot be measured: --law must be the running law (pid or piidd); best searches the
-/// running law only. Files with [[axis]] tables are refused (their gains live in the axis tables).
+/// run cannot be measured: --law must be the running law; best searches the running law only;
+/// pilambdadmu (design has no rule for it) is compare's search over K_p, K_fi, K_fd with λ and
+/// μ held at the running orders. Files with [[axis]] tables are refused (their gains live in the axis tables).
 #[derive(clap::Args, Debug)]
 #[command(
     after_help = "Examples:\n  fracaxis ctl --config /etc/fracaxis/fracaxis.toml autotune\n  fracaxis ctl --config /etc/fracaxis/fracaxis.toml autotune --limit ms=1.4 --out tuned.toml\n  fracaxis ctl --config /etc/fracaxis/fracaxis.toml autotune --law best --limit m_max=+5% --apply\n  fracaxis ctl --config /etc/fracaxis/fracaxis.toml autotune --model rigid   (no response measured: J and B only)\n  fracaxis ctl --config axis-1ms.toml autotune --duration 4 --band 250:1500"
 )]
 pub struct AutotuneArgs {
-    /// pid, piidd (the design rule), best (compare's search), or pilambdadmu (refused: see
-    /// above); default: the running law.
+    /// pid, piidd (the design rule), best (compare's search), or pilambdadmu (compare's search
+    /// at the running orders); default: the running law.
     #[arg(long, value_name = "LAW", value_parser = ["pid", "piidd", "pilambdadmu", "best"])]
     law: Option<String>,
     /// A limit NAME=VALUE[%]: ms for the design rule; m_max, e_c, ms for best (% relative to
@@ -173,12 +177,6 @@ pub fn method_for(law: Option<&str>, running: &Gains) -> Result<Method, String> 
              and {what}: run the law first (set it in the file and restart the daemon), then autotune"
         )
     };
-    if name == "pilambdadmu" || (name == "best" && running.law_name() == "pilambdadmu") {
-        return Err(not_live(
-            "the daemon changes PI^λD^μ's orders only by a restart (design proposes no PI^λD^μ; \
-             compare's optimum moves λ and μ): tune it offline with `fracaxis compare`",
-        ));
-    }
     if name != "best" && name != running.law_name() {
         return Err(not_live(&format!(
             "the daemon runs {} and changes laws only by a restart, so --law {name} cannot be \
@@ -190,7 +188,9 @@ pub fn method_for(law: Option<&str>, running: &Gains) -> Result<Method, String> 
         ("pid", _) => Method::DesignPid,
         ("piidd", _) => Method::DesignPiidd,
         (_, Gains::Pid(_)) => Method::Compare(LawKind::Pid),
-        _ => Method::Compare(LawKind::Piidd),
+        (_, Gains::Piidd(_)) => Method::Compare(LawKind::Piidd),
+        // design has no PI^λD^μ rule: compare's search, the running orders held.
+        (_, Gains::PiLambdaDMu(_)) => Method::Compare(LawKind::PiLambdaDMu),
     })
 }
 
@@ -338,6 +338,13 @@ pub fn propose(
             };
             let scale = match (running, &c.tune) {
                 (Gains::Pid(g), _) => *g,
+                // The PID whose gains, carried to the running orders, are the running ones:
+                // the search's reference point is then the running loop.
+                (Gains::PiLambdaDMu(g), _) => PidGains {
+                    kp: g.kp,
+                    ki: g.kp * (g.kfi / g.kp).powf(1.0 / g.lambda),
+                    kd: g.kp * (g.kfd / g.kp).powf(1.0 / g.mu),
+                },
                 (_, Some(t)) => t.pid,
                 _ => {
                     let d = design_pid(
@@ -360,7 +367,20 @@ pub fn propose(
                 objective: Objective::EMax,
                 scale,
             };
-            let out = optimise(&problem, law, &Search::default())?;
+            let (out, held) = match running {
+                Gains::PiLambdaDMu(g) => (
+                    optimise_at_orders(&problem, g.lambda, g.mu, &Search::default())?,
+                    format!(
+                        " at the running orders λ = {}, μ = {} (the law and its orders change \
+                         only by a restart: the only ones that can be measured live)",
+                        g.lambda, g.mu
+                    ),
+                ),
+                _ => (
+                    optimise(&problem, law, &Search::default())?,
+                    " (the running law: the only one that can be measured live)".into(),
+                ),
+            };
             if !out.best.feasible() {
                 return Err(format!(
                     "compare found no {} within the limits (M_max ≤ {:.5} N·m, E_c ≤ {:.5} N²m²s, \
@@ -375,8 +395,8 @@ pub fn propose(
             Ok(Proposal {
                 gains: out.best.gains,
                 how: format!(
-                    "compare's search for {} (the running law: the only one that can be measured \
-                     live), e_max {:.5} rad under M_max ≤ {:.5} N·m, E_c ≤ {:.5} N²m²s, M_s ≤ {:.3}",
+                    "compare's search for {}{held}, e_max {:.5} rad under M_max ≤ {:.5} N·m, \
+                     E_c ≤ {:.5} N²m²s, M_s ≤ {:.3}",
                     law.label(),
                     out.best.metrics.e_max,
                     lim.m_max,
@@ -1104,7 +1124,6 @@ fn same_file(a: &Path, b: &Path) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use fracaxis::control::PidGains;
 
     const PID: Gains = Gains::Pid(PidGains {
         kp: 0.25,
@@ -1123,7 +1142,22 @@ mod tests {
         let e = method_for(Some("piidd"), &PID).unwrap_err();
         assert!(e.contains("runs pid") && e.contains("restart"), "{e}");
         let e = method_for(Some("pilambdadmu"), &PID).unwrap_err();
-        assert!(e.contains("orders"), "{e}");
+        assert!(e.contains("runs pid") && e.contains("restart"), "{e}");
+        let frac = Gains::PiLambdaDMu(fracaxis::control::PiLambdaDMuGains {
+            kp: 0.25,
+            kfi: 0.02,
+            kfd: 0.05,
+            lambda: 0.5,
+            mu: 0.7,
+        });
+        for law in [None, Some("pilambdadmu"), Some("best")] {
+            assert_eq!(
+                method_for(law, &frac),
+                Ok(Method::Compare(LawKind::PiLambdaDMu)),
+                "{law:?}"
+            );
+        }
+        assert!(method_for(Some("pid"), &frac).is_err());
     }
 
     #[test]

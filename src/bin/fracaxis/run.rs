@@ -61,8 +61,9 @@ ctl`); each move is recorded in `[daemon].records`. The gain gate admits a gain 
 at every SIGHUP only if the continuous loop is stable (Matignon), the loop as it runs is stable \
 (the sampled loop: ZOH plant, the law's discretisation and memory, `[controller].period`, \
 `[drive].torque_apply`) and its peak sensitivity M_s ≤ `[safety].max_sensitivity` — what \
-`fracaxis stability` reports. SIGHUP re-reads FILE and hands new gains to the loop if the file \
-is valid and the gate admits them; otherwise the old gains stay and the log says why.
+`fracaxis stability` reports. SIGHUP re-reads FILE and hands new gains, with \
+`[controller.filter]`, to the loop if the file is valid, no other key changed and the gate \
+admits them with that filter; otherwise the old gains stay and the log says why.
 
 SIGTERM or SIGINT: a moving axis is braked to a stop on its host-side ramp ([trajectory].accel) \
 under its law; then torque 0 with Quick stop, Disable voltage, the drive's consumer of the host \
