@@ -233,18 +233,7 @@ pub fn excitation_frequencies(
     reading: &Reading,
 ) -> Result<(Vec<f64>, f64), FrfError> {
     let plant = config.plant.ok_or(SampledError::NoPlant)?;
-    let limits = IdentifyLimits {
-        plant,
-        period: config.controller.period,
-        torque_limit: config
-            .controller
-            .torque_limit
-            .map_or(config.drive.rated_torque, |l| {
-                l.min(config.drive.rated_torque)
-            }),
-        max_speed: config.safety.max_speed,
-        following_error_limit: config.safety.following_error_limit,
-    };
+    let limits = IdentifyLimits::of_config(config, plant);
     let spec = IdentifySpec {
         duration: Some(duration),
         excite: Some(reading.excite),

@@ -60,13 +60,7 @@ fn discrete_plant(j: f64, b: f64, ts: f64, d: u32, w: f64) -> Complex64 {
 }
 
 fn identify_plan(c: &Config) -> fracaxis::trajectory::Multisine {
-    let limits = IdentifyLimits {
-        plant: c.plant.unwrap(),
-        period: c.controller.period,
-        torque_limit: c.drive.rated_torque,
-        max_speed: c.safety.max_speed,
-        following_error_limit: c.safety.following_error_limit,
-    };
+    let limits = IdentifyLimits::of_config(c, c.plant.unwrap());
     plan(&c.controller.gains, &limits, &IdentifySpec::default())
         .unwrap()
         .0
@@ -88,15 +82,7 @@ fn rig_record(c: &Config, rotor: RotorSection) -> Excitation {
         id: 7,
         record_samples: 0,
     }));
-    let mut rec = Excitation::default();
-    let limit = (reference.duration() / c.controller.period) as usize + 100;
-    for s in r.samples_of_move(7, limit) {
-        rec.t.push(s.t);
-        rec.reference.push(s.reference);
-        rec.theta.push(s.position);
-        rec.torque.push(s.torque);
-    }
-    rec
+    r.excitation_of_move(7, reference.duration())
 }
 
 fn rotor(j: f64, b: f64) -> RotorSection {
@@ -472,13 +458,7 @@ fn cli_text_json_and_no_excitation() {
 
 /// The torque excitation's plan for `c` (`ctl bode --excite torque`'s default amplitude).
 fn torque_plan(c: &Config) -> (fracaxis::trajectory::Multisine, IdentifyPlan) {
-    let limits = IdentifyLimits {
-        plant: c.plant.unwrap(),
-        period: c.controller.period,
-        torque_limit: c.drive.rated_torque,
-        max_speed: c.safety.max_speed,
-        following_error_limit: c.safety.following_error_limit,
-    };
+    let limits = IdentifyLimits::of_config(c, c.plant.unwrap());
     let spec = IdentifySpec {
         excite: Some(Excite::Torque),
         ..Default::default()
@@ -507,14 +487,7 @@ fn rig_torque_record(c: &Config, rotor: RotorSection) -> Excitation {
         id: 9,
         record_samples: 0,
     }));
-    let mut rec = Excitation::default();
-    let limit = (torque.duration() / c.controller.period) as usize + 100;
-    for s in r.samples_of_move(9, limit) {
-        rec.t.push(s.t);
-        rec.reference.push(s.reference);
-        rec.theta.push(s.position);
-        rec.torque.push(s.torque);
-    }
+    let rec = r.excitation_of_move(9, torque.duration());
     // One sample per cycle of the excitation and the holding one that ends the move, as the
     // daemon's record has them; the reference held throughout.
     let n = (torque.duration() / c.controller.period).round() as usize;

@@ -24,7 +24,7 @@ use std::f64::consts::TAU;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use fracaxis::axis::excitation::{plan_any, plan_torque, Excite, IdentifyLimits, IdentifySpec};
+use fracaxis::axis::excitation::{plan_any, Excite, IdentifyLimits, IdentifySpec};
 use fracaxis::axis::AxisRequest;
 use fracaxis::config::Config;
 use fracaxis::control::design::{design_pid, DesignSpec};
@@ -69,39 +69,7 @@ fn rotor_truth(c: &Config) -> (f64, f64, f64) {
 
 /// `ctl bode --excite torque --band …`'s run on the rig: the record as the daemon writes it.
 fn rig_torque_record(c: &Config) -> Excitation {
-    let mut r = rig::rig(c, FaultInjection::default(), f64::INFINITY);
-    assert!(r.run_until(200, rig::is_enabled).0);
-    for _ in 0..20 {
-        r.step();
-    }
-    let limits = IdentifyLimits {
-        plant: c.plant.unwrap(),
-        period: c.controller.period,
-        torque_limit: c.drive.rated_torque,
-        max_speed: c.safety.max_speed,
-        following_error_limit: c.safety.following_error_limit,
-    };
-    let spec = IdentifySpec {
-        excite: Some(Excite::Torque),
-        band: Some(BAND),
-        duration: Some(DURATION),
-        ..Default::default()
-    };
-    let (torque, _) = plan_torque(&c.controller.gains, &limits, &spec).unwrap();
-    assert!(r.requests.push(AxisRequest::ExciteTorque {
-        torque,
-        id: 11,
-        record_samples: 0,
-    }));
-    let mut rec = Excitation::default();
-    let limit = (torque.duration() / c.controller.period) as usize + 100;
-    for s in r.samples_of_move(11, limit) {
-        rec.t.push(s.t);
-        rec.reference.push(s.reference);
-        rec.theta.push(s.position);
-        rec.torque.push(s.torque);
-    }
-    rec
+    excited_record(c, Excite::Torque, Some(BAND), DURATION)
 }
 
 const READING: Reading = Reading {
@@ -336,25 +304,19 @@ fn the_real_world_rotors_resonance_delay_and_notch() {
 /// passes `--duration`).
 const AUTOTUNE_DURATION: f64 = 4.0;
 
-/// One excitation of `excite` planned for `gains` (within the running file's limits, as the
-/// daemon plans it) on a rig of `c`, recorded as the daemon records it.
-fn excited_record(c: &Config, excite: Excite, band: Option<[f64; 2]>) -> Excitation {
+/// One excitation of `excite` over `band` for `duration` s, planned for `c`'s gains (within its
+/// limits, as the daemon plans it) on a rig of `c`, recorded as the daemon records it.
+fn excited_record(c: &Config, excite: Excite, band: Option<[f64; 2]>, duration: f64) -> Excitation {
     let mut r = rig::rig(c, FaultInjection::default(), f64::INFINITY);
     assert!(r.run_until(200, rig::is_enabled).0);
     for _ in 0..20 {
         r.step();
     }
-    let limits = IdentifyLimits {
-        plant: c.plant.unwrap(),
-        period: c.controller.period,
-        torque_limit: c.drive.rated_torque,
-        max_speed: c.safety.max_speed,
-        following_error_limit: c.safety.following_error_limit,
-    };
+    let limits = IdentifyLimits::of_config(c, c.plant.unwrap());
     let spec = IdentifySpec {
         excite: Some(excite),
         band,
-        duration: Some(AUTOTUNE_DURATION),
+        duration: Some(duration),
         ..Default::default()
     };
     let (multisine, plan) = plan_any(&c.controller.gains, &limits, &spec).unwrap();
@@ -375,15 +337,7 @@ fn excited_record(c: &Config, excite: Excite, band: Option<[f64; 2]>) -> Excitat
         },
     };
     assert!(r.requests.push(request));
-    let mut rec = Excitation::default();
-    let limit = (multisine.duration() / c.controller.period) as usize + 100;
-    for s in r.samples_of_move(21, limit) {
-        rec.t.push(s.t);
-        rec.reference.push(s.reference);
-        rec.theta.push(s.position);
-        rec.torque.push(s.torque);
-    }
-    rec
+    r.excitation_of_move(21, multisine.duration())
 }
 
 /// `ctl autotune --model two-mass`'s computational steps on config/real-world.toml's rotor at
@@ -413,7 +367,7 @@ fn autotunes_steps_on_the_real_world_rotor_confirm_the_prediction_of_the_fitted_
     let ts = c.controller.period;
 
     // 1. Identification move under the running gains; J, B.
-    let mv = excited_record(&c, Excite::Reference, None);
+    let mv = excited_record(&c, Excite::Reference, None, AUTOTUNE_DURATION);
     let record = fracaxis::identify::Record {
         t: mv.t.clone(),
         theta: mv.theta.clone(),
@@ -424,7 +378,7 @@ fn autotunes_steps_on_the_real_world_rotor_confirm_the_prediction_of_the_fitted_
 
     // 1b. The response under a torque excitation over the plant band.
     let band = plant_band(ts);
-    let tq = excited_record(&c, Excite::Torque, Some(band));
+    let tq = excited_record(&c, Excite::Torque, Some(band), AUTOTUNE_DURATION);
     let reading = Reading {
         excite: Excite::Torque,
         band: Some(band),
@@ -497,7 +451,7 @@ fn autotunes_steps_on_the_real_world_rotor_confirm_the_prediction_of_the_fitted_
     let parts: Vec<_> = bands
         .iter()
         .map(|&b| {
-            let rec = excited_record(&trial, Excite::Torque, Some(b));
+            let rec = excited_record(&trial, Excite::Torque, Some(b), AUTOTUNE_DURATION);
             let m = measure_reading(
                 &proposed,
                 &rec,

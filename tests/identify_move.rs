@@ -26,13 +26,7 @@ fn identification_record(rotor: RotorSection, amplitude: Option<f64>) -> Record 
     for _ in 0..20 {
         r.step();
     }
-    let limits = IdentifyLimits {
-        plant,
-        period: c.controller.period,
-        torque_limit: c.drive.rated_torque,
-        max_speed: c.safety.max_speed,
-        following_error_limit: c.safety.following_error_limit,
-    };
+    let limits = IdentifyLimits::of_config(&c, plant);
     let spec = IdentifySpec {
         amplitude,
         ..Default::default()

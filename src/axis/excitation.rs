@@ -80,6 +80,25 @@ pub struct IdentifyLimits {
     pub following_error_limit: f64,
 }
 
+impl IdentifyLimits {
+    /// The limits of `config`'s axis with the model `plant`, without a drive to ask: the torque
+    /// limit min(`[controller].torque_limit`, `[drive].rated_torque`) (the daemon's also heeds
+    /// the drive's 0x6072, read at bring-up), `[safety].max_speed` and `following_error_limit`.
+    pub fn of_config(config: &crate::config::Config, plant: Plant) -> Self {
+        let rated = config.drive.rated_torque;
+        IdentifyLimits {
+            plant,
+            period: config.controller.period,
+            torque_limit: config
+                .controller
+                .torque_limit
+                .map_or(rated, |l| l.min(rated)),
+            max_speed: config.safety.max_speed,
+            following_error_limit: config.safety.following_error_limit,
+        }
+    }
+}
+
 /// What the operator asks for (all optional).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct IdentifySpec {

@@ -263,6 +263,22 @@ impl Rig {
         (false, seen)
     }
 
+    /// Step until excitation move `id` (lasting `duration` s) completes; its record as the daemon
+    /// writes it (t, θ_ref, θ, M per cycle). Panics if it does not complete within 100 cycles
+    /// more than its duration.
+    #[allow(dead_code)] // not every test binary records excitations
+    pub fn excitation_of_move(&mut self, id: u64, duration: f64) -> fracaxis::frf::Excitation {
+        let limit = (duration / (self.period_ns as f64 * 1e-9)) as usize + 100;
+        let mut rec = fracaxis::frf::Excitation::default();
+        for s in self.samples_of_move(id, limit) {
+            rec.t.push(s.t);
+            rec.reference.push(s.reference);
+            rec.theta.push(s.position);
+            rec.torque.push(s.torque);
+        }
+        rec
+    }
+
     /// Step until move `id` completes, within `limit` cycles; its samples. Panics if it does
     /// not complete.
     pub fn samples_of_move(&mut self, id: u64, limit: usize) -> Vec<CycleSample> {
