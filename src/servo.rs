@@ -436,11 +436,6 @@ impl Servo {
         self.position
     }
 
-    /// Change the gains bumplessly at this cycle boundary.
-    pub fn set_gains(&mut self, gains: Gains) -> Result<(), LawError> {
-        self.law.set_gains(gains)
-    }
-
     /// Change the gains and the torque filter bumplessly at this cycle boundary, both or
     /// neither ([`Law::retune`]).
     pub fn retune(&mut self, t: &LiveTuning) -> Result<(), LawError> {

@@ -8,10 +8,10 @@
 //! state (`super::life::Life`: enabling, running with its recorded move, braking and why,
 //! faulted with its first fault, resetting) whose transitions are written in one place, beside
 //! the drive's own state (its core) and the reference's (its servo); requests arrive through one
-//! wait-free ring, gains and torque filters through a wait-free mailbox per axis, and every cycle's measurements and
-//! every event leave through another ring, each item naming its axis. The time comes from the
-//! thread (`CycleInfo::wake_ns` starts the cycle) and from the one clock the cycle is handed (the
-//! TPDO waits); the cycle reads no other. A cycle allocates nothing, takes no lock, logs nothing,
+//! wait-free ring, gains and torque filters through a wait-free mailbox per axis, and every
+//! cycle's measurements and every event leave through another ring, each item naming its axis.
+//! The time comes from the thread (`CycleInfo::wake_ns` starts the cycle) and from the one clock
+//! the cycle is handed (the TPDO waits); the cycle reads no other. A cycle allocates nothing, takes no lock, logs nothing,
 //! and makes no system call but the bus' send and receive (and the clock, a vDSO call).
 //!
 //! Fault reaction: any fault of an axis — found by its drive's core (heartbeat, TPDO, EMCY,

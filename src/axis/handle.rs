@@ -4,8 +4,7 @@
 //! request ring (behind a lock the RT side never sees).
 //!
 //! It keeps a view of the axis (state, position, target, gains and torque filter, fault count, a
-//! latency histogram)
-//! built from the RT side's telemetry by [`AxisHandle::absorb`], and a [`SampleRing`] of the last
+//! latency histogram) built from the RT side's telemetry by [`AxisHandle::absorb`], and a [`SampleRing`] of the last
 //! cycles' samples (for `samples`, the scope and the flight recorder), and turns the socket's commands
 //! into [`AxisRequest`]s. Its locks are taken only by service threads; the RT side never sees them:
 //! it only reads the request ring and the tuning mailbox, which are wait-free. The tunings it
@@ -183,8 +182,8 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
 impl AxisHandle {
     /// A handle on axis `axis` (its index in the cycle) over the loop's request ring, the
     /// axis' tuning mailbox and the RT thread's live statistics; `tuning` is what the cycle
-    /// starts with (its [`Retune`] number 0), `period` its Ts in seconds; `move_ids` numbers the moves of all axes (one
-    /// counter per loop, so record ids never repeat across axes).
+    /// starts with (its [`Retune`] number 0), `period` its Ts in seconds; `move_ids` numbers
+    /// the moves of all axes (one counter per loop, so record ids never repeat across axes).
     pub fn new(
         axis: u8,
         requests: SharedRequests,

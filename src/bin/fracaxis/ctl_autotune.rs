@@ -83,10 +83,11 @@ const RELOAD_WAIT: Duration = Duration::from_secs(120);
 ///    the ρ rule's C_H from it); with best, `fracaxis compare`'s search for the running law
 ///    under --limit (m_max, e_c, ms; defaults +5 %, +5 %, [safety].max_sensitivity), objective
 ///    e_max; with pilambdadmu (or best on a PI^λD^μ axis) that search over K_p, K_fi, K_fd, λ
-///    and μ held at the running orders, from the running gains. The filter designed with is the running [controller.filter] and, for a fitted
-///    resonance, `design`'s notch for it (centre f_r, as deep as the resonance lifts the plant,
-///    4ζ_r f_r wide; none where the running filter already covers f_r or holds 4 notches, or
-///    with --no-notch): the gains, the gate, the measurement and FILE all have it;
+///    and μ held at the running orders, from the running gains. The filter designed with is the
+///    running [controller.filter] and, for a fitted resonance, `design`'s notch for it (centre
+///    f_r, as deep as the resonance lifts the plant, 4ζ_r f_r wide; none where the running
+///    filter already covers f_r or holds 4 notches, or with --no-notch): the gains, the gate,
+///    the measurement and FILE all have it;
 ///
 /// 5. gate: the daemon's gain gate on the proposed gains with the fitted plant: its sampled PM
 ///    and M_s are the prediction;
